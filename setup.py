@@ -1,0 +1,41 @@
+"""ament_python package of the attitude stack: the cores, the nodes and the tools.
+
+Installs with pip (``pip install -e .``, what ``make setup`` does) or with colcon in a ROS 2
+workspace (``colcon build --paths . msg_defs``). The interfaces live in the separate
+ament_cmake package ``msg_defs/``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from setuptools import find_packages, setup
+
+PACKAGE = "attitude_stack"
+HERE = Path(__file__).resolve().parent
+
+SCENARIOS = [str(p.relative_to(HERE))
+             for p in sorted((HERE / "launch_scripts" / "scenarios").glob("*.yaml"))]
+
+# Every node and tool: the console name and the function it runs.
+CONSOLE_SCRIPTS: list[str] = []
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    description="Velocity-free adaptive attitude tracking stack (ROS 2, Python)",
+    packages=find_packages(include=["attitude_ctrl*", "sim_plant*", "launch_scripts*"]),
+    package_data={"launch_scripts": ["scenarios/*.yaml"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE + "/scenarios", SCENARIOS),
+    ],
+    python_requires=">=3.11",
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="Attitude GNC team",
+    maintainer_email="gnc-team@example.com",
+    license="Apache-2.0",
+    entry_points={"console_scripts": CONSOLE_SCRIPTS},
+)
