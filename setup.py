@@ -18,7 +18,13 @@ SCENARIOS = [str(p.relative_to(HERE))
              for p in sorted((HERE / "launch_scripts" / "scenarios").glob("*.yaml"))]
 
 # Every node and tool: the console name and the function it runs.
-CONSOLE_SCRIPTS: list[str] = []
+CONSOLE_SCRIPTS = [
+    "reference_node = attitude_ctrl.reference_node:main",
+    "controller_node = attitude_ctrl.controller_node:main",
+    "plant_node = sim_plant.plant_node:main",
+    "recorder_node = launch_scripts.recorder_node:main",
+    "attitude-stack = launch_scripts.launcher:main",
+]
 
 setup(
     name=PACKAGE,

@@ -1,0 +1,216 @@
+"""controller_node: the velocity-free adaptive controller on the ROS graph.
+
+Subscribes to exactly two topics, the attitude samples (``AttitudeMRP``) and the reference
+(``AttitudeReference``); publishes ``TorqueCommand`` and ``ControllerState`` once per attitude
+sample. It never sees an angular velocity. All algorithm lives in
+``attitude_ctrl.controller.AdaptiveController``; this node converts messages, pairs each
+sample with the reference at its stamp (``ReferenceBuffer``) and publishes.
+
+Time modes: ``lockstep`` pairs a sample with the reference stamped exactly at the sample's
+stamp (deterministic); ``realtime`` brings the newest reference to the sample's stamp with
+its derivatives.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from rclpy.node import Node
+
+from attitude_ctrl import interfaces as itf
+from attitude_ctrl.controller import (
+    STATUS_INITIALIZED,
+    STATUS_RESTARTED,
+    AdaptiveController,
+    ControllerParams,
+    ControllerTelemetry,
+)
+from attitude_ctrl.reference import ReferenceSample
+from attitude_ctrl.reference_buffer import ReferenceBuffer
+from attitude_ctrl.ros_util import (
+    NodeConfigError,
+    ParamSpec,
+    declare_parameters,
+    qos_profile,
+    run_node,
+    stamp_to_ns,
+    to_vector3,
+    vec3,
+)
+from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
+
+PARAMS = (
+    ParamSpec("k_s", 49.0, "extra gain k_s > 0; filter and feedback gain k = 1 + k_s "
+              "(paper: k = 50)", "-", low=1e-12),
+    ParamSpec("gamma", [5e4, 5e4, 5e4, 1e5, 1e5, 1e5],
+              "diagonal of the adaptation gain Gamma, order J11 J22 J33 J12 J13 J23, all > 0",
+              "kg*m^2 per (unit error * s)"),
+    ParamSpec("theta_hat0", [0.0] * 6,
+              "initial inertia estimate, order J11 J22 J33 J12 J13 J23", "kg*m^2"),
+    ParamSpec("torque_limit_N_m", 0.0, "per-axis saturation of the commanded torque; "
+              "0 disables it", "N*m", low=0.0),
+    ParamSpec("discretization", "foh", "filter discretization", choices=("foh", "zoh")),
+    ParamSpec("integration", "trapezoid", "integration of the eq. 30 integrals",
+              choices=("trapezoid", "rectangular")),
+    ParamSpec("max_step_s", 0.5, "a sample interval longer than this restarts the filter "
+              "(p = k e); the estimate is kept", "s", low=1e-6),
+    ParamSpec("time_mode", "lockstep", "how samples pair with references: lockstep = the "
+              "reference at exactly the sample's stamp; realtime = the newest reference "
+              "extrapolated to it", choices=("lockstep", "realtime")),
+    ParamSpec("reference_max_age_s", 0.5, "realtime: the largest |sample stamp - reference "
+              "stamp| bridged by extrapolation", "s", low=1e-6),
+    ParamSpec("max_attitude_norm", 100.0, "attitude samples with |q| above this are "
+              "rejected as implausible (|q| = 100 is an eigenangle of 357.7 deg)", "-",
+              low=1e-6),
+    ParamSpec("buffer_size", 1000, "samples and references kept while waiting for their "
+              "partner", "messages", low=1, high=1_000_000),
+)
+
+STATUS_CODES = {
+    "ok": ControllerState.STATUS_OK,
+    STATUS_INITIALIZED: ControllerState.STATUS_INITIALIZED,
+    STATUS_RESTARTED: ControllerState.STATUS_OK,
+}
+
+
+def controller_params(values: dict) -> ControllerParams:
+    """The core's frozen parameters from the node's declared values."""
+    try:
+        return ControllerParams(
+            k_s=values["k_s"], gamma=tuple(values["gamma"]),
+            theta_hat0=tuple(values["theta_hat0"]),
+            torque_limit_N_m=values["torque_limit_N_m"] or None,
+            discretization=values["discretization"], integration=values["integration"],
+            max_step_s=values["max_step_s"])
+    except ValueError as exc:
+        raise NodeConfigError(str(exc)) from None
+
+
+def reference_from_msg(msg: AttitudeReference) -> ReferenceSample:
+    return ReferenceSample(vec3(msg.q_d), vec3(msg.q_d_dot), vec3(msg.q_d_ddot),
+                           vec3(msg.q_d_dddot))
+
+
+class ControllerNode(Node):
+    """Thin wrapper: messages -> AdaptiveController.step -> messages."""
+
+    def __init__(self) -> None:
+        super().__init__("controller")
+        values = declare_parameters(self, PARAMS)
+        self.core = AdaptiveController(controller_params(values))
+        self.lockstep = values["time_mode"] == "lockstep"
+        self.max_norm = values["max_attitude_norm"]
+        self.refs = ReferenceBuffer("exact" if self.lockstep else "extrapolate",
+                                    capacity=values["buffer_size"],
+                                    max_age_s=values["reference_max_age_s"])
+        self.capacity = values["buffer_size"]
+        self.pending: dict[int, AttitudeMRP] = {}  # lockstep: samples awaiting a reference
+        self.n_rejected_attitude = 0               # rejected before the core (norm, stale)
+        self.n_rejected_reference = 0
+        self.n_rejected_stamp = 0
+        self.n_stale = 0
+        self.last: ControllerTelemetry | None = None  # last accepted step's telemetry
+        self.torque_pub = self.create_publisher(TorqueCommand, itf.TORQUE.name,
+                                                qos_profile(itf.TORQUE))
+        self.state_pub = self.create_publisher(ControllerState, itf.CONTROLLER_STATE.name,
+                                               qos_profile(itf.CONTROLLER_STATE))
+        self.create_subscription(AttitudeMRP, itf.ATTITUDE.name, self.on_attitude,
+                                 qos_profile(itf.ATTITUDE))
+        self.create_subscription(AttitudeReference, itf.REFERENCE.name, self.on_reference,
+                                 qos_profile(itf.REFERENCE))
+        self.get_logger().info(
+            f"controller ready: k={self.core.params.k:g}, mode={values['time_mode']}, "
+            f"discretization={values['discretization']}")
+
+    # -- inputs ------------------------------------------------------------------------
+    def on_reference(self, msg: AttitudeReference) -> None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if not self.refs.add(stamp_ns, reference_from_msg(msg)):
+            self.n_rejected_reference += 1
+            self.get_logger().warning(f"rejected non-finite reference at {stamp_ns} ns",
+                                      throttle_duration_sec=1.0)
+            return
+        if self.lockstep and stamp_ns in self.pending:
+            self.step(self.pending.pop(stamp_ns))
+
+    def on_attitude(self, msg: AttitudeMRP) -> None:
+        q = vec3(msg.q)
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if not np.all(np.isfinite(q)):
+            self.n_rejected_attitude += 1
+            self.hold(msg, "attitude rejected: non-finite q")
+            return
+        if float(np.linalg.norm(q)) > self.max_norm:
+            self.n_rejected_attitude += 1
+            self.hold(msg, f"attitude rejected: |q| = {np.linalg.norm(q):.3g} is above "
+                           f"max_attitude_norm = {self.max_norm:g}")
+            return
+        if self.core.started and stamp_ns <= self.core.last_stamp_ns:
+            self.n_rejected_stamp += 1
+            self.hold(msg, "attitude rejected: stamp does not advance")
+            return
+        if msg.stale:
+            self.n_stale += 1
+            self.hold(msg, "attitude marked stale by its source")
+            return
+        if self.lockstep and self.refs.lookup(stamp_ns) is None:
+            self.pending[stamp_ns] = msg
+            while len(self.pending) > self.capacity:
+                self.pending.pop(min(self.pending))
+            return
+        self.step(msg)
+
+    # -- the step ----------------------------------------------------------------------
+    def step(self, msg: AttitudeMRP) -> None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        ref = self.refs.lookup(stamp_ns)
+        if ref is None:
+            self.publish(msg, None, ControllerState.STATUS_NO_REFERENCE,
+                         "no reference at this stamp")
+            return
+        _tau, tel = self.core.step(stamp_ns, vec3(msg.q), ref)
+        if self.lockstep:
+            self.refs.discard_before(stamp_ns)
+        if tel.accepted:
+            self.publish(msg, tel, STATUS_CODES.get(tel.status, ControllerState.STATUS_OK), "")
+        else:
+            self.publish(msg, tel, ControllerState.STATUS_HELD, tel.status)
+
+    def hold(self, msg: AttitudeMRP, why: str) -> None:
+        """Answer a sample without touching the controller state."""
+        self.get_logger().warning(f"seq {msg.seq}: {why}", throttle_duration_sec=1.0)
+        self.publish(msg, None, ControllerState.STATUS_HELD, why)
+
+    def publish(self, msg: AttitudeMRP, tel: ControllerTelemetry | None, status: int,
+                text: str) -> None:
+        """One TorqueCommand and one ControllerState answering sample ``msg``."""
+        core = self.core
+        if tel is not None and tel.accepted:
+            self.last = tel
+        shown = tel if tel is not None else self.last
+        zero = np.zeros(3)
+        tau = shown.tau_B if shown is not None else zero
+        held = tel is None or not tel.accepted
+        saturated = bool(shown.saturated) if shown is not None else False
+        cmd = TorqueCommand(seq=msg.seq, torque=to_vector3(tau), saturated=saturated, held=held)
+        cmd.header.stamp = msg.header.stamp
+        cmd.header.frame_id = msg.header.frame_id
+        self.torque_pub.publish(cmd)
+        state = ControllerState(
+            seq=msg.seq, e=to_vector3(shown.e if shown is not None else zero),
+            e_f=to_vector3(shown.e_f if shown is not None else zero),
+            p=to_vector3(core.p), torque=to_vector3(tau),
+            theta_hat=[float(x) for x in core.theta_hat],
+            n_rejected_attitude=self.n_rejected_attitude + core.n_rejected_measurement,
+            n_rejected_reference=self.n_rejected_reference + core.n_rejected_reference,
+            n_rejected_stamp=self.n_rejected_stamp + core.n_rejected_stamp, n_stale=self.n_stale,
+            n_steps=core.n_steps, status=status, status_text=text)
+        state.header = cmd.header
+        self.state_pub.publish(state)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(ControllerNode, "controller_node", args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,51 @@
+"""Topic names, message types and QoS of the stack's ROS graph, as plain data (no rclpy).
+
+One place that every node, the recorder, the launcher and the log tools read, so a topic is
+renamed once. QoS is described as plain values; `qos_profile()` in the node helpers turns
+them into rclpy profiles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """One topic of the stack: name, ROS type ("pkg/msg/Type") and QoS."""
+
+    name: str
+    type: str
+    depth: int = 100           # history depth [messages]
+    reliable: bool = True
+    transient_local: bool = False
+
+
+CLOCK = TopicSpec("/clock", "rosgraph_msgs/msg/Clock", depth=100)
+ATTITUDE = TopicSpec("/attitude", "msg_defs/msg/AttitudeMRP")
+REFERENCE = TopicSpec("/reference", "msg_defs/msg/AttitudeReference")
+TORQUE = TopicSpec("/torque_cmd", "msg_defs/msg/TorqueCommand")
+CONTROLLER_STATE = TopicSpec("/controller/state", "msg_defs/msg/ControllerState")
+PLANT_TRUTH = TopicSpec("/plant/truth", "msg_defs/msg/PlantTruth")
+LINK_HEALTH = TopicSpec("/hil/link_health", "msg_defs/msg/LinkHealth", depth=10)
+# The launcher says "go" on this topic once every node of a run is matched; the header's
+# stamp is the run's epoch (t = 0 of the trajectory; 0 in lockstep).
+START = TopicSpec("/stack/start", "std_msgs/msg/Header", depth=1, transient_local=True)
+
+# What the recorder records by default: every topic of the stack, and the clock.
+RECORDED_TOPICS: tuple[TopicSpec, ...] = (
+    CLOCK, ATTITUDE, REFERENCE, TORQUE, CONTROLLER_STATE, PLANT_TRUTH, LINK_HEALTH,
+)
+
+# The controller's whole world: exactly these inputs and outputs (tested on the live graph).
+CONTROLLER_INPUTS: tuple[TopicSpec, ...] = (ATTITUDE, REFERENCE)
+CONTROLLER_OUTPUTS: tuple[TopicSpec, ...] = (TORQUE, CONTROLLER_STATE)
+
+
+def topic_by_name(name: str) -> TopicSpec:
+    """The stack's spec for ``name``; KeyError naming it if the stack has no such topic."""
+    for spec in (*RECORDED_TOPICS, START):
+        if spec.name == name:
+            return spec
+    raise KeyError(f"unknown topic {name!r}; the stack's topics are "
+                   f"{[s.name for s in RECORDED_TOPICS]}")

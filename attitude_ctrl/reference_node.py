@@ -1,0 +1,136 @@
+"""reference_node: publishes the desired attitude q_d and its first three derivatives.
+
+The trajectory is a closed-form core (``attitude_ctrl.reference``) chosen by the
+``trajectory`` parameter; its own parameters are ``<trajectory>.<name>`` (for instance
+``slew.axis``, ``slew.angle_rad``). The trajectory is refused before anything is published if
+|q_d| would exceed ``max_mrp_norm`` within ``duration_s``.
+
+Time modes: ``lockstep`` publishes one reference for every ``/clock`` tick, stamped with
+it; ``realtime`` publishes at ``rate_hz`` on the node clock. The trajectory's time is
+t = (stamp - epoch_ns) [s].
+"""
+
+from __future__ import annotations
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Header
+
+from attitude_ctrl import interfaces as itf
+from attitude_ctrl.reference import (
+    TRAJECTORY_NAMES,
+    Trajectory,
+    make_trajectory,
+    trajectory_parameter_names,
+)
+from attitude_ctrl.ros_util import (
+    NodeConfigError,
+    ParamSpec,
+    declare_parameters,
+    ns_to_stamp,
+    qos_profile,
+    run_node,
+    stamp_to_ns,
+    to_vector3,
+)
+from msg_defs.msg import AttitudeReference
+
+PARAMS = (
+    ParamSpec("trajectory", "paper", "desired-attitude trajectory", choices=TRAJECTORY_NAMES),
+    ParamSpec("max_mrp_norm", 10.0, "refuse a trajectory whose |q_d| exceeds this (10 = an "
+              "eigenangle within ~23 deg of the 360 deg MRP singularity)", "-", low=1e-6),
+    ParamSpec("duration_s", 3600.0, "time span over which the bound is checked", "s",
+              low=0.0),
+    ParamSpec("time_mode", "lockstep", "lockstep: one reference per /clock tick; realtime: "
+              "a timer at rate_hz", choices=("lockstep", "realtime")),
+    ParamSpec("rate_hz", 100.0, "realtime publication rate", "Hz", low=0.1, high=10000.0),
+    ParamSpec("epoch_ns", 0, "ROS time at which the trajectory's t = 0 (realtime: 0 means "
+              "the node's start, or the stamp of the launcher's start signal)", "ns", low=0),
+    ParamSpec("wait_for_start", False, "realtime: publish nothing until the launcher's start "
+              "signal, whose stamp becomes epoch_ns"),
+    ParamSpec("frame_id", "inertial", "frame_id of the published references"),
+)
+
+
+class ReferenceNode(Node):
+    """Thin wrapper: Trajectory.sample(t) -> AttitudeReference."""
+
+    def __init__(self) -> None:
+        super().__init__("reference")
+        v = declare_parameters(self, PARAMS)
+        self.v = v
+        self.trajectory = self.build_trajectory(v)
+        self.pub = self.create_publisher(AttitudeReference, itf.REFERENCE.name,
+                                         qos_profile(itf.REFERENCE))
+        self.n_published = 0
+        self.epoch_ns = v["epoch_ns"]
+        if v["time_mode"] == "lockstep":
+            self.create_subscription(ClockMsg, itf.CLOCK.name,
+                                     lambda m: self.publish_at(stamp_to_ns(m.clock)),
+                                     qos_profile(itf.CLOCK))
+        else:
+            self.running = not v["wait_for_start"]
+            if self.running and self.epoch_ns == 0:
+                self.epoch_ns = self.get_clock().now().nanoseconds
+            if not self.running:
+                self.create_subscription(Header, itf.START.name, self.on_start,
+                                         qos_profile(itf.START))
+            self.create_timer(1.0 / v["rate_hz"], self.on_timer)
+        self.get_logger().info(f"reference ready: trajectory {v['trajectory']!r}, "
+                               f"mode {v['time_mode']}")
+
+    def build_trajectory(self, v: dict) -> Trajectory:
+        """Declare ``<trajectory>.<param>`` for the chosen trajectory and build it."""
+        name = v["trajectory"]
+        known = trajectory_parameter_names(name)
+        prefix = f"{name}."
+        for key in self._parameter_overrides:
+            if key.startswith(prefix) and key[len(prefix):] not in known:
+                raise NodeConfigError(f"{key}: unknown parameter of trajectory {name!r} "
+                                      f"(known: {', '.join(known) or 'none'})")
+            other = key.split(".", 1)[0]
+            if "." in key and other in TRAJECTORY_NAMES and other != name:
+                raise NodeConfigError(f"{key}: given, but trajectory is {name!r}")
+        params = {}
+        for p in known:
+            param = self.declare_parameter(
+                prefix + p, descriptor=ParameterDescriptor(
+                    dynamic_typing=True, read_only=True,
+                    description=f"parameter {p} of the {name} trajectory (units in its name)"))
+            if param.value is not None:
+                params[p] = list(param.value) if isinstance(param.value, list | tuple) \
+                    else param.value
+        try:
+            return make_trajectory(name, params, max_mrp_norm=v["max_mrp_norm"],
+                                   duration_s=v["duration_s"])
+        except ValueError as exc:
+            raise NodeConfigError(f"{name} trajectory: {exc}") from None
+
+    def on_start(self, msg: Header) -> None:
+        if not self.running:
+            self.epoch_ns = stamp_to_ns(msg.stamp) or self.get_clock().now().nanoseconds
+            self.running = True
+
+    def on_timer(self) -> None:
+        if self.running:
+            self.publish_at(self.get_clock().now().nanoseconds)
+
+    def publish_at(self, stamp_ns: int) -> None:
+        r = self.trajectory.sample((stamp_ns - self.epoch_ns) * 1e-9)
+        msg = AttitudeReference(q_d=to_vector3(r.q_d), q_d_dot=to_vector3(r.q_d_dot),
+                                q_d_ddot=to_vector3(r.q_d_ddot),
+                                q_d_dddot=to_vector3(r.q_d_dddot),
+                                trajectory=self.v["trajectory"])
+        msg.header.stamp = ns_to_stamp(stamp_ns)
+        msg.header.frame_id = self.v["frame_id"]
+        self.pub.publish(msg)
+        self.n_published += 1
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(ReferenceNode, "reference_node", args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,162 @@
+"""What every node of the stack shares: parameters with descriptors, QoS, conversions, main.
+
+Node layer only (imports rclpy); the cores never import this module.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Vector3
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from attitude_ctrl.interfaces import TopicSpec
+
+EXIT_BAD_PARAMETER = 2
+
+
+class NodeConfigError(ValueError):
+    """A node parameter has a bad value; the message names the parameter."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter: default, unit, meaning, allowed range or choices."""
+
+    name: str
+    default: Any
+    description: str
+    unit: str = ""
+    low: float | None = None       # inclusive bounds, for numbers
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = True         # most parameters shape the run and must not change mid-run
+
+    def descriptor(self) -> ParameterDescriptor:
+        text = self.description + (f" [{self.unit}]" if self.unit else "")
+        if self.choices:
+            text += f" (one of: {', '.join(self.choices)})"
+        d = ParameterDescriptor(name=self.name, description=text, read_only=self.read_only)
+        if isinstance(self.default, bool):
+            return d
+        if isinstance(self.default, float) and (self.low is not None or self.high is not None):
+            d.floating_point_range = [FloatingPointRange(
+                from_value=-sys.float_info.max if self.low is None else float(self.low),
+                to_value=sys.float_info.max if self.high is None else float(self.high), step=0.0)]
+        elif isinstance(self.default, int) and (self.low is not None or self.high is not None):
+            d.integer_range = [IntegerRange(
+                from_value=-(2**63) if self.low is None else int(self.low),
+                to_value=2**63 - 1 if self.high is None else int(self.high), step=0)]
+        return d
+
+
+def declare_parameters(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
+    """Declare ``specs`` on ``node`` and return their values, checked against the specs.
+
+    Raises NodeConfigError naming the parameter for a wrong type, a value out of range or
+    not among the choices. Parameters the node does not know (``use_sim_time``...) are left
+    to rclpy.
+    """
+    values: dict[str, Any] = {}
+    for spec in specs:
+        try:
+            param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+        except ParameterException as exc:  # type mismatch or out of the descriptor's range
+            raise NodeConfigError(f"{spec.name}: {exc}") from None
+        except Exception as exc:  # rclpy raises a few unrelated types for bad overrides
+            raise NodeConfigError(f"{spec.name}: {exc}") from None
+        value = param.value
+        if isinstance(spec.default, float) and isinstance(value, int):
+            value = float(value)
+        if isinstance(value, float) and not np.isfinite(value):
+            raise NodeConfigError(f"{spec.name}: must be finite, got {value}")
+        if spec.choices and value not in spec.choices:
+            raise NodeConfigError(f"{spec.name}: {value!r} is not one of {spec.choices}")
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            if spec.low is not None and value < spec.low:
+                raise NodeConfigError(f"{spec.name}: {value} is below {spec.low} {spec.unit}")
+            if spec.high is not None and value > spec.high:
+                raise NodeConfigError(f"{spec.name}: {value} is above {spec.high} {spec.unit}")
+        values[spec.name] = list(value) if isinstance(value, tuple | list | np.ndarray) else value
+    node.add_on_set_parameters_callback(_accept_all)
+    return values
+
+
+def _accept_all(_params: list[Any]) -> SetParametersResult:
+    """Read-only descriptors already guard what must not change; accept anything else,
+    including parameters this node does not declare (``use_sim_time`` must keep working)."""
+    return SetParametersResult(successful=True)
+
+
+def qos_profile(spec: TopicSpec) -> QoSProfile:
+    """The rclpy QoS of a stack topic."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
+        reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
+                    else DurabilityPolicy.VOLATILE))
+
+
+def vec3(msg: Vector3) -> np.ndarray:
+    return np.array((msg.x, msg.y, msg.z), dtype=float)
+
+
+def to_vector3(v: Sequence[float] | np.ndarray) -> Vector3:
+    return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(stamp_ns: int) -> Time:
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nsec)
+
+
+def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
+             spin: Callable[[Node], None] | None = None) -> int:
+    """Init rclpy, build the node, spin it until shutdown; return the process exit code.
+
+    A NodeConfigError at construction prints one line naming the parameter and returns 2
+    (no traceback). SIGINT and SIGTERM end the spin cleanly and return 0. ``spin`` replaces
+    ``rclpy.spin`` for nodes that run their own loop (the lockstep plant); it may raise
+    SystemExit with the node's exit code.
+    """
+    rclpy.init(args=sys.argv if args is None else args)
+    node: Node | None = None
+    try:
+        try:
+            node = make_node()
+        except NodeConfigError as exc:
+            print(f"{name}: invalid parameter {exc}", file=sys.stderr, flush=True)
+            return EXIT_BAD_PARAMETER
+        (spin or rclpy.spin)(node)
+        return 0
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    finally:
+        close = getattr(node, "close", None)
+        if callable(close):
+            close()
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()

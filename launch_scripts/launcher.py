@@ -1,0 +1,369 @@
+"""attitude-stack: run the whole stack, every node in its own OS process.
+
+``run(scenario)`` makes a run folder (resolved ``config.yaml``, per-node parameter files and
+logs, ``bag/``, ``report/``), starts the recorder, the reference, the controller and the
+plant as separate processes, waits on the live ROS graph until every publisher and
+subscriber of the stack is matched, gives the start signal, shows progress, and when the
+plant finishes stops the others in order (recorder last, so the log is complete). Any node
+that fails makes the run stop the others and fail, naming that node with the tail of its
+log. Ctrl-C stops cleanly too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import yaml
+
+from attitude_ctrl import interfaces as itf
+from launch_scripts.scenario import Scenario, ScenarioError, load
+
+# node name -> module run with `python -m`
+NODE_MODULES = {
+    "recorder": "launch_scripts.recorder_node",
+    "reference": "attitude_ctrl.reference_node",
+    "controller": "attitude_ctrl.controller_node",
+    "plant": "sim_plant.plant_node",
+}
+START_ORDER = ("recorder", "reference", "controller", "plant")
+STOP_ORDER = ("plant", "controller", "reference", "recorder")
+
+
+class LaunchError(RuntimeError):
+    """A node failed or the stack could not be brought up; the message names the node."""
+
+
+@dataclass
+class RunResult:
+    run_dir: Path
+    exit_codes: dict[str, int]
+    wall_s: float
+    samples: int
+
+
+def expected_graph(sc: Scenario) -> dict[str, tuple[set[str], set[str]]]:
+    """topic -> (publisher node names, subscriber node names) once the stack is up."""
+    rec = {"recorder"} if sc.record else set()
+    g = {
+        itf.ATTITUDE.name: ({"plant"}, {"controller"} | rec),
+        itf.REFERENCE.name: ({"reference"}, {"controller"} | rec),
+        itf.TORQUE.name: ({"controller"}, {"plant"} | rec),
+        itf.CONTROLLER_STATE.name: ({"controller"}, rec),
+    }
+    if sc.nodes["plant"]["publish_truth"]:
+        g[itf.PLANT_TRUTH.name] = ({"plant"}, rec)
+    if sc.mode == "lockstep":
+        g[itf.CLOCK.name] = ({"plant"}, {"reference"} | rec)
+    return g
+
+
+def _nest(flat: dict[str, Any]) -> dict[str, Any]:
+    """{"slew.axis": v} -> {"slew": {"axis": v}}, as ROS parameter files nest names."""
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        node = out
+        *parents, leaf = key.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return out
+
+
+def write_run_folder(sc: Scenario, out: Path | None) -> Path:
+    """Create the run folder with config.yaml and one ROS parameter file per node."""
+    if out is None:
+        stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+        out = Path("runs") / f"{stamp}-{sc.name}"
+    if out.exists() and any(out.iterdir()):
+        raise LaunchError(f"--out: {out} exists and is not empty")
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    (out / "params").mkdir(exist_ok=True)
+    (out / "config.yaml").write_text(yaml.safe_dump(sc.as_dict(), sort_keys=False),
+                                     encoding="utf-8")
+    for node, node_params in sc.nodes.items():
+        params = dict(node_params)
+        if node == "recorder":
+            params["output_dir"] = str((out / "bag").resolve())
+        if node == "plant":
+            params["start_mode"] = "signal"
+            params["min_attitude_subscribers"] = 2 if sc.record else 1
+        if node == "reference" and sc.mode == "realtime":
+            params["wait_for_start"] = True
+        params["use_sim_time"] = sc.mode == "lockstep" and node != "plant"
+        (out / "params" / f"{node}.yaml").write_text(
+            yaml.safe_dump({node: {"ros__parameters": _nest(params)}}, sort_keys=False),
+            encoding="utf-8")
+    return out
+
+
+class Stack:
+    """The node processes of one run."""
+
+    def __init__(self, sc: Scenario, run_dir: Path, env: dict[str, str]):
+        self.sc = sc
+        self.run_dir = run_dir
+        self.env = env
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, TextIO] = {}
+
+    def nodes(self) -> list[str]:
+        return [n for n in START_ORDER if n != "recorder" or self.sc.record]
+
+    def start(self, node: str) -> None:
+        log = open(self.run_dir / "logs" / f"{node}.log", "w", encoding="utf-8")  # noqa: SIM115
+        self.logs[node] = log
+        cmd = [sys.executable, "-m", NODE_MODULES[node], "--ros-args",
+               "--params-file", str(self.run_dir / "params" / f"{node}.yaml")]
+        # own session: a Ctrl-C at the terminal reaches the launcher only, which then stops
+        # the nodes in order
+        self.procs[node] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                            env=self.env, start_new_session=True)
+
+    def failed(self) -> str | None:
+        """The first node that exited non-zero, or a non-plant node that exited at all."""
+        for node, p in self.procs.items():
+            rc = p.poll()
+            if rc is not None and (rc != 0 or node != "plant"):
+                return node
+        return None
+
+    def tail(self, node: str, lines: int = 20) -> str:
+        self.logs[node].flush()
+        text = (self.run_dir / "logs" / f"{node}.log").read_text(encoding="utf-8", errors="replace")
+        return "\n".join("    " + ln for ln in text.splitlines()[-lines:])
+
+    def stop(self, timeout_s: float = 15.0) -> dict[str, int]:
+        """SIGINT each running node in STOP_ORDER, waiting for each; SIGKILL if stuck."""
+        for node in STOP_ORDER:
+            p = self.procs.get(node)
+            if p is None:
+                continue
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for log in self.logs.values():
+            log.close()
+        return {n: p.returncode for n, p in self.procs.items()}
+
+
+class GraphWatch:
+    """A small rclpy node of the launcher's own: graph checks, start signal, progress."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.node import Node
+        from std_msgs.msg import Header
+
+        from attitude_ctrl.ros_util import qos_profile
+        from msg_defs.msg import ControllerState
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+        self.node = Node("launcher", context=self.context)
+        self.start_pub = self.node.create_publisher(Header, itf.START.name, qos_profile(itf.START))
+        self.last_state: Any = None
+        self.n_states = 0
+        self.node.create_subscription(ControllerState, itf.CONTROLLER_STATE.name,
+                                      self._on_state, qos_profile(itf.CONTROLLER_STATE))
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.Header = Header
+
+    def _on_state(self, msg: Any) -> None:
+        self.last_state = msg
+        self.n_states += 1
+
+    def missing(self, graph: dict[str, tuple[set[str], set[str]]]) -> list[str]:
+        out = []
+        for topic, (pubs, subs) in graph.items():
+            have_p = {i.node_name for i in self.node.get_publishers_info_by_topic(topic)}
+            have_s = {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
+            out += [f"{topic}: publisher {n}" for n in sorted(pubs - have_p)]
+            out += [f"{topic}: subscriber {n}" for n in sorted(subs - have_s)]
+        return out
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            self.executor.spin_once(timeout_sec=min(left, 0.05))
+
+    def send_start(self, epoch_ns: int) -> None:
+        msg = self.Header(frame_id="start")
+        msg.stamp.sec, msg.stamp.nanosec = divmod(epoch_ns, 1_000_000_000)
+        self.start_pub.publish(msg)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+
+
+class Progress:
+    """Sim time, wall time and |e| on one refreshed line (TTY) or a line every 10 s."""
+
+    def __init__(self, sc: Scenario, stream: TextIO = sys.stderr):
+        self.sc = sc
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.t0 = time.monotonic()
+        self.next_line = 0.0
+
+    def show(self, state: Any, final: bool = False) -> None:
+        now = time.monotonic() - self.t0
+        if not final and not self.tty and now < self.next_line:
+            return
+        self.next_line = now + 10.0
+        if state is None:
+            text = f"wall {now:6.1f} s  waiting for the first sample"
+        else:
+            t = state.header.stamp.sec + state.header.stamp.nanosec * 1e-9
+            e = (state.e.x ** 2 + state.e.y ** 2 + state.e.z ** 2) ** 0.5
+            shown_t = t if self.sc.mode == "lockstep" else now
+            text = (f"sim {shown_t:7.2f} / {self.sc.duration_s:g} s  wall {now:6.1f} s  "
+                    f"|e| {e:9.3e}  rejected {state.n_rejected_attitude}")
+        if self.tty:
+            self.stream.write("\r" + text + ("\n" if final else ""))
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+def child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    return env
+
+
+@contextmanager
+def _sigint_as_flag() -> Iterator[dict[str, bool]]:
+    flag = {"stop": False}
+
+    def handler(_sig: int, _frm: Any) -> None:
+        flag["stop"] = True
+
+    old_int = signal.signal(signal.SIGINT, handler)
+    old_term = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+
+
+def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
+        quiet: bool = False) -> RunResult:
+    """Run one scenario end to end; raise LaunchError naming a node that failed."""
+    run_dir = write_run_folder(sc, out)
+    stack = Stack(sc, run_dir, child_env())
+    watch = GraphWatch()
+    progress = Progress(sc)
+    t0 = time.monotonic()
+    error: str | None = None
+    codes: dict[str, int] = {}
+    with _sigint_as_flag() as flag:
+        try:
+            for node in stack.nodes():
+                stack.start(node)
+            graph = expected_graph(sc)
+            deadline = time.monotonic() + match_timeout_s
+            while (missing := watch.missing(graph)) and not flag["stop"]:
+                if (bad := stack.failed()) is not None:
+                    raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
+                                      f"during start-up; last lines of its log:\n"
+                                      f"{stack.tail(bad)}")
+                if time.monotonic() > deadline:
+                    raise LaunchError(f"the stack did not come up within {match_timeout_s:g} s;"
+                                      f" still missing: {', '.join(missing)}")
+                watch.spin(0.1)
+            watch.spin(0.5)  # discovery seen in the graph; let endpoint matching settle
+            epoch_ns = 0 if sc.mode == "lockstep" else watch.node.get_clock().now().nanoseconds
+            watch.send_start(epoch_ns)
+            if not quiet:
+                print(f"attitude-stack: {sc.name} ({sc.mode}, {sc.rate_hz:g} Hz, "
+                      f"{sc.duration_s:g} s) -> {run_dir}", file=sys.stderr)
+            plant = stack.procs["plant"]
+            while plant.poll() is None and not flag["stop"]:
+                if (bad := stack.failed()) is not None:
+                    raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
+                                      f"while running; last lines of its log:\n"
+                                      f"{stack.tail(bad)}")
+                watch.spin(0.1)
+                if not quiet:
+                    progress.show(watch.last_state)
+            watch.spin(0.3)  # the last answers reach the recorder
+            if not quiet:
+                progress.show(watch.last_state, final=True)
+            if plant.returncode not in (None, 0):
+                raise LaunchError(f"plant exited with code {plant.returncode}; last lines of "
+                                  f"its log:\n{stack.tail('plant')}")
+        except LaunchError as exc:
+            error = str(exc)
+        finally:
+            codes = stack.stop()
+            watch.close()
+    bad_codes = {n: c for n, c in codes.items() if c not in (0, None)}
+    if error is None and bad_codes:
+        node = next(iter(bad_codes))
+        error = (f"{node} exited with code {bad_codes[node]} at shutdown; last lines of its "
+                 f"log:\n{stack.tail(node)}")
+    if error is not None:
+        raise LaunchError(error)
+    if flag["stop"]:
+        print(f"attitude-stack: interrupted; stopped cleanly, log in {run_dir}", file=sys.stderr)
+    return RunResult(run_dir, codes, time.monotonic() - t0, watch.n_states)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="attitude-stack", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a scenario with every node in its own process")
+    r.add_argument("scenario", nargs="?", default="paper",
+                   help="scenario file or shipped scenario name (default: paper)")
+    r.add_argument("--mode", choices=("lockstep", "realtime"))
+    r.add_argument("--duration", type=float, help="run length [s]")
+    r.add_argument("--rate", type=float, help="sample and control rate [Hz]")
+    r.add_argument("--out", type=Path, help="run folder (default runs/<UTC time>-<scenario>)")
+    r.add_argument("--no-report", action="store_true", help="skip the report")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
+    args = parser.parse_args(argv)
+    try:
+        sc = load(args.scenario, {"mode": args.mode, "duration_s": args.duration,
+                                  "rate_hz": args.rate})
+        if args.no_report:
+            sc.report = False
+        result = run(sc, args.out, quiet=args.quiet)
+    except (ScenarioError, LaunchError) as exc:
+        print(f"attitude-stack: {exc}", file=sys.stderr)
+        return 1
+    print(f"attitude-stack: run complete in {result.wall_s:.1f} s wall; "
+          f"log {result.run_dir / 'bag'}", file=sys.stderr)
+    if sc.report and sc.record:
+        from launch_scripts.report import write_report
+
+        report_dir = write_report(result.run_dir / "bag", result.run_dir / "report")
+        print(f"attitude-stack: report {report_dir}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,199 @@
+"""Scenario files: load, check every key and value before any process starts, resolve.
+
+A scenario is a YAML mapping with a few run-level keys and one section per node; each node
+section holds that node's parameters by their declared names (see the node's ``PARAMS``), so
+a scenario can set anything a node accepts and nothing it does not. Values are checked
+twice before launch: against the parameter specs (type, range, choices) and by building the
+cores' own frozen parameter objects, so a bad inertia or gain fails here, naming the key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from attitude_ctrl import controller_node, reference_node
+from attitude_ctrl.reference import make_trajectory, trajectory_parameter_names
+from attitude_ctrl.ros_util import NodeConfigError, ParamSpec
+from sim_plant import plant_node
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+RUN_KEYS = {
+    "name": "scenario name (used in the run folder's name)",
+    "description": "free text",
+    "mode": "lockstep | realtime",
+    "duration_s": "simulated (lockstep) or wall (realtime) time to run [s]",
+    "rate_hz": "sample and control rate [Hz]",
+    "transport_delay_samples": "lockstep: computation latency emulated by the plant [samples]",
+    "record": "record every topic to bag/ (true/false)",
+    "report": "write report/ after the run (true/false)",
+    "reference": "reference_node parameters, plus params: {trajectory parameters}",
+    "controller": "controller_node parameters",
+    "plant": "plant_node parameters",
+    "recorder": "recorder_node parameters",
+}
+MODES = ("lockstep", "realtime")
+
+
+class ScenarioError(ValueError):
+    """A scenario file has an unknown key or a bad value; the message names the key."""
+
+
+@dataclass
+class Scenario:
+    """A resolved scenario: run-level settings and each node's full parameter set."""
+
+    name: str
+    mode: str
+    duration_s: float
+    rate_hz: float
+    transport_delay_samples: int
+    record: bool
+    report: bool
+    description: str = ""
+    nodes: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The resolved config, as written to the run folder's config.yaml."""
+        return {"name": self.name, "description": self.description, "mode": self.mode,
+                "duration_s": self.duration_s, "rate_hz": self.rate_hz,
+                "transport_delay_samples": self.transport_delay_samples,
+                "record": self.record, "report": self.report, **self.nodes}
+
+
+def resolve_path(name_or_path: str | Path) -> Path:
+    """A scenario file by path, or by name among the shipped ones (``paper``, ``slew``...)."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    shipped = SCENARIO_DIR / f"{name_or_path}.yaml"
+    if shipped.is_file():
+        return shipped
+    known = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml")))
+    raise ScenarioError(f"scenario: no file {str(name_or_path)!r} and no shipped scenario of "
+                        f"that name (shipped: {known})")
+
+
+def _check_value(section: str, spec: ParamSpec, value: Any) -> Any:
+    key = f"{section}.{spec.name}"
+    d = spec.default
+    if isinstance(d, bool):
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{key}: expected true/false, got {value!r}")
+    elif isinstance(d, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ScenarioError(f"{key}: expected a number [{spec.unit}], got {value!r}")
+        value = float(value)
+    elif isinstance(d, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{key}: expected an integer [{spec.unit}], got {value!r}")
+    elif isinstance(d, str):
+        if not isinstance(value, str):
+            raise ScenarioError(f"{key}: expected a string, got {value!r}")
+    elif isinstance(d, list) and d and isinstance(d[0], str):
+        if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
+            raise ScenarioError(f"{key}: expected a list of strings, got {value!r}")
+    elif isinstance(d, list):
+        if not isinstance(value, list) or not all(
+                isinstance(x, int | float) and not isinstance(x, bool) for x in value):
+            raise ScenarioError(f"{key}: expected a list of numbers [{spec.unit}], got {value!r}")
+        if len(value) != len(d):
+            raise ScenarioError(f"{key}: expected {len(d)} values, got {len(value)}")
+        value = [float(x) for x in value]
+    if spec.choices and value not in spec.choices:
+        raise ScenarioError(f"{key}: {value!r} is not one of {', '.join(spec.choices)}")
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        if spec.low is not None and value < spec.low:
+            raise ScenarioError(f"{key}: {value} is below {spec.low} [{spec.unit}]")
+        if spec.high is not None and value > spec.high:
+            raise ScenarioError(f"{key}: {value} is above {spec.high} [{spec.unit}]")
+    return value
+
+
+def _section(raw: dict, section: str, specs: tuple[ParamSpec, ...],
+             extra: frozenset[str] = frozenset()) -> dict[str, Any]:
+    given = raw.get(section) or {}
+    if not isinstance(given, dict):
+        raise ScenarioError(f"{section}: expected a mapping of parameters, got {given!r}")
+    by_name = {s.name: s for s in specs}
+    out: dict[str, Any] = {}
+    for key, value in given.items():
+        if key in extra:
+            continue
+        if key not in by_name:
+            raise ScenarioError(f"{section}.{key}: unknown parameter (known: "
+                                f"{', '.join(sorted(by_name))})")
+        out[key] = _check_value(section, by_name[key], value)
+    return {s.name: out.get(s.name, s.default) for s in specs}
+
+
+def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Read, check and resolve a scenario; ``overrides`` replace run-level keys."""
+    path = resolve_path(name_or_path)
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{path}: not valid YAML ({exc})") from None
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{path}: expected a mapping at the top level")
+    for key in raw:
+        if key not in RUN_KEYS:
+            raise ScenarioError(f"{key}: unknown scenario key (known: {', '.join(RUN_KEYS)})")
+    raw.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    sc = Scenario(
+        name=str(raw.get("name", path.stem)), description=str(raw.get("description", "")),
+        mode=raw.get("mode", "lockstep"), duration_s=raw.get("duration_s", 120.0),
+        rate_hz=raw.get("rate_hz", 100.0),
+        transport_delay_samples=raw.get("transport_delay_samples", 0),
+        record=raw.get("record", True), report=raw.get("report", True))
+    if sc.mode not in MODES:
+        raise ScenarioError(f"mode: {sc.mode!r} is not one of {', '.join(MODES)}")
+    for key, typ in (("duration_s", (int, float)), ("rate_hz", (int, float)),
+                     ("transport_delay_samples", (int,)), ("record", (bool,)),
+                     ("report", (bool,))):
+        value = getattr(sc, key)
+        if not isinstance(value, typ) or (typ != (bool,) and isinstance(value, bool)):
+            raise ScenarioError(f"{key}: bad value {value!r} ({RUN_KEYS[key]})")
+    if not sc.duration_s > 0:
+        raise ScenarioError(f"duration_s: must be > 0, got {sc.duration_s}")
+    if not 1.0 <= sc.rate_hz <= 10000.0:
+        raise ScenarioError(f"rate_hz: must be within [1, 10000] Hz, got {sc.rate_hz}")
+    if sc.transport_delay_samples < 0:
+        raise ScenarioError("transport_delay_samples: must be >= 0")
+
+    ref = _section(raw, "reference", reference_node.PARAMS, frozenset({"params"}))
+    ctrl = _section(raw, "controller", controller_node.PARAMS)
+    plant = _section(raw, "plant", plant_node.PARAMS)
+    from launch_scripts import recorder_node  # heavy import, only needed here
+
+    rec = _section(raw, "recorder", recorder_node.param_specs(), frozenset({"output_dir"}))
+    # run-level keys win over node sections, so one place sets the mode, rate and duration
+    for node in (ref, ctrl, plant):
+        node["time_mode"] = sc.mode
+    plant.update(rate_hz=float(sc.rate_hz), duration_s=float(sc.duration_s),
+                 transport_delay_samples=sc.transport_delay_samples)
+    ref["rate_hz"] = float(sc.rate_hz)
+    ref["duration_s"] = float(sc.duration_s)  # the bound is checked over this run
+
+    traj_params = (raw.get("reference") or {}).get("params") or {}
+    if not isinstance(traj_params, dict):
+        raise ScenarioError("reference.params: expected a mapping of trajectory parameters")
+    known = trajectory_parameter_names(ref["trajectory"])
+    for key in traj_params:
+        if key not in known:
+            raise ScenarioError(f"reference.params.{key}: unknown parameter of trajectory "
+                                f"{ref['trajectory']!r} (known: {', '.join(known)})")
+    try:
+        make_trajectory(ref["trajectory"], traj_params, max_mrp_norm=ref["max_mrp_norm"],
+                        duration_s=ref["duration_s"])
+        controller_node.controller_params(ctrl)
+        plant_node.plant_params(plant)
+    except (ValueError, NodeConfigError) as exc:
+        raise ScenarioError(str(exc)) from None
+    ref_flat = dict(ref)
+    ref_flat.update({f"{ref['trajectory']}.{k}": v for k, v in traj_params.items()})
+    sc.nodes = {"reference": ref_flat, "controller": ctrl, "plant": plant, "recorder": rec}
+    return sc

@@ -1,0 +1,304 @@
+"""plant_node: the simulated spacecraft on the ROS graph.
+
+Publishes **only** ``AttitudeMRP`` as its output interface (``PlantTruth`` goes on its own
+topic for logs and evaluation, and can be turned off) and consumes ``TorqueCommand``. All
+dynamics live in ``sim_plant.plant.RigidBodyPlant``.
+
+Time modes:
+
+- ``lockstep`` (default): the plant owns sim time. At each sample k it publishes ``/clock``,
+  the attitude and the truth at t_k, waits for the ``TorqueCommand`` that answers sample k
+  (same seq and stamp), then integrates [t_k, t_k+1] with that torque held (or, with
+  ``transport_delay_samples`` = N, the torque that answered sample k-N). If no answer comes
+  within ``lockstep_timeout_s`` of wall time the node exits with code 3 and says why.
+- ``realtime``: a wall-clock timer at ``rate_hz``; each tick integrates the elapsed time with
+  the last torque held and publishes the attitude. A torque older than
+  ``torque_timeout_s`` is replaced by zero torque (counted, warned).
+"""
+
+from __future__ import annotations
+
+import collections
+
+import numpy as np
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Header
+
+from attitude_ctrl import interfaces as itf
+from attitude_ctrl.ros_util import (
+    NodeConfigError,
+    ParamSpec,
+    declare_parameters,
+    ns_to_stamp,
+    qos_profile,
+    run_node,
+    stamp_to_ns,
+    to_vector3,
+    vec3,
+)
+from msg_defs.msg import AttitudeMRP, PlantTruth, TorqueCommand
+from sim_plant.dynamics import PAPER_INERTIA_B
+from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
+
+EXIT_LOCKSTEP_TIMEOUT = 3
+EXIT_START_TIMEOUT = 4
+
+PARAMS = (
+    ParamSpec("J_B", [float(x) for row in PAPER_INERTIA_B for x in row],
+              "inertia matrix, 9 values row-major, symmetric positive definite", "kg*m^2"),
+    ParamSpec("sigma0", [0.0, 0.0, 0.0], "initial MRP sigma_BN(0)", "-"),
+    ParamSpec("omega0", [0.0, 0.0, 0.0], "initial body rate omega_BN_B(0)", "rad/s"),
+    ParamSpec("rate_hz", 100.0, "sample (control) rate", "Hz", low=1.0, high=10000.0),
+    ParamSpec("substeps", 4, "RK4 substeps per sample period", "-", low=1, high=10000),
+    ParamSpec("integrator", "rk4", "integrator", choices=("rk4", "dop853")),
+    ParamSpec("torque_limit_N_m", 0.0, "per-axis actuator saturation; 0 disables it",
+              "N*m", low=0.0),
+    ParamSpec("disturbance_constant_N_m", [0.0, 0.0, 0.0], "constant disturbance torque, body "
+              "frame", "N*m"),
+    ParamSpec("disturbance_sin_amplitude_N_m", [0.0, 0.0, 0.0], "amplitude of the sinusoidal "
+              "disturbance torque, body frame", "N*m"),
+    ParamSpec("disturbance_sin_freq_rad_s", 0.0, "frequency of the sinusoidal disturbance",
+              "rad/s", low=0.0),
+    ParamSpec("noise_std", 0.0, "standard deviation of Gaussian noise on each published MRP "
+              "component", "-", low=0.0),
+    ParamSpec("noise_seed", 0, "seed of the measurement noise", "-"),
+    ParamSpec("shadow_switch_norm", 0.0, "publish the MRP shadow set above this |q| "
+              "(>= 1); 0 disables switching", "-", low=0.0),
+    ParamSpec("time_mode", "lockstep", "lockstep: the plant owns /clock and waits for each "
+              "answer; realtime: wall-clock timer", choices=("lockstep", "realtime")),
+    ParamSpec("duration_s", 0.0, "simulated time to run; 0 runs until stopped", "s", low=0.0),
+    ParamSpec("transport_delay_samples", 0, "lockstep: apply the torque that answered the "
+              "sample this many samples earlier (computation latency)", "samples",
+              low=0, high=1000),
+    ParamSpec("lockstep_timeout_s", 10.0, "lockstep: wall time to wait for a torque answer "
+              "before giving up", "s", low=0.01),
+    ParamSpec("torque_timeout_s", 0.1, "realtime: a torque older than this is replaced by "
+              "zero", "s", low=1e-4),
+    ParamSpec("start_mode", "subscribers", "when to start: subscribers = once the attitude "
+              "has min_attitude_subscribers matched and a torque publisher is matched; "
+              "signal = also wait for the launcher's message on /stack/start",
+              choices=("subscribers", "signal")),
+    ParamSpec("min_attitude_subscribers", 1, "matched attitude subscribers needed to start",
+              "-", low=0, high=100),
+    ParamSpec("start_timeout_s", 60.0, "wall time to wait for the start condition", "s",
+              low=0.1),
+    ParamSpec("publish_truth", True, "publish PlantTruth (logs and evaluation only)"),
+    ParamSpec("frame_id", "body", "frame_id of the published messages"),
+    ParamSpec("progress_period_s", 5.0, "wall time between progress lines in the log", "s",
+              low=0.1),
+)
+
+
+def plant_params(v: dict) -> PlantParams:
+    """The core's frozen parameters from the node's declared values."""
+    try:
+        return PlantParams(
+            J_B=v["J_B"], sigma0=tuple(v["sigma0"]), omega0=tuple(v["omega0"]),
+            substeps=v["substeps"], integrator=v["integrator"],
+            torque_limit_N_m=v["torque_limit_N_m"] or None,
+            disturbance=DisturbanceParams(
+                constant_N_m=tuple(v["disturbance_constant_N_m"]),
+                sin_amplitude_N_m=tuple(v["disturbance_sin_amplitude_N_m"]),
+                sin_freq_rad_s=v["disturbance_sin_freq_rad_s"]),
+            noise_std=v["noise_std"], noise_seed=v["noise_seed"],
+            shadow_switch_norm=v["shadow_switch_norm"] or None)
+    except ValueError as exc:
+        raise NodeConfigError(str(exc)) from None
+
+
+class PlantNode(Node):
+    """Thin wrapper: RigidBodyPlant <-> AttitudeMRP / TorqueCommand / PlantTruth / clock."""
+
+    def __init__(self) -> None:
+        super().__init__("plant")
+        v = declare_parameters(self, PARAMS)
+        self.v = v
+        self.plant = RigidBodyPlant(plant_params(v))
+        self.period_ns = round(1e9 / v["rate_hz"])
+        self.lockstep = v["time_mode"] == "lockstep"
+        if self.lockstep and self.get_parameter("use_sim_time").value:
+            raise NodeConfigError("use_sim_time: the lockstep plant owns /clock; run it with "
+                                  "use_sim_time false")
+        self.duration_ns = round(v["duration_s"] * 1e9)
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.seq = 0
+        self.n_rejected_torque = 0
+        self.n_stale_torque = 0
+        self.n_mismatched = 0
+        self.answers: dict[int, TorqueCommand] = {}
+        self.last_tau = np.zeros(3)
+        self.last_tau_rx_ns: int | None = None  # realtime: node-clock time of the last torque
+        self.started = v["start_mode"] == "subscribers"
+        self.attitude_pub = self.create_publisher(AttitudeMRP, itf.ATTITUDE.name,
+                                                  qos_profile(itf.ATTITUDE))
+        self.truth_pub = (self.create_publisher(PlantTruth, itf.PLANT_TRUTH.name,
+                                                qos_profile(itf.PLANT_TRUTH))
+                          if v["publish_truth"] else None)
+        self.clock_pub = (self.create_publisher(ClockMsg, itf.CLOCK.name, qos_profile(itf.CLOCK))
+                          if self.lockstep else None)
+        self.torque_sub = self.create_subscription(TorqueCommand, itf.TORQUE.name,
+                                                   self.on_torque, qos_profile(itf.TORQUE))
+        if not self.started:
+            self.create_subscription(Header, itf.START.name, self.on_start,
+                                     qos_profile(itf.START))
+        self.executor_ = SingleThreadedExecutor(context=self.context)
+        self.executor_.add_node(self)
+        self.get_logger().info(
+            f"plant ready: {v['time_mode']} at {v['rate_hz']:g} Hz, "
+            f"duration {v['duration_s']:g} s, delay {v['transport_delay_samples']} samples")
+
+    # -- inputs ------------------------------------------------------------------------
+    def on_start(self, _msg: Header) -> None:
+        self.started = True
+
+    def on_torque(self, msg: TorqueCommand) -> None:
+        if self.lockstep:
+            if msg.seq >= self.seq:
+                self.answers[msg.seq] = msg
+            return
+        tau = vec3(msg.torque)
+        if not np.all(np.isfinite(tau)):
+            self.n_rejected_torque += 1
+            self.get_logger().warning(f"rejected non-finite torque (seq {msg.seq})",
+                                      throttle_duration_sec=1.0)
+            return
+        self.last_tau = tau
+        self.last_tau_rx_ns = self.get_clock().now().nanoseconds
+
+    # -- outputs -----------------------------------------------------------------------
+    def publish_sample(self, stamp_ns: int) -> None:
+        stamp = ns_to_stamp(stamp_ns)
+        if self.clock_pub is not None:
+            self.clock_pub.publish(ClockMsg(clock=stamp))
+        msg = AttitudeMRP(q=to_vector3(self.plant.measurement()), seq=self.seq)
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.v["frame_id"]
+        self.attitude_pub.publish(msg)
+        if self.truth_pub is not None:
+            truth = PlantTruth(seq=self.seq, q=to_vector3(self.plant.sigma_BN),
+                               omega=to_vector3(self.plant.omega_BN_B),
+                               torque_applied=to_vector3(self.plant.tau_applied_B),
+                               torque_disturbance=to_vector3(self.plant.tau_disturbance_B),
+                               n_rejected_torque=self.n_rejected_torque)
+            truth.header = msg.header
+            self.truth_pub.publish(truth)
+
+    # -- running -----------------------------------------------------------------------
+    def ready(self) -> bool:
+        return (self.started
+                and self.attitude_pub.get_subscription_count() >= self.v["min_attitude_subscribers"]
+                and self.torque_sub.get_publisher_count() >= 1)
+
+    def wait_for_start(self) -> None:
+        deadline = self.steady.now().nanoseconds + round(self.v["start_timeout_s"] * 1e9)
+        while not self.ready():
+            if self.steady.now().nanoseconds > deadline:
+                self.get_logger().error(
+                    f"start condition not met within start_timeout_s = "
+                    f"{self.v['start_timeout_s']:g} s: attitude subscribers "
+                    f"{self.attitude_pub.get_subscription_count()}/"
+                    f"{self.v['min_attitude_subscribers']}, torque publishers "
+                    f"{self.torque_sub.get_publisher_count()}/1, start signal "
+                    f"{'received' if self.started else 'missing'}")
+                raise SystemExit(EXIT_START_TIMEOUT)
+            self.executor_.spin_once(timeout_sec=0.05)
+
+    def done(self, stamp_ns: int) -> bool:
+        return self.duration_ns > 0 and stamp_ns >= self.duration_ns
+
+    def spin(self) -> None:
+        self.wait_for_start()
+        self.get_logger().info("plant started")
+        (self.run_lockstep if self.lockstep else self.run_realtime)()
+
+    def run_lockstep(self) -> None:
+        period_s = self.period_ns * 1e-9
+        delay = collections.deque([np.zeros(3)] * self.v["transport_delay_samples"])
+        timeout_ns = round(self.v["lockstep_timeout_s"] * 1e9)
+        wall0 = next_progress = self.steady.now().nanoseconds
+        while True:
+            stamp_ns = self.seq * self.period_ns
+            self.publish_sample(stamp_ns)
+            if self.done(stamp_ns):
+                break
+            deadline = self.steady.now().nanoseconds + timeout_ns
+            answer = None
+            while answer is None:
+                cand = self.answers.pop(self.seq, None)
+                if cand is not None and stamp_to_ns(cand.header.stamp) == stamp_ns:
+                    answer = cand
+                    break
+                if cand is not None:
+                    self.n_mismatched += 1
+                if self.steady.now().nanoseconds > deadline:
+                    self.get_logger().error(
+                        f"lockstep: no torque answered sample seq {self.seq} (t = "
+                        f"{stamp_ns * 1e-9:.3f} s) within lockstep_timeout_s = "
+                        f"{self.v['lockstep_timeout_s']:g} s; is the controller running?")
+                    raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
+                self.executor_.spin_once(timeout_sec=0.05)
+            tau = vec3(answer.torque)
+            if not np.all(np.isfinite(tau)):
+                self.n_rejected_torque += 1
+                self.get_logger().warning(f"rejected non-finite torque (seq {answer.seq}); "
+                                          "holding the last good one",
+                                          throttle_duration_sec=1.0)
+                tau = self.last_tau
+            self.last_tau = tau
+            delay.append(tau)
+            applied = delay.popleft()
+            self.plant.step(applied, period_s)
+            self.seq += 1
+            now = self.steady.now().nanoseconds
+            if now >= next_progress:
+                next_progress = now + round(self.v["progress_period_s"] * 1e9)
+                self.get_logger().info(
+                    f"sim {stamp_ns * 1e-9:.2f} s, wall {(now - wall0) * 1e-9:.1f} s, "
+                    f"seq {self.seq}")
+        self.get_logger().info(f"lockstep run complete: {self.seq + 1} samples, "
+                               f"{self.n_rejected_torque} torques rejected")
+
+    def run_realtime(self) -> None:
+        clock = self.get_clock()
+        t_start = t_last = clock.now().nanoseconds
+        timeout_ns = round(self.v["torque_timeout_s"] * 1e9)
+        state = {"t_last": t_last}
+
+        def tick() -> None:
+            now = clock.now().nanoseconds
+            dt_ns = now - state["t_last"]
+            if dt_ns <= 0:
+                return
+            tau = self.last_tau
+            if self.last_tau_rx_ns is None or now - self.last_tau_rx_ns > timeout_ns:
+                if self.last_tau_rx_ns is not None or self.seq > 0:
+                    self.n_stale_torque += 1
+                    self.get_logger().warning(
+                        f"torque older than torque_timeout_s = {self.v['torque_timeout_s']:g}"
+                        f" s: applying zero ({self.n_stale_torque} so far)",
+                        throttle_duration_sec=1.0)
+                tau = np.zeros(3)
+            self.plant.step(tau, dt_ns * 1e-9)
+            state["t_last"] = now
+            self.seq += 1
+            self.publish_sample(now)
+
+        self.publish_sample(t_start)
+        self.create_timer(self.period_ns * 1e-9, tick)
+        while rclpy.ok(context=self.context) and not self.done(state["t_last"] - t_start):
+            self.executor_.spin_once(timeout_sec=0.1)
+        self.get_logger().info(f"realtime run complete: {self.seq + 1} samples, "
+                               f"{self.n_stale_torque} stale-torque periods")
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(PlantNode, "plant_node", args, spin=lambda node: node.spin())
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
