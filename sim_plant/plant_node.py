@@ -156,15 +156,16 @@ class PlantNode(Node):
         self.started = True
 
     def on_torque(self, msg: TorqueCommand) -> None:
-        if self.lockstep:
-            if msg.seq >= self.seq:
-                self.answers[msg.seq] = msg
-            return
         tau = vec3(msg.torque)
         if not np.all(np.isfinite(tau)):
             self.n_rejected_torque += 1
-            self.get_logger().warning(f"rejected non-finite torque (seq {msg.seq})",
+            self.get_logger().warning(f"rejected non-finite torque (seq {msg.seq}); "
+                                      f"{self.n_rejected_torque} so far",
                                       throttle_duration_sec=1.0)
+            return
+        if self.lockstep:
+            if msg.seq >= self.seq:
+                self.answers[msg.seq] = msg
             return
         self.last_tau = tau
         self.last_tau_rx_ns = self.get_clock().now().nanoseconds
@@ -241,13 +242,7 @@ class PlantNode(Node):
                         f"{self.v['lockstep_timeout_s']:g} s; is the controller running?")
                     raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
                 self.executor_.spin_once(timeout_sec=0.05)
-            tau = vec3(answer.torque)
-            if not np.all(np.isfinite(tau)):
-                self.n_rejected_torque += 1
-                self.get_logger().warning(f"rejected non-finite torque (seq {answer.seq}); "
-                                          "holding the last good one",
-                                          throttle_duration_sec=1.0)
-                tau = self.last_tau
+            tau = vec3(answer.torque)  # finite: checked on arrival
             self.last_tau = tau
             delay.append(tau)
             applied = delay.popleft()

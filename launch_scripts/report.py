@@ -1,0 +1,179 @@
+"""Report of a recorded run: the paper's Figures 1-4 as PNG and a summary.json.
+
+Reads a bag folder (rosbag2 layout, MCAP) written by the recorder: ``ControllerState`` for
+e, θ̂ and τ; ``PlantTruth`` and ``AttitudeReference`` for the angular-velocity tracking error
+ω̃ = ω_d − ω with ω_d = P(q_d) q̇_d (truth is used here, for evaluation only; the controller
+never saw it). The true inertia, for the dashed lines, comes from the run's config.yaml.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from attitude_ctrl import interfaces as itf
+from attitude_ctrl.mrp import THETA_ORDER, omega_from_mrp_rates, theta_from_inertia
+from launch_scripts.bag import BagError, read_bag
+
+THRESHOLDS = (1e-2, 1e-3)
+
+
+@dataclass
+class RunData:
+    """Time series of one run, each on its own stamps [s of sim/ROS time]."""
+
+    t_state: np.ndarray        # (n,) ControllerState stamps
+    e: np.ndarray              # (n,3) attitude error
+    theta_hat: np.ndarray      # (n,6) estimate, THETA_ORDER [kg m^2]
+    torque: np.ndarray         # (n,3) commanded torque [N m]
+    t_truth: np.ndarray        # (m,) PlantTruth stamps matched with a reference
+    omega_tilde: np.ndarray    # (m,3) ω_d − ω [rad/s]
+    theta_true: np.ndarray | None  # (6,) from config.yaml, if known
+    n_rejected_attitude: int
+
+
+def _vec(v: Any) -> tuple[float, float, float]:
+    return (v.x, v.y, v.z)
+
+
+def _stamp(h: Any) -> int:
+    return h.stamp.sec * 1_000_000_000 + h.stamp.nanosec
+
+
+def load_run(bag_dir: Path) -> RunData:
+    """Read the series the report needs from a bag folder (BagError if unreadable)."""
+    from rclpy.serialization import deserialize_message
+
+    from msg_defs.msg import AttitudeReference, ControllerState, PlantTruth
+
+    types = {itf.CONTROLLER_STATE.name: ControllerState, itf.PLANT_TRUTH.name: PlantTruth,
+             itf.REFERENCE.name: AttitudeReference}
+    states: dict[int, Any] = {}
+    truth: dict[int, Any] = {}
+    refs: dict[int, Any] = {}
+    for m in read_bag(bag_dir, topics=list(types)):
+        msg = deserialize_message(m.data, types[m.topic])
+        target = {itf.CONTROLLER_STATE.name: states, itf.PLANT_TRUTH.name: truth,
+                  itf.REFERENCE.name: refs}[m.topic]
+        target[_stamp(msg.header)] = msg  # a repeated stamp (held sample) keeps the last
+    if not states:
+        raise BagError(f"{bag_dir}: no {itf.CONTROLLER_STATE.name} messages to report on")
+    ts = sorted(states)
+    e = np.array([_vec(states[t].e) for t in ts])
+    theta = np.array([list(states[t].theta_hat) for t in ts])
+    tau = np.array([_vec(states[t].torque) for t in ts])
+    tt = sorted(set(truth) & set(refs))
+    om = np.array([omega_from_mrp_rates(np.array(_vec(refs[t].q_d)),
+                                        np.array(_vec(refs[t].q_d_dot)))
+                   - np.array(_vec(truth[t].omega)) for t in tt]).reshape(-1, 3)
+    theta_true = None
+    config = bag_dir.parent / "config.yaml"
+    if config.is_file():
+        cfg = yaml.safe_load(config.read_text(encoding="utf-8")) or {}
+        J = (cfg.get("plant") or {}).get("J_B")
+        if J is not None:
+            theta_true = theta_from_inertia(np.array(J, dtype=float).reshape(3, 3))
+    return RunData(np.array(ts) * 1e-9, e, theta, tau, np.array(tt) * 1e-9, om, theta_true,
+                   int(states[ts[-1]].n_rejected_attitude))
+
+
+def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | None:
+    """First time after which ``norm`` stays below ``threshold`` [s]; None if it never does."""
+    above = np.nonzero(norm >= threshold)[0]
+    if len(above) == 0:
+        return float(t[0])
+    last = above[-1]
+    return None if last + 1 >= len(t) else float(t[last + 1])
+
+
+def summary(d: RunData) -> dict[str, Any]:
+    """Final and RMS errors, settle times and the final estimate."""
+    e_norm = np.linalg.norm(d.e, axis=1)
+    out: dict[str, Any] = {
+        "samples": len(d.t_state),
+        "t_start_s": float(d.t_state[0]), "t_end_s": float(d.t_state[-1]),
+        "e_final": d.e[-1].tolist(), "e_norm_final": float(e_norm[-1]),
+        "e_rms": float(np.sqrt(np.mean(e_norm ** 2))),
+        "theta_hat_final": dict(zip(THETA_ORDER, d.theta_hat[-1].tolist(), strict=True)),
+        "torque_norm_max_N_m": float(np.linalg.norm(d.torque, axis=1).max()),
+        "n_rejected_attitude": d.n_rejected_attitude,
+    }
+    for thr in THRESHOLDS:
+        out[f"time_e_below_{thr:g}_s"] = settle_time(d.t_state, e_norm, thr)
+    if len(d.t_truth):
+        w = np.linalg.norm(d.omega_tilde, axis=1)
+        out.update(omega_tilde_norm_final_rad_s=float(w[-1]),
+                   omega_tilde_rms_rad_s=float(np.sqrt(np.mean(w ** 2))))
+    if d.theta_true is not None:
+        out["theta_true"] = dict(zip(THETA_ORDER, d.theta_true.tolist(), strict=True))
+        out["theta_error_final"] = dict(zip(
+            THETA_ORDER, (d.theta_hat[-1] - d.theta_true).tolist(), strict=True))
+    return out
+
+
+def _figure(path: Path, t: np.ndarray, series: np.ndarray, labels: list[str], title: str,
+            ylabel: str, dashed: np.ndarray | None = None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+    for i, label in enumerate(labels):
+        (line,) = ax.plot(t, series[:, i], label=label, linewidth=1.2)
+        if dashed is not None:
+            ax.axhline(dashed[i], color=line.get_color(), linestyle="--", linewidth=0.9)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", ncol=2 if len(labels) > 3 else 1, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_report(bag_dir: Path, out_dir: Path) -> Path:
+    """Write fig1..fig4 PNGs and summary.json for the bag at ``bag_dir`` into ``out_dir``."""
+    d = load_run(Path(bag_dir))
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _figure(out_dir / "fig1_attitude_error.png", d.t_state, d.e, ["e1", "e2", "e3"],
+            "Attitude tracking error e = q_d - q", "e [-]")
+    if len(d.t_truth):
+        _figure(out_dir / "fig2_angular_velocity_error.png", d.t_truth, d.omega_tilde,
+                ["w~1", "w~2", "w~3"], "Angular velocity tracking error (from truth)",
+                "omega_d - omega [rad/s]")
+    _figure(out_dir / "fig3_inertia_estimates.png", d.t_state, d.theta_hat,
+            [f"theta_hat {n}" for n in THETA_ORDER],
+            "Inertia estimates (true values dashed)", "theta_hat [kg m^2]", d.theta_true)
+    _figure(out_dir / "fig4_control_torque.png", d.t_state, d.torque,
+            ["tau1", "tau2", "tau3"], "Control torque", "tau [N m]")
+    (out_dir / "summary.json").write_text(json.dumps(summary(d), indent=2) + "\n",
+                                          encoding="utf-8")
+    return out_dir
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("bag", type=Path, help="bag folder (metadata.yaml + MCAP)")
+    parser.add_argument("--out", type=Path, help="report folder (default: <bag>/../report)")
+    args = parser.parse_args(argv)
+    try:
+        out = write_report(args.bag, args.out or args.bag.parent / "report")
+    except BagError as exc:
+        print(f"report: {exc}", file=sys.stderr)
+        return 1
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

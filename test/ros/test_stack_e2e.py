@@ -1,0 +1,160 @@
+"""The running stack end to end: real processes, real DDS, real MCAP files.
+
+One lockstep run of the paper scenario through the launcher (module fixture), checked
+against the in-process sampled-data loop and the continuous-time solution, read back with two
+independent readers; a second identical run for determinism; start-up failures.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from stack_util import messages, run_stack, stamp_s, vec
+
+from attitude_ctrl import interfaces as itf
+from attitude_ctrl.controller import ControllerParams
+from attitude_ctrl.reference import PaperTrajectory
+from launch_scripts.bag import read_bag, read_metadata
+from sim_plant.closed_loop import continuous_closed_loop, run_sampled
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.xdist_group("stack")]
+
+DURATION_S = 20.0
+STACK_TOPICS = {itf.CLOCK.name, itf.ATTITUDE.name, itf.REFERENCE.name, itf.TORQUE.name,
+                itf.CONTROLLER_STATE.name, itf.PLANT_TRUTH.name}
+
+
+@pytest.fixture(scope="module")
+def paper_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """Two lockstep runs of the paper scenario, each on its own DDS domain."""
+    runs = []
+    for i in range(2):
+        env = dict(os.environ, ROS_DOMAIN_ID=str(220 + i + 2 * int(
+            os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)),
+            ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+        out = tmp_path_factory.mktemp("paper") / f"run{i}"
+        run_stack(env, out, "paper", "--duration", str(DURATION_S), "--no-report")
+        runs.append(out)
+    return runs[0], runs[1]
+
+
+def test_run_folder_and_exit_codes(paper_runs: tuple[Path, Path]) -> None:
+    run = paper_runs[0]
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["mode"] == "lockstep" and cfg["duration_s"] == DURATION_S
+    assert cfg["controller"]["k_s"] == 49.0
+    for node in ("recorder", "reference", "controller", "plant"):
+        log = (run / "logs" / f"{node}.log").read_text()
+        assert f"{node}" in log and "Traceback" not in log, log
+    assert "lockstep run complete" in (run / "logs" / "plant.log").read_text()
+
+
+def test_every_topic_recorded_and_counts_match_metadata(paper_runs: tuple[Path, Path]) -> None:
+    bag = paper_runs[0] / "bag"
+    info = read_metadata(bag)
+    meta_counts = {t["topic_metadata"]["name"]: t["message_count"]
+                   for t in info["topics_with_message_count"]}
+    assert {t for t, n in meta_counts.items() if n > 0} >= STACK_TOPICS
+    n_samples = round(DURATION_S * 100) + 1
+    assert meta_counts[itf.ATTITUDE.name] == n_samples
+    assert meta_counts[itf.CLOCK.name] == n_samples
+    assert meta_counts[itf.REFERENCE.name] == n_samples
+    # every sample but the last (the run ends after publishing it) is answered
+    assert meta_counts[itf.TORQUE.name] >= n_samples - 1
+    assert meta_counts[itf.CONTROLLER_STATE.name] == meta_counts[itf.TORQUE.name]
+
+    # independent reader 1: rosbags, with the types taken from the schemas in the file
+    from rosbags.highlevel import AnyReader
+
+    counts: dict[str, int] = {}
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+            if conn.topic == itf.CONTROLLER_STATE.name and counts[conn.topic] == 50:
+                msg = reader.deserialize(raw, conn.msgtype)
+                assert len(msg.theta_hat) == 6 and math.isfinite(msg.e.x)
+    assert counts == {t: n for t, n in meta_counts.items() if n > 0}
+    assert sum(counts.values()) == info["message_count"]
+
+    # independent reader 2: mcap-ros2-support decoding every message
+    from mcap_ros2.reader import read_ros2_messages
+
+    mcap_counts: dict[str, int] = {}
+    for f in info["relative_file_paths"]:
+        for m in read_ros2_messages(str(bag / f)):
+            mcap_counts[m.channel.topic] = mcap_counts.get(m.channel.topic, 0) + 1
+            if m.channel.topic == itf.ATTITUDE.name:
+                assert m.ros_msg.seq == mcap_counts[m.channel.topic] - 1
+    assert mcap_counts == counts
+
+
+def test_recorded_loop_matches_in_process_and_continuous_solution(
+        paper_runs: tuple[Path, Path]) -> None:
+    bag = paper_runs[0] / "bag"
+    states = messages(bag, itf.CONTROLLER_STATE.name)
+    t = np.array([stamp_s(s.header) for s in states])
+    e = np.array([vec(s.e) for s in states])
+    theta = np.array([list(s.theta_hat) for s in states])
+    assert np.all(np.diff(t) > 0) and t[0] == 0.0
+    # the same cores in one process: the ROS graph must not change a single number
+    ref = run_sampled(PaperTrajectory(), 100.0, DURATION_S, ControllerParams())
+    n = len(t)
+    np.testing.assert_allclose(e, ref.e[:n], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(theta, ref.theta_hat[:n], rtol=1e-12, atol=1e-9)
+    # and e decreases as in the continuous-time solution
+    cont = continuous_closed_loop(PaperTrajectory(), t, ControllerParams())
+    rms_c = np.sqrt(np.mean(np.sum(cont["e"] ** 2, axis=1)))
+    rms_d = np.sqrt(np.mean(np.sum((e - cont["e"]) ** 2, axis=1)))
+    assert rms_d <= 0.05 * rms_c, (rms_d, rms_c)
+    e_norm = np.linalg.norm(e, axis=1)
+    assert e_norm[-1] < 0.25 * e_norm[0]
+
+
+def test_two_lockstep_runs_record_identical_contents(paper_runs: tuple[Path, Path]) -> None:
+    a, b = (paper_runs[0] / "bag", paper_runs[1] / "bag")
+    for topic in sorted(STACK_TOPICS):
+        da = [m.data for m in read_bag(a, topics=[topic])]
+        db = [m.data for m in read_bag(b, topics=[topic])]
+        assert len(da) == len(db) and da == db, f"{topic} differs between two runs"
+
+
+def test_node_failing_at_start_fails_the_launcher(ros_env: dict[str, str],
+                                                  tmp_path: Path) -> None:
+    scenario = tmp_path / "bad.yaml"
+    scenario.write_text(yaml.safe_dump({
+        "name": "bad", "duration_s": 5.0,
+        # passes scenario checks, but the plant gives up before the stack is matched
+        "plant": {"start_timeout_s": 0.1}}))
+    proc = run_stack(ros_env, tmp_path / "run", str(scenario), check=False, timeout_s=120)
+    assert proc.returncode != 0
+    assert "plant exited with code 4" in proc.stderr, proc.stderr
+    assert "start condition not met" in proc.stderr
+    for node in ("recorder", "reference", "controller"):
+        log = (tmp_path / "run" / "logs" / f"{node}.log").read_text()
+        assert "Traceback" not in log
+
+
+@pytest.mark.parametrize(("content", "key"), [
+    ({"plant": {"J_B": [1.0, 2.0, 0, 0, 1, 0, 0, 0, 1]}}, "J_B"),
+    ({"controller": {"k_s": -1.0}}, "controller.k_s"),
+    ({"controller": {"gamma": [1.0, 1.0, 1.0, 1.0, 1.0, 0.0]}}, "gamma"),
+    ({"controler": {}}, "controler"),
+    ({"plant": {"inertia": 3}}, "plant.inertia"),
+    ({"reference": {"trajectory": "slew", "params": {"axes": [1, 0, 0]}}}, "params.axes"),
+    ({"rate_hz": 0.5}, "rate_hz"),
+])
+def test_bad_scenario_rejected_before_any_process(tmp_path: Path, content: dict,
+                                                  key: str) -> None:
+    scenario = tmp_path / "bad.yaml"
+    scenario.write_text(yaml.safe_dump(content))
+    proc = run_stack(dict(os.environ), tmp_path / "run", str(scenario), check=False,
+                     timeout_s=60)
+    assert proc.returncode == 1
+    assert key in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "run").exists(), "a process started / a folder was written"
