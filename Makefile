@@ -95,7 +95,7 @@ bench: setup
 	$(VPY) bench/run_all.py
 
 demo: setup
-	$(VENV)/bin/attitude-stack run launch_scripts/scenarios/paper.yaml --report
+	$(VENV)/bin/attitude-stack run paper --out runs/demo-$$(date -u +%Y%m%dT%H%M%SZ)
 
 lock: $(STAMPS)/venv
 	$(VPY) tools/lock_requirements.py

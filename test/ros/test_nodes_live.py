@@ -1,0 +1,173 @@
+"""Nodes as real processes on a live graph: the controller's interface, parameter
+validation at start, and bad input injected into a running stack."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.node import Node
+from stack_util import messages, vec
+
+from attitude_ctrl import interfaces as itf
+from attitude_ctrl.ros_util import qos_profile
+from msg_defs.msg import AttitudeMRP, TorqueCommand
+
+pytestmark = pytest.mark.ros
+
+NODES = {
+    "controller": "attitude_ctrl.controller_node",
+    "reference": "attitude_ctrl.reference_node",
+    "plant": "sim_plant.plant_node",
+    "recorder": "launch_scripts.recorder_node",
+}
+
+
+def start_node(module: str, env: dict[str, str], *params: str) -> subprocess.Popen[str]:
+    args = [a for p in params for a in ("-p", p)]
+    return subprocess.Popen([sys.executable, "-m", module, "--ros-args", *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_controller_subscribes_to_attitude_and_reference_only(ros_env: dict[str, str]) -> None:
+    proc = start_node(NODES["controller"], ros_env)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = Node("graph_probe", context=context)
+        deadline = time.monotonic() + 30
+        subs = pubs = []
+        while time.monotonic() < deadline:
+            try:
+                subs = node.get_subscriber_names_and_types_by_node("controller", "/")
+                pubs = node.get_publisher_names_and_types_by_node("controller", "/")
+            except Exception:  # node not discovered yet
+                subs = []
+            if subs and pubs:
+                break
+            time.sleep(0.2)
+        sub_topics = {name for name, _ in subs}
+        pub_topics = {name for name, _ in pubs}
+        # /parameter_events is rclpy's own (every node publishes it; none subscribes by default)
+        assert sub_topics == {itf.ATTITUDE.name, itf.REFERENCE.name}, sub_topics
+        assert {itf.TORQUE.name, itf.CONTROLLER_STATE.name} <= pub_topics
+        assert itf.PLANT_TRUTH.name not in sub_topics
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+
+
+@pytest.mark.parametrize(("node", "param", "named"), [
+    ("controller", "k_s:=-2.0", "k_s"),
+    ("controller", "gamma:=[1.0,1.0,1.0,1.0,1.0,-1.0]", "gamma"),
+    ("controller", "discretization:=euler", "discretization"),
+    ("controller", "theta_hat0:=[1.0,2.0]", "theta_hat0"),
+    ("plant", "J_B:=[1.0,2.0,0.0,0.0,1.0,0.0,0.0,0.0,1.0]", "J_B"),
+    ("plant", "rate_hz:=0.0", "rate_hz"),
+    ("plant", "noise_std:=-1.0", "noise_std"),
+    ("reference", "trajectory:=loop", "trajectory"),
+    ("reference", "max_mrp_norm:=0.5", "max_mrp_norm"),
+])
+def test_bad_parameter_exits_nonzero_naming_it(ros_env: dict[str, str], node: str, param: str,
+                                               named: str) -> None:
+    proc = start_node(NODES[node], ros_env, param)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, (proc.returncode, out, err)
+    assert named in err and "Traceback" not in err, err
+
+
+def test_unknown_trajectory_parameter_is_named(ros_env: dict[str, str]) -> None:
+    proc = start_node(NODES["reference"], ros_env, "trajectory:=slew", "slew.axes:=[1.0,0.0,0.0]")
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and "slew.axes" in err, err
+
+
+def test_use_sim_time_still_accepted(ros_env: dict[str, str]) -> None:
+    proc = start_node(NODES["controller"], ros_env, "use_sim_time:=true")
+    time.sleep(3.0)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    _out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+
+
+@pytest.mark.slow
+def test_bad_input_into_running_stack_is_rejected_and_counted(
+        ros_env: dict[str, str], tmp_path: Path) -> None:
+    """NaN, inf, huge and backwards-stamped attitudes and a NaN torque, injected while a
+    lockstep run goes on: counted, no non-finite torque, the loop unchanged by them."""
+    from stack_util import run_stack
+
+    out = tmp_path / "run"
+    result: dict[str, object] = {}
+    runner = threading.Thread(target=lambda: result.setdefault(
+        "proc", run_stack(ros_env, out, "paper", "--duration", "12", "--no-report",
+                          check=False)))
+    runner.start()
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    bad_q = [(float("nan"), 0.0, 0.0), (0.0, float("inf"), 0.0), (0.0, 0.0, -float("inf")),
+             (1e6, 0.0, 0.0), (0.1, 0.1, 0.1)]  # the last is finite but stamped backwards
+    try:
+        node = Node("injector", context=context)
+        pub = node.create_publisher(AttitudeMRP, itf.ATTITUDE.name, qos_profile(itf.ATTITUDE))
+        tpub = node.create_publisher(TorqueCommand, itf.TORQUE.name, qos_profile(itf.TORQUE))
+        deadline = time.monotonic() + 60
+        while (pub.get_subscription_count() < 2 or tpub.get_subscription_count() < 2) and \
+                time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert pub.get_subscription_count() >= 2, "controller and recorder never matched"
+        assert tpub.get_subscription_count() >= 2, "plant and recorder never matched"
+        time.sleep(5.0)  # the run is under way
+        for i, q in enumerate(bad_q):
+            msg = AttitudeMRP(seq=10**9 + i)
+            msg.q.x, msg.q.y, msg.q.z = q
+            msg.header.stamp.sec = 0  # backwards for every sample after the first
+            msg.header.stamp.nanosec = 1
+            pub.publish(msg)
+        tau = TorqueCommand(seq=10**9)
+        tau.torque.x = float("nan")
+        tpub.publish(tau)
+        time.sleep(1.0)  # reliable delivery completes before the publisher goes away
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+        runner.join(timeout=300)
+    proc = result["proc"]
+    assert proc.returncode == 0, proc.stderr
+    bag = out / "bag"
+    states = messages(bag, itf.CONTROLLER_STATE.name)
+    torques = messages(bag, itf.TORQUE.name)
+    # the only non-finite torque on the topic is the injected one: the controller never
+    # published one
+    assert sum(not np.all(np.isfinite(vec(t.torque))) for t in torques) == 1
+    assert all(np.all(np.isfinite(vec(s.torque))) for s in states)
+    last = states[-1]
+    assert last.n_rejected_attitude == 4  # NaN, +inf, -inf, huge
+    assert last.n_rejected_stamp == 1     # the finite one stamped in the past
+    held = [s for s in states if s.seq >= 10**9]
+    assert len(held) == 5 and all(s.status == s.STATUS_HELD for s in held)
+    truth = messages(bag, itf.PLANT_TRUTH.name)
+    assert truth[-1].n_rejected_torque == 1
+    # the accepted samples are exactly those of an undisturbed loop
+    from attitude_ctrl.controller import ControllerParams
+    from attitude_ctrl.reference import PaperTrajectory
+    from sim_plant.closed_loop import run_sampled
+
+    good = [s for s in states if s.seq < 10**9]
+    ref = run_sampled(PaperTrajectory(), 100.0, 12.0, ControllerParams())
+    e = np.array([vec(s.e) for s in good])
+    bad_rows = [(s.seq, s.status, s.status_text) for s in good if not np.all(np.isfinite(vec(s.e)))]
+    assert not bad_rows, bad_rows[:5]
+    np.testing.assert_allclose(e, ref.e[:len(e)], rtol=0, atol=1e-12)
+    assert "Traceback" not in (out / "logs" / "controller.log").read_text()
