@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -30,15 +31,14 @@ STACK_TOPICS = {itf.CLOCK.name, itf.ATTITUDE.name, itf.REFERENCE.name, itf.TORQU
 
 
 @pytest.fixture(scope="module")
-def paper_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+def paper_runs(tmp_path_factory: pytest.TempPathFactory,
+               domain_env_factory: Callable[[], dict[str, str]]) -> tuple[Path, Path]:
     """Two lockstep runs of the paper scenario, each on its own DDS domain."""
     runs = []
-    for i in range(2):
-        env = dict(os.environ, ROS_DOMAIN_ID=str(220 + i + 2 * int(
-            os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)),
-            ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-        out = tmp_path_factory.mktemp("paper") / f"run{i}"
-        run_stack(env, out, "paper", "--duration", str(DURATION_S), "--no-report")
+    for _ in range(2):
+        out = tmp_path_factory.mktemp("paper") / "run"
+        run_stack(domain_env_factory(), out, "paper", "--duration", str(DURATION_S),
+                  "--no-report")
         runs.append(out)
     return runs[0], runs[1]
 

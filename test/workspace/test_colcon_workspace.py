@@ -38,7 +38,8 @@ def test_colcon_builds_both_packages(tmp_path: Path) -> None:
     assert "2 packages finished" in build.stdout
 
     install = tmp_path / "install"
-    assert (install / "attitude_stack/share/ament_index/resource_index/packages/attitude_stack").exists()
+    index = install / "attitude_stack/share/ament_index/resource_index/packages"
+    assert (index / "attitude_stack").exists()
     assert (install / "msg_defs/share/msg_defs/msg/AttitudeMRP.msg").exists()
     probe = ("import msg_defs.msg as m, attitude_ctrl, sim_plant; "
              "print(m.__file__); print(attitude_ctrl.__file__); print(sim_plant.__file__)")

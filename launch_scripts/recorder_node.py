@@ -1,0 +1,272 @@
+"""recorder_node: records the stack's topics from raw subscriptions into a rosbag2-layout bag.
+
+Thin node over ``launch_scripts.bag.BagWriter``: one raw (CDR bytes) subscription per topic of
+``attitude_ctrl.interfaces`` (all of ``RECORDED_TOPICS`` by default, ``/clock`` included), each
+message written with its receive time (system clock) as log time and the publisher's source
+timestamp as publish time. A steady-clock timer flushes the bag every ``flush_period_s``, so a
+recorder killed with SIGKILL loses at most the last flush period. SIGINT and SIGTERM stop it
+cleanly: queued messages are drained, the MCAP is finalized, metadata.yaml written, exit 0.
+
+Run: ``python -m launch_scripts.recorder_node --ros-args -p output_dir:=runs/x/bag``.
+"""
+
+from __future__ import annotations
+
+import functools
+import signal
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from attitude_ctrl.interfaces import RECORDED_TOPICS, TopicSpec, topic_by_name
+from launch_scripts.bag import COMPRESSIONS, BagError, BagWriter, check_output_dir, qos_dict
+
+if TYPE_CHECKING:
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile
+
+NODE_NAME = "recorder"
+EXIT_OK = 0
+EXIT_FAILED = 1
+DRAIN_TIMEOUT_S = 1.0    # longest time [s] spent taking queued messages after a stop signal
+SPIN_TIMEOUT_S = 0.1     # wait per executor turn [s]; bounds the reaction time to a signal
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """The recorder's validated parameters."""
+
+    output_dir: Path                 # bag folder (absolute)
+    topics: tuple[TopicSpec, ...]    # what to record, in the given order
+    flush_period_s: float            # longest time a message stays in memory only [s]
+    chunk_size_bytes: int            # uncompressed size that closes a chunk early [bytes]
+    compression: str                 # MCAP chunk compression: zstd | lz4 | none
+    queue_depth: int                 # subscription history depth [messages]; 0 = topic's own
+
+
+def param_specs() -> tuple[Any, ...]:
+    """The declared parameters (``ParamSpec``), built lazily so importing this module does
+    not import rclpy."""
+    from attitude_ctrl.ros_util import ParamSpec
+
+    return (
+        ParamSpec("output_dir", "", "bag folder to create (rosbag2 layout: metadata.yaml + "
+                  "MCAP); required; must not exist or be empty", "path"),
+        ParamSpec("topics", [s.name for s in RECORDED_TOPICS],
+                  "topics to record (names from attitude_ctrl.interfaces); default: every "
+                  "topic of the stack and /clock"),
+        ParamSpec("flush_period_s", 0.5, "longest time a received message stays in memory "
+                  "before it is in a complete chunk on disk; in (0, 1]", "s",
+                  low=0.0, high=1.0),
+        ParamSpec("chunk_size_bytes", 1024 * 1024, "uncompressed MCAP chunk size that closes "
+                  "a chunk before the flush period ends", "bytes", low=1024, high=2**30),
+        ParamSpec("compression", "zstd", "MCAP chunk compression", choices=COMPRESSIONS),
+        ParamSpec("queue_depth", 0, "history depth of each subscription; 0 uses the topic's "
+                  "own depth from attitude_ctrl.interfaces", "messages", low=0, high=1_000_000),
+    )
+
+
+def config_from_values(values: Mapping[str, Any]) -> RecorderConfig:
+    """Check the declared parameters' values and build the config; NodeConfigError naming
+    the parameter for a bad one. Pure (no rclpy node needed)."""
+    from attitude_ctrl.ros_util import NodeConfigError
+
+    raw_dir = str(values["output_dir"]).strip()
+    if not raw_dir:
+        raise NodeConfigError("output_dir: required: the bag folder to create "
+                              "(-p output_dir:=PATH)")
+    output_dir = Path(raw_dir).expanduser().absolute()
+    try:
+        check_output_dir(output_dir)
+    except BagError as exc:
+        raise NodeConfigError(f"output_dir: {exc}") from None
+
+    raw_topics = values["topics"]
+    names = [raw_topics] if isinstance(raw_topics, str) else [str(n) for n in raw_topics or ()]
+    if not names:
+        raise NodeConfigError("topics: empty; name at least one topic to record")
+    topics: list[TopicSpec] = []
+    for name in names:
+        try:
+            spec = topic_by_name(name)
+        except KeyError as exc:
+            raise NodeConfigError(f"topics: {exc.args[0]}") from None
+        if spec not in topics:
+            topics.append(spec)
+
+    flush = float(values["flush_period_s"])
+    if not 0.0 < flush <= 1.0:
+        raise NodeConfigError(f"flush_period_s: {flush} s is not in (0, 1] s")
+    compression = str(values["compression"])
+    if compression not in COMPRESSIONS:
+        raise NodeConfigError(f"compression: {compression!r} is not one of {COMPRESSIONS}")
+    return RecorderConfig(output_dir=output_dir, topics=tuple(topics), flush_period_s=flush,
+                          chunk_size_bytes=int(values["chunk_size_bytes"]),
+                          compression=compression, queue_depth=int(values["queue_depth"]))
+
+
+def offered_qos(profile: QoSProfile) -> dict[str, Any]:
+    """A publisher's rclpy QoS as metadata version 9 stores it."""
+    return qos_dict(
+        depth=profile.depth, history=profile.history.name.lower(),
+        reliability=profile.reliability.name.lower(),
+        durability=profile.durability.name.lower(),
+        liveliness=profile.liveliness.name.lower(),
+        deadline_ns=profile.deadline.nanoseconds, lifespan_ns=profile.lifespan.nanoseconds,
+        liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions)
+
+
+class Recorder:
+    """Subscriptions of one node feeding one BagWriter (single-threaded: the callbacks and
+    the flush timer run in the executor's thread)."""
+
+    def __init__(self, node: Node, config: RecorderConfig, writer: BagWriter) -> None:
+        from rclpy.clock import Clock, ClockType
+
+        from attitude_ctrl.ros_util import qos_profile
+
+        self.node = node
+        self.config = config
+        self.writer = writer
+        # Log times are wall-clock receive times, whatever use_sim_time says.
+        self._system_clock = Clock(clock_type=ClockType.SYSTEM_TIME)
+        self.subscriptions = []
+        for spec in config.topics:
+            qos = qos_profile(spec)
+            if config.queue_depth:
+                qos.depth = config.queue_depth
+            msg_type = _message_class(spec.type)
+            self.subscriptions.append(node.create_subscription(
+                msg_type, spec.name, functools.partial(self._on_message, spec), qos, raw=True))
+        # The flush must run while sim time stands still: steady clock, not the node's clock.
+        self.timer = node.create_timer(config.flush_period_s, writer.flush,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _on_message(self, spec: TopicSpec, data: bytes, info: Mapping[str, Any]) -> None:
+        log_time = self._system_clock.now().nanoseconds
+        publish_time = int(info.get("source_timestamp") or 0) or log_time
+        if not self.writer.has_topic(spec.name):
+            self._add_topic(spec)
+        self.writer.write(spec.name, spec.type, data, log_time, publish_time,
+                          int(info.get("publication_sequence_number") or 0))
+
+    def _add_topic(self, spec: TopicSpec) -> None:
+        """Register the topic at its first message, with what its publishers offer (as
+        rosbag2 does); the stack's own spec stands in when discovery has no publisher yet."""
+        from attitude_ctrl.ros_util import qos_profile
+
+        infos = self.node.get_publishers_info_by_topic(spec.name)
+        profiles: list[dict[str, Any]] = []
+        for info in infos:
+            profile = offered_qos(info.qos_profile)
+            if profile not in profiles:
+                profiles.append(profile)
+        if not profiles:
+            profiles.append(offered_qos(qos_profile(spec)))
+        hashes = {str(i.topic_type_hash) for i in infos if str(i.topic_type_hash)}
+        self.writer.add_topic(spec.name, spec.type, offered_qos_profiles=profiles,
+                              type_hash=hashes.pop() if len(hashes) == 1 else None)
+
+
+def _message_class(ros_type: str) -> type:
+    """The Python class of "pkg/msg/Type" (raw subscriptions still need it for type support)."""
+    import importlib
+
+    pkg, kind, name = ros_type.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def _unknown_overrides(node: Node) -> list[str]:
+    """Parameter overrides given to this node that it does not declare (typos, or parameters
+    meant for other nodes in a shared params file)."""
+    overrides = getattr(node, "_parameter_overrides", {})
+    return sorted(name for name in overrides if not node.has_parameter(name))
+
+
+def run(node: Node, config: RecorderConfig, stop: threading.Event) -> int:
+    """Record until ``stop`` is set, then drain, close the bag and log the summary line."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    logger = node.get_logger()
+    with BagWriter(config.output_dir, chunk_size_bytes=config.chunk_size_bytes,
+                   compression=config.compression,
+                   flush_period_s=config.flush_period_s) as writer:
+        recorder = Recorder(node, config, writer)
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+        try:
+            logger.info(f"recorder ready: {len(recorder.subscriptions)} topics "
+                        f"({', '.join(s.name for s in config.topics)}) -> {config.output_dir}")
+            while not stop.is_set():
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            # Take what is already queued, so that a recorder stopped last misses nothing.
+            deadline = time.monotonic() + DRAIN_TIMEOUT_S
+            before = -1
+            while writer.message_count != before and time.monotonic() < deadline:
+                before = writer.message_count
+                for _ in range(100):
+                    executor.spin_once(timeout_sec=0.0)
+        finally:
+            executor.remove_node(node)
+            executor.shutdown(timeout_sec=0.0)
+            node.destroy_timer(recorder.timer)
+    counts = writer.topic_counts
+    logger.info(f"recorder: {writer.message_count} messages on {len(counts)} topics "
+                f"-> {config.output_dir}")
+    return EXIT_OK
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console entry point: validate the parameters, record until SIGINT/SIGTERM; exit 0 on
+    a clean stop, 2 for a bad parameter (one line on stderr naming it), 1 on a failure."""
+    stop = threading.Event()
+
+    def on_signal(_signum: int, _frame: object) -> None:
+        stop.set()
+
+    # Own handlers, installed first: a signal only sets the flag, never interrupts a write.
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    from attitude_ctrl.ros_util import EXIT_BAD_PARAMETER, NodeConfigError, declare_parameters
+
+    argv = list(sys.argv if args is None else args)
+    context = rclpy.Context()
+    try:
+        rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # bad --ros-args: rclpy raises its own error types
+        print(f"{NODE_NAME}: invalid arguments: {exc}", file=sys.stderr, flush=True)
+        return EXIT_BAD_PARAMETER
+    node = None
+    try:
+        node = Node(NODE_NAME, context=context)
+        try:
+            config = config_from_values(declare_parameters(node, param_specs()))
+        except NodeConfigError as exc:
+            print(f"{NODE_NAME}: invalid parameter {exc}", file=sys.stderr, flush=True)
+            return EXIT_BAD_PARAMETER
+        unknown = _unknown_overrides(node)
+        if unknown:
+            node.get_logger().warning(f"ignoring parameters this node does not have: {unknown}")
+        return run(node, config, stop)
+    except (BagError, OSError) as exc:
+        print(f"{NODE_NAME}: failed: {exc}", file=sys.stderr, flush=True)
+        return EXIT_FAILED
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
