@@ -16,18 +16,20 @@ class TopicSpec:
 
     name: str
     type: str
-    depth: int = 100           # history depth [messages]
+    # history depth [messages]: deep enough that a recorder falling behind under load for a
+    # few seconds of a fast lockstep run loses nothing (reliable + keep-last drops the oldest)
+    depth: int = 2000
     reliable: bool = True
     transient_local: bool = False
 
 
-CLOCK = TopicSpec("/clock", "rosgraph_msgs/msg/Clock", depth=100)
+CLOCK = TopicSpec("/clock", "rosgraph_msgs/msg/Clock")
 ATTITUDE = TopicSpec("/attitude", "msg_defs/msg/AttitudeMRP")
 REFERENCE = TopicSpec("/reference", "msg_defs/msg/AttitudeReference")
 TORQUE = TopicSpec("/torque_cmd", "msg_defs/msg/TorqueCommand")
 CONTROLLER_STATE = TopicSpec("/controller/state", "msg_defs/msg/ControllerState")
 PLANT_TRUTH = TopicSpec("/plant/truth", "msg_defs/msg/PlantTruth")
-LINK_HEALTH = TopicSpec("/hil/link_health", "msg_defs/msg/LinkHealth", depth=10)
+LINK_HEALTH = TopicSpec("/hil/link_health", "msg_defs/msg/LinkHealth", depth=100)
 # The launcher says "go" on this topic once every node of a run is matched; the header's
 # stamp is the run's epoch (t = 0 of the trajectory; 0 in lockstep).
 START = TopicSpec("/stack/start", "std_msgs/msg/Header", depth=1, transient_local=True)

@@ -32,7 +32,8 @@ if TYPE_CHECKING:
 NODE_NAME = "recorder"
 EXIT_OK = 0
 EXIT_FAILED = 1
-DRAIN_TIMEOUT_S = 1.0    # longest time [s] spent taking queued messages after a stop signal
+DRAIN_TIMEOUT_S = 10.0   # longest time [s] spent taking queued messages after a stop signal
+DRAIN_IDLE_S = 0.5       # the drain ends once no message arrived for this long [s]
 SPIN_TIMEOUT_S = 0.1     # wait per executor turn [s]; bounds the reaction time to a signal
 
 
@@ -205,12 +206,16 @@ def run(node: Node, config: RecorderConfig, stop: threading.Event) -> int:
             while not stop.is_set():
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
             # Take what is already queued, so that a recorder stopped last misses nothing.
-            deadline = time.monotonic() + DRAIN_TIMEOUT_S
-            before = -1
-            while writer.message_count != before and time.monotonic() < deadline:
-                before = writer.message_count
-                for _ in range(100):
-                    executor.spin_once(timeout_sec=0.0)
+            # A recorder that fell behind under load still has a backlog in its DDS
+            # queues: drain until the topics have been quiet for DRAIN_IDLE_S.
+            now = time.monotonic()
+            deadline = now + DRAIN_TIMEOUT_S
+            quiet_since, before = now, writer.message_count
+            while now < deadline and now - quiet_since < DRAIN_IDLE_S:
+                executor.spin_once(timeout_sec=0.05)
+                now = time.monotonic()
+                if writer.message_count != before:
+                    quiet_since, before = now, writer.message_count
         finally:
             executor.remove_node(node)
             executor.shutdown(timeout_sec=0.0)
