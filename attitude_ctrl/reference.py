@@ -1,0 +1,376 @@
+"""Desired attitude trajectories q_d(t) with closed-form first, second and third derivatives.
+
+The controller needs q_d, q̇_d, q̈_d and q⃛_d (W_d and its derivative Ẇ_d, equations.md),
+so every trajectory here gives all four analytically. MRPs are of the desired frame D
+relative to inertial N (``sigma_DN``); derivatives are in 1/s, 1/s², 1/s³.
+
+Singularity policy: MRPs are singular at an eigenangle of 360° and the controller assumes a
+continuous q, so a trajectory is never switched to its shadow set. Instead every trajectory
+reports ``max_mrp_norm(duration_s)``, the largest |q_d| over [0, duration_s] (computed in
+closed form), and ``make_trajectory`` refuses one that exceeds the bound before it starts.
+A spin about a fixed axis therefore only runs for less than one revolution (minus the
+margin the bound gives: |q| = 10 ↔ eigenangle 4·atan(10) ≈ 337°).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from attitude_ctrl.mrp import mrp_to_quat, quat_compose
+
+__all__ = [
+    "HoldTrajectory",
+    "PaperTrajectory",
+    "ReferenceSample",
+    "SlewTrajectory",
+    "SpinTrajectory",
+    "Trajectory",
+    "TrajectoryBoundError",
+    "make_trajectory",
+    "septic_profile",
+]
+
+
+class TrajectoryBoundError(ValueError):
+    """A trajectory's |q_d| exceeds the allowed MRP norm over its run."""
+
+
+@dataclass(frozen=True, eq=False)
+class ReferenceSample:
+    """q_d (MRP, dimensionless) and its time derivatives [1/s, 1/s², 1/s³], each (3,)."""
+
+    q_d: np.ndarray
+    q_d_dot: np.ndarray
+    q_d_ddot: np.ndarray
+    q_d_dddot: np.ndarray
+
+    def is_finite(self) -> bool:
+        """True when every component of every derivative is finite."""
+        return bool(
+            np.isfinite(self.q_d).all()
+            and np.isfinite(self.q_d_dot).all()
+            and np.isfinite(self.q_d_ddot).all()
+            and np.isfinite(self.q_d_dddot).all()
+        )
+
+
+class Trajectory(Protocol):
+    """Anything with a closed-form sample and an MRP-norm bound over a run."""
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """q_d and derivatives at time t_s [s]."""
+        ...
+
+    def max_mrp_norm(self, duration_s: float) -> float:
+        """Largest |q_d(t)| for t in [0, duration_s]."""
+        ...
+
+
+def _finite_vec3(value: Any, name: str) -> tuple[float, float, float]:
+    v = np.asarray(value, dtype=float)
+    if v.shape != (3,):
+        raise ValueError(f"{name}: expected 3 components, got shape {v.shape}")
+    if not np.isfinite(v).all():
+        raise ValueError(f"{name}: not finite")
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _unit_axis(value: Any, name: str) -> tuple[float, float, float]:
+    a = np.asarray(_finite_vec3(value, name))
+    n = float(np.sqrt(a @ a))
+    if n < 1e-12:
+        raise ValueError(f"{name}: must be a non-zero vector")
+    a = a / n
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def _finite_float(value: Any, name: str) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: not a number ({value!r})") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name}: not finite")
+    return x
+
+
+@dataclass(frozen=True)
+class PaperTrajectory:
+    """The paper's q_d (section 6): q_d = k̂_d(t) tan(φ_d/4) on a cone about the z axis.
+
+    k̂_d = [sin c cos ωt, sin c sin ωt, cos c] with cone half-angle c = 30° (so
+    k̂_d = ½[cos 0.2t, sin 0.2t, √3]), rate ω = 0.2 rad/s and φ_d = π rad (|q_d| = 1).
+    """
+
+    rate_rad_s: float = 0.2  #: cone rate ω [rad/s]
+    eigenangle_rad: float = math.pi  #: φ_d [rad], |q_d| = tan(φ_d/4)
+    cone_half_angle_rad: float = math.pi / 6.0  #: angle of k̂_d from the z axis [rad]
+
+    def __post_init__(self) -> None:
+        _finite_float(self.rate_rad_s, "rate_rad_s")
+        _finite_float(self.cone_half_angle_rad, "cone_half_angle_rad")
+        phi = _finite_float(self.eigenangle_rad, "eigenangle_rad")
+        if not -2.0 * math.pi < phi < 2.0 * math.pi:
+            raise ValueError("eigenangle_rad: must lie in (-2π, 2π) (MRP singular at ±2π)")
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """q_d and derivatives at t_s [s]."""
+        g = math.tan(self.eigenangle_rad / 4.0)
+        w = self.rate_rad_s
+        r = g * math.sin(self.cone_half_angle_rad)
+        z = g * math.cos(self.cone_half_angle_rad)
+        c = math.cos(w * t_s)
+        s = math.sin(w * t_s)
+        return ReferenceSample(
+            q_d=np.array([r * c, r * s, z]),
+            q_d_dot=np.array([-r * w * s, r * w * c, 0.0]),
+            q_d_ddot=np.array([-r * w * w * c, -r * w * w * s, 0.0]),
+            q_d_dddot=np.array([r * w**3 * s, -r * w**3 * c, 0.0]),
+        )
+
+    def max_mrp_norm(self, duration_s: float) -> float:
+        """|q_d| = |tan(φ_d/4)| for all t."""
+        return abs(math.tan(self.eigenangle_rad / 4.0))
+
+
+@dataclass(frozen=True)
+class HoldTrajectory:
+    """Hold a fixed attitude σ_hold (all derivatives zero)."""
+
+    sigma_hold: tuple[float, float, float] = (0.0, 0.0, 0.0)  #: MRP to hold
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "sigma_hold", _finite_vec3(self.sigma_hold, "sigma_hold"))
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """Constant q_d, zero derivatives."""
+        z = np.zeros(3)
+        return ReferenceSample(np.array(self.sigma_hold), z, z.copy(), z.copy())
+
+    def max_mrp_norm(self, duration_s: float) -> float:
+        """|σ_hold|."""
+        return float(np.linalg.norm(self.sigma_hold))
+
+
+def septic_profile(tau: float) -> tuple[float, float, float, float]:
+    """Rest-to-rest profile s(τ) = 35τ⁴ − 84τ⁵ + 70τ⁶ − 20τ⁷ and ds/dτ, d²s/dτ², d³s/dτ³.
+
+    s(0) = 0, s(1) = 1, the first three derivatives vanish at both ends, s is monotone on
+    [0, 1]; outside [0, 1] it is held (0 before, 1 after), so it is C³ everywhere.
+    """
+    if tau <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    if tau >= 1.0:
+        return 1.0, 0.0, 0.0, 0.0
+    t = tau
+    t2 = t * t
+    t3 = t2 * t
+    t4 = t3 * t
+    s = t4 * (35.0 - 84.0 * t + 70.0 * t2 - 20.0 * t3)
+    s1 = t3 * (140.0 - 420.0 * t + 420.0 * t2 - 140.0 * t3)
+    s2 = t2 * (420.0 - 1680.0 * t + 2100.0 * t2 - 840.0 * t3)
+    s3 = t * (840.0 - 5040.0 * t + 8400.0 * t2 - 4200.0 * t3)
+    return s, s1, s2, s3
+
+
+class _AxisRotationTrajectory:
+    """q_d(t) for a rotation by φ(t) about a fixed axis â applied to a start attitude σ0.
+
+    Quaternion (scalar-last) β_d(t) = β(â, φ(t)) ⊗ β(σ0), i.e. [DN] = [R(â, φ)][D0 N] with
+    â in the start frame D0 (an eigen-axis rotation). The composition is linear in the
+    rotation quaternion u(φ) = [â sin(φ/2), cos(φ/2)], so β_d = M u with constant M, and
+    σ = v/(1 + w) is differentiated three times in closed form (quotient rule).
+    """
+
+    def __init__(self, axis: tuple[float, float, float], sigma0: tuple[float, float, float]):
+        self._axis = np.asarray(axis, dtype=float)
+        b0 = mrp_to_quat(np.asarray(sigma0))
+        # Columns: the composition applied to each basis quaternion (bilinear map).
+        self._M = np.column_stack([quat_compose(e, b0) for e in np.eye(4)])
+        # w(φ) = M[3] · u(φ) = A sin(φ/2) + B cos(φ/2) = R cos(φ/2 − δ)
+        A = float(self._M[3, :3] @ self._axis)
+        B = float(self._M[3, 3])
+        self._R = math.hypot(A, B)
+        self._delta = math.atan2(A, B)
+
+    def _phi(self, t_s: float) -> tuple[float, float, float, float]:
+        raise NotImplementedError
+
+    def _phi_range(self, duration_s: float) -> tuple[float, float]:
+        raise NotImplementedError
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """q_d and derivatives at t_s [s]."""
+        phi, p1, p2, p3 = self._phi(t_s)
+        a = self._axis
+        c = math.cos(0.5 * phi)
+        s = math.sin(0.5 * phi)
+        u0 = np.array([a[0] * s, a[1] * s, a[2] * s, c])
+        du = 0.5 * np.array([a[0] * c, a[1] * c, a[2] * c, -s])  # du/dφ; d²u/dφ² = −u/4
+        u1 = du * p1
+        u2 = -0.25 * u0 * p1 * p1 + du * p2
+        u3 = -0.25 * du * p1**3 - 0.75 * u0 * p1 * p2 + du * p3
+        M = self._M
+        b, b1, b2, b3 = M @ u0, M @ u1, M @ u2, M @ u3
+        w, w1, w2, w3 = b[3], b1[3], b2[3], b3[3]
+        h = 1.0 / (1.0 + w)
+        h1 = -h * h * w1
+        h2 = 2.0 * h**3 * w1 * w1 - h * h * w2
+        h3 = -6.0 * h**4 * w1**3 + 6.0 * h**3 * w1 * w2 - h * h * w3
+        v, v1, v2, v3 = b[:3], b1[:3], b2[:3], b3[:3]
+        return ReferenceSample(
+            q_d=v * h,
+            q_d_dot=v1 * h + v * h1,
+            q_d_ddot=v2 * h + 2.0 * v1 * h1 + v * h2,
+            q_d_dddot=v3 * h + 3.0 * v2 * h1 + 3.0 * v1 * h2 + v * h3,
+        )
+
+    def max_mrp_norm(self, duration_s: float) -> float:
+        """Exact max |q_d| over [0, duration_s]: |σ|² = (1 − w)/(1 + w), w = R cos(φ/2 − δ)."""
+        lo, hi = self._phi_range(duration_s)
+        x0, x1 = 0.5 * lo, 0.5 * hi
+        # Is there an x in [x0, x1] with x − δ ≡ π (mod 2π)? Then min w = −R.
+        n = math.ceil((x0 - self._delta - math.pi) / (2.0 * math.pi))
+        if self._delta + math.pi + 2.0 * math.pi * n <= x1:
+            w_min = -self._R
+        else:
+            w_min = self._R * min(math.cos(x0 - self._delta), math.cos(x1 - self._delta))
+        if w_min <= -1.0 + 1e-15:
+            return math.inf
+        return math.sqrt(max(0.0, (1.0 - w_min) / (1.0 + w_min)))
+
+
+class SlewTrajectory(_AxisRotationTrajectory):
+    """Rest-to-rest eigen-axis slew by ``angle_rad`` about ``axis`` from ``sigma_start``.
+
+    φ(t) = angle_rad · s((t − start_s)/duration_s) with the septic profile: q_d is held at
+    σ_start before start_s and at the final attitude after start_s + duration_s, and q̇_d,
+    q̈_d, q⃛_d are continuous and zero at both ends. ``axis`` is in the start frame.
+    """
+
+    def __init__(
+        self,
+        axis: Any = (0.0, 0.0, 1.0),
+        angle_rad: float = math.pi / 2.0,
+        start_s: float = 0.0,
+        duration_s: float = 60.0,
+        sigma_start: Any = (0.0, 0.0, 0.0),
+    ) -> None:
+        self.axis = _unit_axis(axis, "axis")
+        self.angle_rad = _finite_float(angle_rad, "angle_rad")
+        self.start_s = _finite_float(start_s, "start_s")
+        self.duration_s = _finite_float(duration_s, "duration_s")
+        if self.duration_s <= 0.0:
+            raise ValueError("duration_s: must be > 0")
+        self.sigma_start = _finite_vec3(sigma_start, "sigma_start")
+        super().__init__(self.axis, self.sigma_start)
+
+    def _phi(self, t_s: float) -> tuple[float, float, float, float]:
+        T = self.duration_s
+        s, s1, s2, s3 = septic_profile((t_s - self.start_s) / T)
+        a = self.angle_rad
+        return a * s, a * s1 / T, a * s2 / T**2, a * s3 / T**3
+
+    def _phi_range(self, duration_s: float) -> tuple[float, float]:
+        a = self.angle_rad
+        if self.start_s >= duration_s:  # the slew never starts within the run
+            return 0.0, 0.0
+        s_end = septic_profile((duration_s - self.start_s) / self.duration_s)[0]
+        s_begin = septic_profile(-self.start_s / self.duration_s)[0]
+        return min(a * s_begin, a * s_end), max(a * s_begin, a * s_end)
+
+
+class SpinTrajectory(_AxisRotationTrajectory):
+    """Constant-rate spin: rotation by φ(t) = angle0_rad + rate_rad_s·t about ``axis`` applied
+    to ``sigma0`` (axis in the start frame, so also body-fixed: a pure spin).
+
+    |q_d| grows without bound as the accumulated rotation nears 360°: use
+    ``max_mrp_norm`` / ``make_trajectory`` to keep the run short enough.
+    """
+
+    def __init__(
+        self,
+        axis: Any = (0.0, 0.0, 1.0),
+        rate_rad_s: float = 0.05,
+        angle0_rad: float = 0.0,
+        sigma0: Any = (0.0, 0.0, 0.0),
+    ) -> None:
+        self.axis = _unit_axis(axis, "axis")
+        self.rate_rad_s = _finite_float(rate_rad_s, "rate_rad_s")
+        self.angle0_rad = _finite_float(angle0_rad, "angle0_rad")
+        self.sigma0 = _finite_vec3(sigma0, "sigma0")
+        super().__init__(self.axis, self.sigma0)
+
+    def _phi(self, t_s: float) -> tuple[float, float, float, float]:
+        return self.angle0_rad + self.rate_rad_s * t_s, self.rate_rad_s, 0.0, 0.0
+
+    def _phi_range(self, duration_s: float) -> tuple[float, float]:
+        a = self.angle0_rad
+        b = a + self.rate_rad_s * duration_s
+        return min(a, b), max(a, b)
+
+
+@dataclass(frozen=True)
+class _Spec:
+    factory: Any
+    params: tuple[str, ...] = field(default_factory=tuple)
+
+
+_TRAJECTORIES: dict[str, _Spec] = {
+    "paper": _Spec(PaperTrajectory, ("rate_rad_s", "eigenangle_rad", "cone_half_angle_rad")),
+    "hold": _Spec(HoldTrajectory, ("sigma_hold",)),
+    "slew": _Spec(
+        SlewTrajectory, ("axis", "angle_rad", "start_s", "duration_s", "sigma_start")
+    ),
+    "spin": _Spec(SpinTrajectory, ("axis", "rate_rad_s", "angle0_rad", "sigma0")),
+}
+
+TRAJECTORY_NAMES: tuple[str, ...] = tuple(_TRAJECTORIES)
+
+
+def make_trajectory(
+    name: str,
+    params: dict[str, Any] | None = None,
+    max_mrp_norm: float = 10.0,
+    duration_s: float = 3600.0,
+) -> Trajectory:
+    """Build a trajectory by name ("paper", "hold", "slew", "spin") from a parameter dict.
+
+    Raises ValueError naming an unknown trajectory or parameter, and TrajectoryBoundError
+    (a ValueError) when |q_d| would exceed ``max_mrp_norm`` within [0, duration_s] [s].
+    """
+    if name not in _TRAJECTORIES:
+        raise ValueError(f"trajectory: unknown name {name!r} (known: {', '.join(_TRAJECTORIES)})")
+    bound = _finite_float(max_mrp_norm, "max_mrp_norm")
+    if bound <= 0.0:
+        raise ValueError("max_mrp_norm: must be > 0")
+    run = _finite_float(duration_s, "duration_s")
+    if run < 0.0:
+        raise ValueError("duration_s: must be >= 0")
+    spec = _TRAJECTORIES[name]
+    params = dict(params or {})
+    for key in params:
+        if key not in spec.params:
+            raise ValueError(
+                f"{name}.{key}: unknown parameter (known: {', '.join(spec.params)})"
+            )
+    traj: Trajectory = spec.factory(**params)
+    peak = traj.max_mrp_norm(run)
+    if not peak <= bound:
+        raise TrajectoryBoundError(
+            f"trajectory {name!r}: |q_d| reaches {peak:.4g} > max_mrp_norm={bound:g} within "
+            f"duration_s={run:g} s (MRPs are singular at an eigenangle of 360°); shorten the "
+            f"run, reduce the rotation or raise max_mrp_norm"
+        )
+    return traj
+
+
+def trajectory_parameter_names(name: str) -> tuple[str, ...]:
+    """The parameters that trajectory ``name`` accepts (ValueError for an unknown name)."""
+    if name not in _TRAJECTORIES:
+        raise ValueError(f"trajectory: unknown name {name!r} (known: {', '.join(_TRAJECTORIES)})")
+    return _TRAJECTORIES[name].params

@@ -1,0 +1,116 @@
+"""Rigid-body attitude dynamics in MRPs as a pure right-hand side (paper eqs. 1-2, 5).
+
+    J ω̇ = −ω × Jω + τ,      σ̇ = T(σ) ω,   T(σ) = ½[½(1 − σᵀσ) I + S(σ) + σσᵀ]
+
+State ``x = [sigma_BN (3), omega_BN_B (3)]``: MRP of body B w.r.t. inertial N
+(dimensionless) and body angular velocity in body components [rad/s]; input ``u = tau_B``
+is the *total* body torque [N·m] (control + disturbance). This module deliberately does
+not import attitude_ctrl: the plant is written independently of the controller's math.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "PAPER_INERTIA_B",
+    "RigidBodyParams",
+    "angular_momentum_N",
+    "dcm_BN",
+    "kinetic_energy",
+    "rigid_body_rhs",
+]
+
+#: The paper's inertia (eq. 57) [kg·m²].
+PAPER_INERTIA_B: tuple[tuple[float, ...], ...] = (
+    (20.0, 1.2, 0.9),
+    (1.2, 17.0, 1.4),
+    (0.9, 1.4, 15.0),
+)
+
+
+def _inertia_array(value: Any, name: str) -> np.ndarray:
+    try:
+        J = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: not numeric") from None
+    if J.shape == (9,):
+        J = J.reshape(3, 3)
+    if J.shape != (3, 3):
+        raise ValueError(f"{name}: expected a 3x3 matrix (or 9 values), got shape {J.shape}")
+    if not np.isfinite(J).all():
+        raise ValueError(f"{name}: not finite")
+    scale = float(np.abs(J).max())
+    if scale == 0.0:
+        raise ValueError(f"{name}: not positive definite (zero matrix)")
+    if float(np.abs(J - J.T).max()) > 1e-12 * scale:
+        raise ValueError(f"{name}: not symmetric")
+    J = 0.5 * (J + J.T)
+    if float(np.linalg.eigvalsh(J).min()) <= 1e-12 * scale:
+        raise ValueError(f"{name}: not positive definite")
+    return J
+
+
+@dataclass(frozen=True, eq=False)
+class RigidBodyParams:
+    """Inertia J_B [kg·m²] (symmetric positive definite, checked) and its inverse."""
+
+    J_B: np.ndarray = field(default_factory=lambda: np.array(PAPER_INERTIA_B))
+    J_inv: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        J = _inertia_array(self.J_B, "J_B")
+        J.setflags(write=False)
+        Ji = np.linalg.inv(J)
+        Ji = 0.5 * (Ji + Ji.T)
+        Ji.setflags(write=False)
+        object.__setattr__(self, "J_B", J)
+        object.__setattr__(self, "J_inv", Ji)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, RigidBodyParams) and bool(np.array_equal(self.J_B, other.J_B))
+
+    def __hash__(self) -> int:
+        return hash(self.J_B.tobytes())
+
+
+def _skew(a: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def rigid_body_rhs(t: float, x: np.ndarray, u: np.ndarray, params: RigidBodyParams) -> np.ndarray:
+    """dx/dt (6,) for x = [σ_BN, ω_BN_B], u = total torque τ_B [N·m]; t [s] is unused."""
+    s = x[:3]
+    w = x[3:6]
+    ss = float(s @ s)
+    sdot = 0.5 * (0.5 * (1.0 - ss) * w + np.cross(s, w) + s * float(s @ w))
+    J = params.J_B
+    wdot = params.J_inv @ (np.asarray(u, dtype=float) - np.cross(w, J @ w))
+    out = np.empty(6)
+    out[:3] = sdot
+    out[3:] = wdot
+    return out
+
+
+def dcm_BN(sigma_BN: np.ndarray) -> np.ndarray:
+    """[BN] with v_B = [BN] v_N, from an MRP (either shadow set gives the same matrix)."""
+    s = np.asarray(sigma_BN, dtype=float)
+    ss = float(s @ s)
+    S = _skew(s)
+    return np.eye(3) + (8.0 * S @ S - 4.0 * (1.0 - ss) * S) / (1.0 + ss) ** 2
+
+
+def kinetic_energy(omega_BN_B: np.ndarray, params: RigidBodyParams) -> float:
+    """Rotational kinetic energy ½ ωᵀJω [J]."""
+    w = np.asarray(omega_BN_B, dtype=float)
+    return 0.5 * float(w @ params.J_B @ w)
+
+
+def angular_momentum_N(
+    sigma_BN: np.ndarray, omega_BN_B: np.ndarray, params: RigidBodyParams
+) -> np.ndarray:
+    """Angular momentum in inertial components H_N = [BN]ᵀ J ω [N·m·s]."""
+    return dcm_BN(sigma_BN).T @ (params.J_B @ np.asarray(omega_BN_B, dtype=float))

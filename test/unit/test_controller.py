@@ -1,0 +1,342 @@
+"""AdaptiveController: discrete equations against a re-implementation written here (numpy
+matrices, filter coefficients by numerical quadrature), FOH exactness, reset, rejection,
+saturation, the gap restart and parameter validation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.integrate import quad, solve_ivp
+
+from attitude_ctrl.controller import (
+    STATUS_VALUES,
+    AdaptiveController,
+    ControllerParams,
+    foh_coefficients,
+    zoh_coefficients,
+)
+from attitude_ctrl.mrp import T_of, regressor_W, regressor_W_dot
+from attitude_ctrl.reference import HoldTrajectory, PaperTrajectory, ReferenceSample
+
+MS = 1_000_000  # ns per ms
+
+
+def _ref_at(t: float) -> ReferenceSample:
+    return PaperTrajectory().sample(t)
+
+
+def _meas(n: int) -> np.ndarray:
+    """A smooth, non-trivial fake measurement sequence."""
+    return np.array([0.1 * math.sin(0.3 * n), 0.05 * n / (1 + 0.01 * n), 0.2 * math.cos(0.1 * n)])
+
+
+# -- reference implementation of the discrete law ------------------------------------------
+def _quad_coeffs(a: float, h: float) -> tuple[float, float, float]:
+    """x_n = Φx + β_prev u_prev + β_cur u_cur for ẋ = −a x + u, u linear over [0, h]."""
+    bp = quad(lambda s: math.exp(-a * (h - s)) * (1 - s / h), 0, h, epsabs=1e-15)[0]
+    bc = quad(lambda s: math.exp(-a * (h - s)) * (s / h), 0, h, epsabs=1e-15)[0]
+    return math.exp(-a * h), bp, bc
+
+
+class _Reference:
+    """Eqs. 18-20, 29-30 with FOH filter and trapezoidal integrals, plainly in numpy."""
+
+    def __init__(self, p: ControllerParams) -> None:
+        self.k = 1.0 + p.k_s
+        self.G = np.array(p.gamma)
+        self.th0 = np.array(p.theta_hat0)
+        self.started = False
+
+    def step(self, t_ns: int, q: np.ndarray, r: ReferenceSample) -> dict[str, np.ndarray]:
+        k = self.k
+        e = r.q_d - q
+        W = regressor_W(r.q_d, r.q_d_dot, r.q_d_ddot)
+        Wd = regressor_W_dot(r.q_d, r.q_d_dot, r.q_d_ddot, r.q_d_dddot)
+        if not self.started:
+            p = k * e
+            self.I1 = np.zeros(6)
+            self.I2 = np.zeros(6)
+            self.c = self.th0 - self.G * (W.T @ e)
+        else:
+            h = (t_ns - self.t_ns) * 1e-9
+            phi, bp, bc = _quad_coeffs(k + 1.0, h)
+            p = phi * self.p + (k * k + 1.0) * (bp * self.e + bc * e)
+        ef = -k * e + p
+        g1 = W.T @ (e + ef)
+        g2 = Wd.T @ e
+        if self.started:
+            self.I1 = self.I1 + 0.5 * h * (self.g1 + g1)
+            self.I2 = self.I2 + 0.5 * h * (self.g2 + g2)
+        theta = self.G * (self.I1 + W.T @ e - self.I2) + self.c
+        tau = T_of(q).T @ (W @ theta - k * ef + e)
+        self.started = True
+        self.t_ns, self.e, self.p, self.g1, self.g2 = t_ns, e, p, g1, g2
+        return {"p": p, "e_f": ef, "theta_hat": theta, "tau_B": tau, "e": e}
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.lists(st.integers(1, 40), min_size=5, max_size=25),
+    st.floats(5.0, 80.0),
+    st.lists(st.floats(-3.0, 3.0), min_size=6, max_size=6),
+)
+def test_step_equals_reference_implementation(
+    gaps_ms: list[int], k_s: float, theta0: list[float]
+) -> None:
+    """Random variable intervals (1-40 ms), gains and θ̂(0)."""
+    params = ControllerParams(k_s=k_s, theta_hat0=tuple(theta0))
+    ctrl = AdaptiveController(params)
+    ref = _Reference(params)
+    t_ns = 3 * MS
+    for n, gap in enumerate([0, *gaps_ms]):
+        t_ns += gap * MS
+        r = _ref_at(t_ns * 1e-9)
+        q = _meas(n)
+        tau, tel = ctrl.step(t_ns, q, r)
+        want = ref.step(t_ns, q, r)
+        assert tel.accepted
+        assert tel.status == ("initialized" if n == 0 else "ok")
+        for key in ("e", "p", "e_f", "theta_hat", "tau_B"):
+            got = getattr(tel, key)
+            scale = max(1.0, float(np.abs(want[key]).max()))
+            np.testing.assert_allclose(got, want[key], rtol=0, atol=1e-9 * scale, err_msg=key)
+        np.testing.assert_array_equal(tau, tel.tau_B)
+    assert tel.n_steps == len(gaps_ms) + 1
+
+
+def test_first_sample_initializes_as_the_paper() -> None:
+    """p(0) = k e(0) → e_f(0) = 0; θ̂(0) as set; τ(0) = Tᵀ(q)[W_d θ̂(0) + e]."""
+    th0 = (18.0, 16.0, 14.0, 1.0, 1.0, 1.0)
+    ctrl = AdaptiveController(ControllerParams(theta_hat0=th0))
+    r = _ref_at(0.0)
+    q = np.array([0.01, -0.02, 0.03])
+    tau, tel = ctrl.step(0, q, r)
+    e = r.q_d - q
+    assert tel.status == "initialized" and tel.accepted and tel.dt_s == 0.0
+    np.testing.assert_allclose(tel.p, 50.0 * e, atol=1e-15)
+    np.testing.assert_allclose(tel.e_f, 0.0, atol=1e-14)
+    np.testing.assert_allclose(tel.theta_hat, th0, atol=1e-9)
+    W = regressor_W(r.q_d, r.q_d_dot, r.q_d_ddot)
+    np.testing.assert_allclose(tau, T_of(q).T @ (W @ np.array(th0) + e), atol=1e-12)
+
+
+@pytest.mark.parametrize("h", [1e-6, 1e-4, 1e-3, 0.01, 0.05, 0.5])
+def test_filter_coefficients_match_quadrature(h: float) -> None:
+    for a in (2.0, 51.0, 500.0):
+        np.testing.assert_allclose(foh_coefficients(a, h), _quad_coeffs(a, h), rtol=1e-9,
+                                   atol=1e-18)
+        phi, c0, zero = zoh_coefficients(a, h)
+        assert zero == 0.0 and phi == pytest.approx(math.exp(-a * h))
+        ref = quad(lambda s, a=a: math.exp(-a * (h - s)), 0, h)[0]
+        assert c0 == pytest.approx(ref, rel=1e-12)
+
+
+def test_foh_filter_is_exact_for_a_ramp_error_and_uses_the_stamps() -> None:
+    """Hold q_d, measurement moving linearly → e linear in time: the FOH p equals the
+    continuous solution of ṗ = −(k+1)p + (k²+1)e whatever the (variable) intervals."""
+    k = 50.0
+    hold = HoldTrajectory((0.1, 0.2, 0.3)).sample(0.0)
+    rate = np.array([0.02, -0.01, 0.03])
+
+    def q_at(t: float) -> np.ndarray:
+        return np.array([0.05, 0.0, -0.05]) + rate * t
+
+    stamps = np.cumsum([0, 7, 13, 2, 40, 5, 21, 100, 3]) * MS
+    ctrl = AdaptiveController()
+    for s in stamps:
+        _, tel = ctrl.step(int(s), q_at(s * 1e-9), hold)
+    e0 = hold.q_d - q_at(0.0)
+    sol = solve_ivp(
+        lambda t, p: -(k + 1) * p + (k * k + 1) * (hold.q_d - q_at(t)),
+        (0.0, stamps[-1] * 1e-9), k * e0, method="DOP853", rtol=1e-12, atol=1e-14,
+    )
+    np.testing.assert_allclose(tel.p, sol.y[:, -1], rtol=1e-9, atol=1e-12)
+    # ZOH is not exact for a ramp (the measured reason it is not used)
+    zoh = AdaptiveController(ControllerParams(discretization="zoh"))
+    for s in stamps:
+        _, tz = zoh.step(int(s), q_at(s * 1e-9), hold)
+    assert np.abs(tz.p - sol.y[:, -1]).max() > 1e-4
+
+
+def _run(ctrl: AdaptiveController, n0: int, n1: int, t_off_ns: int = 0) -> list[np.ndarray]:
+    out = []
+    for n in range(n0, n1):
+        t_ns = t_off_ns + n * 10 * MS
+        tau, _ = ctrl.step(t_ns, _meas(n), _ref_at(t_ns * 1e-9))
+        out.append(tau)
+    return out
+
+
+def test_reset_mid_run_really_clears_state() -> None:
+    fresh = _run(AdaptiveController(), 0, 30)
+    ctrl = AdaptiveController()
+    _run(ctrl, 0, 50)
+    assert ctrl.started and ctrl.n_steps == 50
+    assert np.abs(ctrl.theta_hat).max() > 1e-3 and np.abs(ctrl.p).max() > 1e-3
+    ctrl.step(0, np.array([np.nan, 0, 0]), _ref_at(0.0))  # a rejection counter too
+    ctrl.reset()
+    assert not ctrl.started and ctrl.n_steps == 0 and ctrl.n_rejected_measurement == 0
+    np.testing.assert_array_equal(ctrl.theta_hat, np.zeros(6))
+    # after reset, stamps restart from 0 (an earlier stamp is accepted) and the outputs are
+    # exactly those of a fresh controller, although θ̂, p and the integrals had moved
+    again = _run(ctrl, 0, 30)
+    np.testing.assert_array_equal(np.array(again), np.array(fresh))
+
+
+BAD_KINDS = ("nan_meas", "inf_meas", "nan_ref", "inf_ref_dddot", "same_stamp", "older_stamp")
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 15), st.sampled_from(BAD_KINDS), st.integers(0, 2))
+def test_rejected_input_leaves_every_state_untouched(at: int, kind: str, comp: int) -> None:
+    ctrl = AdaptiveController()
+    clean = AdaptiveController()
+    taus_clean = _run(clean, 0, 25)
+    taus = _run(ctrl, 0, at)
+    snap = ctrl.state_snapshot()
+    counters = (ctrl.n_rejected_measurement, ctrl.n_rejected_reference, ctrl.n_rejected_stamp)
+    t_ns = at * 10 * MS
+    q = _meas(at)
+    r = _ref_at(t_ns * 1e-9)
+    if kind.endswith("meas"):
+        q = q.copy()
+        q[comp] = np.nan if kind == "nan_meas" else -np.inf
+        status, idx = "rejected_nonfinite_measurement", 0
+    elif kind.endswith("ref") or kind == "inf_ref_dddot":
+        bad = r.q_d_dddot.copy() if kind == "inf_ref_dddot" else r.q_d.copy()
+        bad[comp] = np.inf if kind == "inf_ref_dddot" else np.nan
+        r = (ReferenceSample(r.q_d, r.q_d_dot, r.q_d_ddot, bad) if kind == "inf_ref_dddot"
+             else ReferenceSample(bad, r.q_d_dot, r.q_d_ddot, r.q_d_dddot))
+        status, idx = "rejected_nonfinite_reference", 1
+    else:
+        if at == 0:  # nothing accepted yet: any stamp is new
+            return
+        t_ns = (at - 1) * 10 * MS - (0 if kind == "same_stamp" else comp * MS + MS)
+        status, idx = "rejected_stale_stamp", 2
+    tau, tel = ctrl.step(t_ns, q, r)
+    assert not tel.accepted and tel.status == status
+    assert status in STATUS_VALUES
+    assert ctrl.state_snapshot() == snap
+    want_counters = list(counters)
+    want_counters[idx] += 1
+    assert [tel.n_rejected_measurement, tel.n_rejected_reference, tel.n_rejected_stamp] == (
+        want_counters
+    )
+    # the last good torque (zero before any) is returned
+    np.testing.assert_array_equal(tau, taus[-1] if taus else np.zeros(3))
+    # and the run continues exactly as if the bad sample had never arrived
+    rest = _run(ctrl, at, 25)
+    np.testing.assert_array_equal(np.array(taus + rest), np.array(taus_clean))
+
+
+def test_nonfinite_output_is_rejected() -> None:
+    ctrl = AdaptiveController()
+    _run(ctrl, 0, 3)
+    snap = ctrl.state_snapshot()
+    _, tel = ctrl.step(30 * MS, np.array([1e160, 1e160, 1e160]), _ref_at(0.03))
+    assert tel.status == "rejected_nonfinite_output" and not tel.accepted
+    assert tel.n_rejected_output == 1
+    assert ctrl.state_snapshot() == snap
+
+
+def test_saturation_clips_the_output_only() -> None:
+    lim = 0.05
+    sat = AdaptiveController(ControllerParams(torque_limit_N_m=lim))
+    free = AdaptiveController()
+    any_sat = False
+    for n in range(40):
+        t_ns = n * 10 * MS
+        a, ta = sat.step(t_ns, _meas(n), _ref_at(t_ns * 1e-9))
+        b, tb = free.step(t_ns, _meas(n), _ref_at(t_ns * 1e-9))
+        np.testing.assert_array_equal(a, np.clip(b, -lim, lim))
+        assert ta.saturated == bool(np.any(np.abs(b) > lim))
+        any_sat |= ta.saturated
+        np.testing.assert_array_equal(ta.theta_hat, tb.theta_hat)
+    assert any_sat
+
+
+def test_gap_longer_than_max_step_restarts_the_filter_and_keeps_theta() -> None:
+    ctrl = AdaptiveController(ControllerParams(max_step_s=0.1))
+    _run(ctrl, 0, 20)
+    th = ctrl.theta_hat
+    t_ns = 19 * 10 * MS + 150 * MS
+    q = _meas(40)
+    r = _ref_at(t_ns * 1e-9)
+    _, tel = ctrl.step(t_ns, q, r)
+    assert tel.accepted and tel.status == "restarted_after_gap" and tel.n_restarts == 1
+    np.testing.assert_allclose(tel.p, 50.0 * (r.q_d - q), atol=1e-14)
+    np.testing.assert_allclose(tel.theta_hat, th, atol=1e-9)
+    _, tel = ctrl.step(t_ns + 10 * MS, _meas(41), _ref_at(t_ns * 1e-9 + 0.01))
+    assert tel.status == "ok" and tel.n_restarts == 1
+    # exactly max_step_s is still a normal step
+    c2 = AdaptiveController(ControllerParams(max_step_s=0.1))
+    c2.step(0, _meas(0), _ref_at(0.0))
+    assert c2.step(100 * MS, _meas(1), _ref_at(0.1))[1].status == "ok"
+
+
+def test_integration_and_discretization_options_differ() -> None:
+    outs = {}
+    for disc in ("foh", "zoh"):
+        for integ in ("trapezoid", "rectangular"):
+            c = AdaptiveController(ControllerParams(discretization=disc, integration=integ))
+            outs[disc, integ] = np.array(_run(c, 0, 20))
+    keys = list(outs)
+    for i in range(len(keys)):
+        for j in range(i + 1, len(keys)):
+            assert np.abs(outs[keys[i]] - outs[keys[j]]).max() > 1e-9, (keys[i], keys[j])
+
+
+def test_programming_errors_raise() -> None:
+    ctrl = AdaptiveController()
+    with pytest.raises(TypeError, match="stamp_ns"):
+        ctrl.step(0.01, np.zeros(3), _ref_at(0.0))  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="3 components"):
+        ctrl.step(0, np.zeros(4), _ref_at(0.0))
+    with pytest.raises(ValueError, match="sigma_BN"):
+        ctrl.step(0, np.zeros((3, 1)), _ref_at(0.0))
+    r = _ref_at(0.0)
+    with pytest.raises(ValueError, match=r"ref\.q_d_ddot"):
+        ctrl.step(0, np.zeros(3), ReferenceSample(r.q_d, r.q_d_dot, np.zeros(2), r.q_d_dddot))
+    assert not ctrl.started
+    ctrl.step(np.int64(5), np.zeros(3), _ref_at(0.0))  # numpy integers are fine
+    assert ctrl.last_stamp_ns == 5
+    # plain sequences are accepted and give the same result as arrays
+    a, _ = AdaptiveController().step(0, [0.1, 0.2, 0.3], _ref_at(0.0))
+    b, _ = AdaptiveController().step(0, np.array([0.1, 0.2, 0.3]), _ref_at(0.0))
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"k_s": 0.0}, "k_s"),
+        ({"k_s": -1.0}, "k_s"),
+        ({"k_s": math.nan}, "k_s"),
+        ({"gamma": (1, 1, 1, 1, 1, 0)}, "gamma"),
+        ({"gamma": (1, 1, 1, 1, 1, -2)}, "gamma"),
+        ({"gamma": (1, 1, 1, 1, 1)}, "gamma"),
+        ({"gamma": (1, 1, 1, 1, 1, math.nan)}, "gamma"),
+        ({"theta_hat0": (0, 0, 0)}, "theta_hat0"),
+        ({"theta_hat0": (0, 0, 0, 0, 0, math.inf)}, "theta_hat0"),
+        ({"torque_limit_N_m": 0.0}, "torque_limit_N_m"),
+        ({"torque_limit_N_m": math.nan}, "torque_limit_N_m"),
+        ({"discretization": "tustin"}, "discretization"),
+        ({"integration": "simpson"}, "integration"),
+        ({"max_step_s": 0.0}, "max_step_s"),
+    ],
+)
+def test_controller_parameter_validation(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=name):
+        ControllerParams(**kwargs)
+
+
+def test_k_is_one_plus_k_s() -> None:
+    assert ControllerParams().k == 50.0
+    assert ControllerParams.from_k(50.0) == ControllerParams()
+    for bad in (1.0, 0.5, math.nan):
+        with pytest.raises(ValueError, match="k: must be"):
+            ControllerParams.from_k(bad)
