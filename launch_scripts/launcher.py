@@ -298,6 +298,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
             watch.spin(0.5)  # discovery seen in the graph; let endpoint matching settle
             epoch_ns = 0 if sc.mode == "lockstep" else watch.node.get_clock().now().nanoseconds
             watch.send_start(epoch_ns)
+            progress.t0 = time.monotonic()
             if not quiet:
                 print(f"attitude-stack: {sc.name} ({sc.mode}, {sc.rate_hz:g} Hz, "
                       f"{sc.duration_s:g} s) -> {run_dir}", file=sys.stderr)

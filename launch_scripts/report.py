@@ -29,7 +29,7 @@ THRESHOLDS = (1e-2, 1e-3)
 class RunData:
     """Time series of one run, each on its own stamps [s of sim/ROS time]."""
 
-    t_state: np.ndarray        # (n,) ControllerState stamps
+    t_state: np.ndarray        # (n,) ControllerState stamps, from the first one
     e: np.ndarray              # (n,3) attitude error
     theta_hat: np.ndarray      # (n,6) estimate, THETA_ORDER [kg m^2]
     torque: np.ndarray         # (n,3) commanded torque [N m]
@@ -80,7 +80,9 @@ def load_run(bag_dir: Path) -> RunData:
         J = (cfg.get("plant") or {}).get("J_B")
         if J is not None:
             theta_true = theta_from_inertia(np.array(J, dtype=float).reshape(3, 3))
-    return RunData(np.array(ts) * 1e-9, e, theta, tau, np.array(tt) * 1e-9, om, theta_true,
+    t0 = ts[0]  # realtime stamps are ROS (epoch) time: plot from the first sample
+    t_truth = (np.array(tt, dtype=np.int64) - t0) * 1e-9
+    return RunData((np.array(ts) - t0) * 1e-9, e, theta, tau, t_truth, om, theta_true,
                    int(states[ts[-1]].n_rejected_attitude))
 
 

@@ -18,9 +18,11 @@ from stack_util import messages, vec
 
 from attitude_ctrl import interfaces as itf
 from attitude_ctrl.ros_util import qos_profile
-from msg_defs.msg import AttitudeMRP, TorqueCommand
+from msg_defs.msg import AttitudeMRP, ControllerState, TorqueCommand
 
 pytestmark = pytest.mark.ros
+
+DURATION_S = 30.0  # sim time of the bad-input run [s]; long enough to inject mid-run
 
 NODES = {
     "controller": "attitude_ctrl.controller_node",
@@ -111,7 +113,7 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
     out = tmp_path / "run"
     result: dict[str, object] = {}
     runner = threading.Thread(target=lambda: result.setdefault(
-        "proc", run_stack(ros_env, out, "paper", "--duration", "12", "--no-report",
+        "proc", run_stack(ros_env, out, "paper", "--duration", str(DURATION_S), "--no-report",
                           check=False)))
     runner.start()
     context = rclpy.Context()
@@ -128,7 +130,16 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
             time.sleep(0.1)
         assert pub.get_subscription_count() >= 2, "controller and recorder never matched"
         assert tpub.get_subscription_count() >= 2, "plant and recorder never matched"
-        time.sleep(5.0)  # the run is under way
+        # inject while the run is under way: once the controller reports sim time >= 2 s
+        seen: list[float] = []
+        node.create_subscription(ControllerState, itf.CONTROLLER_STATE.name,
+                                 lambda m: seen.append(m.header.stamp.sec),
+                                 qos_profile(itf.CONTROLLER_STATE))
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        while (not seen or seen[-1] < 2) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert seen and seen[-1] >= 2, "the run never got going"
         for i, q in enumerate(bad_q):
             msg = AttitudeMRP(seq=10**9 + i)
             msg.q.x, msg.q.y, msg.q.z = q
@@ -138,7 +149,10 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
         tau = TorqueCommand(seq=10**9)
         tau.torque.x = float("nan")
         tpub.publish(tau)
-        time.sleep(1.0)  # reliable delivery completes before the publisher goes away
+        end = time.monotonic() + 1.0  # reliable delivery completes before the node goes away
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        assert seen[-1] < DURATION_S - 1, "injected too late: the run had ended"
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
@@ -165,7 +179,7 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
     from sim_plant.closed_loop import run_sampled
 
     good = [s for s in states if s.seq < 10**9]
-    ref = run_sampled(PaperTrajectory(), 100.0, 12.0, ControllerParams())
+    ref = run_sampled(PaperTrajectory(), 100.0, DURATION_S, ControllerParams())
     e = np.array([vec(s.e) for s in good])
     bad_rows = [(s.seq, s.status, s.status_text) for s in good if not np.all(np.isfinite(vec(s.e)))]
     assert not bad_rows, bad_rows[:5]

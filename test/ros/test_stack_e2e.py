@@ -158,3 +158,44 @@ def test_bad_scenario_rejected_before_any_process(tmp_path: Path, content: dict,
     assert key in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "run").exists(), "a process started / a folder was written"
+
+
+def test_report_figures_and_summary_match_the_log(paper_runs: tuple[Path, Path],
+                                                   tmp_path: Path) -> None:
+    import json
+
+    from launch_scripts.report import write_report
+
+    out = write_report(paper_runs[0] / "bag", tmp_path / "report")
+    for name in ("fig1_attitude_error", "fig2_angular_velocity_error",
+                 "fig3_inertia_estimates", "fig4_control_torque"):
+        png = out / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    summary = json.loads((out / "summary.json").read_text())
+    states = messages(paper_runs[0] / "bag", itf.CONTROLLER_STATE.name)
+    assert summary["samples"] == len(states)
+    assert summary["e_norm_final"] == pytest.approx(float(np.linalg.norm(vec(states[-1].e))))
+    assert summary["theta_hat_final"]["J12"] == pytest.approx(states[-1].theta_hat[3])
+    assert summary["theta_true"]["J12"] == 1.2
+    # ω̃ from truth: the loop tracks, so it shrinks over the run
+    assert summary["omega_tilde_norm_final_rad_s"] < summary["omega_tilde_rms_rad_s"]
+
+
+def test_realtime_run_tracks(ros_env: dict[str, str], tmp_path: Path) -> None:
+    """Wall-clock timers at 100 Hz for 6 s: every node in its own process, the loop closes.
+
+    Loose bounds: a loaded 2-core CI machine may make ticks late (that is what the realtime
+    benchmark measures); here we check that the stack works in this mode.
+    """
+    out = tmp_path / "rt"
+    run_stack(ros_env, out, "paper", "--mode", "realtime", "--duration", "6", "--no-report",
+              timeout_s=180)
+    states = messages(out / "bag", itf.CONTROLLER_STATE.name)
+    assert len(states) >= 0.6 * 600, len(states)
+    stamps = np.array([stamp_s(s.header) for s in states])
+    assert np.all(np.diff(stamps) > 0)
+    stepped = [s for s in states if s.status in (s.STATUS_OK, s.STATUS_INITIALIZED)]
+    assert len(stepped) >= 0.9 * len(states)  # only the first few wait for a reference
+    e = np.array([np.linalg.norm(vec(s.e)) for s in stepped])
+    assert e[0] > 0.9  # |e(0)| = |q_d(0)| = 1 for the paper scenario
+    assert e[-1] < 0.5 * e[0], (e[0], e[-1])
