@@ -24,6 +24,7 @@ CONSOLE_SCRIPTS = [
     "plant_node = sim_plant.plant_node:main",
     "recorder_node = launch_scripts.recorder_node:main",
     "attitude-stack = launch_scripts.launcher:main",
+    "attitude-log = launch_scripts.log_tool:main",
 ]
 
 setup(

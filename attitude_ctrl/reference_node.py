@@ -6,11 +6,13 @@ The trajectory is a closed-form core (``attitude_ctrl.reference``) chosen by the
 |q_d| would exceed ``max_mrp_norm`` within ``duration_s``.
 
 Time modes: ``lockstep`` publishes one reference for every ``/clock`` tick, stamped with
-it; ``realtime`` publishes at ``rate_hz`` on the node clock. The trajectory's time is
-t = (stamp - epoch_ns) [s].
+it (the next tick's ahead of time, see ``on_clock``); ``realtime`` publishes at ``rate_hz``
+on the node clock. The trajectory's time is t = (stamp - epoch_ns) [s].
 """
 
 from __future__ import annotations
+
+import collections
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
@@ -65,9 +67,10 @@ class ReferenceNode(Node):
                                          qos_profile(itf.REFERENCE))
         self.n_published = 0
         self.epoch_ns = v["epoch_ns"]
+        self.last_tick_ns: int | None = None
+        self.published: collections.deque[int] = collections.deque(maxlen=8)  # recent stamps
         if v["time_mode"] == "lockstep":
-            self.create_subscription(ClockMsg, itf.CLOCK.name,
-                                     lambda m: self.publish_at(stamp_to_ns(m.clock)),
+            self.create_subscription(ClockMsg, itf.CLOCK.name, self.on_clock,
                                      qos_profile(itf.CLOCK))
         else:
             self.running = not v["wait_for_start"]
@@ -106,6 +109,25 @@ class ReferenceNode(Node):
                                    duration_s=v["duration_s"])
         except ValueError as exc:
             raise NodeConfigError(f"{name} trajectory: {exc}") from None
+
+    def on_clock(self, msg: ClockMsg) -> None:
+        """Lockstep: the reference for this tick, and one for the tick predicted next.
+
+        Publishing the next sample's reference now takes the reference node off the
+        critical path of a lockstep sample (plant -> controller -> plant): it is there
+        before the plant publishes that sample. The prediction is the last tick interval;
+        if the next tick comes at another time, its reference is published then. Each
+        stamp is published once, so the controller's exact pairing is unchanged.
+        """
+        now_ns = stamp_to_ns(msg.clock)
+        if now_ns not in self.published:
+            self.publish_at(now_ns)
+            self.published.append(now_ns)
+        last = self.last_tick_ns
+        if last is not None and now_ns > last and (2 * now_ns - last) not in self.published:
+            self.publish_at(2 * now_ns - last)
+            self.published.append(2 * now_ns - last)
+        self.last_tick_ns = now_ns
 
     def on_start(self, msg: Header) -> None:
         if not self.running:

@@ -21,9 +21,10 @@ import numpy as np
 import scipy
 
 try:  # python -m bench.run_all
-    from bench import fidelity, step_cost
+    from bench import fidelity, log_bench, step_cost
 except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
     import fidelity  # type: ignore[no-redef]
+    import log_bench  # type: ignore[no-redef]
     import step_cost  # type: ignore[no-redef]
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -80,6 +81,13 @@ def main(argv: list[str] | None = None) -> int:
     _write("fidelity", "Sampled-data fidelity vs continuous time", md,
            {"fidelity": fid, "long_run": long}, info)
     print(f"[fidelity: {time.perf_counter() - t0:.0f} s]", flush=True)
+
+    t0 = time.perf_counter()
+    log_ok = log_bench.main(["--duration", "600"] if args.quick else []) == 0
+    print(f"[log tool: {time.perf_counter() - t0:.0f} s]", flush=True)
+    if not log_ok:
+        print("attitude-log info/report target missed (bench/results/log_bench.md)",
+              file=sys.stderr)
 
     missed = [n for n, t in step_cost.TARGETS_US.items() if costs[n]["median_us"] > t]
     if missed:

@@ -142,24 +142,30 @@ def _figure(path: Path, t: np.ndarray, series: np.ndarray, labels: list[str], ti
     plt.close(fig)
 
 
-def write_report(bag_dir: Path, out_dir: Path) -> Path:
-    """Write fig1..fig4 PNGs and summary.json for the bag at ``bag_dir`` into ``out_dir``."""
-    d = load_run(Path(bag_dir))
-    out_dir = Path(out_dir)
+def write_figures(d: RunData, out_dir: Path, plot: RunData | None = None) -> None:
+    """fig1..fig4 PNGs of ``plot`` (default ``d``; a thinned copy for long runs) and
+    summary.json of ``d`` (every sample) into ``out_dir``."""
+    p = d if plot is None else plot
     out_dir.mkdir(parents=True, exist_ok=True)
-    _figure(out_dir / "fig1_attitude_error.png", d.t_state, d.e, ["e1", "e2", "e3"],
+    _figure(out_dir / "fig1_attitude_error.png", p.t_state, p.e, ["e1", "e2", "e3"],
             "Attitude tracking error e = q_d - q", "e [-]")
-    if len(d.t_truth):
-        _figure(out_dir / "fig2_angular_velocity_error.png", d.t_truth, d.omega_tilde,
+    if len(p.t_truth):
+        _figure(out_dir / "fig2_angular_velocity_error.png", p.t_truth, p.omega_tilde,
                 ["w~1", "w~2", "w~3"], "Angular velocity tracking error (from truth)",
                 "omega_d - omega [rad/s]")
-    _figure(out_dir / "fig3_inertia_estimates.png", d.t_state, d.theta_hat,
+    _figure(out_dir / "fig3_inertia_estimates.png", p.t_state, p.theta_hat,
             [f"theta_hat {n}" for n in THETA_ORDER],
-            "Inertia estimates (true values dashed)", "theta_hat [kg m^2]", d.theta_true)
-    _figure(out_dir / "fig4_control_torque.png", d.t_state, d.torque,
+            "Inertia estimates (true values dashed)", "theta_hat [kg m^2]", p.theta_true)
+    _figure(out_dir / "fig4_control_torque.png", p.t_state, p.torque,
             ["tau1", "tau2", "tau3"], "Control torque", "tau [N m]")
     (out_dir / "summary.json").write_text(json.dumps(summary(d), indent=2) + "\n",
                                           encoding="utf-8")
+
+
+def write_report(bag_dir: Path, out_dir: Path) -> Path:
+    """Write fig1..fig4 PNGs and summary.json for the bag at ``bag_dir`` into ``out_dir``."""
+    out_dir = Path(out_dir)
+    write_figures(load_run(Path(bag_dir)), out_dir)
     return out_dir
 
 

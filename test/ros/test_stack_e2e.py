@@ -63,7 +63,8 @@ def test_every_topic_recorded_and_counts_match_metadata(paper_runs: tuple[Path, 
     n_samples = round(DURATION_S * 100) + 1
     assert meta_counts[itf.ATTITUDE.name] == n_samples
     assert meta_counts[itf.CLOCK.name] == n_samples
-    assert meta_counts[itf.REFERENCE.name] == n_samples
+    # one reference per sample, plus the one published ahead for the tick after the last
+    assert meta_counts[itf.REFERENCE.name] == n_samples + 1
     # every sample but the last (the run ends after publishing it) is answered
     assert meta_counts[itf.TORQUE.name] >= n_samples - 1
     assert meta_counts[itf.CONTROLLER_STATE.name] == meta_counts[itf.TORQUE.name]

@@ -1,0 +1,563 @@
+"""Opening logs for ``attitude-log``: path resolution, checks, the summary, fast column decoding.
+
+A *log* is a rosbag2-layout bag folder (``metadata.yaml`` + MCAP, see ``docs/logs.md``); the
+tools also accept the run folder around it (``runs/<name>/`` with ``bag/``). Everything here
+turns a bad input into a ``LogError`` with one clear sentence, never writes, and reads only
+what it needs: ``info`` reads the MCAP summary and two chunks; the report decodes numeric
+fields of whole topics with numpy straight from the CDR bytes (``decode_columns``).
+"""
+
+from __future__ import annotations
+
+import os
+import zlib
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import yaml
+
+from launch_scripts import bag
+from launch_scripts.bag import BagError
+
+CDR_HEADER_BYTES = 4     # encapsulation header before the CDR payload
+_CDR_LE = 0x01           # encapsulation id low byte: CDR little endian
+
+
+class LogError(ValueError):
+    """A log cannot be used as asked; the message names the path and the reason."""
+
+
+@dataclass(frozen=True)
+class LogPaths:
+    """Where a log lives: its bag folder and, when it is part of a run, the run folder."""
+
+    bag_dir: Path
+    run_dir: Path | None
+
+    @property
+    def mcap_files(self) -> list[Path]:
+        """The MCAP files in the bag folder (on disk, whatever metadata.yaml says)."""
+        return sorted(self.bag_dir.glob("*.mcap"))
+
+
+def resolve_log(path: str | os.PathLike[str]) -> LogPaths:
+    """The bag folder of ``path``: a bag folder, a run folder with ``bag/`` or an MCAP file
+    inside a bag folder. LogError when there is no log there."""
+    p = Path(path).expanduser()
+    if not p.exists():
+        raise LogError(f"no log at {p}: it does not exist")
+    if p.is_file():
+        if p.suffix != ".mcap":
+            raise LogError(f"{p} is not a log (expected a bag folder or an .mcap file)")
+        p = p.parent
+    if not (p / bag.METADATA_FILE).is_file() and not any(p.glob("*.mcap")) \
+            and (p / "bag").is_dir():
+        p = p / "bag"
+    if not (p / bag.METADATA_FILE).is_file() and not any(p.glob("*.mcap")):
+        raise LogError(f"no log in {p}: no {bag.METADATA_FILE}, no .mcap file and no bag/ "
+                       "folder")
+    run_dir = p.parent if (p.parent / "config.yaml").is_file() else None
+    return LogPaths(p.absolute(), run_dir.absolute() if run_dir else None)
+
+
+@dataclass
+class TopicInfo:
+    """One topic of a log: type, count, first/last log time [ns since epoch]."""
+
+    name: str
+    ros_type: str
+    count: int
+    first_log_ns: int | None = None
+    last_log_ns: int | None = None
+
+
+@dataclass
+class LogSummary:
+    """What ``info`` reports, from the MCAP summary of a finished log."""
+
+    paths: LogPaths
+    complete: bool
+    topics: dict[str, TopicInfo]
+    message_count: int
+    start_ns: int                   # first log time [ns since epoch]
+    end_ns: int                     # last log time [ns since epoch]
+    sim_start_ns: int | None = None  # sim/ROS time span from /clock or header stamps [ns]
+    sim_end_ns: int | None = None
+    sim_source: str = ""            # the topic the sim-time span comes from
+    files: list[str] = field(default_factory=list)
+    problem: str = ""               # why a cut-off log is not complete
+
+    @property
+    def duration_s(self) -> float:
+        return max(0, self.end_ns - self.start_ns) * 1e-9
+
+    def rate_hz(self, topic: str) -> float:
+        """Mean rate of ``topic`` over its own first-to-last span [Hz] (0 below 2 messages)."""
+        t = self.topics[topic]
+        if t.count < 2 or t.first_log_ns is None or t.last_log_ns is None \
+                or t.last_log_ns <= t.first_log_ns:
+            return 0.0
+        return (t.count - 1) / ((t.last_log_ns - t.first_log_ns) * 1e-9)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready form (times in s, rates in Hz)."""
+        return {
+            "bag": str(self.paths.bag_dir), "complete": self.complete, "problem": self.problem,
+            "files": self.files, "message_count": self.message_count,
+            "duration_s": self.duration_s, "start_ns": self.start_ns, "end_ns": self.end_ns,
+            "sim_time_s": None if self.sim_start_ns is None else
+            [self.sim_start_ns * 1e-9, (self.sim_end_ns or 0) * 1e-9],
+            "sim_time_source": self.sim_source,
+            "topics": {n: {"type": t.ros_type, "count": t.count, "rate_hz": self.rate_hz(n)}
+                       for n, t in self.topics.items()},
+        }
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _open_reader(file: Path, stream: IO[bytes]) -> Any:
+    try:
+        return bag._open_ros2_mcap(file, stream)
+    except BagError as exc:
+        raise LogError(str(exc)) from None
+
+
+def _chunks_intact(file: Path, summary: Any) -> bool:
+    """Check every chunk's CRC (uncompressed data) via the summary's chunk index: catches
+    bytes damaged inside chunks (the files carry no data-section CRC). About 0.5 s per
+    300 MB of messages."""
+    with open(file, "rb") as f:
+        for ci in summary.chunk_indexes:
+            f.seek(ci.chunk_start_offset)
+            rec = f.read(ci.chunk_length)
+            if len(rec) != ci.chunk_length or rec[0] != 0x06:
+                return False
+            size = int.from_bytes(rec[25:33], "little")
+            crc = int.from_bytes(rec[33:37], "little")
+            clen = int.from_bytes(rec[37:41], "little")
+            comp = rec[41:41 + clen].decode("utf-8", "replace")
+            rlen = int.from_bytes(rec[41 + clen:49 + clen], "little")
+            body = rec[49 + clen:49 + clen + rlen]
+            try:
+                raw = bag._decompress(comp, body, size)
+            except Exception:  # any decoder failure means a damaged chunk
+                return False
+            if len(raw) != size or (crc and zlib.crc32(raw) != crc):
+                return False
+    return True
+
+
+def check_log(paths: LogPaths, *, verify_crc: bool = True) -> dict[str, Any]:
+    """The metadata of a finished log, checked against its MCAP files (topics, counts) and,
+    with ``verify_crc``, the files' data-section CRC; LogError naming the first problem."""
+    try:
+        info = bag.read_metadata(paths.bag_dir)
+    except BagError as exc:
+        raise LogError(str(exc)) from None
+    meta_counts = {t["topic_metadata"]["name"]: int(t["message_count"])
+                   for t in info.get("topics_with_message_count") or []}
+    meta_types = {t["topic_metadata"]["name"]: t["topic_metadata"]["type"]
+                  for t in info.get("topics_with_message_count") or []}
+    file_counts: dict[str, int] = {}
+    file_types: dict[str, str] = {}
+    for file in bag.bag_files(paths.bag_dir):
+        with open(file, "rb") as stream:
+            summary = _open_reader(file, stream).get_summary()
+        if verify_crc and not _chunks_intact(file, summary):
+            raise LogError(f"{file} is corrupted: a chunk fails its CRC "
+                           "(`attitude-log recover` saves the intact chunks)")
+        if summary.statistics is None:
+            raise LogError(f"{file} has no statistics in its summary; cannot check it")
+        for cid, n in summary.statistics.channel_message_counts.items():
+            channel = summary.channels[cid]
+            file_counts[channel.topic] = file_counts.get(channel.topic, 0) + int(n)
+            file_types[channel.topic] = summary.schemas[channel.schema_id].name
+    nonzero_meta = {k: v for k, v in meta_counts.items() if v}
+    if nonzero_meta != file_counts or int(info.get("message_count", -1)) != sum(
+            file_counts.values()):
+        diff = sorted(set(nonzero_meta) ^ set(file_counts)) or [
+            t for t in file_counts if nonzero_meta.get(t) != file_counts[t]]
+        topic = diff[0] if diff else "(total)"
+        raise LogError(
+            f"{paths.bag_dir / bag.METADATA_FILE} disagrees with the MCAP files: {topic} has "
+            f"{file_counts.get(topic, sum(file_counts.values()))} messages in the files, "
+            f"{nonzero_meta.get(topic, info.get('message_count'))} in metadata.yaml")
+    wrong = [t for t in file_types if meta_types.get(t) != file_types[t]]
+    if wrong:
+        raise LogError(f"{paths.bag_dir / bag.METADATA_FILE} disagrees with the MCAP files: "
+                       f"{wrong[0]} is {file_types[wrong[0]]} in the file, "
+                       f"{meta_types.get(wrong[0])} in metadata.yaml")
+    return info
+
+
+def open_log(path: str | os.PathLike[str], *, verify_crc: bool = True) -> LogPaths:
+    """Resolve and check a finished log (``check_log``); LogError otherwise."""
+    paths = resolve_log(path)
+    check_log(paths, verify_crc=verify_crc)
+    return paths
+
+
+def check_topics(wanted: Iterable[str], available: Iterable[str]) -> list[str]:
+    """``wanted`` unchanged if every name is in ``available``; LogError naming the first that
+    is not."""
+    have = set(available)
+    out = list(wanted)
+    for name in out:
+        if name not in have:
+            raise LogError(f"unknown topic {name!r}: the log has {sorted(have)}")
+    return out
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def stamp_ns(data: bytes | memoryview) -> int:
+    """Header stamp [ns] of a CDR message whose first field is a ``builtin_interfaces/Time``
+    (``std_msgs/Header`` first, or ``rosgraph_msgs/Clock``)."""
+    order = "little" if data[1] == _CDR_LE else "big"
+    sec = int.from_bytes(data[4:8], order, signed=True)
+    nsec = int.from_bytes(data[8:12], order)
+    return sec * 1_000_000_000 + nsec
+
+
+def has_leading_stamp(schema_text: str) -> bool:
+    """True when the type's first field is a Header or a Time (so ``stamp_ns`` applies)."""
+    for line in schema_text.splitlines():
+        tokens = line.split("#", 1)[0].split()
+        if len(tokens) >= 2 and "=" not in line.split("#", 1)[0]:
+            return tokens[0] in ("std_msgs/Header", "Header", "builtin_interfaces/Time")
+    return False
+
+
+def iter_raw(paths: LogPaths, topics: Sequence[str] | None = None, *,
+             start_ns: int | None = None,
+             log_time_order: bool = True) -> Iterator[tuple[str, str, Any]]:
+    """(topic, ros type, mcap Message record) of a checked log; damage found on the way
+    (a chunk failing its CRC) raises LogError instead of an mcap exception."""
+    from mcap.exceptions import McapError
+
+    for file in bag.bag_files(paths.bag_dir):
+        with open(file, "rb") as stream:
+            reader = _open_reader(file, stream)
+            reader._validate_crcs = True  # SeekingReader checks chunk CRCs when set
+            try:
+                for schema, channel, message in reader.iter_messages(
+                        topics=None if topics is None else list(topics), start_time=start_ns,
+                        log_time_order=log_time_order):
+                    yield channel.topic, schema.name if schema else "", message
+            except (McapError, ValueError, OSError, EOFError, KeyError) as exc:
+                raise LogError(f"{file} is damaged: {exc}") from None
+
+
+def collect_topics(paths: LogPaths, topics: Sequence[str]) -> dict[str, list[bytes]]:
+    """The CDR bytes of every message of ``topics``, in file order, per topic."""
+    out: dict[str, list[bytes]] = {t: [] for t in topics}
+    for topic, _type, message in iter_raw(paths, topics, log_time_order=False):
+        out[topic].append(message.data)
+    return out
+
+
+# --------------------------------------------------------------------------- info
+
+
+def _summary_of(paths: LogPaths) -> LogSummary:
+    topics: dict[str, TopicInfo] = {}
+    files = []
+    start, end = None, None
+    sim: list[tuple[int, int, str]] = []
+    for file in bag.bag_files(paths.bag_dir):
+        files.append(file.name)
+        with open(file, "rb") as stream:
+            reader = _open_reader(file, stream)
+            summary = reader.get_summary()
+            stats = summary.statistics
+            for cid, n in stats.channel_message_counts.items():
+                ch = summary.channels[cid]
+                t = topics.setdefault(ch.topic, TopicInfo(ch.topic,
+                                                          summary.schemas[ch.schema_id].name, 0))
+                t.count += int(n)
+            if stats.message_count:
+                start = stats.message_start_time if start is None else min(
+                    start, stats.message_start_time)
+                end = stats.message_end_time if end is None else max(end,
+                                                                      stats.message_end_time)
+            try:
+                _topic_spans(reader, summary, topics, sim)
+            except Exception as exc:  # mcap raises several types for a damaged chunk
+                raise LogError(f"{file} is damaged: {exc}") from None
+    summ = LogSummary(paths, True, topics, sum(t.count for t in topics.values()),
+                      start or 0, end or 0, files=files)
+    if sim:
+        clock = [s for s in sim if s[2] == "/clock"]
+        lo, hi, src = (clock or sim)[0]
+        summ.sim_start_ns, summ.sim_end_ns, summ.sim_source = lo, hi, src
+    return summ
+
+
+def _topic_spans(reader: Any, summary: Any, topics: dict[str, TopicInfo],
+                 sim: list[tuple[int, int, str]]) -> None:
+    """First/last log times per topic and the stamp span of /clock (else of the first
+    stamped topic), from only the first and last chunk holding each channel."""
+    from mcap.reader import breakup_chunk
+
+    by_channel: dict[int, list[Any]] = {}
+    for ci in summary.chunk_indexes:
+        for cid in ci.message_index_offsets:
+            by_channel.setdefault(cid, []).append(ci)
+    stamped = [cid for cid, ch in summary.channels.items()
+               if has_leading_stamp(summary.schemas[ch.schema_id].data.decode())]
+    stamped.sort(key=lambda c: (summary.channels[c].topic != "/clock", c))
+    chunk_cache: dict[int, list[Any]] = {}
+
+    def messages_of(ci: Any, cid: int) -> list[Any]:
+        if ci.chunk_start_offset not in chunk_cache:
+            reader._stream.seek(ci.chunk_start_offset + 1 + 8)
+            from mcap.data_stream import ReadDataStream
+            from mcap.records import Chunk
+
+            chunk = Chunk.read(ReadDataStream(reader._stream))
+            chunk_cache[ci.chunk_start_offset] = breakup_chunk(chunk, validate_crc=True)
+        return [r for r in chunk_cache[ci.chunk_start_offset]
+                if getattr(r, "channel_id", None) == cid and hasattr(r, "log_time")]
+
+    for cid, chunks in by_channel.items():
+        topic = topics[summary.channels[cid].topic]
+        first = min(chunks, key=lambda c: c.message_start_time)
+        last = max(chunks, key=lambda c: c.message_end_time)
+        msgs_first = messages_of(first, cid)
+        msgs_last = messages_of(last, cid) if last is not first else msgs_first
+        if not msgs_first or not msgs_last:
+            continue
+        lo = min(m.log_time for m in msgs_first)
+        hi = max(m.log_time for m in msgs_last)
+        topic.first_log_ns = lo if topic.first_log_ns is None else min(topic.first_log_ns, lo)
+        topic.last_log_ns = hi if topic.last_log_ns is None else max(topic.last_log_ns, hi)
+        if stamped and cid == stamped[0]:
+            first_msg = min(msgs_first, key=lambda m: m.log_time)
+            last_msg = max(msgs_last, key=lambda m: m.log_time)
+            sim.append((stamp_ns(first_msg.data), stamp_ns(last_msg.data),
+                        summary.channels[cid].topic))
+
+
+def _scan_summary(paths: LogPaths, problem: str) -> LogSummary:
+    """Info of a cut-off log: a full tolerant scan of its MCAP files (what recover saves)."""
+    topics: dict[str, TopicInfo] = {}
+    sim: dict[str, list[int]] = {}
+    files = []
+    for file in paths.mcap_files:
+        files.append(file.name)
+        try:
+            scan = bag.scan_mcap(file)
+        except BagError as exc:
+            raise LogError(str(exc)) from None
+        for m in scan.messages:
+            ch = scan.channels.get(m.channel_id)
+            if ch is None:
+                continue
+            schema = scan.schemas.get(ch.schema_id)
+            t = topics.setdefault(ch.topic, TopicInfo(ch.topic, schema.name if schema else "", 0))
+            t.count += 1
+            t.first_log_ns = m.log_time_ns if t.first_log_ns is None else min(t.first_log_ns,
+                                                                            m.log_time_ns)
+            t.last_log_ns = m.log_time_ns if t.last_log_ns is None else max(t.last_log_ns,
+                                                                          m.log_time_ns)
+            if schema is not None and len(m.data) >= 12 and (
+                    ch.topic == "/clock" or has_leading_stamp(schema.data.decode())):
+                s = stamp_ns(m.data)
+                span = sim.setdefault(ch.topic, [s, s])
+                span[0], span[1] = min(span[0], s), max(span[1], s)
+    firsts = [t.first_log_ns for t in topics.values() if t.first_log_ns is not None]
+    lasts = [t.last_log_ns for t in topics.values() if t.last_log_ns is not None]
+    out = LogSummary(paths, False, topics, sum(t.count for t in topics.values()),
+                     min(firsts, default=0), max(lasts, default=0), files=files,
+                     problem=problem)
+    if sim:
+        src = "/clock" if "/clock" in sim else sorted(sim)[0]
+        out.sim_start_ns, out.sim_end_ns, out.sim_source = sim[src][0], sim[src][1], src
+    return out
+
+
+def log_info(path: str | os.PathLike[str], *, verify_crc: bool = True) -> LogSummary:
+    """``attitude-log info``: a finished log from its summary (checked against
+    metadata.yaml); a log whose recorder was cut off (no metadata.yaml, no summary) from a
+    tolerant scan, marked incomplete. LogError for anything else."""
+    paths = resolve_log(path)
+    if not (paths.bag_dir / bag.METADATA_FILE).is_file():
+        return _scan_summary(paths, f"no {bag.METADATA_FILE}: the recording was cut off "
+                                    "(`attitude-log recover` salvages it)")
+    try:
+        check_log(paths, verify_crc=verify_crc)
+    except LogError as exc:
+        if "no MCAP summary" in str(exc):
+            return _scan_summary(paths, str(exc))
+        raise
+    return _summary_of(paths)
+
+
+# --------------------------------------------------------------------------- columns
+
+_PRIM = {"bool": "u1", "byte": "u1", "char": "u1", "uint8": "u1", "int8": "i1",
+         "uint16": "u2", "int16": "i2", "uint32": "u4", "int32": "i4", "uint64": "u8",
+         "int64": "i8", "float32": "f4", "float64": "f8"}
+
+
+@dataclass(frozen=True)
+class _Field:
+    path: str          # dotted field name ("header.stamp.sec", "e.x")
+    kind: str          # a _PRIM key, "string", or "seq:<prim>" (unbounded/bounded array)
+    count: int = 1     # fixed array length (1 for scalars)
+
+
+def _parse_definitions(text: str) -> dict[str, list[tuple[str, str]]]:
+    """{type name: [(field type, field name)]} of a ros2msg schema text; the first entry
+    is keyed ""."""
+    out: dict[str, list[tuple[str, str]]] = {}
+    name = ""
+    current: list[tuple[str, str]] = []
+    for line in text.splitlines():
+        if line.startswith(bag.DEFINITION_SEPARATOR):
+            out[name] = current
+            name, current = "?", []
+            continue
+        if line.startswith("MSG: ") and name == "?":
+            name = line[5:].strip()
+            continue
+        code = line.split("#", 1)[0].strip()
+        if not code:
+            continue
+        tokens = code.split()
+        if len(tokens) < 2 or "=" in tokens[1] or (len(tokens) > 2 and tokens[2].startswith("=")):
+            continue   # constant
+        current.append((tokens[0], tokens[1]))
+    out[name] = current
+    return out
+
+
+def _flatten(defs: dict[str, list[tuple[str, str]]], type_key: str, package: str,
+             prefix: str, out: list[_Field], depth: int = 0) -> None:
+    if depth > 20:
+        raise LogError("message definition nests too deeply to decode")
+    for ftype, fname in defs[type_key]:
+        base, count, seq = ftype, 1, False
+        if "[" in ftype:
+            base, rest = ftype.split("[", 1)
+            rest = rest.rstrip("]")
+            if rest and not rest.startswith("<="):
+                count = int(rest)
+            else:
+                seq = True
+        base = base.split("<=", 1)[0]
+        path = f"{prefix}{fname}"
+        if base in _PRIM:
+            out.append(_Field(path, f"seq:{base}" if seq else base, count))
+        elif base in ("string", "wstring"):
+            if seq or count != 1:
+                raise LogError(f"cannot column-decode string arrays ({path})")
+            out.append(_Field(path, "string"))
+        else:
+            full = base if "/" in base else f"{package}/{base}"
+            if full == "Header":
+                full = "std_msgs/Header"
+            key = full if full in defs else full.replace("/msg/", "/")
+            if key not in defs:
+                raise LogError(f"type {full} of {path} is not in the schema")
+            if seq:
+                raise LogError(f"cannot column-decode arrays of messages ({path})")
+            for i in range(count):
+                sub = f"{path}[{i}]." if count > 1 else f"{path}."
+                _flatten(defs, key, key.split("/", 1)[0], sub, out, depth + 1)
+
+
+def column_layout(ros_type: str, schema_text: str) -> list[_Field]:
+    """The flat field list of ``ros_type`` in CDR order, from its schema text."""
+    defs = _parse_definitions(schema_text)
+    out: list[_Field] = []
+    _flatten(defs, "", ros_type.split("/", 1)[0], "", out)
+    return out
+
+
+def _gather(buf: np.ndarray, pos: np.ndarray, width: int, count: int, dtype: str,
+            ends: np.ndarray) -> np.ndarray:
+    if np.any(pos + width * count > ends):
+        raise LogError("a message is shorter than its type: the log is damaged")
+    out = np.empty((len(pos), count), dtype=dtype)
+    offsets = np.arange(width)
+    for i in range(count):   # one element at a time keeps the index array small
+        out[:, i] = buf[pos[:, None] + (i * width + offsets)].view(dtype)[:, 0]
+    return out
+
+
+def decode_columns(ros_type: str, schema_text: str, datas: Sequence[bytes],
+                   wanted: Iterable[str]) -> dict[str, np.ndarray]:
+    """Numeric fields ``wanted`` (dotted paths; a fixed array by its own name) of every
+    message in ``datas``, vectorized over the messages: shape (n,) or (n, k). Strings and
+    variable arrays are stepped over per message (their lengths differ), so the result is
+    exactly what a CDR deserializer gives. Little-endian CDR only (what DDS sends here)."""
+    want = set(wanted)
+    n = len(datas)
+    layout = column_layout(ros_type, schema_text)
+    missing = want - {f.path for f in layout}
+    if missing:
+        raise LogError(f"{ros_type} has no field {sorted(missing)[0]!r}")
+    out: dict[str, np.ndarray] = {}
+    if n == 0:
+        for f in layout:
+            if f.path in want:
+                out[f.path] = np.zeros((0,) if f.count == 1 else (0, f.count),
+                                       dtype=_PRIM[f.kind])
+        return out
+    lengths = np.fromiter((len(d) for d in datas), dtype=np.int64, count=n)
+    buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+    starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    ends = starts + lengths
+    if np.any(lengths < CDR_HEADER_BYTES) or np.any(buf[starts + 1] != _CDR_LE):
+        raise LogError(f"{ros_type}: not little-endian CDR (or a message is empty)")
+    origin = starts + CDR_HEADER_BYTES
+    rel = np.zeros(n, dtype=np.int64)   # position relative to the CDR origin
+
+    def align(size: int) -> None:
+        nonlocal rel
+        rel = (rel + size - 1) // size * size
+
+    for f in layout:
+        if f.kind == "string":
+            align(4)
+            length = _gather(buf, origin + rel, 4, 1, "<u4", ends)[:, 0].astype(np.int64)
+            rel = rel + 4 + length
+        elif f.kind.startswith("seq:"):
+            align(4)
+            count = _gather(buf, origin + rel, 4, 1, "<u4", ends)[:, 0].astype(np.int64)
+            rel = rel + 4
+            width = np.dtype(_PRIM[f.kind[4:]]).itemsize
+            if np.any(count):
+                align(width)
+            rel = rel + count * width
+        else:
+            dtype = "<" + _PRIM[f.kind]
+            width = np.dtype(dtype).itemsize
+            align(width)
+            if f.path in want:
+                col = _gather(buf, origin + rel, width, f.count, dtype, ends)
+                out[f.path] = col[:, 0].copy() if f.count == 1 else col.copy()
+            rel = rel + width * f.count
+    if np.any(origin + rel > ends):
+        raise LogError(f"{ros_type}: a message is shorter than its type: the log is damaged")
+    return out
+
+
+def stamps_of(cols: dict[str, np.ndarray], prefix: str = "header.stamp") -> np.ndarray:
+    """int64 ns stamps from decoded ``<prefix>.sec`` / ``.nanosec`` columns."""
+    return cols[f"{prefix}.sec"].astype(np.int64) * 1_000_000_000 + cols[
+        f"{prefix}.nanosec"].astype(np.int64)
+
+
+def read_yaml(path: Path) -> Any:
+    """A YAML file's content; LogError naming it when it cannot be read."""
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise LogError(f"cannot read {path}: {exc}") from None

@@ -1,0 +1,177 @@
+"""``attitude-log play``: republish a log's messages with their recorded timing.
+
+Like ``ros2 bag play``: the recorded CDR bytes are published as they are (rclpy publishes
+``bytes`` raw), each at ``(log_time − first log_time − start_offset) / rate`` after the
+start, on a steady clock. ``/clock`` is played only with ``clock=True`` (or when named in
+``topics``): the recorded ``/clock`` messages when the log has them, else a ``Clock`` with
+each played message's header stamp, so sim-time nodes follow the recorded sim time.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from attitude_ctrl import interfaces as itf
+from launch_scripts import log_io
+from launch_scripts.log_io import LogError
+
+
+@dataclass(frozen=True)
+class PlayResult:
+    """What was played: messages per output topic and the wall duration [s]."""
+
+    counts: dict[str, int]
+    wall_s: float
+    loops: int
+
+
+def parse_remaps(remaps: Sequence[str]) -> dict[str, str]:
+    """{old: new} of ``old:=new`` strings; LogError for a malformed one."""
+    out: dict[str, str] = {}
+    for r in remaps:
+        old, sep, new = r.partition(":=")
+        if not sep or not old.startswith("/") or not new.startswith("/"):
+            raise LogError(f"bad remap {r!r}: expected /old:=/new")
+        out[old] = new
+    return out
+
+
+def message_class(ros_type: str) -> Any:
+    """The rclpy message class of "pkg/msg/Type"; LogError if it is not installed."""
+    pkg, _, name = ros_type.partition("/msg/")
+    try:
+        return getattr(importlib.import_module(f"{pkg}.msg"), name)
+    except (ImportError, AttributeError):
+        raise LogError(f"message type {ros_type} is not installed; cannot publish it") \
+            from None
+
+
+def _qos(topic: str) -> Any:
+    from attitude_ctrl.ros_util import qos_profile
+
+    try:
+        return qos_profile(itf.topic_by_name(topic))
+    except KeyError:
+        return qos_profile(itf.TopicSpec(topic, ""))
+
+
+def plan(log: str | os.PathLike[str], topics: Sequence[str] | None = None,
+         exclude: Sequence[str] = (), clock: bool = False) -> tuple[log_io.LogPaths,
+                                                                     dict[str, str], bool]:
+    """Check the log and the topic selection before anything starts: (paths, {topic: type}
+    to play, whether to synthesize /clock from header stamps). LogError naming a problem."""
+    summary = log_io.log_info(log)
+    if not summary.complete:
+        raise LogError(f"{summary.paths.bag_dir}: {summary.problem}")
+    available = {n: t.ros_type for n, t in summary.topics.items()}
+    chosen = log_io.check_topics(topics, available) if topics else [
+        n for n in available if n != itf.CLOCK.name]
+    log_io.check_topics(exclude, available)
+    selected = {n: available[n] for n in chosen if n not in set(exclude)}
+    synth = False
+    if clock:
+        if itf.CLOCK.name in available:
+            selected[itf.CLOCK.name] = available[itf.CLOCK.name]
+        else:
+            synth = True
+    if not selected:
+        raise LogError("nothing to play: every topic is excluded")
+    return summary.paths, selected, synth
+
+
+def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
+         topics: Sequence[str] | None = None, exclude: Sequence[str] = (),
+         remap: Sequence[str] = (), start_offset_s: float = 0.0, loop: bool = False,
+         max_loops: int | None = None, wait_for_subscribers_s: float = 0.0,
+         progress: Any = None) -> PlayResult:
+    """Play ``log`` (see the module docstring). ``rate``: speed factor (> 0);
+    ``start_offset_s``: skip this much of the log's start [s of log time]; ``loop``: start
+    again at the end (``max_loops`` bounds it); ``wait_for_subscribers_s``: wait up to this
+    long [s] until every played topic has a subscriber. Ctrl-C stops cleanly."""
+    if not rate > 0:
+        raise LogError(f"--rate must be positive, got {rate}")
+    if start_offset_s < 0:
+        raise LogError(f"--start-offset must be >= 0 s, got {start_offset_s}")
+    names = parse_remaps(remap)
+    paths, selected, synth = plan(log, topics, exclude, clock)
+    classes = {t: message_class(ty) for t, ty in selected.items()}
+    summary = log_io.log_info(paths.bag_dir, verify_crc=False)
+    t_first = summary.start_ns
+    start_ns = t_first + int(start_offset_s * 1e9)
+    if start_ns > summary.end_ns:
+        raise LogError(f"--start-offset {start_offset_s:g} s is past the log's end "
+                       f"({summary.duration_s:.3f} s)")
+    stamped = {t for t in selected if t != itf.CLOCK.name}
+
+    import rclpy
+    from rclpy.node import Node
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Node("attitude_log_play", context=context)
+    counts: dict[str, int] = {}
+    loops = 0
+    t_wall0 = time.monotonic()
+    try:
+        pubs = {t: node.create_publisher(classes[t], names.get(t, t), _qos(t)) for t in selected}
+        clock_pub = None
+        if synth:
+            from rosgraph_msgs.msg import Clock
+
+            clock_pub = node.create_publisher(Clock, names.get(itf.CLOCK.name, itf.CLOCK.name),
+                                              _qos(itf.CLOCK.name))
+        if wait_for_subscribers_s > 0:
+            deadline = time.monotonic() + wait_for_subscribers_s
+            while any(p.get_subscription_count() == 0 for p in pubs.values()):
+                if time.monotonic() > deadline:
+                    lonely = [names.get(t, t) for t, p in pubs.items()
+                              if p.get_subscription_count() == 0]
+                    raise LogError(f"no subscriber on {lonely} within "
+                                   f"{wait_for_subscribers_s:g} s")
+                time.sleep(0.05)
+            time.sleep(0.3)   # let the matched endpoints settle before the first message
+        t_wall0 = time.monotonic()
+        last_clock = None
+        while True:
+            loop_t0 = time.monotonic()
+            for topic, _type, message in log_io.iter_raw(paths, list(selected),
+                                                         start_ns=start_ns):
+                if message.log_time < start_ns:
+                    continue
+                due = loop_t0 + (message.log_time - start_ns) * 1e-9 / rate
+                delay = due - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                if clock_pub is not None and topic in stamped and len(message.data) >= 12:
+                    stamp = log_io.stamp_ns(message.data)
+                    if last_clock is None or stamp > last_clock:
+                        from rosgraph_msgs.msg import Clock
+
+                        msg = Clock()
+                        msg.clock.sec, msg.clock.nanosec = divmod(stamp, 1_000_000_000)
+                        clock_pub.publish(msg)
+                        last_clock = stamp
+                pubs[topic].publish(bytes(message.data))
+                out = names.get(topic, topic)
+                counts[out] = counts.get(out, 0) + 1
+            loops += 1
+            if progress is not None:
+                progress(loops, counts)
+            if not loop or (max_loops is not None and loops >= max_loops):
+                break
+        from rclpy.duration import Duration
+
+        for p in pubs.values():   # reliable topics: let the subscribers take everything
+            p.wait_for_all_acked(Duration(seconds=5))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        wall = time.monotonic() - t_wall0
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    return PlayResult(counts, wall, loops)

@@ -1,0 +1,174 @@
+"""attitude-log: look at, replay, re-simulate, report on and recover the stack's logs.
+
+Thin argparse front over one library function per subcommand (``log_io.log_info``,
+``log_play.play``, ``log_resim.resim``, ``log_report.write_log_report``,
+``log_recover.recover``). A bad input prints one line ``attitude-log <cmd>: ...`` on stderr
+and exits 1; nothing is ever written over the input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from launch_scripts.bag import BagError
+from launch_scripts.log_io import LogError, LogSummary
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_MISMATCH = 3   # resim --check: the re-simulation differs from the log
+
+
+def _fmt_info(s: LogSummary) -> str:
+    lines = [f"log:       {s.paths.bag_dir}",
+             f"status:    {'complete (finalized)' if s.complete else 'CUT OFF: ' + s.problem}",
+             f"files:     {', '.join(s.files)}",
+             f"messages:  {s.message_count}",
+             f"duration:  {s.duration_s:.3f} s (log time)"]
+    if s.sim_start_ns is not None:
+        lines.append(f"sim time:  {s.sim_start_ns * 1e-9:.6f} .. {(s.sim_end_ns or 0) * 1e-9:.6f}"
+                     f" s (from {s.sim_source} stamps)")
+    lines.append("topics:")
+    width = max((len(n) for n in s.topics), default=0)
+    for name, t in s.topics.items():
+        lines.append(f"  {name:<{width}}  {t.ros_type:<32} {t.count:>9} msgs "
+                     f"{s.rate_hz(name):9.2f} Hz")
+    return "\n".join(lines)
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from launch_scripts.log_io import log_info
+
+    s = log_info(args.log)
+    print(json.dumps(s.as_dict(), indent=2) if args.json else _fmt_info(s))
+    return EXIT_OK
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    from launch_scripts.log_play import play
+
+    r = play(args.log, rate=args.rate, clock=args.clock, topics=args.topics,
+             exclude=args.exclude or (), remap=args.remap or (), start_offset_s=args.start_offset,
+             loop=args.loop, max_loops=args.loops, wait_for_subscribers_s=args.wait_for_subscribers)
+    print(f"attitude-log play: {sum(r.counts.values())} messages on {len(r.counts)} topics in "
+          f"{r.wall_s:.3f} s wall ({r.loops} pass{'es' if r.loops != 1 else ''})",
+          file=sys.stderr)
+    return EXIT_OK
+
+
+def cmd_resim(args: argparse.Namespace) -> int:
+    from launch_scripts.log_resim import resim
+
+    r = resim(args.log, params=args.params, out_dir=args.out,
+              progress=None if args.quiet else lambda n, total: print(
+                  f"  {n}/{total} samples", file=sys.stderr))
+    print(f"resim: {r.samples_fed} samples fed, {r.samples_compared} compared; largest "
+          f"difference: torque {r.max_torque_diff_N_m:.6g} N m, theta_hat "
+          f"{r.max_theta_diff_kg_m2:.6g} kg m^2 ({'exact match' if r.exact else 'differs'})")
+    print(f"resim: outputs and comparison in {r.out_dir}"
+          + (" (report written)" if r.report_written else ""))
+    return EXIT_MISMATCH if args.check and not r.exact else EXIT_OK
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from launch_scripts.log_report import RRD_NAME, open_viewer, write_log_report
+
+    out = write_log_report(args.log, args.out)
+    print(out)
+    if args.open:
+        print(f"attitude-log report: {open_viewer(out / RRD_NAME)}", file=sys.stderr)
+    return EXIT_OK
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from launch_scripts.log_recover import recover
+
+    r = recover(args.log, args.out)
+    print(f"recovered {r.messages} messages on {len(r.topics)} topics into {r.out_dir} "
+          f"({r.chunks_ok} intact chunks, {r.chunks_damaged} damaged, {r.bytes_dropped} "
+          "unreadable bytes at the end)")
+    for topic, n in r.topics.items():
+        print(f"  {topic}: {n}")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="attitude-log", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    log_help = "bag folder (metadata.yaml + MCAP), its run folder, or an .mcap file"
+
+    p = sub.add_parser("info", help="topics, counts, rates, time spans, completeness",
+                       description="Topics, types, counts, duration, mean rates, sim-time "
+                       "span and whether the log was finalized, from the MCAP summary.")
+    p.add_argument("log", type=Path, help=log_help)
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("play", help="republish a log with its recorded timing",
+                       description="Republish the recorded messages with their recorded "
+                       "timing, like `ros2 bag play`. /clock is played only with --clock.")
+    p.add_argument("log", type=Path, help=log_help)
+    p.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    p.add_argument("--clock", action="store_true",
+                   help="publish /clock from the recorded sim time (the log's /clock, else "
+                   "the played messages' header stamps)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="play only these topics")
+    p.add_argument("--exclude", nargs="+", metavar="TOPIC", help="do not play these topics")
+    p.add_argument("--remap", nargs="+", metavar="OLD:=NEW", help="publish OLD as NEW")
+    p.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                   help="skip the first S seconds of the log")
+    p.add_argument("--loop", action="store_true", help="start again at the end (Ctrl-C stops)")
+    p.add_argument("--loops", type=int, default=None, metavar="N",
+                   help="with --loop: stop after N passes")
+    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds until every played topic has a subscriber")
+    p.set_defaults(func=cmd_play)
+
+    p = sub.add_parser("resim", help="re-run a fresh controller on the recorded inputs",
+                       description="Feed the recorded attitude and reference, in order, into "
+                       "a fresh controller process and compare torque and theta_hat with "
+                       "the log sample by sample.")
+    p.add_argument("log", type=Path, help=log_help)
+    p.add_argument("--params", type=Path, help="controller parameters overriding the recorded "
+                   "ones (a ROS params file or a flat YAML mapping)")
+    p.add_argument("--out", type=Path, help="output folder (default: <run>/resim, numbered)")
+    p.add_argument("--check", action="store_true",
+                   help=f"exit {EXIT_MISMATCH} unless the match is exact")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=cmd_resim)
+
+    p = sub.add_parser("report", help="figures, summary.json and a Rerun .rrd",
+                       description="Figures 1-4, summary.json and a Rerun recording "
+                       "(recording.rrd: body axes actual vs desired, e, omega~, theta_hat, "
+                       "tau on the recorded timeline).")
+    p.add_argument("log", type=Path, help=log_help)
+    p.add_argument("--out", type=Path, help="report folder (default: <run>/report)")
+    p.add_argument("--open", action="store_true",
+                   help="start the Rerun viewer on the recording (needs a display)")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("recover", help="salvage a log whose recorder died",
+                       description="Salvage every intact chunk of a cut-off log into a new, "
+                       "complete, indexed log with a rebuilt metadata.yaml.")
+    p.add_argument("log", type=Path, help=log_help)
+    p.add_argument("--out", type=Path, help="new bag folder (default: <bag>_recovered)")
+    p.set_defaults(func=cmd_recover)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (LogError, BagError) as exc:
+        print(f"attitude-log {args.command}: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print(f"attitude-log {args.command}: interrupted", file=sys.stderr)
+        return EXIT_ERROR
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,215 @@
+"""attitude-log with real DDS and real processes: play, resim, recover after SIGKILL.
+
+One lockstep run of the paper scenario (module fixture, launcher process) is the log that
+is played into a fresh controller process, re-simulated, and whose recorder is killed.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from stack_util import messages, run_stack, vec
+
+from attitude_ctrl import interfaces as itf
+from launch_scripts import bag, log_tool
+
+pytestmark = [pytest.mark.ros]
+
+DURATION_S = 6.0
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory: pytest.TempPathFactory,
+                 domain_env_factory: Callable[[], dict[str, str]]) -> Path:
+    out = tmp_path_factory.mktemp("log") / "run"
+    run_stack(domain_env_factory(), out, "paper", "--duration", str(DURATION_S), "--no-report")
+    return out
+
+
+class Listener:
+    """An rclpy node of the test's own, in its own context, recording raw messages with
+    their monotonic receive time [s]; spins in a thread."""
+
+    def __init__(self, topics: dict[str, str], use_sim_time: bool = False) -> None:
+        import rclpy
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+
+        from attitude_ctrl.ros_util import qos_profile
+        from launch_scripts.log_play import message_class
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+        self.node = Node("log_test_listener", context=self.context,
+                         parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+        self.got: dict[str, list[tuple[float, bytes]]] = {t: [] for t in topics}
+        for topic, ros_type in topics.items():
+            try:
+                spec = itf.topic_by_name(topic)
+            except KeyError:
+                spec = itf.TopicSpec(topic, ros_type)
+            self.node.create_subscription(
+                message_class(ros_type), topic,
+                lambda data, t=topic: self.got[t].append((time.monotonic(), data)),
+                qos_profile(spec), raw=True)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.stop = False
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while not self.stop:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self.stop = True
+        self.thread.join(5)
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+
+
+def test_resim_of_a_lockstep_log_is_exact(lockstep_run: Path, ros_env: dict[str, str],
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    assert log_tool.main(["resim", str(lockstep_run), "--quiet", "--check"]) == 0
+    out = capsys.readouterr().out
+    assert "largest difference: torque 0 N m, theta_hat 0 kg m^2 (exact match)" in out, out
+    n = round(DURATION_S * 100) + 1
+    assert f"{n} samples fed" in out
+    resim_bag = lockstep_run / "resim" / "bag"
+    recorded = [m.data for m in bag.read_bag(lockstep_run / "bag",
+                                             topics=[itf.TORQUE.name])]
+    again = [m.data for m in bag.read_bag(resim_bag, topics=[itf.TORQUE.name])]
+    assert again[:len(recorded)] == recorded     # byte for byte, sample by sample
+
+
+def test_resim_with_other_gains_differs_and_reports(lockstep_run: Path, ros_env: dict[str, str],
+                                                    tmp_path: Path) -> None:
+    import json
+
+    params = tmp_path / "gains.yaml"
+    params.write_text(yaml.safe_dump({"k_s": 30.0}))
+    out = tmp_path / "resim"
+    assert log_tool.main(["resim", str(lockstep_run), "--params", str(params), "--out",
+                          str(out), "--quiet"]) == 0
+    comparison = json.loads((out / "comparison.json").read_text())
+    assert comparison["params_changed"] and not comparison["exact"]
+    assert comparison["max_torque_diff_N_m"] > 1e-3
+    for png in ("torque_compare.png", "theta_hat_compare.png"):
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+    assert yaml.safe_load((out / "params" / "controller.yaml").read_text())[
+        "controller"]["ros__parameters"]["k_s"] == 30.0
+
+
+def test_play_into_a_fresh_controller_reproduces_its_torques(
+        lockstep_run: Path, ros_env: dict[str, str], tmp_path: Path) -> None:
+    listener = Listener({itf.TORQUE.name: itf.TORQUE.type})
+    ctrl = subprocess.Popen(
+        [sys.executable, "-m", "attitude_ctrl.controller_node", "--ros-args", "--params-file",
+         str(lockstep_run / "params" / "controller.yaml"), "-p", "use_sim_time:=false"],
+        env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30
+        while listener.node.count_publishers(itf.TORQUE.name) == 0:
+            assert time.monotonic() < deadline, "controller did not come up"
+            time.sleep(0.1)
+        time.sleep(0.5)
+        proc = subprocess.run(
+            [sys.executable, "-m", "launch_scripts.log_tool", "play", str(lockstep_run),
+             "--topics", itf.REFERENCE.name, itf.ATTITUDE.name, "--rate", "4",
+             "--wait-for-subscribers", "30"], env=ros_env, capture_output=True, text=True,
+            timeout=120, check=False)
+        assert proc.returncode == 0, proc.stderr
+        recorded = [m.data for m in bag.read_bag(lockstep_run / "bag",
+                                                 topics=[itf.TORQUE.name])]
+        deadline = time.monotonic() + 10
+        while len(listener.got[itf.TORQUE.name]) < len(recorded) and time.monotonic() < deadline:
+            time.sleep(0.1)
+    finally:
+        ctrl.send_signal(signal.SIGINT)
+        ctrl.wait(10)
+        listener.close()
+    got = [d for _t, d in listener.got[itf.TORQUE.name]]
+    assert got[:len(recorded)] == recorded
+
+
+def test_play_clock_drives_a_sim_time_node_and_rate_halves_wall_time(
+        lockstep_run: Path, ros_env: dict[str, str]) -> None:
+    listener = Listener({"/played_attitude": itf.ATTITUDE.type}, use_sim_time=True)
+    try:
+        times = []
+        for rate in ("1", "2"):
+            listener.got["/played_attitude"].clear()
+            proc = subprocess.run(
+                [sys.executable, "-m", "launch_scripts.log_tool", "play", str(lockstep_run),
+                 "--topics", itf.ATTITUDE.name, "--remap", "/attitude:=/played_attitude",
+                 "--clock", "--rate", rate, "--wait-for-subscribers", "30"],
+                env=ros_env, capture_output=True, text=True, timeout=120, check=False)
+            assert proc.returncode == 0, proc.stderr
+            time.sleep(0.5)
+            got = listener.got["/played_attitude"]
+            assert len(got) == round(DURATION_S * 100) + 1
+            times.append(got[-1][0] - got[0][0])
+        sim_now = listener.node.get_clock().now().nanoseconds * 1e-9
+    finally:
+        listener.close()
+    assert sim_now == pytest.approx(DURATION_S, abs=1e-6)   # follows the recorded /clock
+    recorded = [m.log_time_ns for m in bag.read_bag(lockstep_run / "bag",
+                                                    topics=[itf.ATTITUDE.name])]
+    span = (recorded[-1] - recorded[0]) * 1e-9
+    assert times[0] == pytest.approx(span, rel=0.25, abs=0.15)
+    assert times[1] == pytest.approx(times[0] / 2, rel=0.25, abs=0.15)
+
+
+@pytest.mark.slow
+def test_recover_after_sigkill_of_the_recorder(
+        ros_env: dict[str, str], tmp_path: Path) -> None:
+    topics = {s.name: s.type for s in (itf.ATTITUDE, itf.REFERENCE, itf.TORQUE,
+                                       itf.CONTROLLER_STATE)}
+    listener = Listener(topics)
+    out = tmp_path / "run"
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration", "120",
+         "--out", str(out), "--no-report", "--quiet"], env=ros_env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len(listener.got[itf.ATTITUDE.name]) < 1200:   # a few seconds into the run
+            assert launcher.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        marker = str(out / "params" / "recorder.yaml")
+        pid = next(int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit()
+                   and marker in (p / "cmdline").read_bytes().decode(errors="replace")
+                   if (p / "cmdline").exists())
+        os.kill(pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        launcher.wait(60)
+    finally:
+        if launcher.poll() is None:
+            launcher.send_signal(signal.SIGINT)
+            launcher.wait(30)
+        listener.close()
+    assert launcher.returncode != 0     # the launcher notices the recorder died
+    assert not (out / "bag" / "metadata.yaml").exists()
+    assert log_tool.main(["recover", str(out)]) == 0
+    recovered = out / "bag_recovered"
+    assert bag.read_metadata(recovered)["message_count"] > 0
+    for topic in topics:
+        saved = {m.data for m in bag.read_bag(recovered, topics=[topic])}
+        old = [d for t, d in listener.got[topic] if t < t_kill - 1.0]
+        assert len(old) > 500
+        lost = [d for d in old if d not in saved]
+        assert not lost, f"{topic}: {len(lost)} of {len(old)} older messages lost"
+    states = messages(recovered, itf.CONTROLLER_STATE.name)
+    assert np.isfinite(vec(states[-1].e)).all()

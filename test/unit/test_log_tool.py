@@ -1,0 +1,267 @@
+"""attitude-log without DDS: info, column decoding, report + .rrd, recover, bad inputs.
+
+Logs are written with the real ``BagWriter`` from messages serialized by rclpy (no DDS
+involved), then read by the tool's library functions and its CLI front (``main``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+
+from attitude_ctrl import interfaces as itf
+from launch_scripts import bag, log_io, log_tool
+from launch_scripts.log_report import write_log_report
+from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, PlantTruth
+
+N = 400           # samples at 100 Hz: 4 s of sim time
+T0_NS = 1_700_000_000_000_000_000   # log (wall) time of the first message [ns]
+
+
+def _stamp(msg: object, ns: int) -> None:
+    header = msg.header  # type: ignore[attr-defined]
+    header.stamp.sec, header.stamp.nanosec = divmod(ns, 1_000_000_000)
+
+
+def write_log(folder: Path, n: int = N, with_summary: bool = True) -> dict[str, list[bytes]]:
+    """A small run folder (config.yaml + bag/) with every topic the report reads."""
+    folder.mkdir(parents=True)
+    (folder / "config.yaml").write_text("plant:\n  J_B: [20, 1.2, 0.9, 1.2, 17, 1.4, 0.9, 1.4, "
+                                        "15]\n", encoding="utf-8")
+    sent: dict[str, list[bytes]] = {}
+    writer = bag.BagWriter(folder / "bag", chunk_size_bytes=4096)
+    for k in range(n):
+        t = k * 10_000_000
+        log_t = T0_NS + k * 10_000_000
+        clock = Clock()
+        clock.clock.sec, clock.clock.nanosec = divmod(t, 1_000_000_000)
+        att = AttitudeMRP(seq=k)
+        att.q.x, att.q.y, att.q.z = 0.1 * np.sin(k * 0.01), 0.2, 0.01 * k
+        _stamp(att, t)
+        ref = AttitudeReference(trajectory="paper" if k % 2 else "x")
+        ref.q_d.x, ref.q_d_dot.y = np.cos(k * 0.02), 0.3 + 1e-3 * k
+        _stamp(ref, t)
+        truth = PlantTruth(seq=k)
+        truth.q.x, truth.omega.z = att.q.x, 0.05 * k
+        _stamp(truth, t)
+        state = ControllerState(seq=k, theta_hat=[k * 0.1 + i for i in range(6)],
+                                n_rejected_attitude=k // 100, status_text="held" * (k % 3))
+        state.e.x, state.torque.y = 1.0 / (1 + k), -0.5 * k
+        _stamp(state, t)
+        state.header.frame_id = "body" * (k % 2)   # varying string lengths shift the layout
+        for spec, msg in ((itf.CLOCK, clock), (itf.ATTITUDE, att), (itf.REFERENCE, ref),
+                          (itf.PLANT_TRUTH, truth), (itf.CONTROLLER_STATE, state)):
+            data = serialize_message(msg)
+            writer.write(spec.name, spec.type, data, log_t, log_t, k)
+            sent.setdefault(spec.name, []).append(data)
+    if with_summary:
+        writer.close()
+    else:   # what a SIGKILL leaves: flushed chunks, no summary, footer or metadata.yaml
+        writer.flush()
+        writer._stream.close()
+    return sent
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, list[bytes]]]:
+    folder = tmp_path_factory.mktemp("log") / "run"
+    return folder, write_log(folder)
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_info_from_summary(run: tuple[Path, dict], capsys: pytest.CaptureFixture[str]) -> None:
+    folder, sent = run
+    s = log_io.log_info(folder)
+    assert s.complete and s.paths.bag_dir == (folder / "bag").absolute()
+    assert {n: t.count for n, t in s.topics.items()} == {n: len(v) for n, v in sent.items()}
+    assert s.topics[itf.ATTITUDE.name].ros_type == itf.ATTITUDE.type
+    assert s.duration_s == pytest.approx((N - 1) * 0.01)
+    assert s.rate_hz(itf.ATTITUDE.name) == pytest.approx(100.0)
+    assert (s.sim_start_ns, s.sim_end_ns, s.sim_source) == (0, (N - 1) * 10_000_000, "/clock")
+    assert log_tool.main(["info", str(folder), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["complete"] is True and out["topics"]["/clock"]["count"] == N
+
+
+def test_decode_columns_equals_rclpy(run: tuple[Path, dict]) -> None:
+    _folder, sent = run
+    datas = sent[itf.CONTROLLER_STATE.name]
+    cols = log_io.decode_columns(itf.CONTROLLER_STATE.type,
+                                 bag.message_definition_text(itf.CONTROLLER_STATE.type), datas,
+                                 ["seq", "e.x", "torque.y", "theta_hat", "n_rejected_attitude",
+                                  "status", "header.stamp.nanosec"])
+    msgs = [deserialize_message(d, ControllerState) for d in datas]
+    assert np.array_equal(cols["theta_hat"], [list(m.theta_hat) for m in msgs])
+    assert np.array_equal(cols["e.x"], [m.e.x for m in msgs])
+    assert np.array_equal(cols["torque.y"], [m.torque.y for m in msgs])
+    assert np.array_equal(cols["n_rejected_attitude"], [m.n_rejected_attitude for m in msgs])
+    assert np.array_equal(cols["header.stamp.nanosec"], [m.header.stamp.nanosec for m in msgs])
+    with pytest.raises(log_io.LogError, match="no field"):
+        log_io.decode_columns(itf.CONTROLLER_STATE.type,
+                              bag.message_definition_text(itf.CONTROLLER_STATE.type), datas,
+                              ["omega.x"])
+
+
+def test_report_and_rrd_match_the_log(run: tuple[Path, dict], tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    from launch_scripts import report
+
+    folder, sent = run
+    out = write_log_report(folder, tmp_path / "rep")
+    for name in ("fig1_attitude_error", "fig2_angular_velocity_error",
+                 "fig3_inertia_estimates", "fig4_control_torque"):
+        assert (out / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+    summary = json.loads((out / "summary.json").read_text())
+    reference = report.summary(report.load_run(folder / "bag"))   # rclpy-based loader
+    assert summary.keys() == reference.keys()
+    for key, value in reference.items():
+        assert summary[key] == (value if value is None else
+                                pytest.approx(value, rel=1e-12, abs=1e-15)), key
+    last = deserialize_message(sent[itf.CONTROLLER_STATE.name][-1], ControllerState)
+    assert summary["theta_hat_final"]["J12"] == last.theta_hat[3]
+
+    rows: dict[str, int] = {}
+    values: dict[str, np.ndarray] = {}
+    for chunk in RrdReader(out / "recording.rrd").stream().collect().stream():
+        if chunk.is_static:
+            continue
+        assert chunk.timeline_names == ["sim_time"]
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+        batch = chunk.to_record_batch()
+        for col in batch.schema.names:
+            if col.startswith(("Scalars:", "Transform3D:quaternion")):
+                values[chunk.entity_path] = np.array(batch.column(col).to_pylist())
+    assert rows == {e: N for e in ("/world/body/actual", "/world/body/desired", "/plots/e",
+                                   "/plots/omega_tilde", "/plots/theta_hat", "/plots/tau")}
+    assert values["/plots/theta_hat"].shape == (N, 6)
+    assert values["/plots/theta_hat"][-1].tolist() == list(last.theta_hat)
+    q = values["/world/body/actual"][0]
+    assert np.linalg.norm(q) == pytest.approx(1.0)
+
+
+def test_recover_a_cut_off_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    folder = tmp_path / "run"
+    sent = write_log(folder, with_summary=False)
+    mcap = folder / "bag" / "bag_0.mcap"
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:-1000])        # and a torn last chunk
+    before = snapshot(folder)
+    s = log_io.log_info(folder)
+    assert not s.complete and "cut off" in s.problem
+    with pytest.raises(bag.BagError, match="recover"):
+        list(bag.read_bag(folder / "bag"))
+    assert log_tool.main(["recover", str(folder)]) == 0
+    assert "recovered" in capsys.readouterr().out
+    out = folder / "bag_recovered"
+    assert snapshot(folder / "bag") == {k[4:]: v for k, v in before.items()
+                                        if k.startswith("bag/")}
+    info = bag.read_metadata(out)
+    got = {t: [m.data for m in bag.read_bag(out, topics=[t])] for t in sent}
+    total = sum(len(v) for v in got.values())
+    assert info["message_count"] == total and total >= 0.9 * sum(len(v) for v in sent.values())
+    for topic, datas in got.items():     # a prefix of what was written, byte for byte
+        assert datas == sent[topic][:len(datas)], topic
+    assert log_io.log_info(out).complete
+    # never over an existing output
+    assert log_tool.main(["recover", str(folder)]) == 1
+    assert "not empty" in capsys.readouterr().err
+
+
+def _bad_inputs(tmp: Path) -> dict[str, Path]:
+    base = tmp / "good"
+    write_log(base, n=50)
+    cases: dict[str, Path] = {}
+
+    def clone(name: str) -> Path:
+        dst = tmp / name
+        shutil.copytree(base, dst)
+        cases[name] = dst
+        return dst / "bag"
+
+    b = clone("truncated")
+    m = b / "bag_0.mcap"
+    m.write_bytes(m.read_bytes()[: m.stat().st_size // 2])
+    b = clone("corrupted")
+    m = b / "bag_0.mcap"
+    raw = bytearray(m.read_bytes())
+    raw[200:260] = bytes(60)
+    m.write_bytes(bytes(raw))
+    b = clone("not_ros2")
+    from mcap.writer import Writer
+
+    with open(b / "bag_0.mcap", "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        sid = w.register_schema("Thing", "jsonschema", b"{}")
+        cid = w.register_channel("/thing", "json", sid)
+        w.add_message(cid, log_time=1, publish_time=1, data=b"{}")
+        w.finish()
+    empty = tmp / "no_log"
+    empty.mkdir()
+    cases["no_log"] = empty
+    b = clone("metadata_disagrees")
+    meta = (b / "metadata.yaml").read_text()
+    (b / "metadata.yaml").write_text(meta.replace("message_count: 50\n", "message_count: 49\n",
+                                                  1))
+    return cases
+
+
+@pytest.fixture(scope="module")
+def bad_inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return _bad_inputs(tmp_path_factory.mktemp("bad"))
+
+
+@pytest.mark.parametrize("case", ["truncated", "corrupted", "not_ros2", "no_log",
+                                  "metadata_disagrees"])
+@pytest.mark.parametrize("command", ["info", "report", "play", "resim"])
+def test_bad_input_one_line_nonzero_nothing_written(
+        bad_inputs: dict[str, Path], case: str, command: str,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    folder = bad_inputs[case]
+    before = snapshot(folder.parent)
+    code = log_tool.main([command, str(folder)])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert len(err.strip().splitlines()) == 1 and err.startswith(f"attitude-log {command}: ")
+    assert "Traceback" not in err
+    assert snapshot(folder.parent) == before
+
+
+def test_unknown_topic_and_bad_remap(run: tuple[Path, dict],
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    folder, _ = run
+    assert log_tool.main(["play", str(folder), "--topics", "/nope"]) == 1
+    err = capsys.readouterr().err
+    assert "unknown topic '/nope'" in err and len(err.strip().splitlines()) == 1
+    assert log_tool.main(["play", str(folder), "--remap", "attitude=x"]) == 1
+    assert "bad remap" in capsys.readouterr().err
+
+
+def test_recover_rejects_non_ros2_and_empty(bad_inputs: dict[str, Path], tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    assert log_tool.main(["recover", str(bad_inputs["not_ros2"]), "--out",
+                          str(tmp_path / "o1")]) == 1
+    assert "not a ROS 2 MCAP" in capsys.readouterr().err
+    assert log_tool.main(["recover", str(bad_inputs["no_log"])]) == 1
+    assert "no log" in capsys.readouterr().err
+    assert not (tmp_path / "o1").exists()
+
+
+def test_every_subcommand_has_help(capsys: pytest.CaptureFixture[str]) -> None:
+    for cmd in ("info", "play", "resim", "report", "recover"):
+        with pytest.raises(SystemExit) as exc:
+            log_tool.main([cmd, "--help"])
+        assert exc.value.code == 0
+        assert "usage: attitude-log " + cmd in capsys.readouterr().out
