@@ -114,7 +114,7 @@ class PlantNode(Node):
     """Thin wrapper: RigidBodyPlant <-> AttitudeMRP / TorqueCommand / PlantTruth / clock."""
 
     def __init__(self) -> None:
-        super().__init__("plant")
+        super().__init__("plant", start_parameter_services=False)
         v = declare_parameters(self, PARAMS)
         self.v = v
         self.plant = RigidBodyPlant(plant_params(v))
@@ -172,13 +172,16 @@ class PlantNode(Node):
 
     # -- outputs -----------------------------------------------------------------------
     def publish_sample(self, stamp_ns: int) -> None:
+        """Attitude first: each DDS publish costs ~0.1 ms here, and only the attitude is on
+        the lockstep critical path (the reference for this stamp went out one tick ahead);
+        truth and clock go out while the controller computes."""
         stamp = ns_to_stamp(stamp_ns)
-        if self.clock_pub is not None:
-            self.clock_pub.publish(ClockMsg(clock=stamp))
         msg = AttitudeMRP(q=to_vector3(self.plant.measurement()), seq=self.seq)
         msg.header.stamp = stamp
         msg.header.frame_id = self.v["frame_id"]
         self.attitude_pub.publish(msg)
+        if self.clock_pub is not None:
+            self.clock_pub.publish(ClockMsg(clock=stamp))
         if self.truth_pub is not None:
             truth = PlantTruth(seq=self.seq, q=to_vector3(self.plant.sigma_BN),
                                omega=to_vector3(self.plant.omega_BN_B),

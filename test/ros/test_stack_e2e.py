@@ -200,3 +200,36 @@ def test_realtime_run_tracks(ros_env: dict[str, str], tmp_path: Path) -> None:
     e = np.array([np.linalg.norm(vec(s.e)) for s in stepped])
     assert e[0] > 0.9  # |e(0)| = |q_d(0)| = 1 for the paper scenario
     assert e[-1] < 0.5 * e[0], (e[0], e[-1])
+
+
+def test_ctrl_c_stops_cleanly_with_a_complete_log(ros_env: dict[str, str],
+                                                  tmp_path: Path) -> None:
+    """SIGINT to the launcher mid-run (a terminal's Ctrl-C): the nodes stop in order and the
+    bag is finalized and readable."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "launch_scripts.launcher", "run", "paper",
+                             "--duration", "600", "--out", str(out), "--no-report"],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.monotonic() + 60
+    plant_log = out / "logs" / "plant.log"
+    while time.monotonic() < deadline and not (
+            plant_log.exists() and "plant started" in plant_log.read_text()):
+        time.sleep(0.2)
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "interrupted; stopped cleanly" in err
+    info = read_metadata(out / "bag")  # finalized: metadata.yaml written at close
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in info["topics_with_message_count"]}
+    assert counts[itf.ATTITUDE.name] > 100
+    # the recorder stopped last: every torque answer the controller sent is in the log
+    assert counts[itf.TORQUE.name] >= counts[itf.ATTITUDE.name] - 1
+    assert sum(1 for _ in read_bag(out / "bag")) == info["message_count"]
