@@ -25,6 +25,8 @@ CONSOLE_SCRIPTS = [
     "recorder_node = launch_scripts.recorder_node:main",
     "attitude-stack = launch_scripts.launcher:main",
     "attitude-log = launch_scripts.log_tool:main",
+    "hil_bridge = sim_plant.hil_bridge:main",
+    "hw-emulator = sim_plant.hw_emulator:main",
 ]
 
 setup(

@@ -27,6 +27,7 @@ from attitude_ctrl.controller import (
 from attitude_ctrl.reference import ReferenceSample
 from attitude_ctrl.reference_buffer import ReferenceBuffer
 from attitude_ctrl.ros_util import (
+    LeanSpinner,
     NodeConfigError,
     ParamSpec,
     declare_parameters,
@@ -209,7 +210,8 @@ class ControllerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(ControllerNode, "controller_node", args)
+    return run_node(ControllerNode, "controller_node", args,
+                    spin=lambda node: LeanSpinner(node).spin())
 
 
 if __name__ == "__main__":

@@ -129,6 +129,51 @@ def ns_to_stamp(stamp_ns: int) -> Time:
     return Time(sec=sec, nanosec=nsec)
 
 
+class LeanSpinner:
+    """Wait on a node's subscriptions and run their callbacks, with little Python per turn.
+
+    rclpy's executors rebuild the wait set, enter a context manager per entity and go
+    through generators on every turn: measured here at ~0.25 ms of Python per turn, more
+    than the DDS round trip itself, and on the lockstep critical path twice per sample.
+    This spinner keeps one wait set over a fixed list of subscriptions (no timers, services
+    or guard conditions: the lockstep nodes have none) and drains each ready queue.
+    The subscriptions must outlive the spinner. A shutdown (SIGINT, SIGTERM) is seen at the
+    next turn, so keep timeouts short.
+    """
+
+    def __init__(self, node: Node, subscriptions: Sequence[Any] | None = None) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        self.context = node.context
+        self.subs = list(node.subscriptions if subscriptions is None else subscriptions)
+        self._wait_set = _rclpy.WaitSet(len(self.subs), 0, 0, 0, 0, 0, self.context.handle)
+
+    def spin_once(self, timeout_s: float) -> int:
+        """Wait up to ``timeout_s`` [s]; run every callback that is ready; return how many.
+
+        Raises ExternalShutdownException once the context is shut down."""
+        ws = self._wait_set
+        ws.clear_entities()
+        for sub in self.subs:
+            ws.add_subscription(sub.handle)
+        ws.wait(int(timeout_s * 1e9))
+        if not self.context.ok():
+            raise ExternalShutdownException()
+        ready = ws.get_ready_entities("subscription")
+        n = 0
+        for sub in self.subs:
+            if sub.handle.pointer in ready:
+                while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                    sub.callback(taken[0])
+                    n += 1
+        return n
+
+    def spin(self) -> None:
+        """Run until shutdown."""
+        while True:
+            self.spin_once(0.1)
+
+
 def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
              spin: Callable[[Node], None] | None = None) -> int:
     """Init rclpy, build the node, spin it until shutdown; return the process exit code.

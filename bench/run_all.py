@@ -21,9 +21,10 @@ import numpy as np
 import scipy
 
 try:  # python -m bench.run_all
-    from bench import fidelity, log_bench, step_cost
+    from bench import fidelity, hil_bench, log_bench, step_cost
 except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
     import fidelity  # type: ignore[no-redef]
+    import hil_bench  # type: ignore[no-redef]
     import log_bench  # type: ignore[no-redef]
     import step_cost  # type: ignore[no-redef]
 
@@ -81,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     _write("fidelity", "Sampled-data fidelity vs continuous time", md,
            {"fidelity": fid, "long_run": long}, info)
     print(f"[fidelity: {time.perf_counter() - t0:.0f} s]", flush=True)
+
+    hil_bench.write_results(_write, info)
 
     t0 = time.perf_counter()
     log_ok = log_bench.main(["--duration", "600"] if args.quick else []) == 0

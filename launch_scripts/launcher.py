@@ -35,9 +35,14 @@ NODE_MODULES = {
     "reference": "attitude_ctrl.reference_node",
     "controller": "attitude_ctrl.controller_node",
     "plant": "sim_plant.plant_node",
+    "hil_bridge": "sim_plant.hil_bridge",
+    "hw_emulator": "sim_plant.hw_emulator",  # not a ROS node: plain argparse CLI
 }
 START_ORDER = ("recorder", "reference", "controller", "plant")
 STOP_ORDER = ("plant", "controller", "reference", "recorder")
+# plant_kind hil: the emulator (if asked) and the bridge take the plant's place
+HIL_START_ORDER = ("recorder", "reference", "controller", "hw_emulator", "hil_bridge")
+HIL_STOP_ORDER = ("hil_bridge", "hw_emulator", "controller", "reference", "recorder")
 
 
 class LaunchError(RuntimeError):
@@ -52,16 +57,24 @@ class RunResult:
     samples: int
 
 
+def plant_name(sc: Scenario) -> str:
+    """The node (and process) in the plant's place: ``plant`` or ``hil_bridge``."""
+    return "hil_bridge" if sc.plant_kind == "hil" else "plant"
+
+
 def expected_graph(sc: Scenario) -> dict[str, tuple[set[str], set[str]]]:
     """topic -> (publisher node names, subscriber node names) once the stack is up."""
     rec = {"recorder"} if sc.record else set()
+    plant = plant_name(sc)
     g = {
-        itf.ATTITUDE.name: ({"plant"}, {"controller"} | rec),
+        itf.ATTITUDE.name: ({plant}, {"controller"} | rec),
         itf.REFERENCE.name: ({"reference"}, {"controller"} | rec),
-        itf.TORQUE.name: ({"controller"}, {"plant"} | rec),
+        itf.TORQUE.name: ({"controller"}, {plant} | rec),
         itf.CONTROLLER_STATE.name: ({"controller"}, rec),
     }
-    if sc.nodes["plant"]["publish_truth"]:
+    if sc.plant_kind == "hil":
+        g[itf.LINK_HEALTH.name] = ({"hil_bridge"}, rec)
+    elif sc.nodes["plant"]["publish_truth"]:
         g[itf.PLANT_TRUTH.name] = ({"plant"}, rec)
     if sc.mode == "lockstep":
         g[itf.CLOCK.name] = ({"plant"}, {"reference"} | rec)
@@ -80,6 +93,58 @@ def _nest(flat: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing holds right now (for the emulated link)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def prepare_hil(sc: Scenario, out: Path) -> None:
+    """Resolve run-time HIL settings: free ports, a per-run key, the emulator's pty path."""
+    hil = sc.hil
+    bridge = hil["bridge"]
+    if hil["start_emulator"]:
+        for key in ("udp_bind_port", "device_port"):
+            if bridge[key] == 0:
+                bridge[key] = _free_udp_port()
+        if not bridge["key_file"]:
+            from sim_plant.hil_protocol import write_key
+
+            write_key(out / "hil.key")  # fresh per run, mode 600; never reused
+            bridge["key_file"] = str((out / "hil.key").resolve())
+        if bridge["transport"] == "serial":
+            bridge["serial_device"] = str((out / "hil_pty").resolve())
+    bridge.update(time_mode="realtime", duration_s=float(sc.duration_s),
+                  rate_hz=float(sc.rate_hz), start_mode="signal",
+                  min_attitude_subscribers=2 if sc.record else 1,
+                  latency_log=str((out / "hil_bridge_latency.json").resolve()))
+
+
+def emulator_args(sc: Scenario, run_dir: Path) -> list[str]:
+    """hw_emulator's command-line arguments for this run."""
+    b, f = sc.hil["bridge"], sc.hil["emulator"]
+    plant = sc.nodes["plant"]
+    from sim_plant.hw_emulator import PLANT_KEYS
+
+    (run_dir / "params" / "hw_emulator_plant.yaml").write_text(
+        yaml.safe_dump({k: plant[k] for k in PLANT_KEYS}, sort_keys=False), encoding="utf-8")
+    args = ["--key-file", b["key_file"], "--rate-hz", str(sc.rate_hz),
+            "--plant-yaml", str(run_dir / "params" / "hw_emulator_plant.yaml"),
+            "--torque-timeout-s", str(plant["torque_timeout_s"]),
+            "--stats-json", str(run_dir / "hw_emulator_stats.json")]
+    if b["transport"] == "udp":
+        args += ["--transport", "udp", "--bind", f"{b['device_host']}:{b['device_port']}",
+                 "--peer", f"{b['udp_bind_host']}:{b['udp_bind_port']}"]
+    else:
+        args += ["--transport", "pty", "--pty-link", b["serial_device"]]
+    for key, value in f.items():
+        args += ["--" + key.replace("_", "-"), str(value)]
+    return args
+
+
 def write_run_folder(sc: Scenario, out: Path | None) -> Path:
     """Create the run folder with config.yaml and one ROS parameter file per node."""
     if out is None:
@@ -89,6 +154,11 @@ def write_run_folder(sc: Scenario, out: Path | None) -> Path:
         raise LaunchError(f"--out: {out} exists and is not empty")
     (out / "logs").mkdir(parents=True, exist_ok=True)
     (out / "params").mkdir(exist_ok=True)
+    if sc.plant_kind == "hil":
+        prepare_hil(sc, out)
+        (out / "params" / "hil_bridge.yaml").write_text(
+            yaml.safe_dump({"hil_bridge": {"ros__parameters": dict(sc.hil["bridge"])}},
+                           sort_keys=False), encoding="utf-8")
     (out / "config.yaml").write_text(yaml.safe_dump(sc.as_dict(), sort_keys=False),
                                      encoding="utf-8")
     for node, node_params in sc.nodes.items():
@@ -118,13 +188,21 @@ class Stack:
         self.logs: dict[str, TextIO] = {}
 
     def nodes(self) -> list[str]:
+        if self.sc.plant_kind == "hil":
+            return [n for n in HIL_START_ORDER
+                    if (n != "recorder" or self.sc.record)
+                    and (n != "hw_emulator" or self.sc.hil["start_emulator"])]
         return [n for n in START_ORDER if n != "recorder" or self.sc.record]
 
     def start(self, node: str) -> None:
         log = open(self.run_dir / "logs" / f"{node}.log", "w", encoding="utf-8")  # noqa: SIM115
         self.logs[node] = log
-        cmd = [sys.executable, "-m", NODE_MODULES[node], "--ros-args",
-               "--params-file", str(self.run_dir / "params" / f"{node}.yaml")]
+        if node == "hw_emulator":
+            cmd = [sys.executable, "-m", NODE_MODULES[node],
+                   *emulator_args(self.sc, self.run_dir)]
+        else:
+            cmd = [sys.executable, "-m", NODE_MODULES[node], "--ros-args",
+                   "--params-file", str(self.run_dir / "params" / f"{node}.yaml")]
         # own session: a Ctrl-C at the terminal reaches the launcher only, which then stops
         # the nodes in order
         self.procs[node] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
@@ -134,7 +212,7 @@ class Stack:
         """The first node that exited non-zero, or a non-plant node that exited at all."""
         for node, p in self.procs.items():
             rc = p.poll()
-            if rc is not None and (rc != 0 or node != "plant"):
+            if rc is not None and (rc != 0 or node != plant_name(self.sc)):
                 return node
         return None
 
@@ -145,7 +223,7 @@ class Stack:
 
     def stop(self, timeout_s: float = 15.0) -> dict[str, int]:
         """SIGINT each running node in STOP_ORDER, waiting for each; SIGKILL if stuck."""
-        for node in STOP_ORDER:
+        for node in HIL_STOP_ORDER if self.sc.plant_kind == "hil" else STOP_ORDER:
             p = self.procs.get(node)
             if p is None:
                 continue
@@ -302,7 +380,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
             if not quiet:
                 print(f"attitude-stack: {sc.name} ({sc.mode}, {sc.rate_hz:g} Hz, "
                       f"{sc.duration_s:g} s) -> {run_dir}", file=sys.stderr)
-            plant = stack.procs["plant"]
+            plant = stack.procs[plant_name(sc)]
             while plant.poll() is None and not flag["stop"]:
                 if (bad := stack.failed()) is not None:
                     raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
@@ -315,8 +393,8 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
             if not quiet:
                 progress.show(watch.last_state, final=True)
             if plant.returncode not in (None, 0):
-                raise LaunchError(f"plant exited with code {plant.returncode}; last lines of "
-                                  f"its log:\n{stack.tail('plant')}")
+                raise LaunchError(f"{plant_name(sc)} exited with code {plant.returncode}; last "
+                                  f"lines of its log:\n{stack.tail(plant_name(sc))}")
         except LaunchError as exc:
             error = str(exc)
         finally:

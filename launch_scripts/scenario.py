@@ -34,8 +34,25 @@ RUN_KEYS = {
     "controller": "controller_node parameters",
     "plant": "plant_node parameters",
     "recorder": "recorder_node parameters",
+    "plant_kind": "sim (plant_node, default) | hil (hil_bridge to a device or hw_emulator)",
+    "hil": "hil link settings: hil_bridge parameters, start_emulator, emulator faults",
 }
 MODES = ("lockstep", "realtime")
+PLANT_KINDS = ("sim", "hil")
+# hil: bridge parameters the launcher sets itself (from run-level keys or the run folder)
+HIL_LAUNCHER_SET = frozenset({"time_mode", "duration_s", "rate_hz", "start_mode",
+                              "min_attitude_subscribers", "latency_log"})
+# hil.emulator: hw_emulator fault settings -> (default, low, high, unit)
+HIL_EMULATOR_KEYS: dict[str, tuple[float, float, float, str]] = {
+    "latency_ms": (0.0, 0.0, 10_000.0, "ms"),
+    "jitter_ms": (0.0, 0.0, 10_000.0, "ms"),
+    "loss": (0.0, 0.0, 1.0, "-"),
+    "duplicate": (0.0, 0.0, 1.0, "-"),
+    "corrupt": (0.0, 0.0, 1.0, "-"),
+    "outage_at_s": (-1.0, -1.0, 1e6, "s"),
+    "outage_s": (0.0, 0.0, 1e6, "s"),
+    "seed": (0, 0, 2**31 - 1, "-"),
+}
 
 
 class ScenarioError(ValueError):
@@ -55,13 +72,17 @@ class Scenario:
     report: bool
     description: str = ""
     nodes: dict[str, dict[str, Any]] = field(default_factory=dict)
+    plant_kind: str = "sim"
+    # hil only: {"bridge": hil_bridge params, "start_emulator": bool, "emulator": faults}
+    hil: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """The resolved config, as written to the run folder's config.yaml."""
         return {"name": self.name, "description": self.description, "mode": self.mode,
                 "duration_s": self.duration_s, "rate_hz": self.rate_hz,
                 "transport_delay_samples": self.transport_delay_samples,
-                "record": self.record, "report": self.report, **self.nodes}
+                "record": self.record, "report": self.report, "plant_kind": self.plant_kind,
+                **({"hil": self.hil} if self.plant_kind == "hil" else {}), **self.nodes}
 
 
 def resolve_path(name_or_path: str | Path) -> Path:
@@ -196,4 +217,81 @@ def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> S
     ref_flat = dict(ref)
     ref_flat.update({f"{ref['trajectory']}.{k}": v for k, v in traj_params.items()})
     sc.nodes = {"reference": ref_flat, "controller": ctrl, "plant": plant, "recorder": rec}
+    sc.plant_kind = raw.get("plant_kind", "sim")
+    if sc.plant_kind not in PLANT_KINDS:
+        raise ScenarioError(f"plant_kind: {sc.plant_kind!r} is not one of "
+                            f"{', '.join(PLANT_KINDS)}")
+    if sc.plant_kind == "hil":
+        sc.hil = _hil_section(raw, sc, path)
+    elif raw.get("hil") is not None:
+        raise ScenarioError("hil: given, but plant_kind is not hil")
     return sc
+
+
+def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:
+    """Check the ``hil:`` section; relative key/device paths are taken from the file's folder.
+
+    Ports 0 (the defaults with ``start_emulator``) are picked by the launcher at run time;
+    an empty ``key_file`` with ``start_emulator`` makes the launcher generate a per-run key.
+    """
+    from sim_plant import hil_bridge
+
+    if sc.mode != "realtime":
+        raise ScenarioError("mode: plant_kind hil runs in realtime only (set mode: realtime)")
+    given = dict(raw.get("hil") or {})
+    if not isinstance(raw.get("hil") or {}, dict):
+        raise ScenarioError("hil: expected a mapping of link settings")
+    start_emulator = given.pop("start_emulator", True)
+    if not isinstance(start_emulator, bool):
+        raise ScenarioError(f"hil.start_emulator: expected true/false, got {start_emulator!r}")
+    emu_given = given.pop("emulator", None) or {}
+    if not isinstance(emu_given, dict):
+        raise ScenarioError("hil.emulator: expected a mapping of fault settings")
+    specs = tuple(s for s in hil_bridge.PARAMS if s.name not in HIL_LAUNCHER_SET)
+    by_name = {s.name: s for s in specs}
+    for key in given:
+        if key not in by_name:
+            raise ScenarioError(f"hil.{key}: unknown setting (known: start_emulator, emulator, "
+                                f"{', '.join(sorted(by_name))})")
+    auto_ports = {"udp_bind_port": 0, "device_port": 0} if start_emulator else {}
+    bridge: dict[str, Any] = {}
+    for spec in specs:
+        if spec.name in given:
+            if given[spec.name] == 0 and spec.name in auto_ports:
+                bridge[spec.name] = 0
+            else:
+                bridge[spec.name] = _check_value("hil", spec, given[spec.name])
+        else:
+            bridge[spec.name] = auto_ports.get(spec.name, spec.default)
+    for key in ("key_file", "serial_device"):
+        if bridge[key] and not Path(bridge[key]).is_absolute():
+            bridge[key] = str((path.parent / bridge[key]).resolve())
+    if not start_emulator:
+        if not bridge["key_file"]:
+            raise ScenarioError("hil.key_file: required when connecting to a device "
+                                "(start_emulator: false)")
+        if bridge["transport"] == "serial" and not bridge["serial_device"]:
+            raise ScenarioError("hil.serial_device: required with transport serial")
+    if bridge["key_file"]:
+        from sim_plant.hil_protocol import KeyFileError, load_key
+
+        try:
+            load_key(bridge["key_file"])
+        except KeyFileError as exc:
+            raise ScenarioError(f"hil.{exc}") from None
+    emulator: dict[str, Any] = {}
+    for key, value in emu_given.items():
+        if key not in HIL_EMULATOR_KEYS:
+            raise ScenarioError(f"hil.emulator.{key}: unknown setting (known: "
+                                f"{', '.join(HIL_EMULATOR_KEYS)})")
+        default, low, high, unit = HIL_EMULATOR_KEYS[key]
+        if isinstance(value, bool) or not isinstance(value, int | float) or (
+                isinstance(default, int) and not isinstance(value, int)):
+            raise ScenarioError(f"hil.emulator.{key}: expected a number [{unit}], got {value!r}")
+        if not low <= value <= high:
+            raise ScenarioError(f"hil.emulator.{key}: {value} is outside [{low}, {high}] {unit}")
+    for key, (default, *_rest) in HIL_EMULATOR_KEYS.items():
+        emulator[key] = emu_given.get(key, default)
+    if emu_given and not start_emulator:
+        raise ScenarioError("hil.emulator: given, but start_emulator is false")
+    return {"start_emulator": start_emulator, "bridge": bridge, "emulator": emulator}

@@ -30,6 +30,7 @@ from std_msgs.msg import Header
 
 from attitude_ctrl import interfaces as itf
 from attitude_ctrl.ros_util import (
+    LeanSpinner,
     NodeConfigError,
     ParamSpec,
     declare_parameters,
@@ -223,6 +224,7 @@ class PlantNode(Node):
         period_s = self.period_ns * 1e-9
         delay = collections.deque([np.zeros(3)] * self.v["transport_delay_samples"])
         timeout_ns = round(self.v["lockstep_timeout_s"] * 1e9)
+        spinner = LeanSpinner(self, [self.torque_sub])
         wall0 = next_progress = self.steady.now().nanoseconds
         while True:
             stamp_ns = self.seq * self.period_ns
@@ -244,7 +246,7 @@ class PlantNode(Node):
                         f"{stamp_ns * 1e-9:.3f} s) within lockstep_timeout_s = "
                         f"{self.v['lockstep_timeout_s']:g} s; is the controller running?")
                     raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
-                self.executor_.spin_once(timeout_sec=0.05)
+                spinner.spin_once(0.05)
             tau = vec3(answer.torque)  # finite: checked on arrival
             self.last_tau = tau
             delay.append(tau)

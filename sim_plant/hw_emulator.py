@@ -1,0 +1,365 @@
+"""hw-emulator: the simulated plant behind the device side of the HIL link, in real time.
+
+A standalone program (no rclpy) that stands in for hardware: every 1/rate_hz of wall time
+(monotonic clock) it integrates ``RigidBodyPlant`` over the elapsed time with the newest
+accepted torque held (zero once it is older than ``--torque-timeout-s``, as the simulated
+plant does) and sends an ATTITUDE frame. TORQUE frames from the bridge are checked exactly
+as the bridge checks the device's (CRC, HMAC tag, strictly increasing seq).
+
+Faults on the emulated wire: ``--latency-ms``, ``--jitter-ms`` (uniform extra delay in
+[0, jitter]), ``--loss``, ``--duplicate`` (both directions), ``--corrupt`` (device ->
+bridge: one random bit flipped), and one outage (``--outage-at-s`` after the loop first
+closed, lasting ``--outage-s``: nothing crosses the wire either way).
+
+Usage: ``python -m sim_plant.hw_emulator --key-file K --transport udp --bind
+127.0.0.1:47001 --peer 127.0.0.1:47000 --rate-hz 100``. Exit 2 on a bad argument.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import json
+import random
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from sim_plant.hil_link import Link, LinkError, PtyLink, SerialLink, UdpLink
+from sim_plant.hil_protocol import (
+    Attitude,
+    Frame,
+    KeyFileError,
+    MsgType,
+    ProtocolError,
+    SeqWindow,
+    encode,
+    load_key,
+    pack_attitude,
+    unpack_torque,
+)
+from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
+
+EXIT_BAD_ARGUMENT = 2
+EXIT_LINK = 3
+PLANT_KEYS = ("J_B", "sigma0", "omega0", "substeps", "integrator", "torque_limit_N_m",
+              "disturbance_constant_N_m", "disturbance_sin_amplitude_N_m",
+              "disturbance_sin_freq_rad_s", "noise_std", "noise_seed", "shadow_switch_norm")
+
+
+def plant_params_from(values: dict[str, Any]) -> PlantParams:
+    """PlantParams from plant_node-style keys (the scenario's plant section); ValueError if bad."""
+    unknown = set(values) - set(PLANT_KEYS)
+    if unknown:
+        raise ValueError(f"unknown plant keys {sorted(unknown)} (known: {', '.join(PLANT_KEYS)})")
+    v = values
+    dist = DisturbanceParams(
+        constant_N_m=tuple(v.get("disturbance_constant_N_m", (0.0, 0.0, 0.0))),
+        sin_amplitude_N_m=tuple(v.get("disturbance_sin_amplitude_N_m", (0.0, 0.0, 0.0))),
+        sin_freq_rad_s=float(v.get("disturbance_sin_freq_rad_s", 0.0)))
+    kw: dict[str, Any] = {"disturbance": dist}
+    for key in ("J_B", "substeps", "integrator", "noise_std", "noise_seed"):
+        if key in v:
+            kw[key] = v[key]
+    for key in ("sigma0", "omega0"):
+        if key in v:
+            kw[key] = tuple(v[key])
+    kw["torque_limit_N_m"] = v.get("torque_limit_N_m") or None
+    kw["shadow_switch_norm"] = v.get("shadow_switch_norm") or None
+    return PlantParams(**kw)
+
+
+@dataclass
+class Faults:
+    """Wire faults; probabilities in [0, 1], times in seconds."""
+
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    duplicate: float = 0.0
+    corrupt: float = 0.0
+    outage_at_s: float = -1.0  # after the first accepted torque; < 0: no outage
+    outage_s: float = 0.0
+    seed: int = 0
+    rng: random.Random = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.rng = random.Random(self.seed)
+
+    def copies(self, now_ns: int) -> list[int]:
+        """Release times [ns] of the copies of one frame sent now (empty: lost)."""
+        if self.rng.random() < self.loss:
+            return []
+        n = 2 if self.rng.random() < self.duplicate else 1
+        return [now_ns + round((self.latency_s + self.rng.uniform(0.0, self.jitter_s)) * 1e9)
+                for _ in range(n)]
+
+    def maybe_corrupt(self, data: bytes) -> bytes:
+        if self.rng.random() >= self.corrupt:
+            return data
+        b = bytearray(data)
+        i = self.rng.randrange(len(b))
+        b[i] ^= 1 << self.rng.randrange(8)
+        return bytes(b)
+
+
+@dataclass
+class Stats:
+    """Counters written to --stats-json at exit."""
+
+    frames_out: int = 0
+    frames_in: int = 0
+    lost_out: int = 0
+    lost_in: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    answered: int = 0           # attitude samples answered by a torque frame
+    answered_late: int = 0      # answered after the next sample was already sent
+    overruns: int = 0           # ticks more than one period late
+    stale_torque_ticks: int = 0
+    send_errors: int = 0
+    rtt_ns: list[int] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        rtt = np.array(self.rtt_ns, dtype=float) * 1e-6
+        d = {k: v for k, v in self.__dict__.items() if k != "rtt_ns"}
+        d["rtt_ms"] = ({"n": int(rtt.size), "p50": float(np.percentile(rtt, 50)),
+                        "p99": float(np.percentile(rtt, 99)), "max": float(rtt.max())}
+                       if rtt.size else {"n": 0})
+        return d
+
+
+class Emulator:
+    """The device: plant, link, faults, and its side of the protocol."""
+
+    def __init__(self, link: Link, key: bytes, plant: RigidBodyPlant, rate_hz: float,
+                 torque_timeout_s: float, faults: Faults, duration_s: float = 0.0) -> None:
+        self.link = link
+        self.key = key
+        self.plant = plant
+        self.period_ns = round(1e9 / rate_hz)
+        self.torque_timeout_ns = round(torque_timeout_s * 1e9)
+        self.faults = faults
+        self.duration_ns = round(duration_s * 1e9)
+        self.stats = Stats()
+        self.window = SeqWindow()
+        self.seq = 0
+        self.tau = np.zeros(3)
+        self.tau_rx_ns: int | None = None
+        self.ack: tuple[int, int, int] = (0, 0, 0)  # (seq, bridge time_ns, our rx time)
+        self.sent_at: dict[int, int] = {}
+        self.first_answer_ns: int | None = None
+        self.out_q: list[tuple[int, int, bytes]] = []
+        self.in_q: list[tuple[int, int, Frame]] = []
+        self.n_q = 0
+        self.stop = False
+
+    def in_outage(self, now_ns: int) -> bool:
+        f = self.faults
+        if f.outage_at_s < 0 or self.first_answer_ns is None:
+            return False
+        t = (now_ns - self.first_answer_ns) * 1e-9 - f.outage_at_s
+        return 0.0 <= t < f.outage_s
+
+    def sample(self, now_ns: int, dt_ns: int) -> None:
+        """Integrate the elapsed time, then send the attitude frame of this sample."""
+        tau = self.tau
+        if self.tau_rx_ns is None or now_ns - self.tau_rx_ns > self.torque_timeout_ns:
+            if self.tau_rx_ns is not None:
+                self.stats.stale_torque_ticks += 1
+            tau = np.zeros(3)
+        if dt_ns > 0:
+            self.plant.step(tau, dt_ns * 1e-9)
+        ack_seq, ack_time, ack_rx = self.ack
+        payload = pack_attitude(Attitude(tuple(float(x) for x in self.plant.measurement()),
+                                         ack_seq, ack_time,
+                                         max(0, now_ns - ack_rx) if ack_seq else 0))
+        frame = encode(self.key, MsgType.ATTITUDE, self.seq, now_ns, payload)
+        self.sent_at[self.seq] = now_ns
+        self.sent_at.pop(self.seq - 1000, None)
+        self.seq += 1
+        self.stats.frames_out += 1
+        releases = [] if self.in_outage(now_ns) else self.faults.copies(now_ns)
+        if not releases:
+            self.stats.lost_out += 1
+        for r in releases:
+            self.n_q += 1
+            heapq.heappush(self.out_q, (r, self.n_q, self.faults.maybe_corrupt(frame)))
+
+    def on_frame(self, item: Frame | ProtocolError, now_ns: int) -> None:
+        if isinstance(item, ProtocolError):
+            self.stats.rejected[item.kind] = self.stats.rejected.get(item.kind, 0) + 1
+            return
+        if self.in_outage(now_ns):
+            self.stats.lost_in += 1
+            return
+        releases = self.faults.copies(now_ns)
+        if not releases:
+            self.stats.lost_in += 1
+        for r in releases:
+            self.n_q += 1
+            heapq.heappush(self.in_q, (r, self.n_q, item))
+
+    def accept(self, frame: Frame, now_ns: int) -> None:
+        """A frame that crossed the wire: apply the sequence window, then act on it."""
+        try:
+            if frame.type != MsgType.TORQUE:
+                raise ProtocolError("malformed", f"unexpected {frame.type.name} frame")
+            torque = unpack_torque(frame.payload)
+            self.window.check(frame.seq)
+        except ProtocolError as exc:
+            self.stats.rejected[exc.kind] = self.stats.rejected.get(exc.kind, 0) + 1
+            return
+        self.stats.frames_in += 1
+        self.tau = np.array(torque.tau)
+        self.tau_rx_ns = now_ns
+        self.ack = (frame.seq, frame.time_ns, now_ns)
+        sent = self.sent_at.pop(torque.answers_seq, None)
+        if sent is not None:
+            self.stats.answered += 1
+            self.stats.rtt_ns.append(now_ns - sent)
+            if torque.answers_seq < self.seq - 1:
+                self.stats.answered_late += 1
+            if self.first_answer_ns is None:
+                self.first_answer_ns = now_ns
+
+    def run(self) -> None:
+        """Real-time loop until stopped or ``duration_s`` of wall time has passed."""
+        t0 = last = time.monotonic_ns()
+        next_tick = t0
+        while not self.stop:
+            now = time.monotonic_ns()
+            if self.duration_ns and now - t0 >= self.duration_ns:
+                break
+            if now >= next_tick:
+                self.sample(now, now - last if self.seq else 0)
+                last = now
+                next_tick += self.period_ns
+                if now - next_tick > self.period_ns:
+                    self.stats.overruns += 1
+                    next_tick = now + self.period_ns
+            while self.out_q and self.out_q[0][0] <= now:
+                self.link.send(heapq.heappop(self.out_q)[2])
+            while self.in_q and self.in_q[0][0] <= now:
+                self.accept(heapq.heappop(self.in_q)[2], now)
+            wake = next_tick
+            if self.out_q:
+                wake = min(wake, self.out_q[0][0])
+            if self.in_q:
+                wake = min(wake, self.in_q[0][0])
+            for item in self.link.recv((wake - time.monotonic_ns()) * 1e-9):
+                self.on_frame(item, time.monotonic_ns())
+        self.stats.send_errors = getattr(self.link, "send_errors", 0)
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host or "127.0.0.1", int(port)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hw-emulator", description=__doc__.splitlines()[0])
+    p.add_argument("--key-file", required=True, help="pre-shared key file (hex, mode 600)")
+    p.add_argument("--transport", choices=("udp", "pty", "serial"), default="udp")
+    p.add_argument("--bind", type=_host_port, default=("127.0.0.1", 47001),
+                   help="udp: local HOST:PORT (default 127.0.0.1:47001)")
+    p.add_argument("--peer", type=_host_port, default=("127.0.0.1", 47000),
+                   help="udp: the bridge's HOST:PORT (default 127.0.0.1:47000)")
+    p.add_argument("--pty-link", help="pty: path of the symlink to the pty's slave side")
+    p.add_argument("--serial-device", help="serial: device path")
+    p.add_argument("--baudrate", type=int, default=115200, help="serial: baud rate [bit/s]")
+    p.add_argument("--rate-hz", type=float, default=100.0, help="sample rate [Hz]")
+    p.add_argument("--duration-s", type=float, default=0.0, help="wall time [s]; 0: forever")
+    p.add_argument("--plant-yaml", help="plant_node-style plant parameters (YAML mapping)")
+    p.add_argument("--torque-timeout-s", type=float, default=0.1,
+                   help="a torque older than this is replaced by zero [s]")
+    p.add_argument("--latency-ms", type=float, default=0.0, help="one-way latency [ms]")
+    p.add_argument("--jitter-ms", type=float, default=0.0, help="extra uniform delay [ms]")
+    p.add_argument("--loss", type=float, default=0.0, help="frame loss probability [-]")
+    p.add_argument("--duplicate", type=float, default=0.0, help="duplication probability [-]")
+    p.add_argument("--corrupt", type=float, default=0.0, help="bit-flip probability [-]")
+    p.add_argument("--outage-at-s", type=float, default=-1.0,
+                   help="outage start after the loop closed [s]; < 0: none")
+    p.add_argument("--outage-s", type=float, default=0.0, help="outage length [s]")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
+    p.add_argument("--stats-json", help="write counters and RTT percentiles here at exit")
+    return p
+
+
+def check_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
+    """Range checks; parser.error exits 2 naming the argument."""
+    for name in ("loss", "duplicate", "corrupt"):
+        if not 0.0 <= getattr(a, name) <= 1.0:
+            p.error(f"--{name}: must be within [0, 1], got {getattr(a, name)}")
+    for name in ("latency_ms", "jitter_ms", "outage_s", "duration_s"):
+        if not getattr(a, name) >= 0.0:
+            p.error(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(a, name)}")
+    if not 1.0 <= a.rate_hz <= 10000.0:
+        p.error(f"--rate-hz: must be within [1, 10000] Hz, got {a.rate_hz}")
+    if not a.torque_timeout_s > 0:
+        p.error(f"--torque-timeout-s: must be > 0, got {a.torque_timeout_s}")
+    if a.transport == "pty" and not a.pty_link:
+        p.error("--pty-link: required with --transport pty")
+    if a.transport == "serial" and not a.serial_device:
+        p.error("--serial-device: required with --transport serial")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    check_args(parser, a)
+    try:
+        key = load_key(a.key_file)
+    except KeyFileError as exc:
+        print(f"hw-emulator: --key-file: {exc}", file=sys.stderr)
+        return EXIT_BAD_ARGUMENT
+    try:
+        raw = yaml.safe_load(Path(a.plant_yaml).read_text(encoding="utf-8")) if a.plant_yaml \
+            else {}
+        plant = RigidBodyPlant(plant_params_from(raw or {}))
+    except (OSError, ValueError, TypeError, yaml.YAMLError) as exc:
+        print(f"hw-emulator: --plant-yaml: {exc}", file=sys.stderr)
+        return EXIT_BAD_ARGUMENT
+    try:
+        link: Link
+        if a.transport == "udp":
+            link = UdpLink(key, a.bind, a.peer)
+        elif a.transport == "pty":
+            link = PtyLink(key, a.pty_link)
+        else:
+            link = SerialLink(key, a.serial_device, a.baudrate)
+    except LinkError as exc:
+        print(f"hw-emulator: {exc}", file=sys.stderr)
+        return EXIT_LINK
+    faults = Faults(a.latency_ms * 1e-3, a.jitter_ms * 1e-3, a.loss, a.duplicate, a.corrupt,
+                    a.outage_at_s, a.outage_s, a.seed)
+    emu = Emulator(link, key, plant, a.rate_hz, a.torque_timeout_s, faults, a.duration_s)
+
+    def _stop(_sig: int, _frm: Any) -> None:
+        emu.stop = True
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    print(f"hw-emulator: {a.transport} at {a.rate_hz:g} Hz, faults latency {a.latency_ms:g} ms "
+          f"jitter {a.jitter_ms:g} ms loss {a.loss:g} dup {a.duplicate:g} corrupt "
+          f"{a.corrupt:g} outage {a.outage_s:g} s at {a.outage_at_s:g} s", flush=True)
+    try:
+        emu.run()
+    finally:
+        link.close()
+        stats = emu.stats.as_dict()
+        print(f"hw-emulator: stopped; {json.dumps(stats)}", flush=True)
+        if a.stats_json:
+            Path(a.stats_json).write_text(json.dumps(stats, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,137 @@
+"""HIL transports on real loopback sockets and a real pty pair; the emulator without ROS."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim_plant import hil_protocol as hp
+from sim_plant.hil_link import PtyLink, SerialLink, UdpLink
+from sim_plant.hw_emulator import Emulator, Faults, main, plant_params_from
+from sim_plant.plant import RigidBodyPlant
+
+KEY = os.urandom(32)
+
+
+def torque_frame(seq: int, answers: int, tau: tuple[float, float, float]) -> bytes:
+    return hp.encode(KEY, hp.MsgType.TORQUE, seq, time.monotonic_ns(),
+                     hp.pack_torque(hp.Torque(answers, tau)))
+
+
+def recv_all(link: UdpLink | SerialLink | PtyLink, n: int,
+             timeout_s: float = 2.0) -> list[hp.Frame | hp.ProtocolError]:
+    out: list[hp.Frame | hp.ProtocolError] = []
+    end = time.monotonic() + timeout_s
+    while len(out) < n and time.monotonic() < end:
+        out += link.recv(0.05)
+    return out
+
+
+def test_udp_pair_on_loopback() -> None:
+    a = UdpLink(KEY, ("127.0.0.1", 0), ("127.0.0.1", 1))
+    b = UdpLink(KEY, ("127.0.0.1", 0), ("127.0.0.1", a.local_port))
+    a.peer = ("127.0.0.1", b.local_port)
+    try:
+        a.send(torque_frame(1, 0, (1.0, 2.0, 3.0)))
+        a.send(b"\xa5\x5a garbage")
+        a.send(torque_frame(2, 1, (0.0, 0.0, 0.0))[:-1])
+        got = recv_all(b, 3)
+        assert isinstance(got[0], hp.Frame) and got[0].seq == 1
+        assert [g.kind for g in got[1:] if isinstance(g, hp.ProtocolError)] == ["malformed"] * 2
+        assert not b.pending()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_pty_pair_with_pyserial(tmp_path: Path) -> None:
+    dev = PtyLink(KEY, tmp_path / "pty")
+    ser = SerialLink(KEY, str(tmp_path / "pty"), baudrate=460800, parity="E", stopbits=2)
+    try:
+        ser.send(torque_frame(1, 0, (1.0, 2.0, 3.0)))
+        ser.send(b"noise")
+        ser.send(torque_frame(2, 1, (4.0, 5.0, 6.0)))
+        got = [g for g in recv_all(dev, 3) if isinstance(g, hp.Frame)]
+        assert [g.seq for g in got] == [1, 2]
+        assert hp.unpack_torque(got[1].payload).tau == (4.0, 5.0, 6.0)
+        dev.send(torque_frame(3, 2, (0.0, 0.0, 1.0)))
+        back = recv_all(ser, 1)
+        assert isinstance(back[0], hp.Frame) and back[0].seq == 3
+    finally:
+        ser.close()
+        dev.close()
+    assert not (tmp_path / "pty").exists()
+
+
+def test_faults_statistics() -> None:
+    f = Faults(latency_s=0.002, jitter_s=0.005, loss=0.1, duplicate=0.05, seed=1)
+    copies = [f.copies(0) for _ in range(20_000)]
+    lost = sum(not c for c in copies) / len(copies)
+    dup = sum(len(c) == 2 for c in copies) / len(copies)
+    delays = np.array([d for c in copies for d in c]) * 1e-9
+    assert 0.09 < lost < 0.11 and 0.035 < dup < 0.055
+    assert delays.min() >= 0.002 and delays.max() <= 0.007 and 0.0042 < delays.mean() < 0.0048
+    g = Faults(corrupt=1.0, seed=2)
+    frame = torque_frame(1, 0, (0.0, 0.0, 0.0))
+    with pytest.raises(hp.ProtocolError):
+        hp.decode(KEY, g.maybe_corrupt(frame))
+
+
+@pytest.mark.parametrize("argv", [["--loss", "2"], ["--rate-hz", "0"], ["--jitter-ms", "-1"],
+                                  ["--transport", "pty"], ["--bind", "nohost"]])
+def test_emulator_bad_arguments_exit_2(tmp_path: Path, argv: list[str],
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    key = tmp_path / "k"
+    hp.write_key(key)
+    with pytest.raises(SystemExit) as e:
+        main(["--key-file", str(key), *argv])
+    assert e.value.code == 2
+    assert argv[0] in capsys.readouterr().err
+
+
+def test_emulator_bad_key_or_plant_exit_2(tmp_path: Path) -> None:
+    key = tmp_path / "k"
+    hp.write_key(key)
+    os.chmod(key, 0o644)
+    assert main(["--key-file", str(key)]) == 2
+    os.chmod(key, 0o600)
+    bad = tmp_path / "plant.yaml"
+    bad.write_text("J_B: [1, 2, 3]\n")
+    assert main(["--key-file", str(key), "--plant-yaml", str(bad)]) == 2
+    with pytest.raises(ValueError, match="unknown plant keys"):
+        plant_params_from({"inertia": 1})
+
+
+def test_emulator_closes_the_loop_in_real_time() -> None:
+    """The device side alone: a constant torque answered to every sample spins the body."""
+    bridge = UdpLink(KEY, ("127.0.0.1", 0), ("127.0.0.1", 1))
+    dev = UdpLink(KEY, ("127.0.0.1", 0), ("127.0.0.1", bridge.local_port))
+    bridge.peer = ("127.0.0.1", dev.local_port)
+    emu = Emulator(dev, KEY, RigidBodyPlant(), rate_hz=100.0, torque_timeout_s=0.1,
+                   faults=Faults(), duration_s=1.0)
+    t = threading.Thread(target=emu.run)
+    t.start()
+    window = hp.SeqWindow()
+    seq, last_q = 0, None
+    end = time.monotonic() + 3.0
+    while t.is_alive() and time.monotonic() < end:
+        for item in bridge.recv(0.05):
+            assert isinstance(item, hp.Frame), item
+            window.check(item.seq)
+            last_q = hp.unpack_attitude(item.payload).q
+            seq += 1
+            bridge.send(torque_frame(seq, item.seq, (2.0, 0.0, 0.0)))
+    t.join()
+    bridge.close()
+    dev.close()
+    s = emu.stats
+    assert 80 <= s.frames_out <= 105 and s.answered >= 0.9 * s.frames_out
+    assert s.rejected == {} and window.gaps == 0
+    # 2 N*m about x on J_xx = 20 kg m^2 for ~1 s: omega ~ 0.1 rad/s, sigma_x ~ 0.1/8 rad
+    assert last_q is not None and 0.007 < last_q[0] < 0.02, last_q
+    assert s.as_dict()["rtt_ms"]["p50"] < 20.0
