@@ -120,6 +120,11 @@ class ReferenceNode(Node):
         stamp is published once, so the controller's exact pairing is unchanged.
         """
         now_ns = stamp_to_ns(msg.clock)
+        if now_ns == self.last_tick_ns:
+            # the plant repeats a tick only when it got no answer: the reference for it
+            # may not have reached the controller, so send it again
+            self.publish_at(now_ns)
+            return
         if now_ns not in self.published:
             self.publish_at(now_ns)
             self.published.append(now_ns)

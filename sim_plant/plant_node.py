@@ -23,6 +23,7 @@ import collections
 import numpy as np
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -47,6 +48,7 @@ from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
 
 EXIT_LOCKSTEP_TIMEOUT = 3
 EXIT_START_TIMEOUT = 4
+RETRY_CLOCK_NS = 500_000_000  # lockstep: re-announce a tick left unanswered this long [ns]
 
 PARAMS = (
     ParamSpec("J_B", [float(x) for row in PAPER_INERTIA_B for x in row],
@@ -130,6 +132,7 @@ class PlantNode(Node):
         self.n_rejected_torque = 0
         self.n_stale_torque = 0
         self.n_mismatched = 0
+        self.n_clock_retries = 0
         self.answers: dict[int, TorqueCommand] = {}
         self.last_tau = np.zeros(3)
         self.last_tau_rx_ns: int | None = None  # realtime: node-clock time of the last torque
@@ -219,6 +222,15 @@ class PlantNode(Node):
         self.wait_for_start()
         self.get_logger().info("plant started")
         (self.run_lockstep if self.lockstep else self.run_realtime)()
+        self.flush_outputs()
+
+    def flush_outputs(self, timeout_s: float = 2.0) -> None:
+        """Before exiting, wait until every subscriber acknowledged the last samples: a
+        process that exits right after a reliable publish can take them with it."""
+        for pub in (self.attitude_pub, self.truth_pub, self.clock_pub):
+            if pub is not None and not pub.wait_for_all_acked(Duration(seconds=timeout_s)):
+                self.get_logger().warning(f"{pub.topic_name}: not every subscriber "
+                                          f"acknowledged the last sample within {timeout_s} s")
 
     def run_lockstep(self) -> None:
         period_s = self.period_ns * 1e-9
@@ -232,6 +244,7 @@ class PlantNode(Node):
             if self.done(stamp_ns):
                 break
             deadline = self.steady.now().nanoseconds + timeout_ns
+            retry_at = self.steady.now().nanoseconds + RETRY_CLOCK_NS
             answer = None
             while answer is None:
                 cand = self.answers.pop(self.seq, None)
@@ -240,6 +253,14 @@ class PlantNode(Node):
                     break
                 if cand is not None:
                     self.n_mismatched += 1
+                if self.clock_pub is not None and self.steady.now().nanoseconds > retry_at:
+                    # A tick can be lost while endpoints are still matching at start; the
+                    # reference answers a repeated tick by repeating that reference.
+                    retry_at += RETRY_CLOCK_NS
+                    self.n_clock_retries += 1
+                    self.get_logger().warning(f"no answer to seq {self.seq} yet: publishing "
+                                              f"/clock {stamp_ns * 1e-9:.3f} s again")
+                    self.clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp_ns)))
                 if self.steady.now().nanoseconds > deadline:
                     self.get_logger().error(
                         f"lockstep: no torque answered sample seq {self.seq} (t = "

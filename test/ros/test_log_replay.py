@@ -185,7 +185,9 @@ def test_recover_after_sigkill_of_the_recorder(
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
-        while len(listener.got[itf.ATTITUDE.name]) < 1200:   # a few seconds into the run
+        att = listener.got[itf.ATTITUDE.name]
+        # a few seconds into the run: enough messages, and some older than 1 s at the kill
+        while len(att) < 1200 or time.monotonic() - att[0][0] < 2.5:
             assert launcher.poll() is None and time.monotonic() < deadline
             time.sleep(0.05)
         marker = str(out / "params" / "recorder.yaml")
@@ -208,7 +210,7 @@ def test_recover_after_sigkill_of_the_recorder(
     for topic in topics:
         saved = {m.data for m in bag.read_bag(recovered, topics=[topic])}
         old = [d for t, d in listener.got[topic] if t < t_kill - 1.0]
-        assert len(old) > 500
+        assert len(old) > 500, (topic, len(old), {k: len(v) for k, v in listener.got.items()})
         lost = [d for d in old if d not in saved]
         assert not lost, f"{topic}: {len(lost)} of {len(old)} older messages lost"
     states = messages(recovered, itf.CONTROLLER_STATE.name)
