@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import collections
 
+import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -27,6 +28,7 @@ from attitude_ctrl.reference import (
     trajectory_parameter_names,
 )
 from attitude_ctrl.ros_util import (
+    LeanSpinner,
     NodeConfigError,
     ParamSpec,
     declare_parameters,
@@ -155,8 +157,16 @@ class ReferenceNode(Node):
         self.n_published += 1
 
 
+def _spin(node: ReferenceNode) -> None:
+    """Lockstep has subscriptions only: the lean spinner; realtime needs rclpy's timers."""
+    if node.v["time_mode"] == "lockstep":
+        LeanSpinner(node).spin()
+    else:
+        rclpy.spin(node)
+
+
 def main(args: list[str] | None = None) -> int:
-    return run_node(ReferenceNode, "reference_node", args)
+    return run_node(ReferenceNode, "reference_node", args, spin=_spin)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
 
 from attitude_ctrl.interfaces import TopicSpec
 
@@ -147,6 +148,8 @@ class LeanSpinner:
         self.context = node.context
         self.subs = list(node.subscriptions if subscriptions is None else subscriptions)
         self._wait_set = _rclpy.WaitSet(len(self.subs), 0, 0, 0, 0, 0, self.context.handle)
+        self._with_info = [s._callback_type is Subscription.CallbackType.WithMessageInfo
+                           for s in self.subs]
 
     def spin_once(self, timeout_s: float) -> int:
         """Wait up to ``timeout_s`` [s]; run every callback that is ready; return how many.
@@ -161,10 +164,13 @@ class LeanSpinner:
             raise ExternalShutdownException()
         ready = ws.get_ready_entities("subscription")
         n = 0
-        for sub in self.subs:
+        for sub, with_info in zip(self.subs, self._with_info, strict=True):
             if sub.handle.pointer in ready:
                 while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-                    sub.callback(taken[0])
+                    if with_info:
+                        sub.callback(taken[0], taken[1])
+                    else:
+                        sub.callback(taken[0])
                     n += 1
         return n
 

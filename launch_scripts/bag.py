@@ -335,6 +335,11 @@ class BagWriter:
         if self._monotonic() - self._last_flush >= self._flush_period_s:
             self.flush()
 
+    def flush_if_due(self) -> None:
+        """``flush()`` when ``flush_period_s`` has passed since the last one (idle loops)."""
+        if self._monotonic() - self._last_flush >= self._flush_period_s:
+            self.flush()
+
     def flush(self) -> None:
         """Put every message written so far into complete chunks on disk (OS level); cheap
         when nothing is pending. Call it at least every ``flush_period_s`` when idle."""

@@ -217,7 +217,9 @@ class Stack:
         return None
 
     def tail(self, node: str, lines: int = 20) -> str:
-        self.logs[node].flush()
+        log = self.logs[node]
+        if not log.closed:
+            log.flush()
         text = (self.run_dir / "logs" / f"{node}.log").read_text(encoding="utf-8", errors="replace")
         return "\n".join("    " + ln for ln in text.splitlines()[-lines:])
 
@@ -256,16 +258,19 @@ class GraphWatch:
         self.node = Node("launcher", context=self.context)
         self.start_pub = self.node.create_publisher(Header, itf.START.name, qos_profile(itf.START))
         self.last_state: Any = None
-        self.n_states = 0
-        self.node.create_subscription(ControllerState, itf.CONTROLLER_STATE.name,
-                                      self._on_state, qos_profile(itf.CONTROLLER_STATE))
+        # Progress only needs the latest state: best effort, depth 1, taken a few times a
+        # second, so the launcher costs the lockstep loop almost nothing.
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        self.node.create_subscription(
+            ControllerState, itf.CONTROLLER_STATE.name, self._on_state,
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.Header = Header
 
     def _on_state(self, msg: Any) -> None:
         self.last_state = msg
-        self.n_states += 1
 
     def missing(self, graph: dict[str, tuple[set[str], set[str]]]) -> list[str]:
         out = []
@@ -282,7 +287,8 @@ class GraphWatch:
             left = end - time.monotonic()
             if left <= 0:
                 return
-            self.executor.spin_once(timeout_sec=min(left, 0.05))
+            self.executor.spin_once(timeout_sec=0.0)
+            time.sleep(min(left, 0.05))
 
     def send_start(self, epoch_ns: int) -> None:
         msg = self.Header(frame_id="start")
@@ -409,7 +415,8 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         raise LaunchError(error)
     if flag["stop"]:
         print(f"attitude-stack: interrupted; stopped cleanly, log in {run_dir}", file=sys.stderr)
-    return RunResult(run_dir, codes, time.monotonic() - t0, watch.n_states)
+    samples = int(watch.last_state.n_steps) if watch.last_state is not None else 0
+    return RunResult(run_dir, codes, time.monotonic() - t0, samples)
 
 
 def main(argv: list[str] | None = None) -> int:

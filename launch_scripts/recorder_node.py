@@ -124,7 +124,7 @@ def offered_qos(profile: QoSProfile) -> dict[str, Any]:
 
 class Recorder:
     """Subscriptions of one node feeding one BagWriter (single-threaded: the callbacks and
-    the flush timer run in the executor's thread)."""
+    the periodic flush run in the spinning thread)."""
 
     def __init__(self, node: Node, config: RecorderConfig, writer: BagWriter) -> None:
         from rclpy.clock import Clock, ClockType
@@ -144,9 +144,6 @@ class Recorder:
             msg_type = _message_class(spec.type)
             self.subscriptions.append(node.create_subscription(
                 msg_type, spec.name, functools.partial(self._on_message, spec), qos, raw=True))
-        # The flush must run while sim time stands still: steady clock, not the node's clock.
-        self.timer = node.create_timer(config.flush_period_s, writer.flush,
-                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _on_message(self, spec: TopicSpec, data: bytes, info: Mapping[str, Any]) -> None:
         log_time = self._system_clock.now().nanoseconds
@@ -191,35 +188,32 @@ def _unknown_overrides(node: Node) -> list[str]:
 
 def run(node: Node, config: RecorderConfig, stop: threading.Event) -> int:
     """Record until ``stop`` is set, then drain, close the bag and log the summary line."""
-    from rclpy.executors import SingleThreadedExecutor
+    from attitude_ctrl.ros_util import LeanSpinner
 
     logger = node.get_logger()
     with BagWriter(config.output_dir, chunk_size_bytes=config.chunk_size_bytes,
                    compression=config.compression,
                    flush_period_s=config.flush_period_s) as writer:
         recorder = Recorder(node, config, writer)
-        executor = SingleThreadedExecutor(context=node.context)
-        executor.add_node(node)
-        try:
-            logger.info(f"recorder ready: {len(recorder.subscriptions)} topics "
-                        f"({', '.join(s.name for s in config.topics)}) -> {config.output_dir}")
-            while not stop.is_set():
-                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
-            # Take what is already queued, so that a recorder stopped last misses nothing.
-            # A recorder that fell behind under load still has a backlog in its DDS
-            # queues: drain until the topics have been quiet for DRAIN_IDLE_S.
+        # One wait set over the raw subscriptions, every ready queue drained per turn: the
+        # recorder takes every message of the stack, so executor overhead per message counts.
+        spinner = LeanSpinner(node, recorder.subscriptions)
+        logger.info(f"recorder ready: {len(recorder.subscriptions)} topics "
+                    f"({', '.join(s.name for s in config.topics)}) -> {config.output_dir}")
+        while not stop.is_set():
+            spinner.spin_once(SPIN_TIMEOUT_S)
+            writer.flush_if_due()  # wall-clock period: runs while sim time stands still
+        # Take what is already queued, so that a recorder stopped last misses nothing.
+        # A recorder that fell behind under load still has a backlog in its DDS
+        # queues: drain until the topics have been quiet for DRAIN_IDLE_S.
+        now = time.monotonic()
+        deadline = now + DRAIN_TIMEOUT_S
+        quiet_since, before = now, writer.message_count
+        while now < deadline and now - quiet_since < DRAIN_IDLE_S:
+            spinner.spin_once(0.05)
             now = time.monotonic()
-            deadline = now + DRAIN_TIMEOUT_S
-            quiet_since, before = now, writer.message_count
-            while now < deadline and now - quiet_since < DRAIN_IDLE_S:
-                executor.spin_once(timeout_sec=0.05)
-                now = time.monotonic()
-                if writer.message_count != before:
-                    quiet_since, before = now, writer.message_count
-        finally:
-            executor.remove_node(node)
-            executor.shutdown(timeout_sec=0.0)
-            node.destroy_timer(recorder.timer)
+            if writer.message_count != before:
+                quiet_since, before = now, writer.message_count
     counts = writer.topic_counts
     logger.info(f"recorder: {writer.message_count} messages on {len(counts)} topics "
                 f"-> {config.output_dir}")
