@@ -1,8 +1,9 @@
 """The paper scenario closed through hil_bridge and hw_emulator (real processes, real sockets
 and a real pty), compared with the simulated plant's realtime run at the same rate.
 
-Runs are DURATION_S of wall time each (not 60 s: five 60 s runs would take ~6 minutes of
-the suite); |e| is compared at the end time of the runs. Realtime runs never overlap, even
+The sim, UDP and pty runs are DURATION_S = 60 s of wall time each, as the issue asks (|e|
+at 60 s compared); the loss-and-jitter run is FAULT_DURATION_S and the outage run 10 s.
+Realtime runs never overlap, even
 when pytest-xdist puts these tests on different workers (a lock file): two realtime stacks
 on 2 cores would disturb each other's timing.
 """
@@ -24,7 +25,8 @@ from launch_scripts.scenario import SCENARIO_DIR
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.xdist_group("hil")]
 
-DURATION_S = 20.0
+DURATION_S = 60.0        # sim plant vs HIL over UDP and pty [s]
+FAULT_DURATION_S = 20.0  # 10 % loss + 5 ms jitter [s]
 RUNS: dict[str, Path] = {}
 
 
@@ -51,13 +53,13 @@ def e_end(run: Path) -> float:
     return float(np.median(e[t >= t[-1] - 0.25]))
 
 
-def e_reference() -> float:
-    """|e| at DURATION_S of the in-process sampled-data loop at 100 Hz (same cores)."""
+def e_reference(duration_s: float = DURATION_S) -> float:
+    """|e| at ``duration_s`` of the in-process sampled-data loop at 100 Hz (same cores)."""
     from attitude_ctrl.controller import ControllerParams
     from attitude_ctrl.reference import PaperTrajectory
     from sim_plant.closed_loop import run_sampled
 
-    ref = run_sampled(PaperTrajectory(), 100.0, DURATION_S, ControllerParams())
+    ref = run_sampled(PaperTrajectory(), 100.0, duration_s, ControllerParams())
     e = np.linalg.norm(ref.e, axis=1)
     return float(np.median(e[-26:-1]))
 
@@ -109,6 +111,7 @@ def run_of(tmp_path_factory: pytest.TempPathFactory,
         elif name == "pty":
             args = ["hil_serial"]
         elif name == "faults":
+            duration = FAULT_DURATION_S
             args = [str(hil_scenario(tmp, "hil_udp", emulator={
                 "loss": 0.1, "jitter_ms": 5.0, "seed": 3}))]
         elif name == "outage":
@@ -123,7 +126,7 @@ def run_of(tmp_path_factory: pytest.TempPathFactory,
             for attempt in range(2):
                 run = out.with_name(f"{name}-{attempt}")
                 run_stack(domain_env_factory(), run, *args, "--duration", str(duration),
-                          "--no-report", timeout_s=180)
+                          "--no-report", timeout_s=duration + 180)
                 why = host_stalled(name, run)
                 if why is None:
                     break
@@ -172,8 +175,8 @@ def check_closed_loop(sim: Path, hil: Path, kind: str) -> None:
 
 def test_loss_and_jitter_still_converge(run_of: Callable[[str], Path]) -> None:
     hil = run_of("faults")
-    e_ref, e_hil = e_reference(), e_end(hil)
-    print(f"|e|({DURATION_S:g} s): in-process {e_ref:.4g}, 10 % loss + 5 ms jitter "
+    e_ref, e_hil = e_reference(FAULT_DURATION_S), e_end(hil)
+    print(f"|e|({FAULT_DURATION_S:g} s): in-process {e_ref:.4g}, 10 % loss + 5 ms jitter "
           f"{e_hil:.4g}")
     # converges: from |e(0)| = 1 to within a factor 2 of the fault-free sampled loop (the
     # same cores in one process; the sim realtime run matches it within 10 %, see above)
