@@ -215,3 +215,27 @@ def test_recover_after_sigkill_of_the_recorder(
         assert not lost, f"{topic}: {len(lost)} of {len(old)} older messages lost"
     states = messages(recovered, itf.CONTROLLER_STATE.name)
     assert np.isfinite(vec(states[-1].e)).all()
+
+
+def test_play_start_offset_and_loop(lockstep_run: Path, ros_env: dict[str, str]) -> None:
+    """--start-offset skips the log's first seconds; --loop plays it again from there."""
+    from launch_scripts.log_play import play
+
+    recorded = list(bag.read_bag(lockstep_run / "bag", topics=[itf.ATTITUDE.name]))
+    t0 = min(m.log_time_ns for m in bag.read_bag(lockstep_run / "bag"))  # the log's start
+    # log time is wall time: a lockstep run is fast, so offset by a share of its span
+    offset_s = 0.4 * (max(m.log_time_ns for m in recorded) - t0) * 1e-9
+    after = [m.data for m in recorded if m.log_time_ns >= t0 + int(offset_s * 1e9)]
+    assert 0 < len(after) < len(recorded)
+    listener = Listener({"/looped_attitude": itf.ATTITUDE.type})
+    try:
+        result = play(lockstep_run, topics=[itf.ATTITUDE.name], rate=1.0,
+                      remap=["/attitude:=/looped_attitude"], start_offset_s=offset_s,
+                      loop=True, max_loops=2, wait_for_subscribers_s=30)
+        time.sleep(0.5)
+        got = [d for _, d in listener.got["/looped_attitude"]]
+    finally:
+        listener.close()
+    assert result.loops == 2
+    assert result.counts == {"/looped_attitude": 2 * len(after)}
+    assert got == after + after  # the same messages, in order, twice
