@@ -21,11 +21,12 @@ import numpy as np
 import scipy
 
 try:  # python -m bench.run_all
-    from bench import fidelity, hil_bench, log_bench, step_cost
+    from bench import fidelity, hil_bench, log_bench, stack_bench, step_cost
 except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
     import fidelity  # type: ignore[no-redef]
     import hil_bench  # type: ignore[no-redef]
     import log_bench  # type: ignore[no-redef]
+    import stack_bench  # type: ignore[no-redef]
     import step_cost  # type: ignore[no-redef]
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -84,6 +85,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[fidelity: {time.perf_counter() - t0:.0f} s]", flush=True)
 
     hil_bench.write_results(_write, info)
+
+    t0 = time.perf_counter()
+    stack_bench.main(["--quick"] if args.quick else [])
+    print(f"[running stack: {time.perf_counter() - t0:.0f} s]", flush=True)
 
     t0 = time.perf_counter()
     log_ok = log_bench.main(["--duration", "600"] if args.quick else []) == 0

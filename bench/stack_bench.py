@@ -130,6 +130,26 @@ def realtime(rate_hz: float, duration_s: float) -> dict[str, Any]:
             "latency_max_ms": float(lat_a[-1]), "processes": per}
 
 
+def host_timer_baseline(rate_hz: float = 100.0, duration_s: float = 10.0) -> dict[str, float]:
+    """A bare Python loop sleeping to 100 Hz deadlines, no ROS: how punctual this host is.
+
+    On a VM with stolen time this already shows late and lost periods; the realtime rows
+    are to be read against it."""
+    period = 1.0 / rate_hz
+    ticks = []
+    t_next = time.monotonic()
+    end = t_next + duration_s
+    while t_next < end:
+        t_next += period
+        time.sleep(max(0.0, t_next - time.monotonic()))
+        ticks.append(time.monotonic())
+    gaps = np.diff(np.array(ticks))
+    return {"rate_hz": rate_hz, "duration_s": duration_s,
+            "late_periods": int(np.sum(gaps > 1.5 * period)),
+            "max_gap_ms": float(gaps.max() * 1e3),
+            "p99_gap_ms": float(np.percentile(gaps, 99) * 1e3)}
+
+
 def _proc_table(per: dict[str, dict[str, float]]) -> str:
     return ", ".join(f"{n} {v['cpu_percent']:.0f} % / {v['peak_rss_MiB']:.0f} MiB"
                      for n, v in sorted(per.items()))
@@ -146,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         "pingpong": pingpong(1000 if args.quick else 5000),
         "lockstep": lockstep(dur / 2),
         "realtime": [realtime(r, dur) for r in (100.0, 500.0)],
+        "host_timer": host_timer_baseline(),
     }
     pp = results["pingpong"]["round_trips_per_s"]
     ls = results["lockstep"]
@@ -171,6 +192,10 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {r['rate_hz']:g} Hz | {r['samples']} / {r['expected_samples']} | "
                      f"{r['late_periods']} | {r['latency_p50_ms']:.2f} ms | "
                      f"{r['latency_p99_ms']:.2f} ms | {r['latency_max_ms']:.2f} ms |")
+    h = results["host_timer"]
+    lines += ["", f"Host baseline, no ROS: a bare Python loop sleeping to {h['rate_hz']:g} Hz "
+              f"deadlines for {h['duration_s']:g} s had {h['late_periods']} late periods, "
+              f"longest gap {h['max_gap_ms']:.1f} ms (p99 {h['p99_gap_ms']:.1f} ms)."]
     for r in results["realtime"]:
         lines += ["", f"{r['rate_hz']:g} Hz CPU / peak RSS: {_proc_table(r['processes'])}"]
     (RESULTS / "stack.md").write_text("\n".join(lines) + "\n")
