@@ -166,13 +166,22 @@ class LeanSpinner:
         n = 0
         for sub, with_info in zip(self.subs, self._with_info, strict=True):
             if sub.handle.pointer in ready:
-                while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                while (taken := self._take(sub)) is not None:
                     if with_info:
                         sub.callback(taken[0], taken[1])
                     else:
                         sub.callback(taken[0])
                     n += 1
         return n
+
+    def _take(self, sub: Any) -> Any:
+        """One message or None; a shutdown (a signal) racing the take ends the spin."""
+        try:
+            return sub.handle.take_message(sub.msg_type, sub.raw)
+        except RuntimeError:
+            if not self.context.ok():
+                raise ExternalShutdownException() from None
+            raise
 
     def spin(self) -> None:
         """Run until shutdown."""

@@ -60,8 +60,8 @@ from sim_plant.hil_protocol import (
     pack_torque,
     unpack_attitude,
 )
+from sim_plant.plant_node import wait_for_start
 
-EXIT_START_TIMEOUT = 4
 OFFSET_WINDOW = 256  # frames over which the clock offset's minimum is taken
 # parameter value -> pyserial's parity letter (words: YAML reads a bare N as false)
 PARITY = {"none": "N", "even": "E", "odd": "O", "mark": "M", "space": "S"}
@@ -313,24 +313,10 @@ class HilBridge(Node):
         self.health_pub.publish(msg)
 
     # -- running -------------------------------------------------------------------------
-    def ready(self) -> bool:
-        return (self.started
-                and self.attitude_pub.get_subscription_count() >= self.v["min_attitude_subscribers"]
-                and self.torque_sub.get_publisher_count() >= 1)
-
     def spin(self) -> None:
-        deadline = time.monotonic() + self.v["start_timeout_s"]
-        while not self.ready():
-            if time.monotonic() > deadline:
-                self.get_logger().error(
-                    f"start condition not met within start_timeout_s = "
-                    f"{self.v['start_timeout_s']:g} s: attitude subscribers "
-                    f"{self.attitude_pub.get_subscription_count()}/"
-                    f"{self.v['min_attitude_subscribers']}, torque publishers "
-                    f"{self.torque_sub.get_publisher_count()}/1, start signal "
-                    f"{'received' if self.started else 'missing'}")
-                raise SystemExit(EXIT_START_TIMEOUT)
-            self.executor_.spin_once(timeout_sec=0.05)
+        wait_for_start(self, lambda: self.started, self.attitude_pub, self.torque_sub,
+                       self.v["min_attitude_subscribers"], self.v["start_timeout_s"],
+                       lambda: self.executor_.spin_once(timeout_sec=0.05))
         self.get_logger().info("hil_bridge started")
         t0 = time.monotonic()
         duration = self.v["duration_s"]

@@ -19,6 +19,8 @@ Time modes:
 from __future__ import annotations
 
 import collections
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -48,7 +50,7 @@ from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
 
 EXIT_LOCKSTEP_TIMEOUT = 3
 EXIT_START_TIMEOUT = 4
-RETRY_CLOCK_NS = 500_000_000  # lockstep: re-announce a tick left unanswered this long [ns]
+RETRY_CLOCK_NS = 1_000_000_000  # lockstep: re-announce the first tick if unanswered [ns]
 
 PARAMS = (
     ParamSpec("J_B", [float(x) for row in PAPER_INERTIA_B for x in row],
@@ -111,6 +113,34 @@ def plant_params(v: dict) -> PlantParams:
             shadow_switch_norm=v["shadow_switch_norm"] or None)
     except ValueError as exc:
         raise NodeConfigError(str(exc)) from None
+
+
+def wait_for_start(node: Node, started: Callable[[], bool], attitude_pub: Any,
+                   torque_sub: Any, min_attitude_subscribers: int, timeout_s: float,
+                   spin_once: Callable[[], None]) -> None:
+    """The start gate of whatever takes the plant's place (this node, the HIL bridge).
+
+    Waits until the start signal came (``started``), the attitude publisher has
+    ``min_attitude_subscribers`` matched subscribers and a torque publisher is matched;
+    after ``timeout_s`` [s] of steady time it logs what is missing and exits with code 4.
+    """
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
+    deadline = steady.now().nanoseconds + round(timeout_s * 1e9)
+
+    def ready() -> bool:
+        return (started() and attitude_pub.get_subscription_count() >= min_attitude_subscribers
+                and torque_sub.get_publisher_count() >= 1)
+
+    while not ready():
+        if steady.now().nanoseconds > deadline:
+            node.get_logger().error(
+                f"start condition not met within start_timeout_s = {timeout_s:g} s: attitude "
+                f"subscribers {attitude_pub.get_subscription_count()}/"
+                f"{min_attitude_subscribers}, torque publishers "
+                f"{torque_sub.get_publisher_count()}/1, start signal "
+                f"{'received' if started() else 'missing'}")
+            raise SystemExit(EXIT_START_TIMEOUT)
+        spin_once()
 
 
 class PlantNode(Node):
@@ -196,24 +226,10 @@ class PlantNode(Node):
             self.truth_pub.publish(truth)
 
     # -- running -----------------------------------------------------------------------
-    def ready(self) -> bool:
-        return (self.started
-                and self.attitude_pub.get_subscription_count() >= self.v["min_attitude_subscribers"]
-                and self.torque_sub.get_publisher_count() >= 1)
-
     def wait_for_start(self) -> None:
-        deadline = self.steady.now().nanoseconds + round(self.v["start_timeout_s"] * 1e9)
-        while not self.ready():
-            if self.steady.now().nanoseconds > deadline:
-                self.get_logger().error(
-                    f"start condition not met within start_timeout_s = "
-                    f"{self.v['start_timeout_s']:g} s: attitude subscribers "
-                    f"{self.attitude_pub.get_subscription_count()}/"
-                    f"{self.v['min_attitude_subscribers']}, torque publishers "
-                    f"{self.torque_sub.get_publisher_count()}/1, start signal "
-                    f"{'received' if self.started else 'missing'}")
-                raise SystemExit(EXIT_START_TIMEOUT)
-            self.executor_.spin_once(timeout_sec=0.05)
+        wait_for_start(self, lambda: self.started, self.attitude_pub, self.torque_sub,
+                       self.v["min_attitude_subscribers"], self.v["start_timeout_s"],
+                       lambda: self.executor_.spin_once(timeout_sec=0.05))
 
     def done(self, stamp_ns: int) -> bool:
         return self.duration_ns > 0 and stamp_ns >= self.duration_ns
@@ -253,9 +269,12 @@ class PlantNode(Node):
                     break
                 if cand is not None:
                     self.n_mismatched += 1
-                if self.clock_pub is not None and self.steady.now().nanoseconds > retry_at:
-                    # A tick can be lost while endpoints are still matching at start; the
-                    # reference answers a repeated tick by repeating that reference.
+                if self.clock_pub is not None and self.seq == 0 and \
+                        self.steady.now().nanoseconds > retry_at:
+                    # The first tick can be lost while endpoints are still matching; once a
+                    # sample was answered every endpoint is matched and reliable delivery
+                    # holds, so later ticks are never repeated (runs stay deterministic).
+                    # The reference answers a repeated tick by repeating that reference.
                     retry_at += RETRY_CLOCK_NS
                     self.n_clock_retries += 1
                     self.get_logger().warning(f"no answer to seq {self.seq} yet: publishing "
