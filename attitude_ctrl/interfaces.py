@@ -23,9 +23,13 @@ class TopicSpec:
     transient_local: bool = False
 
 
-CLOCK = TopicSpec("/clock", "rosgraph_msgs/msg/Clock")
+# /clock and /reference are transient-local: a subscriber whose match completes just after
+# the lockstep start still gets the first tick and the first references (a volatile one lost
+# them under load, and the run stalled at seq 0). A late joiner gets recent history, which
+# for these two topics is harmless (the newest clock wins; references pair by stamp).
+CLOCK = TopicSpec("/clock", "rosgraph_msgs/msg/Clock", transient_local=True)
 ATTITUDE = TopicSpec("/attitude", "msg_defs/msg/AttitudeMRP")
-REFERENCE = TopicSpec("/reference", "msg_defs/msg/AttitudeReference")
+REFERENCE = TopicSpec("/reference", "msg_defs/msg/AttitudeReference", transient_local=True)
 TORQUE = TopicSpec("/torque_cmd", "msg_defs/msg/TorqueCommand")
 CONTROLLER_STATE = TopicSpec("/controller/state", "msg_defs/msg/ControllerState")
 PLANT_TRUTH = TopicSpec("/plant/truth", "msg_defs/msg/PlantTruth")

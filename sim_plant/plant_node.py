@@ -50,7 +50,7 @@ from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
 
 EXIT_LOCKSTEP_TIMEOUT = 3
 EXIT_START_TIMEOUT = 4
-RETRY_CLOCK_NS = 1_000_000_000  # lockstep: re-announce the first tick if unanswered [ns]
+RETRY_CLOCK_NS = 2_000_000_000  # lockstep: re-announce the first tick if unanswered [ns]
 
 PARAMS = (
     ParamSpec("J_B", [float(x) for row in PAPER_INERTIA_B for x in row],
