@@ -48,6 +48,17 @@ class ParamSpec:
     choices: tuple[str, ...] = ()
     read_only: bool = True         # most parameters shape the run and must not change mid-run
 
+    def problem(self, value: Any) -> str | None:
+        """Why ``value`` breaks this spec's choices or range, or None when it fits."""
+        if self.choices and value not in self.choices:
+            return f"{value!r} is not one of {', '.join(self.choices)}"
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            if self.low is not None and value < self.low:
+                return f"{value} is below {self.low} [{self.unit}]"
+            if self.high is not None and value > self.high:
+                return f"{value} is above {self.high} [{self.unit}]"
+        return None
+
     def descriptor(self) -> ParameterDescriptor:
         text = self.description + (f" [{self.unit}]" if self.unit else "")
         if self.choices:
@@ -86,13 +97,8 @@ def declare_parameters(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]
             value = float(value)
         if isinstance(value, float) and not np.isfinite(value):
             raise NodeConfigError(f"{spec.name}: must be finite, got {value}")
-        if spec.choices and value not in spec.choices:
-            raise NodeConfigError(f"{spec.name}: {value!r} is not one of {spec.choices}")
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            if spec.low is not None and value < spec.low:
-                raise NodeConfigError(f"{spec.name}: {value} is below {spec.low} {spec.unit}")
-            if spec.high is not None and value > spec.high:
-                raise NodeConfigError(f"{spec.name}: {value} is above {spec.high} {spec.unit}")
+        if (problem := spec.problem(value)) is not None:
+            raise NodeConfigError(f"{spec.name}: {problem}")
         values[spec.name] = list(value) if isinstance(value, tuple | list | np.ndarray) else value
     node.add_on_set_parameters_callback(_accept_all)
     return values

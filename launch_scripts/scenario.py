@@ -124,13 +124,8 @@ def _check_value(section: str, spec: ParamSpec, value: Any) -> Any:
         if len(value) != len(d):
             raise ScenarioError(f"{key}: expected {len(d)} values, got {len(value)}")
         value = [float(x) for x in value]
-    if spec.choices and value not in spec.choices:
-        raise ScenarioError(f"{key}: {value!r} is not one of {', '.join(spec.choices)}")
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        if spec.low is not None and value < spec.low:
-            raise ScenarioError(f"{key}: {value} is below {spec.low} [{spec.unit}]")
-        if spec.high is not None and value > spec.high:
-            raise ScenarioError(f"{key}: {value} is above {spec.high} [{spec.unit}]")
+    if (problem := spec.problem(value)) is not None:
+        raise ScenarioError(f"{key}: {problem}")
     return value
 
 
