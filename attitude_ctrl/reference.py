@@ -374,3 +374,50 @@ def trajectory_parameter_names(name: str) -> tuple[str, ...]:
     if name not in _TRAJECTORIES:
         raise ValueError(f"trajectory: unknown name {name!r} (known: {', '.join(_TRAJECTORIES)})")
     return _TRAJECTORIES[name].params
+
+
+class OffGridTickError(ValueError):
+    """A lockstep clock tick whose stamp is not a whole number of sample periods."""
+
+
+class LeadSchedule:
+    """Which reference stamps to publish, ahead of the lockstep clock.
+
+    The plant publishes ``/clock`` only every few samples (each tick costs a DDS delivery to
+    every sim-time subscriber), so at a tick t the reference node publishes every sample
+    stamp k * period_ns in (already published, t + lead_ns]: the references are there before
+    the plant publishes those samples, and the reference node is off the critical path. Each
+    stamp is published once; a repeated tick (the plant's last-resort repeat of an unanswered
+    first tick) gets its whole window again, since those references may have been lost.
+    Stamps are integers [ns]; the grid starts at 0, as the plant's sample stamps do.
+    """
+
+    def __init__(self, period_ns: int, lead_ns: int) -> None:
+        if period_ns <= 0:
+            raise ValueError(f"period_ns must be > 0, got {period_ns}")
+        if lead_ns < 0:
+            raise ValueError(f"lead_ns must be >= 0, got {lead_ns}")
+        self.period_ns = period_ns
+        self.lead_ns = lead_ns
+        self.next_k = 0            # first grid index not yet published
+        self.last_tick_ns: int | None = None
+
+    def reset(self) -> None:
+        self.next_k = 0
+        self.last_tick_ns = None
+
+    def due(self, tick_ns: int) -> list[int]:
+        """The stamps [ns] to publish at this tick; raises OffGridTickError (state untouched)
+        for a tick off the sample grid."""
+        if tick_ns < 0 or tick_ns % self.period_ns:
+            raise OffGridTickError(
+                f"clock tick {tick_ns} ns is not a multiple of the sample period "
+                f"{self.period_ns} ns: rate_hz must equal the plant's")
+        k_tick = tick_ns // self.period_ns
+        k_end = (tick_ns + self.lead_ns) // self.period_ns
+        if tick_ns == self.last_tick_ns:
+            return [k * self.period_ns for k in range(k_tick, k_end + 1)]
+        start = max(self.next_k, k_tick)
+        self.next_k = max(self.next_k, k_end + 1)
+        self.last_tick_ns = tick_ns
+        return [k * self.period_ns for k in range(start, k_end + 1)]

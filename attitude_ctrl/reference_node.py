@@ -5,14 +5,13 @@ The trajectory is a closed-form core (``attitude_ctrl.reference``) chosen by the
 ``slew.axis``, ``slew.angle_rad``). The trajectory is refused before anything is published if
 |q_d| would exceed ``max_mrp_norm`` within ``duration_s``.
 
-Time modes: ``lockstep`` publishes one reference for every ``/clock`` tick, stamped with
-it (the next tick's ahead of time, see ``on_clock``); ``realtime`` publishes at ``rate_hz``
-on the node clock. The trajectory's time is t = (stamp - epoch_ns) [s].
+Time modes: ``lockstep`` publishes one reference for every sample stamp k / ``rate_hz``,
+``lockstep_lead_s`` ahead of the plant's ``/clock`` ticks (see ``on_clock``); ``realtime``
+publishes at ``rate_hz`` on the node clock. The trajectory's time is t = (stamp - epoch_ns)
+[s].
 """
 
 from __future__ import annotations
-
-import collections
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
@@ -23,6 +22,8 @@ from std_msgs.msg import Header
 from attitude_ctrl import interfaces as itf
 from attitude_ctrl.reference import (
     TRAJECTORY_NAMES,
+    LeadSchedule,
+    OffGridTickError,
     Trajectory,
     make_trajectory,
     trajectory_parameter_names,
@@ -46,9 +47,15 @@ PARAMS = (
               "eigenangle within ~23 deg of the 360 deg MRP singularity)", "-", low=1e-6),
     ParamSpec("duration_s", 3600.0, "time span over which the bound is checked", "s",
               low=0.0),
-    ParamSpec("time_mode", "lockstep", "lockstep: one reference per /clock tick; realtime: "
-              "a timer at rate_hz", choices=("lockstep", "realtime")),
-    ParamSpec("rate_hz", 100.0, "realtime publication rate", "Hz", low=0.1, high=10000.0),
+    ParamSpec("time_mode", "lockstep", "lockstep: one reference per sample stamp, paced by "
+              "/clock; realtime: a timer at rate_hz", choices=("lockstep", "realtime")),
+    ParamSpec("rate_hz", 100.0, "realtime: publication rate; lockstep: the sample grid "
+              "(stamps k / rate_hz), which must be the plant's rate_hz", "Hz", low=0.1,
+              high=10000.0),
+    ParamSpec("lockstep_lead_s", 0.1, "lockstep: at a /clock tick t, publish the references "
+              "of every sample up to t + this; must be >= the plant's clock_period_s, or the "
+              "loop waits for references that come only at the next tick", "s", low=0.0,
+              high=60.0),
     ParamSpec("epoch_ns", 0, "ROS time at which the trajectory's t = 0 (realtime: 0 means "
               "the node's start, or the stamp of the launcher's start signal)", "ns", low=0),
     ParamSpec("wait_for_start", False, "realtime: publish nothing until the launcher's start "
@@ -69,8 +76,9 @@ class ReferenceNode(Node):
                                          qos_profile(itf.REFERENCE))
         self.n_published = 0
         self.epoch_ns = v["epoch_ns"]
-        self.last_tick_ns: int | None = None
-        self.published: collections.deque[int] = collections.deque(maxlen=8)  # recent stamps
+        self.schedule = LeadSchedule(round(1e9 / v["rate_hz"]),
+                                     round(v["lockstep_lead_s"] * 1e9))
+        self.n_rejected_clock = 0
         if v["time_mode"] == "lockstep":
             self.create_subscription(ClockMsg, itf.CLOCK.name, self.on_clock,
                                      qos_profile(itf.CLOCK))
@@ -113,28 +121,23 @@ class ReferenceNode(Node):
             raise NodeConfigError(f"{name} trajectory: {exc}") from None
 
     def on_clock(self, msg: ClockMsg) -> None:
-        """Lockstep: the reference for this tick, and one for the tick predicted next.
+        """Lockstep: publish the references of every sample up to this tick + the lead.
 
-        Publishing the next sample's reference now takes the reference node off the
-        critical path of a lockstep sample (plant -> controller -> plant): it is there
-        before the plant publishes that sample. The prediction is the last tick interval;
-        if the next tick comes at another time, its reference is published then. Each
-        stamp is published once, so the controller's exact pairing is unchanged.
+        The plant ticks ``/clock`` only every ``clock_period_s``; publishing ahead puts
+        each reference on the graph before the plant publishes its sample, which takes this
+        node off the critical path of a lockstep sample (plant -> controller -> plant).
+        Each stamp goes out once, so the controller's exact pairing is unchanged; a tick
+        off the sample grid is rejected and counted (nothing is published for it).
         """
-        now_ns = stamp_to_ns(msg.clock)
-        if now_ns == self.last_tick_ns:
-            # the plant repeats a tick only when it got no answer: the reference for it
-            # may not have reached the controller, so send it again
-            self.publish_at(now_ns)
+        try:
+            stamps = self.schedule.due(stamp_to_ns(msg.clock))
+        except OffGridTickError as exc:
+            self.n_rejected_clock += 1
+            self.get_logger().error(f"{exc} ({self.n_rejected_clock} rejected)",
+                                    throttle_duration_sec=1.0)
             return
-        if now_ns not in self.published:
-            self.publish_at(now_ns)
-            self.published.append(now_ns)
-        last = self.last_tick_ns
-        if last is not None and now_ns > last and (2 * now_ns - last) not in self.published:
-            self.publish_at(2 * now_ns - last)
-            self.published.append(2 * now_ns - last)
-        self.last_tick_ns = now_ns
+        for stamp_ns in stamps:
+            self.publish_at(stamp_ns)
 
     def on_start(self, msg: Header) -> None:
         if not self.running:

@@ -9,6 +9,7 @@ cores' own frozen parameter objects, so a bad inertia or gain fails here, naming
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,6 +195,9 @@ def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> S
     ref["rate_hz"] = float(sc.rate_hz)
     ref["duration_s"] = float(sc.duration_s)  # the bound is checked over this run
 
+    if sc.mode == "lockstep":
+        _check_lockstep_pacing(ref, ctrl, plant, float(sc.rate_hz))
+
     traj_params = (raw.get("reference") or {}).get("params") or {}
     if not isinstance(traj_params, dict):
         raise ScenarioError("reference.params: expected a mapping of trajectory parameters")
@@ -221,6 +225,23 @@ def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> S
     elif raw.get("hil") is not None:
         raise ScenarioError("hil: given, but plant_kind is not hil")
     return sc
+
+
+def _check_lockstep_pacing(ref: dict[str, Any], ctrl: dict[str, Any], plant: dict[str, Any],
+                           rate_hz: float) -> None:
+    """The reference must run ahead of the sparse /clock by at least one clock period (or
+    the loop waits for references that only the next tick brings), and the controller must
+    be able to buffer what it runs ahead by."""
+    lead, clock = ref["lockstep_lead_s"], plant["clock_period_s"]
+    if lead < clock:
+        raise ScenarioError(f"reference.lockstep_lead_s: {lead:g} s is below "
+                            f"plant.clock_period_s = {clock:g} s; the lockstep loop would stall "
+                            f"waiting for references")
+    ahead = math.ceil(lead * rate_hz) + 2
+    if ahead > ctrl["buffer_size"]:
+        raise ScenarioError(f"controller.buffer_size: {ctrl['buffer_size']} cannot hold the "
+                            f"{ahead} references that reference.lockstep_lead_s = {lead:g} s "
+                            f"puts ahead at {rate_hz:g} Hz")
 
 
 def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:

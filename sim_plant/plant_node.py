@@ -6,8 +6,9 @@ dynamics live in ``sim_plant.plant.RigidBodyPlant``.
 
 Time modes:
 
-- ``lockstep`` (default): the plant owns sim time. At each sample k it publishes ``/clock``,
-  the attitude and the truth at t_k, waits for the ``TorqueCommand`` that answers sample k
+- ``lockstep`` (default): the plant owns sim time. At each sample k it publishes the
+  attitude and the truth at t_k (and ``/clock`` at the first and last samples and every
+  ``clock_period_s`` of sim time between), waits for the ``TorqueCommand`` that answers sample k
   (same seq and stamp), then integrates [t_k, t_k+1] with that torque held (or, with
   ``transport_delay_samples`` = N, the torque that answered sample k-N). If no answer comes
   within ``lockstep_timeout_s`` of wall time the node exits with code 3 and says why.
@@ -79,6 +80,10 @@ PARAMS = (
     ParamSpec("transport_delay_samples", 0, "lockstep: apply the torque that answered the "
               "sample this many samples earlier (computation latency)", "samples",
               low=0, high=1000),
+    ParamSpec("clock_period_s", 0.05, "lockstep: sim time between /clock messages (one at the "
+              "first and the last sample too; 0 = every sample). Every sim-time node takes "
+              "each tick, so ticking every sample slows the loop; the reference node's "
+              "lockstep_lead_s must be >= this", "s", low=0.0, high=60.0),
     ParamSpec("lockstep_timeout_s", 10.0, "lockstep: wall time to wait for a torque answer "
               "before giving up", "s", low=0.01),
     ParamSpec("torque_timeout_s", 0.1, "realtime: a torque older than this is replaced by "
@@ -205,16 +210,16 @@ class PlantNode(Node):
         self.last_tau_rx_ns = self.get_clock().now().nanoseconds
 
     # -- outputs -----------------------------------------------------------------------
-    def publish_sample(self, stamp_ns: int) -> None:
+    def publish_sample(self, stamp_ns: int, tick: bool = False) -> None:
         """Attitude first: each DDS publish costs ~0.1 ms here, and only the attitude is on
-        the lockstep critical path (the reference for this stamp went out one tick ahead);
-        truth and clock go out while the controller computes."""
+        the lockstep critical path (the reference for this stamp went out ahead); truth and
+        (with ``tick``) the clock go out while the controller computes."""
         stamp = ns_to_stamp(stamp_ns)
         msg = AttitudeMRP(q=to_vector3(self.plant.measurement()), seq=self.seq)
         msg.header.stamp = stamp
         msg.header.frame_id = self.v["frame_id"]
         self.attitude_pub.publish(msg)
-        if self.clock_pub is not None:
+        if tick and self.clock_pub is not None:
             self.clock_pub.publish(ClockMsg(clock=stamp))
         if self.truth_pub is not None:
             truth = PlantTruth(seq=self.seq, q=to_vector3(self.plant.sigma_BN),
@@ -254,9 +259,14 @@ class PlantNode(Node):
         timeout_ns = round(self.v["lockstep_timeout_s"] * 1e9)
         spinner = LeanSpinner(self, [self.torque_sub])
         wall0 = next_progress = self.steady.now().nanoseconds
+        clock_period_ns = max(round(self.v["clock_period_s"] * 1e9), 1)
+        next_tick_ns = 0
         while True:
             stamp_ns = self.seq * self.period_ns
-            self.publish_sample(stamp_ns)
+            tick = stamp_ns >= next_tick_ns or self.done(stamp_ns)
+            if tick:
+                next_tick_ns = stamp_ns + clock_period_ns
+            self.publish_sample(stamp_ns, tick)
             if self.done(stamp_ns):
                 break
             deadline = self.steady.now().nanoseconds + timeout_ns
@@ -284,7 +294,9 @@ class PlantNode(Node):
                     self.get_logger().error(
                         f"lockstep: no torque answered sample seq {self.seq} (t = "
                         f"{stamp_ns * 1e-9:.3f} s) within lockstep_timeout_s = "
-                        f"{self.v['lockstep_timeout_s']:g} s; is the controller running?")
+                        f"{self.v['lockstep_timeout_s']:g} s; is the controller running, and "
+                        f"is the reference node's lockstep_lead_s >= clock_period_s = "
+                        f"{self.v['clock_period_s']:g} s?")
                     raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
                 spinner.spin_once(0.05)
             tau = vec3(answer.torque)  # finite: checked on arrival
@@ -325,9 +337,9 @@ class PlantNode(Node):
             self.plant.step(tau, dt_ns * 1e-9)
             state["t_last"] = now
             self.seq += 1
-            self.publish_sample(now)
+            self.publish_sample(now, tick=True)
 
-        self.publish_sample(t_start)
+        self.publish_sample(t_start, tick=True)
         self.create_timer(self.period_ns * 1e-9, tick)
         while rclpy.ok(context=self.context) and not self.done(state["t_last"] - t_start):
             self.executor_.spin_once(timeout_sec=0.1)

@@ -347,8 +347,9 @@ def test_config_validation_names_the_parameter(tmp_path: Path) -> None:
 
     good = {"output_dir": str(tmp_path / "b"), "topics": ["/clock", "/attitude", "/clock"],
             "flush_period_s": 0.5, "chunk_size_bytes": 4096, "compression": "none",
-            "queue_depth": 0}
+            "queue_depth": 0, "poll_period_s": 0.01}
     config = config_from_values(good)
+    assert config.poll_period_s == 0.01
     assert [s.name for s in config.topics] == ["/clock", "/attitude"]
     assert config.output_dir.is_absolute()
     (tmp_path / "empty").mkdir()
@@ -358,7 +359,8 @@ def test_config_validation_names_the_parameter(tmp_path: Path) -> None:
     with pytest.raises(NodeConfigError, match=r"^output_dir: .*not empty"):
         config_from_values({**good, "output_dir": str(tmp_path / "empty")})
     for key, value, words in [("topics", ["/nope"], "'/nope'"), ("output_dir", "", "required"),
-                              ("flush_period_s", 0.0, "(0, 1]"), ("topics", [], "empty")]:
+                              ("flush_period_s", 0.0, "(0, 1]"), ("topics", [], "empty"),
+                              ("poll_period_s", 0.6, "[0, 0.5]")]:
         with pytest.raises(NodeConfigError, match=rf"^{key}: .*{re.escape(words)}"):
             config_from_values({**good, key: value})
 

@@ -18,9 +18,11 @@ import yaml
 from stack_util import messages, run_stack, stamp_s, vec
 
 from attitude_ctrl import interfaces as itf
+from attitude_ctrl import reference_node
 from attitude_ctrl.controller import ControllerParams
 from attitude_ctrl.reference import PaperTrajectory
 from launch_scripts.bag import read_bag, read_metadata
+from sim_plant import plant_node
 from sim_plant.closed_loop import continuous_closed_loop, run_sampled
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.xdist_group("stack")]
@@ -28,6 +30,10 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.xdist_group("stack"
 DURATION_S = 20.0
 STACK_TOPICS = {itf.CLOCK.name, itf.ATTITUDE.name, itf.REFERENCE.name, itf.TORQUE.name,
                 itf.CONTROLLER_STATE.name, itf.PLANT_TRUTH.name}
+
+
+def _default(specs: tuple, name: str) -> float:
+    return next(s.default for s in specs if s.name == name)
 
 
 @pytest.fixture(scope="module")
@@ -62,9 +68,13 @@ def test_every_topic_recorded_and_counts_match_metadata(paper_runs: tuple[Path, 
     assert {t for t, n in meta_counts.items() if n > 0} >= STACK_TOPICS
     n_samples = round(DURATION_S * 100) + 1
     assert meta_counts[itf.ATTITUDE.name] == n_samples
-    assert meta_counts[itf.CLOCK.name] == n_samples
-    # one reference per sample, plus the one published ahead for the tick after the last
-    assert meta_counts[itf.REFERENCE.name] == n_samples + 1
+    # /clock at the first and last samples and every clock_period_s of sim time between
+    clock_every = round(_default(plant_node.PARAMS, "clock_period_s") * 100)
+    assert meta_counts[itf.CLOCK.name] == len(range(0, n_samples, clock_every)) + (
+        (n_samples - 1) % clock_every != 0)
+    # one reference per sample, plus those published lockstep_lead_s ahead of the last tick
+    lead = round(_default(reference_node.PARAMS, "lockstep_lead_s") * 100)
+    assert meta_counts[itf.REFERENCE.name] == n_samples + lead
     # every sample but the last (the run ends after publishing it) is answered
     assert meta_counts[itf.TORQUE.name] >= n_samples - 1
     assert meta_counts[itf.CONTROLLER_STATE.name] == meta_counts[itf.TORQUE.name]
@@ -148,6 +158,11 @@ def test_node_failing_at_start_fails_the_launcher(ros_env: dict[str, str],
     ({"plant": {"inertia": 3}}, "plant.inertia"),
     ({"reference": {"trajectory": "slew", "params": {"axes": [1, 0, 0]}}}, "params.axes"),
     ({"rate_hz": 0.5}, "rate_hz"),
+    # the sparse /clock needs the reference ahead by a clock period, or the loop stalls
+    ({"plant": {"clock_period_s": 0.2}, "reference": {"lockstep_lead_s": 0.1}},
+     "reference.lockstep_lead_s"),
+    ({"reference": {"lockstep_lead_s": 20.0}}, "controller.buffer_size"),
+    ({"recorder": {"poll_period_s": 2.0}}, "recorder.poll_period_s"),
 ])
 def test_bad_scenario_rejected_before_any_process(tmp_path: Path, content: dict,
                                                   key: str) -> None:
