@@ -62,6 +62,9 @@ PARAMS = (
     ParamSpec("max_attitude_norm", 100.0, "attitude samples with |q| above this are "
               "rejected as implausible (|q| = 100 is an eigenangle of 357.7 deg)", "-",
               low=1e-6),
+    ParamSpec("status_period_s", 0.5, "stamp time between two copies of the state on "
+              "/controller/status (progress displays, ground stations); 0 = every sample",
+              "s", low=0.0, high=3600.0),
     ParamSpec("buffer_size", 1000, "samples and references kept while waiting for their "
               "partner", "messages", low=1, high=1_000_000),
 )
@@ -114,6 +117,10 @@ class ControllerNode(Node):
                                                 qos_profile(itf.TORQUE))
         self.state_pub = self.create_publisher(ControllerState, itf.CONTROLLER_STATE.name,
                                                qos_profile(itf.CONTROLLER_STATE))
+        self.status_pub = self.create_publisher(ControllerState, itf.CONTROLLER_STATUS.name,
+                                                qos_profile(itf.CONTROLLER_STATUS))
+        self.status_period_ns = round(values["status_period_s"] * 1e9)
+        self.next_status_ns: int | None = None  # stamp from which the next status is due
         self.create_subscription(AttitudeMRP, itf.ATTITUDE.name, self.on_attitude,
                                  qos_profile(itf.ATTITUDE))
         self.create_subscription(AttitudeReference, itf.REFERENCE.name, self.on_reference,
@@ -207,6 +214,11 @@ class ControllerNode(Node):
             n_steps=core.n_steps, status=status, status_text=text)
         state.header = cmd.header
         self.state_pub.publish(state)
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if self.next_status_ns is None or stamp_ns >= self.next_status_ns or \
+                stamp_ns < self.next_status_ns - self.status_period_ns:
+            self.status_pub.publish(state)
+            self.next_status_ns = stamp_ns + self.status_period_ns
 
 
 def main(args: list[str] | None = None) -> int:

@@ -32,6 +32,10 @@ ATTITUDE = TopicSpec("/attitude", "msg_defs/msg/AttitudeMRP")
 REFERENCE = TopicSpec("/reference", "msg_defs/msg/AttitudeReference", transient_local=True)
 TORQUE = TopicSpec("/torque_cmd", "msg_defs/msg/TorqueCommand")
 CONTROLLER_STATE = TopicSpec("/controller/state", "msg_defs/msg/ControllerState")
+# The same state at a low rate (every status_period_s of stamp time), for progress displays
+# and ground stations: a subscriber of /controller/state takes a DDS delivery per sample,
+# which on a small machine slows the lockstep loop it watches.
+CONTROLLER_STATUS = TopicSpec("/controller/status", "msg_defs/msg/ControllerState", depth=10)
 PLANT_TRUTH = TopicSpec("/plant/truth", "msg_defs/msg/PlantTruth")
 LINK_HEALTH = TopicSpec("/hil/link_health", "msg_defs/msg/LinkHealth", depth=100)
 # The launcher says "go" on this topic once every node of a run is matched; the header's
@@ -40,12 +44,13 @@ START = TopicSpec("/stack/start", "std_msgs/msg/Header", depth=1, transient_loca
 
 # What the recorder records by default: every topic of the stack, and the clock.
 RECORDED_TOPICS: tuple[TopicSpec, ...] = (
-    CLOCK, ATTITUDE, REFERENCE, TORQUE, CONTROLLER_STATE, PLANT_TRUTH, LINK_HEALTH,
+    CLOCK, ATTITUDE, REFERENCE, TORQUE, CONTROLLER_STATE, CONTROLLER_STATUS, PLANT_TRUTH,
+    LINK_HEALTH,
 )
 
 # The controller's whole world: exactly these inputs and outputs (tested on the live graph).
 CONTROLLER_INPUTS: tuple[TopicSpec, ...] = (ATTITUDE, REFERENCE)
-CONTROLLER_OUTPUTS: tuple[TopicSpec, ...] = (TORQUE, CONTROLLER_STATE)
+CONTROLLER_OUTPUTS: tuple[TopicSpec, ...] = (TORQUE, CONTROLLER_STATE, CONTROLLER_STATUS)
 
 
 def topic_by_name(name: str) -> TopicSpec:

@@ -71,6 +71,7 @@ def expected_graph(sc: Scenario) -> dict[str, tuple[set[str], set[str]]]:
         itf.REFERENCE.name: ({"reference"}, {"controller"} | rec),
         itf.TORQUE.name: ({"controller"}, {plant} | rec),
         itf.CONTROLLER_STATE.name: ({"controller"}, rec),
+        itf.CONTROLLER_STATUS.name: ({"controller"}, rec),
     }
     if sc.plant_kind == "hil":
         g[itf.LINK_HEALTH.name] = ({"hil_bridge"}, rec)
@@ -258,12 +259,13 @@ class GraphWatch:
         self.node = Node("launcher", context=self.context)
         self.start_pub = self.node.create_publisher(Header, itf.START.name, qos_profile(itf.START))
         self.last_state: Any = None
-        # Progress only needs the latest state: best effort, depth 1, taken a few times a
-        # second, so the launcher costs the lockstep loop almost nothing.
+        # Progress only needs a recent state: the low-rate /controller/status copy (a
+        # subscriber of the full-rate state took 10-20 % of a core at 1400 samples/s),
+        # best effort, depth 1.
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
         self.node.create_subscription(
-            ControllerState, itf.CONTROLLER_STATE.name, self._on_state,
+            ControllerState, itf.CONTROLLER_STATUS.name, self._on_state,
             QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -415,6 +417,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         raise LaunchError(error)
     if flag["stop"]:
         print(f"attitude-stack: interrupted; stopped cleanly, log in {run_dir}", file=sys.stderr)
+    # as of the last status (status_period_s of stamp time apart)
     samples = int(watch.last_state.n_steps) if watch.last_state is not None else 0
     return RunResult(run_dir, codes, time.monotonic() - t0, samples)
 

@@ -17,8 +17,8 @@ import pytest
 import yaml
 from stack_util import messages, run_stack, stamp_s, vec
 
+from attitude_ctrl import controller_node, reference_node
 from attitude_ctrl import interfaces as itf
-from attitude_ctrl import reference_node
 from attitude_ctrl.controller import ControllerParams
 from attitude_ctrl.reference import PaperTrajectory
 from launch_scripts.bag import read_bag, read_metadata
@@ -29,7 +29,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.xdist_group("stack"
 
 DURATION_S = 20.0
 STACK_TOPICS = {itf.CLOCK.name, itf.ATTITUDE.name, itf.REFERENCE.name, itf.TORQUE.name,
-                itf.CONTROLLER_STATE.name, itf.PLANT_TRUTH.name}
+                itf.CONTROLLER_STATE.name, itf.CONTROLLER_STATUS.name, itf.PLANT_TRUTH.name}
 
 
 def _default(specs: tuple, name: str) -> float:
@@ -78,6 +78,11 @@ def test_every_topic_recorded_and_counts_match_metadata(paper_runs: tuple[Path, 
     # every sample but the last (the run ends after publishing it) is answered
     assert meta_counts[itf.TORQUE.name] >= n_samples - 1
     assert meta_counts[itf.CONTROLLER_STATE.name] == meta_counts[itf.TORQUE.name]
+    # the low-rate status: exact copies of the state every status_period_s of stamp time
+    every = round(_default(controller_node.PARAMS, "status_period_s") * 100)
+    state_bytes = [m.data for m in read_bag(bag, topics=[itf.CONTROLLER_STATE.name])]
+    status_bytes = [m.data for m in read_bag(bag, topics=[itf.CONTROLLER_STATUS.name])]
+    assert status_bytes == state_bytes[::every]
 
     # independent reader 1: rosbags, with the types taken from the schemas in the file
     from rosbags.highlevel import AnyReader
