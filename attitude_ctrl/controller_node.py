@@ -13,9 +13,12 @@ its derivatives.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from rclpy.node import Node
 
+from attitude_ctrl import cdr
 from attitude_ctrl import interfaces as itf
 from attitude_ctrl.controller import (
     STATUS_INITIALIZED,
@@ -33,9 +36,6 @@ from attitude_ctrl.ros_util import (
     declare_parameters,
     qos_profile,
     run_node,
-    stamp_to_ns,
-    to_vector3,
-    vec3,
 )
 from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
 
@@ -69,6 +69,8 @@ PARAMS = (
               "partner", "messages", low=1, high=1_000_000),
 )
 
+ZERO3 = (0.0, 0.0, 0.0)
+
 STATUS_CODES = {
     "ok": ControllerState.STATUS_OK,
     STATUS_INITIALIZED: ControllerState.STATUS_INITIALIZED,
@@ -89,9 +91,9 @@ def controller_params(values: dict) -> ControllerParams:
         raise NodeConfigError(str(exc)) from None
 
 
-def reference_from_msg(msg: AttitudeReference) -> ReferenceSample:
-    return ReferenceSample(vec3(msg.q_d), vec3(msg.q_d_dot), vec3(msg.q_d_ddot),
-                           vec3(msg.q_d_dddot))
+def reference_from_cdr(ref: cdr.ReferenceSampleCdr) -> ReferenceSample:
+    return ReferenceSample(np.array(ref.q_d), np.array(ref.q_d_dot), np.array(ref.q_d_ddot),
+                           np.array(ref.q_d_dddot))
 
 
 class ControllerNode(Node):
@@ -107,7 +109,7 @@ class ControllerNode(Node):
                                     capacity=values["buffer_size"],
                                     max_age_s=values["reference_max_age_s"])
         self.capacity = values["buffer_size"]
-        self.pending: dict[int, AttitudeMRP] = {}  # lockstep: samples awaiting a reference
+        self.pending: dict[int, cdr.AttitudeSample] = {}  # lockstep: samples awaiting a reference
         self.n_rejected_attitude = 0               # rejected before the core (norm, stale)
         self.n_rejected_reference = 0
         self.n_rejected_stamp = 0
@@ -122,17 +124,26 @@ class ControllerNode(Node):
         self.status_period_ns = round(values["status_period_s"] * 1e9)
         self.next_status_ns: int | None = None  # stamp from which the next status is due
         self.create_subscription(AttitudeMRP, itf.ATTITUDE.name, self.on_attitude,
-                                 qos_profile(itf.ATTITUDE))
+                                 qos_profile(itf.ATTITUDE), raw=True)
         self.create_subscription(AttitudeReference, itf.REFERENCE.name, self.on_reference,
-                                 qos_profile(itf.REFERENCE))
+                                 qos_profile(itf.REFERENCE), raw=True)
         self.get_logger().info(
             f"controller ready: k={self.core.params.k:g}, mode={values['time_mode']}, "
             f"discretization={values['discretization']}")
 
     # -- inputs ------------------------------------------------------------------------
-    def on_reference(self, msg: AttitudeReference) -> None:
-        stamp_ns = stamp_to_ns(msg.header.stamp)
-        if not self.refs.add(stamp_ns, reference_from_msg(msg)):
+    # Both subscriptions are raw: samples are decoded by attitude_ctrl.cdr and answers are
+    # encoded by it, so no rosidl Python object is built on the lockstep path.
+    def on_reference(self, data: bytes) -> None:
+        try:
+            msg = cdr.decode_reference(data)
+        except cdr.CdrError as exc:
+            self.n_rejected_reference += 1
+            self.get_logger().warning(f"rejected malformed reference ({exc})",
+                                      throttle_duration_sec=1.0)
+            return
+        stamp_ns = msg.stamp_ns
+        if not self.refs.add(stamp_ns, reference_from_cdr(msg)):
             self.n_rejected_reference += 1
             self.get_logger().warning(f"rejected non-finite reference at {stamp_ns} ns",
                                       throttle_duration_sec=1.0)
@@ -140,16 +151,25 @@ class ControllerNode(Node):
         if self.lockstep and stamp_ns in self.pending:
             self.step(self.pending.pop(stamp_ns))
 
-    def on_attitude(self, msg: AttitudeMRP) -> None:
-        q = vec3(msg.q)
-        stamp_ns = stamp_to_ns(msg.header.stamp)
-        if not np.all(np.isfinite(q)):
+    def on_attitude(self, data: bytes) -> None:
+        try:
+            msg = cdr.decode_attitude(data)
+        except cdr.CdrError as exc:
+            # nothing to answer: without a seq and stamp no answer could be paired
+            self.n_rejected_attitude += 1
+            self.get_logger().warning(f"rejected malformed attitude sample ({exc})",
+                                      throttle_duration_sec=1.0)
+            return
+        q = msg.q
+        stamp_ns = msg.stamp_ns
+        if not (math.isfinite(q[0]) and math.isfinite(q[1]) and math.isfinite(q[2])):
             self.n_rejected_attitude += 1
             self.hold(msg, "attitude rejected: non-finite q")
             return
-        if float(np.linalg.norm(q)) > self.max_norm:
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+        if norm > self.max_norm:
             self.n_rejected_attitude += 1
-            self.hold(msg, f"attitude rejected: |q| = {np.linalg.norm(q):.3g} is above "
+            self.hold(msg, f"attitude rejected: |q| = {norm:.3g} is above "
                            f"max_attitude_norm = {self.max_norm:g}")
             return
         if self.core.started and stamp_ns <= self.core.last_stamp_ns:
@@ -168,14 +188,14 @@ class ControllerNode(Node):
         self.step(msg)
 
     # -- the step ----------------------------------------------------------------------
-    def step(self, msg: AttitudeMRP) -> None:
-        stamp_ns = stamp_to_ns(msg.header.stamp)
+    def step(self, msg: cdr.AttitudeSample) -> None:
+        stamp_ns = msg.stamp_ns
         ref = self.refs.lookup(stamp_ns)
         if ref is None:
             self.publish(msg, None, ControllerState.STATUS_NO_REFERENCE,
                          "no reference at this stamp")
             return
-        _tau, tel = self.core.step(stamp_ns, vec3(msg.q), ref)
+        _tau, tel = self.core.step(stamp_ns, np.array(msg.q), ref)
         if self.lockstep:
             self.refs.discard_before(stamp_ns)
         if tel.accepted:
@@ -183,38 +203,36 @@ class ControllerNode(Node):
         else:
             self.publish(msg, tel, ControllerState.STATUS_HELD, tel.status)
 
-    def hold(self, msg: AttitudeMRP, why: str) -> None:
+    def hold(self, msg: cdr.AttitudeSample, why: str) -> None:
         """Answer a sample without touching the controller state."""
         self.get_logger().warning(f"seq {msg.seq}: {why}", throttle_duration_sec=1.0)
         self.publish(msg, None, ControllerState.STATUS_HELD, why)
 
-    def publish(self, msg: AttitudeMRP, tel: ControllerTelemetry | None, status: int,
+    def publish(self, msg: cdr.AttitudeSample, tel: ControllerTelemetry | None, status: int,
                 text: str) -> None:
-        """One TorqueCommand and one ControllerState answering sample ``msg``."""
+        """One TorqueCommand and one ControllerState answering sample ``msg`` (the state
+        also on /controller/status every status_period_s of stamp time)."""
         core = self.core
         if tel is not None and tel.accepted:
             self.last = tel
         shown = tel if tel is not None else self.last
-        zero = np.zeros(3)
-        tau = shown.tau_B if shown is not None else zero
+        stamp_ns = msg.stamp_ns
+        frame = msg.frame_id.encode()
+        tau = tuple(shown.tau_B) if shown is not None else ZERO3
         held = tel is None or not tel.accepted
         saturated = bool(shown.saturated) if shown is not None else False
-        cmd = TorqueCommand(seq=msg.seq, torque=to_vector3(tau), saturated=saturated, held=held)
-        cmd.header.stamp = msg.header.stamp
-        cmd.header.frame_id = msg.header.frame_id
-        self.torque_pub.publish(cmd)
-        state = ControllerState(
-            seq=msg.seq, e=to_vector3(shown.e if shown is not None else zero),
-            e_f=to_vector3(shown.e_f if shown is not None else zero),
-            p=to_vector3(core.p), torque=to_vector3(tau),
-            theta_hat=[float(x) for x in core.theta_hat],
-            n_rejected_attitude=self.n_rejected_attitude + core.n_rejected_measurement,
-            n_rejected_reference=self.n_rejected_reference + core.n_rejected_reference,
-            n_rejected_stamp=self.n_rejected_stamp + core.n_rejected_stamp, n_stale=self.n_stale,
-            n_steps=core.n_steps, status=status, status_text=text)
-        state.header = cmd.header
+        self.torque_pub.publish(cdr.encode_torque(stamp_ns, frame, msg.seq, tau, saturated,
+                                                  held))
+        state = cdr.encode_state(
+            stamp_ns, frame, msg.seq,
+            tuple(shown.e) if shown is not None else ZERO3,
+            tuple(shown.e_f) if shown is not None else ZERO3,
+            tuple(core.p), tau, tuple(core.theta_hat),
+            (self.n_rejected_attitude + core.n_rejected_measurement,
+             self.n_rejected_reference + core.n_rejected_reference,
+             self.n_rejected_stamp + core.n_rejected_stamp, self.n_stale, core.n_steps),
+            status, text.encode())
         self.state_pub.publish(state)
-        stamp_ns = stamp_to_ns(msg.header.stamp)
         if self.next_status_ns is None or stamp_ns >= self.next_status_ns or \
                 stamp_ns < self.next_status_ns - self.status_period_ns:
             self.status_pub.publish(state)

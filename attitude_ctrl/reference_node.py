@@ -19,6 +19,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
+from attitude_ctrl import cdr
 from attitude_ctrl import interfaces as itf
 from attitude_ctrl.reference import (
     TRAJECTORY_NAMES,
@@ -33,11 +34,9 @@ from attitude_ctrl.ros_util import (
     NodeConfigError,
     ParamSpec,
     declare_parameters,
-    ns_to_stamp,
     qos_profile,
     run_node,
     stamp_to_ns,
-    to_vector3,
 )
 from msg_defs.msg import AttitudeReference
 
@@ -75,6 +74,8 @@ class ReferenceNode(Node):
         self.pub = self.create_publisher(AttitudeReference, itf.REFERENCE.name,
                                          qos_profile(itf.REFERENCE))
         self.n_published = 0
+        self.frame_id = v["frame_id"].encode()
+        self.trajectory_name = v["trajectory"].encode()
         self.epoch_ns = v["epoch_ns"]
         self.schedule = LeadSchedule(round(1e9 / v["rate_hz"]),
                                      round(v["lockstep_lead_s"] * 1e9))
@@ -149,14 +150,12 @@ class ReferenceNode(Node):
             self.publish_at(self.get_clock().now().nanoseconds)
 
     def publish_at(self, stamp_ns: int) -> None:
+        """The reference at ``stamp_ns``, as CDR bytes (``attitude_ctrl.cdr``: no rosidl
+        object to build and convert for each of them)."""
         r = self.trajectory.sample((stamp_ns - self.epoch_ns) * 1e-9)
-        msg = AttitudeReference(q_d=to_vector3(r.q_d), q_d_dot=to_vector3(r.q_d_dot),
-                                q_d_ddot=to_vector3(r.q_d_ddot),
-                                q_d_dddot=to_vector3(r.q_d_dddot),
-                                trajectory=self.v["trajectory"])
-        msg.header.stamp = ns_to_stamp(stamp_ns)
-        msg.header.frame_id = self.v["frame_id"]
-        self.pub.publish(msg)
+        self.pub.publish(cdr.encode_reference(
+            stamp_ns, self.frame_id, tuple(r.q_d), tuple(r.q_d_dot), tuple(r.q_d_ddot),
+            tuple(r.q_d_dddot), self.trajectory_name))
         self.n_published += 1
 
 

@@ -20,6 +20,7 @@ Time modes:
 from __future__ import annotations
 
 import collections
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -32,18 +33,15 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
+from attitude_ctrl import cdr
 from attitude_ctrl import interfaces as itf
 from attitude_ctrl.ros_util import (
     LeanSpinner,
     NodeConfigError,
     ParamSpec,
     declare_parameters,
-    ns_to_stamp,
     qos_profile,
     run_node,
-    stamp_to_ns,
-    to_vector3,
-    vec3,
 )
 from msg_defs.msg import AttitudeMRP, PlantTruth, TorqueCommand
 from sim_plant.dynamics import PAPER_INERTIA_B
@@ -168,7 +166,7 @@ class PlantNode(Node):
         self.n_stale_torque = 0
         self.n_mismatched = 0
         self.n_clock_retries = 0
-        self.answers: dict[int, TorqueCommand] = {}
+        self.answers: dict[int, cdr.TorqueSample] = {}
         self.last_tau = np.zeros(3)
         self.last_tau_rx_ns: int | None = None  # realtime: node-clock time of the last torque
         self.started = v["start_mode"] == "subscribers"
@@ -180,7 +178,9 @@ class PlantNode(Node):
         self.clock_pub = (self.create_publisher(ClockMsg, itf.CLOCK.name, qos_profile(itf.CLOCK))
                           if self.lockstep else None)
         self.torque_sub = self.create_subscription(TorqueCommand, itf.TORQUE.name,
-                                                   self.on_torque, qos_profile(itf.TORQUE))
+                                                   self.on_torque, qos_profile(itf.TORQUE),
+                                                   raw=True)
+        self.frame_id = v["frame_id"].encode()
         if not self.started:
             self.create_subscription(Header, itf.START.name, self.on_start,
                                      qos_profile(itf.START))
@@ -194,41 +194,47 @@ class PlantNode(Node):
     def on_start(self, _msg: Header) -> None:
         self.started = True
 
-    def on_torque(self, msg: TorqueCommand) -> None:
-        tau = vec3(msg.torque)
-        if not np.all(np.isfinite(tau)):
+    def on_torque(self, data: bytes) -> None:
+        """A raw ``TorqueCommand`` (decoded by ``attitude_ctrl.cdr``, no rosidl objects on
+        the lockstep path); malformed or non-finite ones are rejected and counted."""
+        try:
+            cmd = cdr.decode_torque(data)
+        except cdr.CdrError as exc:
             self.n_rejected_torque += 1
-            self.get_logger().warning(f"rejected non-finite torque (seq {msg.seq}); "
+            self.get_logger().warning(f"rejected malformed torque ({exc}); "
+                                      f"{self.n_rejected_torque} so far",
+                                      throttle_duration_sec=1.0)
+            return
+        tau = cmd.torque
+        if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):
+            self.n_rejected_torque += 1
+            self.get_logger().warning(f"rejected non-finite torque (seq {cmd.seq}); "
                                       f"{self.n_rejected_torque} so far",
                                       throttle_duration_sec=1.0)
             return
         if self.lockstep:
-            if msg.seq >= self.seq:
-                self.answers[msg.seq] = msg
+            if cmd.seq >= self.seq:
+                self.answers[cmd.seq] = cmd
             return
-        self.last_tau = tau
+        self.last_tau = np.array(tau)
         self.last_tau_rx_ns = self.get_clock().now().nanoseconds
 
     # -- outputs -----------------------------------------------------------------------
     def publish_sample(self, stamp_ns: int, tick: bool = False) -> None:
         """Attitude first: each DDS publish costs ~0.1 ms here, and only the attitude is on
         the lockstep critical path (the reference for this stamp went out ahead); truth and
-        (with ``tick``) the clock go out while the controller computes."""
-        stamp = ns_to_stamp(stamp_ns)
-        msg = AttitudeMRP(q=to_vector3(self.plant.measurement()), seq=self.seq)
-        msg.header.stamp = stamp
-        msg.header.frame_id = self.v["frame_id"]
-        self.attitude_pub.publish(msg)
+        (with ``tick``) the clock go out while the controller computes. Messages go out as
+        CDR bytes from ``attitude_ctrl.cdr`` (a rosidl object costs 5-30 us to build and
+        convert, per message)."""
+        p = self.plant
+        self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id,
+                                                      tuple(p.measurement()), self.seq))
         if tick and self.clock_pub is not None:
-            self.clock_pub.publish(ClockMsg(clock=stamp))
+            self.clock_pub.publish(cdr.encode_clock(stamp_ns))
         if self.truth_pub is not None:
-            truth = PlantTruth(seq=self.seq, q=to_vector3(self.plant.sigma_BN),
-                               omega=to_vector3(self.plant.omega_BN_B),
-                               torque_applied=to_vector3(self.plant.tau_applied_B),
-                               torque_disturbance=to_vector3(self.plant.tau_disturbance_B),
-                               n_rejected_torque=self.n_rejected_torque)
-            truth.header = msg.header
-            self.truth_pub.publish(truth)
+            self.truth_pub.publish(cdr.encode_truth(
+                stamp_ns, self.frame_id, self.seq, tuple(p.sigma_BN), tuple(p.omega_BN_B),
+                tuple(p.tau_applied_B), tuple(p.tau_disturbance_B), self.n_rejected_torque))
 
     # -- running -----------------------------------------------------------------------
     def wait_for_start(self) -> None:
@@ -274,7 +280,7 @@ class PlantNode(Node):
             answer = None
             while answer is None:
                 cand = self.answers.pop(self.seq, None)
-                if cand is not None and stamp_to_ns(cand.header.stamp) == stamp_ns:
+                if cand is not None and cand.stamp_ns == stamp_ns:
                     answer = cand
                     break
                 if cand is not None:
@@ -289,7 +295,7 @@ class PlantNode(Node):
                     self.n_clock_retries += 1
                     self.get_logger().warning(f"no answer to seq {self.seq} yet: publishing "
                                               f"/clock {stamp_ns * 1e-9:.3f} s again")
-                    self.clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp_ns)))
+                    self.clock_pub.publish(cdr.encode_clock(stamp_ns))
                 if self.steady.now().nanoseconds > deadline:
                     self.get_logger().error(
                         f"lockstep: no torque answered sample seq {self.seq} (t = "
@@ -299,7 +305,7 @@ class PlantNode(Node):
                         f"{self.v['clock_period_s']:g} s?")
                     raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
                 spinner.spin_once(0.05)
-            tau = vec3(answer.torque)  # finite: checked on arrival
+            tau = np.array(answer.torque)  # finite: checked on arrival
             self.last_tau = tau
             delay.append(tau)
             applied = delay.popleft()
