@@ -4,7 +4,9 @@
   two-process rclpy ping-pong measured in the same run (target: >= 0.5 x ping-pong);
 - realtime at 100 Hz and 500 Hz: attitude-to-torque latency p50/p99 (DDS source timestamps
   recorded in the bag: the torque's publish time minus the attitude's), missed or late
-  periods (attitude intervals above 1.5 periods), CPU share and peak RSS of every process.
+  periods (attitude intervals above 1.5 periods), CPU share and peak RSS of every process;
+  with a stall probe per CPU beside the run, so that late periods and slow answers are
+  split into those the host caused (its virtual CPUs stopped) and the stack's own.
 
 Run: ``python -m bench.stack_bench [--quick]``; writes bench/results/stack.{md,json}.
 """
@@ -16,6 +18,7 @@ import json
 import os
 import platform
 import re
+import signal
 import subprocess
 import sys
 import tempfile
@@ -30,6 +33,7 @@ from attitude_ctrl import interfaces as itf
 from launch_scripts.bag import read_bag
 
 RESULTS = Path(__file__).parent / "results"
+STALL_THRESHOLD_MS = 1.0  # a probe gap above this counts as a host stall [ms]
 LOG_TIME = re.compile(r"\[(\d+\.\d+)\] \[plant\]: (plant started|lockstep run complete)")
 
 
@@ -97,9 +101,58 @@ def lockstep(duration_s: float) -> dict[str, Any]:
             "processes": per}
 
 
-def realtime(rate_hz: float, duration_s: float) -> dict[str, Any]:
-    out, per = run_stack(["paper", "--mode", "realtime", "--rate", str(rate_hz),
-                          "--duration", str(duration_s)], 203)
+def _start_probes(duration_s: float) -> list[tuple[subprocess.Popen, Path]]:
+    """One bench.stall_probe per CPU, for the length of a realtime run."""
+    probes = []
+    for cpu in sorted(os.sched_getaffinity(0)):
+        out = Path(tempfile.mkstemp(prefix=f"stall_probe{cpu}_", suffix=".json")[1])
+        probes.append((subprocess.Popen(
+            [sys.executable, "-m", "bench.stall_probe", "--cpu", str(cpu), "--duration",
+             str(duration_s), "--threshold-ms", str(STALL_THRESHOLD_MS), "--out", str(out)]),
+                       out))
+    return probes
+
+
+def _stop_probes(probes: list[tuple[subprocess.Popen, Path]]) -> tuple[np.ndarray, bool]:
+    """The union of the stall intervals [wall ns] the probes saw, (n, 2) sorted and
+    disjoint; and whether all probes ran at SCHED_FIFO 99."""
+    intervals: list[tuple[int, int]] = []
+    fifo = True
+    for proc, out in probes:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        data = json.loads(out.read_text())
+        fifo = fifo and data["sched_fifo"]
+        intervals += [tuple(x) for x in data["stalls_ns"]]
+        out.unlink()
+    merged: list[list[int]] = []  # the union: the VM's CPUs mostly stall together
+    for start, end in sorted(intervals):
+        if merged and start <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], end)
+        else:
+            merged.append([start, end])
+    return np.array(merged, dtype=np.int64).reshape(-1, 2), fifo
+
+
+def _overlaps(stalls: np.ndarray, start_ns: np.ndarray, end_ns: np.ndarray) -> np.ndarray:
+    """For each interval [start, end], whether some host stall overlaps it."""
+    if len(stalls) == 0:
+        return np.zeros(len(start_ns), dtype=bool)
+    # disjoint and sorted: only the last stall starting before each end can reach back
+    idx = np.searchsorted(stalls[:, 0], end_ns, side="left") - 1
+    return (idx >= 0) & (stalls[np.clip(idx, 0, None), 1] > start_ns)
+
+
+def realtime(rate_hz: float, duration_s: float,
+             extra: tuple[str, ...] = ()) -> dict[str, Any]:
+    """One realtime run with a stall probe per CPU beside it; late periods and slow answers
+    are split into those a host stall overlaps and the stack's own."""
+    probes = _start_probes(duration_s + 120.0)
+    try:
+        out, per = run_stack(["paper", "--mode", "realtime", "--rate", str(rate_hz),
+                              "--duration", str(duration_s), *extra], 203)
+    finally:
+        stalls, fifo = _stop_probes(probes)
     bag = out / "bag"
     from rclpy.serialization import deserialize_message
 
@@ -111,23 +164,41 @@ def realtime(rate_hz: float, duration_s: float) -> dict[str, Any]:
         msg = deserialize_message(m.data, AttitudeMRP)
         att[msg.seq] = m.publish_time_ns
         stamps.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
-    lat = []
+    pairs = []
     for m in read_bag(bag, topics=[itf.TORQUE.name]):
         msg = deserialize_message(m.data, TorqueCommand)
         if msg.seq in att:
-            lat.append((m.publish_time_ns - att[msg.seq]) * 1e-6)
-    lat_a = np.sort(np.array(lat))
+            pairs.append((att[msg.seq], m.publish_time_ns))
+    pa = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    lat = (pa[:, 1] - pa[:, 0]) * 1e-6
+    lat_stalled = _overlaps(stalls, pa[:, 0], pa[:, 1])
+    st = np.array(stamps, dtype=np.int64)
     period_ns = 1e9 / rate_hz
-    gaps = np.diff(np.array(stamps))
+    gaps = np.diff(st)
+    late = gaps > 1.5 * period_ns
+    late_stalled = _overlaps(stalls, st[:-1][late], st[1:][late])
     expected = round(duration_s * rate_hz)
+    in_run = (stalls[:, 1] > st[0]) & (stalls[:, 0] < st[-1]) if len(stalls) else []
+    stall_ms = (stalls[in_run, 1] - stalls[in_run, 0]) * 1e-6 if len(stalls) else np.array([])
+    own = np.sort(lat[~lat_stalled])
     return {"rate_hz": rate_hz, "duration_s": duration_s, "samples": len(stamps),
             "expected_samples": expected,
-            "late_periods": int(np.sum(gaps > 1.5 * period_ns)),
+            "late_periods": int(late.sum()),
+            "late_periods_host_stall": int(late_stalled.sum()),
+            "late_periods_own": int((~late_stalled).sum()),
             "missed_periods": int(max(0, expected - len(stamps))),
             "answered": len(lat),
-            "latency_p50_ms": float(np.percentile(lat_a, 50)),
-            "latency_p99_ms": float(np.percentile(lat_a, 99)),
-            "latency_max_ms": float(lat_a[-1]), "processes": per}
+            "latency_p50_ms": float(np.percentile(lat, 50)),
+            "latency_p99_ms": float(np.percentile(lat, 99)),
+            "latency_max_ms": float(lat.max()),
+            "answers_over_2ms": int((lat > 2.0).sum()),
+            "answers_over_2ms_own": int((lat[~lat_stalled] > 2.0).sum()),
+            "latency_own_p99_ms": float(np.percentile(own, 99)) if len(own) else float("nan"),
+            "host_stalls": {"probe_sched_fifo": fifo, "count": len(stall_ms),
+                            "total_ms": float(stall_ms.sum()),
+                            "max_ms": float(stall_ms.max()) if len(stall_ms) else 0.0,
+                            "threshold_ms": STALL_THRESHOLD_MS},
+            "processes": per}
 
 
 def host_timer_baseline(rate_hz: float = 100.0, duration_s: float = 10.0) -> dict[str, float]:
@@ -158,19 +229,25 @@ def _proc_table(per: dict[str, dict[str, float]]) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short runs (smoke test)")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="interleaved ping-pong / lockstep rounds (the host's speed "
+                             "drifts by 1.5x within minutes; the ratio is taken per round)")
     args = parser.parse_args(argv)
     dur = 10.0 if args.quick else 60.0
+    rounds = []
+    for _ in range(1 if args.quick else args.rounds):
+        pp = pingpong(1000 if args.quick else 5000)
+        ls = lockstep(dur / 2)
+        ls["ratio_to_pingpong"] = ls["samples_per_s"] / pp["round_trips_per_s"]
+        rounds.append({"pingpong": pp, "lockstep": ls})
     results: dict[str, Any] = {
         "generated": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "machine": f"{platform.python_version()} {platform.platform()}, {os.cpu_count()} CPUs",
-        "pingpong": pingpong(1000 if args.quick else 5000),
-        "lockstep": lockstep(dur / 2),
+        "rounds": rounds,
+        "ratio_median": float(np.median([r["lockstep"]["ratio_to_pingpong"] for r in rounds])),
         "realtime": [realtime(r, dur) for r in (100.0, 500.0)],
         "host_timer": host_timer_baseline(),
     }
-    pp = results["pingpong"]["round_trips_per_s"]
-    ls = results["lockstep"]
-    results["lockstep"]["ratio_to_pingpong"] = ls["samples_per_s"] / pp
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "stack.json").write_text(json.dumps(results, indent=2) + "\n")
     lines = [
@@ -178,20 +255,36 @@ def main(argv: list[str] | None = None) -> int:
         f"Generated by `make bench` (`python -m bench.stack_bench`) on {results['generated']}: "
         f"{results['machine']}. Every node its own process, recorder on.", "",
         "## Lockstep throughput", "",
-        "| run | samples/s | ratio to ping-pong |", "|---|---:|---:|",
-        f"| bare ping-pong (2 processes) | {pp:.0f} round trips/s "
-        f"(RTT p50 {results['pingpong']['rtt_p50_ms']:.2f} ms) | 1 |",
-        f"| paper scenario, {ls['samples']} samples | {ls['samples_per_s']:.0f} | "
-        f"{ls['ratio_to_pingpong']:.2f} (target >= 0.5) |", "",
-        f"CPU / peak RSS: {_proc_table(ls['processes'])}", "",
-        "## Realtime", "",
-        "| rate | samples / expected | late periods | latency p50 | p99 | max |",
-        "|---:|---:|---:|---:|---:|---:|",
+        "Ping-pong and lockstep interleaved, the ratio taken within each round (target "
+        ">= 0.5).", "",
+        "| round | bare ping-pong (2 processes) | paper scenario | ratio |",
+        "|---:|---:|---:|---:|",
     ]
+    for i, r in enumerate(rounds, 1):
+        pp, ls = r["pingpong"], r["lockstep"]
+        lines.append(f"| {i} | {pp['round_trips_per_s']:.0f} round trips/s (RTT p50 "
+                     f"{pp['rtt_p50_ms']:.2f} ms) | {ls['samples_per_s']:.0f} samples/s "
+                     f"({ls['samples']} samples) | {ls['ratio_to_pingpong']:.2f} |")
+    lines += ["", f"Median ratio: **{results['ratio_median']:.2f}**.", "",
+              f"CPU / peak RSS (last round, whole process lifetimes): "
+              f"{_proc_table(rounds[-1]['lockstep']['processes'])}", "",
+              "## Realtime", "",
+              "A stall probe per CPU (`bench/stall_probe.py`, SCHED_FIFO 99, waking every "
+              f"0.5 ms) runs beside the stack; a gap above {STALL_THRESHOLD_MS:g} ms there is a "
+              "host stall: no process of this machine could have run. Late periods and slow "
+              "answers that a host stall overlaps are counted apart from the stack's own.", "",
+              "| rate | samples / expected | late periods (own) | latency p50 | p99 | "
+              "p99 own | > 2 ms (own) | max | host stalls in the run |",
+              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in results["realtime"]:
-        lines.append(f"| {r['rate_hz']:g} Hz | {r['samples']} / {r['expected_samples']} | "
-                     f"{r['late_periods']} | {r['latency_p50_ms']:.2f} ms | "
-                     f"{r['latency_p99_ms']:.2f} ms | {r['latency_max_ms']:.2f} ms |")
+        h = r["host_stalls"]
+        lines.append(
+            f"| {r['rate_hz']:g} Hz | {r['samples']} / {r['expected_samples']} | "
+            f"{r['late_periods']} ({r['late_periods_own']}) | {r['latency_p50_ms']:.2f} ms | "
+            f"{r['latency_p99_ms']:.2f} ms | {r['latency_own_p99_ms']:.2f} ms | "
+            f"{r['answers_over_2ms']} ({r['answers_over_2ms_own']}) | "
+            f"{r['latency_max_ms']:.1f} ms | {h['count']}, {h['total_ms'] / 1e3:.1f} s in all, "
+            f"longest {h['max_ms']:.0f} ms |")
     h = results["host_timer"]
     lines += ["", f"Host baseline, no ROS: a bare Python loop sleeping to {h['rate_hz']:g} Hz "
               f"deadlines for {h['duration_s']:g} s had {h['late_periods']} late periods, "
