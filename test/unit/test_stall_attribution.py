@@ -18,7 +18,8 @@ def test_overlaps_against_a_brute_force_check() -> None:
     st = np.array(stalls, dtype=np.int64)
     a = rng.integers(0, 10_000, 500)
     b = a + rng.integers(0, 100, 500)
-    brute = np.array([any(s0 < y and s1 > x for s0, s1 in stalls) for x, y in zip(a, b, strict=True)])
+    brute = np.array([any(s0 < y and s1 > x for s0, s1 in stalls)
+                      for x, y in zip(a, b, strict=True)])
     np.testing.assert_array_equal(_overlaps(st, a, b), brute)
     assert brute.any() and not brute.all()
 
