@@ -185,3 +185,58 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
     assert not bad_rows, bad_rows[:5]
     np.testing.assert_allclose(e, ref.e[:len(e)], rtol=0, atol=1e-12)
     assert "Traceback" not in (out / "logs" / "controller.log").read_text()
+
+
+def test_malformed_bytes_are_rejected_and_counted(ros_env: dict[str, str]) -> None:
+    """Truncated and garbage CDR on /attitude and /reference (a raw publisher can send any
+    bytes under a topic's type): the controller rejects and counts them, stays up, and
+    answers the next good sample from an untouched state."""
+    from attitude_ctrl import cdr
+
+    proc = start_node(NODES["controller"], ros_env)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = Node("malformed_injector", context=context)
+        apub = node.create_publisher(AttitudeMRP, itf.ATTITUDE.name, qos_profile(itf.ATTITUDE))
+        from msg_defs.msg import AttitudeReference
+        rpub = node.create_publisher(AttitudeReference, itf.REFERENCE.name,
+                                     qos_profile(itf.REFERENCE))
+        states: list[ControllerState] = []
+        node.create_subscription(ControllerState, itf.CONTROLLER_STATE.name, states.append,
+                                 qos_profile(itf.CONTROLLER_STATE))
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + 30
+        while (apub.get_subscription_count() < 1 or rpub.get_subscription_count() < 1
+               or node.count_publishers(itf.CONTROLLER_STATE.name) < 1) and \
+                time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        settle = time.monotonic() + 1.0  # discovery seen; let endpoint matching complete
+        while time.monotonic() < settle:
+            executor.spin_once(timeout_sec=0.05)
+        good_att = cdr.encode_attitude(0, b"body", (0.1, 0.0, 0.0), 0)
+        good_ref = cdr.encode_reference(0, b"inertial", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                        (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), b"hold")
+        # (not b"": Fast DDS's writer then delivers nothing more, to anyone, from that writer)
+        for bad in (good_att[:20], b"\x00\x01\x00\x00garbage", bytes(8)):
+            apub.publish(bad)
+        rpub.publish(good_ref[:30])
+        rpub.publish(good_ref)
+        apub.publish(good_att)
+        while not states and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        assert states, "no answer to the good sample"
+        s = states[-1]
+        assert s.seq == 0 and s.status == ControllerState.STATUS_INITIALIZED
+        assert s.n_rejected_attitude == 3 and s.n_rejected_reference == 1
+        assert s.n_steps == 1
+        assert np.allclose(vec(s.e), (-0.1, 0.0, 0.0))
+        assert proc.poll() is None, "the controller died"
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err
