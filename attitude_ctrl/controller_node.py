@@ -30,9 +30,11 @@ from attitude_ctrl.controller import (
 from attitude_ctrl.reference import ReferenceSample
 from attitude_ctrl.reference_buffer import ReferenceBuffer
 from attitude_ctrl.ros_util import (
+    SCHED_PRIORITY,
     LeanSpinner,
     NodeConfigError,
     ParamSpec,
+    apply_sched_priority,
     declare_parameters,
     qos_profile,
     run_node,
@@ -67,6 +69,7 @@ PARAMS = (
               "s", low=0.0, high=3600.0),
     ParamSpec("buffer_size", 1000, "samples and references kept while waiting for their "
               "partner", "messages", low=1, high=1_000_000),
+    SCHED_PRIORITY,
 )
 
 ZERO3 = (0.0, 0.0, 0.0)
@@ -127,6 +130,8 @@ class ControllerNode(Node):
                                  qos_profile(itf.ATTITUDE), raw=True)
         self.create_subscription(AttitudeReference, itf.REFERENCE.name, self.on_reference,
                                  qos_profile(itf.REFERENCE), raw=True)
+        if (n := apply_sched_priority(values["sched_priority"])):
+            self.get_logger().info(f"SCHED_FIFO priority {values['sched_priority']} on {n} threads")
         self.get_logger().info(
             f"controller ready: k={self.core.params.k:g}, mode={values['time_mode']}, "
             f"discretization={values['discretization']}")

@@ -30,9 +30,11 @@ from attitude_ctrl.reference import (
     trajectory_parameter_names,
 )
 from attitude_ctrl.ros_util import (
+    SCHED_PRIORITY,
     LeanSpinner,
     NodeConfigError,
     ParamSpec,
+    apply_sched_priority,
     declare_parameters,
     qos_profile,
     run_node,
@@ -60,6 +62,7 @@ PARAMS = (
     ParamSpec("wait_for_start", False, "realtime: publish nothing until the launcher's start "
               "signal, whose stamp becomes epoch_ns"),
     ParamSpec("frame_id", "inertial", "frame_id of the published references"),
+    SCHED_PRIORITY,
 )
 
 
@@ -91,6 +94,8 @@ class ReferenceNode(Node):
                 self.create_subscription(Header, itf.START.name, self.on_start,
                                          qos_profile(itf.START))
             self.create_timer(1.0 / v["rate_hz"], self.on_timer)
+        if (n := apply_sched_priority(v["sched_priority"])):
+            self.get_logger().info(f"SCHED_FIFO priority {v['sched_priority']} on {n} threads")
         self.get_logger().info(f"reference ready: trajectory {v['trajectory']!r}, "
                                f"mode {v['time_mode']}")
 

@@ -5,6 +5,7 @@ Node layer only (imports rclpy); the cores never import this module.
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -75,6 +76,34 @@ class ParamSpec:
                 from_value=-(2**63) if self.low is None else int(self.low),
                 to_value=2**63 - 1 if self.high is None else int(self.high), step=0)]
         return d
+
+
+SCHED_PRIORITY = ParamSpec(
+    "sched_priority", 0, "SCHED_FIFO real-time priority of every thread of this process "
+    "(1-99; e.g. 80 for the realtime loop, so that no time-sharing process on the machine, "
+    "such as the recorder, delays it); 0 keeps the default scheduler. Needs root or "
+    "CAP_SYS_NICE", "-", low=0, high=99)
+
+
+def apply_sched_priority(priority: int) -> int:
+    """Put every thread of this process (the middleware's receive threads too) under
+    SCHED_FIFO at ``priority``; threads started later inherit it. Returns how many threads
+    were set; 0 leaves the scheduler alone. NodeConfigError naming ``sched_priority`` when
+    the process may not do it."""
+    if priority == 0:
+        return 0
+    n = 0
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+            n += 1
+        except ProcessLookupError:  # the thread ended meanwhile
+            continue
+        except PermissionError:
+            raise NodeConfigError(f"sched_priority: {priority} needs root or CAP_SYS_NICE "
+                                  f"(SCHED_FIFO was refused); use 0 for the default "
+                                  f"scheduler") from None
+    return n
 
 
 def declare_parameters(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:

@@ -143,14 +143,13 @@ def _overlaps(stalls: np.ndarray, start_ns: np.ndarray, end_ns: np.ndarray) -> n
     return (idx >= 0) & (stalls[np.clip(idx, 0, None), 1] > start_ns)
 
 
-def realtime(rate_hz: float, duration_s: float,
-             extra: tuple[str, ...] = ()) -> dict[str, Any]:
+def realtime(rate_hz: float, duration_s: float, scenario: str = "paper") -> dict[str, Any]:
     """One realtime run with a stall probe per CPU beside it; late periods and slow answers
     are split into those a host stall overlaps and the stack's own."""
     probes = _start_probes(duration_s + 120.0)
     try:
-        out, per = run_stack(["paper", "--mode", "realtime", "--rate", str(rate_hz),
-                              "--duration", str(duration_s), *extra], 203)
+        out, per = run_stack([scenario, "--mode", "realtime", "--rate", str(rate_hz),
+                              "--duration", str(duration_s)], 203)
     finally:
         stalls, fifo = _stop_probes(probes)
     bag = out / "bag"
@@ -182,6 +181,7 @@ def realtime(rate_hz: float, duration_s: float,
     stall_ms = (stalls[in_run, 1] - stalls[in_run, 0]) * 1e-6 if len(stalls) else np.array([])
     own = np.sort(lat[~lat_stalled])
     return {"rate_hz": rate_hz, "duration_s": duration_s, "samples": len(stamps),
+            "sched_fifo": "fifo" in Path(scenario).name,
             "expected_samples": expected,
             "late_periods": int(late.sum()),
             "late_periods_host_stall": int(late_stalled.sum()),
@@ -199,6 +199,20 @@ def realtime(rate_hz: float, duration_s: float,
                             "max_ms": float(stall_ms.max()) if len(stall_ms) else 0.0,
                             "threshold_ms": STALL_THRESHOLD_MS},
             "processes": per}
+
+
+def fifo_scenario(priority: int = 80) -> str:
+    """The paper scenario with the controller and the plant at SCHED_FIFO ``priority``."""
+    import yaml
+
+    from launch_scripts.scenario import resolve_path
+
+    data = yaml.safe_load(resolve_path("paper").read_text(encoding="utf-8"))
+    for node in ("controller", "plant"):
+        data.setdefault(node, {})["sched_priority"] = priority
+    path = Path(tempfile.mkdtemp(prefix="stack_bench_fifo_")) / "paper_fifo.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return str(path)
 
 
 def host_timer_baseline(rate_hz: float = 100.0, duration_s: float = 10.0) -> dict[str, float]:
@@ -245,7 +259,9 @@ def main(argv: list[str] | None = None) -> int:
         "machine": f"{platform.python_version()} {platform.platform()}, {os.cpu_count()} CPUs",
         "rounds": rounds,
         "ratio_median": float(np.median([r["lockstep"]["ratio_to_pingpong"] for r in rounds])),
-        "realtime": [realtime(r, dur) for r in (100.0, 500.0)],
+        "realtime": [realtime(100.0, dur), *([realtime(100.0, dur, fifo_scenario())]
+                                             if os.geteuid() == 0 else []),
+                     realtime(500.0, dur)],
         "host_timer": host_timer_baseline(),
     }
     RESULTS.mkdir(exist_ok=True)
@@ -272,14 +288,16 @@ def main(argv: list[str] | None = None) -> int:
               "A stall probe per CPU (`bench/stall_probe.py`, SCHED_FIFO 99, waking every "
               f"0.5 ms) runs beside the stack; a gap above {STALL_THRESHOLD_MS:g} ms there is a "
               "host stall: no process of this machine could have run. Late periods and slow "
-              "answers that a host stall overlaps are counted apart from the stack's own.", "",
+              "answers that a host stall overlaps are counted apart from the stack's own. "
+              "FIFO 80: controller and plant with `sched_priority: 80` (SCHED_FIFO).", "",
               "| rate | samples / expected | late periods (own) | latency p50 | p99 | "
               "p99 own | > 2 ms (own) | max | host stalls in the run |",
               "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in results["realtime"]:
         h = r["host_stalls"]
         lines.append(
-            f"| {r['rate_hz']:g} Hz | {r['samples']} / {r['expected_samples']} | "
+            f"| {r['rate_hz']:g} Hz{' FIFO 80' if r['sched_fifo'] else ''} | "
+            f"{r['samples']} / {r['expected_samples']} | "
             f"{r['late_periods']} ({r['late_periods_own']}) | {r['latency_p50_ms']:.2f} ms | "
             f"{r['latency_p99_ms']:.2f} ms | {r['latency_own_p99_ms']:.2f} ms | "
             f"{r['answers_over_2ms']} ({r['answers_over_2ms_own']}) | "
@@ -290,7 +308,8 @@ def main(argv: list[str] | None = None) -> int:
               f"deadlines for {h['duration_s']:g} s had {h['late_periods']} late periods, "
               f"longest gap {h['max_gap_ms']:.1f} ms (p99 {h['p99_gap_ms']:.1f} ms)."]
     for r in results["realtime"]:
-        lines += ["", f"{r['rate_hz']:g} Hz CPU / peak RSS: {_proc_table(r['processes'])}"]
+        lines += ["", f"{r['rate_hz']:g} Hz{' FIFO 80' if r['sched_fifo'] else ''} CPU / peak "
+                  f"RSS: {_proc_table(r['processes'])}"]
     (RESULTS / "stack.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -34,8 +34,10 @@ from std_msgs.msg import Header
 
 from attitude_ctrl import interfaces as itf
 from attitude_ctrl.ros_util import (
+    SCHED_PRIORITY,
     NodeConfigError,
     ParamSpec,
+    apply_sched_priority,
     declare_parameters,
     ns_to_stamp,
     qos_profile,
@@ -100,6 +102,7 @@ PARAMS = (
     ParamSpec("frame_id", "body", "frame_id of the published attitude"),
     ParamSpec("latency_log", "", "write the bridge latency (device frame in -> torque frame "
               "out) percentiles as JSON here at exit; empty: do not"),
+    SCHED_PRIORITY,
 )
 
 
@@ -158,6 +161,8 @@ class HilBridge(Node):
         self.create_timer(v["health_period_s"], self.publish_health)
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
+        if (n := apply_sched_priority(v["sched_priority"])):
+            self.get_logger().info(f"SCHED_FIFO priority {v['sched_priority']} on {n} threads")
         self.get_logger().info(f"hil_bridge ready: {v['transport']} link, device rate "
                                f"{v['rate_hz']:g} Hz, stale after {v['stale_timeout_s']:g} s")
 

@@ -36,9 +36,11 @@ from std_msgs.msg import Header
 from attitude_ctrl import cdr
 from attitude_ctrl import interfaces as itf
 from attitude_ctrl.ros_util import (
+    SCHED_PRIORITY,
     LeanSpinner,
     NodeConfigError,
     ParamSpec,
+    apply_sched_priority,
     declare_parameters,
     qos_profile,
     run_node,
@@ -98,6 +100,7 @@ PARAMS = (
     ParamSpec("frame_id", "body", "frame_id of the published messages"),
     ParamSpec("progress_period_s", 5.0, "wall time between progress lines in the log", "s",
               low=0.1),
+    SCHED_PRIORITY,
 )
 
 
@@ -186,6 +189,8 @@ class PlantNode(Node):
                                      qos_profile(itf.START))
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
+        if (n := apply_sched_priority(v["sched_priority"])):
+            self.get_logger().info(f"SCHED_FIFO priority {v['sched_priority']} on {n} threads")
         self.get_logger().info(
             f"plant ready: {v['time_mode']} at {v['rate_hz']:g} Hz, "
             f"duration {v['duration_s']:g} s, delay {v['transport_delay_samples']} samples")

@@ -79,6 +79,7 @@ def test_controller_subscribes_to_attitude_and_reference_only(ros_env: dict[str,
     ("plant", "noise_std:=-1.0", "noise_std"),
     ("reference", "trajectory:=loop", "trajectory"),
     ("reference", "max_mrp_norm:=0.5", "max_mrp_norm"),
+    ("controller", "sched_priority:=120", "sched_priority"),
 ])
 def test_bad_parameter_exits_nonzero_naming_it(ros_env: dict[str, str], node: str, param: str,
                                                named: str) -> None:
