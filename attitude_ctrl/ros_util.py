@@ -6,6 +6,7 @@ Node layer only (imports rclpy); the cores never import this module.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
@@ -224,6 +226,10 @@ class LeanSpinner:
             self.spin_once(0.1)
 
 
+def _ignore_signal(_signum: int, _frame: object) -> None:
+    """Python-level no-op; rclpy's handler has already shut the context down."""
+
+
 def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
              spin: Callable[[Node], None] | None = None) -> int:
     """Init rclpy, build the node, spin it until shutdown; return the process exit code.
@@ -233,6 +239,11 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
     ``rclpy.spin`` for nodes that run their own loop (the lockstep plant); it may raise
     SystemExit with the node's exit code.
     """
+    # rclpy's own handler shuts the context down on SIGINT/SIGTERM, which ends the spin
+    # (ExternalShutdownException). The Python KeyboardInterrupt it chains to would land on
+    # an arbitrary line, even in the cleanup below, and print a traceback into the log.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _ignore_signal)
     rclpy.init(args=sys.argv if args is None else args)
     node: Node | None = None
     try:
@@ -245,6 +256,10 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
+    except (_rclpy.RCLError, _rclpy.InvalidHandle):
+        if rclpy.ok():
+            raise
+        return 0  # the signal shut the context down under a wait or a take: a clean stop
     except SystemExit as exc:
         return int(exc.code or 0)
     finally:

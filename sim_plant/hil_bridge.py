@@ -343,7 +343,8 @@ class HilBridge(Node):
                 f"{lat_text}")
 
     def close(self) -> None:
-        """Stop the reader, close the link, write the latency log."""
+        """Stop the reader, close the link, write the latency log, shut the executor down
+        (while its guard conditions are valid; see PlantNode.close)."""
         self.running = False
         self.reader.join(timeout=1.0)
         self.link.close()
@@ -359,6 +360,7 @@ class HilBridge(Node):
                             p99_ms=float(np.percentile(lat, 99)), max_ms=float(lat.max()))
             Path(self.v["latency_log"]).write_text(json.dumps(data, indent=2) + "\n",
                                                    encoding="utf-8")
+        self.executor_.shutdown(timeout_sec=0)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -241,6 +241,11 @@ class PlantNode(Node):
                 stamp_ns, self.frame_id, self.seq, tuple(p.sigma_BN), tuple(p.omega_BN_B),
                 tuple(p.tau_applied_B), tuple(p.tau_disturbance_B), self.n_rejected_torque))
 
+    def close(self) -> None:
+        """Shut the executor down while its guard conditions are still valid: left to the
+        garbage collector after rclpy's shutdown, it prints an ignored InvalidHandle."""
+        self.executor_.shutdown(timeout_sec=0)
+
     # -- running -----------------------------------------------------------------------
     def wait_for_start(self) -> None:
         wait_for_start(self, lambda: self.started, self.attitude_pub, self.torque_sub,

@@ -241,3 +241,23 @@ def test_malformed_bytes_are_rejected_and_counted(ros_env: dict[str, str]) -> No
         _out, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
     assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(("node", "params"), [
+    ("controller", ()),
+    ("reference", ("time_mode:=realtime",)),
+    ("plant", ("time_mode:=realtime", "min_attitude_subscribers:=0")),
+])
+def test_signal_at_any_moment_stops_cleanly(ros_env: dict[str, str], node: str,
+                                            params: tuple[str, ...]) -> None:
+    """SIGINT or SIGTERM at varied moments of a running node: exit 0 and a log with no
+    traceback (rclpy's handler stops the spin; no KeyboardInterrupt lands in the cleanup,
+    no executor is left to a garbage collector after shutdown)."""
+    for i, sig in enumerate((signal.SIGINT, signal.SIGTERM, signal.SIGINT, signal.SIGINT)):
+        proc = start_node(NODES[node], ros_env, *params)
+        time.sleep(1.2 + 0.37 * i)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, (sig, out, err)
+        for text in ("Traceback", "Exception ignored"):
+            assert text not in out + err, (sig, out, err)
