@@ -121,13 +121,18 @@ def summary(d: RunData) -> dict[str, Any]:
 
 
 def _figure(path: Path, t: np.ndarray, series: np.ndarray, labels: list[str], title: str,
-            ylabel: str, dashed: np.ndarray | None = None) -> None:
+            ylabel: str, dashed: np.ndarray | None = None, lower: str | None = None) -> None:
+    """One figure; ``lower`` adds a second panel: ``"norm_log"`` (the vector's norm on a
+    log axis: convergence over decades) or ``"zoom"`` (the run after its first quarter, so
+    that the start-up transient does not flatten the settling values)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+    nrows = 1 if lower is None else 2
+    fig, axes = plt.subplots(nrows, 1, figsize=(8, 4.5 * nrows), dpi=110, squeeze=False)
+    ax = axes[0, 0]
     for i, label in enumerate(labels):
         (line,) = ax.plot(t, series[:, i], label=label, linewidth=1.2)
         if dashed is not None:
@@ -137,6 +142,24 @@ def _figure(path: Path, t: np.ndarray, series: np.ndarray, labels: list[str], ti
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", ncol=2 if len(labels) > 3 else 1, fontsize=8)
+    if lower == "norm_log":
+        low = axes[1, 0]
+        norm = np.linalg.norm(series, axis=1)
+        low.semilogy(t, np.where(norm > 0, norm, np.nan), color="k", linewidth=1.0)
+        low.set_xlabel("time [s]")
+        low.set_ylabel(f"|{labels[0].rstrip('0123456789')}| (log)")
+        low.grid(True, which="both", alpha=0.3)
+    elif lower == "zoom" and len(t) > 4:
+        low = axes[1, 0]
+        keep = t >= t[0] + 0.25 * (t[-1] - t[0])
+        for i in range(series.shape[1]):
+            (line,) = low.plot(t[keep], series[keep, i], linewidth=1.2)
+            if dashed is not None:
+                low.axhline(dashed[i], color=line.get_color(), linestyle="--", linewidth=0.9)
+        low.set_xlabel("time [s]")
+        low.set_ylabel(ylabel)
+        low.set_title("after the first quarter of the run", fontsize=9)
+        low.grid(True, alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -148,14 +171,15 @@ def write_figures(d: RunData, out_dir: Path, plot: RunData | None = None) -> Non
     p = d if plot is None else plot
     out_dir.mkdir(parents=True, exist_ok=True)
     _figure(out_dir / "fig1_attitude_error.png", p.t_state, p.e, ["e1", "e2", "e3"],
-            "Attitude tracking error e = q_d - q", "e [-]")
+            "Attitude tracking error e = q_d - q", "e [-]", lower="norm_log")
     if len(p.t_truth):
         _figure(out_dir / "fig2_angular_velocity_error.png", p.t_truth, p.omega_tilde,
                 ["w~1", "w~2", "w~3"], "Angular velocity tracking error (from truth)",
                 "omega_d - omega [rad/s]")
     _figure(out_dir / "fig3_inertia_estimates.png", p.t_state, p.theta_hat,
             [f"theta_hat {n}" for n in THETA_ORDER],
-            "Inertia estimates (true values dashed)", "theta_hat [kg m^2]", p.theta_true)
+            "Inertia estimates (true values dashed)", "theta_hat [kg m^2]", p.theta_true,
+            lower="zoom")
     _figure(out_dir / "fig4_control_torque.png", p.t_state, p.torque,
             ["tau1", "tau2", "tau3"], "Control torque", "tau [N m]")
     (out_dir / "summary.json").write_text(json.dumps(summary(d), indent=2) + "\n",
