@@ -191,6 +191,8 @@ def realtime(rate_hz: float, duration_s: float, scenario: str = "paper") -> dict
             "latency_p50_ms": float(np.percentile(lat, 50)),
             "latency_p99_ms": float(np.percentile(lat, 99)),
             "latency_max_ms": float(lat.max()),
+            "answers_after_one_period": int((lat > 1e3 / rate_hz).sum()),
+            "answers_after_one_period_own": int((lat[~lat_stalled] > 1e3 / rate_hz).sum()),
             "answers_over_2ms": int((lat > 2.0).sum()),
             "answers_over_2ms_own": int((lat[~lat_stalled] > 2.0).sum()),
             "latency_own_p99_ms": float(np.percentile(own, 99)) if len(own) else float("nan"),
@@ -290,15 +292,18 @@ def main(argv: list[str] | None = None) -> int:
               "host stall: no process of this machine could have run. Late periods and slow "
               "answers that a host stall overlaps are counted apart from the stack's own. "
               "FIFO 80: controller and plant with `sched_priority: 80` (SCHED_FIFO).", "",
-              "| rate | samples / expected | late periods (own) | latency p50 | p99 | "
-              "p99 own | > 2 ms (own) | max | host stalls in the run |",
-              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+              "| rate | samples / expected | late periods (own) | answered | after one "
+              "period (own) | latency p50 | p99 | p99 own | > 2 ms (own) | max | "
+              "host stalls in the run |",
+              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in results["realtime"]:
         h = r["host_stalls"]
         lines.append(
             f"| {r['rate_hz']:g} Hz{' FIFO 80' if r['sched_fifo'] else ''} | "
             f"{r['samples']} / {r['expected_samples']} | "
-            f"{r['late_periods']} ({r['late_periods_own']}) | {r['latency_p50_ms']:.2f} ms | "
+            f"{r['late_periods']} ({r['late_periods_own']}) | {r['answered']} | "
+            f"{r['answers_after_one_period']} ({r['answers_after_one_period_own']}) | "
+            f"{r['latency_p50_ms']:.2f} ms | "
             f"{r['latency_p99_ms']:.2f} ms | {r['latency_own_p99_ms']:.2f} ms | "
             f"{r['answers_over_2ms']} ({r['answers_over_2ms_own']}) | "
             f"{r['latency_max_ms']:.1f} ms | {h['count']}, {h['total_ms'] / 1e3:.1f} s in all, "
