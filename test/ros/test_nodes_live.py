@@ -219,7 +219,7 @@ def test_malformed_bytes_are_rejected_and_counted(ros_env: dict[str, str]) -> No
         good_att = cdr.encode_attitude(0, b"body", (0.1, 0.0, 0.0), 0)
         good_ref = cdr.encode_reference(0, b"inertial", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
                                         (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), b"hold")
-        # (not b"": Fast DDS's writer then delivers nothing more, to anyone, from that writer)
+        # (not b"": after an empty payload this Fast DDS writer delivered nothing more)
         for bad in (good_att[:20], b"\x00\x01\x00\x00garbage", bytes(8)):
             apub.publish(bad)
         rpub.publish(good_ref[:30])
