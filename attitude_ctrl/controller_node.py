@@ -130,8 +130,7 @@ class ControllerNode(Node):
                                  qos_profile(itf.ATTITUDE), raw=True)
         self.create_subscription(AttitudeReference, itf.REFERENCE.name, self.on_reference,
                                  qos_profile(itf.REFERENCE), raw=True)
-        if (n := apply_sched_priority(values["sched_priority"])):
-            self.get_logger().info(f"SCHED_FIFO priority {values['sched_priority']} on {n} threads")
+        apply_sched_priority(values["sched_priority"], self)
         self.get_logger().info(
             f"controller ready: k={self.core.params.k:g}, mode={values['time_mode']}, "
             f"discretization={values['discretization']}")

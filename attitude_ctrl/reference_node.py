@@ -94,8 +94,7 @@ class ReferenceNode(Node):
                 self.create_subscription(Header, itf.START.name, self.on_start,
                                          qos_profile(itf.START))
             self.create_timer(1.0 / v["rate_hz"], self.on_timer)
-        if (n := apply_sched_priority(v["sched_priority"])):
-            self.get_logger().info(f"SCHED_FIFO priority {v['sched_priority']} on {n} threads")
+        apply_sched_priority(v["sched_priority"], self)
         self.get_logger().info(f"reference ready: trajectory {v['trajectory']!r}, "
                                f"mode {v['time_mode']}")
 

@@ -87,11 +87,11 @@ SCHED_PRIORITY = ParamSpec(
     "CAP_SYS_NICE", "-", low=0, high=99)
 
 
-def apply_sched_priority(priority: int) -> int:
+def apply_sched_priority(priority: int, node: Node | None = None) -> int:
     """Put every thread of this process (the middleware's receive threads too) under
     SCHED_FIFO at ``priority``; threads started later inherit it. Returns how many threads
-    were set; 0 leaves the scheduler alone. NodeConfigError naming ``sched_priority`` when
-    the process may not do it."""
+    were set, and says so in ``node``'s log; 0 leaves the scheduler alone. NodeConfigError
+    naming ``sched_priority`` when the process may not do it."""
     if priority == 0:
         return 0
     n = 0
@@ -105,6 +105,8 @@ def apply_sched_priority(priority: int) -> int:
             raise NodeConfigError(f"sched_priority: {priority} needs root or CAP_SYS_NICE "
                                   f"(SCHED_FIFO was refused); use 0 for the default "
                                   f"scheduler") from None
+    if node is not None:
+        node.get_logger().info(f"SCHED_FIFO priority {priority} on {n} threads")
     return n
 
 
@@ -180,8 +182,6 @@ class LeanSpinner:
     """
 
     def __init__(self, node: Node, subscriptions: Sequence[Any] | None = None) -> None:
-        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-
         self.context = node.context
         self.subs = list(node.subscriptions if subscriptions is None else subscriptions)
         self._wait_set = _rclpy.WaitSet(len(self.subs), 0, 0, 0, 0, 0, self.context.handle)

@@ -15,13 +15,12 @@ to hw_emulator), realtime, on an exclusive ROS domain:
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import tempfile
 import time
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 
@@ -29,25 +28,15 @@ from launch_scripts.bag import read_bag
 from launch_scripts.launcher import run
 from launch_scripts.scenario import load
 
+try:  # python -m bench.<module>, or pytest from the repository root
+    from bench.dds_domain import acquire_domain
+except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
+    from dds_domain import acquire_domain  # type: ignore[no-redef]
+
 LATENCY_RATE_HZ = 100.0
 LATENCY_DURATION_S = 20.0
 SWEEP_RATES_HZ = (100.0, 200.0, 400.0, 600.0, 800.0, 1000.0)
 SWEEP_DURATION_S = 6.0
-LOCK_DIR = Path(tempfile.gettempdir()) / "attitude_stack_test_domains"
-
-
-def _domain() -> tuple[int, IO[str]]:
-    """An exclusive ROS domain (the test suite's lock files), so nothing else is on it."""
-    LOCK_DIR.mkdir(exist_ok=True)
-    for d in range(229, 0, -1):
-        h = open(LOCK_DIR / f"{d}.lock", "w")  # noqa: SIM115 - held while in use
-        try:
-            fcntl.flock(h, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            h.close()
-            continue
-        return d, h
-    raise RuntimeError("every ROS_DOMAIN_ID is in use")
 
 
 def _pct(x: np.ndarray) -> dict[str, float]:
@@ -82,7 +71,7 @@ def _run(scenario: str, tmp: Path, tag: str, **over: Any) -> Path:
 
 def run_bench() -> dict[str, Any]:
     """All measurements; ~2.5 minutes."""
-    domain, handle = _domain()
+    domain, handle = acquire_domain()
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     results: dict[str, Any] = {}
     try:

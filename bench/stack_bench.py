@@ -32,19 +32,31 @@ import psutil
 from attitude_ctrl import interfaces as itf
 from launch_scripts.bag import read_bag
 
+try:  # python -m bench.<module>, or pytest from the repository root
+    from bench.dds_domain import acquire_domain
+except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
+    from dds_domain import acquire_domain  # type: ignore[no-redef]
+
 RESULTS = Path(__file__).parent / "results"
 STALL_THRESHOLD_MS = 1.0  # a probe gap above this counts as a host stall [ms]
 LOG_TIME = re.compile(r"\[(\d+\.\d+)\] \[plant\]: (plant started|lockstep run complete)")
 
 
-def _env(domain: int) -> dict[str, str]:
-    return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                PYTHONUNBUFFERED="1")
+_DOMAIN: list[tuple[int, Any]] = []  # this process's exclusive domain, taken once
 
 
-def pingpong(count: int, domain: int = 201) -> dict[str, float]:
+def _env() -> dict[str, str]:
+    """The environment of every process a benchmark starts: one exclusive DDS domain for
+    this benchmark process (the runs are sequential), held until it exits."""
+    if not _DOMAIN:
+        _DOMAIN.append(acquire_domain())
+    return dict(os.environ, ROS_DOMAIN_ID=str(_DOMAIN[0][0]),
+                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+
+
+def pingpong(count: int) -> dict[str, float]:
     """The bare two-process ping-pong of bench/pingpong.py."""
-    env = _env(domain)
+    env = _env()
     pong = subprocess.Popen([sys.executable, "-m", "bench.pingpong", "pong"], env=env)
     try:
         out = subprocess.run([sys.executable, "-m", "bench.pingpong", "ping", "--count",
@@ -56,11 +68,11 @@ def pingpong(count: int, domain: int = 201) -> dict[str, float]:
     return json.loads(out.stdout)
 
 
-def run_stack(args: list[str], domain: int) -> tuple[Path, dict[str, dict[str, float]]]:
+def run_stack(args: list[str]) -> tuple[Path, dict[str, dict[str, float]]]:
     """Run the launcher as a process; sample its children's CPU time and RSS meanwhile."""
     out = Path(tempfile.mkdtemp(prefix="stack_bench_")) / "run"
     proc = subprocess.Popen([sys.executable, "-m", "launch_scripts.launcher", "run", *args,
-                             "--out", str(out), "--quiet", "--no-report"], env=_env(domain),
+                             "--out", str(out), "--quiet", "--no-report"], env=_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     launcher = psutil.Process(proc.pid)
     stats: dict[int, dict[str, Any]] = {}
@@ -92,7 +104,7 @@ def run_stack(args: list[str], domain: int) -> tuple[Path, dict[str, dict[str, f
 
 
 def lockstep(duration_s: float) -> dict[str, Any]:
-    out, per = run_stack(["paper", "--duration", str(duration_s)], 202)
+    out, per = run_stack(["paper", "--duration", str(duration_s)])
     times = {m.group(2): float(m.group(1))
              for m in LOG_TIME.finditer((out / "logs" / "plant.log").read_text())}
     wall = times["lockstep run complete"] - times["plant started"]
@@ -143,13 +155,14 @@ def _overlaps(stalls: np.ndarray, start_ns: np.ndarray, end_ns: np.ndarray) -> n
     return (idx >= 0) & (stalls[np.clip(idx, 0, None), 1] > start_ns)
 
 
-def realtime(rate_hz: float, duration_s: float, scenario: str = "paper") -> dict[str, Any]:
+def realtime(rate_hz: float, duration_s: float, sched_priority: int = 0) -> dict[str, Any]:
     """One realtime run with a stall probe per CPU beside it; late periods and slow answers
     are split into those a host stall overlaps and the stack's own."""
     probes = _start_probes(duration_s + 120.0)
     try:
+        scenario = fifo_scenario(sched_priority) if sched_priority else "paper"
         out, per = run_stack([scenario, "--mode", "realtime", "--rate", str(rate_hz),
-                              "--duration", str(duration_s)], 203)
+                              "--duration", str(duration_s)])
     finally:
         stalls, fifo = _stop_probes(probes)
     bag = out / "bag"
@@ -181,7 +194,7 @@ def realtime(rate_hz: float, duration_s: float, scenario: str = "paper") -> dict
     stall_ms = (stalls[in_run, 1] - stalls[in_run, 0]) * 1e-6 if len(stalls) else np.array([])
     own = np.sort(lat[~lat_stalled])
     return {"rate_hz": rate_hz, "duration_s": duration_s, "samples": len(stamps),
-            "sched_fifo": "fifo" in Path(scenario).name,
+            "sched_priority": sched_priority,
             "expected_samples": expected,
             "late_periods": int(late.sum()),
             "late_periods_host_stall": int(late_stalled.sum()),
@@ -237,6 +250,10 @@ def host_timer_baseline(rate_hz: float = 100.0, duration_s: float = 10.0) -> dic
             "p99_gap_ms": float(np.percentile(gaps, 99) * 1e3)}
 
 
+def _fifo_label(r: dict[str, Any]) -> str:
+    return f" FIFO {r['sched_priority']}" if r["sched_priority"] else ""
+
+
 def _proc_table(per: dict[str, dict[str, float]]) -> str:
     return ", ".join(f"{n} {v['cpu_percent']:.0f} % / {v['peak_rss_MiB']:.0f} MiB"
                      for n, v in sorted(per.items()))
@@ -261,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": f"{platform.python_version()} {platform.platform()}, {os.cpu_count()} CPUs",
         "rounds": rounds,
         "ratio_median": float(np.median([r["lockstep"]["ratio_to_pingpong"] for r in rounds])),
-        "realtime": [realtime(100.0, dur), *([realtime(100.0, dur, fifo_scenario())]
+        "realtime": [realtime(100.0, dur), *([realtime(100.0, dur, sched_priority=80)]
                                              if os.geteuid() == 0 else []),
                      realtime(500.0, dur)],
         "host_timer": host_timer_baseline(),
@@ -299,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in results["realtime"]:
         h = r["host_stalls"]
         lines.append(
-            f"| {r['rate_hz']:g} Hz{' FIFO 80' if r['sched_fifo'] else ''} | "
+            f"| {r['rate_hz']:g} Hz{_fifo_label(r)} | "
             f"{r['samples']} / {r['expected_samples']} | "
             f"{r['late_periods']} ({r['late_periods_own']}) | {r['answered']} | "
             f"{r['answers_after_one_period']} ({r['answers_after_one_period_own']}) | "
@@ -313,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
               f"deadlines for {h['duration_s']:g} s had {h['late_periods']} late periods, "
               f"longest gap {h['max_gap_ms']:.1f} ms (p99 {h['p99_gap_ms']:.1f} ms)."]
     for r in results["realtime"]:
-        lines += ["", f"{r['rate_hz']:g} Hz{' FIFO 80' if r['sched_fifo'] else ''} CPU / peak "
+        lines += ["", f"{r['rate_hz']:g} Hz{_fifo_label(r)} CPU / peak "
                   f"RSS: {_proc_table(r['processes'])}"]
     (RESULTS / "stack.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -161,8 +161,7 @@ class HilBridge(Node):
         self.create_timer(v["health_period_s"], self.publish_health)
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
-        if (n := apply_sched_priority(v["sched_priority"])):
-            self.get_logger().info(f"SCHED_FIFO priority {v['sched_priority']} on {n} threads")
+        apply_sched_priority(v["sched_priority"], self)
         self.get_logger().info(f"hil_bridge ready: {v['transport']} link, device rate "
                                f"{v['rate_hz']:g} Hz, stale after {v['stale_timeout_s']:g} s")
 

@@ -189,8 +189,7 @@ class PlantNode(Node):
                                      qos_profile(itf.START))
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
-        if (n := apply_sched_priority(v["sched_priority"])):
-            self.get_logger().info(f"SCHED_FIFO priority {v['sched_priority']} on {n} threads")
+        apply_sched_priority(v["sched_priority"], self)
         self.get_logger().info(
             f"plant ready: {v['time_mode']} at {v['rate_hz']:g} Hz, "
             f"duration {v['duration_s']:g} s, delay {v['transport_delay_samples']} samples")
