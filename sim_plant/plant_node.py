@@ -330,16 +330,20 @@ class PlantNode(Node):
                                f"{self.n_rejected_torque} torques rejected")
 
     def run_realtime(self) -> None:
+        """Wall-clock timer at ``rate_hz``. Each tick integrates the interval measured on the
+        steady clock since the previous tick (the ROS system clock can be set or slewed while
+        running; an interval must not be) and stamps the sample with ROS time."""
         clock = self.get_clock()
-        t_start = t_last = clock.now().nanoseconds
+        steady = self.steady
         timeout_ns = round(self.v["torque_timeout_s"] * 1e9)
-        state = {"t_last": t_last}
+        state = {"t_last": steady.now().nanoseconds, "elapsed": 0}  # steady [ns]
 
         def tick() -> None:
-            now = clock.now().nanoseconds
-            dt_ns = now - state["t_last"]
+            t = steady.now().nanoseconds
+            dt_ns = t - state["t_last"]
             if dt_ns <= 0:
                 return
+            now = clock.now().nanoseconds  # the stamp; torque ages are on this clock too
             tau = self.last_tau
             if self.last_tau_rx_ns is None or now - self.last_tau_rx_ns > timeout_ns:
                 if self.last_tau_rx_ns is not None or self.seq > 0:
@@ -350,13 +354,14 @@ class PlantNode(Node):
                         throttle_duration_sec=1.0)
                 tau = np.zeros(3)
             self.plant.step(tau, dt_ns * 1e-9)
-            state["t_last"] = now
+            state["t_last"] = t
+            state["elapsed"] += dt_ns
             self.seq += 1
             self.publish_sample(now, tick=True)
 
-        self.publish_sample(t_start, tick=True)
+        self.publish_sample(clock.now().nanoseconds, tick=True)
         self.create_timer(self.period_ns * 1e-9, tick)
-        while rclpy.ok(context=self.context) and not self.done(state["t_last"] - t_start):
+        while rclpy.ok(context=self.context) and not self.done(state["elapsed"]):
             self.executor_.spin_once(timeout_sec=0.1)
         self.get_logger().info(f"realtime run complete: {self.seq + 1} samples, "
                                f"{self.n_stale_torque} stale-torque periods")
