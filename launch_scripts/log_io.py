@@ -1,7 +1,8 @@
 """Opening logs for ``attitude-log``: path resolution, checks, the summary, fast column decoding.
 
 A *log* is a rosbag2-layout bag folder (``metadata.yaml`` + MCAP, see ``docs/logs.md``); the
-tools also accept the run folder around it (``runs/<name>/`` with ``bag/``). Everything here
+tools also accept the run folder around it (``runs/<name>/`` with ``bag/``) and a single
+``.mcap`` file, which means exactly that file (``resolve_log``). Everything here
 turns a bad input into a ``LogError`` with one clear sentence, never writes, and reads only
 what it needs: ``info`` reads the MCAP summary and two chunks; the report decodes numeric
 fields of whole topics with numpy straight from the CDR bytes (``decode_columns``).
@@ -32,35 +33,133 @@ class LogError(ValueError):
 
 @dataclass(frozen=True)
 class LogPaths:
-    """Where a log lives: its bag folder and, when it is part of a run, the run folder."""
+    """Where a log lives and which MCAP files it is.
+
+    ``file`` is None for a bag: a bag folder (metadata.yaml + MCAP, or a cut-off one with
+    MCAP only), also when it was named by its one MCAP file. ``file`` is set when one MCAP
+    file was named that is not a whole bag described by metadata.yaml (a file on its own, or
+    one of several): then that file, and only it, is the log, read from its own MCAP
+    summary. ``bag_dir`` is the folder holding the log; ``run_dir`` the run folder around
+    it, when the log is that run's recording."""
 
     bag_dir: Path
     run_dir: Path | None
+    file: Path | None = None
+
+    @property
+    def where(self) -> Path:
+        """The path that names this log in messages: the file, else the bag folder."""
+        return self.file if self.file is not None else self.bag_dir
+
+    @property
+    def has_metadata(self) -> bool:
+        """True when metadata.yaml describes this log (a bag folder that has one)."""
+        return self.file is None and (self.bag_dir / bag.METADATA_FILE).is_file()
+
+    def files(self) -> list[Path]:
+        """The MCAP files of a finished log, in recording order: the named file, or those
+        metadata.yaml lists. LogError when a bag's metadata.yaml cannot be used."""
+        if self.file is not None:
+            return [self.file]
+        try:
+            return bag.bag_files(self.bag_dir)
+        except BagError as exc:
+            raise LogError(str(exc)) from None
 
     @property
     def mcap_files(self) -> list[Path]:
-        """The MCAP files in the bag folder (on disk, whatever metadata.yaml says)."""
-        return sorted(self.bag_dir.glob("*.mcap"))
+        """The MCAP files to scan or salvage: the named file; for a bag folder, those its
+        metadata.yaml lists when it can be read, else every ``*.mcap`` in the folder (a
+        recording cut off before writing metadata.yaml)."""
+        if self.file is not None:
+            return [self.file]
+        try:
+            return bag.bag_files(self.bag_dir)
+        except BagError:
+            return sorted(self.bag_dir.glob("*.mcap"))
+
+    @property
+    def in_bag_folder(self) -> bool:
+        """True when the folder holding the log is a bag folder (the log's own, one with a
+        metadata.yaml, or a run's): outputs never go into it."""
+        return self.file is None or (self.bag_dir / bag.METADATA_FILE).is_file() \
+            or self.run_dir is not None or _run_of(self.bag_dir) is not None
+
+    def inside_input(self, out: str | os.PathLike[str]) -> bool:
+        """True when writing to ``out`` would write into the input: the named file, or into
+        a bag folder holding the log."""
+        out = Path(out).absolute()
+        if self.file is not None and out == self.file:
+            return True
+        return self.in_bag_folder and (out == self.bag_dir or self.bag_dir in out.parents)
+
+    def default_output(self, kind: str) -> Path:
+        """Where an output ``kind`` ("report", "resim", "recovered") goes by default. A bag:
+        ``<run>/<kind>`` (or ``<kind>`` beside the bag folder), ``<bag>_recovered``. A single
+        file: ``<run>/<kind>`` when it is part of a run's bag, else ``<stem>_<kind>`` beside
+        the file, or beside its folder when that is a bag folder; ``<stem>_recovered``."""
+        if self.file is None:
+            if kind == "recovered":
+                return self.bag_dir.with_name(f"{self.bag_dir.name}_recovered")
+            return (self.run_dir or self.bag_dir.parent) / kind
+        if self.run_dir is not None and kind != "recovered":
+            return self.run_dir / kind
+        home = self.bag_dir.parent if self.in_bag_folder else self.bag_dir
+        return home / f"{self.file.stem}_{kind}"
 
 
-def resolve_log(path: str | os.PathLike[str]) -> LogPaths:
-    """The bag folder of ``path``: a bag folder, a run folder with ``bag/`` or an MCAP file
-    inside a bag folder. LogError when there is no log there."""
+def _listed_files(folder: Path) -> list[str] | None:
+    """The file names metadata.yaml of ``folder`` lists, or None when it has none or it
+    cannot be read (then it describes nothing)."""
+    try:
+        info = bag.read_metadata(folder)
+    except BagError:
+        return None
+    return [Path(str(f)).name for f in info.get("relative_file_paths") or []]
+
+
+def _run_of(bag_dir: Path) -> Path | None:
+    return bag_dir.parent.absolute() if (bag_dir.parent / "config.yaml").is_file() else None
+
+
+def resolve_log(path: str | os.PathLike[str] | LogPaths) -> LogPaths:
+    """What ``path`` names (a ``LogPaths`` is returned as it is):
+
+    - a bag folder, or a run folder with ``bag/``: that bag (the files its metadata.yaml
+      lists; without metadata.yaml, a cut-off recording: every ``*.mcap`` in it);
+    - an ``.mcap`` file: exactly that file. When it is the one file the folder's
+      metadata.yaml lists, it is that bag (same as naming the folder); otherwise (no
+      metadata.yaml, an unreadable one, or one listing other or more files) the file alone,
+      from its own summary. It belongs to the run around the folder only when it is part of
+      that run's bag (listed in metadata.yaml, or the only MCAP of a folder without one).
+
+    LogError naming the path when there is no log there."""
+    if isinstance(path, LogPaths):
+        return path
     p = Path(path).expanduser()
     if not p.exists():
         raise LogError(f"no log at {p}: it does not exist")
     if p.is_file():
         if p.suffix != ".mcap":
-            raise LogError(f"{p} is not a log (expected a bag folder or an .mcap file)")
-        p = p.parent
+            raise LogError(f"{p} is not a log (expected a bag folder, a run folder or an "
+                           ".mcap file)")
+        folder = p.parent.absolute()
+        listed = _listed_files(folder)
+        if listed == [p.name]:
+            return LogPaths(folder, _run_of(folder))
+        if listed is not None:
+            in_bag = p.name in listed
+        else:
+            in_bag = not (folder / bag.METADATA_FILE).exists() and [
+                f.name for f in folder.glob("*.mcap")] == [p.name]
+        return LogPaths(folder, _run_of(folder) if in_bag else None, p.absolute())
     if not (p / bag.METADATA_FILE).is_file() and not any(p.glob("*.mcap")) \
             and (p / "bag").is_dir():
         p = p / "bag"
     if not (p / bag.METADATA_FILE).is_file() and not any(p.glob("*.mcap")):
         raise LogError(f"no log in {p}: no {bag.METADATA_FILE}, no .mcap file and no bag/ "
                        "folder")
-    run_dir = p.parent if (p.parent / "config.yaml").is_file() else None
-    return LogPaths(p.absolute(), run_dir.absolute() if run_dir else None)
+    return LogPaths(p.absolute(), _run_of(p))
 
 
 @dataclass
@@ -105,7 +204,9 @@ class LogSummary:
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form (times in s, rates in Hz)."""
         return {
-            "bag": str(self.paths.bag_dir), "complete": self.complete, "problem": self.problem,
+            "log": str(self.paths.where), "bag": str(self.paths.bag_dir),
+            "single_file": self.paths.file is not None, "complete": self.complete,
+            "problem": self.problem,
             "files": self.files, "message_count": self.message_count,
             "duration_s": self.duration_s, "start_ns": self.start_ns, "end_ns": self.end_ns,
             "sim_time_s": None if self.sim_start_ns is None else
@@ -151,20 +252,13 @@ def _chunks_intact(file: Path, summary: Any) -> bool:
     return True
 
 
-def check_log(paths: LogPaths, *, verify_crc: bool = True) -> dict[str, Any]:
-    """The metadata of a finished log, checked against its MCAP files (topics, counts) and,
-    with ``verify_crc``, the files' data-section CRC; LogError naming the first problem."""
-    try:
-        info = bag.read_metadata(paths.bag_dir)
-    except BagError as exc:
-        raise LogError(str(exc)) from None
-    meta_counts = {t["topic_metadata"]["name"]: int(t["message_count"])
-                   for t in info.get("topics_with_message_count") or []}
-    meta_types = {t["topic_metadata"]["name"]: t["topic_metadata"]["type"]
-                  for t in info.get("topics_with_message_count") or []}
+def _check_files(files: Sequence[Path], verify_crc: bool) -> tuple[dict[str, int],
+                                                                  dict[str, str]]:
+    """({topic: messages}, {topic: type}) of finished MCAP files, from their summaries, with
+    every chunk's CRC checked when ``verify_crc``; LogError naming the first bad file."""
     file_counts: dict[str, int] = {}
     file_types: dict[str, str] = {}
-    for file in bag.bag_files(paths.bag_dir):
+    for file in files:
         with open(file, "rb") as stream:
             summary = _open_reader(file, stream).get_summary()
         if verify_crc and not _chunks_intact(file, summary):
@@ -176,6 +270,26 @@ def check_log(paths: LogPaths, *, verify_crc: bool = True) -> dict[str, Any]:
             channel = summary.channels[cid]
             file_counts[channel.topic] = file_counts.get(channel.topic, 0) + int(n)
             file_types[channel.topic] = summary.schemas[channel.schema_id].name
+    return file_counts, file_types
+
+
+def check_log(paths: LogPaths, *, verify_crc: bool = True) -> dict[str, Any]:
+    """The metadata of a finished bag, checked against its MCAP files (topics, counts) and,
+    with ``verify_crc``, every chunk's CRC; LogError naming the first problem. A single
+    file (``paths.file``) is checked on its own (a finished ROS 2 MCAP with statistics,
+    intact chunks) and gives ``{}``: no metadata.yaml describes it."""
+    if paths.file is not None:
+        _check_files([paths.file], verify_crc)
+        return {}
+    try:
+        info = bag.read_metadata(paths.bag_dir)
+    except BagError as exc:
+        raise LogError(str(exc)) from None
+    meta_counts = {t["topic_metadata"]["name"]: int(t["message_count"])
+                   for t in info.get("topics_with_message_count") or []}
+    meta_types = {t["topic_metadata"]["name"]: t["topic_metadata"]["type"]
+                  for t in info.get("topics_with_message_count") or []}
+    file_counts, file_types = _check_files(paths.files(), verify_crc)
     nonzero_meta = {k: v for k, v in meta_counts.items() if v}
     if nonzero_meta != file_counts or int(info.get("message_count", -1)) != sum(
             file_counts.values()):
@@ -194,8 +308,10 @@ def check_log(paths: LogPaths, *, verify_crc: bool = True) -> dict[str, Any]:
     return info
 
 
-def open_log(path: str | os.PathLike[str], *, verify_crc: bool = True) -> LogPaths:
-    """Resolve and check a finished log (``check_log``); LogError otherwise."""
+def open_log(path: str | os.PathLike[str] | LogPaths, *,
+             verify_crc: bool = True) -> LogPaths:
+    """Resolve and check a finished log (``resolve_log``, ``check_log``); LogError
+    otherwise."""
     paths = resolve_log(path)
     check_log(paths, verify_crc=verify_crc)
     return paths
@@ -240,7 +356,7 @@ def iter_raw(paths: LogPaths, topics: Sequence[str] | None = None, *,
     (a chunk failing its CRC) raises LogError instead of an mcap exception."""
     from mcap.exceptions import McapError
 
-    for file in bag.bag_files(paths.bag_dir):
+    for file in paths.files():
         with open(file, "rb") as stream:
             reader = _open_reader(file, stream)
             reader._validate_crcs = True  # SeekingReader checks chunk CRCs when set
@@ -269,7 +385,7 @@ def _summary_of(paths: LogPaths) -> LogSummary:
     files = []
     start, end = None, None
     sim: list[tuple[int, int, str]] = []
-    for file in bag.bag_files(paths.bag_dir):
+    for file in paths.files():
         files.append(file.name)
         with open(file, "rb") as stream:
             reader = _open_reader(file, stream)
@@ -381,12 +497,14 @@ def _scan_summary(paths: LogPaths, problem: str) -> LogSummary:
     return out
 
 
-def log_info(path: str | os.PathLike[str], *, verify_crc: bool = True) -> LogSummary:
-    """``attitude-log info``: a finished log from its summary (checked against
-    metadata.yaml); a log whose recorder was cut off (no metadata.yaml, no summary) from a
-    tolerant scan, marked incomplete. LogError for anything else."""
+def log_info(path: str | os.PathLike[str] | LogPaths, *,
+             verify_crc: bool = True) -> LogSummary:
+    """``attitude-log info``: a finished log from its MCAP summary (a bag's checked against
+    its metadata.yaml); a log whose recorder was cut off (a bag folder without
+    metadata.yaml, or a file without a summary) from a tolerant scan, marked incomplete.
+    LogError for anything else."""
     paths = resolve_log(path)
-    if not (paths.bag_dir / bag.METADATA_FILE).is_file():
+    if paths.file is None and not paths.has_metadata:
         return _scan_summary(paths, f"no {bag.METADATA_FILE}: the recording was cut off "
                                     "(`attitude-log recover` salvages it)")
     try:

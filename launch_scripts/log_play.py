@@ -60,14 +60,14 @@ def _qos(topic: str) -> Any:
         return qos_profile(itf.TopicSpec(topic, ""))
 
 
-def plan(log: str | os.PathLike[str], topics: Sequence[str] | None = None,
+def plan(log: str | os.PathLike[str] | log_io.LogPaths, topics: Sequence[str] | None = None,
          exclude: Sequence[str] = (), clock: bool = False) -> tuple[log_io.LogPaths,
                                                                      dict[str, str], bool]:
     """Check the log and the topic selection before anything starts: (paths, {topic: type}
     to play, whether to synthesize /clock from header stamps). LogError naming a problem."""
     summary = log_io.log_info(log)
     if not summary.complete:
-        raise LogError(f"{summary.paths.bag_dir}: {summary.problem}")
+        raise LogError(f"{summary.paths.where}: {summary.problem}")
     available = {n: t.ros_type for n, t in summary.topics.items()}
     chosen = log_io.check_topics(topics, available) if topics else [
         n for n in available if n != itf.CLOCK.name]
@@ -100,7 +100,7 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
     names = parse_remaps(remap)
     paths, selected, synth = plan(log, topics, exclude, clock)
     classes = {t: message_class(ty) for t, ty in selected.items()}
-    summary = log_io.log_info(paths.bag_dir, verify_crc=False)
+    summary = log_io.log_info(paths, verify_crc=False)
     t_first = summary.start_ns
     start_ns = t_first + int(start_offset_s * 1e9)
     if start_ns > summary.end_ns:

@@ -40,18 +40,19 @@ def default_out(bag_dir: Path) -> Path:
 
 def recover(log: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None,
             compression: str = "zstd") -> RecoverResult:
-    """Salvage ``log`` (a bag folder, a run folder or an MCAP file) into ``out_dir``
-    (default ``<bag>_recovered``, which must not exist or be empty). LogError when
-    nothing ROS 2 can be salvaged or the output would overwrite something."""
+    """Salvage ``log`` into ``out_dir``, which must not exist or be empty. A bag folder or
+    run folder: the files metadata.yaml lists, else every .mcap of the bag folder (default
+    out ``<bag>_recovered``); an .mcap file: that file alone (default ``<stem>_recovered``,
+    ``LogPaths.default_output``). LogError when nothing ROS 2 can be salvaged or the output
+    would overwrite something."""
     paths = resolve_log(log)
     files = paths.mcap_files
-    if Path(log).is_file():
-        files = [Path(log).absolute()]
     if not files:
         raise LogError(f"no .mcap file in {paths.bag_dir} to recover")
-    out = Path(out_dir).absolute() if out_dir is not None else default_out(paths.bag_dir)
-    if out == paths.bag_dir or paths.bag_dir in out.parents:
-        raise LogError(f"refusing to write the recovered log into the input {paths.bag_dir}")
+    out = Path(out_dir).absolute() if out_dir is not None else paths.default_output(
+        "recovered")
+    if paths.inside_input(out):
+        raise LogError(f"refusing to write the recovered log into the input {paths.where}")
     try:
         bag.check_output_dir(out)
     except BagError as exc:
@@ -69,7 +70,7 @@ def recover(log: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None 
                            f"schema encodings "
                            f"{sorted({s.encoding for s in scan.schemas.values()})})")
     if not any(scan.messages for scan in scans):
-        raise LogError(f"nothing to recover in {paths.bag_dir}: no intact message found")
+        raise LogError(f"nothing to recover in {paths.where}: no intact message found")
     counts: dict[str, int] = {}
     try:
         with BagWriter(out, compression=compression) as writer:

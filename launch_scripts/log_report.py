@@ -81,10 +81,8 @@ class LogSeries:
 
 def _schema_texts(paths: LogPaths) -> dict[str, tuple[str, str]]:
     """{topic: (ros type, schema text)} from the MCAP summaries."""
-    from launch_scripts import bag
-
     out: dict[str, tuple[str, str]] = {}
-    for file in bag.bag_files(paths.bag_dir):
+    for file in paths.files():
         with open(file, "rb") as stream:
             summary = log_io._open_reader(file, stream).get_summary()
         for ch in summary.channels.values():
@@ -101,7 +99,7 @@ def load_series(paths: LogPaths) -> LogSeries:
                                       itf.REFERENCE.name, itf.ATTITUDE.name)
     wanted = [t for t in (state_t, truth_t, ref_t) if t in schemas]
     if state_t not in wanted:
-        raise LogError(f"{paths.bag_dir}: no {state_t} messages to report on")
+        raise LogError(f"{paths.where}: no {state_t} messages to report on")
     if truth_t not in wanted and att_t in schemas:
         wanted.append(att_t)
     raw = log_io.collect_topics(paths, wanted)
@@ -115,7 +113,7 @@ def load_series(paths: LogPaths) -> LogSeries:
                         "n_rejected_attitude"])
     ts, si = _last_per_stamp(log_io.stamps_of(sc))
     if len(ts) == 0:
-        raise LogError(f"{paths.bag_dir}: no {state_t} messages to report on")
+        raise LogError(f"{paths.where}: no {state_t} messages to report on")
     e, tau = _stack(sc, "e")[si], _stack(sc, "torque")[si]
     theta = sc["theta_hat"].astype(float)[si]
     n_rej = int(sc["n_rejected_attitude"][si[-1]])
@@ -202,8 +200,10 @@ def write_rrd(series: LogSeries, path: Path, application_id: str = "attitude_sta
 
 
 def default_report_dir(paths: LogPaths) -> Path:
-    """``<run>/report`` for a log inside a run folder, else ``<bag>/../report``."""
-    return (paths.run_dir or paths.bag_dir.parent) / "report"
+    """``<run>/report`` for a log inside a run folder, else ``<bag>/../report``; for a
+    single .mcap file not in a run, ``<stem>_report`` beside it
+    (``LogPaths.default_output``)."""
+    return paths.default_output("report")
 
 
 def write_log_report(log: str | os.PathLike[str], out_dir: Path | None = None) -> Path:
@@ -212,8 +212,8 @@ def write_log_report(log: str | os.PathLike[str], out_dir: Path | None = None) -
     bag folder."""
     paths = log_io.open_log(log)
     out = Path(out_dir) if out_dir is not None else default_report_dir(paths)
-    if out.absolute() == paths.bag_dir or paths.bag_dir in out.absolute().parents:
-        raise LogError(f"refusing to write a report inside the bag folder {paths.bag_dir}")
+    if paths.inside_input(out):
+        raise LogError(f"refusing to write a report into the input {paths.where}")
     series = load_series(paths)
     write_figures(series.run, out)
     write_rrd(series, out / RRD_NAME)

@@ -130,16 +130,15 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
     """Re-simulate ``log`` (module docstring); LogError for an unusable log, bad parameters
     or a controller that fails or stops answering."""
     paths = log_io.open_log(log)
-    summary = log_io.log_info(paths.bag_dir, verify_crc=False)
+    summary = log_io.log_info(paths, verify_crc=False)
     for spec in (itf.ATTITUDE, itf.REFERENCE, itf.CONTROLLER_STATE):
         if spec.name not in summary.topics:
-            raise LogError(f"{paths.bag_dir}: no {spec.name} messages; cannot re-simulate")
+            raise LogError(f"{paths.where}: no {spec.name} messages; cannot re-simulate")
     values, changed = merged_params(paths, Path(params) if params else None)
     lockstep = values.get("time_mode", "lockstep") == "lockstep"
-    out = _free_dir(Path(out_dir) if out_dir else
-                    (paths.run_dir or paths.bag_dir.parent) / "resim")
-    if out == paths.bag_dir or paths.bag_dir in out.parents:
-        raise LogError(f"refusing to write into the bag folder {paths.bag_dir}")
+    out = _free_dir(Path(out_dir).absolute() if out_dir else paths.default_output("resim"))
+    if paths.inside_input(out):
+        raise LogError(f"refusing to write into the input {paths.where}")
     raw = log_io.collect_topics(paths, [itf.ATTITUDE.name, itf.REFERENCE.name,
                                         itf.CONTROLLER_STATE.name])
     attitudes = sorted(raw[itf.ATTITUDE.name], key=log_io.stamp_ns)

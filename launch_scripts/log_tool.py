@@ -22,7 +22,8 @@ EXIT_MISMATCH = 3   # resim --check: the re-simulation differs from the log
 
 
 def _fmt_info(s: LogSummary) -> str:
-    lines = [f"log:       {s.paths.bag_dir}",
+    lines = [f"log:       {s.paths.where}"
+             + (" (this file alone)" if s.paths.file is not None else ""),
              f"status:    {'complete (finalized)' if s.complete else 'CUT OFF: ' + s.problem}",
              f"files:     {', '.join(s.files)}",
              f"messages:  {s.message_count}",
@@ -97,7 +98,8 @@ def cmd_recover(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="attitude-log", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    log_help = "bag folder (metadata.yaml + MCAP), its run folder, or an .mcap file"
+    log_help = ("bag folder (metadata.yaml + MCAP), its run folder, or one .mcap file "
+                "(that file alone)")
 
     p = sub.add_parser("info", help="topics, counts, rates, time spans, completeness",
                        description="Topics, types, counts, duration, mean rates, sim-time "

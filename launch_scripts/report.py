@@ -1,6 +1,7 @@
 """Report of a recorded run: the paper's Figures 1-4 as PNG and a summary.json.
 
-Reads a bag folder (rosbag2 layout, MCAP) written by the recorder: ``ControllerState`` for
+Reads a log written by the recorder (a bag folder, its run folder, or one .mcap file alone:
+``log_io.resolve_log``): ``ControllerState`` for
 e, θ̂ and τ; ``PlantTruth`` and ``AttitudeReference`` for the angular-velocity tracking error
 ω̃ = ω_d − ω with ω_d = P(q_d) q̇_d (truth is used here, for evaluation only; the controller
 never saw it). The true inertia, for the dashed lines, comes from the run's config.yaml.
@@ -20,7 +21,8 @@ import yaml
 
 from attitude_ctrl import interfaces as itf
 from attitude_ctrl.mrp import THETA_ORDER, omega_from_mrp_rates, theta_from_inertia
-from launch_scripts.bag import BagError, read_bag
+from launch_scripts import log_io
+from launch_scripts.bag import BagError
 
 THRESHOLDS = (1e-2, 1e-3)
 
@@ -47,8 +49,9 @@ def _stamp(h: Any) -> int:
     return h.stamp.sec * 1_000_000_000 + h.stamp.nanosec
 
 
-def load_run(bag_dir: Path) -> RunData:
-    """Read the series the report needs from a bag folder (BagError if unreadable)."""
+def load_run(bag_dir: Path | str | log_io.LogPaths) -> RunData:
+    """Read the series the report needs from a log (a bag folder, a run folder or one .mcap
+    file, as ``attitude-log`` takes them); LogError or BagError (ValueErrors) if unusable."""
     from rclpy.serialization import deserialize_message
 
     from msg_defs.msg import AttitudeReference, ControllerState, PlantTruth
@@ -58,13 +61,14 @@ def load_run(bag_dir: Path) -> RunData:
     states: dict[int, Any] = {}
     truth: dict[int, Any] = {}
     refs: dict[int, Any] = {}
-    for m in read_bag(bag_dir, topics=list(types)):
-        msg = deserialize_message(m.data, types[m.topic])
+    paths = log_io.open_log(bag_dir, verify_crc=False)   # chunk CRCs are checked on reading
+    for topic, _type, m in log_io.iter_raw(paths, list(types)):
+        msg = deserialize_message(m.data, types[topic])
         target = {itf.CONTROLLER_STATE.name: states, itf.PLANT_TRUTH.name: truth,
-                  itf.REFERENCE.name: refs}[m.topic]
+                  itf.REFERENCE.name: refs}[topic]
         target[_stamp(msg.header)] = msg  # a repeated stamp (held sample) keeps the last
     if not states:
-        raise BagError(f"{bag_dir}: no {itf.CONTROLLER_STATE.name} messages to report on")
+        raise BagError(f"{paths.where}: no {itf.CONTROLLER_STATE.name} messages to report on")
     ts = sorted(states)
     e = np.array([_vec(states[t].e) for t in ts])
     theta = np.array([list(states[t].theta_hat) for t in ts])
@@ -74,8 +78,8 @@ def load_run(bag_dir: Path) -> RunData:
                                         np.array(_vec(refs[t].q_d_dot)))
                    - np.array(_vec(truth[t].omega)) for t in tt]).reshape(-1, 3)
     theta_true = None
-    config = bag_dir.parent / "config.yaml"
-    if config.is_file():
+    config = paths.run_dir / "config.yaml" if paths.run_dir is not None else None
+    if config is not None and config.is_file():
         cfg = yaml.safe_load(config.read_text(encoding="utf-8")) or {}
         J = (cfg.get("plant") or {}).get("J_B")
         if J is not None:
@@ -186,21 +190,28 @@ def write_figures(d: RunData, out_dir: Path, plot: RunData | None = None) -> Non
                                           encoding="utf-8")
 
 
-def write_report(bag_dir: Path, out_dir: Path) -> Path:
-    """Write fig1..fig4 PNGs and summary.json for the bag at ``bag_dir`` into ``out_dir``."""
-    out_dir = Path(out_dir)
-    write_figures(load_run(Path(bag_dir)), out_dir)
-    return out_dir
+def write_report(bag_dir: Path, out_dir: Path | None = None) -> Path:
+    """Write fig1..fig4 PNGs and summary.json for the log at ``bag_dir`` (``load_run``) into
+    ``out_dir`` (default ``LogPaths.default_output("report")``: ``<run>/report``, else
+    beside the bag folder, or ``<stem>_report`` beside a single .mcap file)."""
+    paths = log_io.resolve_log(bag_dir)
+    out = Path(out_dir) if out_dir is not None else paths.default_output("report")
+    if paths.inside_input(out):
+        raise log_io.LogError(f"refusing to write a report into the input {paths.where}")
+    write_figures(load_run(paths), out)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("bag", type=Path, help="bag folder (metadata.yaml + MCAP)")
-    parser.add_argument("--out", type=Path, help="report folder (default: <bag>/../report)")
+    parser.add_argument("bag", type=Path, help="bag folder (metadata.yaml + MCAP), its run "
+                        "folder, or one .mcap file (that file alone)")
+    parser.add_argument("--out", type=Path, help="report folder (default: <run>/report, "
+                        "<bag>/../report, or <stem>_report beside a single .mcap file)")
     args = parser.parse_args(argv)
     try:
-        out = write_report(args.bag, args.out or args.bag.parent / "report")
-    except BagError as exc:
+        out = write_report(args.bag, args.out)
+    except (BagError, log_io.LogError) as exc:
         print(f"report: {exc}", file=sys.stderr)
         return 1
     print(out)
