@@ -78,7 +78,7 @@ def expected_graph(sc: Scenario) -> dict[str, tuple[set[str], set[str]]]:
     elif sc.nodes["plant"]["publish_truth"]:
         g[itf.PLANT_TRUTH.name] = ({"plant"}, rec)
     if sc.mode == "lockstep":
-        g[itf.CLOCK.name] = ({"plant"}, {"reference"} | rec)
+        g[itf.CLOCK.name] = ({plant}, {"reference"} | rec)
     return g
 
 
@@ -118,8 +118,11 @@ def prepare_hil(sc: Scenario, out: Path) -> None:
             bridge["key_file"] = str((out / "hil.key").resolve())
         if bridge["transport"] == "serial":
             bridge["serial_device"] = str((out / "hil_pty").resolve())
-    bridge.update(time_mode="realtime", duration_s=float(sc.duration_s),
+    plant = sc.nodes["plant"]
+    bridge.update(time_mode=sc.mode, duration_s=float(sc.duration_s),
                   rate_hz=float(sc.rate_hz), start_mode="signal",
+                  clock_period_s=float(plant["clock_period_s"]),
+                  lockstep_timeout_s=float(plant["lockstep_timeout_s"]),
                   min_attitude_subscribers=2 if sc.record else 1,
                   latency_log=str((out / "hil_bridge_latency.json").resolve()))
 
@@ -136,6 +139,8 @@ def emulator_args(sc: Scenario, run_dir: Path) -> list[str]:
             "--plant-yaml", str(run_dir / "params" / "hw_emulator_plant.yaml"),
             "--torque-timeout-s", str(plant["torque_timeout_s"]),
             "--stats-json", str(run_dir / "hw_emulator_stats.json")]
+    if sc.mode == "lockstep":
+        args.append("--lockstep")
     if b["transport"] == "udp":
         args += ["--transport", "udp", "--bind", f"{b['device_host']}:{b['device_port']}",
                  "--peer", f"{b['udp_bind_host']}:{b['udp_bind_port']}"]

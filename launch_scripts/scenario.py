@@ -42,7 +42,8 @@ MODES = ("lockstep", "realtime")
 PLANT_KINDS = ("sim", "hil")
 # hil: bridge parameters the launcher sets itself (from run-level keys or the run folder)
 HIL_LAUNCHER_SET = frozenset({"time_mode", "duration_s", "rate_hz", "start_mode",
-                              "min_attitude_subscribers", "latency_log"})
+                              "min_attitude_subscribers", "latency_log", "clock_period_s",
+                              "lockstep_timeout_s"})
 # hil.emulator: hw_emulator fault settings -> (default, low, high, unit)
 HIL_EMULATOR_KEYS: dict[str, tuple[float, float, float, str]] = {
     "latency_ms": (0.0, 0.0, 10_000.0, "ms"),
@@ -53,6 +54,11 @@ HIL_EMULATOR_KEYS: dict[str, tuple[float, float, float, str]] = {
     "outage_at_s": (-1.0, -1.0, 1e6, "s"),
     "outage_s": (0.0, 0.0, 1e6, "s"),
     "seed": (0, 0, 2**31 - 1, "-"),
+    "resend_s": (0.1, 1e-3, 60.0, "s"),  # lockstep: unanswered sample sent again after this
+}
+# hil.emulator: hw_emulator choice settings -> (default, choices)
+HIL_EMULATOR_CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
+    "mrp_set": ("continuous", ("continuous", "short")),  # short: |sigma| <= 1, as sensors
 }
 
 
@@ -249,11 +255,13 @@ def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:
 
     Ports 0 (the defaults with ``start_emulator``) are picked by the launcher at run time;
     an empty ``key_file`` with ``start_emulator`` makes the launcher generate a per-run key.
+    ``mode: lockstep`` needs a device that steps (the emulator does: ``--lockstep``).
     """
     from sim_plant import hil_bridge
 
-    if sc.mode != "realtime":
-        raise ScenarioError("mode: plant_kind hil runs in realtime only (set mode: realtime)")
+    if sc.transport_delay_samples:
+        raise ScenarioError("transport_delay_samples: not available with plant_kind hil (the "
+                            "device applies each answer to its own period); set it to 0")
     given = dict(raw.get("hil") or {})
     if not isinstance(raw.get("hil") or {}, dict):
         raise ScenarioError("hil: expected a mapping of link settings")
@@ -297,9 +305,15 @@ def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:
             raise ScenarioError(f"hil.{exc}") from None
     emulator: dict[str, Any] = {}
     for key, value in emu_given.items():
+        if key in HIL_EMULATOR_CHOICES:
+            choices = HIL_EMULATOR_CHOICES[key][1]
+            if value not in choices:
+                raise ScenarioError(f"hil.emulator.{key}: {value!r} is not one of "
+                                    f"{', '.join(choices)}")
+            continue
         if key not in HIL_EMULATOR_KEYS:
             raise ScenarioError(f"hil.emulator.{key}: unknown setting (known: "
-                                f"{', '.join(HIL_EMULATOR_KEYS)})")
+                                f"{', '.join([*HIL_EMULATOR_KEYS, *HIL_EMULATOR_CHOICES])})")
         default, low, high, unit = HIL_EMULATOR_KEYS[key]
         if isinstance(value, bool) or not isinstance(value, int | float) or (
                 isinstance(default, int) and not isinstance(value, int)):
@@ -307,6 +321,8 @@ def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:
         if not low <= value <= high:
             raise ScenarioError(f"hil.emulator.{key}: {value} is outside [{low}, {high}] {unit}")
     for key, (default, *_rest) in HIL_EMULATOR_KEYS.items():
+        emulator[key] = emu_given.get(key, default)
+    for key, (default, _choices) in HIL_EMULATOR_CHOICES.items():
         emulator[key] = emu_given.get(key, default)
     if emu_given and not start_emulator:
         raise ScenarioError("hil.emulator: given, but start_emulator is false")

@@ -1,19 +1,30 @@
 """hil_bridge: a hardware device in the plant's place on the ROS graph.
 
-Same topics, types and QoS as ``plant_node`` (publishes ``AttitudeMRP`` on /attitude,
-consumes ``TorqueCommand`` on /torque_cmd), plus ``LinkHealth`` on /hil/link_health. Each
-authenticated ATTITUDE frame from the device (``sim_plant.hil_protocol``) becomes one
-AttitudeMRP with the device's seq and its sample time mapped to ROS time; every
-TorqueCommand becomes one TORQUE frame. Frames that fail a check (length, CRC, HMAC tag,
-sequence window) are counted and never acted on.
+Same topics, types and QoS as ``plant_node`` (publishes ``AttitudeMRP`` on /attitude, and
+in lockstep ``/clock``; consumes ``TorqueCommand`` on /torque_cmd), plus ``LinkHealth`` on
+/hil/link_health. Each authenticated ATTITUDE frame from the device
+(``sim_plant.hil_protocol``) becomes one AttitudeMRP; every TorqueCommand answering a
+device sample becomes one TORQUE frame. Frames that fail a check (length, CRC, HMAC tag,
+direction, sequence window) are counted and never acted on. Messages go out and come in as
+CDR bytes (``attitude_ctrl.cdr``) and the torque subscription is waited on with
+``LeanSpinner``, as on the plant's lockstep path: no rosidl objects, no stock executor
+after the start.
 
-Realtime only (a device runs on wall-clock time). When the device is silent for longer than
-``stale_timeout_s``, the bridge publishes the last attitude marked ``stale`` at ``rate_hz``
-(the controller holds its states) and reports it; the next good frame resumes the loop.
+Time modes (``time_mode``, the device announces its own in a HELLO frame and the two must
+agree; a device that sends no HELLO is a realtime device):
 
-Time mapping: stamp = device time_ns + offset, offset = min over the last frames of
-(ROS time at reception - device time_ns), i.e. the device clock aligned to ROS time plus the
-smallest one-way delay seen; stamps are kept strictly increasing.
+- ``realtime``: the device samples on its own clock. A reader thread takes frames from the
+  link and publishes them; the main thread takes torques and sends frames. Stamp = device
+  time_ns + offset, offset = min over the last frames of (ROS time at reception - device
+  time_ns), i.e. the device clock aligned to ROS time plus the smallest one-way delay seen;
+  stamps are kept strictly increasing. When the device is silent for longer than
+  ``stale_timeout_s``, the last attitude is published again marked ``stale`` at
+  ``rate_hz`` (the controller holds its states); the next good frame resumes the loop.
+- ``lockstep``: the device steps (HELLO flag STEP): sample k carries time_ns = k * period.
+  The bridge owns /clock as the lockstep plant does (every ``clock_period_s`` of sim time,
+  and at the first and last samples), publishes sample k with seq k and stamp k * period,
+  waits for the torque answering it (same seq and stamp), sends it, and the device
+  integrates exactly that period with it. Same numbers as the simulated lockstep plant.
 """
 
 from __future__ import annotations
@@ -28,22 +39,23 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
+from attitude_ctrl import cdr
 from attitude_ctrl import interfaces as itf
 from attitude_ctrl.ros_util import (
     SCHED_PRIORITY,
+    LeanSpinner,
     NodeConfigError,
     ParamSpec,
     apply_sched_priority,
     declare_parameters,
-    ns_to_stamp,
     qos_profile,
     run_node,
-    to_vector3,
-    vec3,
 )
 from msg_defs.msg import AttitudeMRP, LinkHealth, TorqueCommand
 from sim_plant.hil_link import Link, LinkError, SerialLink, UdpLink
@@ -52,6 +64,7 @@ from sim_plant.hil_protocol import (
     FLAG_SATURATED,
     SEQ_MAX,
     Frame,
+    Hello,
     KeyFileError,
     MsgType,
     ProtocolError,
@@ -61,10 +74,16 @@ from sim_plant.hil_protocol import (
     load_key,
     pack_torque,
     unpack_attitude,
+    unpack_hello,
 )
-from sim_plant.plant_node import wait_for_start
+from sim_plant.plant_node import (
+    EXIT_LOCKSTEP_TIMEOUT,
+    RETRY_CLOCK_NS,
+    wait_for_start,
+)
 
 OFFSET_WINDOW = 256  # frames over which the clock offset's minimum is taken
+EXIT_DEVICE_MODE = 5  # the device's HELLO contradicts time_mode or rate_hz
 # parameter value -> pyserial's parity letter (words: YAML reads a bare N as false)
 PARITY = {"none": "N", "even": "E", "odd": "O", "mark": "M", "space": "S"}
 
@@ -84,15 +103,22 @@ PARAMS = (
     ParamSpec("open_timeout_s", 10.0, "serial: wall time to wait for the device path to appear",
               "s", low=0.0),
     ParamSpec("key_file", "", "pre-shared HMAC key file (hex, mode 600); required"),
-    ParamSpec("rate_hz", 100.0, "the device's nominal sample rate (stale samples are "
-              "published at this rate)", "Hz", low=1.0, high=10000.0),
-    ParamSpec("stale_timeout_s", 0.1, "device silence after which the attitude is stale", "s",
-              low=1e-3),
-    ParamSpec("health_period_s", 0.1, "period of LinkHealth reports", "s", low=0.01),
-    ParamSpec("time_mode", "realtime", "must be realtime: a device runs on wall-clock time",
-              choices=("lockstep", "realtime")),
-    ParamSpec("duration_s", 0.0, "wall time to run after the start; 0 runs until stopped", "s",
-              low=0.0),
+    ParamSpec("rate_hz", 100.0, "the device's nominal sample rate (realtime: stale samples "
+              "are published at this rate; lockstep: the device's HELLO period must be "
+              "this period)", "Hz", low=1.0, high=10000.0),
+    ParamSpec("stale_timeout_s", 0.1, "realtime: device silence after which the attitude is "
+              "stale", "s", low=1e-3),
+    ParamSpec("health_period_s", 0.1, "period of LinkHealth reports (lockstep: of sim time)",
+              "s", low=0.01),
+    ParamSpec("time_mode", "realtime", "realtime: the device samples on its own clock; "
+              "lockstep: the device steps one period per answered sample (HELLO flag STEP) "
+              "and the bridge owns /clock", choices=("lockstep", "realtime")),
+    ParamSpec("duration_s", 0.0, "time to run after the start (realtime: wall, lockstep: "
+              "sim time); 0 runs until stopped", "s", low=0.0),
+    ParamSpec("clock_period_s", 0.05, "lockstep: sim time between /clock messages (as "
+              "plant_node's)", "s", low=0.0, high=60.0),
+    ParamSpec("lockstep_timeout_s", 10.0, "lockstep: wall time to wait for the controller's "
+              "answer or the device's next sample before giving up", "s", low=0.01),
     ParamSpec("start_mode", "subscribers", "subscribers: start once matched; signal: also "
               "wait for the launcher's /stack/start", choices=("subscribers", "signal")),
     ParamSpec("min_attitude_subscribers", 1, "matched attitude subscribers needed to start",
@@ -106,16 +132,21 @@ PARAMS = (
 )
 
 
+class DeviceModeError(RuntimeError):
+    """The device's HELLO contradicts the bridge's configuration."""
+
+
 class HilBridge(Node):
-    """Device link <-> AttitudeMRP / TorqueCommand / LinkHealth."""
+    """Device link <-> AttitudeMRP (+ /clock in lockstep) / TorqueCommand / LinkHealth."""
 
     def __init__(self) -> None:
-        super().__init__("hil_bridge")
+        super().__init__("hil_bridge", start_parameter_services=False)
         v = declare_parameters(self, PARAMS)
         self.v = v
-        if v["time_mode"] != "realtime":
-            raise NodeConfigError("time_mode: hil_bridge runs in realtime only (a device runs "
-                                  "on wall-clock time)")
+        self.lockstep = v["time_mode"] == "lockstep"
+        if self.lockstep and self.get_parameter("use_sim_time").value:
+            raise NodeConfigError("use_sim_time: the lockstep bridge owns /clock; run it "
+                                  "with use_sim_time false")
         if v["serial_stopbits"] not in (1.0, 1.5, 2.0):
             raise NodeConfigError(f"serial_stopbits: {v['serial_stopbits']} is not 1, 1.5 or 2")
         if not v["key_file"]:
@@ -124,11 +155,16 @@ class HilBridge(Node):
             self.key = load_key(v["key_file"])
         except KeyFileError as exc:
             raise NodeConfigError(str(exc)) from None
+        self.period_ns = round(1e9 / v["rate_hz"])
+        self.duration_ns = round(v["duration_s"] * 1e9)
+        self.frame_id = v["frame_id"].encode()
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.lock = threading.Lock()
         self.window = SeqWindow()
         self.counts = dict(frames_in=0, frames_out=0, crc=0, auth=0, replay=0, malformed=0)
         self.rtt_ms = math.nan
+        self.hello: Hello | None = None
+        self.mode_error: str | None = None
         self.stale = False
         self.n_stale_published = 0
         self.n_outages = 0
@@ -140,30 +176,45 @@ class HilBridge(Node):
         self.rx_mono: dict[int, int] = {}
         self.latency_ns: collections.deque[int] = collections.deque(maxlen=200_000)
         self.tx_seq = 0
-        self.n_published = 0  # device frames published since the start
-        self.n_late = 0       # torques sent after a newer device frame had arrived
+        self.n_published = 0  # device samples published since the start
+        self.n_late = 0       # realtime: torques sent after a newer device frame had arrived
+        self.n_resent_in = 0  # lockstep: device samples received again (copies)
+        self.n_resent_out = 0  # lockstep: answers sent again for a copy of an answered sample
+        self.n_unexpected = 0  # lockstep: samples neither the next, current nor last one
         self.started = v["start_mode"] == "subscribers"
-        self.t_start_mono: int | None = None
         self.running = True
+        # lockstep state: sample k_next waits to be published / answered
+        self.k_next = 0
+        self.k_published = False
+        self.k_copy_seq = 0  # newest frame seq that carried sample k_next
+        self.pending_q: tuple[float, float, float] | None = None  # sample k_next's q
+        self.last_answer: tuple[int, bytes] | None = None  # (k, TORQUE payload) last answered
+        self.answers: dict[int, cdr.TorqueSample] = {}
         self.attitude_pub = self.create_publisher(AttitudeMRP, itf.ATTITUDE.name,
                                                   qos_profile(itf.ATTITUDE))
         self.health_pub = self.create_publisher(LinkHealth, itf.LINK_HEALTH.name,
                                                 qos_profile(itf.LINK_HEALTH))
+        self.clock_pub = (self.create_publisher(ClockMsg, itf.CLOCK.name,
+                                                qos_profile(itf.CLOCK))
+                          if self.lockstep else None)
         self.torque_sub = self.create_subscription(TorqueCommand, itf.TORQUE.name,
-                                                   self.on_torque, qos_profile(itf.TORQUE))
+                                                   self.on_torque, qos_profile(itf.TORQUE),
+                                                   raw=True)
         if not self.started:
             self.create_subscription(Header, itf.START.name, self.on_start,
                                      qos_profile(itf.START))
         self.link = self.open_link()
-        self.reader = threading.Thread(target=self.read_loop, name="hil_rx", daemon=True)
-        self.reader.start()
-        self.create_timer(1.0 / v["rate_hz"], self.on_stale_check)
-        self.create_timer(v["health_period_s"], self.publish_health)
+        self.reader: threading.Thread | None = None
+        if not self.lockstep:
+            self.reader = threading.Thread(target=self.read_loop, name="hil_rx", daemon=True)
+            self.reader.start()
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
         apply_sched_priority(v["sched_priority"], self)
-        self.get_logger().info(f"hil_bridge ready: {v['transport']} link, device rate "
-                               f"{v['rate_hz']:g} Hz, stale after {v['stale_timeout_s']:g} s")
+        self.get_logger().info(f"hil_bridge ready: {v['transport']} link, {v['time_mode']}, "
+                               f"device rate {v['rate_hz']:g} Hz"
+                               + ("" if self.lockstep else
+                                  f", stale after {v['stale_timeout_s']:g} s"))
 
     def open_link(self) -> Link:
         v = self.v
@@ -183,8 +234,65 @@ class HilBridge(Node):
             name = "udp_bind_port" if v["transport"] == "udp" else "serial_device"
             raise NodeConfigError(f"{name}: {exc}") from None
 
-    # -- device -> ROS (reader thread) ---------------------------------------------------
+    # -- device -> bridge: the checks common to both modes ------------------------------
+    def reject(self, exc: ProtocolError) -> None:
+        with self.lock:
+            self.counts[exc.kind] += 1
+        self.get_logger().warning(f"rejected frame: {exc}", throttle_duration_sec=1.0)
+
+    def on_hello(self, hello: Hello) -> None:
+        """Check the device's announced mode and period against this bridge's."""
+        first = self.hello is None
+        self.hello = hello
+        if first:
+            mode = "lockstep (STEP)" if hello.step else "realtime"
+            self.get_logger().info(f"device HELLO: {mode}, period {hello.period_ns} ns")
+        if hello.step != self.lockstep:
+            self.mode_error = (f"time_mode: {self.v['time_mode']}, but the device announced "
+                               f"{'lockstep (HELLO flag STEP)' if hello.step else 'realtime'}"
+                               f"; configure both ends alike")
+        elif self.lockstep and hello.period_ns != self.period_ns:
+            self.mode_error = (f"rate_hz: {self.v['rate_hz']:g} Hz is a period of "
+                               f"{self.period_ns} ns, the device steps {hello.period_ns} ns")
+
+    def on_item(self, item: Frame | ProtocolError, rx_mono: int) -> None:
+        """Check one received frame and, if it passes, act on it."""
+        if isinstance(item, ProtocolError):
+            self.reject(item)
+            return
+        try:
+            if item.type == MsgType.HELLO:
+                hello = unpack_hello(item.payload)
+                with self.lock:
+                    self.window.check(item.seq)
+                self.on_hello(hello)
+                return
+            if item.type != MsgType.ATTITUDE:
+                raise ProtocolError("malformed", f"unexpected {item.type.name} frame")
+            att = unpack_attitude(item.payload)
+            if self.lockstep and item.time_ns % self.period_ns:
+                raise ProtocolError("malformed", f"lockstep sample time {item.time_ns} ns is "
+                                                 f"not a multiple of {self.period_ns} ns")
+            with self.lock:
+                self.window.check(item.seq)
+        except ProtocolError as exc:
+            self.reject(exc)
+            return
+        with self.lock:
+            self.counts["frames_in"] += 1
+            self.last_rx_mono = rx_mono
+            if att.ack_seq and 0 < att.ack_time_ns <= rx_mono:
+                rtt = rx_mono - att.ack_time_ns - att.ack_delay_ns
+                if rtt >= 0:
+                    self.rtt_ms = rtt * 1e-6
+        if self.lockstep:
+            self.on_sample_lockstep(item, att.q, rx_mono)
+        else:
+            self.on_sample_realtime(item, att.q, rx_mono)
+
+    # -- realtime ------------------------------------------------------------------------
     def read_loop(self) -> None:
+        """Reader thread (realtime): link -> checks -> /attitude."""
         while self.running:
             try:
                 items = self.link.recv(0.05)
@@ -203,39 +311,16 @@ class HilBridge(Node):
                     self.get_logger().error(f"frame handling failed: {exc!r}",
                                             throttle_duration_sec=1.0)
 
-    def reject(self, exc: ProtocolError) -> None:
-        with self.lock:
-            self.counts[exc.kind] += 1
-        self.get_logger().warning(f"rejected frame: {exc}", throttle_duration_sec=1.0)
-
-    def on_item(self, item: Frame | ProtocolError, rx_mono: int) -> None:
-        """Check one received frame and, if it passes, publish it."""
-        if isinstance(item, ProtocolError):
-            self.reject(item)
-            return
-        try:
-            if item.type != MsgType.ATTITUDE:
-                raise ProtocolError("malformed", f"unexpected {item.type.name} frame")
-            att = unpack_attitude(item.payload)
-            with self.lock:
-                self.window.check(item.seq)
-        except ProtocolError as exc:
-            self.reject(exc)
-            return
+    def on_sample_realtime(self, item: Frame, q: tuple[float, float, float],
+                           rx_mono: int) -> None:
         ros_now = self.get_clock().now().nanoseconds
         with self.lock:
-            self.counts["frames_in"] += 1
             was_stale = self.stale
             self.stale = False
-            self.last_rx_mono = rx_mono
-            if att.ack_seq and 0 < att.ack_time_ns <= rx_mono:
-                rtt = rx_mono - att.ack_time_ns - att.ack_delay_ns
-                if rtt >= 0:
-                    self.rtt_ms = rtt * 1e-6
             self.offsets.append(ros_now - item.time_ns)
             stamp_ns = max(item.time_ns + min(self.offsets), self.last_stamp_ns + 1)
-            self.last_q, self.last_seq = att.q, item.seq
-            if not self.started:
+            self.last_q, self.last_seq = q, item.seq
+            if not self.started or self.mode_error is not None:
                 return
             self.last_stamp_ns = stamp_ns
             self.rx_mono[item.seq] = rx_mono
@@ -244,44 +329,173 @@ class HilBridge(Node):
                 self.rx_mono.pop(min(self.rx_mono))
         if was_stale:
             self.get_logger().info(f"device frames resumed at seq {item.seq}")
-        self.publish_attitude(att.q, item.seq, stamp_ns, stale=False)
+        self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id, q, item.seq))
 
-    def publish_attitude(self, q: tuple[float, float, float], seq: int, stamp_ns: int,
-                         stale: bool) -> None:
-        msg = AttitudeMRP(q=to_vector3(q), seq=seq, stale=stale)
-        msg.header.stamp = ns_to_stamp(stamp_ns)
-        msg.header.frame_id = self.v["frame_id"]
-        self.attitude_pub.publish(msg)
-
-    # -- ROS -> device (executor thread) -------------------------------------------------
-    def on_torque(self, msg: TorqueCommand) -> None:
-        tau = vec3(msg.torque)
-        if not np.all(np.isfinite(tau)) or msg.seq > SEQ_MAX:
-            self.get_logger().warning(f"not sent: non-finite torque or seq out of range "
-                                      f"(seq {msg.seq})", throttle_duration_sec=1.0)
-            return
-        flags = (FLAG_SATURATED if msg.saturated else 0) | (FLAG_HELD if msg.held else 0)
-        payload = pack_torque(Torque(int(msg.seq), (tau[0], tau[1], tau[2]), flags))
+    # -- bridge -> device --------------------------------------------------------------
+    def send_torque(self, answers_seq: int, payload: bytes, rx: int | None) -> None:
         now = time.monotonic_ns()
         with self.lock:
             self.tx_seq += 1
             frame = encode(self.key, MsgType.TORQUE, self.tx_seq, now, payload)
             self.counts["frames_out"] += 1
-            rx = self.rx_mono.pop(int(msg.seq), None)
-            if rx is not None and int(msg.seq) < self.last_seq:
-                self.n_late += 1
         self.link.send(frame)
         if rx is not None:
             self.latency_ns.append(time.monotonic_ns() - rx)
 
-    # -- timers --------------------------------------------------------------------------
-    def on_start(self, _msg: Header) -> None:
-        self.started = True
+    @staticmethod
+    def torque_payload(cmd: cdr.TorqueSample, answers_seq: int) -> bytes:
+        flags = (FLAG_SATURATED if cmd.saturated else 0) | (FLAG_HELD if cmd.held else 0)
+        return pack_torque(Torque(answers_seq, cmd.torque, flags))
 
-    def on_stale_check(self) -> None:
-        if not self.started:
+    def on_torque(self, data: bytes) -> None:
+        """A raw TorqueCommand; malformed, non-finite or out-of-range ones are not sent."""
+        try:
+            cmd = cdr.decode_torque(data)
+        except cdr.CdrError as exc:
+            self.get_logger().warning(f"not sent: malformed torque ({exc})",
+                                      throttle_duration_sec=1.0)
             return
-        now = time.monotonic_ns()
+        if not all(math.isfinite(x) for x in cmd.torque) or cmd.seq > SEQ_MAX:
+            self.get_logger().warning(f"not sent: non-finite torque or seq out of range "
+                                      f"(seq {cmd.seq})", throttle_duration_sec=1.0)
+            return
+        if self.lockstep:
+            if cmd.seq >= self.k_next:
+                self.answers[cmd.seq] = cmd
+            return
+        with self.lock:
+            rx = self.rx_mono.pop(int(cmd.seq), None)
+            if rx is not None and int(cmd.seq) < self.last_seq:
+                self.n_late += 1
+        self.send_torque(cmd.seq, self.torque_payload(cmd, cmd.seq), rx)
+
+    # -- lockstep ------------------------------------------------------------------------
+    def on_sample_lockstep(self, item: Frame, q: tuple[float, float, float],
+                           rx_mono: int) -> None:
+        """Sample k = time_ns / period: the next one (held until published), a copy of the
+        one being answered, or a copy of the last answered one (its answer was lost: send
+        it again)."""
+        k = item.time_ns // self.period_ns
+        if k == self.k_next:
+            if self.k_copy_seq:
+                self.n_resent_in += 1
+            self.k_copy_seq = item.seq
+            self.pending_q = q
+            self.rx_mono[k] = rx_mono
+        elif self.last_answer is not None and k == self.last_answer[0]:
+            self.n_resent_in += 1
+            self.n_resent_out += 1
+            payload = bytearray(self.last_answer[1])
+            payload[0:4] = item.seq.to_bytes(4, "little")  # answers this copy
+            self.send_torque(item.seq, bytes(payload), None)
+        else:
+            self.n_unexpected += 1
+            self.get_logger().warning(f"lockstep: device sample {k} while waiting for "
+                                      f"{self.k_next}; ignored", throttle_duration_sec=1.0)
+
+    def poll_link(self, timeout_s: float) -> None:
+        for item in self.link.recv(timeout_s):
+            self.on_item(item, time.monotonic_ns())
+
+    def check_mode(self) -> None:
+        if self.mode_error is not None:
+            self.get_logger().error(self.mode_error)
+            raise SystemExit(EXIT_DEVICE_MODE)
+
+    def run_lockstep(self) -> None:
+        """Publish sample k, wait for its answer, send it; the device steps one period."""
+        timeout_ns = round(self.v["lockstep_timeout_s"] * 1e9)
+        spinner = LeanSpinner(self, [self.torque_sub])
+        clock_period_ns = max(round(self.v["clock_period_s"] * 1e9), 1)
+        health_period_ns = round(self.v["health_period_s"] * 1e9)
+        next_tick_ns = next_health_ns = 0
+        while True:
+            # 1. the device's sample k_next (after a HELLO with STEP)
+            deadline = self.steady.now().nanoseconds + timeout_ns
+            while self.pending_q is None or self.hello is None:
+                self.check_mode()
+                if self.steady.now().nanoseconds > deadline:
+                    what = ("no HELLO with the STEP flag" if self.hello is None else
+                            f"no sample {self.k_next}")
+                    self.get_logger().error(
+                        f"lockstep: {what} from the device within lockstep_timeout_s = "
+                        f"{self.v['lockstep_timeout_s']:g} s; is it running, in lockstep, "
+                        f"and are the link settings right?")
+                    raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
+                self.poll_link(0.05)
+            self.check_mode()
+            k, stamp_ns = self.k_next, self.k_next * self.period_ns
+            tick = stamp_ns >= next_tick_ns or self.done(stamp_ns)
+            if tick:
+                next_tick_ns = stamp_ns + clock_period_ns
+            self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id,
+                                                          self.pending_q, k))
+            if tick and self.clock_pub is not None:
+                self.clock_pub.publish(cdr.encode_clock(stamp_ns))
+            self.n_published += 1
+            if stamp_ns >= next_health_ns:
+                next_health_ns = stamp_ns + health_period_ns
+                self.publish_health(stamp_ns)
+            if self.done(stamp_ns):
+                break
+            # 2. the controller's answer to sample k (copies from the device meanwhile)
+            deadline = self.steady.now().nanoseconds + timeout_ns
+            retry_at = self.steady.now().nanoseconds + RETRY_CLOCK_NS
+            answer = None
+            while answer is None:
+                cand = self.answers.pop(k, None)
+                if cand is not None and cand.stamp_ns == stamp_ns:
+                    answer = cand
+                    break
+                now = self.steady.now().nanoseconds
+                if k == 0 and self.clock_pub is not None and now > retry_at:
+                    retry_at += RETRY_CLOCK_NS  # as plant_node: the first tick only
+                    self.get_logger().warning(f"no answer to seq 0 yet: publishing /clock "
+                                              f"{stamp_ns * 1e-9:.3f} s again")
+                    self.clock_pub.publish(cdr.encode_clock(stamp_ns))
+                if now > deadline:
+                    self.get_logger().error(
+                        f"lockstep: no torque answered sample seq {k} (t = "
+                        f"{stamp_ns * 1e-9:.3f} s) within lockstep_timeout_s = "
+                        f"{self.v['lockstep_timeout_s']:g} s; is the controller running?")
+                    raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
+                if spinner.spin_once(0.005) == 0:
+                    self.poll_link(0.0)
+            # 3. to the device, answering the newest copy of the sample
+            payload = self.torque_payload(answer, self.k_copy_seq)
+            self.send_torque(self.k_copy_seq, payload, self.rx_mono.pop(k, None))
+            self.last_answer = (k, payload)
+            self.k_next += 1
+            self.k_copy_seq = 0
+            self.pending_q = None
+        self.get_logger().info(f"lockstep run complete: {self.k_next + 1} samples")
+
+    def done(self, stamp_ns: int) -> bool:
+        return self.duration_ns > 0 and stamp_ns >= self.duration_ns
+
+    # -- realtime main loop: torques, stale check, health -------------------------------
+    def run_realtime(self) -> None:
+        spinner = LeanSpinner(self, [self.torque_sub])
+        period_ns = self.period_ns
+        health_ns = round(self.v["health_period_s"] * 1e9)
+        t0 = time.monotonic_ns()
+        next_stale, next_health = t0 + period_ns, t0 + health_ns
+        while rclpy.ok(context=self.context):
+            now = time.monotonic_ns()
+            if self.duration_ns and now - t0 >= self.duration_ns:
+                break
+            self.check_mode()
+            if now >= next_stale:
+                next_stale = max(next_stale + period_ns, now)
+                self.stale_check(now)
+            if now >= next_health:
+                next_health = max(next_health + health_ns, now)
+                self.publish_health()
+            wake = min(next_stale, next_health, t0 + self.duration_ns if self.duration_ns
+                       else next_stale)
+            spinner.spin_once(max(wake - time.monotonic_ns(), 0) * 1e-9)
+
+    def stale_check(self, now: int) -> None:
         limit = round(self.v["stale_timeout_s"] * 1e9)
         with self.lock:
             silent = self.last_rx_mono is None or now - self.last_rx_mono > limit
@@ -303,9 +517,15 @@ class HilBridge(Node):
             self.publish_health()
         if q is not None:
             self.n_stale_published += 1
-            self.publish_attitude(q, seq, stamp_ns, stale=True)
+            self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id, q, seq,
+                                                          stale=True))
 
-    def publish_health(self) -> None:
+    # -- common ----------------------------------------------------------------------------
+    def on_start(self, _msg: Header) -> None:
+        self.started = True
+
+    def publish_health(self, stamp_ns: int | None = None) -> None:
+        """LinkHealth, stamped with ROS time (realtime) or the sample's sim time (lockstep)."""
         with self.lock:
             c = dict(self.counts)
             msg = LinkHealth(frames_in=c["frames_in"], frames_out=c["frames_out"],
@@ -313,51 +533,67 @@ class HilBridge(Node):
                              replays=c["replay"], malformed=c["malformed"],
                              gaps=self.window.gaps, rtt_ms=float(self.rtt_ms),
                              stale=self.stale)
-        msg.header.stamp = self.get_clock().now().to_msg()
+        stamp_ns = self.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         self.health_pub.publish(msg)
 
-    # -- running -------------------------------------------------------------------------
     def spin(self) -> None:
+        def spin_once() -> None:
+            self.executor_.spin_once(timeout_sec=0.02)
+            if self.lockstep:  # read (and hold) what the device sends before the start
+                self.poll_link(0.0)
+
         wait_for_start(self, lambda: self.started, self.attitude_pub, self.torque_sub,
                        self.v["min_attitude_subscribers"], self.v["start_timeout_s"],
-                       lambda: self.executor_.spin_once(timeout_sec=0.05))
+                       spin_once)
         self.get_logger().info("hil_bridge started")
-        t0 = time.monotonic()
-        duration = self.v["duration_s"]
-        while rclpy.ok(context=self.context) and (duration <= 0
-                                                   or time.monotonic() - t0 < duration):
-            self.executor_.spin_once(timeout_sec=0.05)
-        self.publish_health()
+        if self.lockstep:
+            self.run_lockstep()
+        else:
+            self.run_realtime()
+        self.publish_health(self.k_next * self.period_ns if self.lockstep else None)
+        for pub in (self.attitude_pub, self.clock_pub, self.health_pub):
+            if pub is not None and not pub.wait_for_all_acked(Duration(seconds=2.0)):
+                self.get_logger().warning(f"{pub.topic_name}: not every subscriber "
+                                          f"acknowledged the last sample within 2 s")
+
+    def stats(self) -> dict:
+        lat = np.array(self.latency_ns, dtype=float) * 1e-6
+        with self.lock:
+            data = {"mode": self.v["time_mode"], "n": int(lat.size), **dict(self.counts),
+                    "gaps": self.window.gaps, "outages": self.n_outages,
+                    "stale_published": self.n_stale_published,
+                    "published": self.n_published,
+                    "unanswered": self.n_published - int(lat.size), "late": self.n_late,
+                    "resent_in": self.n_resent_in, "resent_out": self.n_resent_out,
+                    "unexpected": self.n_unexpected,
+                    "device_hello": (None if self.hello is None else
+                                     {"step": self.hello.step,
+                                      "period_ns": self.hello.period_ns})}
+        if lat.size:
+            data.update(p50_ms=float(np.percentile(lat, 50)),
+                        p99_ms=float(np.percentile(lat, 99)), max_ms=float(lat.max()))
+        return data
 
     def summary(self) -> str:
-        with self.lock:
-            c = dict(self.counts)
-            gaps = self.window.gaps
-        lat = np.array(self.latency_ns, dtype=float) * 1e-6
-        lat_text = (f"latency p50 {np.percentile(lat, 50):.3f} ms p99 "
-                    f"{np.percentile(lat, 99):.3f} ms" if lat.size else "latency n/a")
-        return (f"frames in {c['frames_in']} out {c['frames_out']}, crc {c['crc']}, auth "
-                f"{c['auth']}, replays {c['replay']}, malformed {c['malformed']}, gaps {gaps}, "
-                f"outages {self.n_outages}, stale published {self.n_stale_published}, "
-                f"{lat_text}")
+        d = self.stats()
+        lat_text = (f"latency p50 {d['p50_ms']:.3f} ms p99 {d['p99_ms']:.3f} ms"
+                    if d["n"] else "latency n/a")
+        return (f"frames in {d['frames_in']} out {d['frames_out']}, crc {d['crc']}, auth "
+                f"{d['auth']}, replays {d['replay']}, malformed {d['malformed']}, gaps "
+                f"{d['gaps']}, outages {d['outages']}, stale published "
+                f"{d['stale_published']}, {lat_text}")
 
     def close(self) -> None:
         """Stop the reader, close the link, write the latency log, shut the executor down
         (while its guard conditions are valid; see PlantNode.close)."""
         self.running = False
-        self.reader.join(timeout=1.0)
+        if self.reader is not None:
+            self.reader.join(timeout=1.0)
         self.link.close()
         self.get_logger().info("hil_bridge run complete: " + self.summary())
         if self.v["latency_log"]:
-            lat = np.array(self.latency_ns, dtype=float) * 1e-6
-            with self.lock:
-                data = {"n": int(lat.size), **dict(self.counts), "gaps": self.window.gaps,
-                        "outages": self.n_outages, "published": self.n_published,
-                        "unanswered": self.n_published - int(lat.size), "late": self.n_late}
-            if lat.size:
-                data.update(p50_ms=float(np.percentile(lat, 50)),
-                            p99_ms=float(np.percentile(lat, 99)), max_ms=float(lat.max()))
-            Path(self.v["latency_log"]).write_text(json.dumps(data, indent=2) + "\n",
+            Path(self.v["latency_log"]).write_text(json.dumps(self.stats(), indent=2) + "\n",
                                                    encoding="utf-8")
         self.executor_.shutdown(timeout_sec=0)
 

@@ -8,17 +8,18 @@ Frame (all integers little-endian)::
     off len field
     0   2   sync        0xA5 0x5A
     2   1   version     1
-    3   1   type        1 = ATTITUDE (device -> bridge), 2 = TORQUE (bridge -> device)
-    4   2   payload_len exact length for the type (40 or 29)
+    3   1   type        1 = ATTITUDE, 3 = HELLO (device -> bridge); 2 = TORQUE (bridge -> device)
+    4   2   payload_len exact length for the type (40, 16 or 29)
     6   4   seq         sender's frame counter, +1 per frame sent
     10  8   time_ns     sender's monotonic clock at send/sample time [ns]
     18  n   payload
     18+n 16 tag         HMAC-SHA256(key, bytes[0 : 18+n]) truncated to 16 bytes
     34+n 4  crc         CRC-32/ISO-HDLC of bytes[0 : 34+n]
 
-A receiver checks, in order: sync, version, type, length (malformed), CRC (crc failure),
-tag (auth failure, constant-time compare), then the sequence window (replay). Only a frame
-that passed all of them is acted on.
+A receiver checks, in order: length, sync, version, type, payload_len (malformed), CRC (crc
+failure), tag (auth failure, constant-time compare), then (the caller) direction and finite
+payload (malformed) and the sequence window (replay). Only a frame that passed all of them
+is acted on.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ class MsgType(IntEnum):
 
     ATTITUDE = 1  # device -> bridge
     TORQUE = 2    # bridge -> device
+    HELLO = 3     # device -> bridge: what the device does in this session (capabilities)
 
 
 # ATTITUDE payload: q[3] f64 (MRP sigma_BN, -), ack_seq u32 (seq of the last TORQUE frame
@@ -58,10 +60,16 @@ ATTITUDE_PAYLOAD = struct.Struct("<3dIQI")
 # TORQUE payload: answers_seq u32 (seq of the ATTITUDE frame answered), tau[3] f64 (N*m,
 # body frame), flags u8 (bit 0 saturated, bit 1 held).
 TORQUE_PAYLOAD = struct.Struct("<I3dB")
-PAYLOAD_LEN = {MsgType.ATTITUDE: ATTITUDE_PAYLOAD.size, MsgType.TORQUE: TORQUE_PAYLOAD.size}
+# HELLO payload: flags u32 (bit 0 STEP: the device runs in lockstep this session), reserved
+# u32 (0), period_ns u64 (the device's sample period [ns]).
+HELLO_PAYLOAD = struct.Struct("<IIQ")
+PAYLOAD_LEN = {MsgType.ATTITUDE: ATTITUDE_PAYLOAD.size, MsgType.TORQUE: TORQUE_PAYLOAD.size,
+               MsgType.HELLO: HELLO_PAYLOAD.size}
 MAX_FRAME_LEN = HEADER.size + max(PAYLOAD_LEN.values()) + TAG_LEN + CRC_LEN
+MIN_FRAME_LEN = HEADER.size + min(PAYLOAD_LEN.values()) + TAG_LEN + CRC_LEN
 FLAG_SATURATED = 0x01
 FLAG_HELD = 0x02
+HELLO_STEP = 0x01  # HELLO flags bit 0: the device advances one period per answered sample
 
 
 class ProtocolError(ValueError):
@@ -94,6 +102,19 @@ class Attitude:
     ack_seq: int = 0
     ack_time_ns: int = 0
     ack_delay_ns: int = 0
+
+
+@dataclass(frozen=True)
+class Hello:
+    """HELLO payload: the session's mode and the device's sample period [ns]."""
+
+    flags: int
+    period_ns: int
+
+    @property
+    def step(self) -> bool:
+        """True for a device that advances exactly one period per answered sample."""
+        return bool(self.flags & HELLO_STEP)
 
 
 @dataclass(frozen=True)
@@ -285,8 +306,26 @@ def unpack_torque(payload: bytes) -> Torque:
     return Torque(answers, (tau[0], tau[1], tau[2]), flags)
 
 
+def pack_hello(h: Hello) -> bytes:
+    """HELLO payload bytes."""
+    return HELLO_PAYLOAD.pack(h.flags, 0, h.period_ns)
+
+
+def unpack_hello(payload: bytes) -> Hello:
+    """Parse a HELLO payload; unknown flag bits, a non-zero reserved field or a zero period
+    are malformed."""
+    flags, reserved, period_ns = HELLO_PAYLOAD.unpack(payload)
+    if flags & ~HELLO_STEP or reserved:
+        raise ProtocolError("malformed", f"HELLO flags 0x{flags:x} / reserved {reserved} "
+                                         "not defined in version 1")
+    if period_ns == 0:
+        raise ProtocolError("malformed", "HELLO period_ns is 0")
+    return Hello(flags, period_ns)
+
+
 def load_key(path: str | Path) -> bytes:
-    """Read a pre-shared key: hex digits (>= 32 = 16 bytes), '#' comment lines ignored.
+    """Read a pre-shared key: hex digits (>= 32 = 16 bytes, either case); whitespace
+    anywhere and lines whose first non-blank character is '#' are ignored.
 
     The file must not be readable or writable by group or others (like an ssh key).
     """
@@ -299,11 +338,13 @@ def load_key(path: str | Path) -> bytes:
     if mode & (stat.S_IRWXG | stat.S_IRWXO):
         raise KeyFileError(f"key_file {str(p)!r}: permissions {stat.filemode(mode)} let "
                            f"group/others access it; chmod 600 it")
-    digits = "".join(ln.strip() for ln in text.splitlines() if not ln.lstrip().startswith("#"))
-    try:
-        key = bytes.fromhex(digits)
-    except ValueError:
-        raise KeyFileError(f"key_file {str(p)!r}: not hexadecimal") from None
+    # whitespace anywhere is ignored (``openssl rand -hex 32 > k``, or "00 01 02 ..." dumps)
+    digits = "".join("".join(ln.split()) for ln in text.splitlines()
+                     if not ln.lstrip().startswith("#"))
+    if any(c not in "0123456789abcdefABCDEF" for c in digits) or len(digits) % 2:
+        raise KeyFileError(f"key_file {str(p)!r}: not hexadecimal (an even number of hex "
+                           f"digits, whitespace and whole '#' comment lines only)")
+    key = bytes.fromhex(digits)
     if len(key) < MIN_KEY_LEN:
         raise KeyFileError(f"key_file {str(p)!r}: key of {len(key)} bytes, need at least "
                            f"{MIN_KEY_LEN}")

@@ -1,10 +1,21 @@
-"""hw-emulator: the simulated plant behind the device side of the HIL link, in real time.
+"""hw-emulator: the simulated plant behind the device side of the HIL link.
 
-A standalone program (no rclpy) that stands in for hardware: every 1/rate_hz of wall time
-(monotonic clock) it integrates ``RigidBodyPlant`` over the elapsed time with the newest
-accepted torque held (zero once it is older than ``--torque-timeout-s``, as the simulated
-plant does) and sends an ATTITUDE frame. TORQUE frames from the bridge are checked exactly
-as the bridge checks the device's (CRC, HMAC tag, strictly increasing seq).
+A standalone program (no rclpy) that stands in for hardware. It speaks the device side of
+``docs/hil_protocol.md``: a HELLO frame announcing its mode, then one ATTITUDE frame per
+sample; TORQUE frames from the bridge are checked exactly as the bridge checks the device's
+(CRC, HMAC tag, strictly increasing seq).
+
+* realtime (default): every 1/rate_hz of wall time (monotonic clock) it integrates
+  ``RigidBodyPlant`` up to now and sends the sample. A torque applies from its arrival on
+  (the period's integration is split at the arrival time) and is replaced by zero once it
+  is older than ``--torque-timeout-s``, as the simulated plant does.
+* ``--lockstep``: virtual time, exactly one period per answered sample, integrated with that
+  sample's answer (as ``plant_node``'s lockstep plant); the sample is sent again every
+  ``--resend-s`` while unanswered. The run then records the same numbers as the simulated
+  plant's lockstep run.
+* ``--mrp-set short``: report the short MRP set (|σ| <= 1; the shadow set -σ/|σ|² is
+  reported whenever the continuous set's norm exceeds 1), as attitude sensors do; default
+  ``continuous`` (the set that started at sigma0 and never jumps).
 
 Faults on the emulated wire: ``--latency-ms``, ``--jitter-ms`` (uniform extra delay in
 [0, jitter]), ``--loss``, ``--duplicate`` (both directions), ``--corrupt`` (device ->
@@ -33,8 +44,10 @@ import yaml
 
 from sim_plant.hil_link import Link, LinkError, PtyLink, SerialLink, UdpLink
 from sim_plant.hil_protocol import (
+    HELLO_STEP,
     Attitude,
     Frame,
+    Hello,
     KeyFileError,
     MsgType,
     ProtocolError,
@@ -42,6 +55,7 @@ from sim_plant.hil_protocol import (
     encode,
     load_key,
     pack_attitude,
+    pack_hello,
     unpack_torque,
 )
 from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
@@ -121,6 +135,9 @@ class Stats:
     answered: int = 0           # attitude samples answered by a torque frame
     answered_late: int = 0      # answered after the next sample was already sent
     overruns: int = 0           # ticks more than one period late
+    hellos: int = 0             # HELLO frames sent
+    resends: int = 0            # lockstep: a sample sent again (unanswered for resend_s)
+    stale_answers: int = 0      # lockstep: answers to a sample already answered
     stale_torque_ticks: int = 0
     send_errors: int = 0
     rtt_ns: list[int] = field(default_factory=list)
@@ -135,10 +152,26 @@ class Stats:
 
 
 class Emulator:
-    """The device: plant, link, faults, and its side of the protocol."""
+    """The device: plant, link, faults, and its side of the protocol.
+
+    Two modes (announced to the bridge in HELLO frames, docs/hil_protocol.md):
+
+    * realtime (default): a sample every ``1/rate_hz`` of wall time (monotonic clock). A
+      torque is applied from the moment it is accepted: the integration is split at each
+      arrival (and where a torque becomes older than ``torque_timeout_s``, from when zero
+      torque applies), so no torque is ever back-dated.
+    * lockstep (``lockstep=True``): virtual time. Sample k carries time_ns = k * period_ns;
+      the device waits for the TORQUE frame answering sample k, integrates exactly one
+      period with it (as ``plant_node``'s lockstep plant does) and sends sample k+1 at once.
+      Unanswered, the sample is sent again (a new frame, new seq, same time_ns and q) every
+      ``resend_s`` of wall time, so a bridge that is not up yet, silent before its start
+      signal, or a lost frame in either direction never stalls the loop for good.
+    """
 
     def __init__(self, link: Link, key: bytes, plant: RigidBodyPlant, rate_hz: float,
-                 torque_timeout_s: float, faults: Faults, duration_s: float = 0.0) -> None:
+                 torque_timeout_s: float, faults: Faults, duration_s: float = 0.0,
+                 lockstep: bool = False, resend_s: float = 0.1,
+                 hello_period_s: float = 1.0) -> None:
         self.link = link
         self.key = key
         self.plant = plant
@@ -146,11 +179,17 @@ class Emulator:
         self.torque_timeout_ns = round(torque_timeout_s * 1e9)
         self.faults = faults
         self.duration_ns = round(duration_s * 1e9)
+        self.lockstep = lockstep
+        self.resend_ns = round(resend_s * 1e9)
+        self.hello_period_ns = round(hello_period_s * 1e9)
         self.stats = Stats()
         self.window = SeqWindow()
         self.seq = 0
         self.tau = np.zeros(3)
         self.tau_rx_ns: int | None = None
+        self.t_int_ns: int | None = None  # realtime: wall time the plant is integrated to
+        self.k = 0  # lockstep: index of the sample waiting for its answer
+        self.k_seqs: set[int] = set()  # lockstep: frame seqs that carried sample k
         self.ack: tuple[int, int, int] = (0, 0, 0)  # (seq, bridge time_ns, our rx time)
         self.sent_at: dict[int, int] = {}
         self.first_answer_ns: int | None = None
@@ -166,31 +205,67 @@ class Emulator:
         t = (now_ns - self.first_answer_ns) * 1e-9 - f.outage_at_s
         return 0.0 <= t < f.outage_s
 
-    def sample(self, now_ns: int, dt_ns: int) -> None:
-        """Integrate the elapsed time, then send the attitude frame of this sample."""
-        tau = self.tau
-        if self.tau_rx_ns is None or now_ns - self.tau_rx_ns > self.torque_timeout_ns:
-            if self.tau_rx_ns is not None:
-                self.stats.stale_torque_ticks += 1
-            tau = np.zeros(3)
-        if dt_ns > 0:
-            self.plant.step(tau, dt_ns * 1e-9)
-        ack_seq, ack_time, ack_rx = self.ack
-        payload = pack_attitude(Attitude(tuple(float(x) for x in self.plant.measurement()),
-                                         ack_seq, ack_time,
-                                         max(0, now_ns - ack_rx) if ack_seq else 0))
-        frame = encode(self.key, MsgType.ATTITUDE, self.seq, now_ns, payload)
-        self.sent_at[self.seq] = now_ns
-        self.sent_at.pop(self.seq - 1000, None)
-        self.seq += 1
+    # -- sending -----------------------------------------------------------------------
+    def _queue(self, frame: bytes, now_ns: int, corruptible: bool = True) -> None:
+        """Put one frame on the emulated wire (loss, duplication, delay, corruption)."""
         self.stats.frames_out += 1
         releases = [] if self.in_outage(now_ns) else self.faults.copies(now_ns)
         if not releases:
             self.stats.lost_out += 1
         for r in releases:
             self.n_q += 1
-            heapq.heappush(self.out_q, (r, self.n_q, self.faults.maybe_corrupt(frame)))
+            data = self.faults.maybe_corrupt(frame) if corruptible else frame
+            heapq.heappush(self.out_q, (r, self.n_q, data))
 
+    def send_hello(self, now_ns: int) -> None:
+        """HELLO: this session's mode (STEP bit in lockstep) and the sample period."""
+        hello = Hello(HELLO_STEP if self.lockstep else 0, self.period_ns)
+        self._queue(encode(self.key, MsgType.HELLO, self.seq, now_ns, pack_hello(hello)),
+                    now_ns)
+        self.seq += 1
+        self.stats.hellos += 1
+
+    def send_attitude(self, time_ns: int, now_ns: int) -> None:
+        """An ATTITUDE frame of the plant's current measurement, sampled at ``time_ns``
+        (wall time in realtime, k * period in lockstep)."""
+        ack_seq, ack_time, ack_rx = self.ack
+        payload = pack_attitude(Attitude(tuple(float(x) for x in self.plant.measurement()),
+                                         ack_seq, ack_time,
+                                         max(0, now_ns - ack_rx) if ack_seq else 0))
+        frame = encode(self.key, MsgType.ATTITUDE, self.seq, time_ns, payload)
+        self.sent_at[self.seq] = now_ns
+        self.sent_at.pop(self.seq - 1000, None)
+        if self.lockstep:
+            self.k_seqs.add(self.seq)
+        self.seq += 1
+        self._queue(frame, now_ns)
+
+    # -- realtime integration ------------------------------------------------------------
+    def advance(self, to_ns: int) -> None:
+        """Realtime: integrate from the last integrated time to ``to_ns`` [wall ns] with the
+        torque in force, which turns to zero ``torque_timeout_s`` after its arrival."""
+        if self.t_int_ns is None:
+            self.t_int_ns = to_ns
+            return
+        while self.t_int_ns < to_ns:
+            t0 = self.t_int_ns
+            if self.tau_rx_ns is None:
+                tau, t1 = np.zeros(3), to_ns
+            elif t0 < self.tau_rx_ns + self.torque_timeout_ns:
+                tau, t1 = self.tau, min(to_ns, self.tau_rx_ns + self.torque_timeout_ns)
+            else:
+                tau, t1 = np.zeros(3), to_ns
+            self.plant.step(tau, (t1 - t0) * 1e-9)
+            self.t_int_ns = t1
+
+    def sample(self, now_ns: int, _dt_ns: int = 0) -> None:
+        """Realtime: integrate up to now, then send the attitude frame of this sample."""
+        if self.tau_rx_ns is not None and now_ns - self.tau_rx_ns > self.torque_timeout_ns:
+            self.stats.stale_torque_ticks += 1
+        self.advance(now_ns)
+        self.send_attitude(now_ns, now_ns)
+
+    # -- receiving -----------------------------------------------------------------------
     def on_frame(self, item: Frame | ProtocolError, now_ns: int) -> None:
         if isinstance(item, ProtocolError):
             self.stats.rejected[item.kind] = self.stats.rejected.get(item.kind, 0) + 1
@@ -216,45 +291,86 @@ class Emulator:
             self.stats.rejected[exc.kind] = self.stats.rejected.get(exc.kind, 0) + 1
             return
         self.stats.frames_in += 1
-        self.tau = np.array(torque.tau)
-        self.tau_rx_ns = now_ns
         self.ack = (frame.seq, frame.time_ns, now_ns)
         sent = self.sent_at.pop(torque.answers_seq, None)
         if sent is not None:
             self.stats.answered += 1
             self.stats.rtt_ns.append(now_ns - sent)
-            if torque.answers_seq < self.seq - 1:
+            if not self.lockstep and torque.answers_seq < self.seq - 1:
                 self.stats.answered_late += 1
             if self.first_answer_ns is None:
                 self.first_answer_ns = now_ns
+        if self.lockstep:
+            if torque.answers_seq not in self.k_seqs:
+                self.stats.stale_answers += 1  # an answer to an earlier sample: done with
+                return
+            # exactly as plant_node's lockstep plant: one period with the answer held
+            self.plant.step(np.array(torque.tau), self.period_ns * 1e-9)
+            self.k += 1
+            self.k_seqs = set()
+            self.send_attitude(self.k * self.period_ns, now_ns)
+            return
+        self.advance(now_ns)  # the old torque up to this arrival, the new one from here on
+        self.tau = np.array(torque.tau)
+        self.tau_rx_ns = now_ns
+
+    # -- running -------------------------------------------------------------------------
+    def _pump(self, now: int, wake: int) -> None:
+        """Release due frames both ways, then wait for link input until ``wake`` [ns]."""
+        while self.out_q and self.out_q[0][0] <= now:
+            self.link.send(heapq.heappop(self.out_q)[2])
+        while self.in_q and self.in_q[0][0] <= now:
+            self.accept(heapq.heappop(self.in_q)[2], now)
+        if self.out_q:
+            wake = min(wake, self.out_q[0][0])
+        if self.in_q:
+            wake = min(wake, self.in_q[0][0])
+        for item in self.link.recv((wake - time.monotonic_ns()) * 1e-9):
+            self.on_frame(item, time.monotonic_ns())
 
     def run(self) -> None:
-        """Real-time loop until stopped or ``duration_s`` of wall time has passed."""
-        t0 = last = time.monotonic_ns()
+        """Until stopped or ``duration_s`` of wall time has passed."""
+        (self.run_lockstep if self.lockstep else self.run_realtime)()
+        self.stats.send_errors = getattr(self.link, "send_errors", 0)
+
+    def run_realtime(self) -> None:
+        t0 = time.monotonic_ns()
         next_tick = t0
+        next_hello = t0
         while not self.stop:
             now = time.monotonic_ns()
             if self.duration_ns and now - t0 >= self.duration_ns:
                 break
+            if self.stats.frames_in == 0 and now >= next_hello:
+                self.send_hello(now)  # until the first torque frame is accepted
+                next_hello = now + self.hello_period_ns
             if now >= next_tick:
-                self.sample(now, now - last if self.seq else 0)
-                last = now
+                self.sample(now)
                 next_tick += self.period_ns
                 if now - next_tick > self.period_ns:
                     self.stats.overruns += 1
                     next_tick = now + self.period_ns
-            while self.out_q and self.out_q[0][0] <= now:
-                self.link.send(heapq.heappop(self.out_q)[2])
-            while self.in_q and self.in_q[0][0] <= now:
-                self.accept(heapq.heappop(self.in_q)[2], now)
-            wake = next_tick
-            if self.out_q:
-                wake = min(wake, self.out_q[0][0])
-            if self.in_q:
-                wake = min(wake, self.in_q[0][0])
-            for item in self.link.recv((wake - time.monotonic_ns()) * 1e-9):
-                self.on_frame(item, time.monotonic_ns())
-        self.stats.send_errors = getattr(self.link, "send_errors", 0)
+            self._pump(now, min(next_tick, next_hello) if self.stats.frames_in == 0
+                       else next_tick)
+
+    def run_lockstep(self) -> None:
+        t0 = time.monotonic_ns()
+        self.send_hello(t0)
+        self.send_attitude(0, t0)
+        k_sent, resend_at = 0, t0 + self.resend_ns
+        while not self.stop:
+            now = time.monotonic_ns()
+            if self.duration_ns and now - t0 >= self.duration_ns:
+                break
+            if self.k != k_sent:  # answered: the next sample went out in accept()
+                k_sent, resend_at = self.k, now + self.resend_ns
+            elif now >= resend_at:
+                if self.stats.frames_in == 0:
+                    self.send_hello(now)
+                self.send_attitude(self.k * self.period_ns, now)
+                self.stats.resends += 1
+                resend_at = now + self.resend_ns
+            self._pump(now, resend_at)
 
 
 def _host_port(text: str) -> tuple[str, int]:
@@ -279,7 +395,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration-s", type=float, default=0.0, help="wall time [s]; 0: forever")
     p.add_argument("--plant-yaml", help="plant_node-style plant parameters (YAML mapping)")
     p.add_argument("--torque-timeout-s", type=float, default=0.1,
-                   help="a torque older than this is replaced by zero [s]")
+                   help="realtime: a torque older than this is replaced by zero [s]")
+    p.add_argument("--lockstep", action="store_true",
+                   help="virtual time: one period per answered sample (HELLO flag STEP)")
+    p.add_argument("--resend-s", type=float, default=0.1,
+                   help="lockstep: send an unanswered sample again after this wall time [s]")
+    p.add_argument("--mrp-set", choices=("continuous", "short"), default="continuous",
+                   help="reported MRP set: continuous, or short (|sigma| <= 1, as sensors)")
     p.add_argument("--latency-ms", type=float, default=0.0, help="one-way latency [ms]")
     p.add_argument("--jitter-ms", type=float, default=0.0, help="extra uniform delay [ms]")
     p.add_argument("--loss", type=float, default=0.0, help="frame loss probability [-]")
@@ -305,6 +427,8 @@ def check_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
         p.error(f"--rate-hz: must be within [1, 10000] Hz, got {a.rate_hz}")
     if not a.torque_timeout_s > 0:
         p.error(f"--torque-timeout-s: must be > 0, got {a.torque_timeout_s}")
+    if not 1e-3 <= a.resend_s <= 60.0:
+        p.error(f"--resend-s: must be within [0.001, 60] s, got {a.resend_s}")
     if a.transport == "pty" and not a.pty_link:
         p.error("--pty-link: required with --transport pty")
     if a.transport == "serial" and not a.serial_device:
@@ -323,7 +447,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         raw = yaml.safe_load(Path(a.plant_yaml).read_text(encoding="utf-8")) if a.plant_yaml \
             else {}
-        plant = RigidBodyPlant(plant_params_from(raw or {}))
+        values = dict(raw or {})
+        if a.mrp_set == "short":
+            values["shadow_switch_norm"] = 1.0  # switch whenever |sigma| > 1: the short set
+        plant = RigidBodyPlant(plant_params_from(values))
     except (OSError, ValueError, TypeError, yaml.YAMLError) as exc:
         print(f"hw-emulator: --plant-yaml: {exc}", file=sys.stderr)
         return EXIT_BAD_ARGUMENT
@@ -340,14 +467,17 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_LINK
     faults = Faults(a.latency_ms * 1e-3, a.jitter_ms * 1e-3, a.loss, a.duplicate, a.corrupt,
                     a.outage_at_s, a.outage_s, a.seed)
-    emu = Emulator(link, key, plant, a.rate_hz, a.torque_timeout_s, faults, a.duration_s)
+    emu = Emulator(link, key, plant, a.rate_hz, a.torque_timeout_s, faults, a.duration_s,
+                   lockstep=a.lockstep, resend_s=a.resend_s)
 
     def _stop(_sig: int, _frm: Any) -> None:
         emu.stop = True
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
-    print(f"hw-emulator: {a.transport} at {a.rate_hz:g} Hz, faults latency {a.latency_ms:g} ms "
+    print(f"hw-emulator: {a.transport} at {a.rate_hz:g} Hz, "
+          f"{'lockstep' if a.lockstep else 'realtime'}, {a.mrp_set} MRP set, "
+          f"faults latency {a.latency_ms:g} ms "
           f"jitter {a.jitter_ms:g} ms loss {a.loss:g} dup {a.duplicate:g} corrupt "
           f"{a.corrupt:g} outage {a.outage_s:g} s at {a.outage_at_s:g} s", flush=True)
     try:
