@@ -252,6 +252,27 @@ def _chunks_intact(file: Path, summary: Any) -> bool:
     return True
 
 
+def _cut_off(file: Path) -> bool:
+    """True for an MCAP file whose writer never finished it: it starts with the MCAP magic
+    but does not end with it (no footer, so no summary: a recorder that died)."""
+    magic = bag.MCAP_MAGIC
+    try:
+        with open(file, "rb") as f:
+            head = f.read(len(magic))
+            size = f.seek(0, os.SEEK_END)
+            if size < 2 * len(magic):
+                return head == magic
+            f.seek(size - len(magic))
+            return head == magic and f.read(len(magic)) != magic
+    except OSError as exc:
+        raise LogError(f"cannot read {file}: {exc.strerror or exc}") from None
+
+
+def _cut_off_problem(file: Path) -> str:
+    return (f"{file} has no MCAP summary: the recording was cut off "
+            "(`attitude-log recover` salvages it)")
+
+
 def _check_files(files: Sequence[Path], verify_crc: bool) -> tuple[dict[str, int],
                                                                   dict[str, str]]:
     """({topic: messages}, {topic: type}) of finished MCAP files, from their summaries, with
@@ -279,6 +300,8 @@ def check_log(paths: LogPaths, *, verify_crc: bool = True) -> dict[str, Any]:
     file (``paths.file``) is checked on its own (a finished ROS 2 MCAP with statistics,
     intact chunks) and gives ``{}``: no metadata.yaml describes it."""
     if paths.file is not None:
+        if _cut_off(paths.file):
+            raise LogError(_cut_off_problem(paths.file))
         _check_files([paths.file], verify_crc)
         return {}
     try:
@@ -504,6 +527,8 @@ def log_info(path: str | os.PathLike[str] | LogPaths, *,
     metadata.yaml, or a file without a summary) from a tolerant scan, marked incomplete.
     LogError for anything else."""
     paths = resolve_log(path)
+    if paths.file is not None and _cut_off(paths.file):
+        return _scan_summary(paths, _cut_off_problem(paths.file))
     if paths.file is None and not paths.has_metadata:
         return _scan_summary(paths, f"no {bag.METADATA_FILE}: the recording was cut off "
                                     "(`attitude-log recover` salvages it)")
