@@ -38,6 +38,9 @@ CONTROLLER_STATE = TopicSpec("/controller/state", "msg_defs/msg/ControllerState"
 CONTROLLER_STATUS = TopicSpec("/controller/status", "msg_defs/msg/ControllerState", depth=10)
 PLANT_TRUTH = TopicSpec("/plant/truth", "msg_defs/msg/PlantTruth")
 LINK_HEALTH = TopicSpec("/hil/link_health", "msg_defs/msg/LinkHealth", depth=100)
+# The recorder's progress: published after every flush (see msg_defs RecorderStatus); a
+# lockstep plant with record_flow_control holds the loop while the log falls behind.
+RECORDER_STATUS = TopicSpec("/recorder/status", "msg_defs/msg/RecorderStatus", depth=10)
 # The launcher says "go" on this topic once every node of a run is matched; the header's
 # stamp is the run's epoch (t = 0 of the trajectory; 0 in lockstep).
 START = TopicSpec("/stack/start", "std_msgs/msg/Header", depth=1, transient_local=True)
@@ -48,6 +51,11 @@ RECORDED_TOPICS: tuple[TopicSpec, ...] = (
     LINK_HEALTH,
 )
 
+# The per-sample topics whose stamps the recorder's durable watermark covers (they lead with a
+# std_msgs/Header and carry one message per sample, stamped with the sample's time).
+WATERMARK_TOPICS: tuple[TopicSpec, ...] = (
+    ATTITUDE, REFERENCE, TORQUE, CONTROLLER_STATE, PLANT_TRUTH)
+
 # The controller's whole world: exactly these inputs and outputs (tested on the live graph).
 CONTROLLER_INPUTS: tuple[TopicSpec, ...] = (ATTITUDE, REFERENCE)
 CONTROLLER_OUTPUTS: tuple[TopicSpec, ...] = (TORQUE, CONTROLLER_STATE, CONTROLLER_STATUS)
@@ -55,7 +63,7 @@ CONTROLLER_OUTPUTS: tuple[TopicSpec, ...] = (TORQUE, CONTROLLER_STATE, CONTROLLE
 
 def topic_by_name(name: str) -> TopicSpec:
     """The stack's spec for ``name``; KeyError naming it if the stack has no such topic."""
-    for spec in (*RECORDED_TOPICS, START):
+    for spec in (*RECORDED_TOPICS, START, RECORDER_STATUS):
         if spec.name == name:
             return spec
     raise KeyError(f"unknown topic {name!r}; the stack's topics are "

@@ -181,10 +181,15 @@ class LeanSpinner:
     next turn, so keep timeouts short.
     """
 
-    def __init__(self, node: Node, subscriptions: Sequence[Any] | None = None) -> None:
+    def __init__(self, node: Node, subscriptions: Sequence[Any] | None = None,
+                 events: bool = False) -> None:
+        """``events``: also wait on the subscriptions' QoS event handlers (message lost,
+        incompatible QoS) and run their callbacks."""
         self.context = node.context
         self.subs = list(node.subscriptions if subscriptions is None else subscriptions)
-        self._wait_set = _rclpy.WaitSet(len(self.subs), 0, 0, 0, 0, 0, self.context.handle)
+        self.events = [h for s in self.subs for h in s.event_handlers] if events else []
+        self._wait_set = _rclpy.WaitSet(len(self.subs), 0, 0, 0, 0, len(self.events),
+                                        self.context.handle)
         self._with_info = [s._callback_type is Subscription.CallbackType.WithMessageInfo
                            for s in self.subs]
 
@@ -196,11 +201,16 @@ class LeanSpinner:
         ws.clear_entities()
         for sub in self.subs:
             ws.add_subscription(sub.handle)
+        for handler in self.events:
+            handler.add_to_wait_set(ws)
         ws.wait(int(timeout_s * 1e9))
         if not self.context.ok():
             raise ExternalShutdownException()
         ready = ws.get_ready_entities("subscription")
         n = 0
+        for handler in self.events:
+            if handler.is_ready(ws) and (data := handler.take_data()) is not None:
+                handler.callback(data)
         for sub, with_info in zip(self.subs, self._with_info, strict=True):
             if sub.handle.pointer in ready:
                 while (taken := self._take(sub)) is not None:

@@ -5,10 +5,12 @@ report, play, resim, recover) and the tests read through ``read_bag``. The on-di
 what rosbag2 (Jazzy) writes with its MCAP storage plugin, so ``ros2 bag``, rosbags,
 mcap-ros2-support and Foxglove read our logs; ``docs/logs.md`` describes it.
 
-Crash safety: ``BagWriter`` closes the open chunk and hands everything to the OS at least every
-``flush_period_s``, so a writer killed with SIGKILL leaves every message older than that in
-complete, CRC-checked chunks. ``metadata.yaml`` is written only by a clean ``close()`` (after the
-MCAP summary and footer), so its absence marks a recording that was cut off.
+Crash safety: ``BagWriter`` closes the open chunk and hands everything to the OS once the oldest
+message not yet on disk was received ``flush_period_s`` ago, so a writer killed with SIGKILL
+leaves every message received longer ago than that, and already written, in complete,
+CRC-checked chunks (what was still queued before the writer is the recorder's business: see
+``launch_scripts.recorder_node``). ``metadata.yaml`` is written only by a clean ``close()``
+(after the MCAP summary and footer), so its absence marks a recording that was cut off.
 """
 
 from __future__ import annotations
@@ -248,9 +250,11 @@ class BagWriter:
         self._stats = _Stats()
         self._flush_period_s = flush_period_s
         self._monotonic = monotonic
-        self._last_flush = monotonic()
+        self._oldest_pending_s = 0.0   # reception time [s, monotonic] of the oldest unflushed
         self._pending = 0
+        self._flushes = 0
         self._closed = False
+        self.custom_data: dict[str, str] = {}  # metadata.yaml custom_data (rosbag2 v9)
         flush_to_os(self._writer, self._stream)
 
     # -- context manager
@@ -309,11 +313,14 @@ class BagWriter:
         self._stats.topics[topic] = _Topic(topic, ros_type, channel_id, qos, digest)
 
     def write(self, topic: str, ros_type: str, data: bytes, log_time_ns: int,
-              publish_time_ns: int, sequence: int = 0) -> None:
+              publish_time_ns: int, sequence: int = 0, received_s: float | None = None) -> None:
         """Append one CDR message; ``log_time_ns``: receive time [ns since the Unix epoch],
         ``publish_time_ns``: the publisher's send time [ns]; ``sequence``: publisher's counter
-        (kept modulo 2**32). Registers the topic with defaults on its first message. Flushes
-        to the OS when ``flush_period_s`` has passed since the last flush."""
+        (kept modulo 2**32); ``received_s``: when the message reached this process, on the
+        writer's monotonic clock [s] (default: now). Registers the topic with defaults on its
+        first message. Flushes to the OS once the oldest unflushed message was received
+        ``flush_period_s`` ago, so a message that waited in a queue is not kept in memory
+        for a whole period more."""
         self._check_open()
         entry = self._stats.topics.get(topic)
         if entry is None:
@@ -331,23 +338,39 @@ class BagWriter:
             stats.first_log_time_ns = int(log_time_ns)
         if stats.last_log_time_ns is None or log_time_ns > stats.last_log_time_ns:
             stats.last_log_time_ns = int(log_time_ns)
+        now = self._monotonic()
+        if not self._pending:
+            self._oldest_pending_s = now if received_s is None else min(received_s, now)
         self._pending += 1
-        if self._monotonic() - self._last_flush >= self._flush_period_s:
+        if now - self._oldest_pending_s >= self._flush_period_s:
             self.flush()
 
-    def flush_if_due(self) -> None:
-        """``flush()`` when ``flush_period_s`` has passed since the last one (idle loops)."""
-        if self._monotonic() - self._last_flush >= self._flush_period_s:
+    @property
+    def flush_due(self) -> bool:
+        """True when the oldest unflushed message was received ``flush_period_s`` ago."""
+        return bool(self._pending) and \
+            self._monotonic() - self._oldest_pending_s >= self._flush_period_s
+
+    def flush_if_due(self) -> bool:
+        """``flush()`` when ``flush_due`` (call it from idle loops); True if it flushed."""
+        if self.flush_due:
             self.flush()
+            return True
+        return False
 
     def flush(self) -> None:
         """Put every message written so far into complete chunks on disk (OS level); cheap
-        when nothing is pending. Call it at least every ``flush_period_s`` when idle."""
+        when nothing is pending."""
         self._check_open()
         if self._pending:
             flush_to_os(self._writer, self._stream)
             self._pending = 0
-        self._last_flush = self._monotonic()
+            self._flushes += 1
+
+    @property
+    def flush_count(self) -> int:
+        """Times data was handed to the OS (``flush()`` calls with something pending)."""
+        return self._flushes
 
     def close(self) -> None:
         """Finish the MCAP (chunk, rosbag2 metadata record, summary, footer), then write
@@ -390,7 +413,7 @@ class BagWriter:
             "files": [{"path": name, "starting_time": {"nanoseconds_since_epoch": start},
                        "duration": {"nanoseconds": duration},
                        "message_count": stats.message_count}],
-            "custom_data": None,
+            "custom_data": dict(self.custom_data) or None,
             "ros_distro": ROS_DISTRO,
         }
 

@@ -79,6 +79,8 @@ def expected_graph(sc: Scenario) -> dict[str, tuple[set[str], set[str]]]:
         g[itf.PLANT_TRUTH.name] = ({"plant"}, rec)
     if sc.mode == "lockstep":
         g[itf.CLOCK.name] = ({plant}, {"reference"} | rec)
+        if sc.record and sc.plant_kind != "hil":  # the plant's flow control
+            g[itf.RECORDER_STATUS.name] = ({"recorder"}, {"plant"})
     return g
 
 
@@ -174,6 +176,7 @@ def write_run_folder(sc: Scenario, out: Path | None) -> Path:
         if node == "plant":
             params["start_mode"] = "signal"
             params["min_attitude_subscribers"] = 2 if sc.record else 1
+            params["record_flow_control"] = sc.record and sc.mode == "lockstep"
         if node == "reference" and sc.mode == "realtime":
             params["wait_for_start"] = True
         params["use_sim_time"] = sc.mode == "lockstep" and node != "plant"

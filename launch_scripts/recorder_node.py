@@ -2,10 +2,24 @@
 
 Thin node over ``launch_scripts.bag.BagWriter``: one raw (CDR bytes) subscription per topic of
 ``attitude_ctrl.interfaces`` (all of ``RECORDED_TOPICS`` by default, ``/clock`` included), each
-message written with its receive time (system clock) as log time and the publisher's source
-timestamp as publish time. A steady-clock timer flushes the bag every ``flush_period_s``, so a
-recorder killed with SIGKILL loses at most the last flush period. SIGINT and SIGTERM stop it
-cleanly: queued messages are drained, the MCAP is finalized, metadata.yaml written, exit 0.
+message written with the middleware's reception time (system clock) as log time and the
+publisher's source timestamp as publish time.
+
+One loop, no timers: every ``poll_period_s`` it takes everything queued, then flushes once the
+oldest message not yet on disk was received ``flush_period_s`` ago, and after each flush
+publishes ``/recorder/status`` (``msg_defs/RecorderStatus``: the durable watermark, gaps,
+losses). The promise: **a message published more than 1 s before a SIGKILL of the recorder
+is in the recovered bag.** The flush rule keeps it for what the recorder has taken; what is
+still queued in DDS is kept in bounds in realtime by the recorder keeping up (100 Hz is
+little work) and in lockstep by flow control: the plant (``record_flow_control``) holds the
+next sample while a sample it published more than ``recorder_hold_s`` ago is not yet under
+the watermark. What never arrived is counted, per topic: gaps in the publishers' sequence
+numbers and the middleware's message-lost events; both go into ``metadata.yaml``
+(``custom_data``), and ``attitude-log info`` reports a bag with any as incomplete.
+
+SIGINT and SIGTERM stop it cleanly: queued messages are drained (until the topics were quiet
+for ``DRAIN_IDLE_S``, at most ``DRAIN_TIMEOUT_S``), the MCAP is finalized, metadata.yaml
+written, exit 0.
 
 Run: ``python -m launch_scripts.recorder_node --ros-args -p output_dir:=runs/x/bag``.
 """
@@ -13,6 +27,7 @@ Run: ``python -m launch_scripts.recorder_node --ros-args -p output_dir:=runs/x/b
 from __future__ import annotations
 
 import functools
+import json
 import signal
 import sys
 import threading
@@ -22,8 +37,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from attitude_ctrl.interfaces import RECORDED_TOPICS, TopicSpec, topic_by_name
+from attitude_ctrl.interfaces import (
+    RECORDED_TOPICS,
+    RECORDER_STATUS,
+    WATERMARK_TOPICS,
+    TopicSpec,
+    topic_by_name,
+)
 from launch_scripts.bag import COMPRESSIONS, BagError, BagWriter, check_output_dir, qos_dict
+from launch_scripts.log_io import stamp_ns
+from launch_scripts.record_ledger import DurableWatermark, SequenceGaps
 
 if TYPE_CHECKING:
     from rclpy.node import Node
@@ -35,6 +58,8 @@ EXIT_FAILED = 1
 DRAIN_TIMEOUT_S = 10.0   # longest time [s] spent taking queued messages after a stop signal
 DRAIN_IDLE_S = 0.5       # the drain ends once no message arrived for this long [s]
 SPIN_TIMEOUT_S = 0.1     # wait per executor turn [s]; bounds the reaction time to a signal
+STATUS_HEARTBEAT_S = 1.0  # /recorder/status also goes out this often with nothing to flush [s]
+HEALTH_KEY = "attitude_stack.recording"  # metadata.yaml custom_data key (JSON text)
 
 
 @dataclass(frozen=True)
@@ -61,8 +86,9 @@ def param_specs() -> tuple[Any, ...]:
         ParamSpec("topics", [s.name for s in RECORDED_TOPICS],
                   "topics to record (names from attitude_ctrl.interfaces); default: every "
                   "topic of the stack and /clock"),
-        ParamSpec("flush_period_s", 0.5, "longest time a received message stays in memory "
-                  "before it is in a complete chunk on disk; in (0, 1]", "s",
+        ParamSpec("flush_period_s", 0.25, "longest time a received message stays in memory "
+                  "before it is in a complete chunk on disk (counted from its reception, so "
+                  "a message that waited in a queue is flushed at once); in (0, 1]", "s",
                   low=0.0, high=1.0),
         ParamSpec("chunk_size_bytes", 1024 * 1024, "uncompressed MCAP chunk size that closes "
                   "a chunk before the flush period ends", "bytes", low=1024, high=2**30),
@@ -133,19 +159,30 @@ def offered_qos(profile: QoSProfile) -> dict[str, Any]:
 
 
 class Recorder:
-    """Subscriptions of one node feeding one BagWriter (single-threaded: the callbacks and
-    the periodic flush run in the spinning thread)."""
+    """Subscriptions of one node feeding one BagWriter, with the bookkeeping of what is on disk
+    and what never arrived (single-threaded: callbacks, flushes and status run in the
+    spinning thread)."""
 
     def __init__(self, node: Node, config: RecorderConfig, writer: BagWriter) -> None:
         from rclpy.clock import Clock, ClockType
+        from rclpy.event_handler import SubscriptionEventCallbacks
 
         from attitude_ctrl.ros_util import qos_profile
+        from msg_defs.msg import RecorderStatus
 
         self.node = node
         self.config = config
         self.writer = writer
         # Log times are wall-clock reception times, whatever use_sim_time says.
         self._system_clock = Clock(clock_type=ClockType.SYSTEM_TIME)
+        self._mono_minus_wall_s = 0.0   # refreshed every turn by sync_clocks()
+        self.gaps: dict[str, SequenceGaps] = {s.name: SequenceGaps() for s in config.topics}
+        self.lost: dict[str, int] = dict.fromkeys((s.name for s in config.topics), 0)
+        # graph queries, asked only for a number that continues no stream (rare)
+        self._publishers = {s.name: functools.partial(node.count_publishers, s.name)
+                            for s in config.topics}
+        self.watermark = DurableWatermark(
+            s.name for s in config.topics if s in WATERMARK_TOPICS)
         self.subscriptions = []
         for spec in config.topics:
             qos = qos_profile(spec)
@@ -153,17 +190,77 @@ class Recorder:
                 qos.depth = config.queue_depth
             msg_type = _message_class(spec.type)
             self.subscriptions.append(node.create_subscription(
-                msg_type, spec.name, functools.partial(self._on_message, spec), qos, raw=True))
+                msg_type, spec.name, functools.partial(self._on_message, spec), qos, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(
+                    message_lost=functools.partial(self._on_lost, spec.name))))
+        self._status_msg = RecorderStatus()
+        self.status_pub = node.create_publisher(RecorderStatus, RECORDER_STATUS.name,
+                                                qos_profile(RECORDER_STATUS))
+        self._last_status_s = -STATUS_HEARTBEAT_S
+        self._status_flushes = 0   # the writer's flush_count at the last status
+
+    def sync_clocks(self) -> None:
+        """Refresh the offset between the monotonic clock and the system clock, with which
+        reception times (system clock) are put on the writer's monotonic clock."""
+        self._mono_minus_wall_s = time.monotonic() - time.time()
 
     def _on_message(self, spec: TopicSpec, data: bytes, info: Mapping[str, Any]) -> None:
         # the middleware's reception time (system clock), not the time of the take: the
         # recorder drains its queues every poll_period_s, and replays pace by log time
         log_time = int(info.get("received_timestamp") or 0) or self._system_clock.now().nanoseconds
         publish_time = int(info.get("source_timestamp") or 0) or log_time
+        seq = int(info.get("publication_sequence_number") or 0)
         if not self.writer.has_topic(spec.name):
             self._add_topic(spec)
-        self.writer.write(spec.name, spec.type, data, log_time, publish_time,
-                          int(info.get("publication_sequence_number") or 0))
+        self.gaps[spec.name].see(seq, self._publishers[spec.name])
+        if self.watermark.watches(spec.name) and len(data) >= 12:
+            self.watermark.taken(spec.name, stamp_ns(data))
+        self.writer.write(spec.name, spec.type, data, log_time, publish_time, seq,
+                          received_s=log_time * 1e-9 + self._mono_minus_wall_s)
+
+    def _on_lost(self, topic: str, info: Any) -> None:
+        change = int(info.total_count_change)
+        self.lost[topic] += change
+        self.node.get_logger().warning(f"{topic}: the middleware lost {change} messages "
+                                       f"({self.lost[topic]} so far)")
+
+    @property
+    def total_gaps(self) -> int:
+        return sum(g.gaps for g in self.gaps.values())
+
+    def flush_if_due(self) -> None:
+        """Flush when the writer says so; publish the status after any flush (the writer
+        also flushes by itself inside ``write``), and at least every
+        ``STATUS_HEARTBEAT_S``."""
+        self.writer.flush_if_due()
+        now = time.monotonic()
+        if self.writer.flush_count != self._status_flushes or \
+                now - self._last_status_s >= STATUS_HEARTBEAT_S:
+            self.publish_status(now)
+
+    def publish_status(self, now_s: float) -> None:
+        from attitude_ctrl.ros_util import ns_to_stamp
+
+        if self.writer.flush_count:  # nothing on disk yet: no watermark to claim
+            self.watermark.flushed()
+        msg = self._status_msg
+        msg.header.stamp = self._system_clock.now().to_msg()
+        msg.durable_stamp = ns_to_stamp(self.watermark.durable_ns)
+        msg.messages_durable = self.writer.message_count if self.writer.flush_count else 0
+        msg.sequence_gaps = self.total_gaps
+        msg.messages_lost = sum(self.lost.values())
+        self.status_pub.publish(msg)
+        self._last_status_s = now_s
+        self._status_flushes = self.writer.flush_count
+
+    def health(self) -> dict[str, Any]:
+        """What the recording missed, per topic (goes into metadata.yaml's custom_data)."""
+        return {
+            "complete": self.total_gaps == 0 and not any(self.lost.values()),
+            "sequence_gaps": {t: g.gaps for t, g in self.gaps.items() if g.first is not None},
+            "messages_lost": {t: n for t, n in self.lost.items() if n},
+            "first_sequence": {t: g.first for t, g in self.gaps.items() if g.first is not None},
+        }
 
     def _add_topic(self, spec: TopicSpec) -> None:
         """Register the topic at its first message, with what its publishers offer (as
@@ -207,14 +304,16 @@ def run(node: Node, config: RecorderConfig, stop: threading.Event) -> int:
                    compression=config.compression,
                    flush_period_s=config.flush_period_s) as writer:
         recorder = Recorder(node, config, writer)
-        # One wait set over the raw subscriptions, every ready queue drained per turn: the
-        # recorder takes every message of the stack, so executor overhead per message counts.
-        spinner = LeanSpinner(node, recorder.subscriptions)
+        # One wait set over the raw subscriptions (and their message-lost events), every
+        # ready queue drained per turn: the recorder takes every message of the stack, so
+        # executor overhead per message counts.
+        spinner = LeanSpinner(node, recorder.subscriptions, events=True)
         logger.info(f"recorder ready: {len(recorder.subscriptions)} topics "
                     f"({', '.join(s.name for s in config.topics)}) -> {config.output_dir}")
         while not stop.is_set():
+            recorder.sync_clocks()
             spinner.spin_once(SPIN_TIMEOUT_S)
-            writer.flush_if_due()  # wall-clock period: runs while sim time stands still
+            recorder.flush_if_due()  # wall-clock rule: runs while sim time stands still
             if config.poll_period_s:
                 stop.wait(config.poll_period_s)  # let messages gather: one wake-up for many
         # Take what is already queued, so that a recorder stopped last misses nothing.
@@ -224,13 +323,20 @@ def run(node: Node, config: RecorderConfig, stop: threading.Event) -> int:
         deadline = now + DRAIN_TIMEOUT_S
         quiet_since, before = now, writer.message_count
         while now < deadline and now - quiet_since < DRAIN_IDLE_S:
+            recorder.sync_clocks()
             spinner.spin_once(0.05)
             now = time.monotonic()
             if writer.message_count != before:
                 quiet_since, before = now, writer.message_count
+        health = recorder.health()
+        writer.custom_data[HEALTH_KEY] = json.dumps(health, sort_keys=True)
     counts = writer.topic_counts
+    missed = "" if health["complete"] else (
+        f"; INCOMPLETE: {recorder.total_gaps} sequence numbers missing "
+        f"{ {t: n for t, n in health['sequence_gaps'].items() if n} }, "
+        f"{sum(recorder.lost.values())} lost")
     logger.info(f"recorder: {writer.message_count} messages on {len(counts)} topics "
-                f"-> {config.output_dir}")
+                f"-> {config.output_dir}{missed}")
     return EXIT_OK
 
 

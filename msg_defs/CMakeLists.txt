@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ControllerState.msg"
   "msg/PlantTruth.msg"
   "msg/LinkHealth.msg"
+  "msg/RecorderStatus.msg"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs
 )
 

@@ -44,13 +44,15 @@ from attitude_ctrl.ros_util import (
     declare_parameters,
     qos_profile,
     run_node,
+    stamp_to_ns,
 )
-from msg_defs.msg import AttitudeMRP, PlantTruth, TorqueCommand
+from msg_defs.msg import AttitudeMRP, PlantTruth, RecorderStatus, TorqueCommand
 from sim_plant.dynamics import PAPER_INERTIA_B
 from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
 
 EXIT_LOCKSTEP_TIMEOUT = 3
 EXIT_START_TIMEOUT = 4
+EXIT_RECORDER_TIMEOUT = 5
 RETRY_CLOCK_NS = 2_000_000_000  # lockstep: re-announce the first tick if unanswered [ns]
 
 PARAMS = (
@@ -85,7 +87,16 @@ PARAMS = (
               "each tick, so ticking every sample slows the loop; the reference node's "
               "lockstep_lead_s must be >= this", "s", low=0.0, high=60.0),
     ParamSpec("lockstep_timeout_s", 10.0, "lockstep: wall time to wait for a torque answer "
-              "before giving up", "s", low=0.01),
+              "(or, with record_flow_control, for the recorder) before giving up", "s",
+              low=0.01),
+    ParamSpec("record_flow_control", False, "lockstep: hold the loop while the recorder's "
+              "durable data (/recorder/status) falls behind, so that a SIGKILL of the "
+              "recorder loses nothing published more than 1 s before it; the launcher turns "
+              "it on when a lockstep run records"),
+    ParamSpec("recorder_hold_s", 0.5, "lockstep with record_flow_control: hold the next "
+              "sample while a sample published longer ago than this is not yet on the "
+              "recorder's disk (wall time; keep it above the recorder's flush_period_s and "
+              "well below 1 s)", "s", low=0.01, high=10.0),
     ParamSpec("torque_timeout_s", 0.1, "realtime: a torque older than this is replaced by "
               "zero", "s", low=1e-4),
     ParamSpec("start_mode", "subscribers", "when to start: subscribers = once the attitude "
@@ -184,6 +195,16 @@ class PlantNode(Node):
                                                    self.on_torque, qos_profile(itf.TORQUE),
                                                    raw=True)
         self.frame_id = v["frame_id"].encode()
+        # flow control (lockstep): samples not yet on the recorder's disk, oldest first, as
+        # (stamp [ns], steady publish time [ns]); the recorder's durable watermark [ns]
+        self.flow = self.lockstep and v["record_flow_control"]
+        self.undurable: collections.deque[tuple[int, int]] = collections.deque()
+        self.durable_ns = -1
+        self.n_holds = 0
+        self.hold_ns = 0
+        self.recorder_sub = (self.create_subscription(
+            RecorderStatus, itf.RECORDER_STATUS.name, self.on_recorder_status,
+            qos_profile(itf.RECORDER_STATUS)) if self.flow else None)
         if not self.started:
             self.create_subscription(Header, itf.START.name, self.on_start,
                                      qos_profile(itf.START))
@@ -222,6 +243,38 @@ class PlantNode(Node):
             return
         self.last_tau = np.array(tau)
         self.last_tau_rx_ns = self.get_clock().now().nanoseconds
+
+    def on_recorder_status(self, msg: RecorderStatus) -> None:
+        self.durable_ns = max(self.durable_ns, stamp_to_ns(msg.durable_stamp))
+
+    def hold_for_recorder(self, spinner: LeanSpinner) -> None:
+        """Flow control: return once no sample published more than ``recorder_hold_s`` ago
+        is missing from the recorder's disk. Holding changes only when the next sample goes
+        out, never what it holds, so the run stays deterministic; it lets a recorder that
+        fell behind under load catch up before its backlog outgrows the crash promise."""
+        hold_ns = round(self.v["recorder_hold_s"] * 1e9)
+        pending = self.undurable
+        since = None
+        while True:
+            while pending and pending[0][0] <= self.durable_ns:
+                pending.popleft()
+            now = self.steady.now().nanoseconds
+            if not pending or now - pending[0][1] <= hold_ns:
+                break
+            if since is None:
+                since = now
+                self.n_holds += 1
+            elif now - since > round(self.v["lockstep_timeout_s"] * 1e9):
+                self.get_logger().error(
+                    f"record_flow_control: the recorder's durable data stayed at t = "
+                    f"{self.durable_ns * 1e-9:.3f} s for lockstep_timeout_s = "
+                    f"{self.v['lockstep_timeout_s']:g} s (sample t = {pending[0][0] * 1e-9:.3f}"
+                    f" s waits); is the recorder running and publishing "
+                    f"{itf.RECORDER_STATUS.name}?")
+                raise SystemExit(EXIT_RECORDER_TIMEOUT)
+            spinner.spin_once(0.01)
+        if since is not None:
+            self.hold_ns += now - since
 
     # -- outputs -----------------------------------------------------------------------
     def publish_sample(self, stamp_ns: int, tick: bool = False) -> None:
@@ -272,7 +325,8 @@ class PlantNode(Node):
         period_s = self.period_ns * 1e-9
         delay = collections.deque([np.zeros(3)] * self.v["transport_delay_samples"])
         timeout_ns = round(self.v["lockstep_timeout_s"] * 1e9)
-        spinner = LeanSpinner(self, [self.torque_sub])
+        spinner = LeanSpinner(self, [self.torque_sub] + (
+            [self.recorder_sub] if self.recorder_sub is not None else []))
         wall0 = next_progress = self.steady.now().nanoseconds
         clock_period_ns = max(round(self.v["clock_period_s"] * 1e9), 1)
         next_tick_ns = 0
@@ -281,7 +335,11 @@ class PlantNode(Node):
             tick = stamp_ns >= next_tick_ns or self.done(stamp_ns)
             if tick:
                 next_tick_ns = stamp_ns + clock_period_ns
+            if self.flow:
+                self.hold_for_recorder(spinner)
             self.publish_sample(stamp_ns, tick)
+            if self.flow:
+                self.undurable.append((stamp_ns, self.steady.now().nanoseconds))
             if self.done(stamp_ns):
                 break
             deadline = self.steady.now().nanoseconds + timeout_ns
@@ -326,8 +384,10 @@ class PlantNode(Node):
                 self.get_logger().info(
                     f"sim {stamp_ns * 1e-9:.2f} s, wall {(now - wall0) * 1e-9:.1f} s, "
                     f"seq {self.seq}")
+        held = (f"; held {self.n_holds} times ({self.hold_ns * 1e-9:.2f} s) for the recorder"
+                if self.flow else "")
         self.get_logger().info(f"lockstep run complete: {self.seq + 1} samples, "
-                               f"{self.n_rejected_torque} torques rejected")
+                               f"{self.n_rejected_torque} torques rejected{held}")
 
     def run_realtime(self) -> None:
         """Wall-clock timer at ``rate_hz``. Each tick integrates the interval measured on the

@@ -1,0 +1,101 @@
+"""What a recording holds and what it missed: the recorder's bookkeeping, pure (no rclpy).
+
+Two questions the recorder must answer while it runs, and the bag must answer afterwards:
+
+- *What is safe on disk?* ``DurableWatermark``: per topic the newest header stamp taken, and
+  at each flush the stamp up to which every per-sample topic is in complete chunks. The
+  recorder publishes it on ``/recorder/status``; a lockstep plant holds the loop while it
+  falls too far behind (flow control), which is what makes "a message published more than
+  1 s before a SIGKILL of the recorder is in the recovered bag" hold under load.
+- *What never arrived?* ``SequenceGaps``: missing publication sequence numbers per topic. A
+  reliable KEEP_LAST reader whose history overflows drops the oldest samples silently (no
+  message-lost event from Fast DDS: measured), so the only trace is a jump in the
+  publisher's sequence numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+MAX_STREAMS = 8   # publishers told apart per topic (see SequenceGaps)
+
+
+def _one() -> int:
+    return 1
+
+
+@dataclass
+class SequenceGaps:
+    """Counts publication sequence numbers that never arrived on one topic.
+
+    rclpy's message info carries the writer's sequence number (1, 2, ... per DDS writer) but
+    not the writer's GID, so publishers are told apart by continuity: a number continues the
+    stream that ended just before it. Any other number is either a gap or the first of
+    another publisher; ``publishers`` (the topic's publisher count on the graph, asked only
+    then) decides: while there are fewer streams than publishers it opens a new stream,
+    otherwise it continues the stream with the largest last number below it and the
+    difference is counted. Exact for one publisher per topic (the stack's case), and for
+    several once each has been seen (a gap in one publisher before another's first message
+    is taken for that publisher's start); the split between interleaved publishers whose
+    numbers are close can be off.
+    """
+
+    gaps: int = 0                 # sequence numbers missing so far
+    first: int | None = None      # the first sequence number seen (1 = from the start)
+    _last: list[int] = field(default_factory=list)
+
+    def see(self, seq: int, publishers: Callable[[], int] = _one) -> int:
+        """Account for one message with publication sequence number ``seq``; return how
+        many numbers it shows missing (0 for an unknown number, ``seq`` <= 0)."""
+        if seq <= 0:
+            return 0
+        if self.first is None:
+            self.first = seq
+        best = -1
+        for i, last in enumerate(self._last):
+            if last == seq - 1:
+                self._last[i] = seq
+                return 0
+            if last < seq and (best < 0 or last > self._last[best]):
+                best = i
+        if seq in self._last:  # a repeat (transient-local history) is no news
+            return 0
+        n_publishers = min(max(publishers(), 1), MAX_STREAMS)
+        if best < 0 or len(self._last) < n_publishers:
+            # another publisher, or one that restarted below every stream
+            self._last.append(seq)
+            del self._last[:-n_publishers]
+            return 0
+        missing = seq - self._last[best] - 1
+        self._last[best] = seq
+        self.gaps += missing
+        return missing
+
+
+class DurableWatermark:
+    """The stamp [ns] up to which every message of the watched topics is on disk.
+
+    ``taken()`` is called for each message written, ``flushed()`` after each flush. A topic
+    that has carried no message yet does not hold the mark back (a run without
+    ``/plant/truth`` must not stall); the mark never decreases.
+    """
+
+    def __init__(self, topics: Iterable[str]) -> None:
+        self._newest: dict[str, int] = dict.fromkeys(topics, -1)
+        self.durable_ns = 0
+
+    def watches(self, topic: str) -> bool:
+        return topic in self._newest
+
+    def taken(self, topic: str, stamp_ns: int) -> None:
+        """A message of ``topic`` stamped ``stamp_ns`` [ns] was written (not yet flushed)."""
+        if stamp_ns > self._newest.get(topic, stamp_ns):
+            self._newest[topic] = stamp_ns
+
+    def flushed(self) -> int:
+        """Everything written so far is on disk; returns the new mark [ns]."""
+        seen = [s for s in self._newest.values() if s >= 0]
+        if seen:
+            self.durable_ns = max(self.durable_ns, min(seen))
+        return self.durable_ns

@@ -1,0 +1,104 @@
+"""The recorder's bookkeeping (launch_scripts.record_ledger) and the writer's flush rule, with
+no ROS: what is counted as missing, what is claimed durable, and when data reaches the disk."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from launch_scripts import bag
+from launch_scripts.record_ledger import DurableWatermark, SequenceGaps
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(3, 400), data=st.data())
+def test_gaps_of_one_publisher_are_exactly_the_dropped_numbers(n: int, data: st.DataObject) -> None:
+    dropped = data.draw(st.sets(st.integers(2, n - 1), max_size=n - 2))
+    tracker = SequenceGaps()
+    reported = sum(tracker.see(s) for s in range(1, n + 1) if s not in dropped)
+    assert tracker.gaps == reported == len(dropped)
+    assert tracker.first == 1
+
+
+@settings(max_examples=100, deadline=None)
+@given(n=st.integers(10, 200), offset=st.integers(1000, 10**6), data=st.data())
+def test_two_interleaved_publishers_far_apart_are_told_apart(
+        n: int, offset: int, data: st.DataObject) -> None:
+    """A second publisher (e.g. an injector starting at 1 beside the plant, which the
+    recorder joined at ``offset``): once both were seen, no false gap from the
+    interleaving and every real one counted (the documented contract)."""
+    drop_a = data.draw(st.sets(st.integers(offset + 1, offset + n - 2), max_size=5))
+    drop_b = data.draw(st.sets(st.integers(2, n - 1), max_size=5))
+    first = data.draw(st.sampled_from(["a", "b"]))
+    rest = data.draw(st.permutations(["a"] * (n - 1) + ["b"] * (n - 1)))
+    # each publisher's own order is kept (DDS delivers one writer in order)
+    a = iter(s for s in range(offset, offset + n) if s not in drop_a)
+    b = iter(s for s in range(1, n + 1) if s not in drop_b)
+    tracker = SequenceGaps()
+    for who in [first, "b" if first == "a" else "a", *rest]:
+        seq = next(a if who == "a" else b, None)
+        if seq is not None:
+            tracker.see(seq, lambda: 2)
+    assert tracker.gaps == len(drop_a) + len(drop_b)
+
+
+def test_unknown_and_repeated_numbers_are_no_gap() -> None:
+    tracker = SequenceGaps()
+    assert [tracker.see(s) for s in (0, 1, 2, 2, 5, 0, 6)] == [0, 0, 0, 0, 2, 0, 0]
+    assert tracker.gaps == 2
+
+
+def test_a_restarted_publisher_is_no_gap_and_a_late_join_starts_anywhere() -> None:
+    tracker = SequenceGaps()
+    assert [tracker.see(s) for s in (500, 501, 1, 2, 4)] == [0, 0, 0, 0, 1]
+    assert tracker.first == 500 and tracker.gaps == 1
+
+
+def test_watermark_is_the_slowest_seen_topic_and_never_decreases() -> None:
+    mark = DurableWatermark(["/attitude", "/torque_cmd", "/plant/truth"])
+    assert mark.flushed() == 0                   # nothing written: nothing claimed
+    mark.taken("/attitude", 30)
+    mark.taken("/torque_cmd", 20)
+    mark.taken("/clock", 5)                      # not watched: ignored
+    assert not mark.watches("/clock")
+    assert mark.flushed() == 20                  # /plant/truth never seen: does not hold it
+    mark.taken("/torque_cmd", 10)                # an older stamp (second publisher)
+    assert mark.flushed() == 20
+    mark.taken("/plant/truth", 15)               # a late topic may not pull it back
+    assert mark.flushed() == 20
+    mark.taken("/torque_cmd", 40)
+    mark.taken("/plant/truth", 35)
+    assert mark.flushed() == 30
+
+
+def _data() -> bytes:
+    return b"\x00\x01\x00\x00" + bytes(8)  # a rosgraph_msgs/Clock at t = 0, CDR LE
+
+
+def test_flush_counts_from_reception_not_from_the_last_flush(tmp_path: Path) -> None:
+    """A message that waited in a queue is flushed as soon as it is written once its
+    reception is flush_period_s old; a fresh one waits for its own period."""
+    now = [100.0]
+    writer = bag.BagWriter(tmp_path / "bag", flush_period_s=0.25, monotonic=lambda: now[0])
+    try:
+        writer.write("/clock", "rosgraph_msgs/msg/Clock", _data(), 1, 1, 1, received_s=99.9)
+        assert writer.flush_count == 0 and writer.flush_due is False
+        now[0] = 100.2
+        writer.write("/clock", "rosgraph_msgs/msg/Clock", _data(), 2, 2, 2, received_s=100.2)
+        assert writer.flush_count == 1            # the first was received 0.3 s ago
+        writer.write("/clock", "rosgraph_msgs/msg/Clock", _data(), 3, 3, 3, received_s=100.2)
+        now[0] = 100.4
+        assert not writer.flush_if_due()          # 0.2 s since its reception
+        now[0] = 100.46
+        assert writer.flush_if_due() and writer.flush_count == 2
+        assert not writer.flush_if_due()          # nothing pending
+        writer.custom_data["attitude_stack.recording"] = json.dumps({"complete": True})
+    finally:
+        writer.close()
+    meta = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())
+    custom = meta["rosbag2_bagfile_information"]["custom_data"]
+    assert json.loads(custom["attitude_stack.recording"]) == {"complete": True}
