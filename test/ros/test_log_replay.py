@@ -239,3 +239,66 @@ def test_play_start_offset_and_loop(lockstep_run: Path, ros_env: dict[str, str])
     assert result.loops == 2
     assert result.counts == {"/looped_attitude": 2 * len(after)}
     assert got == after + after  # the same messages, in order, twice
+
+
+@pytest.fixture
+def loose_mcap(lockstep_run: Path, tmp_path: Path) -> Path:
+    """The run's MCAP file copied into a folder of its own, beside an unrelated MCAP (other
+    /attitude messages, written by BagWriter) and a garbage file named x.mcap; no
+    metadata.yaml, no run folder around it."""
+    from rclpy.serialization import serialize_message
+
+    from msg_defs.msg import AttitudeMRP
+
+    folder = tmp_path / "loose"
+    folder.mkdir()
+    one = folder / "one.mcap"
+    one.write_bytes((lockstep_run / "bag" / "bag_0.mcap").read_bytes())
+    with bag.BagWriter(tmp_path / "other") as writer:
+        for k in range(25):
+            msg = AttitudeMRP(seq=10_000 + k)
+            msg.header.stamp.sec = 1000 + k
+            writer.write(itf.ATTITUDE.name, itf.ATTITUDE.type, serialize_message(msg),
+                         k * 1_000_000, k * 1_000_000, k)
+    (tmp_path / "other" / "other_0.mcap").rename(folder / "two.mcap")
+    (folder / "x.mcap").write_bytes(b"not an MCAP file\n" * 50)
+    return one
+
+
+def test_play_of_one_mcap_file_plays_that_file_only(
+        lockstep_run: Path, loose_mcap: Path, ros_env: dict[str, str]) -> None:
+    recorded = [m.data for m in bag.read_bag(lockstep_run / "bag", topics=[itf.ATTITUDE.name])]
+    listener = Listener({"/single_attitude": itf.ATTITUDE.type})
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "launch_scripts.log_tool", "play", str(loose_mcap),
+             "--topics", itf.ATTITUDE.name, "--remap", "/attitude:=/single_attitude",
+             "--rate", "4", "--wait-for-subscribers", "30"],
+            env=ros_env, capture_output=True, text=True, timeout=120, check=False)
+        assert proc.returncode == 0, proc.stderr
+        assert f"{len(recorded)} messages on 1 topics" in proc.stderr, proc.stderr
+        got = listener.got["/single_attitude"]
+        deadline = time.monotonic() + 10   # acknowledged by DDS; the callbacks may lag
+        while len(got) < len(recorded) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        listener.close()
+    assert [d for _t, d in got] == recorded      # none of two.mcap's, in recorded order
+
+
+def test_resim_of_one_mcap_file_is_exact_with_the_runs_params(
+        lockstep_run: Path, loose_mcap: Path, ros_env: dict[str, str],
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    params = lockstep_run / "params" / "controller.yaml"
+    assert log_tool.main(["resim", str(loose_mcap), "--params", str(params), "--quiet",
+                          "--check"]) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert "(exact match)" in out, out
+    result = loose_mcap.with_name("one_resim")      # the default: beside the file
+    comparison = json.loads((result / "comparison.json").read_text())
+    n_attitude = sum(1 for _ in bag.read_bag(lockstep_run / "bag", topics=[itf.ATTITUDE.name]))
+    assert comparison["exact"] and comparison["samples_fed"] == n_attitude   # one.mcap's only
+    assert sorted(p.name for p in loose_mcap.parent.glob("*.mcap")) == [
+        "one.mcap", "two.mcap", "x.mcap"]
