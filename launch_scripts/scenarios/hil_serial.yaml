@@ -1,9 +1,10 @@
 # The paper scenario (section 6) with hardware in the loop: hil_bridge in the plant's place,
 # linked over serial to hw_emulator (the same rigid-body plant behind the device side of the
-# protocol, docs/hil_protocol.md). Realtime only. Controller and reference sections are
-# those of paper.yaml. With start_emulator: true the launcher picks free loopback ports
-# (udp), makes a pty pair (serial) and writes a fresh per-run key into the run folder.
-# For a real device: start_emulator: false, key_file: <path, mode 600>, and the addresses.
+# protocol, docs/hil_protocol.md), in real time (hil_lockstep.yaml: the same in lockstep).
+# Controller and reference sections are those of paper.yaml. With start_emulator: true the
+# launcher picks free loopback ports (udp), makes a pty pair (serial) and writes a fresh
+# per-run key into the run folder. For a real device: start_emulator: false,
+# key_file: <path, mode 600>, and the addresses.
 name: hil_serial
 description: paper scenario through the HIL bridge and hw_emulator over serial
 mode: realtime

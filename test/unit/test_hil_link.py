@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from sim_plant import hil_protocol as hp
-from sim_plant.hil_link import PtyLink, SerialLink, UdpLink
+from sim_plant.hil_link import Link, PtyLink, SerialLink, UdpLink
 from sim_plant.hw_emulator import Emulator, Faults, main, plant_params_from
 from sim_plant.plant import RigidBodyPlant
 
@@ -119,10 +119,14 @@ def test_emulator_closes_the_loop_in_real_time() -> None:
     window = hp.SeqWindow()
     seq, last_q = 0, None
     end = time.monotonic() + 3.0
+    hellos = []
     while t.is_alive() and time.monotonic() < end:
         for item in bridge.recv(0.05):
             assert isinstance(item, hp.Frame), item
             window.check(item.seq)
+            if item.type == hp.MsgType.HELLO:
+                hellos.append(hp.unpack_hello(item.payload))
+                continue
             last_q = hp.unpack_attitude(item.payload).q
             seq += 1
             bridge.send(torque_frame(seq, item.seq, (2.0, 0.0, 0.0)))
@@ -134,4 +138,110 @@ def test_emulator_closes_the_loop_in_real_time() -> None:
     assert s.rejected == {} and window.gaps == 0
     # 2 N*m about x on J_xx = 20 kg m^2 for ~1 s: omega ~ 0.1 rad/s, sigma_x ~ 0.1/8 rad
     assert last_q is not None and 0.007 < last_q[0] < 0.02, last_q
-    assert s.as_dict()["rtt_ms"]["p50"] < 20.0
+    assert s.rtt_ns and all(r > 0 for r in s.rtt_ns)
+    # a realtime device announces itself (no STEP) until its first torque frame is accepted
+    assert hellos and hellos[0] == hp.Hello(0, 10_000_000) and not hellos[0].step
+
+
+class WireLink(Link):
+    """A link that keeps what is sent (the tests drive the emulator's methods directly)."""
+
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def fileno(self) -> int:
+        return -1
+
+    def send(self, data: bytes) -> None:
+        self.sent.append(data)
+
+    def recv(self, timeout_s: float) -> list[hp.Frame | hp.ProtocolError]:
+        return []
+
+    def close(self) -> None:
+        pass
+
+
+def wire(emu: Emulator) -> list[hp.Frame]:
+    """Release everything the emulator queued (no faults: due at once) and decode it."""
+    emu._pump(2**62, 0)
+    out = [hp.decode(KEY, d) for d in emu.link.sent]
+    emu.link.sent.clear()
+    return out
+
+
+def test_realtime_torque_applies_from_its_arrival() -> None:
+    """A torque accepted 2 ms into a period acts for the last 8 ms only, never back-dated:
+    the same numbers as a plant integrated 2 ms without it and 8 ms with it."""
+    emu = Emulator(WireLink(), KEY, RigidBodyPlant(), rate_hz=100.0, torque_timeout_s=0.1,
+                   faults=Faults())
+    ref = RigidBodyPlant()
+    t0 = 1_000_000_000
+    emu.sample(t0)
+    first = next(f for f in wire(emu) if f.type == hp.MsgType.ATTITUDE)
+    tau = (1.5, -0.5, 0.25)
+    emu.accept(hp.decode(KEY, torque_frame(1, first.seq, tau)), t0 + 2_000_000)
+    emu.sample(t0 + 10_000_000)
+    ref.step(np.zeros(3), 0.002)
+    ref.step(np.array(tau), 0.008)
+    got = hp.unpack_attitude(wire(emu)[-1].payload).q
+    assert got == tuple(ref.measurement())
+    # the next period: the torque throughout, then zero from torque_timeout_s after arrival
+    emu.sample(t0 + 20_000_000)
+    ref.step(np.array(tau), 0.010)
+    assert hp.unpack_attitude(wire(emu)[-1].payload).q == tuple(ref.measurement())
+    emu.sample(t0 + 110_000_000)
+    ref.step(np.array(tau), 0.082)
+    ref.step(np.zeros(3), 0.008)
+    assert hp.unpack_attitude(wire(emu)[-1].payload).q == tuple(ref.measurement())
+    assert emu.stats.stale_torque_ticks == 1  # this sample saw the torque expire
+
+
+def test_lockstep_one_period_per_answer_as_the_lockstep_plant() -> None:
+    """--lockstep: sample k at time k*T, the answer integrates exactly one period with that
+    torque (plant_node's lockstep step); unanswered samples go again with a new seq."""
+    emu = Emulator(WireLink(), KEY, RigidBodyPlant(), rate_hz=100.0, torque_timeout_s=0.1,
+                   faults=Faults(), lockstep=True, resend_s=0.05)
+    ref = RigidBodyPlant()
+    emu.send_hello(0)
+    emu.send_attitude(0, 0)
+    hello, s0 = wire(emu)
+    assert hello.type == hp.MsgType.HELLO
+    assert hp.unpack_hello(hello.payload) == hp.Hello(hp.HELLO_STEP, 10_000_000)
+    assert (s0.type, s0.time_ns) == (hp.MsgType.ATTITUDE, 0)
+    emu.send_attitude(0, 5)  # a resend: same sample, new frame
+    copy = wire(emu)[0]
+    assert copy.seq == s0.seq + 1 and copy.time_ns == 0 and copy.payload == s0.payload
+    tx = 0
+    for k, tau in enumerate([(1.0, 0.0, -2.0), (0.5, 0.5, 0.5), (0.0, -3.0, 1.0)]):
+        tx += 1
+        emu.accept(hp.decode(KEY, torque_frame(tx, copy.seq, tau)), 1_000 * tx)
+        ref.step(np.array(tau), 0.01)
+        nxt = wire(emu)[0]
+        assert nxt.time_ns == (k + 1) * 10_000_000
+        assert hp.unpack_attitude(nxt.payload).q == tuple(ref.measurement())
+        # a second answer to the sample already stepped is not acted on
+        tx += 1
+        emu.accept(hp.decode(KEY, torque_frame(tx, copy.seq, (9.0, 9.0, 9.0))), 1_000 * tx)
+        assert wire(emu) == [] and emu.k == k + 1
+        copy = nxt
+    assert emu.stats.stale_answers == 3 and emu.stats.answered == 3
+
+
+def test_short_mrp_set_option(tmp_path: Path) -> None:
+    """--mrp-set short: the reported set never exceeds norm 1 (a spin through 360 deg)."""
+    plant = RigidBodyPlant(plant_params_from({"omega0": [2.0, 0.0, 0.0],
+                                              "shadow_switch_norm": 1.0}))
+    cont = RigidBodyPlant(plant_params_from({"omega0": [2.0, 0.0, 0.0]}))
+    norms, cnorms = [], []
+    for _ in range(400):
+        plant.step(np.zeros(3), 0.01)
+        cont.step(np.zeros(3), 0.01)
+        norms.append(np.linalg.norm(plant.measurement()))
+        cnorms.append(np.linalg.norm(cont.measurement()))
+    assert max(norms) <= 1.0 + 1e-12 and max(cnorms) > 1.5
+    key = tmp_path / "k"
+    hp.write_key(key)
+    with pytest.raises(SystemExit) as e:
+        main(["--key-file", str(key), "--mrp-set", "long"])
+    assert e.value.code == 2

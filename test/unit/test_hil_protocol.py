@@ -51,6 +51,53 @@ def test_doc_example_frame() -> None:
     assert "\n".join(hp.iter_frames_hex(f)) in doc
 
 
+def test_doc_torque_and_hello_examples() -> None:
+    """The TORQUE and HELLO hex dumps in docs/hil_protocol.md are these frames."""
+    doc = (Path(__file__).parents[2] / "docs" / "hil_protocol.md").read_text()
+    t = hp.encode(KEY, hp.MsgType.TORQUE, 1, 12_500_000,
+                  hp.pack_torque(hp.Torque(1, (-1.5, 0.25, 2.0), 0)))
+    assert "\n".join(hp.iter_frames_hex(t)) in doc
+    h = hp.encode(KEY, hp.MsgType.HELLO, 0, 0,
+                  hp.pack_hello(hp.Hello(hp.HELLO_STEP, 10_000_000)))
+    assert "\n".join(hp.iter_frames_hex(h)) in doc
+    assert f"CRC 0x{hp.crc32(h[:-4]):08X}" in doc and f"CRC 0x{hp.crc32(t[:-4]):08X}" in doc
+    # the lengths the document states
+    assert (len(t), len(h), hp.MIN_FRAME_LEN, hp.MAX_FRAME_LEN) == (67, 54, 54, 78)
+    assert "ATTITUDE 78 bytes, TORQUE 67 bytes, HELLO 54 bytes" in doc
+
+
+def test_hello_round_trip_and_bad_fields() -> None:
+    h = hp.Hello(hp.HELLO_STEP, 20_000_000)
+    f = hp.decode(KEY, hp.encode(KEY, hp.MsgType.HELLO, 0, 5, hp.pack_hello(h)))
+    assert f.type == hp.MsgType.HELLO and hp.unpack_hello(f.payload) == h and h.step
+    assert not hp.Hello(0, 1).step
+    for payload in (struct.pack("<IIQ", 2, 0, 10), struct.pack("<IIQ", 1, 1, 10),
+                    struct.pack("<IIQ", 1, 0, 0)):
+        with pytest.raises(hp.ProtocolError) as e:
+            hp.unpack_hello(payload)
+        assert e.value.kind == "malformed"
+
+
+def test_short_datagrams_are_malformed_before_anything_else() -> None:
+    """A datagram shorter than the 18-byte header is malformed whatever it holds."""
+    for n in range(hp.HEADER.size):
+        with pytest.raises(hp.ProtocolError) as e:
+            hp.decode(KEY, bytes(n))
+        assert e.value.kind == "malformed"
+
+
+def test_wrong_direction_is_checked_after_crc_and_tag() -> None:
+    """decode accepts either direction's type; the receiver's direction check comes after
+    the CRC and the tag (document, check 4): a corrupted reflected frame counts as crc."""
+    t = hp.encode(KEY, hp.MsgType.TORQUE, 1, 0, hp.pack_torque(hp.Torque(1, (0.0, 0.0, 0.0))))
+    assert hp.decode(KEY, t).type == hp.MsgType.TORQUE
+    bad = bytearray(t)
+    bad[30] ^= 1
+    with pytest.raises(hp.ProtocolError) as e:
+        hp.decode(KEY, bytes(bad))
+    assert e.value.kind == "crc"
+
+
 def test_wrong_key_is_an_auth_failure() -> None:
     with pytest.raises(hp.ProtocolError) as e:
         hp.decode(KEY, attitude_frame(1, key=OTHER_KEY))
@@ -163,6 +210,36 @@ def test_key_file_rules(tmp_path: Path) -> None:
             hp.load_key(q)
     with pytest.raises(hp.KeyFileError, match="cannot read"):
         hp.load_key(tmp_path / "missing")
+
+
+def test_key_file_syntax_as_documented(tmp_path: Path) -> None:
+    """Whitespace anywhere is ignored, '#' lines are comments, either case; an odd digit
+    count, a trailing comment or other characters are refused; openssl's output works."""
+    key = bytes(range(32))
+    good = {
+        "openssl": key.hex() + "\n",
+        "spaced": "# comment\n  " + " ".join(f"{b:02X}" for b in key[:16]) + "\n\t"
+                  + key[16:].hex() + "  \n# end\n",
+        "split-pair": key.hex()[:5] + " " + key.hex()[5:],
+    }
+    bad = {"odd": key.hex() + "0", "trailing-comment": key.hex() + " # key",
+           "other": key.hex()[:-2] + "0x"}
+    for name, text in {**good, **bad}.items():
+        p = tmp_path / name
+        p.write_text(text)
+        os.chmod(p, 0o600)
+        if name in good:
+            assert hp.load_key(p) == key, name
+        else:
+            with pytest.raises(hp.KeyFileError, match="hexadecimal"):
+                hp.load_key(p)
+    import shutil
+    import subprocess
+
+    if shutil.which("openssl"):  # the document's recipe, verbatim
+        subprocess.run("umask 077; openssl rand -hex 32 > hil.key", shell=True, check=True,
+                       cwd=tmp_path)
+        assert len(hp.load_key(tmp_path / "hil.key")) == 32
 
 
 @settings(max_examples=4000, deadline=None, database=None,

@@ -66,7 +66,9 @@ def test_udp_ports_picked_and_given_key_used(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("top", "key"), [
-    ({"mode": "lockstep"}, "mode"),
+    ({"transport_delay_samples": 1}, "transport_delay_samples"),
+    ({"hil": {"emulator": {"mrp_set": "long"}}}, "hil.emulator.mrp_set"),
+    ({"hil": {"emulator": {"resend_s": 0.0}}}, "hil.emulator.resend_s"),
     ({"plant_kind": "hw"}, "plant_kind"),
     ({"hil": {"transprt": "udp"}}, "hil.transprt"),
     ({"hil": {"transport": "can"}}, "hil.transport"),
@@ -79,6 +81,31 @@ def test_udp_ports_picked_and_given_key_used(tmp_path: Path) -> None:
 def test_bad_hil_settings_name_the_key(tmp_path: Path, top: dict, key: str) -> None:
     with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
         load(scenario(tmp_path, **top))
+
+
+def test_lockstep_hil_run_folder(tmp_path: Path) -> None:
+    """mode lockstep: the bridge owns /clock with the plant's pacing, the emulator steps."""
+    sc = load(scenario(tmp_path, mode="lockstep", hil={"emulator": {"mrp_set": "short"}}),
+              {"duration_s": 5.0})
+    run = write_run_folder(sc, tmp_path / "run")
+    b = yaml.safe_load((run / "params" / "hil_bridge.yaml").read_text())["hil_bridge"][
+        "ros__parameters"]
+    plant = sc.nodes["plant"]
+    assert b["time_mode"] == "lockstep" and b["duration_s"] == 5.0
+    assert b["clock_period_s"] == plant["clock_period_s"]
+    assert b["lockstep_timeout_s"] == plant["lockstep_timeout_s"]
+    args = emulator_args(sc, run)
+    assert "--lockstep" in args and args[args.index("--mrp-set") + 1] == "short"
+    assert args[args.index("--resend-s") + 1] == "0.1"
+    g = expected_graph(sc)
+    assert g["/clock"][0] == {"hil_bridge"} and g["/attitude"][0] == {"hil_bridge"}
+    ref = yaml.safe_load((run / "params" / "reference.yaml").read_text())["reference"][
+        "ros__parameters"]
+    assert ref["use_sim_time"] is True
+    realtime = emulator_args(load("hil_udp"), write_run_folder(load("hil_udp"),
+                                                                tmp_path / "rt"))
+    assert "--lockstep" not in realtime
+    assert realtime[realtime.index("--mrp-set") + 1] == "continuous"
 
 
 def test_hil_section_needs_plant_kind_hil(tmp_path: Path) -> None:
