@@ -5,6 +5,10 @@ section holds that node's parameters by their declared names (see the node's ``P
 a scenario can set anything a node accepts and nothing it does not. Values are checked
 twice before launch: against the parameter specs (type, range, choices) and by building the
 cores' own frozen parameter objects, so a bad inertia or gain fails here, naming the key.
+
+A numeric key also takes a number that YAML 1.1 (PyYAML) leaves as a string, such as
+``noise_std: 1e-4`` (``launch_scripts.numeric.number_from_text``: a float key gets the
+float, an integer key only an integer literal); non-finite numbers are refused.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import yaml
 from attitude_ctrl import controller_node, reference_node
 from attitude_ctrl.reference import make_trajectory, trajectory_parameter_names
 from attitude_ctrl.ros_util import NodeConfigError, ParamSpec
+from launch_scripts.numeric import integral_hint, number_from_text
 from sim_plant import plant_node
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -105,19 +110,31 @@ def resolve_path(name_or_path: str | Path) -> Path:
                         f"that name (shipped: {known})")
 
 
+def _is_finite_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(
+        value)
+
+
 def _check_value(section: str, spec: ParamSpec, value: Any) -> Any:
+    """``value`` of ``section.<spec.name>`` checked against the spec's type (the default's),
+    range and choices, numeric strings such as '1e-4' read as numbers (module docstring);
+    ScenarioError naming the key otherwise."""
     key = f"{section}.{spec.name}"
     d = spec.default
     if isinstance(d, bool):
         if not isinstance(value, bool):
             raise ScenarioError(f"{key}: expected true/false, got {value!r}")
     elif isinstance(d, float):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ScenarioError(f"{key}: expected a number [{spec.unit}], got {value!r}")
+        value = number_from_text(value)
+        if not _is_finite_number(value):
+            raise ScenarioError(f"{key}: expected a finite number [{spec.unit}], got "
+                                f"{value!r}")
         value = float(value)
     elif isinstance(d, int):
+        value = number_from_text(value, integer=True)
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(f"{key}: expected an integer [{spec.unit}], got {value!r}")
+            raise ScenarioError(f"{key}: expected an integer [{spec.unit}], got {value!r}"
+                                f"{integral_hint(value)}")
     elif isinstance(d, str):
         if not isinstance(value, str):
             raise ScenarioError(f"{key}: expected a string, got {value!r}")
@@ -125,9 +142,11 @@ def _check_value(section: str, spec: ParamSpec, value: Any) -> Any:
         if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
             raise ScenarioError(f"{key}: expected a list of strings, got {value!r}")
     elif isinstance(d, list):
-        if not isinstance(value, list) or not all(
-                isinstance(x, int | float) and not isinstance(x, bool) for x in value):
-            raise ScenarioError(f"{key}: expected a list of numbers [{spec.unit}], got {value!r}")
+        if isinstance(value, list):
+            value = [number_from_text(x) for x in value]
+        if not isinstance(value, list) or not all(_is_finite_number(x) for x in value):
+            raise ScenarioError(f"{key}: expected a list of finite numbers [{spec.unit}], got "
+                                f"{value!r}")
         if len(value) != len(d):
             raise ScenarioError(f"{key}: expected {len(d)} values, got {len(value)}")
         value = [float(x) for x in value]
@@ -166,6 +185,9 @@ def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> S
         if key not in RUN_KEYS:
             raise ScenarioError(f"{key}: unknown scenario key (known: {', '.join(RUN_KEYS)})")
     raw.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    for key in ("duration_s", "rate_hz", "transport_delay_samples"):
+        if key in raw:
+            raw[key] = number_from_text(raw[key], integer=key == "transport_delay_samples")
     sc = Scenario(
         name=str(raw.get("name", path.stem)), description=str(raw.get("description", "")),
         mode=raw.get("mode", "lockstep"), duration_s=raw.get("duration_s", 120.0),
@@ -180,8 +202,8 @@ def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> S
         value = getattr(sc, key)
         if not isinstance(value, typ) or (typ != (bool,) and isinstance(value, bool)):
             raise ScenarioError(f"{key}: bad value {value!r} ({RUN_KEYS[key]})")
-    if not sc.duration_s > 0:
-        raise ScenarioError(f"duration_s: must be > 0, got {sc.duration_s}")
+    if not (sc.duration_s > 0 and math.isfinite(sc.duration_s)):
+        raise ScenarioError(f"duration_s: must be finite and > 0, got {sc.duration_s}")
     if not 1.0 <= sc.rate_hz <= 10000.0:
         raise ScenarioError(f"rate_hz: must be within [1, 10000] Hz, got {sc.rate_hz}")
     if sc.transport_delay_samples < 0:
@@ -207,6 +229,8 @@ def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> S
     traj_params = (raw.get("reference") or {}).get("params") or {}
     if not isinstance(traj_params, dict):
         raise ScenarioError("reference.params: expected a mapping of trajectory parameters")
+    traj_params = {k: [number_from_text(x) for x in v] if isinstance(v, list)
+                   else number_from_text(v) for k, v in traj_params.items()}
     known = trajectory_parameter_names(ref["trajectory"])
     for key in traj_params:
         if key not in known:
@@ -315,11 +339,12 @@ def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:
             raise ScenarioError(f"hil.emulator.{key}: unknown setting (known: "
                                 f"{', '.join([*HIL_EMULATOR_KEYS, *HIL_EMULATOR_CHOICES])})")
         default, low, high, unit = HIL_EMULATOR_KEYS[key]
-        if isinstance(value, bool) or not isinstance(value, int | float) or (
-                isinstance(default, int) and not isinstance(value, int)):
+        number = emu_given[key] = number_from_text(value, integer=isinstance(default, int))
+        if isinstance(number, bool) or not isinstance(number, int | float) or (
+                isinstance(default, int) and not isinstance(number, int)):
             raise ScenarioError(f"hil.emulator.{key}: expected a number [{unit}], got {value!r}")
-        if not low <= value <= high:
-            raise ScenarioError(f"hil.emulator.{key}: {value} is outside [{low}, {high}] {unit}")
+        if not low <= number <= high:
+            raise ScenarioError(f"hil.emulator.{key}: {number} is outside [{low}, {high}] {unit}")
     for key, (default, *_rest) in HIL_EMULATOR_KEYS.items():
         emulator[key] = emu_given.get(key, default)
     for key, (default, _choices) in HIL_EMULATOR_CHOICES.items():
