@@ -223,19 +223,27 @@ def bad_inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return _bad_inputs(tmp_path_factory.mktemp("bad"))
 
 
-@pytest.mark.parametrize("case", ["truncated", "corrupted", "not_ros2", "no_log",
-                                  "metadata_disagrees"])
+BAD_TARGETS = [(case, named) for case in ("truncated", "corrupted", "not_ros2", "no_log",
+                                          "metadata_disagrees")
+               for named in ("folder", "mcap_file") if (case, named) != ("no_log", "mcap_file")]
+
+
+@pytest.mark.parametrize(("case", "named"), BAD_TARGETS)
 @pytest.mark.parametrize("command", ["info", "report", "play", "resim"])
 def test_bad_input_one_line_nonzero_nothing_written(
-        bad_inputs: dict[str, Path], case: str, command: str,
+        bad_inputs: dict[str, Path], case: str, command: str, named: str,
         capsys: pytest.CaptureFixture[str]) -> None:
+    """Also when the bag is named by its MCAP file: the one file metadata.yaml lists is
+    that bag, so metadata.yaml is still checked against it."""
     folder = bad_inputs[case]
+    target = folder / "bag" / "bag_0.mcap" if named == "mcap_file" else folder
     before = snapshot(folder.parent)
-    code = log_tool.main([command, str(folder)])
+    code = log_tool.main([command, str(target)])
     err = capsys.readouterr().err
     assert code == 1, err
     assert len(err.strip().splitlines()) == 1 and err.startswith(f"attitude-log {command}: ")
     assert "Traceback" not in err
+    assert str((folder if case == "no_log" else folder / "bag").absolute()) in err, err
     assert snapshot(folder.parent) == before
 
 
