@@ -20,6 +20,17 @@ The two integrals of eq. 30 use the trapezoidal rule over the same h. "zoh"
 baselines for the benchmark only. No ω, no ė and no differentiation of q is used anywhere:
 W_d and Ẇ_d come from the reference's closed-form q_d, q̇_d, q̈_d, q⃛_d.
 
+Input stage: either MRP set is accepted. σ and its shadow set −σ/|σ|² are the same
+attitude, and sources differ in which they report (attitude sensors the short set |σ| ≤ 1,
+the simulated plant by default the continuous set); a switch between them is a jump of
+|σ| + 1/|σ| ≥ 2 in q that the filter would take for a huge error step. Each accepted sample
+uses whichever of σ, −σ/|σ|² is nearer (Euclidean, in MRP space) the last accepted q — the
+q_d of the same stamp on the first sample and on a gap restart — which is the continuous
+branch whenever q moves less than 1 per sample, and the identity on a continuous input. The
+two distances compare in closed form: the shadow is nearer r iff 2 σ·r < |σ|² − 1 (σ = 0
+and a |σ|² that overflows keep σ). Telemetry counts the samples that used the shadow
+(``n_shadowed``) and the choice changes (``n_input_switches``).
+
 Rejected samples (non-finite measurement or reference, stamp not after the last accepted
 one, non-finite result) leave every state untouched; the step then returns the last
 accepted torque (zero before the first) with ``accepted=False`` and a status/counter in the
@@ -184,6 +195,13 @@ class ControllerTelemetry:
     n_restarts: int  #: filter restarts after a gap > max_step_s
     stamp_ns: int  #: stamp of this sample [ns]
     dt_s: float  #: interval since the previous accepted sample [s] (0 on initialization)
+    #: True when the input stage used the shadow set −σ/|σ|² of this sample's σ_BN
+    shadowed: bool = False
+    #: accepted samples since reset on which the input stage used the shadow set
+    n_shadowed: int = 0
+    #: accepted samples since reset whose set choice differs from the previous accepted
+    #: sample's (= how often the source switched MRP sets)
+    n_input_switches: int = 0
 
 
 def foh_coefficients(a: float, h_s: float) -> tuple[float, float, float]:
@@ -210,6 +228,8 @@ def zoh_coefficients(a: float, h_s: float) -> tuple[float, float, float]:
 
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_INF = math.inf
+_new_object = object.__new__
 _ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
@@ -286,6 +306,8 @@ class AdaptiveController:
         self._theta: tuple[float, ...] = self.params.theta_hat0
         self._tau: tuple[float, float, float] = _ZERO3
         self._saturated = False
+        self._q: tuple[float, float, float] = _ZERO3  # last accepted q (after the input stage)
+        self._shadowed = False  # the last accepted sample used the shadow set
         self._h_cache = (-1, 0.0, 0.0, 0.0)
         self.n_steps = 0
         self.n_rejected_measurement = 0
@@ -293,6 +315,8 @@ class AdaptiveController:
         self.n_rejected_stamp = 0
         self.n_rejected_output = 0
         self.n_restarts = 0
+        self.n_shadowed = 0
+        self.n_input_switches = 0
 
     # -- read-only views of the state (copies) -------------------------------------------
     @property
@@ -331,11 +355,22 @@ class AdaptiveController:
             self._theta,
             self._tau,
             self._saturated,
+            self._q,
+            self._shadowed,
             self.n_steps,
+            self.n_shadowed,
+            self.n_input_switches,
         )
 
-    def _telemetry(self, stamp_ns: int, status: str, accepted: bool, dt_s: float) -> Any:
-        return ControllerTelemetry(
+    def _telemetry(
+        self, stamp_ns: int, status: str, accepted: bool, dt_s: float
+    ) -> ControllerTelemetry:
+        # Filled without the dataclass __init__: a frozen dataclass sets each of its 19
+        # fields through object.__setattr__ (2.7 µs of a ~20 µs step, measured), one dict
+        # update costs 0.7 µs. The instance is the same (frozen, same fields, same repr);
+        # test_controller.py checks the field set against dataclasses.fields.
+        tel = _new_object(ControllerTelemetry)
+        tel.__dict__.update(
             e=np.array(self._e),
             e_f=np.array(self._ef),
             p=np.array(self._p),
@@ -352,7 +387,11 @@ class AdaptiveController:
             n_restarts=self.n_restarts,
             stamp_ns=stamp_ns,
             dt_s=dt_s,
+            shadowed=self._shadowed,
+            n_shadowed=self.n_shadowed,
+            n_input_switches=self.n_input_switches,
         )
+        return tel
 
     def _reject(self, stamp_ns: int, status: str) -> tuple[np.ndarray, ControllerTelemetry]:
         if status == STATUS_BAD_MEAS:
@@ -369,6 +408,10 @@ class AdaptiveController:
         self, stamp_ns: int, sigma_BN: np.ndarray, ref: ReferenceSample
     ) -> tuple[np.ndarray, ControllerTelemetry]:
         """Process one sample: stamp [ns], measured σ_BN (3,), reference at that stamp.
+
+        σ_BN may be either MRP set of the attitude (short or continuous, switched at any
+        sample): the input stage uses the one nearer the last accepted q (see the module
+        docstring); ``telemetry.shadowed`` says whether it replaced σ_BN by −σ_BN/|σ_BN|².
 
         Returns (τ_B [N·m] (3,), telemetry). Raises TypeError/ValueError only for
         programming errors (non-integer stamp, wrong array shapes).
@@ -390,17 +433,24 @@ class AdaptiveController:
         if not (_finite3(r0) and _finite3(r1) and _finite3(r2) and _finite3(r3)):
             return self._reject(stamp_ns, STATUS_BAD_REF)
 
-        qv = (q[0], q[1], q[2])
         qd = (r0[0], r0[1], r0[2])
         qd1 = (r1[0], r1[1], r1[2])
         k = self._k
         gam = self._gamma
-        e = (qd[0] - qv[0], qd[1] - qv[1], qd[2] - qv[2])
-
-        # -- filter (eqs. 18-19) ---------------------------------------------------------
         dt_ns = stamp_ns - self._stamp_ns
         first = not self._started
         restart = (not first) and dt_ns > self._max_step_ns
+
+        # -- input stage: σ_BN or its shadow set, whichever is nearer the last accepted q
+        # (q_d on the first sample and after a gap restart); see select_mrp_set
+        q0, q1, q2 = q
+        ss = q0 * q0 + q1 * q1 + q2 * q2
+        rq = qd if (first or restart) else self._q
+        shadowed = 2.0 * (q0 * rq[0] + q1 * rq[1] + q2 * rq[2]) < ss - 1.0 and ss < _INF
+        qv = (-q0 / ss, -q1 / ss, -q2 / ss) if shadowed else (q0, q1, q2)
+        e = (qd[0] - qv[0], qd[1] - qv[1], qd[2] - qv[2])
+
+        # -- filter (eqs. 18-19) ---------------------------------------------------------
         if first or restart:
             p = (k * e[0], k * e[1], k * e[2])
             h = 0.0
@@ -497,6 +547,13 @@ class AdaptiveController:
         self._theta = theta
         self._tau = tau
         self._saturated = saturated
+        self._q = qv
+        if shadowed:
+            self.n_shadowed += 1
+        if shadowed != self._shadowed:
+            if not first:
+                self.n_input_switches += 1
+            self._shadowed = shadowed
         self.n_steps += 1
         if restart:
             self.n_restarts += 1

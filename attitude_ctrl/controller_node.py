@@ -4,7 +4,9 @@ Subscribes to exactly two topics, the attitude samples (``AttitudeMRP``) and the
 (``AttitudeReference``); publishes ``TorqueCommand`` and ``ControllerState`` once per attitude
 sample. It never sees an angular velocity. All algorithm lives in
 ``attitude_ctrl.controller.AdaptiveController``; this node converts messages, pairs each
-sample with the reference at its stamp (``ReferenceBuffer``) and publishes.
+sample with the reference at its stamp (``ReferenceBuffer``) and publishes. Either MRP set
+may arrive (a sensor's short set or the continuous one): the core's input stage chooses, and
+the node only logs a line when that choice changes.
 
 Time modes: ``lockstep`` pairs a sample with the reference stamped exactly at the sample's
 stamp (deterministic); ``realtime`` brings the newest reference to the sample's stamp with
@@ -118,6 +120,7 @@ class ControllerNode(Node):
         self.n_rejected_stamp = 0
         self.n_stale = 0
         self.last: ControllerTelemetry | None = None  # last accepted step's telemetry
+        self.input_shadowed = False  # the core's input stage used the shadow MRP set
         self.torque_pub = self.create_publisher(TorqueCommand, itf.TORQUE.name,
                                                 qos_profile(itf.TORQUE))
         self.state_pub = self.create_publisher(ControllerState, itf.CONTROLLER_STATE.name,
@@ -203,9 +206,23 @@ class ControllerNode(Node):
         if self.lockstep:
             self.refs.discard_before(stamp_ns)
         if tel.accepted:
+            if tel.shadowed != self.input_shadowed:
+                self.input_shadowed = tel.shadowed
+                self.log_input_set(msg, tel)
             self.publish(msg, tel, STATUS_CODES.get(tel.status, ControllerState.STATUS_OK), "")
         else:
             self.publish(msg, tel, ControllerState.STATUS_HELD, tel.status)
+
+    def log_input_set(self, msg: cdr.AttitudeSample, tel: ControllerTelemetry) -> None:
+        """One line when the core's input stage changes MRP set (the source switched sets;
+        the core keeps q continuous, docs/algorithms.md "Either MRP set")."""
+        q = msg.q
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+        used = "its shadow set -q/|q|^2" if tel.shadowed else "the set as given"
+        self.get_logger().info(
+            f"seq {msg.seq}: attitude |q| = {norm:.4g} taken as {used} (the set nearer the "
+            f"last accepted q, or q_d on a (re)start); {tel.n_input_switches} set changes, "
+            f"{tel.n_shadowed} samples on the shadow set so far", throttle_duration_sec=1.0)
 
     def hold(self, msg: cdr.AttitudeSample, why: str) -> None:
         """Answer a sample without touching the controller state."""

@@ -30,6 +30,7 @@ __all__ = [
     "inertia_from_theta",
     "mrp_to_dcm",
     "mrp_to_quat",
+    "nearer_mrp_set",
     "omega_from_mrp_rates",
     "quat_compose",
     "quat_to_dcm",
@@ -157,6 +158,30 @@ def shadow_set(sigma: np.ndarray) -> np.ndarray:
     if s == 0.0:
         raise ValueError("sigma: the identity attitude has its shadow set at infinity")
     return -q / s
+
+
+def nearer_mrp_set(sigma: np.ndarray, sigma_ref: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Of σ and its shadow set −σ/|σ|² (the same attitude), the one nearer ``sigma_ref``.
+
+    Returns (the chosen MRP (3,), True when it is the shadow). "Nearer" is the Euclidean
+    distance in MRP space; a tie, σ = 0 (shadow at infinity) and a non-finite shadow keep σ.
+    The two sets are |σ| + 1/|σ| ≥ 2 apart, so the choice follows a continuous MRP branch
+    whenever ``sigma_ref`` (the previous point of that branch) is less than 1 from it. This
+    is the plain statement of the controller's input stage (AdaptiveController.step does the
+    same in closed form on floats: the shadow is nearer r iff 2 σ·r < |σ|² − 1).
+    """
+    q = _vec3(sigma, "sigma")
+    r = _vec3(sigma_ref, "sigma_ref")
+    with np.errstate(over="ignore"):
+        s = float(q @ q)
+    if s == 0.0 or not np.isfinite(s):
+        return q.copy(), False
+    sh = -q / s
+    d_sh = sh - r
+    d_q = q - r
+    if float(d_sh @ d_sh) < float(d_q @ d_q):
+        return sh, True
+    return q.copy(), False
 
 
 def mrp_to_quat(sigma: np.ndarray) -> np.ndarray:

@@ -11,11 +11,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from scipy.integrate import solve_ivp
 
-from attitude_ctrl.controller import ControllerParams
+from attitude_ctrl.controller import AdaptiveController, ControllerParams
 from attitude_ctrl.reference import PaperTrajectory
-from sim_plant.closed_loop import continuous_closed_loop, run_sampled
+from sim_plant.closed_loop import ClosedLoopResult, continuous_closed_loop, run_sampled
+from sim_plant.plant import PlantParams, RigidBodyPlant
 
 J_TRUE = np.array([[20.0, 1.2, 0.9], [1.2, 17.0, 1.4], [0.9, 1.4, 15.0]])
 J_INV = np.linalg.inv(J_TRUE)
@@ -171,3 +173,53 @@ def test_long_run_converges_and_identifies_off_diagonal_inertia() -> None:
     assert e_norm[last].max() < 0.01 * e_norm[res.t_s <= 10.0].max()
     off = res.theta_hat[last, 3:]
     assert np.abs(off - np.array([1.2, 0.9, 1.4])).max() <= 0.03, off[-1]
+
+
+def _replay(res: ClosedLoopResult, plant_params: PlantParams) -> tuple[int, int, int]:
+    """Re-run a delay-free run's plant with its recorded torques (deterministic: the same
+    states) and a fresh controller on its measurements. Returns (samples published on the
+    other set than the continuous truth, samples the controller's input stage replaced,
+    samples whose torque differs from the run's)."""
+    plant = RigidBodyPlant(plant_params)
+    ctrl = AdaptiveController()
+    traj = PaperTrajectory()
+    other = shadowed = differ = 0
+    for n in range(res.n_samples_run):
+        stamp = n * 10_000_000
+        meas = plant.measurement()
+        other += int(np.abs(meas - plant.sigma_BN).max() > 1e-6)
+        tau, tel = ctrl.step(stamp, meas, traj.sample(stamp * 1e-9))
+        shadowed += int(tel.shadowed)
+        differ += int(not np.array_equal(tau, res.tau_B[n]))
+        if n + 1 < res.n_samples_run:
+            plant.step(res.tau_B[n], 0.01)
+    return other, shadowed, differ
+
+
+def test_short_set_measurements_give_the_continuous_closed_loop() -> None:
+    """Paper scenario, 120 s at 100 Hz, the plant publishing the shadow set whenever the
+    published |σ| exceeds 1 (a sensor's short set) or 1.5 (hysteresis, a device that also
+    sends long sets): the input stage makes the loop the unswitched one.
+
+    Measured: the true |σ| exceeds 1 on 807 of 12001 samples (the controller without the
+    input stage diverged at 3.08 s on the short set). At norm 1 the run is bit-identical (the
+    plant publishes its internal short state and the controller forms the shadow with the
+    same float operations as the plant's continuous branch); at 1.5 max|Δe| = 1.7e-14 and
+    max|Δθ̂| = 2.2e-11 kg·m² (shadow of a shadow: rounding). Tolerances: 1e-12 and 1e-9.
+    """
+    cont = run_sampled(PaperTrajectory(), 100.0, 120.0)
+    assert cont.bounded
+    assert int((np.linalg.norm(cont.sigma_BN, axis=1) > 1.0).sum()) > 700
+    # the unswitched loop never has its input replaced: the input stage is the identity
+    assert _replay(cont, PlantParams()) == (0, 0, 0)
+    for lim in (1.0, 1.5):
+        pp = PlantParams(shadow_switch_norm=lim)
+        sw = run_sampled(PaperTrajectory(), 100.0, 120.0, plant_params=pp)
+        assert sw.bounded, lim
+        other, shadowed, differ = _replay(sw, pp)
+        assert other > 700 and shadowed == other and differ == 0, (lim, other, shadowed)
+        assert np.abs(sw.e - cont.e).max() <= 1e-12, lim
+        assert np.abs(sw.theta_hat - cont.theta_hat).max() <= 1e-9, lim
+        e_end = np.linalg.norm(sw.e[-1])
+        assert e_end == pytest.approx(np.linalg.norm(cont.e[-1]), rel=1e-9)
+        assert e_end < 0.01

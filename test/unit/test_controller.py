@@ -4,11 +4,12 @@ saturation, the gap restart and parameter validation."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad, solve_ivp
 
@@ -19,7 +20,13 @@ from attitude_ctrl.controller import (
     foh_coefficients,
     zoh_coefficients,
 )
-from attitude_ctrl.mrp import T_of, regressor_W, regressor_W_dot
+from attitude_ctrl.mrp import (
+    T_of,
+    nearer_mrp_set,
+    regressor_W,
+    regressor_W_dot,
+    shadow_set,
+)
 from attitude_ctrl.reference import HoldTrajectory, PaperTrajectory, ReferenceSample
 
 MS = 1_000_000  # ns per ms
@@ -268,7 +275,11 @@ def test_gap_longer_than_max_step_restarts_the_filter_and_keeps_theta() -> None:
     r = _ref_at(t_ns * 1e-9)
     _, tel = ctrl.step(t_ns, q, r)
     assert tel.accepted and tel.status == "restarted_after_gap" and tel.n_restarts == 1
-    np.testing.assert_allclose(tel.p, 50.0 * (r.q_d - q), atol=1e-14)
+    # a restart re-chooses the MRP set like a first sample: nearer q_d (here the shadow of
+    # this |q| = 1.44 sample; the last accepted q would have kept it as given)
+    q_used, shadowed = nearer_mrp_set(q, r.q_d)
+    assert shadowed and tel.shadowed
+    np.testing.assert_allclose(tel.p, 50.0 * (r.q_d - q_used), atol=1e-14)
     np.testing.assert_allclose(tel.theta_hat, th, atol=1e-9)
     _, tel = ctrl.step(t_ns + 10 * MS, _meas(41), _ref_at(t_ns * 1e-9 + 0.01))
     assert tel.status == "ok" and tel.n_restarts == 1
@@ -340,3 +351,174 @@ def test_k_is_one_plus_k_s() -> None:
     for bad in (1.0, 0.5, math.nan):
         with pytest.raises(ValueError, match="k: must be"):
             ControllerParams.from_k(bad)
+
+
+# -- input stage: either MRP set ---------------------------------------------------------
+def _axis_angle_mrp(axis: np.ndarray, phi: float) -> np.ndarray:
+    """The continuous MRP branch of a rotation φ [rad] about ``axis``: â tan(φ/4)."""
+    return axis / np.linalg.norm(axis) * math.tan(phi / 4.0)
+
+
+def _path(a0: list[float], a1: list[float], phi0: float, phi1: float, n: int) -> np.ndarray:
+    """n samples of a continuous MRP path: angle φ0 → φ1 about an axis turning a0 → a1."""
+    out = []
+    for i in range(n):
+        s = i / (n - 1)
+        axis = (1.0 - s) * np.array(a0) + s * np.array(a1)
+        out.append(_axis_angle_mrp(axis, phi0 + (phi1 - phi0) * s))
+    return np.array(out)
+
+
+axis_st = st.tuples(st.floats(0.0, math.pi), st.floats(0.0, 2.0 * math.pi)).map(
+    lambda a: [math.sin(a[0]) * math.cos(a[1]), math.sin(a[0]) * math.sin(a[1]), math.cos(a[0])]
+)  # unit axes, by polar and azimuth angle
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    axis_st,
+    st.lists(st.floats(-0.4, 0.4), min_size=3, max_size=3),
+    st.floats(-1.6 * math.pi, 1.6 * math.pi),
+    st.floats(-1.6 * math.pi, 1.6 * math.pi),
+    st.lists(st.booleans(), min_size=80, max_size=80),
+    st.sampled_from(["mask", "short", "long"]),
+)
+def test_input_stage_recovers_the_continuous_branch_whatever_set_is_given(
+    a0: list[float], da: list[float], phi0: float, phi1: float, mask: list[bool], kind: str
+) -> None:
+    """A continuous MRP path (|σ| up to 3.1, crossing |σ| = 1 on most draws) given to the
+    controller as a random mix of the two sets, as the short set (a sensor) or as the long
+    set, gives the same outputs as the continuous path itself, and the set the input stage
+    chose (q = q_d − e) is a continuous branch: the path, or its shadow throughout when the
+    first sample's shadow is nearer q_d."""
+    path = _path(a0, list(np.array(a0) + np.array(da)), phi0, phi1, 80)
+    q_d0 = _ref_at(0.0).q_d
+    start_shadowed = nearer_mrp_set(path[0], q_d0)[1]
+    norms = np.linalg.norm(path, axis=1)
+    if start_shadowed:
+        assume(norms.min() > 1e-3)  # the shadow branch passes 360° otherwise
+    branch = np.array([shadow_set(q) for q in path]) if start_shadowed else path
+    steps = np.linalg.norm(np.diff(branch, axis=0), axis=1)
+    assume(steps.max() < 0.9)  # the rule's condition: |Δq| < 1 per sample on the branch
+    if kind == "short":
+        flip = norms > 1.0
+    elif kind == "long":
+        flip = norms < 1.0
+    else:
+        flip = np.array(mask)
+    flip &= norms > 1e-3  # a shadow of 1e3 at most
+    given_q = np.array([shadow_set(q) if f else q for q, f in zip(path, flip, strict=True)])
+    cont = AdaptiveController()
+    mixed = AdaptiveController()
+    chosen = []
+    for n in range(80):
+        t_ns = n * 10 * MS
+        r = _ref_at(t_ns * 1e-9)
+        _, tc = cont.step(t_ns, path[n], r)
+        _, tm = mixed.step(t_ns, given_q[n], r)
+        for key in ("e", "p", "e_f", "theta_hat", "tau_B"):
+            want = getattr(tc, key)
+            scale = max(1.0, float(np.abs(want).max()))
+            np.testing.assert_allclose(getattr(tm, key), want, rtol=0, atol=1e-12 * scale,
+                                       err_msg=key)
+        chosen.append(r.q_d - tm.e)
+    chosen_arr = np.array(chosen)
+    np.testing.assert_allclose(chosen_arr, branch, rtol=1e-12, atol=1e-14)
+    # counters: samples on which the given set was replaced, and changes of that choice
+    used = [bool(f) != bool(start_shadowed) for f in flip]
+    assert tm.n_shadowed == sum(used)
+    assert tm.n_input_switches == sum(a != b for a, b in itertools.pairwise(used))
+
+
+def test_input_stage_is_the_identity_on_a_continuous_input() -> None:
+    """Continuous input nearer q_d than its shadow at the start: never replaced, so the
+    arithmetic is that of a controller without the input stage (bit-identical)."""
+    path = _path([0.1, 0.3, 1.0], [0.5, -0.2, 1.0], 0.2, 1.5 * math.pi, 200)  # |σ| to 2.4
+    ctrl = AdaptiveController()
+    for n, q in enumerate(path):
+        t_ns = n * 10 * MS
+        _, tel = ctrl.step(t_ns, q, _ref_at(t_ns * 1e-9))
+        assert not tel.shadowed
+        np.testing.assert_array_equal(tel.e, _ref_at(t_ns * 1e-9).q_d - q)
+    assert tel.n_shadowed == 0 and tel.n_input_switches == 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.floats(-4.0, 4.0), min_size=3, max_size=3),
+    st.lists(st.floats(-4.0, 4.0), min_size=3, max_size=3),
+)
+def test_first_sample_takes_the_set_nearer_q_d_as_the_plain_rule(
+    sigma: list[float], q_d: list[float]
+) -> None:
+    """The step's closed form (shadow nearer r iff 2σ·r < |σ|² − 1) against the plain
+    distances of mrp.nearer_mrp_set, with r = q_d on the first sample."""
+    q = np.array(sigma)
+    r = np.array(q_d)
+    s = float(q @ q)
+    if s > 0.0:  # away from ties (|Δd²| below rounding), either choice is right
+        assert abs(2.0 * float(q @ r) - (s - 1.0)) > 1e-9 * (1.0 + s + abs(float(q @ r)))
+    want, want_sh = nearer_mrp_set(q, r)
+    _, tel = AdaptiveController().step(0, q, HoldTrajectory(tuple(q_d)).sample(0.0))
+    assert tel.shadowed == want_sh and tel.n_shadowed == int(want_sh)
+    np.testing.assert_allclose(r - tel.e, want, rtol=1e-14, atol=1e-14)
+
+
+def test_input_stage_edge_cases() -> None:
+    r = _ref_at(0.0)  # |q_d| = 1
+    # σ = 0: the shadow is at infinity, σ is kept
+    _, tel = AdaptiveController().step(0, np.zeros(3), r)
+    assert not tel.shadowed
+    np.testing.assert_array_equal(tel.e, r.q_d)
+    # the shadow of q_d itself (|q_d| = 1: −q_d, 180° the other way round) becomes q_d: e = 0
+    _, tel = AdaptiveController().step(0, -r.q_d, r)
+    assert tel.shadowed
+    np.testing.assert_allclose(tel.e, 0.0, atol=1e-15)
+    # |σ|² overflowing has no computable shadow: kept, then rejected as before
+    ctrl = AdaptiveController()
+    _run(ctrl, 0, 3)
+    _, tel = ctrl.step(30 * MS, np.array([1e160, 1e160, 1e160]), _ref_at(0.03))
+    assert tel.status == "rejected_nonfinite_output" and tel.n_shadowed == 0
+
+
+def test_reset_mid_run_clears_the_input_stage() -> None:
+    """After a run that ended on the long branch (memory |q| = 2.4), a reset forgets it:
+    the next sample chooses as on a fresh controller (nearer q_d), not nearer the old q."""
+    ctrl = AdaptiveController()
+    path = _path([0.0, 0.0, 1.0], [0.0, 0.0, 1.0], 0.0, 1.5 * math.pi, 120)  # σ_z → 2.41
+    for n, q in enumerate(path):  # given as the short set
+        t_ns = n * 10 * MS
+        _, tel = ctrl.step(t_ns, shadow_set(q) if q @ q > 1.0 else q, _ref_at(t_ns * 1e-9))
+    assert tel.shadowed and tel.n_shadowed > 10 and tel.n_input_switches == 1
+    np.testing.assert_allclose(_ref_at(t_ns * 1e-9).q_d - tel.e, path[-1], rtol=1e-13)
+    ctrl.reset()
+    fresh = AdaptiveController()
+    assert ctrl.state_snapshot() == fresh.state_snapshot()
+    hold = HoldTrajectory((0.0, 0.0, 0.45)).sample(0.0)
+    # σ = (0, 0, −0.5): nearer q_d as given (0.95 vs 1.55); its shadow (0, 0, 2) would be
+    # the choice nearer the pre-reset memory (0, 0, 2.41)
+    for n in range(5):
+        q = np.array([0.0, 0.0, -0.5 + 0.01 * n])
+        a = ctrl.step(n * 10 * MS, q, hold)
+        b = fresh.step(n * 10 * MS, q, hold)
+        np.testing.assert_array_equal(a[0], b[0])
+        assert not a[1].shadowed and a[1].n_shadowed == 0 and a[1].n_input_switches == 0
+        np.testing.assert_array_equal(a[1].e, hold.q_d - q)
+
+
+def test_telemetry_is_the_dataclass_with_every_field() -> None:
+    """The step fills ControllerTelemetry without its __init__ (speed): same fields, still
+    frozen, and equal to one built by the dataclass constructor."""
+    import dataclasses
+
+    from attitude_ctrl.controller import ControllerTelemetry
+
+    _, tel = AdaptiveController().step(0, _meas(0), _ref_at(0.0))
+    names = [f.name for f in dataclasses.fields(ControllerTelemetry)]
+    assert list(vars(tel)) == names
+    again = ControllerTelemetry(**vars(tel))
+    assert repr(again) == repr(tel)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tel.accepted = False  # type: ignore[misc]
+    _, bad = AdaptiveController().step(0, np.array([np.nan, 0, 0]), _ref_at(0.0))
+    assert list(vars(bad)) == names

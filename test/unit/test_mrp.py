@@ -24,6 +24,7 @@ from attitude_ctrl.mrp import (
     inertia_from_theta,
     mrp_to_dcm,
     mrp_to_quat,
+    nearer_mrp_set,
     quat_compose,
     quat_to_dcm,
     quat_to_mrp,
@@ -246,3 +247,52 @@ def test_shapes_and_errors() -> None:
     with pytest.raises(ValueError, match="quat"):
         quat_to_mrp(np.zeros(4))
     assert regressor_W(np.zeros(3), np.zeros(3), np.zeros(3)).shape == (3, 6)
+
+
+@SETTINGS
+@given(vec, vec)
+def test_nearer_mrp_set_is_the_same_attitude_and_the_nearer_one(q: np.ndarray,
+                                                                 r: np.ndarray) -> None:
+    """nearer_mrp_set: the same attitude, never farther from the reference than the other
+    set, and the closed form the controller uses (shadow nearer r iff 2 σ·r < |σ|² − 1)."""
+    got, shadowed = nearer_mrp_set(q, r)
+    s = float(q @ q)
+    if s < 1e-6:
+        assert not shadowed
+        np.testing.assert_array_equal(got, q)
+        return
+    other = q if shadowed else shadow_set(q)
+    np.testing.assert_allclose(mrp_to_dcm(got), mrp_to_dcm(q), atol=1e-9)
+    assert np.linalg.norm(got - r) <= np.linalg.norm(other - r)
+    # the two sets are |σ| + 1/|σ| ≥ 2 apart
+    gap = np.linalg.norm(q - shadow_set(q))
+    assert gap == pytest.approx(np.sqrt(s) + 1.0 / np.sqrt(s), rel=1e-12) and gap >= 2.0 - 1e-12
+    margin = 2.0 * float(q @ r) - (s - 1.0)
+    if abs(margin) > 1e-9 * (1.0 + s + abs(float(q @ r))):
+        assert shadowed == (margin < 0.0)
+
+
+@SETTINGS
+@given(vec, arrays(np.float64, 3, elements=st.floats(-0.99, 0.99)))
+def test_nearer_mrp_set_follows_a_branch_that_moves_less_than_one(q: np.ndarray,
+                                                                    step: np.ndarray) -> None:
+    """Whatever set the next point is given in, the choice nearer the previous point of a
+    continuous branch is the branch's next point when it moved less than 1."""
+    step = step * (0.99 / max(1.0, float(np.linalg.norm(step))))  # |Δ| < 1
+    nxt = q + step
+    if float(nxt @ nxt) < 1e-6:
+        return
+    for given_q in (nxt, shadow_set(nxt)):
+        got, _ = nearer_mrp_set(given_q, q)
+        np.testing.assert_allclose(got, nxt, rtol=1e-12, atol=1e-12)
+
+
+def test_nearer_mrp_set_edge_cases() -> None:
+    np.testing.assert_array_equal(nearer_mrp_set(np.zeros(3), np.ones(3))[0], np.zeros(3))
+    big = np.array([1e160, 1e160, 1e160])  # |σ|² overflows: no computable shadow
+    got, shadowed = nearer_mrp_set(big, np.zeros(3))
+    assert not shadowed and np.array_equal(got, big)
+    got, shadowed = nearer_mrp_set(np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 1.0]))
+    assert shadowed and np.array_equal(got, [0.0, 0.0, 1.0])  # 180°: −σ is the shadow
+    with pytest.raises(ValueError, match="sigma_ref"):
+        nearer_mrp_set(np.zeros(3), np.zeros(2))
