@@ -55,6 +55,9 @@ class RunResult:
     exit_codes: dict[str, int]
     wall_s: float
     samples: int
+    n_rejected: int = 0  #: the controller's rejected attitude samples (last status)
+    #: the HIL link's counters (last /hil/link_health report, ``link_counts``); None: sim
+    link: dict[str, int] | None = None
 
 
 def plant_name(sc: Scenario) -> str:
@@ -251,9 +254,12 @@ class Stack:
 
 
 class GraphWatch:
-    """A small rclpy node of the launcher's own: graph checks, start signal, progress."""
+    """A small rclpy node of the launcher's own: graph checks, start signal, progress.
 
-    def __init__(self) -> None:
+    ``link_health``: also keep the last /hil/link_health report (HIL runs: the link's own
+    rejections, for the progress line and the final summary)."""
+
+    def __init__(self, link_health: bool = False) -> None:
         import rclpy
         from rclpy.node import Node
         from std_msgs.msg import Header
@@ -275,12 +281,21 @@ class GraphWatch:
         self.node.create_subscription(
             ControllerState, itf.CONTROLLER_STATUS.name, self._on_state,
             QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.last_link: Any = None
+        if link_health:  # a few reports per second: reliable, so the last one arrives
+            from msg_defs.msg import LinkHealth
+
+            self.node.create_subscription(LinkHealth, itf.LINK_HEALTH.name, self._on_link,
+                                          QoSProfile(depth=10))
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.Header = Header
 
     def _on_state(self, msg: Any) -> None:
         self.last_state = msg
+
+    def _on_link(self, msg: Any) -> None:
+        self.last_link = msg
 
     def missing(self, graph: dict[str, tuple[set[str], set[str]]]) -> list[str]:
         out = []
@@ -320,7 +335,9 @@ class Progress:
         self.t0 = time.monotonic()
         self.next_line = 0.0
 
-    def show(self, state: Any, final: bool = False) -> None:
+    def show(self, state: Any, final: bool = False, link: Any = None) -> None:
+        """One progress line from the last ControllerState ``state`` (and, HIL, the last
+        LinkHealth ``link``: its rejected frames are shown beside the controller's)."""
         now = time.monotonic() - self.t0
         if not final and not self.tty and now < self.next_line:
             return
@@ -333,11 +350,36 @@ class Progress:
             shown_t = t if self.sc.mode == "lockstep" else now
             text = (f"sim {shown_t:7.2f} / {self.sc.duration_s:g} s  wall {now:6.1f} s  "
                     f"|e| {e:9.3e}  rejected {state.n_rejected_attitude}")
+            if link is not None:
+                text += f" + link {link_counts(link)['rejected']}"
         if self.tty:
             self.stream.write("\r" + text + ("\n" if final else ""))
         else:
             self.stream.write(text + "\n")
         self.stream.flush()
+
+
+def link_counts(msg: Any) -> dict[str, int]:
+    """The counters of one LinkHealth report and ``rejected``, the frames the bridge dropped
+    (bad tag, replayed sequence number, bad CRC, malformed; ``report.LINK_REJECTIONS``)."""
+    from launch_scripts.report import LINK_COUNTERS, LINK_REJECTIONS
+
+    out = {name: int(getattr(msg, name)) for name in LINK_COUNTERS}
+    out["rejected"] = sum(out[name] for name in LINK_REJECTIONS)
+    return out
+
+
+def rejection_summary(n_rejected: int, link: dict[str, int] | None, hil: bool = False) -> str:
+    """The final summary's line of rejected inputs: the controller's attitude samples and,
+    for a HIL run (``link`` from ``link_counts``), the link's dropped frames by cause."""
+    text = f"rejected: controller {n_rejected} attitude samples"
+    if link is None and hil:
+        text += "; link: no /hil/link_health report received"
+    elif link is not None:
+        text += (f"; link {link['rejected']} frames (auth {link['auth_failures']}, replay "
+                 f"{link['replays']}, crc {link['crc_failures']}, malformed "
+                 f"{link['malformed']}; {link['gaps']} sequence gaps)")
+    return text
 
 
 def child_env() -> dict[str, str]:
@@ -369,7 +411,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
     """Run one scenario end to end; raise LaunchError naming a node that failed."""
     run_dir = write_run_folder(sc, out)
     stack = Stack(sc, run_dir, child_env())
-    watch = GraphWatch()
+    watch = GraphWatch(link_health=sc.plant_kind == "hil")
     progress = Progress(sc)
     t0 = time.monotonic()
     error: str | None = None
@@ -404,10 +446,10 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                                       f"{stack.tail(bad)}")
                 watch.spin(0.1)
                 if not quiet:
-                    progress.show(watch.last_state)
+                    progress.show(watch.last_state, link=watch.last_link)
             watch.spin(0.3)  # the last answers reach the recorder
             if not quiet:
-                progress.show(watch.last_state, final=True)
+                progress.show(watch.last_state, final=True, link=watch.last_link)
             if plant.returncode not in (None, 0):
                 raise LaunchError(f"{plant_name(sc)} exited with code {plant.returncode}; last "
                                   f"lines of its log:\n{stack.tail(plant_name(sc))}")
@@ -427,7 +469,10 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         print(f"attitude-stack: interrupted; stopped cleanly, log in {run_dir}", file=sys.stderr)
     # as of the last status (status_period_s of stamp time apart)
     samples = int(watch.last_state.n_steps) if watch.last_state is not None else 0
-    return RunResult(run_dir, codes, time.monotonic() - t0, samples)
+    n_rejected = int(watch.last_state.n_rejected_attitude) if watch.last_state is not None \
+        else 0
+    link = link_counts(watch.last_link) if watch.last_link is not None else None
+    return RunResult(run_dir, codes, time.monotonic() - t0, samples, n_rejected, link)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -454,6 +499,9 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(f"attitude-stack: run complete in {result.wall_s:.1f} s wall; "
           f"log {result.run_dir / 'bag'}", file=sys.stderr)
+    hil = sc.plant_kind == "hil"
+    print(f"attitude-stack: {rejection_summary(result.n_rejected, result.link, hil)} (as of "
+          f"the last status{' and link report' if hil else ''})", file=sys.stderr)
     if sc.report and sc.record:
         from launch_scripts.report import write_report
 

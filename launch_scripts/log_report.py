@@ -102,6 +102,9 @@ def load_series(paths: LogPaths) -> LogSeries:
         raise LogError(f"{paths.where}: no {state_t} messages to report on")
     if truth_t not in wanted and att_t in schemas:
         wanted.append(att_t)
+    link_t = itf.LINK_HEALTH.name
+    if link_t in schemas:
+        wanted.append(link_t)
     raw = log_io.collect_topics(paths, wanted)
     stamp = ["header.stamp.sec", "header.stamp.nanosec"]
 
@@ -139,6 +142,11 @@ def load_series(paths: LogPaths) -> LogSeries:
     has_truth = truth_t in schemas
     om = (omega_from_mrp_rates_batch(q_d[ib], q_d_dot[ib]) - omega[ia]) if has_truth \
         else empty3
+    link = None
+    if link_t in schemas:
+        hc = cols(link_t, [*report.LINK_COUNTERS, "stale"])
+        link = report.link_summary(hc, hc["stale"])
+        del hc
     t0 = int(ts[0])
     theta_true = None
     if paths.run_dir is not None:
@@ -149,7 +157,7 @@ def load_series(paths: LogPaths) -> LogSeries:
     run = report.RunData(
         t_state=(ts - t0) * 1e-9, e=e, theta_hat=theta, torque=tau,
         t_truth=((common - t0) * 1e-9 if has_truth else np.zeros(0)), omega_tilde=om,
-        theta_true=theta_true, n_rejected_attitude=n_rej)
+        theta_true=theta_true, n_rejected_attitude=n_rej, link=link)
     return LogSeries(run, t0, (common - t0) * 1e-9, q_true[ia], q_d[ib])
 
 
@@ -160,7 +168,7 @@ def _decimated(d: report.RunData) -> report.RunData:
 
     s, m = stride(len(d.t_state)), stride(len(d.t_truth))
     return report.RunData(d.t_state[s], d.e[s], d.theta_hat[s], d.torque[s], d.t_truth[m],
-                          d.omega_tilde[m], d.theta_true, d.n_rejected_attitude)
+                          d.omega_tilde[m], d.theta_true, d.n_rejected_attitude, d.link)
 
 
 def write_figures(d: report.RunData, out_dir: Path) -> None:

@@ -5,6 +5,8 @@ Reads a log written by the recorder (a bag folder, its run folder, or one .mcap 
 e, θ̂ and τ; ``PlantTruth`` and ``AttitudeReference`` for the angular-velocity tracking error
 ω̃ = ω_d − ω with ω_d = P(q_d) q̇_d (truth is used here, for evaluation only; the controller
 never saw it). The true inertia, for the dashed lines, comes from the run's config.yaml.
+A HIL run's ``LinkHealth`` reports add the link's totals to summary.json (``link``,
+``n_rejected_link``: frames the bridge dropped, which the controller never saw).
 """
 
 from __future__ import annotations
@@ -25,6 +27,11 @@ from launch_scripts import log_io
 from launch_scripts.bag import BagError
 
 THRESHOLDS = (1e-2, 1e-3)
+# LinkHealth (hil_bridge, /hil/link_health) counters, cumulative since the bridge started
+LINK_COUNTERS = ("frames_in", "frames_out", "crc_failures", "auth_failures", "replays",
+                 "malformed", "gaps")
+# the frames the bridge dropped (never acted on): the link's rejections
+LINK_REJECTIONS = ("auth_failures", "replays", "crc_failures", "malformed")
 
 
 @dataclass
@@ -39,6 +46,7 @@ class RunData:
     omega_tilde: np.ndarray    # (m,3) ω_d − ω [rad/s]
     theta_true: np.ndarray | None  # (6,) from config.yaml, if known
     n_rejected_attitude: int
+    link: dict[str, int] | None = None  # link_summary of /hil/link_health; None: no link
 
 
 def _vec(v: Any) -> tuple[float, float, float]:
@@ -54,16 +62,20 @@ def load_run(bag_dir: Path | str | log_io.LogPaths) -> RunData:
     file, as ``attitude-log`` takes them); LogError or BagError (ValueErrors) if unusable."""
     from rclpy.serialization import deserialize_message
 
-    from msg_defs.msg import AttitudeReference, ControllerState, PlantTruth
+    from msg_defs.msg import AttitudeReference, ControllerState, LinkHealth, PlantTruth
 
     types = {itf.CONTROLLER_STATE.name: ControllerState, itf.PLANT_TRUTH.name: PlantTruth,
-             itf.REFERENCE.name: AttitudeReference}
+             itf.REFERENCE.name: AttitudeReference, itf.LINK_HEALTH.name: LinkHealth}
     states: dict[int, Any] = {}
     truth: dict[int, Any] = {}
     refs: dict[int, Any] = {}
+    health: list[Any] = []
     paths = log_io.open_log(bag_dir, verify_crc=False)   # chunk CRCs are checked on reading
     for topic, _type, m in log_io.iter_raw(paths, list(types)):
         msg = deserialize_message(m.data, types[topic])
+        if topic == itf.LINK_HEALTH.name:
+            health.append(msg)
+            continue
         target = {itf.CONTROLLER_STATE.name: states, itf.PLANT_TRUTH.name: truth,
                   itf.REFERENCE.name: refs}[topic]
         target[_stamp(msg.header)] = msg  # a repeated stamp (held sample) keeps the last
@@ -87,7 +99,35 @@ def load_run(bag_dir: Path | str | log_io.LogPaths) -> RunData:
     t0 = ts[0]  # realtime stamps are ROS (epoch) time: plot from the first sample
     t_truth = (np.array(tt, dtype=np.int64) - t0) * 1e-9
     return RunData((np.array(ts) - t0) * 1e-9, e, theta, tau, t_truth, om, theta_true,
-                   int(states[ts[-1]].n_rejected_attitude))
+                   int(states[ts[-1]].n_rejected_attitude),
+                   link_summary_of_messages(health))
+
+
+def link_summary(counters: dict[str, Any], stale: Any = ()) -> dict[str, int] | None:
+    """The HIL link's totals from its LinkHealth reports, as parsed values.
+
+    ``counters`` maps each of ``LINK_COUNTERS`` to that field of every report (any
+    sequence of integers), ``stale`` the reports' stale flags. The counters are cumulative,
+    so a total is the largest value reported (the last report's, whatever the order).
+    Returns None for no reports, else the totals, ``rejected`` (the sum of
+    ``LINK_REJECTIONS``: frames dropped for a bad tag, a replayed sequence number, a bad CRC
+    or a malformed frame), ``reports`` and ``stale_reports``.
+    """
+    n = len(counters[LINK_COUNTERS[0]])
+    if n == 0:
+        return None
+    out = {name: int(np.max(np.asarray(counters[name], dtype=np.int64)))
+           for name in LINK_COUNTERS}
+    out["rejected"] = sum(out[name] for name in LINK_REJECTIONS)
+    out["reports"] = n
+    out["stale_reports"] = int(np.count_nonzero(np.asarray(stale, dtype=bool)))
+    return out
+
+
+def link_summary_of_messages(msgs: list[Any]) -> dict[str, int] | None:
+    """``link_summary`` of LinkHealth message objects (rclpy-deserialized or alike)."""
+    return link_summary({name: [getattr(m, name) for m in msgs] for name in LINK_COUNTERS},
+                        [m.stale for m in msgs])
 
 
 def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | None:
@@ -111,6 +151,9 @@ def summary(d: RunData) -> dict[str, Any]:
         "torque_norm_max_N_m": float(np.linalg.norm(d.torque, axis=1).max()),
         "n_rejected_attitude": d.n_rejected_attitude,
     }
+    if d.link is not None:  # a HIL run: the link's own rejections, before the controller
+        out["n_rejected_link"] = d.link["rejected"]
+        out["link"] = dict(d.link)
     for thr in THRESHOLDS:
         out[f"time_e_below_{thr:g}_s"] = settle_time(d.t_state, e_norm, thr)
     if len(d.t_truth):
