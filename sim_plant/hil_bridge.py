@@ -182,6 +182,7 @@ class HilBridge(Node):
         self.n_resent_out = 0  # lockstep: answers sent again for a copy of an answered sample
         self.n_unexpected = 0  # lockstep: samples neither the next, current nor last one
         self.started = v["start_mode"] == "subscribers"
+        self.live = False  # the start condition is met (signal and matched subscribers)
         self.running = True
         # lockstep state: sample k_next waits to be published / answered
         self.k_next = 0
@@ -320,7 +321,7 @@ class HilBridge(Node):
             self.offsets.append(ros_now - item.time_ns)
             stamp_ns = max(item.time_ns + min(self.offsets), self.last_stamp_ns + 1)
             self.last_q, self.last_seq = q, item.seq
-            if not self.started or self.mode_error is not None:
+            if not self.live or self.mode_error is not None:
                 return
             self.last_stamp_ns = stamp_ns
             self.rx_mono[item.seq] = rx_mono
@@ -381,7 +382,8 @@ class HilBridge(Node):
                 self.n_resent_in += 1
             self.k_copy_seq = item.seq
             self.pending_q = q
-            self.rx_mono[k] = rx_mono
+            if self.live:  # latency from the first copy seen after the start
+                self.rx_mono.setdefault(k, rx_mono)
         elif self.last_answer is not None and k == self.last_answer[0]:
             self.n_resent_in += 1
             self.n_resent_out += 1
@@ -433,6 +435,7 @@ class HilBridge(Node):
             if tick and self.clock_pub is not None:
                 self.clock_pub.publish(cdr.encode_clock(stamp_ns))
             self.n_published += 1
+            self.rx_mono.setdefault(k, time.monotonic_ns())  # held from before the start
             if stamp_ns >= next_health_ns:
                 next_health_ns = stamp_ns + health_period_ns
                 self.publish_health(stamp_ns)
@@ -546,16 +549,23 @@ class HilBridge(Node):
         wait_for_start(self, lambda: self.started, self.attitude_pub, self.torque_sub,
                        self.v["min_attitude_subscribers"], self.v["start_timeout_s"],
                        spin_once)
+        self.live = True
         self.get_logger().info("hil_bridge started")
         if self.lockstep:
             self.run_lockstep()
         else:
             self.run_realtime()
+            self.stop_reader()  # the last LinkHealth and the latency log then agree
         self.publish_health(self.k_next * self.period_ns if self.lockstep else None)
         for pub in (self.attitude_pub, self.clock_pub, self.health_pub):
             if pub is not None and not pub.wait_for_all_acked(Duration(seconds=2.0)):
                 self.get_logger().warning(f"{pub.topic_name}: not every subscriber "
                                           f"acknowledged the last sample within 2 s")
+
+    def stop_reader(self) -> None:
+        self.running = False
+        if self.reader is not None:
+            self.reader.join(timeout=1.0)
 
     def stats(self) -> dict:
         lat = np.array(self.latency_ns, dtype=float) * 1e-6
@@ -587,9 +597,7 @@ class HilBridge(Node):
     def close(self) -> None:
         """Stop the reader, close the link, write the latency log, shut the executor down
         (while its guard conditions are valid; see PlantNode.close)."""
-        self.running = False
-        if self.reader is not None:
-            self.reader.join(timeout=1.0)
+        self.stop_reader()
         self.link.close()
         self.get_logger().info("hil_bridge run complete: " + self.summary())
         if self.v["latency_log"]:

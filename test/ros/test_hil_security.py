@@ -300,7 +300,8 @@ def test_bad_frames_rejected_counted_and_never_acted_on(
 
 
 @pytest.mark.parametrize(("params", "name"), [
-    (["time_mode:=lockstep"], "time_mode"),
+    (["time_mode:=lockstep", "use_sim_time:=true"], "use_sim_time"),
+    (["time_mode:=stepped"], "time_mode"),
     (["key_file:=/nonexistent/key"], "key_file"),
     (["serial_stopbits:=1.2", "transport:=serial"], "serial_stopbits"),
     (["udp_bind_port:=0"], "udp_bind_port"),
@@ -320,3 +321,44 @@ def test_world_readable_key_refused(ros_env: dict[str, str], key_file: Path) -> 
                            f"key_file:={key_file}"], env=ros_env, capture_output=True,
                           text=True, timeout=60, check=False)
     assert proc.returncode == 2 and "chmod 600" in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize(("bridge_params", "hello", "name"), [
+    (["time_mode:=realtime"], hp.Hello(hp.HELLO_STEP, 10_000_000), "time_mode"),
+    (["time_mode:=lockstep"], hp.Hello(0, 10_000_000), "time_mode"),
+    (["time_mode:=lockstep", "rate_hz:=100.0"], hp.Hello(hp.HELLO_STEP, 20_000_000),
+     "rate_hz"),
+])
+def test_device_mode_contradicting_the_bridge_exits_5(
+        ros_env: dict[str, str], key_file: Path, bridge_params: list[str], hello: hp.Hello,
+        name: str) -> None:
+    """A HELLO whose STEP flag or period disagrees with the bridge's configuration stops the
+    bridge with code 5, naming the parameter; nothing of that device is published."""
+    dev = Device("udp", hp.load_key(key_file))
+    port = free_port()
+    dev.bridge = ("127.0.0.1", port)
+    params = [f"key_file:={key_file}", f"udp_bind_port:={port}", f"device_port:={dev.port}",
+              "min_attitude_subscribers:=0", *bridge_params]
+    proc = subprocess.Popen([sys.executable, "-m", "sim_plant.hil_bridge", "--ros-args",
+                             *[a for p in params for a in ("-p", p)]], env=ros_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    probe = Probe()  # its torque publisher completes the bridge's start condition
+    try:
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < deadline:
+            dev.send(hp.encode(dev.key, hp.MsgType.HELLO, dev.seq, 0, hp.pack_hello(hello)))
+            dev.seq += 1
+            dev.send(hp.encode(dev.key, hp.MsgType.ATTITUDE, dev.seq, dev.seq * 10_000_000,
+                               struct.pack("<3dIQI", 0.1, 0.2, 0.3, 0, 0, 0)))
+            dev.seq += 1
+            probe.spin(0.05)
+        out, _ = proc.communicate(timeout=10)
+        assert proc.returncode == 5, out
+        assert name in out and "Traceback" not in out, out
+        assert not probe.attitude
+    finally:
+        probe.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        dev.close()
