@@ -188,6 +188,15 @@ class LogSummary:
     sim_source: str = ""            # the topic the sim-time span comes from
     files: list[str] = field(default_factory=list)
     problem: str = ""               # why a cut-off log is not complete
+    # what the recorder counted as never recorded, per topic (metadata.yaml custom_data):
+    # {"sequence_gaps": {topic: n}, "messages_lost": {topic: n}}; empty when nothing is
+    missing: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    @property
+    def cut_off(self) -> bool:
+        """True for a recording that was not finalized (its recorder died): tools that need
+        the MCAP summary refuse it. A finalized log with ``missing`` messages is usable."""
+        return not self.complete and not self.missing
 
     @property
     def duration_s(self) -> float:
@@ -206,7 +215,7 @@ class LogSummary:
         return {
             "log": str(self.paths.where), "bag": str(self.paths.bag_dir),
             "single_file": self.paths.file is not None, "complete": self.complete,
-            "problem": self.problem,
+            "problem": self.problem, "missing": self.missing,
             "files": self.files, "message_count": self.message_count,
             "duration_s": self.duration_s, "start_ns": self.start_ns, "end_ns": self.end_ns,
             "sim_time_s": None if self.sim_start_ns is None else
@@ -430,11 +439,39 @@ def _summary_of(paths: LogPaths) -> LogSummary:
                 raise LogError(f"{file} is damaged: {exc}") from None
     summ = LogSummary(paths, True, topics, sum(t.count for t in topics.values()),
                       start or 0, end or 0, files=files)
+    if paths.has_metadata:
+        summ.missing = recording_gaps(bag.read_metadata(paths.bag_dir))
+        if summ.missing:
+            summ.complete = False
+            summ.problem = "messages never recorded: " + "; ".join(
+                f"{kind.replace('_', ' ')} " + ", ".join(f"{t} {n}" for t, n in per.items())
+                for kind, per in summ.missing.items())
     if sim:
         clock = [s for s in sim if s[2] == "/clock"]
         lo, hi, src = (clock or sim)[0]
         summ.sim_start_ns, summ.sim_end_ns, summ.sim_source = lo, hi, src
     return summ
+
+
+def recording_gaps(metadata: dict[str, Any]) -> dict[str, dict[str, int]]:
+    """What the recorder wrote into ``custom_data`` as never recorded (topics with a
+    non-zero count only): {"sequence_gaps": {topic: n}, "messages_lost": {topic: n}}."""
+    import json
+
+    text = (metadata.get("custom_data") or {}).get("attitude_stack.recording")
+    if not text:
+        return {}
+    try:
+        health = json.loads(text)
+    except ValueError:
+        raise LogError("metadata.yaml: custom_data attitude_stack.recording is not JSON") \
+            from None
+    out = {}
+    for kind in ("sequence_gaps", "messages_lost"):
+        per = {t: int(n) for t, n in (health.get(kind) or {}).items() if int(n)}
+        if per:
+            out[kind] = per
+    return out
 
 
 def _topic_spans(reader: Any, summary: Any, topics: dict[str, TopicInfo],

@@ -66,7 +66,7 @@ def plan(log: str | os.PathLike[str] | log_io.LogPaths, topics: Sequence[str] | 
     """Check the log and the topic selection before anything starts: (paths, {topic: type}
     to play, whether to synthesize /clock from header stamps). LogError naming a problem."""
     summary = log_io.log_info(log)
-    if not summary.complete:
+    if summary.cut_off:  # a finalized log with recorded gaps still plays
         raise LogError(f"{summary.paths.where}: {summary.problem}")
     available = {n: t.ros_type for n, t in summary.topics.items()}
     chosen = log_io.check_topics(topics, available) if topics else [

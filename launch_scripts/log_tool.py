@@ -21,10 +21,16 @@ EXIT_ERROR = 1
 EXIT_MISMATCH = 3   # resim --check: the re-simulation differs from the log
 
 
+def _status(s: LogSummary) -> str:
+    if s.complete:
+        return "complete (finalized)"
+    return ("INCOMPLETE (finalized): " if s.missing else "CUT OFF: ") + s.problem
+
+
 def _fmt_info(s: LogSummary) -> str:
     lines = [f"log:       {s.paths.where}"
              + (" (this file alone)" if s.paths.file is not None else ""),
-             f"status:    {'complete (finalized)' if s.complete else 'CUT OFF: ' + s.problem}",
+             f"status:    {_status(s)}",
              f"files:     {', '.join(s.files)}",
              f"messages:  {s.message_count}",
              f"duration:  {s.duration_s:.3f} s (log time)"]

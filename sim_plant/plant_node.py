@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -134,19 +134,27 @@ def plant_params(v: dict) -> PlantParams:
 
 def wait_for_start(node: Node, started: Callable[[], bool], attitude_pub: Any,
                    torque_sub: Any, min_attitude_subscribers: int, timeout_s: float,
-                   spin_once: Callable[[], None]) -> None:
+                   spin_once: Callable[[], None], other_pubs: Sequence[Any] = ()) -> None:
     """The start gate of whatever takes the plant's place (this node, the HIL bridge).
 
     Waits until the start signal came (``started``), the attitude publisher has
-    ``min_attitude_subscribers`` matched subscribers and a torque publisher is matched;
-    after ``timeout_s`` [s] of steady time it logs what is missing and exits with code 4.
+    ``min_attitude_subscribers`` matched subscribers and a torque publisher is matched, and
+    the attitude publisher and ``other_pubs`` have matched every subscriber the graph shows
+    on their topics: a count alone is fooled by an observer (a test's listener, a viewer)
+    that matched before the recorder, which then missed the first samples (seen). After
+    ``timeout_s`` [s] of steady time it logs what is missing and exits with code 4.
     """
     steady = Clock(clock_type=ClockType.STEADY_TIME)
     deadline = steady.now().nanoseconds + round(timeout_s * 1e9)
+    pubs = [attitude_pub, *(p for p in other_pubs if p is not None)]
+
+    def unmatched() -> list[str]:
+        return [f"{p.topic_name} {p.get_subscription_count()}/{n}" for p in pubs
+                if p.get_subscription_count() < (n := node.count_subscribers(p.topic_name))]
 
     def ready() -> bool:
         return (started() and attitude_pub.get_subscription_count() >= min_attitude_subscribers
-                and torque_sub.get_publisher_count() >= 1)
+                and torque_sub.get_publisher_count() >= 1 and not unmatched())
 
     while not ready():
         if steady.now().nanoseconds > deadline:
@@ -155,7 +163,8 @@ def wait_for_start(node: Node, started: Callable[[], bool], attitude_pub: Any,
                 f"subscribers {attitude_pub.get_subscription_count()}/"
                 f"{min_attitude_subscribers}, torque publishers "
                 f"{torque_sub.get_publisher_count()}/1, start signal "
-                f"{'received' if started() else 'missing'}")
+                f"{'received' if started() else 'missing'}, subscribers on the graph not yet "
+                f"matched: {unmatched() or 'none'}")
             raise SystemExit(EXIT_START_TIMEOUT)
         spin_once()
 
@@ -302,7 +311,8 @@ class PlantNode(Node):
     def wait_for_start(self) -> None:
         wait_for_start(self, lambda: self.started, self.attitude_pub, self.torque_sub,
                        self.v["min_attitude_subscribers"], self.v["start_timeout_s"],
-                       lambda: self.executor_.spin_once(timeout_sec=0.05))
+                       lambda: self.executor_.spin_once(timeout_sec=0.05),
+                       other_pubs=(self.truth_pub,))
 
     def done(self, stamp_ns: int) -> bool:
         return self.duration_ns > 0 and stamp_ns >= self.duration_ns

@@ -1,12 +1,12 @@
-"""attitude-log with real DDS and real processes: play, resim, recover after SIGKILL.
+"""attitude-log with real DDS and real processes: play and resim.
 
 One lockstep run of the paper scenario (module fixture, launcher process) is the log that
-is played into a fresh controller process, re-simulated, and whose recorder is killed.
+is played into a fresh controller process and re-simulated. Recovery after a SIGKILL of a
+running stack's recorder is tested with the recorder (test_recorder.py).
 """
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -15,10 +15,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
-from stack_util import messages, run_stack, vec
+from stack_util import run_stack
 
 from attitude_ctrl import interfaces as itf
 from launch_scripts import bag, log_tool
@@ -170,51 +169,6 @@ def test_play_clock_drives_a_sim_time_node_and_rate_halves_wall_time(
     span = (recorded[-1] - recorded[0]) * 1e-9
     assert times[0] == pytest.approx(span, rel=0.25, abs=0.15)
     assert times[1] == pytest.approx(times[0] / 2, rel=0.25, abs=0.15)
-
-
-@pytest.mark.slow
-def test_recover_after_sigkill_of_the_recorder(
-        ros_env: dict[str, str], tmp_path: Path) -> None:
-    topics = {s.name: s.type for s in (itf.ATTITUDE, itf.REFERENCE, itf.TORQUE,
-                                       itf.CONTROLLER_STATE)}
-    listener = Listener(topics)
-    out = tmp_path / "run"
-    launcher = subprocess.Popen(
-        [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration", "120",
-         "--out", str(out), "--no-report", "--quiet"], env=ros_env,
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 60
-        att = listener.got[itf.ATTITUDE.name]
-        # a few seconds into the run: enough messages, and some older than 1 s at the kill
-        while len(att) < 1200 or time.monotonic() - att[0][0] < 2.5:
-            assert launcher.poll() is None and time.monotonic() < deadline
-            time.sleep(0.05)
-        marker = str(out / "params" / "recorder.yaml")
-        pid = next(int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit()
-                   and marker in (p / "cmdline").read_bytes().decode(errors="replace")
-                   if (p / "cmdline").exists())
-        os.kill(pid, signal.SIGKILL)
-        t_kill = time.monotonic()
-        launcher.wait(60)
-    finally:
-        if launcher.poll() is None:
-            launcher.send_signal(signal.SIGINT)
-            launcher.wait(30)
-        listener.close()
-    assert launcher.returncode != 0     # the launcher notices the recorder died
-    assert not (out / "bag" / "metadata.yaml").exists()
-    assert log_tool.main(["recover", str(out)]) == 0
-    recovered = out / "bag_recovered"
-    assert bag.read_metadata(recovered)["message_count"] > 0
-    for topic in topics:
-        saved = {m.data for m in bag.read_bag(recovered, topics=[topic])}
-        old = [d for t, d in listener.got[topic] if t < t_kill - 1.0]
-        assert len(old) > 500, (topic, len(old), {k: len(v) for k, v in listener.got.items()})
-        lost = [d for d in old if d not in saved]
-        assert not lost, f"{topic}: {len(lost)} of {len(old)} older messages lost"
-    states = messages(recovered, itf.CONTROLLER_STATE.name)
-    assert np.isfinite(vec(states[-1].e)).all()
 
 
 def test_play_start_offset_and_loop(lockstep_run: Path, ros_env: dict[str, str]) -> None:

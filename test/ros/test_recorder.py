@@ -7,6 +7,7 @@ its own .msg parser and RIHS01 hasher), mcap-ros2-support, and for the SIGKILL c
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import struct
@@ -538,3 +539,184 @@ def test_bad_parameters_exit_2_naming_them(
     if keep.exists():
         assert keep.read_text() == "an older log"
 
+
+
+# --------------------------------------------------------------------------- the promise
+
+
+class Witness:
+    """The test's own raw subscriptions (own rclpy Context, a thread): every message with its
+    publisher's source timestamp [ns, system clock], an independent record of what was
+    published."""
+
+    def __init__(self, specs: tuple[TopicSpec, ...]) -> None:
+        import rclpy
+        from rclpy.node import Node
+
+        from attitude_ctrl.ros_util import LeanSpinner, qos_profile
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+        self.node = Node("recorder_test_witness", context=self.context)
+        self.got: dict[str, list[tuple[int, bytes]]] = {s.name: [] for s in specs}
+        subs = [self.node.create_subscription(
+            message_class(s.type), s.name,
+            lambda data, info, t=s.name: self.got[t].append(
+                (int(info["source_timestamp"]), data)), qos_profile(s), raw=True)
+            for s in specs]
+        self.subs = subs
+        self._spinner = LeanSpinner(self.node, subs)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self._spinner.spin_once(0.05)
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop.set()
+        self._thread.join(5)
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def _recorder_pid(run_dir: Path) -> int:
+    marker = str(run_dir / "params" / "recorder.yaml")
+    return next(int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit()
+                and (p / "cmdline").exists()
+                and marker in (p / "cmdline").read_bytes().decode(errors="replace"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_sigkill_of_a_running_stacks_recorder_under_load_loses_nothing_older_than_1_s(
+        ros_env: dict[str, str], tmp_path: Path, mode: str) -> None:
+    """The promise, with a CPU-bound process beside the stack the whole time: every message
+    published (source timestamp) more than 1 s before the SIGKILL is in the recovered bag.
+    In lockstep the loop runs as fast as the CPUs allow, so it holds only through the
+    plant's flow control on /recorder/status."""
+    from attitude_ctrl import interfaces as itf
+    from launch_scripts import log_tool
+    from launch_scripts.log_io import stamp_ns
+
+    specs = (itf.ATTITUDE, itf.REFERENCE, itf.TORQUE, itf.CONTROLLER_STATE, itf.PLANT_TRUTH)
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    out = tmp_path / "run"
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--mode", mode,
+         "--duration", "120", "--out", str(out), "--no-report", "--quiet"], env=ros_env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    witness = None
+    try:
+        # The witness joins once the plant runs: an observer matched before the start would
+        # count as one of the plant's min_attitude_subscribers (README, "Observers").
+        deadline = time.monotonic() + 90
+        plant_log = out / "logs" / "plant.log"
+        while not (plant_log.exists() and "plant started" in plant_log.read_text()):
+            assert launcher.poll() is None, launcher.communicate()[1]
+            assert time.monotonic() < deadline, "the plant never started"
+            time.sleep(0.05)
+        witness = Witness(specs)
+        att = witness.got[itf.ATTITUDE.name]
+        # a few seconds into the run: messages older than 1 s at the kill on every topic
+        while min(len(v) for v in witness.got.values()) < 300 or \
+                time.time_ns() - att[0][0] < 4_000_000_000:
+            assert launcher.poll() is None, launcher.communicate()[1]
+            assert time.monotonic() < deadline, (
+                f"run too slow: {[(k, len(v)) for k, v in witness.got.items()]}, matched "
+                f"publishers {[s.get_publisher_count() for s in witness.subs]}")
+            time.sleep(0.05)
+        os.kill(_recorder_pid(out), signal.SIGKILL)
+        t_kill_ns = time.time_ns()
+        _, err = launcher.communicate(timeout=60)
+        time.sleep(1.0)  # the witness takes what was published before the stop
+    finally:
+        hog.kill()
+        hog.wait()
+        if launcher.poll() is None:
+            launcher.send_signal(signal.SIGINT)
+            launcher.wait(30)
+        if witness is not None:
+            witness.close()
+    assert launcher.returncode != 0, err     # the launcher notices the recorder died
+    assert not (out / "bag" / "metadata.yaml").exists()
+    assert log_tool.main(["recover", str(out)]) == 0
+    recovered = out / "bag_recovered"
+    for spec in specs:
+        saved = {m.data for m in bag.read_bag(recovered, topics=[spec.name])}
+        old = [d for t, d in witness.got[spec.name] if t < t_kill_ns - 1_000_000_000]
+        assert len(old) > 100, (spec.name, len(old), {k: len(v) for k, v in witness.got.items()})
+        lost = [(t, d) for t, d in witness.got[spec.name]
+                if t < t_kill_ns - 1_000_000_000 and d not in saved]
+        assert not lost, (f"{mode} {spec.name}: {len(lost)} of {len(old)} older messages lost, "
+                          f"stamps {[stamp_ns(d) for _, d in lost[:5]]} published "
+                          f"{[(t_kill_ns - t) * 1e-9 for t, _ in lost[:5]]} s before the kill")
+
+
+def test_a_recorder_that_cannot_keep_up_counts_what_it_missed(
+        ros_env: dict[str, str], tmp_path: Path, kill_at_end: list[Recorder]) -> None:
+    """SIGSTOP the recorder (shallow queue) while a publisher goes on: the missing sequence
+    numbers are counted exactly, written into metadata.yaml and reported by
+    ``attitude-log info``, and the bag is not called complete."""
+    import json
+
+    from launch_scripts import log_io
+
+    out = tmp_path / "bag"
+    rec = Recorder(out, ros_env, f"topics:=[{ATTITUDE.name}]", "queue_depth:=5")
+    kill_at_end.append(rec)
+    publisher = Publisher((ATTITUDE,))
+    cls = message_class(ATTITUDE.type)
+    n = 0
+
+    def publish(count: int) -> None:
+        nonlocal n
+        for _ in range(count):
+            msg = cls()
+            msg.seq = n
+            publisher.pubs[ATTITUDE.name].publish(msg)
+            n += 1
+
+    def last_on_disk() -> int:
+        from rclpy.serialization import deserialize_message
+
+        saved = salvage(out / "bag_0.mcap")
+        return deserialize_message(saved[-1][1], cls).seq if saved else -1
+
+    try:
+        publisher.wait_matched(rec)
+        publish(5)        # within the reader's history: all of it on disk
+        assert wait_on_disk(out / "bag_0.mcap", 5, timeout_s=10.0) == 5
+        rec.proc.send_signal(signal.SIGSTOP)
+        publish(3000)     # more than the writer's history (2000) and the reader's (5)
+        rec.proc.send_signal(signal.SIGCONT)
+        publish(20)
+        deadline = time.monotonic() + 30
+        while last_on_disk() != n - 1:  # the newest is never dropped (KEEP_LAST)
+            assert time.monotonic() < deadline, f"last on disk {last_on_disk()}, sent {n}"
+            time.sleep(0.1)
+    finally:
+        publisher.close()
+    log = rec.stop(signal.SIGINT)
+    assert rec.proc.returncode == 0, log
+    saved = [m for m in bag.read_bag(out)]
+    meta = bag.read_metadata(out)
+    health = json.loads(meta["custom_data"]["attitude_stack.recording"])
+    assert health["complete"] is False
+    assert health["first_sequence"] == {ATTITUDE.name: 1}
+    gaps = health["sequence_gaps"][ATTITUDE.name]
+    assert gaps > 0 and len(saved) + gaps == n, (len(saved), gaps, n)
+    assert "INCOMPLETE" in log and f"{gaps} sequence numbers missing" in log
+    summary = log_io.log_info(out)
+    assert summary.complete is False
+    assert str(gaps) in log_tool_info(out)
+
+
+def log_tool_info(path: Path) -> str:
+    """What ``attitude-log info`` prints for ``path``."""
+    proc = subprocess.run([sys.executable, "-m", "launch_scripts.log_tool", "info", str(path)],
+                          capture_output=True, text=True, cwd=REPO, check=False)
+    return proc.stdout + proc.stderr
