@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,71 @@ def start_node(module: str, env: dict[str, str], *params: str) -> subprocess.Pop
     args = [a for p in params for a in ("-p", p)]
     return subprocess.Popen([sys.executable, "-m", module, "--ros-args", *args], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+class Running:
+    """A node process whose stdout and stderr are collected as they come (reader threads),
+    so a test can wait for what the node says instead of sleeping."""
+
+    def __init__(self, proc: subprocess.Popen[str]) -> None:
+        self.proc = proc
+        self.lines: list[str] = []
+        self._threads = [threading.Thread(target=self._read, args=(f,), daemon=True)
+                         for f in (proc.stdout, proc.stderr)]
+        for t in self._threads:
+            t.start()
+
+    def _read(self, stream: object) -> None:
+        for line in stream:  # type: ignore[attr-defined]
+            self.lines.append(line)
+
+    @property
+    def output(self) -> str:
+        return "".join(self.lines)
+
+    def wait_for(self, text: str, timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while text not in self.output:
+            assert self.proc.poll() is None, f"exited {self.proc.returncode}: {self.output}"
+            assert time.monotonic() < deadline, f"no {text!r} within {timeout_s} s: {self.output}"
+            time.sleep(0.02)
+
+    def stop(self, sig: int) -> str:
+        self.proc.send_signal(sig)
+        try:
+            self.proc.wait(timeout=30)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.wait()
+        for t in self._threads:
+            t.join(5)
+        return self.output
+
+
+def graph_subscriptions(node_name: str, timeout_s: float = 30.0,
+                        until: Callable[[set[str]], bool] = bool) -> set[str]:
+    """The topics ``node_name`` subscribes to, seen from a probe node of the test's own,
+    once ``until`` holds for them (or the timeout passed)."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    topics: set[str] = set()
+    try:
+        probe = Node("graph_probe", context=context)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                topics = {n for n, _ in probe.get_subscriber_names_and_types_by_node(
+                    node_name, "/")}
+            except Exception:  # node not discovered yet
+                topics = set()
+            if until(topics):
+                break
+            time.sleep(0.1)
+        probe.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    return topics
 
 
 def test_controller_subscribes_to_attitude_and_reference_only(ros_env: dict[str, str]) -> None:
@@ -96,12 +162,14 @@ def test_unknown_trajectory_parameter_is_named(ros_env: dict[str, str]) -> None:
 
 
 def test_use_sim_time_still_accepted(ros_env: dict[str, str]) -> None:
-    proc = start_node(NODES["controller"], ros_env, "use_sim_time:=true")
-    time.sleep(3.0)
-    assert proc.poll() is None, proc.communicate()
-    proc.send_signal(signal.SIGINT)
-    _out, err = proc.communicate(timeout=20)
-    assert proc.returncode == 0, err
+    """use_sim_time:=true passes the parameter checks and takes effect: the running node
+    subscribes to /clock (rclpy does so only for a node on sim time), then stops cleanly."""
+    node = Running(start_node(NODES["controller"], ros_env, "use_sim_time:=true"))
+    node.wait_for("controller ready")
+    topics = graph_subscriptions("controller", until=lambda t: itf.CLOCK.name in t)
+    assert itf.CLOCK.name in topics, topics
+    out = node.stop(signal.SIGINT)
+    assert node.proc.returncode == 0, out
 
 
 @pytest.mark.slow
@@ -254,10 +322,10 @@ def test_signal_at_any_moment_stops_cleanly(ros_env: dict[str, str], node: str,
     traceback (rclpy's handler stops the spin; no KeyboardInterrupt lands in the cleanup,
     no executor is left to a garbage collector after shutdown)."""
     for i, sig in enumerate((signal.SIGINT, signal.SIGTERM, signal.SIGINT, signal.SIGINT)):
-        proc = start_node(NODES[node], ros_env, *params)
-        time.sleep(1.2 + 0.37 * i)
-        proc.send_signal(sig)
-        out, err = proc.communicate(timeout=30)
-        assert proc.returncode == 0, (sig, out, err)
+        running = Running(start_node(NODES[node], ros_env, *params))
+        running.wait_for(f"{node} ready")   # a running node: rclpy's handlers are in place
+        time.sleep(0.37 * i)                # then at varied moments of its spin
+        out = running.stop(sig)
+        assert running.proc.returncode == 0, (sig, out)
         for text in ("Traceback", "Exception ignored"):
-            assert text not in out + err, (sig, out, err)
+            assert text not in out, (sig, out)
