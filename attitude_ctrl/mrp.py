@@ -172,16 +172,15 @@ def nearer_mrp_set(sigma: np.ndarray, sigma_ref: np.ndarray) -> tuple[np.ndarray
     """
     q = _vec3(sigma, "sigma")
     r = _vec3(sigma_ref, "sigma_ref")
-    with np.errstate(over="ignore"):
+    with np.errstate(over="ignore"):  # a far shadow's distance may overflow: not nearer
         s = float(q @ q)
-    if s == 0.0 or not np.isfinite(s):
-        return q.copy(), False
-    sh = -q / s
-    d_sh = sh - r
-    d_q = q - r
-    if float(d_sh @ d_sh) < float(d_q @ d_q):
-        return sh, True
-    return q.copy(), False
+        if s == 0.0 or not np.isfinite(s):
+            return q.copy(), False
+        sh = -q / s
+        d_sh = sh - r
+        d_q = q - r
+        nearer = float(d_sh @ d_sh) < float(d_q @ d_q)
+    return (sh, True) if nearer else (q.copy(), False)
 
 
 def mrp_to_quat(sigma: np.ndarray) -> np.ndarray:
