@@ -7,6 +7,7 @@ independent readers; a second identical run for determinism; start-up failures.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from collections.abc import Callable
@@ -66,6 +67,10 @@ def test_every_topic_recorded_and_counts_match_metadata(paper_runs: tuple[Path, 
     meta_counts = {t["topic_metadata"]["name"]: t["message_count"]
                    for t in info["topics_with_message_count"]}
     assert {t for t, n in meta_counts.items() if n > 0} >= STACK_TOPICS
+    # the recorder's own account: every publisher followed from its first message, no gap
+    health = json.loads(info["custom_data"]["attitude_stack.recording"])
+    assert health["complete"] is True, health
+    assert set(health["first_sequence"].values()) == {1}, health
     n_samples = round(DURATION_S * 100) + 1
     assert meta_counts[itf.ATTITUDE.name] == n_samples
     # /clock at the first and last samples and every clock_period_s of sim time between
