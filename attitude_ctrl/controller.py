@@ -195,7 +195,8 @@ class ControllerTelemetry:
     n_restarts: int  #: filter restarts after a gap > max_step_s
     stamp_ns: int  #: stamp of this sample [ns]
     dt_s: float  #: interval since the previous accepted sample [s] (0 on initialization)
-    #: True when the input stage used the shadow set −σ/|σ|² of this sample's σ_BN
+    #: True when the input stage used the shadow set −σ/|σ|² of this sample's σ_BN (of the
+    #: last accepted sample when this one was rejected, like e, e_f, p)
     shadowed: bool = False
     #: accepted samples since reset on which the input stage used the shadow set
     n_shadowed: int = 0
@@ -442,7 +443,8 @@ class AdaptiveController:
         restart = (not first) and dt_ns > self._max_step_ns
 
         # -- input stage: σ_BN or its shadow set, whichever is nearer the last accepted q
-        # (q_d on the first sample and after a gap restart); see select_mrp_set
+        # (q_d on the first sample and after a gap restart); the plain statement of the
+        # rule is mrp.nearer_mrp_set, this is its closed form (docs/algorithms.md)
         q0, q1, q2 = q
         ss = q0 * q0 + q1 * q1 + q2 * q2
         rq = qd if (first or restart) else self._q
