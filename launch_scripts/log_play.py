@@ -28,6 +28,9 @@ class PlayResult:
     counts: dict[str, int]
     wall_s: float
     loops: int
+    scheduled_s: float = 0.0      # the log time played, divided by the rate [s of wall time]
+    min_lateness_s: float = 0.0   # publish time minus due time, least and most [s]: never
+    max_lateness_s: float = 0.0   # negative (nothing goes out early); the most shows the load
 
 
 def parse_remaps(remaps: Sequence[str]) -> dict[str, str]:
@@ -116,6 +119,8 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
     node = Node("attitude_log_play", context=context)
     counts: dict[str, int] = {}
     loops = 0
+    scheduled = 0.0
+    lateness = [float("inf"), float("-inf")]
     t_wall0 = time.monotonic()
     try:
         pubs = {t: node.create_publisher(classes[t], names.get(t, t), _qos(t)) for t in selected}
@@ -139,6 +144,7 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
         last_clock = None
         while True:
             loop_t0 = time.monotonic()
+            loop_span = 0.0
             for topic, _type, message in log_io.iter_raw(paths, list(selected),
                                                          start_ns=start_ns):
                 if message.log_time < start_ns:
@@ -147,6 +153,9 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
                 delay = due - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
+                late = time.monotonic() - due
+                lateness[0], lateness[1] = min(lateness[0], late), max(lateness[1], late)
+                loop_span = due - loop_t0
                 if clock_pub is not None and topic in stamped and len(message.data) >= 12:
                     stamp = log_io.stamp_ns(message.data)
                     if last_clock is None or stamp > last_clock:
@@ -160,6 +169,7 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
                 out = names.get(topic, topic)
                 counts[out] = counts.get(out, 0) + 1
             loops += 1
+            scheduled += loop_span
             if progress is not None:
                 progress(loops, counts)
             if not loop or (max_loops is not None and loops >= max_loops):
@@ -174,4 +184,5 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
         wall = time.monotonic() - t_wall0
         node.destroy_node()
         rclpy.shutdown(context=context)
-    return PlayResult(counts, wall, loops)
+    return PlayResult(counts, wall, loops, scheduled,
+                      *(lateness if counts else (0.0, 0.0)))

@@ -60,8 +60,9 @@ def cmd_play(args: argparse.Namespace) -> int:
              exclude=args.exclude or (), remap=args.remap or (), start_offset_s=args.start_offset,
              loop=args.loop, max_loops=args.loops, wait_for_subscribers_s=args.wait_for_subscribers)
     print(f"attitude-log play: {sum(r.counts.values())} messages on {len(r.counts)} topics in "
-          f"{r.wall_s:.3f} s wall ({r.loops} pass{'es' if r.loops != 1 else ''})",
-          file=sys.stderr)
+          f"{r.wall_s:.3f} s wall for {r.scheduled_s:.3f} s scheduled ({r.loops} "
+          f"pass{'es' if r.loops != 1 else ''}); latest message {r.max_lateness_s * 1e3:.1f} ms "
+          f"after its time", file=sys.stderr)
     return EXIT_OK
 
 

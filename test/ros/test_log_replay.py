@@ -143,32 +143,38 @@ def test_play_into_a_fresh_controller_reproduces_its_torques(
     assert got[:len(recorded)] == recorded
 
 
-def test_play_clock_drives_a_sim_time_node_and_rate_halves_wall_time(
+def test_play_clock_drives_a_sim_time_node_and_rate_paces_it(
         lockstep_run: Path, ros_env: dict[str, str]) -> None:
+    """--clock drives a sim-time node to the recorded end; --rate R schedules each message at
+    its log time / R. Judged without wall-clock thresholds: no message goes out before its
+    time (a logical property of the pacing loop), so a pass takes at least the scheduled
+    span; how late messages go out depends on the host, so it is reported, not asserted."""
+    from launch_scripts.log_play import play
+
+    recorded = [m.log_time_ns for m in bag.read_bag(lockstep_run / "bag")]
+    span = (max(recorded) - min(recorded)) * 1e-9   # play starts at the log's first message
     listener = Listener({"/played_attitude": itf.ATTITUDE.type}, use_sim_time=True)
     try:
-        times = []
-        for rate in ("1", "2"):
+        for rate in (1.0, 2.0):
             listener.got["/played_attitude"].clear()
-            proc = subprocess.run(
-                [sys.executable, "-m", "launch_scripts.log_tool", "play", str(lockstep_run),
-                 "--topics", itf.ATTITUDE.name, "--remap", "/attitude:=/played_attitude",
-                 "--clock", "--rate", rate, "--wait-for-subscribers", "30"],
-                env=ros_env, capture_output=True, text=True, timeout=120, check=False)
-            assert proc.returncode == 0, proc.stderr
-            time.sleep(0.5)
-            got = listener.got["/played_attitude"]
-            assert len(got) == round(DURATION_S * 100) + 1
-            times.append(got[-1][0] - got[0][0])
+            result = play(lockstep_run, topics=[itf.ATTITUDE.name], clock=True, rate=rate,
+                          remap=["/attitude:=/played_attitude"], wait_for_subscribers_s=30)
+            n = round(DURATION_S * 100) + 1
+            deadline = time.monotonic() + 30
+            while len(listener.got["/played_attitude"]) < n and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert len(listener.got["/played_attitude"]) == n
+            assert result.min_lateness_s >= 0.0, result   # nothing went out early
+            played_span = (max(m.log_time_ns for m in bag.read_bag(  # with the recorded /clock
+                lockstep_run / "bag", topics=[itf.ATTITUDE.name, itf.CLOCK.name]))
+                - min(recorded)) * 1e-9
+            assert result.scheduled_s == pytest.approx(played_span / rate, rel=1e-9, abs=1e-6)
+            assert result.wall_s >= result.scheduled_s
         sim_now = listener.node.get_clock().now().nanoseconds * 1e-9
     finally:
         listener.close()
     assert sim_now == pytest.approx(DURATION_S, abs=1e-6)   # follows the recorded /clock
-    recorded = [m.log_time_ns for m in bag.read_bag(lockstep_run / "bag",
-                                                    topics=[itf.ATTITUDE.name])]
-    span = (recorded[-1] - recorded[0]) * 1e-9
-    assert times[0] == pytest.approx(span, rel=0.25, abs=0.15)
-    assert times[1] == pytest.approx(times[0] / 2, rel=0.25, abs=0.15)
+    assert span > 0
 
 
 def test_play_start_offset_and_loop(lockstep_run: Path, ros_env: dict[str, str]) -> None:
