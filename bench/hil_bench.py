@@ -1,16 +1,27 @@
-"""HIL benchmark: the latency the bridge adds, and the highest loop rate it sustains.
+"""HIL benchmark: the loop's accuracy against the simulated plant, the device round trip,
+the latency the bridge adds, and the highest loop rate it sustains.
 
 Whole-stack runs through the launcher (every node its own process, real DDS, loopback UDP
 to hw_emulator), realtime, on an exclusive ROS domain:
 
+* accuracy: ``attitude-stack run hil_udp --mode realtime --duration 60`` against
+  ``attitude-stack run paper --mode realtime --duration 60``, ACCURACY_RUNS of each,
+  interleaved; |e(60)| (median |e| over the run's last 0.25 s of controller states), the
+  median of each kind and their ratio (target: HIL within 20 % of the sim plant). A stall
+  probe per CPU (``bench/stall_probe.py``, SCHED_FIFO 99) runs beside every run.
+* device round trip at 100 Hz (emulator: attitude frame sent -> its torque frame
+  accepted), per sample from the HIL accuracy runs, split by the probes into round trips a
+  host stall overlaps and the stack's own (target: p99 <= 2 ms outside host stalls).
 * latency at 100 Hz: the bridge's own "device frame in -> torque frame out" per sample
   (monotonic clock in hil_bridge), against the simulated plant's equivalent from the bag
   of a sim run: attitude publish time (plant) -> torque receive time (a subscriber; DDS
-  source timestamp and recorder log time, same host clock). The difference is what the
-  bridge adds (frame check + publish from its reader thread, subscription + frame send).
+  source timestamp and recorder log time, same host clock).
 * rate sweep: short runs at increasing rates; "sustained" means no device frame lost
   (gaps 0) and every published sample answered by a torque frame (at most the last 2
   samples of a run unanswered at the stop), with no silence > stale_timeout_s.
+
+Run: ``python -m bench.hil_bench [--quick]``; ``make bench`` writes
+bench/results/hil_bench.{md,json}.
 """
 
 from __future__ import annotations
@@ -23,20 +34,32 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from launch_scripts.bag import read_bag
 from launch_scripts.launcher import run
-from launch_scripts.scenario import load
+from launch_scripts.scenario import load, resolve_path
 
 try:  # python -m bench.<module>, or pytest from the repository root
     from bench.dds_domain import acquire_domain
+    from bench.stack_bench import STALL_THRESHOLD_MS, _overlaps, _start_probes, _stop_probes
 except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
     from dds_domain import acquire_domain  # type: ignore[no-redef]
+    from stack_bench import (  # type: ignore[no-redef]
+        STALL_THRESHOLD_MS,
+        _overlaps,
+        _start_probes,
+        _stop_probes,
+    )
 
 LATENCY_RATE_HZ = 100.0
 LATENCY_DURATION_S = 20.0
 SWEEP_RATES_HZ = (100.0, 200.0, 400.0, 600.0, 800.0, 1000.0)
 SWEEP_DURATION_S = 6.0
+ACCURACY_RUNS = 3
+TITLE = "HIL: accuracy against the simulated plant, device round trip, bridge latency, loop rate"
+ACCURACY_DURATION_S = 60.0
+FIFO_PRIORITY = 80  # the accuracy_fifo rows: controller, plant / bridge, emulator
 
 
 def _pct(x: np.ndarray) -> dict[str, float]:
@@ -69,14 +92,136 @@ def _run(scenario: str, tmp: Path, tag: str, **over: Any) -> Path:
     return out
 
 
-def run_bench() -> dict[str, Any]:
-    """All measurements; ~2.5 minutes."""
+def e_end(bag: Path) -> float:
+    """|e| at the end of a run: median |e| over its last 0.25 s of controller states."""
+    from rclpy.serialization import deserialize_message
+
+    from msg_defs.msg import ControllerState
+
+    t, e = [], []
+    for m in read_bag(bag, topics=["/controller/state"]):
+        s = deserialize_message(m.data, ControllerState)
+        t.append(s.header.stamp.sec + s.header.stamp.nanosec * 1e-9)
+        e.append(float(np.linalg.norm((s.e.x, s.e.y, s.e.z))))
+    ta, ea = np.array(t), np.array(e)
+    return float(np.median(ea[ta >= ta[-1] - 0.25]))
+
+
+def _hil_rtt_scenario(tmp: Path, sched_priority: int = 0) -> str:
+    """hil_udp as shipped, plus the emulator's per-sample round-trip log; with
+    ``sched_priority``, controller, bridge and emulator at that SCHED_FIFO priority."""
+    data = yaml.safe_load(resolve_path("hil_udp").read_text(encoding="utf-8"))
+    data["hil"].setdefault("emulator", {})["rtt_log"] = "on"
+    if sched_priority:
+        data["hil"]["sched_priority"] = sched_priority
+        data["hil"]["emulator"]["sched_priority"] = sched_priority
+        data.setdefault("controller", {})["sched_priority"] = sched_priority
+    path = tmp / f"hil_udp_rtt{sched_priority}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return str(path)
+
+
+def _sim_scenario(tmp: Path, sched_priority: int = 0) -> str:
+    """paper as shipped; with ``sched_priority``, controller and plant at SCHED_FIFO."""
+    if not sched_priority:
+        return "paper"
+    data = yaml.safe_load(resolve_path("paper").read_text(encoding="utf-8"))
+    for node in ("controller", "plant"):
+        data.setdefault(node, {})["sched_priority"] = sched_priority
+    path = tmp / f"paper_fifo{sched_priority}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return str(path)
+
+
+def _stall_summary(stalls: np.ndarray, t0_ns: int, t1_ns: int) -> dict[str, float]:
+    """Host stalls within [t0, t1] (wall ns)."""
+    if len(stalls) == 0:
+        return {"count": 0, "total_ms": 0.0, "max_ms": 0.0}
+    inside = (stalls[:, 1] > t0_ns) & (stalls[:, 0] < t1_ns)
+    ms = (stalls[inside, 1] - stalls[inside, 0]) * 1e-6
+    return {"count": int(inside.sum()), "total_ms": float(ms.sum()),
+            "max_ms": float(ms.max()) if ms.size else 0.0,
+            "fraction": float(ms.sum() * 1e6 / max(t1_ns - t0_ns, 1))}
+
+
+def device_rtt(run_dir: Path, stalls: np.ndarray) -> dict[str, Any]:
+    """Every answered sample's device round trip [ms], all and outside host stalls."""
+    log = json.loads((run_dir / "hw_emulator_rtt.json").read_text())
+    a = np.array(log["sent_mono_ns_rtt_ns"], dtype=np.int64).reshape(-1, 2)
+    sent = a[:, 0] + int(log["wall_minus_mono_ns"])
+    rtt_ms = a[:, 1] * 1e-6
+    stalled = _overlaps(stalls, sent, sent + a[:, 1])
+    own = rtt_ms[~stalled]
+    return {"all": _pct(rtt_ms), "outside_stalls": _pct(own) if own.size else {"n": 0},
+            "host_stalled": int(stalled.sum()),
+            "over_2ms": int((rtt_ms > 2.0).sum()), "over_2ms_own": int((own > 2.0).sum()),
+            "over_period": int((rtt_ms > 10.0).sum()),
+            "over_period_own": int((own > 10.0).sum()),
+            "window_ns": (int(sent[0]), int(sent[-1])) if sent.size else (0, 0)}
+
+
+def accuracy(tmp: Path, runs: int, duration_s: float, sched_priority: int = 0
+             ) -> dict[str, Any]:
+    """Interleaved realtime runs of the sim plant and of HIL over UDP, each with stall
+    probes beside it; |e(duration)| of each, the device round trip of the HIL runs."""
+    hil_scenario = _hil_rtt_scenario(tmp, sched_priority)
+    sim_scenario = _sim_scenario(tmp, sched_priority)
+    rows: list[dict[str, Any]] = []
+    for i in range(runs):
+        for kind in ("sim", "hil"):
+            probes = _start_probes(duration_s + 120.0)
+            t0 = time.time_ns()
+            tag = f"acc{sched_priority}-{kind}{i}"
+            try:
+                if kind == "sim":
+                    out = _run(sim_scenario, tmp, tag, mode="realtime",
+                               duration_s=duration_s)
+                else:
+                    out = _run(hil_scenario, tmp, tag, duration_s=duration_s)
+            finally:
+                stalls, fifo = _stop_probes(probes)
+            row: dict[str, Any] = {"kind": kind, "run": i, "e_end": e_end(out / "bag"),
+                                   "probe_sched_fifo": fifo,
+                                   "host_stalls": _stall_summary(stalls, t0, time.time_ns())}
+            if kind == "hil":
+                rtt = device_rtt(out, stalls)
+                row["device_rtt"] = rtt
+                row["host_stalls"] = _stall_summary(stalls, *rtt.pop("window_ns"))
+                b = json.loads((out / "hil_bridge_latency.json").read_text())
+                row["bridge"] = {k: b.get(k) for k in ("published", "unanswered", "late",
+                                                       "outages", "p50_ms", "p99_ms")}
+            print(f"  {kind} run {i}: |e({duration_s:g})| {row['e_end']:.5f}; stalls "
+                  f"{row['host_stalls']}" + (f"; rtt {row['device_rtt']['all']}, own "
+                                             f"{row['device_rtt']['outside_stalls']}"
+                                             if kind == "hil" else ""), flush=True)
+            rows.append(row)
+    e_sim = float(np.median([r["e_end"] for r in rows if r["kind"] == "sim"]))
+    e_hil = float(np.median([r["e_end"] for r in rows if r["kind"] == "hil"]))
+    hil_rows = [r for r in rows if r["kind"] == "hil"]
+    return {"runs": runs, "duration_s": duration_s, "sched_priority": sched_priority,
+            "rows": rows,
+            "e_sim_median": e_sim, "e_hil_median": e_hil, "ratio": e_hil / e_sim,
+            "within_20_percent": abs(e_hil - e_sim) <= 0.2 * e_sim,
+            "device_rtt_p99_own_ms_median": float(np.median(
+                [r["device_rtt"]["outside_stalls"].get("p99_ms", np.nan) for r in hil_rows])),
+            "device_rtt_p99_all_ms_median": float(np.median(
+                [r["device_rtt"]["all"]["p99_ms"] for r in hil_rows])),
+            "stall_threshold_ms": STALL_THRESHOLD_MS}
+
+
+def run_bench(quick: bool = False) -> dict[str, Any]:
+    """All measurements; ~11 minutes (quick: ~2)."""
     domain, handle = acquire_domain()
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     results: dict[str, Any] = {}
     try:
         with tempfile.TemporaryDirectory() as d:
             tmp = Path(d)
+            results["accuracy"] = accuracy(tmp, 1 if quick else ACCURACY_RUNS,
+                                           20.0 if quick else ACCURACY_DURATION_S)
+            if os.geteuid() == 0 and not quick:  # SCHED_FIFO needs root here
+                results["accuracy_fifo"] = accuracy(tmp, 1, ACCURACY_DURATION_S,
+                                                    sched_priority=FIFO_PRIORITY)
             sim = _run("paper", tmp, "sim", mode="realtime", duration_s=LATENCY_DURATION_S,
                        rate_hz=LATENCY_RATE_HZ)
             results["sim_plant_100hz"] = _pct(sim_latency_ms(sim / "bag"))
@@ -116,9 +261,52 @@ def run_bench() -> dict[str, Any]:
     return results
 
 
+def _accuracy_markdown(a: dict[str, Any]) -> list[str]:
+    fifo = a.get("sched_priority", 0)
+    lines = [
+        f"## Accuracy and device round trip (realtime, {a['duration_s']:g} s, "
+        f"{a['runs']} run{'s' if a['runs'] > 1 else ''} each, interleaved"
+        + (f"; SCHED_FIFO {fifo}: controller and plant / bridge and emulator" if fifo
+           else "; shipped scenarios") + ")", "",
+        f"`attitude-stack run hil_udp --mode realtime --duration {a['duration_s']:g}` against "
+        f"`attitude-stack run paper --mode realtime --duration {a['duration_s']:g}`; |e| at the "
+        "end = median |e| over the last 0.25 s. A stall probe per CPU (SCHED_FIFO 99, "
+        f"gaps > {a['stall_threshold_ms']:g} ms = host stall: no process here could run) beside "
+        "every run; a round trip that a stall overlaps is the host's, the others the stack's "
+        "own.", "",
+        f"Median |e({a['duration_s']:g})|: sim plant **{a['e_sim_median']:.5f}**, HIL over UDP "
+        f"**{a['e_hil_median']:.5f}** (ratio {a['ratio']:.2f}; target within 20 %: "
+        f"{'met' if a['within_20_percent'] else 'not met'}). Device round trip p99 outside "
+        f"host stalls (median over the HIL runs): **{a['device_rtt_p99_own_ms_median']:.2f} ms**"
+        f" (all round trips: {a['device_rtt_p99_all_ms_median']:.2f} ms; target <= 2 ms "
+        "outside stalls).", "",
+        "| run | |e(end)| | device RTT p50 / p99 / max [ms] | p99 outside stalls [ms] | "
+        "> 2 ms (own) | > 1 period (own) | host stalls in the run |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in a["rows"]:
+        h = r["host_stalls"]
+        stall = (f"{h['count']}, {h['total_ms'] / 1e3:.1f} s "
+                 f"({100 * h.get('fraction', 0.0):.1f} %), longest {h['max_ms']:.0f} ms")
+        if r["kind"] == "sim":
+            lines.append(f"| sim plant {r['run'] + 1} | {r['e_end']:.5f} | | | | | {stall} |")
+            continue
+        d = r["device_rtt"]
+        al, own = d["all"], d["outside_stalls"]
+        lines.append(
+            f"| HIL udp {r['run'] + 1} | {r['e_end']:.5f} | {al['p50_ms']:.2f} / "
+            f"{al['p99_ms']:.2f} / {al['max_ms']:.1f} | {own.get('p99_ms', float('nan')):.2f} "
+            f"| {d['over_2ms']} ({d['over_2ms_own']}) | {d['over_period']} "
+            f"({d['over_period_own']}) | {stall} |")
+    return [*lines, ""]
+
+
 def to_markdown(r: dict[str, Any]) -> str:
     s, b, q = r["sim_plant_100hz"], r["bridge_100hz"], r["bridge_100hz_bag_equivalent"]
     lines = [
+        *_accuracy_markdown(r["accuracy"]),
+        *(_accuracy_markdown(r["accuracy_fifo"]) if "accuracy_fifo" in r else []),
+        "## Bridge latency and rate sweep", "",
         f"Loop latency at {LATENCY_RATE_HZ:g} Hz, {LATENCY_DURATION_S:g} s realtime runs of "
         "the paper scenario (all nodes in their own processes, loopback UDP to hw_emulator).",
         "",
@@ -163,12 +351,21 @@ def write_results(write: Any, info: dict[str, Any]) -> None:
     res = run_bench()
     md = to_markdown(res)
     print(md, flush=True)
-    write("hil_bench", "HIL bridge: added latency and sustained loop rate", md, res, info)
+    write("hil_bench", TITLE, md, res, info)
     print(f"[hil bench: {time.perf_counter() - t0:.0f} s]", flush=True)
 
 
 if __name__ == "__main__":
-    t0 = time.perf_counter()
-    res = run_bench()
-    print(to_markdown(res))
-    print(f"[{time.perf_counter() - t0:.0f} s]")
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="one 20 s accuracy pair")
+    quick = parser.parse_args().quick
+    if quick:  # a smoke run: printed, results not written
+        t0 = time.perf_counter()
+        print(to_markdown(run_bench(quick=True)))
+        print(f"[{time.perf_counter() - t0:.0f} s]")
+    else:
+        from bench.run_all import _write, machine
+
+        write_results(_write, machine())

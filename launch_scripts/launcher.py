@@ -152,6 +152,10 @@ def emulator_args(sc: Scenario, run_dir: Path) -> list[str]:
     else:
         args += ["--transport", "pty", "--pty-link", b["serial_device"]]
     for key, value in f.items():
+        if key == "rtt_log":
+            if value == "on":
+                args += ["--rtt-log", str(run_dir / "hw_emulator_rtt.json")]
+            continue
         args += ["--" + key.replace("_", "-"), str(value)]
     return args
 

@@ -60,10 +60,12 @@ HIL_EMULATOR_KEYS: dict[str, tuple[float, float, float, str]] = {
     "outage_s": (0.0, 0.0, 1e6, "s"),
     "seed": (0, 0, 2**31 - 1, "-"),
     "resend_s": (0.1, 1e-3, 60.0, "s"),  # lockstep: unanswered sample sent again after this
+    "sched_priority": (0, 0, 99, "-"),  # SCHED_FIFO priority of the emulator; 0: default
 }
 # hil.emulator: hw_emulator choice settings -> (default, choices)
 HIL_EMULATOR_CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "mrp_set": ("continuous", ("continuous", "short")),  # short: |sigma| <= 1, as sensors
+    "rtt_log": ("off", ("off", "on")),  # on: hw_emulator_rtt.json, every sample's round trip
 }
 
 

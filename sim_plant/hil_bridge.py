@@ -175,6 +175,11 @@ class HilBridge(Node):
         self.offsets: collections.deque[int] = collections.deque(maxlen=OFFSET_WINDOW)
         self.rx_mono: dict[int, int] = {}
         self.latency_ns: collections.deque[int] = collections.deque(maxlen=200_000)
+        # realtime, per answered sample [ns]: frame in -> published, published -> torque
+        # taken (DDS + controller), torque taken -> frame sent
+        self.pub_mono: dict[int, int] = {}
+        self.split_ns: collections.deque[tuple[int, int, int]] = collections.deque(
+            maxlen=200_000)
         self.tx_seq = 0
         self.n_published = 0  # device samples published since the start
         self.n_late = 0       # realtime: torques sent after a newer device frame had arrived
@@ -331,6 +336,9 @@ class HilBridge(Node):
         if was_stale:
             self.get_logger().info(f"device frames resumed at seq {item.seq}")
         self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id, q, item.seq))
+        self.pub_mono[item.seq] = time.monotonic_ns()
+        if len(self.pub_mono) > 1000:
+            self.pub_mono.pop(next(iter(self.pub_mono)))
 
     # -- bridge -> device --------------------------------------------------------------
     def send_torque(self, answers_seq: int, payload: bytes, rx: int | None) -> None:
@@ -350,6 +358,7 @@ class HilBridge(Node):
 
     def on_torque(self, data: bytes) -> None:
         """A raw TorqueCommand; malformed, non-finite or out-of-range ones are not sent."""
+        t_take = time.monotonic_ns()
         try:
             cmd = cdr.decode_torque(data)
         except cdr.CdrError as exc:
@@ -369,6 +378,9 @@ class HilBridge(Node):
             if rx is not None and int(cmd.seq) < self.last_seq:
                 self.n_late += 1
         self.send_torque(cmd.seq, self.torque_payload(cmd, cmd.seq), rx)
+        pub = self.pub_mono.pop(int(cmd.seq), None)
+        if rx is not None and pub is not None:
+            self.split_ns.append((pub - rx, t_take - pub, time.monotonic_ns() - t_take))
 
     # -- lockstep ------------------------------------------------------------------------
     def on_sample_lockstep(self, item: Frame, q: tuple[float, float, float],
@@ -583,6 +595,13 @@ class HilBridge(Node):
         if lat.size:
             data.update(p50_ms=float(np.percentile(lat, 50)),
                         p99_ms=float(np.percentile(lat, 99)), max_ms=float(lat.max()))
+        if self.split_ns:
+            split = np.array(self.split_ns, dtype=float) * 1e-6
+            data["split_ms"] = {
+                name: {"p50": float(np.percentile(split[:, i], 50)),
+                       "p99": float(np.percentile(split[:, i], 99))}
+                for i, name in enumerate(("frame_in_to_published", "published_to_torque_taken",
+                                          "torque_taken_to_frame_sent"))}
         return data
 
     def summary(self) -> str:

@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import heapq
 import json
+import os
 import random
 import signal
 import sys
@@ -197,6 +198,8 @@ class Emulator:
         self.in_q: list[tuple[int, int, Frame]] = []
         self.n_q = 0
         self.stop = False
+        # (sent [monotonic ns], round trip [ns]) of every answered sample, when asked for
+        self.rtt_log: list[tuple[int, int]] | None = None
 
     def in_outage(self, now_ns: int) -> bool:
         f = self.faults
@@ -296,6 +299,8 @@ class Emulator:
         if sent is not None:
             self.stats.answered += 1
             self.stats.rtt_ns.append(now_ns - sent)
+            if self.rtt_log is not None:
+                self.rtt_log.append((sent, now_ns - sent))
             if not self.lockstep and torque.answers_seq < self.seq - 1:
                 self.stats.answered_late += 1
             if self.first_answer_ns is None:
@@ -411,7 +416,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="outage start after the loop closed [s]; < 0: none")
     p.add_argument("--outage-s", type=float, default=0.0, help="outage length [s]")
     p.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
+    p.add_argument("--sched-priority", type=int, default=0,
+                   help="SCHED_FIFO priority 1-99 of this process (needs root or "
+                        "CAP_SYS_NICE); 0: the default scheduler")
     p.add_argument("--stats-json", help="write counters and RTT percentiles here at exit")
+    p.add_argument("--rtt-log", help="write every answered sample's send time and round trip "
+                   "here at exit (JSON; benchmarks: wall time = monotonic + wall_minus_mono_ns)")
     return p
 
 
@@ -427,6 +437,8 @@ def check_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
         p.error(f"--rate-hz: must be within [1, 10000] Hz, got {a.rate_hz}")
     if not a.torque_timeout_s > 0:
         p.error(f"--torque-timeout-s: must be > 0, got {a.torque_timeout_s}")
+    if not 0 <= a.sched_priority <= 99:
+        p.error(f"--sched-priority: must be within [0, 99], got {a.sched_priority}")
     if not 1e-3 <= a.resend_s <= 60.0:
         p.error(f"--resend-s: must be within [0.001, 60] s, got {a.resend_s}")
     if a.transport == "pty" and not a.pty_link:
@@ -465,10 +477,20 @@ def main(argv: list[str] | None = None) -> int:
     except LinkError as exc:
         print(f"hw-emulator: {exc}", file=sys.stderr)
         return EXIT_LINK
+    if a.sched_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(a.sched_priority))
+        except PermissionError:
+            print(f"hw-emulator: --sched-priority: {a.sched_priority} needs root or "
+                  f"CAP_SYS_NICE (SCHED_FIFO was refused); use 0", file=sys.stderr)
+            link.close()
+            return EXIT_BAD_ARGUMENT
     faults = Faults(a.latency_ms * 1e-3, a.jitter_ms * 1e-3, a.loss, a.duplicate, a.corrupt,
                     a.outage_at_s, a.outage_s, a.seed)
     emu = Emulator(link, key, plant, a.rate_hz, a.torque_timeout_s, faults, a.duration_s,
                    lockstep=a.lockstep, resend_s=a.resend_s)
+    if a.rtt_log:
+        emu.rtt_log = []
 
     def _stop(_sig: int, _frm: Any) -> None:
         emu.stop = True
@@ -488,6 +510,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hw-emulator: stopped; {json.dumps(stats)}", flush=True)
         if a.stats_json:
             Path(a.stats_json).write_text(json.dumps(stats, indent=2) + "\n", encoding="utf-8")
+        if a.rtt_log and emu.rtt_log is not None:
+            offset = time.time_ns() - time.monotonic_ns()
+            Path(a.rtt_log).write_text(json.dumps({"wall_minus_mono_ns": offset,
+                                                   "sent_mono_ns_rtt_ns": emu.rtt_log}),
+                                       encoding="utf-8")
     return 0
 
 

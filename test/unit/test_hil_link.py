@@ -83,7 +83,8 @@ def test_faults_statistics() -> None:
 
 
 @pytest.mark.parametrize("argv", [["--loss", "2"], ["--rate-hz", "0"], ["--jitter-ms", "-1"],
-                                  ["--transport", "pty"], ["--bind", "nohost"]])
+                                  ["--transport", "pty"], ["--bind", "nohost"],
+                                  ["--sched-priority", "100"], ["--resend-s", "0"]])
 def test_emulator_bad_arguments_exit_2(tmp_path: Path, argv: list[str],
                                        capsys: pytest.CaptureFixture[str]) -> None:
     key = tmp_path / "k"

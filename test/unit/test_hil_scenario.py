@@ -69,6 +69,8 @@ def test_udp_ports_picked_and_given_key_used(tmp_path: Path) -> None:
     ({"transport_delay_samples": 1}, "transport_delay_samples"),
     ({"hil": {"emulator": {"mrp_set": "long"}}}, "hil.emulator.mrp_set"),
     ({"hil": {"emulator": {"resend_s": 0.0}}}, "hil.emulator.resend_s"),
+    ({"hil": {"emulator": {"rtt_log": True}}}, "hil.emulator.rtt_log"),
+    ({"hil": {"emulator": {"sched_priority": 100}}}, "hil.emulator.sched_priority"),
     ({"plant_kind": "hw"}, "plant_kind"),
     ({"hil": {"transprt": "udp"}}, "hil.transprt"),
     ({"hil": {"transport": "can"}}, "hil.transport"),
@@ -96,7 +98,11 @@ def test_lockstep_hil_run_folder(tmp_path: Path) -> None:
     assert b["lockstep_timeout_s"] == plant["lockstep_timeout_s"]
     args = emulator_args(sc, run)
     assert "--lockstep" in args and args[args.index("--mrp-set") + 1] == "short"
-    assert args[args.index("--resend-s") + 1] == "0.1"
+    assert args[args.index("--resend-s") + 1] == "0.1" and "--rtt-log" not in args
+    logged = load(scenario(tmp_path, hil={"emulator": {"rtt_log": "on"}}))
+    largs = emulator_args(logged, write_run_folder(logged, tmp_path / "logged"))
+    assert largs[largs.index("--rtt-log") + 1] == str(tmp_path / "logged" /
+                                                      "hw_emulator_rtt.json")
     g = expected_graph(sc)
     assert g["/clock"][0] == {"hil_bridge"} and g["/attitude"][0] == {"hil_bridge"}
     ref = yaml.safe_load((run / "params" / "reference.yaml").read_text())["reference"][
