@@ -263,7 +263,7 @@ class GraphWatch:
     ``link_health``: also keep the last /hil/link_health report (HIL runs: the link's own
     rejections, for the progress line and the final summary)."""
 
-    def __init__(self, link_health: bool = False) -> None:
+    def __init__(self, link_health: bool = False, recorder: bool = False) -> None:
         import rclpy
         from rclpy.node import Node
         from std_msgs.msg import Header
@@ -291,6 +291,13 @@ class GraphWatch:
 
             self.node.create_subscription(LinkHealth, itf.LINK_HEALTH.name, self._on_link,
                                           QoSProfile(depth=10))
+        self.recorder_status: list[Any] = []   # /recorder/status messages, in order
+        if recorder:
+            from msg_defs.msg import RecorderStatus
+
+            self.node.create_subscription(RecorderStatus, itf.RECORDER_STATUS.name,
+                                          self.recorder_status.append,
+                                          qos_profile(itf.RECORDER_STATUS))
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.Header = Header
@@ -318,6 +325,28 @@ class GraphWatch:
                 return
             self.executor.spin_once(timeout_sec=0.0)
             time.sleep(min(left, 0.05))
+
+    def wait_recorder_caught_up(self, stamp_ns: int | None, timeout_s: float = 15.0) -> bool:
+        """After the plant ended, before the other nodes are stopped (a node that exits takes
+        its unacknowledged messages with it): wait until the recorder's durable watermark
+        reaches ``stamp_ns`` [ns] or, with None (the last stamp is not known: realtime, an
+        interrupted run), until it stood still over two /recorder/status reports in a row
+        (it reports after each flush and at least every second; the plant's outputs have
+        stopped, so the watermark stops at the last sample once that is on disk, whatever
+        the reference node still publishes). False after ``timeout_s`` [s]."""
+        from attitude_ctrl.ros_util import stamp_to_ns
+
+        seen = len(self.recorder_status)
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            st = self.recorder_status
+            if stamp_ns is not None and st and stamp_to_ns(st[-1].durable_stamp) >= stamp_ns:
+                return True
+            if stamp_ns is None and len(st) >= seen + 2 and \
+                    st[-1].durable_stamp == st[-2].durable_stamp:
+                return True
+            self.spin(0.02)
+        return False
 
     def send_start(self, epoch_ns: int) -> None:
         msg = self.Header(frame_id="start")
@@ -415,7 +444,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
     """Run one scenario end to end; raise LaunchError naming a node that failed."""
     run_dir = write_run_folder(sc, out)
     stack = Stack(sc, run_dir, child_env())
-    watch = GraphWatch(link_health=sc.plant_kind == "hil")
+    watch = GraphWatch(link_health=sc.plant_kind == "hil", recorder=sc.record)
     progress = Progress(sc)
     t0 = time.monotonic()
     error: str | None = None
@@ -451,7 +480,12 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                 watch.spin(0.1)
                 if not quiet:
                     progress.show(watch.last_state, link=watch.last_link)
-            watch.spin(0.3)  # the last answers reach the recorder
+            if sc.record:  # the last answers reach the recorder's disk
+                final = (round(sc.duration_s * 1e9) - round(1e9 / sc.rate_hz)
+                         if sc.mode == "lockstep" and plant.returncode == 0 else None)
+                if not watch.wait_recorder_caught_up(final) and not quiet:
+                    print("attitude-stack: the recorder did not catch up within 15 s; "
+                          "stopping anyway (see its log)", file=sys.stderr)
             if not quiet:
                 progress.show(watch.last_state, final=True, link=watch.last_link)
             if plant.returncode not in (None, 0):
