@@ -393,6 +393,7 @@ def test_records_every_topic_and_closes_on_sigint(
         total = n * len(RECORDED_TOPICS)
         # the live recorder flushes by itself: all of it is on disk before any shutdown
         on_disk = wait_on_disk(out / "bag_0.mcap", total, timeout_s=10.0)
+        t1 = time.time_ns()
         assert on_disk == total, Counter(t for t, _, _ in salvage(out / "bag_0.mcap"))
     finally:
         publisher.close()
@@ -425,7 +426,7 @@ def test_records_every_topic_and_closes_on_sigint(
     for topic, record, decoded in mcap_ros2_messages(out / "bag_0.mcap"):
         seen2.setdefault(topic, []).append(decoded)
         # log time: the recorder's wall-clock receive time; publish time: the sender's
-        assert t0 <= record.publish_time <= record.log_time < t0 + 30 * 10**9
+        assert t0 <= record.publish_time <= record.log_time <= t1
     for topic, msgs in expected.items():
         assert [diff(e, extract(m, e)) for e, m in zip(msgs, seen2[topic], strict=True)] == \
             [[]] * n, topic
