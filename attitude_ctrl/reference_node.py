@@ -21,6 +21,7 @@ from std_msgs.msg import Header
 
 from attitude_ctrl import cdr
 from attitude_ctrl import interfaces as itf
+from attitude_ctrl.rclpy_internals import parameter_overrides
 from attitude_ctrl.reference import (
     TRAJECTORY_NAMES,
     LeadSchedule,
@@ -103,7 +104,7 @@ class ReferenceNode(Node):
         name = v["trajectory"]
         known = trajectory_parameter_names(name)
         prefix = f"{name}."
-        for key in self._parameter_overrides:
+        for key in parameter_overrides(self):
             if key.startswith(prefix) and key[len(prefix):] not in known:
                 raise NodeConfigError(f"{key}: unknown parameter of trajectory {name!r} "
                                       f"(known: {', '.join(known) or 'none'})")

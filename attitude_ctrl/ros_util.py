@@ -24,12 +24,11 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.subscription import Subscription
 
 from attitude_ctrl.interfaces import TopicSpec
+from attitude_ctrl.rclpy_internals import RCL_ERRORS, takes_message_info, wait_set
 
 EXIT_BAD_PARAMETER = 2
 
@@ -188,10 +187,8 @@ class LeanSpinner:
         self.context = node.context
         self.subs = list(node.subscriptions if subscriptions is None else subscriptions)
         self.events = [h for s in self.subs for h in s.event_handlers] if events else []
-        self._wait_set = _rclpy.WaitSet(len(self.subs), 0, 0, 0, 0, len(self.events),
-                                        self.context.handle)
-        self._with_info = [s._callback_type is Subscription.CallbackType.WithMessageInfo
-                           for s in self.subs]
+        self._wait_set = wait_set(len(self.subs), len(self.events), self.context)
+        self._with_info = [takes_message_info(s) for s in self.subs]
 
     def spin_once(self, timeout_s: float) -> int:
         """Wait up to ``timeout_s`` [s]; run every callback that is ready; return how many.
@@ -266,7 +263,7 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
-    except (_rclpy.RCLError, _rclpy.InvalidHandle):
+    except RCL_ERRORS:
         if rclpy.ok():
             raise
         return 0  # the signal shut the context down under a wait or a take: a clean stop

@@ -291,8 +291,9 @@ def _message_class(ros_type: str) -> type:
 def _unknown_overrides(node: Node) -> list[str]:
     """Parameter overrides given to this node that it does not declare (typos, or parameters
     meant for other nodes in a shared params file)."""
-    overrides = getattr(node, "_parameter_overrides", {})
-    return sorted(name for name in overrides if not node.has_parameter(name))
+    from attitude_ctrl.rclpy_internals import parameter_overrides
+
+    return sorted(name for name in parameter_overrides(node) if not node.has_parameter(name))
 
 
 def run(node: Node, config: RecorderConfig, stop: threading.Event) -> int:

@@ -1,0 +1,94 @@
+"""The private rclpy APIs of attitude_ctrl.rclpy_internals, exercised against the installed
+rclpy: an rclpy upgrade that changes one fails here, naming it, before any node misbehaves.
+
+In-process, own rclpy Context, no other process.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+import pytest
+import rclpy
+from rclpy.node import Node
+from std_msgs.msg import Header
+
+from attitude_ctrl import rclpy_internals as internals
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def node(ros_env: dict[str, str]) -> Iterator[Node]:
+    context = rclpy.Context()
+    rclpy.init(args=["prog", "--ros-args", "-p", "declared:=1", "-p", "typo_name:=2.5"],
+               context=context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+    n = Node("internals_probe", context=context)
+    try:
+        yield n
+    finally:
+        n.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def test_wait_set_waits_on_subscriptions_and_reports_them_ready(node: Node) -> None:
+    sub = node.create_subscription(Header, "/internals_probe", lambda _m: None, 10, raw=True)
+    pub = node.create_publisher(Header, "/internals_probe", 10)
+    try:
+        ws = internals.wait_set(1, 0, node.context)
+    except Exception as exc:  # the point is to name what broke
+        pytest.fail(f"rclpy_internals.wait_set: _rclpy.WaitSet changed: {exc!r}")
+    deadline = time.monotonic() + 10
+    ready: list = []
+    while not ready and time.monotonic() < deadline:
+        pub.publish(Header())
+        ws.clear_entities()
+        ws.add_subscription(sub.handle)
+        ws.wait(100_000_000)
+        ready = ws.get_ready_entities("subscription")
+    assert sub.handle.pointer in ready, "rclpy_internals.wait_set: readiness not reported"
+    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+    assert taken is not None and isinstance(taken[0], bytes) and "source_timestamp" in taken[1]
+
+
+def test_callback_signature_is_told_apart(node: Node) -> None:
+    plain = node.create_subscription(Header, "/a", lambda _m: None, 10)
+    with_info = node.create_subscription(Header, "/b", lambda _m, _i: None, 10)
+    try:
+        assert internals.takes_message_info(with_info) is True
+        assert internals.takes_message_info(plain) is False
+    except AttributeError as exc:
+        pytest.fail(f"rclpy_internals.takes_message_info: Subscription._callback_type "
+                    f"changed: {exc!r}")
+
+
+def test_parameter_overrides_name_undeclared_ones(node: Node) -> None:
+    try:
+        overrides = internals.parameter_overrides(node)
+    except AttributeError as exc:
+        pytest.fail(f"rclpy_internals.parameter_overrides: Node._parameter_overrides "
+                    f"changed: {exc!r}")
+    assert set(overrides) >= {"declared", "typo_name"}
+    assert overrides["typo_name"].value == 2.5
+
+
+def test_rcl_errors_are_exception_types() -> None:
+    assert all(isinstance(e, type) and issubclass(e, BaseException)
+               for e in internals.RCL_ERRORS), "rclpy_internals.RCL_ERRORS changed"
+
+
+def test_no_other_module_touches_rclpy_internals() -> None:
+    """The confinement itself: no module of the stack but rclpy_internals names them."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    private = ("implementation_singleton", "_rclpy.", "._callback_type", "._parameter_overrides")
+    offenders = []
+    for pkg in ("attitude_ctrl", "sim_plant", "launch_scripts", "bench"):
+        for f in (root / pkg).rglob("*.py"):
+            if f.name == "rclpy_internals.py":
+                continue
+            text = f.read_text(encoding="utf-8")
+            offenders += [f"{f.relative_to(root)}: {p}" for p in private if p in text]
+    assert not offenders, offenders
