@@ -1,18 +1,28 @@
-"""Hand-written CDR for the lockstep hot path: the stack's messages as bytes, without rosidl
-Python objects.
+"""CDR for the lockstep hot path: the stack's messages as bytes, without rosidl Python objects,
+with codecs generated once at import from the message definitions.
 
 Why: in a lockstep sample every message is built, converted and serialized, or taken and
 converted back, by rosidl's generated Python classes, which cost 5-30 us per message on
-this machine (a ``ControllerState`` 15 us to build plus 17 us to serialize) against 1-3 us
-for ``struct``. rclpy publishes ``bytes`` as a serialized message and takes raw
-subscriptions as ``bytes``, so the nodes use these functions on the topics of every sample.
+this machine against 1-3 us for ``struct``. rclpy publishes ``bytes`` as a serialized
+message and takes raw subscriptions as ``bytes``, so the nodes use these functions on the
+topics of every sample.
+
+One source of truth: each codec is derived from the installed rosidl class's introspection
+(``attitude_ctrl.msg_types.layout_of_type``: the ``.msg`` file as built), never written by
+hand. ``MessageCodec`` turns a layout into precompiled ``struct.Struct`` objects, one per
+run of fixed-size fields and per alignment the strings before it can leave (8 at most), and
+generates the Python source of the encoder and decoder (``MessageCodec.bind``; see
+``MessageCodec.source``). The public functions bind API arguments to fields by name
+(``stamp_ns`` to ``header.stamp`` as int ns, ``frame_id`` to ``header.frame_id``, every other
+name to the field of that name): a field added to a ``.msg`` file changes the layout, is
+encoded with its default (0, false, "") by the encoders that do not set it and skipped by the
+decoders; a renamed or removed field that an API argument names fails at import.
 
 The layout is plain little-endian CDR (XCDR1, encapsulation ``00 01 00 00``): primitives
 aligned to their size relative to the byte after the 4-byte encapsulation header, strings
-as a uint32 length that counts the terminating NUL, then the bytes and the NUL. Every
-encoder is checked against ``rclpy.serialization.serialize_message`` and every decoder
-against ``deserialize_message`` in ``test/unit/test_cdr.py``, field layout included, so an
-edited ``.msg`` file that is not mirrored here fails a test.
+as a uint32 length that counts the terminating NUL, then the bytes and the NUL. Alignment
+padding is zero (rclpy leaves it uninitialized). ``test/unit/test_cdr.py`` checks every
+codec against ``rclpy.serialization`` field by field.
 
 Decoders raise ``CdrError`` (a ``ValueError``) for bytes that are not such a message; the
 nodes count those as rejected input. Stamps are integers [ns]; no rclpy import.
@@ -21,25 +31,25 @@ nodes count those as rejected input. Stamps are integers [ns]; no rclpy import.
 from __future__ import annotations
 
 import struct
-from typing import NamedTuple
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NamedTuple
+
+from attitude_ctrl import interfaces as itf
+from attitude_ctrl.msg_types import Field, MessageTypeError, layout_from_definition, layout_of_type
 
 ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR, little endian, no options
 _NS = 1_000_000_000
-_HEAD = struct.Struct("<iII")          # stamp.sec, stamp.nanosec, len(frame_id) + 1
-_CLOCK = struct.Struct("<4siI")
-_ATT = struct.Struct("<3dQ?")
-_TORQUE_BODY = struct.Struct("<Q3d??")
-_REF_BODY = struct.Struct("<12d")
-_TRUTH_BODY = struct.Struct("<Q12dQ")
-_STATE_BODY = struct.Struct("<Q12d6d5QB")
-_U32 = struct.Struct("<I")
-_PAD = (b"", b"\0", b"\0\0", b"\0\0\0", b"\0\0\0\0", b"\0" * 5, b"\0" * 6, b"\0" * 7)
+_CODES = {"bool": "?", "byte": "B", "char": "B", "uint8": "B", "int8": "b", "uint16": "H",
+          "int16": "h", "uint32": "I", "int32": "i", "uint64": "Q", "int64": "q",
+          "float32": "f", "float64": "d"}
+_DEFAULTS = {"bool": "False", "float32": "0.0", "float64": "0.0"}   # others: 0
 
 Vec3 = tuple[float, float, float]
 
 
 class CdrError(ValueError):
-    """Bytes that do not hold the expected message (too short, bad string, bad header)."""
+    """Bytes that do not hold the expected message (too short, bad string, bad header), or a
+    message layout that the codec cannot handle."""
 
 
 class AttitudeSample(NamedTuple):
@@ -49,7 +59,7 @@ class AttitudeSample(NamedTuple):
     frame_id: str
     q: Vec3
     seq: int
-    stale: bool
+    stale: bool = False
 
 
 class TorqueSample(NamedTuple):
@@ -75,122 +85,301 @@ class ReferenceSampleCdr(NamedTuple):
     trajectory: str
 
 
-# ----------------------------------------------------------------------------- encoding
-def _header(stamp_ns: int, frame_id: bytes) -> bytes:
-    sec, nanosec = divmod(stamp_ns, _NS)
-    return _HEAD.pack(sec, nanosec, len(frame_id) + 1) + frame_id + b"\0"
+class TruthSample(NamedTuple):
+    """A decoded ``PlantTruth``."""
+
+    stamp_ns: int
+    frame_id: str
+    seq: int
+    q: Vec3
+    omega: Vec3
+    torque_applied: Vec3
+    torque_disturbance: Vec3
+    n_rejected_torque: int
 
 
-def _string(text: bytes, offset: int) -> bytes:
-    """A CDR string placed at ``offset`` (relative to the payload start), padding first."""
-    return _PAD[-offset % 4] + _U32.pack(len(text) + 1) + text + b"\0"
-
-
-def encode_clock(stamp_ns: int) -> bytes:
-    """``rosgraph_msgs/Clock``."""
-    sec, nanosec = divmod(stamp_ns, _NS)
-    return _CLOCK.pack(ENCAPSULATION, sec, nanosec)
-
-
-def encode_attitude(stamp_ns: int, frame_id: bytes, q: Vec3, seq: int,
-                    stale: bool = False) -> bytes:
-    """``msg_defs/AttitudeMRP``; ``frame_id`` as UTF-8 bytes."""
-    h = _header(stamp_ns, frame_id)
-    return b"".join((ENCAPSULATION, h, _PAD[-len(h) % 8],
-                     _ATT.pack(q[0], q[1], q[2], seq, stale)))
-
-
-def encode_torque(stamp_ns: int, frame_id: bytes, seq: int, torque: Vec3,
-                  saturated: bool, held: bool) -> bytes:
-    """``msg_defs/TorqueCommand``."""
-    h = _header(stamp_ns, frame_id)
-    return b"".join((ENCAPSULATION, h, _PAD[-len(h) % 8],
-                     _TORQUE_BODY.pack(seq, torque[0], torque[1], torque[2], saturated, held)))
-
-
-def encode_reference(stamp_ns: int, frame_id: bytes, q_d: Vec3, q_d_dot: Vec3,
-                     q_d_ddot: Vec3, q_d_dddot: Vec3, trajectory: bytes) -> bytes:
-    """``msg_defs/AttitudeReference``."""
-    h = _header(stamp_ns, frame_id)
-    pad = _PAD[-len(h) % 8]
-    body = _REF_BODY.pack(*q_d, *q_d_dot, *q_d_ddot, *q_d_dddot)
-    return b"".join((ENCAPSULATION, h, pad, body,
-                     _string(trajectory, len(h) + len(pad) + len(body))))
-
-
-def encode_truth(stamp_ns: int, frame_id: bytes, seq: int, q: Vec3, omega: Vec3,
-                 torque_applied: Vec3, torque_disturbance: Vec3,
-                 n_rejected_torque: int) -> bytes:
-    """``msg_defs/PlantTruth``."""
-    h = _header(stamp_ns, frame_id)
-    return b"".join((ENCAPSULATION, h, _PAD[-len(h) % 8],
-                     _TRUTH_BODY.pack(seq, *q, *omega, *torque_applied, *torque_disturbance,
-                                      n_rejected_torque)))
-
-
-def encode_state(stamp_ns: int, frame_id: bytes, seq: int, e: Vec3, e_f: Vec3, p: Vec3,
-                 torque: Vec3, theta_hat: tuple[float, ...] | list[float],
-                 counters: tuple[int, int, int, int, int], status: int,
-                 status_text: bytes) -> bytes:
-    """``msg_defs/ControllerState``; ``counters`` = (n_rejected_attitude,
+class StateSample(NamedTuple):
+    """A decoded ``ControllerState``; ``counters`` = (n_rejected_attitude,
     n_rejected_reference, n_rejected_stamp, n_stale, n_steps)."""
-    h = _header(stamp_ns, frame_id)
-    pad = _PAD[-len(h) % 8]
-    body = _STATE_BODY.pack(seq, *e, *e_f, *p, *torque, *theta_hat, *counters, status)
-    return b"".join((ENCAPSULATION, h, pad, body,
-                     _string(status_text, len(h) + len(pad) + len(body))))
+
+    stamp_ns: int
+    frame_id: str
+    seq: int
+    e: Vec3
+    e_f: Vec3
+    p: Vec3
+    torque: Vec3
+    theta_hat: tuple[float, ...]
+    counters: tuple[int, int, int, int, int]
+    status: int
+    status_text: str
 
 
-# ----------------------------------------------------------------------------- decoding
-def _read_header(data: bytes) -> tuple[int, str, int]:
-    """(stamp_ns, frame_id, offset of the next field relative to the payload start)."""
-    if len(data) < 16 or data[:2] != ENCAPSULATION[:2]:
-        raise CdrError("not a little-endian CDR message")
-    sec, nanosec, n = _HEAD.unpack_from(data, 4)
-    end = 16 + n
-    if n < 1 or end > len(data) or data[end - 1] != 0:
-        raise CdrError("bad frame_id string")
-    if nanosec >= _NS:
-        raise CdrError(f"stamp nanosec {nanosec} out of range")
+class ClockSample(NamedTuple):
+    """A decoded ``rosgraph_msgs/Clock``."""
+
+    stamp_ns: int
+
+
+# ----------------------------------------------------------------------------- generation
+def _run_format(fields: Sequence[Field], start: int, lead_nul: bool,
+                then_string: bool) -> tuple[str, int]:
+    """struct format and size [bytes] of a run of fixed-size fields at payload offset
+    ``start`` (mod 8 is what matters): the previous string's NUL first if ``lead_nul``,
+    padding before each field, and the next string's uint32 length if ``then_string``."""
+    pos, fmt = start, ["<"]
+    if lead_nul:
+        fmt.append("x")
+        pos += 1
+    for f in fields:
+        code = _CODES[f.kind]
+        size = struct.calcsize("<" + code)
+        pad = -pos % size
+        fmt.append("x" * pad + (f"{f.count}{code}" if f.count > 1 else code))
+        pos += pad + size * f.count
+    if then_string:
+        pad = -pos % 4
+        fmt.append("x" * pad + "I")
+        pos += pad + 4
+    return "".join(fmt), pos - start
+
+
+class _Binding(NamedTuple):
+    """API argument ``name`` bound to ``fields`` (in layout order); ``how``: "ns" (a
+    builtin_interfaces/Time as int ns), "one" (a scalar or string), "seq" (a sequence)."""
+
+    name: str
+    fields: tuple[Field, ...]
+    how: str
+
+
+class MessageCodec:
+    """Encoders and decoders of one message type from its flat layout (``msg_types.Field``).
+
+    ``encode(values)`` / ``decode(data)`` take and give one value per field of ``fields``
+    (a fixed array as a sequence; strings as UTF-8 bytes in, str out); ``bind`` generates
+    the named functions the nodes use. Raises CdrError for layouts with variable arrays.
+    """
+
+    def __init__(self, ros_type: str, layout: Sequence[Field]) -> None:
+        self.ros_type = ros_type
+        self.fields: tuple[Field, ...] = tuple(layout)
+        self.source: dict[str, str] = {}
+        self._segments: list[tuple[list[Field], Field | None]] = []
+        fixed: list[Field] = []
+        for f in self.fields:
+            if f.kind == "string":
+                self._segments.append((fixed, f))
+                fixed = []
+            elif f.kind in _CODES:
+                fixed.append(f)
+            else:
+                raise CdrError(f"{ros_type}: the codec does not handle {f.kind} ({f.path})")
+        self._segments.append((fixed, None))
+        names = [f"f{i}" for i in range(len(self.fields))]
+        enc, dec = self._generate(
+            [_Binding(n, (f,), "one") for n, f in zip(names, self.fields, strict=True)],
+            "encode_fields", "decode_fields", None, {})
+        self._encode, self.decode = enc, dec
+
+    def encode(self, values: Sequence[Any]) -> bytes:
+        """CDR bytes of one value per field (in ``fields`` order)."""
+        return self._encode(*values)
+
+    def bind(self, sample: type, noun: str,
+             paths: Mapping[str, str | tuple[str, ...]] | None = None,
+             ) -> tuple[Callable[..., bytes], Callable[[bytes], Any]]:
+        """(``encode_<noun>``, ``decode_<noun>``) whose arguments, and whose result's fields,
+        are those of the NamedTuple ``sample``, each bound to the field ``paths`` names
+        (default: ``stamp_ns`` -> ``header.stamp``, ``frame_id`` -> ``header.frame_id``,
+        any other name -> the field of that name). A tuple of paths binds one sequence
+        argument to several fields. Names ending in ``_ns`` bind a Time as int ns."""
+        defaults = {"stamp_ns": "header.stamp", "frame_id": "header.frame_id"}
+        bindings = []
+        for name in sample._fields:
+            spec = (paths or {}).get(name, defaults.get(name, name))
+            chosen = tuple(f for p in ((spec,) if isinstance(spec, str) else spec)
+                           for f in self._under(p))
+            if name.endswith("_ns"):
+                if [(f.path.rsplit(".", 1)[-1], f.kind) for f in chosen] != [
+                        ("sec", "int32"), ("nanosec", "uint32")]:
+                    raise CdrError(f"{self.ros_type}: {spec} is not a builtin_interfaces/Time")
+                how = "ns"
+            elif len(chosen) == 1 and chosen[0].count == 1 and isinstance(spec, str) \
+                    and chosen[0].path == spec:
+                how = "one"
+            else:
+                if any(f.kind == "string" for f in chosen):
+                    raise CdrError(f"{self.ros_type}: a string inside sequence {name}")
+                how = "seq"
+            bindings.append(_Binding(name, chosen, how))
+        used = [f.path for b in bindings for f in b.fields]
+        if len(used) != len(set(used)):
+            raise CdrError(f"{self.ros_type}: a field is bound twice in {sample.__name__}")
+        return self._generate(bindings, f"encode_{noun}", f"decode_{noun}", sample,
+                              dict(getattr(sample, "_field_defaults", {})))
+
+    def _under(self, path: str) -> list[Field]:
+        out = [f for f in self.fields
+               if f.path == path or f.path.startswith((path + ".", path + "["))]
+        if not out:
+            raise CdrError(f"{self.ros_type} has no field {path!r}")
+        return out
+
+    # ------------------------------------------------------------------------- the code
+    def _generate(self, bindings: list[_Binding], enc_name: str, dec_name: str,
+                  sample: type | None, defaults: dict[str, Any],
+                  ) -> tuple[Callable[..., bytes], Callable[[bytes], Any]]:
+        """Compile the encoder and decoder of ``bindings`` (source kept in ``source``)."""
+        ns: dict[str, Any] = {"_struct_error": struct.error, "_Err": CdrError,
+                              "_ENC": ENCAPSULATION, "_new": tuple.__new__, "_Cls": sample,
+                              "_defaults": defaults}
+        # expression of every field's value in the encoder, and its name in the decoder
+        value_of: dict[str, str] = {}
+        pre: list[str] = []
+        for b in bindings:
+            if b.how == "ns":
+                pre.append(f"    {b.name}_s, {b.name}_n = divmod({b.name}, {_NS})")
+                value_of[b.fields[0].path] = f"{b.name}_s"
+                value_of[b.fields[1].path] = f"{b.name}_n"
+            elif b.how == "one":
+                value_of[b.fields[0].path] = b.name if b.fields[0].count == 1 else f"*{b.name}"
+            else:
+                i = 0
+                for f in b.fields:
+                    value_of[f.path] = ", ".join(f"{b.name}[{i + k}]" for k in range(f.count))
+                    i += f.count
+        var = {f.path: f"_v{i}" for i, f in enumerate(self.fields)}
+
+        def enc_value(f: Field) -> str:
+            if f.path in value_of:
+                return value_of[f.path]
+            if f.kind == "string":
+                return 'b""'
+            one = _DEFAULTS.get(f.kind, "0")
+            return ", ".join([one] * f.count)
+
+        def dec_targets(fields: Sequence[Field]) -> list[str]:
+            return [f"{var[f.path]}_{k}" if f.count > 1 else var[f.path]
+                    for f in fields for k in range(f.count)]
+
+        enc = [*pre]
+        dec = ["    if len(data) < MIN or data[:2] != b'\\x00\\x01':",
+               "        raise _Err('not a little-endian CDR message')", "    try:"]
+        pieces: list[str] = []
+        for i, (fixed, string) in enumerate(self._segments):
+            last = string is None
+            if i == 0:
+                fmt, size = _run_format(fixed, 0, False, not last)
+                ns[f"_E{i}"] = struct.Struct("<4s" + fmt[1:])
+                ns[f"_D{i}"] = struct.Struct(fmt)
+                ns["MIN"] = 4 + size
+                e_index, d_index, d_at = "", "", "4"
+                next_pos = str(size)      # payload offset of the string's bytes
+            else:
+                if not fixed and last:    # only the previous string's NUL
+                    pieces.append('b"\\0"')
+                    break
+                ns[f"_E{i}"] = [struct.Struct(_run_format(fixed, m, True, not last)[0])
+                                for m in range(8)]
+                dfmts = [_run_format(fixed, m, False, not last) for m in range(8)]
+                ns[f"_D{i}"] = [struct.Struct(f) for f, _ in dfmts]
+                ns[f"_Z{i}"] = [_run_format(fixed, m, True, not last)[1] for m in range(8)]
+                ns[f"_DZ{i}"] = [z for _, z in dfmts]
+                enc.append(f"    _m{i} = _p{i} & 7")
+                e_index, d_index, d_at = f"[_m{i}]", f"[_m{i}]", f"_e{i - 1}"
+                dec.append(f"        _m{i} = (_e{i - 1} - 4) & 7")
+                next_pos = f"_p{i} + _Z{i}[_m{i}]"
+            args = [enc_value(f) for f in fixed]
+            targets = dec_targets(fixed)
+            if not last:
+                enc.append(f"    _n{i} = len({enc_value(string)})")
+                args.append(f"_n{i} + 1")
+                targets.append(f"_n{i}")
+            head = ["_ENC"] if i == 0 else []
+            pieces.append(f"_E{i}{e_index}.pack({', '.join(head + args)})")
+            if targets:
+                dec.append(f"        {', '.join(targets)}, = _D{i}{d_index}.unpack_from("
+                           f"data, {d_at})")
+            if last:
+                break
+            pieces.append(enc_value(string))
+            after, after_string = self._segments[i + 1]
+            if after or after_string is not None:   # payload offset of the string's NUL
+                enc.append(f"    _p{i + 1} = {next_pos} + _n{i}")
+            start = "MIN" if i == 0 else f"_e{i - 1} + _DZ{i}[_m{i}]"
+            dec += [f"        _s{i} = {start}",
+                    f"        _e{i} = _s{i} + _n{i}",
+                    f"        if _n{i} < 1 or _e{i} > len(data) or data[_e{i} - 1]:",
+                    f"            raise _Err('bad {string.path} string')",
+                    "        try:",
+                    f"            {var[string.path]} = data[_s{i}:_e{i} - 1].decode()",
+                    "        except UnicodeDecodeError:",
+                    f"            raise _Err('{string.path} is not UTF-8') from None"]
+        dec += ["    except _struct_error:",
+                "        raise _Err(f'message too short: {len(data)} bytes') from None"]
+        results = []
+        for b in bindings:
+            if b.how == "ns":
+                s, n = var[b.fields[0].path], var[b.fields[1].path]
+                dec += [f"    if {n} >= {_NS}:",
+                        f"        raise _Err(f'stamp nanosec {{{n}}} out of range')"]
+                results.append(f"{s} * {_NS} + {n}")
+            elif b.how == "one" and b.fields[0].count == 1:
+                results.append(var[b.fields[0].path])
+            else:
+                results.append("(" + "".join(f"{t}, " for t in dec_targets(b.fields)) + ")")
+        if sample is None:
+            dec.append(f"    return ({''.join(r + ', ' for r in results)})")
+        else:
+            dec.append(f"    return _new(_Cls, ({''.join(r + ', ' for r in results)}))")
+        params = ", ".join(f"{b.name}=_defaults[{b.name!r}]" if b.name in defaults
+                           else b.name for b in bindings)
+        enc.append(f"    return b''.join(({', '.join(pieces)},))")
+        src = (f"def {enc_name}({params}):\n" + "\n".join(enc) + "\n\n\n"
+               f"def {dec_name}(data):\n" + "\n".join(dec) + "\n")
+        exec(compile(src, f"<cdr {self.ros_type}>", "exec"), ns)
+        self.source[enc_name] = src
+        encoder, decoder = ns[enc_name], ns[dec_name]
+        encoder.__doc__ = f"``{self.ros_type}`` as CDR bytes (strings as UTF-8 bytes)."
+        decoder.__doc__ = f"``{self.ros_type}`` from CDR bytes; CdrError if they are not one."
+        if sample is not None:
+            ann = getattr(sample, "__annotations__", {})
+            encoder.__annotations__ = {b.name: "bytes" if ann.get(b.name) == "str"
+                                       else ann.get(b.name, "Any") for b in bindings}
+            encoder.__annotations__["return"] = "bytes"
+            decoder.__annotations__ = {"data": "bytes", "return": sample.__name__}
+        return encoder, decoder
+
+
+def codec_of(ros_type: str) -> MessageCodec:
+    """The codec of an installed type, from its rosidl introspection (cached)."""
+    if ros_type not in _CODECS:
+        try:
+            _CODECS[ros_type] = MessageCodec(ros_type, layout_of_type(ros_type))
+        except MessageTypeError as exc:
+            raise CdrError(str(exc)) from None
+    return _CODECS[ros_type]
+
+
+def codec_from_definition(ros_type: str, text: str) -> MessageCodec:
+    """The codec of ``ros_type`` from a ros2msg definition text (e.g. a bag's schema)."""
     try:
-        frame_id = data[16:end - 1].decode()
-    except UnicodeDecodeError:
-        raise CdrError("frame_id is not UTF-8") from None
-    return sec * _NS + nanosec, frame_id, end - 4
+        return MessageCodec(ros_type, layout_from_definition(ros_type, text))
+    except MessageTypeError as exc:
+        raise CdrError(str(exc)) from None
 
 
-def _body(data: bytes, offset: int, layout: struct.Struct) -> tuple:
-    start = 4 + offset + (-offset % 8)
-    if start + layout.size > len(data):
-        raise CdrError(f"message too short: {len(data)} bytes")
-    return layout.unpack_from(data, start)
+_CODECS: dict[str, MessageCodec] = {}
 
-
-def decode_attitude(data: bytes) -> AttitudeSample:
-    stamp_ns, frame_id, off = _read_header(data)
-    x, y, z, seq, stale = _body(data, off, _ATT)
-    return AttitudeSample(stamp_ns, frame_id, (x, y, z), seq, stale)
-
-
-def decode_torque(data: bytes) -> TorqueSample:
-    stamp_ns, frame_id, off = _read_header(data)
-    seq, x, y, z, saturated, held = _body(data, off, _TORQUE_BODY)
-    return TorqueSample(stamp_ns, frame_id, seq, (x, y, z), saturated, held)
-
-
-def decode_reference(data: bytes) -> ReferenceSampleCdr:
-    stamp_ns, frame_id, off = _read_header(data)
-    v = _body(data, off, _REF_BODY)
-    at = off + (-off % 8) + _REF_BODY.size
-    at += -at % 4
-    if 4 + at + 4 > len(data):
-        raise CdrError("message too short for the trajectory string")
-    (n,) = _U32.unpack_from(data, 4 + at)
-    end = 4 + at + 4 + n
-    if n < 1 or end > len(data) or data[end - 1] != 0:
-        raise CdrError("bad trajectory string")
-    try:
-        trajectory = data[4 + at + 4:end - 1].decode()
-    except UnicodeDecodeError:
-        raise CdrError("trajectory is not UTF-8") from None
-    return ReferenceSampleCdr(stamp_ns, frame_id, v[0:3], v[3:6], v[6:9], v[9:12], trajectory)
+# ----------------------------------------------------------------------------- the stack's
+encode_clock, decode_clock = codec_of(itf.CLOCK.type).bind(ClockSample, "clock",
+                                                          {"stamp_ns": "clock"})
+encode_attitude, decode_attitude = codec_of(itf.ATTITUDE.type).bind(AttitudeSample, "attitude")
+encode_torque, decode_torque = codec_of(itf.TORQUE.type).bind(TorqueSample, "torque")
+encode_reference, decode_reference = codec_of(itf.REFERENCE.type).bind(
+    ReferenceSampleCdr, "reference")
+encode_truth, decode_truth = codec_of(itf.PLANT_TRUTH.type).bind(TruthSample, "truth")
+encode_state, decode_state = codec_of(itf.CONTROLLER_STATE.type).bind(
+    StateSample, "state", {"counters": ("n_rejected_attitude", "n_rejected_reference",
+                                        "n_rejected_stamp", "n_stale", "n_steps")})
