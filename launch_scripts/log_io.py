@@ -20,6 +20,7 @@ from typing import IO, Any
 import numpy as np
 import yaml
 
+from attitude_ctrl import msg_types
 from launch_scripts import bag
 from launch_scripts.bag import BagError
 
@@ -580,84 +581,16 @@ def log_info(path: str | os.PathLike[str] | LogPaths, *,
 
 # --------------------------------------------------------------------------- columns
 
-_PRIM = {"bool": "u1", "byte": "u1", "char": "u1", "uint8": "u1", "int8": "i1",
-         "uint16": "u2", "int16": "i2", "uint32": "u4", "int32": "i4", "uint64": "u8",
-         "int64": "i8", "float32": "f4", "float64": "f8"}
+_PRIM = msg_types.PRIMITIVES
 
 
-@dataclass(frozen=True)
-class _Field:
-    path: str          # dotted field name ("header.stamp.sec", "e.x")
-    kind: str          # a _PRIM key, "string", or "seq:<prim>" (unbounded/bounded array)
-    count: int = 1     # fixed array length (1 for scalars)
-
-
-def _parse_definitions(text: str) -> dict[str, list[tuple[str, str]]]:
-    """{type name: [(field type, field name)]} of a ros2msg schema text; the first entry
-    is keyed ""."""
-    out: dict[str, list[tuple[str, str]]] = {}
-    name = ""
-    current: list[tuple[str, str]] = []
-    for line in text.splitlines():
-        if line.startswith(bag.DEFINITION_SEPARATOR):
-            out[name] = current
-            name, current = "?", []
-            continue
-        if line.startswith("MSG: ") and name == "?":
-            name = line[5:].strip()
-            continue
-        code = line.split("#", 1)[0].strip()
-        if not code:
-            continue
-        tokens = code.split()
-        if len(tokens) < 2 or "=" in tokens[1] or (len(tokens) > 2 and tokens[2].startswith("=")):
-            continue   # constant
-        current.append((tokens[0], tokens[1]))
-    out[name] = current
-    return out
-
-
-def _flatten(defs: dict[str, list[tuple[str, str]]], type_key: str, package: str,
-             prefix: str, out: list[_Field], depth: int = 0) -> None:
-    if depth > 20:
-        raise LogError("message definition nests too deeply to decode")
-    for ftype, fname in defs[type_key]:
-        base, count, seq = ftype, 1, False
-        if "[" in ftype:
-            base, rest = ftype.split("[", 1)
-            rest = rest.rstrip("]")
-            if rest and not rest.startswith("<="):
-                count = int(rest)
-            else:
-                seq = True
-        base = base.split("<=", 1)[0]
-        path = f"{prefix}{fname}"
-        if base in _PRIM:
-            out.append(_Field(path, f"seq:{base}" if seq else base, count))
-        elif base in ("string", "wstring"):
-            if seq or count != 1:
-                raise LogError(f"cannot column-decode string arrays ({path})")
-            out.append(_Field(path, "string"))
-        else:
-            full = base if "/" in base else f"{package}/{base}"
-            if full == "Header":
-                full = "std_msgs/Header"
-            key = full if full in defs else full.replace("/msg/", "/")
-            if key not in defs:
-                raise LogError(f"type {full} of {path} is not in the schema")
-            if seq:
-                raise LogError(f"cannot column-decode arrays of messages ({path})")
-            for i in range(count):
-                sub = f"{path}[{i}]." if count > 1 else f"{path}."
-                _flatten(defs, key, key.split("/", 1)[0], sub, out, depth + 1)
-
-
-def column_layout(ros_type: str, schema_text: str) -> list[_Field]:
-    """The flat field list of ``ros_type`` in CDR order, from its schema text."""
-    defs = _parse_definitions(schema_text)
-    out: list[_Field] = []
-    _flatten(defs, "", ros_type.split("/", 1)[0], "", out)
-    return out
+def column_layout(ros_type: str, schema_text: str) -> tuple[msg_types.Field, ...]:
+    """The flat field list of ``ros_type`` in CDR order, from its schema text
+    (``msg_types.layout_from_definition``, the layout the hot-path codecs share)."""
+    try:
+        return msg_types.layout_from_definition(ros_type, schema_text)
+    except msg_types.MessageTypeError as exc:
+        raise LogError(str(exc)) from None
 
 
 def _gather(buf: np.ndarray, pos: np.ndarray, width: int, count: int, dtype: str,

@@ -9,7 +9,6 @@ each played message's header stamp, so sim-time nodes follow the recorded sim ti
 
 from __future__ import annotations
 
-import importlib
 import os
 import time
 from collections.abc import Sequence
@@ -17,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from attitude_ctrl import interfaces as itf
+from attitude_ctrl import msg_types
 from launch_scripts import log_io
 from launch_scripts.log_io import LogError
 
@@ -45,11 +45,11 @@ def parse_remaps(remaps: Sequence[str]) -> dict[str, str]:
 
 
 def message_class(ros_type: str) -> Any:
-    """The rclpy message class of "pkg/msg/Type"; LogError if it is not installed."""
-    pkg, _, name = ros_type.partition("/msg/")
+    """The rclpy message class of "pkg/msg/Type" (``msg_types.message_class``); LogError if
+    it is not installed."""
     try:
-        return getattr(importlib.import_module(f"{pkg}.msg"), name)
-    except (ImportError, AttributeError):
+        return msg_types.message_class(ros_type)
+    except msg_types.MessageTypeError:
         raise LogError(f"message type {ros_type} is not installed; cannot publish it") \
             from None
 

@@ -44,6 +44,7 @@ from attitude_ctrl.interfaces import (
     TopicSpec,
     topic_by_name,
 )
+from attitude_ctrl.msg_types import message_class
 from launch_scripts.bag import COMPRESSIONS, BagError, BagWriter, check_output_dir, qos_dict
 from launch_scripts.log_io import stamp_ns
 from launch_scripts.record_ledger import DurableWatermark, SequenceGaps
@@ -188,7 +189,7 @@ class Recorder:
             qos = qos_profile(spec)
             if config.queue_depth:
                 qos.depth = config.queue_depth
-            msg_type = _message_class(spec.type)
+            msg_type = message_class(spec.type)  # raw subscriptions need its type support
             self.subscriptions.append(node.create_subscription(
                 msg_type, spec.name, functools.partial(self._on_message, spec), qos, raw=True,
                 event_callbacks=SubscriptionEventCallbacks(
@@ -278,14 +279,6 @@ class Recorder:
         hashes = {str(i.topic_type_hash) for i in infos if str(i.topic_type_hash)}
         self.writer.add_topic(spec.name, spec.type, offered_qos_profiles=profiles,
                               type_hash=hashes.pop() if len(hashes) == 1 else None)
-
-
-def _message_class(ros_type: str) -> type:
-    """The Python class of "pkg/msg/Type" (raw subscriptions still need it for type support)."""
-    import importlib
-
-    pkg, kind, name = ros_type.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
 def _unknown_overrides(node: Node) -> list[str]:

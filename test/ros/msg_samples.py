@@ -7,11 +7,11 @@ without editing the test.
 
 from __future__ import annotations
 
-import importlib
 import math
 from typing import Any
 
 import msg_defs.msg
+from attitude_ctrl.msg_types import message_class
 
 FLOAT_TYPES = {"double", "float"}
 INT_BITS = {"uint8": 8, "uint16": 16, "uint32": 32, "uint64": 64, "int8": 8, "int16": 16,
@@ -23,11 +23,6 @@ def message_types() -> dict[str, type]:
     return {name: getattr(msg_defs.msg, name) for name in dir(msg_defs.msg)
             if not name.startswith("_") and hasattr(getattr(msg_defs.msg, name),
                                                     "get_fields_and_field_types")}
-
-
-def _message_class(type_name: str) -> type:
-    pkg, _, name = type_name.partition("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
 
 
 def _value(type_name: str, salt: int) -> Any:
@@ -57,7 +52,7 @@ def fill(msg_cls: type, salt: int = 1) -> Any:
             n = int(size) if size else 3
             setattr(msg, field, [_value(base, s + j) for j in range(n)])
         elif "/" in type_name:
-            setattr(msg, field, fill(_message_class(type_name), s))
+            setattr(msg, field, fill(message_class(type_name), s))
         else:
             setattr(msg, field, _value(type_name, s))
     return msg

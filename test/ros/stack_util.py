@@ -10,16 +10,10 @@ from typing import Any
 import numpy as np
 from rclpy.serialization import deserialize_message
 
+from attitude_ctrl.msg_types import message_class
 from launch_scripts.bag import read_bag
 
 TYPES: dict[str, Any] = {}
-
-
-def msg_class(ros_type: str) -> Any:
-    import importlib
-
-    pkg, _, name = ros_type.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
 
 
 def run_stack(env: dict[str, str], out: Path, *args: str, timeout_s: float = 300.0,
@@ -38,7 +32,7 @@ def messages(bag: Path, topic: str) -> list[Any]:
     """Every message on ``topic``, deserialized with rclpy, in recorded order."""
     out = []
     for m in read_bag(bag, topics=[topic]):
-        out.append(deserialize_message(m.data, msg_class(m.ros_type)))
+        out.append(deserialize_message(m.data, message_class(m.ros_type)))
     return out
 
 

@@ -25,6 +25,7 @@ import yaml
 from msg_samples import diff, fill, to_plain
 
 from attitude_ctrl.interfaces import ATTITUDE, CLOCK, RECORDED_TOPICS, TopicSpec
+from attitude_ctrl.msg_types import message_class
 from launch_scripts import bag
 
 ROS_TYPES = [s.type for s in RECORDED_TOPICS]
@@ -32,13 +33,6 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def message_class(ros_type: str) -> type:
-    import importlib
-
-    pkg, kind, name = ros_type.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
 def extract(obj: Any, template: Any) -> Any:
