@@ -7,6 +7,10 @@ e, θ̂ and τ; ``PlantTruth`` and ``AttitudeReference`` for the angular-velocit
 never saw it). The true inertia, for the dashed lines, comes from the run's config.yaml.
 A HIL run's ``LinkHealth`` reports add the link's totals to summary.json (``link``,
 ``n_rejected_link``: frames the bridge dropped, which the controller never saw).
+
+One loader serves this report and ``attitude-log report`` (``launch_scripts.log_report``):
+``load_series`` decodes whole topics column-wise with numpy from the CDR bytes and the
+schema text stored in the log (``log_io.decode_columns``), no rclpy message objects.
 """
 
 from __future__ import annotations
@@ -19,10 +23,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from attitude_ctrl import interfaces as itf
-from attitude_ctrl.mrp import THETA_ORDER, omega_from_mrp_rates, theta_from_inertia
+from attitude_ctrl.mrp import THETA_ORDER, theta_from_inertia
 from launch_scripts import log_io
 from launch_scripts.bag import BagError
 
@@ -49,58 +52,139 @@ class RunData:
     link: dict[str, int] | None = None  # link_summary of /hil/link_health; None: no link
 
 
-def _vec(v: Any) -> tuple[float, float, float]:
-    return (v.x, v.y, v.z)
+VEC = ("x", "y", "z")
 
 
-def _stamp(h: Any) -> int:
-    return h.stamp.sec * 1_000_000_000 + h.stamp.nanosec
+@dataclass
+class LogSeries:
+    """Everything the report and the Rerun view draw, on the stamps of each topic."""
+
+    run: RunData
+    t0_ns: int                    # stamp of the first ControllerState [ns]
+    t_attitude: np.ndarray        # (a,) [s from t0]: true and desired attitude
+    q_true: np.ndarray            # (a,3) MRP from PlantTruth (or AttitudeMRP without truth)
+    q_desired: np.ndarray         # (a,3) q_d at the same stamps
+
+
+def _vec_cols(prefix: str) -> list[str]:
+    return [f"{prefix}.{c}" for c in VEC]
+
+
+def _stack(cols: dict[str, np.ndarray], prefix: str) -> np.ndarray:
+    return np.column_stack([cols[k] for k in _vec_cols(prefix)]).astype(float)
+
+
+def _last_per_stamp(stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted unique stamps and, for each, the index of its last occurrence (a repeated
+    stamp, a held sample, keeps the last message)."""
+    rev = stamps[::-1]
+    uniq, first_in_rev = np.unique(rev, return_index=True)
+    return uniq, len(stamps) - 1 - first_in_rev
+
+
+def omega_from_mrp_rates_batch(sigma: np.ndarray, sigma_dot: np.ndarray) -> np.ndarray:
+    """ω = P(σ) σ̇ [rad/s] for rows of σ, σ̇ (n,3): ``mrp.omega_from_mrp_rates`` vectorized,
+    P(σ) = 4/(1+s)² ((1−s) I − 2 S(σ) + 2 σσᵀ), s = |σ|²."""
+    s = np.einsum("ij,ij->i", sigma, sigma)
+    dot = np.einsum("ij,ij->i", sigma, sigma_dot)
+    inner = ((1.0 - s)[:, None] * sigma_dot - 2.0 * np.cross(sigma, sigma_dot)
+             + 2.0 * sigma * dot[:, None])
+    return (4.0 / (1.0 + s) ** 2)[:, None] * inner
+
+
+def _schema_texts(paths: log_io.LogPaths) -> dict[str, tuple[str, str]]:
+    """{topic: (ros type, schema text)} from the MCAP summaries."""
+    out: dict[str, tuple[str, str]] = {}
+    for file in paths.files():
+        with open(file, "rb") as stream:
+            summary = log_io._open_reader(file, stream).get_summary()
+        for ch in summary.channels.values():
+            schema = summary.schemas[ch.schema_id]
+            out[ch.topic] = (schema.name, schema.data.decode("utf-8"))
+    return out
+
+
+def _theta_true(paths: log_io.LogPaths) -> np.ndarray | None:
+    """θ of the plant's J_B in the run's config.yaml [kg m^2], if the log has one."""
+    config = paths.run_dir / "config.yaml" if paths.run_dir is not None else None
+    if config is None or not config.is_file():
+        return None
+    cfg = log_io.read_yaml(config) or {}
+    J = (cfg.get("plant") or {}).get("J_B") if isinstance(cfg, dict) else None
+    return None if J is None else theta_from_inertia(np.array(J, dtype=float).reshape(3, 3))
+
+
+def load_series(paths: log_io.LogPaths) -> LogSeries:
+    """The report's series (``RunData``) and the attitudes for the 3D view of a checked log,
+    decoded column-wise straight from the CDR bytes (``log_io.decode_columns``, with the
+    schema text stored in the log); LogError if the log has no states."""
+    schemas = _schema_texts(paths)
+    state_t, truth_t, ref_t, att_t = (itf.CONTROLLER_STATE.name, itf.PLANT_TRUTH.name,
+                                      itf.REFERENCE.name, itf.ATTITUDE.name)
+    wanted = [t for t in (state_t, truth_t, ref_t) if t in schemas]
+    if state_t not in wanted:
+        raise log_io.LogError(f"{paths.where}: no {state_t} messages to report on")
+    if truth_t not in wanted and att_t in schemas:
+        wanted.append(att_t)
+    link_t = itf.LINK_HEALTH.name
+    if link_t in schemas:
+        wanted.append(link_t)
+    raw = log_io.collect_topics(paths, wanted)
+    stamp = ["header.stamp.sec", "header.stamp.nanosec"]
+
+    def cols(topic: str, fields: list[str]) -> dict[str, np.ndarray]:
+        ros_type, text = schemas[topic]
+        return log_io.decode_columns(ros_type, text, raw.pop(topic, []), stamp + fields)
+
+    sc = cols(state_t, [*_vec_cols("e"), *_vec_cols("torque"), "theta_hat",
+                        "n_rejected_attitude"])
+    ts, si = _last_per_stamp(log_io.stamps_of(sc))
+    if len(ts) == 0:
+        raise log_io.LogError(f"{paths.where}: no {state_t} messages to report on")
+    e, tau = _stack(sc, "e")[si], _stack(sc, "torque")[si]
+    theta = sc["theta_hat"].astype(float)[si]
+    n_rej = int(sc["n_rejected_attitude"][si[-1]])
+    del sc
+    empty3 = np.zeros((0, 3))
+    ref_stamps, q_d, q_d_dot = np.zeros(0, np.int64), empty3, empty3
+    if ref_t in schemas:
+        rc = cols(ref_t, [*_vec_cols("q_d"), *_vec_cols("q_d_dot")])
+        ref_stamps, ri = _last_per_stamp(log_io.stamps_of(rc))
+        q_d, q_d_dot = _stack(rc, "q_d")[ri], _stack(rc, "q_d_dot")[ri]
+    truth_stamps, q_true, omega = np.zeros(0, np.int64), empty3, empty3
+    if truth_t in schemas:
+        tc = cols(truth_t, [*_vec_cols("q"), *_vec_cols("omega")])
+        truth_stamps, ti = _last_per_stamp(log_io.stamps_of(tc))
+        q_true, omega = _stack(tc, "q")[ti], _stack(tc, "omega")[ti]
+    elif att_t in schemas:
+        ac = cols(att_t, _vec_cols("q"))
+        truth_stamps, ai = _last_per_stamp(log_io.stamps_of(ac))
+        q_true = _stack(ac, "q")[ai]
+    # ω̃ = ω_d − ω at stamps with both truth and reference
+    common, ia, ib = np.intersect1d(truth_stamps, ref_stamps, assume_unique=True,
+                                    return_indices=True)
+    has_truth = truth_t in schemas
+    om = (omega_from_mrp_rates_batch(q_d[ib], q_d_dot[ib]) - omega[ia]) if has_truth \
+        else empty3
+    link = None
+    if link_t in schemas:
+        hc = cols(link_t, [*LINK_COUNTERS, "stale"])
+        link = link_summary(hc, hc["stale"])
+        del hc
+    t0 = int(ts[0])  # realtime stamps are ROS (epoch) time: plot from the first sample
+    run = RunData(
+        t_state=(ts - t0) * 1e-9, e=e, theta_hat=theta, torque=tau,
+        t_truth=((common - t0) * 1e-9 if has_truth else np.zeros(0)), omega_tilde=om,
+        theta_true=_theta_true(paths), n_rejected_attitude=n_rej, link=link)
+    return LogSeries(run, t0, (common - t0) * 1e-9, q_true[ia], q_d[ib])
 
 
 def load_run(bag_dir: Path | str | log_io.LogPaths) -> RunData:
     """Read the series the report needs from a log (a bag folder, a run folder or one .mcap
-    file, as ``attitude-log`` takes them); LogError or BagError (ValueErrors) if unusable."""
-    from rclpy.serialization import deserialize_message
-
-    from msg_defs.msg import AttitudeReference, ControllerState, LinkHealth, PlantTruth
-
-    types = {itf.CONTROLLER_STATE.name: ControllerState, itf.PLANT_TRUTH.name: PlantTruth,
-             itf.REFERENCE.name: AttitudeReference, itf.LINK_HEALTH.name: LinkHealth}
-    states: dict[int, Any] = {}
-    truth: dict[int, Any] = {}
-    refs: dict[int, Any] = {}
-    health: list[Any] = []
+    file, as ``attitude-log`` takes them): ``load_series(...).run``; LogError or BagError
+    (ValueErrors) if unusable."""
     paths = log_io.open_log(bag_dir, verify_crc=False)   # chunk CRCs are checked on reading
-    for topic, _type, m in log_io.iter_raw(paths, list(types)):
-        msg = deserialize_message(m.data, types[topic])
-        if topic == itf.LINK_HEALTH.name:
-            health.append(msg)
-            continue
-        target = {itf.CONTROLLER_STATE.name: states, itf.PLANT_TRUTH.name: truth,
-                  itf.REFERENCE.name: refs}[topic]
-        target[_stamp(msg.header)] = msg  # a repeated stamp (held sample) keeps the last
-    if not states:
-        raise BagError(f"{paths.where}: no {itf.CONTROLLER_STATE.name} messages to report on")
-    ts = sorted(states)
-    e = np.array([_vec(states[t].e) for t in ts])
-    theta = np.array([list(states[t].theta_hat) for t in ts])
-    tau = np.array([_vec(states[t].torque) for t in ts])
-    tt = sorted(set(truth) & set(refs))
-    om = np.array([omega_from_mrp_rates(np.array(_vec(refs[t].q_d)),
-                                        np.array(_vec(refs[t].q_d_dot)))
-                   - np.array(_vec(truth[t].omega)) for t in tt]).reshape(-1, 3)
-    theta_true = None
-    config = paths.run_dir / "config.yaml" if paths.run_dir is not None else None
-    if config is not None and config.is_file():
-        cfg = yaml.safe_load(config.read_text(encoding="utf-8")) or {}
-        J = (cfg.get("plant") or {}).get("J_B")
-        if J is not None:
-            theta_true = theta_from_inertia(np.array(J, dtype=float).reshape(3, 3))
-    t0 = ts[0]  # realtime stamps are ROS (epoch) time: plot from the first sample
-    t_truth = (np.array(tt, dtype=np.int64) - t0) * 1e-9
-    return RunData((np.array(ts) - t0) * 1e-9, e, theta, tau, t_truth, om, theta_true,
-                   int(states[ts[-1]].n_rejected_attitude),
-                   link_summary_of_messages(health))
+    return load_series(paths).run
 
 
 def link_summary(counters: dict[str, Any], stale: Any = ()) -> dict[str, int] | None:
@@ -122,12 +206,6 @@ def link_summary(counters: dict[str, Any], stale: Any = ()) -> dict[str, int] | 
     out["reports"] = n
     out["stale_reports"] = int(np.count_nonzero(np.asarray(stale, dtype=bool)))
     return out
-
-
-def link_summary_of_messages(msgs: list[Any]) -> dict[str, int] | None:
-    """``link_summary`` of LinkHealth message objects (rclpy-deserialized or alike)."""
-    return link_summary({name: [getattr(m, name) for m in msgs] for name in LINK_COUNTERS},
-                        [m.stale for m in msgs])
 
 
 def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | None:

@@ -113,6 +113,40 @@ def test_decode_columns_equals_rclpy(run: tuple[Path, dict]) -> None:
                               ["omega.x"])
 
 
+def rclpy_run_data(folder: Path) -> object:
+    """The report's series of the run ``folder`` from rclpy-deserialized messages, one by
+    one (what the report's loader computed before it decoded columns)."""
+    from attitude_ctrl.mrp import omega_from_mrp_rates, theta_from_inertia
+    from launch_scripts import report
+
+    def vec(v: object) -> list[float]:
+        return [v.x, v.y, v.z]  # type: ignore[attr-defined]
+
+    by_topic: dict[str, dict[int, object]] = {}
+    for m in bag.read_bag(folder / "bag"):
+        if m.topic in (itf.CONTROLLER_STATE.name, itf.PLANT_TRUTH.name, itf.REFERENCE.name):
+            msg = deserialize_message(m.data, {itf.CONTROLLER_STATE.name: ControllerState,
+                                               itf.PLANT_TRUTH.name: PlantTruth,
+                                               itf.REFERENCE.name: AttitudeReference}[m.topic])
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            by_topic.setdefault(m.topic, {})[stamp] = msg   # a repeated stamp keeps the last
+    states, truth, refs = (by_topic.get(t.name, {}) for t in (
+        itf.CONTROLLER_STATE, itf.PLANT_TRUTH, itf.REFERENCE))
+    ts, tt = sorted(states), sorted(set(truth) & set(refs))
+    om = np.array([omega_from_mrp_rates(np.array(vec(refs[t].q_d)), np.array(vec(
+        refs[t].q_d_dot))) - np.array(vec(truth[t].omega)) for t in tt]).reshape(-1, 3)
+    J = np.array([20, 1.2, 0.9, 1.2, 17, 1.4, 0.9, 1.4, 15], dtype=float).reshape(3, 3)
+    return report.RunData(
+        (np.array(ts) - ts[0]) * 1e-9, np.array([vec(states[t].e) for t in ts]),
+        np.array([list(states[t].theta_hat) for t in ts]),
+        np.array([vec(states[t].torque) for t in ts]), (np.array(tt) - ts[0]) * 1e-9, om,
+        theta_from_inertia(J), int(states[ts[-1]].n_rejected_attitude))
+
+
+def summary_of(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
 def test_report_and_rrd_match_the_log(run: tuple[Path, dict], tmp_path: Path) -> None:
     from rerun.chunk import RrdReader
 
@@ -124,7 +158,8 @@ def test_report_and_rrd_match_the_log(run: tuple[Path, dict], tmp_path: Path) ->
                  "fig3_inertia_estimates", "fig4_control_torque"):
         assert (out / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
     summary = json.loads((out / "summary.json").read_text())
-    reference = report.summary(report.load_run(folder / "bag"))   # rclpy-based loader
+    reference = report.summary(rclpy_run_data(folder))   # independent of the column loader
+    assert report.summary(report.load_run(folder / "bag")) == summary_of(out)
     assert summary.keys() == reference.keys()
     for key, value in reference.items():
         assert summary[key] == (value if value is None else
