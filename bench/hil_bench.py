@@ -202,6 +202,7 @@ def accuracy(tmp: Path, runs: int, duration_s: float, sched_priority: int = 0
             "rows": rows,
             "e_sim_median": e_sim, "e_hil_median": e_hil, "ratio": e_hil / e_sim,
             "within_20_percent": abs(e_hil - e_sim) <= 0.2 * e_sim,
+            "hil_at_most_1_2_sim": e_hil <= 1.2 * e_sim,
             "device_rtt_p99_own_ms_median": float(np.median(
                 [r["device_rtt"]["outside_stalls"].get("p99_ms", np.nan) for r in hil_rows])),
             "device_rtt_p99_all_ms_median": float(np.median(
@@ -275,8 +276,11 @@ def _accuracy_markdown(a: dict[str, Any]) -> list[str]:
         "every run; a round trip that a stall overlaps is the host's, the others the stack's "
         "own.", "",
         f"Median |e({a['duration_s']:g})|: sim plant **{a['e_sim_median']:.5f}**, HIL over UDP "
-        f"**{a['e_hil_median']:.5f}** (ratio {a['ratio']:.2f}; target within 20 %: "
-        f"{'met' if a['within_20_percent'] else 'not met'}). Device round trip p99 outside "
+        f"**{a['e_hil_median']:.5f}** (ratio {a['ratio']:.2f}; within ±20 %: "
+        f"{'yes' if a['within_20_percent'] else 'no'}; HIL at most 1.2 × sim: "
+        f"{'yes' if a.get('hil_at_most_1_2_sim', a['ratio'] <= 1.2) else 'no'}). "
+        "Each run's |e| is in the table: a run whose host stalled much (or whose machine "
+        "was loaded by other work) shows it. Device round trip p99 outside "
         f"host stalls (median over the HIL runs): **{a['device_rtt_p99_own_ms_median']:.2f} ms**"
         f" (all round trips: {a['device_rtt_p99_all_ms_median']:.2f} ms; target <= 2 ms "
         "outside stalls).", "",
@@ -343,6 +347,18 @@ def to_markdown(r: dict[str, Any]) -> str:
                      f"{w['emulator_overruns']} | {'yes' if w['sustained'] else 'no'} |")
     lines += ["", "2 shared cores: other work on the machine shows in p99 and max."]
     return "\n".join(lines)
+
+
+def rerender(write: Any) -> None:
+    """Rewrite bench/results/hil_bench.md from the stored JSON (after a format change)."""
+    path = Path(__file__).parent / "results" / "hil_bench.json"
+    res = json.loads(path.read_text())
+    info = res.pop("machine")
+    for key in ("accuracy", "accuracy_fifo"):
+        if key in res:
+            a = res[key]
+            a["hil_at_most_1_2_sim"] = a["e_hil_median"] <= 1.2 * a["e_sim_median"]
+    write("hil_bench", TITLE, to_markdown(res), res, info)
 
 
 def write_results(write: Any, info: dict[str, Any]) -> None:
