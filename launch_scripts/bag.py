@@ -525,7 +525,8 @@ def read_bag(path: str | os.PathLike[str],
 def read_bag_decoded(path: str | os.PathLike[str],
                      topics: Iterable[str] | None = None) -> Iterator[tuple[BagMessage, Any]]:
     """Like ``read_bag``, with each message also decoded (mcap-ros2-support objects whose
-    attributes are the message's fields) from the schema stored in the file."""
+    attributes are the message's fields) from the schema stored in the file: for any type,
+    installed or not (see ``decode``)."""
     from mcap_ros2.decoder import DecoderFactory
 
     wanted = None if topics is None else list(topics)
@@ -553,7 +554,14 @@ def _decoder(ros_type: str, definition: str) -> Callable[[bytes], Any]:
 
 def decode(ros_type: str, data: bytes, definition: str | None = None) -> Any:
     """Decode CDR ``data`` of ``ros_type`` with mcap-ros2-support, from ``definition`` (the
-    schema text stored in a bag) or, by default, the installed .msg files."""
+    schema text stored in a bag) or, by default, the installed .msg files.
+
+    What only this decoder does: any type from its text alone (also one not installed
+    here, or with variable arrays and arrays of messages), to an object with the fields as
+    attributes, for inspection, salvage and as a reader independent of ours in tests. The
+    stack itself decodes with the codecs generated from the same definitions:
+    ``attitude_ctrl.cdr`` (per message, hot path) and ``log_io.decode_columns`` (columns,
+    reports)."""
     return _decoder(ros_type, message_definition_text(ros_type) if definition is None
                     else definition)(data)
 
