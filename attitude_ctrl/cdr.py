@@ -335,7 +335,8 @@ class MessageCodec:
             dec.append(f"    return _new(_Cls, ({''.join(r + ', ' for r in results)}))")
         params = ", ".join(f"{b.name}=_defaults[{b.name!r}]" if b.name in defaults
                            else b.name for b in bindings)
-        enc.append(f"    return b''.join(({', '.join(pieces)},))")
+        enc.append(f"    return {pieces[0]}" if len(pieces) == 1 else
+                   f"    return b''.join(({', '.join(pieces)}))")
         src = (f"def {enc_name}({params}):\n" + "\n".join(enc) + "\n\n\n"
                f"def {dec_name}(data):\n" + "\n".join(dec) + "\n")
         exec(compile(src, f"<cdr {self.ros_type}>", "exec"), ns)

@@ -1,4 +1,4 @@
-"""Run every benchmark and write bench/results/{step_cost,fidelity}.{md,json}.
+"""Run every benchmark and write bench/results/{step_cost,codec_cost,fidelity}.{md,json}.
 
 Usage (from the repository root): ``python bench/run_all.py`` (what ``make bench`` runs) or
 ``python -m bench.run_all``. ``--quick`` skips the 400 s continuous-time reference.
@@ -21,8 +21,9 @@ import numpy as np
 import scipy
 
 try:  # python -m bench.run_all
-    from bench import fidelity, hil_bench, log_bench, stack_bench, step_cost
+    from bench import codec_cost, fidelity, hil_bench, log_bench, stack_bench, step_cost
 except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
+    import codec_cost  # type: ignore[no-redef]
     import fidelity  # type: ignore[no-redef]
     import hil_bench  # type: ignore[no-redef]
     import log_bench  # type: ignore[no-redef]
@@ -74,6 +75,13 @@ def main(argv: list[str] | None = None) -> int:
     _write("step_cost", "Step costs", md, {"results": costs, "targets_us": step_cost.TARGETS_US},
            info)
     print(f"[step costs: {time.perf_counter() - t0:.0f} s]", flush=True)
+
+    t0 = time.perf_counter()
+    codecs = codec_cost.run()
+    md = codec_cost.to_markdown(codecs)
+    print(md, flush=True)
+    _write("codec_cost", "CDR codec costs", md, {"results": codecs}, info)
+    print(f"[codec costs: {time.perf_counter() - t0:.0f} s]", flush=True)
 
     t0 = time.perf_counter()
     fid = fidelity.fidelity_table()
