@@ -345,8 +345,9 @@ class MessageCodec:
         encoder.__doc__ = f"``{self.ros_type}`` as CDR bytes (strings as UTF-8 bytes)."
         decoder.__doc__ = f"``{self.ros_type}`` from CDR bytes; CdrError if they are not one."
         if sample is not None:
-            ann = getattr(sample, "__annotations__", {})
-            encoder.__annotations__ = {b.name: "bytes" if ann.get(b.name) == "str"
+            ann = {k: getattr(v, "__forward_arg__", v)
+                   for k, v in getattr(sample, "__annotations__", {}).items()}
+            encoder.__annotations__ = {b.name: "bytes" if ann.get(b.name) in ("str", str)
                                        else ann.get(b.name, "Any") for b in bindings}
             encoder.__annotations__["return"] = "bytes"
             decoder.__annotations__ = {"data": "bytes", "return": sample.__name__}

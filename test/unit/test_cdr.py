@@ -9,6 +9,7 @@ definition text follows the edit."""
 
 from __future__ import annotations
 
+import inspect
 import struct
 
 import pytest
@@ -234,3 +235,31 @@ def test_truncated_messages_raise() -> None:
     for n in range(len(att) - 1):  # the last byte may be trailing padding
         with pytest.raises(cdr.CdrError):
             cdr.decode_attitude(att[:n])
+
+
+def test_public_signatures_are_those_the_callers_use() -> None:
+    """The generated functions keep the hand-written API (names, order, defaults)."""
+    def params(fn) -> list[str]:
+        return list(inspect.signature(fn).parameters)
+
+    assert params(cdr.encode_attitude) == ["stamp_ns", "frame_id", "q", "seq", "stale"]
+    assert inspect.signature(cdr.encode_attitude).parameters["stale"].default is False
+    assert params(cdr.encode_torque) == ["stamp_ns", "frame_id", "seq", "torque", "saturated",
+                                         "held"]
+    assert params(cdr.encode_reference) == ["stamp_ns", "frame_id", "q_d", "q_d_dot",
+                                            "q_d_ddot", "q_d_dddot", "trajectory"]
+    assert params(cdr.encode_truth) == ["stamp_ns", "frame_id", "seq", "q", "omega",
+                                        "torque_applied", "torque_disturbance",
+                                        "n_rejected_torque"]
+    assert params(cdr.encode_state) == ["stamp_ns", "frame_id", "seq", "e", "e_f", "p",
+                                        "torque", "theta_hat", "counters", "status",
+                                        "status_text"]
+    assert params(cdr.encode_clock) == ["stamp_ns"]
+    assert inspect.signature(cdr.encode_attitude).parameters["frame_id"].annotation == "bytes"
+    for decode in (cdr.decode_attitude, cdr.decode_torque, cdr.decode_reference,
+                   cdr.decode_truth, cdr.decode_state, cdr.decode_clock):
+        assert params(decode) == ["data"]
+    assert cdr.decode_torque(cdr.encode_torque(1, b"b", 2, (1.0, 2.0, 3.0), True, False)
+                             ) == cdr.TorqueSample(1, "b", 2, (1.0, 2.0, 3.0), True, False)
+    assert type(cdr.decode_torque(cdr.encode_torque(1, b"", 2, (0, 0, 0), 0, 0))) is \
+        cdr.TorqueSample
