@@ -234,109 +234,17 @@ class MessageCodec:
         ns: dict[str, Any] = {"_struct_error": struct.error, "_Err": CdrError,
                               "_ENC": ENCAPSULATION, "_new": tuple.__new__, "_Cls": sample,
                               "_defaults": defaults}
-        # expression of every field's value in the encoder, and its name in the decoder
-        value_of: dict[str, str] = {}
-        pre: list[str] = []
-        for b in bindings:
-            if b.how == "ns":
-                pre.append(f"    {b.name}_s, {b.name}_n = divmod({b.name}, {_NS})")
-                value_of[b.fields[0].path] = f"{b.name}_s"
-                value_of[b.fields[1].path] = f"{b.name}_n"
-            elif b.how == "one":
-                value_of[b.fields[0].path] = b.name if b.fields[0].count == 1 else f"*{b.name}"
-            else:
-                i = 0
-                for f in b.fields:
-                    value_of[f.path] = ", ".join(f"{b.name}[{i + k}]" for k in range(f.count))
-                    i += f.count
+        pre, value_of = _encoder_values(bindings)
         var = {f.path: f"_v{i}" for i, f in enumerate(self.fields)}
-
-        def enc_value(f: Field) -> str:
-            if f.path in value_of:
-                return value_of[f.path]
-            if f.kind == "string":
-                return 'b""'
-            one = _DEFAULTS.get(f.kind, "0")
-            return ", ".join([one] * f.count)
-
-        def dec_targets(fields: Sequence[Field]) -> list[str]:
-            return [f"{var[f.path]}_{k}" if f.count > 1 else var[f.path]
-                    for f in fields for k in range(f.count)]
-
-        enc = [*pre]
-        dec = ["    if len(data) < MIN or data[:2] != b'\\x00\\x01':",
-               "        raise _Err('not a little-endian CDR message')", "    try:"]
-        pieces: list[str] = []
-        for i, (fixed, string) in enumerate(self._segments):
-            last = string is None
-            if i == 0:
-                fmt, size = _run_format(fixed, 0, False, not last)
-                ns[f"_E{i}"] = struct.Struct("<4s" + fmt[1:])
-                ns[f"_D{i}"] = struct.Struct(fmt)
-                ns["MIN"] = 4 + size
-                e_index, d_index, d_at = "", "", "4"
-                next_pos = str(size)      # payload offset of the string's bytes
-            else:
-                if not fixed and last:    # only the previous string's NUL
-                    pieces.append('b"\\0"')
-                    break
-                ns[f"_E{i}"] = [struct.Struct(_run_format(fixed, m, True, not last)[0])
-                                for m in range(8)]
-                dfmts = [_run_format(fixed, m, False, not last) for m in range(8)]
-                ns[f"_D{i}"] = [struct.Struct(f) for f, _ in dfmts]
-                ns[f"_Z{i}"] = [_run_format(fixed, m, True, not last)[1] for m in range(8)]
-                ns[f"_DZ{i}"] = [z for _, z in dfmts]
-                enc.append(f"    _m{i} = _p{i} & 7")
-                e_index, d_index, d_at = f"[_m{i}]", f"[_m{i}]", f"_e{i - 1}"
-                dec.append(f"        _m{i} = (_e{i - 1} - 4) & 7")
-                next_pos = f"_p{i} + _Z{i}[_m{i}]"
-            args = [enc_value(f) for f in fixed]
-            targets = dec_targets(fixed)
-            if not last:
-                enc.append(f"    _n{i} = len({enc_value(string)})")
-                args.append(f"_n{i} + 1")
-                targets.append(f"_n{i}")
-            head = ["_ENC"] if i == 0 else []
-            pieces.append(f"_E{i}{e_index}.pack({', '.join(head + args)})")
-            if targets:
-                dec.append(f"        {', '.join(targets)}, = _D{i}{d_index}.unpack_from("
-                           f"data, {d_at})")
-            if last:
-                break
-            pieces.append(enc_value(string))
-            after, after_string = self._segments[i + 1]
-            if after or after_string is not None:   # payload offset of the string's NUL
-                enc.append(f"    _p{i + 1} = {next_pos} + _n{i}")
-            start = "MIN" if i == 0 else f"_e{i - 1} + _DZ{i}[_m{i}]"
-            dec += [f"        _s{i} = {start}",
-                    f"        _e{i} = _s{i} + _n{i}",
-                    f"        if _n{i} < 1 or _e{i} > len(data) or data[_e{i} - 1]:",
-                    f"            raise _Err('bad {string.path} string')",
-                    "        try:",
-                    f"            {var[string.path]} = data[_s{i}:_e{i} - 1].decode()",
-                    "        except UnicodeDecodeError:",
-                    f"            raise _Err('{string.path} is not UTF-8') from None"]
-        dec += ["    except _struct_error:",
-                "        raise _Err(f'message too short: {len(data)} bytes') from None"]
-        results = []
-        for b in bindings:
-            if b.how == "ns":
-                s, n = var[b.fields[0].path], var[b.fields[1].path]
-                dec += [f"    if {n} >= {_NS}:",
-                        f"        raise _Err(f'stamp nanosec {{{n}}} out of range')"]
-                results.append(f"{s} * {_NS} + {n}")
-            elif b.how == "one" and b.fields[0].count == 1:
-                results.append(var[b.fields[0].path])
-            else:
-                results.append("(" + "".join(f"{t}, " for t in dec_targets(b.fields)) + ")")
-        if sample is None:
-            dec.append(f"    return ({''.join(r + ', ' for r in results)})")
-        else:
-            dec.append(f"    return _new(_Cls, ({''.join(r + ', ' for r in results)}))")
+        enc, pieces, dec = self._segment_code(ns, value_of, var)
+        checks, results = _decoder_results(bindings, var)
+        tail = "".join(r + ", " for r in results)
+        dec += [*checks, f"    return ({tail})" if sample is None
+                else f"    return _new(_Cls, ({tail}))"]
         params = ", ".join(f"{b.name}=_defaults[{b.name!r}]" if b.name in defaults
                            else b.name for b in bindings)
-        enc.append(f"    return {pieces[0]}" if len(pieces) == 1 else
-                   f"    return b''.join(({', '.join(pieces)}))")
+        enc = [*pre, *enc, f"    return {pieces[0]}" if len(pieces) == 1 else
+               f"    return b''.join(({', '.join(pieces)}))"]
         src = (f"def {enc_name}({params}):\n" + "\n".join(enc) + "\n\n\n"
                f"def {dec_name}(data):\n" + "\n".join(dec) + "\n")
         exec(compile(src, f"<cdr {self.ros_type}>", "exec"), ns)
@@ -352,6 +260,120 @@ class MessageCodec:
             encoder.__annotations__["return"] = "bytes"
             decoder.__annotations__ = {"data": "bytes", "return": sample.__name__}
         return encoder, decoder
+
+    def _segment_code(self, ns: dict[str, Any], value_of: dict[str, str],
+                      var: dict[str, str]) -> tuple[list[str], list[str], list[str]]:
+        """(encoder lines, the encoder's pieces to join, decoder lines) of every run of
+        fixed fields and the string after it; puts their structs into ``ns``."""
+        def enc_value(f: Field) -> str:
+            if f.path in value_of:
+                return value_of[f.path]
+            if f.kind == "string":
+                return 'b""'
+            return ", ".join([_DEFAULTS.get(f.kind, "0")] * f.count)
+
+        enc: list[str] = []
+        dec = ["    if len(data) < MIN or data[:2] != b'\\x00\\x01':",
+               "        raise _Err('not a little-endian CDR message')", "    try:"]
+        pieces: list[str] = []
+        for i, (fixed, string) in enumerate(self._segments):
+            last = string is None
+            if i == 0:
+                fmt, size = _run_format(fixed, 0, False, not last)
+                ns[f"_E{i}"] = struct.Struct("<4s" + fmt[1:])
+                ns[f"_D{i}"] = struct.Struct(fmt)
+                ns["MIN"] = 4 + size
+                e_index, d_at = "", "4"
+                next_pos = str(size)      # payload offset of the string's bytes
+            else:
+                if not fixed and last:    # only the previous string's NUL
+                    pieces.append('b"\\0"')
+                    break
+                enc_fmts = [_run_format(fixed, m, True, not last) for m in range(8)]
+                dec_fmts = [_run_format(fixed, m, False, not last) for m in range(8)]
+                ns[f"_E{i}"] = [struct.Struct(f) for f, _ in enc_fmts]
+                ns[f"_Z{i}"] = [z for _, z in enc_fmts]
+                ns[f"_D{i}"] = [struct.Struct(f) for f, _ in dec_fmts]
+                ns[f"_DZ{i}"] = [z for _, z in dec_fmts]
+                enc.append(f"    _m{i} = _p{i} & 7")
+                dec.append(f"        _m{i} = (_e{i - 1} - 4) & 7")
+                e_index, d_at = f"[_m{i}]", f"_e{i - 1}"
+                next_pos = f"_p{i} + _Z{i}[_m{i}]"
+            args = [enc_value(f) for f in fixed]
+            targets = _targets(fixed, var)
+            if not last:
+                enc.append(f"    _n{i} = len({enc_value(string)})")
+                args.append(f"_n{i} + 1")
+                targets.append(f"_n{i}")
+            pieces.append(f"_E{i}{e_index}.pack({', '.join((['_ENC'] if i == 0 else []) + args)})")
+            if targets:
+                dec.append(f"        {', '.join(targets)}, = _D{i}{e_index}.unpack_from("
+                           f"data, {d_at})")
+            if last:
+                break
+            pieces.append(enc_value(string))
+            after, after_string = self._segments[i + 1]
+            if after or after_string is not None:   # payload offset of the string's NUL
+                enc.append(f"    _p{i + 1} = {next_pos} + _n{i}")
+            dec += _string_lines(i, string.path, var[string.path],
+                                 "MIN" if i == 0 else f"_e{i - 1} + _DZ{i}[_m{i}]")
+        dec += ["    except _struct_error:",
+                "        raise _Err(f'message too short: {len(data)} bytes') from None"]
+        return enc, pieces, dec
+
+
+def _encoder_values(bindings: list[_Binding]) -> tuple[list[str], dict[str, str]]:
+    """(lines splitting stamps into sec/nanosec, {field path: its value's expression})."""
+    value_of: dict[str, str] = {}
+    pre: list[str] = []
+    for b in bindings:
+        if b.how == "ns":
+            pre.append(f"    {b.name}_s, {b.name}_n = divmod({b.name}, {_NS})")
+            value_of[b.fields[0].path] = f"{b.name}_s"
+            value_of[b.fields[1].path] = f"{b.name}_n"
+        elif b.how == "one":
+            value_of[b.fields[0].path] = b.name if b.fields[0].count == 1 else f"*{b.name}"
+        else:
+            i = 0
+            for f in b.fields:
+                value_of[f.path] = ", ".join(f"{b.name}[{i + k}]" for k in range(f.count))
+                i += f.count
+    return pre, value_of
+
+
+def _targets(fields: Sequence[Field], var: dict[str, str]) -> list[str]:
+    """The decoder's variable names of ``fields``' values (one per array element)."""
+    return [f"{var[f.path]}_{k}" if f.count > 1 else var[f.path]
+            for f in fields for k in range(f.count)]
+
+
+def _string_lines(i: int, path: str, target: str, start: str) -> list[str]:
+    """Decoder lines reading string ``i`` (length ``_n<i>``, NUL included) at ``start``."""
+    return [f"        _s{i} = {start}",
+            f"        _e{i} = _s{i} + _n{i}",
+            f"        if _n{i} < 1 or _e{i} > len(data) or data[_e{i} - 1]:",
+            f"            raise _Err('bad {path} string')",
+            "        try:",
+            f"            {target} = data[_s{i}:_e{i} - 1].decode()",
+            "        except UnicodeDecodeError:",
+            f"            raise _Err('{path} is not UTF-8') from None"]
+
+
+def _decoder_results(bindings: list[_Binding], var: dict[str, str],
+                     ) -> tuple[list[str], list[str]]:
+    """(decoder lines checking stamps, the result's expressions, one per binding)."""
+    checks, results = [], []
+    for b in bindings:
+        if b.how == "ns":
+            s, n = var[b.fields[0].path], var[b.fields[1].path]
+            checks += [f"    if {n} >= {_NS}:",
+                       f"        raise _Err(f'stamp nanosec {{{n}}} out of range')"]
+            results.append(f"{s} * {_NS} + {n}")
+        elif b.how == "one" and b.fields[0].count == 1:
+            results.append(var[b.fields[0].path])
+        else:
+            results.append("(" + "".join(f"{t}, " for t in _targets(b.fields, var)) + ")")
+    return checks, results
 
 
 def codec_of(ros_type: str) -> MessageCodec:
