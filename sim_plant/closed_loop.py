@@ -4,8 +4,10 @@
 plant publishes its measurement, the controller steps, and the plant integrates
 [t_n, t_{n+1}] with a torque held. With ``delay_samples = d`` the torque applied over
 [t_n, t_{n+1}] is the command computed at t_{n−d} (zero before the first), i.e. a transport
-delay of d samples. ``continuous_closed_loop`` integrates the same equations in continuous
-time with ``solve_ivp`` (used by the benchmark; the unit tests use their own independent
+delay of d samples. Hold, delay and the period bookkeeping are the loop executive's
+(``sim_plant.loop``), the same rules as the plant node's and the device emulator's.
+``continuous_closed_loop`` integrates the same equations in continuous time with
+``solve_ivp`` (used by the benchmark; the unit tests use their own independent
 implementation and check this one against it).
 
 This module may import attitude_ctrl (it knows the controller's step API); attitude_ctrl
@@ -24,6 +26,7 @@ from scipy.integrate import solve_ivp
 from attitude_ctrl.controller import AdaptiveController, ControllerParams
 from attitude_ctrl.mrp import T_of, regressor_W
 from attitude_ctrl.reference import Trajectory
+from sim_plant.loop import LoopExecutive, LoopParams
 from sim_plant.plant import PlantParams, RigidBodyPlant
 
 __all__ = ["ClosedLoopResult", "continuous_closed_loop", "run_sampled"]
@@ -65,7 +68,6 @@ def run_sampled(
     if delay_samples < 0:
         raise ValueError("delay_samples: must be >= 0")
     period_ns = round(1e9 / rate_hz)
-    period_s = period_ns * 1e-9
     n_total = round(duration_s * rate_hz)
     ctrl = AdaptiveController(controller_params)
     plant = RigidBodyPlant(plant_params)
@@ -76,17 +78,17 @@ def run_sampled(
     tau_arr = np.full((rows, 3), np.nan)
     sig_arr = np.full((rows, 3), np.nan)
     om_arr = np.full((rows, 3), np.nan)
-    pending = [np.zeros(3)] * delay_samples  # FIFO of commands not yet applied
+    loop = LoopExecutive(LoopParams(period_ns=period_ns, delay_samples=delay_samples),
+                         plant.step)
     drops = set(drop_samples)
-    cmd = np.zeros(3)
     bounded = True
     n = 0
     div2 = divergence_norm * divergence_norm
     for n in range(n_total + 1):
         stamp = n * period_ns
         ref = trajectory.sample(stamp * 1e-9)
-        if n not in drops:
-            cmd, _ = ctrl.step(stamp, plant.measurement(), ref)
+        tau = None if n in drops else ctrl.step(stamp, plant.measurement(), ref)[0]
+        cmd = np.asarray(loop.command(stamp, tau))  # a dropped sample holds the last one
         sig = plant.sigma_BN
         e = ref.q_d - sig
         row = n if record else 0
@@ -102,12 +104,7 @@ def run_sampled(
             break
         if n == n_total:
             break
-        if delay_samples:
-            pending.append(cmd)
-            applied = pending.pop(0)
-        else:
-            applied = cmd
-        plant.step(applied, period_s)
+        loop.advance(stamp + period_ns)  # [t_n, t_n+1] with the (delayed) command held
     return ClosedLoopResult(
         t_s=t_arr,
         e=e_arr,

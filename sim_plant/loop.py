@@ -353,7 +353,8 @@ class LoopExecutive:
     def done(self) -> bool:
         """True once ``duration_ns`` (> 0) has been integrated."""
         d = self.params.duration_ns
-        return d > 0 and self.elapsed_ns >= d
+        t_ns, start_ns = self.t_ns, self.start_ns
+        return d > 0 and t_ns is not None and start_ns is not None and t_ns - start_ns >= d
 
     def telemetry(self) -> LoopTelemetry:
         """The counters and bookkeeping now."""

@@ -12,9 +12,13 @@ Time modes:
   (same seq and stamp), then integrates [t_k, t_k+1] with that torque held (or, with
   ``transport_delay_samples`` = N, the torque that answered sample k-N). If no answer comes
   within ``lockstep_timeout_s`` of wall time the node exits with code 3 and says why.
-- ``realtime``: a wall-clock timer at ``rate_hz``; each tick integrates the elapsed time with
-  the last torque held and publishes the attitude. A torque older than
-  ``torque_timeout_s`` is replaced by zero torque (counted, warned).
+- ``realtime``: a wall-clock timer at ``rate_hz``; each tick integrates up to now and
+  publishes the attitude. A torque acts from its arrival on (the integration is split at the
+  arrival, never back-dated) until the next one, and for at most ``torque_timeout_s``: zero
+  torque after that (each such sample counted, warned).
+
+The loop rules (hold, delay, arrival, timeout, period bookkeeping) are
+``sim_plant.loop.LoopExecutive``'s; this node moves bytes and calls it.
 """
 
 from __future__ import annotations
@@ -24,7 +28,6 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import numpy as np
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
@@ -48,6 +51,7 @@ from attitude_ctrl.ros_util import (
 )
 from msg_defs.msg import AttitudeMRP, PlantTruth, RecorderStatus, TorqueCommand
 from sim_plant.dynamics import PAPER_INERTIA_B
+from sim_plant.loop import LoopExecutive, LoopParams
 from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
 
 EXIT_LOCKSTEP_TIMEOUT = 3
@@ -97,8 +101,8 @@ PARAMS = (
               "sample while a sample published longer ago than this is not yet on the "
               "recorder's disk (wall time; keep it above the recorder's flush_period_s and "
               "well below 1 s)", "s", low=0.01, high=10.0),
-    ParamSpec("torque_timeout_s", 0.1, "realtime: a torque older than this is replaced by "
-              "zero", "s", low=1e-4),
+    ParamSpec("torque_timeout_s", 0.1, "realtime: a torque acts from its arrival for at most "
+              "this long, zero torque after that", "s", low=1e-4),
     ParamSpec("start_mode", "subscribers", "when to start: subscribers = once the attitude "
               "has min_attitude_subscribers matched and a torque publisher is matched; "
               "signal = also wait for the launcher's message on /stack/start",
@@ -184,14 +188,18 @@ class PlantNode(Node):
                                   "use_sim_time false")
         self.duration_ns = round(v["duration_s"] * 1e9)
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.seq = 0
+        # the loop rules; realtime times are on the steady clock (intervals and torque ages)
+        self.loop = LoopExecutive(
+            LoopParams(period_ns=self.period_ns,
+                       delay_samples=v["transport_delay_samples"] if self.lockstep else 0,
+                       torque_timeout_ns=(None if self.lockstep
+                                          else round(v["torque_timeout_s"] * 1e9)),
+                       duration_ns=self.duration_ns),
+            self.plant.step, start_ns=0 if self.lockstep else None)
         self.n_rejected_torque = 0
-        self.n_stale_torque = 0
         self.n_mismatched = 0
         self.n_clock_retries = 0
         self.answers: dict[int, cdr.TorqueSample] = {}
-        self.last_tau = np.zeros(3)
-        self.last_tau_rx_ns: int | None = None  # realtime: node-clock time of the last torque
         self.started = v["start_mode"] == "subscribers"
         self.attitude_pub = self.create_publisher(AttitudeMRP, itf.ATTITUDE.name,
                                                   qos_profile(itf.ATTITUDE))
@@ -247,11 +255,10 @@ class PlantNode(Node):
                                       throttle_duration_sec=1.0)
             return
         if self.lockstep:
-            if cmd.seq >= self.seq:
+            if cmd.seq >= self.loop.k:
                 self.answers[cmd.seq] = cmd
             return
-        self.last_tau = np.array(tau)
-        self.last_tau_rx_ns = self.get_clock().now().nanoseconds
+        self.loop.command(self.steady.now().nanoseconds, tau)  # acts from now on
 
     def on_recorder_status(self, msg: RecorderStatus) -> None:
         self.durable_ns = max(self.durable_ns, stamp_to_ns(msg.durable_stamp))
@@ -285,6 +292,16 @@ class PlantNode(Node):
         if since is not None:
             self.hold_ns += now - since
 
+    @property
+    def seq(self) -> int:
+        """Samples taken: the seq of the current sample."""
+        return self.loop.k
+
+    @property
+    def n_stale_torque(self) -> int:
+        """Realtime samples taken with no torque in force (timed out, or none yet)."""
+        return self.loop.n_expired + self.loop.n_uncommanded
+
     # -- outputs -----------------------------------------------------------------------
     def publish_sample(self, stamp_ns: int, tick: bool = False) -> None:
         """Attitude first: each DDS publish costs ~0.1 ms here, and only the attitude is on
@@ -293,13 +310,14 @@ class PlantNode(Node):
         CDR bytes from ``attitude_ctrl.cdr`` (a rosidl object costs 5-30 us to build and
         convert, per message)."""
         p = self.plant
+        seq = self.loop.k
         self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id,
-                                                      tuple(p.measurement()), self.seq))
+                                                      tuple(p.measurement()), seq))
         if tick and self.clock_pub is not None:
             self.clock_pub.publish(cdr.encode_clock(stamp_ns))
         if self.truth_pub is not None:
             self.truth_pub.publish(cdr.encode_truth(
-                stamp_ns, self.frame_id, self.seq, tuple(p.sigma_BN), tuple(p.omega_BN_B),
+                stamp_ns, self.frame_id, seq, tuple(p.sigma_BN), tuple(p.omega_BN_B),
                 tuple(p.tau_applied_B), tuple(p.tau_disturbance_B), self.n_rejected_torque))
 
     def close(self) -> None:
@@ -313,9 +331,6 @@ class PlantNode(Node):
                        self.v["min_attitude_subscribers"], self.v["start_timeout_s"],
                        lambda: self.executor_.spin_once(timeout_sec=0.05),
                        other_pubs=(self.truth_pub,))
-
-    def done(self, stamp_ns: int) -> bool:
-        return self.duration_ns > 0 and stamp_ns >= self.duration_ns
 
     def spin(self) -> None:
         self.wait_for_start()
@@ -332,8 +347,7 @@ class PlantNode(Node):
                                           f"acknowledged the last sample within {timeout_s} s")
 
     def run_lockstep(self) -> None:
-        period_s = self.period_ns * 1e-9
-        delay = collections.deque([np.zeros(3)] * self.v["transport_delay_samples"])
+        loop = self.loop
         timeout_ns = round(self.v["lockstep_timeout_s"] * 1e9)
         spinner = LeanSpinner(self, [self.torque_sub] + (
             [self.recorder_sub] if self.recorder_sub is not None else []))
@@ -341,8 +355,8 @@ class PlantNode(Node):
         clock_period_ns = max(round(self.v["clock_period_s"] * 1e9), 1)
         next_tick_ns = 0
         while True:
-            stamp_ns = self.seq * self.period_ns
-            tick = stamp_ns >= next_tick_ns or self.done(stamp_ns)
+            seq, stamp_ns, last = loop.k, loop.t_ns, loop.done  # sampled: t_ns = k * period
+            tick = stamp_ns >= next_tick_ns or last
             if tick:
                 next_tick_ns = stamp_ns + clock_period_ns
             if self.flow:
@@ -350,19 +364,19 @@ class PlantNode(Node):
             self.publish_sample(stamp_ns, tick)
             if self.flow:
                 self.undurable.append((stamp_ns, self.steady.now().nanoseconds))
-            if self.done(stamp_ns):
+            if last:
                 break
             deadline = self.steady.now().nanoseconds + timeout_ns
             retry_at = self.steady.now().nanoseconds + RETRY_CLOCK_NS
             answer = None
             while answer is None:
-                cand = self.answers.pop(self.seq, None)
+                cand = self.answers.pop(seq, None)
                 if cand is not None and cand.stamp_ns == stamp_ns:
                     answer = cand
                     break
                 if cand is not None:
                     self.n_mismatched += 1
-                if self.clock_pub is not None and self.seq == 0 and \
+                if self.clock_pub is not None and seq == 0 and \
                         self.steady.now().nanoseconds > retry_at:
                     # The first tick can be lost while endpoints are still matching; once a
                     # sample was answered every endpoint is matched and reliable delivery
@@ -370,71 +384,59 @@ class PlantNode(Node):
                     # The reference answers a repeated tick by repeating that reference.
                     retry_at += RETRY_CLOCK_NS
                     self.n_clock_retries += 1
-                    self.get_logger().warning(f"no answer to seq {self.seq} yet: publishing "
+                    self.get_logger().warning(f"no answer to seq {seq} yet: publishing "
                                               f"/clock {stamp_ns * 1e-9:.3f} s again")
                     self.clock_pub.publish(cdr.encode_clock(stamp_ns))
                 if self.steady.now().nanoseconds > deadline:
                     self.get_logger().error(
-                        f"lockstep: no torque answered sample seq {self.seq} (t = "
+                        f"lockstep: no torque answered sample seq {seq} (t = "
                         f"{stamp_ns * 1e-9:.3f} s) within lockstep_timeout_s = "
                         f"{self.v['lockstep_timeout_s']:g} s; is the controller running, and "
                         f"is the reference node's lockstep_lead_s >= clock_period_s = "
                         f"{self.v['clock_period_s']:g} s?")
                     raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
                 spinner.spin_once(0.05)
-            tau = np.array(answer.torque)  # finite: checked on arrival
-            self.last_tau = tau
-            delay.append(tau)
-            applied = delay.popleft()
-            self.plant.step(applied, period_s)
-            self.seq += 1
+            loop.sample(answer.torque)  # finite: checked on arrival; [t_k, t_k+1], seq += 1
             now = self.steady.now().nanoseconds
             if now >= next_progress:
                 next_progress = now + round(self.v["progress_period_s"] * 1e9)
                 self.get_logger().info(
                     f"sim {stamp_ns * 1e-9:.2f} s, wall {(now - wall0) * 1e-9:.1f} s, "
-                    f"seq {self.seq}")
+                    f"seq {loop.k}")
         held = (f"; held {self.n_holds} times ({self.hold_ns * 1e-9:.2f} s) for the recorder"
                 if self.flow else "")
-        self.get_logger().info(f"lockstep run complete: {self.seq + 1} samples, "
+        self.get_logger().info(f"lockstep run complete: {seq + 1} samples, "
                                f"{self.n_rejected_torque} torques rejected{held}")
 
     def run_realtime(self) -> None:
-        """Wall-clock timer at ``rate_hz``. Each tick integrates the interval measured on the
-        steady clock since the previous tick (the ROS system clock can be set or slewed while
-        running; an interval must not be) and stamps the sample with ROS time."""
+        """Wall-clock timer at ``rate_hz``. Each tick integrates up to now on the steady
+        clock (the ROS system clock can be set or slewed while running; an interval must
+        not be), each torque from its arrival on (``LoopExecutive.command`` in
+        ``on_torque``), and stamps the sample with ROS time."""
         clock = self.get_clock()
-        steady = self.steady
-        timeout_ns = round(self.v["torque_timeout_s"] * 1e9)
-        state = {"t_last": steady.now().nanoseconds, "elapsed": 0}  # steady [ns]
+        loop = self.loop
+        loop.reset(self.steady.now().nanoseconds)
 
         def tick() -> None:
-            t = steady.now().nanoseconds
-            dt_ns = t - state["t_last"]
-            if dt_ns <= 0:
-                return
-            now = clock.now().nanoseconds  # the stamp; torque ages are on this clock too
-            tau = self.last_tau
-            if self.last_tau_rx_ns is None or now - self.last_tau_rx_ns > timeout_ns:
-                if self.last_tau_rx_ns is not None or self.seq > 0:
-                    self.n_stale_torque += 1
-                    self.get_logger().warning(
-                        f"torque older than torque_timeout_s = {self.v['torque_timeout_s']:g}"
-                        f" s: applying zero ({self.n_stale_torque} so far)",
-                        throttle_duration_sec=1.0)
-                tau = np.zeros(3)
-            self.plant.step(tau, dt_ns * 1e-9)
-            state["t_last"] = t
-            state["elapsed"] += dt_ns
-            self.seq += 1
-            self.publish_sample(now, tick=True)
+            k = loop.k
+            in_force = loop.advance(self.steady.now().nanoseconds)
+            if loop.k == k:
+                return  # no time has passed
+            if not in_force:
+                what = ("no torque yet" if loop.rx_ns is None else
+                        f"torque older than torque_timeout_s = "
+                        f"{self.v['torque_timeout_s']:g} s")
+                self.get_logger().warning(f"{what}: applying zero ({self.n_stale_torque} "
+                                          f"so far)", throttle_duration_sec=1.0)
+            self.publish_sample(clock.now().nanoseconds, tick=True)
 
         self.publish_sample(clock.now().nanoseconds, tick=True)
         self.create_timer(self.period_ns * 1e-9, tick)
-        while rclpy.ok(context=self.context) and not self.done(state["elapsed"]):
+        while rclpy.ok(context=self.context) and not loop.done:
             self.executor_.spin_once(timeout_sec=0.1)
         self.get_logger().info(f"realtime run complete: {self.seq + 1} samples, "
-                               f"{self.n_stale_torque} stale-torque periods")
+                               f"{self.n_stale_torque} stale-torque periods "
+                               f"({loop.n_uncommanded} before the first torque)")
 
 
 def main(args: list[str] | None = None) -> int:
