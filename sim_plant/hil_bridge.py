@@ -20,6 +20,9 @@ agree; a device that sends no HELLO is a realtime device):
   stamps are kept strictly increasing. When the device is silent for longer than
   ``stale_timeout_s``, the last attitude is published again marked ``stale`` at
   ``rate_hz`` (the controller holds its states); the next good frame resumes the loop.
+  The clock mapping and the stale-link state machine are the pure core
+  ``sim_plant.link_clock`` (``DeviceClock``, ``LinkWatch``); this node holds its lock
+  around them (reader thread and main thread share them).
 - ``lockstep``: the device steps (HELLO flag STEP): sample k carries time_ns = k * period.
   The bridge owns /clock as the lockstep plant does (every ``clock_period_s`` of sim time,
   and at the first and last samples), publishes sample k with seq k and stamp k * period,
@@ -76,13 +79,13 @@ from sim_plant.hil_protocol import (
     unpack_attitude,
     unpack_hello,
 )
+from sim_plant.link_clock import DeviceClock, LinkWatch, round_trip_ns
 from sim_plant.plant_node import (
     EXIT_LOCKSTEP_TIMEOUT,
     RETRY_CLOCK_NS,
     wait_for_start,
 )
 
-OFFSET_WINDOW = 256  # frames over which the clock offset's minimum is taken
 EXIT_DEVICE_MODE = 5  # the device's HELLO contradicts time_mode or rate_hz
 # parameter value -> pyserial's parity letter (words: YAML reads a bare N as false)
 PARITY = {"none": "N", "even": "E", "odd": "O", "mark": "M", "space": "S"}
@@ -165,14 +168,11 @@ class HilBridge(Node):
         self.rtt_ms = math.nan
         self.hello: Hello | None = None
         self.mode_error: str | None = None
-        self.stale = False
+        self.watch = LinkWatch(round(v["stale_timeout_s"] * 1e9))  # on the monotonic clock
+        self.device_clock = DeviceClock()  # device time_ns -> ROS stamps
         self.n_stale_published = 0
-        self.n_outages = 0
-        self.last_rx_mono: int | None = None
         self.last_q: tuple[float, float, float] | None = None
         self.last_seq = 0
-        self.last_stamp_ns = 0
-        self.offsets: collections.deque[int] = collections.deque(maxlen=OFFSET_WINDOW)
         self.rx_mono: dict[int, int] = {}
         self.latency_ns: collections.deque[int] = collections.deque(maxlen=200_000)
         # realtime, per answered sample [ns]: frame in -> published, published -> torque
@@ -286,15 +286,14 @@ class HilBridge(Node):
             return
         with self.lock:
             self.counts["frames_in"] += 1
-            self.last_rx_mono = rx_mono
-            if att.ack_seq and 0 < att.ack_time_ns <= rx_mono:
-                rtt = rx_mono - att.ack_time_ns - att.ack_delay_ns
-                if rtt >= 0:
-                    self.rtt_ms = rtt * 1e-6
+            resumed = self.watch.frame(rx_mono)
+            rtt = round_trip_ns(att.ack_seq, att.ack_time_ns, att.ack_delay_ns, rx_mono)
+            if rtt is not None:
+                self.rtt_ms = rtt * 1e-6
         if self.lockstep:
             self.on_sample_lockstep(item, att.q, rx_mono)
         else:
-            self.on_sample_realtime(item, att.q, rx_mono)
+            self.on_sample_realtime(item, att.q, rx_mono, resumed)
 
     # -- realtime ------------------------------------------------------------------------
     def read_loop(self) -> None:
@@ -318,22 +317,19 @@ class HilBridge(Node):
                                             throttle_duration_sec=1.0)
 
     def on_sample_realtime(self, item: Frame, q: tuple[float, float, float],
-                           rx_mono: int) -> None:
+                           rx_mono: int, resumed: bool) -> None:
         ros_now = self.get_clock().now().nanoseconds
         with self.lock:
-            was_stale = self.stale
-            self.stale = False
-            self.offsets.append(ros_now - item.time_ns)
-            stamp_ns = max(item.time_ns + min(self.offsets), self.last_stamp_ns + 1)
+            publish = self.live and self.mode_error is None
+            stamp_ns = self.device_clock.stamp(item.time_ns, ros_now, publish)
             self.last_q, self.last_seq = q, item.seq
-            if not self.live or self.mode_error is not None:
+            if not publish:
                 return
-            self.last_stamp_ns = stamp_ns
             self.rx_mono[item.seq] = rx_mono
             self.n_published += 1
             if len(self.rx_mono) > 1000:
                 self.rx_mono.pop(min(self.rx_mono))
-        if was_stale:
+        if resumed:
             self.get_logger().info(f"device frames resumed at seq {item.seq}")
         self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id, q, item.seq))
         self.pub_mono[item.seq] = time.monotonic_ns()
@@ -511,24 +507,19 @@ class HilBridge(Node):
             spinner.spin_once(max(wake - time.monotonic_ns(), 0) * 1e-9)
 
     def stale_check(self, now: int) -> None:
-        limit = round(self.v["stale_timeout_s"] * 1e9)
-        with self.lock:
-            silent = self.last_rx_mono is None or now - self.last_rx_mono > limit
         # frames waiting in the socket/tty mean this process was late, not the device silent
-        if not silent or self.link.pending():
-            return
         with self.lock:
-            newly = not self.stale
-            self.stale = True
+            silent, newly = self.watch.check(now, self.link.pending)
+            if not silent:
+                return
             q, seq = self.last_q, self.last_seq
             # stamped now; not part of the device-stamp sequence (frames received later
             # keep their own device sample times)
             stamp_ns = self.get_clock().now().nanoseconds
         if newly:
-            self.n_outages += 1
             self.get_logger().warning(f"device silent for more than stale_timeout_s = "
                                       f"{self.v['stale_timeout_s']:g} s: publishing stale "
-                                      f"attitude (outage {self.n_outages})")
+                                      f"attitude (outage {self.watch.n_outages})")
             self.publish_health()
         if q is not None:
             self.n_stale_published += 1
@@ -547,7 +538,7 @@ class HilBridge(Node):
                              crc_failures=c["crc"], auth_failures=c["auth"],
                              replays=c["replay"], malformed=c["malformed"],
                              gaps=self.window.gaps, rtt_ms=float(self.rtt_ms),
-                             stale=self.stale)
+                             stale=self.watch.stale)
         stamp_ns = self.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         self.health_pub.publish(msg)
@@ -583,7 +574,7 @@ class HilBridge(Node):
         lat = np.array(self.latency_ns, dtype=float) * 1e-6
         with self.lock:
             data = {"mode": self.v["time_mode"], "n": int(lat.size), **dict(self.counts),
-                    "gaps": self.window.gaps, "outages": self.n_outages,
+                    "gaps": self.window.gaps, "outages": self.watch.n_outages,
                     "stale_published": self.n_stale_published,
                     "published": self.n_published,
                     "unanswered": self.n_published - int(lat.size), "late": self.n_late,

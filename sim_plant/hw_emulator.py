@@ -59,6 +59,7 @@ from sim_plant.hil_protocol import (
     pack_hello,
     unpack_torque,
 )
+from sim_plant.loop import LoopExecutive, LoopParams
 from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
 
 EXIT_BAD_ARGUMENT = 2
@@ -160,7 +161,8 @@ class Emulator:
     * realtime (default): a sample every ``1/rate_hz`` of wall time (monotonic clock). A
       torque is applied from the moment it is accepted: the integration is split at each
       arrival (and where a torque becomes older than ``torque_timeout_s``, from when zero
-      torque applies), so no torque is ever back-dated.
+      torque applies), so no torque is ever back-dated. These are the loop executive's
+      rules (``sim_plant.loop``), the same as the realtime simulated plant's.
     * lockstep (``lockstep=True``): virtual time. Sample k carries time_ns = k * period_ns;
       the device waits for the TORQUE frame answering sample k, integrates exactly one
       period with it (as ``plant_node``'s lockstep plant does) and sends sample k+1 at once.
@@ -186,10 +188,12 @@ class Emulator:
         self.stats = Stats()
         self.window = SeqWindow()
         self.seq = 0
-        self.tau = np.zeros(3)
-        self.tau_rx_ns: int | None = None
-        self.t_int_ns: int | None = None  # realtime: wall time the plant is integrated to
-        self.k = 0  # lockstep: index of the sample waiting for its answer
+        # the loop rules: realtime on wall time from the first sample (torques from their
+        # arrival, zero after the timeout); lockstep one period per answer from t = 0
+        self.loop = LoopExecutive(
+            LoopParams(period_ns=self.period_ns,
+                       torque_timeout_ns=None if lockstep else self.torque_timeout_ns),
+            plant.step, start_ns=0 if lockstep else None)
         self.k_seqs: set[int] = set()  # lockstep: frame seqs that carried sample k
         self.ack: tuple[int, int, int] = (0, 0, 0)  # (seq, bridge time_ns, our rx time)
         self.sent_at: dict[int, int] = {}
@@ -200,6 +204,11 @@ class Emulator:
         self.stop = False
         # (sent [monotonic ns], round trip [ns]) of every answered sample, when asked for
         self.rtt_log: list[tuple[int, int]] | None = None
+
+    @property
+    def k(self) -> int:
+        """Lockstep: index of the sample waiting for its answer."""
+        return self.loop.k
 
     def in_outage(self, now_ns: int) -> bool:
         f = self.faults
@@ -243,29 +252,11 @@ class Emulator:
         self.seq += 1
         self._queue(frame, now_ns)
 
-    # -- realtime integration ------------------------------------------------------------
-    def advance(self, to_ns: int) -> None:
-        """Realtime: integrate from the last integrated time to ``to_ns`` [wall ns] with the
-        torque in force, which turns to zero ``torque_timeout_s`` after its arrival."""
-        if self.t_int_ns is None:
-            self.t_int_ns = to_ns
-            return
-        while self.t_int_ns < to_ns:
-            t0 = self.t_int_ns
-            if self.tau_rx_ns is None:
-                tau, t1 = np.zeros(3), to_ns
-            elif t0 < self.tau_rx_ns + self.torque_timeout_ns:
-                tau, t1 = self.tau, min(to_ns, self.tau_rx_ns + self.torque_timeout_ns)
-            else:
-                tau, t1 = np.zeros(3), to_ns
-            self.plant.step(tau, (t1 - t0) * 1e-9)
-            self.t_int_ns = t1
-
+    # -- realtime ----------------------------------------------------------------------
     def sample(self, now_ns: int, _dt_ns: int = 0) -> None:
         """Realtime: integrate up to now, then send the attitude frame of this sample."""
-        if self.tau_rx_ns is not None and now_ns - self.tau_rx_ns > self.torque_timeout_ns:
-            self.stats.stale_torque_ticks += 1
-        self.advance(now_ns)
+        self.loop.advance(now_ns)
+        self.stats.stale_torque_ticks = self.loop.n_expired
         self.send_attitude(now_ns, now_ns)
 
     # -- receiving -----------------------------------------------------------------------
@@ -310,14 +301,11 @@ class Emulator:
                 self.stats.stale_answers += 1  # an answer to an earlier sample: done with
                 return
             # exactly as plant_node's lockstep plant: one period with the answer held
-            self.plant.step(np.array(torque.tau), self.period_ns * 1e-9)
-            self.k += 1
+            self.loop.sample(torque.tau)
             self.k_seqs = set()
-            self.send_attitude(self.k * self.period_ns, now_ns)
+            self.send_attitude(self.loop.t_ns, now_ns)
             return
-        self.advance(now_ns)  # the old torque up to this arrival, the new one from here on
-        self.tau = np.array(torque.tau)
-        self.tau_rx_ns = now_ns
+        self.loop.command(now_ns, torque.tau)  # the old torque up to now, this one from now
 
     # -- running -------------------------------------------------------------------------
     def _pump(self, now: int, wake: int) -> None:
@@ -372,7 +360,7 @@ class Emulator:
             elif now >= resend_at:
                 if self.stats.frames_in == 0:
                     self.send_hello(now)
-                self.send_attitude(self.k * self.period_ns, now)
+                self.send_attitude(self.loop.t_ns, now)
                 self.stats.resends += 1
                 resend_at = now + self.resend_ns
             self._pump(now, resend_at)
