@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sim_plant import hil_protocol as hp
 from sim_plant.hil_link import Link, PtyLink, SerialLink, UdpLink
@@ -246,3 +248,46 @@ def test_short_mrp_set_option(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as e:
         main(["--key-file", str(key), "--mrp-set", "long"])
     assert e.value.code == 2
+
+
+@settings(max_examples=40, deadline=None)
+@given(events=st.lists(st.tuples(st.booleans(), st.integers(0, 30_000_000),
+                                 st.integers(-3, 3)), min_size=1, max_size=25))
+def test_realtime_emulator_integrates_each_torque_from_its_arrival_to_its_timeout(
+        events: list[tuple[bool, int, int]]) -> None:
+    """Random samples and torque arrivals: after each sample the emulator reports the plant
+    integrated piecewise as written here (a torque from its arrival until the next one or
+    torque_timeout_s, zero otherwise; pieces split at arrivals and expiries)."""
+    timeout_ns = 40_000_000
+    emu = Emulator(WireLink(), KEY, RigidBodyPlant(), rate_hz=100.0, torque_timeout_s=0.04,
+                   faults=Faults())
+    ref = RigidBodyPlant()
+    t = t_int = 1_000_000_000
+    emu.sample(t)
+    wire(emu)
+    tau, rx = (0.0, 0.0, 0.0), None
+    n_frames = 0
+
+    def integrate_to(t1: int) -> None:
+        nonlocal t_int
+        if rx is not None and t_int < rx + timeout_ns < t1:
+            ref.step(np.array(tau), (rx + timeout_ns - t_int) * 1e-9)
+            t_int = rx + timeout_ns
+        acts = rx is not None and t_int < rx + timeout_ns
+        if t1 > t_int:
+            ref.step(np.array(tau) if acts else np.zeros(3), (t1 - t_int) * 1e-9)
+            t_int = t1
+
+    for is_sample, dt_ns, x in events:
+        t += dt_ns
+        if is_sample:
+            emu.sample(t)
+            integrate_to(t)
+            got = hp.unpack_attitude(wire(emu)[-1].payload).q
+            np.testing.assert_array_equal(got, ref.measurement())
+        else:
+            n_frames += 1
+            new = (0.5 * x, -0.25 * x, 1.0)
+            emu.accept(hp.decode(KEY, torque_frame(n_frames, 1, new)), t)
+            integrate_to(t)
+            tau, rx = new, t
