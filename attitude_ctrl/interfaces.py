@@ -35,7 +35,9 @@ CONTROLLER_STATE = TopicSpec("/controller/state", "msg_defs/msg/ControllerState"
 # The same state at a low rate (every status_period_s of stamp time), for progress displays
 # and ground stations: a subscriber of /controller/state takes a DDS delivery per sample,
 # which on a small machine slows the lockstep loop it watches.
-CONTROLLER_STATUS = TopicSpec("/controller/status", "msg_defs/msg/ControllerState", depth=10)
+# Its history is as deep as the per-sample topics': in lockstep it comes ~30 times a second,
+# and a depth of 10 lost messages to a recorder that lagged by 0.3 s under load (seen).
+CONTROLLER_STATUS = TopicSpec("/controller/status", "msg_defs/msg/ControllerState")
 PLANT_TRUTH = TopicSpec("/plant/truth", "msg_defs/msg/PlantTruth")
 LINK_HEALTH = TopicSpec("/hil/link_health", "msg_defs/msg/LinkHealth", depth=100)
 # The recorder's progress: published after every flush (see msg_defs RecorderStatus); a

@@ -23,10 +23,14 @@ CHILD = textwrap.dedent("""
     late = []
     t2 = threading.Thread(target=lambda: late.append(os.sched_getscheduler(0))); t2.start()
     t2.join()                                                        # and one started after
-    tids = [int(x) for x in os.listdir("/proc/self/task")]
-    policies = {os.sched_getscheduler(tid) for tid in tids}
-    prios = {os.sched_getparam(tid).sched_priority for tid in tids}
-    print(n, len(tids), policies == {os.SCHED_FIFO}, prios, late == [os.SCHED_FIFO])
+    policies, prios, alive = set(), set(), 0
+    for tid in (int(x) for x in os.listdir("/proc/self/task")):
+        try:   # a thread of some library may end between the listing and the query
+            policy, prio = os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+        except ProcessLookupError:
+            continue
+        policies.add(policy); prios.add(prio); alive += 1
+    print(n, alive, policies == {os.SCHED_FIFO}, prios, late == [os.SCHED_FIFO])
     ev.set()
 """)
 
@@ -41,7 +45,8 @@ def test_every_thread_gets_sched_fifo() -> None:
     out = _run("root", "10")
     assert out.returncode == 0, out.stderr
     n, n_tids, all_fifo, prios, late = out.stdout.split(maxsplit=4)
-    assert int(n) == int(n_tids) >= 2 and all_fifo == "True" and prios == "{10}", out.stdout
+    assert int(n) >= 2 and int(n_tids) >= 2 and all_fifo == "True" and prios == "{10}", \
+        out.stdout
     assert late.strip().endswith("True"), out.stdout
 
 
