@@ -34,7 +34,7 @@ setup(
     version="0.1.0",
     description="Velocity-free adaptive attitude tracking stack (ROS 2, Python)",
     packages=find_packages(include=["attitude_ctrl*", "sim_plant*", "launch_scripts*"]),
-    package_data={"launch_scripts": ["scenarios/*.yaml"]},
+    package_data={"launch_scripts": ["scenarios/*.yaml", "fastdds_profiles.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),

@@ -415,9 +415,16 @@ def rejection_summary(n_rejected: int, link: dict[str, int] | None, hil: bool = 
     return text
 
 
+FASTDDS_PROFILES = Path(__file__).resolve().with_name("fastdds_profiles.xml")
+
+
 def child_env() -> dict[str, str]:
+    """The environment of the node processes: discovery on this host unless set, and the
+    stack's Fast DDS profile (a 0.1 s heartbeat; see fastdds_profiles.xml) unless the
+    environment names a profiles file of its own."""
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILES))
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     return env

@@ -615,10 +615,12 @@ def test_sigkill_of_a_running_stacks_recorder_under_load_loses_nothing_older_tha
             assert time.monotonic() < deadline, "the plant never started"
             time.sleep(0.05)
         witness = Witness(specs)
-        att = witness.got[itf.ATTITUDE.name]
         # a few seconds into the run: messages older than 1 s at the kill on every topic
-        while min(len(v) for v in witness.got.values()) < 300 or \
-                time.time_ns() - att[0][0] < 4_000_000_000:
+        def old_enough() -> int:  # per topic, messages published over 1.5 s ago
+            cut = time.time_ns() - 1_500_000_000
+            return min(sum(1 for t, _ in v if t < cut) for v in witness.got.values())
+
+        while old_enough() < 150:
             assert launcher.poll() is None, launcher.communicate()[1]
             assert time.monotonic() < deadline, (
                 f"run too slow: {[(k, len(v)) for k, v in witness.got.items()]}, matched "
