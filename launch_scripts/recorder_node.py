@@ -199,6 +199,7 @@ class Recorder:
                                                 qos_profile(RECORDER_STATUS))
         self._last_status_s = -STATUS_HEARTBEAT_S
         self._status_flushes = 0   # the writer's flush_count at the last status
+        self._marked_flushes = 0   # ... and when the watermark last moved
 
     def sync_clocks(self) -> None:
         """Refresh the offset between the monotonic clock and the system clock, with which
@@ -218,6 +219,14 @@ class Recorder:
             self.watermark.taken(spec.name, stamp_ns(data))
         self.writer.write(spec.name, spec.type, data, log_time, publish_time, seq,
                           received_s=log_time * 1e-9 + self._mono_minus_wall_s)
+        if self.writer.flush_count != self._marked_flushes:  # that write flushed
+            self._mark_durable()
+
+    def _mark_durable(self) -> None:
+        """Move the watermark right after a flush, while everything written is on disk: a
+        mark taken later (at the status) would also cover messages written since."""
+        self._marked_flushes = self.writer.flush_count
+        self.watermark.flushed()
 
     def _on_lost(self, topic: str, info: Any) -> None:
         change = int(info.total_count_change)
@@ -233,7 +242,8 @@ class Recorder:
         """Flush when the writer says so; publish the status after any flush (the writer
         also flushes by itself inside ``write``), and at least every
         ``STATUS_HEARTBEAT_S``."""
-        self.writer.flush_if_due()
+        if self.writer.flush_if_due():
+            self._mark_durable()
         now = time.monotonic()
         if self.writer.flush_count != self._status_flushes or \
                 now - self._last_status_s >= STATUS_HEARTBEAT_S:
@@ -242,8 +252,6 @@ class Recorder:
     def publish_status(self, now_s: float) -> None:
         from attitude_ctrl.ros_util import ns_to_stamp
 
-        if self.writer.flush_count:  # nothing on disk yet: no watermark to claim
-            self.watermark.flushed()
         msg = self._status_msg
         msg.header.stamp = self._system_clock.now().to_msg()
         msg.durable_stamp = ns_to_stamp(self.watermark.durable_ns)
