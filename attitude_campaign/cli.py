@@ -1,0 +1,195 @@
+"""attitude-campaign: Monte Carlo campaigns of dispersed trials, on Dask.
+
+``run CAMPAIGN`` makes a results folder (campaign.yaml, manifest.jsonl, manifest.csv,
+report/), ``resume DIR`` flies what its manifest is missing, ``rerun DIR INDEX`` flies one
+trial again in this process (``--engine stack``: as a real run of the nodes, with its full
+MCAP log) and checks its metrics against the manifest's, ``report DIR`` (re)writes the report.
+Exit codes: 0 done, 1 bad input or a failed run, 3 a rerun that differs, 130 interrupted
+(the manifest is valid; ``resume`` continues).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from attitude_campaign.campaign import CampaignError
+
+PROG = "attitude-campaign"
+
+
+def _security(args: argparse.Namespace) -> Any:
+    given = [args.tls_ca, args.tls_cert, args.tls_key]
+    if not any(given):
+        return None
+    if not all(given):
+        raise CampaignError("--tls-ca, --tls-cert, --tls-key: give all three (CA, this "
+                            "client's certificate and its key)")
+    for name, path in (("--tls-ca", args.tls_ca), ("--tls-cert", args.tls_cert),
+                       ("--tls-key", args.tls_key)):
+        if not Path(path).is_file():
+            raise CampaignError(f"{name}: no file {path}")
+    from distributed.security import Security
+
+    return Security(tls_ca_file=str(args.tls_ca), tls_client_cert=str(args.tls_cert),
+                    tls_client_key=str(args.tls_key), require_encryption=True)
+
+
+def _cluster_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, help="embedded cluster: worker processes "
+                   "(single-threaded; default one per core)")
+    p.add_argument("--scheduler", help="an existing Dask scheduler, tcp://HOST:PORT or "
+                   "tls://HOST:PORT (then with --tls-ca/--tls-cert/--tls-key)")
+    p.add_argument("--tls-ca", type=Path, help="TLS: CA certificate (PEM)")
+    p.add_argument("--tls-cert", type=Path, help="TLS: this client's certificate (PEM)")
+    p.add_argument("--tls-key", type=Path, help="TLS: this client's private key (PEM)")
+    p.add_argument("--batch-size", type=int, help="trials per task (default: about four "
+                   "tasks per worker; 1 with the stack engine)")
+    p.add_argument("--no-report", action="store_true", help="skip report/")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _finish(summary: Any, args: argparse.Namespace) -> int:
+    s = summary
+    c = s.counts
+    print(f"{PROG}: {s.written} of {s.planned} (trial, controller) written in "
+          f"{s.wall_s:.1f} s on {s.workers} workers: ok {c['ok']}, diverged "
+          f"{c['diverged']}, failed {c['failed']}"
+          + (f"; {s.duplicates} repeated results dropped" if s.duplicates else ""),
+          file=sys.stderr)
+    if s.interrupted:
+        print(f"{PROG}: interrupted; the manifest is complete up to here. Continue with:\n"
+              f"  {PROG} resume {s.folder}", file=sys.stderr)
+        return 130
+    if not args.no_report:
+        from attitude_campaign.report import write_report
+
+        print(f"{PROG}: report {write_report(s.folder)}", file=sys.stderr)
+    print(s.folder)
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from attitude_campaign import campaign, runner
+
+    camp = campaign.load(args.campaign)
+    ctrls = [c.strip() for c in args.controllers.split(",")] if args.controllers else None
+    camp = camp.with_selection(args.trials, ctrls)
+    if args.trials is not None or ctrls is not None:
+        campaign.check_first_trials(camp)
+    summary = runner.run_campaign(
+        camp, args.out, engine=args.engine, workers=args.workers, scheduler=args.scheduler,
+        security=_security(args), batch_size=args.batch_size, progress=not args.quiet)
+    return _finish(summary, args)
+
+
+def _cmd_resume(args: argparse.Namespace) -> int:
+    from attitude_campaign import runner
+
+    summary = runner.resume_campaign(
+        args.folder, workers=args.workers, scheduler=args.scheduler,
+        security=_security(args), batch_size=args.batch_size, progress=not args.quiet)
+    return _finish(summary, args)
+
+
+def _cmd_rerun(args: argparse.Namespace) -> int:
+    from attitude_campaign import manifest as mf
+    from attitude_campaign import runner
+
+    camp, info = runner.read_resolved(args.folder)
+    controller = args.controller or next(iter(camp.controllers))
+    if controller not in camp.controllers:
+        raise CampaignError(f"--controller: {controller!r} is not among the campaign's "
+                            f"({', '.join(camp.controllers)})")
+    if not 0 <= args.index < camp.trials:
+        raise CampaignError(f"INDEX: {args.index} is outside 0..{camp.trials - 1}")
+    engine = args.engine or str(info.get("engine", "core"))
+    folder = args.folder
+    if engine == "stack":
+        from attitude_campaign.stack_engine import check_controllers
+
+        check_controllers({controller: {}})
+        folder = args.folder / "rerun"
+        folder.mkdir(exist_ok=True)
+    (rec,) = runner.run_trials(camp, controller, [args.index], engine, str(folder))
+    old = next((r for r in mf.read(args.folder)
+                if r["index"] == args.index and r["controller"] == controller), None)
+    new = json.loads(mf.line_of(rec))
+    print(json.dumps({k: new[k] for k in ("index", "controller", "status", "error",
+                                          "metrics")}, indent=2))
+    if engine == "stack":
+        print(f"{PROG}: full log {folder / 'logs' / f'{args.index:06d}-{controller}'}",
+              file=sys.stderr)
+    if old is None:
+        print(f"{PROG}: the manifest has no line for trial {args.index} {controller} yet",
+              file=sys.stderr)
+        return 0
+    same = old["status"] == new["status"] and old["metrics"] == new["metrics"]
+    print(f"{PROG}: rerun of trial {args.index} {controller} "
+          f"{'reproduces' if same else 'DIFFERS FROM'} the manifest's metrics"
+          + ("" if same else f" (manifest: {old['status']} {old['metrics']})"),
+          file=sys.stderr)
+    return 0 if same else 3
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from attitude_campaign import manifest as mf
+    from attitude_campaign.report import write_report
+
+    mf.write_csv(args.folder)
+    print(write_report(args.folder))
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a campaign into a new results folder")
+    r.add_argument("campaign", help="campaign file or shipped campaign name "
+                   "(e.g. paper_dispersed)")
+    r.add_argument("--out", type=Path, help="results folder (default "
+                   "campaigns/<UTC time>-<name>)")
+    r.add_argument("--trials", type=int, help="number of trials (default: the file's)")
+    r.add_argument("--controllers", help="comma-separated subset of the file's controllers")
+    r.add_argument("--engine", choices=("core", "stack"), default="core",
+                   help="core: vectorized in-process batches (default); stack: each trial a "
+                   "real lockstep run of the nodes in its own DDS domain, with its log")
+    _cluster_args(r)
+    r.set_defaults(func=_cmd_run)
+    s = sub.add_parser("resume", help="fly what a campaign folder's manifest is missing")
+    s.add_argument("folder", type=Path)
+    _cluster_args(s)
+    s.set_defaults(func=_cmd_resume)
+    e = sub.add_parser("rerun", help="fly one trial again here and compare with the manifest")
+    e.add_argument("folder", type=Path)
+    e.add_argument("index", type=int)
+    e.add_argument("--controller", help="default: the campaign's first")
+    e.add_argument("--engine", choices=("core", "stack"),
+                   help="default: the campaign's; stack writes the trial's full MCAP log "
+                   "under DIR/rerun/logs/")
+    e.set_defaults(func=_cmd_rerun)
+    t = sub.add_parser("report", help="(re)write manifest.csv and report/ of a folder")
+    t.add_argument("folder", type=Path)
+    t.set_defaults(func=_cmd_report)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    from attitude_campaign.runner import RunnerError
+
+    try:
+        return int(args.func(args))
+    except (CampaignError, RunnerError, ValueError) as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

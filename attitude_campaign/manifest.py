@@ -1,0 +1,206 @@
+"""The campaign's manifest: one complete JSON line per finished (trial, controller).
+
+``manifest.jsonl`` is appended by the coordinator as results arrive, one ``write`` of a whole
+line each, flushed, and fsync'ed after every batch. So an interrupted campaign (Ctrl-C, a
+killed coordinator) leaves complete lines and at most one torn last line, which ``open``
+cuts off before appending again. A key (index, controller) is written at most once: a
+result that comes again (a batch Dask ran a second time after a worker died) is dropped,
+and resume runs exactly the keys that have no line.
+
+A line holds ``index``, ``controller``, ``seed`` (the campaign's), ``status``
+(ok | diverged | failed), ``error``, ``dispersions`` (every dispersed value as the trial
+used it, under the scenario key it sets), ``metrics``, ``wall_s`` (the trial's share of
+its batch's wall time, from a steady clock [s]), ``worker`` and ``e_norm_1hz`` (|e| at 1 Hz).
+Non-finite numbers are written as null (strict JSON).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Iterable, Iterator, Mapping
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+MANIFEST = "manifest.jsonl"
+CSV_NAME = "manifest.csv"
+FIELDS = ("index", "controller", "seed", "status", "error", "dispersions", "metrics",
+          "wall_s", "worker", "e_norm_1hz")
+STATUSES = ("ok", "diverged", "failed")
+
+Key = tuple[int, str]
+
+
+class ManifestError(ValueError):
+    """A manifest line is not what this module writes (names the line)."""
+
+
+def plain(value: Any) -> Any:
+    """``value`` as JSON-ready Python: numpy scalars and arrays to numbers and lists, tuples
+    to lists, non-finite floats to None."""
+    if isinstance(value, Mapping):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return plain(value.tolist())
+    if isinstance(value, list | tuple):
+        return [plain(v) for v in value]
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    return value
+
+
+def line_of(record: Mapping[str, Any]) -> str:
+    """One manifest line (no newline) of a record; ManifestError if a field is missing."""
+    missing = [f for f in FIELDS if f not in record]
+    if missing:
+        raise ManifestError(f"record of trial {record.get('index')!r}: missing "
+                            f"{', '.join(missing)}")
+    if record["status"] not in STATUSES:
+        raise ManifestError(f"status: {record['status']!r} is not one of "
+                            f"{', '.join(STATUSES)}")
+    return json.dumps({f: plain(record[f]) for f in FIELDS}, allow_nan=False,
+                      separators=(",", ":"))
+
+
+def _complete_lines(path: Path) -> tuple[list[bytes], int]:
+    """The complete lines of a manifest and the byte length they take (a torn last line,
+    without its newline or not JSON, is left out)."""
+    if not path.is_file():
+        return [], 0
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    good: list[bytes] = []
+    end = 0
+    for i, raw in enumerate(lines[:-1]):  # the piece after the last newline is torn/empty
+        try:
+            json.loads(raw)
+        except json.JSONDecodeError:
+            raise ManifestError(f"{path}: line {i + 1} is not JSON") from None
+        good.append(raw)
+        end += len(raw) + 1
+    return good, end
+
+
+def read(path: Path | str) -> Iterator[dict[str, Any]]:
+    """The records of a manifest (a folder or the file), in written order, each key once."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / MANIFEST
+    seen: set[Key] = set()
+    for raw in _complete_lines(path)[0]:
+        rec = json.loads(raw)
+        key = (int(rec["index"]), str(rec["controller"]))
+        if key not in seen:
+            seen.add(key)
+            yield rec
+
+
+def done_keys(path: Path | str) -> set[Key]:
+    """(index, controller) of every complete line."""
+    return {(int(r["index"]), str(r["controller"])) for r in read(path)}
+
+
+class ManifestWriter:
+    """Appends records, each key once (use in a ``with`` block)."""
+
+    def __init__(self, folder: Path | str) -> None:
+        self.path = Path(folder) / MANIFEST
+        lines, end = _complete_lines(self.path)
+        self.done: set[Key] = set()
+        for raw in lines:
+            rec = json.loads(raw)
+            self.done.add((int(rec["index"]), str(rec["controller"])))
+        self.n_written = 0
+        self.n_duplicates = 0
+        self._file: IO[bytes] = open(self.path, "ab")  # noqa: SIM115 - closed in close()
+        if self._file.tell() != end:  # cut a torn last line off
+            self._file.truncate(end)
+            self._file.seek(end)
+
+    def __enter__(self) -> ManifestWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def append(self, records: Iterable[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+        """Write the records whose key has no line yet; returns those written."""
+        written = []
+        for rec in records:
+            key = (int(rec["index"]), str(rec["controller"]))
+            if key in self.done:
+                self.n_duplicates += 1
+                continue
+            self._file.write(line_of(rec).encode("utf-8") + b"\n")
+            self._file.flush()
+            self.done.add(key)
+            written.append(rec)
+        if written:
+            os.fsync(self._file.fileno())
+        self.n_written += len(written)
+        return written
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+
+
+def missing(folder: Path | str, trials: int, controllers: Iterable[str]) -> list[Key]:
+    """The (index, controller) keys of a campaign that have no manifest line, in order."""
+    done = done_keys(folder) if (Path(folder) / MANIFEST).is_file() else set()
+    return [(i, c) for c in controllers for i in range(trials) if (i, c) not in done]
+
+
+def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            _flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _flatten(f"{prefix}[{i}]", v, out)
+    else:
+        out[prefix] = value
+
+
+def flat_row(rec: Mapping[str, Any]) -> dict[str, Any]:
+    """A manifest record as one CSV row: dispersions and metrics flattened
+    (``plant.J_B[0]``, ``metrics.theta_hat_final.Jxx``), |e| samples left out."""
+    row: dict[str, Any] = {f: rec[f] for f in ("index", "controller", "seed", "status",
+                                               "wall_s", "worker", "error")}
+    _flatten("", {k: v for k, v in rec["dispersions"].items()}, row)
+    m: dict[str, Any] = {}
+    _flatten("", rec["metrics"], m)
+    row.update({f"metrics.{k}": v for k, v in m.items()})
+    return row
+
+
+def write_csv(folder: Path | str) -> Path:
+    """manifest.csv beside manifest.jsonl, the same table, sorted by controller and index."""
+    folder = Path(folder)
+    rows = sorted((flat_row(r) for r in read(folder)),
+                  key=lambda r: (str(r["controller"]), int(r["index"])))
+    columns: list[str] = []
+    seen: set[str] = set()
+    for r in rows:
+        for k in r:
+            if k not in seen:
+                seen.add(k)
+                columns.append(k)
+    out = folder / CSV_NAME
+    with open(out, "w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=columns)
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+    return out

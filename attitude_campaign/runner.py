@@ -1,0 +1,381 @@
+"""Run a campaign on Dask: batches of trials as tasks, results streamed to the manifest.
+
+The coordinator (this process) never holds the campaign's trials or results: it submits
+batches of trial *indices* (each worker makes its own ``TrialSpec``s from the campaign and
+the index, so trial i is the same wherever it runs), keeps at most ``max_in_flight``
+batches submitted, and writes each batch's records to ``manifest.jsonl`` as it arrives
+(``as_completed``). Its memory is the set of finished keys plus a few batches.
+
+* Embedded cluster (default): a ``LocalCluster`` of single-threaded worker processes, one
+  per core (``workers``), listening on 127.0.0.1 only, no dashboard; started and stopped
+  here.
+* ``scheduler``: the address of an existing cluster (``tcp://`` or ``tls://`` with a
+  ``distributed.Security``). Its workers must have this package installed.
+* A worker that dies: Dask reschedules its batches elsewhere; a batch that killed workers
+  ``allowed-failures`` times (``KilledWorker``) is recorded as failed. The manifest writes
+  each (index, controller) once (``ManifestWriter``).
+* Ctrl-C: the futures are cancelled, the cluster is stopped, the manifest holds every
+  complete line; ``resume`` runs only what is missing.
+* Progress: a tqdm bar of trials (rate and ETA) with done / failed / diverged counts.
+
+A trial that raises is recorded as ``failed`` with its error (the batch is re-flown one trial
+at a time to find which); the engines stop and mark diverging trials themselves.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import socket
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from attitude_campaign import manifest as mf
+from attitude_campaign.campaign import Campaign, CampaignError, from_mapping
+
+ENGINES = ("core", "stack")
+RESOLVED = "campaign.yaml"
+#: keys of campaign.yaml that are about the run, not the campaign
+RUN_INFO_KEYS = ("engine", "versions", "created_utc")
+
+#: an engine: a batch of trial specs and a controller name -> one result per spec, in order
+Engine = Callable[[Sequence[Any], str], list[Any]]
+
+
+class RunnerError(RuntimeError):
+    """The campaign could not be run (cluster, folder); the message says what."""
+
+
+# -- worker side ---------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=8)
+def _campaign_from_text(text: str) -> Campaign:
+    """The campaign a task names (parsed once per worker process)."""
+    return from_mapping(yaml.safe_load(text), source="campaign.yaml", check=False)
+
+
+def worker_name() -> str:
+    """The Dask worker's name, or host:pid outside a worker."""
+    try:
+        from distributed import get_worker
+
+        w = get_worker()
+        return str(w.name if w.name is not None else w.address)
+    except (ImportError, ValueError):
+        return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def core_engine(options: Mapping[str, Any] | None = None) -> Engine:
+    """The vectorized core engine (``trial.run_batch``) with the controller's options."""
+    from attitude_campaign import trial
+
+    def run(specs: Sequence[Any], controller: str) -> list[Any]:
+        return list(trial.run_batch(list(specs), controller, options=options))
+
+    return run
+
+
+def scalar_engine(options: Mapping[str, Any] | None = None) -> Engine:
+    """The scalar reference loop (``trial.run_scalar``), one trial after the other."""
+    from attitude_campaign import trial
+
+    def run(specs: Sequence[Any], controller: str) -> list[Any]:
+        return [trial.run_scalar(s, controller, options=options) for s in specs]
+
+    return run
+
+
+def make_engine(name: str, options: Mapping[str, Any] | None, folder: Path | None) -> Engine:
+    """Engine ``name`` (core | scalar | stack); the stack engine logs under ``folder``."""
+    if name == "core":
+        return core_engine(options)
+    if name == "scalar":
+        return scalar_engine(options)
+    if name == "stack":
+        from attitude_campaign.stack_engine import stack_engine
+
+        if folder is None:
+            raise RunnerError("engine stack: needs the campaign folder for its logs")
+        return stack_engine(folder / "logs", options)
+    raise RunnerError(f"--engine: {name!r} is not one of {', '.join(ENGINES)}")
+
+
+def record_of(result: Any, spec: Any, seed: int, wall_s: float, worker: str) -> dict[str, Any]:
+    """The manifest record of one trial's result."""
+    return {"index": int(spec.index), "controller": str(result.controller), "seed": seed,
+            "status": result.status, "error": result.error,
+            "dispersions": dict(spec.dispersed), "metrics": dict(result.metrics),
+            "wall_s": wall_s, "worker": worker, "e_norm_1hz": list(result.e_norm_1hz)}
+
+
+def failed_record(index: int, controller: str, seed: int, dispersed: Mapping[str, Any],
+                  error: str, wall_s: float, worker: str) -> dict[str, Any]:
+    return {"index": index, "controller": controller, "seed": seed, "status": "failed",
+            "error": error, "dispersions": dict(dispersed), "metrics": {}, "wall_s": wall_s,
+            "worker": worker, "e_norm_1hz": []}
+
+
+def run_trials(camp: Campaign, controller: str, indices: Sequence[int], engine: str = "core",
+               folder: str | None = None) -> list[dict[str, Any]]:
+    """Fly trials ``indices`` of ``camp`` with ``controller``; one manifest record each.
+
+    The batch goes through the engine at once; if that raises, each trial is flown alone
+    so that only the trials that raise are ``failed`` (with their error).
+    """
+    from attitude_campaign.trial import make_trial
+
+    who = worker_name()
+    fn = make_engine(engine, camp.controllers.get(controller) or None,
+                     Path(folder) if folder else None)
+    specs = []
+    records: dict[int, dict[str, Any]] = {}
+    for i in indices:
+        try:
+            specs.append(make_trial(camp.base, camp.parsed, camp.seed, i))
+        except Exception as exc:  # a trial that raises is recorded
+            records[i] = failed_record(i, controller, camp.seed, {},
+                                       f"{type(exc).__name__}: {exc}", 0.0, who)
+    t0 = time.perf_counter()
+    try:
+        results = fn(specs, controller) if specs else []
+        if len(results) != len(specs):
+            raise RuntimeError(f"engine returned {len(results)} results for {len(specs)}")
+        each = (time.perf_counter() - t0) / max(len(specs), 1)
+        for spec, res in zip(specs, results, strict=True):
+            records[spec.index] = record_of(res, spec, camp.seed, each, who)
+    except Exception:  # find the trials that raise, one at a time
+        for spec in specs:
+            t1 = time.perf_counter()
+            try:
+                (res,) = fn([spec], controller)
+                records[spec.index] = record_of(res, spec, camp.seed,
+                                                time.perf_counter() - t1, who)
+            except Exception as exc:
+                records[spec.index] = failed_record(
+                    spec.index, controller, camp.seed, spec.dispersed,
+                    f"{type(exc).__name__}: {exc}", time.perf_counter() - t1, who)
+    return [records[i] for i in indices]
+
+
+def run_task(campaign_text: str, controller: str, indices: Sequence[int], engine: str,
+             folder: str | None) -> list[dict[str, Any]]:
+    """The Dask task: a batch of indices of the campaign given as its resolved YAML."""
+    return run_trials(_campaign_from_text(campaign_text), controller, indices, engine, folder)
+
+
+# -- coordinator side ----------------------------------------------------------------------
+
+@dataclass
+class RunSummary:
+    folder: Path
+    planned: int  #: keys this run set out to fly
+    written: int  #: manifest lines it wrote
+    counts: dict[str, int]  #: by status, of the lines it wrote
+    duplicates: int  #: results that came twice and were dropped
+    wall_s: float
+    interrupted: bool = False
+    workers: int = 0
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of what a trial's numbers depend on, for campaign.yaml."""
+    from importlib import metadata
+
+    out = {"python": sys.version.split()[0]}
+    for dist in ("attitude_stack", "numpy", "scipy", "dask", "distributed", "pyyaml"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def write_resolved(camp: Campaign, folder: Path, engine: str) -> Path:
+    """campaign.yaml: the resolved campaign, the engine, the package versions."""
+    import datetime as dt
+
+    data = camp.as_dict()
+    data.update(engine=engine, versions=package_versions(),
+                created_utc=dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
+    path = folder / RESOLVED
+    with open(path, "w", encoding="utf-8") as f:
+        yaml.safe_dump(mf.plain(data), f, sort_keys=False)
+    return path
+
+
+def read_resolved(folder: Path | str) -> tuple[Campaign, dict[str, Any]]:
+    """The campaign of a results folder and its run info (engine, versions)."""
+    path = Path(folder) / RESOLVED
+    if not path.is_file():
+        raise CampaignError(f"{folder}: no {RESOLVED} (not a campaign folder)")
+    raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    info = {k: raw.pop(k) for k in RUN_INFO_KEYS if k in raw}
+    return from_mapping(raw, source=str(path), check=False), info
+
+
+def campaign_text(camp: Campaign) -> str:
+    return yaml.safe_dump(mf.plain(camp.as_dict()), sort_keys=False)
+
+
+def default_batch_size(n_trials: int, workers: int, engine: str) -> int:
+    """Trials per task: one for the stack engine (a trial is a run of processes); for the
+    core engine about four tasks per worker and controller, at most 250 trials."""
+    if engine == "stack":
+        return 1
+    return max(1, min(250, math.ceil(n_trials / max(4 * workers, 1))))
+
+
+def batches(keys: Sequence[mf.Key], size: int) -> Iterator[tuple[str, list[int]]]:
+    """Consecutive runs of one controller's indices, ``size`` at most."""
+    cur_c: str | None = None
+    cur: list[int] = []
+    for i, c in keys:
+        if c != cur_c or len(cur) >= size:
+            if cur:
+                yield cur_c, cur  # type: ignore[misc]
+            cur_c, cur = c, []
+        cur.append(i)
+    if cur:
+        yield cur_c, cur  # type: ignore[misc]
+
+
+@contextmanager
+def cluster_client(workers: int | None, scheduler: str | None,
+                   security: Any = None) -> Iterator[tuple[Any, int]]:
+    """A Dask client and the number of workers: of ``scheduler``, or of an embedded
+    LocalCluster on 127.0.0.1 (``workers`` single-threaded processes, default one per
+    core)."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        if scheduler.startswith("tls://") and security is None:
+            raise RunnerError("--scheduler tls://...: needs --tls-ca, --tls-cert and --tls-key")
+        try:
+            client = Client(scheduler, security=security, timeout=30)
+        except (OSError, TimeoutError) as exc:
+            raise RunnerError(f"--scheduler: cannot reach {scheduler} ({exc})") from None
+        with client:
+            n = len(client.scheduler_info()["workers"])
+            if n == 0:
+                client.wait_for_workers(1, timeout=60)
+                n = len(client.scheduler_info()["workers"])
+            yield client, n
+        return
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    if n < 1:
+        raise RunnerError(f"--workers: expected >= 1, got {n}")
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, worker_dashboard_address=None,
+                      silence_logs=40) as cluster, Client(cluster) as client:
+        yield client, n
+
+
+def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str = "core",
+             workers: int | None = None, scheduler: str | None = None,
+             security: Any = None, batch_size: int | None = None, progress: bool = True,
+             max_in_flight: int | None = None) -> RunSummary:
+    """Fly ``keys`` (index, controller) of ``camp`` on Dask, appending to the manifest.
+
+    Returns when every key has a line or on Ctrl-C (``interrupted``; the cluster is
+    stopped and the manifest closed before returning).
+    """
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    text = campaign_text(camp)
+    t0 = time.perf_counter()
+    counts = dict.fromkeys(mf.STATUSES, 0)
+    interrupted = False
+    with mf.ManifestWriter(folder) as writer:
+        todo = [k for k in keys if k not in writer.done]
+        with cluster_client(workers, scheduler, security) as (client, n_workers), \
+                tqdm(total=len(todo), unit="trial", disable=not progress, file=sys.stderr,
+                     dynamic_ncols=True, smoothing=0.1) as bar:
+            size = batch_size or default_batch_size(camp.trials, n_workers, engine)
+            queue = deque(batches(todo, size))
+            limit = max_in_flight or 2 * n_workers + 2
+            inflight: dict[Any, tuple[str, list[int]]] = {}
+            ac = as_completed()
+
+            def submit() -> None:
+                while queue and len(inflight) < limit:
+                    controller, idx = queue.popleft()
+                    fut = client.submit(run_task, text, controller, idx, engine,
+                                        str(folder.resolve()), pure=False,
+                                        key=f"trials-{controller}-{idx[0]}-{len(idx)}-"
+                                            f"{os.urandom(4).hex()}")
+                    inflight[fut] = (controller, idx)
+                    ac.add(fut)
+
+            try:
+                submit()
+                for fut in ac:
+                    controller, idx = inflight.pop(fut)
+                    try:
+                        records = fut.result()
+                    except Exception as exc:  # e.g. KilledWorker
+                        records = [failed_record(i, controller, camp.seed, {},
+                                                 f"{type(exc).__name__}: {exc}", 0.0, "")
+                                   for i in idx]
+                    fut.release()
+                    for rec in writer.append(records):
+                        counts[rec["status"]] += 1
+                    bar.update(len(records))
+                    bar.set_postfix(done=counts["ok"], diverged=counts["diverged"],
+                                    failed=counts["failed"], refresh=False)
+                    submit()
+            except KeyboardInterrupt:
+                interrupted = True
+                for fut in list(inflight):
+                    fut.cancel()
+                inflight.clear()
+    return RunSummary(folder, len(keys), writer.n_written, counts, writer.n_duplicates,
+                      time.perf_counter() - t0, interrupted, n_workers)
+
+
+def new_folder(camp: Campaign, out: Path | None) -> Path:
+    """The results folder: ``out`` (must be empty or new) or campaigns/<UTC time>-<name>."""
+    import datetime as dt
+
+    if out is None:
+        stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+        out = Path("campaigns") / f"{stamp}-{camp.name}"
+    if out.exists() and any(out.iterdir()):
+        raise RunnerError(f"--out: {out} exists and is not empty (use resume to continue)")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def run_campaign(camp: Campaign, out: Path | None = None, engine: str = "core",
+                 **kwargs: Any) -> RunSummary:
+    """A new campaign folder (campaign.yaml), every trial of every controller, the CSV."""
+    if engine not in ENGINES:
+        raise RunnerError(f"--engine: {engine!r} is not one of {', '.join(ENGINES)}")
+    if engine == "stack":
+        from attitude_campaign.stack_engine import check_controllers
+
+        check_controllers(camp.controllers)
+    folder = new_folder(camp, out)
+    write_resolved(camp, folder, engine)
+    keys = [(i, c) for c in camp.controllers for i in range(camp.trials)]
+    summary = run_keys(camp, folder, keys, engine=engine, **kwargs)
+    mf.write_csv(folder)
+    return summary
+
+
+def resume_campaign(folder: Path, **kwargs: Any) -> RunSummary:
+    """Fly what the manifest of ``folder`` is missing, with the engine it was started with."""
+    camp, info = read_resolved(folder)
+    keys = mf.missing(folder, camp.trials, camp.controllers)
+    summary = run_keys(camp, folder, keys, engine=str(info.get("engine", "core")), **kwargs)
+    mf.write_csv(folder)
+    return summary
