@@ -22,18 +22,20 @@ CONSOLE_SCRIPTS = [
     "reference_node = attitude_ctrl.reference_node:main",
     "controller_node = attitude_ctrl.controller_node:main",
     "plant_node = sim_plant.plant_node:main",
-    "recorder_node = launch_scripts.recorder_node:main",
+    "recorder_node = attitude_log.recorder_node:main",
     "attitude-stack = launch_scripts.launcher:main",
-    "attitude-log = launch_scripts.log_tool:main",
-    "hil_bridge = sim_plant.hil_bridge:main",
-    "hw-emulator = sim_plant.hw_emulator:main",
+    "attitude-log = attitude_log.cli:main",
+    "hil_bridge = attitude_hil.bridge:main",
+    "hw-emulator = attitude_hil.emulator:main",
 ]
 
 setup(
     name=PACKAGE,
     version="0.1.0",
     description="Velocity-free adaptive attitude tracking stack (ROS 2, Python)",
-    packages=find_packages(include=["attitude_ctrl*", "sim_plant*", "launch_scripts*"]),
+    packages=find_packages(include=[
+        "attitude_common*", "attitude_ctrl*", "sim_plant*", "attitude_hil*", "attitude_log*",
+        "launch_scripts*", "attitude_campaign*", "attitude_view*"]),
     package_data={"launch_scripts": ["scenarios/*.yaml", "fastdds_profiles.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),

@@ -2,7 +2,7 @@
 
 Why: a numpy call on a (3,) array costs ~0.5-1 µs, while the same 3x3 product on floats
 costs well under that; the controller step needs a few dozen of them. Vectors are tuples
-``(x, y, z)`` of floats. Every function mirrors a matrix formula in ``attitude_ctrl.mrp``
+``(x, y, z)`` of floats. Every function mirrors a matrix formula in ``attitude_common.mrp``
 (tests check them against each other).
 """
 

@@ -20,8 +20,10 @@ import math
 import numpy as np
 from rclpy.node import Node
 
-from attitude_ctrl import cdr
-from attitude_ctrl import interfaces as itf
+from attitude_common import cdr
+from attitude_common import interfaces as itf
+from attitude_common.params import SCHED_PRIORITY, NodeConfigError, ParamSpec, apply_sched_priority
+from attitude_common.ros_util import LeanSpinner, declare_parameters, qos_profile, run_node
 from attitude_ctrl.controller import (
     STATUS_INITIALIZED,
     STATUS_RESTARTED,
@@ -31,16 +33,6 @@ from attitude_ctrl.controller import (
 )
 from attitude_ctrl.reference import ReferenceSample
 from attitude_ctrl.reference_buffer import ReferenceBuffer
-from attitude_ctrl.ros_util import (
-    SCHED_PRIORITY,
-    LeanSpinner,
-    NodeConfigError,
-    ParamSpec,
-    apply_sched_priority,
-    declare_parameters,
-    qos_profile,
-    run_node,
-)
 from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
 
 PARAMS = (
@@ -139,7 +131,7 @@ class ControllerNode(Node):
             f"discretization={values['discretization']}")
 
     # -- inputs ------------------------------------------------------------------------
-    # Both subscriptions are raw: samples are decoded by attitude_ctrl.cdr and answers are
+    # Both subscriptions are raw: samples are decoded by attitude_common.cdr and answers are
     # encoded by it, so no rosidl Python object is built on the lockstep path.
     def on_reference(self, data: bytes) -> None:
         try:

@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from attitude_ctrl.mrp import mrp_to_quat, quat_compose
+from attitude_common.mrp import mrp_to_quat, quat_compose
 
 __all__ = [
     "HoldTrajectory",

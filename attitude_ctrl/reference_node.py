@@ -19,9 +19,17 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
-from attitude_ctrl import cdr
-from attitude_ctrl import interfaces as itf
-from attitude_ctrl.rclpy_internals import parameter_overrides
+from attitude_common import cdr
+from attitude_common import interfaces as itf
+from attitude_common.params import SCHED_PRIORITY, NodeConfigError, ParamSpec, apply_sched_priority
+from attitude_common.rclpy_internals import parameter_overrides
+from attitude_common.ros_util import (
+    LeanSpinner,
+    declare_parameters,
+    qos_profile,
+    run_node,
+    stamp_to_ns,
+)
 from attitude_ctrl.reference import (
     TRAJECTORY_NAMES,
     LeadSchedule,
@@ -29,17 +37,6 @@ from attitude_ctrl.reference import (
     Trajectory,
     make_trajectory,
     trajectory_parameter_names,
-)
-from attitude_ctrl.ros_util import (
-    SCHED_PRIORITY,
-    LeanSpinner,
-    NodeConfigError,
-    ParamSpec,
-    apply_sched_priority,
-    declare_parameters,
-    qos_profile,
-    run_node,
-    stamp_to_ns,
 )
 from msg_defs.msg import AttitudeReference
 
@@ -155,7 +152,7 @@ class ReferenceNode(Node):
             self.publish_at(self.get_clock().now().nanoseconds)
 
     def publish_at(self, stamp_ns: int) -> None:
-        """The reference at ``stamp_ns``, as CDR bytes (``attitude_ctrl.cdr``: no rosidl
+        """The reference at ``stamp_ns``, as CDR bytes (``attitude_common.cdr``: no rosidl
         object to build and convert for each of them)."""
         r = self.trajectory.sample((stamp_ns - self.epoch_ns) * 1e-9)
         self.pub.publish(cdr.encode_reference(

@@ -1,5 +1,5 @@
 """Cost of one CDR encode / decode per message (µs): the generated hot-path codecs of
-``attitude_ctrl.cdr`` against rclpy's ``serialize_message`` / ``deserialize_message``.
+``attitude_common.cdr`` against rclpy's ``serialize_message`` / ``deserialize_message``.
 
 The values are those of a lockstep sample (a ``body`` / ``inertial`` frame, short status and
 trajectory strings). Each figure is the median over ``repeats`` batches of ``number`` calls
@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from attitude_ctrl import cdr
+from attitude_common import cdr
 
 STAMP_NS = 1_700_000_123_456_789_012
 V = (0.1, -0.2, 0.3)

@@ -8,7 +8,7 @@ to hw_emulator), realtime, on an exclusive ROS domain:
   ``attitude-stack run paper --mode realtime --duration 60``, ACCURACY_RUNS of each,
   interleaved; |e(60)| (median |e| over the run's last 0.25 s of controller states), the
   median of each kind and their ratio (target: HIL within 20 % of the sim plant). A stall
-  probe per CPU (``bench/stall_probe.py``, SCHED_FIFO 99) runs beside every run.
+  probe per CPU (``attitude_common/stall_probe.py``, SCHED_FIFO 99) runs beside every run.
 * device round trip at 100 Hz (emulator: attitude frame sent -> its torque frame
   accepted), per sample from the HIL accuracy runs, split by the probes into round trips a
   host stall overlaps and the stack's own (target: p99 <= 2 ms outside host stalls).
@@ -36,18 +36,17 @@ from typing import Any
 import numpy as np
 import yaml
 
-from launch_scripts.bag import read_bag
+from attitude_common.dds_domain import acquire_domain
+from attitude_common.stall_probe import overlaps
+from attitude_log.bag import read_bag
 from launch_scripts.launcher import run
 from launch_scripts.scenario import load, resolve_path
 
 try:  # python -m bench.<module>, or pytest from the repository root
-    from bench.dds_domain import acquire_domain
-    from bench.stack_bench import STALL_THRESHOLD_MS, _overlaps, _start_probes, _stop_probes
+    from bench.stack_bench import STALL_THRESHOLD_MS, _start_probes, _stop_probes
 except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
-    from dds_domain import acquire_domain  # type: ignore[no-redef]
     from stack_bench import (  # type: ignore[no-redef]
         STALL_THRESHOLD_MS,
-        _overlaps,
         _start_probes,
         _stop_probes,
     )
@@ -150,7 +149,7 @@ def device_rtt(run_dir: Path, stalls: np.ndarray) -> dict[str, Any]:
     a = np.array(log["sent_mono_ns_rtt_ns"], dtype=np.int64).reshape(-1, 2)
     sent = a[:, 0] + int(log["wall_minus_mono_ns"])
     rtt_ms = a[:, 1] * 1e-6
-    stalled = _overlaps(stalls, sent, sent + a[:, 1])
+    stalled = overlaps(stalls, sent, sent + a[:, 1])
     own = rtt_ms[~stalled]
     return {"all": _pct(rtt_ms), "outside_stalls": _pct(own) if own.size else {"n": 0},
             "host_stalled": int(stalled.sum()),

@@ -4,7 +4,7 @@ The log is synthetic but shaped like a recorded run: the six stack topics at 100
 3600 s, written with ``BagWriter`` from one serialized message per topic whose stamps (and a
 few values) are patched per sample. It lives in a temporary folder (``--log-dir``, default
 under /tmp), never in the repository. Each tool runs in its own process
-(``python -m launch_scripts.log_tool``) so wall time and peak RSS are its own.
+(``python -m attitude_log.cli``) so wall time and peak RSS are its own.
 Results: ``bench/results/log_bench.md`` and ``.json``.
 """
 
@@ -32,8 +32,8 @@ def make_log(folder: Path, duration_s: float = 3600.0, rate_hz: float = 100.0) -
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
 
-    from attitude_ctrl import interfaces as itf
-    from launch_scripts.bag import BagWriter
+    from attitude_common import interfaces as itf
+    from attitude_log.bag import BagWriter
     from msg_defs.msg import (
         AttitudeMRP,
         AttitudeReference,
@@ -73,7 +73,7 @@ def make_log(folder: Path, duration_s: float = 3600.0, rate_hz: float = 100.0) -
 
 def run_tool(args: list[str]) -> dict[str, float]:
     """Wall time [s] and peak RSS [MiB] of one ``attitude-log`` process."""
-    cmd = [sys.executable, "-m", "launch_scripts.log_tool", *args]
+    cmd = [sys.executable, "-m", "attitude_log.cli", *args]
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)

@@ -18,8 +18,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from attitude_ctrl import interfaces as itf
-from attitude_ctrl.ros_util import qos_profile
+from attitude_common import interfaces as itf
+from attitude_common.ros_util import qos_profile
 from msg_defs.msg import AttitudeMRP, TorqueCommand
 
 PING = "/bench/ping"

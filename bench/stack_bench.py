@@ -29,13 +29,10 @@ from typing import Any
 import numpy as np
 import psutil
 
-from attitude_ctrl import interfaces as itf
-from launch_scripts.bag import read_bag
-
-try:  # python -m bench.<module>, or pytest from the repository root
-    from bench.dds_domain import acquire_domain
-except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
-    from dds_domain import acquire_domain  # type: ignore[no-redef]
+from attitude_common import interfaces as itf
+from attitude_common.dds_domain import acquire_domain
+from attitude_common.stall_probe import overlaps
+from attitude_log.bag import read_bag
 
 RESULTS = Path(__file__).parent / "results"
 STALL_THRESHOLD_MS = 1.0  # a probe gap above this counts as a host stall [ms]
@@ -114,12 +111,12 @@ def lockstep(duration_s: float) -> dict[str, Any]:
 
 
 def _start_probes(duration_s: float) -> list[tuple[subprocess.Popen, Path]]:
-    """One bench.stall_probe per CPU, for the length of a realtime run."""
+    """One attitude_common.stall_probe per CPU, for the length of a realtime run."""
     probes = []
     for cpu in sorted(os.sched_getaffinity(0)):
         out = Path(tempfile.mkstemp(prefix=f"stall_probe{cpu}_", suffix=".json")[1])
         probes.append((subprocess.Popen(
-            [sys.executable, "-m", "bench.stall_probe", "--cpu", str(cpu), "--duration",
+            [sys.executable, "-m", "attitude_common.stall_probe", "--cpu", str(cpu), "--duration",
              str(duration_s), "--threshold-ms", str(STALL_THRESHOLD_MS), "--out", str(out)]),
                        out))
     return probes
@@ -144,15 +141,6 @@ def _stop_probes(probes: list[tuple[subprocess.Popen, Path]]) -> tuple[np.ndarra
         else:
             merged.append([start, end])
     return np.array(merged, dtype=np.int64).reshape(-1, 2), fifo
-
-
-def _overlaps(stalls: np.ndarray, start_ns: np.ndarray, end_ns: np.ndarray) -> np.ndarray:
-    """For each interval [start, end], whether some host stall overlaps it."""
-    if len(stalls) == 0:
-        return np.zeros(len(start_ns), dtype=bool)
-    # disjoint and sorted: only the last stall starting before each end can reach back
-    idx = np.searchsorted(stalls[:, 0], end_ns, side="left") - 1
-    return (idx >= 0) & (stalls[np.clip(idx, 0, None), 1] > start_ns)
 
 
 def realtime(rate_hz: float, duration_s: float, sched_priority: int = 0) -> dict[str, Any]:
@@ -183,12 +171,12 @@ def realtime(rate_hz: float, duration_s: float, sched_priority: int = 0) -> dict
             pairs.append((att[msg.seq], m.publish_time_ns))
     pa = np.array(pairs, dtype=np.int64).reshape(-1, 2)
     lat = (pa[:, 1] - pa[:, 0]) * 1e-6
-    lat_stalled = _overlaps(stalls, pa[:, 0], pa[:, 1])
+    lat_stalled = overlaps(stalls, pa[:, 0], pa[:, 1])
     st = np.array(stamps, dtype=np.int64)
     period_ns = 1e9 / rate_hz
     gaps = np.diff(st)
     late = gaps > 1.5 * period_ns
-    late_stalled = _overlaps(stalls, st[:-1][late], st[1:][late])
+    late_stalled = overlaps(stalls, st[:-1][late], st[1:][late])
     expected = round(duration_s * rate_hz)
     in_run = (stalls[:, 1] > st[0]) & (stalls[:, 0] < st[-1]) if len(stalls) else []
     stall_ms = (stalls[in_run, 1] - stalls[in_run, 0]) * 1e-6 if len(stalls) else np.array([])
@@ -304,7 +292,8 @@ def main(argv: list[str] | None = None) -> int:
               f"CPU / peak RSS (last round, whole process lifetimes): "
               f"{_proc_table(rounds[-1]['lockstep']['processes'])}", "",
               "## Realtime", "",
-              "A stall probe per CPU (`bench/stall_probe.py`, SCHED_FIFO 99, waking every "
+              "A stall probe per CPU (`attitude_common/stall_probe.py`, SCHED_FIFO 99, waking "
+              "every "
               f"0.5 ms) runs beside the stack; a gap above {STALL_THRESHOLD_MS:g} ms there is a "
               "host stall: no process of this machine could have run. Late periods and slow "
               "answers that a host stall overlaps are counted apart from the stack's own. "

@@ -26,17 +26,17 @@ from typing import Any, TextIO
 
 import yaml
 
-from attitude_ctrl import interfaces as itf
+from attitude_common import interfaces as itf
 from launch_scripts.scenario import Scenario, ScenarioError, load
 
 # node name -> module run with `python -m`
 NODE_MODULES = {
-    "recorder": "launch_scripts.recorder_node",
+    "recorder": "attitude_log.recorder_node",
     "reference": "attitude_ctrl.reference_node",
     "controller": "attitude_ctrl.controller_node",
     "plant": "sim_plant.plant_node",
-    "hil_bridge": "sim_plant.hil_bridge",
-    "hw_emulator": "sim_plant.hw_emulator",  # not a ROS node: plain argparse CLI
+    "hil_bridge": "attitude_hil.bridge",
+    "hw_emulator": "attitude_hil.emulator",  # not a ROS node: plain argparse CLI
 }
 START_ORDER = ("recorder", "reference", "controller", "plant")
 STOP_ORDER = ("plant", "controller", "reference", "recorder")
@@ -117,7 +117,7 @@ def prepare_hil(sc: Scenario, out: Path) -> None:
             if bridge[key] == 0:
                 bridge[key] = _free_udp_port()
         if not bridge["key_file"]:
-            from sim_plant.hil_protocol import write_key
+            from attitude_hil.protocol import write_key
 
             write_key(out / "hil.key")  # fresh per run, mode 600; never reused
             bridge["key_file"] = str((out / "hil.key").resolve())
@@ -136,7 +136,7 @@ def emulator_args(sc: Scenario, run_dir: Path) -> list[str]:
     """hw_emulator's command-line arguments for this run."""
     b, f = sc.hil["bridge"], sc.hil["emulator"]
     plant = sc.nodes["plant"]
-    from sim_plant.hw_emulator import PLANT_KEYS
+    from attitude_hil.emulator import PLANT_KEYS
 
     (run_dir / "params" / "hw_emulator_plant.yaml").write_text(
         yaml.safe_dump({k: plant[k] for k in PLANT_KEYS}, sort_keys=False), encoding="utf-8")
@@ -268,7 +268,7 @@ class GraphWatch:
         from rclpy.node import Node
         from std_msgs.msg import Header
 
-        from attitude_ctrl.ros_util import qos_profile
+        from attitude_common.ros_util import qos_profile
         from msg_defs.msg import ControllerState
 
         self.rclpy = rclpy
@@ -334,7 +334,7 @@ class GraphWatch:
         (it reports after each flush and at least every second; the plant's outputs have
         stopped, so the watermark stops at the last sample once that is on disk, whatever
         the reference node still publishes). False after ``timeout_s`` [s]."""
-        from attitude_ctrl.ros_util import stamp_to_ns
+        from attitude_common.ros_util import stamp_to_ns
 
         seen = len(self.recorder_status)
         end = time.monotonic() + timeout_s
@@ -395,7 +395,7 @@ class Progress:
 def link_counts(msg: Any) -> dict[str, int]:
     """The counters of one LinkHealth report and ``rejected``, the frames the bridge dropped
     (bad tag, replayed sequence number, bad CRC, malformed; ``report.LINK_REJECTIONS``)."""
-    from launch_scripts.report import LINK_COUNTERS, LINK_REJECTIONS
+    from attitude_log.report import LINK_COUNTERS, LINK_REJECTIONS
 
     out = {name: int(getattr(msg, name)) for name in LINK_COUNTERS}
     out["rejected"] = sum(out[name] for name in LINK_REJECTIONS)
@@ -548,7 +548,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"attitude-stack: {rejection_summary(result.n_rejected, result.link, hil)} (as of "
           f"the last status{' and link report' if hil else ''})", file=sys.stderr)
     if sc.report and sc.record:
-        from launch_scripts.report import write_report
+        from attitude_log.report import write_report
 
         report_dir = write_report(result.run_dir / "bag", result.run_dir / "report")
         print(f"attitude-stack: report {report_dir}", file=sys.stderr)

@@ -7,7 +7,7 @@ twice before launch: against the parameter specs (type, range, choices) and by b
 cores' own frozen parameter objects, so a bad inertia or gain fails here, naming the key.
 
 A numeric key also takes a number that YAML 1.1 (PyYAML) leaves as a string, such as
-``noise_std: 1e-4`` (``launch_scripts.numeric.number_from_text``: a float key gets the
+``noise_std: 1e-4`` (``attitude_common.numeric.number_from_text``: a float key gets the
 float, an integer key only an integer literal); non-finite numbers are refused.
 """
 
@@ -20,10 +20,10 @@ from typing import Any
 
 import yaml
 
+from attitude_common.numeric import integral_hint, number_from_text
+from attitude_common.params import NodeConfigError, ParamSpec
 from attitude_ctrl import controller_node, reference_node
 from attitude_ctrl.reference import make_trajectory, trajectory_parameter_names
-from attitude_ctrl.ros_util import NodeConfigError, ParamSpec
-from launch_scripts.numeric import integral_hint, number_from_text
 from sim_plant import plant_node
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -214,7 +214,7 @@ def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> S
     ref = _section(raw, "reference", reference_node.PARAMS, frozenset({"params"}))
     ctrl = _section(raw, "controller", controller_node.PARAMS)
     plant = _section(raw, "plant", plant_node.PARAMS)
-    from launch_scripts import recorder_node  # heavy import, only needed here
+    from attitude_log import recorder_node  # heavy import, only needed here
 
     rec = _section(raw, "recorder", recorder_node.param_specs(), frozenset({"output_dir"}))
     # run-level keys win over node sections, so one place sets the mode, rate and duration
@@ -283,7 +283,7 @@ def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:
     an empty ``key_file`` with ``start_emulator`` makes the launcher generate a per-run key.
     ``mode: lockstep`` needs a device that steps (the emulator does: ``--lockstep``).
     """
-    from sim_plant import hil_bridge
+    from attitude_hil import bridge as hil_bridge
 
     if sc.transport_delay_samples:
         raise ScenarioError("transport_delay_samples: not available with plant_kind hil (the "
@@ -323,7 +323,7 @@ def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:
         if bridge["transport"] == "serial" and not bridge["serial_device"]:
             raise ScenarioError("hil.serial_device: required with transport serial")
     if bridge["key_file"]:
-        from sim_plant.hil_protocol import KeyFileError, load_key
+        from attitude_hil.protocol import KeyFileError, load_key
 
         try:
             load_key(bridge["key_file"])

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from attitude_common.mrp import T_of, regressor_W
 from attitude_ctrl.controller import AdaptiveController, ControllerParams
-from attitude_ctrl.mrp import T_of, regressor_W
 from attitude_ctrl.reference import Trajectory
 from sim_plant.loop import LoopExecutive, LoopParams
 from sim_plant.plant import PlantParams, RigidBodyPlant

@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Callable, Sequence
-from typing import Any
 
 import rclpy
 from rclpy.clock import Clock, ClockType
@@ -36,28 +34,25 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
-from attitude_ctrl import cdr
-from attitude_ctrl import interfaces as itf
-from attitude_ctrl.ros_util import (
-    SCHED_PRIORITY,
+from attitude_common import cdr
+from attitude_common import interfaces as itf
+from attitude_common.params import SCHED_PRIORITY, NodeConfigError, ParamSpec, apply_sched_priority
+from attitude_common.ros_util import (
+    EXIT_LOCKSTEP_TIMEOUT,
+    RETRY_CLOCK_NS,
     LeanSpinner,
-    NodeConfigError,
-    ParamSpec,
-    apply_sched_priority,
     declare_parameters,
     qos_profile,
     run_node,
     stamp_to_ns,
+    wait_for_start,
 )
 from msg_defs.msg import AttitudeMRP, PlantTruth, RecorderStatus, TorqueCommand
 from sim_plant.dynamics import PAPER_INERTIA_B
 from sim_plant.loop import LoopExecutive, LoopParams
 from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
 
-EXIT_LOCKSTEP_TIMEOUT = 3
-EXIT_START_TIMEOUT = 4
 EXIT_RECORDER_TIMEOUT = 5
-RETRY_CLOCK_NS = 2_000_000_000  # lockstep: re-announce the first tick if unanswered [ns]
 
 PARAMS = (
     ParamSpec("J_B", [float(x) for row in PAPER_INERTIA_B for x in row],
@@ -136,43 +131,6 @@ def plant_params(v: dict) -> PlantParams:
         raise NodeConfigError(str(exc)) from None
 
 
-def wait_for_start(node: Node, started: Callable[[], bool], attitude_pub: Any,
-                   torque_sub: Any, min_attitude_subscribers: int, timeout_s: float,
-                   spin_once: Callable[[], None], other_pubs: Sequence[Any] = ()) -> None:
-    """The start gate of whatever takes the plant's place (this node, the HIL bridge).
-
-    Waits until the start signal came (``started``), the attitude publisher has
-    ``min_attitude_subscribers`` matched subscribers and a torque publisher is matched, and
-    the attitude publisher and ``other_pubs`` have matched every subscriber the graph shows
-    on their topics: a count alone is fooled by an observer (a test's listener, a viewer)
-    that matched before the recorder, which then missed the first samples (seen). After
-    ``timeout_s`` [s] of steady time it logs what is missing and exits with code 4.
-    """
-    steady = Clock(clock_type=ClockType.STEADY_TIME)
-    deadline = steady.now().nanoseconds + round(timeout_s * 1e9)
-    pubs = [attitude_pub, *(p for p in other_pubs if p is not None)]
-
-    def unmatched() -> list[str]:
-        return [f"{p.topic_name} {p.get_subscription_count()}/{n}" for p in pubs
-                if p.get_subscription_count() < (n := node.count_subscribers(p.topic_name))]
-
-    def ready() -> bool:
-        return (started() and attitude_pub.get_subscription_count() >= min_attitude_subscribers
-                and torque_sub.get_publisher_count() >= 1 and not unmatched())
-
-    while not ready():
-        if steady.now().nanoseconds > deadline:
-            node.get_logger().error(
-                f"start condition not met within start_timeout_s = {timeout_s:g} s: attitude "
-                f"subscribers {attitude_pub.get_subscription_count()}/"
-                f"{min_attitude_subscribers}, torque publishers "
-                f"{torque_sub.get_publisher_count()}/1, start signal "
-                f"{'received' if started() else 'missing'}, subscribers on the graph not yet "
-                f"matched: {unmatched() or 'none'}")
-            raise SystemExit(EXIT_START_TIMEOUT)
-        spin_once()
-
-
 class PlantNode(Node):
     """Thin wrapper: RigidBodyPlant <-> AttitudeMRP / TorqueCommand / PlantTruth / clock."""
 
@@ -237,7 +195,7 @@ class PlantNode(Node):
         self.started = True
 
     def on_torque(self, data: bytes) -> None:
-        """A raw ``TorqueCommand`` (decoded by ``attitude_ctrl.cdr``, no rosidl objects on
+        """A raw ``TorqueCommand`` (decoded by ``attitude_common.cdr``, no rosidl objects on
         the lockstep path); malformed or non-finite ones are rejected and counted."""
         try:
             cmd = cdr.decode_torque(data)
@@ -307,7 +265,7 @@ class PlantNode(Node):
         """Attitude first: each DDS publish costs ~0.1 ms here, and only the attitude is on
         the lockstep critical path (the reference for this stamp went out ahead); truth and
         (with ``tick``) the clock go out while the controller computes. Messages go out as
-        CDR bytes from ``attitude_ctrl.cdr`` (a rosidl object costs 5-30 us to build and
+        CDR bytes from ``attitude_common.cdr`` (a rosidl object costs 5-30 us to build and
         convert, per message)."""
         p = self.plant
         seq = self.loop.k

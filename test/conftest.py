@@ -8,7 +8,7 @@ from contextlib import ExitStack
 
 import pytest
 
-from bench.dds_domain import acquire_domain
+from attitude_common.dds_domain import acquire_domain
 
 
 def ros_environment(domain: int) -> dict[str, str]:

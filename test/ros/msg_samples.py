@@ -11,7 +11,7 @@ import math
 from typing import Any
 
 import msg_defs.msg
-from attitude_ctrl.msg_types import message_class
+from attitude_common.msg_types import message_class
 
 FLOAT_TYPES = {"double", "float"}
 INT_BITS = {"uint8": 8, "uint16": 16, "uint32": 32, "uint64": 64, "int8": 8, "int16": 16,

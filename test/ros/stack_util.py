@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 from rclpy.serialization import deserialize_message
 
-from attitude_ctrl.msg_types import message_class
-from launch_scripts.bag import read_bag
+from attitude_common.msg_types import message_class
+from attitude_log.bag import read_bag
 
 TYPES: dict[str, Any] = {}
 

@@ -27,7 +27,7 @@ import pytest
 import yaml
 from stack_util import messages, run_stack, stamp_s, vec
 
-from attitude_ctrl import interfaces as itf
+from attitude_common import interfaces as itf
 from launch_scripts.launcher import write_run_folder
 from launch_scripts.scenario import SCENARIO_DIR, load
 

@@ -25,10 +25,10 @@ import pytest
 import rclpy
 from rclpy.node import Node
 
-from attitude_ctrl import interfaces as itf
-from attitude_ctrl.ros_util import qos_profile
+from attitude_common import interfaces as itf
+from attitude_common.ros_util import qos_profile
+from attitude_hil import protocol as hp
 from msg_defs.msg import AttitudeMRP, LinkHealth, TorqueCommand
-from sim_plant import hil_protocol as hp
 
 pytestmark = [pytest.mark.ros, pytest.mark.xdist_group("hil")]
 
@@ -162,7 +162,7 @@ def bridge(request: pytest.FixtureRequest, ros_env: dict[str, str],
     else:
         params += [f"serial_device:={dev.path}", "serial_baudrate:=460800"]
     args = [a for p in params for a in ("-p", p)]
-    proc = subprocess.Popen([sys.executable, "-m", "sim_plant.hil_bridge", "--ros-args", *args],
+    proc = subprocess.Popen([sys.executable, "-m", "attitude_hil.bridge", "--ros-args", *args],
                             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     probe = Probe()
@@ -309,7 +309,7 @@ def test_bad_frames_rejected_counted_and_never_acted_on(
 def test_bad_parameters_exit_2_naming_them(ros_env: dict[str, str], key_file: Path,
                                            params: list[str], name: str) -> None:
     args = [a for p in [f"key_file:={key_file}", *params] for a in ("-p", p)]
-    proc = subprocess.run([sys.executable, "-m", "sim_plant.hil_bridge", "--ros-args", *args],
+    proc = subprocess.run([sys.executable, "-m", "attitude_hil.bridge", "--ros-args", *args],
                           env=ros_env, capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 2, proc.stderr
     assert name in proc.stderr and "Traceback" not in proc.stderr
@@ -317,7 +317,7 @@ def test_bad_parameters_exit_2_naming_them(ros_env: dict[str, str], key_file: Pa
 
 def test_world_readable_key_refused(ros_env: dict[str, str], key_file: Path) -> None:
     os.chmod(key_file, 0o644)
-    proc = subprocess.run([sys.executable, "-m", "sim_plant.hil_bridge", "--ros-args", "-p",
+    proc = subprocess.run([sys.executable, "-m", "attitude_hil.bridge", "--ros-args", "-p",
                            f"key_file:={key_file}"], env=ros_env, capture_output=True,
                           text=True, timeout=60, check=False)
     assert proc.returncode == 2 and "chmod 600" in proc.stderr, proc.stderr
@@ -339,7 +339,7 @@ def test_device_mode_contradicting_the_bridge_exits_5(
     dev.bridge = ("127.0.0.1", port)
     params = [f"key_file:={key_file}", f"udp_bind_port:={port}", f"device_port:={dev.port}",
               "min_attitude_subscribers:=0", *bridge_params]
-    proc = subprocess.Popen([sys.executable, "-m", "sim_plant.hil_bridge", "--ros-args",
+    proc = subprocess.Popen([sys.executable, "-m", "attitude_hil.bridge", "--ros-args",
                              *[a for p in params for a in ("-p", p)]], env=ros_env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     probe = Probe()  # its torque publisher completes the bridge's start condition

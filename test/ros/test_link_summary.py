@@ -15,7 +15,7 @@ import pytest
 import yaml
 from stack_util import messages, run_stack
 
-from attitude_ctrl import interfaces as itf
+from attitude_common import interfaces as itf
 from launch_scripts.scenario import SCENARIO_DIR
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.xdist_group("hil")]

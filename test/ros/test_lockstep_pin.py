@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from stack_util import messages, run_stack, vec
 
-from attitude_ctrl import interfaces as itf
+from attitude_common import interfaces as itf
 
 pytestmark = [pytest.mark.ros]
 

@@ -19,8 +19,8 @@ import pytest
 import yaml
 from stack_util import run_stack
 
-from attitude_ctrl import interfaces as itf
-from launch_scripts import bag, log_tool
+from attitude_common import interfaces as itf
+from attitude_log import bag, cli
 
 pytestmark = [pytest.mark.ros]
 
@@ -44,8 +44,8 @@ class Listener:
         from rclpy.node import Node
         from rclpy.parameter import Parameter
 
-        from attitude_ctrl.ros_util import qos_profile
-        from launch_scripts.log_play import message_class
+        from attitude_common.ros_util import qos_profile
+        from attitude_log.play import message_class
 
         self.rclpy = rclpy
         self.context = rclpy.Context()
@@ -81,7 +81,7 @@ class Listener:
 
 def test_resim_of_a_lockstep_log_is_exact(lockstep_run: Path, ros_env: dict[str, str],
                                           capsys: pytest.CaptureFixture[str]) -> None:
-    assert log_tool.main(["resim", str(lockstep_run), "--quiet", "--check"]) == 0
+    assert cli.main(["resim", str(lockstep_run), "--quiet", "--check"]) == 0
     out = capsys.readouterr().out
     assert "largest difference: torque 0 N m, theta_hat 0 kg m^2 (exact match)" in out, out
     n = round(DURATION_S * 100) + 1
@@ -100,7 +100,7 @@ def test_resim_with_other_gains_differs_and_reports(lockstep_run: Path, ros_env:
     params = tmp_path / "gains.yaml"
     params.write_text(yaml.safe_dump({"k_s": 30.0}))
     out = tmp_path / "resim"
-    assert log_tool.main(["resim", str(lockstep_run), "--params", str(params), "--out",
+    assert cli.main(["resim", str(lockstep_run), "--params", str(params), "--out",
                           str(out), "--quiet"]) == 0
     comparison = json.loads((out / "comparison.json").read_text())
     assert comparison["params_changed"] and not comparison["exact"]
@@ -125,7 +125,7 @@ def test_play_into_a_fresh_controller_reproduces_its_torques(
             time.sleep(0.1)
         time.sleep(0.5)
         proc = subprocess.run(
-            [sys.executable, "-m", "launch_scripts.log_tool", "play", str(lockstep_run),
+            [sys.executable, "-m", "attitude_log.cli", "play", str(lockstep_run),
              "--topics", itf.REFERENCE.name, itf.ATTITUDE.name, "--rate", "4",
              "--wait-for-subscribers", "30"], env=ros_env, capture_output=True, text=True,
             timeout=120, check=False)
@@ -149,7 +149,7 @@ def test_play_clock_drives_a_sim_time_node_and_rate_paces_it(
     its log time / R. Judged without wall-clock thresholds: no message goes out before its
     time (a logical property of the pacing loop), so a pass takes at least the scheduled
     span; how late messages go out depends on the host, so it is reported, not asserted."""
-    from launch_scripts.log_play import play
+    from attitude_log.play import play
 
     recorded = [m.log_time_ns for m in bag.read_bag(lockstep_run / "bag")]
     span = (max(recorded) - min(recorded)) * 1e-9   # play starts at the log's first message
@@ -179,7 +179,7 @@ def test_play_clock_drives_a_sim_time_node_and_rate_paces_it(
 
 def test_play_start_offset_and_loop(lockstep_run: Path, ros_env: dict[str, str]) -> None:
     """--start-offset skips the log's first seconds; --loop plays it again from there."""
-    from launch_scripts.log_play import play
+    from attitude_log.play import play
 
     recorded = list(bag.read_bag(lockstep_run / "bag", topics=[itf.ATTITUDE.name]))
     t0 = min(m.log_time_ns for m in bag.read_bag(lockstep_run / "bag"))  # the log's start
@@ -231,7 +231,7 @@ def test_play_of_one_mcap_file_plays_that_file_only(
     listener = Listener({"/single_attitude": itf.ATTITUDE.type})
     try:
         proc = subprocess.run(
-            [sys.executable, "-m", "launch_scripts.log_tool", "play", str(loose_mcap),
+            [sys.executable, "-m", "attitude_log.cli", "play", str(loose_mcap),
              "--topics", itf.ATTITUDE.name, "--remap", "/attitude:=/single_attitude",
              "--rate", "4", "--wait-for-subscribers", "30"],
             env=ros_env, capture_output=True, text=True, timeout=120, check=False)
@@ -252,7 +252,7 @@ def test_resim_of_one_mcap_file_is_exact_with_the_runs_params(
     import json
 
     params = lockstep_run / "params" / "controller.yaml"
-    assert log_tool.main(["resim", str(loose_mcap), "--params", str(params), "--quiet",
+    assert cli.main(["resim", str(loose_mcap), "--params", str(params), "--quiet",
                           "--check"]) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "(exact match)" in out, out

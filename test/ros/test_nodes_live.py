@@ -17,8 +17,8 @@ import rclpy
 from rclpy.node import Node
 from stack_util import messages, vec
 
-from attitude_ctrl import interfaces as itf
-from attitude_ctrl.ros_util import qos_profile
+from attitude_common import interfaces as itf
+from attitude_common.ros_util import qos_profile
 from msg_defs.msg import AttitudeMRP, ControllerState, TorqueCommand
 
 pytestmark = pytest.mark.ros
@@ -29,7 +29,7 @@ NODES = {
     "controller": "attitude_ctrl.controller_node",
     "reference": "attitude_ctrl.reference_node",
     "plant": "sim_plant.plant_node",
-    "recorder": "launch_scripts.recorder_node",
+    "recorder": "attitude_log.recorder_node",
 }
 
 
@@ -260,7 +260,7 @@ def test_malformed_bytes_are_rejected_and_counted(ros_env: dict[str, str]) -> No
     """Truncated and garbage CDR on /attitude and /reference (a raw publisher can send any
     bytes under a topic's type): the controller rejects and counts them, stays up, and
     answers the next good sample from an untouched state."""
-    from attitude_ctrl import cdr
+    from attitude_common import cdr
 
     proc = start_node(NODES["controller"], ros_env)
     context = rclpy.Context()

@@ -1,4 +1,4 @@
-"""The private rclpy APIs of attitude_ctrl.rclpy_internals, exercised against the installed
+"""The private rclpy APIs of attitude_common.rclpy_internals, exercised against the installed
 rclpy: an rclpy upgrade that changes one fails here, naming it, before any node misbehaves.
 
 In-process, own rclpy Context, no other process.
@@ -14,7 +14,7 @@ import rclpy
 from rclpy.node import Node
 from std_msgs.msg import Header
 
-from attitude_ctrl import rclpy_internals as internals
+from attitude_common import rclpy_internals as internals
 
 pytestmark = pytest.mark.ros
 

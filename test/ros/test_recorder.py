@@ -24,9 +24,9 @@ import pytest
 import yaml
 from msg_samples import diff, fill, to_plain
 
-from attitude_ctrl.interfaces import ATTITUDE, CLOCK, RECORDED_TOPICS, TopicSpec
-from attitude_ctrl.msg_types import message_class
-from launch_scripts import bag
+from attitude_common.interfaces import ATTITUDE, CLOCK, RECORDED_TOPICS, TopicSpec
+from attitude_common.msg_types import message_class
+from attitude_log import bag
 
 ROS_TYPES = [s.type for s in RECORDED_TOPICS]
 REPO = Path(__file__).resolve().parents[2]
@@ -87,7 +87,7 @@ def serialize(msg: Any) -> bytes:
 
 
 def start_recorder(out: Path, env: dict[str, str], *params: str) -> subprocess.Popen[str]:
-    args = [sys.executable, "-m", "launch_scripts.recorder_node", "--ros-args",
+    args = [sys.executable, "-m", "attitude_log.recorder_node", "--ros-args",
             "-p", f"output_dir:={out}"]
     for p in params:
         args += ["-p", p]
@@ -145,7 +145,7 @@ class Publisher:
         import rclpy
         from rclpy.node import Node
 
-        from attitude_ctrl.ros_util import qos_profile
+        from attitude_common.ros_util import qos_profile
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
@@ -337,8 +337,8 @@ def test_read_bag_rejects_what_is_not_a_finished_ros2_bag(tmp_path: Path) -> Non
 
 
 def test_config_validation_names_the_parameter(tmp_path: Path) -> None:
-    from attitude_ctrl.ros_util import NodeConfigError
-    from launch_scripts.recorder_node import config_from_values
+    from attitude_common.params import NodeConfigError
+    from attitude_log.recorder_node import config_from_values
 
     good = {"output_dir": str(tmp_path / "b"), "topics": ["/clock", "/attitude", "/clock"],
             "flush_period_s": 0.5, "chunk_size_bytes": 4096, "compression": "none",
@@ -548,7 +548,7 @@ class Witness:
         import rclpy
         from rclpy.node import Node
 
-        from attitude_ctrl.ros_util import LeanSpinner, qos_profile
+        from attitude_common.ros_util import LeanSpinner, qos_profile
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
@@ -593,9 +593,9 @@ def test_sigkill_of_a_running_stacks_recorder_under_load_loses_nothing_older_tha
     published (source timestamp) more than 1 s before the SIGKILL is in the recovered bag.
     In lockstep the loop runs as fast as the CPUs allow, so it holds only through the
     plant's flow control on /recorder/status."""
-    from attitude_ctrl import interfaces as itf
-    from launch_scripts import log_tool
-    from launch_scripts.log_io import stamp_ns
+    from attitude_common import interfaces as itf
+    from attitude_log import cli
+    from attitude_log.columns import stamp_ns
 
     specs = (itf.ATTITUDE, itf.REFERENCE, itf.TORQUE, itf.CONTROLLER_STATE, itf.PLANT_TRUTH)
     hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
@@ -640,7 +640,7 @@ def test_sigkill_of_a_running_stacks_recorder_under_load_loses_nothing_older_tha
             witness.close()
     assert launcher.returncode != 0, err     # the launcher notices the recorder died
     assert not (out / "bag" / "metadata.yaml").exists()
-    assert log_tool.main(["recover", str(out)]) == 0
+    assert cli.main(["recover", str(out)]) == 0
     recovered = out / "bag_recovered"
     for spec in specs:
         saved = {m.data for m in bag.read_bag(recovered, topics=[spec.name])}
@@ -660,7 +660,7 @@ def test_a_recorder_that_cannot_keep_up_counts_what_it_missed(
     ``attitude-log info``, and the bag is not called complete."""
     import json
 
-    from launch_scripts import log_io
+    from attitude_log import columns
 
     out = tmp_path / "bag"
     rec = Recorder(out, ros_env, f"topics:=[{ATTITUDE.name}]", "queue_depth:=5")
@@ -707,13 +707,13 @@ def test_a_recorder_that_cannot_keep_up_counts_what_it_missed(
     gaps = health["sequence_gaps"][ATTITUDE.name]
     assert gaps > 0 and len(saved) + gaps == n, (len(saved), gaps, n)
     assert "INCOMPLETE" in log and f"{gaps} sequence numbers missing" in log
-    summary = log_io.log_info(out)
+    summary = columns.log_info(out)
     assert summary.complete is False
     assert str(gaps) in log_tool_info(out)
 
 
 def log_tool_info(path: Path) -> str:
     """What ``attitude-log info`` prints for ``path``."""
-    proc = subprocess.run([sys.executable, "-m", "launch_scripts.log_tool", "info", str(path)],
+    proc = subprocess.run([sys.executable, "-m", "attitude_log.cli", "info", str(path)],
                           capture_output=True, text=True, cwd=REPO, check=False)
     return proc.stdout + proc.stderr

@@ -18,11 +18,11 @@ import pytest
 import yaml
 from stack_util import messages, run_stack, stamp_s, vec
 
+from attitude_common import interfaces as itf
 from attitude_ctrl import controller_node, reference_node
-from attitude_ctrl import interfaces as itf
 from attitude_ctrl.controller import ControllerParams
 from attitude_ctrl.reference import PaperTrajectory
-from launch_scripts.bag import read_bag, read_metadata
+from attitude_log.bag import read_bag, read_metadata
 from sim_plant import plant_node
 from sim_plant.closed_loop import continuous_closed_loop, run_sampled
 
@@ -190,7 +190,7 @@ def test_report_figures_and_summary_match_the_log(paper_runs: tuple[Path, Path],
                                                    tmp_path: Path) -> None:
     import json
 
-    from launch_scripts.report import write_report
+    from attitude_log.report import write_report
 
     out = write_report(paper_runs[0] / "bag", tmp_path / "report")
     for name in ("fig1_attitude_error", "fig2_angular_velocity_error",

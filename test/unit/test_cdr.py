@@ -1,9 +1,9 @@
-"""attitude_ctrl.cdr against rclpy's own (de)serialization, for every field and for
+"""attitude_common.cdr against rclpy's own (de)serialization, for every field and for
 frame_id/string lengths that exercise every alignment: an encoding has rclpy's length and
 deserializes with rclpy to the same message; a decoding of rclpy's bytes gives every value.
 (Bytes are not compared whole: rclpy leaves alignment padding uninitialized, ours is 0.)
 
-The codecs are generated from the message definitions (``attitude_ctrl.msg_types``): every
+The codecs are generated from the message definitions (``attitude_common.msg_types``): every
 stack type round-trips through its generic codec, and a codec built from an edited
 definition text follows the edit."""
 
@@ -18,9 +18,9 @@ from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 
-from attitude_ctrl import cdr, msg_types
-from attitude_ctrl import interfaces as itf
-from launch_scripts import bag
+from attitude_common import cdr, msg_types
+from attitude_common import interfaces as itf
+from attitude_log import bag
 from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, PlantTruth, TorqueCommand
 
 f64 = st.floats(allow_nan=False, width=64)

@@ -13,19 +13,13 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad, solve_ivp
 
+from attitude_common.mrp import T_of, nearer_mrp_set, regressor_W, regressor_W_dot, shadow_set
 from attitude_ctrl.controller import (
     STATUS_VALUES,
     AdaptiveController,
     ControllerParams,
     foh_coefficients,
     zoh_coefficients,
-)
-from attitude_ctrl.mrp import (
-    T_of,
-    nearer_mrp_set,
-    regressor_W,
-    regressor_W_dot,
-    shadow_set,
 )
 from attitude_ctrl.reference import HoldTrajectory, PaperTrajectory, ReferenceSample
 

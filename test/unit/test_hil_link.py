@@ -12,9 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim_plant import hil_protocol as hp
-from sim_plant.hil_link import Link, PtyLink, SerialLink, UdpLink
-from sim_plant.hw_emulator import Emulator, Faults, main, plant_params_from
+from attitude_hil import protocol as hp
+from attitude_hil.emulator import Emulator, Faults, main, plant_params_from
+from attitude_hil.link import Link, PtyLink, SerialLink, UdpLink
 from sim_plant.plant import RigidBodyPlant
 
 KEY = os.urandom(32)

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sim_plant import hil_protocol as hp
+from attitude_hil import protocol as hp
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))

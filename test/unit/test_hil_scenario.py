@@ -8,9 +8,9 @@ from typing import Any
 import pytest
 import yaml
 
+from attitude_hil.protocol import load_key, write_key
 from launch_scripts.launcher import emulator_args, expected_graph, write_run_folder
 from launch_scripts.scenario import SCENARIO_DIR, ScenarioError, load
-from sim_plant.hil_protocol import load_key, write_key
 
 
 def scenario(tmp_path: Path, base: str = "hil_udp", **top: Any) -> Path:

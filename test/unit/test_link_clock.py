@@ -1,4 +1,4 @@
-"""The HIL bridge's pure link core (sim_plant.link_clock), no ROS, no threads."""
+"""The HIL bridge's pure link core (attitude_hil.link_clock), no ROS, no threads."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim_plant.link_clock import DeviceClock, LinkWatch, round_trip_ns
+from attitude_hil.link_clock import DeviceClock, LinkWatch, round_trip_ns
 
 MS = 1_000_000
 

@@ -6,7 +6,7 @@ its own, a file beside an unrelated MCAP, beside a garbage file named ``x.mcap``
 folder, a run folder, a file of a finished bag with strangers beside it, and one file of a
 bag that has two. Each verb of ``attitude-log`` (info, report, recover, the checks and
 inputs of play and resim; ``test/ros/test_log_replay.py`` plays and re-simulates a single
-file for real) and ``python -m launch_scripts.report`` must read exactly the named log.
+file for real) and ``python -m attitude_log.report`` must read exactly the named log.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import pytest
 import yaml
 from test_log_tool import snapshot, write_log
 
-from attitude_ctrl import interfaces as itf
-from launch_scripts import bag, log_io, log_play, log_resim, log_tool, report
+from attitude_common import interfaces as itf
+from attitude_log import bag, cli, columns, play, report, resim
 
 N_MAIN = 120        # samples of the log under test (per topic)
 N_OTHER = 37        # samples of the unrelated log written beside it
@@ -119,26 +119,26 @@ REPORTABLE = [c for c in ALL if c != "two_file_bag"]
 @pytest.mark.parametrize("name", ALL)
 def test_resolve(cases: dict[str, Case], name: str) -> None:
     case = cases[name]
-    paths = log_io.resolve_log(case.path)
+    paths = columns.resolve_log(case.path)
     assert (paths.file is not None) == case.single_file
     assert paths.run_dir == case.run_dir
     assert tuple(f.name for f in paths.files()) == case.files
     assert paths.where == (case.path.absolute() if case.single_file else paths.bag_dir)
-    assert log_io.resolve_log(paths) is paths
+    assert columns.resolve_log(paths) is paths
 
 
 @pytest.mark.parametrize("name", ALL)
 def test_info(cases: dict[str, Case], name: str, capsys: pytest.CaptureFixture[str]) -> None:
     case = cases[name]
     before = snapshot(case.path.parent)
-    assert log_tool.main(["info", str(case.path), "--json"]) == 0
+    assert cli.main(["info", str(case.path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["complete"] is True, out["problem"]
     assert {t: v["count"] for t, v in out["topics"].items()} == dict.fromkeys(TOPICS,
                                                                               case.count)
     assert out["message_count"] == len(TOPICS) * case.count
     assert tuple(out["files"]) == case.files and out["single_file"] == case.single_file
-    assert log_tool.main(["info", str(case.path)]) == 0
+    assert cli.main(["info", str(case.path)]) == 0
     text = capsys.readouterr().out
     first = text.splitlines()[0]
     if case.single_file:
@@ -149,7 +149,7 @@ def test_info(cases: dict[str, Case], name: str, capsys: pytest.CaptureFixture[s
 
 
 def _report_cli(path: Path, out: Path) -> int:
-    return log_tool.main(["report", str(path), "--out", str(out)])
+    return cli.main(["report", str(path), "--out", str(out)])
 
 
 def _report_py(path: Path, out: Path) -> int:
@@ -177,13 +177,13 @@ def test_recover(cases: dict[str, Case], name: str, tmp_path: Path,
     case = cases[name]
     before = snapshot(case.path.parent)
     out = tmp_path / "saved"
-    assert log_tool.main(["recover", str(case.path), "--out", str(out)]) == 0, \
+    assert cli.main(["recover", str(case.path), "--out", str(out)]) == 0, \
         capsys.readouterr().err
     capsys.readouterr()
     assert bag.read_metadata(out)["message_count"] == len(TOPICS) * case.count
-    paths = log_io.resolve_log(case.path)
+    paths = columns.resolve_log(case.path)
     for topic in TOPICS:
-        original = [m.data for _t, _ty, m in log_io.iter_raw(paths, [topic])]
+        original = [m.data for _t, _ty, m in columns.iter_raw(paths, [topic])]
         assert len(original) == case.count
         assert sorted(m.data for m in bag.read_bag(out, topics=[topic])) == sorted(original)
     assert snapshot(case.path.parent) == before
@@ -193,11 +193,11 @@ def test_recover(cases: dict[str, Case], name: str, tmp_path: Path,
 def test_play_plays_exactly_the_named_log(cases: dict[str, Case], name: str) -> None:
     """play's checks and its message source (what ``play`` publishes, in order)."""
     case = cases[name]
-    paths, selected, synth = log_play.plan(case.path)
+    paths, selected, synth = play.plan(case.path)
     assert set(selected) == set(TOPICS) - {itf.CLOCK.name} and not synth
-    played = list(log_io.iter_raw(paths, list(selected)))
+    played = list(columns.iter_raw(paths, list(selected)))
     assert len(played) == len(selected) * case.count
-    _paths, with_clock, _synth = log_play.plan(case.path, clock=True)
+    _paths, with_clock, _synth = play.plan(case.path, clock=True)
     assert itf.CLOCK.name in with_clock
 
 
@@ -206,14 +206,14 @@ def test_resim_reads_the_named_log_and_its_run(cases: dict[str, Case], name: str
     """resim's inputs before its controller process starts: the checked log, the recorded
     samples fed, the recorded parameters (from the run only when the log is the run's)."""
     case = cases[name]
-    paths = log_io.open_log(case.path)
-    assert log_io.resolve_log(case.path) == paths
-    raw = log_io.collect_topics(paths, [itf.ATTITUDE.name, itf.REFERENCE.name,
+    paths = columns.open_log(case.path)
+    assert columns.resolve_log(case.path) == paths
+    raw = columns.collect_topics(paths, [itf.ATTITUDE.name, itf.REFERENCE.name,
                                         itf.CONTROLLER_STATE.name])
     assert {t: len(v) for t, v in raw.items()} == {
         itf.ATTITUDE.name: case.count, itf.REFERENCE.name: case.count,
         itf.CONTROLLER_STATE.name: case.count}
-    params, changed = log_resim.merged_params(paths, None)
+    params, changed = resim.merged_params(paths, None)
     assert params == ({"k_s": K_S} if case.run_dir is not None else {}) and not changed
 
 
@@ -227,7 +227,7 @@ def test_a_garbage_mcap_named_fails_naming_it(cases: dict[str, Case], command: s
     garbage = cases["beside_garbage_mcap"].path.with_name("x.mcap")
     before = snapshot(garbage.parent)
     extra = ["--out", str(tmp_path / "o")] if command in ("report", "recover") else []
-    assert log_tool.main([command, str(garbage), *extra]) == 1
+    assert cli.main([command, str(garbage), *extra]) == 1
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and err.startswith(f"attitude-log {command}: ")
     assert str(garbage.absolute()) in err and "MCAP" in err, err
@@ -241,9 +241,9 @@ def test_a_path_that_is_not_a_log(tmp_path: Path, command: str,
                                   capsys: pytest.CaptureFixture[str]) -> None:
     text = tmp_path / "notes.txt"
     text.write_text("hello\n")
-    assert log_tool.main([command, str(text)]) == 1
+    assert cli.main([command, str(text)]) == 1
     assert f"{text} is not a log" in capsys.readouterr().err
-    assert log_tool.main([command, str(tmp_path / "missing.mcap")]) == 1
+    assert cli.main([command, str(tmp_path / "missing.mcap")]) == 1
     assert f"no log at {tmp_path / 'missing.mcap'}" in capsys.readouterr().err
 
 
@@ -258,15 +258,15 @@ def test_a_cut_off_file_beside_a_finished_one(tmp_path: Path,
     shutil.copy(tmp_path / "cut" / "bag" / "bag_0.mcap", folder / "one.mcap")
     shutil.copy(tmp_path / "done" / "bag" / "bag_0.mcap", folder / "two.mcap")
     before = snapshot(folder)
-    s = log_io.log_info(folder / "one.mcap")
+    s = columns.log_info(folder / "one.mcap")
     assert not s.complete and "no MCAP summary" in s.problem and s.files == ["one.mcap"]
     assert 0 < s.topics[itf.ATTITUDE.name].count <= N_MAIN
-    assert log_io.log_info(folder / "two.mcap").complete
+    assert columns.log_info(folder / "two.mcap").complete
     for command in ("report", "play", "resim"):   # these need a finished log
-        assert log_tool.main([command, str(folder / "one.mcap")]) == 1
+        assert cli.main([command, str(folder / "one.mcap")]) == 1
         err = capsys.readouterr().err
         assert f"{(folder / 'one.mcap').absolute()} has no MCAP summary" in err, err
-    assert log_tool.main(["recover", str(folder / "one.mcap")]) == 0
+    assert cli.main(["recover", str(folder / "one.mcap")]) == 0
     capsys.readouterr()
     out = folder / "one_recovered"             # beside the file, named after it
     got = [m.data for m in bag.read_bag(out, topics=[itf.ATTITUDE.name])]
@@ -280,7 +280,7 @@ def test_a_cut_off_file_beside_a_finished_one(tmp_path: Path,
 
 
 def test_default_outputs_never_go_into_the_input(cases: dict[str, Case]) -> None:
-    c = {n: log_io.resolve_log(cases[n].path) for n in ALL}
+    c = {n: columns.resolve_log(cases[n].path) for n in ALL}
     lone = cases["lone_file"].path
     assert c["lone_file"].default_output("report") == lone.with_name("one_report").absolute()
     assert c["lone_file"].default_output("recovered") == lone.with_name(
@@ -312,13 +312,13 @@ def test_report_and_recover_by_default_beside_a_lone_file(cases: dict[str, Case]
                                                           tmp_path: Path) -> None:
     folder = tmp_path / "loose"
     shutil.copytree(cases["beside_unrelated_mcap"].path.parent, folder)
-    assert log_tool.main(["report", str(folder / "one.mcap")]) == 0
+    assert cli.main(["report", str(folder / "one.mcap")]) == 0
     assert json.loads((folder / "one_report" / "summary.json").read_text())[
         "samples"] == N_MAIN
-    assert log_tool.main(["recover", str(folder / "two.mcap")]) == 0
+    assert cli.main(["recover", str(folder / "two.mcap")]) == 0
     assert bag.read_metadata(folder / "two_recovered")["message_count"] == len(
         TOPICS) * N_OTHER
-    assert log_tool.main(["info", str(folder / "one.mcap")]) == 0   # outputs change nothing
+    assert cli.main(["info", str(folder / "one.mcap")]) == 0   # outputs change nothing
 
 
 def test_refuses_to_write_into_a_bag_folder(cases: dict[str, Case], tmp_path: Path,
@@ -327,9 +327,9 @@ def test_refuses_to_write_into_a_bag_folder(cases: dict[str, Case], tmp_path: Pa
     shutil.copytree(cases["bag_folder_with_strangers"].path, run)
     before = snapshot(run / "bag")
     stranger = run / "bag" / "two.mcap"
-    assert log_tool.main(["report", str(stranger), "--out", str(run / "bag" / "r")]) == 1
+    assert cli.main(["report", str(stranger), "--out", str(run / "bag" / "r")]) == 1
     assert "refusing to write a report into the input" in capsys.readouterr().err
-    assert log_tool.main(["recover", str(run / "bag" / "bag_0.mcap"), "--out",
+    assert cli.main(["recover", str(run / "bag" / "bag_0.mcap"), "--out",
                           str(run / "bag" / "r")]) == 1
     assert "refusing to write the recovered log into the input" in capsys.readouterr().err
     assert snapshot(run / "bag") == before

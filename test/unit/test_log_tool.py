@@ -16,9 +16,9 @@ import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 
-from attitude_ctrl import interfaces as itf
-from launch_scripts import bag, log_io, log_tool
-from launch_scripts.log_report import write_log_report
+from attitude_common import interfaces as itf
+from attitude_log import bag, cli, columns
+from attitude_log.log_report import write_log_report
 from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, PlantTruth
 
 N = 400           # samples at 100 Hz: 4 s of sim time
@@ -82,14 +82,14 @@ def snapshot(folder: Path) -> dict[str, str]:
 
 def test_info_from_summary(run: tuple[Path, dict], capsys: pytest.CaptureFixture[str]) -> None:
     folder, sent = run
-    s = log_io.log_info(folder)
+    s = columns.log_info(folder)
     assert s.complete and s.paths.bag_dir == (folder / "bag").absolute()
     assert {n: t.count for n, t in s.topics.items()} == {n: len(v) for n, v in sent.items()}
     assert s.topics[itf.ATTITUDE.name].ros_type == itf.ATTITUDE.type
     assert s.duration_s == pytest.approx((N - 1) * 0.01)
     assert s.rate_hz(itf.ATTITUDE.name) == pytest.approx(100.0)
     assert (s.sim_start_ns, s.sim_end_ns, s.sim_source) == (0, (N - 1) * 10_000_000, "/clock")
-    assert log_tool.main(["info", str(folder), "--json"]) == 0
+    assert cli.main(["info", str(folder), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["complete"] is True and out["topics"]["/clock"]["count"] == N
 
@@ -97,7 +97,7 @@ def test_info_from_summary(run: tuple[Path, dict], capsys: pytest.CaptureFixture
 def test_decode_columns_equals_rclpy(run: tuple[Path, dict]) -> None:
     _folder, sent = run
     datas = sent[itf.CONTROLLER_STATE.name]
-    cols = log_io.decode_columns(itf.CONTROLLER_STATE.type,
+    cols = columns.decode_columns(itf.CONTROLLER_STATE.type,
                                  bag.message_definition_text(itf.CONTROLLER_STATE.type), datas,
                                  ["seq", "e.x", "torque.y", "theta_hat", "n_rejected_attitude",
                                   "status", "header.stamp.nanosec"])
@@ -107,8 +107,8 @@ def test_decode_columns_equals_rclpy(run: tuple[Path, dict]) -> None:
     assert np.array_equal(cols["torque.y"], [m.torque.y for m in msgs])
     assert np.array_equal(cols["n_rejected_attitude"], [m.n_rejected_attitude for m in msgs])
     assert np.array_equal(cols["header.stamp.nanosec"], [m.header.stamp.nanosec for m in msgs])
-    with pytest.raises(log_io.LogError, match="no field"):
-        log_io.decode_columns(itf.CONTROLLER_STATE.type,
+    with pytest.raises(columns.LogError, match="no field"):
+        columns.decode_columns(itf.CONTROLLER_STATE.type,
                               bag.message_definition_text(itf.CONTROLLER_STATE.type), datas,
                               ["omega.x"])
 
@@ -116,8 +116,8 @@ def test_decode_columns_equals_rclpy(run: tuple[Path, dict]) -> None:
 def rclpy_run_data(folder: Path) -> object:
     """The report's series of the run ``folder`` from rclpy-deserialized messages, one by
     one (what the report's loader computed before it decoded columns)."""
-    from attitude_ctrl.mrp import omega_from_mrp_rates, theta_from_inertia
-    from launch_scripts import report
+    from attitude_common.mrp import omega_from_mrp_rates, theta_from_inertia
+    from attitude_log import report
 
     def vec(v: object) -> list[float]:
         return [v.x, v.y, v.z]  # type: ignore[attr-defined]
@@ -150,7 +150,7 @@ def summary_of(out: Path) -> dict:
 def test_report_and_rrd_match_the_log(run: tuple[Path, dict], tmp_path: Path) -> None:
     from rerun.chunk import RrdReader
 
-    from launch_scripts import report
+    from attitude_log import report
 
     folder, sent = run
     out = write_log_report(folder, tmp_path / "rep")
@@ -193,11 +193,11 @@ def test_recover_a_cut_off_log(tmp_path: Path, capsys: pytest.CaptureFixture[str
     data = mcap.read_bytes()
     mcap.write_bytes(data[:-1000])        # and a torn last chunk
     before = snapshot(folder)
-    s = log_io.log_info(folder)
+    s = columns.log_info(folder)
     assert not s.complete and "cut off" in s.problem
     with pytest.raises(bag.BagError, match="recover"):
         list(bag.read_bag(folder / "bag"))
-    assert log_tool.main(["recover", str(folder)]) == 0
+    assert cli.main(["recover", str(folder)]) == 0
     assert "recovered" in capsys.readouterr().out
     out = folder / "bag_recovered"
     assert snapshot(folder / "bag") == {k[4:]: v for k, v in before.items()
@@ -208,9 +208,9 @@ def test_recover_a_cut_off_log(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert info["message_count"] == total and total >= 0.9 * sum(len(v) for v in sent.values())
     for topic, datas in got.items():     # a prefix of what was written, byte for byte
         assert datas == sent[topic][:len(datas)], topic
-    assert log_io.log_info(out).complete
+    assert columns.log_info(out).complete
     # never over an existing output
-    assert log_tool.main(["recover", str(folder)]) == 1
+    assert cli.main(["recover", str(folder)]) == 1
     assert "not empty" in capsys.readouterr().err
 
 
@@ -273,7 +273,7 @@ def test_bad_input_one_line_nonzero_nothing_written(
     folder = bad_inputs[case]
     target = folder / "bag" / "bag_0.mcap" if named == "mcap_file" else folder
     before = snapshot(folder.parent)
-    code = log_tool.main([command, str(target)])
+    code = cli.main([command, str(target)])
     err = capsys.readouterr().err
     assert code == 1, err
     assert len(err.strip().splitlines()) == 1 and err.startswith(f"attitude-log {command}: ")
@@ -285,19 +285,19 @@ def test_bad_input_one_line_nonzero_nothing_written(
 def test_unknown_topic_and_bad_remap(run: tuple[Path, dict],
                                      capsys: pytest.CaptureFixture[str]) -> None:
     folder, _ = run
-    assert log_tool.main(["play", str(folder), "--topics", "/nope"]) == 1
+    assert cli.main(["play", str(folder), "--topics", "/nope"]) == 1
     err = capsys.readouterr().err
     assert "unknown topic '/nope'" in err and len(err.strip().splitlines()) == 1
-    assert log_tool.main(["play", str(folder), "--remap", "attitude=x"]) == 1
+    assert cli.main(["play", str(folder), "--remap", "attitude=x"]) == 1
     assert "bad remap" in capsys.readouterr().err
 
 
 def test_recover_rejects_non_ros2_and_empty(bad_inputs: dict[str, Path], tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
-    assert log_tool.main(["recover", str(bad_inputs["not_ros2"]), "--out",
+    assert cli.main(["recover", str(bad_inputs["not_ros2"]), "--out",
                           str(tmp_path / "o1")]) == 1
     assert "not a ROS 2 MCAP" in capsys.readouterr().err
-    assert log_tool.main(["recover", str(bad_inputs["no_log"])]) == 1
+    assert cli.main(["recover", str(bad_inputs["no_log"])]) == 1
     assert "no log" in capsys.readouterr().err
     assert not (tmp_path / "o1").exists()
 
@@ -305,6 +305,6 @@ def test_recover_rejects_non_ros2_and_empty(bad_inputs: dict[str, Path], tmp_pat
 def test_every_subcommand_has_help(capsys: pytest.CaptureFixture[str]) -> None:
     for cmd in ("info", "play", "resim", "report", "recover"):
         with pytest.raises(SystemExit) as exc:
-            log_tool.main([cmd, "--help"])
+            cli.main([cmd, "--help"])
         assert exc.value.code == 0
         assert "usage: attitude-log " + cmd in capsys.readouterr().out

@@ -12,8 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from attitude_ctrl import _vec3 as v3
-from attitude_ctrl.mrp import (
+from attitude_common.mrp import (
     THETA_ORDER,
     Lambda,
     P_dot,
@@ -34,6 +33,7 @@ from attitude_ctrl.mrp import (
     skew,
     theta_from_inertia,
 )
+from attitude_ctrl import _vec3 as v3
 
 SETTINGS = settings(max_examples=60, deadline=None)
 finite = st.floats(-2.0, 2.0, allow_nan=False, allow_infinity=False)

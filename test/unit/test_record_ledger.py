@@ -1,4 +1,4 @@
-"""The recorder's bookkeeping (launch_scripts.record_ledger) and the writer's flush rule, with
+"""The recorder's bookkeeping (attitude_log.ledger) and the writer's flush rule, with
 no ROS: what is counted as missing, what is claimed durable, and when data reaches the disk."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from launch_scripts import bag
-from launch_scripts.record_ledger import DurableWatermark, SequenceGaps
+from attitude_log import bag
+from attitude_log.ledger import DurableWatermark, SequenceGaps
 
 
 @settings(max_examples=200, deadline=None)

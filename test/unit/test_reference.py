@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize_scalar
 
-from attitude_ctrl.mrp import mrp_to_dcm
+from attitude_common.mrp import mrp_to_dcm
 from attitude_ctrl.reference import (
     HoldTrajectory,
     PaperTrajectory,

@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 
-from attitude_ctrl import interfaces as itf
-from launch_scripts import bag, launcher, report
-from launch_scripts.log_report import summary_dict, write_log_report
+from attitude_common import interfaces as itf
+from attitude_log import bag, report
+from attitude_log.log_report import summary_dict, write_log_report
+from launch_scripts import launcher
 from msg_defs.msg import ControllerState, LinkHealth
 
 N = 50  # samples at 100 Hz

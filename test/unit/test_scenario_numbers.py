@@ -1,6 +1,6 @@
 """Numbers YAML 1.1 leaves as strings (``1e-4``) are numbers in scenario files.
 
-``launch_scripts.numeric.number_from_text`` on its own (its rules, and that it imports
+``attitude_common.numeric.number_from_text`` on its own (its rules, and that it imports
 without rclpy), then real scenario files written to tmp_path and loaded by
 ``scenario.load``: float keys, a vector key, run-level keys, trajectory and HIL emulator
 settings take the numbers; an integer key takes only an integer literal; non-numeric and
@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from attitude_common.numeric import integral_hint, number_from_text
 from launch_scripts import scenario
-from launch_scripts.numeric import integral_hint, number_from_text
 from launch_scripts.scenario import ScenarioError
 
 
@@ -57,7 +57,7 @@ def test_non_strings_are_left_alone() -> None:
 
 def test_imports_without_rclpy() -> None:
     """The campaign-file loader will import it where rclpy is not wanted."""
-    code = ("import sys, launch_scripts.numeric as n; "
+    code = ("import sys, attitude_common.numeric as n; "
             "assert n.number_from_text('1e-4') == 1e-4; "
             "assert 'rclpy' not in sys.modules, 'rclpy imported'")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

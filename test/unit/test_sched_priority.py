@@ -11,7 +11,7 @@ import pytest
 
 CHILD = textwrap.dedent("""
     import os, sys, threading
-    from attitude_ctrl.ros_util import NodeConfigError, apply_sched_priority
+    from attitude_common.params import NodeConfigError, apply_sched_priority
     if sys.argv[1] == "nobody":
         os.setgid(65534); os.setuid(65534)
     ev = threading.Event()
@@ -57,7 +57,7 @@ def test_refused_sched_fifo_names_the_parameter() -> None:
 
 
 def test_zero_leaves_the_scheduler_alone() -> None:
-    from attitude_ctrl.ros_util import apply_sched_priority
+    from attitude_common.params import apply_sched_priority
 
     before = os.sched_getscheduler(0)
     assert apply_sched_priority(0) == 0

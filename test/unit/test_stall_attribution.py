@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.stack_bench import _overlaps
+from attitude_common.stall_probe import overlaps
 
 
 def test_overlaps_against_a_brute_force_check() -> None:
@@ -20,10 +20,10 @@ def test_overlaps_against_a_brute_force_check() -> None:
     b = a + rng.integers(0, 100, 500)
     brute = np.array([any(s0 < y and s1 > x for s0, s1 in stalls)
                       for x, y in zip(a, b, strict=True)])
-    np.testing.assert_array_equal(_overlaps(st, a, b), brute)
+    np.testing.assert_array_equal(overlaps(st, a, b), brute)
     assert brute.any() and not brute.all()
 
 
 def test_no_stalls_means_nothing_is_attributed() -> None:
-    out = _overlaps(np.zeros((0, 2), dtype=np.int64), np.array([1, 2]), np.array([3, 4]))
+    out = overlaps(np.zeros((0, 2), dtype=np.int64), np.array([1, 2]), np.array([3, 4]))
     assert not out.any()

@@ -13,8 +13,8 @@ import json
 import sys
 from pathlib import Path
 
-from launch_scripts.bag import BagError
-from launch_scripts.log_io import LogError, LogSummary
+from attitude_log.bag import BagError
+from attitude_log.columns import LogError, LogSummary
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -46,7 +46,7 @@ def _fmt_info(s: LogSummary) -> str:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from launch_scripts.log_io import log_info
+    from attitude_log.columns import log_info
 
     s = log_info(args.log)
     print(json.dumps(s.as_dict(), indent=2) if args.json else _fmt_info(s))
@@ -54,7 +54,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_play(args: argparse.Namespace) -> int:
-    from launch_scripts.log_play import play
+    from attitude_log.play import play
 
     r = play(args.log, rate=args.rate, clock=args.clock, topics=args.topics,
              exclude=args.exclude or (), remap=args.remap or (), start_offset_s=args.start_offset,
@@ -67,7 +67,7 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 
 def cmd_resim(args: argparse.Namespace) -> int:
-    from launch_scripts.log_resim import resim
+    from attitude_log.resim import resim
 
     r = resim(args.log, params=args.params, out_dir=args.out,
               progress=None if args.quiet else lambda n, total: print(
@@ -81,7 +81,7 @@ def cmd_resim(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from launch_scripts.log_report import RRD_NAME, open_viewer, write_log_report
+    from attitude_log.log_report import RRD_NAME, open_viewer, write_log_report
 
     out = write_log_report(args.log, args.out)
     print(out)
@@ -91,7 +91,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
-    from launch_scripts.log_recover import recover
+    from attitude_log.recover import recover
 
     r = recover(args.log, args.out)
     print(f"recovered {r.messages} messages on {len(r.topics)} topics into {r.out_dir} "

@@ -3,10 +3,10 @@
 Same topics, types and QoS as ``plant_node`` (publishes ``AttitudeMRP`` on /attitude, and
 in lockstep ``/clock``; consumes ``TorqueCommand`` on /torque_cmd), plus ``LinkHealth`` on
 /hil/link_health. Each authenticated ATTITUDE frame from the device
-(``sim_plant.hil_protocol``) becomes one AttitudeMRP; every TorqueCommand answering a
+(``attitude_hil.protocol``) becomes one AttitudeMRP; every TorqueCommand answering a
 device sample becomes one TORQUE frame. Frames that fail a check (length, CRC, HMAC tag,
 direction, sequence window) are counted and never acted on. Messages go out and come in as
-CDR bytes (``attitude_ctrl.cdr``) and the torque subscription is waited on with
+CDR bytes (``attitude_common.cdr``) and the torque subscription is waited on with
 ``LeanSpinner``, as on the plant's lockstep path: no rosidl objects, no stock executor
 after the start.
 
@@ -21,7 +21,7 @@ agree; a device that sends no HELLO is a realtime device):
   ``stale_timeout_s``, the last attitude is published again marked ``stale`` at
   ``rate_hz`` (the controller holds its states); the next good frame resumes the loop.
   The clock mapping and the stale-link state machine are the pure core
-  ``sim_plant.link_clock`` (``DeviceClock``, ``LinkWatch``); this node holds its lock
+  ``attitude_hil.link_clock`` (``DeviceClock``, ``LinkWatch``); this node holds its lock
   around them (reader thread and main thread share them).
 - ``lockstep``: the device steps (HELLO flag STEP): sample k carries time_ns = k * period.
   The bridge owns /clock as the lockstep plant does (every ``clock_period_s`` of sim time,
@@ -48,21 +48,21 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
-from attitude_ctrl import cdr
-from attitude_ctrl import interfaces as itf
-from attitude_ctrl.ros_util import (
-    SCHED_PRIORITY,
+from attitude_common import cdr
+from attitude_common import interfaces as itf
+from attitude_common.params import SCHED_PRIORITY, NodeConfigError, ParamSpec, apply_sched_priority
+from attitude_common.ros_util import (
+    EXIT_LOCKSTEP_TIMEOUT,
+    RETRY_CLOCK_NS,
     LeanSpinner,
-    NodeConfigError,
-    ParamSpec,
-    apply_sched_priority,
     declare_parameters,
     qos_profile,
     run_node,
+    wait_for_start,
 )
-from msg_defs.msg import AttitudeMRP, LinkHealth, TorqueCommand
-from sim_plant.hil_link import Link, LinkError, SerialLink, UdpLink
-from sim_plant.hil_protocol import (
+from attitude_hil.link import Link, LinkError, SerialLink, UdpLink
+from attitude_hil.link_clock import DeviceClock, LinkWatch, round_trip_ns
+from attitude_hil.protocol import (
     FLAG_HELD,
     FLAG_SATURATED,
     SEQ_MAX,
@@ -79,12 +79,7 @@ from sim_plant.hil_protocol import (
     unpack_attitude,
     unpack_hello,
 )
-from sim_plant.link_clock import DeviceClock, LinkWatch, round_trip_ns
-from sim_plant.plant_node import (
-    EXIT_LOCKSTEP_TIMEOUT,
-    RETRY_CLOCK_NS,
-    wait_for_start,
-)
+from msg_defs.msg import AttitudeMRP, LinkHealth, TorqueCommand
 
 EXIT_DEVICE_MODE = 5  # the device's HELLO contradicts time_mode or rate_hz
 # parameter value -> pyserial's parity letter (words: YAML reads a bare N as false)

@@ -1,8 +1,8 @@
-"""``attitude-log report``: the run report (``launch_scripts.report``) plus a Rerun recording.
+"""``attitude-log report``: the run report (``attitude_log.report``) plus a Rerun recording.
 
 The figures and summary.json are those of ``report.write_report`` (same figure and summary
 functions, same loader ``report.load_series``, which decodes the series with numpy straight
-from the CDR bytes, ``log_io.decode_columns``), so a one-hour 100 Hz log reports in seconds
+from the CDR bytes, ``columns.decode_columns``), so a one-hour 100 Hz log reports in seconds
 and well under 1 GiB. Plots of more than ``PLOT_POINTS``
 samples are decimated by striding; the summary always uses every sample.
 
@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from attitude_ctrl.mrp import THETA_ORDER
-from launch_scripts import log_io, report
-from launch_scripts.log_io import LogError, LogPaths
-from launch_scripts.report import LogSeries, load_series, omega_from_mrp_rates_batch
+from attitude_common.mrp import THETA_ORDER
+from attitude_log import columns, report
+from attitude_log.columns import LogError, LogPaths
+from attitude_log.report import LogSeries, load_series, omega_from_mrp_rates_batch
 
 __all__ = ["LogSeries", "load_series", "mrp_to_quat_batch", "omega_from_mrp_rates_batch",
            "write_log_report", "write_rrd"]
@@ -100,7 +100,7 @@ def write_log_report(log: str | os.PathLike[str], out_dir: Path | None = None) -
     """``attitude-log report``: figures, summary.json and recording.rrd into ``out_dir``
     (default ``default_report_dir``); LogError for an unusable log. Never writes into the
     bag folder."""
-    paths = log_io.open_log(log)
+    paths = columns.open_log(log)
     out = Path(out_dir) if out_dir is not None else default_report_dir(paths)
     if paths.inside_input(out):
         raise LogError(f"refusing to write a report into the input {paths.where}")
@@ -129,4 +129,4 @@ def open_viewer(rrd: Path) -> str:
 
 def summary_dict(log: str | os.PathLike[str]) -> dict[str, Any]:
     """summary.json's content for a log without writing anything (for tests and bench)."""
-    return report.summary(load_series(log_io.open_log(log)).run)
+    return report.summary(load_series(columns.open_log(log)).run)

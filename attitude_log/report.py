@@ -1,16 +1,16 @@
 """Report of a recorded run: the paper's Figures 1-4 as PNG and a summary.json.
 
 Reads a log written by the recorder (a bag folder, its run folder, or one .mcap file alone:
-``log_io.resolve_log``): ``ControllerState`` for
+``columns.resolve_log``): ``ControllerState`` for
 e, θ̂ and τ; ``PlantTruth`` and ``AttitudeReference`` for the angular-velocity tracking error
 ω̃ = ω_d − ω with ω_d = P(q_d) q̇_d (truth is used here, for evaluation only; the controller
 never saw it). The true inertia, for the dashed lines, comes from the run's config.yaml.
 A HIL run's ``LinkHealth`` reports add the link's totals to summary.json (``link``,
 ``n_rejected_link``: frames the bridge dropped, which the controller never saw).
 
-One loader serves this report and ``attitude-log report`` (``launch_scripts.log_report``):
+One loader serves this report and ``attitude-log report`` (``attitude_log.log_report``):
 ``load_series`` decodes whole topics column-wise with numpy from the CDR bytes and the
-schema text stored in the log (``log_io.decode_columns``), no rclpy message objects.
+schema text stored in the log (``columns.decode_columns``), no rclpy message objects.
 """
 
 from __future__ import annotations
@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from attitude_ctrl import interfaces as itf
-from attitude_ctrl.mrp import THETA_ORDER, theta_from_inertia
-from launch_scripts import log_io
-from launch_scripts.bag import BagError
+from attitude_common import interfaces as itf
+from attitude_common.mrp import THETA_ORDER, theta_from_inertia
+from attitude_log import columns
+from attitude_log.bag import BagError
 
 THRESHOLDS = (1e-2, 1e-3)
 # LinkHealth (hil_bridge, /hil/link_health) counters, cumulative since the bridge started
@@ -92,55 +92,55 @@ def omega_from_mrp_rates_batch(sigma: np.ndarray, sigma_dot: np.ndarray) -> np.n
     return (4.0 / (1.0 + s) ** 2)[:, None] * inner
 
 
-def _schema_texts(paths: log_io.LogPaths) -> dict[str, tuple[str, str]]:
+def _schema_texts(paths: columns.LogPaths) -> dict[str, tuple[str, str]]:
     """{topic: (ros type, schema text)} from the MCAP summaries."""
     out: dict[str, tuple[str, str]] = {}
     for file in paths.files():
         with open(file, "rb") as stream:
-            summary = log_io._open_reader(file, stream).get_summary()
+            summary = columns._open_reader(file, stream).get_summary()
         for ch in summary.channels.values():
             schema = summary.schemas[ch.schema_id]
             out[ch.topic] = (schema.name, schema.data.decode("utf-8"))
     return out
 
 
-def _theta_true(paths: log_io.LogPaths) -> np.ndarray | None:
+def _theta_true(paths: columns.LogPaths) -> np.ndarray | None:
     """θ of the plant's J_B in the run's config.yaml [kg m^2], if the log has one."""
     config = paths.run_dir / "config.yaml" if paths.run_dir is not None else None
     if config is None or not config.is_file():
         return None
-    cfg = log_io.read_yaml(config) or {}
+    cfg = columns.read_yaml(config) or {}
     J = (cfg.get("plant") or {}).get("J_B") if isinstance(cfg, dict) else None
     return None if J is None else theta_from_inertia(np.array(J, dtype=float).reshape(3, 3))
 
 
-def load_series(paths: log_io.LogPaths) -> LogSeries:
+def load_series(paths: columns.LogPaths) -> LogSeries:
     """The report's series (``RunData``) and the attitudes for the 3D view of a checked log,
-    decoded column-wise straight from the CDR bytes (``log_io.decode_columns``, with the
+    decoded column-wise straight from the CDR bytes (``columns.decode_columns``, with the
     schema text stored in the log); LogError if the log has no states."""
     schemas = _schema_texts(paths)
     state_t, truth_t, ref_t, att_t = (itf.CONTROLLER_STATE.name, itf.PLANT_TRUTH.name,
                                       itf.REFERENCE.name, itf.ATTITUDE.name)
     wanted = [t for t in (state_t, truth_t, ref_t) if t in schemas]
     if state_t not in wanted:
-        raise log_io.LogError(f"{paths.where}: no {state_t} messages to report on")
+        raise columns.LogError(f"{paths.where}: no {state_t} messages to report on")
     if truth_t not in wanted and att_t in schemas:
         wanted.append(att_t)
     link_t = itf.LINK_HEALTH.name
     if link_t in schemas:
         wanted.append(link_t)
-    raw = log_io.collect_topics(paths, wanted)
+    raw = columns.collect_topics(paths, wanted)
     stamp = ["header.stamp.sec", "header.stamp.nanosec"]
 
     def cols(topic: str, fields: list[str]) -> dict[str, np.ndarray]:
         ros_type, text = schemas[topic]
-        return log_io.decode_columns(ros_type, text, raw.pop(topic, []), stamp + fields)
+        return columns.decode_columns(ros_type, text, raw.pop(topic, []), stamp + fields)
 
     sc = cols(state_t, [*_vec_cols("e"), *_vec_cols("torque"), "theta_hat",
                         "n_rejected_attitude"])
-    ts, si = _last_per_stamp(log_io.stamps_of(sc))
+    ts, si = _last_per_stamp(columns.stamps_of(sc))
     if len(ts) == 0:
-        raise log_io.LogError(f"{paths.where}: no {state_t} messages to report on")
+        raise columns.LogError(f"{paths.where}: no {state_t} messages to report on")
     e, tau = _stack(sc, "e")[si], _stack(sc, "torque")[si]
     theta = sc["theta_hat"].astype(float)[si]
     n_rej = int(sc["n_rejected_attitude"][si[-1]])
@@ -149,16 +149,16 @@ def load_series(paths: log_io.LogPaths) -> LogSeries:
     ref_stamps, q_d, q_d_dot = np.zeros(0, np.int64), empty3, empty3
     if ref_t in schemas:
         rc = cols(ref_t, [*_vec_cols("q_d"), *_vec_cols("q_d_dot")])
-        ref_stamps, ri = _last_per_stamp(log_io.stamps_of(rc))
+        ref_stamps, ri = _last_per_stamp(columns.stamps_of(rc))
         q_d, q_d_dot = _stack(rc, "q_d")[ri], _stack(rc, "q_d_dot")[ri]
     truth_stamps, q_true, omega = np.zeros(0, np.int64), empty3, empty3
     if truth_t in schemas:
         tc = cols(truth_t, [*_vec_cols("q"), *_vec_cols("omega")])
-        truth_stamps, ti = _last_per_stamp(log_io.stamps_of(tc))
+        truth_stamps, ti = _last_per_stamp(columns.stamps_of(tc))
         q_true, omega = _stack(tc, "q")[ti], _stack(tc, "omega")[ti]
     elif att_t in schemas:
         ac = cols(att_t, _vec_cols("q"))
-        truth_stamps, ai = _last_per_stamp(log_io.stamps_of(ac))
+        truth_stamps, ai = _last_per_stamp(columns.stamps_of(ac))
         q_true = _stack(ac, "q")[ai]
     # ω̃ = ω_d − ω at stamps with both truth and reference
     common, ia, ib = np.intersect1d(truth_stamps, ref_stamps, assume_unique=True,
@@ -179,11 +179,11 @@ def load_series(paths: log_io.LogPaths) -> LogSeries:
     return LogSeries(run, t0, (common - t0) * 1e-9, q_true[ia], q_d[ib])
 
 
-def load_run(bag_dir: Path | str | log_io.LogPaths) -> RunData:
+def load_run(bag_dir: Path | str | columns.LogPaths) -> RunData:
     """Read the series the report needs from a log (a bag folder, a run folder or one .mcap
     file, as ``attitude-log`` takes them): ``load_series(...).run``; LogError or BagError
     (ValueErrors) if unusable."""
-    paths = log_io.open_log(bag_dir, verify_crc=False)   # chunk CRCs are checked on reading
+    paths = columns.open_log(bag_dir, verify_crc=False)   # chunk CRCs are checked on reading
     return load_series(paths).run
 
 
@@ -315,10 +315,10 @@ def write_report(bag_dir: Path, out_dir: Path | None = None) -> Path:
     """Write fig1..fig4 PNGs and summary.json for the log at ``bag_dir`` (``load_run``) into
     ``out_dir`` (default ``LogPaths.default_output("report")``: ``<run>/report``, else
     beside the bag folder, or ``<stem>_report`` beside a single .mcap file)."""
-    paths = log_io.resolve_log(bag_dir)
+    paths = columns.resolve_log(bag_dir)
     out = Path(out_dir) if out_dir is not None else paths.default_output("report")
     if paths.inside_input(out):
-        raise log_io.LogError(f"refusing to write a report into the input {paths.where}")
+        raise columns.LogError(f"refusing to write a report into the input {paths.where}")
     write_figures(load_run(paths), out)
     return out
 
@@ -332,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         out = write_report(args.bag, args.out)
-    except (BagError, log_io.LogError) as exc:
+    except (BagError, columns.LogError) as exc:
         print(f"report: {exc}", file=sys.stderr)
         return 1
     print(out)

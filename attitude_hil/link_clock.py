@@ -1,6 +1,6 @@
 """The HIL bridge's link rules as a pure core: device clock -> ROS stamps, and link silence.
 
-No rclpy, no threads, no clocks: the bridge (``sim_plant.hil_bridge``) passes in the times it
+No rclpy, no threads, no clocks: the bridge (``attitude_hil.bridge``) passes in the times it
 read and holds its lock around the calls (its reader thread and main thread share them).
 The rules are those of ``docs/hil_protocol.md`` ("Timing (realtime)"):
 

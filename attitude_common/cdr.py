@@ -8,7 +8,7 @@ message and takes raw subscriptions as ``bytes``, so the nodes use these functio
 topics of every sample.
 
 One source of truth: each codec is derived from the installed rosidl class's introspection
-(``attitude_ctrl.msg_types.layout_of_type``: the ``.msg`` file as built), never written by
+(``attitude_common.msg_types.layout_of_type``: the ``.msg`` file as built), never written by
 hand. ``MessageCodec`` turns a layout into precompiled ``struct.Struct`` objects, one per
 run of fixed-size fields and per alignment the strings before it can leave (8 at most), and
 generates the Python source of the encoder and decoder (``MessageCodec.bind``; see
@@ -34,8 +34,13 @@ import struct
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
-from attitude_ctrl import interfaces as itf
-from attitude_ctrl.msg_types import Field, MessageTypeError, layout_from_definition, layout_of_type
+from attitude_common import interfaces as itf
+from attitude_common.msg_types import (
+    Field,
+    MessageTypeError,
+    layout_from_definition,
+    layout_of_type,
+)
 
 ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR, little endian, no options
 _NS = 1_000_000_000

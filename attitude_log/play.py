@@ -15,10 +15,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from attitude_ctrl import interfaces as itf
-from attitude_ctrl import msg_types
-from launch_scripts import log_io
-from launch_scripts.log_io import LogError
+from attitude_common import interfaces as itf
+from attitude_common import msg_types
+from attitude_log import columns
+from attitude_log.columns import LogError
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ def message_class(ros_type: str) -> Any:
 
 
 def _qos(topic: str) -> Any:
-    from attitude_ctrl.ros_util import qos_profile
+    from attitude_common.ros_util import qos_profile
 
     try:
         return qos_profile(itf.topic_by_name(topic))
@@ -63,18 +63,18 @@ def _qos(topic: str) -> Any:
         return qos_profile(itf.TopicSpec(topic, ""))
 
 
-def plan(log: str | os.PathLike[str] | log_io.LogPaths, topics: Sequence[str] | None = None,
-         exclude: Sequence[str] = (), clock: bool = False) -> tuple[log_io.LogPaths,
+def plan(log: str | os.PathLike[str] | columns.LogPaths, topics: Sequence[str] | None = None,
+         exclude: Sequence[str] = (), clock: bool = False) -> tuple[columns.LogPaths,
                                                                      dict[str, str], bool]:
     """Check the log and the topic selection before anything starts: (paths, {topic: type}
     to play, whether to synthesize /clock from header stamps). LogError naming a problem."""
-    summary = log_io.log_info(log)
+    summary = columns.log_info(log)
     if summary.cut_off:  # a finalized log with recorded gaps still plays
         raise LogError(f"{summary.paths.where}: {summary.problem}")
     available = {n: t.ros_type for n, t in summary.topics.items()}
-    chosen = log_io.check_topics(topics, available) if topics else [
+    chosen = columns.check_topics(topics, available) if topics else [
         n for n in available if n != itf.CLOCK.name]
-    log_io.check_topics(exclude, available)
+    columns.check_topics(exclude, available)
     selected = {n: available[n] for n in chosen if n not in set(exclude)}
     synth = False
     if clock:
@@ -103,7 +103,7 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
     names = parse_remaps(remap)
     paths, selected, synth = plan(log, topics, exclude, clock)
     classes = {t: message_class(ty) for t, ty in selected.items()}
-    summary = log_io.log_info(paths, verify_crc=False)
+    summary = columns.log_info(paths, verify_crc=False)
     t_first = summary.start_ns
     start_ns = t_first + int(start_offset_s * 1e9)
     if start_ns > summary.end_ns:
@@ -145,7 +145,7 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
         while True:
             loop_t0 = time.monotonic()
             loop_span = 0.0
-            for topic, _type, message in log_io.iter_raw(paths, list(selected),
+            for topic, _type, message in columns.iter_raw(paths, list(selected),
                                                          start_ns=start_ns):
                 if message.log_time < start_ns:
                     continue
@@ -157,7 +157,7 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
                 lateness[0], lateness[1] = min(lateness[0], late), max(lateness[1], late)
                 loop_span = due - loop_t0
                 if clock_pub is not None and topic in stamped and len(message.data) >= 12:
-                    stamp = log_io.stamp_ns(message.data)
+                    stamp = columns.stamp_ns(message.data)
                     if last_clock is None or stamp > last_clock:
                         from rosgraph_msgs.msg import Clock
 

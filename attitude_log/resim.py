@@ -26,9 +26,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from attitude_ctrl import interfaces as itf
-from launch_scripts import bag, log_io
-from launch_scripts.log_io import LogError, LogPaths
+from attitude_common import interfaces as itf
+from attitude_log import bag, columns
+from attitude_log.columns import LogError, LogPaths
 
 ANSWER_TIMEOUT_S = 10.0     # longest wait for the controller's answer to one sample [s]
 MATCH_TIMEOUT_S = 30.0      # longest wait for the controller process to be matched [s]
@@ -78,8 +78,8 @@ def recorded_params(paths: LogPaths) -> dict[str, Any]:
         return {}
     params_file = paths.run_dir / "params" / "controller.yaml"
     if params_file.is_file():
-        return _ros_params(log_io.read_yaml(params_file), params_file)
-    cfg = log_io.read_yaml(paths.run_dir / "config.yaml") or {}
+        return _ros_params(columns.read_yaml(params_file), params_file)
+    cfg = columns.read_yaml(paths.run_dir / "config.yaml") or {}
     return dict(cfg.get("controller") or {}) if isinstance(cfg, dict) else {}
 
 
@@ -91,7 +91,7 @@ def merged_params(paths: LogPaths, override: Path | None) -> tuple[dict[str, Any
     base = {k: v for k, v in recorded_params(paths).items() if k in known}
     changed = False
     if override is not None:
-        extra = _ros_params(log_io.read_yaml(override), override)
+        extra = _ros_params(columns.read_yaml(override), override)
         unknown = sorted(set(extra) - known - {"use_sim_time"})
         if unknown:
             raise LogError(f"{override}: the controller has no parameter {unknown[0]!r} "
@@ -113,10 +113,10 @@ def _free_dir(path: Path) -> Path:
 
 def _state_arrays(datas: list[bytes], text: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(stamps [ns], torque (n,3), theta_hat (n,6)) of ControllerState bytes, last per stamp."""
-    cols = log_io.decode_columns(itf.CONTROLLER_STATE.type, text, datas,
+    cols = columns.decode_columns(itf.CONTROLLER_STATE.type, text, datas,
                                  ["header.stamp.sec", "header.stamp.nanosec", "torque.x",
                                   "torque.y", "torque.z", "theta_hat"])
-    stamps = log_io.stamps_of(cols)
+    stamps = columns.stamps_of(cols)
     rev = stamps[::-1]
     uniq, idx = np.unique(rev, return_index=True)
     idx = len(stamps) - 1 - idx
@@ -129,8 +129,8 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
           progress: Any = None) -> ResimResult:
     """Re-simulate ``log`` (module docstring); LogError for an unusable log, bad parameters
     or a controller that fails or stops answering."""
-    paths = log_io.open_log(log)
-    summary = log_io.log_info(paths, verify_crc=False)
+    paths = columns.open_log(log)
+    summary = columns.log_info(paths, verify_crc=False)
     for spec in (itf.ATTITUDE, itf.REFERENCE, itf.CONTROLLER_STATE):
         if spec.name not in summary.topics:
             raise LogError(f"{paths.where}: no {spec.name} messages; cannot re-simulate")
@@ -139,11 +139,11 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
     out = _free_dir(Path(out_dir).absolute() if out_dir else paths.default_output("resim"))
     if paths.inside_input(out):
         raise LogError(f"refusing to write into the input {paths.where}")
-    raw = log_io.collect_topics(paths, [itf.ATTITUDE.name, itf.REFERENCE.name,
+    raw = columns.collect_topics(paths, [itf.ATTITUDE.name, itf.REFERENCE.name,
                                         itf.CONTROLLER_STATE.name])
-    attitudes = sorted(raw[itf.ATTITUDE.name], key=log_io.stamp_ns)
-    refs = sorted(raw[itf.REFERENCE.name], key=log_io.stamp_ns)
-    ref_stamps = {log_io.stamp_ns(r) for r in refs}
+    attitudes = sorted(raw[itf.ATTITUDE.name], key=columns.stamp_ns)
+    refs = sorted(raw[itf.REFERENCE.name], key=columns.stamp_ns)
+    ref_stamps = {columns.stamp_ns(r) for r in refs}
     state_text = bag.message_definition_text(itf.CONTROLLER_STATE.type)
     rec_t, rec_tau, rec_theta = _state_arrays(raw.pop(itf.CONTROLLER_STATE.name), state_text)
 
@@ -164,7 +164,7 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
     import rclpy
     from rclpy.node import Node
 
-    from attitude_ctrl.ros_util import qos_profile
+    from attitude_common.ros_util import qos_profile
 
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
@@ -179,7 +179,7 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
 
     def on(name: str, cls_type: str) -> Any:
         def cb(data: bytes) -> None:
-            answers[name][log_io.stamp_ns(data)] = data
+            answers[name][columns.stamp_ns(data)] = data
             now = node.get_clock().now().nanoseconds
             writer.write(name, cls_type, data, now, now)
         return cb
@@ -216,8 +216,8 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
             executor.spin_once(timeout_sec=0.05)
         ri = 0
         for att in attitudes:
-            stamp = log_io.stamp_ns(att)
-            while ri < len(refs) and log_io.stamp_ns(refs[ri]) <= stamp:
+            stamp = columns.stamp_ns(att)
+            while ri < len(refs) and columns.stamp_ns(refs[ri]) <= stamp:
                 now = node.get_clock().now().nanoseconds
                 writer.write(itf.REFERENCE.name, itf.REFERENCE.type, refs[ri], now, now)
                 pub_ref.publish(refs[ri])
@@ -275,7 +275,7 @@ def _compare_figures(out: Path, t: np.ndarray, tau_a: np.ndarray, tau_b: np.ndar
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from attitude_ctrl.mrp import THETA_ORDER
+    from attitude_common.mrp import THETA_ORDER
 
     for name, a, b, labels, unit in (
             ("torque_compare.png", tau_a, tau_b, ["tau1", "tau2", "tau3"], "tau [N m]"),

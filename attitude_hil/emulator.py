@@ -22,7 +22,7 @@ Faults on the emulated wire: ``--latency-ms``, ``--jitter-ms`` (uniform extra de
 bridge: one random bit flipped), and one outage (``--outage-at-s`` after the loop first
 closed, lasting ``--outage-s``: nothing crosses the wire either way).
 
-Usage: ``python -m sim_plant.hw_emulator --key-file K --transport udp --bind
+Usage: ``python -m attitude_hil.emulator --key-file K --transport udp --bind
 127.0.0.1:47001 --peer 127.0.0.1:47000 --rate-hz 100``. Exit 2 on a bad argument.
 """
 
@@ -43,8 +43,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sim_plant.hil_link import Link, LinkError, PtyLink, SerialLink, UdpLink
-from sim_plant.hil_protocol import (
+from attitude_hil.link import Link, LinkError, PtyLink, SerialLink, UdpLink
+from attitude_hil.protocol import (
     HELLO_STEP,
     Attitude,
     Frame,

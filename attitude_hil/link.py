@@ -15,7 +15,7 @@ import socket
 import tty
 from pathlib import Path
 
-from sim_plant.hil_protocol import Frame, ProtocolError, StreamDeframer, decode
+from attitude_hil.protocol import Frame, ProtocolError, StreamDeframer, decode
 
 MAX_DATAGRAM = 2048  # [bytes] bigger than any valid frame, so oversized frames are seen whole
 

@@ -7,9 +7,9 @@ derived two ways, from the same ``.msg`` source:
 
 - ``layout_of_type(ros_type)``: from the installed rosidl class's introspection
   (``get_fields_and_field_types()``, ``SLOT_TYPES``), for the hot-path codecs
-  (``attitude_ctrl.cdr``): exactly what rclpy's typesupport serializes;
+  (``attitude_common.cdr``): exactly what rclpy's typesupport serializes;
 - ``layout_from_definition(ros_type, text)``: from a ``ros2msg`` definition text (the schema
-  a bag stores, see ``docs/logs.md``), for reading logs (``launch_scripts.log_io``).
+  a bag stores, see ``docs/logs.md``), for reading logs (``attitude_log.columns``).
 
 ``test/unit/test_cdr.py`` checks that both agree for every stack type. Importing this module
 imports neither rclpy nor any message package.

@@ -20,9 +20,9 @@ from typing import IO, Any
 import numpy as np
 import yaml
 
-from attitude_ctrl import msg_types
-from launch_scripts import bag
-from launch_scripts.bag import BagError
+from attitude_common import msg_types
+from attitude_log import bag
+from attitude_log.bag import BagError
 
 CDR_HEADER_BYTES = 4     # encapsulation header before the CDR payload
 _CDR_LE = 0x01           # encapsulation id low byte: CDR little endian

@@ -9,7 +9,7 @@ Crash safety: ``BagWriter`` closes the open chunk and hands everything to the OS
 message not yet on disk was received ``flush_period_s`` ago, so a writer killed with SIGKILL
 leaves every message received longer ago than that, and already written, in complete,
 CRC-checked chunks (what was still queued before the writer is the recorder's business: see
-``launch_scripts.recorder_node``). ``metadata.yaml`` is written only by a clean ``close()``
+``attitude_log.recorder_node``). ``metadata.yaml`` is written only by a clean ``close()``
 (after the MCAP summary and footer), so its absence marks a recording that was cut off.
 """
 
@@ -245,7 +245,7 @@ class BagWriter:
                               compression={"zstd": CompressionType.ZSTD,
                                            "lz4": CompressionType.LZ4,
                                            "none": CompressionType.NONE}[compression])
-        self._writer.start(profile=MCAP_PROFILE, library="attitude_stack launch_scripts.bag")
+        self._writer.start(profile=MCAP_PROFILE, library="attitude_stack attitude_log.bag")
         self._schemas: dict[str, int] = {}
         self._stats = _Stats()
         self._flush_period_s = flush_period_s
@@ -560,7 +560,7 @@ def decode(ros_type: str, data: bytes, definition: str | None = None) -> Any:
     here, or with variable arrays and arrays of messages), to an object with the fields as
     attributes, for inspection, salvage and as a reader independent of ours in tests. The
     stack itself decodes with the codecs generated from the same definitions:
-    ``attitude_ctrl.cdr`` (per message, hot path) and ``log_io.decode_columns`` (columns,
+    ``attitude_common.cdr`` (per message, hot path) and ``log_io.decode_columns`` (columns,
     reports)."""
     return _decoder(ros_type, message_definition_text(ros_type) if definition is None
                     else definition)(data)

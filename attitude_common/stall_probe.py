@@ -7,7 +7,9 @@ time to someone else) or the kernel was busy. The realtime benchmark runs one pr
 beside the stack and attributes each late period and each slow answer of the stack to such
 a stall or to the stack itself.
 
-Run: ``python -m bench.stall_probe --cpu N --duration S --out FILE.json`` (needs root or
+``overlaps`` is that attribution: which intervals a recorded stall overlaps.
+
+Run: ``python -m attitude_common.stall_probe --cpu N --duration S --out FILE.json`` (needs root or
 CAP_SYS_NICE for SCHED_FIFO; without it the probe runs at normal priority and says so).
 """
 
@@ -19,6 +21,8 @@ import os
 import signal
 import sys
 import time
+
+import numpy as np
 
 
 def probe(cpu: int, duration_s: float, threshold_ms: float, period_s: float = 0.0005,
@@ -44,6 +48,28 @@ def probe(cpu: int, duration_s: float, threshold_ms: float, period_s: float = 0.
         last = now
     return {"cpu": cpu, "sched_fifo": fifo, "threshold_ms": threshold_ms,
             "stalls_ns": stalls}
+
+
+def overlaps(stalls: np.ndarray, start_ns: np.ndarray, end_ns: np.ndarray) -> np.ndarray:
+    """For each interval [start, end], whether some host stall overlaps it.
+
+    Parameters
+    ----------
+    stalls : (n, 2) int array [wall ns]
+        Disjoint stall intervals (start, end), sorted by start.
+    start_ns, end_ns : (m,) int arrays [wall ns]
+        The intervals to attribute.
+
+    Returns
+    -------
+    (m,) bool array
+        True where a stall overlaps the interval.
+    """
+    if len(stalls) == 0:
+        return np.zeros(len(start_ns), dtype=bool)
+    # disjoint and sorted: only the last stall starting before each end can reach back
+    idx = np.searchsorted(stalls[:, 0], end_ns, side="left") - 1
+    return (idx >= 0) & (stalls[np.clip(idx, 0, None), 1] > start_ns)
 
 
 def main(argv: list[str] | None = None) -> int:

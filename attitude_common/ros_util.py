@@ -5,108 +5,30 @@ Node layer only (imports rclpy); the cores never import this module.
 
 from __future__ import annotations
 
-import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Vector3
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from attitude_ctrl.interfaces import TopicSpec
-from attitude_ctrl.rclpy_internals import RCL_ERRORS, takes_message_info, wait_set
+from attitude_common.interfaces import TopicSpec
+from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
+from attitude_common.rclpy_internals import RCL_ERRORS, takes_message_info, wait_set
 
-EXIT_BAD_PARAMETER = 2
-
-
-class NodeConfigError(ValueError):
-    """A node parameter has a bad value; the message names the parameter."""
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One declared parameter: default, unit, meaning, allowed range or choices."""
-
-    name: str
-    default: Any
-    description: str
-    unit: str = ""
-    low: float | None = None       # inclusive bounds, for numbers
-    high: float | None = None
-    choices: tuple[str, ...] = ()
-    read_only: bool = True         # most parameters shape the run and must not change mid-run
-
-    def problem(self, value: Any) -> str | None:
-        """Why ``value`` breaks this spec's choices or range, or None when it fits."""
-        if self.choices and value not in self.choices:
-            return f"{value!r} is not one of {', '.join(self.choices)}"
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            if self.low is not None and value < self.low:
-                return f"{value} is below {self.low} [{self.unit}]"
-            if self.high is not None and value > self.high:
-                return f"{value} is above {self.high} [{self.unit}]"
-        return None
-
-    def descriptor(self) -> ParameterDescriptor:
-        text = self.description + (f" [{self.unit}]" if self.unit else "")
-        if self.choices:
-            text += f" (one of: {', '.join(self.choices)})"
-        d = ParameterDescriptor(name=self.name, description=text, read_only=self.read_only)
-        if isinstance(self.default, bool):
-            return d
-        if isinstance(self.default, float) and (self.low is not None or self.high is not None):
-            d.floating_point_range = [FloatingPointRange(
-                from_value=-sys.float_info.max if self.low is None else float(self.low),
-                to_value=sys.float_info.max if self.high is None else float(self.high), step=0.0)]
-        elif isinstance(self.default, int) and (self.low is not None or self.high is not None):
-            d.integer_range = [IntegerRange(
-                from_value=-(2**63) if self.low is None else int(self.low),
-                to_value=2**63 - 1 if self.high is None else int(self.high), step=0)]
-        return d
-
-
-SCHED_PRIORITY = ParamSpec(
-    "sched_priority", 0, "SCHED_FIFO real-time priority of every thread of this process "
-    "(1-99; e.g. 80 for the realtime loop, so that no time-sharing process on the machine, "
-    "such as the recorder, delays it); 0 keeps the default scheduler. Needs root or "
-    "CAP_SYS_NICE", "-", low=0, high=99)
-
-
-def apply_sched_priority(priority: int, node: Node | None = None) -> int:
-    """Put every thread of this process (the middleware's receive threads too) under
-    SCHED_FIFO at ``priority``; threads started later inherit it. Returns how many threads
-    were set, and says so in ``node``'s log; 0 leaves the scheduler alone. NodeConfigError
-    naming ``sched_priority`` when the process may not do it."""
-    if priority == 0:
-        return 0
-    n = 0
-    for tid in os.listdir("/proc/self/task"):
-        try:
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-            n += 1
-        except ProcessLookupError:  # the thread ended meanwhile
-            continue
-        except PermissionError:
-            raise NodeConfigError(f"sched_priority: {priority} needs root or CAP_SYS_NICE "
-                                  f"(SCHED_FIFO was refused); use 0 for the default "
-                                  f"scheduler") from None
-    if node is not None:
-        node.get_logger().info(f"SCHED_FIFO priority {priority} on {n} threads")
-    return n
+# What the plant node and the HIL bridge (whatever takes the plant's place) share:
+EXIT_LOCKSTEP_TIMEOUT = 3  # exit code: lockstep, a sample was not answered in time
+EXIT_START_TIMEOUT = 4  # exit code: the start condition never came
+RETRY_CLOCK_NS = 2_000_000_000  # lockstep: re-announce the first tick if unanswered [ns]
 
 
 def declare_parameters(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
@@ -166,6 +88,43 @@ def stamp_to_ns(stamp: Time) -> int:
 def ns_to_stamp(stamp_ns: int) -> Time:
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     return Time(sec=sec, nanosec=nsec)
+
+
+def wait_for_start(node: Node, started: Callable[[], bool], attitude_pub: Any,
+                   torque_sub: Any, min_attitude_subscribers: int, timeout_s: float,
+                   spin_once: Callable[[], None], other_pubs: Sequence[Any] = ()) -> None:
+    """The start gate of whatever takes the plant's place (this node, the HIL bridge).
+
+    Waits until the start signal came (``started``), the attitude publisher has
+    ``min_attitude_subscribers`` matched subscribers and a torque publisher is matched, and
+    the attitude publisher and ``other_pubs`` have matched every subscriber the graph shows
+    on their topics: a count alone is fooled by an observer (a test's listener, a viewer)
+    that matched before the recorder, which then missed the first samples (seen). After
+    ``timeout_s`` [s] of steady time it logs what is missing and exits with code 4.
+    """
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
+    deadline = steady.now().nanoseconds + round(timeout_s * 1e9)
+    pubs = [attitude_pub, *(p for p in other_pubs if p is not None)]
+
+    def unmatched() -> list[str]:
+        return [f"{p.topic_name} {p.get_subscription_count()}/{n}" for p in pubs
+                if p.get_subscription_count() < (n := node.count_subscribers(p.topic_name))]
+
+    def ready() -> bool:
+        return (started() and attitude_pub.get_subscription_count() >= min_attitude_subscribers
+                and torque_sub.get_publisher_count() >= 1 and not unmatched())
+
+    while not ready():
+        if steady.now().nanoseconds > deadline:
+            node.get_logger().error(
+                f"start condition not met within start_timeout_s = {timeout_s:g} s: attitude "
+                f"subscribers {attitude_pub.get_subscription_count()}/"
+                f"{min_attitude_subscribers}, torque publishers "
+                f"{torque_sub.get_publisher_count()}/1, start signal "
+                f"{'received' if started() else 'missing'}, subscribers on the graph not yet "
+                f"matched: {unmatched() or 'none'}")
+            raise SystemExit(EXIT_START_TIMEOUT)
+        spin_once()
 
 
 class LeanSpinner:

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import yaml
 
-from launch_scripts import bag
-from launch_scripts.bag import BagError, BagWriter
-from launch_scripts.log_io import LogError, resolve_log
+from attitude_log import bag
+from attitude_log.bag import BagError, BagWriter
+from attitude_log.columns import LogError, resolve_log
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """recorder_node: records the stack's topics from raw subscriptions into a rosbag2-layout bag.
 
-Thin node over ``launch_scripts.bag.BagWriter``: one raw (CDR bytes) subscription per topic of
-``attitude_ctrl.interfaces`` (all of ``RECORDED_TOPICS`` by default, ``/clock`` included), each
+Thin node over ``attitude_log.bag.BagWriter``: one raw (CDR bytes) subscription per topic of
+``attitude_common.interfaces`` (all of ``RECORDED_TOPICS`` by default, ``/clock`` included), each
 message written with the middleware's reception time (system clock) as log time and the
 publisher's source timestamp as publish time.
 
@@ -21,7 +21,7 @@ SIGINT and SIGTERM stop it cleanly: queued messages are drained (until the topic
 for ``DRAIN_IDLE_S``, at most ``DRAIN_TIMEOUT_S``), the MCAP is finalized, metadata.yaml
 written, exit 0.
 
-Run: ``python -m launch_scripts.recorder_node --ros-args -p output_dir:=runs/x/bag``.
+Run: ``python -m attitude_log.recorder_node --ros-args -p output_dir:=runs/x/bag``.
 """
 
 from __future__ import annotations
@@ -37,17 +37,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from attitude_ctrl.interfaces import (
+from attitude_common.interfaces import (
     RECORDED_TOPICS,
     RECORDER_STATUS,
     WATERMARK_TOPICS,
     TopicSpec,
     topic_by_name,
 )
-from attitude_ctrl.msg_types import message_class
-from launch_scripts.bag import COMPRESSIONS, BagError, BagWriter, check_output_dir, qos_dict
-from launch_scripts.log_io import stamp_ns
-from launch_scripts.record_ledger import DurableWatermark, SequenceGaps
+from attitude_common.msg_types import message_class
+from attitude_log.bag import COMPRESSIONS, BagError, BagWriter, check_output_dir, qos_dict
+from attitude_log.columns import stamp_ns
+from attitude_log.ledger import DurableWatermark, SequenceGaps
 
 if TYPE_CHECKING:
     from rclpy.node import Node
@@ -79,13 +79,13 @@ class RecorderConfig:
 def param_specs() -> tuple[Any, ...]:
     """The declared parameters (``ParamSpec``), built lazily so importing this module does
     not import rclpy."""
-    from attitude_ctrl.ros_util import ParamSpec
+    from attitude_common.params import ParamSpec
 
     return (
         ParamSpec("output_dir", "", "bag folder to create (rosbag2 layout: metadata.yaml + "
                   "MCAP); required; must not exist or be empty", "path"),
         ParamSpec("topics", [s.name for s in RECORDED_TOPICS],
-                  "topics to record (names from attitude_ctrl.interfaces); default: every "
+                  "topics to record (names from attitude_common.interfaces); default: every "
                   "topic of the stack and /clock"),
         ParamSpec("flush_period_s", 0.25, "longest time a received message stays in memory "
                   "before it is in a complete chunk on disk (counted from its reception, so "
@@ -95,7 +95,7 @@ def param_specs() -> tuple[Any, ...]:
                   "a chunk before the flush period ends", "bytes", low=1024, high=2**30),
         ParamSpec("compression", "zstd", "MCAP chunk compression", choices=COMPRESSIONS),
         ParamSpec("queue_depth", 0, "history depth of each subscription; 0 uses the topic's "
-                  "own depth from attitude_ctrl.interfaces", "messages", low=0, high=1_000_000),
+                  "own depth from attitude_common.interfaces", "messages", low=0, high=1_000_000),
         ParamSpec("poll_period_s", 0.01, "least time between two drains of the subscription "
                   "queues; 0 wakes at every message. The recorder is on no critical path, "
                   "and waking per message costs the loop CPU (measured: 32 % of a core at "
@@ -107,7 +107,7 @@ def param_specs() -> tuple[Any, ...]:
 def config_from_values(values: Mapping[str, Any]) -> RecorderConfig:
     """Check the declared parameters' values and build the config; NodeConfigError naming
     the parameter for a bad one. Pure (no rclpy node needed)."""
-    from attitude_ctrl.ros_util import NodeConfigError
+    from attitude_common.params import NodeConfigError
 
     raw_dir = str(values["output_dir"]).strip()
     if not raw_dir:
@@ -168,7 +168,7 @@ class Recorder:
         from rclpy.clock import Clock, ClockType
         from rclpy.event_handler import SubscriptionEventCallbacks
 
-        from attitude_ctrl.ros_util import qos_profile
+        from attitude_common.ros_util import qos_profile
         from msg_defs.msg import RecorderStatus
 
         self.node = node
@@ -250,7 +250,7 @@ class Recorder:
             self.publish_status(now)
 
     def publish_status(self, now_s: float) -> None:
-        from attitude_ctrl.ros_util import ns_to_stamp
+        from attitude_common.ros_util import ns_to_stamp
 
         msg = self._status_msg
         msg.header.stamp = self._system_clock.now().to_msg()
@@ -274,7 +274,7 @@ class Recorder:
     def _add_topic(self, spec: TopicSpec) -> None:
         """Register the topic at its first message, with what its publishers offer (as
         rosbag2 does); the stack's own spec stands in when discovery has no publisher yet."""
-        from attitude_ctrl.ros_util import qos_profile
+        from attitude_common.ros_util import qos_profile
 
         infos = self.node.get_publishers_info_by_topic(spec.name)
         profiles: list[dict[str, Any]] = []
@@ -292,14 +292,14 @@ class Recorder:
 def _unknown_overrides(node: Node) -> list[str]:
     """Parameter overrides given to this node that it does not declare (typos, or parameters
     meant for other nodes in a shared params file)."""
-    from attitude_ctrl.rclpy_internals import parameter_overrides
+    from attitude_common.rclpy_internals import parameter_overrides
 
     return sorted(name for name in parameter_overrides(node) if not node.has_parameter(name))
 
 
 def run(node: Node, config: RecorderConfig, stop: threading.Event) -> int:
     """Record until ``stop`` is set, then drain, close the bag and log the summary line."""
-    from attitude_ctrl.ros_util import LeanSpinner
+    from attitude_common.ros_util import LeanSpinner
 
     logger = node.get_logger()
     with BagWriter(config.output_dir, chunk_size_bytes=config.chunk_size_bytes,
@@ -358,7 +358,8 @@ def main(args: Sequence[str] | None = None) -> int:
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
 
-    from attitude_ctrl.ros_util import EXIT_BAD_PARAMETER, NodeConfigError, declare_parameters
+    from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError
+    from attitude_common.ros_util import declare_parameters
 
     argv = list(sys.argv if args is None else args)
     context = rclpy.Context()
