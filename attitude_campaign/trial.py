@@ -1,0 +1,439 @@
+"""One campaign trial: its spec (the dispersed scenario), its result, and the scalar engine.
+
+``make_trial`` draws a trial's dispersions (``dispersions.trial_rng(seed, index)``) into a
+copy of the base scenario's raw mapping and checks the result with the scenario loader's
+own checks (``launch_scripts.scenario.load``), so a trial is a scenario the stack could fly.
+When the scenario has measurement noise (``plant.noise_std`` > 0) and ``plant.noise_seed``
+is not dispersed, each trial gets its own noise seed from its seed sequence (recorded under
+``plant.noise_seed``), so trials do not share one noise sequence.
+
+``run_scalar`` is the reference engine: the stack's scalar in-process loop, built from its
+pieces (``AdaptiveController``, ``RigidBodyPlant``, ``LoopExecutive``) as
+``sim_plant.closed_loop.run_sampled`` assembles them, plus the controller node's input rule
+(a sample with a non-finite q or |q| > ``controller.max_attitude_norm`` is answered with the
+last torque, untouched state, and counted). Samples n = 0..N, N = round(duration_s·rate_hz),
+stamped n·round(1e9/rate_hz) ns; virtual time whatever the scenario's mode.
+
+Trial outcome (both engines): after the controller answers sample n, a non-finite true rate
+or torque, or |ω_BN_B| > ``omega_limit_rad_s`` (options, default 10 rad/s), stops the trial
+there: status "diverged", metrics over the samples flown. An exception: status "failed"
+with its error text. Metrics: ``attitude_ctrl.metrics`` (the names of summary.json) on the
+controller's e (q_d − measured q, as ControllerState) and commanded τ, plus
+``theta_hat_final`` (a mapping J11..J23 as in summary.json), ``filter_restarts``,
+``rejections`` (samples the node or the core rejected), ``samples`` and ``t_end_s``.
+
+Options (``options`` mapping of both engines): ``omega_limit_rad_s`` [rad/s];
+``mrp_feedback``: a mapping of ``baselines.MrpFeedbackParams`` fields; ``block`` (batch
+engine: samples per metrics block, default 256).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import tempfile
+import traceback
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from attitude_campaign.baselines import MrpFeedback, MrpFeedbackParams, known_inertia_params
+from attitude_campaign.dispersions import Dispersion, DispersionError, trial_rng
+from attitude_common.mrp import THETA_ORDER
+from attitude_common.numeric import number_from_text
+from attitude_ctrl.controller import AdaptiveController, ControllerParams
+from attitude_ctrl.metrics import ErrorMetrics
+from attitude_ctrl.reference import Trajectory, make_trajectory
+from sim_plant.loop import LoopExecutive, LoopParams
+from sim_plant.plant import PlantParams, RigidBodyPlant
+
+__all__ = [
+    "CONTROLLERS",
+    "DEFAULT_OMEGA_LIMIT_RAD_S",
+    "TrialConfig",
+    "TrialResult",
+    "TrialSpec",
+    "make_trial",
+    "run_scalar",
+    "trial_config",
+]
+
+CONTROLLERS: tuple[str, ...] = ("paper", "known_inertia", "mrp_feedback")
+DEFAULT_OMEGA_LIMIT_RAD_S = 10.0
+RUN_LEVEL_KEYS = ("duration_s", "rate_hz", "transport_delay_samples")
+SECTIONS = ("controller", "plant", "reference")
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial: its index, the campaign seed, the scenario it flies and what was drawn.
+
+    Attributes
+    ----------
+    index : int
+        Trial index (>= 0).
+    seed : int
+        Campaign seed.
+    scenario : mapping
+        The base scenario's raw mapping with the dispersed values set (a valid scenario).
+    dispersed : mapping
+        Every dispersed value as used, under its dotted scenario key (JSON-able).
+    """
+
+    index: int
+    seed: int
+    scenario: Mapping[str, Any]
+    dispersed: Mapping[str, Any]
+
+
+@dataclass
+class TrialResult:
+    """The outcome of one (trial, controller).
+
+    Attributes
+    ----------
+    index : int
+        Trial index.
+    controller : str
+        One of CONTROLLERS.
+    status : str
+        "ok" | "diverged" | "failed".
+    metrics : dict
+        Module docstring; empty for a failed trial.
+    e_norm_1hz : list of float
+        |e| [-] at the first sample at or after each whole second.
+    error : str or None
+        The exception of a failed trial.
+    series : dict or None
+        With ``record=True``: per-sample "t_s" (n,), "e" (n, 3), "tau_B" (n, 3),
+        "theta_hat" (n, 6), "sigma_BN" (n, 3) and "omega_BN_B" (n, 3) (true state).
+    """
+
+    index: int
+    controller: str
+    status: str
+    metrics: dict[str, Any]
+    e_norm_1hz: list[float]
+    error: str | None = None
+    series: dict[str, np.ndarray] | None = None
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return [_jsonable(x) for x in value.tolist()]
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, list | tuple):
+        return [_jsonable(x) for x in value]
+    return value
+
+
+def _set_key(scenario: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    if len(parts) == 1:
+        if key not in RUN_LEVEL_KEYS:
+            raise DispersionError(f"{key}: not a dispersible run-level key (known: "
+                                  f"{', '.join(RUN_LEVEL_KEYS)}; node parameters are "
+                                  f"section.parameter)")
+        scenario[key] = value
+        return
+    if parts[0] not in SECTIONS:
+        raise DispersionError(f"{key}: unknown scenario section {parts[0]!r} (known: "
+                              f"{', '.join(SECTIONS)})")
+    if len(parts) > 2 and not (parts[0] == "reference" and parts[1] == "params"
+                               and len(parts) == 3):
+        raise DispersionError(f"{key}: expected section.parameter (or "
+                              f"reference.params.name)")
+    node = scenario
+    for part in parts[:-1]:
+        sub = node.get(part)
+        if sub is None:
+            sub = node[part] = {}
+        if not isinstance(sub, dict):
+            raise DispersionError(f"{key}: {part} is not a mapping in the base scenario")
+        node = sub
+    node[parts[-1]] = value
+
+
+def validate_scenario(scenario: Mapping[str, Any]) -> Any:
+    """The scenario loader's checks on a raw mapping (``launch_scripts.scenario.load``);
+    returns its Scenario, raises its ScenarioError (naming the key)."""
+    from launch_scripts import scenario as scenario_mod
+
+    with tempfile.TemporaryDirectory(prefix="trial_") as tmp:
+        path = Path(tmp) / "trial.yaml"
+        with path.open("w", encoding="utf-8") as stream:
+            yaml.safe_dump(_jsonable(dict(scenario)), stream, sort_keys=False)
+        return scenario_mod.load(path)
+
+
+def make_trial(base: Mapping[str, Any], dispersions: Sequence[Dispersion], seed: int,
+               index: int, *, validate: bool = True) -> TrialSpec:
+    """Trial ``index`` of a campaign: the base scenario with every dispersion drawn.
+
+    Parameters
+    ----------
+    base : mapping
+        The base scenario's raw mapping (as read from its YAML file).
+    dispersions : sequence of Dispersion
+        Drawn in order from ``trial_rng(seed, index)``.
+    seed, index : int
+        Campaign seed and trial index (>= 0).
+    validate : bool
+        Check the trial scenario with the scenario loader (about 4 ms); False only for a
+        spec already checked once.
+
+    Returns
+    -------
+    TrialSpec
+
+    Raises
+    ------
+    DispersionError
+        An unknown key, or a drawn value the scenario refuses (message names the key).
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise DispersionError(f"seed: must be an integer >= 0, got {seed!r}")
+    if isinstance(index, bool) or not isinstance(index, int | np.integer) or index < 0:
+        raise DispersionError(f"index: must be an integer >= 0, got {index!r}")
+    rng = trial_rng(int(seed), int(index))
+    scenario: dict[str, Any] = copy.deepcopy(dict(base))
+    dispersed: dict[str, Any] = {}
+    for d in dispersions:
+        value = _jsonable(d.sample(rng))
+        _set_key(scenario, d.key, value)
+        dispersed[d.key] = value
+    plant = scenario.get("plant") or {}
+    noise = number_from_text(plant.get("noise_std", 0.0)) if isinstance(plant, dict) else 0.0
+    if "plant.noise_seed" not in dispersed and isinstance(noise, int | float) and noise > 0:
+        ss = np.random.SeedSequence(int(seed), spawn_key=(int(index), 1))
+        noise_seed = int(ss.generate_state(1)[0] & 0x7FFFFFFF)
+        _set_key(scenario, "plant.noise_seed", noise_seed)
+        dispersed["plant.noise_seed"] = noise_seed
+    if validate:
+        try:
+            validate_scenario(scenario)
+        except ValueError as exc:
+            raise DispersionError(f"trial {index}: {exc}") from None
+    return TrialSpec(int(index), int(seed), scenario, dispersed)
+
+
+# -- resolution of a (validated) trial scenario ---------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class TrialConfig:
+    """What the engines need from a trial scenario (node defaults filled in)."""
+
+    rate_hz: float  #: sample rate [Hz]
+    period_ns: int  #: round(1e9 / rate_hz) [ns]
+    n_last: int  #: the last sample's index N = round(duration_s · rate_hz)
+    delay_samples: int  #: transport delay [samples]
+    controller: ControllerParams
+    plant: PlantParams
+    trajectory: Trajectory
+    reference_key: str  #: the reference section as canonical JSON (batch grouping)
+    max_attitude_norm: float  #: the controller node's input bound [-]
+
+
+def _node_values(raw: Mapping[str, Any], section: str, params: Sequence[Any]) -> dict[str, Any]:
+    values = {s.name: copy.copy(s.default) for s in params}
+    given = raw.get(section) or {}
+    for key, v in given.items():
+        d = values.get(key)
+        if isinstance(d, bool | str):
+            values[key] = v
+        elif isinstance(d, int):
+            values[key] = number_from_text(v, integer=True)
+        elif isinstance(d, list) and isinstance(v, list):
+            values[key] = [number_from_text(x) for x in v]
+        else:
+            values[key] = number_from_text(v)
+    return values
+
+
+def trial_config(scenario: Mapping[str, Any]) -> TrialConfig:
+    """Resolve a trial scenario's raw mapping (validated by ``make_trial``) for the engines.
+
+    Parameters
+    ----------
+    scenario : mapping
+        ``TrialSpec.scenario``.
+
+    Returns
+    -------
+    TrialConfig
+    """
+    from attitude_ctrl import controller_node, reference_node
+    from sim_plant import plant_node
+
+    rate = float(number_from_text(scenario.get("rate_hz", 100.0)))
+    duration = float(number_from_text(scenario.get("duration_s", 120.0)))
+    delay = int(number_from_text(scenario.get("transport_delay_samples", 0), integer=True))
+    ctrl = _node_values(scenario, "controller", controller_node.PARAMS)
+    plant = _node_values(scenario, "plant", plant_node.PARAMS)
+    plant.update(rate_hz=rate, duration_s=duration, transport_delay_samples=delay)
+    ref = _node_values(scenario, "reference", reference_node.PARAMS)
+    raw_ref = scenario.get("reference") or {}
+    params = {k: [number_from_text(x) for x in v] if isinstance(v, list) else number_from_text(v)
+              for k, v in (raw_ref.get("params") or {}).items()}
+    traj = make_trajectory(ref["trajectory"], params, max_mrp_norm=ref["max_mrp_norm"],
+                           duration_s=duration)
+    key = json.dumps({"trajectory": ref["trajectory"], "params": params}, sort_keys=True)
+    return TrialConfig(rate_hz=rate, period_ns=round(1e9 / rate), n_last=round(duration * rate),
+                       delay_samples=delay, controller=controller_node.controller_params(ctrl),
+                       plant=plant_node.plant_params(plant), trajectory=traj,
+                       reference_key=key, max_attitude_norm=float(ctrl["max_attitude_norm"]))
+
+
+def second_marks(period_ns: int, n_last: int) -> np.ndarray:
+    """Indices of the first sample at or after each whole second (the 1 Hz decimation)."""
+    n_seconds = (n_last * period_ns) // 1_000_000_000
+    j = np.arange(n_seconds + 1, dtype=np.int64)
+    return -((-j * 1_000_000_000) // period_ns)  # ceil(j s / period)
+
+
+def omega_limit(options: Mapping[str, Any] | None) -> float:
+    """The runaway-rate bound [rad/s] of ``options``."""
+    lim = float((options or {}).get("omega_limit_rad_s", DEFAULT_OMEGA_LIMIT_RAD_S))
+    if not lim > 0:
+        raise ValueError("omega_limit_rad_s: must be > 0")
+    return lim
+
+
+def theta_dict(theta: np.ndarray) -> dict[str, float]:
+    """θ̂ as summary.json writes it: {J11: .., ..., J23: ..} [kg·m²]."""
+    return dict(zip(THETA_ORDER, (float(x) for x in theta), strict=True))
+
+
+def gyro_rng(spec: TrialSpec) -> np.random.Generator:
+    """The generator of the mrp_feedback baseline's gyro noise for this trial."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(
+        spec.seed, spawn_key=(spec.index, 2))))
+
+
+def failed(spec: TrialSpec, controller: str, exc: BaseException) -> TrialResult:
+    """The result of a trial that raised."""
+    tb = traceback.extract_tb(exc.__traceback__)
+    where = f" ({tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
+    return TrialResult(spec.index, controller, "failed", {}, [],
+                       error=f"{type(exc).__name__}: {exc}{where}")
+
+
+def run_scalar(spec: TrialSpec, controller: str, *, options: Mapping[str, Any] | None = None,
+               record: bool = False) -> TrialResult:
+    """Fly one trial with one controller in the scalar in-process loop (the reference).
+
+    Parameters
+    ----------
+    spec : TrialSpec
+        The trial.
+    controller : str
+        One of CONTROLLERS.
+    options : mapping, optional
+        Module docstring.
+    record : bool
+        Keep the per-sample series in ``TrialResult.series``.
+
+    Returns
+    -------
+    TrialResult
+        Status "ok", "diverged" or "failed" (never raises for a bad trial).
+    """
+    try:
+        return _run_scalar(spec, controller, options, record)
+    except Exception as exc:
+        return failed(spec, controller, exc)
+
+
+def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None,
+                record: bool) -> TrialResult:
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller: {controller!r} is not one of {', '.join(CONTROLLERS)}")
+    cfg = trial_config(spec.scenario)
+    w_lim2 = omega_limit(options) ** 2
+    plant = RigidBodyPlant(cfg.plant)
+    J_B = cfg.plant.J_B
+    mrp: MrpFeedback | None = None
+    ctrl: AdaptiveController | None = None
+    if controller == "mrp_feedback":
+        mp = MrpFeedbackParams.from_mapping((options or {}).get("mrp_feedback"))
+        mrp = MrpFeedback(mp, J_B, gyro_rng(spec) if mp.gyro_noise_std_rad_s > 0 else None)
+    elif controller == "known_inertia":
+        ctrl = AdaptiveController(known_inertia_params(cfg.controller, J_B))
+    else:
+        ctrl = AdaptiveController(cfg.controller)
+    loop = LoopExecutive(LoopParams(period_ns=cfg.period_ns, delay_samples=cfg.delay_samples),
+                         plant.step)
+    n_last = cfg.n_last
+    rows = n_last + 1
+    t = np.arange(rows) * (cfg.period_ns * 1e-9)
+    e_n = np.full(rows, np.nan)
+    tau_n = np.full(rows, np.nan)
+    rec = {name: np.full((rows, m), np.nan) for name, m in
+           (("e", 3), ("tau_B", 3), ("theta_hat", 6), ("sigma_BN", 3), ("omega_BN_B", 3))} \
+        if record else {}
+    max2 = cfg.max_attitude_norm ** 2
+    node_rejected = 0
+    tau = np.zeros(3)
+    e = np.zeros(3)
+    theta = ctrl.theta_hat if ctrl is not None else mrp.theta_hat  # type: ignore[union-attr]
+    status = "ok"
+    n = 0
+    traj = cfg.trajectory
+    for n in range(rows):
+        stamp = n * cfg.period_ns
+        ref = traj.sample(stamp * 1e-9)
+        q = plant.measurement()
+        ss = float(q @ q)
+        if not ss <= max2:  # the controller node's input rule (also catches non-finite)
+            node_rejected += 1
+        elif mrp is not None:
+            tau = mrp.step(stamp, q, plant.omega_BN_B, ref)
+            e = mrp.e
+        else:
+            tau, tel = ctrl.step(stamp, q, ref)  # type: ignore[union-attr]
+            e = tel.e
+            theta = tel.theta_hat
+        loop.command(stamp, tau)
+        e_n[n] = math.sqrt(float(e @ e))
+        tau_n[n] = math.sqrt(float(tau @ tau))
+        w = plant.omega_BN_B
+        if record:
+            rec["e"][n] = e
+            rec["tau_B"][n] = tau
+            rec["theta_hat"][n] = theta
+            rec["sigma_BN"][n] = plant.sigma_BN
+            rec["omega_BN_B"][n] = w
+        if not (float(w @ w) <= w_lim2 and math.isfinite(tau_n[n])):
+            status = "diverged"
+            break
+        if n == n_last:
+            break
+        loop.advance(stamp + cfg.period_ns)
+    n_run = n + 1
+    acc = ErrorMetrics(1)
+    acc.update(t[:n_run], e_n[:n_run, None], tau_n[:n_run, None])
+    metrics: dict[str, Any] = dict(acc.run_result(0))
+    core_rej = 0
+    restarts = 0
+    if ctrl is not None:
+        core_rej = (ctrl.n_rejected_measurement + ctrl.n_rejected_reference
+                    + ctrl.n_rejected_stamp + ctrl.n_rejected_output)
+        restarts = ctrl.n_restarts
+    metrics.update(theta_hat_final=theta_dict(theta), filter_restarts=restarts,
+                   rejections=node_rejected + core_rej, samples=n_run,
+                   t_end_s=float(t[n_run - 1]))
+    marks = second_marks(cfg.period_ns, n_last)
+    e1 = [float(e_n[k]) for k in marks if k < n_run]
+    series = None
+    if record:
+        series = {"t_s": t[:n_run].copy(), **{k: v[:n_run].copy() for k, v in rec.items()}}
+    return TrialResult(spec.index, controller, status, metrics, e1, None, series)

@@ -1,0 +1,193 @@
+"""Run metrics of the attitude error and torque, one implementation for every caller.
+
+A run's summary.json (``attitude_log.report.summary``) and a campaign trial's metrics
+(``attitude_campaign``, both engines) come from ``ErrorMetrics``: a streaming reduction
+over the samples, fed in blocks of rows, vectorized over a batch of runs (columns), with
+per-run row counts so that a run stopped early (a diverged trial) ends where it stopped.
+``error_metrics`` is the one-run form of it.
+
+Metrics (names as in summary.json):
+
+* ``e_norm_final`` [-]: |e| at the last sample.
+* ``e_rms`` [-]: sqrt(mean over the samples of |e|²).
+* ``time_e_below_<thr>_s`` [s] for ``thr`` in ``THRESHOLDS`` (``time_e_below_0.01_s``...):
+  the first sample time after which |e| stays below ``thr`` (the first sample's time if it
+  never reaches it; None when the last sample is not below).
+* ``torque_norm_max_N_m`` [N·m]: the largest |τ| over the samples.
+* ``torque_effort_N2_m2_s`` [N²·m²·s]: Σ_k |τ_k|² (t_{k+1} − t_k), each sample's command
+  held until the next sample (the last one acts over no interval).
+
+Pure numpy, no rclpy.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["THRESHOLDS", "ErrorMetrics", "error_metrics", "metric_names", "settle_time"]
+
+#: |e| thresholds of the settle times [-]
+THRESHOLDS: tuple[float, ...] = (1e-2, 1e-3)
+
+
+def metric_names() -> tuple[str, ...]:
+    """The names ``ErrorMetrics.result`` returns, in order."""
+    return ("e_norm_final", "e_rms", *(f"time_e_below_{thr:g}_s" for thr in THRESHOLDS),
+            "torque_norm_max_N_m", "torque_effort_N2_m2_s")
+
+
+def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | None:
+    """First time after which ``norm`` stays below ``threshold`` [s]; None if it never does
+    (``t`` [s] and ``norm`` (n,) of one run; ``error_metrics`` gives the same value)."""
+    acc = ErrorMetrics(1, (threshold,))
+    norm = np.asarray(norm, dtype=float)
+    acc.update(np.asarray(t, dtype=float), norm[:, None], np.zeros((len(norm), 1)))
+    return acc.run_result(0)[f"time_e_below_{threshold:g}_s"]
+
+
+class ErrorMetrics:
+    """Streaming metrics of ``n_runs`` runs sampled on common times.
+
+    ``update`` takes consecutive blocks of samples: times (m,) [s], |e| (m, n_runs) [-],
+    |τ| (m, n_runs) [N·m], and optionally how many leading rows of the block each run has
+    (a run that stopped). ``result`` gives, per metric name, an array over the runs (NaN
+    for a settle time that is None, or for a run with no sample).
+
+    Parameters
+    ----------
+    n_runs : int
+        Number of runs (columns).
+    thresholds : tuple of float
+        The |e| thresholds of the settle times [-].
+    """
+
+    def __init__(self, n_runs: int, thresholds: tuple[float, ...] = THRESHOLDS) -> None:
+        self.n_runs = n = int(n_runs)
+        self.thresholds = tuple(thresholds)
+        self.count = np.zeros(n, dtype=np.int64)
+        self.sum_e2 = np.zeros(n)
+        self.e_final = np.full(n, np.nan)
+        self.tau_max = np.full(n, np.nan)
+        self.effort = np.zeros(n)
+        self.t_first = np.full(n, np.nan)
+        self.settle = np.full((len(self.thresholds), n), np.nan)  # NaN: nothing above yet
+        self.pending = np.zeros((len(self.thresholds), n), dtype=bool)  # last row above
+        self.any_above = np.zeros((len(self.thresholds), n), dtype=bool)
+        self._tau2_last = np.zeros(n)  # |τ|² of each run's last row so far
+        self._t_last = np.full(n, np.nan)
+
+    def update(self, t_s: np.ndarray, e_norm: np.ndarray, torque_norm: np.ndarray,
+               rows: np.ndarray | None = None) -> None:
+        """Consume a block of samples.
+
+        Parameters
+        ----------
+        t_s : ndarray (m,)
+            Sample times [s], after the previous block's.
+        e_norm : ndarray (m, n_runs)
+            |e| [-].
+        torque_norm : ndarray (m, n_runs)
+            |τ| [N·m].
+        rows : ndarray (n_runs,) of int, optional
+            Leading rows of the block that belong to each run (default all m); a run with
+            fewer has stopped and takes no later rows.
+        """
+        t = np.asarray(t_s, dtype=float)
+        m = len(t)
+        if m == 0:
+            return
+        e = np.asarray(e_norm, dtype=float).reshape(m, self.n_runs)
+        tn = np.asarray(torque_norm, dtype=float).reshape(m, self.n_runs)
+        full = rows is None or bool(np.all(np.asarray(rows) >= m))
+        if full:
+            r = np.full(self.n_runs, m)
+            valid = None
+        else:
+            r = np.minimum(np.asarray(rows, dtype=np.int64), m)
+            valid = np.arange(m)[:, None] < r[None, :]
+        has = r > 0
+        first = has & (self.count == 0)
+        self.t_first[first] = t[0]
+        e2 = e * e if valid is None else np.where(valid, e * e, 0.0)
+        self.sum_e2 += e2.sum(axis=0)
+        last = np.maximum(r - 1, 0)
+        cols = np.arange(self.n_runs)
+        self.e_final = np.where(has, e[last, cols], self.e_final)
+        tmax = (tn if valid is None else np.where(valid, tn, -np.inf)).max(axis=0)
+        self.tau_max = np.where(has, np.fmax(self.tau_max, tmax), self.tau_max)
+        tau2 = tn * tn
+        dt = np.diff(t)
+        inner = tau2[:-1] * dt[:, None]
+        if valid is not None:
+            inner = np.where(valid[1:], inner, 0.0)
+        cont = has & (self.count > 0)  # the previous block's last command held until t[0]
+        self.effort += inner.sum(axis=0) + np.where(cont, self._tau2_last * (t[0] - self._t_last),
+                                                    0.0)
+        self._tau2_last = np.where(has, tau2[last, cols], self._tau2_last)
+        self._t_last = np.where(has, t[last], self._t_last)
+        for i, thr in enumerate(self.thresholds):
+            above = e >= thr if valid is None else (e >= thr) & valid
+            blk_any = above.any(axis=0)
+            last_above = m - 1 - np.argmax(above[::-1], axis=0)
+            # runs whose last above-row is inside the block: settle after it (None if it is
+            # the run's last row so far: pending until a later row shows)
+            inside = blk_any & (last_above < last)
+            at_end = blk_any & (last_above >= last)
+            nxt = np.minimum(last_above + 1, m - 1)
+            self.settle[i] = np.where(inside, t[nxt], self.settle[i])
+            resolved = has & ~blk_any & self.pending[i]  # pending from before, now below
+            self.settle[i] = np.where(resolved, t[0], self.settle[i])
+            self.pending[i] = np.where(has, at_end, self.pending[i])
+            self.any_above[i] |= blk_any
+        self.count += r
+
+    def result(self) -> dict[str, np.ndarray]:
+        """Per metric name (``metric_names()``), an array over the runs."""
+        n = np.where(self.count > 0, self.count, 1)
+        out: dict[str, np.ndarray] = {
+            "e_norm_final": self.e_final.copy(),
+            "e_rms": np.where(self.count > 0, np.sqrt(self.sum_e2 / n), np.nan),
+        }
+        for i, thr in enumerate(self.thresholds):
+            s = np.where(self.any_above[i], self.settle[i], self.t_first)
+            out[f"time_e_below_{thr:g}_s"] = np.where(self.pending[i], np.nan, s)
+        out["torque_norm_max_N_m"] = self.tau_max.copy()
+        out["torque_effort_N2_m2_s"] = np.where(self.count > 0, self.effort, np.nan)
+        return out
+
+    def run_result(self, j: int) -> dict[str, float | None]:
+        """The metrics of run ``j`` as plain floats (None for a settle time never reached)."""
+        res = self.result()
+        out: dict[str, float | None] = {}
+        for name, arr in res.items():
+            x = float(arr[j])
+            out[name] = None if (name.startswith("time_e_below") and np.isnan(x)) else x
+        return out
+
+
+def error_metrics(t_s: np.ndarray, e: np.ndarray, torque_B: np.ndarray,
+                  thresholds: tuple[float, ...] = THRESHOLDS) -> dict[str, Any]:
+    """The metrics (module docstring) of one run.
+
+    Parameters
+    ----------
+    t_s : ndarray (n,)
+        Sample times [s].
+    e : ndarray (n, 3)
+        Attitude error q_d − q [-].
+    torque_B : ndarray (n, 3)
+        Commanded torque at each sample [N·m].
+    thresholds : tuple of float
+        |e| thresholds of the settle times [-].
+
+    Returns
+    -------
+    dict
+        Metric name -> float (None for a settle time never reached).
+    """
+    acc = ErrorMetrics(1, thresholds)
+    acc.update(np.asarray(t_s, dtype=float), np.linalg.norm(np.asarray(e, dtype=float), axis=1),
+               np.linalg.norm(np.asarray(torque_B, dtype=float), axis=1))
+    return acc.run_result(0)
