@@ -1,6 +1,7 @@
-"""Monte Carlo campaigns: dispersed trials of a scenario, baseline controllers side by side.
+"""Monte Carlo campaigns: dispersed trials of the attitude loop, controllers side by side,
+on one machine or a Dask cluster (``attitude-campaign``, docs/campaigns.md).
 
-``dispersions`` (distributions on scenario keys), ``trial`` (a trial's spec and result, the
-scalar reference engine), ``batch`` (the vectorized ``core`` engine), ``baselines``
-(``known_inertia`` and Basilisk's ``mrpFeedback`` law).
+Numerics: ``dispersions`` (distributions on scenario keys), ``trial`` (a trial's spec and
+result, the scalar reference engine), ``batch`` (the vectorized ``core`` engine),
+``baselines`` (``known_inertia`` and Basilisk's ``mrpFeedback`` law).
 """
