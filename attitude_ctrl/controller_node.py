@@ -22,49 +22,20 @@ from rclpy.node import Node
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
-from attitude_common.params import SCHED_PRIORITY, NodeConfigError, ParamSpec, apply_sched_priority
+from attitude_common.params import apply_sched_priority
 from attitude_common.ros_util import LeanSpinner, declare_parameters, qos_profile, run_node
 from attitude_ctrl.controller import (
     STATUS_INITIALIZED,
     STATUS_RESTARTED,
     AdaptiveController,
-    ControllerParams,
     ControllerTelemetry,
 )
+from attitude_ctrl.node_params import CONTROLLER_PARAMS, controller_params
 from attitude_ctrl.reference import ReferenceSample
 from attitude_ctrl.reference_buffer import ReferenceBuffer
 from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
 
-PARAMS = (
-    ParamSpec("k_s", 49.0, "extra gain k_s > 0; filter and feedback gain k = 1 + k_s "
-              "(paper: k = 50)", "-", low=1e-12),
-    ParamSpec("gamma", [5e4, 5e4, 5e4, 1e5, 1e5, 1e5],
-              "diagonal of the adaptation gain Gamma, order J11 J22 J33 J12 J13 J23, all > 0",
-              "kg*m^2 per (unit error * s)"),
-    ParamSpec("theta_hat0", [0.0] * 6,
-              "initial inertia estimate, order J11 J22 J33 J12 J13 J23", "kg*m^2"),
-    ParamSpec("torque_limit_N_m", 0.0, "per-axis saturation of the commanded torque; "
-              "0 disables it", "N*m", low=0.0),
-    ParamSpec("discretization", "foh", "filter discretization", choices=("foh", "zoh")),
-    ParamSpec("integration", "trapezoid", "integration of the eq. 30 integrals",
-              choices=("trapezoid", "rectangular")),
-    ParamSpec("max_step_s", 0.5, "a sample interval longer than this restarts the filter "
-              "(p = k e); the estimate is kept", "s", low=1e-6),
-    ParamSpec("time_mode", "lockstep", "how samples pair with references: lockstep = the "
-              "reference at exactly the sample's stamp; realtime = the newest reference "
-              "extrapolated to it", choices=("lockstep", "realtime")),
-    ParamSpec("reference_max_age_s", 0.5, "realtime: the largest |sample stamp - reference "
-              "stamp| bridged by extrapolation", "s", low=1e-6),
-    ParamSpec("max_attitude_norm", 100.0, "attitude samples with |q| above this are "
-              "rejected as implausible (|q| = 100 is an eigenangle of 357.7 deg)", "-",
-              low=1e-6),
-    ParamSpec("status_period_s", 0.5, "stamp time between two copies of the state on "
-              "/controller/status (progress displays, ground stations); 0 = every sample",
-              "s", low=0.0, high=3600.0),
-    ParamSpec("buffer_size", 1000, "samples and references kept while waiting for their "
-              "partner", "messages", low=1, high=1_000_000),
-    SCHED_PRIORITY,
-)
+PARAMS = CONTROLLER_PARAMS
 
 ZERO3 = (0.0, 0.0, 0.0)
 
@@ -73,19 +44,6 @@ STATUS_CODES = {
     STATUS_INITIALIZED: ControllerState.STATUS_INITIALIZED,
     STATUS_RESTARTED: ControllerState.STATUS_OK,
 }
-
-
-def controller_params(values: dict) -> ControllerParams:
-    """The core's frozen parameters from the node's declared values."""
-    try:
-        return ControllerParams(
-            k_s=values["k_s"], gamma=tuple(values["gamma"]),
-            theta_hat0=tuple(values["theta_hat0"]),
-            torque_limit_N_m=values["torque_limit_N_m"] or None,
-            discretization=values["discretization"], integration=values["integration"],
-            max_step_s=values["max_step_s"])
-    except ValueError as exc:
-        raise NodeConfigError(str(exc)) from None
 
 
 def reference_from_cdr(ref: cdr.ReferenceSampleCdr) -> ReferenceSample:

@@ -21,7 +21,7 @@ from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
-from attitude_common.params import SCHED_PRIORITY, NodeConfigError, ParamSpec, apply_sched_priority
+from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.rclpy_internals import parameter_overrides
 from attitude_common.ros_util import (
     LeanSpinner,
@@ -30,6 +30,7 @@ from attitude_common.ros_util import (
     run_node,
     stamp_to_ns,
 )
+from attitude_ctrl.node_params import REFERENCE_PARAMS
 from attitude_ctrl.reference import (
     TRAJECTORY_NAMES,
     LeadSchedule,
@@ -40,29 +41,7 @@ from attitude_ctrl.reference import (
 )
 from msg_defs.msg import AttitudeReference
 
-PARAMS = (
-    ParamSpec("trajectory", "paper", "desired-attitude trajectory", choices=TRAJECTORY_NAMES),
-    ParamSpec("max_mrp_norm", 10.0, "refuse a trajectory whose |q_d| exceeds this (10 = an "
-              "eigenangle within ~23 deg of the 360 deg MRP singularity)", "-", low=1e-6),
-    ParamSpec("duration_s", 3600.0, "time span over which the bound is checked", "s",
-              low=0.0),
-    ParamSpec("time_mode", "lockstep", "lockstep: one reference per sample stamp, paced by "
-              "/clock; realtime: a timer at rate_hz", choices=("lockstep", "realtime")),
-    ParamSpec("rate_hz", 100.0, "realtime: publication rate; lockstep: the sample grid "
-              "(stamps k / rate_hz), which must be the plant's rate_hz", "Hz", low=0.1,
-              high=10000.0),
-    ParamSpec("lockstep_lead_s", 0.1, "lockstep: at a /clock tick t, publish the references "
-              "of every sample up to t + this; must be >= the plant's clock_period_s, or the "
-              "loop waits for references that come only at the next tick", "s", low=0.0,
-              high=60.0),
-    ParamSpec("epoch_ns", 0, "ROS time at which the trajectory's t = 0 (realtime: 0 means "
-              "the node's start, or the stamp of the launcher's start signal)", "ns", low=0),
-    ParamSpec("wait_for_start", False, "realtime: publish nothing until the launcher's start "
-              "signal, whose stamp becomes epoch_ns"),
-    ParamSpec("frame_id", "inertial", "frame_id of the published references"),
-    SCHED_PRIORITY,
-)
-
+PARAMS = REFERENCE_PARAMS
 
 class ReferenceNode(Node):
     """Thin wrapper: Trajectory.sample(t) -> AttitudeReference."""

@@ -22,9 +22,9 @@ import yaml
 
 from attitude_common.numeric import integral_hint, number_from_text
 from attitude_common.params import NodeConfigError, ParamSpec
-from attitude_ctrl import controller_node, reference_node
+from attitude_ctrl.node_params import CONTROLLER_PARAMS, REFERENCE_PARAMS, controller_params
 from attitude_ctrl.reference import make_trajectory, trajectory_parameter_names
-from sim_plant import plant_node
+from sim_plant.node_params import PLANT_PARAMS, plant_params
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 RUN_KEYS = {
@@ -211,9 +211,9 @@ def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> S
     if sc.transport_delay_samples < 0:
         raise ScenarioError("transport_delay_samples: must be >= 0")
 
-    ref = _section(raw, "reference", reference_node.PARAMS, frozenset({"params"}))
-    ctrl = _section(raw, "controller", controller_node.PARAMS)
-    plant = _section(raw, "plant", plant_node.PARAMS)
+    ref = _section(raw, "reference", REFERENCE_PARAMS, frozenset({"params"}))
+    ctrl = _section(raw, "controller", CONTROLLER_PARAMS)
+    plant = _section(raw, "plant", PLANT_PARAMS)
     from attitude_log import recorder_node  # heavy import, only needed here
 
     rec = _section(raw, "recorder", recorder_node.param_specs(), frozenset({"output_dir"}))
@@ -241,8 +241,8 @@ def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> S
     try:
         make_trajectory(ref["trajectory"], traj_params, max_mrp_norm=ref["max_mrp_norm"],
                         duration_s=ref["duration_s"])
-        controller_node.controller_params(ctrl)
-        plant_node.plant_params(plant)
+        controller_params(ctrl)
+        plant_params(plant)
     except (ValueError, NodeConfigError) as exc:
         raise ScenarioError(str(exc)) from None
     ref_flat = dict(ref)
@@ -283,7 +283,7 @@ def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:
     an empty ``key_file`` with ``start_emulator`` makes the launcher generate a per-run key.
     ``mode: lockstep`` needs a device that steps (the emulator does: ``--lockstep``).
     """
-    from attitude_hil import bridge as hil_bridge
+    from attitude_hil.node_params import BRIDGE_PARAMS
 
     if sc.transport_delay_samples:
         raise ScenarioError("transport_delay_samples: not available with plant_kind hil (the "
@@ -297,7 +297,7 @@ def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:
     emu_given = given.pop("emulator", None) or {}
     if not isinstance(emu_given, dict):
         raise ScenarioError("hil.emulator: expected a mapping of fault settings")
-    specs = tuple(s for s in hil_bridge.PARAMS if s.name not in HIL_LAUNCHER_SET)
+    specs = tuple(s for s in BRIDGE_PARAMS if s.name not in HIL_LAUNCHER_SET)
     by_name = {s.name: s for s in specs}
     for key in given:
         if key not in by_name:

@@ -65,6 +65,19 @@ def test_imports_without_rclpy() -> None:
     assert proc.returncode == 0, proc.stderr
 
 
+def test_every_shipped_scenario_loads_without_rclpy() -> None:
+    """The parameter specs (``attitude_common.params``, the ``node_params`` modules) are
+    rclpy-free, so a campaign worker can check scenarios without ROS. ~1.5 s (a subprocess)."""
+    code = ("import sys; from launch_scripts import scenario; "
+            "names = sorted(p.stem for p in scenario.SCENARIO_DIR.glob('*.yaml')); "
+            "assert len(names) >= 7, names; "
+            "[scenario.load(n) for n in names]; "
+            "assert 'rclpy' not in sys.modules, 'rclpy imported'")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=False, cwd=Path(__file__).parents[2])
+    assert proc.returncode == 0, proc.stderr
+
+
 # --------------------------------------------------------------------------- scenario files
 
 

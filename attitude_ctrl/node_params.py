@@ -1,0 +1,79 @@
+"""The declared parameters of the reference and controller nodes, importable without rclpy.
+
+The nodes declare these specs (``attitude_common.ros_util.declare_parameters``); the scenario
+schema (``launch_scripts.scenario``) checks a scenario file against the same specs and builds
+the core's frozen parameters (``controller_params``) without starting ROS.
+"""
+
+from __future__ import annotations
+
+from attitude_common.params import SCHED_PRIORITY, NodeConfigError, ParamSpec
+from attitude_ctrl.controller import ControllerParams
+from attitude_ctrl.reference import TRAJECTORY_NAMES
+
+REFERENCE_PARAMS = (
+    ParamSpec("trajectory", "paper", "desired-attitude trajectory", choices=TRAJECTORY_NAMES),
+    ParamSpec("max_mrp_norm", 10.0, "refuse a trajectory whose |q_d| exceeds this (10 = an "
+              "eigenangle within ~23 deg of the 360 deg MRP singularity)", "-", low=1e-6),
+    ParamSpec("duration_s", 3600.0, "time span over which the bound is checked", "s",
+              low=0.0),
+    ParamSpec("time_mode", "lockstep", "lockstep: one reference per sample stamp, paced by "
+              "/clock; realtime: a timer at rate_hz", choices=("lockstep", "realtime")),
+    ParamSpec("rate_hz", 100.0, "realtime: publication rate; lockstep: the sample grid "
+              "(stamps k / rate_hz), which must be the plant's rate_hz", "Hz", low=0.1,
+              high=10000.0),
+    ParamSpec("lockstep_lead_s", 0.1, "lockstep: at a /clock tick t, publish the references "
+              "of every sample up to t + this; must be >= the plant's clock_period_s, or the "
+              "loop waits for references that come only at the next tick", "s", low=0.0,
+              high=60.0),
+    ParamSpec("epoch_ns", 0, "ROS time at which the trajectory's t = 0 (realtime: 0 means "
+              "the node's start, or the stamp of the launcher's start signal)", "ns", low=0),
+    ParamSpec("wait_for_start", False, "realtime: publish nothing until the launcher's start "
+              "signal, whose stamp becomes epoch_ns"),
+    ParamSpec("frame_id", "inertial", "frame_id of the published references"),
+    SCHED_PRIORITY,
+)
+
+CONTROLLER_PARAMS = (
+    ParamSpec("k_s", 49.0, "extra gain k_s > 0; filter and feedback gain k = 1 + k_s "
+              "(paper: k = 50)", "-", low=1e-12),
+    ParamSpec("gamma", [5e4, 5e4, 5e4, 1e5, 1e5, 1e5],
+              "diagonal of the adaptation gain Gamma, order J11 J22 J33 J12 J13 J23, all > 0",
+              "kg*m^2 per (unit error * s)"),
+    ParamSpec("theta_hat0", [0.0] * 6,
+              "initial inertia estimate, order J11 J22 J33 J12 J13 J23", "kg*m^2"),
+    ParamSpec("torque_limit_N_m", 0.0, "per-axis saturation of the commanded torque; "
+              "0 disables it", "N*m", low=0.0),
+    ParamSpec("discretization", "foh", "filter discretization", choices=("foh", "zoh")),
+    ParamSpec("integration", "trapezoid", "integration of the eq. 30 integrals",
+              choices=("trapezoid", "rectangular")),
+    ParamSpec("max_step_s", 0.5, "a sample interval longer than this restarts the filter "
+              "(p = k e); the estimate is kept", "s", low=1e-6),
+    ParamSpec("time_mode", "lockstep", "how samples pair with references: lockstep = the "
+              "reference at exactly the sample's stamp; realtime = the newest reference "
+              "extrapolated to it", choices=("lockstep", "realtime")),
+    ParamSpec("reference_max_age_s", 0.5, "realtime: the largest |sample stamp - reference "
+              "stamp| bridged by extrapolation", "s", low=1e-6),
+    ParamSpec("max_attitude_norm", 100.0, "attitude samples with |q| above this are "
+              "rejected as implausible (|q| = 100 is an eigenangle of 357.7 deg)", "-",
+              low=1e-6),
+    ParamSpec("status_period_s", 0.5, "stamp time between two copies of the state on "
+              "/controller/status (progress displays, ground stations); 0 = every sample",
+              "s", low=0.0, high=3600.0),
+    ParamSpec("buffer_size", 1000, "samples and references kept while waiting for their "
+              "partner", "messages", low=1, high=1_000_000),
+    SCHED_PRIORITY,
+)
+
+
+def controller_params(values: dict) -> ControllerParams:
+    """The core's frozen parameters from the node's declared values."""
+    try:
+        return ControllerParams(
+            k_s=values["k_s"], gamma=tuple(values["gamma"]),
+            theta_hat0=tuple(values["theta_hat0"]),
+            torque_limit_N_m=values["torque_limit_N_m"] or None,
+            discretization=values["discretization"], integration=values["integration"],
+            max_step_s=values["max_step_s"])
+    except ValueError as exc:
+        raise NodeConfigError(str(exc)) from None
