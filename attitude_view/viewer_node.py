@@ -1,0 +1,317 @@
+"""viewer: a live Rerun view of a running stack (``attitude-view``, or ``attitude-stack run
+--view``).
+
+Thin node over ``attitude_view.scene.Scene``. It subscribes like the recorder does, raw CDR
+decoded with the project's generated codecs (``attitude_common.cdr``), but never where it
+could hold the loop back: best-effort, volatile, keep-last ``queue_depth`` (1 by default)
+subscriptions, so a publisher never waits for it or resends to it and a slow viewer only
+ever sees the newest sample; it drains its queues every 1/``display_rate_hz`` (one wait
+set, no executor), and the scene logs at most ``display_rate_hz`` samples per topic per
+second. Only ``/stack/start`` (one transient-local message: the run's epoch) is reliable.
+
+The data go to a Rerun gRPC server on ``host`` (127.0.0.1 unless opened) that keeps
+``memory_limit_MB`` of history for late viewers, and the web viewer is served on the same
+host (``attitude_view.servers``); the URL is printed on stdout. ``mode:=native`` spawns
+the native viewer instead (needs a display).
+
+Where the plant is simulated, theta_hat is drawn with the true values from ``J_B`` (the
+launcher passes the scenario's; ``attitude-view --run DIR`` reads a run folder's
+``config.yaml``; the plant node itself serves no parameter services to ask).
+
+Run: ``attitude-view`` (flags below) or ``python -m attitude_view.viewer_node --ros-args
+-p web_port:=9090``. Exit 0 on SIGINT/SIGTERM, 2 for a bad parameter or a port in use (one
+line on stderr naming it), 1 on another failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import signal
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from attitude_common import interfaces as itf
+from attitude_common.mrp import theta_from_inertia
+from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
+from attitude_view import scene as sc
+from attitude_view.servers import (
+    DEFAULT_GRPC_PORT,
+    DEFAULT_HOST,
+    DEFAULT_MEMORY_LIMIT_MB,
+    DEFAULT_WEB_PORT,
+    MODES,
+    ViewError,
+    start_rerun,
+)
+
+if TYPE_CHECKING:
+    from rclpy.node import Node
+
+NODE_NAME = "viewer"
+APP_ID = "attitude_stack"
+EXIT_OK = 0
+EXIT_FAILED = 1
+SPIN_TIMEOUT_S = 0.1     # longest wait per turn [s]; bounds the reaction to a signal
+NO_J = [0.0] * 9         # J_B default: not given
+
+
+@dataclass(frozen=True)
+class ViewerConfig:
+    """The viewer's validated parameters."""
+
+    topics: tuple[str, ...]
+    display_rate_hz: float       # most updates per topic per second [Hz]
+    mode: str                    # web | native | none
+    host: str                    # bind address of both servers
+    grpc_port: int               # Rerun gRPC server port [-]
+    web_port: int                # web viewer port [-]
+    memory_limit_mb: int         # gRPC history kept for late viewers [MB]
+    queue_depth: int             # subscription history [messages]
+    theta_true: tuple[float, ...] | None   # from J_B [kg m^2], None: not known
+
+
+def param_specs() -> tuple[ParamSpec, ...]:
+    """The declared parameters."""
+    return (
+        ParamSpec("topics", list(sc.VIEW_TOPICS), "topics to show (from "
+                  "attitude_common.interfaces); a topic no node publishes is simply empty"),
+        ParamSpec("display_rate_hz", sc.DEFAULT_DISPLAY_RATE_HZ, "most updates of the view "
+                  "per topic per second of wall time; in (0, 30]", "Hz", low=0.0, high=30.0),
+        ParamSpec("mode", "web", "web: gRPC server + web viewer page; native: spawn the "
+                  "native viewer (needs a display); none: keep the data in memory",
+                  choices=MODES),
+        ParamSpec("host", DEFAULT_HOST, "address both servers bind; 127.0.0.1 serves this "
+                  "machine only, 0.0.0.0 every interface"),
+        ParamSpec("grpc_port", DEFAULT_GRPC_PORT, "TCP port of the Rerun gRPC server "
+                  "(0: any free port)", "-", low=0, high=65535),
+        ParamSpec("web_port", DEFAULT_WEB_PORT, "TCP port of the web viewer page", "-",
+                  low=1, high=65535),
+        ParamSpec("memory_limit_MB", DEFAULT_MEMORY_LIMIT_MB, "history the gRPC server keeps "
+                  "for viewers that connect late; the oldest data is dropped beyond it", "MB",
+                  low=1, high=1 << 20),
+        ParamSpec("queue_depth", 1, "history of each best-effort subscription; 1 keeps only "
+                  "the newest sample (what a display needs)", "messages", low=1, high=10000),
+        ParamSpec("J_B", list(NO_J), "true inertia of a simulated plant, row major, drawn "
+                  "beside theta_hat; all zero: not known (attitude-stack passes the "
+                  "scenario's; attitude-view --run DIR reads DIR/config.yaml)", "kg*m^2"),
+    )
+
+
+def config_from_values(values: Mapping[str, Any]) -> ViewerConfig:
+    """Check the declared parameters' values; NodeConfigError naming the parameter."""
+    raw = values["topics"]
+    names = [raw] if isinstance(raw, str) else [str(n) for n in raw or ()]
+    try:
+        topics = sc.check_topics(names, "topics")
+        rate = sc.check_rate(values["display_rate_hz"], "display_rate_hz")
+    except sc.SceneError as exc:
+        raise NodeConfigError(str(exc)) from None
+    mode = str(values["mode"])
+    if mode not in MODES:
+        raise NodeConfigError(f"mode: {mode!r} is not one of {', '.join(MODES)}")
+    host = str(values["host"]).strip()
+    if not host:
+        raise NodeConfigError("host: empty; 127.0.0.1 serves this machine only")
+    J = [float(x) for x in values["J_B"]]
+    theta: tuple[float, ...] | None = None
+    if any(J):
+        if len(J) != 9:
+            raise NodeConfigError(f"J_B: expected 9 values (row major 3x3) [kg*m^2], "
+                                  f"got {len(J)}")
+        import numpy as np
+
+        theta = tuple(float(x) for x in theta_from_inertia(np.array(J).reshape(3, 3)))
+    return ViewerConfig(topics=topics, display_rate_hz=rate, mode=mode, host=host,
+                        grpc_port=int(values["grpc_port"]), web_port=int(values["web_port"]),
+                        memory_limit_mb=int(values["memory_limit_MB"]),
+                        queue_depth=int(values["queue_depth"]), theta_true=theta)
+
+
+def display_qos(depth: int) -> Any:
+    """Best effort, volatile, keep last ``depth``: matches the stack's reliable publishers
+    (and the transient-local ones) without ever holding or slowing them."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+class Viewer:
+    """The subscriptions feeding one Scene (single-threaded: callbacks run in ``run``)."""
+
+    def __init__(self, node: Node, config: ViewerConfig, scene: sc.Scene) -> None:
+        from rclpy.qos import DurabilityPolicy, QoSProfile
+
+        from attitude_common.msg_types import message_class
+
+        self.node = node
+        self.config = config
+        self.scene = scene
+        self.rejected: dict[str, int] = {}
+        self.subscriptions = []
+        qos = display_qos(config.queue_depth)
+        for name in config.topics:
+            spec = itf.topic_by_name(name)
+            self.subscriptions.append(node.create_subscription(
+                message_class(spec.type), name, functools.partial(self._on_message, name),
+                qos, raw=True))
+        self.subscriptions.append(node.create_subscription(
+            message_class(itf.START.type), itf.START.name,
+            functools.partial(self._on_message, itf.START.name),
+            QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True))
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        try:
+            sample = sc.DECODERS[topic](data)
+        except ValueError as exc:   # CdrError: count it, never crash on a bad message
+            n = self.rejected[topic] = self.rejected.get(topic, 0) + 1
+            if n == 1 or n % 1000 == 0:
+                self.node.get_logger().warning(f"{topic}: rejected {n} undecodable "
+                                               f"messages ({exc})")
+            return
+        self.scene.update(topic, sample, time.monotonic())
+
+
+def run(node: Node, config: ViewerConfig, stop: threading.Event) -> int:
+    """Serve the view until ``stop`` is set."""
+    import rerun as rr
+
+    from attitude_common.ros_util import LeanSpinner
+
+    rec = rr.RecordingStream(APP_ID)
+    view = start_rerun(rec, mode=config.mode, host=config.host, grpc_port=config.grpc_port,
+                       web_port=config.web_port, memory_limit_mb=config.memory_limit_mb,
+                       blueprint=sc.blueprint(), flags=("grpc_port", "web_port"))
+    try:
+        scene = sc.Scene(rec, display_rate_hz=config.display_rate_hz,
+                         theta_true=config.theta_true)
+        viewer = Viewer(node, config, scene)
+        spinner = LeanSpinner(node, viewer.subscriptions)
+        print(f"viewer: open {view.url}" if view.url else "viewer: in memory", flush=True)
+        node.get_logger().info(f"viewer ready: {', '.join(config.topics)} at most "
+                               f"{config.display_rate_hz:g} Hz -> {view.url or 'memory'}")
+        period = 1.0 / config.display_rate_hz
+        while not stop.is_set():
+            spinner.spin_once(SPIN_TIMEOUT_S)
+            stop.wait(period)   # one wake-up per display period: the queues keep the newest
+        node.get_logger().info(f"viewer: shown {scene.shown} of {scene.offered}; "
+                               f"rejected {viewer.rejected}")
+    finally:
+        view.close()
+        rec.flush(timeout_sec=2.0)
+    return EXIT_OK
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    """The flags as ``-p name:=value`` ROS overrides."""
+    out: list[str] = []
+    pairs = {"mode": args.mode, "host": args.host, "grpc_port": args.grpc_port,
+             "web_port": args.web_port, "display_rate_hz": args.rate,
+             "memory_limit_MB": args.memory_limit_mb}
+    for name, value in pairs.items():
+        if value is not None:
+            out += ["-p", f"{name}:={value}"]
+    if args.topics:
+        out += ["-p", f"topics:=[{','.join(args.topics)}]"]
+    if args.run is not None:
+        J = inertia_of_run(args.run)
+        if J:
+            out += ["-p", f"J_B:=[{','.join(repr(float(x)) for x in J)}]"]
+    return out
+
+
+def inertia_of_run(run_dir: Path) -> list[float] | None:
+    """J_B [kg m^2] of a run folder's simulated plant (``config.yaml``); None for a HIL
+    run; NodeConfigError naming ``--run`` when the folder has no readable config."""
+    import yaml
+
+    path = Path(run_dir) / "config.yaml"
+    try:
+        config = yaml.safe_load(path.read_text(encoding="utf-8"))
+        if config.get("plant_kind", "sim") != "sim":
+            return None
+        return [float(x) for x in config["plant"]["J_B"]]
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError, ValueError) as exc:
+        raise NodeConfigError(f"--run: {path}: no simulated plant's J_B ({exc})") from None
+
+
+def parse_cli(argv: Sequence[str]) -> list[str]:
+    """``attitude-view`` flags -> rclpy arguments (flags before ``--ros-args``)."""
+    argv = list(argv)
+    cut = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
+    p = argparse.ArgumentParser(
+        prog="attitude-view", description="Live Rerun view of a running attitude stack "
+        "(see docs/live_view.md). Any --ros-args -p name:=value override also works.")
+    p.add_argument("--mode", choices=MODES, help="web (default), native or none")
+    p.add_argument("--host", help=f"bind address of both servers (default {DEFAULT_HOST})")
+    p.add_argument("--grpc-port", type=int, help=f"gRPC port (default {DEFAULT_GRPC_PORT})")
+    p.add_argument("--web-port", type=int, help=f"web page port (default {DEFAULT_WEB_PORT})")
+    p.add_argument("--rate", type=float, help="display rate [Hz], at most 30 (default 30)")
+    p.add_argument("--memory-limit-mb", type=int,
+                   help=f"gRPC history [MB] (default {DEFAULT_MEMORY_LIMIT_MB})")
+    p.add_argument("--topics", nargs="+", help="topics to show (default: all of the view)")
+    p.add_argument("--run", type=Path, help="the run folder of the running stack: its "
+                   "config.yaml gives the simulated plant's true inertia")
+    args = p.parse_args(argv[1:cut])
+    ros = argv[cut:]
+    extra = _overrides(args)
+    if extra:
+        ros = (ros or ["--ros-args"]) + extra
+    return [argv[0], *ros]
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console entry point (``attitude-view``)."""
+    stop = threading.Event()
+
+    def on_signal(_signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        argv = parse_cli(list(sys.argv if args is None else args))
+    except NodeConfigError as exc:
+        print(f"attitude-view: {exc}", file=sys.stderr, flush=True)
+        return EXIT_BAD_PARAMETER
+
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    from attitude_common.ros_util import declare_parameters
+
+    context = rclpy.Context()
+    try:
+        rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # bad --ros-args: rclpy raises its own error types
+        print(f"{NODE_NAME}: invalid arguments: {exc}", file=sys.stderr, flush=True)
+        return EXIT_BAD_PARAMETER
+    node = None
+    try:
+        node = Node(NODE_NAME, context=context)
+        try:
+            config = config_from_values(declare_parameters(node, param_specs()))
+        except NodeConfigError as exc:
+            print(f"{NODE_NAME}: invalid parameter {exc}", file=sys.stderr, flush=True)
+            return EXIT_BAD_PARAMETER
+        return run(node, config, stop)
+    except ViewError as exc:
+        print(f"{NODE_NAME}: {exc}", file=sys.stderr, flush=True)
+        return EXIT_BAD_PARAMETER
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
