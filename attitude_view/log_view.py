@@ -1,0 +1,243 @@
+"""``attitude-log view LOG [--rate R]``: play a recorded log into the live view.
+
+The same scene as the live viewer (``attitude_view.scene``), fed from the project's log
+reader (``attitude_log.columns.iter_raw``) and decoded with the project's codecs, paced by
+the messages' header stamps (sim time in a lockstep log, whose log times are wall
+reception times: 10 s of flight in 0.66 s): a message is shown ``(stamp - first stamp) /
+rate`` after the start. ``--rate 0`` plays as fast as it can, decimated per second of stamp
+time instead of wall time. The true theta comes from the run folder's ``config.yaml`` when
+the log is a run's recording of a simulated plant. After the end, the servers stay up until
+Ctrl-C (``hold``), so the page can still be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from attitude_log import columns
+from attitude_log.columns import LogError
+from attitude_view import scene as sc
+from attitude_view.servers import (
+    DEFAULT_GRPC_PORT,
+    DEFAULT_HOST,
+    DEFAULT_MEMORY_LIMIT_MB,
+    DEFAULT_WEB_PORT,
+    MODES,
+    RerunView,
+    ViewError,
+    start_rerun,
+)
+
+APP_ID = "attitude_stack"
+
+
+@dataclass
+class ViewLogResult:
+    """What was played: messages offered and shown per topic, wall time [s], the URL."""
+
+    offered: dict[str, int] = field(default_factory=dict)
+    shown: dict[str, int] = field(default_factory=dict)
+    rejected: int = 0
+    wall_s: float = 0.0
+    url: str = ""
+    view: RerunView | None = None   # the servers, still up: the caller closes them
+
+
+def theta_of_run(run_dir: Path | None) -> tuple[float, ...] | None:
+    """True theta [kg m^2] of a run folder's simulated plant, None when not known."""
+    from attitude_view.viewer_node import inertia_of_run
+
+    if run_dir is None or not (run_dir / "config.yaml").is_file():
+        return None
+    try:
+        J = inertia_of_run(run_dir)
+    except ValueError:
+        return None
+    if not J:
+        return None
+    import numpy as np
+
+    from attitude_common.mrp import theta_from_inertia
+
+    return tuple(float(x) for x in theta_from_inertia(np.array(J).reshape(3, 3)))
+
+
+def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,
+             mode: str = "web", host: str = DEFAULT_HOST, grpc_port: int = DEFAULT_GRPC_PORT,
+             web_port: int = DEFAULT_WEB_PORT, memory_limit_mb: int = DEFAULT_MEMORY_LIMIT_MB,
+             display_rate_hz: float = sc.DEFAULT_DISPLAY_RATE_HZ,
+             topics: Sequence[str] | None = None, stop: threading.Event | None = None,
+             on_ready: Callable[[str], None] | None = None) -> ViewLogResult:
+    """Play ``log`` into a Rerun view.
+
+    Parameters
+    ----------
+    log : path
+        A bag folder, a run folder or an ``.mcap`` file.
+    rate : float
+        Speed factor over stamp time [-]; 0 plays as fast as possible.
+    rec : rerun.RecordingStream or None
+        Where to log (a new stream with ``mode``'s sinks when None).
+    mode, host, grpc_port, web_port, memory_limit_mb
+        As ``attitude_view.servers.start_rerun`` (ports [-], limit [MB]).
+    display_rate_hz : float
+        Most updates per topic per second [Hz] (of wall time; of stamp time with rate 0).
+    topics : sequence of str or None
+        Topics to show (default: those of the view the log has); LogError naming
+        ``--topics`` for one the view cannot show or the log does not have.
+    stop : threading.Event or None
+        Set to stop early.
+    on_ready : callable or None
+        Called with the URL once the servers are up, before the first message.
+
+    Returns
+    -------
+    ViewLogResult
+    """
+    import rerun as rr
+
+    if not rate >= 0:
+        raise LogError(f"--rate must be >= 0 (0: as fast as possible), got {rate}")
+    try:
+        sc.check_rate(display_rate_hz, "--display-rate")
+    except sc.SceneError as exc:
+        raise LogError(str(exc)) from None
+    summary = columns.log_info(log)
+    if summary.cut_off:
+        raise LogError(f"{summary.paths.where}: {summary.problem} (attitude-log recover "
+                       f"first)")
+    available = [n for n in summary.topics if n in sc.DECODERS]
+    if topics:
+        try:
+            wanted = sc.check_topics(topics, "--topics")
+        except sc.SceneError as exc:
+            raise LogError(str(exc)) from None
+        chosen = columns.check_topics(wanted, summary.topics)
+    else:
+        chosen = [n for n in sc.VIEW_TOPICS if n in available]
+    if not chosen:
+        raise LogError(f"{summary.paths.where}: none of the view's topics "
+                       f"{list(sc.VIEW_TOPICS)} is in the log")
+    view: RerunView | None = None
+    if rec is None:
+        rec = rr.RecordingStream(APP_ID)
+        view = start_rerun(rec, mode=mode, host=host, grpc_port=grpc_port,
+                           web_port=web_port, memory_limit_mb=memory_limit_mb,
+                           blueprint=sc.blueprint(), flags=("--grpc-port", "--web-port"))
+    else:
+        rec.send_blueprint(sc.blueprint())
+    scene = sc.Scene(rec, display_rate_hz=display_rate_hz,
+                     theta_true=theta_of_run(summary.paths.run_dir))
+    if summary.sim_start_ns is not None and summary.sim_start_ns < 10**15:
+        scene.set_epoch(0)   # lockstep: t is the stamp itself
+    result = ViewLogResult(url=view.url if view is not None else "", view=view)
+    if on_ready is not None:
+        on_ready(result.url)
+    t0 = time.monotonic()
+    first: int | None = None
+    newest = 0
+    try:
+        for topic, _type, message in columns.iter_raw(summary.paths, chosen):
+            if stop is not None and stop.is_set():
+                break
+            try:
+                sample = sc.DECODERS[topic](bytes(message.data))
+            except ValueError:   # CdrError: skip it, count it
+                result.rejected += 1
+                continue
+            stamp = int(sample.stamp_ns)
+            if first is None:
+                first = stamp
+            newest = max(newest, stamp - first)   # pace by the newest stamp: never backwards
+            if rate > 0:
+                due = newest * 1e-9 / rate
+                delay = t0 + due - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                now = due
+            else:
+                now = newest * 1e-9
+            scene.update(topic, sample, now)
+        rec.flush(timeout_sec=10.0)
+    except BaseException:
+        if view is not None:
+            view.close()
+        raise
+    result.offered, result.shown = dict(scene.offered), dict(scene.shown)
+    result.wall_s = time.monotonic() - t0
+    return result
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``view`` subcommand's arguments (shared with ``attitude-log view``)."""
+    p.add_argument("log", help="bag folder, run folder or .mcap file")
+    p.add_argument("--rate", type=float, default=1.0,
+                   help="speed factor over stamp time (default 1; 0: as fast as possible)")
+    p.add_argument("--mode", choices=MODES[:2], default="web",
+                   help="web (default: print the URL) or native (needs a display)")
+    p.add_argument("--host", default=DEFAULT_HOST, help="bind address (default 127.0.0.1)")
+    p.add_argument("--grpc-port", type=int, default=DEFAULT_GRPC_PORT, help="gRPC port")
+    p.add_argument("--web-port", type=int, default=DEFAULT_WEB_PORT, help="web page port")
+    p.add_argument("--memory-limit-mb", type=int, default=DEFAULT_MEMORY_LIMIT_MB,
+                   help="gRPC history kept for late viewers [MB] (default 256)")
+    p.add_argument("--display-rate", type=float, default=sc.DEFAULT_DISPLAY_RATE_HZ,
+                   help="most updates per topic per second [Hz] (default 30)")
+    p.add_argument("--topics", nargs="+", help="topics to show (default: all of the view)")
+    p.add_argument("--no-hold", action="store_true",
+                   help="exit at the end of the log instead of serving until Ctrl-C")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Run ``attitude-log view`` from parsed arguments; exit code."""
+    stop = threading.Event()
+
+    def on_signal(_signum: int, _frame: object) -> None:
+        stop.set()
+
+    old = signal.signal(signal.SIGINT, on_signal), signal.signal(signal.SIGTERM, on_signal)
+    try:
+        result = view_log(args.log, rate=args.rate, mode=args.mode, host=args.host,
+                          grpc_port=args.grpc_port, web_port=args.web_port,
+                          memory_limit_mb=args.memory_limit_mb,
+                          display_rate_hz=args.display_rate, topics=args.topics, stop=stop,
+                          on_ready=lambda url: print(f"attitude-log view: open {url}",
+                                                     flush=True))
+        print(f"attitude-log view: shown {sum(result.shown.values())} of "
+              f"{sum(result.offered.values())} messages in {result.wall_s:.1f} s",
+              flush=True)
+        view = result.view
+        if view is not None:
+            if not args.no_hold and not stop.is_set():
+                print("attitude-log view: end of the log; serving until Ctrl-C", flush=True)
+                while not stop.wait(0.5):
+                    pass
+            view.close()
+        return 0
+    finally:
+        signal.signal(signal.SIGINT, old[0])
+        signal.signal(signal.SIGTERM, old[1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m attitude_view.log_view LOG [--rate R]`` (what ``attitude-log view`` runs)."""
+    p = argparse.ArgumentParser(prog="attitude-log view", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        return run_cli(args)
+    except (LogError, ViewError) as exc:
+        print(f"attitude-log view: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
