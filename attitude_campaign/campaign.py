@@ -10,8 +10,10 @@ A campaign is a YAML mapping::
     trials: 1000                     # number of trials (indices 0..trials-1)
     seed: 20261216                   # campaign seed; trial i draws from (seed, i)
     controllers:                     # the controllers flown on the same dispersed trials,
-      paper: {}                      # each with its options (a list of names: no options)
-      mrp_feedback: {K: 6.0, P: 30.0}
+      paper: {}                      # each with its options (a list of names: no options):
+      mrp_feedback: {K: 10.0, P: 20.0, gyro_noise_std_rad_s: 1.0e-4}
+                                     # any controller: omega_limit_rad_s (divergence stop),
+                                     # mrp_feedback: baselines.MrpFeedbackParams fields
     dispersions:                     # scenario key it sets -> its distribution
       plant.J_B: {inertia: {principal: [[18, 24], [15, 19], [12, 16]], rotation: uniform}}
       rate_hz: {choice: [50.0, 100.0]}
@@ -185,7 +187,9 @@ def from_mapping(raw: Mapping[str, Any], source: str = "", check: bool = True) -
         try:
             parsed.append(parse_dispersion(key, spec))
         except DispersionError as exc:
-            raise CampaignError(f"dispersions.{key}: {exc}") from None
+            msg = str(exc)
+            raise CampaignError(f"dispersions.{msg}" if msg.startswith(key)
+                                else f"dispersions.{key}: {msg}") from None
     camp = Campaign(name=str(raw.get("name") or (sc.name if sc else "campaign")), base=base,
                     trials=trials, seed=seed,
                     controllers=controllers,
@@ -216,8 +220,41 @@ def _controllers(value: Any) -> dict[str, dict[str, Any]]:
         if not isinstance(options, dict):
             raise CampaignError(f"controllers.{name}: expected a mapping of options, got "
                                 f"{options!r}")
+        try:
+            engine_options(str(name), options)
+        except ValueError as exc:
+            raise CampaignError(f"controllers.{name}: {exc}") from None
         out[str(name)] = dict(options)
     return out
+
+
+#: options every controller takes (``trial``'s engines)
+COMMON_OPTIONS = ("omega_limit_rad_s", "block")
+
+
+def engine_options(controller: str, options: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """The engines' ``options`` of a controller's campaign-file options: the common ones
+    (``omega_limit_rad_s`` [rad/s], ``block``) as they are, and for ``mrp_feedback`` its
+    gains and gyro model (``baselines.MrpFeedbackParams`` fields) under ``mrp_feedback``.
+    ValueError naming an option no engine takes, or a bad value."""
+    from attitude_campaign import trial
+    from attitude_campaign.baselines import MrpFeedbackParams
+
+    rest = dict(options or {})
+    out = {k: rest.pop(k) for k in COMMON_OPTIONS if k in rest}
+    if "omega_limit_rad_s" in out:
+        trial.omega_limit(out)
+    if "block" in out and (isinstance(out["block"], bool) or not isinstance(out["block"], int)
+                           or out["block"] < 1):
+        raise ValueError(f"block: expected an integer >= 1, got {out['block']!r}")
+    if controller == "mrp_feedback":
+        MrpFeedbackParams.from_mapping(rest)
+        if rest:
+            out["mrp_feedback"] = rest
+    elif rest:
+        raise ValueError(f"{', '.join(sorted(rest))}: unknown option (known: "
+                         f"{', '.join(COMMON_OPTIONS)})")
+    return out or None
 
 
 def _set_key(raw: dict[str, Any], key: str, value: Any, where: str) -> None:
@@ -288,11 +325,10 @@ def check_first_trials(camp: Campaign, n: int = N_CHECKED_TRIALS) -> None:
     from attitude_campaign.trial import make_trial
 
     for index in range(min(n, camp.trials)):
-        try:
+        try:  # make_trial checks the dispersed scenario with scenario.load
             spec = make_trial(camp.base, camp.parsed, camp.seed, index)
         except ValueError as exc:
-            raise CampaignError(f"dispersions: trial {index}: {exc}") from None
-        check_scenario(spec.scenario, f"trial {index} (dispersed)")
+            raise CampaignError(f"dispersions: {exc}") from None
         for key, value in spec.dispersed.items():
             if not _finite_tree(value):
                 raise CampaignError(f"dispersions.{key}: trial {index} drew a non-finite "

@@ -154,9 +154,10 @@ def parser() -> argparse.ArgumentParser:
                    "campaigns/<UTC time>-<name>)")
     r.add_argument("--trials", type=int, help="number of trials (default: the file's)")
     r.add_argument("--controllers", help="comma-separated subset of the file's controllers")
-    r.add_argument("--engine", choices=("core", "stack"), default="core",
+    r.add_argument("--engine", choices=("core", "stack", "scalar"), default="core",
                    help="core: vectorized in-process batches (default); stack: each trial a "
-                   "real lockstep run of the nodes in its own DDS domain, with its log")
+                   "real lockstep run of the nodes in its own DDS domain, with its log; "
+                   "scalar: the scalar reference loop, one trial after the other")
     _cluster_args(r)
     r.set_defaults(func=_cmd_run)
     s = sub.add_parser("resume", help="fly what a campaign folder's manifest is missing")
@@ -167,7 +168,7 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("folder", type=Path)
     e.add_argument("index", type=int)
     e.add_argument("--controller", help="default: the campaign's first")
-    e.add_argument("--engine", choices=("core", "stack"),
+    e.add_argument("--engine", choices=("core", "stack", "scalar"),
                    help="default: the campaign's; stack writes the trial's full MCAP log "
                    "under DIR/rerun/logs/")
     e.set_defaults(func=_cmd_rerun)

@@ -42,7 +42,7 @@ import yaml
 from attitude_campaign import manifest as mf
 from attitude_campaign.campaign import Campaign, CampaignError, from_mapping
 
-ENGINES = ("core", "stack")
+ENGINES = ("core", "stack", "scalar")
 RESOLVED = "campaign.yaml"
 #: keys of campaign.yaml that are about the run, not the campaign
 RUN_INFO_KEYS = ("engine", "versions", "created_utc")
@@ -75,11 +75,16 @@ def worker_name() -> str:
 
 
 def core_engine(options: Mapping[str, Any] | None = None) -> Engine:
-    """The vectorized core engine (``trial.run_batch``) with the controller's options."""
+    """The vectorized core engine (``trial.run_batch``) with the controller's options (the
+    scalar loop while the batch engine is not there)."""
     from attitude_campaign import trial
 
+    batch = getattr(trial, "run_batch", None)
+    if batch is None:
+        return scalar_engine(options)
+
     def run(specs: Sequence[Any], controller: str) -> list[Any]:
-        return list(trial.run_batch(list(specs), controller, options=options))
+        return list(batch(list(specs), controller, options=options))
 
     return run
 
@@ -94,8 +99,13 @@ def scalar_engine(options: Mapping[str, Any] | None = None) -> Engine:
     return run
 
 
-def make_engine(name: str, options: Mapping[str, Any] | None, folder: Path | None) -> Engine:
-    """Engine ``name`` (core | scalar | stack); the stack engine logs under ``folder``."""
+def make_engine(name: str, options: Mapping[str, Any] | None, folder: Path | None,
+                controller: str = "paper") -> Engine:
+    """Engine ``name`` (core | scalar | stack) with the campaign file's options of
+    ``controller`` (``campaign.engine_options``); the stack engine logs under ``folder``."""
+    from attitude_campaign.campaign import engine_options
+
+    options = engine_options(controller, options)
     if name == "core":
         return core_engine(options)
     if name == "scalar":
@@ -135,7 +145,7 @@ def run_trials(camp: Campaign, controller: str, indices: Sequence[int], engine: 
 
     who = worker_name()
     fn = make_engine(engine, camp.controllers.get(controller) or None,
-                     Path(folder) if folder else None)
+                     Path(folder) if folder else None, controller)
     specs = []
     records: dict[int, dict[str, Any]] = {}
     for i in indices:

@@ -5,11 +5,12 @@ A trial's scenario (``TrialSpec.scenario``, the launcher's format) is written to
 (``python -m launch_scripts.launcher run trial.yaml --out <run>``), on a DDS domain that no
 other run on this machine holds (``attitude_common.dds_domain.acquire_domain``), discovery
 on this host only. Its metrics come from the recorded log through the project's one log
-loader (``attitude_log.report.load_run``) and the same metric function as the core engine
-(``attitude_campaign.trial.metrics_from_series``), so both engines report the same numbers for
-the same e, τ, θ̂. The stack flies the stack's own controller only (``paper``):
-``known_inertia`` needs Γ = 0, which the controller node refuses, and ``mrp_feedback`` is a
-campaign baseline with no node.
+loader (``attitude_log.report.load_series``) by the core engines' rules (``ErrorMetrics``, the
+divergence stop, the 1 Hz marks of ``trial``), so both engines report the same numbers for
+the same e, τ, θ̂. The stack flies the stack's own controller node: ``paper`` as the
+scenario says, ``known_inertia`` with θ̂(0) = θ of the trial's J_B and Γ = 5e-324 (the
+scalar reference's trick, ``baselines.known_inertia_params``: every adaptation increment
+rounds away). ``mrp_feedback`` is a campaign baseline with no node.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import yaml
 
 from attitude_campaign.campaign import CampaignError
 
-STACK_CONTROLLERS = ("paper",)
+STACK_CONTROLLERS = ("paper", "known_inertia")
 
 
 class StackTrialError(RuntimeError):
@@ -47,10 +48,23 @@ def run_dir_of(logs: Path, index: int, controller: str) -> Path:
     return Path(logs) / f"{index:06d}-{controller}"
 
 
-def trial_scenario(spec: Any) -> dict[str, Any]:
-    """The trial's scenario as the launcher reads it: lockstep, recorded, no run report."""
-    raw = dict(spec.scenario)
+def trial_scenario(spec: Any, controller: str = "paper") -> dict[str, Any]:
+    """The trial's scenario as the launcher reads it: lockstep, recorded, no run report; for
+    ``known_inertia`` the controller starts at the true θ and does not adapt."""
+    import copy
+
+    raw = copy.deepcopy(dict(spec.scenario))
     raw.update(mode="lockstep", record=True, report=False, name=f"trial{spec.index:06d}")
+    if controller == "known_inertia":
+        from attitude_campaign.baselines import KNOWN_INERTIA_GAMMA
+        from attitude_common.mrp import theta_from_inertia
+        from sim_plant.dynamics import PAPER_INERTIA_B
+
+        J = (raw.get("plant") or {}).get("J_B", PAPER_INERTIA_B)
+        theta = theta_from_inertia(np.asarray(J, dtype=float).reshape(3, 3))
+        ctrl = raw.setdefault("controller", {})
+        ctrl["theta_hat0"] = [float(x) for x in theta]
+        ctrl["gamma"] = list(KNOWN_INERTIA_GAMMA)
     return raw
 
 
@@ -63,7 +77,7 @@ def fly(spec: Any, controller: str, logs: Path, timeout_s: float | None = None) 
     scen_dir.mkdir(parents=True, exist_ok=True)
     scen = scen_dir / f"{spec.index:06d}-{controller}.yaml"
     with open(scen, "w", encoding="utf-8") as f:
-        yaml.safe_dump(_plain(trial_scenario(spec)), f, sort_keys=False)
+        yaml.safe_dump(_plain(trial_scenario(spec, controller)), f, sort_keys=False)
     if run.exists():  # a rerun, or a batch Dask ran again after a worker died
         import shutil
 
@@ -93,28 +107,85 @@ def _plain(value: Any) -> Any:
     return plain(value)
 
 
-def result_from_log(spec: Any, controller: str, run: Path) -> Any:
-    """The trial's TrialResult from its recorded log (the core engine's metric function)."""
-    from attitude_campaign import trial
-    from attitude_log.report import load_run
+def _topic_columns(paths: Any, topic: str, fields: list[str]) -> dict[str, np.ndarray]:
+    """Columns of one topic, last message per stamp, in stamp order (``load_series``'s way)."""
+    from attitude_log import columns
+    from attitude_log.report import _last_per_stamp, _schema_texts
 
-    d = load_run(run / "bag")
+    ros_type, text = _schema_texts(paths)[topic]
+    raw = columns.collect_topics(paths, [topic]).get(topic, [])
+    cols = columns.decode_columns(ros_type, text, raw,
+                                  ["header.stamp.sec", "header.stamp.nanosec", *fields])
+    stamps, idx = _last_per_stamp(columns.stamps_of(cols))
+    out = {k: np.asarray(cols[k])[idx] for k in fields}
+    out["stamp_ns"] = stamps
+    return out
+
+
+def result_from_log(spec: Any, controller: str, run: Path,
+                    options: Mapping[str, Any] | None = None) -> Any:
+    """The trial's TrialResult from its recorded log, by the core engines' rules.
+
+    e, τ, θ̂ per sample from ControllerState (the project's log loader,
+    ``attitude_log.report.load_run``), the true rate from PlantTruth. The run is cut where the
+    core engines stop it (a non-finite torque or |ω_BN_B| above ``omega_limit_rad_s``
+    after the answer to a sample: "diverged"), and the metrics are ``ErrorMetrics`` over the
+    samples kept, as in ``trial.run_scalar``. ``filter_restarts`` counts the
+    ControllerState STATUS_INITIALIZED after the first; ``rejections`` the node's rejected
+    attitude, reference and stamp inputs.
+    """
+    from attitude_campaign import trial
+    from attitude_common import interfaces as itf
+    from attitude_ctrl.metrics import ErrorMetrics
+    from attitude_log import columns
+    from attitude_log.report import load_series
+
+    paths = columns.open_log(run / "bag", verify_crc=False)
+    d = load_series(paths).run
+    cfg = trial.trial_config(spec.scenario)
+    n_rows = cfg.n_last + 1
     t_s = np.asarray(d.t_state, dtype=float)
-    return trial.result_from_series(
-        spec, controller, t_s=t_s, e=np.asarray(d.e, dtype=float),
-        tau_B=np.asarray(d.torque, dtype=float),
-        theta_hat=np.asarray(d.theta_hat, dtype=float),
-        n_rejected=int(d.n_rejected_attitude))
+    if len(t_s) != n_rows:
+        raise StackTrialError(f"trial {spec.index}: the log has {len(t_s)} controller states, "
+                              f"the run has {n_rows} samples")
+    st = _topic_columns(paths, itf.CONTROLLER_STATE.name,
+                        ["status", "n_rejected_attitude", "n_rejected_reference",
+                         "n_rejected_stamp"])
+    truth = _topic_columns(paths, itf.PLANT_TRUTH.name, ["omega.x", "omega.y", "omega.z"])
+    omega = np.column_stack([truth["omega.x"], truth["omega.y"], truth["omega.z"]])
+    e_n = np.linalg.norm(np.asarray(d.e, dtype=float), axis=1)
+    tau_n = np.linalg.norm(np.asarray(d.torque, dtype=float), axis=1)
+    w_lim2 = trial.omega_limit(options) ** 2
+    # PlantTruth at stamp n is the state the controller answered at sample n
+    w2 = np.full(n_rows, np.nan)
+    k = min(len(omega), n_rows)
+    w2[:k] = np.einsum("ij,ij->i", omega[:k], omega[:k])
+    bad = np.nonzero(~((w2 <= w_lim2) & np.isfinite(tau_n)))[0]
+    status = "diverged" if len(bad) else "ok"
+    n_run = int(bad[0]) + 1 if len(bad) else n_rows
+    acc = ErrorMetrics(1)
+    acc.update(t_s[:n_run], e_n[:n_run, None], tau_n[:n_run, None])
+    metrics: dict[str, Any] = dict(acc.run_result(0))
+    last = n_run - 1
+    n_init = int(np.count_nonzero(st["status"][:n_run] == 1))  # STATUS_INITIALIZED
+    rejections = int(st["n_rejected_attitude"][last] + st["n_rejected_reference"][last]
+                     + st["n_rejected_stamp"][last])
+    metrics.update(theta_hat_final=trial.theta_dict(np.asarray(d.theta_hat)[last]),
+                   filter_restarts=max(n_init - 1, 0), rejections=rejections,
+                   samples=n_run, t_end_s=float(t_s[last]))
+    marks = trial.second_marks(cfg.period_ns, cfg.n_last)
+    e1 = [float(e_n[m]) for m in marks if m < n_run]
+    series = {"t_s": t_s[:n_run], "e": np.asarray(d.e)[:n_run],
+              "tau_B": np.asarray(d.torque)[:n_run],
+              "theta_hat": np.asarray(d.theta_hat)[:n_run]}
+    return trial.TrialResult(spec.index, controller, status, metrics, e1, None, series)
 
 
 def stack_engine(logs: Path, options: Mapping[str, Any] | None = None) -> Any:
     """The engine function ``(specs, controller) -> [TrialResult]`` writing under ``logs``."""
-    if options:
-        raise CampaignError(f"--engine stack: controller options {sorted(options)} are not "
-                            f"available (the node takes its parameters from the scenario)")
-
     def run(specs: Sequence[Any], controller: str) -> list[Any]:
         check_controllers({controller: {}})
-        return [result_from_log(s, controller, fly(s, controller, logs)) for s in specs]
+        return [result_from_log(s, controller, fly(s, controller, logs), options)
+                for s in specs]
 
     return run

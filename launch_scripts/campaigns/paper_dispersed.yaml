@@ -17,7 +17,8 @@ seed: 20261216
 controllers:
   paper: {}
   known_inertia: {}
-  mrp_feedback: {}
+  mrp_feedback: {K: 10.0, P: 20.0, Ki: 0.0, integral_limit: 0.1, gyro_noise_std_rad_s: 1.0e-4,
+                 gyro_bias_rad_s: [0.0, 0.0, 0.0]}
 dispersions:
   plant.J_B:
     inertia:

@@ -1,0 +1,172 @@
+"""Campaign files and the manifest: checked before any trial starts, naming the key.
+
+Real campaign files written to tmp_path and loaded by ``campaign.load`` (the shipped one
+too); a bad file through the real CLI (``cli.main``) exits non-zero naming the key and
+leaves no results folder. The manifest: one line per key even when a result comes twice, a
+torn last line (a killed coordinator) cut off, resume = exactly the missing keys, the CSV
+is the same table. Cost: about 1 s (the first trials of each good campaign are checked
+with ``scenario.load``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from attitude_campaign import campaign, cli
+from attitude_campaign import manifest as mf
+from attitude_campaign.campaign import CampaignError
+
+GOOD: dict[str, Any] = {
+    "name": "t", "scenario": "paper", "overrides": {"duration_s": 2.0}, "trials": 5,
+    "seed": 7, "controllers": ["paper", "known_inertia"],
+    "dispersions": {
+        "plant.J_B": {"inertia": {"principal": [[18, 22], [15, 19], [13, 17]]}},
+        "plant.sigma0": {"so3_uniform": {}},
+        "plant.omega0": {"uniform": [-0.01, 0.01], "size": 3},
+        "rate_hz": {"choice": [50.0, 100.0]},
+        "transport_delay_samples": {"choice": [0, 1]},
+    },
+}
+
+
+def write(tmp_path: Path, data: dict[str, Any], name: str = "c.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return p
+
+
+def with_(**changes: Any) -> dict[str, Any]:
+    d = json.loads(json.dumps(GOOD))
+    for k, v in changes.items():
+        if k.startswith("disp:"):
+            d["dispersions"][k[5:]] = v
+        else:
+            d[k] = v
+    return d
+
+
+def test_shipped_campaign_loads_and_round_trips() -> None:
+    camp = campaign.load("paper_dispersed")
+    assert camp.name == "paper_dispersed" and camp.trials == 1000
+    assert set(camp.controllers) == {"paper", "known_inertia", "mrp_feedback"}
+    keys = set(camp.dispersions)
+    assert {"plant.J_B", "plant.sigma0", "plant.omega0", "plant.noise_std", "rate_hz",
+            "transport_delay_samples"} <= keys
+    assert camp.base["duration_s"] == 60.0 and camp.base["mode"] == "lockstep"
+    again = campaign.from_mapping(camp.as_dict())
+    assert again.as_dict() == camp.as_dict()
+
+
+def test_good_file_resolves_base_and_overrides(tmp_path: Path) -> None:
+    camp = campaign.load(write(tmp_path, GOOD))
+    assert camp.base["reference"]["trajectory"] == "paper"  # the shipped paper scenario
+    assert camp.base["duration_s"] == 2.0
+    assert camp.controllers == {"paper": {}, "known_inertia": {}}
+    sub = camp.with_selection(trials=2, controllers=["known_inertia"])
+    assert sub.trials == 2 and list(sub.controllers) == ["known_inertia"]
+    with pytest.raises(CampaignError, match="--controllers: mrp_feedback"):
+        camp.with_selection(controllers=["mrp_feedback"])
+    with pytest.raises(CampaignError, match="--trials"):
+        camp.with_selection(trials=0)
+
+
+@pytest.mark.parametrize(("data", "named"), [
+    (with_(bogus=1), "bogus"),
+    (with_(trials=0), "trials"),
+    (with_(seed=-1), "seed"),
+    (with_(seed="x"), "seed"),
+    (with_(controllers=["paper", "pid"]), "controllers.pid"),
+    (with_(controllers={"paper": [1]}), "controllers.paper"),
+    (with_(scenario="no_such_scenario"), "scenario"),
+    (with_(overrides={"rate_hz": -5.0}), "rate_hz"),
+    (with_(**{"disp:plant.J_BB": {"uniform": [0, 1]}}), "dispersions.plant.J_BB"),
+    (with_(**{"disp:plnt.J_B": {"uniform": [0, 1]}}), "dispersions.plnt.J_B"),
+    (with_(**{"disp:mode": {"choice": ["realtime"]}}), "dispersions.mode"),
+    (with_(**{"disp:plant.rate_hz": {"choice": [10.0]}}), "dispersions.plant.rate_hz"),
+    (with_(**{"disp:reference.params.nope": {"uniform": [0, 1]}}),
+     "dispersions.reference.params.nope"),
+    (with_(**{"disp:plant.noise_std": {"uniform": [1]}}), "plant.noise_std"),
+    (with_(**{"disp:plant.noise_std": {"gamma": [1, 2]}}), "plant.noise_std"),
+    (with_(**{"disp:controller.k_s": {"normal": {"mean": 1, "std": 1, "truncate": [50, 60]}}}),
+     "controller.k_s"),
+    # moments that break the triangle inequality: no physical tensor
+    (with_(**{"disp:plant.J_B": {"inertia": {"principal": [[50, 60], [1, 2], [1, 2]]}}}),
+     "plant.J_B"),
+    (with_(**{"disp:plant.J_B": {"inertia": {"principal": [[0, 2], [1, 2], [1, 2]]}}}),
+     "plant.J_B"),
+    # well-formed laws whose values no scenario accepts: found on the first trials
+    (with_(**{"disp:rate_hz": {"choice": [0.5]}}), "rate_hz"),
+    (with_(**{"disp:plant.noise_std": {"uniform": [-2.0, -1.0]}}), "noise_std"),
+    (with_(**{"disp:plant.omega0": {"uniform": [0, 1], "size": 2}}), "omega0"),
+])
+def test_bad_file_stops_naming_the_key(tmp_path: Path, data: dict[str, Any],
+                                       named: str) -> None:
+    path = write(tmp_path, data)
+    with pytest.raises(CampaignError, match=named.replace(".", r"\.").replace("[", r"\[")):
+        campaign.load(path)
+
+
+def test_cli_refuses_a_bad_file_before_any_trial(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    bad = write(tmp_path, with_(**{"disp:plant.J_B": {"inertia": {
+        "principal": [[50, 60], [1, 2], [1, 2]]}}}))
+    out = tmp_path / "results"
+    assert cli.main(["run", str(bad), "--out", str(out), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "plant.J_B" in err and "triangle" in err
+    assert not out.exists()  # no folder, no cluster, no trial
+    assert cli.main(["run", "no_such_campaign", "--out", str(out)]) == 1
+    assert "no shipped campaign" in capsys.readouterr().err
+
+
+def rec(index: int, controller: str = "paper", status: str = "ok") -> dict[str, Any]:
+    return {"index": index, "controller": controller, "seed": 1, "status": status,
+            "error": None, "dispersions": {"plant.J_B": [float(index)] * 9, "rate_hz": 50.0},
+            "metrics": {"e_norm_final": 0.1 * index, "theta_hat_final": {"J11": 1.0},
+                        "time_e_below_0.01_s": None},
+            "wall_s": 0.5, "worker": "w0", "e_norm_1hz": [1.0, float("nan")]}
+
+
+def test_manifest_once_per_key_torn_line_and_missing(tmp_path: Path) -> None:
+    with mf.ManifestWriter(tmp_path) as w:
+        assert len(w.append([rec(0), rec(1), rec(0, "known_inertia")])) == 3
+        again = w.append([rec(1), rec(2)])  # a batch that came again
+        assert [r["index"] for r in again] == [2]
+        assert w.n_duplicates == 1
+    path = tmp_path / mf.MANIFEST
+    lines = path.read_text().splitlines()
+    assert len(lines) == 4 and all(json.loads(x)["e_norm_1hz"][1] is None for x in lines)
+    # a coordinator killed in the middle of a line: the torn piece is cut off on reopening
+    with open(path, "ab") as f:
+        f.write(mf.line_of(rec(3)).encode()[:25])
+    assert mf.done_keys(tmp_path) == {(0, "paper"), (1, "paper"), (2, "paper"),
+                                      (0, "known_inertia")}
+    assert mf.missing(tmp_path, 4, ["paper", "known_inertia"]) == [
+        (3, "paper"), (1, "known_inertia"), (2, "known_inertia"), (3, "known_inertia")]
+    with mf.ManifestWriter(tmp_path) as w:
+        w.append([rec(3)])
+    assert [json.loads(x)["index"] for x in path.read_text().splitlines()] == [0, 1, 0, 2, 3]
+    with open(mf.write_csv(tmp_path), encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 5
+    assert rows[0]["controller"] == "known_inertia" and rows[1]["plant.J_B[8]"] == "0.0"
+    assert rows[-1]["metrics.e_norm_final"] == str(0.1 * 3)
+    assert rows[-1]["metrics.theta_hat_final.J11"] == "1.0"
+
+
+def test_manifest_refuses_incomplete_records(tmp_path: Path) -> None:
+    bad = rec(0)
+    del bad["worker"]
+    with mf.ManifestWriter(tmp_path) as w, pytest.raises(mf.ManifestError, match="worker"):
+        w.append([bad])
+    with mf.ManifestWriter(tmp_path) as w, pytest.raises(mf.ManifestError, match="status"):
+        w.append([rec(0, status="maybe")])
+    (tmp_path / mf.MANIFEST).write_text('{"index": 0}\nnot json\n')
+    with pytest.raises(mf.ManifestError, match="line 2"):
+        mf.done_keys(tmp_path)
