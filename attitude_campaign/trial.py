@@ -59,6 +59,8 @@ __all__ = [
     "TrialResult",
     "TrialSpec",
     "make_trial",
+    "result_from_series",
+    "run_batch",
     "run_scalar",
     "trial_config",
 ]
@@ -293,13 +295,6 @@ def trial_config(scenario: Mapping[str, Any]) -> TrialConfig:
                        reference_key=key, max_attitude_norm=float(ctrl["max_attitude_norm"]))
 
 
-def second_marks(period_ns: int, n_last: int) -> np.ndarray:
-    """Indices of the first sample at or after each whole second (the 1 Hz decimation)."""
-    n_seconds = (n_last * period_ns) // 1_000_000_000
-    j = np.arange(n_seconds + 1, dtype=np.int64)
-    return -((-j * 1_000_000_000) // period_ns)  # ceil(j s / period)
-
-
 def omega_limit(options: Mapping[str, Any] | None) -> float:
     """The runaway-rate bound [rad/s] of ``options``."""
     lim = float((options or {}).get("omega_limit_rad_s", DEFAULT_OMEGA_LIMIT_RAD_S))
@@ -374,7 +369,7 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
                          plant.step)
     n_last = cfg.n_last
     rows = n_last + 1
-    t = np.arange(rows) * (cfg.period_ns * 1e-9)
+    t = (np.arange(rows, dtype=np.int64) * cfg.period_ns) * 1e-9
     e_n = np.full(rows, np.nan)
     tau_n = np.full(rows, np.nan)
     rec = {name: np.full((rows, m), np.nan) for name, m in
@@ -419,21 +414,82 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
             break
         loop.advance(stamp + cfg.period_ns)
     n_run = n + 1
-    acc = ErrorMetrics(1)
-    acc.update(t[:n_run], e_n[:n_run, None], tau_n[:n_run, None])
-    metrics: dict[str, Any] = dict(acc.run_result(0))
     core_rej = 0
     restarts = 0
     if ctrl is not None:
         core_rej = (ctrl.n_rejected_measurement + ctrl.n_rejected_reference
                     + ctrl.n_rejected_stamp + ctrl.n_rejected_output)
         restarts = ctrl.n_restarts
-    metrics.update(theta_hat_final=theta_dict(theta), filter_restarts=restarts,
-                   rejections=node_rejected + core_rej, samples=n_run,
-                   t_end_s=float(t[n_run - 1]))
-    marks = second_marks(cfg.period_ns, n_last)
-    e1 = [float(e_n[k]) for k in marks if k < n_run]
-    series = None
+    res = result_from_series(spec, controller, t[:n_run], e=None, tau_B=None,
+                             theta_hat=theta, n_rejected=node_rejected + core_rej,
+                             filter_restarts=restarts, status=status,
+                             e_norm=e_n[:n_run], tau_norm=tau_n[:n_run])
     if record:
-        series = {"t_s": t[:n_run].copy(), **{k: v[:n_run].copy() for k, v in rec.items()}}
-    return TrialResult(spec.index, controller, status, metrics, e1, None, series)
+        res.series = {"t_s": t[:n_run].copy(), **{k: v[:n_run].copy() for k, v in rec.items()}}
+    return res
+
+
+def result_from_series(spec: TrialSpec, controller: str, t_s: np.ndarray,
+                       e: np.ndarray | None, tau_B: np.ndarray | None, theta_hat: np.ndarray,
+                       n_rejected: int = 0, *, filter_restarts: int = 0, status: str = "ok",
+                       e_norm: np.ndarray | None = None,
+                       tau_norm: np.ndarray | None = None) -> TrialResult:
+    """A TrialResult from a trial's per-sample series (any engine: the one metric path).
+
+    Parameters
+    ----------
+    spec : TrialSpec
+        The trial.
+    controller : str
+        The controller flown.
+    t_s : ndarray (n,)
+        Sample times from the first sample [s] (whole ns, as stamps give them).
+    e, tau_B : ndarray (n, 3), or None with ``e_norm`` / ``tau_norm``
+        The controller's e [-] and commanded τ [N·m] at each sample.
+    theta_hat : ndarray (6,) or (n, 6)
+        The final (or per-sample) θ̂ [kg·m²].
+    n_rejected : int
+        Samples rejected (node and core).
+    filter_restarts : int
+        Filter restarts after a gap.
+    status : str
+        "ok" or "diverged".
+    e_norm, tau_norm : ndarray (n,), optional
+        |e| and |τ| when already computed.
+
+    Returns
+    -------
+    TrialResult
+    """
+    t = np.asarray(t_s, dtype=float)
+    en = np.linalg.norm(np.asarray(e, dtype=float), axis=1) if e_norm is None else e_norm
+    tn = np.linalg.norm(np.asarray(tau_B, dtype=float), axis=1) if tau_norm is None \
+        else tau_norm
+    acc = ErrorMetrics(1)
+    acc.update(t, en[:, None], tn[:, None])
+    metrics: dict[str, Any] = dict(acc.run_result(0))
+    th = np.asarray(theta_hat, dtype=float)
+    th = th[-1] if th.ndim == 2 else th
+    metrics.update(theta_hat_final=theta_dict(th), filter_restarts=int(filter_restarts),
+                   rejections=int(n_rejected), samples=len(t),
+                   t_end_s=float(t[-1]) if len(t) else 0.0)
+    return TrialResult(spec.index, controller, status, metrics, decimate_1hz(t, en))
+
+
+def decimate_1hz(t_s: np.ndarray, values: np.ndarray) -> list[float]:
+    """``values`` at the first sample at or after each whole second of ``t_s`` [s]."""
+    if len(t_s) == 0:
+        return []
+    stamps = np.round(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64)
+    j = np.arange(int(stamps[-1] // 1_000_000_000) + 1, dtype=np.int64) * 1_000_000_000
+    k = np.searchsorted(stamps, j, side="left")
+    return [float(values[i]) for i in k if i < len(values)]
+
+
+def run_batch(specs: Sequence[TrialSpec], controller: str, *,
+              options: Mapping[str, Any] | None = None, record: bool = False
+              ) -> list[TrialResult]:
+    """The vectorized core engine (``attitude_campaign.batch.run_batch``, which see)."""
+    from attitude_campaign.batch import run_batch as _run_batch
+
+    return _run_batch(specs, controller, options=options, record=record)
