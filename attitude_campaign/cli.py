@@ -127,12 +127,38 @@ def _cmd_rerun(args: argparse.Namespace) -> int:
         print(f"{PROG}: the manifest has no line for trial {args.index} {controller} yet",
               file=sys.stderr)
         return 0
-    same = old["status"] == new["status"] and old["metrics"] == new["metrics"]
-    print(f"{PROG}: rerun of trial {args.index} {controller} "
-          f"{'reproduces' if same else 'DIFFERS FROM'} the manifest's metrics"
-          + ("" if same else f" (manifest: {old['status']} {old['metrics']})"),
-          file=sys.stderr)
+    # the campaign's own engine: the same numbers exactly; another engine: to 1e-9
+    tol = 0.0 if engine == str(info.get("engine", "core")) else RERUN_RTOL
+    diff = metrics_difference(old["metrics"], new["metrics"])
+    same = old["status"] == new["status"] and diff <= tol
+    how = "exactly" if diff == 0.0 else f"to {diff:.2g} (relative)"
+    print(f"{PROG}: rerun of trial {args.index} {controller} with the {engine} engine "
+          + (f"reproduces the manifest's metrics {how}" if same else
+             f"DIFFERS FROM the manifest ({old['status']} -> {new['status']}, largest "
+             f"relative difference {diff:.3g}, allowed {tol:g})"), file=sys.stderr)
     return 0 if same else 3
+
+
+#: how close another engine's rerun must come to the manifest's metrics (relative)
+RERUN_RTOL = 1e-9
+
+
+def metrics_difference(a: Any, b: Any) -> float:
+    """The largest relative difference |x - y| / max(|x|, |y|, 1e-300) between two metric
+    trees (inf if their shapes, keys or missing values differ)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if set(a) != set(b):
+            return float("inf")
+        return max((metrics_difference(a[k], b[k]) for k in a), default=0.0)
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return float("inf")
+        return max((metrics_difference(x, y) for x, y in zip(a, b, strict=True)), default=0.0)
+    if isinstance(a, bool | str) or isinstance(b, bool | str) or a is None or b is None:
+        return 0.0 if a == b else float("inf")
+    if a == b:
+        return 0.0
+    return abs(a - b) / max(abs(a), abs(b), 1e-300)
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

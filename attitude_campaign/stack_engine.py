@@ -1,16 +1,16 @@
 """The ``stack`` engine: each trial a real lockstep run of the nodes, with its MCAP log.
 
 A trial's scenario (``TrialSpec.scenario``, the launcher's format) is written to
-``<logs>/<index>-<controller>/trial.yaml`` and flown by the launcher in its own process
-(``python -m launch_scripts.launcher run trial.yaml --out <run>``), on a DDS domain that no
-other run on this machine holds (``attitude_common.dds_domain.acquire_domain``), discovery
-on this host only. Its metrics come from the recorded log through the project's one log
-loader (``attitude_log.report.load_series``) by the core engines' rules (``ErrorMetrics``, the
-divergence stop, the 1 Hz marks of ``trial``), so both engines report the same numbers for
-the same e, τ, θ̂. The stack flies the stack's own controller node: ``paper`` as the
-scenario says, ``known_inertia`` with θ̂(0) = θ of the trial's J_B and Γ = 5e-324 (the
-scalar reference's trick, ``baselines.known_inertia_params``: every adaptation increment
-rounds away). ``mrp_feedback`` is a campaign baseline with no node.
+``<logs>/scenarios/<index>-<controller>.yaml`` and flown by the launcher in its own process
+(``python -m launch_scripts.launcher run FILE --out <logs>/<index>-<controller>``), on a DDS
+domain that no other run on this machine holds (``attitude_common.dds_domain``), discovery
+on this host only. Its metrics come from the recorded log through the project's log loader
+(``attitude_log.report.load_series``) and the core engines' rules (the divergence stop, then
+``trial.result_from_series``), so every engine reports the same numbers for the same e, τ,
+θ̂. The stack flies the stack's own controller node: ``paper`` as the scenario says,
+``known_inertia`` with θ̂(0) = θ of the trial's J_B and a Γ so small that every adaptation
+increment rounds away (``KNOWN_INERTIA_GAMMA_NODE``; ``baselines.known_inertia_params``).
+``mrp_feedback`` is a campaign baseline with no node.
 """
 
 from __future__ import annotations
@@ -28,6 +28,11 @@ import yaml
 from attitude_campaign.campaign import CampaignError
 
 STACK_CONTROLLERS = ("paper", "known_inertia")
+#: Γ of known_inertia in the controller node: the smallest normal double. The scalar core's
+#: 5e-324 (``baselines.KNOWN_INERTIA_GAMMA``) is subnormal, and the ROS parameter file parser
+#: reads a number strtod flags as out of range as a string; with either Γ every
+#: adaptation increment rounds away, so θ̂ stays at the true θ in both.
+KNOWN_INERTIA_GAMMA_NODE = sys.float_info.min
 
 
 class StackTrialError(RuntimeError):
@@ -56,7 +61,6 @@ def trial_scenario(spec: Any, controller: str = "paper") -> dict[str, Any]:
     raw = copy.deepcopy(dict(spec.scenario))
     raw.update(mode="lockstep", record=True, report=False, name=f"trial{spec.index:06d}")
     if controller == "known_inertia":
-        from attitude_campaign.baselines import KNOWN_INERTIA_GAMMA
         from attitude_common.mrp import theta_from_inertia
         from sim_plant.dynamics import PAPER_INERTIA_B
 
@@ -64,7 +68,7 @@ def trial_scenario(spec: Any, controller: str = "paper") -> dict[str, Any]:
         theta = theta_from_inertia(np.asarray(J, dtype=float).reshape(3, 3))
         ctrl = raw.setdefault("controller", {})
         ctrl["theta_hat0"] = [float(x) for x in theta]
-        ctrl["gamma"] = list(KNOWN_INERTIA_GAMMA)
+        ctrl["gamma"] = [KNOWN_INERTIA_GAMMA_NODE] * 6
     return raw
 
 
@@ -127,16 +131,15 @@ def result_from_log(spec: Any, controller: str, run: Path,
     """The trial's TrialResult from its recorded log, by the core engines' rules.
 
     e, τ, θ̂ per sample from ControllerState (the project's log loader,
-    ``attitude_log.report.load_run``), the true rate from PlantTruth. The run is cut where the
-    core engines stop it (a non-finite torque or |ω_BN_B| above ``omega_limit_rad_s``
-    after the answer to a sample: "diverged"), and the metrics are ``ErrorMetrics`` over the
-    samples kept, as in ``trial.run_scalar``. ``filter_restarts`` counts the
-    ControllerState STATUS_INITIALIZED after the first; ``rejections`` the node's rejected
-    attitude, reference and stamp inputs.
+    ``attitude_log.report.load_series``), the true rate from PlantTruth. The run is cut where
+    the core engines stop it (a non-finite torque or |ω_BN_B| above ``omega_limit_rad_s``
+    after the answer to a sample: "diverged"); the metrics of the samples kept come from
+    ``trial.result_from_series`` (the one metric path of every engine). ``filter_restarts``
+    counts the ControllerState STATUS_INITIALIZED after the first; ``rejections`` the node's
+    rejected attitude, reference and stamp inputs.
     """
     from attitude_campaign import trial
     from attitude_common import interfaces as itf
-    from attitude_ctrl.metrics import ErrorMetrics
     from attitude_log import columns
     from attitude_log.report import load_series
 
@@ -163,26 +166,21 @@ def result_from_log(spec: Any, controller: str, run: Path,
     bad = np.nonzero(~((w2 <= w_lim2) & np.isfinite(tau_n)))[0]
     status = "diverged" if len(bad) else "ok"
     n_run = int(bad[0]) + 1 if len(bad) else n_rows
-    acc = ErrorMetrics(1)
-    acc.update(t_s[:n_run], e_n[:n_run, None], tau_n[:n_run, None])
-    metrics: dict[str, Any] = dict(acc.run_result(0))
     last = n_run - 1
     n_init = int(np.count_nonzero(st["status"][:n_run] == 1))  # STATUS_INITIALIZED
     rejections = int(st["n_rejected_attitude"][last] + st["n_rejected_reference"][last]
                      + st["n_rejected_stamp"][last])
-    metrics.update(theta_hat_final=trial.theta_dict(np.asarray(d.theta_hat)[last]),
-                   filter_restarts=max(n_init - 1, 0), rejections=rejections,
-                   samples=n_run, t_end_s=float(t_s[last]))
-    marks = trial.second_marks(cfg.period_ns, cfg.n_last)
-    e1 = [float(e_n[m]) for m in marks if m < n_run]
-    series = {"t_s": t_s[:n_run], "e": np.asarray(d.e)[:n_run],
-              "tau_B": np.asarray(d.torque)[:n_run],
-              "theta_hat": np.asarray(d.theta_hat)[:n_run]}
-    return trial.TrialResult(spec.index, controller, status, metrics, e1, None, series)
+    e, tau, theta = (np.asarray(x, dtype=float)[:n_run] for x in (d.e, d.torque, d.theta_hat))
+    res = trial.result_from_series(spec, controller, t_s[:n_run], e, tau, theta, rejections,
+                                   filter_restarts=max(n_init - 1, 0), status=status,
+                                   e_norm=e_n[:n_run], tau_norm=tau_n[:n_run])
+    res.series = {"t_s": t_s[:n_run], "e": e, "tau_B": tau, "theta_hat": theta}
+    return res
 
 
 def stack_engine(logs: Path, options: Mapping[str, Any] | None = None) -> Any:
     """The engine function ``(specs, controller) -> [TrialResult]`` writing under ``logs``."""
+
     def run(specs: Sequence[Any], controller: str) -> list[Any]:
         check_controllers({controller: {}})
         return [result_from_log(s, controller, fly(s, controller, logs), options)
