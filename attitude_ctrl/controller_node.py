@@ -42,7 +42,7 @@ ZERO3 = (0.0, 0.0, 0.0)
 STATUS_CODES = {
     "ok": ControllerState.STATUS_OK,
     STATUS_INITIALIZED: ControllerState.STATUS_INITIALIZED,
-    STATUS_RESTARTED: ControllerState.STATUS_OK,
+    STATUS_RESTARTED: ControllerState.STATUS_RESTARTED,
 }
 
 

@@ -26,4 +26,5 @@ uint8 STATUS_OK = 0
 uint8 STATUS_INITIALIZED = 1       # first accepted sample: filter and estimate initialized
 uint8 STATUS_HELD = 2              # input rejected or stale: states held, last command repeated
 uint8 STATUS_NO_REFERENCE = 3      # no reference received yet: zero torque
+uint8 STATUS_RESTARTED = 4         # first sample after a gap > max_step_s: filter restarted (p = k e)
 string status_text                 # human-readable reason for HELD / NO_REFERENCE

@@ -259,7 +259,8 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
 def test_malformed_bytes_are_rejected_and_counted(ros_env: dict[str, str]) -> None:
     """Truncated and garbage CDR on /attitude and /reference (a raw publisher can send any
     bytes under a topic's type): the controller rejects and counts them, stays up, and
-    answers the next good sample from an untouched state."""
+    answers the next good sample from an untouched state; a sample after a gap longer than
+    max_step_s goes out as STATUS_RESTARTED."""
     from attitude_common import cdr
 
     proc = start_node(NODES["controller"], ros_env)
@@ -301,6 +302,15 @@ def test_malformed_bytes_are_rejected_and_counted(ros_env: dict[str, str]) -> No
         assert s.n_rejected_attitude == 3 and s.n_rejected_reference == 1
         assert s.n_steps == 1
         assert np.allclose(vec(s.e), (-0.1, 0.0, 0.0))
+        # a sample 1 s later (> max_step_s): the filter restarts, and the wire says so
+        rpub.publish(cdr.encode_reference(1_000_000_000, b"inertial", (0.0, 0.0, 0.0),
+                                          (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                          b"hold"))
+        apub.publish(cdr.encode_attitude(1_000_000_000, b"body", (0.1, 0.0, 0.0), 1))
+        deadline = time.monotonic() + 30
+        while states[-1].seq != 1 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        assert states[-1].seq == 1 and states[-1].status == ControllerState.STATUS_RESTARTED
         assert proc.poll() is None, "the controller died"
         node.destroy_node()
     finally:
