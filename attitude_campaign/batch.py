@@ -79,8 +79,8 @@ def _group_key(cfg: TrialConfig) -> str:
 
 
 def run_batch(specs: Sequence[TrialSpec], controller: str, *,
-              options: Mapping[str, Any] | None = None, record: bool = False
-              ) -> list[TrialResult]:
+              options: Mapping[str, Any] | None = None, record: bool = False,
+              stats: dict[str, Any] | None = None) -> list[TrialResult]:
     """Fly a batch of trials with one controller, vectorized (module docstring).
 
     Parameters
@@ -93,6 +93,10 @@ def run_batch(specs: Sequence[TrialSpec], controller: str, *,
         ``trial`` module docstring (``omega_limit_rad_s``, ``mrp_feedback``, ``block``).
     record : bool
         Keep per-sample series in each result (tests; memory grows with batch × samples).
+    stats : dict, optional
+        Filled with ``vectorized`` (trials the batch loop flew), ``scalar`` (trials the
+        scalar engine flew instead) and ``group_errors`` (errors that sent a whole group
+        to the scalar engine).
 
     Returns
     -------
@@ -113,6 +117,7 @@ def run_batch(specs: Sequence[TrialSpec], controller: str, *,
     except (TypeError, ValueError) as exc:
         return [failed(s, controller, exc) for s in specs]
     groups: dict[str, list[tuple[int, TrialConfig]]] = {}
+    group_errors: list[str] = []
     scalar: list[int] = []
     for i, spec in enumerate(specs):
         try:
@@ -131,12 +136,16 @@ def run_batch(specs: Sequence[TrialSpec], controller: str, *,
                          mfp, block, record).run()
         except Exception as exc:  # a group-level error: fly its trials one by one
             out = [None] * len(idx)
-            del exc
+            group_errors.append(f"{type(exc).__name__}: {exc}")
         for i, r in zip(idx, out, strict=True):
             if r is None:
                 scalar.append(i)
             else:
                 results[i] = r
+    if stats is not None:
+        stats.update(vectorized=len(specs) - len(scalar) - sum(
+            1 for r in results if r is not None and r.status == "failed"),
+            scalar=len(scalar), group_errors=group_errors)
     for i in scalar:
         results[i] = run_scalar(specs[i], controller, options=options, record=record)
     return [r for r in results if r is not None]
@@ -154,9 +163,9 @@ class _Reference:
     """Per-stamp reference quantities of a group (rows: samples 0..N)."""
 
     qd: np.ndarray  # (n, 3)
-    MN: np.ndarray  # (n, 12, 3): rows 0-5 W_dᵀ, rows 6-11 Ẇ_dᵀ (maps of e)
-    M: np.ndarray  # (n, 6, 3): W_dᵀ
-    Y: np.ndarray  # (n, 3, 6): θ ↦ W_d θ (the eq. 29 regressor term)
+    MNc: np.ndarray  # (n, 3, 12, 1): columns of [W_dᵀ; Ẇ_dᵀ] (maps of e)
+    Mc: np.ndarray  # (n, 3, 6, 1): columns of W_dᵀ
+    Yc: np.ndarray  # (n, 6, 3, 1): columns of θ ↦ W_d θ (the eq. 29 regressor term)
     w_RN_N: np.ndarray | None  # (n, 3) mrp_feedback: ω_RN_N [rad/s]
     dw_RN_N: np.ndarray | None  # (n, 3) [rad/s²]
 
@@ -189,7 +198,20 @@ def _reference(cfg: TrialConfig, n_rows: int, mrp: bool) -> _Reference:
         pairs = [reference_frame_rates(s) for s in samples]
         wr = np.array([p[0] for p in pairs])
         dwr = np.array([p[1] for p in pairs])
-    return _Reference(QD, np.concatenate([M, Nd], axis=1), M, Y, wr, dwr)
+    def columns(A: np.ndarray) -> np.ndarray:  # (n, r, c) -> (n, c, r, 1), contiguous
+        return np.ascontiguousarray(A.transpose(0, 2, 1)[..., None])
+
+    return _Reference(QD, columns(np.concatenate([M, Nd], axis=1)), columns(M), columns(Y),
+                      wr, dwr)
+
+
+def _matvec(cols: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Σ_j cols[j] v[j]: a per-stamp matrix (columns (c, r, 1)) times columns v (c, B),
+    summed in a fixed order (no BLAS: a column's result never depends on the batch)."""
+    out = cols[0] * v[0]
+    for j in range(1, len(cols)):
+        out += cols[j] * v[j]
+    return out
 
 
 class _Tokens:
@@ -247,31 +269,64 @@ class _Group:
 
     # -- the plant --------------------------------------------------------------------
     def _rhs(self, Y: np.ndarray, U: np.ndarray, out: np.ndarray) -> None:
-        """sim_plant.plant's float RK4 right-hand side on columns (same operation order)."""
+        """sim_plant.plant's float RK4 right-hand side on columns: the same operations in
+        the same order (so the same numbers), written into preallocated buffers."""
+        mul, add, sub = np.multiply, np.add, np.subtract
         s0, s1, s2, w0, w1, w2 = Y
-        ss = s0 * s0 + s1 * s1 + s2 * s2
-        a = 0.25 * (1.0 - ss)
-        d = 0.5 * (s0 * w0 + s1 * w1 + s2 * w2)
+        S = Y[0:3]
+        W = Y[3:6]
+        ss, a, d, t1 = self.sc
+        T3, C3, H3, R3 = self.t3
+        mul(S, S, out=T3)
+        add(T3[0], T3[1], out=ss)
+        add(ss, T3[2], out=ss)  # ss = s0 s0 + s1 s1 + s2 s2
+        sub(1.0, ss, out=a)
+        mul(a, 0.25, out=a)  # a = 0.25 (1 − ss)
+        mul(S, W, out=T3)
+        add(T3[0], T3[1], out=d)
+        add(d, T3[2], out=d)
+        mul(d, 0.5, out=d)  # d = 0.5 (s·w)
         Jc0, Jc1, Jc2 = self.Jc
-        H = Jc0 * w0
-        H += Jc1 * w1
-        H += Jc2 * w2
-        h0, h1, h2 = H
-        u0, u1, u2 = U
-        r0 = u0 - (w1 * h2 - w2 * h1)
-        r1 = u1 - (w2 * h0 - w0 * h2)
-        r2 = u2 - (w0 * h1 - w1 * h0)
+        mul(Jc0, w0, out=H3)
+        mul(Jc1, w1, out=T3)
+        add(H3, T3, out=H3)
+        mul(Jc2, w2, out=T3)
+        add(H3, T3, out=H3)  # h = J w
+        h0, h1, h2 = H3
+        r0, r1, r2 = R3
+        mul(w1, h2, out=r0)
+        mul(w2, h1, out=t1)
+        sub(r0, t1, out=r0)
+        mul(w2, h0, out=r1)
+        mul(w0, h2, out=t1)
+        sub(r1, t1, out=r1)
+        mul(w0, h1, out=r2)
+        mul(w1, h0, out=t1)
+        sub(r2, t1, out=r2)
+        sub(U, R3, out=R3)  # r = u − w × h
+        c0, c1, c2 = C3
+        mul(s1, w2, out=c0)
+        mul(s2, w1, out=t1)
+        sub(c0, t1, out=c0)
+        mul(s2, w0, out=c1)
+        mul(s0, w2, out=t1)
+        sub(c1, t1, out=c1)
+        mul(s0, w1, out=c2)
+        mul(s1, w0, out=t1)
+        sub(c2, t1, out=c2)
+        mul(C3, 0.5, out=C3)
         sd = out[0:3]
-        np.multiply(a, Y[3:6], out=sd)
-        sd[0] += 0.5 * (s1 * w2 - s2 * w1)
-        sd[1] += 0.5 * (s2 * w0 - s0 * w2)
-        sd[2] += 0.5 * (s0 * w1 - s1 * w0)
-        sd += d * Y[0:3]
+        mul(a, W, out=sd)
+        add(sd, C3, out=sd)
+        mul(d, S, out=T3)
+        add(sd, T3, out=sd)  # σ̇ = a w + 0.5 σ × w + d σ
         Kc0, Kc1, Kc2 = self.Kc
         wd = out[3:6]
-        np.multiply(Kc0, r0, out=wd)
-        wd += Kc1 * r1
-        wd += Kc2 * r2
+        mul(Kc0, r0, out=wd)
+        mul(Kc1, r1, out=T3)
+        add(wd, T3, out=wd)
+        mul(Kc2, r2, out=T3)
+        add(wd, T3, out=wd)  # ω̇ = J⁻¹ r
 
     def _rk4(self, U: np.ndarray, dt_s: float) -> None:
         """One plant step over dt_s [s] with the torques U (3, B) held (RigidBodyPlant.step)."""
@@ -359,6 +414,8 @@ class _Group:
         self.Kc = np.array(_inertia_columns(Ji))
         X = self.X = np.empty((6, B))
         self.K1, self.K2, self.K3, self.K4, self.Yb = (np.empty((6, B)) for _ in range(5))
+        self.sc = np.empty((4, B))  # rhs scratch rows
+        self.t3 = np.empty((4, 3, B))  # rhs scratch vectors
         self.switches = np.zeros(B, dtype=np.int64)
         s0 = np.array([c.plant.sigma0 for c in cfgs]).T
         ss0 = (s0 * s0).sum(axis=0)
@@ -482,10 +539,10 @@ class _Group:
                     p = k * e if n == 0 else phi * p + bp * e_prev + bc * e
                     ef = p - k * e
                     if self.controller == "paper":
-                        wte_g2 = ref.MN[n] @ e
+                        wte_g2 = _matvec(ref.MNc[n], e)
                         wte = wte_g2[:6]
                         g2 = wte_g2[6:]
-                        g1 = ref.M[n] @ (e + ef)
+                        g1 = _matvec(ref.Mc[n], e + ef)
                         if n == 0:
                             c_th = theta0 - gam * wte
                             theta = theta0.copy()
@@ -499,7 +556,7 @@ class _Group:
                             theta = gam * (I1 + wte - I2) + c_th
                         g1p = g1
                         g2p = g2
-                    wth = ref.Y[n] @ theta
+                    wth = _matvec(ref.Yc[n], theta)
                     v = wth - k * ef + e
                     s_q = qv[0] * qv[0] + qv[1] * qv[1] + qv[2] * qv[2]
                     a_q = 0.25 * (1.0 - s_q)
