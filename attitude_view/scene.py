@@ -38,7 +38,7 @@ THETA_COLORS = ((230, 60, 60), (60, 190, 60), (70, 110, 235), (220, 150, 30), (1
 SATURATED_COLOR = (255, 0, 0)
 BOX_HALF_SIZES_M = (0.6, 0.4, 0.25)   # drawn body, not to scale [m of the 3D view]
 LINK_COUNTERS = ("crc_failures", "auth_failures", "replays", "malformed", "gaps")
-STATUS_NAMES = {0: "OK", 1: "INITIALIZED", 2: "HELD", 3: "NO_REFERENCE"}
+STATUS_NAMES = {0: "OK", 1: "INITIALIZED", 2: "HELD", 3: "NO_REFERENCE", 4: "RESTARTED"}
 DEFAULT_DISPLAY_RATE_HZ = 30.0
 MAX_DISPLAY_RATE_HZ = 30.0
 
@@ -239,8 +239,8 @@ class Scene:
             static=True)
         log("/counters/controller", rr.SeriesLines(names=[
             "rejected attitude", "rejected reference", "rejected stamp", "stale"]), static=True)
-        log("/counters/status", rr.SeriesLines(names=["status (0 OK, 1 INIT, 2 HELD, 3 NO_REF)"]),
-            static=True)
+        log("/counters/status", rr.SeriesLines(
+            names=["status (0 OK, 1 INIT, 2 HELD, 3 NO_REF, 4 RESTARTED)"]), static=True)
         log("/counters/plant", rr.SeriesLines(names=["plant rejected torque"]), static=True)
 
     # ------------------------------------------------------------------------- feeding
