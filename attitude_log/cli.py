@@ -13,8 +13,8 @@ import json
 import sys
 from pathlib import Path
 
-from attitude_log.bag import BagError
 from attitude_log.columns import LogError, LogSummary
+from attitude_log.schema import BagError
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -81,7 +81,8 @@ def cmd_resim(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from attitude_log.log_report import RRD_NAME, open_viewer, write_log_report
+    from attitude_log.report import write_log_report
+    from attitude_log.rrd import RRD_NAME, open_viewer
 
     out = write_log_report(args.log, args.out)
     print(out)

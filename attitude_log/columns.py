@@ -21,8 +21,9 @@ import numpy as np
 import yaml
 
 from attitude_common import msg_types
-from attitude_log import bag
-from attitude_log.bag import BagError
+from attitude_log.reader import bag_files, open_ros2_mcap, read_metadata
+from attitude_log.salvage import MCAP_MAGIC, decompress, scan_mcap
+from attitude_log.schema import METADATA_FILE, BagError
 
 CDR_HEADER_BYTES = 4     # encapsulation header before the CDR payload
 _CDR_LE = 0x01           # encapsulation id low byte: CDR little endian
@@ -55,7 +56,7 @@ class LogPaths:
     @property
     def has_metadata(self) -> bool:
         """True when metadata.yaml describes this log (a bag folder that has one)."""
-        return self.file is None and (self.bag_dir / bag.METADATA_FILE).is_file()
+        return self.file is None and (self.bag_dir / METADATA_FILE).is_file()
 
     def files(self) -> list[Path]:
         """The MCAP files of a finished log, in recording order: the named file, or those
@@ -63,7 +64,7 @@ class LogPaths:
         if self.file is not None:
             return [self.file]
         try:
-            return bag.bag_files(self.bag_dir)
+            return bag_files(self.bag_dir)
         except BagError as exc:
             raise LogError(str(exc)) from None
 
@@ -75,7 +76,7 @@ class LogPaths:
         if self.file is not None:
             return [self.file]
         try:
-            return bag.bag_files(self.bag_dir)
+            return bag_files(self.bag_dir)
         except BagError:
             return sorted(self.bag_dir.glob("*.mcap"))
 
@@ -83,7 +84,7 @@ class LogPaths:
     def in_bag_folder(self) -> bool:
         """True when the folder holding the log is a bag folder (the log's own, one with a
         metadata.yaml, or a run's): outputs never go into it."""
-        return self.file is None or (self.bag_dir / bag.METADATA_FILE).is_file() \
+        return self.file is None or (self.bag_dir / METADATA_FILE).is_file() \
             or self.run_dir is not None or _run_of(self.bag_dir) is not None
 
     def inside_input(self, out: str | os.PathLike[str]) -> bool:
@@ -113,7 +114,7 @@ def _listed_files(folder: Path) -> list[str] | None:
     """The file names metadata.yaml of ``folder`` lists, or None when it has none or it
     cannot be read (then it describes nothing)."""
     try:
-        info = bag.read_metadata(folder)
+        info = read_metadata(folder)
     except BagError:
         return None
     return [Path(str(f)).name for f in info.get("relative_file_paths") or []]
@@ -151,14 +152,14 @@ def resolve_log(path: str | os.PathLike[str] | LogPaths) -> LogPaths:
         if listed is not None:
             in_bag = p.name in listed
         else:
-            in_bag = not (folder / bag.METADATA_FILE).exists() and [
+            in_bag = not (folder / METADATA_FILE).exists() and [
                 f.name for f in folder.glob("*.mcap")] == [p.name]
         return LogPaths(folder, _run_of(folder) if in_bag else None, p.absolute())
-    if not (p / bag.METADATA_FILE).is_file() and not any(p.glob("*.mcap")) \
+    if not (p / METADATA_FILE).is_file() and not any(p.glob("*.mcap")) \
             and (p / "bag").is_dir():
         p = p / "bag"
-    if not (p / bag.METADATA_FILE).is_file() and not any(p.glob("*.mcap")):
-        raise LogError(f"no log in {p}: no {bag.METADATA_FILE}, no .mcap file and no bag/ "
+    if not (p / METADATA_FILE).is_file() and not any(p.glob("*.mcap")):
+        raise LogError(f"no log in {p}: no {METADATA_FILE}, no .mcap file and no bag/ "
                        "folder")
     return LogPaths(p.absolute(), _run_of(p))
 
@@ -232,7 +233,7 @@ class LogSummary:
 
 def _open_reader(file: Path, stream: IO[bytes]) -> Any:
     try:
-        return bag._open_ros2_mcap(file, stream)
+        return open_ros2_mcap(file, stream)
     except BagError as exc:
         raise LogError(str(exc)) from None
 
@@ -254,7 +255,7 @@ def _chunks_intact(file: Path, summary: Any) -> bool:
             rlen = int.from_bytes(rec[41 + clen:49 + clen], "little")
             body = rec[49 + clen:49 + clen + rlen]
             try:
-                raw = bag._decompress(comp, body, size)
+                raw = decompress(comp, body, size)
             except Exception:  # any decoder failure means a damaged chunk
                 return False
             if len(raw) != size or (crc and zlib.crc32(raw) != crc):
@@ -265,7 +266,7 @@ def _chunks_intact(file: Path, summary: Any) -> bool:
 def _cut_off(file: Path) -> bool:
     """True for an MCAP file whose writer never finished it: it starts with the MCAP magic
     but does not end with it (no footer, so no summary: a recorder that died)."""
-    magic = bag.MCAP_MAGIC
+    magic = MCAP_MAGIC
     try:
         with open(file, "rb") as f:
             head = f.read(len(magic))
@@ -315,7 +316,7 @@ def check_log(paths: LogPaths, *, verify_crc: bool = True) -> dict[str, Any]:
         _check_files([paths.file], verify_crc)
         return {}
     try:
-        info = bag.read_metadata(paths.bag_dir)
+        info = read_metadata(paths.bag_dir)
     except BagError as exc:
         raise LogError(str(exc)) from None
     meta_counts = {t["topic_metadata"]["name"]: int(t["message_count"])
@@ -330,12 +331,12 @@ def check_log(paths: LogPaths, *, verify_crc: bool = True) -> dict[str, Any]:
             t for t in file_counts if nonzero_meta.get(t) != file_counts[t]]
         topic = diff[0] if diff else "(total)"
         raise LogError(
-            f"{paths.bag_dir / bag.METADATA_FILE} disagrees with the MCAP files: {topic} has "
+            f"{paths.bag_dir / METADATA_FILE} disagrees with the MCAP files: {topic} has "
             f"{file_counts.get(topic, sum(file_counts.values()))} messages in the files, "
             f"{nonzero_meta.get(topic, info.get('message_count'))} in metadata.yaml")
     wrong = [t for t in file_types if meta_types.get(t) != file_types[t]]
     if wrong:
-        raise LogError(f"{paths.bag_dir / bag.METADATA_FILE} disagrees with the MCAP files: "
+        raise LogError(f"{paths.bag_dir / METADATA_FILE} disagrees with the MCAP files: "
                        f"{wrong[0]} is {file_types[wrong[0]]} in the file, "
                        f"{meta_types.get(wrong[0])} in metadata.yaml")
     return info
@@ -441,7 +442,7 @@ def _summary_of(paths: LogPaths) -> LogSummary:
     summ = LogSummary(paths, True, topics, sum(t.count for t in topics.values()),
                       start or 0, end or 0, files=files)
     if paths.has_metadata:
-        summ.missing = recording_gaps(bag.read_metadata(paths.bag_dir))
+        summ.missing = recording_gaps(read_metadata(paths.bag_dir))
         if summ.missing:
             summ.complete = False
             summ.problem = "messages never recorded: " + "; ".join(
@@ -528,7 +529,7 @@ def _scan_summary(paths: LogPaths, problem: str) -> LogSummary:
     for file in paths.mcap_files:
         files.append(file.name)
         try:
-            scan = bag.scan_mcap(file)
+            scan = scan_mcap(file)
         except BagError as exc:
             raise LogError(str(exc)) from None
         for m in scan.messages:
@@ -568,7 +569,7 @@ def log_info(path: str | os.PathLike[str] | LogPaths, *,
     if paths.file is not None and _cut_off(paths.file):
         return _scan_summary(paths, _cut_off_problem(paths.file))
     if paths.file is None and not paths.has_metadata:
-        return _scan_summary(paths, f"no {bag.METADATA_FILE}: the recording was cut off "
+        return _scan_summary(paths, f"no {METADATA_FILE}: the recording was cut off "
                                     "(`attitude-log recover` salvages it)")
     try:
         check_log(paths, verify_crc=verify_crc)

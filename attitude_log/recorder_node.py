@@ -1,6 +1,6 @@
 """recorder_node: records the stack's topics from raw subscriptions into a rosbag2-layout bag.
 
-Thin node over ``attitude_log.bag.BagWriter``: one raw (CDR bytes) subscription per topic of
+Thin node over ``attitude_log.writer.BagWriter``: one raw (CDR bytes) subscription per topic of
 ``attitude_common.interfaces`` (all of ``RECORDED_TOPICS`` by default, ``/clock`` included), each
 message written with the middleware's reception time (system clock) as log time and the
 publisher's source timestamp as publish time.
@@ -45,9 +45,10 @@ from attitude_common.interfaces import (
     topic_by_name,
 )
 from attitude_common.msg_types import message_class
-from attitude_log.bag import COMPRESSIONS, BagError, BagWriter, check_output_dir, qos_dict
 from attitude_log.columns import stamp_ns
 from attitude_log.ledger import DurableWatermark, SequenceGaps
+from attitude_log.schema import COMPRESSIONS, BagError, qos_dict
+from attitude_log.writer import BagWriter, check_output_dir
 
 if TYPE_CHECKING:
     from rclpy.node import Node

@@ -1,7 +1,7 @@
 """``attitude-log recover``: salvage a log whose recorder died into a complete, indexed log.
 
 Reads the MCAP files of a cut-off bag folder front to back with the tolerant scanner
-(``bag.scan_mcap``: every complete chunk whose CRC holds; a truncated or damaged end is
+(``scan_mcap``: every complete chunk whose CRC holds; a truncated or damaged end is
 skipped) and writes what it found through ``BagWriter`` into a new folder, with the
 recorded schema texts, QoS and type hashes, the original log/publish times and sequence
 numbers: a finished MCAP (summary, indexes, footer) plus a rebuilt metadata.yaml. The input
@@ -16,9 +16,10 @@ from pathlib import Path
 
 import yaml
 
-from attitude_log import bag
-from attitude_log.bag import BagError, BagWriter
 from attitude_log.columns import LogError, resolve_log
+from attitude_log.salvage import scan_mcap
+from attitude_log.schema import MCAP_PROFILE, MESSAGE_ENCODING, SCHEMA_ENCODING, BagError
+from attitude_log.writer import BagWriter, check_output_dir
 
 
 @dataclass(frozen=True)
@@ -54,18 +55,18 @@ def recover(log: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None 
     if paths.inside_input(out):
         raise LogError(f"refusing to write the recovered log into the input {paths.where}")
     try:
-        bag.check_output_dir(out)
+        check_output_dir(out)
     except BagError as exc:
         raise LogError(str(exc)) from None
     scans = []
     for file in files:
         try:
-            scans.append(bag.scan_mcap(file))
+            scans.append(scan_mcap(file))
         except BagError as exc:
             raise LogError(str(exc)) from None
     for scan in scans:
-        if scan.profile != bag.MCAP_PROFILE or any(
-                s.encoding != bag.SCHEMA_ENCODING for s in scan.schemas.values()):
+        if scan.profile != MCAP_PROFILE or any(
+                s.encoding != SCHEMA_ENCODING for s in scan.schemas.values()):
             raise LogError(f"{scan.path} is not a ROS 2 MCAP (profile {scan.profile!r}, "
                            f"schema encodings "
                            f"{sorted({s.encoding for s in scan.schemas.values()})})")
@@ -78,7 +79,7 @@ def recover(log: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None 
                 for m in scan.messages:
                     ch = scan.channels.get(m.channel_id)
                     schema = scan.schemas.get(ch.schema_id) if ch else None
-                    if ch is None or schema is None or ch.message_encoding != bag.MESSAGE_ENCODING:
+                    if ch is None or schema is None or ch.message_encoding != MESSAGE_ENCODING:
                         continue
                     if not writer.has_topic(ch.topic):
                         qos = yaml.safe_load(ch.metadata.get("offered_qos_profiles") or "[]")

@@ -8,15 +8,20 @@ never saw it). The true inertia, for the dashed lines, comes from the run's conf
 A HIL run's ``LinkHealth`` reports add the link's totals to summary.json (``link``,
 ``n_rejected_link``: frames the bridge dropped, which the controller never saw).
 
-One loader serves this report and ``attitude-log report`` (``attitude_log.log_report``):
-``load_series`` decodes whole topics column-wise with numpy from the CDR bytes and the
-schema text stored in the log (``columns.decode_columns``), no rclpy message objects.
+Two entry points share one loader, the figures and the summary: ``write_report`` (the
+launcher's report of a finished run, every sample plotted) and ``write_log_report``
+(``attitude-log report``: plots of more than ``PLOT_POINTS`` samples thinned by striding, the
+summary still from every sample, plus the Rerun recording of ``attitude_log.rrd``).
+``load_series`` decodes whole topics column-wise with numpy from the CDR bytes and the schema
+text stored in the log (``columns.decode_columns``), no rclpy message objects, so a one-hour
+100 Hz log reports in seconds and well under 1 GiB.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,9 +32,11 @@ import numpy as np
 from attitude_common import interfaces as itf
 from attitude_common.mrp import THETA_ORDER, theta_from_inertia
 from attitude_log import columns
-from attitude_log.bag import BagError
+from attitude_log.rrd import RRD_NAME, write_rrd
+from attitude_log.schema import BagError
 
 THRESHOLDS = (1e-2, 1e-3)
+PLOT_POINTS = 50_000          # largest number of samples drawn per plotted series (log report)
 # LinkHealth (hil_bridge, /hil/link_health) counters, cumulative since the bridge started
 LINK_COUNTERS = ("frames_in", "frames_out", "crc_failures", "auth_failures", "replays",
                  "malformed", "gaps")
@@ -321,6 +328,42 @@ def write_report(bag_dir: Path, out_dir: Path | None = None) -> Path:
         raise columns.LogError(f"refusing to write a report into the input {paths.where}")
     write_figures(load_run(paths), out)
     return out
+
+
+def _decimated(d: RunData) -> RunData:
+    """``d`` with at most PLOT_POINTS samples per series (stride), for drawing only."""
+    def stride(n: int) -> slice:
+        return slice(None, None, max(1, -(-n // PLOT_POINTS)))
+
+    s, m = stride(len(d.t_state)), stride(len(d.t_truth))
+    return RunData(d.t_state[s], d.e[s], d.theta_hat[s], d.torque[s], d.t_truth[m],
+                   d.omega_tilde[m], d.theta_true, d.n_rejected_attitude, d.link)
+
+
+def default_report_dir(paths: columns.LogPaths) -> Path:
+    """``<run>/report`` for a log inside a run folder, else ``<bag>/../report``; for a
+    single .mcap file not in a run, ``<stem>_report`` beside it
+    (``LogPaths.default_output``)."""
+    return paths.default_output("report")
+
+
+def write_log_report(log: str | os.PathLike[str], out_dir: Path | None = None) -> Path:
+    """``attitude-log report``: figures (thinned to ``PLOT_POINTS``), summary.json and
+    recording.rrd into ``out_dir`` (default ``default_report_dir``); LogError for an unusable
+    log. Never writes into the bag folder."""
+    paths = columns.open_log(log)
+    out = Path(out_dir) if out_dir is not None else default_report_dir(paths)
+    if paths.inside_input(out):
+        raise columns.LogError(f"refusing to write a report into the input {paths.where}")
+    series = load_series(paths)
+    write_figures(series.run, out, plot=_decimated(series.run))
+    write_rrd(series, out / RRD_NAME)
+    return out
+
+
+def summary_dict(log: str | os.PathLike[str]) -> dict[str, Any]:
+    """summary.json's content for a log without writing anything (for tests and bench)."""
+    return summary(load_series(columns.open_log(log)).run)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,8 +27,10 @@ import numpy as np
 import yaml
 
 from attitude_common import interfaces as itf
-from attitude_log import bag, columns
+from attitude_log import columns
 from attitude_log.columns import LogError, LogPaths
+from attitude_log.schema import message_definition_text
+from attitude_log.writer import BagWriter
 
 ANSWER_TIMEOUT_S = 10.0     # longest wait for the controller's answer to one sample [s]
 MATCH_TIMEOUT_S = 30.0      # longest wait for the controller process to be matched [s]
@@ -144,7 +146,7 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
     attitudes = sorted(raw[itf.ATTITUDE.name], key=columns.stamp_ns)
     refs = sorted(raw[itf.REFERENCE.name], key=columns.stamp_ns)
     ref_stamps = {columns.stamp_ns(r) for r in refs}
-    state_text = bag.message_definition_text(itf.CONTROLLER_STATE.type)
+    state_text = message_definition_text(itf.CONTROLLER_STATE.type)
     rec_t, rec_tau, rec_theta = _state_arrays(raw.pop(itf.CONTROLLER_STATE.name), state_text)
 
     out.mkdir(parents=True)
@@ -174,7 +176,7 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
     from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
 
     answers: dict[str, dict[int, bytes]] = {itf.TORQUE.name: {}, itf.CONTROLLER_STATE.name: {}}
-    writer = bag.BagWriter(out / "bag")
+    writer = BagWriter(out / "bag")
     fed = 0
 
     def on(name: str, cls_type: str) -> Any:

@@ -38,7 +38,7 @@ import yaml
 
 from attitude_common.dds_domain import acquire_domain
 from attitude_common.stall_probe import overlaps
-from attitude_log.bag import read_bag
+from attitude_log.reader import read_bag
 from launch_scripts.launcher import run
 from launch_scripts.scenario import load, resolve_path
 

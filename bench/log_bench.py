@@ -33,7 +33,7 @@ def make_log(folder: Path, duration_s: float = 3600.0, rate_hz: float = 100.0) -
     from rosgraph_msgs.msg import Clock
 
     from attitude_common import interfaces as itf
-    from attitude_log.bag import BagWriter
+    from attitude_log.writer import BagWriter
     from msg_defs.msg import (
         AttitudeMRP,
         AttitudeReference,

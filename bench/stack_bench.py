@@ -32,7 +32,7 @@ import psutil
 from attitude_common import interfaces as itf
 from attitude_common.dds_domain import acquire_domain
 from attitude_common.stall_probe import overlaps
-from attitude_log.bag import read_bag
+from attitude_log.reader import read_bag
 
 RESULTS = Path(__file__).parent / "results"
 STALL_THRESHOLD_MS = 1.0  # a probe gap above this counts as a host stall [ms]

@@ -11,7 +11,7 @@ import numpy as np
 from rclpy.serialization import deserialize_message
 
 from attitude_common.msg_types import message_class
-from attitude_log.bag import read_bag
+from attitude_log.reader import read_bag
 
 TYPES: dict[str, Any] = {}
 

@@ -20,7 +20,9 @@ import yaml
 from stack_util import run_stack
 
 from attitude_common import interfaces as itf
-from attitude_log import bag, cli
+from attitude_log import cli
+from attitude_log.reader import read_bag
+from attitude_log.writer import BagWriter
 
 pytestmark = [pytest.mark.ros]
 
@@ -87,9 +89,9 @@ def test_resim_of_a_lockstep_log_is_exact(lockstep_run: Path, ros_env: dict[str,
     n = round(DURATION_S * 100) + 1
     assert f"{n} samples fed" in out
     resim_bag = lockstep_run / "resim" / "bag"
-    recorded = [m.data for m in bag.read_bag(lockstep_run / "bag",
+    recorded = [m.data for m in read_bag(lockstep_run / "bag",
                                              topics=[itf.TORQUE.name])]
-    again = [m.data for m in bag.read_bag(resim_bag, topics=[itf.TORQUE.name])]
+    again = [m.data for m in read_bag(resim_bag, topics=[itf.TORQUE.name])]
     assert again[:len(recorded)] == recorded     # byte for byte, sample by sample
 
 
@@ -130,7 +132,7 @@ def test_play_into_a_fresh_controller_reproduces_its_torques(
              "--wait-for-subscribers", "30"], env=ros_env, capture_output=True, text=True,
             timeout=120, check=False)
         assert proc.returncode == 0, proc.stderr
-        recorded = [m.data for m in bag.read_bag(lockstep_run / "bag",
+        recorded = [m.data for m in read_bag(lockstep_run / "bag",
                                                  topics=[itf.TORQUE.name])]
         deadline = time.monotonic() + 10
         while len(listener.got[itf.TORQUE.name]) < len(recorded) and time.monotonic() < deadline:
@@ -151,7 +153,7 @@ def test_play_clock_drives_a_sim_time_node_and_rate_paces_it(
     span; how late messages go out depends on the host, so it is reported, not asserted."""
     from attitude_log.play import play
 
-    recorded = [m.log_time_ns for m in bag.read_bag(lockstep_run / "bag")]
+    recorded = [m.log_time_ns for m in read_bag(lockstep_run / "bag")]
     span = (max(recorded) - min(recorded)) * 1e-9   # play starts at the log's first message
     listener = Listener({"/played_attitude": itf.ATTITUDE.type}, use_sim_time=True)
     try:
@@ -165,7 +167,7 @@ def test_play_clock_drives_a_sim_time_node_and_rate_paces_it(
                 time.sleep(0.05)
             assert len(listener.got["/played_attitude"]) == n
             assert result.min_lateness_s >= 0.0, result   # nothing went out early
-            played_span = (max(m.log_time_ns for m in bag.read_bag(  # with the recorded /clock
+            played_span = (max(m.log_time_ns for m in read_bag(  # with the recorded /clock
                 lockstep_run / "bag", topics=[itf.ATTITUDE.name, itf.CLOCK.name]))
                 - min(recorded)) * 1e-9
             assert result.scheduled_s == pytest.approx(played_span / rate, rel=1e-9, abs=1e-6)
@@ -181,8 +183,8 @@ def test_play_start_offset_and_loop(lockstep_run: Path, ros_env: dict[str, str])
     """--start-offset skips the log's first seconds; --loop plays it again from there."""
     from attitude_log.play import play
 
-    recorded = list(bag.read_bag(lockstep_run / "bag", topics=[itf.ATTITUDE.name]))
-    t0 = min(m.log_time_ns for m in bag.read_bag(lockstep_run / "bag"))  # the log's start
+    recorded = list(read_bag(lockstep_run / "bag", topics=[itf.ATTITUDE.name]))
+    t0 = min(m.log_time_ns for m in read_bag(lockstep_run / "bag"))  # the log's start
     # log time is wall time: a lockstep run is fast, so offset by a share of its span
     offset_s = 0.4 * (max(m.log_time_ns for m in recorded) - t0) * 1e-9
     after = [m.data for m in recorded if m.log_time_ns >= t0 + int(offset_s * 1e9)]
@@ -214,7 +216,7 @@ def loose_mcap(lockstep_run: Path, tmp_path: Path) -> Path:
     folder.mkdir()
     one = folder / "one.mcap"
     one.write_bytes((lockstep_run / "bag" / "bag_0.mcap").read_bytes())
-    with bag.BagWriter(tmp_path / "other") as writer:
+    with BagWriter(tmp_path / "other") as writer:
         for k in range(25):
             msg = AttitudeMRP(seq=10_000 + k)
             msg.header.stamp.sec = 1000 + k
@@ -227,7 +229,7 @@ def loose_mcap(lockstep_run: Path, tmp_path: Path) -> Path:
 
 def test_play_of_one_mcap_file_plays_that_file_only(
         lockstep_run: Path, loose_mcap: Path, ros_env: dict[str, str]) -> None:
-    recorded = [m.data for m in bag.read_bag(lockstep_run / "bag", topics=[itf.ATTITUDE.name])]
+    recorded = [m.data for m in read_bag(lockstep_run / "bag", topics=[itf.ATTITUDE.name])]
     listener = Listener({"/single_attitude": itf.ATTITUDE.type})
     try:
         proc = subprocess.run(
@@ -258,7 +260,7 @@ def test_resim_of_one_mcap_file_is_exact_with_the_runs_params(
     assert "(exact match)" in out, out
     result = loose_mcap.with_name("one_resim")      # the default: beside the file
     comparison = json.loads((result / "comparison.json").read_text())
-    n_attitude = sum(1 for _ in bag.read_bag(lockstep_run / "bag", topics=[itf.ATTITUDE.name]))
+    n_attitude = sum(1 for _ in read_bag(lockstep_run / "bag", topics=[itf.ATTITUDE.name]))
     assert comparison["exact"] and comparison["samples_fed"] == n_attitude   # one.mcap's only
     assert sorted(p.name for p in loose_mcap.parent.glob("*.mcap")) == [
         "one.mcap", "two.mcap", "x.mcap"]

@@ -26,7 +26,14 @@ from msg_samples import diff, fill, to_plain
 
 from attitude_common.interfaces import ATTITUDE, CLOCK, RECORDED_TOPICS, TopicSpec
 from attitude_common.msg_types import message_class
-from attitude_log import bag
+from attitude_log.reader import decode, read_bag, read_bag_decoded, read_metadata
+from attitude_log.schema import (
+    BagError,
+    interface_file,
+    message_definition_text,
+    type_description_hash,
+)
+from attitude_log.writer import BagWriter, flush_to_os
 
 ROS_TYPES = [s.type for s in RECORDED_TOPICS]
 REPO = Path(__file__).resolve().parents[2]
@@ -193,9 +200,9 @@ def kill_at_end() -> Iterator[list[Recorder]]:
 
 
 def test_definition_text_is_rosbag2_layout() -> None:
-    text = bag.message_definition_text("msg_defs/msg/AttitudeMRP")
+    text = message_definition_text("msg_defs/msg/AttitudeMRP")
     sections = text.split("\n" + "=" * 80 + "\n")
-    msg = bag.interface_file
+    msg = interface_file
     assert sections[0] == msg("msg_defs/msg/AttitudeMRP").read_text()
     # dependencies sorted per message, depth first, each once (rosbag2's order)
     names = [s.split("\n", 1)[0] for s in sections[1:]]
@@ -204,10 +211,10 @@ def test_definition_text_is_rosbag2_layout() -> None:
     for section in sections[1:]:
         header, body = section.split("\n", 1)
         assert body == msg(header.removeprefix("MSG: ")).read_text()
-    with pytest.raises(bag.BagError, match="no_such_pkg"):
-        bag.message_definition_text("no_such_pkg/msg/Nothing")
-    with pytest.raises(bag.BagError, match="not a ROS type name"):
-        bag.message_definition_text("AttitudeMRP")
+    with pytest.raises(BagError, match="no_such_pkg"):
+        message_definition_text("no_such_pkg/msg/Nothing")
+    with pytest.raises(BagError, match="not a ROS type name"):
+        message_definition_text("AttitudeMRP")
 
 
 @pytest.mark.parametrize("ros_type", ROS_TYPES)
@@ -216,8 +223,8 @@ def test_definition_text_gives_the_installed_type_hash(ros_type: str) -> None:
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.EMPTY)
-    store.register(get_types_from_msg(bag.message_definition_text(ros_type), ros_type))
-    digest = bag.type_description_hash(ros_type)
+    store.register(get_types_from_msg(message_definition_text(ros_type), ros_type))
+    digest = type_description_hash(ros_type)
     assert digest.startswith("RIHS01_")
     assert store.hash_rihs01(ros_type) == digest
 
@@ -225,7 +232,7 @@ def test_definition_text_gives_the_installed_type_hash(ros_type: str) -> None:
 def write_sample_bag(path: Path, n: int = 3) -> dict[str, list[Any]]:
     """Every recorded type, ``n`` distinct messages each; returns the plain messages."""
     expected: dict[str, list[Any]] = {}
-    with bag.BagWriter(path, compression="lz4") as writer:
+    with BagWriter(path, compression="lz4") as writer:
         t = 1_700_000_000_000_000_000
         for i in range(n):
             for spec in RECORDED_TOPICS:
@@ -265,12 +272,12 @@ def test_bag_round_trip_through_independent_readers(tmp_path: Path) -> None:
         assert [diff(e, extract(m, e)) for e, m in zip(msgs, seen2[topic], strict=True)] == \
             [[]] * len(msgs), topic
 
-    ours = list(bag.read_bag_decoded(out))
+    ours = list(read_bag_decoded(out))
     assert [m.topic for m, _ in ours] == [s.name for _ in range(3) for s in RECORDED_TOPICS]
     first, obj = ours[0]
     assert diff(expected[first.topic][0], extract(obj, expected[first.topic][0])) == []
     assert diff(expected[first.topic][0],
-                extract(bag.decode(first.ros_type, first.data), expected[first.topic][0])) == []
+                extract(decode(first.ros_type, first.data), expected[first.topic][0])) == []
 
 
 def test_flush_puts_messages_in_complete_chunks(tmp_path: Path) -> None:
@@ -278,7 +285,7 @@ def test_flush_puts_messages_in_complete_chunks(tmp_path: Path) -> None:
     everything written is in complete chunks right after, without close()."""
     now = [0.0]
     out = tmp_path / "bag"
-    writer = bag.BagWriter(out, flush_period_s=0.5, monotonic=lambda: now[0])
+    writer = BagWriter(out, flush_period_s=0.5, monotonic=lambda: now[0])
     try:
         data = serialize(fill(message_class(CLOCK.type)))
         for i in range(3):
@@ -288,37 +295,37 @@ def test_flush_puts_messages_in_complete_chunks(tmp_path: Path) -> None:
         writer.write(CLOCK.name, CLOCK.type, data, 13, 13)  # due: this write flushes
         assert [t for _, _, t in salvage(writer.mcap_path)] == [10, 11, 12, 13]
         writer.write(CLOCK.name, CLOCK.type, data, 14, 14)
-        bag.flush_to_os(writer._writer, writer._stream)  # the one function flush() relies on
+        flush_to_os(writer._writer, writer._stream)  # the one function flush() relies on
         assert len(salvage(writer.mcap_path)) == 5
         assert not (out / "metadata.yaml").exists()
-        with pytest.raises(bag.BagError, match=r"no metadata\.yaml"):
-            list(bag.read_bag(out))
+        with pytest.raises(BagError, match=r"no metadata\.yaml"):
+            list(read_bag(out))
     finally:
         writer.close()
-    assert [m.log_time_ns for m in bag.read_bag(out)] == [10, 11, 12, 13, 14]
-    with pytest.raises(bag.BagError, match="closed"):
+    assert [m.log_time_ns for m in read_bag(out)] == [10, 11, 12, 13, 14]
+    with pytest.raises(BagError, match="closed"):
         writer.write(CLOCK.name, CLOCK.type, data, 15, 15)
 
 
 def test_writer_refuses_to_write_over_a_log(tmp_path: Path) -> None:
     (tmp_path / "old.mcap").write_bytes(b"keep")
-    with pytest.raises(bag.BagError, match="not empty"):
-        bag.BagWriter(tmp_path)
+    with pytest.raises(BagError, match="not empty"):
+        BagWriter(tmp_path)
     assert [p.name for p in tmp_path.iterdir()] == ["old.mcap"]
-    with pytest.raises(bag.BagError, match="compression"):
-        bag.BagWriter(tmp_path / "new", compression="bz2")
-    with pytest.raises(bag.BagError, match="flush_period_s"):
-        bag.BagWriter(tmp_path / "new", flush_period_s=1.5)
+    with pytest.raises(BagError, match="compression"):
+        BagWriter(tmp_path / "new", compression="bz2")
+    with pytest.raises(BagError, match="flush_period_s"):
+        BagWriter(tmp_path / "new", flush_period_s=1.5)
 
 
 def test_read_bag_rejects_what_is_not_a_finished_ros2_bag(tmp_path: Path) -> None:
     from mcap.writer import Writer
 
-    with pytest.raises(bag.BagError, match="does not exist"):
-        list(bag.read_bag(tmp_path / "missing"))
+    with pytest.raises(BagError, match="does not exist"):
+        list(read_bag(tmp_path / "missing"))
     (tmp_path / "empty").mkdir()
-    with pytest.raises(bag.BagError, match=r"no metadata\.yaml"):
-        list(bag.read_bag(tmp_path / "empty"))
+    with pytest.raises(BagError, match=r"no metadata\.yaml"):
+        list(read_bag(tmp_path / "empty"))
     # a valid metadata.yaml over an MCAP that holds JSON, not ROS 2, messages
     write_sample_bag(tmp_path / "json", n=1)
     mcap_path = tmp_path / "json" / "json_0.mcap"
@@ -329,11 +336,11 @@ def test_read_bag_rejects_what_is_not_a_finished_ros2_bag(tmp_path: Path) -> Non
         channel = w.register_channel("/thing", "json", schema)
         w.add_message(channel, 1, b"{}", 1)
         w.finish()
-    with pytest.raises(bag.BagError, match="not a ROS 2 MCAP"):
-        list(bag.read_bag(tmp_path / "json"))
+    with pytest.raises(BagError, match="not a ROS 2 MCAP"):
+        list(read_bag(tmp_path / "json"))
     (tmp_path / "json" / "metadata.yaml").write_text("not: [rosbag2")
-    with pytest.raises(bag.BagError, match="not rosbag2 metadata"):
-        list(bag.read_bag(tmp_path / "json"))
+    with pytest.raises(BagError, match="not rosbag2 metadata"):
+        list(read_bag(tmp_path / "json"))
 
 
 def test_config_validation_names_the_parameter(tmp_path: Path) -> None:
@@ -403,7 +410,7 @@ def test_records_every_topic_and_closes_on_sigint(
     assert counts == {s.name: n for s in RECORDED_TOPICS}
     for t in meta["topics_with_message_count"]:
         md = t["topic_metadata"]
-        assert md["type_description_hash"] == bag.type_description_hash(md["type"])
+        assert md["type_description_hash"] == type_description_hash(md["type"])
         assert md["offered_qos_profiles"][0]["reliability"] == "reliable"
 
     with AnyReader([out]) as reader:
@@ -467,8 +474,8 @@ def test_sigkill_loses_at_most_the_last_second(
     assert not lost, f"{len(lost)} messages older than 1 s lost, first {lost[:5]}"
     assert all(deserialize_message(d, attitude_cls).q.x == s * 0.5 for (_, d, _), s
                in zip(saved, seqs, strict=True))
-    with pytest.raises(bag.BagError, match="recover"):
-        list(bag.read_bag(out))
+    with pytest.raises(BagError, match="recover"):
+        list(read_bag(out))
 
 
 @pytest.mark.ros
@@ -643,7 +650,7 @@ def test_sigkill_of_a_running_stacks_recorder_under_load_loses_nothing_older_tha
     assert cli.main(["recover", str(out)]) == 0
     recovered = out / "bag_recovered"
     for spec in specs:
-        saved = {m.data for m in bag.read_bag(recovered, topics=[spec.name])}
+        saved = {m.data for m in read_bag(recovered, topics=[spec.name])}
         old = [d for t, d in witness.got[spec.name] if t < t_kill_ns - 1_000_000_000]
         assert len(old) > 100, (spec.name, len(old), {k: len(v) for k, v in witness.got.items()})
         lost = [(t, d) for t, d in witness.got[spec.name]
@@ -699,8 +706,8 @@ def test_a_recorder_that_cannot_keep_up_counts_what_it_missed(
         publisher.close()
     log = rec.stop(signal.SIGINT)
     assert rec.proc.returncode == 0, log
-    saved = [m for m in bag.read_bag(out)]
-    meta = bag.read_metadata(out)
+    saved = [m for m in read_bag(out)]
+    meta = read_metadata(out)
     health = json.loads(meta["custom_data"]["attitude_stack.recording"])
     assert health["complete"] is False
     assert health["first_sequence"] == {ATTITUDE.name: 1}

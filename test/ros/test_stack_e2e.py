@@ -22,7 +22,7 @@ from attitude_common import interfaces as itf
 from attitude_ctrl import controller_node, reference_node
 from attitude_ctrl.controller import ControllerParams
 from attitude_ctrl.reference import PaperTrajectory
-from attitude_log.bag import read_bag, read_metadata
+from attitude_log.reader import read_bag, read_metadata
 from sim_plant import plant_node
 from sim_plant.closed_loop import continuous_closed_loop, run_sampled
 

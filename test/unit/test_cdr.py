@@ -20,7 +20,7 @@ from rosgraph_msgs.msg import Clock
 
 from attitude_common import cdr, msg_types
 from attitude_common import interfaces as itf
-from attitude_log import bag
+from attitude_log.schema import message_definition_text
 from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, PlantTruth, TorqueCommand
 
 f64 = st.floats(allow_nan=False, width=64)
@@ -144,7 +144,7 @@ def test_both_layouts_agree_for_every_stack_type() -> None:
     """The hot path's layout (rosidl introspection) is the one the logs' schema text gives."""
     for ros_type in STACK_TYPES:
         assert msg_types.layout_of_type(ros_type) == msg_types.layout_from_definition(
-            ros_type, bag.message_definition_text(ros_type)), ros_type
+            ros_type, message_definition_text(ros_type)), ros_type
 
 
 @pytest.mark.parametrize("ros_type", STACK_TYPES)
@@ -173,7 +173,7 @@ def test_a_codec_follows_an_edited_definition() -> None:
     """A codec is a function of the definition text: geometry_msgs/Vector3Stamped edited
     into AttitudeMRP's fields (vector renamed q, seq and stale added) is AttitudeMRP on the
     wire, and a field added in the middle of AttitudeMRP moves every field after it."""
-    text = bag.message_definition_text("geometry_msgs/msg/Vector3Stamped").replace(
+    text = message_definition_text("geometry_msgs/msg/Vector3Stamped").replace(
         "Vector3 vector\n", "Vector3 q\nuint64 seq\nbool stale\n", 1)
     edited = cdr.codec_from_definition("geometry_msgs/msg/Edited", text)
     assert edited.fields == cdr.codec_of(itf.ATTITUDE.type).fields
@@ -187,7 +187,7 @@ def test_a_codec_follows_an_edited_definition() -> None:
           data, msg)
     assert decode(data) == cdr.decode_attitude(data)
 
-    real = bag.message_definition_text(itf.ATTITUDE.type)
+    real = message_definition_text(itf.ATTITUDE.type)
     added = cdr.codec_from_definition(
         itf.ATTITUDE.type, real.replace("\nuint64 seq", "\nfloat32 gain\nuint64 seq", 1))
     assert [f.path for f in added.fields][5:7] == ["q.z", "gain"]

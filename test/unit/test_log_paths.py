@@ -22,7 +22,9 @@ import yaml
 from test_log_tool import snapshot, write_log
 
 from attitude_common import interfaces as itf
-from attitude_log import bag, cli, columns, play, report, resim
+from attitude_log import cli, columns, play, report, resim
+from attitude_log.reader import read_bag, read_metadata
+from attitude_log.schema import METADATA_FILE
 
 N_MAIN = 120        # samples of the log under test (per topic)
 N_OTHER = 37        # samples of the unrelated log written beside it
@@ -78,12 +80,12 @@ def cases(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Case]:
     (root / "run_plus" / "bag" / "x.mcap").write_bytes(GARBAGE)
     # a bag of two files (as a split recording leaves): metadata.yaml lists both
     split = folder_with("split", {"bag_0.mcap": main_mcap, "bag_1.mcap": other_mcap})
-    meta = bag.read_metadata(run / "bag")
+    meta = read_metadata(run / "bag")
     meta["relative_file_paths"] = ["bag_0.mcap", "bag_1.mcap"]
     meta["message_count"] = len(TOPICS) * (N_MAIN + N_OTHER)
     for t in meta["topics_with_message_count"]:
         t["message_count"] = N_MAIN + N_OTHER
-    (split / bag.METADATA_FILE).write_text(yaml.safe_dump(
+    (split / METADATA_FILE).write_text(yaml.safe_dump(
         {"rosbag2_bagfile_information": meta}, sort_keys=False), encoding="utf-8")
 
     run_abs, plus_abs = run.absolute(), (root / "run_plus").absolute()
@@ -180,12 +182,12 @@ def test_recover(cases: dict[str, Case], name: str, tmp_path: Path,
     assert cli.main(["recover", str(case.path), "--out", str(out)]) == 0, \
         capsys.readouterr().err
     capsys.readouterr()
-    assert bag.read_metadata(out)["message_count"] == len(TOPICS) * case.count
+    assert read_metadata(out)["message_count"] == len(TOPICS) * case.count
     paths = columns.resolve_log(case.path)
     for topic in TOPICS:
         original = [m.data for _t, _ty, m in columns.iter_raw(paths, [topic])]
         assert len(original) == case.count
-        assert sorted(m.data for m in bag.read_bag(out, topics=[topic])) == sorted(original)
+        assert sorted(m.data for m in read_bag(out, topics=[topic])) == sorted(original)
     assert snapshot(case.path.parent) == before
 
 
@@ -269,7 +271,7 @@ def test_a_cut_off_file_beside_a_finished_one(tmp_path: Path,
     assert cli.main(["recover", str(folder / "one.mcap")]) == 0
     capsys.readouterr()
     out = folder / "one_recovered"             # beside the file, named after it
-    got = [m.data for m in bag.read_bag(out, topics=[itf.ATTITUDE.name])]
+    got = [m.data for m in read_bag(out, topics=[itf.ATTITUDE.name])]
     assert got == sent[itf.ATTITUDE.name][:len(got)] and len(got) == s.topics[
         itf.ATTITUDE.name].count
     assert {k: v for k, v in snapshot(folder).items()
@@ -316,7 +318,7 @@ def test_report_and_recover_by_default_beside_a_lone_file(cases: dict[str, Case]
     assert json.loads((folder / "one_report" / "summary.json").read_text())[
         "samples"] == N_MAIN
     assert cli.main(["recover", str(folder / "two.mcap")]) == 0
-    assert bag.read_metadata(folder / "two_recovered")["message_count"] == len(
+    assert read_metadata(folder / "two_recovered")["message_count"] == len(
         TOPICS) * N_OTHER
     assert cli.main(["info", str(folder / "one.mcap")]) == 0   # outputs change nothing
 

@@ -17,8 +17,11 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 
 from attitude_common import interfaces as itf
-from attitude_log import bag, cli, columns
-from attitude_log.log_report import write_log_report
+from attitude_log import cli, columns
+from attitude_log.reader import read_bag, read_metadata
+from attitude_log.report import write_log_report
+from attitude_log.schema import BagError, message_definition_text
+from attitude_log.writer import BagWriter
 from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, PlantTruth
 
 N = 400           # samples at 100 Hz: 4 s of sim time
@@ -36,7 +39,7 @@ def write_log(folder: Path, n: int = N, with_summary: bool = True) -> dict[str, 
     (folder / "config.yaml").write_text("plant:\n  J_B: [20, 1.2, 0.9, 1.2, 17, 1.4, 0.9, 1.4, "
                                         "15]\n", encoding="utf-8")
     sent: dict[str, list[bytes]] = {}
-    writer = bag.BagWriter(folder / "bag", chunk_size_bytes=4096)
+    writer = BagWriter(folder / "bag", chunk_size_bytes=4096)
     for k in range(n):
         t = k * 10_000_000
         log_t = T0_NS + k * 10_000_000
@@ -98,7 +101,7 @@ def test_decode_columns_equals_rclpy(run: tuple[Path, dict]) -> None:
     _folder, sent = run
     datas = sent[itf.CONTROLLER_STATE.name]
     cols = columns.decode_columns(itf.CONTROLLER_STATE.type,
-                                 bag.message_definition_text(itf.CONTROLLER_STATE.type), datas,
+                                 message_definition_text(itf.CONTROLLER_STATE.type), datas,
                                  ["seq", "e.x", "torque.y", "theta_hat", "n_rejected_attitude",
                                   "status", "header.stamp.nanosec"])
     msgs = [deserialize_message(d, ControllerState) for d in datas]
@@ -109,7 +112,7 @@ def test_decode_columns_equals_rclpy(run: tuple[Path, dict]) -> None:
     assert np.array_equal(cols["header.stamp.nanosec"], [m.header.stamp.nanosec for m in msgs])
     with pytest.raises(columns.LogError, match="no field"):
         columns.decode_columns(itf.CONTROLLER_STATE.type,
-                              bag.message_definition_text(itf.CONTROLLER_STATE.type), datas,
+                              message_definition_text(itf.CONTROLLER_STATE.type), datas,
                               ["omega.x"])
 
 
@@ -123,7 +126,7 @@ def rclpy_run_data(folder: Path) -> object:
         return [v.x, v.y, v.z]  # type: ignore[attr-defined]
 
     by_topic: dict[str, dict[int, object]] = {}
-    for m in bag.read_bag(folder / "bag"):
+    for m in read_bag(folder / "bag"):
         if m.topic in (itf.CONTROLLER_STATE.name, itf.PLANT_TRUTH.name, itf.REFERENCE.name):
             msg = deserialize_message(m.data, {itf.CONTROLLER_STATE.name: ControllerState,
                                                itf.PLANT_TRUTH.name: PlantTruth,
@@ -195,15 +198,15 @@ def test_recover_a_cut_off_log(tmp_path: Path, capsys: pytest.CaptureFixture[str
     before = snapshot(folder)
     s = columns.log_info(folder)
     assert not s.complete and "cut off" in s.problem
-    with pytest.raises(bag.BagError, match="recover"):
-        list(bag.read_bag(folder / "bag"))
+    with pytest.raises(BagError, match="recover"):
+        list(read_bag(folder / "bag"))
     assert cli.main(["recover", str(folder)]) == 0
     assert "recovered" in capsys.readouterr().out
     out = folder / "bag_recovered"
     assert snapshot(folder / "bag") == {k[4:]: v for k, v in before.items()
                                         if k.startswith("bag/")}
-    info = bag.read_metadata(out)
-    got = {t: [m.data for m in bag.read_bag(out, topics=[t])] for t in sent}
+    info = read_metadata(out)
+    got = {t: [m.data for m in read_bag(out, topics=[t])] for t in sent}
     total = sum(len(v) for v in got.values())
     assert info["message_count"] == total and total >= 0.9 * sum(len(v) for v in sent.values())
     for topic, datas in got.items():     # a prefix of what was written, byte for byte

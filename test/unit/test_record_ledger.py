@@ -10,8 +10,8 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from attitude_log import bag
 from attitude_log.ledger import DurableWatermark, SequenceGaps
+from attitude_log.writer import BagWriter
 
 
 @settings(max_examples=200, deadline=None)
@@ -83,7 +83,7 @@ def test_flush_counts_from_reception_not_from_the_last_flush(tmp_path: Path) -> 
     """A message that waited in a queue is flushed as soon as it is written once its
     reception is flush_period_s old; a fresh one waits for its own period."""
     now = [100.0]
-    writer = bag.BagWriter(tmp_path / "bag", flush_period_s=0.25, monotonic=lambda: now[0])
+    writer = BagWriter(tmp_path / "bag", flush_period_s=0.25, monotonic=lambda: now[0])
     try:
         writer.write("/clock", "rosgraph_msgs/msg/Clock", _data(), 1, 1, 1, received_s=99.9)
         assert writer.flush_count == 0 and writer.flush_due is False

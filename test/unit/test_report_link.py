@@ -16,8 +16,9 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from attitude_common import interfaces as itf
-from attitude_log import bag, report
-from attitude_log.log_report import summary_dict, write_log_report
+from attitude_log import report
+from attitude_log.report import summary_dict, write_log_report
+from attitude_log.writer import BagWriter
 from launch_scripts import launcher
 from msg_defs.msg import ControllerState, LinkHealth
 
@@ -38,7 +39,7 @@ def _health(k: int) -> LinkHealth:
 
 def write_log(folder: Path, with_link: bool) -> list[LinkHealth]:
     folder.mkdir(parents=True)
-    writer = bag.BagWriter(folder / "bag", chunk_size_bytes=4096)
+    writer = BagWriter(folder / "bag", chunk_size_bytes=4096)
     sent = []
     for k in range(N):
         t = k * 10_000_000
