@@ -1,6 +1,6 @@
 """HIL link transports: UDP datagrams, serial lines (pyserial), and a pty for the emulator.
 
-Pure (no rclpy). Every transport hands received data to ``hil_protocol`` and returns
+Pure (no rclpy). Every transport hands received data to ``attitude_hil.protocol`` and returns
 decoded frames or the reason each candidate was rejected; the caller counts and acts.
 A UDP datagram is exactly one frame; a serial line is a byte stream re-framed by
 ``StreamDeframer``.

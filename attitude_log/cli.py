@@ -1,8 +1,8 @@
 """attitude-log: look at, replay, re-simulate, report on and recover the stack's logs.
 
-Thin argparse front over one library function per subcommand (``log_io.log_info``,
-``log_play.play``, ``log_resim.resim``, ``log_report.write_log_report``,
-``log_recover.recover``). A bad input prints one line ``attitude-log <cmd>: ...`` on stderr
+Thin argparse front over one library function per subcommand (``columns.log_info``,
+``play.play``, ``resim.resim``, ``report.write_log_report``, ``recover.recover``, all in
+``attitude_log``). A bad input prints one line ``attitude-log <cmd>: ...`` on stderr
 and exits 1; nothing is ever written over the input.
 """
 

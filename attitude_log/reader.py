@@ -154,7 +154,7 @@ def decode(ros_type: str, data: bytes, definition: str | None = None) -> Any:
     here, or with variable arrays and arrays of messages), to an object with the fields as
     attributes, for inspection, salvage and as a reader independent of ours in tests. The
     stack itself decodes with the codecs generated from the same definitions:
-    ``attitude_common.cdr`` (per message, hot path) and ``log_io.decode_columns`` (columns,
-    reports)."""
+    ``attitude_common.cdr`` (per message, hot path) and
+    ``attitude_log.columns.decode_columns`` (columns, reports)."""
     return _decoder(ros_type, message_definition_text(ros_type) if definition is None
                     else definition)(data)

@@ -1,7 +1,7 @@
 """The HIL link's rejections in the run summary (summary.json, the launcher's last lines).
 
 Pure tier: the summary functions on parsed values, and both report loaders (rclpy objects,
-``report.load_run``; numpy columns, ``log_report``) on a log written by the real
+``report.load_run``; numpy columns, ``report.load_series``) on a log written by the real
 ``BagWriter`` from rclpy-serialized ``LinkHealth`` reports. The same numbers from a log
 recorded by a running HIL stack: ``test/ros/test_link_summary.py``.
 """
