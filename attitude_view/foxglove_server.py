@@ -19,7 +19,9 @@ Exit 0 on SIGINT/SIGTERM, 2 for a bad parameter or a port in use (naming it), 1 
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
 import signal
 import sys
 import threading
@@ -43,6 +45,7 @@ DEFAULT_PORT = 8765
 FRAME_TOPIC = "/view/frames"
 INERTIAL_FRAME, REFERENCE_FRAME, BODY_FRAME = "inertial", "reference", "body"
 SPIN_TIMEOUT_S = 0.1     # longest wait per turn [s]
+VIEW_NICE = 10           # nice increment of this process (the loop's nodes: 0)
 
 
 def quat_BR(sigma_BN: Sequence[float], sigma_RN: Sequence[float]) -> np.ndarray:
@@ -213,6 +216,10 @@ def main(args: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    # Below every node of the stack for the scheduler, from the first thread on (the
+    # middleware's and Rerun's threads inherit it): a display yields to the loop.
+    with contextlib.suppress(OSError):
+        os.nice(VIEW_NICE)
 
     import rclpy
     from rclpy.node import Node

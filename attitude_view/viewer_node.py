@@ -26,7 +26,9 @@ line on stderr naming it), 1 on another failure.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
+import os
 import signal
 import sys
 import threading
@@ -59,6 +61,7 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 SPIN_TIMEOUT_S = 0.1     # longest wait per turn [s]; bounds the reaction to a signal
 NO_J = [0.0] * 9         # J_B default: not given
+VIEW_NICE = 10           # nice increment of the viewer process (the loop's nodes: 0)
 
 
 @dataclass(frozen=True)
@@ -276,6 +279,10 @@ def main(args: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    # Below every node of the stack for the scheduler, from the first thread on (the
+    # middleware's and Rerun's threads inherit it): a display yields to the loop.
+    with contextlib.suppress(OSError):
+        os.nice(VIEW_NICE)
     try:
         argv = parse_cli(list(sys.argv if args is None else args))
     except NodeConfigError as exc:
