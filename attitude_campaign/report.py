@@ -178,7 +178,8 @@ def plot_envelopes(by_ctrl: Mapping[str, list[dict[str, Any]]], path: Path) -> N
     ax.set_ylabel("|e| [-]")
     ax.set_title("Attitude error |e|(t): 5 / 50 / 95 % of the trials")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -209,7 +210,10 @@ def plot_hist(by_ctrl: Mapping[str, list[dict[str, Any]]], key: str, path: Path,
     ax.set_ylabel("trials")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no trial has a value", transform=ax.transAxes, ha="center")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

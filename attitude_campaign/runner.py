@@ -258,6 +258,23 @@ def batches(keys: Sequence[mf.Key], size: int) -> Iterator[tuple[str, list[int]]
         yield cur_c, cur  # type: ignore[misc]
 
 
+def check_cluster_args(workers: int | None, scheduler: str | None, security: Any) -> None:
+    """RunnerError for cluster arguments that cannot work (before any folder is made)."""
+    if workers is not None and workers < 1:
+        raise RunnerError(f"--workers: expected >= 1, got {workers}")
+    if scheduler is not None:
+        if workers is not None:
+            raise RunnerError("--workers: only for the embedded cluster, not with --scheduler")
+        if not scheduler.startswith(("tcp://", "tls://")):
+            raise RunnerError(f"--scheduler: expected tcp://HOST:PORT or tls://HOST:PORT, got "
+                              f"{scheduler!r}")
+        if scheduler.startswith("tls://") and security is None:
+            raise RunnerError("--scheduler tls://...: needs --tls-ca, --tls-cert and --tls-key")
+        if scheduler.startswith("tcp://") and security is not None:
+            raise RunnerError("--tls-ca/--tls-cert/--tls-key: the scheduler address must be "
+                              "tls://")
+
+
 @contextmanager
 def cluster_client(workers: int | None, scheduler: str | None,
                    security: Any = None) -> Iterator[tuple[Any, int]]:
@@ -266,9 +283,8 @@ def cluster_client(workers: int | None, scheduler: str | None,
     core)."""
     from distributed import Client, LocalCluster
 
+    check_cluster_args(workers, scheduler, security)
     if scheduler is not None:
-        if scheduler.startswith("tls://") and security is None:
-            raise RunnerError("--scheduler tls://...: needs --tls-ca, --tls-cert and --tls-key")
         try:
             client = Client(scheduler, security=security, timeout=30)
         except (OSError, TimeoutError) as exc:
@@ -281,8 +297,6 @@ def cluster_client(workers: int | None, scheduler: str | None,
             yield client, n
         return
     n = workers if workers is not None else (os.cpu_count() or 1)
-    if n < 1:
-        raise RunnerError(f"--workers: expected >= 1, got {n}")
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None, worker_dashboard_address=None,
                       silence_logs=40) as cluster, Client(cluster) as client:
@@ -374,6 +388,7 @@ def run_campaign(camp: Campaign, out: Path | None = None, engine: str = "core",
         from attitude_campaign.stack_engine import check_controllers
 
         check_controllers(camp.controllers)
+    check_cluster_args(kwargs.get("workers"), kwargs.get("scheduler"), kwargs.get("security"))
     folder = new_folder(camp, out)
     write_resolved(camp, folder, engine)
     keys = [(i, c) for c in camp.controllers for i in range(camp.trials)]

@@ -1,6 +1,7 @@
 """Campaigns on real Dask clusters: worker death, TLS, Ctrl-C and resume, loopback only.
 
-Everything is real: ``dask scheduler`` and ``dask worker`` processes on localhost (run as
+Everything is real: a ``dask scheduler`` and two ``dask worker`` processes on localhost
+speaking TLS (the ``--scheduler`` path; run as
 ``python -m distributed.cli.dask_...`` from the repository, which is how an uninstalled
 checkout gets the package onto a worker), ``attitude-campaign`` as its own process, TLS with
 a CA and certificates this test makes with the ``openssl`` CLI, SIGKILL and SIGINT sent to
@@ -8,7 +9,7 @@ one process id each. The numbers are checked against the same trials flown in th
 (``runner.run_trials``): a trial's record does not depend on the worker that flew it, on a
 worker dying, or on an interruption and a resume.
 
-Cost (2 cores, core engine, short trials): about 25 s in all.
+Cost (2 cores, core engine, 2 s trials): about 30 s in all on a quiet machine.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ REPO = Path(__file__).resolve().parents[2]
 VOLATILE = ("wall_s", "worker")  # the only fields that may differ between runs
 
 
-def campaign_file(tmp: Path, trials: int, duration_s: float = 4.0,
+def campaign_file(tmp: Path, trials: int, duration_s: float = 2.0,
                   controllers: tuple[str, ...] = ("paper",)) -> Path:
     data = {
         "name": "cluster_test", "scenario": "paper",
@@ -136,13 +137,11 @@ def comparable(recs: list[dict[str, Any]]) -> dict[tuple[int, str], dict[str, An
 
 
 def in_process(camp_path: Path, keys: list[tuple[int, str]]) -> dict[tuple[int, str], Any]:
-    """The same trials flown here, one batch per controller, through the manifest's JSON."""
+    """The same trials flown here, each alone (as ``--batch-size 1`` sends them: the batch
+    engine's last bits depend on which trials share a batch), through the manifest's JSON."""
     camp = campaign.load(camp_path)
-    out: list[dict[str, Any]] = []
-    for c in dict.fromkeys(k[1] for k in keys):
-        idx = [i for i, cc in keys if cc == c]
-        out += [json.loads(mf.line_of(r)) for r in runner.run_trials(camp, c, idx)]
-    return comparable(out)
+    return comparable([json.loads(mf.line_of(r)) for i, c in keys
+                       for r in runner.run_trials(camp, c, [i])])
 
 
 def lines(folder: Path) -> list[dict[str, Any]]:
@@ -150,32 +149,6 @@ def lines(folder: Path) -> list[dict[str, Any]]:
     if not path.is_file():
         return []
     return [json.loads(x) for x in path.read_bytes().split(b"\n")[:-1]]
-
-
-def test_killed_worker_every_trial_exactly_once(tmp_path: Path, procs: Procs) -> None:
-    n = 40
-    camp = campaign_file(tmp_path, n)
-    address = scheduler(procs)
-    w1 = worker(procs, "w1", address)
-    worker(procs, "w2", address)
-    wait_for("two workers", lambda: n_workers(address) == 2)
-    out = tmp_path / "results"
-    run = procs.start("campaign", cli("run", str(camp), "--out", str(out), "--scheduler",
-                                      address, "--batch-size", "1", "--no-report"))
-    # w1 has flown some trials and holds more: kill it in the middle of the run
-    wait_for("w1's first results", lambda: sum(r["worker"] == "w1" for r in lines(out)) >= 3)
-    w1.send_signal(signal.SIGKILL)
-    w1.wait(10)
-    assert len(lines(out)) < n, "the run ended before the worker was killed"
-    assert run.wait(120) == 0, procs.log("campaign")
-    recs = lines(out)
-    keys = [(r["index"], r["controller"]) for r in recs]
-    assert len(keys) == len(set(keys)) == n  # complete, each key once
-    assert {r["status"] for r in recs} == {"ok"}
-    assert {r["worker"] for r in recs} == {"w1", "w2"}
-    assert comparable(recs) == in_process(camp, keys)
-    rows = (out / mf.CSV_NAME).read_text().splitlines()
-    assert len(rows) == n + 1
 
 
 def make_certs(d: Path) -> dict[str, Path]:
@@ -194,7 +167,8 @@ def make_certs(d: Path) -> dict[str, Path]:
     return {"ca": d / "ca.pem", "cert": d / "node.pem", "key": d / "node.key"}
 
 
-def test_tls_cluster(tmp_path: Path, procs: Procs) -> None:
+def test_tls_cluster_killed_worker_every_trial_exactly_once(tmp_path: Path,
+                                                            procs: Procs) -> None:
     from distributed import Client
     from distributed.security import Security
 
@@ -203,28 +177,40 @@ def test_tls_cluster(tmp_path: Path, procs: Procs) -> None:
            str(certs["key"])]
     address = scheduler(procs, tls)
     assert address.startswith("tls://127.0.0.1:")
-    worker(procs, "t1", address, tls)
+    w1 = worker(procs, "w1", address, tls)
+    worker(procs, "w2", address, tls)
     sec = Security(tls_ca_file=str(certs["ca"]), tls_client_cert=str(certs["cert"]),
                    tls_client_key=str(certs["key"]), require_encryption=True)
-    wait_for("the TLS worker", lambda: n_workers(address, sec) == 1)
-    # without a certificate the scheduler is out of reach, and the CLI says what it needs
+    n = 24
+    camp = campaign_file(tmp_path, n)
+    # without TLS the scheduler is out of reach, and the command says what it needs
     with pytest.raises((OSError, TimeoutError)):
-        Client(address.replace("tls://", "tcp://"), timeout=3)
-    camp = campaign_file(tmp_path, 4, duration_s=1.0)
+        Client(address.replace("tls://", "tcp://"), timeout=2)
     no_cert = subprocess.run(cli("run", str(camp), "--out", str(tmp_path / "x"), "--scheduler",
                                  address, "--quiet"), cwd=REPO, capture_output=True, text=True,
                              timeout=60, check=False)
     assert no_cert.returncode == 1 and "--tls-ca" in no_cert.stderr
+    assert not (tmp_path / "x").exists()
+    wait_for("two workers", lambda: n_workers(address, sec) == 2)
     out = tmp_path / "results"
-    ok = subprocess.run(cli("run", str(camp), "--out", str(out), "--scheduler", address,
-                            "--tls-ca", str(certs["ca"]), "--tls-cert", str(certs["cert"]),
-                            "--tls-key", str(certs["key"]), "--quiet", "--no-report"),
-                        cwd=REPO, capture_output=True, text=True, timeout=120,
-                        check=False)
-    assert ok.returncode == 0, ok.stderr
+    run = procs.start("campaign", cli(
+        "run", str(camp), "--out", str(out), "--scheduler", address, "--tls-ca",
+        str(certs["ca"]), "--tls-cert", str(certs["cert"]), "--tls-key", str(certs["key"]),
+        "--batch-size", "1", "--no-report"))
+    # w1 has flown some trials and holds more: kill it in the middle of the run
+    wait_for("w1's first results", lambda: sum(r["worker"] == "w1" for r in lines(out)) >= 2)
+    w1.send_signal(signal.SIGKILL)
+    w1.wait(10)
+    assert len(lines(out)) < n, "the run ended before the worker was killed"
+    assert run.wait(120) == 0, procs.log("campaign")
     recs = lines(out)
-    assert sorted(r["index"] for r in recs) == [0, 1, 2, 3]
-    assert {r["worker"] for r in recs} == {"t1"}
+    keys = [(r["index"], r["controller"]) for r in recs]
+    assert len(keys) == len(set(keys)) == n  # complete, each key once
+    assert {r["status"] for r in recs} == {"ok"}
+    assert {r["worker"] for r in recs} == {"w1", "w2"}
+    assert comparable(recs) == in_process(camp, keys)
+    rows = (out / mf.CSV_NAME).read_text().splitlines()
+    assert len(rows) == n + 1
 
 
 def test_embedded_cluster_listens_on_loopback_only() -> None:
@@ -232,15 +218,14 @@ def test_embedded_cluster_listens_on_loopback_only() -> None:
         assert n == 2
         pids = {os.getpid(), *client.run(os.getpid).values()}
         assert len(pids) == 3  # this process (scheduler, nannies) and two worker processes
-        assert client.run(lambda: __import__("distributed").get_worker().state.nthreads) \
-            == dict.fromkeys(client.scheduler_info()["workers"], 1)
+        assert [w["nthreads"] for w in client.scheduler_info()["workers"].values()] == [1, 1]
         listening = [c.laddr for pid in pids for c in psutil.Process(pid).net_connections("inet")
                      if c.status == psutil.CONN_LISTEN]
     assert listening and {a.ip for a in listening} == {"127.0.0.1"}, listening
 
 
 def test_ctrl_c_then_resume_flies_only_what_is_missing(tmp_path: Path, procs: Procs) -> None:
-    n = 30
+    n = 20
     camp = campaign_file(tmp_path, n // 2, controllers=("paper", "known_inertia"))
     out = tmp_path / "results"
     run = procs.start("campaign", cli("run", str(camp), "--out", str(out), "--workers", "2",
@@ -255,7 +240,8 @@ def test_ctrl_c_then_resume_flies_only_what_is_missing(tmp_path: Path, procs: Pr
     before = lines(out)  # every line complete (json.loads of each), each key once
     keys_before = {(r["index"], r["controller"]) for r in before}
     assert len(keys_before) == len(before) < n
-    res = subprocess.run(cli("resume", str(out), "--workers", "2", "--quiet"), cwd=REPO,
+    res = subprocess.run(cli("resume", str(out), "--workers", "2", "--batch-size", "1",
+                             "--quiet"), cwd=REPO,
                          capture_output=True, text=True, timeout=120, check=False)
     assert res.returncode == 0, res.stderr
     assert f"{n - len(before)} of {n - len(before)} (trial, controller) written" in res.stderr
