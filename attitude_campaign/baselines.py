@@ -86,9 +86,10 @@ def _floats(value: Any, n: int, name: str) -> tuple[float, ...]:
 @dataclass(frozen=True)
 class MrpFeedbackParams:
     """Gains and inputs of the ``mrp_feedback`` baseline (validated; ValueError names the
-    field). Defaults: about critically damped for the paper's ~17 kg·m² inertia."""
+    field). Defaults: for the paper's ~17 kg·m² inertia the linearized loop
+    4J σ̈ + 4P σ̇ + K σ = 0 has poles near −0.36 and −0.82 rad/s."""
 
-    K: float = 10.0  #: proportional gain on σ_BR [N·m] (Basilisk's K)
+    K: float = 20.0  #: proportional gain on σ_BR [N·m] (Basilisk's K)
     P: float = 20.0  #: rate error gain [N·m·s] (Basilisk's P)
     Ki: float = 0.0  #: integral gain [1/s]; <= 0 turns the integral off (Basilisk's rule)
     integral_limit: float = 0.1  #: per-component bound of ∫K σ_BR dt [s·N·m] (> 0)

@@ -492,6 +492,7 @@ class _Group:
         c_th = np.zeros((6, B))
         theta = theta0.copy()
         alive = np.ones(B, dtype=bool)
+        theta_stop = np.zeros((6, B))
         fallback = np.zeros(B, dtype=bool)
         diverged = np.zeros(B, dtype=bool)
         stop = np.full(B, N, dtype=np.int64)  # the last sample each trial flies
@@ -600,6 +601,7 @@ class _Group:
                     diverged |= div
                     stop[div] = n
                     alive &= ~div
+                    theta_stop[:, div] = th_now[:, div]  # θ̂ as the trial stopped
                 dead = ~alive
                 if dead.any():  # keep stopped columns finite and quiet
                     X[:, dead] = 0.0
@@ -647,7 +649,7 @@ class _Group:
                 x = float(arr[j])
                 metrics[name] = None if (name.startswith("time_e_below") and np.isnan(x)) \
                     else x
-            th = theta_mrp[:, j] if mrp else theta[:, j]
+            th = theta_stop[:, j] if diverged[j] else (theta_mrp[:, j] if mrp else theta[:, j])
             metrics.update(theta_hat_final=theta_dict(th), filter_restarts=0, rejections=0,
                            samples=n_run, t_end_s=float(t_all[n_run - 1]))
             r_j = TrialResult(specs[j].index, self.controller,

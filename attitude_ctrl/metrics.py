@@ -111,7 +111,9 @@ class ErrorMetrics:
         first = has & (self.count == 0)
         self.t_first[first] = t[0]
         e2 = e * e if valid is None else np.where(valid, e * e, 0.0)
-        self.sum_e2 += e2.sum(axis=0)
+        # sums accumulate row after row (np.add.accumulate is sequential): the same numbers
+        # however the rows are split in blocks or runs in columns
+        self.sum_e2 = np.add.accumulate(np.vstack([self.sum_e2, e2]), axis=0)[-1]
         last = np.maximum(r - 1, 0)
         cols = np.arange(self.n_runs)
         self.e_final = np.where(has, e[last, cols], self.e_final)
@@ -123,8 +125,8 @@ class ErrorMetrics:
         if valid is not None:
             inner = np.where(valid[1:], inner, 0.0)
         cont = has & (self.count > 0)  # the previous block's last command held until t[0]
-        self.effort += inner.sum(axis=0) + np.where(cont, self._tau2_last * (t[0] - self._t_last),
-                                                    0.0)
+        start = self.effort + np.where(cont, self._tau2_last * (t[0] - self._t_last), 0.0)
+        self.effort = np.add.accumulate(np.vstack([start, inner]), axis=0)[-1]
         self._tau2_last = np.where(has, tau2[last, cols], self._tau2_last)
         self._t_last = np.where(has, t[last], self._t_last)
         for i, thr in enumerate(self.thresholds):
