@@ -169,10 +169,11 @@ def validate_scenario(scenario: Mapping[str, Any]) -> Any:
     returns its Scenario, raises its ScenarioError (naming the key)."""
     from launch_scripts import scenario as scenario_mod
 
+    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml: 0.3 ms, not 3 ms
     with tempfile.TemporaryDirectory(prefix="trial_") as tmp:
         path = Path(tmp) / "trial.yaml"
         with path.open("w", encoding="utf-8") as stream:
-            yaml.safe_dump(_jsonable(dict(scenario)), stream, sort_keys=False)
+            yaml.dump(_jsonable(dict(scenario)), stream, Dumper=dumper, sort_keys=False)
         return scenario_mod.load(path)
 
 
@@ -189,8 +190,8 @@ def make_trial(base: Mapping[str, Any], dispersions: Sequence[Dispersion], seed:
     seed, index : int
         Campaign seed and trial index (>= 0).
     validate : bool
-        Check the trial scenario with the scenario loader (about 4 ms); False only for a
-        spec already checked once.
+        Check the trial scenario with the scenario loader (about 3 ms, most of it the
+        loader's YAML parse); False only for a spec already checked once.
 
     Returns
     -------
