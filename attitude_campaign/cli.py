@@ -123,6 +123,9 @@ def _cmd_rerun(args: argparse.Namespace) -> int:
     if engine == "stack":
         print(f"{PROG}: full log {folder / 'logs' / f'{args.index:06d}-{controller}'}",
               file=sys.stderr)
+    else:
+        print(f"{PROG}: every sample in {write_series(camp, controller, args.index, args.folder)}",
+              file=sys.stderr)
     if old is None:
         print(f"{PROG}: the manifest has no line for trial {args.index} {controller} yet",
               file=sys.stderr)
@@ -137,6 +140,34 @@ def _cmd_rerun(args: argparse.Namespace) -> int:
              f"DIFFERS FROM the manifest ({old['status']} -> {new['status']}, largest "
              f"relative difference {diff:.3g}, allowed {tol:g})"), file=sys.stderr)
     return 0 if same else 3
+
+
+def write_series(camp: Any, controller: str, index: int, folder: Path) -> Path:
+    """The trial's every sample (scalar loop, ``record=True``) as CSV under DIR/rerun/."""
+    import numpy as np
+
+    from attitude_campaign import trial
+
+    spec = trial.make_trial(camp.base, camp.parsed, camp.seed, index)
+    res = trial.run_scalar(spec, controller, options=_options(camp, controller), record=True)
+    out = folder / "rerun" / f"{index:06d}-{controller}.csv"
+    out.parent.mkdir(exist_ok=True)
+    if res.series is None:
+        raise CampaignError(f"trial {index}: {res.error}")
+    cols = [("t_s", res.series["t_s"][:, None])]
+    names = {"e": 3, "tau_B": 3, "theta_hat": 6, "sigma_BN": 3, "omega_BN_B": 3}
+    cols += [(f"{k}[{i}]", res.series[k][:, i:i + 1]) for k, n in names.items()
+             for i in range(n)]
+    with open(out, "w", encoding="utf-8") as f:
+        np.savetxt(f, np.hstack([c for _, c in cols]), delimiter=",", fmt="%.17g",
+                   header=",".join(h for h, _ in cols), comments="")
+    return out
+
+
+def _options(camp: Any, controller: str) -> Any:
+    from attitude_campaign.campaign import engine_options
+
+    return engine_options(controller, camp.controllers.get(controller))
 
 
 #: how close another engine's rerun must come to the manifest's metrics (relative)

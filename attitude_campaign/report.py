@@ -264,9 +264,9 @@ def write_report(folder: Path | str) -> Path:
     with open(out / "summary.json", "w", encoding="utf-8") as f:
         json.dump(mf.plain(summary), f, indent=2)
         f.write("\n")
-    lines = ["# Worst trials", "", "Each command flies the trial again (with the stack: its "
-             "full MCAP log under the folder's rerun/logs/) and checks it against the "
-             "manifest.", ""]
+    lines = ["# Worst trials", "", "Each command flies the trial again and checks it against "
+             "the manifest; with the stack its full MCAP log goes to the folder's rerun/logs/, "
+             "otherwise every sample of the scalar loop to rerun/<index>-<controller>.csv.", ""]
     for c, v in summary["controllers"].items():
         lines += [f"## {c}", "", "| index | status | e_norm_final | rerun |",
                   "| --- | --- | --- | --- |"]
