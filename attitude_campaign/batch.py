@@ -378,13 +378,16 @@ class _Group:
             r = n % self.block
             if r == 0:
                 self._fill_noise(self.noise_buf, self.noise_rngs, self.noise_std)
-            pub[:, self.noisy] += self.noise_buf[r]
+            pub += self.noise_buf[r]  # zero in the columns without noise
         return pub
 
-    def _fill_noise(self, buf: np.ndarray, rngs: list[np.random.Generator],
+    def _fill_noise(self, buf: np.ndarray, rngs: list[np.random.Generator | None],
                     std: np.ndarray) -> None:
+        """The next block of draws: rng.normal(0, std, 3) per sample, per column (a column
+        without a generator stays zero)."""
         for j, rng in enumerate(rngs):
-            buf[:, :, j] = rng.normal(0.0, std[j], (self.block, 3))
+            if rng is not None:
+                buf[:, :, j] = rng.normal(0.0, std[j], (self.block, 3))
 
     def _true_sigma(self) -> np.ndarray:
         S = self.X[0:3]
@@ -428,11 +431,11 @@ class _Group:
         std = np.array([c.plant.noise_std for c in cfgs])
         noisy = std > 0.0
         self.noisy = noisy if noisy.any() else None
-        if self.noisy is not None:
-            self.noise_std = std[noisy]
-            self.noise_rngs = [np.random.default_rng(int(c.plant.noise_seed))
-                               for c, nz in zip(cfgs, noisy, strict=True) if nz]
-            self.noise_buf = np.empty((self.block, 3, int(noisy.sum())))
+        if self.noisy is not None:  # one generator per noisy column, as RigidBodyPlant's
+            self.noise_std = std
+            self.noise_rngs = [np.random.default_rng(int(c.plant.noise_seed)) if nz else None
+                               for c, nz in zip(cfgs, noisy, strict=True)]
+            self.noise_buf = np.zeros((self.block, 3, B))
         # controller
         cp = [c.controller for c in cfgs]
         k = np.array([p.k for p in cp])
