@@ -21,14 +21,13 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from attitude_common import cdr
 from attitude_common.interfaces import TopicSpec
+from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
 from attitude_common.rclpy_internals import RCL_ERRORS, takes_message_info, wait_set
 
-# What the plant node and the HIL bridge (whatever takes the plant's place) share:
-EXIT_LOCKSTEP_TIMEOUT = 3  # exit code: lockstep, a sample was not answered in time
-EXIT_START_TIMEOUT = 4  # exit code: the start condition never came
-RETRY_CLOCK_NS = 2_000_000_000  # lockstep: re-announce the first tick if unanswered [ns]
+EXIT_START_TIMEOUT = 4  # exit code of the start gate: the start condition never came
 
 
 def declare_parameters(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
@@ -125,6 +124,26 @@ def wait_for_start(node: Node, started: Callable[[], bool], attitude_pub: Any,
                 f"matched: {unmatched() or 'none'}")
             raise SystemExit(EXIT_START_TIMEOUT)
         spin_once()
+
+
+def answer_wait_turn(node: Node, wait: AnswerWait, now_ns: int, clock_pub: Any,
+                     timeout_s: float, hint: str) -> bool:
+    """One turn of a lockstep node's wait for the answer to ``wait``'s sample, at ``now_ns``
+    [ns, steady clock]: publish the first /clock tick again when ``wait`` says so (returns
+    True then), and past the deadline log which sample went unanswered in
+    ``timeout_s`` [s] (with ``hint``) and exit with EXIT_LOCKSTEP_TIMEOUT."""
+    retried = clock_pub is not None and wait.retry_clock(now_ns)
+    if retried:
+        node.get_logger().warning(f"no answer to seq {wait.seq} yet: publishing /clock "
+                                  f"{wait.stamp_ns * 1e-9:.3f} s again")
+        clock_pub.publish(cdr.encode_clock(wait.stamp_ns))
+    if wait.timed_out(now_ns):
+        node.get_logger().error(
+            f"lockstep: no torque answered sample seq {wait.seq} (t = "
+            f"{wait.stamp_ns * 1e-9:.3f} s) within lockstep_timeout_s = {timeout_s:g} s; "
+            f"{hint}")
+        raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
+    return retried
 
 
 class LeanSpinner:

@@ -50,11 +50,11 @@ from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait, ClockTicks
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.ros_util import (
-    EXIT_LOCKSTEP_TIMEOUT,
-    RETRY_CLOCK_NS,
     LeanSpinner,
+    answer_wait_turn,
     declare_parameters,
     qos_profile,
     run_node,
@@ -366,9 +366,9 @@ class HilBridge(Node):
         """Publish sample k, wait for its answer, send it; the device steps one period."""
         timeout_ns = round(self.v["lockstep_timeout_s"] * 1e9)
         spinner = LeanSpinner(self, [self.torque_sub])
-        clock_period_ns = max(round(self.v["clock_period_s"] * 1e9), 1)
+        ticks = ClockTicks(max(round(self.v["clock_period_s"] * 1e9), 1))
         health_period_ns = round(self.v["health_period_s"] * 1e9)
-        next_tick_ns = next_health_ns = 0
+        next_health_ns = 0
         while True:
             # 1. the device's sample k_next (after a HELLO with STEP)
             deadline = self.steady.now().nanoseconds + timeout_ns
@@ -385,9 +385,7 @@ class HilBridge(Node):
                 self.poll_link(0.05)
             self.check_mode()
             k, stamp_ns = self.k_next, self.k_next * self.period_ns
-            tick = stamp_ns >= next_tick_ns or self.done(stamp_ns)
-            if tick:
-                next_tick_ns = stamp_ns + clock_period_ns
+            tick = ticks.due(stamp_ns, self.done(stamp_ns))
             self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id,
                                                           self.pending_q, k))
             if tick and self.clock_pub is not None:
@@ -400,26 +398,10 @@ class HilBridge(Node):
             if self.done(stamp_ns):
                 break
             # 2. the controller's answer to sample k (copies from the device meanwhile)
-            deadline = self.steady.now().nanoseconds + timeout_ns
-            retry_at = self.steady.now().nanoseconds + RETRY_CLOCK_NS
-            answer = None
-            while answer is None:
-                cand = self.answers.pop(k, None)
-                if cand is not None and cand.stamp_ns == stamp_ns:
-                    answer = cand
-                    break
-                now = self.steady.now().nanoseconds
-                if k == 0 and self.clock_pub is not None and now > retry_at:
-                    retry_at += RETRY_CLOCK_NS  # as plant_node: the first tick only
-                    self.get_logger().warning(f"no answer to seq 0 yet: publishing /clock "
-                                              f"{stamp_ns * 1e-9:.3f} s again")
-                    self.clock_pub.publish(cdr.encode_clock(stamp_ns))
-                if now > deadline:
-                    self.get_logger().error(
-                        f"lockstep: no torque answered sample seq {k} (t = "
-                        f"{stamp_ns * 1e-9:.3f} s) within lockstep_timeout_s = "
-                        f"{self.v['lockstep_timeout_s']:g} s; is the controller running?")
-                    raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
+            wait = AnswerWait(k, stamp_ns, self.steady.now().nanoseconds, timeout_ns)
+            while (answer := wait.take(self.answers)) is None:
+                answer_wait_turn(self, wait, self.steady.now().nanoseconds, self.clock_pub,
+                                 self.v["lockstep_timeout_s"], "is the controller running?")
                 if spinner.spin_once(0.005) == 0:
                     self.poll_link(0.0)
             # 3. to the device, answering the newest copy of the sample

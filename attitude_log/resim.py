@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -27,6 +26,7 @@ import numpy as np
 import yaml
 
 from attitude_common import interfaces as itf
+from attitude_common.process import stop_process
 from attitude_log import columns
 from attitude_log.columns import LogError, LogPaths
 from attitude_log.schema import message_definition_text
@@ -240,13 +240,7 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
             if progress is not None and fed % 1000 == 0:
                 progress(fed, len(attitudes))
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_process(proc, 10.0)
         log_file.close()
         node.destroy_node()
         rclpy.shutdown(context=context)

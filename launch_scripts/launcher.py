@@ -27,6 +27,7 @@ from typing import Any, TextIO
 import yaml
 
 from attitude_common import interfaces as itf
+from attitude_common.process import stop_process
 from launch_scripts.scenario import Scenario, ScenarioError, load
 
 # node name -> module run with `python -m`
@@ -243,15 +244,8 @@ class Stack:
         """SIGINT each running node in STOP_ORDER, waiting for each; SIGKILL if stuck."""
         for node in HIL_STOP_ORDER if self.sc.plant_kind == "hil" else STOP_ORDER:
             p = self.procs.get(node)
-            if p is None:
-                continue
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            if p is not None:
+                stop_process(p, timeout_s)
         for log in self.logs.values():
             log.close()
         return {n: p.returncode for n, p in self.procs.items()}

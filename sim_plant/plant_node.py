@@ -36,11 +36,11 @@ from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.lockstep import AnswerWait, ClockTicks
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.ros_util import (
-    EXIT_LOCKSTEP_TIMEOUT,
-    RETRY_CLOCK_NS,
     LeanSpinner,
+    answer_wait_turn,
     declare_parameters,
     qos_profile,
     run_node,
@@ -235,13 +235,12 @@ class PlantNode(Node):
         spinner = LeanSpinner(self, [self.torque_sub] + (
             [self.recorder_sub] if self.recorder_sub is not None else []))
         wall0 = next_progress = self.steady.now().nanoseconds
-        clock_period_ns = max(round(self.v["clock_period_s"] * 1e9), 1)
-        next_tick_ns = 0
+        ticks = ClockTicks(max(round(self.v["clock_period_s"] * 1e9), 1))
+        hint = (f"is the controller running, and is the reference node's lockstep_lead_s >= "
+                f"clock_period_s = {self.v['clock_period_s']:g} s?")
         while True:
             seq, stamp_ns, last = loop.k, loop.t_ns, loop.done  # sampled: t_ns = k * period
-            tick = stamp_ns >= next_tick_ns or last
-            if tick:
-                next_tick_ns = stamp_ns + clock_period_ns
+            tick = ticks.due(stamp_ns, last)
             if self.flow:
                 self.hold_for_recorder(spinner)
             self.publish_sample(stamp_ns, tick)
@@ -249,36 +248,14 @@ class PlantNode(Node):
                 self.undurable.append((stamp_ns, self.steady.now().nanoseconds))
             if last:
                 break
-            deadline = self.steady.now().nanoseconds + timeout_ns
-            retry_at = self.steady.now().nanoseconds + RETRY_CLOCK_NS
-            answer = None
-            while answer is None:
-                cand = self.answers.pop(seq, None)
-                if cand is not None and cand.stamp_ns == stamp_ns:
-                    answer = cand
-                    break
-                if cand is not None:
-                    self.n_mismatched += 1
-                if self.clock_pub is not None and seq == 0 and \
-                        self.steady.now().nanoseconds > retry_at:
-                    # The first tick can be lost while endpoints are still matching; once a
-                    # sample was answered every endpoint is matched and reliable delivery
-                    # holds, so later ticks are never repeated (runs stay deterministic).
-                    # The reference answers a repeated tick by repeating that reference.
-                    retry_at += RETRY_CLOCK_NS
+            wait = AnswerWait(seq, stamp_ns, self.steady.now().nanoseconds, timeout_ns)
+            while (answer := wait.take(self.answers)) is None:
+                # the reference answers a repeated tick by repeating that reference
+                if answer_wait_turn(self, wait, self.steady.now().nanoseconds, self.clock_pub,
+                                    self.v["lockstep_timeout_s"], hint):
                     self.n_clock_retries += 1
-                    self.get_logger().warning(f"no answer to seq {seq} yet: publishing "
-                                              f"/clock {stamp_ns * 1e-9:.3f} s again")
-                    self.clock_pub.publish(cdr.encode_clock(stamp_ns))
-                if self.steady.now().nanoseconds > deadline:
-                    self.get_logger().error(
-                        f"lockstep: no torque answered sample seq {seq} (t = "
-                        f"{stamp_ns * 1e-9:.3f} s) within lockstep_timeout_s = "
-                        f"{self.v['lockstep_timeout_s']:g} s; is the controller running, and "
-                        f"is the reference node's lockstep_lead_s >= clock_period_s = "
-                        f"{self.v['clock_period_s']:g} s?")
-                    raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
                 spinner.spin_once(0.05)
+            self.n_mismatched += wait.mismatched
             loop.sample(answer.torque)  # finite: checked on arrival; [t_k, t_k+1], seq += 1
             now = self.steady.now().nanoseconds
             if now >= next_progress:

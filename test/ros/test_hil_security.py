@@ -26,6 +26,7 @@ import rclpy
 from rclpy.node import Node
 
 from attitude_common import interfaces as itf
+from attitude_common.process import stop_process
 from attitude_common.ros_util import qos_profile
 from attitude_hil import protocol as hp
 from msg_defs.msg import AttitudeMRP, LinkHealth, TorqueCommand
@@ -170,13 +171,7 @@ def bridge(request: pytest.FixtureRequest, ros_env: dict[str, str],
         yield proc, dev, probe
     finally:
         probe.close()
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc, 10.0)
         dev.close()
 
 

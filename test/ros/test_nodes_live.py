@@ -79,6 +79,12 @@ class Running:
         return self.output
 
 
+def interrupt(proc: subprocess.Popen[str]) -> str:
+    """SIGINT a node started by ``start_node``; its stderr once it has exited."""
+    proc.send_signal(signal.SIGINT)
+    return proc.communicate(timeout=20)[1]
+
+
 def graph_subscriptions(node_name: str, timeout_s: float = 30.0,
                         until: Callable[[set[str]], bool] = bool) -> set[str]:
     """The topics ``node_name`` subscribes to, seen from a probe node of the test's own,
@@ -130,8 +136,7 @@ def test_controller_subscribes_to_attitude_and_reference_only(ros_env: dict[str,
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
-        proc.send_signal(signal.SIGINT)
-        _out, err = proc.communicate(timeout=20)
+        err = interrupt(proc)
     assert proc.returncode == 0, err
 
 
@@ -315,8 +320,7 @@ def test_malformed_bytes_are_rejected_and_counted(ros_env: dict[str, str]) -> No
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
-        proc.send_signal(signal.SIGINT)
-        _out, err = proc.communicate(timeout=20)
+        err = interrupt(proc)
     assert proc.returncode == 0, err
     assert "Traceback" not in err
 
