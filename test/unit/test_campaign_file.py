@@ -170,3 +170,26 @@ def test_manifest_refuses_incomplete_records(tmp_path: Path) -> None:
     (tmp_path / mf.MANIFEST).write_text('{"index": 0}\nnot json\n')
     with pytest.raises(mf.ManifestError, match="line 2"):
         mf.done_keys(tmp_path)
+
+
+def test_a_trial_the_scenario_refuses_fails_alone_and_a_runaway_is_stopped(
+        tmp_path: Path) -> None:
+    """Real trials through the runner's task (no cluster): seed 0 draws a negative noise
+    level for trials 5..7 only, past the first trials checked at load time; those are
+    recorded as failed with the key in the error and the others fly. A rate bound below
+    the initial rate stops every trial at its first sample as diverged."""
+    from attitude_campaign import runner
+
+    data = with_(seed=0, trials=8, controllers={"paper": {}, "known_inertia": {
+        "omega_limit_rad_s": 0.05}}, overrides={"duration_s": 1.0, "rate_hz": 50.0},
+        dispersions={"plant.noise_std": {"uniform": [-0.5e-4, 1e-4]},
+                     "plant.omega0": {"uniform": [0.1, 0.2], "size": 3}})
+    camp = campaign.load(write(tmp_path, data))
+    recs = runner.run_trials(camp, "paper", list(range(8)))
+    assert [r["status"] for r in recs] == ["ok"] * 5 + ["failed"] * 3
+    for r in recs[5:]:
+        assert "plant.noise_std" in r["error"] and r["metrics"] == {}
+    assert all(r["metrics"]["samples"] == 51 for r in recs[:5])
+    ran = runner.run_trials(camp, "known_inertia", [0, 1])
+    assert [r["status"] for r in ran] == ["diverged", "diverged"]
+    assert [r["metrics"]["samples"] for r in ran] == [1, 1]
