@@ -8,10 +8,13 @@ time from start to exit (cluster start and stop, import, every trial, manifest a
 report), per trial-step; the coordinator's peak RSS (the command's process alone, sampled
 every 20 ms with psutil) and the workers' peak RSS. Goals (issue 12): 1,000 trials <= 15 s
 on this 2-core machine (< 2 µs per trial-step); coordinator <= 500 MB at 10,000 trials;
-time linear in the number of trials.
+time linear in the number of trials. The growth and memory pair (1,000 and 10,000 trials)
+flies 2 s trials, so that it measures what the coordinator does per trial (submit, receive,
+write a line) without ten times the hour of the 60 s trials.
 
-Run: ``python -m bench.campaign_bench [--engine core|scalar] [--trials 1000,10000]``
-writes bench/results/campaign.{md,json}; ``run_all`` calls ``write_results``.
+Run: ``python -m bench.campaign_bench [--engine core|scalar] [--trials 1000,10000]
+[--growth-duration 2]`` writes bench/results/campaign.{md,json}; ``run_all`` calls
+``write_results`` (1,000 trials of 60 s, then 1,000 and 10,000 of 2 s).
 """
 
 from __future__ import annotations
@@ -35,14 +38,15 @@ GOAL_1000_S = 15.0
 GOAL_COORDINATOR_MB = 500.0
 DURATION_S = 60.0
 RATE_HZ = 100.0
+GROWTH_DURATION_S = 2.0  #: trials of the 1,000 vs 10,000 growth and memory pair [s]
 
 
-def bench_campaign(folder: Path) -> Path:
+def bench_campaign(folder: Path, duration_s: float = DURATION_S) -> Path:
     """The shipped campaign, paper controller, 100 Hz, as a file in ``folder``."""
     from attitude_campaign.campaign import resolve_path
 
     raw = yaml.safe_load(resolve_path("paper_dispersed").read_text(encoding="utf-8"))
-    raw["overrides"] = {"duration_s": DURATION_S, "rate_hz": RATE_HZ}
+    raw["overrides"] = {"duration_s": duration_s, "rate_hz": RATE_HZ}
     raw["dispersions"].pop("rate_hz", None)
     raw["controllers"] = {"paper": {}}
     raw["name"] = "campaign_bench"
@@ -51,10 +55,11 @@ def bench_campaign(folder: Path) -> Path:
     return path
 
 
-def run_one(trials: int, engine: str, workers: int | None) -> dict[str, Any]:
+def run_one(trials: int, engine: str, workers: int | None,
+            duration_s: float = DURATION_S) -> dict[str, Any]:
     """One campaign of ``trials`` through the CLI; wall time and peak memory."""
     with tempfile.TemporaryDirectory(prefix="campaign_bench_") as tmp:
-        camp = bench_campaign(Path(tmp))
+        camp = bench_campaign(Path(tmp), duration_s)
         out = Path(tmp) / "results"
         cmd = [sys.executable, "-m", "attitude_campaign.cli", "run", str(camp), "--trials",
                str(trials), "--out", str(out), "--engine", engine, "--no-report", "--quiet"]
@@ -84,7 +89,8 @@ def run_one(trials: int, engine: str, workers: int | None) -> dict[str, Any]:
         samples = sum(int(r["metrics"].get("samples", 0)) for r in recs)
         trial_wall = sum(float(r["wall_s"]) for r in recs)
         summary_line = next((x for x in stderr.splitlines() if "written in" in x), "")
-    return {"trials": trials, "engine": engine, "wall_s": wall, "counts": counts,
+    return {"trials": trials, "engine": engine, "duration_s": duration_s, "wall_s": wall,
+            "counts": counts,
             "trial_steps": samples, "us_per_trial_step": wall / max(samples, 1) * 1e6,
             "worker_busy_s": trial_wall,
             "coordinator_peak_mb": peak_coord / 2**20,
@@ -93,38 +99,49 @@ def run_one(trials: int, engine: str, workers: int | None) -> dict[str, Any]:
 
 
 def run_bench(trials: tuple[int, ...] = (1000, 10000), engine: str = "core",
-              workers: int | None = None) -> dict[str, Any]:
-    rows = [run_one(n, engine, workers) for n in trials]
+              workers: int | None = None, duration_s: float = DURATION_S,
+              growth_duration_s: float | None = None) -> dict[str, Any]:
+    """``trials`` campaigns of ``duration_s`` trials; with ``growth_duration_s`` the sizes
+    after the first run with trials that short (the growth and memory of 10,000 trials
+    without 10x the hour)."""
+    rows = [run_one(n, engine, workers,
+                    duration_s if i == 0 or growth_duration_s is None else growth_duration_s)
+            for i, n in enumerate(trials)]
+    if growth_duration_s is not None and len(trials) > 1:
+        rows.insert(1, run_one(trials[0], engine, workers, growth_duration_s))
     out: dict[str, Any] = {"rows": rows, "goal_1000_s": GOAL_1000_S,
                            "goal_coordinator_mb": GOAL_COORDINATOR_MB,
                            "load_average": list(os.getloadavg())}
-    if len(rows) >= 2:
-        a, b = rows[0], rows[-1]
+    same = [r for r in rows if r["duration_s"] == rows[-1]["duration_s"]]
+    if len(same) >= 2:
+        a, b = same[0], same[-1]
         out["growth"] = {"trials_ratio": b["trials"] / a["trials"],
-                         "wall_ratio": b["wall_s"] / a["wall_s"]}
+                         "wall_ratio": b["wall_s"] / a["wall_s"], "duration_s": b["duration_s"]}
     return out
 
 
 def to_markdown(res: dict[str, Any]) -> str:
     lines = [
-        "The shipped `paper_dispersed` campaign, paper controller, rate fixed at 100 Hz, "
-        f"{DURATION_S:g} s per trial (RK4, 4 substeps), through `attitude-campaign run` with "
+        "The shipped `paper_dispersed` campaign, paper controller, rate fixed at 100 Hz "
+        "(RK4, 4 substeps), through `attitude-campaign run` with "
         "the embedded cluster; wall time from the command's start to its exit (cluster start "
         "included, no report). Load average at the end: "
         + ", ".join(f"{x:.1f}" for x in res["load_average"]) + ".",
         "",
-        "| trials | engine | workers | wall [s] | µs per trial-step | ok / diverged / failed "
-        "| coordinator peak RSS [MB] | worker peak RSS [MB] |",
-        "| ---: | --- | ---: | ---: | ---: | --- | ---: | ---: |",
+        "| trials | s per trial | engine | workers | wall [s] | µs per trial-step "
+        "| ok / diverged / failed | coordinator peak RSS [MB] | worker peak RSS [MB] |",
+        "| ---: | ---: | --- | ---: | ---: | ---: | --- | ---: | ---: |",
     ]
     for r in res["rows"]:
         c = r["counts"]
-        lines.append(f"| {r['trials']:,} | {r['engine']} | {r['workers']} | {r['wall_s']:.1f} | "
+        lines.append(f"| {r['trials']:,} | {r['duration_s']:g} | {r['engine']} | {r['workers']} | "
+                     f"{r['wall_s']:.1f} | "
                      f"{r['us_per_trial_step']:.2f} | {c['ok']} / {c['diverged']} / "
                      f"{c['failed']} | {r['coordinator_peak_mb']:.0f} | "
                      f"{r['worker_peak_mb']:.0f} |")
     lines.append("")
-    first = next((r for r in res["rows"] if r["trials"] == 1000), None)
+    first = next((r for r in res["rows"]
+                  if r["trials"] == 1000 and r["duration_s"] == DURATION_S), None)
     if first is not None:
         met = first["wall_s"] <= res["goal_1000_s"]
         lines.append(f"Goal: 1,000 trials in <= {res['goal_1000_s']:g} s: "
@@ -137,15 +154,15 @@ def to_markdown(res: dict[str, Any]) -> str:
                  f"({big['coordinator_peak_mb']:.0f} MB).")
     if "growth" in res:
         g = res["growth"]
-        lines.append(f"Growth: {g['trials_ratio']:g}x the trials took {g['wall_ratio']:.2f}x "
-                     f"the wall time.")
+        lines.append(f"Growth (trials of {g['duration_s']:g} s): {g['trials_ratio']:g}x the "
+                     f"trials took {g['wall_ratio']:.2f}x the wall time.")
     return "\n".join(lines)
 
 
 def write_results(write: Any, info: dict[str, Any]) -> None:
     """Run and write bench/results/campaign.{md,json} with run_all's writer."""
     t0 = time.perf_counter()
-    res = run_bench()
+    res = run_bench(growth_duration_s=GROWTH_DURATION_S)
     md = to_markdown(res)
     print(md, flush=True)
     write("campaign", TITLE, md, res, info)
@@ -157,9 +174,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--engine", choices=("core", "scalar"), default="core")
     ap.add_argument("--trials", default="1000,10000", help="comma-separated campaign sizes")
     ap.add_argument("--workers", type=int, help="default: one per core")
+    ap.add_argument("--duration", type=float, default=DURATION_S, help="s per trial")
+    ap.add_argument("--growth-duration", type=float, help="s per trial of the sizes after "
+                    "the first (and of a repeat of the first size): growth and memory")
     ap.add_argument("--print-only", action="store_true", help="print, do not write results")
     args = ap.parse_args(argv)
-    res = run_bench(tuple(int(x) for x in args.trials.split(",")), args.engine, args.workers)
+    res = run_bench(tuple(int(x) for x in args.trials.split(",")), args.engine, args.workers,
+                    args.duration, args.growth_duration)
     md = to_markdown(res)
     print(md)
     if not args.print_only:
