@@ -235,8 +235,9 @@ def test_ctrl_c_then_resume_flies_only_what_is_missing(tmp_path: Path, procs: Pr
     assert run.wait(60) == 130, procs.log("campaign")
     log = procs.log("campaign")
     assert "resume" in log
-    for shown in ("done=", "failed=", "diverged=", "trial/s", "<"):  # counts, rate, ETA
+    for shown in ("done=", "failed=", "diverged=", "<"):  # counts and elapsed<ETA
         assert shown in log, (shown, log[-2000:])
+    assert "trial/s" in log or "s/trial" in log, log[-2000:]  # the rate, either way up
     before = lines(out)  # every line complete (json.loads of each), each key once
     keys_before = {(r["index"], r["controller"]) for r in before}
     assert len(keys_before) == len(before) < n
