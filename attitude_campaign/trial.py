@@ -488,9 +488,13 @@ def decimate_1hz(t_s: np.ndarray, values: np.ndarray) -> list[float]:
 
 
 def run_batch(specs: Sequence[TrialSpec], controller: str, *,
-              options: Mapping[str, Any] | None = None, record: bool = False
-              ) -> list[TrialResult]:
-    """The vectorized core engine (``attitude_campaign.batch.run_batch``, which see)."""
+              options: Mapping[str, Any] | None = None, record: bool = False,
+              stats: dict[str, Any] | None = None) -> list[TrialResult]:
+    """The vectorized core engine (``attitude_campaign.batch.run_batch``, which see).
+
+    Trials of one batch with the same rate, duration and reference fly in one vectorized
+    loop: a batch of one rate vectorizes best.
+    """
     from attitude_campaign.batch import run_batch as _run_batch
 
-    return _run_batch(specs, controller, options=options, record=record)
+    return _run_batch(specs, controller, options=options, record=record, stats=stats)
