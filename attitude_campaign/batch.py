@@ -9,7 +9,8 @@ delay and torque limits per column). Each group runs one loop over the samples:
 * **Reference**: sampled once per stamp for the whole group; the regressor products the
   controller needs are linear maps of e, e_f and θ̂ whose matrices (W_dᵀ, Ẇ_dᵀ, the torque
   regressor) are computed for every stamp at once by ``attitude_ctrl._vec3``'s own
-  functions on arrays over time, then applied to the batch as small matrix products.
+  functions on arrays over time, then applied to the columns as sums of column products
+  in a fixed order (no BLAS: a trial's numbers never depend on the batch it is in).
 * **Controller** (``paper`` / ``known_inertia``): ``AdaptiveController.step``'s update
   (input stage, ramp-invariant or ZOH filter with ``foh_coefficients``, trapezoid or
   rectangle integrals, eq. 29 torque, saturation) on columns. ``mrp_feedback``: the law of
@@ -20,9 +21,9 @@ delay and torque limits per column). Each group runs one loop over the samples:
   hold, delay and timeout rules, never copied here), and the batch gathers those commands'
   torques per column.
 * **Plant**: ``sim_plant.plant``'s float RK4 (same operations in the same order, on
-  columns: results equal the scalar plant's), short-set switching after each substep, the
-  continuous set published, Gaussian noise from each trial's own generator (the same
-  stream as ``RigidBodyPlant``'s).
+  columns, into preallocated buffers: results equal the scalar plant's bit for bit),
+  short-set switching after each substep, the continuous set published, Gaussian noise
+  from each trial's own generator (the same stream as ``RigidBodyPlant``'s).
 
 A trial that leaves the vectorized path — a sample the controller or its node would reject
 (non-finite or |q| > max_attitude_norm), a non-finite paper-controller output, a filter
