@@ -48,6 +48,8 @@ def _cluster_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tls-key", type=Path, help="TLS: this client's private key (PEM)")
     p.add_argument("--batch-size", type=int, help="trials per task (default: about four "
                    "tasks per worker; 1 with the stack engine)")
+    p.add_argument("--dashboard", metavar="HOST:PORT", help="embedded cluster: serve Dask's "
+                   "dashboard there (off by default; keep it on 127.0.0.1)")
     p.add_argument("--no-report", action="store_true", help="skip report/")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -82,7 +84,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         campaign.check_first_trials(camp)
     summary = runner.run_campaign(
         camp, args.out, engine=args.engine, workers=args.workers, scheduler=args.scheduler,
-        security=_security(args), batch_size=args.batch_size, progress=not args.quiet)
+        security=_security(args), batch_size=args.batch_size, progress=not args.quiet,
+        dashboard=args.dashboard)
     return _finish(summary, args)
 
 
@@ -91,7 +94,8 @@ def _cmd_resume(args: argparse.Namespace) -> int:
 
     summary = runner.resume_campaign(
         args.folder, workers=args.workers, scheduler=args.scheduler,
-        security=_security(args), batch_size=args.batch_size, progress=not args.quiet)
+        security=_security(args), batch_size=args.batch_size, progress=not args.quiet,
+        dashboard=args.dashboard)
     return _finish(summary, args)
 
 

@@ -277,10 +277,11 @@ def check_cluster_args(workers: int | None, scheduler: str | None, security: Any
 
 @contextmanager
 def cluster_client(workers: int | None, scheduler: str | None,
-                   security: Any = None) -> Iterator[tuple[Any, int]]:
+                   security: Any = None, dashboard: str | None = None
+                   ) -> Iterator[tuple[Any, int]]:
     """A Dask client and the number of workers: of ``scheduler``, or of an embedded
     LocalCluster on 127.0.0.1 (``workers`` single-threaded processes, default one per
-    core)."""
+    core; its dashboard only if asked, at ``dashboard``, e.g. ``127.0.0.1:8787``)."""
     from distributed import Client, LocalCluster
 
     check_cluster_args(workers, scheduler, security)
@@ -298,7 +299,7 @@ def cluster_client(workers: int | None, scheduler: str | None,
         return
     n = workers if workers is not None else (os.cpu_count() or 1)
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, worker_dashboard_address=None,
+                      dashboard_address=dashboard, worker_dashboard_address=None,
                       silence_logs=40) as cluster, Client(cluster) as client:
         yield client, n
 
@@ -306,7 +307,7 @@ def cluster_client(workers: int | None, scheduler: str | None,
 def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str = "core",
              workers: int | None = None, scheduler: str | None = None,
              security: Any = None, batch_size: int | None = None, progress: bool = True,
-             max_in_flight: int | None = None) -> RunSummary:
+             max_in_flight: int | None = None, dashboard: str | None = None) -> RunSummary:
     """Fly ``keys`` (index, controller) of ``camp`` on Dask, appending to the manifest.
 
     Returns when every key has a line or on Ctrl-C (``interrupted``; the cluster is
@@ -321,7 +322,7 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
     interrupted = False
     with mf.ManifestWriter(folder) as writer:
         todo = [k for k in keys if k not in writer.done]
-        with cluster_client(workers, scheduler, security) as (client, n_workers), \
+        with cluster_client(workers, scheduler, security, dashboard) as (client, n_workers), \
                 tqdm(total=len(todo), unit="trial", disable=not progress, file=sys.stderr,
                      dynamic_ncols=True, smoothing=0.1) as bar:
             size = batch_size or default_batch_size(camp.trials, n_workers, engine)
