@@ -42,6 +42,7 @@ from attitude_log.reader import read_bag
 from bench.stack_bench import _env, _start_probes, _stop_probes
 
 RESULTS = Path(__file__).parent / "results"
+STARTUP_S = 8.0   # steady CPU: counted from this long after a process started [s]
 LOG_TIME = re.compile(r"\[(\d+\.\d+)\] \[plant\]: (plant started|lockstep run complete)")
 
 
@@ -88,6 +89,8 @@ def run_stack(args: list[str], view: bool) -> tuple[Path, dict[str, dict[str, fl
                     ct = p.cpu_times()
                     s["cpu"] = ct.user + ct.system
                     s["t1"] = time.monotonic()
+                    if "steady_t0" not in s and s["t1"] - s["t0"] >= STARTUP_S:
+                        s["steady_t0"], s["steady_cpu0"] = s["t1"], s["cpu"]
             except (psutil.NoSuchProcess, psutil.AccessDenied):
                 continue
         time.sleep(0.2)
@@ -95,6 +98,8 @@ def run_stack(args: list[str], view: bool) -> tuple[Path, dict[str, dict[str, fl
     if proc.returncode != 0:
         raise RuntimeError(f"launcher failed: {err}")
     per = {s["name"]: {"cpu_percent": 100 * s.get("cpu", 0) / max(s["t1"] - s["t0"], 1e-9),
+                       "steady_cpu_percent": 100 * (s["cpu"] - s["steady_cpu0"]) / max(
+                           s["t1"] - s["steady_t0"], 1e-9) if "steady_t0" in s else None,
                        "peak_rss_MiB": s["rss"] / 2**20} for s in stats.values()}
     return out, per
 
@@ -135,8 +140,13 @@ def realtime(duration_s: float, view: bool) -> dict[str, Any]:
 
 
 def _cpu(r: dict[str, Any], name: str) -> str:
+    """CPU over the process's life [% of a core], steady CPU (after STARTUP_S), peak RSS."""
     p = r["processes"].get(name)
-    return f"{p['cpu_percent']:.1f} % / {p['peak_rss_MiB']:.0f} MiB" if p else "-"
+    if not p:
+        return "-"
+    steady = p.get("steady_cpu_percent")
+    return (f"{p['cpu_percent']:.1f} % ({'-' if steady is None else f'{steady:.1f} %'}) / "
+            f"{p['peak_rss_MiB']:.0f} MiB")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -173,7 +183,9 @@ def main(argv: list[str] | None = None) -> int:
         "recorder on; with and without `attitude-stack run --view` (web mode, no browser "
         "attached), interleaved.", "",
         f"## Lockstep throughput ({lock_s:g} s of sim time)", "",
-        "| run | view | samples/s | viewer node CPU / RSS | web page server |",
+        "CPU: over the process's life, (steady: from 8 s after its start, imports done), "
+        "% of one core.", "",
+        "| run | view | samples/s | viewer node CPU (steady) / RSS | web page server |",
         "|---:|:---|---:|---:|---:|"]
     lines += [f"| {i + 1} | {'on' if r['view'] else 'off'} | {r['samples_per_s']:.0f} | "
               f"{_cpu(r, 'viewer_node')} | {_cpu(r, 'rerun_web_server')} |"
@@ -183,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
               f"({100 * (on - off) / off:+.1f} %).", "",
               f"## Realtime 100 Hz ({rt_s:g} s)", "",
               "| run | view | answered | latency p50 | p99 | p99 own | host stalls | "
-              "viewer node CPU / RSS | web page server | controller CPU |",
+              "viewer node CPU (steady) / RSS | web page server | controller CPU |",
               "|---:|:---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     lines += [f"| {i + 1} | {'on' if r['view'] else 'off'} | {r['answered']} | "
               f"{r['latency_p50_ms']:.2f} ms | {r['latency_p99_ms']:.2f} ms | "
