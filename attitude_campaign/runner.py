@@ -298,8 +298,13 @@ def cluster_client(workers: int | None, scheduler: str | None,
             yield client, n
         return
     n = workers if workers is not None else (os.cpu_count() or 1)
+    # no dashboard unless asked; the scheduler's HTTP routes (health, metrics) always run:
+    # on a free loopback port, not Dask's default 8787 that another cluster may hold
+    quiet_http = None if dashboard else {"dashboard": False,
+                                         "dashboard_address": "127.0.0.1:0"}
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=dashboard, worker_dashboard_address=None,
+                      scheduler_kwargs=quiet_http,
                       silence_logs=40) as cluster, Client(cluster) as client:
         yield client, n
 
