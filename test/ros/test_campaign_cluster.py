@@ -1,15 +1,17 @@
 """Campaigns on real Dask clusters: worker death, TLS, Ctrl-C and resume, loopback only.
 
 Everything is real: a ``dask scheduler`` and two ``dask worker`` processes on localhost
-speaking TLS (the ``--scheduler`` path; run as
-``python -m distributed.cli.dask_...`` from the repository, which is how an uninstalled
-checkout gets the package onto a worker), ``attitude-campaign`` as its own process, TLS with
-a CA and certificates this test makes with the ``openssl`` CLI, SIGKILL and SIGINT sent to
-one process id each. The numbers are checked against the same trials flown in this process
+speaking TLS (the ``--scheduler`` path; run as ``python -m distributed.cli.dask_...`` from
+the repository, which is how an uninstalled checkout gets the package onto a worker),
+``attitude-campaign`` as its own process, a CA and certificates this test makes with the
+``openssl`` CLI, SIGKILL and SIGINT sent to one process id each (SIGSTOP / SIGCONT pause
+workers so that the run is still going when the kill or the interrupt comes, however fast
+the machine). The records are checked against the same trials flown in this process
 (``runner.run_trials``): a trial's record does not depend on the worker that flew it, on a
 worker dying, or on an interruption and a resume.
 
-Cost (2 cores, core engine, 2 s trials): about 30 s in all on a quiet machine.
+Cost (2 cores, core engine, 2 s trials): about 45 s in all on a quiet machine (the loopback
+check ~2 s, the TLS cluster ~20 s, Ctrl-C and resume ~20 s: process starts and imports).
 """
 
 from __future__ import annotations
@@ -79,6 +81,7 @@ class Procs:
     def stop(self) -> None:
         for p in reversed(self.procs):
             if p.poll() is None:
+                p.send_signal(signal.SIGCONT)  # one the test paused
                 p.terminate()
         for p in self.procs:
             try:
@@ -178,7 +181,7 @@ def test_tls_cluster_killed_worker_every_trial_exactly_once(tmp_path: Path,
     address = scheduler(procs, tls)
     assert address.startswith("tls://127.0.0.1:")
     w1 = worker(procs, "w1", address, tls)
-    worker(procs, "w2", address, tls)
+    w2 = worker(procs, "w2", address, tls)
     sec = Security(tls_ca_file=str(certs["ca"]), tls_client_cert=str(certs["cert"]),
                    tls_client_key=str(certs["key"]), require_encryption=True)
     n = 24
@@ -192,6 +195,9 @@ def test_tls_cluster_killed_worker_every_trial_exactly_once(tmp_path: Path,
     assert no_cert.returncode == 1 and "--tls-ca" in no_cert.stderr
     assert not (tmp_path / "x").exists()
     wait_for("two workers", lambda: n_workers(address, sec) == 2)
+    # w2 paused: the batches the scheduler hands it wait, so the run cannot end before w1
+    # is killed however fast the machine is
+    w2.send_signal(signal.SIGSTOP)
     out = tmp_path / "results"
     run = procs.start("campaign", cli(
         "run", str(camp), "--out", str(out), "--scheduler", address, "--tls-ca",
@@ -202,6 +208,7 @@ def test_tls_cluster_killed_worker_every_trial_exactly_once(tmp_path: Path,
     w1.send_signal(signal.SIGKILL)
     w1.wait(10)
     assert len(lines(out)) < n, "the run ended before the worker was killed"
+    w2.send_signal(signal.SIGCONT)
     assert run.wait(120) == 0, procs.log("campaign")
     recs = lines(out)
     keys = [(r["index"], r["controller"]) for r in recs]
@@ -230,8 +237,17 @@ def test_ctrl_c_then_resume_flies_only_what_is_missing(tmp_path: Path, procs: Pr
     out = tmp_path / "results"
     run = procs.start("campaign", cli("run", str(camp), "--out", str(out), "--workers", "2",
                                       "--batch-size", "1", "--no-report"))
-    wait_for("some results", lambda: len(lines(out)) >= 4)
+    wait_for("the first results", lambda: len(lines(out)) >= 2)
+    # both workers paused: no trial ends between here and Ctrl-C, however fast the machine
+    workers = [c for c in psutil.Process(run.pid).children(recursive=True)
+               if "spawn_main" in " ".join(c.cmdline())]
+    assert len(workers) == 2
+    for w in workers:
+        w.send_signal(signal.SIGSTOP)
+    assert len(lines(out)) < n, "the run ended before Ctrl-C"
     run.send_signal(signal.SIGINT)
+    for w in workers:
+        w.send_signal(signal.SIGCONT)
     assert run.wait(60) == 130, procs.log("campaign")
     log = procs.log("campaign")
     assert "resume" in log
