@@ -35,7 +35,7 @@ from attitude_ctrl.reference import ReferenceSample
 from attitude_ctrl.reference_buffer import ReferenceBuffer
 from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
 
-PARAMS = CONTROLLER_PARAMS
+PARAMS = CONTROLLER_PARAMS  # declared by this node (specs: attitude_ctrl.node_params)
 
 ZERO3 = (0.0, 0.0, 0.0)
 

@@ -41,7 +41,8 @@ from attitude_ctrl.reference import (
 )
 from msg_defs.msg import AttitudeReference
 
-PARAMS = REFERENCE_PARAMS
+PARAMS = REFERENCE_PARAMS  # declared by this node (specs: attitude_ctrl.node_params)
+
 
 class ReferenceNode(Node):
     """Thin wrapper: Trajectory.sample(t) -> AttitudeReference."""

@@ -83,7 +83,8 @@ from attitude_hil.protocol import (
 from msg_defs.msg import AttitudeMRP, LinkHealth, TorqueCommand
 
 EXIT_DEVICE_MODE = 5  # the device's HELLO contradicts time_mode or rate_hz
-PARAMS = BRIDGE_PARAMS
+PARAMS = BRIDGE_PARAMS  # declared by this node (specs: attitude_hil.node_params)
+
 
 class DeviceModeError(RuntimeError):
     """The device's HELLO contradicts the bridge's configuration."""

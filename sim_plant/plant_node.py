@@ -54,7 +54,8 @@ from sim_plant.plant import RigidBodyPlant
 
 EXIT_RECORDER_TIMEOUT = 5
 
-PARAMS = PLANT_PARAMS
+PARAMS = PLANT_PARAMS  # declared by this node (specs: sim_plant.node_params)
+
 
 class PlantNode(Node):
     """Thin wrapper: RigidBodyPlant <-> AttitudeMRP / TorqueCommand / PlantTruth / clock."""

@@ -41,8 +41,11 @@ def test_colcon_builds_both_packages(tmp_path: Path) -> None:
     index = install / "attitude_stack/share/ament_index/resource_index/packages"
     assert (index / "attitude_stack").exists()
     assert (install / "msg_defs/share/msg_defs/msg/AttitudeMRP.msg").exists()
-    probe = ("import msg_defs.msg as m, attitude_ctrl, sim_plant; "
-             "print(m.__file__); print(attitude_ctrl.__file__); print(sim_plant.__file__)")
+    packages = ("attitude_common", "attitude_ctrl", "sim_plant", "attitude_hil", "attitude_log",
+                "launch_scripts")
+    names = " ".join(packages)  # the probe has no single quote: it runs as bash -c '...'
+    probe = ("import importlib, msg_defs.msg as m; print(m.__file__); "
+             f"[print(importlib.import_module(p).__file__) for p in \"{names}\".split()]")
     # A clean environment, as a user's shell would have before sourcing the workspace.
     clean_env = {"PATH": env["PATH"], "HOME": os.environ.get("HOME", "/root")}
     run = subprocess.run(
@@ -50,6 +53,11 @@ def test_colcon_builds_both_packages(tmp_path: Path) -> None:
         env=clean_env, capture_output=True, text=True, timeout=120, check=False)
     assert run.returncode == 0, run.stderr
     paths = run.stdout.split()
+    assert len(paths) == 1 + len(packages), paths
     assert all(p.startswith(str(install)) for p in paths), paths
+    scripts = install / "attitude_stack/lib/attitude_stack"
+    for name in ("reference_node", "controller_node", "plant_node", "recorder_node",
+                 "attitude-stack", "attitude-log", "hil_bridge", "hw-emulator"):
+        assert (scripts / name).is_file(), f"console script {name} not installed in {scripts}"
     assert sorted(p.name for p in REPO.iterdir()) == before, "colcon wrote into the source tree"
     shutil.rmtree(tmp_path / "build", ignore_errors=True)
