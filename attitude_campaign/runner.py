@@ -237,11 +237,13 @@ def campaign_text(camp: Campaign) -> str:
 
 
 def default_batch_size(n_trials: int, workers: int, engine: str) -> int:
-    """Trials per task: one for the stack engine (a trial is a run of processes); for the
-    core engine about four tasks per worker and controller, at most 250 trials."""
-    if engine == "stack":
+    """Trials per task: one for the stack engine (a trial is a run of processes) and the
+    scalar loop; for the core engine two tasks per worker and controller, at most 1000
+    trials (the vectorized loop costs ~8 µs per trial-step at a batch of 100, ~2 µs at
+    1000: bench/results/campaign_core.md)."""
+    if engine in ("stack", "scalar"):
         return 1
-    return max(1, min(250, math.ceil(n_trials / max(4 * workers, 1))))
+    return max(1, min(1000, math.ceil(n_trials / max(2 * workers, 1))))
 
 
 def batches(keys: Sequence[mf.Key], size: int) -> Iterator[tuple[str, list[int]]]:
