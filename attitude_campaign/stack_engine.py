@@ -33,6 +33,8 @@ STACK_CONTROLLERS = ("paper", "known_inertia")
 #: reads a number strtod flags as out of range as a string; with either Γ every
 #: adaptation increment rounds away, so θ̂ stays at the true θ in both.
 KNOWN_INERTIA_GAMMA_NODE = sys.float_info.min
+#: ControllerState.STATUS_RESTARTED (msg_defs): the first sample after a gap > max_step_s
+STATUS_RESTARTED = 4
 
 
 class StackTrialError(RuntimeError):
@@ -135,8 +137,8 @@ def result_from_log(spec: Any, controller: str, run: Path,
     the core engines stop it (a non-finite torque or |ω_BN_B| above ``omega_limit_rad_s``
     after the answer to a sample: "diverged"); the metrics of the samples kept come from
     ``trial.result_from_series`` (the one metric path of every engine). ``filter_restarts``
-    counts the ControllerState STATUS_INITIALIZED after the first; ``rejections`` the node's
-    rejected attitude, reference and stamp inputs.
+    counts the ControllerStates with STATUS_RESTARTED; ``rejections`` the node's rejected
+    attitude, reference and stamp inputs.
     """
     from attitude_campaign import trial
     from attitude_common import interfaces as itf
@@ -167,12 +169,12 @@ def result_from_log(spec: Any, controller: str, run: Path,
     status = "diverged" if len(bad) else "ok"
     n_run = int(bad[0]) + 1 if len(bad) else n_rows
     last = n_run - 1
-    n_init = int(np.count_nonzero(st["status"][:n_run] == 1))  # STATUS_INITIALIZED
+    restarts = int(np.count_nonzero(st["status"][:n_run] == STATUS_RESTARTED))
     rejections = int(st["n_rejected_attitude"][last] + st["n_rejected_reference"][last]
                      + st["n_rejected_stamp"][last])
     e, tau, theta = (np.asarray(x, dtype=float)[:n_run] for x in (d.e, d.torque, d.theta_hat))
     res = trial.result_from_series(spec, controller, t_s[:n_run], e, tau, theta, rejections,
-                                   filter_restarts=max(n_init - 1, 0), status=status,
+                                   filter_restarts=restarts, status=status,
                                    e_norm=e_n[:n_run], tau_norm=tau_n[:n_run])
     res.series = {"t_s": t_s[:n_run], "e": e, "tau_B": tau, "theta_hat": theta}
     return res
