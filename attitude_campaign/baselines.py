@@ -33,7 +33,10 @@
   differs from ``known_inertia`` only by measuring ω), or a given nominal one.
 
   For the campaign metrics its attitude error is e = q_d − q with q the measured MRP on the
-  set nearer the previous one (q_d on the first sample), the paper controller's input stage.
+  set nearer q_d (the input stage's rule with q_d as the reference at every sample): this
+  law works on the short set σ_BR and may bring the body to q_d the other way round, where
+  the MRP continued from the start is the shadow of q_d (|e| = 2 for the paper's |q_d| = 1
+  although the attitude is right).
 """
 
 from __future__ import annotations
@@ -182,7 +185,6 @@ class MrpFeedback:
         """Back to the never-called state (integral zero)."""
         self.int_sigma = np.zeros(3)
         self.prior_ns: int | None = None
-        self.q_last: np.ndarray | None = None
         self.e = np.zeros(3)
         self.tau_B = np.zeros(3)
         self.n_steps = 0
@@ -203,11 +205,10 @@ class MrpFeedback:
             omega = omega + self._rng.normal(0.0, p.gyro_noise_std_rad_s, 3)
         dt = 0.0 if self.prior_ns is None else (stamp_ns - self.prior_ns) * 1e-9
         self.prior_ns = stamp_ns
-        # the campaign's e: the measured set nearer the previous one (q_d at the start)
-        rq = ref.q_d if self.q_last is None else self.q_last
+        # the campaign's e: the measured set nearer q_d (module docstring)
+        rq = ref.q_d
         ss = float(sigma @ sigma)
         q = -sigma / ss if (2.0 * float(sigma @ rq) < ss - 1.0 and ss < math.inf) else sigma
-        self.q_last = q
         self.e = ref.q_d - q
         # attTrackingError
         w_RN_N, dw_RN_N = reference_frame_rates(ref)

@@ -525,7 +525,7 @@ class _Group:
                 if bad.any():
                     fallback |= bad
                     alive &= ~bad
-                rq = qd[:, None] if n == 0 else q_last
+                rq = qd[:, None] if (n == 0 or mrp) else q_last  # mrp: nearer q_d
                 sh = 2.0 * (q[0] * rq[0] + q[1] * rq[1] + q[2] * rq[2]) < ss - 1.0
                 if sh.any():
                     sh &= ss < np.inf

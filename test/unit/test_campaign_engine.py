@@ -241,6 +241,24 @@ def test_mrp_feedback_regulation_converges_without_integral() -> None:
     assert r.metrics["time_e_below_0.001_s"] is not None
 
 
+def test_mrp_feedback_error_is_taken_on_the_set_nearer_q_d() -> None:
+    """The law works on the short set σ_BR and may bring the body to q_d the other way
+    round: the MRP continued from the start then ends at the shadow of q_d (|q_d| = 1 on the
+    paper's cone, so |q_d − σ| → 2) although the attitude is right; the campaign's e uses
+    the measured set nearer q_d."""
+    base = base_scenario(20.0)
+    base["rate_hz"] = 50.0
+    base["plant"]["sigma0"] = [-0.17764764295493138, -0.35989246405971753, -0.0151717046572083]
+    base["plant"]["omega0"] = [-0.010199614406790234, 0.010675448300224677, 0.014051016211835693]
+    spec = make_trial(base, [], 0, 0)
+    (r,) = run_batch([spec], "mrp_feedback", record=True)
+    q_d = np.array([PaperTrajectory().sample(t).q_d for t in r.series["t_s"]])
+    continued = np.linalg.norm(q_d - r.series["sigma_BN"], axis=1)
+    assert continued[-1] > 1.99  # the continued branch: the shadow of q_d
+    assert r.metrics["e_norm_final"] < 5e-3
+    assert np.allclose(np.linalg.norm(r.series["e"], axis=1)[-1], r.metrics["e_norm_final"])
+
+
 # -- outcomes ------------------------------------------------------------------------------
 
 
