@@ -1,4 +1,4 @@
-# Progress of the recorder (launch_scripts/recorder_node), published after every flush: what
+# Progress of the recorder (attitude_log/recorder_node), published after every flush: what
 # is on disk, so a lockstep plant can hold the loop while the log falls behind (flow
 # control), and what the recording missed.
 #
