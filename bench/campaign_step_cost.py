@@ -63,7 +63,7 @@ def _timed(fn: Any) -> tuple[Any, float, float]:
 def run(quick: bool = False) -> dict[str, Any]:
     """Measure; returns the rows of the table and the projection to the issue's campaign."""
     duration = 5.0 if quick else 10.0
-    sizes = (1, 10, 100, 1000)
+    sizes = (1, 10, 100, 250, 500, 1000)
     specs = trials(max(sizes), duration)
     steps = round(duration * 100) + 1
     rows: list[dict[str, Any]] = []
