@@ -453,7 +453,9 @@ class HilBridge(Node):
             self.get_logger().warning(f"device silent for more than stale_timeout_s = "
                                       f"{self.v['stale_timeout_s']:g} s: publishing stale "
                                       f"attitude (outage {self.watch.n_outages})")
-            self.publish_health()
+            # stale=True as decided under the lock above: the reader thread may end the
+            # episode (a frame arrives) before publish_health reads the state again
+            self.publish_health(stale=True)
         if q is not None:
             self.n_stale_published += 1
             self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id, q, seq,
@@ -463,15 +465,16 @@ class HilBridge(Node):
     def on_start(self, _msg: Header) -> None:
         self.started = True
 
-    def publish_health(self, stamp_ns: int | None = None) -> None:
-        """LinkHealth, stamped with ROS time (realtime) or the sample's sim time (lockstep)."""
+    def publish_health(self, stamp_ns: int | None = None, stale: bool | None = None) -> None:
+        """LinkHealth, stamped with ROS time (realtime) or the sample's sim time (lockstep);
+        ``stale`` overrides the watch's current state (the message that opens an outage)."""
         with self.lock:
             c = dict(self.counts)
             msg = LinkHealth(frames_in=c["frames_in"], frames_out=c["frames_out"],
                              crc_failures=c["crc"], auth_failures=c["auth"],
                              replays=c["replay"], malformed=c["malformed"],
                              gaps=self.window.gaps, rtt_ms=float(self.rtt_ms),
-                             stale=self.watch.stale)
+                             stale=self.watch.stale if stale is None else stale)
         stamp_ns = self.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         self.health_pub.publish(msg)

@@ -334,8 +334,10 @@ class Emulator:
             now = time.monotonic_ns()
             if self.duration_ns and now - t0 >= self.duration_ns:
                 break
-            if self.stats.frames_in == 0 and now >= next_hello:
-                self.send_hello(now)  # until the first torque frame is accepted
+            if now >= next_hello:
+                # about once a second for the whole session: a bridge that opens the link
+                # late (pyserial flushes what came before) still learns the mode
+                self.send_hello(now)
                 next_hello = now + self.hello_period_ns
             if now >= next_tick:
                 self.sample(now)
@@ -343,8 +345,7 @@ class Emulator:
                 if now - next_tick > self.period_ns:
                     self.stats.overruns += 1
                     next_tick = now + self.period_ns
-            self._pump(now, min(next_tick, next_hello) if self.stats.frames_in == 0
-                       else next_tick)
+            self._pump(now, min(next_tick, next_hello))
 
     def run_lockstep(self) -> None:
         t0 = time.monotonic_ns()

@@ -116,7 +116,7 @@ def test_emulator_closes_the_loop_in_real_time() -> None:
     dev = UdpLink(KEY, ("127.0.0.1", 0), ("127.0.0.1", bridge.local_port))
     bridge.peer = ("127.0.0.1", dev.local_port)
     emu = Emulator(dev, KEY, RigidBodyPlant(), rate_hz=100.0, torque_timeout_s=0.1,
-                   faults=Faults(), duration_s=1.0)
+                   faults=Faults(), duration_s=1.0, hello_period_s=0.3)
     t = threading.Thread(target=emu.run)
     t.start()
     window = hp.SeqWindow()
@@ -128,7 +128,7 @@ def test_emulator_closes_the_loop_in_real_time() -> None:
             assert isinstance(item, hp.Frame), item
             window.check(item.seq)
             if item.type == hp.MsgType.HELLO:
-                hellos.append(hp.unpack_hello(item.payload))
+                hellos.append((hp.unpack_hello(item.payload), seq))
                 continue
             last_q = hp.unpack_attitude(item.payload).q
             seq += 1
@@ -142,8 +142,10 @@ def test_emulator_closes_the_loop_in_real_time() -> None:
     # 2 N*m about x on J_xx = 20 kg m^2 for ~1 s: omega ~ 0.1 rad/s, sigma_x ~ 0.1/8 rad
     assert last_q is not None and 0.007 < last_q[0] < 0.02, last_q
     assert s.rtt_ns and all(r > 0 for r in s.rtt_ns)
-    # a realtime device announces itself (no STEP) until its first torque frame is accepted
-    assert hellos and hellos[0] == hp.Hello(0, 10_000_000) and not hellos[0].step
+    # a realtime device announces itself (no STEP) every hello_period_s for the whole
+    # session, also after its first torque frames: a bridge that opens late still learns it
+    assert all(h == hp.Hello(0, 10_000_000) for h, _ in hellos)
+    assert len(hellos) >= 3 and hellos[-1][1] > 0, hellos
 
 
 class WireLink(Link):
