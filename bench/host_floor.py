@@ -15,8 +15,9 @@ overlaps are counted apart. The DDS p99 (outside stalls) plus the UDP echo's
 shortest round trip is a floor under the device round trip's p99: no bridge can beat it on
 this host.
 
-Run: ``python -m bench.host_floor [--count N] [--rate HZ]`` (the pieces: ``udp-echo``,
-``udp-ping``, ``dds-ping`` roles, used by the benchmark itself).
+Run: ``python -m bench.host_floor [--count N] [--rate HZ]`` prints the table; ``make bench``
+(bench/run_all.py) writes it to bench/results/host_floor.md. The ``udp-echo``, ``udp-ping``
+and ``dds-ping`` roles are the benchmark's own child processes.
 """
 
 from __future__ import annotations
@@ -28,16 +29,12 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from attitude_common.stall_probe import overlaps
 from bench.stack_bench import _start_probes, _stop_probes
-
-HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
 
 
 def _pace(t0_ns: int, k: int, period_ns: int) -> None:
@@ -225,10 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     elif args.role == "dds-ping":
         print(json.dumps(dds_ping(args.count, args.rate)))
     else:
-        r = run_bench(args.count, args.rate)
-        print("\n".join(to_markdown(r)))
-        RESULTS.mkdir(exist_ok=True)
-        (RESULTS / "host_floor.json").write_text(json.dumps(r, indent=1) + "\n")
+        print("\n".join(to_markdown(run_bench(args.count, args.rate))))
     return 0
 
 

@@ -1,4 +1,5 @@
-"""Run every benchmark and write bench/results/{step_cost,codec_cost,fidelity}.{md,json}.
+"""Run every benchmark and write bench/results/*.{md,json} (step and codec costs, fidelity,
+host floor, HIL, running stack, logs, campaigns, live view, multi-host).
 
 Usage (from the repository root): ``python bench/run_all.py`` (what ``make bench`` runs) or
 ``python -m bench.run_all``. ``--quick`` skips the 400 s continuous-time reference.
@@ -21,14 +22,31 @@ import numpy as np
 import scipy
 
 try:  # python -m bench.run_all
-    from bench import codec_cost, fidelity, hil_bench, log_bench, stack_bench, step_cost
+    from bench import (
+        campaign_bench,
+        campaign_step_cost,
+        codec_cost,
+        fidelity,
+        hil_bench,
+        host_floor,
+        log_bench,
+        multihost_bench,
+        stack_bench,
+        step_cost,
+        view_bench,
+    )
 except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
+    import campaign_bench  # type: ignore[no-redef]
+    import campaign_step_cost  # type: ignore[no-redef]
     import codec_cost  # type: ignore[no-redef]
     import fidelity  # type: ignore[no-redef]
     import hil_bench  # type: ignore[no-redef]
+    import host_floor  # type: ignore[no-redef]
     import log_bench  # type: ignore[no-redef]
+    import multihost_bench  # type: ignore[no-redef]
     import stack_bench  # type: ignore[no-redef]
     import step_cost  # type: ignore[no-redef]
+    import view_bench  # type: ignore[no-redef]
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -92,6 +110,13 @@ def main(argv: list[str] | None = None) -> int:
            {"fidelity": fid, "long_run": long}, info)
     print(f"[fidelity: {time.perf_counter() - t0:.0f} s]", flush=True)
 
+    t0 = time.perf_counter()
+    floor = host_floor.run_bench(count=1000 if args.quick else 3000)
+    md = "\n".join(host_floor.to_markdown(floor))
+    print(md, flush=True)
+    _write("host_floor", "Host floor: paced two-process round trips, no stack", md, floor, info)
+    print(f"[host floor: {time.perf_counter() - t0:.0f} s]", flush=True)
+
     hil_bench.write_results(_write, info)
 
     t0 = time.perf_counter()
@@ -104,6 +129,14 @@ def main(argv: list[str] | None = None) -> int:
     if not log_ok:
         print("attitude-log info/report target missed (bench/results/log_bench.md)",
               file=sys.stderr)
+
+    for name, bench_main in (("campaign core engine", campaign_step_cost.main),
+                             ("campaigns", campaign_bench.main), ("live view", view_bench.main),
+                             ("multi-host", multihost_bench.main)):
+        t0 = time.perf_counter()
+        if bench_main(["--quick"] if args.quick else []) != 0:
+            print(f"{name}: a target was missed (see bench/results/)", file=sys.stderr)
+        print(f"[{name}: {time.perf_counter() - t0:.0f} s]", flush=True)
 
     missed = [n for n, t in step_cost.TARGETS_US.items() if costs[n]["median_us"] > t]
     if missed:
