@@ -130,11 +130,13 @@ def main(argv: list[str] | None = None) -> int:
         print("attitude-log info/report target missed (bench/results/log_bench.md)",
               file=sys.stderr)
 
-    for name, bench_main in (("campaign core engine", campaign_step_cost.main),
-                             ("campaigns", campaign_bench.main), ("live view", view_bench.main),
-                             ("multi-host", multihost_bench.main)):
+    quick = ["--quick"] if args.quick else []
+    for name, bench_main, bench_args in (
+            ("campaign core engine", campaign_step_cost.main, quick),
+            ("campaigns", campaign_bench.main, ["--trials", "100"] if args.quick else []),
+            ("live view", view_bench.main, quick), ("multi-host", multihost_bench.main, quick)):
         t0 = time.perf_counter()
-        if bench_main(["--quick"] if args.quick else []) != 0:
+        if bench_main(bench_args) != 0:
             print(f"{name}: a target was missed (see bench/results/)", file=sys.stderr)
         print(f"[{name}: {time.perf_counter() - t0:.0f} s]", flush=True)
 
