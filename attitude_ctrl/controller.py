@@ -79,6 +79,8 @@ STATUS_BAD_MEAS = "rejected_nonfinite_measurement"
 STATUS_BAD_REF = "rejected_nonfinite_reference"
 STATUS_STALE = "rejected_stale_stamp"
 STATUS_BAD_OUT = "rejected_nonfinite_output"
+STATUS_OUT_OF_RANGE = "rejected_measurement_out_of_range"
+STATUS_SOURCE_STALE = "held_stale_source"
 STATUS_NONE = "not_started"
 STATUS_VALUES: tuple[str, ...] = (
     STATUS_NONE,
@@ -89,6 +91,8 @@ STATUS_VALUES: tuple[str, ...] = (
     STATUS_BAD_REF,
     STATUS_STALE,
     STATUS_BAD_OUT,
+    STATUS_OUT_OF_RANGE,
+    STATUS_SOURCE_STALE,
 )
 
 
@@ -131,6 +135,8 @@ class ControllerParams:
     integration: str = "trapezoid"
     #: a sample interval above this [s] restarts the filter (p = k e); θ̂ is kept
     max_step_s: float = 0.5
+    #: measurements with |σ_BN| above this [-] are rejected as implausible; inf = no bound
+    max_attitude_norm: float = math.inf
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "k_s", _positive_float(self.k_s, "k_s"))
@@ -157,6 +163,9 @@ class ControllerParams:
                 f"integration: must be one of {INTEGRATIONS} (got {self.integration!r})"
             )
         object.__setattr__(self, "max_step_s", _positive_float(self.max_step_s, "max_step_s"))
+        if self.max_attitude_norm != math.inf:
+            object.__setattr__(self, "max_attitude_norm",
+                               _positive_float(self.max_attitude_norm, "max_attitude_norm"))
 
     @property
     def k(self) -> float:
@@ -203,6 +212,8 @@ class ControllerTelemetry:
     #: accepted samples since reset whose set choice differs from the previous accepted
     #: sample's (= how often the source switched MRP sets)
     n_input_switches: int = 0
+    #: samples its source marked stale (held, not stepped)
+    n_stale: int = 0
 
 
 def foh_coefficients(a: float, h_s: float) -> tuple[float, float, float]:
@@ -290,6 +301,7 @@ class AdaptiveController:
         self._trapezoid = p.integration == "trapezoid"
         self._limit = p.torque_limit_N_m
         self._max_step_ns = round(p.max_step_s * 1e9)
+        self._max_norm2 = p.max_attitude_norm * p.max_attitude_norm
         self.reset()
 
     def reset(self) -> None:
@@ -318,6 +330,7 @@ class AdaptiveController:
         self.n_restarts = 0
         self.n_shadowed = 0
         self.n_input_switches = 0
+        self.n_stale = 0
 
     # -- read-only views of the state (copies) -------------------------------------------
     @property
@@ -339,6 +352,29 @@ class AdaptiveController:
     def last_stamp_ns(self) -> int:
         """Stamp of the last accepted sample [ns] (0 before any)."""
         return self._stamp_ns
+
+    @property
+    def counters(self) -> tuple[int, int, int, int, int]:
+        """The input counters as ControllerState carries them: (n_rejected_attitude,
+        n_rejected_reference, n_rejected_stamp, n_stale, n_steps), counts since reset."""
+        return (self.n_rejected_measurement, self.n_rejected_reference,
+                self.n_rejected_stamp, self.n_stale, self.n_steps)
+
+    def note_rejected_input(self, kind: str) -> None:
+        """Count an input refused before it could reach ``step``.
+
+        Parameters
+        ----------
+        kind : str
+            ``"measurement"`` (e.g. bytes that do not decode to an attitude sample) or
+            ``"reference"`` (malformed or non-finite reference, refused by the buffer).
+        """
+        if kind == "measurement":
+            self.n_rejected_measurement += 1
+        elif kind == "reference":
+            self.n_rejected_reference += 1
+        else:
+            raise ValueError(f"kind: expected 'measurement' or 'reference', got {kind!r}")
 
     def state_snapshot(self) -> tuple[Any, ...]:
         """Every piece of internal state, for equality checks (tests, diagnostics)."""
@@ -391,22 +427,67 @@ class AdaptiveController:
             shadowed=self._shadowed,
             n_shadowed=self.n_shadowed,
             n_input_switches=self.n_input_switches,
+            n_stale=self.n_stale,
         )
         return tel
 
     def _reject(self, stamp_ns: int, status: str) -> tuple[np.ndarray, ControllerTelemetry]:
-        if status == STATUS_BAD_MEAS:
+        if status in (STATUS_BAD_MEAS, STATUS_OUT_OF_RANGE):
             self.n_rejected_measurement += 1
         elif status == STATUS_BAD_REF:
             self.n_rejected_reference += 1
         elif status == STATUS_STALE:
             self.n_rejected_stamp += 1
+        elif status == STATUS_SOURCE_STALE:
+            self.n_stale += 1
         else:
             self.n_rejected_output += 1
         return np.array(self._tau), self._telemetry(stamp_ns, status, False, 0.0)
 
+    def _check_measurement(self, stamp_ns: int, q: list[float], stale: bool) -> str | None:
+        """The rejection status of a measurement, or None when it may be stepped. Order (it
+        decides which counter a doubly bad sample lands in): non-finite, |q| out of range,
+        stamp not after the last accepted one, marked stale by its source."""
+        if not _finite3(q):
+            return STATUS_BAD_MEAS
+        if q[0] * q[0] + q[1] * q[1] + q[2] * q[2] > self._max_norm2:
+            return STATUS_OUT_OF_RANGE
+        if self._started and stamp_ns <= self._stamp_ns:
+            return STATUS_STALE
+        if stale:
+            return STATUS_SOURCE_STALE
+        return None
+
+    def screen(
+        self, stamp_ns: int, sigma_BN: np.ndarray, stale: bool = False
+    ) -> ControllerTelemetry | None:
+        """The measurement checks of ``step``, before a reference is at hand.
+
+        A node answers a bad sample at once instead of holding it until its reference
+        arrives. A rejection is counted here (and leaves every state untouched); a sample
+        that passes is counted by the ``step`` that follows.
+
+        Parameters
+        ----------
+        stamp_ns : int
+            Stamp of the sample [ns].
+        sigma_BN : array_like, shape (3,)
+            Measured MRP of the body frame B relative to N [-], either set.
+        stale : bool
+            True when the source marked the sample stale (held, not stepped).
+
+        Returns
+        -------
+        ControllerTelemetry or None
+            The rejection's telemetry (``accepted=False``), or None when the sample passes.
+        """
+        status = self._check_measurement(int(stamp_ns), _as3(sigma_BN, "sigma_BN"), stale)
+        if status is None:
+            return None
+        return self._reject(int(stamp_ns), status)[1]
+
     def step(
-        self, stamp_ns: int, sigma_BN: np.ndarray, ref: ReferenceSample
+        self, stamp_ns: int, sigma_BN: np.ndarray, ref: ReferenceSample, stale: bool = False
     ) -> tuple[np.ndarray, ControllerTelemetry]:
         """Process one sample: stamp [ns], measured σ_BN (3,), reference at that stamp.
 
@@ -427,10 +508,9 @@ class AdaptiveController:
         r3 = _as3(ref.q_d_dddot, "ref.q_d_dddot")
 
         # -- input checks: a rejection leaves every state untouched --------------------
-        if self._started and stamp_ns <= self._stamp_ns:
-            return self._reject(stamp_ns, STATUS_STALE)
-        if not _finite3(q):
-            return self._reject(stamp_ns, STATUS_BAD_MEAS)
+        bad = self._check_measurement(stamp_ns, q, stale)
+        if bad is not None:
+            return self._reject(stamp_ns, bad)
         if not (_finite3(r0) and _finite3(r1) and _finite3(r2) and _finite3(r3)):
             return self._reject(stamp_ns, STATUS_BAD_REF)
 

@@ -25,8 +25,12 @@ from attitude_common import interfaces as itf
 from attitude_common.params import apply_sched_priority
 from attitude_common.ros_util import LeanSpinner, declare_parameters, qos_profile, run_node
 from attitude_ctrl.controller import (
+    STATUS_BAD_MEAS,
     STATUS_INITIALIZED,
+    STATUS_OUT_OF_RANGE,
     STATUS_RESTARTED,
+    STATUS_SOURCE_STALE,
+    STATUS_STALE,
     AdaptiveController,
     ControllerTelemetry,
 )
@@ -45,6 +49,13 @@ STATUS_CODES = {
     STATUS_RESTARTED: ControllerState.STATUS_RESTARTED,
 }
 
+#: status_text of a sample the core refused (other refusals carry the core's status name)
+HOLD_TEXT = {
+    STATUS_BAD_MEAS: "attitude rejected: non-finite q",
+    STATUS_STALE: "attitude rejected: stamp does not advance",
+    STATUS_SOURCE_STALE: "attitude marked stale by its source",
+}
+
 
 def reference_from_cdr(ref: cdr.ReferenceSampleCdr) -> ReferenceSample:
     return ReferenceSample(np.array(ref.q_d), np.array(ref.q_d_dot), np.array(ref.q_d_ddot),
@@ -59,16 +70,11 @@ class ControllerNode(Node):
         values = declare_parameters(self, PARAMS)
         self.core = AdaptiveController(controller_params(values))
         self.lockstep = values["time_mode"] == "lockstep"
-        self.max_norm = values["max_attitude_norm"]
         self.refs = ReferenceBuffer("exact" if self.lockstep else "extrapolate",
                                     capacity=values["buffer_size"],
                                     max_age_s=values["reference_max_age_s"])
         self.capacity = values["buffer_size"]
         self.pending: dict[int, cdr.AttitudeSample] = {}  # lockstep: samples awaiting a reference
-        self.n_rejected_attitude = 0               # rejected before the core (norm, stale)
-        self.n_rejected_reference = 0
-        self.n_rejected_stamp = 0
-        self.n_stale = 0
         self.last: ControllerTelemetry | None = None  # last accepted step's telemetry
         self.input_shadowed = False  # the core's input stage used the shadow MRP set
         self.torque_pub = self.create_publisher(TorqueCommand, itf.TORQUE.name,
@@ -95,13 +101,13 @@ class ControllerNode(Node):
         try:
             msg = cdr.decode_reference(data)
         except cdr.CdrError as exc:
-            self.n_rejected_reference += 1
+            self.core.note_rejected_input("reference")
             self.get_logger().warning(f"rejected malformed reference ({exc})",
                                       throttle_duration_sec=1.0)
             return
         stamp_ns = msg.stamp_ns
         if not self.refs.add(stamp_ns, reference_from_cdr(msg)):
-            self.n_rejected_reference += 1
+            self.core.note_rejected_input("reference")
             self.get_logger().warning(f"rejected non-finite reference at {stamp_ns} ns",
                                       throttle_duration_sec=1.0)
             return
@@ -113,29 +119,15 @@ class ControllerNode(Node):
             msg = cdr.decode_attitude(data)
         except cdr.CdrError as exc:
             # nothing to answer: without a seq and stamp no answer could be paired
-            self.n_rejected_attitude += 1
+            self.core.note_rejected_input("measurement")
             self.get_logger().warning(f"rejected malformed attitude sample ({exc})",
                                       throttle_duration_sec=1.0)
             return
-        q = msg.q
         stamp_ns = msg.stamp_ns
-        if not (math.isfinite(q[0]) and math.isfinite(q[1]) and math.isfinite(q[2])):
-            self.n_rejected_attitude += 1
-            self.hold(msg, "attitude rejected: non-finite q")
-            return
-        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
-        if norm > self.max_norm:
-            self.n_rejected_attitude += 1
-            self.hold(msg, f"attitude rejected: |q| = {norm:.3g} is above "
-                           f"max_attitude_norm = {self.max_norm:g}")
-            return
-        if self.core.started and stamp_ns <= self.core.last_stamp_ns:
-            self.n_rejected_stamp += 1
-            self.hold(msg, "attitude rejected: stamp does not advance")
-            return
-        if msg.stale:
-            self.n_stale += 1
-            self.hold(msg, "attitude marked stale by its source")
+        # the core's checks, before a reference is at hand: a bad sample is answered now
+        refused = self.core.screen(stamp_ns, np.array(msg.q), msg.stale)
+        if refused is not None:
+            self.hold(msg, refused)
             return
         if self.lockstep and self.refs.lookup(stamp_ns) is None:
             self.pending[stamp_ns] = msg
@@ -152,7 +144,7 @@ class ControllerNode(Node):
             self.publish(msg, None, ControllerState.STATUS_NO_REFERENCE,
                          "no reference at this stamp")
             return
-        _tau, tel = self.core.step(stamp_ns, np.array(msg.q), ref)
+        _tau, tel = self.core.step(stamp_ns, np.array(msg.q), ref, msg.stale)
         if self.lockstep:
             self.refs.discard_before(stamp_ns)
         if tel.accepted:
@@ -161,7 +153,7 @@ class ControllerNode(Node):
                 self.log_input_set(msg, tel)
             self.publish(msg, tel, STATUS_CODES.get(tel.status, ControllerState.STATUS_OK), "")
         else:
-            self.publish(msg, tel, ControllerState.STATUS_HELD, tel.status)
+            self.hold(msg, tel)
 
     def log_input_set(self, msg: cdr.AttitudeSample, tel: ControllerTelemetry) -> None:
         """One line when the core's input stage changes MRP set (the source switched sets;
@@ -174,8 +166,14 @@ class ControllerNode(Node):
             f"last accepted q, or q_d on a (re)start); {tel.n_input_switches} set changes, "
             f"{tel.n_shadowed} samples on the shadow set so far", throttle_duration_sec=1.0)
 
-    def hold(self, msg: cdr.AttitudeSample, why: str) -> None:
-        """Answer a sample without touching the controller state."""
+    def hold(self, msg: cdr.AttitudeSample, tel: ControllerTelemetry) -> None:
+        """Answer a sample the core refused (its state untouched): last command, HELD."""
+        if tel.status == STATUS_OUT_OF_RANGE:
+            norm = math.hypot(*msg.q)
+            why = (f"attitude rejected: |q| = {norm:.3g}"
+                   f" is above max_attitude_norm = {self.core.params.max_attitude_norm:g}")
+        else:
+            why = HOLD_TEXT.get(tel.status, tel.status)
         self.get_logger().warning(f"seq {msg.seq}: {why}", throttle_duration_sec=1.0)
         self.publish(msg, None, ControllerState.STATUS_HELD, why)
 
@@ -199,9 +197,7 @@ class ControllerNode(Node):
             tuple(shown.e) if shown is not None else ZERO3,
             tuple(shown.e_f) if shown is not None else ZERO3,
             tuple(core.p), tau, tuple(core.theta_hat),
-            (self.n_rejected_attitude + core.n_rejected_measurement,
-             self.n_rejected_reference + core.n_rejected_reference,
-             self.n_rejected_stamp + core.n_rejected_stamp, self.n_stale, core.n_steps),
+            core.counters,
             status, text.encode())
         self.state_pub.publish(state)
         if self.next_status_ns is None or stamp_ns >= self.next_status_ns or \

@@ -74,6 +74,6 @@ def controller_params(values: dict) -> ControllerParams:
             theta_hat0=tuple(values["theta_hat0"]),
             torque_limit_N_m=values["torque_limit_N_m"] or None,
             discretization=values["discretization"], integration=values["integration"],
-            max_step_s=values["max_step_s"])
+            max_step_s=values["max_step_s"], max_attitude_norm=values["max_attitude_norm"])
     except ValueError as exc:
         raise NodeConfigError(str(exc)) from None

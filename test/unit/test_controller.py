@@ -188,22 +188,32 @@ def test_reset_mid_run_really_clears_state() -> None:
     np.testing.assert_array_equal(np.array(again), np.array(fresh))
 
 
-BAD_KINDS = ("nan_meas", "inf_meas", "nan_ref", "inf_ref_dddot", "same_stamp", "older_stamp")
+BAD_KINDS = ("nan_meas", "inf_meas", "nan_ref", "inf_ref_dddot", "same_stamp", "older_stamp",
+             "huge_meas", "stale_source")
+MAX_NORM = 3.0  # max_attitude_norm of the controllers in the rejection test [-]
 
 
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 15), st.sampled_from(BAD_KINDS), st.integers(0, 2))
 def test_rejected_input_leaves_every_state_untouched(at: int, kind: str, comp: int) -> None:
-    ctrl = AdaptiveController()
-    clean = AdaptiveController()
+    ctrl = AdaptiveController(ControllerParams(max_attitude_norm=MAX_NORM))
+    clean = AdaptiveController(ControllerParams(max_attitude_norm=MAX_NORM))
     taus_clean = _run(clean, 0, 25)
     taus = _run(ctrl, 0, at)
     snap = ctrl.state_snapshot()
-    counters = (ctrl.n_rejected_measurement, ctrl.n_rejected_reference, ctrl.n_rejected_stamp)
+    counters = ctrl.counters
     t_ns = at * 10 * MS
     q = _meas(at)
     r = _ref_at(t_ns * 1e-9)
-    if kind.endswith("meas"):
+    stale = False
+    if kind == "huge_meas":  # just above the bound, on one axis
+        q = np.zeros(3)
+        q[comp] = np.nextafter(MAX_NORM, np.inf)
+        status, idx = "rejected_measurement_out_of_range", 0
+    elif kind == "stale_source":
+        stale = True
+        status, idx = "held_stale_source", 3
+    elif kind.endswith("meas"):
         q = q.copy()
         q[comp] = np.nan if kind == "nan_meas" else -np.inf
         status, idx = "rejected_nonfinite_measurement", 0
@@ -218,20 +228,52 @@ def test_rejected_input_leaves_every_state_untouched(at: int, kind: str, comp: i
             return
         t_ns = (at - 1) * 10 * MS - (0 if kind == "same_stamp" else comp * MS + MS)
         status, idx = "rejected_stale_stamp", 2
-    tau, tel = ctrl.step(t_ns, q, r)
+    tau, tel = ctrl.step(t_ns, q, r, stale)
     assert not tel.accepted and tel.status == status
     assert status in STATUS_VALUES
     assert ctrl.state_snapshot() == snap
     want_counters = list(counters)
     want_counters[idx] += 1
-    assert [tel.n_rejected_measurement, tel.n_rejected_reference, tel.n_rejected_stamp] == (
-        want_counters
-    )
+    assert list(ctrl.counters) == want_counters
+    assert [tel.n_rejected_measurement, tel.n_rejected_reference, tel.n_rejected_stamp,
+            tel.n_stale, tel.n_steps] == want_counters
+    # screen() (the node's check before a reference is at hand) refuses a measurement the
+    # same way and counts it once more; it passes a bad reference (it never sees one)
+    refused = ctrl.screen(t_ns, q, stale)
+    if idx == 1:
+        assert refused is None and list(ctrl.counters) == want_counters
+    else:
+        assert refused is not None and refused.status == status and not refused.accepted
+        want_counters[idx] += 1
+        assert list(ctrl.counters) == want_counters
+    assert ctrl.state_snapshot() == snap
     # the last good torque (zero before any) is returned
     np.testing.assert_array_equal(tau, taus[-1] if taus else np.zeros(3))
     # and the run continues exactly as if the bad sample had never arrived
     rest = _run(ctrl, at, 25)
     np.testing.assert_array_equal(np.array(taus + rest), np.array(taus_clean))
+
+
+def test_check_order_decides_the_counter_and_inputs_refused_before_the_core_count() -> None:
+    """A doubly bad sample lands in the first check's counter (non-finite, |q| bound, stamp,
+    source-stale): the order ControllerState's counters have always had on the wire."""
+    ctrl = AdaptiveController(ControllerParams(max_attitude_norm=1.5))
+    _run(ctrl, 0, 5)
+    old = 2 * 10 * MS  # before the last accepted stamp
+    assert ctrl.screen(old, np.array([np.nan, 0.0, 0.0]), True).status == \
+        "rejected_nonfinite_measurement"
+    assert ctrl.screen(old, np.array([0.0, 2.0, 0.0]), True).status == \
+        "rejected_measurement_out_of_range"
+    assert ctrl.screen(old, np.array([0.0, 1.5, 0.0]), True).status == "rejected_stale_stamp"
+    assert ctrl.screen(10**12, np.array([0.0, 1.5, 0.0]), True).status == "held_stale_source"
+    assert ctrl.screen(10**12, np.array([0.0, 1.5, 0.0])) is None
+    ctrl.note_rejected_input("reference")
+    ctrl.note_rejected_input("measurement")
+    assert ctrl.counters == (3, 1, 1, 1, 5)
+    with pytest.raises(ValueError, match="kind"):
+        ctrl.note_rejected_input("torque")
+    # unbounded by default: the core alone accepts any finite |q| (the node sets the bound)
+    assert AdaptiveController().screen(0, np.array([1e150, 0.0, 0.0])) is None
 
 
 def test_nonfinite_output_is_rejected() -> None:
@@ -332,6 +374,8 @@ def test_programming_errors_raise() -> None:
         ({"discretization": "tustin"}, "discretization"),
         ({"integration": "simpson"}, "integration"),
         ({"max_step_s": 0.0}, "max_step_s"),
+        ({"max_attitude_norm": 0.0}, "max_attitude_norm"),
+        ({"max_attitude_norm": math.nan}, "max_attitude_norm"),
     ],
 )
 def test_controller_parameter_validation(kwargs: dict, name: str) -> None:
