@@ -27,6 +27,7 @@ CONSOLE_SCRIPTS = [
     "attitude-log = attitude_log.cli:main",
     "hil_bridge = attitude_hil.bridge:main",
     "hw-emulator = attitude_hil.emulator:main",
+    "attitude-campaign = attitude_campaign.cli:main",
 ]
 
 setup(
@@ -36,7 +37,8 @@ setup(
     packages=find_packages(include=[
         "attitude_common*", "attitude_ctrl*", "sim_plant*", "attitude_hil*", "attitude_log*",
         "launch_scripts*", "attitude_campaign*", "attitude_view*"]),
-    package_data={"launch_scripts": ["scenarios/*.yaml", "fastdds_profiles.xml"]},
+    package_data={"launch_scripts": ["scenarios/*.yaml", "campaigns/*.yaml",
+                                     "fastdds_profiles.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),

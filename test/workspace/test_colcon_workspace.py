@@ -8,6 +8,7 @@ folders, nothing written into the source tree or the venv), sources the generate
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -56,8 +57,10 @@ def test_colcon_builds_both_packages(tmp_path: Path) -> None:
     assert len(paths) == 1 + len(packages), paths
     assert all(p.startswith(str(install)) for p in paths), paths
     scripts = install / "attitude_stack/lib/attitude_stack"
-    for name in ("reference_node", "controller_node", "plant_node", "recorder_node",
-                 "attitude-stack", "attitude-log", "hil_bridge", "hw-emulator"):
+    names = re.findall(r'^    "([\w-]+) = [\w.]+:\w+",$', (REPO / "setup.py").read_text(),
+                       flags=re.MULTILINE)
+    assert len(names) >= 9, names  # the nodes, the launcher and the tools
+    for name in names:
         assert (scripts / name).is_file(), f"console script {name} not installed in {scripts}"
     assert sorted(p.name for p in REPO.iterdir()) == before, "colcon wrote into the source tree"
     shutil.rmtree(tmp_path / "build", ignore_errors=True)
