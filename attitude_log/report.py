@@ -31,11 +31,11 @@ import numpy as np
 
 from attitude_common import interfaces as itf
 from attitude_common.mrp import THETA_ORDER, theta_from_inertia
+from attitude_ctrl.metrics import error_metrics
 from attitude_log import columns
 from attitude_log.rrd import RRD_NAME, write_rrd
 from attitude_log.schema import BagError
 
-THRESHOLDS = (1e-2, 1e-3)
 PLOT_POINTS = 50_000          # largest number of samples drawn per plotted series (log report)
 # LinkHealth (hil_bridge, /hil/link_health) counters, cumulative since the bridge started
 LINK_COUNTERS = ("frames_in", "frames_out", "crc_failures", "auth_failures", "replays",
@@ -215,32 +215,20 @@ def link_summary(counters: dict[str, Any], stale: Any = ()) -> dict[str, int] | 
     return out
 
 
-def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | None:
-    """First time after which ``norm`` stays below ``threshold`` [s]; None if it never does."""
-    above = np.nonzero(norm >= threshold)[0]
-    if len(above) == 0:
-        return float(t[0])
-    last = above[-1]
-    return None if last + 1 >= len(t) else float(t[last + 1])
-
-
 def summary(d: RunData) -> dict[str, Any]:
-    """Final and RMS errors, settle times and the final estimate."""
-    e_norm = np.linalg.norm(d.e, axis=1)
+    """Final and RMS errors, settle times, torque peak and effort (``attitude_ctrl.metrics``,
+    the campaigns' implementation too) and the final estimate."""
     out: dict[str, Any] = {
         "samples": len(d.t_state),
         "t_start_s": float(d.t_state[0]), "t_end_s": float(d.t_state[-1]),
-        "e_final": d.e[-1].tolist(), "e_norm_final": float(e_norm[-1]),
-        "e_rms": float(np.sqrt(np.mean(e_norm ** 2))),
+        "e_final": d.e[-1].tolist(),
+        **error_metrics(d.t_state, d.e, d.torque),
         "theta_hat_final": dict(zip(THETA_ORDER, d.theta_hat[-1].tolist(), strict=True)),
-        "torque_norm_max_N_m": float(np.linalg.norm(d.torque, axis=1).max()),
         "n_rejected_attitude": d.n_rejected_attitude,
     }
     if d.link is not None:  # a HIL run: the link's own rejections, before the controller
         out["n_rejected_link"] = d.link["rejected"]
         out["link"] = dict(d.link)
-    for thr in THRESHOLDS:
-        out[f"time_e_below_{thr:g}_s"] = settle_time(d.t_state, e_norm, thr)
     if len(d.t_truth):
         w = np.linalg.norm(d.omega_tilde, axis=1)
         out.update(omega_tilde_norm_final_rad_s=float(w[-1]),
