@@ -52,6 +52,7 @@ from attitude_ctrl._vec3 import (
     J_mul,
     PT_mul,
     TT_mul,
+    Vec3,
     Vec6,
     WdotT_mul,
     WT_mul,
@@ -517,7 +518,6 @@ class AdaptiveController:
         qd = (r0[0], r0[1], r0[2])
         qd1 = (r1[0], r1[1], r1[2])
         k = self._k
-        gam = self._gamma
         dt_ns = stamp_ns - self._stamp_ns
         first = not self._started
         restart = (not first) and dt_ns > self._max_step_ns
@@ -538,22 +538,7 @@ class AdaptiveController:
             h = 0.0
         else:
             h = dt_ns * 1e-9
-            hc = self._h_cache
-            if hc[0] == dt_ns:
-                phi, bp, bc = hc[1], hc[2], hc[3]
-            else:
-                phi, bp, bc = self._coeffs(self._a, h)
-                self._h_cache = (dt_ns, phi, bp, bc)
-            b = self._b
-            ep = self._e
-            pp = self._p
-            bp *= b
-            bc *= b
-            p = (
-                phi * pp[0] + bp * ep[0] + bc * e[0],
-                phi * pp[1] + bp * ep[1] + bc * e[1],
-                phi * pp[2] + bp * ep[2] + bc * e[2],
-            )
+            p = self._filter_update(dt_ns, h, e)
         ef = (p[0] - k * e[0], p[1] - k * e[1], p[2] - k * e[2])
 
         # -- regressor products (W_d, Ẇ_d from the reference only) ---------------------
@@ -562,56 +547,8 @@ class AdaptiveController:
         wte = WT_mul(qd, w, wd, e)
         g2 = WdotT_mul(qd, qd1, w, wd, wdd, e)
 
-        # -- adaptation (eq. 30) ----------------------------------------------------------
-        if first:
-            I1 = _ZERO6
-            I2 = _ZERO6
-            t0 = self.params.theta_hat0
-            c = tuple(t0[i] - gam[i] * wte[i] for i in range(6))
-            theta = t0
-        else:
-            i1 = self._I1
-            i2 = self._I2
-            if restart:
-                # keep θ̂ continuous: re-anchor the constant, integrals restart at zero
-                I1 = _ZERO6
-                I2 = _ZERO6
-                th = self._theta
-                c = tuple(th[i] - gam[i] * wte[i] for i in range(6))
-            else:
-                c = self._c
-                if self._trapezoid:
-                    I1 = _axpy6(i1, 0.5 * h, self._g1, g1)
-                    I2 = _axpy6(i2, 0.5 * h, self._g2, g2)
-                else:
-                    I1 = _axpy6(i1, h, self._g1, _ZERO6)
-                    I2 = _axpy6(i2, h, self._g2, _ZERO6)
-            theta = _theta6(gam, I1, wte, I2, c)
-
-        # -- torque (eq. 29): τ = Tᵀ(q)[W_d θ̂ − k e_f + e], W_d θ̂ = Pᵀ(q_d)[Ĵω̇_d + ω_d×Ĵω_d]
-        jw = J_mul(theta, w)
-        jwd = J_mul(theta, wd)
-        wjw = cross(w, jw)
-        wth = PT_mul(qd, (jwd[0] + wjw[0], jwd[1] + wjw[1], jwd[2] + wjw[2]))
-        tau = TT_mul(
-            qv,
-            (
-                wth[0] - k * ef[0] + e[0],
-                wth[1] - k * ef[1] + e[1],
-                wth[2] - k * ef[2] + e[2],
-            ),
-        )
-        saturated = False
-        lim = self._limit
-        if lim is not None:
-            t0, t1, t2 = tau
-            if not (-lim <= t0 <= lim and -lim <= t1 <= lim and -lim <= t2 <= lim):
-                saturated = True
-                tau = (
-                    min(lim, max(-lim, t0)),
-                    min(lim, max(-lim, t1)),
-                    min(lim, max(-lim, t2)),
-                )
+        I1, I2, c, theta = self._adapt(first, restart, h, g1, wte, g2)
+        tau, saturated = self._torque(theta, qd, qv, w, wd, e, ef)
         if not (math.isfinite(sum(theta)) and _finite3(tau) and _finite3(p)):  # type: ignore[arg-type]
             return self._reject(stamp_ns, STATUS_BAD_OUT)
 
@@ -646,3 +583,78 @@ class AdaptiveController:
             status = STATUS_OK
         return np.array(tau), self._telemetry(stamp_ns, status, True, h)
 
+    def _filter_update(self, dt_ns: int, h_s: float, e: Vec3) -> Vec3:
+        """p_n of the discretized filter (eq. 18-19) over h_s = dt_ns [s] from the last
+        accepted p and e; the coefficients are cached for a repeated interval."""
+        hc = self._h_cache
+        if hc[0] == dt_ns:
+            phi, bp, bc = hc[1], hc[2], hc[3]
+        else:
+            phi, bp, bc = self._coeffs(self._a, h_s)
+            self._h_cache = (dt_ns, phi, bp, bc)
+        b = self._b
+        ep = self._e
+        pp = self._p
+        bp *= b
+        bc *= b
+        return (
+            phi * pp[0] + bp * ep[0] + bc * e[0],
+            phi * pp[1] + bp * ep[1] + bc * e[1],
+            phi * pp[2] + bp * ep[2] + bc * e[2],
+        )
+
+    def _adapt(
+        self, first: bool, restart: bool, h_s: float, g1: Vec6, wte: Vec6, g2: Vec6
+    ) -> tuple[Vec6, Vec6, Vec6, Vec6]:
+        """Eq. 30: the two integrals over h_s [s], the constant c and θ̂ [kg·m²].
+
+        g1 = W_dᵀ(e + e_f), wte = W_dᵀe and g2 = Ẇ_dᵀe at this sample. Returns (I1, I2, c, θ̂).
+        """
+        gam = self._gamma
+        if first:
+            t0 = self.params.theta_hat0
+            c = tuple(t0[i] - gam[i] * wte[i] for i in range(6))
+            return _ZERO6, _ZERO6, c, t0  # type: ignore[return-value]
+        if restart:
+            # keep θ̂ continuous: re-anchor the constant, integrals restart at zero
+            I1 = I2 = _ZERO6
+            th = self._theta
+            c = tuple(th[i] - gam[i] * wte[i] for i in range(6))
+        else:
+            c = self._c
+            if self._trapezoid:
+                I1 = _axpy6(self._I1, 0.5 * h_s, self._g1, g1)
+                I2 = _axpy6(self._I2, 0.5 * h_s, self._g2, g2)
+            else:
+                I1 = _axpy6(self._I1, h_s, self._g1, _ZERO6)
+                I2 = _axpy6(self._I2, h_s, self._g2, _ZERO6)
+        return I1, I2, c, _theta6(gam, I1, wte, I2, c)  # type: ignore[return-value]
+
+    def _torque(
+        self, theta: Vec6, qd: Vec3, qv: Vec3, w: Vec3, wd: Vec3, e: Vec3, ef: Vec3
+    ) -> tuple[Vec3, bool]:
+        """Eq. 29, τ = Tᵀ(q)[W_d θ̂ − k e_f + e] with W_d θ̂ = Pᵀ(q_d)[Ĵω̇_d + ω_d×Ĵω_d],
+        then the per-axis limit. Returns (τ_B [N·m], saturated)."""
+        k = self._k
+        jw = J_mul(theta, w)
+        jwd = J_mul(theta, wd)
+        wjw = cross(w, jw)
+        wth = PT_mul(qd, (jwd[0] + wjw[0], jwd[1] + wjw[1], jwd[2] + wjw[2]))
+        tau = TT_mul(
+            qv,
+            (
+                wth[0] - k * ef[0] + e[0],
+                wth[1] - k * ef[1] + e[1],
+                wth[2] - k * ef[2] + e[2],
+            ),
+        )
+        lim = self._limit
+        if lim is not None:
+            t0, t1, t2 = tau
+            if not (-lim <= t0 <= lim and -lim <= t1 <= lim and -lim <= t2 <= lim):
+                return (
+                    min(lim, max(-lim, t0)),
+                    min(lim, max(-lim, t1)),
+                    min(lim, max(-lim, t2)),
+                ), True
+        return tau, False

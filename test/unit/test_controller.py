@@ -494,8 +494,8 @@ def test_first_sample_takes_the_set_nearer_q_d_as_the_plain_rule(
     q = np.array(sigma)
     r = np.array(q_d)
     s = float(q @ q)
-    if s > 0.0:  # away from ties (|Δd²| below rounding), either choice is right
-        assert abs(2.0 * float(q @ r) - (s - 1.0)) > 1e-9 * (1.0 + s + abs(float(q @ r)))
+    # away from ties (|Δd²| below rounding, e.g. |σ| = 1 with r = 0) either choice is right
+    assume(s == 0.0 or abs(2.0 * float(q @ r) - (s - 1.0)) > 1e-9 * (1.0 + s + abs(float(q @ r))))
     want, want_sh = nearer_mrp_set(q, r)
     _, tel = AdaptiveController().step(0, q, HoldTrajectory(tuple(q_d)).sample(0.0))
     assert tel.shadowed == want_sh and tel.n_shadowed == int(want_sh)
