@@ -181,8 +181,19 @@ def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> S
         raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
     except yaml.YAMLError as exc:
         raise ScenarioError(f"{path}: not valid YAML ({exc})") from None
+    return from_mapping(raw, path, overrides)
+
+
+def from_mapping(raw: Any, path: str | Path = "scenario",
+                 overrides: dict[str, Any] | None = None) -> Scenario:
+    """Check and resolve a scenario's raw mapping (``load`` without the file: the same
+    checks and messages). ``path``: where it came from, for messages, the default name (its
+    stem) and hil key/device paths relative to its folder. ``raw``'s top level is not
+    modified."""
+    path = Path(path)
     if not isinstance(raw, dict):
         raise ScenarioError(f"{path}: expected a mapping at the top level")
+    raw = dict(raw)
     for key in raw:
         if key not in RUN_KEYS:
             raise ScenarioError(f"{key}: unknown scenario key (known: {', '.join(RUN_KEYS)})")
