@@ -20,7 +20,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import yaml
@@ -149,20 +149,7 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
     state_text = message_definition_text(itf.CONTROLLER_STATE.type)
     rec_t, rec_tau, rec_theta = _state_arrays(raw.pop(itf.CONTROLLER_STATE.name), state_text)
 
-    out.mkdir(parents=True)
-    (out / "params").mkdir()
-    params_file = out / "params" / "controller.yaml"
-    params_file.write_text(yaml.safe_dump({"controller": {"ros__parameters": {
-        **values, "use_sim_time": False}}}, sort_keys=False), encoding="utf-8")
-    prefix = f"/attitude_log_resim_{os.getpid()}"
-    topic = {s.name: prefix + s.name for s in (itf.ATTITUDE, itf.REFERENCE, itf.TORQUE,
-                                               itf.CONTROLLER_STATE)}
-    cmd = [sys.executable, "-m", "attitude_ctrl.controller_node", "--ros-args",
-           "--params-file", str(params_file),
-           *[a for old, new in topic.items() for a in ("-r", f"{old}:={new}")]]
-    log_file = open(out / "controller.log", "w", encoding="utf-8")  # noqa: SIM115
-    proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
+    proc, log_file, topic = _spawn_controller(out, values)
     import rclpy
     from rclpy.node import Node
 
@@ -204,18 +191,9 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
         node.create_subscription(ControllerState, topic[itf.CONTROLLER_STATE.name],
                                  on(itf.CONTROLLER_STATE.name, itf.CONTROLLER_STATE.type),
                                  qos_profile(itf.CONTROLLER_STATE), raw=True)
-        deadline = time.monotonic() + MATCH_TIMEOUT_S
-        while (pub_att.get_subscription_count() == 0 or pub_ref.get_subscription_count() == 0
-               or node.count_publishers(topic[itf.TORQUE.name]) == 0
-               or node.count_publishers(topic[itf.CONTROLLER_STATE.name]) == 0):
-            controller_failed()
-            if time.monotonic() > deadline:
-                raise LogError(f"the controller process did not come up within "
-                               f"{MATCH_TIMEOUT_S:g} s")
-            executor.spin_once(timeout_sec=0.05)
-        end = time.monotonic() + 0.5   # endpoints matched both ways: let them settle
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
+        _wait_matched(node, executor, (pub_att, pub_ref),
+                      (topic[itf.TORQUE.name], topic[itf.CONTROLLER_STATE.name]),
+                      controller_failed)
         ri = 0
         for att in attitudes:
             stamp = columns.stamp_ns(att)
@@ -246,8 +224,56 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
         rclpy.shutdown(context=context)
         writer.close()
 
-    new_t, new_tau, new_theta = _state_arrays(list(answers[itf.CONTROLLER_STATE.name].values()),
-                                              state_text)
+    new = _state_arrays(list(answers[itf.CONTROLLER_STATE.name].values()), state_text)
+    return _compare(out, (rec_t, rec_tau, rec_theta), new, fed, changed)
+
+
+def _wait_matched(node: Any, executor: Any, pubs: tuple[Any, ...], answer_topics: tuple[str, ...],
+                  controller_failed: Any) -> None:
+    """Spin until the controller subscribes to ``pubs`` and publishes on ``answer_topics``
+    (LogError after MATCH_TIMEOUT_S [s] or if it exits), then 0.5 s more to settle."""
+    deadline = time.monotonic() + MATCH_TIMEOUT_S
+    while (any(p.get_subscription_count() == 0 for p in pubs)
+           or any(node.count_publishers(t) == 0 for t in answer_topics)):
+        controller_failed()
+        if time.monotonic() > deadline:
+            raise LogError(f"the controller process did not come up within "
+                           f"{MATCH_TIMEOUT_S:g} s")
+        executor.spin_once(timeout_sec=0.05)
+    end = time.monotonic() + 0.5   # endpoints matched both ways: let them settle
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+
+
+def _spawn_controller(out: Path, values: dict[str, Any]
+                      ) -> tuple[subprocess.Popen[bytes], IO[str], dict[str, str]]:
+    """Make ``out`` (with params/controller.yaml) and start a controller node on private
+    topic names; returns (process, its open log file, {recorded topic: private topic})."""
+    out.mkdir(parents=True)
+    (out / "params").mkdir()
+    params_file = out / "params" / "controller.yaml"
+    params_file.write_text(yaml.safe_dump({"controller": {"ros__parameters": {
+        **values, "use_sim_time": False}}}, sort_keys=False), encoding="utf-8")
+    prefix = f"/attitude_log_resim_{os.getpid()}"
+    topic = {s.name: prefix + s.name for s in (itf.ATTITUDE, itf.REFERENCE, itf.TORQUE,
+                                               itf.CONTROLLER_STATE)}
+    cmd = [sys.executable, "-m", "attitude_ctrl.controller_node", "--ros-args",
+           "--params-file", str(params_file),
+           *[a for old, new in topic.items() for a in ("-r", f"{old}:={new}")]]
+    log_file = open(out / "controller.log", "w", encoding="utf-8")  # noqa: SIM115
+    proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
+    return proc, log_file, topic
+
+
+def _compare(out: Path, rec: tuple[np.ndarray, np.ndarray, np.ndarray],
+             new: tuple[np.ndarray, np.ndarray, np.ndarray], fed: int,
+             changed: bool) -> ResimResult:
+    """Recorded vs re-simulated (stamps [ns], τ_B [N·m], θ̂ [kg·m²]) on the common stamps:
+    the ResimResult, comparison.json and, when they differ or parameters changed, the
+    figures."""
+    rec_t, rec_tau, rec_theta = rec
+    new_t, new_tau, new_theta = new
     common, ia, ib = np.intersect1d(rec_t, new_t, assume_unique=True, return_indices=True)
     if len(common) == 0:
         raise LogError("no re-simulated sample has the stamp of a recorded one")
