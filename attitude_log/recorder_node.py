@@ -99,9 +99,9 @@ def param_specs() -> tuple[Any, ...]:
                   "own depth from attitude_common.interfaces", "messages", low=0, high=1_000_000),
         ParamSpec("poll_period_s", 0.01, "least time between two drains of the subscription "
                   "queues; 0 wakes at every message. The recorder is on no critical path, "
-                  "and waking per message costs the loop CPU (measured: 32 % of a core at "
-                  "1000 samples/s waking per message, 17 % polling every 10 ms); the queues "
-                  "must hold poll_period_s of traffic", "s", low=0.0, high=0.5),
+                  "and waking per message costs the loop CPU (docs/logs.md, Recorder "
+                  "parameters); the queues must hold poll_period_s of traffic", "s",
+                  low=0.0, high=0.5),
     )
 
 
