@@ -23,7 +23,20 @@ class ClockTicks:
         self.next_tick_ns = 0
 
     def due(self, stamp_ns: int, last: bool = False) -> bool:
-        """Whether the sample at ``stamp_ns`` [ns] carries a tick (and if so, count it)."""
+        """Whether the sample at ``stamp_ns`` carries a tick (and if so, count it).
+
+        Parameters
+        ----------
+        stamp_ns : int
+            Sample stamp [ns of sim time], non-decreasing over calls.
+        last : bool
+            The run's last sample (always ticks).
+
+        Returns
+        -------
+        bool
+            True when a /clock message goes out with this sample.
+        """
         tick = stamp_ns >= self.next_tick_ns or last
         if tick:
             self.next_tick_ns = stamp_ns + self.period_ns
@@ -48,8 +61,19 @@ class AnswerWait:
         self.mismatched = 0  # answers under this seq with another stamp, dropped
 
     def take(self, answers: dict[int, Any]) -> Any | None:
-        """Pop ``answers[seq]`` (objects with ``stamp_ns``): the answer when its stamp is the
-        sample's, else None (a stale answer under the same seq is dropped and counted)."""
+        """Pop ``answers[seq]``: the answer when its stamp is the sample's.
+
+        Parameters
+        ----------
+        answers : dict of int to object
+            Received answers by seq; each has ``stamp_ns`` [ns].
+
+        Returns
+        -------
+        object or None
+            The matching answer, or None (none yet, or one under this seq with another
+            stamp, which is dropped and counted in ``mismatched``).
+        """
         cand = answers.pop(self.seq, None)
         if cand is None:
             return None
@@ -59,12 +83,34 @@ class AnswerWait:
         return None
 
     def retry_clock(self, now_ns: int) -> bool:
-        """Whether to publish the first tick again at ``now_ns`` [ns] (seq 0 only)."""
+        """Whether to publish the first tick again (seq 0 only).
+
+        Parameters
+        ----------
+        now_ns : int
+            Steady-clock reading [ns].
+
+        Returns
+        -------
+        bool
+            True once per ``retry_ns`` [ns] while seq 0 waits.
+        """
         if self.seq != 0 or now_ns <= self.retry_at_ns:
             return False
         self.retry_at_ns += self.retry_ns
         return True
 
     def timed_out(self, now_ns: int) -> bool:
-        """Whether the wait is over at ``now_ns`` [ns] without an answer."""
+        """Whether the wait is over without an answer.
+
+        Parameters
+        ----------
+        now_ns : int
+            Steady-clock reading [ns].
+
+        Returns
+        -------
+        bool
+            True after ``timeout_ns`` [ns] from the start of the wait.
+        """
         return now_ns > self.deadline_ns

@@ -95,7 +95,20 @@ def P_dot(sigma: np.ndarray, sigma_dot: np.ndarray) -> np.ndarray:
 
 
 def omega_from_mrp_rates(sigma: np.ndarray, sigma_dot: np.ndarray) -> np.ndarray:
-    """Angular velocity ω = P(σ) σ̇ [rad/s] from MRP and its rate [1/s]."""
+    """Angular velocity ω = P(σ) σ̇ from an MRP and its rate (eq. 7).
+
+    Parameters
+    ----------
+    sigma : array_like, shape (3,)
+        MRP σ [-].
+    sigma_dot : array_like, shape (3,)
+        Its rate σ̇ [1/s].
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        ω [rad/s], components in the rotated frame.
+    """
     return P_of(sigma) @ _vec3(sigma_dot, "sigma_dot")
 
 
@@ -122,9 +135,19 @@ def _omega_terms(
 
 
 def regressor_W(sigma: np.ndarray, sigma_dot: np.ndarray, sigma_ddot: np.ndarray) -> np.ndarray:
-    """Regressor W (3,6) with W θ = J*(σ) σ̈ + C*(σ, σ̇) σ̇ (eq. 10) [1/s² units × θ].
+    """Regressor W with W θ = J*(σ) σ̈ + C*(σ, σ̇) σ̇ (eq. 10).
 
     Computed as the Euler-equation regressor mapped by Pᵀ: W = Pᵀ[Λ(ω̇) + S(ω)Λ(ω)].
+
+    Parameters
+    ----------
+    sigma, sigma_dot, sigma_ddot : array_like, shape (3,)
+        MRP σ [-] and its first two time derivatives [1/s], [1/s²].
+
+    Returns
+    -------
+    ndarray, shape (3, 6)
+        W [1/s²]; W θ with θ in ``THETA_ORDER`` [kg·m²] is a torque-like term [N·m].
     """
     P, w, wd = _omega_terms(sigma, sigma_dot, sigma_ddot)
     return P.T @ (Lambda(wd) + skew(w) @ Lambda(w))
@@ -163,12 +186,26 @@ def shadow_set(sigma: np.ndarray) -> np.ndarray:
 def nearer_mrp_set(sigma: np.ndarray, sigma_ref: np.ndarray) -> tuple[np.ndarray, bool]:
     """Of σ and its shadow set −σ/|σ|² (the same attitude), the one nearer ``sigma_ref``.
 
-    Returns (the chosen MRP (3,), True when it is the shadow). "Nearer" is the Euclidean
-    distance in MRP space; a tie, σ = 0 (shadow at infinity) and a non-finite shadow keep σ.
-    The two sets are |σ| + 1/|σ| ≥ 2 apart, so the choice follows a continuous MRP branch
-    whenever ``sigma_ref`` (the previous point of that branch) is less than 1 from it. This
-    is the plain statement of the controller's input stage (AdaptiveController.step does the
-    same in closed form on floats: the shadow is nearer r iff 2 σ·r < |σ|² − 1).
+    "Nearer" is the Euclidean distance in MRP space; a tie, σ = 0 (shadow at infinity) and a
+    non-finite shadow keep σ. The two sets are |σ| + 1/|σ| ≥ 2 apart, so the choice follows
+    a continuous MRP branch whenever ``sigma_ref`` (the previous point of that branch) is
+    less than 1 from it. This is the plain statement of the controller's input stage
+    (AdaptiveController.step does the same in closed form on floats: the shadow is nearer r
+    iff 2 σ·r < |σ|² − 1).
+
+    Parameters
+    ----------
+    sigma : array_like, shape (3,)
+        MRP σ [-], either set.
+    sigma_ref : array_like, shape (3,)
+        MRP to be near [-] (the last accepted attitude, or q_d).
+
+    Returns
+    -------
+    chosen : ndarray, shape (3,)
+        σ or its shadow [-].
+    shadowed : bool
+        True when ``chosen`` is the shadow set.
     """
     q = _vec3(sigma, "sigma")
     r = _vec3(sigma_ref, "sigma_ref")
@@ -184,7 +221,18 @@ def nearer_mrp_set(sigma: np.ndarray, sigma_ref: np.ndarray) -> tuple[np.ndarray
 
 
 def mrp_to_quat(sigma: np.ndarray) -> np.ndarray:
-    """Unit quaternion, scalar-last ``[x, y, z, w]``, of the MRP σ (w < 0 when |σ| > 1)."""
+    """Unit quaternion of an MRP.
+
+    Parameters
+    ----------
+    sigma : array_like, shape (3,)
+        MRP σ [-], either set.
+
+    Returns
+    -------
+    ndarray, shape (4,)
+        Scalar-last ``[x, y, z, w]`` [-], unit norm; w < 0 when |σ| > 1.
+    """
     q = _vec3(sigma, "sigma")
     s = float(q @ q)
     out = np.empty(4)
@@ -246,7 +294,18 @@ def quat_compose(quat_FB: np.ndarray, quat_BN: np.ndarray) -> np.ndarray:
 
 
 def theta_from_inertia(J: np.ndarray) -> np.ndarray:
-    """θ (6,) in ``THETA_ORDER`` [kg·m²] from a symmetric inertia matrix J (3,3)."""
+    """Inertia parameters θ from an inertia matrix.
+
+    Parameters
+    ----------
+    J : array_like, shape (3, 3)
+        Symmetric inertia matrix [kg·m²].
+
+    Returns
+    -------
+    ndarray, shape (6,)
+        θ in ``THETA_ORDER`` (J11 J22 J33 J12 J13 J23) [kg·m²].
+    """
     J = np.asarray(J, dtype=float)
     if J.shape != (3, 3):
         raise ValueError(f"J: expected shape (3, 3), got {J.shape}")
@@ -254,7 +313,18 @@ def theta_from_inertia(J: np.ndarray) -> np.ndarray:
 
 
 def inertia_from_theta(theta: np.ndarray) -> np.ndarray:
-    """Symmetric inertia matrix J (3,3) [kg·m²] from θ (6,) in ``THETA_ORDER``."""
+    """Inertia matrix from inertia parameters θ (inverse of theta_from_inertia).
+
+    Parameters
+    ----------
+    theta : array_like, shape (6,)
+        θ in ``THETA_ORDER`` [kg·m²].
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        Symmetric inertia matrix J [kg·m²].
+    """
     t = np.asarray(theta, dtype=float)
     if t.shape != (6,):
         raise ValueError(f"theta: expected shape (6,), got {t.shape}")

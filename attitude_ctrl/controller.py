@@ -218,9 +218,19 @@ class ControllerTelemetry:
 
 
 def foh_coefficients(a: float, h_s: float) -> tuple[float, float, float]:
-    """Ramp-invariant discretization of ẋ = −a x + u over h_s [s] with u linear in time.
+    """Ramp-invariant discretization of ẋ = −a x + u over h_s with u linear in time.
 
-    Returns (Φ, β_prev, β_cur) with x_n = Φ x_{n−1} + β_prev u_{n−1} + β_cur u_n.
+    Parameters
+    ----------
+    a : float
+        Pole of the filter [1/s], > 0 (the controller's a = k + 1).
+    h_s : float
+        Sample interval [s], > 0.
+
+    Returns
+    -------
+    tuple of float
+        (Φ [-], β_prev [s], β_cur [s]) with x_n = Φ x_{n−1} + β_prev u_{n−1} + β_cur u_n.
     """
     x = a * h_s
     phi = math.exp(-x)
@@ -235,7 +245,20 @@ def foh_coefficients(a: float, h_s: float) -> tuple[float, float, float]:
 
 
 def zoh_coefficients(a: float, h_s: float) -> tuple[float, float, float]:
-    """Step-invariant (zero-order-hold on the previous input) version of foh_coefficients."""
+    """Step-invariant (zero-order-hold on the previous input) version of foh_coefficients.
+
+    Parameters
+    ----------
+    a : float
+        Pole of the filter [1/s], > 0.
+    h_s : float
+        Sample interval [s], > 0.
+
+    Returns
+    -------
+    tuple of float
+        (Φ [-], β_prev [s], 0.0): x_n = Φ x_{n−1} + β_prev u_{n−1}.
+    """
     x = a * h_s
     return math.exp(-x), -math.expm1(-x) / a, 0.0
 
@@ -367,15 +390,19 @@ class AdaptiveController:
         Parameters
         ----------
         kind : str
-            ``"measurement"`` (e.g. bytes that do not decode to an attitude sample) or
-            ``"reference"`` (malformed or non-finite reference, refused by the buffer).
+            ``"measurement"`` (e.g. bytes that do not decode to an attitude sample),
+            ``"reference"`` (malformed or non-finite reference, refused by the buffer) or
+            ``"stale"`` (a sample too old on arrival to act on, counted with n_stale).
         """
         if kind == "measurement":
             self.n_rejected_measurement += 1
         elif kind == "reference":
             self.n_rejected_reference += 1
+        elif kind == "stale":
+            self.n_stale += 1
         else:
-            raise ValueError(f"kind: expected 'measurement' or 'reference', got {kind!r}")
+            raise ValueError(f"kind: expected 'measurement', 'reference' or 'stale', got "
+                             f"{kind!r}")
 
     def state_snapshot(self) -> tuple[Any, ...]:
         """Every piece of internal state, for equality checks (tests, diagnostics)."""
@@ -496,8 +523,26 @@ class AdaptiveController:
         sample): the input stage uses the one nearer the last accepted q (see the module
         docstring); ``telemetry.shadowed`` says whether it replaced σ_BN by −σ_BN/|σ_BN|².
 
-        Returns (τ_B [N·m] (3,), telemetry). Raises TypeError/ValueError only for
-        programming errors (non-integer stamp, wrong array shapes).
+        Parameters
+        ----------
+        stamp_ns : int
+            Stamp of the sample [ns]; must be after the last accepted one.
+        sigma_BN : array_like, shape (3,)
+            Measured MRP of B relative to N [-], either set.
+        ref : ReferenceSample
+            q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at ``stamp_ns``.
+        stale : bool
+            True when the source marked the sample stale (held, not stepped).
+
+        Returns
+        -------
+        tau_B : ndarray, shape (3,)
+            Commanded torque [N·m], body frame (the last accepted one on a rejection).
+        telemetry : ControllerTelemetry
+            This step's e, e_f, p, θ̂, status and counters.
+
+        Raises TypeError/ValueError only for programming errors (non-integer stamp, wrong
+        array shapes).
         """
         if not isinstance(stamp_ns, int | np.integer):
             raise TypeError(f"stamp_ns: expected an integer number of ns, got {stamp_ns!r}")

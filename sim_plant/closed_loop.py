@@ -62,6 +62,31 @@ def run_sampled(
     Samples n = 0..N with N = round(duration_s·rate_hz); the controller steps at every
     sample except those in ``drop_samples`` (the plant then keeps the previous command:
     a dropped measurement). Stops early (``bounded=False``) if |e| > divergence_norm.
+
+    Parameters
+    ----------
+    trajectory : Trajectory
+        Reference q_d(t) with its derivatives.
+    rate_hz : float
+        Sample rate of measurement and control [Hz], finite and > 0.
+    duration_s : float
+        Simulated time [s].
+    controller_params, plant_params : ControllerParams, PlantParams, optional
+        Defaults: the paper's gains and spacecraft.
+    delay_samples : int
+        Transport delay of the torque command [samples], >= 0.
+    drop_samples : collection of int
+        Sample indices whose measurement is dropped (no controller step).
+    divergence_norm : float
+        Bound on |e| [-] above which the run stops as diverged.
+    record : bool
+        Keep the per-sample arrays (False: only the summary fields).
+
+    Returns
+    -------
+    ClosedLoopResult
+        Per-sample t [s], e [-], τ_B [N·m], θ̂ [kg·m²], σ_BN [-], ω_BN_B [rad/s] and the
+        bounded flag.
     """
     if rate_hz <= 0.0 or not math.isfinite(rate_hz):
         raise ValueError("rate_hz: must be finite and > 0")
@@ -128,8 +153,23 @@ def continuous_closed_loop(
     """Continuous-time closed loop (eqs. 1-2, 18-20, 29 and dθ̂/dt = Γ W_dᵀ(ė + e_f + e)).
 
     State [q, ω, p, θ̂]; θ̂(0) = theta_hat0, p(0) = k e(0). Disturbance, saturation and
-    noise of ``plant_params`` are ignored (the reference is the ideal loop). Returns
-    arrays "t_s", "e" (n,3), "theta_hat" (n,6) at ``t_eval`` [s].
+    noise of ``plant_params`` are ignored (the reference is the ideal loop).
+
+    Parameters
+    ----------
+    trajectory : Trajectory
+        Reference q_d(t) with its derivatives.
+    t_eval : ndarray, shape (n,)
+        Output times [s], increasing from 0.
+    controller_params, plant_params : ControllerParams, PlantParams, optional
+        Defaults: the paper's gains and spacecraft.
+    rtol, atol : float
+        solve_ivp (DOP853) tolerances [-].
+
+    Returns
+    -------
+    dict of str to ndarray
+        "t_s" (n,) [s], "e" (n, 3) [-], "theta_hat" (n, 6) [kg·m²] at ``t_eval``.
     """
     cp = controller_params if controller_params is not None else ControllerParams()
     pp = plant_params if plant_params is not None else PlantParams()

@@ -82,7 +82,24 @@ def _skew(a: np.ndarray) -> np.ndarray:
 
 
 def rigid_body_rhs(t: float, x: np.ndarray, u: np.ndarray, params: RigidBodyParams) -> np.ndarray:
-    """dx/dt (6,) for x = [σ_BN, ω_BN_B], u = total torque τ_B [N·m]; t [s] is unused."""
+    """Rigid-body attitude dynamics and MRP kinematics, in python-control's f(t, x, u, params).
+
+    Parameters
+    ----------
+    t : float
+        Time [s]; unused (the dynamics are time-invariant), kept for the solver signature.
+    x : ndarray, shape (6,)
+        State [σ_BN (MRP of B relative to N) [-], ω_BN_B (body rate in B) [rad/s]].
+    u : array_like, shape (3,)
+        Total torque on the body τ_B [N·m], body components.
+    params : RigidBodyParams
+        Inertia J_B [kg·m²] and its inverse.
+
+    Returns
+    -------
+    ndarray, shape (6,)
+        dx/dt = [σ̇_BN [1/s], ω̇_BN_B [rad/s²]].
+    """
     s = x[:3]
     w = x[3:6]
     ss = float(s @ s)
@@ -96,7 +113,18 @@ def rigid_body_rhs(t: float, x: np.ndarray, u: np.ndarray, params: RigidBodyPara
 
 
 def dcm_BN(sigma_BN: np.ndarray) -> np.ndarray:
-    """[BN] with v_B = [BN] v_N, from an MRP (either shadow set gives the same matrix)."""
+    """Direction cosine matrix [BN] (v_B = [BN] v_N) from an MRP.
+
+    Parameters
+    ----------
+    sigma_BN : array_like, shape (3,)
+        MRP of B relative to N [-]; either shadow set gives the same matrix.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        [BN] [-], orthonormal.
+    """
     s = np.asarray(sigma_BN, dtype=float)
     ss = float(s @ s)
     S = _skew(s)
@@ -104,7 +132,20 @@ def dcm_BN(sigma_BN: np.ndarray) -> np.ndarray:
 
 
 def kinetic_energy(omega_BN_B: np.ndarray, params: RigidBodyParams) -> float:
-    """Rotational kinetic energy ½ ωᵀJω [J]."""
+    """Rotational kinetic energy ½ ωᵀJω.
+
+    Parameters
+    ----------
+    omega_BN_B : array_like, shape (3,)
+        Body rate ω_BN in B [rad/s].
+    params : RigidBodyParams
+        Inertia J_B [kg·m²].
+
+    Returns
+    -------
+    float
+        Kinetic energy [J].
+    """
     w = np.asarray(omega_BN_B, dtype=float)
     return 0.5 * float(w @ params.J_B @ w)
 
@@ -112,5 +153,20 @@ def kinetic_energy(omega_BN_B: np.ndarray, params: RigidBodyParams) -> float:
 def angular_momentum_N(
     sigma_BN: np.ndarray, omega_BN_B: np.ndarray, params: RigidBodyParams
 ) -> np.ndarray:
-    """Angular momentum in inertial components H_N = [BN]ᵀ J ω [N·m·s]."""
+    """Angular momentum in inertial components H_N = [BN]ᵀ J ω.
+
+    Parameters
+    ----------
+    sigma_BN : array_like, shape (3,)
+        MRP of B relative to N [-].
+    omega_BN_B : array_like, shape (3,)
+        Body rate ω_BN in B [rad/s].
+    params : RigidBodyParams
+        Inertia J_B [kg·m²].
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        H_N [N·m·s]; conserved without torque.
+    """
     return dcm_BN(sigma_BN).T @ (params.J_B @ np.asarray(omega_BN_B, dtype=float))
