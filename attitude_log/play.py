@@ -87,6 +87,33 @@ def plan(log: str | os.PathLike[str] | columns.LogPaths, topics: Sequence[str] |
     return summary.paths, selected, synth
 
 
+def _wait_for_subscribers(pubs: dict[str, Any], names: dict[str, str],
+                          timeout_s: float) -> None:
+    """Wait up to ``timeout_s`` [s] until every publisher has a subscriber (LogError naming
+    the lonely topics), then 0.3 s for the matched endpoints to settle."""
+    deadline = time.monotonic() + timeout_s
+    while any(p.get_subscription_count() == 0 for p in pubs.values()):
+        if time.monotonic() > deadline:
+            lonely = [names.get(t, t) for t, p in pubs.items()
+                      if p.get_subscription_count() == 0]
+            raise LogError(f"no subscriber on {lonely} within {timeout_s:g} s")
+        time.sleep(0.05)
+    time.sleep(0.3)   # let the matched endpoints settle before the first message
+
+
+def _advance_clock(clock_pub: Any, stamp_ns: int, last_ns: int | None) -> int | None:
+    """Publish /clock at ``stamp_ns`` [ns] if it is after ``last_ns`` (the synthesized clock
+    never runs backwards); returns the newest published stamp."""
+    if last_ns is not None and stamp_ns <= last_ns:
+        return last_ns
+    from rosgraph_msgs.msg import Clock
+
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
+    clock_pub.publish(msg)
+    return stamp_ns
+
+
 def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
          topics: Sequence[str] | None = None, exclude: Sequence[str] = (),
          remap: Sequence[str] = (), start_offset_s: float = 0.0, loop: bool = False,
@@ -131,15 +158,7 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
             clock_pub = node.create_publisher(Clock, names.get(itf.CLOCK.name, itf.CLOCK.name),
                                               _qos(itf.CLOCK.name))
         if wait_for_subscribers_s > 0:
-            deadline = time.monotonic() + wait_for_subscribers_s
-            while any(p.get_subscription_count() == 0 for p in pubs.values()):
-                if time.monotonic() > deadline:
-                    lonely = [names.get(t, t) for t, p in pubs.items()
-                              if p.get_subscription_count() == 0]
-                    raise LogError(f"no subscriber on {lonely} within "
-                                   f"{wait_for_subscribers_s:g} s")
-                time.sleep(0.05)
-            time.sleep(0.3)   # let the matched endpoints settle before the first message
+            _wait_for_subscribers(pubs, names, wait_for_subscribers_s)
         t_wall0 = time.monotonic()
         last_clock = None
         while True:
@@ -157,14 +176,8 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
                 lateness[0], lateness[1] = min(lateness[0], late), max(lateness[1], late)
                 loop_span = due - loop_t0
                 if clock_pub is not None and topic in stamped and len(message.data) >= 12:
-                    stamp = columns.stamp_ns(message.data)
-                    if last_clock is None or stamp > last_clock:
-                        from rosgraph_msgs.msg import Clock
-
-                        msg = Clock()
-                        msg.clock.sec, msg.clock.nanosec = divmod(stamp, 1_000_000_000)
-                        clock_pub.publish(msg)
-                        last_clock = stamp
+                    last_clock = _advance_clock(clock_pub, columns.stamp_ns(message.data),
+                                                last_clock)
                 pubs[topic].publish(bytes(message.data))
                 out = names.get(topic, topic)
                 counts[out] = counts.get(out, 0) + 1
