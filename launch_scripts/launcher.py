@@ -20,7 +20,7 @@ import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -46,6 +46,82 @@ HIL_START_ORDER = ("recorder", "reference", "controller", "hw_emulator", "hil_br
 HIL_STOP_ORDER = ("hil_bridge", "hw_emulator", "controller", "reference", "recorder")
 
 
+# The live view (--view, --foxglove): processes beside the stack, on no critical path. Started
+# by module name: attitude_view is a layer above the launcher, never imported here.
+VIEW_MODULES = {"viewer": "attitude_view.viewer_node", "foxglove": "attitude_view.foxglove_server"}
+VIEW_STOP_TIMEOUT_S = 5.0   # a viewer that has not stopped by then is killed [s]
+
+
+@dataclass(frozen=True)
+class ViewOptions:
+    """The live view of a run: ``view`` web | native | None, ``foxglove_port`` or None; both
+    servers bind ``host`` (127.0.0.1: this machine only)."""
+
+    view: str | None = None
+    host: str = "127.0.0.1"
+    grpc_port: int = 9876      # Rerun gRPC server [-]
+    web_port: int = 9090       # Rerun web viewer page [-]
+    foxglove_port: int | None = None
+    memory_limit_mb: int = 256  # gRPC history kept for late viewers [MB]
+
+    def check_ports(self) -> None:
+        """LaunchError naming the flag of a port that cannot be bound, before anything
+        starts (the servers themselves only log such an error)."""
+        import socket
+
+        if self.view is not None and self.memory_limit_mb < 1:
+            raise LaunchError(f"--view-memory-mb: {self.memory_limit_mb} MB is below 1 MB")
+        ports = []
+        if self.view is not None:
+            ports.append(("--view-grpc-port", self.grpc_port))
+        if self.view == "web":
+            ports.append(("--view-web-port", self.web_port))
+        if self.foxglove_port is not None:
+            ports.append(("--foxglove", self.foxglove_port))
+        for flag, port in ports:
+            if not 1 <= port <= 65535:
+                raise LaunchError(f"{flag}: port {port} is not in 1..65535")
+            host = "127.0.0.1" if flag == "--view-grpc-port" and self.view == "native" \
+                else self.host
+            with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                try:
+                    s.bind((host, port))
+                except OSError as exc:
+                    raise LaunchError(f"{flag}: port {port} on {host} is in use or cannot "
+                                      f"be bound ({exc.strerror}); pick another port") from None
+
+    def params(self, sc: Scenario) -> dict[str, dict[str, Any]]:
+        """node -> parameters of the live view's processes."""
+        out: dict[str, dict[str, Any]] = {}
+        if self.view is not None:
+            p: dict[str, Any] = {"mode": self.view, "host": self.host,
+                                 "grpc_port": self.grpc_port, "web_port": self.web_port,
+                                 "memory_limit_MB": self.memory_limit_mb}
+            if sc.plant_kind != "hil":   # a simulated plant: theta_hat's true values
+                p["J_B"] = [float(x) for x in sc.nodes["plant"]["J_B"]]
+            out["viewer"] = p
+        if self.foxglove_port is not None:
+            out["foxglove"] = {"host": self.host, "port": self.foxglove_port}
+        return out
+
+    def urls(self) -> list[str]:
+        """Where to look, one line each."""
+        from urllib.parse import quote
+
+        shown = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
+        out = []
+        if self.view == "web":
+            grpc = quote(f"rerun+http://{shown}:{self.grpc_port}/proxy", safe="")
+            out.append(f"live view: http://{shown}:{self.web_port}/?url={grpc}")
+        elif self.view == "native":
+            out.append("live view: the native Rerun viewer (see logs/viewer.log)")
+        if self.foxglove_port is not None:
+            out.append(f"foxglove: ws://{shown}:{self.foxglove_port} (Foxglove: Open "
+                       "connection, Foxglove WebSocket)")
+        return out
+
+
 class LaunchError(RuntimeError):
     """A node failed or the stack could not be brought up; the message names the node."""
 
@@ -59,6 +135,8 @@ class RunResult:
     n_rejected: int = 0  #: the controller's rejected attitude samples (last status)
     #: the HIL link's counters (last /hil/link_health report, ``link_counts``); None: sim
     link: dict[str, int] | None = None
+    #: exit codes of the live view's processes (never the run's outcome)
+    view_codes: dict[str, int] = field(default_factory=dict)
 
 
 def plant_name(sc: Scenario) -> str:
@@ -203,6 +281,7 @@ class Stack:
         self.env = env
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, TextIO] = {}
+        self.view_procs: dict[str, subprocess.Popen] = {}   # not in procs: never fail the run
 
     def nodes(self) -> list[str]:
         if self.sc.plant_kind == "hil":
@@ -225,6 +304,30 @@ class Stack:
         self.procs[node] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                             env=self.env, start_new_session=True)
 
+    def start_view(self, node: str, params: dict[str, Any]) -> None:
+        """One process of the live view, with its own params file and log."""
+        path = self.run_dir / "params" / f"{node}.yaml"
+        path.write_text(yaml.safe_dump({node: {"ros__parameters": params}}, sort_keys=False),
+                        encoding="utf-8")
+        log = open(self.run_dir / "logs" / f"{node}.log", "w", encoding="utf-8")  # noqa: SIM115
+        self.logs[node] = log
+        self.view_procs[node] = subprocess.Popen(
+            [sys.executable, "-m", VIEW_MODULES[node], "--ros-args", "--params-file", str(path)],
+            stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+
+    def stop_view(self) -> dict[str, int]:
+        """Stop the live view's processes (SIGINT; SIGKILL after VIEW_STOP_TIMEOUT_S)."""
+        for p in self.view_procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in self.view_procs.values():
+            try:
+                p.wait(timeout=VIEW_STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        return {n: p.returncode for n, p in self.view_procs.items()}
+
     def failed(self) -> str | None:
         """The first node that exited non-zero, or a non-plant node that exited at all."""
         for node, p in self.procs.items():
@@ -241,7 +344,8 @@ class Stack:
         return "\n".join("    " + ln for ln in text.splitlines()[-lines:])
 
     def stop(self, timeout_s: float = 15.0) -> dict[str, int]:
-        """SIGINT each running node in STOP_ORDER, waiting for each; SIGKILL if stuck."""
+        """SIGINT each running node in STOP_ORDER, waiting for each; SIGKILL if stuck
+        (the live view's processes are stopped before, by ``stop_view``)."""
         for node in HIL_STOP_ORDER if self.sc.plant_kind == "hil" else STOP_ORDER:
             p = self.procs.get(node)
             if p is not None:
@@ -441,8 +545,13 @@ def _sigint_as_flag() -> Iterator[dict[str, bool]]:
 
 
 def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
-        quiet: bool = False) -> RunResult:
-    """Run one scenario end to end; raise LaunchError naming a node that failed."""
+        quiet: bool = False, view: ViewOptions | None = None) -> RunResult:
+    """Run one scenario end to end; raise LaunchError naming a node that failed.
+
+    ``view``: the live view's processes, started first and stopped first; their ports are
+    checked before anything starts, and how they end never changes the run's outcome."""
+    view = view or ViewOptions()
+    view.check_ports()
     run_dir = write_run_folder(sc, out)
     stack = Stack(sc, run_dir, child_env())
     watch = GraphWatch(link_health=sc.plant_kind == "hil", recorder=sc.record)
@@ -450,8 +559,13 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
     t0 = time.monotonic()
     error: str | None = None
     codes: dict[str, int] = {}
+    view_codes: dict[str, int] = {}
     with _sigint_as_flag() as flag:
         try:
+            for node, params in view.params(sc).items():
+                stack.start_view(node, params)
+            for line in view.urls():
+                print(f"attitude-stack: {line}", file=sys.stderr, flush=True)
             for node in stack.nodes():
                 stack.start(node)
             graph = expected_graph(sc)
@@ -495,6 +609,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         except LaunchError as exc:
             error = str(exc)
         finally:
+            view_codes = stack.stop_view()
             codes = stack.stop()
             watch.close()
     bad_codes = {n: c for n, c in codes.items() if c not in (0, None)}
@@ -511,7 +626,8 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
     n_rejected = int(watch.last_state.n_rejected_attitude) if watch.last_state is not None \
         else 0
     link = link_counts(watch.last_link) if watch.last_link is not None else None
-    return RunResult(run_dir, codes, time.monotonic() - t0, samples, n_rejected, link)
+    return RunResult(run_dir, codes, time.monotonic() - t0, samples, n_rejected, link,
+                     view_codes)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -526,18 +642,40 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--out", type=Path, help="run folder (default runs/<UTC time>-<scenario>)")
     r.add_argument("--no-report", action="store_true", help="skip the report")
     r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.add_argument("--view", nargs="?", const="web", choices=("web", "native"),
+                   help="also run the live Rerun view: web (default; prints the URL) or "
+                   "native (needs a display); see docs/live_view.md")
+    r.add_argument("--view-host", default="127.0.0.1",
+                   help="address the live view's servers bind (default 127.0.0.1)")
+    r.add_argument("--view-grpc-port", type=int, default=9876,
+                   help="Rerun gRPC port of --view (default 9876)")
+    r.add_argument("--view-web-port", type=int, default=9090,
+                   help="web viewer port of --view web (default 9090)")
+    r.add_argument("--view-memory-mb", type=int, default=256, metavar="MB",
+                   help="history the --view gRPC server keeps for late viewers [MB] "
+                   "(default 256)")
+    r.add_argument("--foxglove", nargs="?", const=8765, type=int, metavar="PORT",
+                   help="also serve the topics over the Foxglove WebSocket protocol "
+                   "(default port 8765)")
     args = parser.parse_args(argv)
     try:
         sc = load(args.scenario, {"mode": args.mode, "duration_s": args.duration,
                                   "rate_hz": args.rate})
         if args.no_report:
             sc.report = False
-        result = run(sc, args.out, quiet=args.quiet)
+        view = ViewOptions(args.view, args.view_host, args.view_grpc_port,
+                           args.view_web_port, args.foxglove, args.view_memory_mb)
+        result = run(sc, args.out, quiet=args.quiet, view=view)
     except (ScenarioError, LaunchError) as exc:
         print(f"attitude-stack: {exc}", file=sys.stderr)
         return 1
     print(f"attitude-stack: run complete in {result.wall_s:.1f} s wall; "
           f"log {result.run_dir / 'bag'}", file=sys.stderr)
+    for node, code in result.view_codes.items():
+        if code not in (0, None):
+            print(f"attitude-stack: the live view's {node} ended with code {code} (see "
+                  f"{result.run_dir / 'logs' / (node + '.log')}); the run is unaffected",
+                  file=sys.stderr)
     hil = sc.plant_kind == "hil"
     print(f"attitude-stack: {rejection_summary(result.n_rejected, result.link, hil)} (as of "
           f"the last status{' and link report' if hil else ''})", file=sys.stderr)
