@@ -103,6 +103,16 @@ def cmd_recover(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    """``attitude-log view``: runs ``attitude_view.log_view`` (a layer above this one) as its
+    own process, by module name, with every argument after ``view`` (``main`` hands them over
+    before parsing, so ``-h`` and the options reach it); its exit code is this command's."""
+    import subprocess
+
+    cmd = [sys.executable, "-m", "attitude_view.log_view", *args.args]
+    return subprocess.call(cmd)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="attitude-log", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -165,10 +175,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log", type=Path, help=log_help)
     p.add_argument("--out", type=Path, help="new bag folder (default: <bag>_recovered)")
     p.set_defaults(func=cmd_recover)
+
+    p = sub.add_parser("view", help="play a log into the live Rerun view", add_help=False,
+                       description="Play a log into the live view (attitude_view.log_view: "
+                       "LOG [--rate R] [--mode web|native] [--web-port P] ...; -h for all).")
+    p.add_argument("args", nargs=argparse.REMAINDER,
+                   help="LOG [--rate R] ... (attitude-log view -h lists them)")
+    p.set_defaults(func=cmd_view)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["view"]:   # its options are attitude_view.log_view's own
+        return cmd_view(argparse.Namespace(args=argv[1:]))
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
