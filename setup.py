@@ -24,6 +24,7 @@ CONSOLE_SCRIPTS = [
     "plant_node = sim_plant.plant_node:main",
     "recorder_node = attitude_log.recorder_node:main",
     "attitude-stack = launch_scripts.launcher:main",
+    "attitude-view = attitude_view.viewer_node:main",
     "attitude-log = attitude_log.cli:main",
     "hil_bridge = attitude_hil.bridge:main",
     "hw-emulator = attitude_hil.emulator:main",
