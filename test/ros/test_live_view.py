@@ -1,8 +1,8 @@
 """The live view with real components: the viewer and Foxglove processes on real DDS, a real
 headless Chromium over its DevTools protocol, a real websockets client.
 
-Costs (2-core machine, measured): browser end to end ~35 s (slow); Foxglove ~6 s; viewer
-bad parameters ~4 s; launcher port in use ~2 s; viewer killed mid-run ~15 s.
+Costs (2-core machine, measured): browser end to end ~40 s (slow); Foxglove ~2 s; viewer
+bad parameters ~2 s; launcher port in use ~2 s; viewer killed mid-run ~12 s.
 """
 
 from __future__ import annotations
@@ -11,7 +11,6 @@ import asyncio
 import base64
 import contextlib
 import json
-import os
 import re
 import shutil
 import signal
@@ -19,7 +18,6 @@ import socket
 import struct
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -191,7 +189,7 @@ def test_foxglove_serves_the_topics_decodable_with_the_projects_codec(
 def test_viewer_names_an_unknown_topic_and_a_port_in_use(ros_env: dict[str, str]) -> None:
     base = [sys.executable, "-m", "attitude_view.viewer_node", "--ros-args"]
     bad = subprocess.run([*base, "-p", "topics:=[/attitude,/nope]"], env=ros_env,
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, timeout=60, check=False)
     assert bad.returncode == 2
     assert "invalid parameter topics: unknown topic '/nope'" in bad.stderr
     with socket.socket() as held:
@@ -200,6 +198,215 @@ def test_viewer_names_an_unknown_topic_and_a_port_in_use(ros_env: dict[str, str]
         port = held.getsockname()[1]
         busy = subprocess.run([*base, "-p", f"web_port:={port}", "-p",
                                f"grpc_port:={free_port()}"], env=ros_env,
-                              capture_output=True, text=True, timeout=60)
+                              capture_output=True, text=True, timeout=60, check=False)
     assert busy.returncode == 2
     assert f"web_port: port {port} on 127.0.0.1 is in use" in busy.stderr
+
+
+def test_launcher_names_the_flag_of_a_port_in_use(ros_env: dict[str, str],
+                                                  tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        for flags, named in ((["--view", "--view-web-port", str(port)], "--view-web-port"),
+                             (["--foxglove", str(port)], "--foxglove")):
+            proc = subprocess.run(
+                [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration",
+                 "1", "--out", str(out), "--quiet", *flags], env=ros_env, capture_output=True,
+                text=True, timeout=60, check=False)
+            assert proc.returncode == 1
+            assert f"{named}: port {port} on 127.0.0.1 is in use" in proc.stderr
+            assert not out.exists()          # refused before the run started
+
+
+def test_a_killed_viewer_never_fails_the_run_nor_touches_its_log(
+        ros_env: dict[str, str], tmp_path: Path) -> None:
+    import psutil
+
+    from attitude_log.columns import log_info
+
+    out, log = tmp_path / "run", tmp_path / "launcher.log"
+    duration_s = 20.0   # lockstep: 1.5-4 s of wall time here; the kill comes ~0.2 s in
+    cmd = [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration",
+           str(duration_s),
+           "--no-report", "--out", str(out), "--view", "--view-grpc-port", str(free_port()),
+           "--view-web-port", str(free_port())]
+    with process(cmd, ros_env, log) as launcher:
+        wait_for_line(log, r"live view: http://\S+", launcher)
+        viewer = None
+        while viewer is None:
+            assert launcher.poll() is None, log.read_text()
+            viewer = next((p for p in psutil.Process(launcher.pid).children()
+                           if "attitude_view.viewer_node" in " ".join(p.cmdline())), None)
+        wait_for_line(out / "logs" / "viewer.log", r"viewer ready", launcher)
+        wait_for_line(log, r"attitude-stack: paper", launcher)   # the run has started
+        viewer.kill()
+        plant_log = (out / "logs" / "plant.log").read_text()
+        assert "lockstep run complete" not in plant_log      # killed mid-run
+        assert launcher.wait(timeout=120) == 0, log.read_text()
+    assert "run complete" in log.read_text()
+    assert "the live view's viewer ended with code -9" in log.read_text()
+    summary = log_info(out / "bag")
+    assert summary.complete, summary.problem
+    steps = round(duration_s * 100)
+    for topic in (itf.ATTITUDE.name, itf.TORQUE.name, itf.CONTROLLER_STATE.name):
+        assert summary.topics[topic].count == steps + 1, (topic, summary.topics[topic].count)
+
+
+# ----------------------------------------------------------------------------- browser
+class Cdp:
+    """A small Chrome DevTools protocol client over one browser-level WebSocket (flat
+    sessions: page commands carry their sessionId)."""
+
+    def __init__(self, ws: Any) -> None:
+        self.ws = ws
+        self.n = 0
+
+    async def call(self, method: str, session: str | None = None, **params: Any) -> Any:
+        self.n += 1
+        msg: dict[str, Any] = {"id": self.n, "method": method, "params": params}
+        if session is not None:
+            msg["sessionId"] = session
+        await self.ws.send(json.dumps(msg))
+        while True:
+            reply = json.loads(await asyncio.wait_for(self.ws.recv(), 60))
+            if reply.get("id") == self.n:
+                if "error" in reply:
+                    raise AssertionError(f"{method}: {reply['error']}")
+                return reply["result"]
+
+    async def evaluate(self, session: str, expression: str) -> Any:
+        r = await self.call("Runtime.evaluate", session, expression=expression,
+                            returnByValue=True, awaitPromise=True)
+        if "exceptionDetails" in r:
+            raise AssertionError(f"{expression[:60]}: {r['exceptionDetails']}")
+        return r["result"].get("value")
+
+
+# a viewer method's bytes (a Uint8Array, or a promise of one) as base64
+BYTES_OF = """(async () => {{ const v = await Promise.resolve(window._handle.{}());
+  const u = v instanceof Uint8Array ? v : new Uint8Array(v); let s = '';
+  for (let i = 0; i < u.length; i += 32768)
+    s += String.fromCharCode.apply(null, u.subarray(i, i + 32768));
+  return btoa(s); }})()"""
+
+
+def recording_rows(rrd: bytes, where: Path) -> dict[str, int]:
+    """Temporal rows per entity of an RRD (what the viewer received), read with Rerun's
+    own reader."""
+    from rerun.chunk import RrdReader
+
+    where.write_bytes(rrd)
+    rows: dict[str, int] = {}
+    reader = RrdReader(where)
+    if not reader.recordings():   # nothing received yet
+        return rows
+    for chunk in reader.stream():
+        if not chunk.is_static:
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    return rows
+
+
+@contextlib.contextmanager
+def chromium(profile: Path) -> Iterator[str]:
+    """Headless Chromium (900x600: keeps up on software WebGL; 1400x900 fell behind);
+    yields its DevTools WebSocket URL."""
+    binary = shutil.which("chromium")
+    assert binary is not None
+    proc = subprocess.Popen(
+        [binary, "--headless=new", "--no-sandbox", "--no-first-run", "--remote-debugging-port=0",
+         f"--user-data-dir={profile}", "--window-size=900,600", "about:blank"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        active = profile / "DevToolsActivePort"
+        end = time.monotonic() + 60
+        while not (active.is_file() and len(active.read_text().split()) >= 2):
+            assert proc.poll() is None, f"chromium exited with {proc.returncode}"
+            assert time.monotonic() < end, "chromium opened no DevTools port within 60 s"
+            time.sleep(0.1)
+        port, path = active.read_text().split()[:2]
+        yield f"ws://127.0.0.1:{port}{path}"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+async def watch_in_browser(devtools: str, url: str, work: Path) -> dict[str, Any]:
+    """Open ``url``; wait for the viewer's handle and for every expected entity; sample
+    what it received twice, 2 s apart; its state; a screenshot."""
+    import websockets
+
+    async with websockets.connect(devtools, max_size=None) as ws:
+        cdp = Cdp(ws)
+        target = await cdp.call("Target.createTarget", url=url)
+        session = (await cdp.call("Target.attachToTarget", targetId=target["targetId"],
+                                  flatten=True))["sessionId"]
+        end = time.monotonic() + 90
+        while True:
+            try:   # no execution context yet while the page is still navigating
+                if await cdp.evaluate(session, "typeof window._handle") == "object":
+                    break
+            except AssertionError as exc:
+                if "execution context" not in str(exc):
+                    raise
+            assert time.monotonic() < end, "the page never exposed window._handle"
+            await asyncio.sleep(0.25)
+        first: dict[str, int] = {}
+        problem = ""
+        while not all(first.get(e, 0) > 0 for e in VIEW_ENTITIES):
+            assert time.monotonic() < end, f"entities received so far: {first} {problem}"
+            await asyncio.sleep(1.0)
+            try:   # the viewer may refuse while it has no recording open yet
+                first = recording_rows(base64.b64decode(await cdp.evaluate(
+                    session, BYTES_OF.format("save_recording"))), work / "first.rrd")
+            except AssertionError as exc:
+                problem = f"(last refusal: {exc})"
+                print(f"save_recording refused: {str(exc)[:300]}")
+        await asyncio.sleep(2.0)
+        second = recording_rows(base64.b64decode(await cdp.evaluate(
+            session, BYTES_OF.format("save_recording"))), work / "second.rrd")
+        state = base64.b64decode(await cdp.evaluate(session, BYTES_OF.format("viewer_state")))
+        shot = base64.b64decode((await cdp.call("Page.captureScreenshot", session,
+                                                format="png"))["data"])
+        return {"first": first, "second": second, "state": state, "png": shot}
+
+
+@pytest.mark.slow
+def test_live_view_in_a_real_browser(ros_env: dict[str, str], tmp_path: Path) -> None:
+    """The stack with --view on free ports, watched by headless Chromium: the viewer
+    receives every expected entity and keeps receiving; the 3D view and the plots are
+    there; the screenshot is the running view, not the loading screen."""
+    if shutil.which("chromium") is None:
+        pytest.skip("Debian chromium is not installed (apt-get install chromium); the "
+                    "browser test needs a real browser")
+    import matplotlib.image as mpimg
+
+    log = tmp_path / "launcher.log"
+    cmd = [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--mode",
+           "realtime", "--duration", "25", "--no-report", "--out", str(tmp_path / "run"),
+           "--view", "--view-grpc-port", str(free_port()), "--view-web-port", str(free_port())]
+    with process(cmd, ros_env, log) as launcher:
+        url = wait_for_line(log, r"live view: (http://\S+)", launcher).group(1)
+        assert url.startswith("http://127.0.0.1:")
+        with chromium(tmp_path / "profile") as devtools:
+            seen = asyncio.run(watch_in_browser(devtools, url, tmp_path))
+        launcher.send_signal(signal.SIGINT)      # enough seen: stop the run cleanly
+        assert launcher.wait(timeout=60) == 0, log.read_text()
+    for entity in VIEW_ENTITIES:
+        assert seen["second"][entity] > seen["first"][entity], (entity, seen)
+    assert b"3D" in seen["state"]                           # the 3D view's class
+    assert seen["state"].count(b"TimeSeries") >= 6          # e, log|e|, e_f, theta, tau, status
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / ".gitignore").write_text("*\n")
+    shot = ARTIFACTS / "live_view.png"
+    shot.write_bytes(seen["png"])
+    print(f"live view screenshot: {shot}")
+    pixels = (mpimg.imread(shot)[..., :3] * 255).astype(np.uint8).reshape(-1, 3)
+    colors = len(np.unique(pixels, axis=0))
+    assert colors > 500, f"{shot} looks like the loading screen ({colors} colors; it has 2)"

@@ -92,3 +92,15 @@ def test_bad_input_names_it(tmp_path: Path) -> None:
         view_log(run, topics=[itf.REFERENCE.name], mode="none")
     with pytest.raises(LogError, match="--display-rate: 100 Hz"):
         view_log(run, display_rate_hz=100.0, mode="none")
+
+
+def test_attitude_log_view_runs_it_and_names_bad_input(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    run = write_run(tmp_path / "run")
+    proc = subprocess.run([sys.executable, "-m", "attitude_log.cli", "view", str(run),
+                           "--topics", "/nope"], capture_output=True, text=True, timeout=60,
+                          check=False)
+    assert proc.returncode == 1
+    assert "attitude-log view: --topics: unknown topic '/nope'" in proc.stderr
