@@ -101,16 +101,6 @@ class AnswerWait:
         return True
 
     def timed_out(self, now_ns: int) -> bool:
-        """Whether the wait is over without an answer.
-
-        Parameters
-        ----------
-        now_ns : int
-            Steady-clock reading [ns].
-
-        Returns
-        -------
-        bool
-            True after ``timeout_ns`` [ns] from the start of the wait.
-        """
+        """True when the steady clock ``now_ns`` [ns] is past the deadline (``timeout_ns``
+        [ns] after the wait began) without an answer; same clock as ``retry_clock``."""
         return now_ns > self.deadline_ns

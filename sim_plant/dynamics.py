@@ -132,20 +132,8 @@ def dcm_BN(sigma_BN: np.ndarray) -> np.ndarray:
 
 
 def kinetic_energy(omega_BN_B: np.ndarray, params: RigidBodyParams) -> float:
-    """Rotational kinetic energy ½ ωᵀJω.
-
-    Parameters
-    ----------
-    omega_BN_B : array_like, shape (3,)
-        Body rate ω_BN in B [rad/s].
-    params : RigidBodyParams
-        Inertia J_B [kg·m²].
-
-    Returns
-    -------
-    float
-        Kinetic energy [J].
-    """
+    """Rotational kinetic energy ½ ωᵀJω [J] of body rate ``omega_BN_B`` (3,) [rad/s] with
+    the inertia J_B [kg·m²] of ``params``; conserved without torque."""
     w = np.asarray(omega_BN_B, dtype=float)
     return 0.5 * float(w @ params.J_B @ w)
 

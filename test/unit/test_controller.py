@@ -269,7 +269,8 @@ def test_check_order_decides_the_counter_and_inputs_refused_before_the_core_coun
     assert ctrl.screen(10**12, np.array([0.0, 1.5, 0.0])) is None
     ctrl.note_rejected_input("reference")
     ctrl.note_rejected_input("measurement")
-    assert ctrl.counters == (3, 1, 1, 1, 5)
+    ctrl.note_rejected_input("stale")  # dropped as too old on arrival
+    assert ctrl.counters == (3, 1, 1, 2, 5)
     with pytest.raises(ValueError, match="kind"):
         ctrl.note_rejected_input("torque")
     # unbounded by default: the core alone accepts any finite |q| (the node sets the bound)
