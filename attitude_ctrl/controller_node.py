@@ -16,14 +16,23 @@ its derivatives.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
 from attitude_common.params import apply_sched_priority
-from attitude_common.ros_util import LeanSpinner, declare_parameters, qos_profile, run_node
+from attitude_common.ros_util import (
+    EXIT_START_TIMEOUT,
+    LeanSpinner,
+    declare_parameters,
+    qos_profile,
+    run_node,
+)
 from attitude_ctrl.controller import (
     STATUS_BAD_MEAS,
     STATUS_INITIALIZED,
@@ -89,6 +98,9 @@ class ControllerNode(Node):
                                  qos_profile(itf.ATTITUDE), raw=True)
         self.create_subscription(AttitudeReference, itf.REFERENCE.name, self.on_reference,
                                  qos_profile(itf.REFERENCE), raw=True)
+        self.max_age_ns = 0 if self.lockstep else round(values["max_sample_age_s"] * 1e9)
+        self.min_torque_subscribers = values["min_torque_subscribers"]
+        self.match_timeout_s = values["match_timeout_s"]
         apply_sched_priority(values["sched_priority"], self)
         self.get_logger().info(
             f"controller ready: k={self.core.params.k:g}, mode={values['time_mode']}, "
@@ -124,6 +136,12 @@ class ControllerNode(Node):
                                       throttle_duration_sec=1.0)
             return
         stamp_ns = msg.stamp_ns
+        if self.max_age_ns and (age_ns := self.get_clock().now().nanoseconds - stamp_ns) > \
+                self.max_age_ns:
+            self.core.note_rejected_input("stale")  # answering it would act on a state gone
+            self.get_logger().warning(f"seq {msg.seq}: dropped, {age_ns * 1e-9:.3f} s old on "
+                                      f"arrival (max_sample_age_s)", throttle_duration_sec=1.0)
+            return
         # the core's checks, before a reference is at hand: a bad sample is answered now
         refused = self.core.screen(stamp_ns, np.array(msg.q), msg.stale)
         if refused is not None:
@@ -205,10 +223,42 @@ class ControllerNode(Node):
             self.status_pub.publish(state)
             self.next_status_ns = stamp_ns + self.status_period_ns
 
+    def wait_for_outputs(self) -> None:
+        """Before the first answer: ``min_torque_subscribers`` on /torque_cmd, and every
+        publisher matched with every subscriber the graph shows on its topic (the plant's
+        start gate does the same for its outputs). Exit code 4 after ``match_timeout_s``."""
+        if self.min_torque_subscribers <= 0:
+            return
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        deadline = steady.now().nanoseconds + round(self.match_timeout_s * 1e9)
+        pubs = (self.torque_pub, self.state_pub, self.status_pub)
+
+        def unmatched() -> list[str]:
+            out = [f"{p.topic_name} {p.get_subscription_count()}/{n}" for p in pubs
+                   if p.get_subscription_count() < (n := self.count_subscribers(p.topic_name))]
+            if (n := self.torque_pub.get_subscription_count()) < self.min_torque_subscribers:
+                out.append(f"{itf.TORQUE.name} {n}/{self.min_torque_subscribers} (minimum)")
+            return out
+
+        while missing := unmatched():
+            if steady.now().nanoseconds > deadline:
+                self.get_logger().error(f"outputs not matched within match_timeout_s = "
+                                        f"{self.match_timeout_s:g} s: {', '.join(missing)}")
+                raise SystemExit(EXIT_START_TIMEOUT)
+            if not self.context.ok():
+                raise ExternalShutdownException()
+            time.sleep(0.02)  # answering nothing yet: the samples wait in the reader
+        self.get_logger().info("outputs matched: " + ", ".join(
+            f"{p.topic_name} {p.get_subscription_count()}" for p in pubs))
+
+
+def _spin(node: ControllerNode) -> None:
+    node.wait_for_outputs()
+    LeanSpinner(node).spin()
+
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(ControllerNode, "controller_node", args,
-                    spin=lambda node: LeanSpinner(node).spin())
+    return run_node(ControllerNode, "controller_node", args, spin=_spin)
 
 
 if __name__ == "__main__":

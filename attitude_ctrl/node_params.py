@@ -62,6 +62,18 @@ CONTROLLER_PARAMS = (
               "s", low=0.0, high=3600.0),
     ParamSpec("buffer_size", 1000, "samples and references kept while waiting for their "
               "partner", "messages", low=1, high=1_000_000),
+    ParamSpec("max_sample_age_s", 0.0, "realtime: an attitude sample older than this when it "
+              "arrives (this node's clock minus the sample's stamp, so the clock offset to "
+              "the plant's host counts) is dropped unanswered and counted as stale: after a "
+              "network outage the middleware's backlog is not replayed, and the gap restarts "
+              "the filter; 0 disables the rule", "s", low=0.0, high=3600.0),
+    ParamSpec("min_torque_subscribers", 0, "before answering any sample, wait until the "
+              "torque publisher has this many matched subscribers (the plant, and the "
+              "recorder when recording) and every publisher of this node has matched every "
+              "subscriber the graph shows; across hosts a late match loses the first answers "
+              "(seen); 0 does not wait", "subscribers", low=0, high=1000),
+    ParamSpec("match_timeout_s", 60.0, "wall time to wait for min_torque_subscribers before "
+              "exiting with code 4", "s", low=0.1, high=3600.0),
     SCHED_PRIORITY,
 )
 
