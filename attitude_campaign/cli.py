@@ -46,9 +46,10 @@ def _cluster_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tls-ca", type=Path, help="TLS: CA certificate (PEM)")
     p.add_argument("--tls-cert", type=Path, help="TLS: this client's certificate (PEM)")
     p.add_argument("--tls-key", type=Path, help="TLS: this client's private key (PEM)")
-    p.add_argument("--batch-size", type=int, help="trials per task (default: two tasks "
-                   "per worker and controller, at most 1000 trials; 1 with the stack and "
-                   "scalar engines)")
+    p.add_argument("--batch-size", type=int, help="trials per task (default, core engine: "
+                   "each controller's trials ordered by rate and duration, cut into one "
+                   "task of equal samples per worker, at most 1000 trials; 1 with the "
+                   "stack and scalar engines)")
     p.add_argument("--dashboard", metavar="HOST:PORT", help="embedded cluster: serve Dask's "
                    "dashboard there (off by default; keep it on 127.0.0.1)")
     p.add_argument("--no-report", action="store_true", help="skip report/")

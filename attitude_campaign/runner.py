@@ -236,14 +236,67 @@ def campaign_text(camp: Campaign) -> str:
     return yaml.safe_dump(mf.plain(camp.as_dict()), sort_keys=False)
 
 
+#: most trials in one core-engine task (the vectorized loop's cost per trial-step levels off
+#: by about 1000: bench/results/campaign_core.md)
+MAX_BATCH = 1000
+#: dispersed keys that set a trial's sample grid (the core engine vectorizes trials of one
+#: grid together, and a trial's cost is its number of samples)
+GRID_KEYS = ("rate_hz", "duration_s")
+
+
 def default_batch_size(n_trials: int, workers: int, engine: str) -> int:
     """Trials per task: one for the stack engine (a trial is a run of processes) and the
-    scalar loop; for the core engine two tasks per worker and controller, at most 1000
-    trials (the vectorized loop costs ~8 µs per trial-step at a batch of 100, ~2 µs at
-    1000: bench/results/campaign_core.md)."""
+    scalar loop; for the core engine one task per worker and controller,
+    ceil(n_trials / workers), at most ``MAX_BATCH`` (the vectorized loop costs ~8 µs per
+    trial-step at a batch of 100, ~2 µs at 1000: bench/results/campaign_core.md, and a task
+    pays its worker's fixed costs once)."""
     if engine in ("stack", "scalar"):
         return 1
-    return max(1, min(1000, math.ceil(n_trials / max(2 * workers, 1))))
+    return max(1, min(MAX_BATCH, math.ceil(n_trials / max(workers, 1))))
+
+
+def grid_of(camp: Campaign, index: int) -> tuple[float, float]:
+    """Trial ``index``'s (rate_hz [Hz], duration_s [s]) as dispersed (the base's otherwise),
+    drawn on the coordinator without building the trial."""
+    from attitude_campaign.trial import draw
+    from attitude_common.numeric import number_from_text
+
+    got = draw(camp.parsed, camp.seed, index) if any(
+        d.key in GRID_KEYS for d in camp.parsed) else {}
+    rate = got.get("rate_hz", camp.base.get("rate_hz", 100.0))
+    duration = got.get("duration_s", camp.base.get("duration_s", 120.0))
+    return float(number_from_text(rate)), float(number_from_text(duration))
+
+
+def grid_batches(camp: Campaign, keys: Sequence[mf.Key], workers: int
+                 ) -> Iterator[tuple[str, list[int]]]:
+    """The core engine's default tasks: each controller's indices ordered by their sample
+    grid (rate, duration; then index), so that a batch holds few grids (one vectorized loop
+    per grid), cut into ceil(n / workers) batches (at least ceil(n / MAX_BATCH)) of equal
+    cost, a trial's cost being its number of samples (a 200 Hz trial costs four 50 Hz ones).
+    """
+    by_controller: dict[str, list[int]] = {}
+    for i, c in keys:
+        by_controller.setdefault(c, []).append(i)
+    dispersed_grid = any(d.key in GRID_KEYS for d in camp.parsed)
+    for controller, indices in by_controller.items():
+        grids = {i: grid_of(camp, i) for i in indices} if dispersed_grid else {}
+        order = sorted(indices, key=lambda i: (grids.get(i, (0.0, 0.0)), i))
+        n_batches = min(len(order), max(workers, math.ceil(len(order) / MAX_BATCH)))
+        cost = [round(r * d) + 1 for r, d in (grids.get(i, (1.0, 1.0)) for i in order)]
+        total = sum(cost)
+        cur: list[int] = []
+        acc = 0
+        k = 1
+        for i, w in zip(order, cost, strict=True):
+            if cur and (acc >= total * k / n_batches or len(cur) >= MAX_BATCH):
+                yield controller, cur
+                cur = []
+                k += 1
+            cur.append(i)
+            acc += w
+        if cur:
+            yield controller, cur
 
 
 def batches(keys: Sequence[mf.Key], size: int) -> Iterator[tuple[str, list[int]]]:
@@ -332,8 +385,11 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
         with cluster_client(workers, scheduler, security, dashboard) as (client, n_workers), \
                 tqdm(total=len(todo), unit="trial", disable=not progress, file=sys.stderr,
                      dynamic_ncols=True, smoothing=0.1) as bar:
-            size = batch_size or default_batch_size(camp.trials, n_workers, engine)
-            queue = deque(batches(todo, size))
+            if batch_size or engine != "core":
+                size = batch_size or default_batch_size(len(todo), n_workers, engine)
+                queue = deque(batches(todo, size))
+            else:
+                queue = deque(grid_batches(camp, todo, n_workers))
             limit = max_in_flight or 2 * n_workers + 2
             inflight: dict[Any, tuple[str, list[int]]] = {}
             ac = as_completed()

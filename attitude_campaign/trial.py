@@ -2,7 +2,8 @@
 
 ``make_trial`` draws a trial's dispersions (``dispersions.trial_rng(seed, index)``) into a
 copy of the base scenario's raw mapping and checks the result with the scenario loader's
-own checks (``launch_scripts.scenario.load``), so a trial is a scenario the stack could fly.
+own checks (``launch_scripts.scenario.from_mapping``, what ``load`` runs on a file's
+mapping), so a trial is a scenario the stack could fly.
 When the scenario has measurement noise (``plant.noise_std`` > 0) and ``plant.noise_seed``
 is not dispersed, each trial gets its own noise seed from its seed sequence (recorded under
 ``plant.noise_seed``), so trials do not share one noise sequence.
@@ -32,15 +33,12 @@ from __future__ import annotations
 import copy
 import json
 import math
-import tempfile
 import traceback
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from attitude_campaign.baselines import MrpFeedback, MrpFeedbackParams, known_inertia_params
 from attitude_campaign.dispersions import Dispersion, DispersionError, trial_rng
@@ -58,6 +56,7 @@ __all__ = [
     "TrialConfig",
     "TrialResult",
     "TrialSpec",
+    "draw",
     "make_trial",
     "result_from_series",
     "run_batch",
@@ -165,16 +164,33 @@ def _set_key(scenario: dict[str, Any], key: str, value: Any) -> None:
 
 
 def validate_scenario(scenario: Mapping[str, Any]) -> Any:
-    """The scenario loader's checks on a raw mapping (``launch_scripts.scenario.load``);
-    returns its Scenario, raises its ScenarioError (naming the key)."""
+    """The scenario loader's checks on a raw mapping (``launch_scripts.scenario.from_mapping``,
+    what ``load`` runs after reading the file; no file or YAML round trip); returns its
+    Scenario, raises its ScenarioError (naming the key)."""
     from launch_scripts import scenario as scenario_mod
 
-    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml: 0.3 ms, not 3 ms
-    with tempfile.TemporaryDirectory(prefix="trial_") as tmp:
-        path = Path(tmp) / "trial.yaml"
-        with path.open("w", encoding="utf-8") as stream:
-            yaml.dump(_jsonable(dict(scenario)), stream, Dumper=dumper, sort_keys=False)
-        return scenario_mod.load(path)
+    return scenario_mod.from_mapping(_jsonable(dict(scenario)), "trial")
+
+
+def draw(dispersions: Sequence[Dispersion], seed: int, index: int) -> dict[str, Any]:
+    """Trial ``index``'s dispersed values (JSON-able), under their keys in draw order: what
+    ``make_trial`` sets (without the per-trial noise seed). About 0.1 ms; the coordinator
+    uses it to order trials by rate before batching.
+
+    Parameters
+    ----------
+    dispersions : sequence of Dispersion
+        Drawn in order from ``trial_rng(seed, index)``.
+    seed, index : int
+        Campaign seed and trial index (>= 0).
+
+    Returns
+    -------
+    dict
+        Scenario key -> value as used.
+    """
+    rng = trial_rng(int(seed), int(index))
+    return {d.key: _jsonable(d.sample(rng)) for d in dispersions}
 
 
 def make_trial(base: Mapping[str, Any], dispersions: Sequence[Dispersion], seed: int,
@@ -190,8 +206,8 @@ def make_trial(base: Mapping[str, Any], dispersions: Sequence[Dispersion], seed:
     seed, index : int
         Campaign seed and trial index (>= 0).
     validate : bool
-        Check the trial scenario with the scenario loader (about 3 ms, most of it the
-        loader's YAML parse); False only for a spec already checked once.
+        Check the trial scenario with the scenario loader's checks (``validate_scenario``,
+        about 0.3 ms); False only for a spec already checked once.
 
     Returns
     -------
@@ -206,13 +222,10 @@ def make_trial(base: Mapping[str, Any], dispersions: Sequence[Dispersion], seed:
         raise DispersionError(f"seed: must be an integer >= 0, got {seed!r}")
     if isinstance(index, bool) or not isinstance(index, int | np.integer) or index < 0:
         raise DispersionError(f"index: must be an integer >= 0, got {index!r}")
-    rng = trial_rng(int(seed), int(index))
     scenario: dict[str, Any] = copy.deepcopy(dict(base))
-    dispersed: dict[str, Any] = {}
-    for d in dispersions:
-        value = _jsonable(d.sample(rng))
-        _set_key(scenario, d.key, value)
-        dispersed[d.key] = value
+    dispersed = draw(dispersions, int(seed), int(index))
+    for key, value in dispersed.items():
+        _set_key(scenario, key, value)
     plant = scenario.get("plant") or {}
     noise = number_from_text(plant.get("noise_std", 0.0)) if isinstance(plant, dict) else 0.0
     if "plant.noise_seed" not in dispersed and isinstance(noise, int | float) and noise > 0:
@@ -274,16 +287,18 @@ def trial_config(scenario: Mapping[str, Any]) -> TrialConfig:
     -------
     TrialConfig
     """
-    from attitude_ctrl import controller_node, reference_node
-    from sim_plant import plant_node
+    # the rclpy-free parameter modules (the nodes declare these specs): a Dask worker never
+    # imports rclpy
+    from attitude_ctrl import node_params as ctrl_specs
+    from sim_plant import node_params as plant_specs
 
     rate = float(number_from_text(scenario.get("rate_hz", 100.0)))
     duration = float(number_from_text(scenario.get("duration_s", 120.0)))
     delay = int(number_from_text(scenario.get("transport_delay_samples", 0), integer=True))
-    ctrl = _node_values(scenario, "controller", controller_node.PARAMS)
-    plant = _node_values(scenario, "plant", plant_node.PARAMS)
+    ctrl = _node_values(scenario, "controller", ctrl_specs.CONTROLLER_PARAMS)
+    plant = _node_values(scenario, "plant", plant_specs.PLANT_PARAMS)
     plant.update(rate_hz=rate, duration_s=duration, transport_delay_samples=delay)
-    ref = _node_values(scenario, "reference", reference_node.PARAMS)
+    ref = _node_values(scenario, "reference", ctrl_specs.REFERENCE_PARAMS)
     raw_ref = scenario.get("reference") or {}
     params = {k: [number_from_text(x) for x in v] if isinstance(v, list) else number_from_text(v)
               for k, v in (raw_ref.get("params") or {}).items()}
@@ -291,8 +306,8 @@ def trial_config(scenario: Mapping[str, Any]) -> TrialConfig:
                            duration_s=duration)
     key = json.dumps({"trajectory": ref["trajectory"], "params": params}, sort_keys=True)
     return TrialConfig(rate_hz=rate, period_ns=round(1e9 / rate), n_last=round(duration * rate),
-                       delay_samples=delay, controller=controller_node.controller_params(ctrl),
-                       plant=plant_node.plant_params(plant), trajectory=traj,
+                       delay_samples=delay, controller=ctrl_specs.controller_params(ctrl),
+                       plant=plant_specs.plant_params(plant), trajectory=traj,
                        reference_key=key, max_attitude_norm=float(ctrl["max_attitude_norm"]))
 
 
