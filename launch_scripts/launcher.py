@@ -28,6 +28,7 @@ import yaml
 
 from attitude_common import interfaces as itf
 from attitude_common.process import stop_process
+from launch_scripts import remote as rmt
 from launch_scripts.scenario import Scenario, ScenarioError, load
 
 # node name -> module run with `python -m`
@@ -545,15 +546,20 @@ def _sigint_as_flag() -> Iterator[dict[str, bool]]:
 
 
 def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
-        quiet: bool = False, view: ViewOptions | None = None) -> RunResult:
+        quiet: bool = False, view: ViewOptions | None = None,
+        hosts: rmt.RunHooks | None = None) -> RunResult:
     """Run one scenario end to end; raise LaunchError naming a node that failed.
 
     ``view``: the live view's processes, started first and stopped first; their ports are
-    checked before anything starts, and how they end never changes the run's outcome."""
+    checked before anything starts, and how they end never changes the run's outcome.
+    ``hosts``: discovery settings and nodes on other hosts (launch_scripts.remote); None:
+    every node here, discovery from the scenario or the environment."""
     view = view or ViewOptions()
     view.check_ports()
     run_dir = write_run_folder(sc, out)
-    stack = Stack(sc, run_dir, child_env())
+    hosts = hosts or rmt.RunHooks(sc)
+    hosts.bind(run_dir)
+    stack = Stack(sc, run_dir, hosts.env(child_env()))
     watch = GraphWatch(link_health=sc.plant_kind == "hil", recorder=sc.record)
     progress = Progress(sc)
     t0 = time.monotonic()
@@ -566,9 +572,12 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                 stack.start_view(node, params)
             for line in view.urls():
                 print(f"attitude-stack: {line}", file=sys.stderr, flush=True)
+            hosts.attach(watch.node)
             for node in stack.nodes():
-                stack.start(node)
+                if not hosts.is_remote(node):
+                    stack.start(node)
             graph = expected_graph(sc)
+            match_timeout_s = hosts.match_timeout(match_timeout_s)
             deadline = time.monotonic() + match_timeout_s
             while (missing := watch.missing(graph)) and not flag["stop"]:
                 if (bad := stack.failed()) is not None:
@@ -576,12 +585,15 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                                       f"during start-up; last lines of its log:\n"
                                       f"{stack.tail(bad)}")
                 if time.monotonic() > deadline:
-                    raise LaunchError(f"the stack did not come up within {match_timeout_s:g} s;"
-                                      f" still missing: {', '.join(missing)}")
+                    raise LaunchError(hosts.timeout_message(watch.node, match_timeout_s, missing)
+                                      or f"the stack did not come up within "
+                                      f"{match_timeout_s:g} s; still missing: "
+                                      f"{', '.join(missing)}")
                 watch.spin(0.1)
             watch.spin(0.5)  # discovery seen in the graph; let endpoint matching settle
             epoch_ns = 0 if sc.mode == "lockstep" else watch.node.get_clock().now().nanoseconds
             watch.send_start(epoch_ns)
+            hosts.started()
             progress.t0 = time.monotonic()
             if not quiet:
                 print(f"attitude-stack: {sc.name} ({sc.mode}, {sc.rate_hz:g} Hz, "
@@ -609,8 +621,10 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         except LaunchError as exc:
             error = str(exc)
         finally:
+            hosts.ended(error)
             view_codes = stack.stop_view()
             codes = stack.stop()
+            hosts.finish(watch.spin, list(stack.procs))
             watch.close()
     bad_codes = {n: c for n, c in codes.items() if c not in (0, None)}
     if error is None and bad_codes:
@@ -657,15 +671,20 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--foxglove", nargs="?", const=8765, type=int, metavar="PORT",
                    help="also serve the topics over the Foxglove WebSocket protocol "
                    "(default port 8765)")
+    rmt.add_run_arguments(r)
+    rmt.add_node_parser(sub)
     args = parser.parse_args(argv)
+    if args.command == "node":
+        return rmt.node_main(args)
     try:
-        sc = load(args.scenario, {"mode": args.mode, "duration_s": args.duration,
-                                  "rate_hz": args.rate})
+        overrides = {"mode": args.mode, "duration_s": args.duration, "rate_hz": args.rate}
+        sc = load(args.scenario, overrides)
         if args.no_report:
             sc.report = False
         view = ViewOptions(args.view, args.view_host, args.view_grpc_port,
                            args.view_web_port, args.foxglove, args.view_memory_mb)
-        result = run(sc, args.out, quiet=args.quiet, view=view)
+        result = run(sc, args.out, quiet=args.quiet, view=view,
+                     hosts=rmt.run_hooks(sc, args, overrides))
     except (ScenarioError, LaunchError) as exc:
         print(f"attitude-stack: {exc}", file=sys.stderr)
         return 1

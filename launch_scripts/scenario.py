@@ -42,6 +42,8 @@ RUN_KEYS = {
     "recorder": "recorder_node parameters",
     "plant_kind": "sim (plant_node, default) | hil (hil_bridge to a device or hw_emulator)",
     "hil": "hil link settings: hil_bridge parameters, start_emulator, emulator faults",
+    "discovery": "ROS 2 discovery: range (LOCALHOST | SUBNET | OFF | SYSTEM_DEFAULT), "
+                 "static_peers [addresses], domain_id (docs/deployment.md)",
 }
 MODES = ("lockstep", "realtime")
 PLANT_KINDS = ("sim", "hil")
@@ -89,6 +91,8 @@ class Scenario:
     plant_kind: str = "sim"
     # hil only: {"bridge": hil_bridge params, "start_emulator": bool, "emulator": faults}
     hil: dict[str, Any] = field(default_factory=dict)
+    # the checked discovery: section (launch_scripts.remote.discovery_section); {}: none
+    discovery: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """The resolved config, as written to the run folder's config.yaml."""
@@ -96,7 +100,13 @@ class Scenario:
                 "duration_s": self.duration_s, "rate_hz": self.rate_hz,
                 "transport_delay_samples": self.transport_delay_samples,
                 "record": self.record, "report": self.report, "plant_kind": self.plant_kind,
-                **({"hil": self.hil} if self.plant_kind == "hil" else {}), **self.nodes}
+                **({"hil": self.hil} if self.plant_kind == "hil" else {}),
+                **({"discovery": _plain(self.discovery)} if self.discovery else {}),
+                **self.nodes}
+
+
+def _plain(section: dict[str, Any]) -> dict[str, Any]:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in section.items()}
 
 
 def resolve_path(name_or_path: str | Path) -> Path:
@@ -259,6 +269,9 @@ def from_mapping(raw: Any, path: str | Path = "scenario",
     ref_flat = dict(ref)
     ref_flat.update({f"{ref['trajectory']}.{k}": v for k, v in traj_params.items()})
     sc.nodes = {"reference": ref_flat, "controller": ctrl, "plant": plant, "recorder": rec}
+    from launch_scripts.remote import discovery_section
+
+    sc.discovery = discovery_section(raw.get("discovery"))
     sc.plant_kind = raw.get("plant_kind", "sim")
     if sc.plant_kind not in PLANT_KINDS:
         raise ScenarioError(f"plant_kind: {sc.plant_kind!r} is not one of "
