@@ -5,7 +5,6 @@ Node layer only (imports rclpy); the cores never import this module.
 
 from __future__ import annotations
 
-import signal
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -26,6 +25,7 @@ from attitude_common.interfaces import TopicSpec
 from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
 from attitude_common.rclpy_internals import RCL_ERRORS, takes_message_info, wait_set
+from attitude_common.shutdown import install_stop_handlers
 
 EXIT_START_TIMEOUT = 4  # exit code of the start gate: the start condition never came
 
@@ -211,10 +211,6 @@ class LeanSpinner:
             self.spin_once(0.1)
 
 
-def _ignore_signal(_signum: int, _frame: object) -> None:
-    """Python-level no-op; rclpy's handler has already shut the context down."""
-
-
 def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
              spin: Callable[[Node], None] | None = None) -> int:
     """Init rclpy, build the node, spin it until shutdown; return the process exit code.
@@ -224,11 +220,12 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
     ``rclpy.spin`` for nodes that run their own loop (the lockstep plant); it may raise
     SystemExit with the node's exit code.
     """
-    # rclpy's own handler shuts the context down on SIGINT/SIGTERM, which ends the spin
-    # (ExternalShutdownException). The Python KeyboardInterrupt it chains to would land on
-    # an arbitrary line, even in the cleanup below, and print a traceback into the log.
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _ignore_signal)
+    # The stack's one scheme (attitude_common.shutdown): the Python handlers only set a stop
+    # event, installed before rclpy.init. rclpy's own handler, which init installs and which
+    # chains to ours, shuts the context down from C and so ends the spin
+    # (ExternalShutdownException) even inside a middleware wait. Python's default handler
+    # would raise KeyboardInterrupt on an arbitrary line, even in the cleanup below.
+    install_stop_handlers()
     rclpy.init(args=sys.argv if args is None else args)
     node: Node | None = None
     try:

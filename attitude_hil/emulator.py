@@ -33,8 +33,8 @@ import heapq
 import json
 import os
 import random
-import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from attitude_common.shutdown import stop_signals
 from attitude_hil.link import Link, LinkError, PtyLink, SerialLink, UdpLink
 from attitude_hil.protocol import (
     HELLO_STEP,
@@ -437,6 +438,16 @@ def check_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """CLI: run the emulator until its duration ends or SIGINT/SIGTERM; exit 0, 2 for a bad
+    argument, 3 for a link that cannot open."""
+    # the stack's shutdown scheme, installed first (and the caller's handlers back after):
+    # a signal during set-up ends it cleanly, one during the run stops the loop at its turn
+    emus: list[Emulator] = []
+    with stop_signals(lambda: [setattr(e, "stop", True) for e in emus]) as stop:
+        return _main(argv, stop, emus)
+
+
+def _main(argv: list[str] | None, stop: threading.Event, emus: list[Emulator]) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
     check_args(parser, a)
@@ -481,11 +492,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.rtt_log:
         emu.rtt_log = []
 
-    def _stop(_sig: int, _frm: Any) -> None:
-        emu.stop = True
-
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
+    emus.append(emu)
+    emu.stop = stop.is_set()
     print(f"hw-emulator: {a.transport} at {a.rate_hz:g} Hz, "
           f"{'lockstep' if a.lockstep else 'realtime'}, {a.mrp_set} MRP set, "
           f"faults latency {a.latency_ms:g} ms "

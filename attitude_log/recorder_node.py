@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import functools
 import json
-import signal
 import sys
 import threading
 import time
@@ -45,6 +44,7 @@ from attitude_common.interfaces import (
     topic_by_name,
 )
 from attitude_common.msg_types import message_class
+from attitude_common.shutdown import install_stop_handlers
 from attitude_log.columns import stamp_ns
 from attitude_log.ledger import DurableWatermark, SequenceGaps
 from attitude_log.schema import COMPRESSIONS, BagError, qos_dict
@@ -346,14 +346,9 @@ def run(node: Node, config: RecorderConfig, stop: threading.Event) -> int:
 def main(args: Sequence[str] | None = None) -> int:
     """Console entry point: validate the parameters, record until SIGINT/SIGTERM; exit 0 on
     a clean stop, 2 for a bad parameter (one line on stderr naming it), 1 on a failure."""
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: object) -> None:
-        stop.set()
-
-    # Own handlers, installed first: a signal only sets the flag, never interrupts a write.
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    # the stack's shutdown scheme, installed first: a signal only sets the event, never
+    # interrupts a write (rclpy's own handler stays off: SignalHandlerOptions.NO below)
+    stop = install_stop_handlers()
 
     import rclpy
     from rclpy.node import Node

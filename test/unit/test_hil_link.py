@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -293,3 +297,25 @@ def test_realtime_emulator_integrates_each_torque_from_its_arrival_to_its_timeou
             emu.accept(hp.decode(KEY, torque_frame(n_frames, 1, new)), t)
             integrate_to(t)
             tau, rx = new, t
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_emulator_cli_stops_cleanly_on_a_signal(tmp_path: Path, sig: int) -> None:
+    """The stack's shutdown scheme in the device emulator: a signal mid-run ends the loop at
+    its next turn, the stats are written and the exit code is 0 (~1.5 s)."""
+    key = tmp_path / "k"
+    hp.write_key(key)
+    stats = tmp_path / "stats.json"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "attitude_hil.emulator", "--key-file", str(key),
+         "--bind", "127.0.0.1:0", "--peer", "127.0.0.1:9", "--stats-json", str(stats)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    first = proc.stdout.readline()
+    assert first.startswith("hw-emulator: udp"), first
+    time.sleep(0.3)   # into the loop
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out
+    assert "hw-emulator: stopped" in out and "Traceback" not in out
+    assert json.loads(stats.read_text())["frames_out"] > 0
