@@ -109,19 +109,21 @@ class ControllerNode(Node):
     # -- inputs ------------------------------------------------------------------------
     # Both subscriptions are raw: samples are decoded by attitude_common.cdr and answers are
     # encoded by it, so no rosidl Python object is built on the lockstep path.
+    def refuse(self, kind: str, why: str) -> None:
+        """An input that never reaches a step: counted by the core (``kind``, see
+        AdaptiveController.note_rejected_input), one throttled warning, no answer."""
+        self.core.note_rejected_input(kind)
+        self.get_logger().warning(why, throttle_duration_sec=1.0)
+
     def on_reference(self, data: bytes) -> None:
         try:
             msg = cdr.decode_reference(data)
         except cdr.CdrError as exc:
-            self.core.note_rejected_input("reference")
-            self.get_logger().warning(f"rejected malformed reference ({exc})",
-                                      throttle_duration_sec=1.0)
+            self.refuse("reference", f"rejected malformed reference ({exc})")
             return
         stamp_ns = msg.stamp_ns
         if not self.refs.add(stamp_ns, reference_from_cdr(msg)):
-            self.core.note_rejected_input("reference")
-            self.get_logger().warning(f"rejected non-finite reference at {stamp_ns} ns",
-                                      throttle_duration_sec=1.0)
+            self.refuse("reference", f"rejected non-finite reference at {stamp_ns} ns")
             return
         if self.lockstep and stamp_ns in self.pending:
             self.step(self.pending.pop(stamp_ns))
@@ -131,16 +133,14 @@ class ControllerNode(Node):
             msg = cdr.decode_attitude(data)
         except cdr.CdrError as exc:
             # nothing to answer: without a seq and stamp no answer could be paired
-            self.core.note_rejected_input("measurement")
-            self.get_logger().warning(f"rejected malformed attitude sample ({exc})",
-                                      throttle_duration_sec=1.0)
+            self.refuse("measurement", f"rejected malformed attitude sample ({exc})")
             return
         stamp_ns = msg.stamp_ns
         if self.max_age_ns and (age_ns := self.get_clock().now().nanoseconds - stamp_ns) > \
                 self.max_age_ns:
-            self.core.note_rejected_input("stale")  # answering it would act on a state gone
-            self.get_logger().warning(f"seq {msg.seq}: dropped, {age_ns * 1e-9:.3f} s old on "
-                                      f"arrival (max_sample_age_s)", throttle_duration_sec=1.0)
+            # answering it would act on a state gone
+            self.refuse("stale", f"seq {msg.seq}: dropped, {age_ns * 1e-9:.3f} s old on "
+                                 f"arrival (max_sample_age_s)")
             return
         # the core's checks, before a reference is at hand: a bad sample is answered now
         refused = self.core.screen(stamp_ns, np.array(msg.q), msg.stale)
