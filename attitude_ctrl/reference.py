@@ -338,10 +338,28 @@ def make_trajectory(
     max_mrp_norm: float = 10.0,
     duration_s: float = 3600.0,
 ) -> Trajectory:
-    """Build a trajectory by name ("paper", "hold", "slew", "spin") from a parameter dict.
+    """Build a trajectory by name from a parameter dict.
+
+    Parameters
+    ----------
+    name : str
+        "paper", "hold", "slew" or "spin".
+    params : dict, optional
+        The trajectory's parameters (``trajectory_parameter_names(name)``), units as their
+        names say (``_s`` [s], ``_rad`` [rad], ``_rad_s`` [rad/s], MRPs [-]).
+    max_mrp_norm : float
+        Largest |q_d| [-] allowed within the run.
+    duration_s : float
+        Length of the run [s] over which the bound is checked.
+
+    Returns
+    -------
+    Trajectory
+        An object whose ``sample(t_s)`` gives q_d [-] and its first three derivatives
+        [1/s, 1/s², 1/s³].
 
     Raises ValueError naming an unknown trajectory or parameter, and TrajectoryBoundError
-    (a ValueError) when |q_d| would exceed ``max_mrp_norm`` within [0, duration_s] [s].
+    (a ValueError) when |q_d| would exceed ``max_mrp_norm`` within [0, duration_s].
     """
     if name not in _TRAJECTORIES:
         raise ValueError(f"trajectory: unknown name {name!r} (known: {', '.join(_TRAJECTORIES)})")

@@ -358,7 +358,14 @@ class RigidBodyPlant:
         self._meas = meas
 
     def step(self, tau_B: np.ndarray, period_s: float) -> None:
-        """Integrate one period [s] with τ_B [N·m] held (after saturation) plus disturbance.
+        """Integrate one period with τ_B held (after saturation) plus disturbance.
+
+        Parameters
+        ----------
+        tau_B : array_like, shape (3,)
+            Commanded torque [N·m], body frame; clipped to ``torque_limit_N_m`` if set.
+        period_s : float
+            Length of the period [s], finite and > 0.
 
         Raises NonFiniteTorqueError (state untouched) for a non-finite or mis-shaped torque,
         ValueError for a non-positive or non-finite period.
