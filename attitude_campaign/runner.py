@@ -4,7 +4,9 @@ The coordinator (this process) never holds the campaign's trials or results: it 
 batches of trial *indices* (each worker makes its own ``TrialSpec``s from the campaign and
 the index, so trial i is the same wherever it runs), keeps at most ``max_in_flight``
 batches submitted, and writes each batch's records to ``manifest.jsonl`` as it arrives
-(``as_completed``). Its memory is the set of finished keys plus a few batches.
+(``as_completed``). Its memory is the set of finished keys plus a few batches. Core-engine
+batches: ``grid_batches`` (each controller's trials ordered by rate and duration, one
+equal-cost batch per worker, at most ``MAX_BATCH`` trials) unless ``batch_size`` is given.
 
 * Embedded cluster (default): a ``LocalCluster`` of single-threaded worker processes, one
   per core (``workers``), listening on 127.0.0.1 only, no dashboard; started and stopped
