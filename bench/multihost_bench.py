@@ -218,7 +218,9 @@ def render(results: dict[str, Any]) -> str:
                      f"{r['latency_own_p99_ms']:.2f} ms | {r['latency_max_ms']:.1f} ms | "
                      f"{r['answers_stalled']} | {h['count']}, {h['total_ms']:.0f} ms in all, "
                      f"longest {h['max_ms']:.0f} ms |")
-    lines += ["", f"Load average at the end: {results['loadavg']}."]
+    lines += ["", f"Load average (1, 5, 15 min) before: {results['loadavg_before']}; at the "
+              f"end: {results['loadavg']} (2 CPUs: other people's work ran beside this; "
+              "the lockstep rounds show how much the host's speed drifted between runs)."]
     return "\n".join(lines) + "\n"
 
 
@@ -231,6 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         print("multihost_bench: needs root (ip netns); skipped", file=sys.stderr)
         return 0
     ls_dur, rt_dur = (5.0, 10.0) if args.quick else (20.0, 30.0)
+    load_before = " ".join(f"{x:.2f}" for x in os.getloadavg())
     domain, handle = acquire_domain()
     try:
         with two_hosts() as (a, b):
@@ -246,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
                           f"{os.cpu_count()} CPUs",
                "lockstep_duration_s": ls_dur, "realtime_duration_s": rt_dur,
                "lockstep": rounds, "realtime": rt,
+               "loadavg_before": load_before,
                "loadavg": " ".join(f"{x:.2f}" for x in os.getloadavg())}
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "multihost.json").write_text(json.dumps(results, indent=2) + "\n")
