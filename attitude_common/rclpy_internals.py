@@ -19,11 +19,11 @@ from rclpy.subscription import Subscription
 RCL_ERRORS: tuple[type[BaseException], ...] = (_rclpy.RCLError, _rclpy.InvalidHandle)
 
 
-def wait_set(n_subscriptions: int, n_events: int, context: Any) -> Any:
+def wait_set(n_subscriptions: int, n_events: int, context: Any, n_services: int = 0) -> Any:
     """A C-level wait set (``rclpy._rclpy_pybind11.WaitSet``) for ``n_subscriptions``
-    subscriptions and ``n_events`` QoS events of ``context`` (an ``rclpy.Context``); what
-    rclpy's executors build anew every turn."""
-    return _rclpy.WaitSet(n_subscriptions, 0, 0, 0, 0, n_events, context.handle)
+    subscriptions, ``n_services`` services and ``n_events`` QoS events of ``context`` (an
+    ``rclpy.Context``); what rclpy's executors build anew every turn."""
+    return _rclpy.WaitSet(n_subscriptions, 0, 0, 0, n_services, n_events, context.handle)
 
 
 def takes_message_info(sub: Subscription) -> bool:

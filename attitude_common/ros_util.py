@@ -152,8 +152,9 @@ class LeanSpinner:
     rclpy's executors rebuild the wait set, enter a context manager per entity and go
     through generators on every turn: measured here at ~0.25 ms of Python per turn, more
     than the DDS round trip itself, and on the lockstep critical path twice per sample.
-    This spinner keeps one wait set over a fixed list of subscriptions (no timers, services
-    or guard conditions: the lockstep nodes have none) and drains each ready queue.
+    This spinner keeps one wait set over a fixed list of subscriptions and the node's
+    services (its parameter services: ``ros2 param`` is answered between two samples; no
+    timers or guard conditions, the lockstep nodes have none) and drains each ready queue.
     The subscriptions must outlive the spinner. A shutdown (SIGINT, SIGTERM) is seen at the
     next turn, so keep timeouts short.
     """
@@ -165,7 +166,9 @@ class LeanSpinner:
         self.context = node.context
         self.subs = list(node.subscriptions if subscriptions is None else subscriptions)
         self.events = [h for s in self.subs for h in s.event_handlers] if events else []
-        self._wait_set = wait_set(len(self.subs), len(self.events), self.context)
+        self.services = list(node.services)
+        self._wait_set = wait_set(len(self.subs), len(self.events), self.context,
+                                  len(self.services))
         self._with_info = [takes_message_info(s) for s in self.subs]
 
     def spin_once(self, timeout_s: float) -> int:
@@ -178,9 +181,13 @@ class LeanSpinner:
             ws.add_subscription(sub.handle)
         for handler in self.events:
             handler.add_to_wait_set(ws)
+        for srv in self.services:
+            ws.add_service(srv.handle)
         ws.wait(int(timeout_s * 1e9))
         if not self.context.ok():
             raise ExternalShutdownException()
+        if self.services:
+            self._serve(ws.get_ready_entities("service"))
         ready = ws.get_ready_entities("subscription")
         n = 0
         for handler in self.events:
@@ -195,6 +202,14 @@ class LeanSpinner:
                         sub.callback(taken[0])
                     n += 1
         return n
+
+    def _serve(self, ready: Any) -> None:
+        """Answer each ready service request (rclpy's executor does the same per request)."""
+        for srv in self.services:
+            if srv.handle.pointer in ready:
+                taken = srv.handle.service_take_request(srv.srv_type.Request)
+                if taken is not None and taken[1] is not None:
+                    srv.send_response(srv.callback(taken[0], srv.srv_type.Response()), taken[1])
 
     def _take(self, sub: Any) -> Any:
         """One message or None; a shutdown (a signal) racing the take ends the spin."""

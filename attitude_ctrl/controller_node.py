@@ -75,7 +75,7 @@ class ControllerNode(Node):
     """Thin wrapper: messages -> AdaptiveController.step -> messages."""
 
     def __init__(self) -> None:
-        super().__init__("controller", start_parameter_services=False)
+        super().__init__("controller")
         values = declare_parameters(self, PARAMS)
         self.core = AdaptiveController(controller_params(values))
         self.lockstep = values["time_mode"] == "lockstep"

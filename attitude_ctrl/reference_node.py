@@ -48,7 +48,7 @@ class ReferenceNode(Node):
     """Thin wrapper: Trajectory.sample(t) -> AttitudeReference."""
 
     def __init__(self) -> None:
-        super().__init__("reference", start_parameter_services=False)
+        super().__init__("reference")
         v = declare_parameters(self, PARAMS)
         self.v = v
         self.trajectory = self.build_trajectory(v)

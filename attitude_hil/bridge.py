@@ -94,7 +94,7 @@ class HilBridge(Node):
     """Device link <-> AttitudeMRP (+ /clock in lockstep) / TorqueCommand / LinkHealth."""
 
     def __init__(self) -> None:
-        super().__init__("hil_bridge", start_parameter_services=False)
+        super().__init__("hil_bridge")
         v = declare_parameters(self, PARAMS)
         self.v = v
         self.lockstep = v["time_mode"] == "lockstep"

@@ -61,7 +61,7 @@ class PlantNode(Node):
     """Thin wrapper: RigidBodyPlant <-> AttitudeMRP / TorqueCommand / PlantTruth / clock."""
 
     def __init__(self) -> None:
-        super().__init__("plant", start_parameter_services=False)
+        super().__init__("plant")
         v = declare_parameters(self, PARAMS)
         self.v = v
         self.plant = RigidBodyPlant(plant_params(v))

@@ -343,3 +343,45 @@ def test_signal_at_any_moment_stops_cleanly(ros_env: dict[str, str], node: str,
         assert running.proc.returncode == 0, (sig, out)
         for text in ("Traceback", "Exception ignored"):
             assert text not in out, (sig, out)
+
+
+@pytest.mark.parametrize(("node", "params", "name", "want"), [
+    ("controller", ("k_s:=31.5",), "k_s", 31.5),                              # lockstep
+    ("controller", ("time_mode:=realtime", "k_s:=32.5"), "k_s", 32.5),
+    ("plant", ("rate_hz:=125.0", "start_timeout_s:=600.0"), "rate_hz", 125.0),  # lockstep gate
+    ("plant", ("time_mode:=realtime", "min_attitude_subscribers:=0", "rate_hz:=150.0"),
+     "rate_hz", 150.0),
+])
+def test_parameter_services_answer_in_both_modes(ros_env: dict[str, str], node: str,
+                                                 params: tuple[str, ...], name: str,
+                                                 want: float) -> None:
+    """``ros2 param`` works: rclpy's parameter client lists and gets a parameter of a running
+    node, whose lean spin loop (or lockstep start gate) answers the services (~5 s each)."""
+    from rclpy.parameter_client import AsyncParameterClient
+
+    running = Running(start_node(NODES[node], ros_env, *params))
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        running.wait_for(f"{node} ready")   # constructed: the services exist, the spin runs
+        probe = Node("param_probe", context=context)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(probe)
+        client = AsyncParameterClient(probe, f"/{node}")
+        assert client.wait_for_services(timeout_sec=60.0), running.output
+
+        def result(future: object) -> object:
+            executor.spin_until_future_complete(future, timeout_sec=60.0)
+            assert future.done(), f"no answer from /{node}: {running.output}"  # type: ignore[attr-defined]
+            return future.result()  # type: ignore[attr-defined]
+
+        listed = result(client.list_parameters())
+        assert name in listed.result.names  # type: ignore[attr-defined]
+        got = result(client.get_parameters([name]))
+        assert got.values[0].double_value == want  # type: ignore[attr-defined]
+        assert running.proc.poll() is None
+        probe.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+        out = running.stop(signal.SIGINT)
+    assert running.proc.returncode == 0, out
