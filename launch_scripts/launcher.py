@@ -18,8 +18,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -28,6 +26,7 @@ import yaml
 
 from attitude_common import interfaces as itf
 from attitude_common.process import stop_process
+from attitude_common.shutdown import stop_signals
 from launch_scripts import remote as rmt
 from launch_scripts.scenario import Scenario, ScenarioError, load
 
@@ -529,22 +528,6 @@ def child_env() -> dict[str, str]:
     return env
 
 
-@contextmanager
-def _sigint_as_flag() -> Iterator[dict[str, bool]]:
-    flag = {"stop": False}
-
-    def handler(_sig: int, _frm: Any) -> None:
-        flag["stop"] = True
-
-    old_int = signal.signal(signal.SIGINT, handler)
-    old_term = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield flag
-    finally:
-        signal.signal(signal.SIGINT, old_int)
-        signal.signal(signal.SIGTERM, old_term)
-
-
 def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         quiet: bool = False, view: ViewOptions | None = None,
         hosts: rmt.RunHooks | None = None) -> RunResult:
@@ -566,7 +549,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
     error: str | None = None
     codes: dict[str, int] = {}
     view_codes: dict[str, int] = {}
-    with _sigint_as_flag() as flag:
+    with stop_signals() as stop:
         try:
             for node, params in view.params(sc).items():
                 stack.start_view(node, params)
@@ -579,7 +562,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
             graph = expected_graph(sc)
             match_timeout_s = hosts.match_timeout(match_timeout_s)
             deadline = time.monotonic() + match_timeout_s
-            while (missing := watch.missing(graph)) and not flag["stop"]:
+            while (missing := watch.missing(graph)) and not stop.is_set():
                 if (bad := stack.failed()) is not None:
                     raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
                                       f"during start-up; last lines of its log:\n"
@@ -599,7 +582,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                 print(f"attitude-stack: {sc.name} ({sc.mode}, {sc.rate_hz:g} Hz, "
                       f"{sc.duration_s:g} s) -> {run_dir}", file=sys.stderr)
             plant = stack.procs[plant_name(sc)]
-            while plant.poll() is None and not flag["stop"]:
+            while plant.poll() is None and not stop.is_set():
                 if (bad := stack.failed()) is not None:
                     raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
                                       f"while running; last lines of its log:\n"
@@ -633,7 +616,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                  f"log:\n{stack.tail(node)}")
     if error is not None:
         raise LaunchError(error)
-    if flag["stop"]:
+    if stop.is_set():
         print(f"attitude-stack: interrupted; stopped cleanly, log in {run_dir}", file=sys.stderr)
     # as of the last status (status_period_s of stamp time apart)
     samples = int(watch.last_state.n_steps) if watch.last_state is not None else 0

@@ -27,11 +27,11 @@ import json
 import os
 import re
 import shlex
-import signal
 import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -40,6 +40,8 @@ from typing import Any
 
 import yaml
 
+from attitude_common.process import stop_process
+from attitude_common.shutdown import stop_signals
 from launch_scripts.scenario import Scenario, ScenarioError, load, resolve_path
 
 #: nodes that may run on another host. The plant's process end is the run's end and the
@@ -501,8 +503,7 @@ class Supervisor:
         self.digest = params_digest(sc, node)
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
-        self.ros = Node(f"remote_supervisor_{node}", context=self.context,
-                        start_parameter_services=False)
+        self.ros = Node(f"remote_supervisor_{node}", context=self.context)
         tl = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.session: dict[str, Any] | None = None
@@ -550,19 +551,19 @@ class Supervisor:
     def state(self) -> str | None:
         return None if self.session is None else self.session.get("state")
 
-    def run(self, stop: dict[str, bool]) -> int:
+    def run(self, stop: threading.Event) -> int:
         """Wait for the run, start the node, follow the run; the exit code."""
         what = f"run {self.run_id}" if self.run_id else "a run"
         self.log(f"waiting up to {self.timeout_s:g} s for {what} on {SESSION_TOPIC} "
                  f"(discovery {discovery_from_env(self.env).describe()})")
         deadline = time.monotonic() + self.timeout_s
-        while self.session is None and not stop["stop"]:
+        while self.session is None and not stop.is_set():
             if time.monotonic() > deadline:
                 self.log(f"no announcement of {what} within {self.timeout_s:g} s; is the "
                          f"launcher running, with the same discovery settings?")
                 return EXIT_NO_RUN
             self.spin(0.1)
-        if stop["stop"]:
+        if stop.is_set():
             return 0
         assert self.session is not None
         want = (self.session.get("params_sha256") or {}).get(self.node_name)
@@ -602,7 +603,7 @@ class Supervisor:
         gone_since: float | None = None
         code: int | None = None
         while code is None:
-            if stop["stop"]:
+            if stop.is_set():
                 self.log("interrupted")
                 break
             if (rc := self.proc.poll()) is not None:
@@ -631,18 +632,11 @@ class Supervisor:
         return code if code is not None else rc
 
     def stop_node(self, timeout_s: float = 10.0) -> int:
-        p = self.proc
-        if p is None:
+        if self.proc is None:
             return 0
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        rc = stop_process(self.proc, timeout_s)
         self.log_file.close()
-        return int(p.returncode or 0)
+        return int(rc or 0)
 
     def close(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
@@ -716,19 +710,12 @@ def node_main(args: argparse.Namespace) -> int:
     os.environ.update(env)  # the supervisor's own participant, under the same settings
     if not d.static_peers:
         os.environ.pop("ROS_STATIC_PEERS", None)
-    flag = {"stop": False}
-
-    def handler(_sig: int, _frm: Any) -> None:
-        flag["stop"] = True
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    sup = Supervisor(args.node, sc, args.run_id, out, env, args.timeout, args.vanish_timeout)
-    try:
-        code = sup.run(flag)
-    finally:
-        sup.close()
-        for s, h in old.items():
-            signal.signal(s, h)
+    with stop_signals() as stop:
+        sup = Supervisor(args.node, sc, args.run_id, out, env, args.timeout, args.vanish_timeout)
+        try:
+            code = sup.run(stop)
+        finally:
+            sup.close()
     print(f"{prog}: exit {code}; log {out}", file=sys.stderr)
     return code
 
