@@ -226,6 +226,54 @@ class LeanSpinner:
             self.spin_once(0.1)
 
 
+def run_configured_node(name: str, specs: Sequence[ParamSpec],
+                        to_config: Callable[[dict[str, Any]], Any],
+                        run: Callable[[Node, Any, Any], int], stop: Any,
+                        args: Sequence[str] | None = None,
+                        failures: tuple[type[BaseException], ...] = (),
+                        failure_code: int = 1, failure_prefix: str = "failed: ",
+                        on_node: Callable[[Node], None] | None = None) -> int:
+    """The main of a node that runs its own loop until ``stop`` (a threading.Event the caller
+    got from ``attitude_common.shutdown`` before anything else) is set: the recorder, the
+    viewer, the Foxglove endpoint.
+
+    rclpy is initialized in a context of its own with rclpy's signal handlers off (a signal
+    only sets ``stop``), the parameters are declared and frozen by ``to_config``, then
+    ``run(node, config, stop)`` gives the exit code. Exit EXIT_BAD_PARAMETER with one line
+    naming a bad ``--ros-args`` argument or parameter (a NodeConfigError or ValueError of
+    ``to_config``); ``failure_code`` with one line for an exception among ``failures``.
+    ``on_node`` sees the node once its parameters are read (e.g. to warn about unknown ones).
+    """
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()
+    try:
+        rclpy.init(args=list(sys.argv if args is None else args), context=context,
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # bad --ros-args: rclpy raises its own error types
+        print(f"{name}: invalid arguments: {exc}", file=sys.stderr, flush=True)
+        return EXIT_BAD_PARAMETER
+    node = None
+    try:
+        node = Node(name, context=context)
+        try:
+            config = to_config(declare_parameters(node, specs))
+        except NodeConfigError as exc:
+            print(f"{name}: invalid parameter {exc}", file=sys.stderr, flush=True)
+            return EXIT_BAD_PARAMETER
+        if on_node is not None:
+            on_node(node)
+        return run(node, config, stop)
+    except failures as exc:
+        print(f"{name}: {failure_prefix}{exc}", file=sys.stderr, flush=True)
+        return failure_code
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
 def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
              spin: Callable[[Node], None] | None = None) -> int:
     """Init rclpy, build the node, spin it until shutdown; return the process exit code.

@@ -350,40 +350,16 @@ def main(args: Sequence[str] | None = None) -> int:
     # interrupts a write (rclpy's own handler stays off: SignalHandlerOptions.NO below)
     stop = install_stop_handlers()
 
-    import rclpy
-    from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
+    from attitude_common.ros_util import run_configured_node
 
-    from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError
-    from attitude_common.ros_util import declare_parameters
-
-    argv = list(sys.argv if args is None else args)
-    context = rclpy.Context()
-    try:
-        rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # bad --ros-args: rclpy raises its own error types
-        print(f"{NODE_NAME}: invalid arguments: {exc}", file=sys.stderr, flush=True)
-        return EXIT_BAD_PARAMETER
-    node = None
-    try:
-        node = Node(NODE_NAME, context=context)
-        try:
-            config = config_from_values(declare_parameters(node, param_specs()))
-        except NodeConfigError as exc:
-            print(f"{NODE_NAME}: invalid parameter {exc}", file=sys.stderr, flush=True)
-            return EXIT_BAD_PARAMETER
+    def warn_unknown(node: Any) -> None:
         unknown = _unknown_overrides(node)
         if unknown:
             node.get_logger().warning(f"ignoring parameters this node does not have: {unknown}")
-        return run(node, config, stop)
-    except (BagError, OSError) as exc:
-        print(f"{NODE_NAME}: failed: {exc}", file=sys.stderr, flush=True)
-        return EXIT_FAILED
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if context.ok():
-            rclpy.shutdown(context=context)
+
+    return run_configured_node(NODE_NAME, param_specs(), config_from_values, run, stop, args,
+                               failures=(BagError, OSError), failure_code=EXIT_FAILED,
+                               on_node=warn_unknown)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
-import signal
 import sys
 import threading
 from collections.abc import Mapping, Sequence
@@ -35,6 +34,7 @@ from attitude_common import cdr
 from attitude_common import interfaces as itf
 from attitude_common.mrp import mrp_to_quat, quat_compose
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
+from attitude_common.shutdown import install_stop_handlers
 from attitude_view.servers import DEFAULT_HOST, ViewError, check_port_free
 
 if TYPE_CHECKING:
@@ -209,48 +209,17 @@ def run(node: Node, config: FoxgloveConfig, stop: threading.Event) -> int:
 
 def main(args: Sequence[str] | None = None) -> int:
     """Console entry point: ``python -m attitude_view.foxglove_server --ros-args -p ...``."""
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: object) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = install_stop_handlers()  # the stack's one scheme, first: a signal sets ``stop``
     # Below every node of the stack for the scheduler, from the first thread on (the
     # middleware's and Rerun's threads inherit it): a display yields to the loop.
     with contextlib.suppress(OSError):
         os.nice(VIEW_NICE)
 
-    import rclpy
-    from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
+    from attitude_common.ros_util import run_configured_node
 
-    from attitude_common.ros_util import declare_parameters
-
-    context = rclpy.Context()
-    try:
-        rclpy.init(args=list(sys.argv if args is None else args), context=context,
-                   signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # bad --ros-args
-        print(f"{NODE_NAME}: invalid arguments: {exc}", file=sys.stderr, flush=True)
-        return EXIT_BAD_PARAMETER
-    node = None
-    try:
-        node = Node(NODE_NAME, context=context)
-        try:
-            config = config_from_values(declare_parameters(node, param_specs()))
-        except NodeConfigError as exc:
-            print(f"{NODE_NAME}: invalid parameter {exc}", file=sys.stderr, flush=True)
-            return EXIT_BAD_PARAMETER
-        return run(node, config, stop)
-    except ViewError as exc:
-        print(f"{NODE_NAME}: {exc}", file=sys.stderr, flush=True)
-        return EXIT_BAD_PARAMETER
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if context.ok():
-            rclpy.shutdown(context=context)
+    return run_configured_node(NODE_NAME, param_specs(), config_from_values, run, stop,
+                               args, failures=(ViewError,),
+                               failure_code=EXIT_BAD_PARAMETER, failure_prefix="")
 
 
 if __name__ == "__main__":
