@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from sim_plant.dynamics import (
     PAPER_INERTIA_B,
@@ -413,6 +412,8 @@ class RigidBodyPlant:
             return rigid_body_rhs(t, x, u, body)
 
         t0 = self._t_s
+        from scipy.integrate import solve_ivp  # ~1 s of import: only reference runs need it
+
         sol = solve_ivp(
             f,
             (t0, t0 + h),
