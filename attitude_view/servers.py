@@ -17,11 +17,9 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
-import shutil
 import signal
 import socket
 import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -78,12 +76,21 @@ def _die_with_parent() -> None:
 
 
 def rerun_binary() -> str:
-    """The ``rerun`` executable of the installed wheel."""
-    here = Path(sys.executable).with_name("rerun")
-    found = str(here) if here.exists() else shutil.which("rerun")
-    if not found:
-        raise ViewError("view: the rerun executable (rerun-sdk wheel) is not installed")
-    return found
+    """The viewer executable of the installed rerun-sdk wheel, itself: not the ``rerun``
+    console script, a Python wrapper that runs it as a child, so that the child would
+    outlive a killed wrapper (``_die_with_parent`` reaches one generation only)."""
+    override = os.environ.get("RERUN_CLI_PATH")  # as the wrapper honours it
+    if override:
+        return override
+    try:
+        import rerun_cli
+    except ImportError as exc:
+        raise ViewError("view: the rerun executable (rerun-sdk wheel) is not installed") \
+            from exc
+    found = Path(rerun_cli.__file__).with_name("rerun")
+    if not found.is_file():
+        raise ViewError(f"view: the rerun executable is missing from the wheel ({found})")
+    return str(found)
 
 
 def _wait_listening(host: str, port: int, proc: subprocess.Popen[bytes], what: str) -> None:

@@ -242,12 +242,17 @@ def test_a_killed_viewer_never_fails_the_run_nor_touches_its_log(
                            if "attitude_view.viewer_node" in " ".join(p.cmdline())), None)
         wait_for_line(out / "logs" / "viewer.log", r"viewer ready", launcher)
         wait_for_line(log, r"attitude-stack: paper", launcher)   # the run has started
+        web_server = viewer.children(recursive=True)  # the web page's server
+        assert web_server, "the viewer started no web page server"
         viewer.kill()
         plant_log = (out / "logs" / "plant.log").read_text()
         assert "lockstep run complete" not in plant_log      # killed mid-run
         assert launcher.wait(timeout=120) == 0, log.read_text()
     assert "run complete" in log.read_text()
     assert "the live view's viewer ended with code -9" in log.read_text()
+    # nothing of the killed viewer outlives it (the web server dies with its parent)
+    _gone, alive = psutil.wait_procs(web_server, timeout=10)
+    assert not alive, [p.cmdline() for p in alive]
     summary = log_info(out / "bag")
     assert summary.complete, summary.problem
     steps = round(duration_s * 100)
