@@ -43,8 +43,10 @@ import yaml
 
 from attitude_campaign import manifest as mf
 from attitude_campaign.campaign import Campaign, CampaignError, from_mapping
+from attitude_common.shutdown import stop_signals
 
 ENGINES = ("core", "stack", "scalar")
+POLL_S = 0.05  # how often the coordinator looks for a Ctrl-C while no result is ready [s]
 RESOLVED = "campaign.yaml"
 #: keys of campaign.yaml that are about the run, not the campaign
 RUN_INFO_KEYS = ("engine", "versions", "created_utc")
@@ -406,28 +408,37 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
                     inflight[fut] = (controller, idx)
                     ac.add(fut)
 
-            try:
+            # Ctrl-C (SIGINT/SIGTERM) only sets ``stop`` (the stack's shutdown scheme): a
+            # KeyboardInterrupt raised inside Dask's client calls could be swallowed there,
+            # and the run then went on to the end (seen: exit 0 after a Ctrl-C)
+            with stop_signals() as stop:
                 submit()
-                for fut in ac:
-                    controller, idx = inflight.pop(fut)
-                    try:
-                        records = fut.result()
-                    except Exception as exc:  # e.g. KilledWorker
-                        records = [failed_record(i, controller, camp.seed, {},
-                                                 f"{type(exc).__name__}: {exc}", 0.0, "")
-                                   for i in idx]
-                    fut.release()
-                    for rec in writer.append(records):
-                        counts[rec["status"]] += 1
-                    bar.update(len(records))
-                    bar.set_postfix(done=counts["ok"], diverged=counts["diverged"],
-                                    failed=counts["failed"], refresh=False)
-                    submit()
-            except KeyboardInterrupt:
-                interrupted = True
-                for fut in list(inflight):
-                    fut.cancel()
-                inflight.clear()
+                while not ac.is_empty() and not stop.is_set():
+                    if not ac.has_ready():
+                        stop.wait(POLL_S)
+                        continue
+                    for fut in ac.next_batch(block=False):
+                        controller, idx = inflight.pop(fut)
+                        try:
+                            records = fut.result()
+                        except Exception as exc:  # e.g. KilledWorker
+                            records = [failed_record(i, controller, camp.seed, {},
+                                                     f"{type(exc).__name__}: {exc}", 0.0, "")
+                                       for i in idx]
+                        fut.release()
+                        for rec in writer.append(records):
+                            counts[rec["status"]] += 1
+                        bar.update(len(records))
+                        bar.set_postfix(done=counts["ok"], diverged=counts["diverged"],
+                                        failed=counts["failed"], refresh=False)
+                        if stop.is_set():
+                            break
+                        submit()
+                if stop.is_set():
+                    interrupted = True
+                    for fut in list(inflight):
+                        fut.cancel()
+                    inflight.clear()
     return RunSummary(folder, len(keys), writer.n_written, counts, writer.n_duplicates,
                       time.perf_counter() - t0, interrupted, n_workers)
 
