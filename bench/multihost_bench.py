@@ -22,7 +22,6 @@ import os
 import platform
 import re
 import shlex
-import signal
 import subprocess
 import sys
 import tempfile
@@ -38,6 +37,7 @@ from attitude_common import interfaces as itf
 from attitude_common.dds_domain import acquire_domain
 from attitude_common.stall_probe import overlaps
 from attitude_log.reader import read_bag
+from bench.stack_bench import _start_probes, _stop_probes
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
@@ -120,46 +120,14 @@ def lockstep(ns_a: str, ns_b: str | None, domain: int, duration_s: float) -> dic
     return {"samples": samples, "wall_s": wall, "samples_per_s": samples / wall}
 
 
-def _probes(duration_s: float) -> list[tuple[subprocess.Popen, Path]]:
-    probes = []
-    for cpu in sorted(os.sched_getaffinity(0)):
-        path = Path(tempfile.mkstemp(prefix=f"stall_probe{cpu}_", suffix=".json")[1])
-        probes.append((subprocess.Popen(
-            [sys.executable, "-m", "attitude_common.stall_probe", "--cpu", str(cpu),
-             "--duration", str(duration_s), "--threshold-ms", str(STALL_THRESHOLD_MS),
-             "--out", str(path)], cwd=ROOT), path))
-    return probes
-
-
-def _stalls(probes: list[tuple[subprocess.Popen, Path]]) -> tuple[np.ndarray, bool]:
-    """The union of the probes' stall intervals [wall ns], sorted and disjoint; whether all
-    ran at SCHED_FIFO 99."""
-    intervals: list[tuple[int, int]] = []
-    fifo = True
-    for proc, path in probes:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=30)
-        data = json.loads(path.read_text())
-        fifo = fifo and data["sched_fifo"]
-        intervals += [tuple(x) for x in data["stalls_ns"]]
-        path.unlink()
-    merged: list[list[int]] = []
-    for start, end in sorted(intervals):
-        if merged and start <= merged[-1][1]:
-            merged[-1][1] = max(merged[-1][1], end)
-        else:
-            merged.append([start, end])
-    return np.array(merged, dtype=np.int64).reshape(-1, 2), fifo
-
-
 def realtime(ns_a: str, ns_b: str | None, domain: int, duration_s: float) -> dict[str, Any]:
     """A 100 Hz realtime run; latency attitude -> torque and its split by host stalls."""
-    probes = _probes(duration_s + 120.0)
+    probes = _start_probes(duration_s + 120.0)
     try:
         out = run_stack(ns_a, ns_b, domain, ["paper", "--mode", "realtime", "--rate", "100",
                                              "--duration", str(duration_s)])
     finally:
-        stalls, fifo = _stalls(probes)
+        stalls, fifo = _stop_probes(probes)
     from rclpy.serialization import deserialize_message
 
     from msg_defs.msg import AttitudeMRP, TorqueCommand
