@@ -191,7 +191,8 @@ class LogSummary:
     files: list[str] = field(default_factory=list)
     problem: str = ""               # why a cut-off log is not complete
     # what the recorder counted as never recorded, per topic (metadata.yaml custom_data):
-    # {"sequence_gaps": {topic: n}, "messages_lost": {topic: n}}; empty when nothing is
+    # {"sequence_gaps": {topic: n}, "missed_at_start": {topic: n}, "messages_lost": {topic: n}};
+    # empty when nothing is
     missing: dict[str, dict[str, int]] = field(default_factory=dict)
 
     @property
@@ -457,7 +458,9 @@ def _summary_of(paths: LogPaths) -> LogSummary:
 
 def recording_gaps(metadata: dict[str, Any]) -> dict[str, dict[str, int]]:
     """What the recorder wrote into ``custom_data`` as never recorded (topics with a
-    non-zero count only): {"sequence_gaps": {topic: n}, "messages_lost": {topic: n}}."""
+    non-zero count only): {"sequence_gaps": {topic: n}, "missed_at_start": {topic: n},
+    "messages_lost": {topic: n}}; ``missed_at_start`` counts what was published before the
+    recorder matched the writer."""
     import json
 
     text = (metadata.get("custom_data") or {}).get("attitude_stack.recording")
@@ -469,7 +472,7 @@ def recording_gaps(metadata: dict[str, Any]) -> dict[str, dict[str, int]]:
         raise LogError("metadata.yaml: custom_data attitude_stack.recording is not JSON") \
             from None
     out = {}
-    for kind in ("sequence_gaps", "messages_lost"):
+    for kind in ("sequence_gaps", "missed_at_start", "messages_lost"):
         per = {t: int(n) for t, n in (health.get(kind) or {}).items() if int(n)}
         if per:
             out[kind] = per

@@ -10,7 +10,10 @@ Two questions the recorder must answer while it runs, and the bag must answer af
 - *What never arrived?* ``SequenceGaps``: missing publication sequence numbers per topic. A
   reliable KEEP_LAST reader whose history overflows drops the oldest samples silently (no
   message-lost event from Fast DDS: measured), so the only trace is a jump in the
-  publisher's sequence numbers.
+  publisher's sequence numbers. A stream whose first number is above 1 also missed its
+  start: a recorder that matched a writer late (seen under load, when the controller
+  answered before the recorder's reader was matched) or was started against a running
+  stack. That is counted apart (``missed_start``) and also makes a recording incomplete.
 """
 
 from __future__ import annotations
@@ -38,11 +41,14 @@ class SequenceGaps:
     difference is counted. Exact for one publisher per topic (the stack's case), and for
     several once each has been seen (a gap in one publisher before another's first message
     is taken for that publisher's start); the split between interleaved publishers whose
-    numbers are close can be off.
+    numbers are close can be off. A stream that opens at number ``k > 1`` adds ``k - 1`` to
+    ``missed_start``: writers number from 1, so those messages were published before this
+    reader matched.
     """
 
-    gaps: int = 0                 # sequence numbers missing so far
+    gaps: int = 0                 # sequence numbers missing so far, between received ones
     first: int | None = None      # the first sequence number seen (1 = from the start)
+    missed_start: int = 0         # numbers before the first of each stream (late match)
     _last: list[int] = field(default_factory=list)
 
     def see(self, seq: int, publishers: Callable[[], int] = _one) -> int:
@@ -64,6 +70,7 @@ class SequenceGaps:
         n_publishers = min(max(publishers(), 1), MAX_STREAMS)
         if best < 0 or len(self._last) < n_publishers:
             # another publisher, or one that restarted below every stream
+            self.missed_start += seq - 1
             self._last.append(seq)
             del self._last[:-n_publishers]
             return 0

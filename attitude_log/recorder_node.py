@@ -237,7 +237,8 @@ class Recorder:
 
     @property
     def total_gaps(self) -> int:
-        return sum(g.gaps for g in self.gaps.values())
+        """Sequence numbers never recorded: between received ones, and before the first."""
+        return sum(g.gaps + g.missed_start for g in self.gaps.values())
 
     def flush_if_due(self) -> None:
         """Flush when the writer says so; publish the status after any flush (the writer
@@ -268,6 +269,8 @@ class Recorder:
         return {
             "complete": self.total_gaps == 0 and not any(self.lost.values()),
             "sequence_gaps": {t: g.gaps for t, g in self.gaps.items() if g.first is not None},
+            "missed_at_start": {t: g.missed_start for t, g in self.gaps.items()
+                                if g.missed_start},
             "messages_lost": {t: n for t, n in self.lost.items() if n},
             "first_sequence": {t: g.first for t, g in self.gaps.items() if g.first is not None},
         }
@@ -336,8 +339,10 @@ def run(node: Node, config: RecorderConfig, stop: threading.Event) -> int:
     counts = writer.topic_counts
     missed = "" if health["complete"] else (
         f"; INCOMPLETE: {recorder.total_gaps} sequence numbers missing "
-        f"{ {t: n for t, n in health['sequence_gaps'].items() if n} }, "
-        f"{sum(recorder.lost.values())} lost")
+        f"{ {t: n for t, n in health['sequence_gaps'].items() if n} }"
+        + (f", before the first received (matched late) {health['missed_at_start']}"
+           if health["missed_at_start"] else "")
+        + f", {sum(recorder.lost.values())} lost")
     logger.info(f"recorder: {writer.message_count} messages on {len(counts)} topics "
                 f"-> {config.output_dir}{missed}")
     return EXIT_OK

@@ -252,11 +252,14 @@ def _spawn_controller(out: Path, values: dict[str, Any]
     out.mkdir(parents=True)
     (out / "params").mkdir()
     params_file = out / "params" / "controller.yaml"
+    # the run's min_torque_subscribers counted the plant and the recorder; here only this
+    # process listens
     params_file.write_text(yaml.safe_dump({"controller": {"ros__parameters": {
-        **values, "use_sim_time": False}}}, sort_keys=False), encoding="utf-8")
+        **values, "use_sim_time": False, "min_torque_subscribers": 1}}}, sort_keys=False),
+        encoding="utf-8")
     prefix = f"/attitude_log_resim_{os.getpid()}"
     topic = {s.name: prefix + s.name for s in (itf.ATTITUDE, itf.REFERENCE, itf.TORQUE,
-                                               itf.CONTROLLER_STATE)}
+                                               itf.CONTROLLER_STATE, itf.CONTROLLER_STATUS)}
     cmd = [sys.executable, "-m", "attitude_ctrl.controller_node", "--ros-args",
            "--params-file", str(params_file),
            *[a for old, new in topic.items() for a in ("-r", f"{old}:={new}")]]

@@ -263,6 +263,10 @@ def write_run_folder(sc: Scenario, out: Path | None) -> Path:
             params["start_mode"] = "signal"
             params["min_attitude_subscribers"] = 2 if sc.record else 1
             params["record_flow_control"] = sc.record and sc.mode == "lockstep"
+        if node == "controller":
+            # answer nothing before the plant (and the recorder) matched the torque publisher:
+            # a recorder that matched late missed the first 614 torques once, under load
+            params["min_torque_subscribers"] = 2 if sc.record else 1
         if node == "reference" and sc.mode == "realtime":
             params["wait_for_start"] = True
         params["use_sim_time"] = sc.mode == "lockstep" and node != "plant"

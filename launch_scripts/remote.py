@@ -673,11 +673,6 @@ def prepare_node_folder(sc: Scenario, node: str, out: Path) -> Path:
     for path in (out / "params").iterdir():
         if path.name != f"{node}.yaml":
             path.unlink()
-    if node == "controller":  # answer nothing before the plant and the recorder matched
-        path = out / "params" / "controller.yaml"
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-        doc["controller"]["ros__parameters"]["min_torque_subscribers"] = 2 if sc.record else 1
-        path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     return out
 
 

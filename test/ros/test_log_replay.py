@@ -118,7 +118,9 @@ def test_play_into_a_fresh_controller_reproduces_its_torques(
     listener = Listener({itf.TORQUE.name: itf.TORQUE.type})
     ctrl = subprocess.Popen(
         [sys.executable, "-m", "attitude_ctrl.controller_node", "--ros-args", "--params-file",
-         str(lockstep_run / "params" / "controller.yaml"), "-p", "use_sim_time:=false"],
+         str(lockstep_run / "params" / "controller.yaml"), "-p", "use_sim_time:=false",
+         # the run waited for the plant and the recorder; here only the listener subscribes
+         "-p", "min_torque_subscribers:=1"],
         env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 30

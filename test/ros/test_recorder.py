@@ -719,6 +719,49 @@ def test_a_recorder_that_cannot_keep_up_counts_what_it_missed(
     assert str(gaps) in log_tool_info(out)
 
 
+def test_a_recorder_that_matched_late_reports_the_missed_start(
+        ros_env: dict[str, str], tmp_path: Path, kill_at_end: list[Recorder]) -> None:
+    """A writer that published 50 messages before the recorder matched it: the recorder
+    never saw numbers 1..50, so the bag is not complete and says how many it missed at the
+    start (once, under load, the first 614 torques of a lockstep run were missing and
+    ``info`` called the log complete)."""
+    import json
+
+    from attitude_log import columns
+
+    out = tmp_path / "bag"
+    publisher = Publisher((ATTITUDE,))
+    cls = message_class(ATTITUDE.type)
+    try:
+        for i in range(50):   # nobody listens yet: a volatile writer keeps none for later
+            msg = cls()
+            msg.seq = i
+            publisher.pubs[ATTITUDE.name].publish(msg)
+        rec = Recorder(out, ros_env, f"topics:=[{ATTITUDE.name}]")
+        kill_at_end.append(rec)
+        publisher.wait_matched(rec)
+        for i in range(50, 70):
+            msg = cls()
+            msg.seq = i
+            publisher.pubs[ATTITUDE.name].publish(msg)
+        assert wait_on_disk(out / "bag_0.mcap", 20, timeout_s=10.0) == 20
+    finally:
+        publisher.close()
+    log = rec.stop(signal.SIGINT)
+    assert rec.proc.returncode == 0, log
+    assert len(list(read_bag(out))) == 20
+    health = json.loads(read_metadata(out)["custom_data"]["attitude_stack.recording"])
+    assert health["first_sequence"] == {ATTITUDE.name: 51}
+    assert health["missed_at_start"] == {ATTITUDE.name: 50}
+    assert health["sequence_gaps"] == {ATTITUDE.name: 0}
+    assert health["complete"] is False
+    assert "INCOMPLETE: 50 sequence numbers missing" in log and "matched late" in log, log
+    summary = columns.log_info(out)
+    assert summary.complete is False
+    assert summary.missing == {"missed_at_start": {ATTITUDE.name: 50}}
+    assert "missed at start /attitude 50" in log_tool_info(out)
+
+
 def log_tool_info(path: Path) -> str:
     """What ``attitude-log info`` prints for ``path``."""
     proc = subprocess.run([sys.executable, "-m", "attitude_log.cli", "info", str(path)],

@@ -59,6 +59,9 @@ def test_run_folder_and_exit_codes(paper_runs: tuple[Path, Path]) -> None:
         log = (run / "logs" / f"{node}.log").read_text()
         assert f"{node}" in log and "Traceback" not in log, log
     assert "lockstep run complete" in (run / "logs" / "plant.log").read_text()
+    # no answer before the plant and the recorder were both matched (a late recorder once
+    # missed the first 614 torques under load)
+    assert "outputs matched: /torque_cmd 2" in (run / "logs" / "controller.log").read_text()
 
 
 def test_every_topic_recorded_and_counts_match_metadata(paper_runs: tuple[Path, Path]) -> None:

@@ -44,6 +44,7 @@ def test_two_interleaved_publishers_far_apart_are_told_apart(
         if seq is not None:
             tracker.see(seq, lambda: 2)
     assert tracker.gaps == len(drop_a) + len(drop_b)
+    assert tracker.missed_start == offset - 1   # a's numbers before the recorder joined
 
 
 def test_unknown_and_repeated_numbers_are_no_gap() -> None:
@@ -56,6 +57,17 @@ def test_a_restarted_publisher_is_no_gap_and_a_late_join_starts_anywhere() -> No
     tracker = SequenceGaps()
     assert [tracker.see(s) for s in (500, 501, 1, 2, 4)] == [0, 0, 0, 0, 1]
     assert tracker.first == 500 and tracker.gaps == 1
+    assert tracker.missed_start == 499   # 1..499 went out before this reader matched
+
+
+def test_a_stream_that_starts_late_counts_what_it_missed_before() -> None:
+    tracker = SequenceGaps()
+    assert [tracker.see(s) for s in (615, 616, 618)] == [0, 0, 1]
+    assert (tracker.first, tracker.gaps, tracker.missed_start) == (615, 1, 614)
+    from_start = SequenceGaps()
+    for s in (1, 2, 3):
+        from_start.see(s)
+    assert from_start.missed_start == 0
 
 
 def test_watermark_is_the_slowest_seen_topic_and_never_decreases() -> None:
