@@ -254,6 +254,36 @@ class _Tokens:
         return pieces
 
 
+def _matvec_into(M_cols: Any, x: Any, out: np.ndarray, tmp: np.ndarray) -> None:
+    """out = M x on columns (x: three (B,) rows), M given by its three columns: the float
+    version's operations in its order, so the same numbers; ``tmp`` is (3, B) scratch."""
+    m0, m1, m2 = M_cols
+    x0, x1, x2 = x
+    np.multiply(m0, x0, out=out)
+    np.multiply(m1, x1, out=tmp)
+    np.add(out, tmp, out=out)
+    np.multiply(m2, x2, out=tmp)
+    np.add(out, tmp, out=out)
+
+
+def _cross_into(a: Any, b: Any, out: np.ndarray, tmp: np.ndarray) -> None:
+    """out = a × b on columns (a, b, out: three (B,) rows), in the float version's order;
+    ``tmp`` is (B,) scratch."""
+    mul, sub = np.multiply, np.subtract
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    o0, o1, o2 = out
+    mul(a1, b2, out=o0)
+    mul(a2, b1, out=tmp)
+    sub(o0, tmp, out=o0)
+    mul(a2, b0, out=o1)
+    mul(a0, b2, out=tmp)
+    sub(o1, tmp, out=o1)
+    mul(a0, b1, out=o2)
+    mul(a1, b0, out=tmp)
+    sub(o2, tmp, out=o2)
+
+
 class _Group:
     """One vectorized loop over a group of trials with a common sample grid."""
 
@@ -273,7 +303,6 @@ class _Group:
         """sim_plant.plant's float RK4 right-hand side on columns: the same operations in
         the same order (so the same numbers), written into preallocated buffers."""
         mul, add, sub = np.multiply, np.add, np.subtract
-        s0, s1, s2, w0, w1, w2 = Y
         S = Y[0:3]
         W = Y[3:6]
         ss, a, d, t1 = self.sc
@@ -287,47 +316,17 @@ class _Group:
         add(T3[0], T3[1], out=d)
         add(d, T3[2], out=d)
         mul(d, 0.5, out=d)  # d = 0.5 (s·w)
-        Jc0, Jc1, Jc2 = self.Jc
-        mul(Jc0, w0, out=H3)
-        mul(Jc1, w1, out=T3)
-        add(H3, T3, out=H3)
-        mul(Jc2, w2, out=T3)
-        add(H3, T3, out=H3)  # h = J w
-        h0, h1, h2 = H3
-        r0, r1, r2 = R3
-        mul(w1, h2, out=r0)
-        mul(w2, h1, out=t1)
-        sub(r0, t1, out=r0)
-        mul(w2, h0, out=r1)
-        mul(w0, h2, out=t1)
-        sub(r1, t1, out=r1)
-        mul(w0, h1, out=r2)
-        mul(w1, h0, out=t1)
-        sub(r2, t1, out=r2)
+        _matvec_into(self.Jc, W, H3, T3)  # h = J w
+        _cross_into(W, H3, R3, t1)
         sub(U, R3, out=R3)  # r = u − w × h
-        c0, c1, c2 = C3
-        mul(s1, w2, out=c0)
-        mul(s2, w1, out=t1)
-        sub(c0, t1, out=c0)
-        mul(s2, w0, out=c1)
-        mul(s0, w2, out=t1)
-        sub(c1, t1, out=c1)
-        mul(s0, w1, out=c2)
-        mul(s1, w0, out=t1)
-        sub(c2, t1, out=c2)
+        _cross_into(S, W, C3, t1)
         mul(C3, 0.5, out=C3)
         sd = out[0:3]
         mul(a, W, out=sd)
         add(sd, C3, out=sd)
         mul(d, S, out=T3)
         add(sd, T3, out=sd)  # σ̇ = a w + 0.5 σ × w + d σ
-        Kc0, Kc1, Kc2 = self.Kc
-        wd = out[3:6]
-        mul(Kc0, r0, out=wd)
-        mul(Kc1, r1, out=T3)
-        add(wd, T3, out=wd)
-        mul(Kc2, r2, out=T3)
-        add(wd, T3, out=wd)  # ω̇ = J⁻¹ r
+        _matvec_into(self.Kc, R3, out[3:6], T3)  # ω̇ = J⁻¹ r
 
     def _rk4(self, U: np.ndarray, dt_s: float) -> None:
         """One plant step over dt_s [s] with the torques U (3, B) held (RigidBodyPlant.step)."""
