@@ -104,15 +104,7 @@ class Campaign:
 
 def resolve_path(name_or_path: str | Path) -> Path:
     """A campaign file by path, or by name among the shipped ones (``paper_dispersed``)."""
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
-    shipped = CAMPAIGN_DIR / f"{name_or_path}.yaml"
-    if shipped.is_file():
-        return shipped
-    known = ", ".join(sorted(p.stem for p in CAMPAIGN_DIR.glob("*.yaml")))
-    raise CampaignError(f"campaign: no file {str(name_or_path)!r} and no shipped campaign of "
-                        f"that name (shipped: {known or 'none'})")
+    return scenario_mod.shipped_file(name_or_path, CAMPAIGN_DIR, "campaign", CampaignError)
 
 
 def _check_trials(value: Any, key: str) -> int:
@@ -265,15 +257,10 @@ def _set_key(raw: dict[str, Any], key: str, value: Any, where: str) -> None:
             raise CampaignError(f"{where}.{key}: not a run-level scenario key")
         raw[key] = value
         return
-    node = raw
-    for p in parts[:-1]:
-        nxt = node.get(p)
-        if nxt is None:
-            nxt = node[p] = {}
-        if not isinstance(nxt, dict):
-            raise CampaignError(f"{where}.{key}: {p} is not a mapping in the scenario")
-        node = nxt
-    node[parts[-1]] = value
+    from attitude_campaign.dispersions import set_dotted
+
+    set_dotted(raw, parts, value, lambda p: CampaignError(
+        f"{where}.{key}: {p} is not a mapping in the scenario"))
 
 
 def check_scenario(raw: Mapping[str, Any], where: str) -> scenario_mod.Scenario:

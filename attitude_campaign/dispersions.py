@@ -45,7 +45,7 @@ Every error is a ``DispersionError`` (a ValueError) whose message starts with th
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -440,6 +440,34 @@ def parse_dispersion(key: str, spec: Mapping[str, Any] | Sequence[Any]) -> Dispe
         law = _scalar_law(key, {k: v for k, v in spec.items() if k != "size"})
         return Vector(key, (law,) * n, iid=True)
     return _scalar_law(key, spec)
+
+
+def set_dotted(root: dict[str, Any], parts: Sequence[str], value: Any,
+               not_mapping: Callable[[str], Exception]) -> None:
+    """Set ``value`` at the dotted path ``parts`` (a key split at its dots, ``plant.J_B``)
+    of a nested scenario mapping, making missing levels.
+
+    Parameters
+    ----------
+    root : dict
+        The scenario mapping, changed in place.
+    parts : sequence of str
+        The levels, the last one the key set.
+    value : Any
+        What is set (in its own unit: the scenario key's).
+    not_mapping : callable
+        ``not_mapping(part)`` is raised when the level ``part`` on the way is there but is
+        not a mapping.
+    """
+    node = root
+    for part in parts[:-1]:
+        sub = node.get(part)
+        if sub is None:
+            sub = node[part] = {}
+        if not isinstance(sub, dict):
+            raise not_mapping(part)
+        node = sub
+    node[parts[-1]] = value
 
 
 def parse_dispersions(specs: Mapping[str, Any]) -> list[Dispersion]:

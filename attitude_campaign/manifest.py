@@ -162,13 +162,15 @@ def missing(folder: Path | str, trials: int, controllers: Iterable[str]) -> list
     return [(i, c) for c in controllers for i in range(trials) if (i, c) not in done]
 
 
-def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
+def flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
+    """Add the leaves of nested mappings and lists to ``out`` under dotted names
+    (``plant.J_B[0]``, below ``prefix``; "" at the top), in traversal order."""
     if isinstance(value, Mapping):
         for k, v in value.items():
-            _flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
+            flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
     elif isinstance(value, list):
         for i, v in enumerate(value):
-            _flatten(f"{prefix}[{i}]", v, out)
+            flatten(f"{prefix}[{i}]", v, out)
     else:
         out[prefix] = value
 
@@ -178,9 +180,9 @@ def flat_row(rec: Mapping[str, Any]) -> dict[str, Any]:
     (``plant.J_B[0]``, ``metrics.theta_hat_final.Jxx``), |e| samples left out."""
     row: dict[str, Any] = {f: rec[f] for f in ("index", "controller", "seed", "status",
                                                "wall_s", "worker", "error")}
-    _flatten("", {k: v for k, v in rec["dispersions"].items()}, row)
+    flatten("", {k: v for k, v in rec["dispersions"].items()}, row)
     m: dict[str, Any] = {}
-    _flatten("", rec["metrics"], m)
+    flatten("", rec["metrics"], m)
     row.update({f"metrics.{k}": v for k, v in m.items()})
     return row
 

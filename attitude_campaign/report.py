@@ -32,14 +32,10 @@ N_WORST = 10
 
 
 def _flat_numbers(prefix: str, value: Any, out: dict[str, float]) -> None:
-    if isinstance(value, Mapping):
-        for k, v in value.items():
-            _flat_numbers(f"{prefix}.{k}" if prefix else str(k), v, out)
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            _flat_numbers(f"{prefix}[{i}]", v, out)
-    elif isinstance(value, bool | int | float):
-        out[prefix] = float(value)
+    """The numeric leaves of ``value`` (manifest.flatten's names) into ``out`` as floats."""
+    flat: dict[str, Any] = {}
+    mf.flatten(prefix, value, flat)
+    out.update({k: float(v) for k, v in flat.items() if isinstance(v, bool | int | float)})
 
 
 def percentiles(values: Iterable[float | None]) -> dict[str, Any]:

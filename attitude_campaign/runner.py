@@ -445,13 +445,9 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
 
 def new_folder(camp: Campaign, out: Path | None) -> Path:
     """The results folder: ``out`` (must be empty or new) or campaigns/<UTC time>-<name>."""
-    import datetime as dt
+    from launch_scripts.launcher import output_folder
 
-    if out is None:
-        stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-        out = Path("campaigns") / f"{stamp}-{camp.name}"
-    if out.exists() and any(out.iterdir()):
-        raise RunnerError(f"--out: {out} exists and is not empty (use resume to continue)")
+    out = output_folder(out, "campaigns", camp.name, RunnerError, " (use resume to continue)")
     out.mkdir(parents=True, exist_ok=True)
     return out
 

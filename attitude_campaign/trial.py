@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from attitude_campaign.baselines import MrpFeedback, MrpFeedbackParams, known_inertia_params
-from attitude_campaign.dispersions import Dispersion, DispersionError, trial_rng
+from attitude_campaign.dispersions import Dispersion, DispersionError, set_dotted, trial_rng
 from attitude_common.mrp import THETA_ORDER
 from attitude_common.numeric import number_from_text
 from attitude_ctrl.controller import AdaptiveController, ControllerParams
@@ -152,15 +152,8 @@ def _set_key(scenario: dict[str, Any], key: str, value: Any) -> None:
                                and len(parts) == 3):
         raise DispersionError(f"{key}: expected section.parameter (or "
                               f"reference.params.name)")
-    node = scenario
-    for part in parts[:-1]:
-        sub = node.get(part)
-        if sub is None:
-            sub = node[part] = {}
-        if not isinstance(sub, dict):
-            raise DispersionError(f"{key}: {part} is not a mapping in the base scenario")
-        node = sub
-    node[parts[-1]] = value
+    set_dotted(scenario, parts, value, lambda part: DispersionError(
+        f"{key}: {part} is not a mapping in the base scenario"))
 
 
 def validate_scenario(scenario: Mapping[str, Any]) -> Any:

@@ -239,13 +239,36 @@ def emulator_args(sc: Scenario, run_dir: Path) -> list[str]:
     return args
 
 
-def write_run_folder(sc: Scenario, out: Path | None) -> Path:
-    """Create the run folder with config.yaml and one ROS parameter file per node."""
+def output_folder(out: Path | None, parent: str, name: str, error: type[Exception],
+                  hint: str = "") -> Path:
+    """Where a run (or campaign) writes: ``out``, by default ``<parent>/<UTC time>-<name>``;
+    not created here.
+
+    Parameters
+    ----------
+    out : Path or None
+        The folder asked for (``--out``); it must be new or empty.
+    parent, name : str
+        The default's parent folder and the run's name.
+    error : type of Exception
+        Raised, naming ``--out`` (and ``hint``), when ``out`` exists and is not empty.
+
+    Returns
+    -------
+    Path
+        The folder.
+    """
     if out is None:
         stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-        out = Path("runs") / f"{stamp}-{sc.name}"
+        out = Path(parent) / f"{stamp}-{name}"
     if out.exists() and any(out.iterdir()):
-        raise LaunchError(f"--out: {out} exists and is not empty")
+        raise error(f"--out: {out} exists and is not empty{hint}")
+    return out
+
+
+def write_run_folder(sc: Scenario, out: Path | None) -> Path:
+    """Create the run folder with config.yaml and one ROS parameter file per node."""
+    out = output_folder(out, "runs", sc.name, LaunchError)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     (out / "params").mkdir(exist_ok=True)
     if sc.plant_kind == "hil":

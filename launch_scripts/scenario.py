@@ -109,17 +109,40 @@ def _plain(section: dict[str, Any]) -> dict[str, Any]:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in section.items()}
 
 
-def resolve_path(name_or_path: str | Path) -> Path:
-    """A scenario file by path, or by name among the shipped ones (``paper``, ``slew``...)."""
+def shipped_file(name_or_path: str | Path, folder: Path, kind: str,
+                 error: type[Exception]) -> Path:
+    """A file by path, or by name among the ``*.yaml`` shipped in ``folder``.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A path to an existing file, or the stem of a shipped file (``paper``).
+    folder : Path
+        Where the shipped files are.
+    kind : str
+        What they are (``scenario``, ``campaign``): the key the error names.
+    error : type of Exception
+        Raised, listing the shipped names, when neither is a file.
+
+    Returns
+    -------
+    Path
+        The file.
+    """
     path = Path(name_or_path)
     if path.is_file():
         return path
-    shipped = SCENARIO_DIR / f"{name_or_path}.yaml"
+    shipped = folder / f"{name_or_path}.yaml"
     if shipped.is_file():
         return shipped
-    known = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml")))
-    raise ScenarioError(f"scenario: no file {str(name_or_path)!r} and no shipped scenario of "
-                        f"that name (shipped: {known})")
+    known = ", ".join(sorted(p.stem for p in folder.glob("*.yaml")))
+    raise error(f"{kind}: no file {str(name_or_path)!r} and no shipped {kind} of that name "
+                f"(shipped: {known or 'none'})")
+
+
+def resolve_path(name_or_path: str | Path) -> Path:
+    """A scenario file by path, or by name among the shipped ones (``paper``, ``slew``...)."""
+    return shipped_file(name_or_path, SCENARIO_DIR, "scenario", ScenarioError)
 
 
 def _is_finite_number(value: Any) -> bool:
