@@ -109,6 +109,18 @@ def _wait_listening(host: str, port: int, proc: subprocess.Popen[bytes], what: s
                     f"{LISTEN_TIMEOUT_S:g} s")
 
 
+def stop_server(proc: subprocess.Popen[Any], timeout_s: float = 3.0) -> None:
+    """SIGTERM a server process if it still runs, SIGKILL it when it has not exited
+    ``timeout_s`` [s] later, and reap it."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 @dataclass
 class RerunView:
     """The sinks of one view: where to look (``url``) and the web page's server process."""
@@ -121,13 +133,7 @@ class RerunView:
     def close(self) -> None:
         """Stop the web page server (the gRPC server stops with the recording)."""
         for p in self.procs:
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=3)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            stop_server(p, timeout_s=3.0)
 
 
 def start_rerun(recording: Any, *, mode: str = "web", host: str = DEFAULT_HOST,

@@ -23,6 +23,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -65,12 +66,29 @@ def pingpong(count: int) -> dict[str, float]:
     return json.loads(out.stdout)
 
 
-def run_stack(args: list[str]) -> tuple[Path, dict[str, dict[str, float]]]:
-    """Run the launcher as a process; sample its children's CPU time and RSS meanwhile."""
-    out = Path(tempfile.mkdtemp(prefix="stack_bench_")) / "run"
+def _node_name(p: psutil.Process) -> str:
+    """A process's name in the tables: its node module's, else ``launcher``."""
+    return next((c.rsplit(".", 1)[-1] for c in p.cmdline() if c.endswith("_node")),
+                "launcher")
+
+
+def run_stack(args: list[str], extra: list[str] | None = None,
+              name_of: Callable[[psutil.Process], str] = _node_name,
+              startup_s: float | None = None, prefix: str = "stack_bench_",
+              ) -> tuple[Path, dict[str, dict[str, float]]]:
+    """Run the launcher as a process (``run *args --out ... *extra``); sample every process
+    of its tree every 0.2 s meanwhile.
+
+    Returns the run folder and, per process (``name_of``), its CPU share over its life
+    (``cpu_percent``, % of one core), its peak RSS (``peak_rss_MiB``) and, with
+    ``startup_s`` [s], its CPU share from that long after it started
+    (``steady_cpu_percent``; None when it lived shorter).
+    """
+    out = Path(tempfile.mkdtemp(prefix=prefix)) / "run"
     proc = subprocess.Popen([sys.executable, "-m", "launch_scripts.launcher", "run", *args,
-                             "--out", str(out), "--quiet", "--no-report"], env=_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--out", str(out), "--quiet", "--no-report", *(extra or [])],
+                            env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
     launcher = psutil.Process(proc.pid)
     stats: dict[int, dict[str, Any]] = {}
     while proc.poll() is None:
@@ -81,33 +99,45 @@ def run_stack(args: list[str]) -> tuple[Path, dict[str, dict[str, float]]]:
         for p in procs:
             try:
                 with p.oneshot():
-                    cmd = p.cmdline()
-                    name = next((c.rsplit(".", 1)[-1] for c in cmd if c.endswith("_node")),
-                                "launcher")
-                    s = stats.setdefault(p.pid, {"name": name, "rss": 0, "t0": time.monotonic()})
+                    s = stats.setdefault(p.pid, {"name": name_of(p), "rss": 0,
+                                                 "t0": time.monotonic()})
                     s["rss"] = max(s["rss"], p.memory_info().rss)
                     ct = p.cpu_times()
                     s["cpu"] = ct.user + ct.system
                     s["t1"] = time.monotonic()
+                    if startup_s is not None and "steady_t0" not in s and \
+                            s["t1"] - s["t0"] >= startup_s:
+                        s["steady_t0"], s["steady_cpu0"] = s["t1"], s["cpu"]
             except (psutil.NoSuchProcess, psutil.AccessDenied):
                 continue
         time.sleep(0.2)
     _, err = proc.communicate()
     if proc.returncode != 0:
         raise RuntimeError(f"launcher failed: {err}")
-    per = {s["name"]: {"cpu_percent": 100 * s.get("cpu", 0) / max(s["t1"] - s["t0"], 1e-9),
-                       "peak_rss_MiB": s["rss"] / 2**20} for s in stats.values()}
+    per: dict[str, dict[str, Any]] = {}
+    for s in stats.values():
+        row = per[s["name"]] = {
+            "cpu_percent": 100 * s.get("cpu", 0) / max(s["t1"] - s["t0"], 1e-9)}
+        if startup_s is not None:
+            row["steady_cpu_percent"] = 100 * (s["cpu"] - s["steady_cpu0"]) / max(
+                s["t1"] - s["steady_t0"], 1e-9) if "steady_t0" in s else None
+        row["peak_rss_MiB"] = s["rss"] / 2**20
     return out, per
 
 
-def lockstep(duration_s: float) -> dict[str, Any]:
-    out, per = run_stack(["paper", "--duration", str(duration_s)])
+def lockstep_rate(out: Path, duration_s: float) -> dict[str, float]:
+    """Samples, wall time [s] and samples per wall second of a 100 Hz lockstep run, from
+    the plant log's start and completion times."""
     times = {m.group(2): float(m.group(1))
              for m in LOG_TIME.finditer((out / "logs" / "plant.log").read_text())}
     wall = times["lockstep run complete"] - times["plant started"]
     samples = round(duration_s * 100) + 1
-    return {"samples": samples, "wall_s": wall, "samples_per_s": samples / wall,
-            "processes": per}
+    return {"samples": samples, "wall_s": wall, "samples_per_s": samples / wall}
+
+
+def lockstep(duration_s: float) -> dict[str, Any]:
+    out, per = run_stack(["paper", "--duration", str(duration_s)])
+    return {**lockstep_rate(out, duration_s), "processes": per}
 
 
 def _start_probes(duration_s: float) -> list[tuple[subprocess.Popen, Path]]:

@@ -23,12 +23,7 @@ import datetime as dt
 import json
 import os
 import platform
-import re
 import socket
-import subprocess
-import sys
-import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -39,11 +34,11 @@ from attitude_common import cdr
 from attitude_common import interfaces as itf
 from attitude_common.stall_probe import overlaps
 from attitude_log.reader import read_bag
-from bench.stack_bench import _env, _start_probes, _stop_probes
+from bench import stack_bench as sb
+from bench.stack_bench import _start_probes, _stop_probes
 
 RESULTS = Path(__file__).parent / "results"
 STARTUP_S = 8.0   # steady CPU: counted from this long after a process started [s]
-LOG_TIME = re.compile(r"\[(\d+\.\d+)\] \[plant\]: (plant started|lockstep run complete)")
 
 
 def _free_port() -> int:
@@ -65,54 +60,18 @@ def _name(p: psutil.Process) -> str:
 
 def run_stack(args: list[str], view: bool) -> tuple[Path, dict[str, dict[str, float]]]:
     """The launcher as a process (``--view`` on free ports when ``view``); each process's
-    CPU share [% of one core] and peak RSS [MiB] over its lifetime, sampled every 0.2 s."""
-    out = Path(tempfile.mkdtemp(prefix="view_bench_")) / "run"
+    CPU share [% of one core] over its lifetime and from STARTUP_S on, and its peak RSS
+    [MiB] (``stack_bench.run_stack``)."""
     extra = ["--view", "--view-grpc-port", str(_free_port()), "--view-web-port",
              str(_free_port())] if view else []
-    proc = subprocess.Popen([sys.executable, "-m", "launch_scripts.launcher", "run", *args,
-                             "--out", str(out), "--quiet", "--no-report", *extra],
-                            env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    launcher = psutil.Process(proc.pid)
-    stats: dict[int, dict[str, Any]] = {}
-    while proc.poll() is None:
-        try:
-            procs = [launcher, *launcher.children(recursive=True)]
-        except psutil.NoSuchProcess:
-            break
-        for p in procs:
-            try:
-                with p.oneshot():
-                    s = stats.setdefault(p.pid, {"name": _name(p), "rss": 0,
-                                                 "t0": time.monotonic()})
-                    s["rss"] = max(s["rss"], p.memory_info().rss)
-                    ct = p.cpu_times()
-                    s["cpu"] = ct.user + ct.system
-                    s["t1"] = time.monotonic()
-                    if "steady_t0" not in s and s["t1"] - s["t0"] >= STARTUP_S:
-                        s["steady_t0"], s["steady_cpu0"] = s["t1"], s["cpu"]
-            except (psutil.NoSuchProcess, psutil.AccessDenied):
-                continue
-        time.sleep(0.2)
-    _, err = proc.communicate()
-    if proc.returncode != 0:
-        raise RuntimeError(f"launcher failed: {err}")
-    per = {s["name"]: {"cpu_percent": 100 * s.get("cpu", 0) / max(s["t1"] - s["t0"], 1e-9),
-                       "steady_cpu_percent": 100 * (s["cpu"] - s["steady_cpu0"]) / max(
-                           s["t1"] - s["steady_t0"], 1e-9) if "steady_t0" in s else None,
-                       "peak_rss_MiB": s["rss"] / 2**20} for s in stats.values()}
-    return out, per
+    return sb.run_stack(args, extra, name_of=_name, startup_s=STARTUP_S,
+                        prefix="view_bench_")
 
 
 def lockstep(duration_s: float, view: bool) -> dict[str, Any]:
     """Samples per wall second of the paper scenario in lockstep (plant log times)."""
     out, per = run_stack(["paper", "--duration", str(duration_s)], view)
-    times = {m.group(2): float(m.group(1))
-             for m in LOG_TIME.finditer((out / "logs" / "plant.log").read_text())}
-    wall = times["lockstep run complete"] - times["plant started"]
-    samples = round(duration_s * 100) + 1
-    return {"view": view, "samples": samples, "wall_s": wall,
-            "samples_per_s": samples / wall, "processes": per}
+    return {"view": view, **sb.lockstep_rate(out, duration_s), "processes": per}
 
 
 def realtime(duration_s: float, view: bool) -> dict[str, Any]:

@@ -28,6 +28,7 @@ import pytest
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_view.servers import stop_server
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"   # test/artifacts (gitignored)
 VIEW_ENTITIES = ("/world/body", "/world/reference", "/e", "/e_norm", "/e_f", "/theta/hat",
@@ -334,12 +335,7 @@ def chromium(profile: Path) -> Iterator[str]:
         port, path = active.read_text().split()[:2]
         yield f"ws://127.0.0.1:{port}{path}"
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_server(proc, timeout_s=10.0)
 
 
 async def watch_in_browser(devtools: str, url: str, work: Path) -> dict[str, Any]:
