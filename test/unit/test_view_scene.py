@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rrd_util import rrd_rows
 
 from attitude_common import cdr
 from attitude_common.mrp import mrp_to_dcm, mrp_to_quat
@@ -57,16 +58,6 @@ def test_check_topics_names_the_unknown_one() -> None:
     assert sc.check_topics(["/attitude", "/attitude"]) == ("/attitude",)
 
 
-def _rows(path: Path) -> dict[str, int]:
-    from rerun.chunk import RrdReader
-
-    rows: dict[str, int] = {}
-    for chunk in RrdReader(path).stream():
-        if not chunk.is_static:
-            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
-    return rows
-
-
 def _feed(scene: sc.Scene, n: int, saturate_from: int) -> None:
     for i in range(n):
         t = i * 10_000_000
@@ -94,7 +85,7 @@ def test_scene_logs_each_entity_at_the_display_rate(tmp_path: Path) -> None:
     _feed(scene, 200, saturate_from=150)   # 2 s at 100 Hz: 20 samples per topic shown
     rec.flush()
     rec.disconnect()
-    rows = _rows(path)
+    rows = rrd_rows(path)
     for entity in ("/world/body", "/world/reference", "/tau/cmd", "/e", "/e_norm", "/e_f",
                    "/theta/hat", "/theta/true", "/counters/controller", "/counters/status",
                    "/hil/rejected", "/hil/rtt_ms", "/hil/stale"):
@@ -115,7 +106,7 @@ def test_scene_without_truth_logs_no_true_theta(tmp_path: Path) -> None:
     _feed(scene, 10, saturate_from=10)
     rec.flush()
     rec.disconnect()
-    rows = _rows(path)
+    rows = rrd_rows(path)
     assert "/theta/true" not in rows and "/tau/saturated" not in rows
     assert rows["/theta/hat"] == 3          # at 0, 0.04 and 0.07 s: slots every 1/30 s
     with pytest.raises(sc.SceneError, match="theta_true"):
