@@ -33,14 +33,37 @@ THRESHOLDS: tuple[float, ...] = (1e-2, 1e-3)
 
 
 def metric_names() -> tuple[str, ...]:
-    """The names ``ErrorMetrics.result`` returns, in order."""
+    """The metric names, in the order ``ErrorMetrics.result`` returns them.
+
+    Returns
+    -------
+    tuple of str
+        Names as in summary.json; each ends in its unit (``_s``, ``_N_m``...) unless
+        dimensionless.
+    """
     return ("e_norm_final", "e_rms", *(f"time_e_below_{thr:g}_s" for thr in THRESHOLDS),
             "torque_norm_max_N_m", "torque_effort_N2_m2_s")
 
 
 def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | None:
-    """First time after which ``norm`` stays below ``threshold`` [s]; None if it never does
-    (``t`` [s] and ``norm`` (n,) of one run; ``error_metrics`` gives the same value)."""
+    """When a run's ``norm`` has settled below ``threshold``, by the same rule as
+    ``error_metrics`` (so both give the same value).
+
+    Parameters
+    ----------
+    t : ndarray (n,)
+        Sample times [s], increasing.
+    norm : ndarray (n,)
+        The norm (|e| [-], or any other) at those times.
+    threshold : float
+        The bound, in ``norm``'s unit.
+
+    Returns
+    -------
+    float or None
+        The first sample time [s] after which ``norm`` stays below ``threshold`` (the first
+        sample's time if it never reaches it); None if the last sample is not below.
+    """
     acc = ErrorMetrics(1, (threshold,))
     norm = np.asarray(norm, dtype=float)
     acc.update(np.asarray(t, dtype=float), norm[:, None], np.zeros((len(norm), 1)))
@@ -146,7 +169,14 @@ class ErrorMetrics:
         self.count += r
 
     def result(self) -> dict[str, np.ndarray]:
-        """Per metric name (``metric_names()``), an array over the runs."""
+        """The metrics of every run so far.
+
+        Returns
+        -------
+        dict of str to ndarray (n_runs,)
+            Metric name (``metric_names()``, units in the names) -> value per run; NaN for
+            a settle time not reached and for a run with no sample.
+        """
         n = np.where(self.count > 0, self.count, 1)
         out: dict[str, np.ndarray] = {
             "e_norm_final": self.e_final.copy(),
@@ -160,7 +190,19 @@ class ErrorMetrics:
         return out
 
     def run_result(self, j: int) -> dict[str, float | None]:
-        """The metrics of run ``j`` as plain floats (None for a settle time never reached)."""
+        """The metrics of one run, as a summary.json or manifest line holds them.
+
+        Parameters
+        ----------
+        j : int
+            Run (column) index, 0 <= j < n_runs.
+
+        Returns
+        -------
+        dict of str to float or None
+            Metric name -> value in the unit its name says; None for a settle time never
+            reached.
+        """
         res = self.result()
         out: dict[str, float | None] = {}
         for name, arr in res.items():

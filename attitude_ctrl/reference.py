@@ -41,7 +41,16 @@ class TrajectoryBoundError(ValueError):
 
 @dataclass(frozen=True, eq=False)
 class ReferenceSample:
-    """q_d (MRP, dimensionless) and its time derivatives [1/s, 1/s², 1/s³], each (3,)."""
+    """The desired attitude at one time, with the three derivatives the controller needs
+    (ω_d, ω̇_d and ω̈_d follow from them, eq. 15).
+
+    Attributes
+    ----------
+    q_d : ndarray (3,)
+        Desired MRP σ_DN [-].
+    q_d_dot, q_d_ddot, q_d_dddot : ndarray (3,)
+        Its first, second and third time derivatives [1/s, 1/s², 1/s³].
+    """
 
     q_d: np.ndarray
     q_d_dot: np.ndarray
@@ -49,7 +58,13 @@ class ReferenceSample:
     q_d_dddot: np.ndarray
 
     def is_finite(self) -> bool:
-        """True when every component of every derivative is finite."""
+        """Whether the sample can be used: every component of q_d and of every derivative
+        finite (a node refuses a non-finite reference rather than act on it).
+
+        Returns
+        -------
+        bool
+        """
         return bool(
             np.isfinite(self.q_d).all()
             and np.isfinite(self.q_d_dot).all()
@@ -62,11 +77,34 @@ class Trajectory(Protocol):
     """Anything with a closed-form sample and an MRP-norm bound over a run."""
 
     def sample(self, t_s: float) -> ReferenceSample:
-        """q_d and derivatives at time t_s [s]."""
+        """The reference at one time, in closed form (no integration, any order of calls).
+
+        Parameters
+        ----------
+        t_s : float
+            Time since the run's start [s].
+
+        Returns
+        -------
+        ReferenceSample
+            q_d [-] and its first three derivatives [1/s, 1/s², 1/s³].
+        """
         ...
 
     def max_mrp_norm(self, duration_s: float) -> float:
-        """Largest |q_d(t)| for t in [0, duration_s]."""
+        """How close the run comes to the MRP singularity, checked before a run starts.
+
+        Parameters
+        ----------
+        duration_s : float
+            Length of the run [s], >= 0.
+
+        Returns
+        -------
+        float
+            The largest |q_d(t)| [-] for t in [0, duration_s] (inf: it reaches the
+            singularity).
+        """
         ...
 
 
@@ -104,6 +142,16 @@ class PaperTrajectory:
 
     k̂_d = [sin c cos ωt, sin c sin ωt, cos c] with cone half-angle c = 30° (so
     k̂_d = ½[cos 0.2t, sin 0.2t, √3]), rate ω = 0.2 rad/s and φ_d = π rad (|q_d| = 1).
+    The defaults are the paper's; ValueError names a non-finite parameter.
+
+    Parameters
+    ----------
+    rate_rad_s : float
+        Cone rate ω [rad/s].
+    eigenangle_rad : float
+        φ_d [rad], in (−2π, 2π); |q_d| = |tan(φ_d/4)|.
+    cone_half_angle_rad : float
+        Angle c of k̂_d from the z axis [rad].
     """
 
     rate_rad_s: float = 0.2  #: cone rate ω [rad/s]
@@ -118,7 +166,7 @@ class PaperTrajectory:
             raise ValueError("eigenangle_rad: must lie in (-2π, 2π) (MRP singular at ±2π)")
 
     def sample(self, t_s: float) -> ReferenceSample:
-        """q_d and derivatives at t_s [s]."""
+        """q_d [-] and derivatives at t_s [s] (``Trajectory.sample``)."""
         g = math.tan(self.eigenangle_rad / 4.0)
         w = self.rate_rad_s
         r = g * math.sin(self.cone_half_angle_rad)
@@ -133,13 +181,19 @@ class PaperTrajectory:
         )
 
     def max_mrp_norm(self, duration_s: float) -> float:
-        """|q_d| = |tan(φ_d/4)| for all t."""
+        """|q_d| = |tan(φ_d/4)| [-] for all t (``Trajectory.max_mrp_norm``)."""
         return abs(math.tan(self.eigenangle_rad / 4.0))
 
 
 @dataclass(frozen=True)
 class HoldTrajectory:
-    """Hold a fixed attitude σ_hold (all derivatives zero)."""
+    """Hold a fixed attitude σ_hold (all derivatives zero): a regulation run.
+
+    Parameters
+    ----------
+    sigma_hold : 3 floats
+        The MRP to hold [-], finite.
+    """
 
     sigma_hold: tuple[float, float, float] = (0.0, 0.0, 0.0)  #: MRP to hold
 
@@ -147,12 +201,12 @@ class HoldTrajectory:
         object.__setattr__(self, "sigma_hold", _finite_vec3(self.sigma_hold, "sigma_hold"))
 
     def sample(self, t_s: float) -> ReferenceSample:
-        """Constant q_d, zero derivatives."""
+        """Constant q_d [-], zero derivatives, at any t_s [s] (``Trajectory.sample``)."""
         z = np.zeros(3)
         return ReferenceSample(np.array(self.sigma_hold), z, z.copy(), z.copy())
 
     def max_mrp_norm(self, duration_s: float) -> float:
-        """|σ_hold|."""
+        """|σ_hold| [-] (``Trajectory.max_mrp_norm``)."""
         return float(np.linalg.norm(self.sigma_hold))
 
 
@@ -160,7 +214,19 @@ def septic_profile(tau: float) -> tuple[float, float, float, float]:
     """Rest-to-rest profile s(τ) = 35τ⁴ − 84τ⁵ + 70τ⁶ − 20τ⁷ and ds/dτ, d²s/dτ², d³s/dτ³.
 
     s(0) = 0, s(1) = 1, the first three derivatives vanish at both ends, s is monotone on
-    [0, 1]; outside [0, 1] it is held (0 before, 1 after), so it is C³ everywhere.
+    [0, 1]; outside [0, 1] it is held (0 before, 1 after), so it is C³ everywhere: the
+    slew's q⃛_d, which the controller uses, has no jump.
+
+    Parameters
+    ----------
+    tau : float
+        Normalized time [-] (0 at the start of the profile, 1 at its end).
+
+    Returns
+    -------
+    (s, ds, d2s, d3s) : 4 floats
+        s [-] and its derivatives with respect to τ [-]; divide by T, T², T³ for time
+        derivatives of a profile lasting T [s].
     """
     if tau <= 0.0:
         return 0.0, 0.0, 0.0, 0.0
@@ -204,7 +270,7 @@ class _AxisRotationTrajectory:
         raise NotImplementedError
 
     def sample(self, t_s: float) -> ReferenceSample:
-        """q_d and derivatives at t_s [s]."""
+        """q_d [-] and derivatives at t_s [s] (``Trajectory.sample``)."""
         phi, p1, p2, p3 = self._phi(t_s)
         a = self._axis
         c = math.cos(0.5 * phi)
@@ -230,7 +296,8 @@ class _AxisRotationTrajectory:
         )
 
     def max_mrp_norm(self, duration_s: float) -> float:
-        """Exact max |q_d| over [0, duration_s]: |σ|² = (1 − w)/(1 + w), w = R cos(φ/2 − δ)."""
+        """Exact max |q_d| [-] over [0, duration_s] [s] (``Trajectory.max_mrp_norm``):
+        |σ|² = (1 − w)/(1 + w), w = R cos(φ/2 − δ)."""
         lo, hi = self._phi_range(duration_s)
         x0, x1 = 0.5 * lo, 0.5 * hi
         # Is there an x in [x0, x1] with x − δ ≡ π (mod 2π)? Then min w = −R.
@@ -250,6 +317,19 @@ class SlewTrajectory(_AxisRotationTrajectory):
     φ(t) = angle_rad · s((t − start_s)/duration_s) with the septic profile: q_d is held at
     σ_start before start_s and at the final attitude after start_s + duration_s, and q̇_d,
     q̈_d, q⃛_d are continuous and zero at both ends. ``axis`` is in the start frame.
+
+    Parameters
+    ----------
+    axis : 3 floats
+        Rotation axis â in the start frame [-], non-zero (normalized here).
+    angle_rad : float
+        Slew angle [rad].
+    start_s : float
+        When the slew begins [s].
+    duration_s : float
+        How long it lasts [s], > 0.
+    sigma_start : 3 floats
+        Start attitude σ_start [-].
     """
 
     def __init__(
@@ -290,6 +370,17 @@ class SpinTrajectory(_AxisRotationTrajectory):
 
     |q_d| grows without bound as the accumulated rotation nears 360°: use
     ``max_mrp_norm`` / ``make_trajectory`` to keep the run short enough.
+
+    Parameters
+    ----------
+    axis : 3 floats
+        Spin axis in the start frame [-], non-zero (normalized here).
+    rate_rad_s : float
+        Spin rate [rad/s].
+    angle0_rad : float
+        Rotation already applied at t = 0 [rad].
+    sigma0 : 3 floats
+        Start attitude [-].
     """
 
     def __init__(
@@ -388,7 +479,19 @@ def make_trajectory(
 
 
 def trajectory_parameter_names(name: str) -> tuple[str, ...]:
-    """The parameters that trajectory ``name`` accepts (ValueError for an unknown name)."""
+    """The parameters a trajectory accepts: what a scenario's ``reference.params`` may set
+    and a campaign may disperse.
+
+    Parameters
+    ----------
+    name : str
+        A trajectory name (``TRAJECTORY_NAMES``); ValueError for an unknown one.
+
+    Returns
+    -------
+    tuple of str
+        Parameter names, each ending in its unit (``_s``, ``_rad``, ``_rad_s``; MRPs [-]).
+    """
     if name not in _TRAJECTORIES:
         raise ValueError(f"trajectory: unknown name {name!r} (known: {', '.join(_TRAJECTORIES)})")
     return _TRAJECTORIES[name].params
@@ -408,6 +511,13 @@ class LeadSchedule:
     stamp is published once; a repeated tick (the plant's last-resort repeat of an unanswered
     first tick) gets its whole window again, since those references may have been lost.
     Stamps are integers [ns]; the grid starts at 0, as the plant's sample stamps do.
+
+    Parameters
+    ----------
+    period_ns : int
+        Sample period [ns], > 0 (the plant's).
+    lead_ns : int
+        How far ahead of a tick references are published [ns], >= 0.
     """
 
     def __init__(self, period_ns: int, lead_ns: int) -> None:
@@ -421,12 +531,25 @@ class LeadSchedule:
         self.last_tick_ns: int | None = None
 
     def reset(self) -> None:
+        """Nothing published yet (a new run)."""
         self.next_k = 0
         self.last_tick_ns = None
 
     def due(self, tick_ns: int) -> list[int]:
-        """The stamps [ns] to publish at this tick; raises OffGridTickError (state untouched)
-        for a tick off the sample grid."""
+        """The stamps to publish at a clock tick.
+
+        Parameters
+        ----------
+        tick_ns : int
+            The tick's sim time [ns]; a whole number of periods, else OffGridTickError
+            (state untouched).
+
+        Returns
+        -------
+        list of int
+            Sample stamps [ns], increasing: those in (already published, tick + lead], or
+            the tick's whole window again for a repeated tick.
+        """
         if tick_ns < 0 or tick_ns % self.period_ns:
             raise OffGridTickError(
                 f"clock tick {tick_ns} ns is not a multiple of the sample period "

@@ -106,7 +106,12 @@ class LinkWatch:
         self.n_outages = 0
 
     def frame(self, rx_ns: int) -> bool:
-        """A good device sample arrived at ``rx_ns`` [ns] (monotonic clock).
+        """A good device sample arrived: the link is live again.
+
+        Parameters
+        ----------
+        rx_ns : int
+            Its reception time [ns] (the monotonic clock ``check`` is given).
 
         Returns
         -------

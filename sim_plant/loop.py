@@ -93,8 +93,25 @@ class LoopParams:
     def from_seconds(cls, rate_hz: float, delay_samples: int = 0,
                      torque_timeout_s: float | None = None,
                      duration_s: float = 0.0) -> LoopParams:
-        """From a rate [Hz], a timeout [s] (None: none) and a duration [s] (0: forever),
-        rounded to whole nanoseconds as every node does (``round(1e9 / rate_hz)``)."""
+        """The parameters as nodes and scenarios give them, rounded to whole nanoseconds as
+        every node does (``round(1e9 / rate_hz)``), so that all loops share one grid.
+
+        Parameters
+        ----------
+        rate_hz : float
+            Sample rate [Hz], > 0.
+        delay_samples : int
+            Transport delay [samples], >= 0.
+        torque_timeout_s : float or None
+            How long a command acts at most [s]; None: no timeout.
+        duration_s : float
+            Integrated time after which the loop is done [s]; 0: never.
+
+        Returns
+        -------
+        LoopParams
+            The same loop in integer nanoseconds.
+        """
         if not rate_hz > 0.0:
             raise ValueError(f"rate_hz: must be > 0 (got {rate_hz!r})")
         return cls(period_ns=round(1e9 / rate_hz), delay_samples=int(delay_samples),
@@ -357,6 +374,12 @@ class LoopExecutive:
         return d > 0 and t_ns is not None and start_ns is not None and t_ns - start_ns >= d
 
     def telemetry(self) -> LoopTelemetry:
-        """The counters and bookkeeping now."""
+        """The counters and bookkeeping now (for status messages and run statistics).
+
+        Returns
+        -------
+        LoopTelemetry
+            A frozen snapshot: sample count [-], integrated time [ns], the counters [-].
+        """
         return LoopTelemetry(self.k, self.t_ns, self.n_expired, self.n_uncommanded,
                              self.n_held, self.n_commands)
