@@ -23,7 +23,14 @@ import yaml
 from attitude_common import msg_types
 from attitude_log.reader import bag_files, open_ros2_mcap, read_metadata
 from attitude_log.salvage import MCAP_MAGIC, decompress, scan_mcap
-from attitude_log.schema import METADATA_FILE, BagError
+from attitude_log.schema import (
+    METADATA_FILE,
+    TIMELINE_KEY,
+    TIMELINE_RECEPTION,
+    TIMELINE_SIM,
+    TIMELINES,
+    BagError,
+)
 
 CDR_HEADER_BYTES = 4     # encapsulation header before the CDR payload
 _CDR_LE = 0x01           # encapsulation id low byte: CDR little endian
@@ -183,8 +190,8 @@ class LogSummary:
     complete: bool
     topics: dict[str, TopicInfo]
     message_count: int
-    start_ns: int                   # first log time [ns since epoch]
-    end_ns: int                     # last log time [ns since epoch]
+    start_ns: int                   # first log time [ns on the log's timeline]
+    end_ns: int                     # last log time [ns on the log's timeline]
     sim_start_ns: int | None = None  # sim/ROS time span from /clock or header stamps [ns]
     sim_end_ns: int | None = None
     sim_source: str = ""            # the topic the sim-time span comes from
@@ -194,6 +201,14 @@ class LogSummary:
     # {"sequence_gaps": {topic: n}, "missed_at_start": {topic: n}, "messages_lost": {topic: n}};
     # empty when nothing is
     missing: dict[str, dict[str, int]] = field(default_factory=dict)
+    # what log times are (schema.TIMELINES): sim_time (lockstep: the header stamps) or
+    # reception (wall clock); a log that does not say is from before the record: reception
+    timeline: str = TIMELINE_RECEPTION
+
+    @property
+    def sim_timeline(self) -> bool:
+        """True when log times are sim time (a lockstep log since the timeline record)."""
+        return self.timeline == TIMELINE_SIM
 
     @property
     def cut_off(self) -> bool:
@@ -221,6 +236,7 @@ class LogSummary:
             "problem": self.problem, "missing": self.missing,
             "files": self.files, "message_count": self.message_count,
             "duration_s": self.duration_s, "start_ns": self.start_ns, "end_ns": self.end_ns,
+            "log_time": self.timeline,
             "sim_time_s": None if self.sim_start_ns is None else
             [self.sim_start_ns * 1e-9, (self.sim_end_ns or 0) * 1e-9],
             "sim_time_source": self.sim_source,
@@ -420,6 +436,7 @@ def _summary_of(paths: LogPaths) -> LogSummary:
     files = []
     start, end = None, None
     sim: list[tuple[int, int, str]] = []
+    timelines: set[str] = set()
     for file in paths.files():
         files.append(file.name)
         with open(file, "rb") as stream:
@@ -438,12 +455,17 @@ def _summary_of(paths: LogPaths) -> LogSummary:
                                                                       stats.message_end_time)
             try:
                 _topic_spans(reader, summary, topics, sim)
+                timelines.update(_timeline_records(reader, summary))
             except Exception as exc:  # mcap raises several types for a damaged chunk
                 raise LogError(f"{file} is damaged: {exc}") from None
     summ = LogSummary(paths, True, topics, sum(t.count for t in topics.values()),
                       start or 0, end or 0, files=files)
     if paths.has_metadata:
-        summ.missing = recording_gaps(read_metadata(paths.bag_dir))
+        meta = read_metadata(paths.bag_dir)
+        said = (meta.get("custom_data") or {}).get(TIMELINE_KEY)
+        if said is not None:
+            timelines = {str(said)}
+        summ.missing = recording_gaps(meta)
         if summ.missing:
             summ.complete = False
             summ.problem = "messages never recorded: " + "; ".join(
@@ -453,7 +475,28 @@ def _summary_of(paths: LogPaths) -> LogSummary:
         clock = [s for s in sim if s[2] == "/clock"]
         lo, hi, src = (clock or sim)[0]
         summ.sim_start_ns, summ.sim_end_ns, summ.sim_source = lo, hi, src
+    summ.timeline = _one_timeline(timelines, paths)
     return summ
+
+
+def _timeline_records(reader: Any, summary: Any) -> set[str]:
+    """The timeline(s) the file's ``TIMELINE_KEY`` metadata records name (via the summary's
+    metadata index: no scan)."""
+    if not any(ix.name == TIMELINE_KEY for ix in summary.metadata_indexes):
+        return set()
+    return {str(m.metadata.get("log_time")) for m in reader.iter_metadata()
+            if m.name == TIMELINE_KEY}
+
+
+def _one_timeline(said: set[str], paths: LogPaths) -> str:
+    """The log's timeline from what its files and metadata.yaml say (nothing: reception,
+    the only timeline before the record); LogError for an unknown or mixed one."""
+    if not said:
+        return TIMELINE_RECEPTION
+    if len(said) > 1 or not said <= set(TIMELINES):
+        raise LogError(f"{paths.where}: {TIMELINE_KEY} says {sorted(said)}; expected one of "
+                       f"{list(TIMELINES)}")
+    return said.pop()
 
 
 def recording_gaps(metadata: dict[str, Any]) -> dict[str, dict[str, int]]:
@@ -528,6 +571,7 @@ def _scan_summary(paths: LogPaths, problem: str) -> LogSummary:
     """Info of a cut-off log: a full tolerant scan of its MCAP files (what recover saves)."""
     topics: dict[str, TopicInfo] = {}
     sim: dict[str, list[int]] = {}
+    timelines: set[str] = set()
     files = []
     for file in paths.mcap_files:
         files.append(file.name)
@@ -535,6 +579,8 @@ def _scan_summary(paths: LogPaths, problem: str) -> LogSummary:
             scan = scan_mcap(file)
         except BagError as exc:
             raise LogError(str(exc)) from None
+        if TIMELINE_KEY in scan.metadata:
+            timelines.add(str(scan.metadata[TIMELINE_KEY].get("log_time")))
         for m in scan.messages:
             ch = scan.channels.get(m.channel_id)
             if ch is None:
@@ -559,6 +605,7 @@ def _scan_summary(paths: LogPaths, problem: str) -> LogSummary:
     if sim:
         src = "/clock" if "/clock" in sim else sorted(sim)[0]
         out.sim_start_ns, out.sim_end_ns, out.sim_source = sim[src][0], sim[src][1], src
+    out.timeline = _one_timeline(timelines, paths)
     return out
 
 

@@ -2,8 +2,12 @@
 
 Thin node over ``attitude_log.writer.BagWriter``: one raw (CDR bytes) subscription per topic of
 ``attitude_common.interfaces`` (all of ``RECORDED_TOPICS`` by default, ``/clock`` included), each
-message written with the middleware's reception time (system clock) as log time and the
-publisher's source timestamp as publish time.
+message written with the publisher's source timestamp as publish time and, as log time, its
+place on the run's timeline: under ``use_sim_time`` (lockstep) sim time, the message's own
+header stamp (``/clock``'s clock), as ``ros2 bag record --use-sim-time`` puts messages on
+sim time but exact rather than at the recorder's last /clock tick; otherwise the
+middleware's reception time (system clock). Log times never decrease per topic. Chunks span
+at most ``chunk_span_s`` of log time, so a cut-off file loses at most that to any reader.
 
 One loop, no timers: every ``poll_period_s`` it takes everything queued, then flushes once the
 oldest message not yet on disk was received ``flush_period_s`` ago, and after each flush
@@ -47,7 +51,14 @@ from attitude_common.msg_types import message_class
 from attitude_common.shutdown import install_stop_handlers
 from attitude_log.columns import stamp_ns
 from attitude_log.ledger import DurableWatermark, SequenceGaps
-from attitude_log.schema import COMPRESSIONS, BagError, qos_dict
+from attitude_log.schema import (
+    COMPRESSIONS,
+    TIMELINE_RECEPTION,
+    TIMELINE_SIM,
+    BagError,
+    message_definition_text,
+    qos_dict,
+)
 from attitude_log.writer import BagWriter, check_output_dir
 
 if TYPE_CHECKING:
@@ -62,6 +73,7 @@ DRAIN_IDLE_S = 0.5       # the drain ends once no message arrived for this long 
 SPIN_TIMEOUT_S = 0.1     # wait per executor turn [s]; bounds the reaction time to a signal
 STATUS_HEARTBEAT_S = 1.0  # /recorder/status also goes out this often with nothing to flush [s]
 HEALTH_KEY = "attitude_stack.recording"  # metadata.yaml custom_data key (JSON text)
+LOG_TIME_CHOICES = ("auto", "reception")  # auto: sim time under use_sim_time, else reception
 
 
 @dataclass(frozen=True)
@@ -75,6 +87,8 @@ class RecorderConfig:
     compression: str                 # MCAP chunk compression: zstd | lz4 | none
     queue_depth: int                 # subscription history depth [messages]; 0 = topic's own
     poll_period_s: float = 0.0       # least time between two drains of the queues [s]
+    chunk_span_s: float = 0.25       # most log time one chunk spans [s]; 0 = no bound
+    log_time: str = "auto"           # LOG_TIME_CHOICES
 
 
 def param_specs() -> tuple[Any, ...]:
@@ -94,6 +108,14 @@ def param_specs() -> tuple[Any, ...]:
                   low=0.0, high=1.0),
         ParamSpec("chunk_size_bytes", 1024 * 1024, "uncompressed MCAP chunk size that closes "
                   "a chunk before the flush period ends", "bytes", low=1024, high=2**30),
+        ParamSpec("chunk_span_s", 0.25, "most log time one MCAP chunk spans [s of log time: "
+                  "sim time in a lockstep log]: a file cut at any byte loses at most one "
+                  "chunk to a streaming reader; 0: no bound (chunks close only by size and "
+                  "flushes); in [0, 60]", "s", low=0.0, high=60.0),
+        ParamSpec("log_time", "auto", "what a message's MCAP log time is: auto = under "
+                  "use_sim_time its header stamp (sim time [ns], /clock's own clock), else "
+                  "the middleware's reception time [ns since the Unix epoch]; reception = "
+                  "always the reception time", choices=LOG_TIME_CHOICES),
         ParamSpec("compression", "zstd", "MCAP chunk compression", choices=COMPRESSIONS),
         ParamSpec("queue_depth", 0, "history depth of each subscription; 0 uses the topic's "
                   "own depth from attitude_common.interfaces", "messages", low=0, high=1_000_000),
@@ -142,10 +164,31 @@ def config_from_values(values: Mapping[str, Any]) -> RecorderConfig:
     compression = str(values["compression"])
     if compression not in COMPRESSIONS:
         raise NodeConfigError(f"compression: {compression!r} is not one of {COMPRESSIONS}")
+    span = float(values.get("chunk_span_s", 0.25))
+    if not 0.0 <= span <= 60.0:
+        raise NodeConfigError(f"chunk_span_s: {span} s is not in [0, 60] s")
+    log_time = str(values.get("log_time", "auto"))
+    if log_time not in LOG_TIME_CHOICES:
+        raise NodeConfigError(f"log_time: {log_time!r} is not one of {LOG_TIME_CHOICES}")
     return RecorderConfig(output_dir=output_dir, topics=tuple(topics), flush_period_s=flush,
                           chunk_size_bytes=int(values["chunk_size_bytes"]),
                           compression=compression, queue_depth=int(values["queue_depth"]),
-                          poll_period_s=poll)
+                          poll_period_s=poll, chunk_span_s=span, log_time=log_time)
+
+
+def timeline_of(config: RecorderConfig, use_sim_time: bool) -> str:
+    """The log's timeline (``schema.TIMELINES``): sim time when ``log_time`` is auto and the
+    node runs on /clock (lockstep), the reception time otherwise."""
+    return TIMELINE_SIM if config.log_time == "auto" and use_sim_time else TIMELINE_RECEPTION
+
+
+def stamped_topics(topics: Sequence[TopicSpec]) -> frozenset[str]:
+    """The topics whose type starts with a ``builtin_interfaces/Time`` (a Header, or
+    /clock's Clock): their log time on the sim timeline is that stamp."""
+    from attitude_log.columns import has_leading_stamp
+
+    return frozenset(s.name for s in topics
+                     if has_leading_stamp(message_definition_text(s.type)))
 
 
 def offered_qos(profile: QoSProfile) -> dict[str, Any]:
@@ -175,8 +218,13 @@ class Recorder:
         self.node = node
         self.config = config
         self.writer = writer
-        # Log times are wall-clock reception times, whatever use_sim_time says.
         self._system_clock = Clock(clock_type=ClockType.SYSTEM_TIME)
+        # sim timeline: the stamp of every stamped topic, the newest sim time seen for any
+        # other (0, the sim epoch, before the first), never below the topic's previous one
+        self.sim_time = writer.timeline == TIMELINE_SIM
+        self._stamped = stamped_topics(config.topics) if self.sim_time else frozenset()
+        self._last_log_ns: dict[str, int] = dict.fromkeys((s.name for s in config.topics), 0)
+        self._sim_now_ns = 0
         self._mono_minus_wall_s = 0.0   # refreshed every turn by sync_clocks()
         self.gaps: dict[str, SequenceGaps] = {s.name: SequenceGaps() for s in config.topics}
         self.lost: dict[str, int] = dict.fromkeys((s.name for s in config.topics), 0)
@@ -209,17 +257,27 @@ class Recorder:
 
     def _on_message(self, spec: TopicSpec, data: bytes, info: Mapping[str, Any]) -> None:
         # the middleware's reception time (system clock), not the time of the take: the
-        # recorder drains its queues every poll_period_s, and replays pace by log time
-        log_time = int(info.get("received_timestamp") or 0) or self._system_clock.now().nanoseconds
-        publish_time = int(info.get("source_timestamp") or 0) or log_time
+        # recorder drains its queues every poll_period_s; flushes count from it
+        received = int(info.get("received_timestamp") or 0) or self._system_clock.now().nanoseconds
+        publish_time = int(info.get("source_timestamp") or 0) or received
         seq = int(info.get("publication_sequence_number") or 0)
+        if not self.sim_time:
+            log_time = received
+        else:
+            if spec.name in self._stamped and len(data) >= 12:
+                log_time = stamp_ns(data)
+                self._sim_now_ns = max(self._sim_now_ns, log_time)
+            else:
+                log_time = self._sim_now_ns
+            log_time = max(log_time, self._last_log_ns[spec.name])  # never backwards per topic
+            self._last_log_ns[spec.name] = log_time
         if not self.writer.has_topic(spec.name):
             self._add_topic(spec)
         self.gaps[spec.name].see(seq, self._publishers[spec.name])
         if self.watermark.watches(spec.name) and len(data) >= 12:
             self.watermark.taken(spec.name, stamp_ns(data))
         self.writer.write(spec.name, spec.type, data, log_time, publish_time, seq,
-                          received_s=log_time * 1e-9 + self._mono_minus_wall_s)
+                          received_s=received * 1e-9 + self._mono_minus_wall_s)
         if self.writer.flush_count != self._marked_flushes:  # that write flushed
             self._mark_durable()
 
@@ -306,16 +364,19 @@ def run(node: Node, config: RecorderConfig, stop: threading.Event) -> int:
     from attitude_common.ros_util import LeanSpinner
 
     logger = node.get_logger()
+    use_sim_time = bool(node.get_parameter("use_sim_time").value)
     with BagWriter(config.output_dir, chunk_size_bytes=config.chunk_size_bytes,
-                   compression=config.compression,
-                   flush_period_s=config.flush_period_s) as writer:
+                   compression=config.compression, flush_period_s=config.flush_period_s,
+                   chunk_span_s=config.chunk_span_s,
+                   timeline=timeline_of(config, use_sim_time)) as writer:
         recorder = Recorder(node, config, writer)
         # One wait set over the raw subscriptions (and their message-lost events), every
         # ready queue drained per turn: the recorder takes every message of the stack, so
         # executor overhead per message counts.
         spinner = LeanSpinner(node, recorder.subscriptions, events=True)
         logger.info(f"recorder ready: {len(recorder.subscriptions)} topics "
-                    f"({', '.join(s.name for s in config.topics)}) -> {config.output_dir}")
+                    f"({', '.join(s.name for s in config.topics)}) -> {config.output_dir}; "
+                    f"log time: {writer.timeline}")
         while not stop.is_set():
             recorder.sync_clocks()
             spinner.spin_once(SPIN_TIMEOUT_S)

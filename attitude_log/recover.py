@@ -18,7 +18,14 @@ import yaml
 
 from attitude_log.columns import LogError, resolve_log
 from attitude_log.salvage import scan_mcap
-from attitude_log.schema import MCAP_PROFILE, MESSAGE_ENCODING, SCHEMA_ENCODING, BagError
+from attitude_log.schema import (
+    MCAP_PROFILE,
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    TIMELINE_KEY,
+    TIMELINES,
+    BagError,
+)
 from attitude_log.writer import BagWriter, check_output_dir
 
 
@@ -73,8 +80,12 @@ def recover(log: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None 
     if not any(scan.messages for scan in scans):
         raise LogError(f"nothing to recover in {paths.where}: no intact message found")
     counts: dict[str, int] = {}
+    # the recorder's timeline record (written before the first chunk) carries over
+    timelines = {s.metadata.get(TIMELINE_KEY, {}).get("log_time") for s in scans} - {None}
+    timeline = timelines.pop() if len(timelines) == 1 else None
     try:
-        with BagWriter(out, compression=compression) as writer:
+        with BagWriter(out, compression=compression, chunk_span_s=0.25,
+                       timeline=timeline if timeline in TIMELINES else None) as writer:
             for scan in scans:
                 for m in scan.messages:
                     ch = scan.channels.get(m.channel_id)

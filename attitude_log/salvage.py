@@ -60,6 +60,7 @@ class McapScan:
     schemas: dict[int, SalvagedSchema] = field(default_factory=dict)
     channels: dict[int, SalvagedChannel] = field(default_factory=dict)
     messages: list[SalvagedMessage] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)  # metadata records
     chunks_ok: int = 0
     chunks_damaged: int = 0     # complete on disk but failing their CRC or decompression
     has_data_end: bool = False
@@ -172,6 +173,9 @@ def _scan_records(scan: McapScan, data: bytes | memoryview, start: int, end: int
                         scan.chunks_damaged += 1
                     else:
                         scan.chunks_ok += 1
+            elif opcode == _OP_METADATA and top_level:
+                name = cur.string()
+                scan.metadata[name] = cur.string_map()
             elif opcode == _OP_DATA_END and top_level:
                 scan.has_data_end = True
             elif opcode == _OP_FOOTER and top_level:

@@ -32,6 +32,13 @@ DEFINITION_SEPARATOR = "=" * 80
 COMPRESSIONS = ("zstd", "lz4", "none")
 INFINITE_DURATION_NS = 2**63 - 1   # RMW_DURATION_INFINITE [ns]
 
+# Which clock a log's message log times are on: metadata.yaml custom_data key, and an MCAP
+# metadata record of that name written before the first chunk (so a cut-off file keeps it).
+TIMELINE_KEY = "attitude_stack.log_time"
+TIMELINE_SIM = "sim_time"          # ROS time of the run: the header stamp (/clock's clock) [ns]
+TIMELINE_RECEPTION = "reception"   # the recorder's middleware reception time [ns since epoch]
+TIMELINES = (TIMELINE_SIM, TIMELINE_RECEPTION)
+
 # Field types of .msg files that are not messages (rosbag2's list, plus wstring).
 _PRIMITIVES = frozenset({
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",

@@ -8,7 +8,11 @@ Crash safety: ``BagWriter`` closes the open chunk and hands everything to the OS
 message not yet on disk was received ``flush_period_s`` ago, so a writer killed with SIGKILL
 leaves every message received longer ago than that, and already written, in complete,
 CRC-checked chunks (what was still queued before the writer is the recorder's business: see
-``attitude_log.recorder_node``). ``metadata.yaml`` is written only by a clean ``close()``
+``attitude_log.recorder_node``). Cut-off files: a chunk also closes before its messages' log
+times would span more than ``chunk_span_s`` (default: ``flush_period_s``), so a file cut at
+any byte loses, to any reader, only the chunk the cut splits: at most that much log time.
+A lockstep log's log times are sim time, and one wall flush period holds seconds of it.
+``metadata.yaml`` is written only by a clean ``close()``
 (after the MCAP summary and footer), so its absence marks a recording that was cut off.
 """
 
@@ -32,6 +36,8 @@ from attitude_log.schema import (
     ROSBAG2_METADATA_VERSION,
     SCHEMA_ENCODING,
     STORAGE_ID,
+    TIMELINE_KEY,
+    TIMELINES,
     BagError,
     message_definition_text,
     type_description_hash,
@@ -82,10 +88,15 @@ class BagWriter:
 
     def __init__(self, path: str | os.PathLike[str], *, chunk_size_bytes: int = 1024 * 1024,
                  compression: str = "zstd", flush_period_s: float = 0.5,
+                 chunk_span_s: float | None = None, timeline: str | None = None,
                  monotonic: Callable[[], float] = time.monotonic) -> None:
         """``chunk_size_bytes``: uncompressed size [bytes] at which a chunk is closed early;
         ``flush_period_s``: longest time [s] a written message stays in memory only;
-        ``monotonic``: the clock [s] for that period (injectable for tests)."""
+        ``chunk_span_s``: most log time [s] one chunk's messages span (None: the flush
+        period; 0: no bound, chunks close only by size and flushes);
+        ``timeline``: which clock the log times are on (``schema.TIMELINES``), stored in an
+        MCAP metadata record at the start and in metadata.yaml's custom_data; None: unsaid;
+        ``monotonic``: the clock [s] for the flush period (injectable for tests)."""
         from mcap.writer import CompressionType, Writer
 
         if compression not in COMPRESSIONS:
@@ -94,6 +105,11 @@ class BagWriter:
             raise BagError(f"flush_period_s must be in (0, 1] s, got {flush_period_s}")
         if chunk_size_bytes < 1:
             raise BagError(f"chunk_size_bytes must be positive, got {chunk_size_bytes}")
+        span_s = flush_period_s if chunk_span_s is None else float(chunk_span_s)
+        if not 0 <= span_s <= 60.0:
+            raise BagError(f"chunk_span_s must be in [0, 60] s, got {chunk_span_s}")
+        if timeline is not None and timeline not in TIMELINES:
+            raise BagError(f"timeline {timeline!r} is not one of {TIMELINES}")
         self.path = Path(path).absolute()
         check_output_dir(self.path)
         self.path.mkdir(parents=True, exist_ok=True)
@@ -104,6 +120,15 @@ class BagWriter:
                                            "lz4": CompressionType.LZ4,
                                            "none": CompressionType.NONE}[compression])
         self._writer.start(profile=MCAP_PROFILE, library="attitude_stack attitude_log.writer")
+        self.custom_data: dict[str, str] = {}  # metadata.yaml custom_data (rosbag2 v9)
+        self.timeline = timeline
+        if timeline is not None:   # before any chunk: a cut-off file still says it
+            self._writer.add_metadata(TIMELINE_KEY, {"log_time": timeline})
+            self.custom_data[TIMELINE_KEY] = timeline
+        self._chunk_span_ns = round(span_s * 1e9)
+        self._chunk_lo_ns = self._chunk_hi_ns = 0   # log-time range of the open chunk [ns]
+        self._chunk_open = False
+        self._span_closes = 0
         self._schemas: dict[str, int] = {}
         self._stats = _Stats()
         self._flush_period_s = flush_period_s
@@ -112,7 +137,6 @@ class BagWriter:
         self._pending = 0
         self._flushes = 0
         self._closed = False
-        self.custom_data: dict[str, str] = {}  # metadata.yaml custom_data (rosbag2 v9)
         flush_to_os(self._writer, self._stream)
 
     # -- context manager
@@ -172,7 +196,8 @@ class BagWriter:
 
     def write(self, topic: str, ros_type: str, data: bytes, log_time_ns: int,
               publish_time_ns: int, sequence: int = 0, received_s: float | None = None) -> None:
-        """Append one CDR message; ``log_time_ns``: receive time [ns since the Unix epoch],
+        """Append one CDR message; ``log_time_ns``: its time on the log's timeline [ns]
+        (reception time since the Unix epoch, or sim time: ``timeline``),
         ``publish_time_ns``: the publisher's send time [ns]; ``sequence``: publisher's counter
         (kept modulo 2**32); ``received_s``: when the message reached this process, on the
         writer's monotonic clock [s] (default: now). Registers the topic with defaults on its
@@ -186,6 +211,19 @@ class BagWriter:
             entry = self._stats.topics[topic]
         elif entry.ros_type != ros_type:
             raise BagError(f"topic {topic} has type {entry.ros_type}, not {ros_type}")
+        t_ns = int(log_time_ns)
+        if not self._chunk_open:
+            self._chunk_lo_ns = self._chunk_hi_ns = t_ns
+            self._chunk_open = True
+        else:
+            lo, hi = min(self._chunk_lo_ns, t_ns), max(self._chunk_hi_ns, t_ns)
+            if self._chunk_span_ns and hi - lo > self._chunk_span_ns:
+                # close the chunk before this message would stretch it past the bound (an
+                # OS write, not a flush: the flush rule and its count stay on wall time)
+                flush_to_os(self._writer, self._stream)
+                self._span_closes += 1
+                lo = hi = t_ns
+            self._chunk_lo_ns, self._chunk_hi_ns = lo, hi
         self._writer.add_message(channel_id=entry.channel_id, log_time=int(log_time_ns),
                                  data=bytes(data), publish_time=int(publish_time_ns),
                                  sequence=int(sequence) & 0xFFFFFFFF)
@@ -224,11 +262,17 @@ class BagWriter:
             flush_to_os(self._writer, self._stream)
             self._pending = 0
             self._flushes += 1
+            self._chunk_open = False
 
     @property
     def flush_count(self) -> int:
         """Times data was handed to the OS (``flush()`` calls with something pending)."""
         return self._flushes
+
+    @property
+    def span_closes(self) -> int:
+        """Chunks closed because their log-time span reached ``chunk_span_s``."""
+        return self._span_closes
 
     def close(self) -> None:
         """Finish the MCAP (chunk, rosbag2 metadata record, summary, footer), then write

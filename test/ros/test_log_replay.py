@@ -1,13 +1,18 @@
-"""attitude-log with real DDS and real processes: play and resim.
+"""attitude-log with real DDS and real processes: play and resim, and the lockstep log's
+timeline and chunks.
 
 One lockstep run of the paper scenario (module fixture, launcher process) is the log that
-is played into a fresh controller process and re-simulated. Recovery after a SIGKILL of a
+is played into a fresh controller process and re-simulated, checked to be on sim time, and
+cut at several byte offsets for a streaming reader. Recovery after a SIGKILL of a
 running stack's recorder is tested with the recorder (test_recorder.py).
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -159,7 +164,7 @@ def test_play_clock_drives_a_sim_time_node_and_rate_paces_it(
     span = (max(recorded) - min(recorded)) * 1e-9   # play starts at the log's first message
     listener = Listener({"/played_attitude": itf.ATTITUDE.type}, use_sim_time=True)
     try:
-        for rate in (1.0, 2.0):
+        for rate in (4.0, 8.0):   # log time is sim time: 6.1 s of it; kept short
             listener.got["/played_attitude"].clear()
             result = play(lockstep_run, topics=[itf.ATTITUDE.name], clock=True, rate=rate,
                           remap=["/attitude:=/played_attitude"], wait_for_subscribers_s=30)
@@ -187,13 +192,12 @@ def test_play_start_offset_and_loop(lockstep_run: Path, ros_env: dict[str, str])
 
     recorded = list(read_bag(lockstep_run / "bag", topics=[itf.ATTITUDE.name]))
     t0 = min(m.log_time_ns for m in read_bag(lockstep_run / "bag"))  # the log's start
-    # log time is wall time: a lockstep run is fast, so offset by a share of its span
-    offset_s = 0.4 * (max(m.log_time_ns for m in recorded) - t0) * 1e-9
+    offset_s = 0.4 * (max(m.log_time_ns for m in recorded) - t0) * 1e-9  # 2.4 s of sim time
     after = [m.data for m in recorded if m.log_time_ns >= t0 + int(offset_s * 1e9)]
     assert 0 < len(after) < len(recorded)
     listener = Listener({"/looped_attitude": itf.ATTITUDE.type})
     try:
-        result = play(lockstep_run, topics=[itf.ATTITUDE.name], rate=1.0,
+        result = play(lockstep_run, topics=[itf.ATTITUDE.name], rate=4.0,
                       remap=["/attitude:=/looped_attitude"], start_offset_s=offset_s,
                       loop=True, max_loops=2, wait_for_subscribers_s=30)
         time.sleep(0.5)
@@ -266,3 +270,85 @@ def test_resim_of_one_mcap_file_is_exact_with_the_runs_params(
     assert comparison["exact"] and comparison["samples_fed"] == n_attitude   # one.mcap's only
     assert sorted(p.name for p in loose_mcap.parent.glob("*.mcap")) == [
         "one.mcap", "two.mcap", "x.mcap"]
+
+
+def test_a_lockstep_log_is_on_sim_time(lockstep_run: Path) -> None:
+    """Log time = header stamp (sim time) for every message, non-decreasing per topic;
+    metadata.yaml, info and the MCAP's own record say so and span the flight."""
+    from mcap.reader import make_reader
+
+    from attitude_log.columns import log_info, stamp_ns
+    from attitude_log.schema import TIMELINE_KEY, TIMELINE_SIM
+
+    bag = lockstep_run / "bag"
+    last: dict[str, int] = {}
+    for m in read_bag(bag):
+        assert m.log_time_ns == stamp_ns(m.data), m.topic   # every stack topic is stamped
+        assert m.log_time_ns >= last.get(m.topic, 0), m.topic
+        last[m.topic] = m.log_time_ns
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["custom_data"][TIMELINE_KEY] == TIMELINE_SIM
+    summary = log_info(lockstep_run)
+    assert summary.timeline == TIMELINE_SIM
+    assert meta["starting_time"]["nanoseconds_since_epoch"] == summary.start_ns == 0
+    assert meta["duration"]["nanoseconds"] == summary.end_ns - summary.start_ns
+    # the flight's own span: /clock to DURATION_S, references up to the 0.1 s lead beyond
+    assert summary.sim_end_ns == round(DURATION_S * 1e9)
+    assert DURATION_S <= summary.duration_s <= DURATION_S + 0.1 + 1e-9
+    with open(bag / "bag_0.mcap", "rb") as f:
+        records = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert records[TIMELINE_KEY] == {"log_time": TIMELINE_SIM}
+
+
+def _chunks(mcap: Path) -> list[tuple[int, int, list[tuple[int, int, bytes]]]]:
+    """(start offset, end offset, [(channel, log time, data)]) of every chunk, in file
+    order, from the finished file's chunk indexes."""
+    from mcap.exceptions import EndOfFile
+    from mcap.reader import make_reader
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+
+    data = mcap.read_bytes()
+    with open(mcap, "rb") as f:
+        indexes = sorted(make_reader(f).get_summary().chunk_indexes,
+                         key=lambda c: c.chunk_start_offset)
+    out = []
+    for ix in indexes:
+        start, end = ix.chunk_start_offset, ix.chunk_start_offset + ix.chunk_length
+        msgs = []
+        with contextlib.suppress(EndOfFile):   # the slice is one chunk, no footer
+            for r in StreamReader(io.BytesIO(data[start:end]), skip_magic=True).records:
+                if isinstance(r, Message):
+                    msgs.append((r.channel_id, r.log_time, bytes(r.data)))
+        out.append((start, end, msgs))
+    return out
+
+
+@pytest.mark.parametrize("fraction", [0.3, 0.6, 0.9])
+def test_a_cut_off_lockstep_log_loses_at_most_one_chunk_span_to_a_streaming_reader(
+        lockstep_run: Path, fraction: float) -> None:
+    """A plain streaming reader (mcap's NonSeekingReader, no salvage) of the file cut at any
+    byte gets every message of every chunk before the cut, and chunks span at most
+    chunk_span_s (0.25 s) of log time: what the cut loses, of what was written before it,
+    is at most that much flight (today's chunking lost 38 of 5,237 at 60 %)."""
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader
+
+    mcap = lockstep_run / "bag" / "bag_0.mcap"
+    chunks = _chunks(mcap)
+    assert len(chunks) > 10
+    for _s, _e, msgs in chunks:
+        times = [t for _c, t, _d in msgs]
+        assert max(times) - min(times) <= 250_000_000
+    data = mcap.read_bytes()
+    cut = int(len(data) * fraction)
+    got: list[tuple[int, int, bytes]] = []
+    with pytest.raises((McapError, EOFError, ValueError, struct.error)):  # the cut end
+        for _schema, channel, message in NonSeekingReader(
+                io.BytesIO(data[:cut])).iter_messages(log_time_order=False):  # as it comes
+            got.append((channel.id, message.log_time, bytes(message.data)))
+    before = [m for s, e, msgs in chunks if e <= cut for m in msgs]
+    split = [m for s, e, msgs in chunks if s < cut < e for m in msgs]
+    assert got == before                        # every message of the complete chunks
+    written = len(before) + len(split)          # what the recorder had written at the cut
+    assert len(got) >= written - max(len(m) for _s, _e, m in chunks)

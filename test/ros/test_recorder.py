@@ -7,6 +7,7 @@ its own .msg parser and RIHS01 hasher), mcap-ros2-support, and for the SIGKILL c
 
 from __future__ import annotations
 
+import itertools
 import os
 import re
 import signal
@@ -26,8 +27,12 @@ from msg_samples import diff, fill, to_plain
 
 from attitude_common.interfaces import ATTITUDE, CLOCK, RECORDED_TOPICS, TopicSpec
 from attitude_common.msg_types import message_class
+from attitude_log.columns import log_info, stamp_ns
 from attitude_log.reader import decode, read_bag, read_bag_decoded, read_metadata
 from attitude_log.schema import (
+    TIMELINE_KEY,
+    TIMELINE_RECEPTION,
+    TIMELINE_SIM,
     BagError,
     interface_file,
     message_definition_text,
@@ -405,6 +410,7 @@ def test_records_every_topic_and_closes_on_sigint(
 
     meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["message_count"] == total
+    assert meta["custom_data"][TIMELINE_KEY] == TIMELINE_RECEPTION
     counts = {t["topic_metadata"]["name"]: t["message_count"]
               for t in meta["topics_with_message_count"]}
     assert counts == {s.name: n for s in RECORDED_TOPICS}
@@ -426,7 +432,8 @@ def test_records_every_topic_and_closes_on_sigint(
     seen2: dict[str, list[Any]] = {}
     for topic, record, decoded in mcap_ros2_messages(out / "bag_0.mcap"):
         seen2.setdefault(topic, []).append(decoded)
-        # log time: the recorder's wall-clock receive time; publish time: the sender's
+        # log time: the recorder's wall-clock receive time (no use_sim_time); publish
+        # time: the sender's
         assert t0 <= record.publish_time <= record.log_time <= t1
     for topic, msgs in expected.items():
         assert [diff(e, extract(m, e)) for e, m in zip(msgs, seen2[topic], strict=True)] == \
@@ -504,7 +511,17 @@ def test_sigterm_closes_the_bag(ros_env: dict[str, str], tmp_path: Path,
         summary = reader.get_summary()
         assert summary is not None and summary.statistics.message_count == 3
         assert reader.get_header().profile == "ros2"
-        assert [m.name for m in reader.iter_metadata()] == ["rosbag2"]
+        # use_sim_time: the log is on sim time, and says so before its first chunk
+        records = [(m.name, m.metadata) for m in reader.iter_metadata()]
+        assert records[0] == (TIMELINE_KEY, {"log_time": TIMELINE_SIM})
+        assert [name for name, _ in records[1:]] == ["rosbag2"]
+        got = [(m.log_time, stamp_ns(m.data)) for _s, _c, m in reader.iter_messages(
+            log_time_order=False)]
+    # log time: /clock's clock, never backwards (the filled stamps are not ordered)
+    assert [t for t, _ in got] == list(itertools.accumulate((s for _, s in got), max))
+    meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["custom_data"][TIMELINE_KEY] == TIMELINE_SIM
+    assert meta["starting_time"]["nanoseconds_since_epoch"] == min(t for t, _ in got)
     with Reader(out) as reader:
         assert reader.message_count == 3
         assert [c.topic for c in reader.connections] == [CLOCK.name]
@@ -602,7 +619,6 @@ def test_sigkill_of_a_running_stacks_recorder_under_load_loses_nothing_older_tha
     plant's flow control on /recorder/status."""
     from attitude_common import interfaces as itf
     from attitude_log import cli
-    from attitude_log.columns import stamp_ns
 
     specs = (itf.ATTITUDE, itf.REFERENCE, itf.TORQUE, itf.CONTROLLER_STATE, itf.PLANT_TRUTH)
     hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
@@ -649,6 +665,9 @@ def test_sigkill_of_a_running_stacks_recorder_under_load_loses_nothing_older_tha
     assert not (out / "bag" / "metadata.yaml").exists()
     assert cli.main(["recover", str(out)]) == 0
     recovered = out / "bag_recovered"
+    # the timeline record came before the first chunk: the recovered log keeps it
+    assert log_info(recovered).timeline == (TIMELINE_SIM if mode == "lockstep"
+                                            else TIMELINE_RECEPTION)
     for spec in specs:
         saved = {m.data for m in read_bag(recovered, topics=[spec.name])}
         old = [d for t, d in witness.got[spec.name] if t < t_kill_ns - 1_000_000_000]

@@ -311,3 +311,71 @@ def test_every_subcommand_has_help(capsys: pytest.CaptureFixture[str]) -> None:
             cli.main([cmd, "--help"])
         assert exc.value.code == 0
         assert "usage: attitude-log " + cmd in capsys.readouterr().out
+
+
+def _sim_log(folder: Path, span_s: float | None) -> BagWriter:
+    """4 s of 100 Hz /attitude and /reference on the sim timeline (log time = stamp), the
+    references 0.1 s ahead as in lockstep; left open (the caller closes or cuts it)."""
+    writer = BagWriter(folder, chunk_span_s=span_s, timeline="sim_time", flush_period_s=1.0)
+    for k in range(N):
+        for spec, cls, t in ((itf.REFERENCE, AttitudeReference, (k + 10) * 10_000_000),
+                             (itf.ATTITUDE, AttitudeMRP, k * 10_000_000)):
+            msg = cls()
+            _stamp(msg, t)
+            writer.write(spec.name, spec.type, serialize_message(msg), t, T0_NS + t, k + 1)
+    return writer
+
+
+def _chunk_spans_s(mcap: Path) -> list[float]:
+    from mcap.reader import make_reader
+
+    with open(mcap, "rb") as f:
+        return [(c.message_end_time - c.message_start_time) * 1e-9
+                for c in make_reader(f).get_summary().chunk_indexes]
+
+
+def test_chunks_span_at_most_chunk_span_s_of_log_time(tmp_path: Path) -> None:
+    """The log-time bound closes chunks that the (wall) flush rule and the 1 MiB size would
+    not: 4 s of sim time written at once is one chunk without it."""
+    with _sim_log(tmp_path / "bounded", 0.25) as writer:
+        pass
+    spans = _chunk_spans_s(writer.mcap_path)
+    assert max(spans) <= 0.25 + 1e-12
+    assert len(spans) >= (N * 0.01 + 0.1) / 0.25   # none longer, so at least this many
+    assert writer.span_closes == len(spans) - 1 and writer.flush_count == 0
+    with _sim_log(tmp_path / "unbounded", 0) as writer:
+        pass
+    assert len(_chunk_spans_s(writer.mcap_path)) == 1
+    for bad, key in (({"chunk_span_s": -1.0}, "chunk_span_s"),
+                     ({"timeline": "wall"}, "timeline")):
+        with pytest.raises(BagError, match=key):
+            BagWriter(tmp_path / f"bad_{key}", **bad)
+
+
+def test_a_cut_off_log_keeps_its_timeline_through_info_and_recover(tmp_path: Path) -> None:
+    """The timeline record precedes the first chunk: info of the cut file and the recovered
+    log say sim_time; a log that says nothing is on reception time (older logs)."""
+    from attitude_log.schema import TIMELINE_KEY
+
+    bag = tmp_path / "bag"
+    writer = _sim_log(bag, 0.25)
+    writer.flush()
+    writer._stream.close()      # what a SIGKILL leaves
+    data = writer.mcap_path.read_bytes()
+    writer.mcap_path.write_bytes(data[:len(data) // 2])
+    cut = columns.log_info(bag)
+    assert cut.cut_off and cut.timeline == "sim_time" and cut.sim_timeline
+    assert cli.main(["recover", str(bag)]) == 0
+    out = tmp_path / "bag_recovered"
+    assert read_metadata(out)["custom_data"][TIMELINE_KEY] == "sim_time"
+    recovered = columns.log_info(out)
+    assert recovered.timeline == "sim_time" and recovered.as_dict()["log_time"] == "sim_time"
+    assert max(_chunk_spans_s(out / "bag_recovered_0.mcap")) <= 0.25 + 1e-12
+    # about the half that survived, less the one chunk (<= 0.25 s: 50 messages) the cut split
+    assert recovered.complete and 0.4 * 2 * N < recovered.message_count < 2 * N
+
+
+def test_a_log_without_a_timeline_record_is_on_reception_time(
+        run: tuple[Path, dict]) -> None:
+    folder, _sent = run
+    assert columns.log_info(folder).timeline == "reception"
