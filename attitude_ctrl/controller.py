@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from attitude_common.checks import as_float, positive_float
 from attitude_ctrl._vec3 import (
     J_mul,
     PT_mul,
@@ -109,16 +110,6 @@ def _tuple_of_floats(value: Any, n: int, name: str) -> tuple[float, ...]:
     return tuple(float(x) for x in arr)
 
 
-def _positive_float(value: Any, name: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: not a number ({value!r})") from None
-    if not math.isfinite(x) or x <= 0.0:
-        raise ValueError(f"{name}: must be finite and > 0 (got {value!r})")
-    return x
-
-
 @dataclass(frozen=True)
 class ControllerParams:
     """Controller gains and options; validated on construction (ValueError names the field)."""
@@ -140,7 +131,7 @@ class ControllerParams:
     max_attitude_norm: float = math.inf
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "k_s", _positive_float(self.k_s, "k_s"))
+        object.__setattr__(self, "k_s", positive_float(self.k_s, "k_s"))
         gamma = _tuple_of_floats(self.gamma, 6, "gamma")
         for i, g in enumerate(gamma):
             if g <= 0.0:
@@ -153,7 +144,7 @@ class ControllerParams:
             object.__setattr__(
                 self,
                 "torque_limit_N_m",
-                _positive_float(self.torque_limit_N_m, "torque_limit_N_m"),
+                positive_float(self.torque_limit_N_m, "torque_limit_N_m"),
             )
         if self.discretization not in DISCRETIZATIONS:
             raise ValueError(
@@ -163,10 +154,10 @@ class ControllerParams:
             raise ValueError(
                 f"integration: must be one of {INTEGRATIONS} (got {self.integration!r})"
             )
-        object.__setattr__(self, "max_step_s", _positive_float(self.max_step_s, "max_step_s"))
+        object.__setattr__(self, "max_step_s", positive_float(self.max_step_s, "max_step_s"))
         if self.max_attitude_norm != math.inf:
             object.__setattr__(self, "max_attitude_norm",
-                               _positive_float(self.max_attitude_norm, "max_attitude_norm"))
+                               positive_float(self.max_attitude_norm, "max_attitude_norm"))
 
     @property
     def k(self) -> float:
@@ -176,10 +167,7 @@ class ControllerParams:
     @classmethod
     def from_k(cls, k: float, **kwargs: Any) -> ControllerParams:
         """Build from k directly (k > 1), e.g. the paper's k = 50."""
-        try:
-            kf = float(k)
-        except (TypeError, ValueError):
-            raise ValueError(f"k: not a number ({k!r})") from None
+        kf = as_float(k, "k")
         if not math.isfinite(kf) or kf <= 1.0:
             raise ValueError(f"k: must be finite and > 1 (k = 1 + k_s, k_s > 0), got {k!r}")
         return cls(k_s=kf - 1.0, **kwargs)

@@ -20,6 +20,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from attitude_common.checks import finite_float
 from attitude_common.mrp import mrp_to_quat, quat_compose
 
 __all__ = [
@@ -126,16 +127,6 @@ def _unit_axis(value: Any, name: str) -> tuple[float, float, float]:
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
-def _finite_float(value: Any, name: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: not a number ({value!r})") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name}: not finite")
-    return x
-
-
 @dataclass(frozen=True)
 class PaperTrajectory:
     """The paper's q_d (section 6): q_d = k̂_d(t) tan(φ_d/4) on a cone about the z axis.
@@ -159,9 +150,9 @@ class PaperTrajectory:
     cone_half_angle_rad: float = math.pi / 6.0  #: angle of k̂_d from the z axis [rad]
 
     def __post_init__(self) -> None:
-        _finite_float(self.rate_rad_s, "rate_rad_s")
-        _finite_float(self.cone_half_angle_rad, "cone_half_angle_rad")
-        phi = _finite_float(self.eigenangle_rad, "eigenangle_rad")
+        finite_float(self.rate_rad_s, "rate_rad_s")
+        finite_float(self.cone_half_angle_rad, "cone_half_angle_rad")
+        phi = finite_float(self.eigenangle_rad, "eigenangle_rad")
         if not -2.0 * math.pi < phi < 2.0 * math.pi:
             raise ValueError("eigenangle_rad: must lie in (-2π, 2π) (MRP singular at ±2π)")
 
@@ -341,9 +332,9 @@ class SlewTrajectory(_AxisRotationTrajectory):
         sigma_start: Any = (0.0, 0.0, 0.0),
     ) -> None:
         self.axis = _unit_axis(axis, "axis")
-        self.angle_rad = _finite_float(angle_rad, "angle_rad")
-        self.start_s = _finite_float(start_s, "start_s")
-        self.duration_s = _finite_float(duration_s, "duration_s")
+        self.angle_rad = finite_float(angle_rad, "angle_rad")
+        self.start_s = finite_float(start_s, "start_s")
+        self.duration_s = finite_float(duration_s, "duration_s")
         if self.duration_s <= 0.0:
             raise ValueError("duration_s: must be > 0")
         self.sigma_start = _finite_vec3(sigma_start, "sigma_start")
@@ -391,8 +382,8 @@ class SpinTrajectory(_AxisRotationTrajectory):
         sigma0: Any = (0.0, 0.0, 0.0),
     ) -> None:
         self.axis = _unit_axis(axis, "axis")
-        self.rate_rad_s = _finite_float(rate_rad_s, "rate_rad_s")
-        self.angle0_rad = _finite_float(angle0_rad, "angle0_rad")
+        self.rate_rad_s = finite_float(rate_rad_s, "rate_rad_s")
+        self.angle0_rad = finite_float(angle0_rad, "angle0_rad")
         self.sigma0 = _finite_vec3(sigma0, "sigma0")
         super().__init__(self.axis, self.sigma0)
 
@@ -454,10 +445,10 @@ def make_trajectory(
     """
     if name not in _TRAJECTORIES:
         raise ValueError(f"trajectory: unknown name {name!r} (known: {', '.join(_TRAJECTORIES)})")
-    bound = _finite_float(max_mrp_norm, "max_mrp_norm")
+    bound = finite_float(max_mrp_norm, "max_mrp_norm")
     if bound <= 0.0:
         raise ValueError("max_mrp_norm: must be > 0")
-    run = _finite_float(duration_s, "duration_s")
+    run = finite_float(duration_s, "duration_s")
     if run < 0.0:
         raise ValueError("duration_s: must be >= 0")
     spec = _TRAJECTORIES[name]

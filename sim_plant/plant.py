@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from attitude_common.checks import nonneg_float
 from sim_plant.dynamics import (
     PAPER_INERTIA_B,
     RigidBodyParams,
@@ -61,16 +62,6 @@ def _vec3(value: Any, name: str) -> tuple[float, float, float]:
     if not np.isfinite(v).all():
         raise ValueError(f"{name}: not finite")
     return (float(v[0]), float(v[1]), float(v[2]))
-
-
-def _nonneg_float(value: Any, name: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: not a number ({value!r})") from None
-    if not math.isfinite(x) or x < 0.0:
-        raise ValueError(f"{name}: must be finite and >= 0 (got {value!r})")
-    return x
 
 
 @dataclass(frozen=True)
@@ -144,22 +135,22 @@ class PlantParams:
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator: must be one of {INTEGRATORS} (got {self.integrator!r})")
         if self.torque_limit_N_m is not None:
-            lim = _nonneg_float(self.torque_limit_N_m, "torque_limit_N_m")
+            lim = nonneg_float(self.torque_limit_N_m, "torque_limit_N_m")
             if lim == 0.0:
                 raise ValueError("torque_limit_N_m: must be > 0 (or None for no limit)")
             object.__setattr__(self, "torque_limit_N_m", lim)
         if not isinstance(self.disturbance, DisturbanceParams):
             raise ValueError("disturbance: must be a DisturbanceParams")
-        object.__setattr__(self, "noise_std", _nonneg_float(self.noise_std, "noise_std"))
+        object.__setattr__(self, "noise_std", nonneg_float(self.noise_std, "noise_std"))
         if isinstance(self.noise_seed, bool) or not isinstance(self.noise_seed, int | np.integer):
             raise ValueError(f"noise_seed: must be an integer (got {self.noise_seed!r})")
         if self.shadow_switch_norm is not None:
-            s = _nonneg_float(self.shadow_switch_norm, "shadow_switch_norm")
+            s = nonneg_float(self.shadow_switch_norm, "shadow_switch_norm")
             if s < 1.0:
                 raise ValueError("shadow_switch_norm: must be >= 1 (or None for off)")
             object.__setattr__(self, "shadow_switch_norm", s)
         for name in ("dop853_rtol", "dop853_atol"):
-            if _nonneg_float(getattr(self, name), name) == 0.0:
+            if nonneg_float(getattr(self, name), name) == 0.0:
                 raise ValueError(f"{name}: must be > 0")
 
 
