@@ -2,9 +2,12 @@
 
 Like ``ros2 bag play``: the recorded CDR bytes are published as they are (rclpy publishes
 ``bytes`` raw), each at ``(log_time − first log_time − start_offset) / rate`` after the
-start, on a steady clock. ``/clock`` is played only with ``clock=True`` (or when named in
-``topics``): the recorded ``/clock`` messages when the log has them, else a ``Clock`` with
-each played message's header stamp, so sim-time nodes follow the recorded sim time.
+start, on a steady clock. A lockstep log's log times are sim time (its header stamps:
+``LogSummary.timeline``), so rate 1 is the flight's own speed and ``start_offset`` is in
+seconds of flight; a realtime log's are reception times (wall). ``/clock`` is played only
+with ``clock=True`` (or when named in ``topics``): the recorded ``/clock`` messages when
+the log has them, else a ``Clock`` with each played message's header stamp, so sim-time
+nodes follow the recorded sim time.
 """
 
 from __future__ import annotations

@@ -2,12 +2,13 @@
 
 The same scene as the live viewer (``attitude_view.scene``), fed from the project's log
 reader (``attitude_log.columns.iter_raw``) and decoded with the project's codecs, paced by
-the messages' header stamps (sim time in a lockstep log, whose log times are wall
-reception times: 10 s of flight in 0.66 s): a message is shown ``(stamp - first stamp) /
-rate`` after the start. ``--rate 0`` plays as fast as it can, decimated per second of stamp
-time instead of wall time. The true theta comes from the run folder's ``config.yaml`` when
-the log is a run's recording of a simulated plant. After the end, the servers stay up until
-Ctrl-C (``hold``), so the page can still be opened.
+the messages' header stamps: a message is shown ``(stamp - first stamp) / rate`` after the
+start (sim time in a lockstep log, whatever its log times: a log recorded before the
+sim-time timeline has reception log times, 10 s of flight in 0.66 s). ``--rate 0`` plays as
+fast as it can, decimated per second of stamp time instead of wall time. The true theta
+comes from the run folder's ``config.yaml`` when the log is a run's recording of a simulated
+plant. After the end, the servers stay up until Ctrl-C (``hold``), so the page can still be
+opened.
 """
 
 from __future__ import annotations

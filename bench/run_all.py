@@ -1,5 +1,5 @@
 """Run every benchmark and write bench/results/*.{md,json} (step and codec costs, fidelity,
-host floor, HIL, running stack, logs, campaigns, live view, multi-host).
+host floor, HIL, running stack, logs, campaigns, live view, multi-host, lockstep log chunks).
 
 Usage (from the repository root): ``python bench/run_all.py`` (what ``make bench`` runs) or
 ``python -m bench.run_all``. ``--quick`` skips the 400 s continuous-time reference.
@@ -30,6 +30,7 @@ try:  # python -m bench.run_all
         hil_bench,
         host_floor,
         log_bench,
+        log_chunk_bench,
         multihost_bench,
         stack_bench,
         step_cost,
@@ -43,6 +44,7 @@ except ImportError:  # python bench/run_all.py (the bench directory is sys.path[
     import hil_bench  # type: ignore[no-redef]
     import host_floor  # type: ignore[no-redef]
     import log_bench  # type: ignore[no-redef]
+    import log_chunk_bench  # type: ignore[no-redef]
     import multihost_bench  # type: ignore[no-redef]
     import stack_bench  # type: ignore[no-redef]
     import step_cost  # type: ignore[no-redef]
@@ -134,7 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, bench_main, bench_args in (
             ("campaign core engine", campaign_step_cost.main, quick),
             ("campaigns", campaign_bench.main, ["--trials", "100"] if args.quick else []),
-            ("live view", view_bench.main, quick), ("multi-host", multihost_bench.main, quick)):
+            ("live view", view_bench.main, quick), ("multi-host", multihost_bench.main, quick),
+            ("lockstep log timeline and chunks", log_chunk_bench.main,
+             ["--duration", "10", "--repeats", "1"] if args.quick else [])):
         t0 = time.perf_counter()
         if bench_main(bench_args) != 0:
             print(f"{name}: a target was missed (see bench/results/)", file=sys.stderr)
