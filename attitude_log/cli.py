@@ -33,7 +33,9 @@ def _fmt_info(s: LogSummary) -> str:
              f"status:    {_status(s)}",
              f"files:     {', '.join(s.files)}",
              f"messages:  {s.message_count}",
-             f"duration:  {s.duration_s:.3f} s (log time)"]
+             f"duration:  {s.duration_s:.3f} s of log time ("
+             + ("sim time: the header stamps" if s.sim_timeline else "reception time")
+             + ")"]
     if s.sim_start_ns is not None:
         lines.append(f"sim time:  {s.sim_start_ns * 1e-9:.6f} .. {(s.sim_end_ns or 0) * 1e-9:.6f}"
                      f" s (from {s.sim_source} stamps)")

@@ -29,7 +29,7 @@ from attitude_common import interfaces as itf
 from attitude_common.process import stop_process
 from attitude_log import columns
 from attitude_log.columns import LogError, LogPaths
-from attitude_log.schema import message_definition_text
+from attitude_log.schema import TIMELINE_RECEPTION, TIMELINE_SIM, message_definition_text
 from attitude_log.writer import BagWriter
 
 ANSWER_TIMEOUT_S = 10.0     # longest wait for the controller's answer to one sample [s]
@@ -163,14 +163,18 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
     from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
 
     answers: dict[str, dict[int, bytes]] = {itf.TORQUE.name: {}, itf.CONTROLLER_STATE.name: {}}
-    writer = BagWriter(out / "bag")
+    # a lockstep log's bag is on sim time (log time = header stamp), as the recorder writes it
+    writer = BagWriter(out / "bag", timeline=TIMELINE_SIM if lockstep else TIMELINE_RECEPTION)
+
+    def record(name: str, cls_type: str, data: bytes) -> None:
+        now = node.get_clock().now().nanoseconds
+        writer.write(name, cls_type, data, columns.stamp_ns(data) if lockstep else now, now)
     fed = 0
 
     def on(name: str, cls_type: str) -> Any:
         def cb(data: bytes) -> None:
             answers[name][columns.stamp_ns(data)] = data
-            now = node.get_clock().now().nanoseconds
-            writer.write(name, cls_type, data, now, now)
+            record(name, cls_type, data)
         return cb
 
     def controller_failed() -> None:
@@ -198,12 +202,10 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
         for att in attitudes:
             stamp = columns.stamp_ns(att)
             while ri < len(refs) and columns.stamp_ns(refs[ri]) <= stamp:
-                now = node.get_clock().now().nanoseconds
-                writer.write(itf.REFERENCE.name, itf.REFERENCE.type, refs[ri], now, now)
+                record(itf.REFERENCE.name, itf.REFERENCE.type, refs[ri])
                 pub_ref.publish(refs[ri])
                 ri += 1
-            now = node.get_clock().now().nanoseconds
-            writer.write(itf.ATTITUDE.name, itf.ATTITUDE.type, att, now, now)
+            record(itf.ATTITUDE.name, itf.ATTITUDE.type, att)
             pub_att.publish(att)
             fed += 1
             if lockstep and stamp not in ref_stamps:

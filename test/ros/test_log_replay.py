@@ -25,7 +25,7 @@ import yaml
 from stack_util import run_stack
 
 from attitude_common import interfaces as itf
-from attitude_log import cli
+from attitude_log import cli, columns
 from attitude_log.reader import read_bag
 from attitude_log.writer import BagWriter
 
@@ -98,6 +98,12 @@ def test_resim_of_a_lockstep_log_is_exact(lockstep_run: Path, ros_env: dict[str,
                                              topics=[itf.TORQUE.name])]
     again = [m.data for m in read_bag(resim_bag, topics=[itf.TORQUE.name])]
     assert again[:len(recorded)] == recorded     # byte for byte, sample by sample
+    # the re-simulated bag is on the recorded log's timeline: sim time, log time = stamp
+    resim_info = columns.log_info(resim_bag)
+    assert resim_info.sim_timeline and resim_info.start_ns == 0, resim_info.as_dict()
+    assert "of log time (sim time" in subprocess.run(
+        [sys.executable, "-m", "attitude_log.cli", "info", str(resim_bag)], capture_output=True,
+        text=True, check=True).stdout
 
 
 def test_resim_with_other_gains_differs_and_reports(lockstep_run: Path, ros_env: dict[str, str],

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from rrd_util import rrd_rows
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
@@ -39,16 +40,6 @@ def write_run(run: Path, saturated_from: int = 60) -> Path:
     return run
 
 
-def _rows(path: Path) -> dict[str, int]:
-    from rerun.chunk import RrdReader
-
-    rows: dict[str, int] = {}
-    for chunk in RrdReader(path).stream():
-        if not chunk.is_static:
-            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
-    return rows
-
-
 def test_a_log_plays_into_the_scene_paced_by_its_stamps(tmp_path: Path) -> None:
     import rerun as rr
 
@@ -63,7 +54,7 @@ def test_a_log_plays_into_the_scene_paced_by_its_stamps(tmp_path: Path) -> None:
     assert result.wall_s >= 0.99 / rate
     assert result.offered == {itf.ATTITUDE.name: N, itf.TORQUE.name: N,
                               itf.CONTROLLER_STATE.name: N}
-    rows = _rows(rrd)
+    rows = rrd_rows(rrd)
     # 0.25 s of paced time at 20 Hz: slots at 0, 0.05, ... 0.2475 -> 5 per topic
     for entity in ("/world/body", "/tau/cmd", "/e", "/theta/hat", "/theta/true"):
         assert rows[entity] == result.shown[itf.CONTROLLER_STATE.name] == 5, rows
