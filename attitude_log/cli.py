@@ -12,6 +12,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from attitude_log.columns import LogError, LogSummary
 from attitude_log.schema import BagError
@@ -118,20 +119,26 @@ def cmd_view(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="attitude-log", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    log_help = ("bag folder (metadata.yaml + MCAP), its run folder, or one .mcap file "
-                "(that file alone)")
 
-    p = sub.add_parser("info", help="topics, counts, rates, time spans, completeness",
-                       description="Topics, types, counts, duration, mean rates, sim-time "
-                       "span and whether the log was finalized, from the MCAP summary.")
-    p.add_argument("log", type=Path, help=log_help)
+    def command(name: str, func: Any, summary: str, description: str,
+                out: str | None = None) -> argparse.ArgumentParser:
+        """A LOG command (and ``--out`` with that help), calling ``func``."""
+        p = sub.add_parser(name, help=summary, description=description)
+        p.add_argument("log", type=Path, help="bag folder (metadata.yaml + MCAP), its run "
+                       "folder, or one .mcap file (that file alone)")
+        if out is not None:
+            p.add_argument("--out", type=Path, help=out)
+        p.set_defaults(func=func)
+        return p
+
+    p = command("info", cmd_info, "topics, counts, rates, time spans, completeness",
+                "Topics, types, counts, duration, mean rates, sim-time span and whether the "
+                "log was finalized, from the MCAP summary.")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
-    p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("play", help="republish a log with its recorded timing",
-                       description="Republish the recorded messages with their recorded "
-                       "timing, like `ros2 bag play`. /clock is played only with --clock.")
-    p.add_argument("log", type=Path, help=log_help)
+    p = command("play", cmd_play, "republish a log with its recorded timing",
+                "Republish the recorded messages with their recorded timing, like `ros2 bag "
+                "play`. /clock is played only with --clock.")
     p.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
     p.add_argument("--clock", action="store_true",
                    help="publish /clock from the recorded sim time (the log's /clock, else "
@@ -146,37 +153,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --loop: stop after N passes")
     p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
                    help="wait up to S seconds until every played topic has a subscriber")
-    p.set_defaults(func=cmd_play)
 
-    p = sub.add_parser("resim", help="re-run a fresh controller on the recorded inputs",
-                       description="Feed the recorded attitude and reference, in order, into "
-                       "a fresh controller process and compare torque and theta_hat with "
-                       "the log sample by sample.")
-    p.add_argument("log", type=Path, help=log_help)
+    p = command("resim", cmd_resim, "re-run a fresh controller on the recorded inputs",
+                "Feed the recorded attitude and reference, in order, into a fresh controller "
+                "process and compare torque and theta_hat with the log sample by sample.",
+                out="output folder (default: <run>/resim, numbered)")
     p.add_argument("--params", type=Path, help="controller parameters overriding the recorded "
                    "ones (a ROS params file or a flat YAML mapping)")
-    p.add_argument("--out", type=Path, help="output folder (default: <run>/resim, numbered)")
     p.add_argument("--check", action="store_true",
                    help=f"exit {EXIT_MISMATCH} unless the match is exact")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.set_defaults(func=cmd_resim)
 
-    p = sub.add_parser("report", help="figures, summary.json and a Rerun .rrd",
-                       description="Figures 1-4, summary.json and a Rerun recording "
-                       "(recording.rrd: body axes actual vs desired, e, omega~, theta_hat, "
-                       "tau on the recorded timeline).")
-    p.add_argument("log", type=Path, help=log_help)
-    p.add_argument("--out", type=Path, help="report folder (default: <run>/report)")
+    p = command("report", cmd_report, "figures, summary.json and a Rerun .rrd",
+                "Figures 1-4, summary.json and a Rerun recording (recording.rrd: body axes "
+                "actual vs desired, e, omega~, theta_hat, tau on the recorded timeline).",
+                out="report folder (default: <run>/report)")
     p.add_argument("--open", action="store_true",
                    help="start the Rerun viewer on the recording (needs a display)")
-    p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("recover", help="salvage a log whose recorder died",
-                       description="Salvage every intact chunk of a cut-off log into a new, "
-                       "complete, indexed log with a rebuilt metadata.yaml.")
-    p.add_argument("log", type=Path, help=log_help)
-    p.add_argument("--out", type=Path, help="new bag folder (default: <bag>_recovered)")
-    p.set_defaults(func=cmd_recover)
+    command("recover", cmd_recover, "salvage a log whose recorder died",
+            "Salvage every intact chunk of a cut-off log into a new, complete, indexed log "
+            "with a rebuilt metadata.yaml.", out="new bag folder (default: <bag>_recovered)")
 
     p = sub.add_parser("view", help="play a log into the live Rerun view", add_help=False,
                        description="Play a log into the live view (attitude_view.log_view: "
