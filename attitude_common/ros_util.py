@@ -233,7 +233,7 @@ def run_configured_node(name: str, specs: Sequence[ParamSpec],
                         failures: tuple[type[BaseException], ...] = (),
                         failure_code: int = 1, failure_prefix: str = "failed: ",
                         on_node: Callable[[Node], None] | None = None) -> int:
-    """The main of a node that runs its own loop until ``stop`` (a threading.Event the caller
+    """The main of a node that runs its own loop until ``stop`` (a shutdown.StopEvent the caller
     got from ``attitude_common.shutdown`` before anything else) is set: the recorder, the
     viewer, the Foxglove endpoint.
 

@@ -34,7 +34,6 @@ import json
 import os
 import random
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,7 +42,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from attitude_common.shutdown import stop_signals
+from attitude_common.shutdown import StopEvent, stop_signals
 from attitude_hil.link import Link, LinkError, PtyLink, SerialLink, UdpLink
 from attitude_hil.protocol import (
     HELLO_STEP,
@@ -447,7 +446,7 @@ def main(argv: list[str] | None = None) -> int:
         return _main(argv, stop, emus)
 
 
-def _main(argv: list[str] | None, stop: threading.Event, emus: list[Emulator]) -> int:
+def _main(argv: list[str] | None, stop: StopEvent, emus: list[Emulator]) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
     check_args(parser, a)

@@ -33,7 +33,6 @@ from __future__ import annotations
 import functools
 import json
 import sys
-import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -48,7 +47,7 @@ from attitude_common.interfaces import (
     topic_by_name,
 )
 from attitude_common.msg_types import message_class
-from attitude_common.shutdown import install_stop_handlers
+from attitude_common.shutdown import StopEvent, install_stop_handlers
 from attitude_log.columns import stamp_ns
 from attitude_log.ledger import DurableWatermark, SequenceGaps
 from attitude_log.schema import (
@@ -359,7 +358,7 @@ def _unknown_overrides(node: Node) -> list[str]:
     return sorted(name for name in parameter_overrides(node) if not node.has_parameter(name))
 
 
-def run(node: Node, config: RecorderConfig, stop: threading.Event) -> int:
+def run(node: Node, config: RecorderConfig, stop: StopEvent) -> int:
     """Record until ``stop`` is set, then drain, close the bag and log the summary line."""
     from attitude_common.ros_util import LeanSpinner
 

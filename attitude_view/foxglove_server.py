@@ -23,7 +23,6 @@ import contextlib
 import functools
 import os
 import sys
-import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -34,7 +33,7 @@ from attitude_common import cdr
 from attitude_common import interfaces as itf
 from attitude_common.mrp import mrp_to_quat, quat_compose
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
-from attitude_common.shutdown import install_stop_handlers
+from attitude_common.shutdown import StopEvent, install_stop_handlers
 from attitude_view.servers import DEFAULT_HOST, ViewError, check_port_free
 
 if TYPE_CHECKING:
@@ -183,7 +182,7 @@ class Bridge:
                                                       z=float(q[2]), w=float(q[3]))))
 
 
-def run(node: Node, config: FoxgloveConfig, stop: threading.Event) -> int:
+def run(node: Node, config: FoxgloveConfig, stop: StopEvent) -> int:
     """Serve until ``stop`` is set."""
     import foxglove
 

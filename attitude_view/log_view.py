@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import threading
 import time
@@ -24,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from attitude_common.shutdown import StopEvent, stop_signals
 from attitude_log import columns
 from attitude_log.columns import LogError
 from attitude_view import scene as sc
@@ -76,7 +76,7 @@ def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,
              mode: str = "web", host: str = DEFAULT_HOST, grpc_port: int = DEFAULT_GRPC_PORT,
              web_port: int = DEFAULT_WEB_PORT, memory_limit_mb: int = DEFAULT_MEMORY_LIMIT_MB,
              display_rate_hz: float = sc.DEFAULT_DISPLAY_RATE_HZ,
-             topics: Sequence[str] | None = None, stop: threading.Event | None = None,
+             topics: Sequence[str] | None = None, stop: StopEvent | threading.Event | None = None,
              on_ready: Callable[[str], None] | None = None) -> ViewLogResult:
     """Play ``log`` into a Rerun view.
 
@@ -95,7 +95,7 @@ def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,
     topics : sequence of str or None
         Topics to show (default: those of the view the log has); LogError naming
         ``--topics`` for one the view cannot show or the log does not have.
-    stop : threading.Event or None
+    stop : StopEvent or threading.Event or None
         Set to stop early.
     on_ready : callable or None
         Called with the URL once the servers are up, before the first message.
@@ -199,13 +199,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_cli(args: argparse.Namespace) -> int:
     """Run ``attitude-log view`` from parsed arguments; exit code."""
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: object) -> None:
-        stop.set()
-
-    old = signal.signal(signal.SIGINT, on_signal), signal.signal(signal.SIGTERM, on_signal)
-    try:
+    with stop_signals() as stop:   # a signal-safe stop event (attitude_common.shutdown)
         result = view_log(args.log, rate=args.rate, mode=args.mode, host=args.host,
                           grpc_port=args.grpc_port, web_port=args.web_port,
                           memory_limit_mb=args.memory_limit_mb,
@@ -223,9 +217,6 @@ def run_cli(args: argparse.Namespace) -> int:
                     pass
             view.close()
         return 0
-    finally:
-        signal.signal(signal.SIGINT, old[0])
-        signal.signal(signal.SIGTERM, old[1])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,7 +30,6 @@ import contextlib
 import functools
 import os
 import sys
-import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -40,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 from attitude_common import interfaces as itf
 from attitude_common.mrp import theta_from_inertia
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
-from attitude_common.shutdown import install_stop_handlers
+from attitude_common.shutdown import StopEvent, install_stop_handlers
 from attitude_view import scene as sc
 from attitude_view.servers import (
     DEFAULT_GRPC_PORT,
@@ -182,7 +181,7 @@ class Viewer:
         self.scene.update(topic, sample, time.monotonic())
 
 
-def run(node: Node, config: ViewerConfig, stop: threading.Event) -> int:
+def run(node: Node, config: ViewerConfig, stop: StopEvent) -> int:
     """Serve the view until ``stop`` is set."""
     import rerun as rr
 

@@ -31,7 +31,6 @@ import socket
 import struct
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -41,7 +40,7 @@ from typing import Any
 import yaml
 
 from attitude_common.process import stop_process
-from attitude_common.shutdown import stop_signals
+from attitude_common.shutdown import StopEvent, stop_signals
 from launch_scripts.scenario import Scenario, ScenarioError, load, resolve_path
 
 #: nodes that may run on another host. The plant's process end is the run's end and the
@@ -551,7 +550,7 @@ class Supervisor:
     def state(self) -> str | None:
         return None if self.session is None else self.session.get("state")
 
-    def run(self, stop: threading.Event) -> int:
+    def run(self, stop: StopEvent) -> int:
         """Wait for the run, start the node, follow the run; the exit code."""
         what = f"run {self.run_id}" if self.run_id else "a run"
         self.log(f"waiting up to {self.timeout_s:g} s for {what} on {SESSION_TOPIC} "

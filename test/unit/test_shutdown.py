@@ -42,3 +42,45 @@ def test_a_process_stopped_by_sigterm_exits_0_through_its_loop() -> None:
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 0 and out.strip() == "stopped"
+
+
+def test_a_signal_during_a_tight_wait_loop_never_hangs_the_process() -> None:
+    """``threading.Event.set()`` in a signal handler deadlocks when the signal lands while
+    the main thread holds the event's lock inside ``wait()`` (a child looping on
+    ``Event.wait(0)`` hung on 7 of 10 SIGINTs; a recorder hung until the launcher's SIGKILL).
+    The stack's StopEvent takes no lock: 10 of 10 children in that loop exit 0 (~1 s)."""
+    code = ("from attitude_common.shutdown import install_stop_handlers\n"
+            "stop = install_stop_handlers()\n"
+            "print('ready', flush=True)\n"
+            "while not stop.wait(0): pass\n"
+            "print('stopped', flush=True)\n")
+    for _ in range(10):
+        proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                                text=True)
+        try:
+            assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+            time.sleep(0.02)   # inside the loop: most of its time is in wait()
+            proc.send_signal(signal.SIGINT)
+            out, _ = proc.communicate(timeout=20)   # a deadlock never ends: this fails
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 0 and out.strip() == "stopped"
+
+
+def test_stop_event_wakes_a_waiting_thread_and_stays_set() -> None:
+    import threading
+
+    from attitude_common.shutdown import StopEvent
+
+    stop = StopEvent()
+    assert not stop.is_set() and stop.wait(0.01) is False
+    woke: list[bool] = []
+    waiter = threading.Thread(target=lambda: woke.append(stop.wait(30.0)))
+    waiter.start()
+    stop.set()
+    waiter.join(10.0)
+    assert woke == [True]
+    stop.set()   # twice is harmless
+    assert stop.is_set() and stop.wait(0) is True and stop.wait(None) is True
