@@ -204,16 +204,20 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
             time.sleep(0.1)
         assert pub.get_subscription_count() >= 2, "controller and recorder never matched"
         assert tpub.get_subscription_count() >= 2, "plant and recorder never matched"
-        # inject while the run is under way: once the controller reports sim time >= 2 s
+        # inject while the run is under way: once the controller reports sim time >= 2 s.
+        # Progress from the low-rate /controller/status: an executor taking the per-sample
+        # /controller/state one message per turn fell seconds behind a run going at 1,400
+        # samples/s, and injected after the plant had finished (seen under load)
         seen: list[float] = []
-        node.create_subscription(ControllerState, itf.CONTROLLER_STATE.name,
+        node.create_subscription(ControllerState, itf.CONTROLLER_STATUS.name,
                                  lambda m: seen.append(m.header.stamp.sec),
-                                 qos_profile(itf.CONTROLLER_STATE))
+                                 qos_profile(itf.CONTROLLER_STATUS))
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
         executor.add_node(node)
         while (not seen or seen[-1] < 2) and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
         assert seen and seen[-1] >= 2, "the run never got going"
+        at_injection = seen[-1]
         for i, q in enumerate(bad_q):
             msg = AttitudeMRP(seq=10**9 + i)
             msg.q.x, msg.q.y, msg.q.z = q
@@ -226,7 +230,7 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
         end = time.monotonic() + 1.0  # reliable delivery completes before the node goes away
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
-        assert seen[-1] < DURATION_S - 1, "injected too late: the run had ended"
+        assert at_injection < DURATION_S - 1, "injected too late: the run had ended"
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
