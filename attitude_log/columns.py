@@ -525,7 +525,7 @@ def recording_gaps(metadata: dict[str, Any]) -> dict[str, dict[str, int]]:
 def _topic_spans(reader: Any, summary: Any, topics: dict[str, TopicInfo],
                  sim: list[tuple[int, int, str]]) -> None:
     """First/last log times per topic and the stamp span of /clock (else of the first
-    stamped topic), from only the first and last chunk holding each channel."""
+    stamped topic), from the few chunks at each end of each channel (``extreme``)."""
     from mcap.reader import breakup_chunk
 
     by_channel: dict[int, list[Any]] = {}
@@ -548,21 +548,34 @@ def _topic_spans(reader: Any, summary: Any, topics: dict[str, TopicInfo],
         return [r for r in chunk_cache[ci.chunk_start_offset]
                 if getattr(r, "channel_id", None) == cid and hasattr(r, "log_time")]
 
+    def extreme(chunks: list[Any], cid: int, last: bool) -> Any:
+        """The channel's first (or last) message by log time. A chunk's time range covers
+        every channel in it (references run 0.1 s ahead of /clock in a lockstep log), so
+        the chunk with the latest end need not hold the channel's latest message: read the
+        chunks from the latest end down, and stop at one that ends before the best found
+        (from the earliest start up, for the first)."""
+        order = sorted(chunks, key=(lambda c: -c.message_end_time) if last
+                       else (lambda c: c.message_start_time))
+        best = None
+        for ci in order:
+            if best is not None and (ci.message_end_time < best.log_time if last
+                                     else ci.message_start_time > best.log_time):
+                break
+            for m in messages_of(ci, cid):
+                if best is None or (m.log_time > best.log_time if last
+                                    else m.log_time < best.log_time):
+                    best = m
+        return best
+
     for cid, chunks in by_channel.items():
         topic = topics[summary.channels[cid].topic]
-        first = min(chunks, key=lambda c: c.message_start_time)
-        last = max(chunks, key=lambda c: c.message_end_time)
-        msgs_first = messages_of(first, cid)
-        msgs_last = messages_of(last, cid) if last is not first else msgs_first
-        if not msgs_first or not msgs_last:
+        first_msg, last_msg = extreme(chunks, cid, last=False), extreme(chunks, cid, last=True)
+        if first_msg is None or last_msg is None:
             continue
-        lo = min(m.log_time for m in msgs_first)
-        hi = max(m.log_time for m in msgs_last)
+        lo, hi = first_msg.log_time, last_msg.log_time
         topic.first_log_ns = lo if topic.first_log_ns is None else min(topic.first_log_ns, lo)
         topic.last_log_ns = hi if topic.last_log_ns is None else max(topic.last_log_ns, hi)
         if stamped and cid == stamped[0]:
-            first_msg = min(msgs_first, key=lambda m: m.log_time)
-            last_msg = max(msgs_last, key=lambda m: m.log_time)
             sim.append((stamp_ns(first_msg.data), stamp_ns(last_msg.data),
                         summary.channels[cid].topic))
 

@@ -379,3 +379,31 @@ def test_a_log_without_a_timeline_record_is_on_reception_time(
         run: tuple[Path, dict]) -> None:
     folder, _sent = run
     assert columns.log_info(folder).timeline == "reception"
+
+
+def test_info_finds_the_last_clock_when_chunks_end_together(tmp_path: Path) -> None:
+    """Two chunks that both end at the 6.1 s of a reference sent ahead, the first holding
+    /clock up to 5.9 s, the second its 6.0 s: the sim span ends at 6.0 s (info took the
+    chunk with the latest end, the first of the tie, and said 5.9 s: a fresh-clone pass)."""
+    writer = BagWriter(tmp_path / "bag", timeline="sim_time", flush_period_s=1.0)
+
+    def put(spec: itf.TopicSpec, t_ns: int) -> None:
+        if spec is itf.CLOCK:
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
+        else:
+            msg = AttitudeReference()
+            _stamp(msg, t_ns)
+        writer.write(spec.name, spec.type, serialize_message(msg), t_ns, T0_NS + t_ns)
+
+    put(itf.CLOCK, 100_000_000)        # chunk 1: /clock 0.1 .. 5.9 s, a reference at 6.1 s
+    put(itf.CLOCK, 5_900_000_000)
+    put(itf.REFERENCE, 6_100_000_000)
+    writer.flush()
+    put(itf.REFERENCE, 6_100_000_000)  # chunk 2: the same end, the last /clock (6.0 s)
+    put(itf.CLOCK, 6_000_000_000)
+    writer.close()
+    summary = columns.log_info(tmp_path / "bag")
+    assert (summary.sim_start_ns, summary.sim_end_ns) == (100_000_000, 6_000_000_000)
+    assert summary.topics[itf.CLOCK.name].last_log_ns == 6_000_000_000
+    assert summary.topics[itf.CLOCK.name].first_log_ns == 100_000_000
