@@ -296,6 +296,15 @@ def test_realtime_link_cut(hosts: tuple[Host, Host], ros_env: dict[str, str],
     must_be_zero = [m for m, t in zip(truth, tt, strict=True) if zero_from <= t <= t_up_before]
     assert len(must_be_zero) >= 50, (len(must_be_zero), allowance)
     assert all(np.all(vec(m.torque_applied) == 0.0) for m in must_be_zero)
+    # ... and the body coasted torque-free meanwhile: its inertial angular momentum stayed
+    # what it was (conservation; 1e-15 relative seen, RK4 of torque-free motion)
+    from sim_plant.dynamics import RigidBodyParams, angular_momentum_N
+
+    J_B = np.array(yaml.safe_load((out / "config.yaml").read_text())["plant"]["J_B"],
+                   dtype=float).reshape(3, 3)
+    H_N = np.array([angular_momentum_N(vec(m.q), vec(m.omega), RigidBodyParams(J_B=J_B))
+                    for m in must_be_zero])
+    assert np.abs(H_N - H_N[0]).max() <= 1e-9 * np.linalg.norm(H_N[0]), H_N[[0, -1]]
     plant_log = (out / "logs" / "plant.log").read_text()
     done = PLANT_DONE.search(plant_log)
     assert done is not None, plant_log
@@ -318,9 +327,8 @@ def test_realtime_link_cut(hosts: tuple[Host, Host], ros_env: dict[str, str],
     e = np.array([np.linalg.norm(vec(m.e)) for m in states])
     after = te >= first_restart
     peak = float(e[after].max())
-    # the outage disturbed the loop: mid-slew with zero torque the error grew past its value
-    # at the cut (how much depends on where in the slew the cut fell: not asserted)
-    assert peak > float(e[te < t_down][-1]), (peak, float(e[te < t_down][-1]))
+    # (whether coasting grew |e| past its value at the cut depends on where in the slew the
+    # cut fell: a body turning toward the reference can coast closer; seen 0.0684 vs 0.0747)
     assert e[after][-1] < 0.2 * peak, (peak, e[after][-1])
     where = yaml.safe_load((out / "hosts.yaml").read_text())
     assert where["nodes"]["controller"]["addresses"] == [b.address]
