@@ -25,7 +25,7 @@ from attitude_common.interfaces import TopicSpec
 from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
 from attitude_common.rclpy_internals import RCL_ERRORS, takes_message_info, wait_set
-from attitude_common.shutdown import install_stop_handlers
+from attitude_common.shutdown import ignore_stop_signals, install_stop_handlers
 
 EXIT_START_TIMEOUT = 4  # exit code of the start gate: the start condition never came
 
@@ -272,6 +272,7 @@ def run_configured_node(name: str, specs: Sequence[ParamSpec],
             node.destroy_node()
         if context.ok():
             rclpy.shutdown(context=context)
+        ignore_stop_signals()   # the process exits next: a late stop must not kill it
 
 
 def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
@@ -315,3 +316,4 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        ignore_stop_signals()   # the process exits next: a late stop must not kill it

@@ -91,6 +91,20 @@ def install_stop_handlers(on_stop: Callable[[], None] | None = None) -> StopEven
     return stop
 
 
+def ignore_stop_signals() -> None:
+    """For a process whose work is done and that is about to exit: ignore SIGINT and SIGTERM.
+
+    Python's finalization puts every signal with a Python handler back to the default
+    action, and the default action of SIGINT is death by that signal. A stop request that
+    lands in the interpreter's teardown (a launcher stopping the nodes while the plant,
+    done with its run, is still exiting: slow under load) then turns a clean exit 0 into
+    exit code -2 (seen in a fresh-clone pass). An ignored signal stays ignored through
+    finalization, and stopping is already under way.
+    """
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+
+
 @contextmanager
 def stop_signals(on_stop: Callable[[], None] | None = None) -> Iterator[StopEvent]:
     """``install_stop_handlers`` for a block; the previous handlers come back after it (for
