@@ -98,6 +98,8 @@ class ViewOptions:
             p: dict[str, Any] = {"mode": self.view, "host": self.host,
                                  "grpc_port": self.grpc_port, "web_port": self.web_port,
                                  "memory_limit_MB": self.memory_limit_mb}
+            # the recorder's display feed when it runs: no extra reader on the loop's topics
+            p["source"] = "recorder" if sc.record else "stack"
             if sc.plant_kind != "hil":   # a simulated plant: theta_hat's true values
                 p["J_B"] = [float(x) for x in sc.nodes["plant"]["J_B"]]
             out["viewer"] = p
@@ -388,7 +390,8 @@ class GraphWatch:
     ``link_health``: also keep the last /hil/link_health report (HIL runs: the link's own
     rejections, for the progress line and the final summary)."""
 
-    def __init__(self, link_health: bool = False, recorder: bool = False) -> None:
+    def __init__(self, link_health: bool = False, recorder: bool = False,
+                 trigger: bool = False) -> None:
         import rclpy
         from rclpy.node import Node
         from std_msgs.msg import Header
@@ -416,6 +419,10 @@ class GraphWatch:
 
             self.node.create_subscription(LinkHealth, itf.LINK_HEALTH.name, self._on_link,
                                           QoSProfile(depth=10))
+        self.triggered = False   # a /stack/trigger came (``trigger``; --start-trigger)
+        if trigger:
+            self.node.create_subscription(Header, itf.TRIGGER.name, self._on_trigger,
+                                          qos_profile(itf.TRIGGER))
         self.recorder_status: list[Any] = []   # /recorder/status messages, in order
         if recorder:
             from msg_defs.msg import RecorderStatus
@@ -429,6 +436,9 @@ class GraphWatch:
 
     def _on_state(self, msg: Any) -> None:
         self.last_state = msg
+
+    def _on_trigger(self, _msg: Any) -> None:
+        self.triggered = True
 
     def _on_link(self, msg: Any) -> None:
         self.last_link = msg
@@ -557,20 +567,24 @@ def child_env() -> dict[str, str]:
 
 def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         quiet: bool = False, view: ViewOptions | None = None,
-        hosts: rmt.RunHooks | None = None) -> RunResult:
+        hosts: rmt.RunHooks | None = None, start_trigger: bool = False) -> RunResult:
     """Run one scenario end to end; raise LaunchError naming a node that failed.
 
     ``view``: the live view's processes, started first and stopped first; their ports are
     checked before anything starts, and how they end never changes the run's outcome.
     ``hosts``: discovery settings and nodes on other hosts (launch_scripts.remote); None:
-    every node here, discovery from the scenario or the environment."""
+    every node here, discovery from the scenario or the environment.
+    ``start_trigger``: once the stack is up, hold the start until a message on
+    ``/stack/trigger`` (``TRIGGER``; one sent before counts too); the plant's
+    ``start_timeout_s`` (60 s by default) bounds the wait."""
     view = view or ViewOptions()
     view.check_ports()
     run_dir = write_run_folder(sc, out)
     hosts = hosts or rmt.RunHooks(sc)
     hosts.bind(run_dir)
     stack = Stack(sc, run_dir, hosts.env(child_env()))
-    watch = GraphWatch(link_health=sc.plant_kind == "hil", recorder=sc.record)
+    watch = GraphWatch(link_health=sc.plant_kind == "hil", recorder=sc.record,
+                       trigger=start_trigger)
     progress = Progress(sc)
     t0 = time.monotonic()
     error: str | None = None
@@ -601,6 +615,15 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                                       f"{', '.join(missing)}")
                 watch.spin(0.1)
             watch.spin(0.5)  # discovery seen in the graph; let endpoint matching settle
+            if start_trigger and not watch.triggered:
+                print(f"attitude-stack: the stack is up; waiting for {itf.TRIGGER.name} "
+                      "(--start-trigger)", file=sys.stderr, flush=True)
+            while start_trigger and not watch.triggered and not stop.is_set():
+                if (bad := stack.failed()) is not None:
+                    raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
+                                      f"while waiting for {itf.TRIGGER.name}; last lines of "
+                                      f"its log:\n{stack.tail(bad)}")
+                watch.spin(0.05)
             epoch_ns = 0 if sc.mode == "lockstep" else watch.node.get_clock().now().nanoseconds
             watch.send_start(epoch_ns)
             hosts.started()
@@ -678,6 +701,10 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--view-memory-mb", type=int, default=256, metavar="MB",
                    help="history the --view gRPC server keeps for late viewers [MB] "
                    "(default 256)")
+    r.add_argument("--start-trigger", action="store_true",
+                   help=f"bring the stack up, then start only once a message comes on "
+                   f"{itf.TRIGGER.name} (std_msgs/Header, e.g. from a test harness or a "
+                   "rig's arm switch); within the plant's start_timeout_s (60 s)")
     r.add_argument("--foxglove", nargs="?", const=8765, type=int, metavar="PORT",
                    help="also serve the topics over the Foxglove WebSocket protocol "
                    "(default port 8765)")
@@ -694,7 +721,8 @@ def main(argv: list[str] | None = None) -> int:
         view = ViewOptions(args.view, args.view_host, args.view_grpc_port,
                            args.view_web_port, args.foxglove, args.view_memory_mb)
         result = run(sc, args.out, quiet=args.quiet, view=view,
-                     hosts=rmt.run_hooks(sc, args, overrides))
+                     hosts=rmt.run_hooks(sc, args, overrides),
+                     start_trigger=args.start_trigger)
     except (ScenarioError, LaunchError) as exc:
         print(f"attitude-stack: {exc}", file=sys.stderr)
         return 1

@@ -16,6 +16,7 @@ import pytest
 import rclpy
 from rclpy.node import Node
 from stack_util import messages, vec
+from std_msgs.msg import Header
 
 from attitude_common import interfaces as itf
 from attitude_common.ros_util import qos_profile
@@ -181,14 +182,19 @@ def test_use_sim_time_still_accepted(ros_env: dict[str, str]) -> None:
 def test_bad_input_into_running_stack_is_rejected_and_counted(
         ros_env: dict[str, str], tmp_path: Path) -> None:
     """NaN, inf, huge and backwards-stamped attitudes and a NaN torque, injected while a
-    lockstep run goes on: counted, no non-finite torque, the loop unchanged by them."""
+    lockstep run goes on: counted, no non-finite torque, the loop unchanged by them.
+
+    The run waits for this test (``--start-trigger``): its publishers are matched to the
+    controller, the plant and the recorder before the loop starts. (Started at once, a
+    30 s run took 1.6 s of wall time on a fast hour of this host, over before the injector
+    had matched them: a fresh-clone pass failed so.)"""
     from stack_util import run_stack
 
     out = tmp_path / "run"
     result: dict[str, object] = {}
     runner = threading.Thread(target=lambda: result.setdefault(
         "proc", run_stack(ros_env, out, "paper", "--duration", str(DURATION_S), "--no-report",
-                          check=False)))
+                          "--start-trigger", check=False)))
     runner.start()
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -198,20 +204,25 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
         node = Node("injector", context=context)
         pub = node.create_publisher(AttitudeMRP, itf.ATTITUDE.name, qos_profile(itf.ATTITUDE))
         tpub = node.create_publisher(TorqueCommand, itf.TORQUE.name, qos_profile(itf.TORQUE))
-        deadline = time.monotonic() + 60
-        while (pub.get_subscription_count() < 2 or tpub.get_subscription_count() < 2) and \
-                time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert pub.get_subscription_count() >= 2, "controller and recorder never matched"
-        assert tpub.get_subscription_count() >= 2, "plant and recorder never matched"
-        # inject while the run is under way: once the controller reports sim time >= 2 s.
+        trigger = node.create_publisher(Header, itf.TRIGGER.name, qos_profile(itf.TRIGGER))
         # Progress from the low-rate /controller/status: an executor taking the per-sample
         # /controller/state one message per turn fell seconds behind a run going at 1,400
         # samples/s, and injected after the plant had finished (seen under load)
         seen: list[float] = []
-        node.create_subscription(ControllerState, itf.CONTROLLER_STATUS.name,
-                                 lambda m: seen.append(m.header.stamp.sec),
-                                 qos_profile(itf.CONTROLLER_STATUS))
+        status = node.create_subscription(ControllerState, itf.CONTROLLER_STATUS.name,
+                                          lambda m: seen.append(m.header.stamp.sec),
+                                          qos_profile(itf.CONTROLLER_STATUS))
+        deadline = time.monotonic() + 60   # the plant's start_timeout_s
+        while (pub.get_subscription_count() < 2 or tpub.get_subscription_count() < 2
+               or status.get_publisher_count() < 1) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert pub.get_subscription_count() >= 2, "controller and recorder never matched"
+        assert tpub.get_subscription_count() >= 2, "plant and recorder never matched"
+        assert status.get_publisher_count() >= 1, "the controller's status never matched"
+        time.sleep(3.0)   # a stack not held by the trigger would start meanwhile (~1 s)
+        triggered_ns = time.time_ns()   # the system clock: DDS source timestamps' clock
+        trigger.publish(Header(frame_id="bad input test"))   # the run may start now
+        # inject while the run is under way: once the controller reports sim time >= 2 s
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
         executor.add_node(node)
         while (not seen or seen[-1] < 2) and time.monotonic() < deadline:
@@ -238,6 +249,10 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
     proc = result["proc"]
     assert proc.returncode == 0, proc.stderr
     bag = out / "bag"
+    from attitude_log.reader import read_bag
+
+    first = next(iter(read_bag(bag, topics=[itf.ATTITUDE.name])))
+    assert first.publish_time_ns >= triggered_ns, "the run started before its trigger"
     states = messages(bag, itf.CONTROLLER_STATE.name)
     torques = messages(bag, itf.TORQUE.name)
     # the only non-finite torque on the topic is the injected one: the controller never
