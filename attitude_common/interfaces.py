@@ -46,6 +46,10 @@ RECORDER_STATUS = TopicSpec("/recorder/status", "msg_defs/msg/RecorderStatus", d
 # The launcher says "go" on this topic once every node of a run is matched; the header's
 # stamp is the run's epoch (t = 0 of the trajectory; 0 in lockstep).
 START = TopicSpec("/stack/start", "std_msgs/msg/Header", depth=1, transient_local=True)
+# ``attitude-stack run --start-trigger``: the launcher sends /stack/start only once the whole
+# stack is up *and* a message came on this topic (a test harness, a rig's arm switch). Early
+# or late, the trigger never lets the run start before every node is matched.
+TRIGGER = TopicSpec("/stack/trigger", "std_msgs/msg/Header", depth=1, transient_local=True)
 
 # What the recorder records by default: every topic of the stack, and the clock.
 RECORDED_TOPICS: tuple[TopicSpec, ...] = (
@@ -61,6 +65,21 @@ WATERMARK_TOPICS: tuple[TopicSpec, ...] = (
 # The controller's whole world: exactly these inputs and outputs (tested on the live graph).
 CONTROLLER_INPUTS: tuple[TopicSpec, ...] = (ATTITUDE, REFERENCE)
 CONTROLLER_OUTPUTS: tuple[TopicSpec, ...] = (TORQUE, CONTROLLER_STATE, CONTROLLER_STATUS)
+
+
+# The display feed: the recorder, which takes every message anyway, republishes the newest
+# message of each of these at most ``display_rate_hz`` times a second of wall time under
+# DISPLAY_PREFIX (``/display/attitude`` ...), best effort, keep-last 1. A live view that
+# reads the feed adds no reader to the per-sample topics: on a 2-core host, one more reader
+# there slowed the lockstep loop by 8.5 % (bench/results/view.md).
+DISPLAY_PREFIX = "/display"
+DISPLAY_TOPICS: tuple[TopicSpec, ...] = (
+    ATTITUDE, REFERENCE, TORQUE, CONTROLLER_STATE, CONTROLLER_STATUS, PLANT_TRUTH, LINK_HEALTH)
+
+
+def display_topic(spec: TopicSpec) -> TopicSpec:
+    """The display feed's copy of ``spec`` (same type; best effort, volatile, keep-last 1)."""
+    return TopicSpec(DISPLAY_PREFIX + spec.name, spec.type, depth=1, reliable=False)
 
 
 def topic_by_name(name: str) -> TopicSpec:

@@ -21,6 +21,11 @@ the watermark. What never arrived is counted, per topic: gaps in the publishers'
 numbers and the middleware's message-lost events; both go into ``metadata.yaml``
 (``custom_data``), and ``attitude-log info`` reports a bag with any as incomplete.
 
+The display feed (``attitude_log.display_feed``): the newest message of each recorded display
+topic goes out again on ``/display/<topic>`` (best effort, keep-last 1) at most
+``display_rate_hz`` times a second of wall time, while a live view subscribes. The view reads
+that instead of the per-sample topics, so watching a run adds no reader to the loop.
+
 SIGINT and SIGTERM stop it cleanly: queued messages are drained (until the topics were quiet
 for ``DRAIN_IDLE_S``, at most ``DRAIN_TIMEOUT_S``), the MCAP is finalized, metadata.yaml
 written, exit 0.
@@ -40,15 +45,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from attitude_common.interfaces import (
+    DISPLAY_TOPICS,
     RECORDED_TOPICS,
     RECORDER_STATUS,
     WATERMARK_TOPICS,
     TopicSpec,
+    display_topic,
     topic_by_name,
 )
 from attitude_common.msg_types import message_class
 from attitude_common.shutdown import StopEvent, install_stop_handlers
 from attitude_log.columns import stamp_ns
+from attitude_log.display_feed import MAX_RATE_HZ, DisplayFeed
 from attitude_log.ledger import DurableWatermark, SequenceGaps
 from attitude_log.schema import (
     COMPRESSIONS,
@@ -88,6 +96,7 @@ class RecorderConfig:
     poll_period_s: float = 0.0       # least time between two drains of the queues [s]
     chunk_span_s: float = 0.25       # most log time one chunk spans [s]; 0 = no bound
     log_time: str = "auto"           # LOG_TIME_CHOICES
+    display_rate_hz: float = 30.0    # display feed rate [Hz of wall time]; 0 = no feed
 
 
 def param_specs() -> tuple[Any, ...]:
@@ -123,6 +132,11 @@ def param_specs() -> tuple[Any, ...]:
                   "and waking per message costs the loop CPU (docs/logs.md, Recorder "
                   "parameters); the queues must hold poll_period_s of traffic", "s",
                   low=0.0, high=0.5),
+        ParamSpec("display_rate_hz", 30.0, "rate of the display feed: the newest message of "
+                  "each recorded display topic republished on /display/<topic> (best "
+                  "effort, keep-last 1) at most this often per second of wall time, sent "
+                  "only while a live view subscribes; 0: no feed", "Hz",
+                  low=0.0, high=MAX_RATE_HZ),
     )
 
 
@@ -172,7 +186,8 @@ def config_from_values(values: Mapping[str, Any]) -> RecorderConfig:
     return RecorderConfig(output_dir=output_dir, topics=tuple(topics), flush_period_s=flush,
                           chunk_size_bytes=int(values["chunk_size_bytes"]),
                           compression=compression, queue_depth=int(values["queue_depth"]),
-                          poll_period_s=poll, chunk_span_s=span, log_time=log_time)
+                          poll_period_s=poll, chunk_span_s=span, log_time=log_time,
+                          display_rate_hz=float(values.get("display_rate_hz", 30.0)))
 
 
 def timeline_of(config: RecorderConfig, use_sim_time: bool) -> str:
@@ -242,6 +257,15 @@ class Recorder:
                 msg_type, spec.name, functools.partial(self._on_message, spec), qos, raw=True,
                 event_callbacks=SubscriptionEventCallbacks(
                     message_lost=functools.partial(self._on_lost, spec.name))))
+        # the display feed: what a live view reads instead of the per-sample topics
+        # (created before the status publisher: discovery announces a participant's writers
+        # in order, so a graph that shows /recorder/status shows the feed's too)
+        shown = [s for s in config.topics if s in DISPLAY_TOPICS]
+        self.feed = DisplayFeed((s.name for s in shown), config.display_rate_hz) \
+            if config.display_rate_hz > 0 and shown else None
+        self.display_pubs = {} if self.feed is None else {
+            s.name: node.create_publisher(message_class(s.type), display_topic(s).name,
+                                          qos_profile(display_topic(s))) for s in shown}
         self._status_msg = RecorderStatus()
         self.status_pub = node.create_publisher(RecorderStatus, RECORDER_STATUS.name,
                                                 qos_profile(RECORDER_STATUS))
@@ -277,6 +301,8 @@ class Recorder:
             self.watermark.taken(spec.name, stamp_ns(data))
         self.writer.write(spec.name, spec.type, data, log_time, publish_time, seq,
                           received_s=received * 1e-9 + self._mono_minus_wall_s)
+        if self.feed is not None:
+            self.feed.offer(spec.name, data)
         if self.writer.flush_count != self._marked_flushes:  # that write flushed
             self._mark_durable()
 
@@ -307,6 +333,16 @@ class Recorder:
         if self.writer.flush_count != self._status_flushes or \
                 now - self._last_status_s >= STATUS_HEARTBEAT_S:
             self.publish_status(now)
+
+    def send_display(self, now_s: float) -> None:
+        """Send the display feed's due messages [``now_s``: monotonic s], each only to a
+        feed topic that has a subscriber (a stack nobody watches pays one check)."""
+        if self.feed is None:
+            return
+        for topic, data in self.feed.due(now_s):
+            pub = self.display_pubs[topic]
+            if pub.get_subscription_count():
+                pub.publish(data)
 
     def publish_status(self, now_s: float) -> None:
         from attitude_common.ros_util import ns_to_stamp
@@ -380,6 +416,7 @@ def run(node: Node, config: RecorderConfig, stop: StopEvent) -> int:
             recorder.sync_clocks()
             spinner.spin_once(SPIN_TIMEOUT_S)
             recorder.flush_if_due()  # wall-clock rule: runs while sim time stands still
+            recorder.send_display(time.monotonic())   # a display's rate is wall time too
             if config.poll_period_s:
                 stop.wait(config.poll_period_s)  # let messages gather: one wake-up for many
         # Take what is already queued, so that a recorder stopped last misses nothing.

@@ -1,13 +1,21 @@
 """viewer: a live Rerun view of a running stack (``attitude-view``, or ``attitude-stack run
 --view``).
 
-Thin node over ``attitude_view.scene.Scene``. It subscribes like the recorder does, raw CDR
-decoded with the project's generated codecs (``attitude_common.cdr``), but never where it
-could hold the loop back: best-effort, volatile, keep-last ``queue_depth`` (1 by default)
-subscriptions, so a publisher never waits for it or resends to it and a slow viewer only
-ever sees the newest sample; it drains its queues every 1/``display_rate_hz`` (one wait
-set, no executor), and the scene logs at most ``display_rate_hz`` samples per topic per
-second. Only ``/stack/start`` (one transient-local message: the run's epoch) is reliable.
+Thin node over ``attitude_view.scene.Scene``. It reads raw CDR decoded with the project's
+generated codecs (``attitude_common.cdr``), never where it could hold the loop back:
+
+- ``source`` = recorder: the recorder's display feed (``/display/<topic>``: the newest
+  message of each topic, 30 times a second), so the loop's publishers have no extra reader;
+- ``source`` = stack: the stack's topics themselves (a stack that does not record): one
+  more delivery per sample for their publishers (-8.5 % lockstep throughput measured);
+- ``source`` = auto (the default of ``attitude-view``): the feed once a recorder offers it;
+  the stack's topics if ``AUTO_GRACE_S`` after the first of them is seen no feed is.
+
+Every subscription is best effort, volatile, keep-last ``queue_depth`` (1 by default), so a
+publisher never waits for it or resends to it and a slow viewer only ever sees the newest
+sample; it drains its queues every 1/``display_rate_hz`` (one wait set, no executor), and the
+scene logs at most ``display_rate_hz`` samples per topic per second. Only ``/stack/start``
+(one transient-local message: the run's epoch) is reliable.
 
 The data go to a Rerun gRPC server on ``host`` (127.0.0.1 unless opened) that keeps
 ``memory_limit_MB`` of history for late viewers, and the web viewer is served on the same
@@ -59,6 +67,9 @@ APP_ID = "attitude_stack"
 EXIT_OK = 0
 EXIT_FAILED = 1
 SPIN_TIMEOUT_S = 0.1     # longest wait per turn [s]; bounds the reaction to a signal
+SOURCES = ("auto", "recorder", "stack")
+AUTO_GRACE_S = 3.0       # auto: how long the stack's topics may be seen without a feed [s]
+GRAPH_CHECK_S = 0.5      # auto: how often the graph is asked for the feed [s]
 NO_J = [0.0] * 9         # J_B default: not given
 VIEW_NICE = 10           # nice increment of the viewer process (the loop's nodes: 0)
 
@@ -76,6 +87,7 @@ class ViewerConfig:
     memory_limit_mb: int         # gRPC history kept for late viewers [MB]
     queue_depth: int             # subscription history [messages]
     theta_true: tuple[float, ...] | None   # from J_B [kg m^2], None: not known
+    source: str = "auto"         # SOURCES: the recorder's display feed, the stack's topics
 
 
 def param_specs() -> tuple[ParamSpec, ...]:
@@ -99,6 +111,11 @@ def param_specs() -> tuple[ParamSpec, ...]:
                   low=1, high=1 << 20),
         ParamSpec("queue_depth", 1, "history of each best-effort subscription; 1 keeps only "
                   "the newest sample (what a display needs)", "messages", low=1, high=10000),
+        ParamSpec("source", "auto", "where the samples come from: recorder = the recorder's "
+                  "display feed /display/<topic> (no extra reader on the loop's topics); "
+                  "stack = the topics themselves (a stack that does not record; one more "
+                  "delivery per sample for the loop); auto = the feed once offered, the "
+                  f"topics if none is seen {AUTO_GRACE_S:g} s after them", choices=SOURCES),
         ParamSpec("J_B", list(NO_J), "true inertia of a simulated plant, row major, drawn "
                   "beside theta_hat; all zero: not known (attitude-stack passes the "
                   "scenario's; attitude-view --run DIR reads DIR/config.yaml)", "kg*m^2"),
@@ -117,6 +134,9 @@ def config_from_values(values: Mapping[str, Any]) -> ViewerConfig:
     mode = str(values["mode"])
     if mode not in MODES:
         raise NodeConfigError(f"mode: {mode!r} is not one of {', '.join(MODES)}")
+    source = str(values.get("source", "auto"))
+    if source not in SOURCES:
+        raise NodeConfigError(f"source: {source!r} is not one of {', '.join(SOURCES)}")
     host = str(values["host"]).strip()
     if not host:
         raise NodeConfigError("host: empty; 127.0.0.1 serves this machine only")
@@ -132,7 +152,8 @@ def config_from_values(values: Mapping[str, Any]) -> ViewerConfig:
     return ViewerConfig(topics=topics, display_rate_hz=rate, mode=mode, host=host,
                         grpc_port=int(values["grpc_port"]), web_port=int(values["web_port"]),
                         memory_limit_mb=int(values["memory_limit_MB"]),
-                        queue_depth=int(values["queue_depth"]), theta_true=theta)
+                        queue_depth=int(values["queue_depth"]), theta_true=theta,
+                        source=source)
 
 
 def display_qos(depth: int) -> Any:
@@ -157,17 +178,61 @@ class Viewer:
         self.config = config
         self.scene = scene
         self.rejected: dict[str, int] = {}
-        self.subscriptions = []
-        qos = display_qos(config.queue_depth)
-        for name in config.topics:
-            spec = itf.topic_by_name(name)
-            self.subscriptions.append(node.create_subscription(
-                message_class(spec.type), name, functools.partial(self._on_message, name),
-                qos, raw=True))
-        self.subscriptions.append(node.create_subscription(
+        self.specs = [itf.topic_by_name(name) for name in config.topics]
+        self.start_sub = node.create_subscription(
             message_class(itf.START.type), itf.START.name,
             functools.partial(self._on_message, itf.START.name),
-            QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True))
+            QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True)
+        self.data_subs: list[Any] = []
+        #: what is read: "recorder" (the display feed) or "stack"; auto starts on the feed
+        self.source = "stack" if config.source == "stack" else "recorder"
+        self.settled = config.source != "auto"
+        self._stack_seen_s: float | None = None
+        self._next_check_s = 0.0
+        self._subscribe(self.source)
+
+    @property
+    def subscriptions(self) -> list[Any]:
+        """Every subscription to wait on (they change once, when auto settles)."""
+        return [*self.data_subs, self.start_sub]
+
+    def _subscribe(self, source: str) -> None:
+        from attitude_common.msg_types import message_class
+
+        for sub in self.data_subs:
+            self.node.destroy_subscription(sub)
+        qos = display_qos(self.config.queue_depth)
+        self.data_subs = [self.node.create_subscription(
+            message_class(spec.type),
+            itf.display_topic(spec).name if source == "recorder" else spec.name,
+            functools.partial(self._on_message, spec.name), qos, raw=True)
+            for spec in self.specs]
+        self.source = source
+
+    def settle(self, now_s: float) -> bool:
+        """Auto: decide the source from the graph [``now_s``: monotonic s]; True when the
+        subscriptions changed (the caller rebuilds its wait set)."""
+        if self.settled or now_s < self._next_check_s:
+            return False
+        self._next_check_s = now_s + GRAPH_CHECK_S
+        count = self.node.count_publishers
+        if any(count(itf.display_topic(s).name) for s in self.specs):
+            self.settled = True
+            self.node.get_logger().info("viewer: reading the recorder's display feed")
+            return False
+        if self._stack_seen_s is None:
+            if any(count(s.name) for s in self.specs):
+                self._stack_seen_s = now_s
+            return False
+        if now_s - self._stack_seen_s < AUTO_GRACE_S:
+            return False
+        self.settled = True
+        self._subscribe("stack")
+        self.node.get_logger().warning(
+            f"viewer: no recorder's display feed ({itf.DISPLAY_PREFIX}/...) {AUTO_GRACE_S:g} "
+            "s after the stack's topics: reading them directly (one more delivery per "
+            "sample for the loop; -p source:=stack says so from the start)")
+        return True
 
     def _on_message(self, topic: str, data: bytes) -> None:
         try:
@@ -198,10 +263,13 @@ def run(node: Node, config: ViewerConfig, stop: StopEvent) -> int:
         spinner = LeanSpinner(node, viewer.subscriptions)
         print(f"viewer: open {view.url}" if view.url else "viewer: in memory", flush=True)
         node.get_logger().info(f"viewer ready: {', '.join(config.topics)} at most "
-                               f"{config.display_rate_hz:g} Hz -> {view.url or 'memory'}")
+                               f"{config.display_rate_hz:g} Hz from {config.source} -> "
+                               f"{view.url or 'memory'}")
         period = 1.0 / config.display_rate_hz
         while not stop.is_set():
             spinner.spin_once(SPIN_TIMEOUT_S)
+            if viewer.settle(time.monotonic()):
+                spinner = LeanSpinner(node, viewer.subscriptions)
             stop.wait(period)   # one wake-up per display period: the queues keep the newest
         node.get_logger().info(f"viewer: shown {scene.shown} of {scene.offered}; "
                                f"rejected {viewer.rejected}")
@@ -214,7 +282,8 @@ def run(node: Node, config: ViewerConfig, stop: StopEvent) -> int:
 def _overrides(args: argparse.Namespace) -> list[str]:
     """The flags as ``-p name:=value`` ROS overrides."""
     out: list[str] = []
-    pairs = {"mode": args.mode, "host": args.host, "grpc_port": args.grpc_port,
+    pairs = {"mode": args.mode, "source": args.source, "host": args.host,
+             "grpc_port": args.grpc_port,
              "web_port": args.web_port, "display_rate_hz": args.rate,
              "memory_limit_MB": args.memory_limit_mb}
     for name, value in pairs.items():
@@ -252,6 +321,8 @@ def parse_cli(argv: Sequence[str]) -> list[str]:
         prog="attitude-view", description="Live Rerun view of a running attitude stack "
         "(see docs/live_view.md). Any --ros-args -p name:=value override also works.")
     p.add_argument("--mode", choices=MODES, help="web (default), native or none")
+    p.add_argument("--source", choices=SOURCES, help="recorder: the recorder's display "
+                   "feed; stack: the topics themselves; auto (default): the feed when offered")
     p.add_argument("--host", help=f"bind address of both servers (default {DEFAULT_HOST})")
     p.add_argument("--grpc-port", type=int, help=f"gRPC port (default {DEFAULT_GRPC_PORT})")
     p.add_argument("--web-port", type=int, help=f"web page port (default {DEFAULT_WEB_PORT})")

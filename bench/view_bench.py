@@ -111,8 +111,10 @@ def _cpu(r: dict[str, Any], name: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer, shorter runs")
+    ap.add_argument("--rounds", type=int, default=5, help="A/B rounds of each kind "
+                    "(default 5; 1 with --quick)")
     args = ap.parse_args(argv)
-    rounds = 1 if args.quick else 3
+    rounds = 1 if args.quick else max(1, args.rounds)
     load_before = os.getloadavg()
     lock_s, rt_s = (10.0, 15.0) if args.quick else (30.0, 30.0)
     lock: list[dict[str, Any]] = []
@@ -144,14 +146,24 @@ def main(argv: list[str] | None = None) -> int:
         f"## Lockstep throughput ({lock_s:g} s of sim time)", "",
         "CPU: over the process's life, (steady: from 8 s after its start, imports done), "
         "% of one core.", "",
-        "| run | view | samples/s | viewer node CPU (steady) / RSS | web page server |",
-        "|---:|:---|---:|---:|---:|"]
+        "| run | view | samples/s | viewer node CPU (steady) / RSS | web page server | "
+        "recorder CPU |",
+        "|---:|:---|---:|---:|---:|---:|"]
     lines += [f"| {i + 1} | {'on' if r['view'] else 'off'} | {r['samples_per_s']:.0f} | "
-              f"{_cpu(r, 'viewer_node')} | {_cpu(r, 'rerun_web_server')} |"
+              f"{_cpu(r, 'viewer_node')} | {_cpu(r, 'rerun_web_server')} | "
+              f"{_cpu(r, 'recorder_node')} |"
               for i, r in enumerate(lock)]
     off, on = med(lock, False, "samples_per_s"), med(lock, True, "samples_per_s")
+    # each round's on/off ratio (same hour), and how far apart the off runs alone are
+    ratios = [b["samples_per_s"] / a["samples_per_s"] for a, b in
+              (sorted(lock[2 * k:2 * k + 2], key=lambda r: r["view"]) for k in range(rounds))]
+    offs = [r["samples_per_s"] for r in lock if not r["view"]]
     lines += ["", f"Median: **{off:.0f} samples/s without, {on:.0f} with** "
-              f"({100 * (on - off) / off:+.1f} %).", "",
+              f"({100 * (on - off) / off:+.1f} %). Per round, on / off: median "
+              f"{np.median(ratios):.3f} (range {min(ratios):.3f}-{max(ratios):.3f}); the off "
+              f"runs alone span {min(offs):.0f}-{max(offs):.0f} samples/s "
+              f"({100 * (max(offs) - min(offs)) / np.median(offs):.0f} % of their median).",
+              "",
               f"## Realtime 100 Hz ({rt_s:g} s)", "",
               "| run | view | answered | latency p50 | p99 | p99 own | host stalls | "
               "viewer node CPU (steady) / RSS | web page server | controller CPU |",
@@ -165,9 +177,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{med(rt, True, 'latency_p99_ms'):.2f} ms with** (outside host stalls: "
               f"{med(rt, False, 'latency_own_p99_ms'):.2f} / "
               f"{med(rt, True, 'latency_own_p99_ms'):.2f} ms).", "",
-              "The viewer subscribes best effort, keep-last 1, and drains its queues 30 times "
-              "a second: the publishers never wait for it or resend to it; what it adds to "
-              "the loop is one more DDS delivery per message on the six topics it shows.", ""]
+              "The viewer reads the recorder's display feed (`/display/<topic>`: the newest "
+              "message of each topic, at most 30 a second, best effort, keep-last 1), so the "
+              "loop's publishers have no reader more with the view than without; what is "
+              "left is the viewer's and the recorder's CPU beside the loop.", ""]
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "view.md").write_text("\n".join(lines), encoding="utf-8")
     (RESULTS / "view.json").write_text(json.dumps({"generated": when, "lockstep": lock,

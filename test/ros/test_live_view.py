@@ -186,6 +186,111 @@ def test_foxglove_serves_the_topics_decodable_with_the_projects_codec(
     assert len(got[FRAME_TOPIC]) >= 5
 
 
+# ----------------------------------------------------------------------------- source
+VIEWER = [sys.executable, "-m", "attitude_view.viewer_node", "--ros-args", "-p", "mode:=none"]
+
+
+def publish_until(pub: RawPublisher, log: Path, pattern: str, proc: subprocess.Popen[str],
+                  start: int = 0, timeout_s: float = 60.0) -> int:
+    """Publish a sample every 5 ms until ``pattern`` is in ``log``; the next index."""
+    end = time.monotonic() + timeout_s
+    i = start
+    while not re.search(pattern, log.read_text(encoding="utf-8", errors="replace")):
+        assert proc.poll() is None, f"exited {proc.returncode}:\n{log.read_text()}"
+        assert time.monotonic() < end, f"no {pattern!r}:\n{log.read_text()}"
+        pub.publish(i)
+        i += 1
+        time.sleep(0.005)
+    return i
+
+
+def publish_for(pub: RawPublisher, duration_s: float, start: int) -> int:
+    """Publish a sample every 5 ms for ``duration_s`` [s]; the next index."""
+    end = time.monotonic() + duration_s
+    i = start
+    while time.monotonic() < end:
+        pub.publish(i)
+        i += 1
+        time.sleep(0.005)
+    return i
+
+
+def shown_of(log: Path, topic: str) -> int:
+    """How many samples of ``topic`` the viewer's last line says it showed."""
+    m = re.search(r"viewer: shown (\{[^}]*\})", log.read_text())
+    assert m, log.read_text()
+    return int(re.search(rf"'{re.escape(topic)}': (\d+)", m.group(1)).group(1)) \
+        if topic in m.group(1) else 0
+
+
+def viewer_subscriptions(node: Any) -> set[str]:
+    """The topics the viewer subscribes to, as ``node`` sees the graph (none before it has
+    discovered the viewer)."""
+    from rclpy._rclpy_pybind11 import NodeNameNonExistentError
+
+    try:
+        return {t for t, _ in node.get_subscriber_names_and_types_by_node("viewer", "/")}
+    except NodeNameNonExistentError:
+        return set()
+
+
+def test_the_viewer_reads_the_recorders_feed_and_adds_no_reader_to_the_loop(
+        ros_env: dict[str, str], tmp_path: Path) -> None:
+    """With a recorder running, the viewer (source auto) settles on the display feed: its
+    subscriptions are the /display/ copies only, so the loop's writers keep exactly one
+    reader (the recorder), and it shows samples that came through the feed."""
+    rec_log, view_log = tmp_path / "recorder.log", tmp_path / "viewer.log"
+    recorder = [sys.executable, "-m", "attitude_log.recorder_node", "--ros-args", "-p",
+                f"output_dir:={tmp_path / 'bag'}"]
+    with process(recorder, ros_env, rec_log) as rec, process(VIEWER, ros_env, view_log) as view:
+        pub = RawPublisher()
+        try:
+            wait_for_line(rec_log, "recorder ready", rec)
+            i = publish_until(pub, view_log, "reading the recorder's display feed", view)
+            last = itf.display_topic(itf.LINK_HEALTH).name   # the viewer's last data reader
+            end = time.monotonic() + 30
+            while last not in (subs := viewer_subscriptions(pub.node)):
+                assert time.monotonic() < end, subs
+                i = publish_for(pub, 0.05, i)
+            assert {t for t in subs if not t.startswith(itf.DISPLAY_PREFIX)} == \
+                {itf.START.name}, subs
+            while pub.pubs[itf.TORQUE.name].get_subscription_count() < 1:   # the recorder
+                assert time.monotonic() < end, rec_log.read_text()
+                i = publish_for(pub, 0.05, i)
+            publish_for(pub, 1.0, i)
+            for name in (itf.ATTITUDE.name, itf.TORQUE.name):
+                assert pub.pubs[name].get_subscription_count() == 1   # the recorder only
+        finally:
+            pub.close()
+        view.send_signal(signal.SIGINT)
+        assert view.wait(timeout=30) == 0, view_log.read_text()
+    assert "from auto" in view_log.read_text()
+    assert shown_of(view_log, itf.ATTITUDE.name) > 0, view_log.read_text()
+    assert shown_of(view_log, itf.TORQUE.name) > 0, view_log.read_text()
+
+
+def test_without_a_recorder_the_viewer_reads_the_stacks_topics(
+        ros_env: dict[str, str], tmp_path: Path) -> None:
+    """No recorder, so no feed: AUTO_GRACE_S after the stack's topics appear, the viewer
+    (source auto) says so and subscribes to them directly, and shows their samples."""
+    view_log = tmp_path / "viewer.log"
+    with process(VIEWER, ros_env, view_log) as view:
+        pub = RawPublisher()
+        try:
+            i = publish_until(pub, view_log, "reading them directly", view)
+            end = time.monotonic() + 30
+            while pub.pubs[itf.TORQUE.name].get_subscription_count() < 1:
+                assert time.monotonic() < end, view_log.read_text()
+                i = publish_for(pub, 0.05, i)
+            publish_for(pub, 1.0, i)
+        finally:
+            pub.close()
+        view.send_signal(signal.SIGINT)
+        assert view.wait(timeout=30) == 0, view_log.read_text()
+    assert shown_of(view_log, itf.ATTITUDE.name) > 0, view_log.read_text()
+    assert shown_of(view_log, itf.TORQUE.name) > 0, view_log.read_text()
+
+
 # ----------------------------------------------------------------------------- bad input
 def test_viewer_names_an_unknown_topic_and_a_port_in_use(ros_env: dict[str, str]) -> None:
     base = [sys.executable, "-m", "attitude_view.viewer_node", "--ros-args"]
@@ -241,7 +346,8 @@ def test_a_killed_viewer_never_fails_the_run_nor_touches_its_log(
             assert launcher.poll() is None, log.read_text()
             viewer = next((p for p in psutil.Process(launcher.pid).children()
                            if "attitude_view.viewer_node" in " ".join(p.cmdline())), None)
-        wait_for_line(out / "logs" / "viewer.log", r"viewer ready", launcher)
+        # a recording run's viewer reads the recorder's feed, not the loop's topics
+        wait_for_line(out / "logs" / "viewer.log", r"viewer ready: .* from recorder", launcher)
         wait_for_line(log, r"attitude-stack: paper", launcher)   # the run has started
         web_server = viewer.children(recursive=True)  # the web page's server
         assert web_server, "the viewer started no web page server"

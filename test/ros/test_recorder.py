@@ -786,3 +786,100 @@ def log_tool_info(path: Path) -> str:
     proc = subprocess.run([sys.executable, "-m", "attitude_log.cli", "info", str(path)],
                           capture_output=True, text=True, cwd=REPO, check=False)
     return proc.stdout + proc.stderr
+
+
+def _node_publishers(node: Any, name: str) -> set[str]:
+    """The topics node ``name`` publishes, as ``node`` sees the graph (none before it has
+    discovered that node)."""
+    from rclpy._rclpy_pybind11 import NodeNameNonExistentError
+
+    try:
+        return {t for t, _ in node.get_publisher_names_and_types_by_node(name, "/")}
+    except NodeNameNonExistentError:
+        return set()
+
+
+@pytest.mark.ros
+def test_the_display_feed_relays_the_newest_message_at_most_30_times_a_second(
+        ros_env: dict[str, str], tmp_path: Path, kill_at_end: list[Recorder]) -> None:
+    """What ``--view`` reads instead of the loop's topics: on /display/attitude, a message
+    the recorder took, newer than the one before (sequence increasing), at most 30 a second
+    (the fixed schedule: n sends take at least (n - 1) / 30 s, and they all fall between
+    the first publish and the last reception), the last one published included; the bag
+    keeps every message. With display_rate_hz:=0 the recorder offers no feed."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    from attitude_common.cdr import decode_attitude
+    from attitude_common.interfaces import display_topic
+    from attitude_view.viewer_node import display_qos
+
+    feed_topic = display_topic(ATTITUDE).name
+    out = tmp_path / "bag"
+    rec = Recorder(out, ros_env, f"topics:=[{ATTITUDE.name}]")
+    kill_at_end.append(rec)
+    publisher = Publisher((ATTITUDE,))
+    cls = message_class(ATTITUDE.type)
+    sent: dict[int, Any] = {}
+    got: list[tuple[float, bytes]] = []
+    publisher.node.create_subscription(cls, feed_topic,
+                                       lambda data: got.append((time.monotonic(), data)),
+                                       display_qos(1), raw=True)
+    executor = SingleThreadedExecutor(context=publisher.context)
+    executor.add_node(publisher.node)
+
+    def publish(i: int) -> None:
+        msg = cls()
+        msg.seq = i
+        msg.header.frame_id = "body"
+        sent[i] = msg
+        publisher.pubs[ATTITUDE.name].publish(msg)
+        executor.spin_once(timeout_sec=0.002)
+
+    try:
+        publisher.wait_matched(rec)
+        t_start = time.monotonic()
+        i = 0
+        deadline = t_start + 30.0
+        while not got:                      # until the feed has matched this reader
+            assert time.monotonic() < deadline, rec.output
+            publish(i)
+            i += 1
+        for _ in range(500):                # then ~1-2 s of a fast stream
+            publish(i)
+            i += 1
+        last = i - 1
+        while decode_attitude(got[-1][1]).seq != last:   # the newest comes at the next slot
+            assert time.monotonic() < deadline, (len(got), decode_attitude(got[-1][1]).seq,
+                                                 last, rec.output)
+            executor.spin_once(timeout_sec=0.01)
+        t_end = time.monotonic()
+        assert wait_on_disk(out / "bag_0.mcap", len(sent), timeout_s=10.0) == len(sent)
+    finally:
+        executor.shutdown()
+        publisher.close()
+    log = rec.stop(signal.SIGINT)
+    assert rec.proc.returncode == 0, log
+    seqs = [decode_attitude(data).seq for _, data in got]
+    recorded = {decode_attitude(m.data).seq: m.data for m in read_bag(out)}
+    assert sorted(recorded) == sorted(sent)                     # the bag keeps every one
+    assert [data for _, data in got] == [recorded[k] for k in seqs]   # the bytes it took
+    assert seqs == sorted(set(seqs)), seqs           # each newer than the one before
+    assert len(got) <= (t_end - t_start) * 30.0 + 1, (len(got), t_end - t_start)
+    assert len(got) < len(sent) / 4, (len(got), len(sent))   # decimated, not forwarded
+
+    # display_rate_hz:=0: no feed publisher (the feed's are created before the status
+    # publisher, and the graph shows a node's writers in the order they were announced)
+    quiet = Recorder(tmp_path / "bag_off", ros_env, f"topics:=[{ATTITUDE.name}]",
+                     "display_rate_hz:=0.0")
+    kill_at_end.append(quiet)
+    probe = Publisher(())
+    try:
+        quiet.wait_ready()
+        deadline = time.monotonic() + 30.0
+        while "/recorder/status" not in _node_publishers(probe.node, "recorder"):
+            assert time.monotonic() < deadline, quiet.output
+            time.sleep(0.05)
+        assert feed_topic not in _node_publishers(probe.node, "recorder")
+    finally:
+        probe.close()
+    assert quiet.stop(signal.SIGINT) and quiet.proc.returncode == 0
