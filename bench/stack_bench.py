@@ -75,14 +75,16 @@ def _node_name(p: psutil.Process) -> str:
 def run_stack(args: list[str], extra: list[str] | None = None,
               name_of: Callable[[psutil.Process], str] = _node_name,
               startup_s: float | None = None, prefix: str = "stack_bench_",
-              ) -> tuple[Path, dict[str, dict[str, float]]]:
+              series: bool = False) -> tuple[Path, dict[str, dict[str, Any]]]:
     """Run the launcher as a process (``run *args --out ... *extra``); sample every process
     of its tree every 0.2 s meanwhile.
 
     Returns the run folder and, per process (``name_of``), its CPU share over its life
-    (``cpu_percent``, % of one core), its peak RSS (``peak_rss_MiB``) and, with
+    (``cpu_percent``, % of one core), its CPU time (``cpu_s`` [s]), its peak RSS
+    (``peak_rss_MiB``) and, with
     ``startup_s`` [s], its CPU share from that long after it started
-    (``steady_cpu_percent``; None when it lived shorter).
+    (``steady_cpu_percent``; None when it lived shorter); with ``series``, its samples
+    ``(system time [s], CPU time [s])`` (``series``), to take the CPU of a window.
     """
     out = Path(tempfile.mkdtemp(prefix=prefix)) / "run"
     proc = subprocess.Popen([sys.executable, "-m", "launch_scripts.launcher", "run", *args,
@@ -99,12 +101,17 @@ def run_stack(args: list[str], extra: list[str] | None = None,
         for p in procs:
             try:
                 with p.oneshot():
-                    s = stats.setdefault(p.pid, {"name": name_of(p), "rss": 0,
-                                                 "t0": time.monotonic()})
+                    s = stats.setdefault(p.pid, {"rss": 0, "t0": time.monotonic()})
+                    # named at every sample: a child seen between its fork and its exec
+                    # still has its parent's command line (a viewer's web server once
+                    # stood in for the viewer, with the viewer's name)
+                    s["name"] = name_of(p)
                     s["rss"] = max(s["rss"], p.memory_info().rss)
                     ct = p.cpu_times()
                     s["cpu"] = ct.user + ct.system
                     s["t1"] = time.monotonic()
+                    if series:
+                        s.setdefault("series", []).append((time.time(), s["cpu"]))
                     if startup_s is not None and "steady_t0" not in s and \
                             s["t1"] - s["t0"] >= startup_s:
                         s["steady_t0"], s["steady_cpu0"] = s["t1"], s["cpu"]
@@ -115,14 +122,28 @@ def run_stack(args: list[str], extra: list[str] | None = None,
     if proc.returncode != 0:
         raise RuntimeError(f"launcher failed: {err}")
     per: dict[str, dict[str, Any]] = {}
-    for s in stats.values():
+    # one row per name; should two processes share one, the busier (more CPU seconds)
+    for s in sorted(stats.values(), key=lambda s: s.get("cpu", 0)):
         row = per[s["name"]] = {
-            "cpu_percent": 100 * s.get("cpu", 0) / max(s["t1"] - s["t0"], 1e-9)}
+            "cpu_percent": 100 * s.get("cpu", 0) / max(s["t1"] - s["t0"], 1e-9),
+            "cpu_s": s.get("cpu", 0.0)}
         if startup_s is not None:
             row["steady_cpu_percent"] = 100 * (s["cpu"] - s["steady_cpu0"]) / max(
                 s["t1"] - s["steady_t0"], 1e-9) if "steady_t0" in s else None
         row["peak_rss_MiB"] = s["rss"] / 2**20
+        if series:
+            row["series"] = s.get("series", [])
     return out, per
+
+
+def cpu_between(series: list[tuple[float, float]], t0: float, t1: float) -> float:
+    """CPU time [s] a process spent between system times ``t0`` and ``t1`` [s], linearly
+    interpolated between its samples (``run_stack(series=True)``); 0 without samples."""
+    if not series:
+        return 0.0
+    ts = np.array([t for t, _ in series])
+    cpu = np.array([c for _, c in series])
+    return float(np.interp(t1, ts, cpu) - np.interp(t0, ts, cpu))
 
 
 def lockstep_rate(out: Path, duration_s: float) -> dict[str, float]:

@@ -1,19 +1,23 @@
 """What the live view costs the running stack (issue #14's goal: the loop not measurably
-slowed), in one benchmark run, A/B interleaved:
+slowed), in one benchmark run, three arms interleaved (the order rotating per round):
+``off`` (no view), ``feed`` (``--view``: the viewer reads the recorder's display feed, the
+default of a recording run) and ``stack`` (``--view --view-source stack``: the viewer
+subscribes to the loop's topics themselves, as before the feed):
 
-- lockstep throughput of the paper scenario (sim samples per wall second) with and without
-  ``--view``;
+- lockstep throughput of the paper scenario (sim samples per wall second), and the loop
+  nodes' CPU per sample (plant + controller + reference);
 - realtime 100 Hz attitude-to-torque latency p50/p99 (DDS source timestamps in the bag: the
-  torque's publish time minus the attitude's), with and without ``--view``, with a stall
-  probe per CPU beside the run (``attitude_common.stall_probe``) so that the answers a host
-  stall overlaps are counted apart (``p99 own``);
+  torque's publish time minus the attitude's), with a stall probe per CPU beside the run
+  (``attitude_common.stall_probe``) so that the answers a host stall overlaps are counted
+  apart (``p99 own``);
 - the CPU share and peak RSS of the viewer node and of the web page server it starts, at
   100 Hz realtime.
 
 No browser is attached (a browser on this 2-core machine competes with the stack for CPU,
 which is not the viewer's cost); the viewer serves its gRPC stream all the same.
 
-Run: ``python -m bench.view_bench [--quick]``; writes bench/results/view.{md,json}.
+Run: ``python -m bench.view_bench [--quick] [--rounds N] [--rt-rounds N]``; writes
+bench/results/view.{md,json}.
 """
 
 from __future__ import annotations
@@ -58,28 +62,48 @@ def _name(p: psutil.Process) -> str:
                     else Path(cmd[0]).name if cmd else "?")
 
 
-def run_stack(args: list[str], view: bool) -> tuple[Path, dict[str, dict[str, float]]]:
-    """The launcher as a process (``--view`` on free ports when ``view``); each process's
-    CPU share [% of one core] over its lifetime and from STARTUP_S on, and its peak RSS
-    [MiB] (``stack_bench.run_stack``)."""
-    extra = ["--view", "--view-grpc-port", str(_free_port()), "--view-web-port",
-             str(_free_port())] if view else []
+ARMS = ("off", "feed", "stack")
+
+
+def run_stack(args: list[str], arm: str) -> tuple[Path, dict[str, dict[str, float]]]:
+    """The launcher as a process (``--view`` on free ports unless ``arm`` is off; ``stack``
+    adds ``--view-source stack``); each process's CPU share [% of one core] over its
+    lifetime and from STARTUP_S on, and its peak RSS [MiB] (``stack_bench.run_stack``)."""
+    extra = [] if arm == "off" else [
+        "--view", "--view-grpc-port", str(_free_port()), "--view-web-port", str(_free_port())]
+    if arm == "stack":
+        extra += ["--view-source", "stack"]
     return sb.run_stack(args, extra, name_of=_name, startup_s=STARTUP_S,
-                        prefix="view_bench_")
+                        prefix="view_bench_", series=True)
 
 
-def lockstep(duration_s: float, view: bool) -> dict[str, Any]:
-    """Samples per wall second of the paper scenario in lockstep (plant log times)."""
-    out, per = run_stack(["paper", "--duration", str(duration_s)], view)
-    return {"view": view, **sb.lockstep_rate(out, duration_s), "processes": per}
+LOOP_NODES = ("plant_node", "controller_node", "reference_node")
 
 
-def realtime(duration_s: float, view: bool) -> dict[str, Any]:
+def lockstep(duration_s: float, arm: str) -> dict[str, Any]:
+    """Samples per wall second of the paper scenario in lockstep (plant log times), and the
+    loop nodes' CPU per sample [us] between the plant's "started" and "complete" lines
+    (less sensitive to a busy host than throughput: it counts work, not waiting)."""
+    out, per = run_stack(["paper", "--duration", str(duration_s)], arm)
+    rate = sb.lockstep_rate(out, duration_s)
+    times = {m.group(2): float(m.group(1))
+             for m in sb.LOG_TIME.finditer((out / "logs" / "plant.log").read_text())}
+    t0, t1 = times["plant started"], times["lockstep run complete"]
+    loop_cpu_s = sum(sb.cpu_between(per[n]["series"], t0, t1) for n in LOOP_NODES if n in per)
+    for row in per.values():
+        row.pop("series", None)
+    return {"arm": arm, **rate, "loop_cpu_us_per_sample": 1e6 * loop_cpu_s / rate["samples"],
+            "processes": per}
+
+
+def realtime(duration_s: float, arm: str) -> dict[str, Any]:
     """One realtime 100 Hz run: latency percentiles (all, and outside host stalls)."""
     probes = _start_probes(duration_s + 120.0)
     try:
         out, per = run_stack(["paper", "--mode", "realtime", "--rate", "100", "--duration",
-                              str(duration_s)], view)
+                              str(duration_s)], arm)
+        for row in per.values():
+            row.pop("series", None)
     finally:
         stalls, _fifo = _stop_probes(probes)
     bag = out / "bag"
@@ -91,7 +115,7 @@ def realtime(duration_s: float, view: bool) -> dict[str, Any]:
     pa = np.array(pairs, dtype=np.int64).reshape(-1, 2)
     lat = (pa[:, 1] - pa[:, 0]) * 1e-6
     own = lat[~overlaps(stalls, pa[:, 0], pa[:, 1])]
-    return {"view": view, "answered": len(lat), "load_1min": os.getloadavg()[0],
+    return {"arm": arm, "answered": len(lat), "load_1min": os.getloadavg()[0],
             "latency_p50_ms": float(np.percentile(lat, 50)),
             "latency_p99_ms": float(np.percentile(lat, 99)),
             "latency_own_p99_ms": float(np.percentile(own, 99)) if len(own) else float("nan"),
@@ -108,31 +132,50 @@ def _cpu(r: dict[str, Any], name: str) -> str:
             f"{p['peak_rss_MiB']:.0f} MiB")
 
 
+def _rotated(i: int) -> tuple[str, ...]:
+    """Round ``i``'s order of the arms (each arm first, middle and last in turn)."""
+    k = i % len(ARMS)
+    return ARMS[k:] + ARMS[:k]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer, shorter runs")
-    ap.add_argument("--rounds", type=int, default=5, help="A/B rounds of each kind "
-                    "(default 5; 1 with --quick)")
+    ap.add_argument("--quick", action="store_true", help="one short round of each kind")
+    ap.add_argument("--rounds", type=int, default=6, help="lockstep rounds (default 6)")
+    ap.add_argument("--rt-rounds", type=int, default=3, help="realtime rounds (default 3)")
     args = ap.parse_args(argv)
-    rounds = 1 if args.quick else max(1, args.rounds)
+    rounds, rt_rounds = (1, 1) if args.quick else (max(1, args.rounds),
+                                                  max(1, args.rt_rounds))
     load_before = os.getloadavg()
-    lock_s, rt_s = (10.0, 15.0) if args.quick else (30.0, 30.0)
+    lock_s, rt_s = (10.0, 15.0) if args.quick else (60.0, 30.0)
     lock: list[dict[str, Any]] = []
     rt: list[dict[str, Any]] = []
-    for i in range(rounds):   # A/B interleaved, the order alternating
-        for view in ((False, True) if i % 2 == 0 else (True, False)):
-            lock.append(lockstep(lock_s, view))
-            print(f"lockstep view={view}: {lock[-1]['samples_per_s']:.0f} samples/s",
-                  flush=True)
     for i in range(rounds):
-        for view in ((False, True) if i % 2 == 0 else (True, False)):
-            rt.append(realtime(rt_s, view))
-            print(f"realtime view={view}: p99 {rt[-1]['latency_p99_ms']:.2f} ms "
+        for arm in _rotated(i):
+            lock.append(lockstep(lock_s, arm))
+            print(f"lockstep {arm}: {lock[-1]['samples_per_s']:.0f} samples/s, loop CPU "
+                  f"{lock[-1]['loop_cpu_us_per_sample']:.0f} us/sample", flush=True)
+    for i in range(rt_rounds):
+        for arm in _rotated(i):
+            rt.append(realtime(rt_s, arm))
+            print(f"realtime {arm}: p99 {rt[-1]['latency_p99_ms']:.2f} ms "
                   f"(own {rt[-1]['latency_own_p99_ms']:.2f} ms), viewer "
                   f"{_cpu(rt[-1], 'viewer_node')}", flush=True)
 
-    def med(rows: list[dict[str, Any]], view: bool, key: str) -> float:
-        return float(np.median([r[key] for r in rows if r["view"] == view]))
+    def med(rows: list[dict[str, Any]], arm: str, key: str) -> float:
+        return float(np.median([r[key] for r in rows if r["arm"] == arm]))
+
+    def ratios(rows: list[dict[str, Any]], arm: str, key: str) -> list[float]:
+        """Per round, ``arm``'s ``key`` over the off arm's (the same few minutes)."""
+        n = len(ARMS)
+        out = []
+        for k in range(len(rows) // n):
+            by = {r["arm"]: r[key] for r in rows[n * k:n * k + n]}
+            out.append(by[arm] / by["off"])
+        return out
+
+    def spread(values: list[float]) -> str:
+        return f"median {np.median(values):.3f}, range {min(values):.3f}-{max(values):.3f}"
 
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     load = f"load average {load_before[0]:.1f} before, {os.getloadavg()[0]:.1f} after"
@@ -140,47 +183,53 @@ def main(argv: list[str] | None = None) -> int:
         "# Live view cost (`--view`)", "",
         f"Generated by `python -m bench.view_bench{' --quick' if args.quick else ''}` on "
         f"{when}: {platform.python_version()} {platform.platform()}, "
-        f"{psutil.cpu_count()} CPUs ({load}: other work shared the machine). Paper scenario, "
-        "recorder on; with and without `attitude-stack run --view` (web mode, no browser "
-        "attached), interleaved.", "",
-        f"## Lockstep throughput ({lock_s:g} s of sim time)", "",
-        "CPU: over the process's life, (steady: from 8 s after its start, imports done), "
-        "% of one core.", "",
-        "| run | view | samples/s | viewer node CPU (steady) / RSS | web page server | "
-        "recorder CPU |",
-        "|---:|:---|---:|---:|---:|---:|"]
-    lines += [f"| {i + 1} | {'on' if r['view'] else 'off'} | {r['samples_per_s']:.0f} | "
-              f"{_cpu(r, 'viewer_node')} | {_cpu(r, 'rerun_web_server')} | "
-              f"{_cpu(r, 'recorder_node')} |"
+        f"{psutil.cpu_count()} CPUs ({load}). Paper scenario, recorder on. Arms, "
+        "interleaved with the order rotating per round: **off** (no view), **feed** "
+        "(`--view`: the viewer reads the recorder's display feed, the default) and "
+        "**stack** (`--view --view-source stack`: the viewer subscribes to the loop's "
+        "topics, as before the feed); web mode, no browser attached.", "",
+        f"## Lockstep ({lock_s:g} s of sim time, {rounds} rounds)", "",
+        "Loop CPU: plant + controller + reference CPU time from the plant's start to its "
+        "last sample, per 100 Hz sample (sampled every 0.2 s, interpolated). Process CPU: "
+        "over its life, "
+        "(steady: from 8 s after its start), % of one core.", "",
+        "| run | arm | samples/s | loop CPU per sample | viewer node CPU (steady) / RSS | "
+        "web page server | recorder CPU |",
+        "|---:|:---|---:|---:|---:|---:|---:|"]
+    lines += [f"| {i + 1} | {r['arm']} | {r['samples_per_s']:.0f} | "
+              f"{r['loop_cpu_us_per_sample']:.0f} us | {_cpu(r, 'viewer_node')} | "
+              f"{_cpu(r, 'rerun_web_server')} | {_cpu(r, 'recorder_node')} |"
               for i, r in enumerate(lock)]
-    off, on = med(lock, False, "samples_per_s"), med(lock, True, "samples_per_s")
-    # each round's on/off ratio (same hour), and how far apart the off runs alone are
-    ratios = [b["samples_per_s"] / a["samples_per_s"] for a, b in
-              (sorted(lock[2 * k:2 * k + 2], key=lambda r: r["view"]) for k in range(rounds))]
-    offs = [r["samples_per_s"] for r in lock if not r["view"]]
-    lines += ["", f"Median: **{off:.0f} samples/s without, {on:.0f} with** "
-              f"({100 * (on - off) / off:+.1f} %). Per round, on / off: median "
-              f"{np.median(ratios):.3f} (range {min(ratios):.3f}-{max(ratios):.3f}); the off "
-              f"runs alone span {min(offs):.0f}-{max(offs):.0f} samples/s "
-              f"({100 * (max(offs) - min(offs)) / np.median(offs):.0f} % of their median).",
-              "",
-              f"## Realtime 100 Hz ({rt_s:g} s)", "",
-              "| run | view | answered | latency p50 | p99 | p99 own | host stalls | "
+    lines += ["", "| arm | samples/s (median) | per round / off | loop CPU per sample "
+              "(median) | per round / off |", "|:---|---:|---:|---:|---:|"]
+    for arm in ARMS:
+        lines.append(
+            f"| {arm} | **{med(lock, arm, 'samples_per_s'):.0f}** | "
+            + ("-" if arm == "off" else spread(ratios(lock, arm, "samples_per_s")))
+            + f" | **{med(lock, arm, 'loop_cpu_us_per_sample'):.0f} us** | "
+            + ("-" if arm == "off" else spread(ratios(lock, arm, "loop_cpu_us_per_sample")))
+            + " |")
+    offs = [r["samples_per_s"] for r in lock if r["arm"] == "off"]
+    lines += ["", f"The off runs alone span {min(offs):.0f}-{max(offs):.0f} samples/s "
+              f"({100 * (max(offs) - min(offs)) / np.median(offs):.0f} % of their median): "
+              "the host's own spread in these minutes.", "",
+              f"## Realtime 100 Hz ({rt_s:g} s, {rt_rounds} rounds)", "",
+              "| run | arm | answered | latency p50 | p99 | p99 own | host stalls | "
               "viewer node CPU (steady) / RSS | web page server | controller CPU |",
               "|---:|:---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    lines += [f"| {i + 1} | {'on' if r['view'] else 'off'} | {r['answered']} | "
+    lines += [f"| {i + 1} | {r['arm']} | {r['answered']} | "
               f"{r['latency_p50_ms']:.2f} ms | {r['latency_p99_ms']:.2f} ms | "
               f"{r['latency_own_p99_ms']:.2f} ms | {r['host_stalls']} | "
               f"{_cpu(r, 'viewer_node')} | {_cpu(r, 'rerun_web_server')} | "
               f"{_cpu(r, 'controller_node')} |" for i, r in enumerate(rt)]
-    lines += ["", f"Median p99: **{med(rt, False, 'latency_p99_ms'):.2f} ms without, "
-              f"{med(rt, True, 'latency_p99_ms'):.2f} ms with** (outside host stalls: "
-              f"{med(rt, False, 'latency_own_p99_ms'):.2f} / "
-              f"{med(rt, True, 'latency_own_p99_ms'):.2f} ms).", "",
-              "The viewer reads the recorder's display feed (`/display/<topic>`: the newest "
-              "message of each topic, at most 30 a second, best effort, keep-last 1), so the "
-              "loop's publishers have no reader more with the view than without; what is "
-              "left is the viewer's and the recorder's CPU beside the loop.", ""]
+    lines += ["", "Median p99 (outside host stalls): " + ", ".join(
+        f"{arm} **{med(rt, arm, 'latency_p99_ms'):.2f} ms** "
+        f"({med(rt, arm, 'latency_own_p99_ms'):.2f} ms)" for arm in ARMS) + ".", "",
+        "The feed: the recorder, which takes every message anyway, republishes the newest of "
+        "each display topic on `/display/<topic>` at most 30 times a second (best effort, "
+        "keep-last 1); with it the loop's publishers have no reader more than without a "
+        "view. In the stack arm they deliver every sample of six topics to one more reader.",
+        ""]
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "view.md").write_text("\n".join(lines), encoding="utf-8")
     (RESULTS / "view.json").write_text(json.dumps({"generated": when, "lockstep": lock,

@@ -63,6 +63,9 @@ class ViewOptions:
     web_port: int = 9090       # Rerun web viewer page [-]
     foxglove_port: int | None = None
     memory_limit_mb: int = 256  # gRPC history kept for late viewers [MB]
+    #: where the viewer reads: recorder (its display feed) | stack (the topics); None: the
+    #: feed when the scenario records, else the topics
+    source: str | None = None
 
     def check_ports(self) -> None:
         """LaunchError naming the flag of a port that cannot be bound, before anything
@@ -99,7 +102,10 @@ class ViewOptions:
                                  "grpc_port": self.grpc_port, "web_port": self.web_port,
                                  "memory_limit_MB": self.memory_limit_mb}
             # the recorder's display feed when it runs: no extra reader on the loop's topics
-            p["source"] = "recorder" if sc.record else "stack"
+            if self.source == "recorder" and not sc.record:
+                raise LaunchError("--view-source recorder: this scenario does not record "
+                                  "(record: false), so no recorder offers the display feed")
+            p["source"] = self.source or ("recorder" if sc.record else "stack")
             if sc.plant_kind != "hil":   # a simulated plant: theta_hat's true values
                 p["J_B"] = [float(x) for x in sc.nodes["plant"]["J_B"]]
             out["viewer"] = p
@@ -705,6 +711,9 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"bring the stack up, then start only once a message comes on "
                    f"{itf.TRIGGER.name} (std_msgs/Header, e.g. from a test harness or a "
                    "rig's arm switch); within the plant's start_timeout_s (60 s)")
+    r.add_argument("--view-source", choices=("recorder", "stack"),
+                   help="where --view reads: the recorder's display feed (default when the "
+                   "run records: no extra reader on the loop's topics) or the stack's topics")
     r.add_argument("--foxglove", nargs="?", const=8765, type=int, metavar="PORT",
                    help="also serve the topics over the Foxglove WebSocket protocol "
                    "(default port 8765)")
@@ -719,7 +728,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.no_report:
             sc.report = False
         view = ViewOptions(args.view, args.view_host, args.view_grpc_port,
-                           args.view_web_port, args.foxglove, args.view_memory_mb)
+                           args.view_web_port, args.foxglove, args.view_memory_mb,
+                           args.view_source)
         result = run(sc, args.out, quiet=args.quiet, view=view,
                      hosts=rmt.run_hooks(sc, args, overrides),
                      start_trigger=args.start_trigger)
