@@ -168,6 +168,7 @@ def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,
             else:
                 now = newest * 1e-9
             scene.update(topic, sample, now)
+        scene.flush()
         rec.flush(timeout_sec=10.0)
     except BaseException:
         if view is not None:

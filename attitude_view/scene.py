@@ -13,6 +13,11 @@ log10 |e|); e_f; theta_hat with the true values as dotted markers when known (a 
 plant: Rerun draws no dashed lines); tau with saturated samples marked; the controller's
 status and rejection counters; the HIL link's health once ``/hil/link_health`` is seen.
 
+Shown samples are held per entity and sent with one ``send_columns`` every
+``BATCH_PERIOD_S`` (0.2 s) of the caller's clock, not one ``rr.log`` each: that was most of
+the viewer's CPU (``flush()`` sends what is held; the viewer and ``attitude-log view`` call
+it at the end).
+
 Frames: ``sigma_BN`` (MRP of B relative to N); Rerun's Transform3D rotation maps child
 coordinates to parent coordinates, which for the scalar-last quaternion of
 ``attitude_common.mrp.mrp_to_quat(sigma_BN)`` is ``[NB]`` (``quat_to_dcm`` gives ``[BN]``,
@@ -41,6 +46,11 @@ LINK_COUNTERS = ("crc_failures", "auth_failures", "replays", "malformed", "gaps"
 STATUS_NAMES = {0: "OK", 1: "INITIALIZED", 2: "HELD", 3: "NO_REFERENCE", 4: "RESTARTED"}
 DEFAULT_DISPLAY_RATE_HZ = 30.0
 MAX_DISPLAY_RATE_HZ = 30.0
+# The shown samples go to Rerun in batches, one ``send_columns`` per entity every
+# BATCH_PERIOD_S of the caller's clock: ``rr.log`` costs 70-100 us per call on the 2-core
+# host, a batch of 10 rows 12-24 us per row, and a displayed controller state is 7 entities.
+# The view lags by at most this much (plus the viewer's drain period).
+BATCH_PERIOD_S = 0.2
 
 
 class LinkSample(NamedTuple):
@@ -170,12 +180,23 @@ class Scene:
 
     ``rec``: an ``rr.RecordingStream``; ``display_rate_hz`` [Hz]: most updates per topic per
     second of the caller's clock; ``theta_true``: the plant's theta (THETA_ORDER) [kg m^2]
-    when known (a simulated plant), drawn beside theta_hat.
+    when known (a simulated plant), drawn beside theta_hat; ``batch_period_s`` [s of the
+    caller's clock]: the shown rows are held and sent per entity at most this long after
+    they came (0: each at once). ``flush()`` sends what is held (call it before the end).
     """
 
     def __init__(self, rec: Any, *, display_rate_hz: float = DEFAULT_DISPLAY_RATE_HZ,
-                 theta_true: Sequence[float] | None = None) -> None:
+                 theta_true: Sequence[float] | None = None,
+                 batch_period_s: float = BATCH_PERIOD_S) -> None:
         self.rec = rec
+        if not (math.isfinite(batch_period_s) and batch_period_s >= 0.0):
+            raise SceneError(f"batch_period_s: {batch_period_s!r} s is not a finite value "
+                             ">= 0")
+        self.batch_period_s = float(batch_period_s)
+        # entity path -> (kind "scalars" | "quaternion", times [s], rows), not yet sent
+        self._held: dict[str, tuple[str, list[float], list[Sequence[float]]]] = {}
+        self._sent_s: float | None = None   # caller's clock at the last flush [s]
+        self._t_s = 0.0                     # the t timeline of the sample being shown [s]
         self.decimator = Decimator(1.0 / check_rate(display_rate_hz))
         self.theta_true: tuple[float, ...] | None = None
         if theta_true is not None:
@@ -259,68 +280,94 @@ class Scene:
             raise SceneError(f"topics: unknown topic {topic!r}")
         self.offered[topic] = self.offered.get(topic, 0) + 1
         if not self.decimator.take(topic, now_s):
+            self.flush_if_due(now_s)
             return False
         if self.epoch_ns is None:
             self.epoch_ns = int(sample.stamp_ns)
-        self.rec.set_time("t", duration=(int(sample.stamp_ns) - self.epoch_ns) * 1e-9)
+        self._t_s = (int(sample.stamp_ns) - self.epoch_ns) * 1e-9
         handler(sample)
         self.shown[topic] = self.shown.get(topic, 0) + 1
+        self.flush_if_due(now_s)
         return True
 
-    def _attitude(self, s: cdr.AttitudeSample) -> None:
+    # ------------------------------------------------------------------------- batching
+    def _row(self, path: str, values: Sequence[float], kind: str = "scalars") -> None:
+        """Hold one row of ``path`` at the current sample's time (sent by ``flush``)."""
+        held = self._held.get(path)
+        if held is None:
+            held = self._held[path] = (kind, [], [])
+        held[1].append(self._t_s)
+        held[2].append(values)
+
+    def flush_if_due(self, now_s: float) -> bool:
+        """Send the held rows once ``batch_period_s`` of the caller's clock [s] passed since
+        the last send (the first call only starts counting); True if sent."""
+        if self._sent_s is None:
+            self._sent_s = now_s
+        if now_s - self._sent_s < self.batch_period_s:
+            return False
+        self.flush()
+        self._sent_s = now_s
+        return True
+
+    def flush(self) -> None:
+        """Send every held row: one ``send_columns`` per entity."""
         import rerun as rr
 
-        self.rec.log("/world/body", rr.Transform3D(quaternion=rr.Quaternion(
-            xyzw=mrp_to_quat(np.array(s.q, dtype=float)))))
+        for path, (kind, times, rows) in self._held.items():
+            index = [rr.TimeColumn("t", duration=np.asarray(times, dtype=float))]
+            values = np.asarray(rows, dtype=float)
+            columns = (rr.Transform3D.columns(quaternion=values) if kind == "quaternion"
+                       else rr.Scalars.columns(scalars=values))
+            self.rec.send_columns(path, indexes=index, columns=columns)
+        self._held.clear()
+
+    def _attitude(self, s: cdr.AttitudeSample) -> None:
+        self._row("/world/body", mrp_to_quat(np.array(s.q, dtype=float)), "quaternion")
 
     def _reference(self, s: cdr.ReferenceSampleCdr) -> None:
-        import rerun as rr
-
-        self.rec.log("/world/reference", rr.Transform3D(quaternion=rr.Quaternion(
-            xyzw=mrp_to_quat(np.array(s.q_d, dtype=float)))))
+        self._row("/world/reference", mrp_to_quat(np.array(s.q_d, dtype=float)), "quaternion")
 
     def _torque(self, s: cdr.TorqueSample) -> None:
-        import rerun as rr
-
-        self.rec.log("/tau/cmd", rr.Scalars(_vec(s.torque)))
+        self._row("/tau/cmd", _vec(s.torque))
         if s.saturated:
-            self.rec.log("/tau/saturated", rr.Scalars(_vec(s.torque)))
+            self._row("/tau/saturated", _vec(s.torque))
 
     def _state(self, s: cdr.StateSample) -> None:
         import rerun as rr
 
-        log = self.rec.log
-        log("/e", rr.Scalars(_vec(s.e)))
+        row = self._row
+        row("/e", _vec(s.e))
         norm = math.sqrt(sum(x * x for x in s.e))
         if norm > 0.0 and math.isfinite(norm):
-            log("/e_norm", rr.Scalars([math.log10(norm)]))
-        log("/e_f", rr.Scalars(_vec(s.e_f)))
-        log("/theta/hat", rr.Scalars(_vec(s.theta_hat)))
+            row("/e_norm", [math.log10(norm)])
+        row("/e_f", _vec(s.e_f))
+        row("/theta/hat", _vec(s.theta_hat))
         if self.theta_true is not None:
-            log("/theta/true", rr.Scalars(list(self.theta_true)))
-        log("/counters/controller", rr.Scalars([float(c) for c in s.counters[:4]]))
-        log("/counters/status", rr.Scalars([float(s.status)]))
-        if s.status != self._status:
+            row("/theta/true", self.theta_true)
+        row("/counters/controller", [float(c) for c in s.counters[:4]])
+        row("/counters/status", [float(s.status)])
+        if s.status != self._status:   # rare: logged at once
             self._status = s.status
             level = "INFO" if s.status in (0, 1) else "WARN"
             text = STATUS_NAMES.get(s.status, str(s.status))
-            log("/log", rr.TextLog(f"{text}{': ' + s.status_text if s.status_text else ''}"
-                                   f" (seq {s.seq})", level=level))
+            self.rec.set_time("t", duration=self._t_s)
+            self.rec.log("/log", rr.TextLog(
+                f"{text}{': ' + s.status_text if s.status_text else ''} (seq {s.seq})",
+                level=level))
 
     def _truth(self, s: cdr.TruthSample) -> None:
-        import rerun as rr
-
-        self.rec.log("/counters/plant", rr.Scalars([float(s.n_rejected_torque)]))
+        self._row("/counters/plant", [float(s.n_rejected_torque)])
 
     def _link(self, s: LinkSample) -> None:
         import rerun as rr
 
-        log = self.rec.log
         if not self.link_seen:
             self.link_seen = True
-            log("/hil/rejected", rr.SeriesLines(names=list(LINK_COUNTERS)), static=True)
+            self.rec.log("/hil/rejected", rr.SeriesLines(names=list(LINK_COUNTERS)),
+                         static=True)
             self.rec.send_blueprint(blueprint(link=True))
-        log("/hil/rejected", rr.Scalars([float(getattr(s, n)) for n in LINK_COUNTERS]))
+        self._row("/hil/rejected", [float(getattr(s, n)) for n in LINK_COUNTERS])
         if math.isfinite(s.rtt_ms):
-            log("/hil/rtt_ms", rr.Scalars([s.rtt_ms]))
-        log("/hil/stale", rr.Scalars([1.0 if s.stale else 0.0]))
+            self._row("/hil/rtt_ms", [s.rtt_ms])
+        self._row("/hil/stale", [1.0 if s.stale else 0.0])

@@ -268,9 +268,12 @@ def run(node: Node, config: ViewerConfig, stop: StopEvent) -> int:
         period = 1.0 / config.display_rate_hz
         while not stop.is_set():
             spinner.spin_once(SPIN_TIMEOUT_S)
-            if viewer.settle(time.monotonic()):
+            now = time.monotonic()
+            scene.flush_if_due(now)   # held rows go out even when no sample comes
+            if viewer.settle(now):
                 spinner = LeanSpinner(node, viewer.subscriptions)
             stop.wait(period)   # one wake-up per display period: the queues keep the newest
+        scene.flush()
         node.get_logger().info(f"viewer: shown {scene.shown} of {scene.offered}; "
                                f"rejected {viewer.rejected}")
     finally:

@@ -83,6 +83,7 @@ def test_scene_logs_each_entity_at_the_display_rate(tmp_path: Path) -> None:
     rec.save(path)
     scene = sc.Scene(rec, display_rate_hz=10.0, theta_true=[20, 17, 15, 1.2, 0.9, 1.4])
     _feed(scene, 200, saturate_from=150)   # 2 s at 100 Hz: 20 samples per topic shown
+    scene.flush()
     rec.flush()
     rec.disconnect()
     rows = rrd_rows(path)
@@ -104,6 +105,7 @@ def test_scene_without_truth_logs_no_true_theta(tmp_path: Path) -> None:
     rec.save(path)
     scene = sc.Scene(rec, display_rate_hz=30.0)
     _feed(scene, 10, saturate_from=10)
+    scene.flush()
     rec.flush()
     rec.disconnect()
     rows = rrd_rows(path)
@@ -111,3 +113,55 @@ def test_scene_without_truth_logs_no_true_theta(tmp_path: Path) -> None:
     assert rows["/theta/hat"] == 3          # at 0, 0.04 and 0.07 s: slots every 1/30 s
     with pytest.raises(sc.SceneError, match="theta_true"):
         scene.set_theta_true([1.0, 2.0])
+
+
+class CallCounter:
+    """A real RecordingStream, with its send_columns calls counted per entity."""
+
+    def __init__(self, rec: object) -> None:
+        self._rec = rec
+        self.sends: dict[str, int] = {}
+
+    def send_columns(self, path: str, **kw: object) -> None:
+        self.sends[path] = self.sends.get(path, 0) + 1
+        self._rec.send_columns(path, **kw)
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._rec, name)
+
+
+@pytest.mark.parametrize("batch_s", [0.0, 0.5])
+def test_shown_rows_go_out_in_batches_and_flush_sends_the_rest(
+        tmp_path: Path, batch_s: float) -> None:
+    """One send per entity per batch period of the caller's clock (each row at once with
+    0), nothing held after ``flush``, and every shown row in the recording."""
+    import rerun as rr
+
+    rec = rr.RecordingStream("attitude_view_test")
+    path = tmp_path / "scene.rrd"
+    rec.save(path)
+    counted = CallCounter(rec)
+    scene = sc.Scene(counted, display_rate_hz=30.0, batch_period_s=batch_s)
+    _feed(scene, 200, saturate_from=200)    # 2 s of the caller's clock at 100 Hz
+    shown = scene.shown["/controller/state"]
+    assert 59 <= shown <= 61
+    sent_before_flush = counted.sends.get("/e", 0)
+    scene.flush()
+    rec.flush()
+    rec.disconnect()
+    if batch_s == 0.0:
+        assert sent_before_flush == shown    # one send per shown row
+    else:
+        assert 3 <= sent_before_flush <= 4   # one per 0.5 s of the 2 s fed
+    rows = rrd_rows(path)
+    for entity in ("/world/body", "/e", "/theta/hat", "/hil/stale"):
+        assert rows[entity] == shown, (entity, rows)
+    scene.flush()                            # nothing held: sends nothing more
+    assert counted.sends["/e"] == sent_before_flush + (batch_s > 0)
+
+
+def test_a_bad_batch_period_is_refused_naming_it() -> None:
+    import rerun as rr
+
+    with pytest.raises(sc.SceneError, match="batch_period_s"):
+        sc.Scene(rr.RecordingStream("attitude_view_test"), batch_period_s=-1.0)
