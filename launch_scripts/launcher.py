@@ -66,12 +66,15 @@ class ViewOptions:
     #: where the viewer reads: recorder (its display feed) | stack (the topics); None: the
     #: feed when the scenario records, else the topics
     source: str | None = None
+    rate_hz: float = 30.0      # most view updates per topic per second of wall time [Hz]
 
     def check_ports(self) -> None:
         """LaunchError naming the flag of a port that cannot be bound, before anything
         starts (the servers themselves only log such an error)."""
         import socket
 
+        if self.view is not None and not 0.0 < self.rate_hz <= 30.0:
+            raise LaunchError(f"--view-rate: {self.rate_hz:g} Hz is not in (0, 30] Hz")
         if self.view is not None and self.memory_limit_mb < 1:
             raise LaunchError(f"--view-memory-mb: {self.memory_limit_mb} MB is below 1 MB")
         ports = []
@@ -100,7 +103,8 @@ class ViewOptions:
         if self.view is not None:
             p: dict[str, Any] = {"mode": self.view, "host": self.host,
                                  "grpc_port": self.grpc_port, "web_port": self.web_port,
-                                 "memory_limit_MB": self.memory_limit_mb}
+                                 "memory_limit_MB": self.memory_limit_mb,
+                                 "display_rate_hz": float(self.rate_hz)}
             # the recorder's display feed when it runs: no extra reader on the loop's topics
             if self.source == "recorder" and not sc.record:
                 raise LaunchError("--view-source recorder: this scenario does not record "
@@ -714,6 +718,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--view-source", choices=("recorder", "stack"),
                    help="where --view reads: the recorder's display feed (default when the "
                    "run records: no extra reader on the loop's topics) or the stack's topics")
+    r.add_argument("--view-rate", type=float, default=30.0, metavar="HZ",
+                   help="most --view updates per topic per second, in (0, 30] (default 30; "
+                   "less spares a machine the run keeps busy)")
     r.add_argument("--foxglove", nargs="?", const=8765, type=int, metavar="PORT",
                    help="also serve the topics over the Foxglove WebSocket protocol "
                    "(default port 8765)")
@@ -729,7 +736,7 @@ def main(argv: list[str] | None = None) -> int:
             sc.report = False
         view = ViewOptions(args.view, args.view_host, args.view_grpc_port,
                            args.view_web_port, args.foxglove, args.view_memory_mb,
-                           args.view_source)
+                           args.view_source, args.view_rate)
         result = run(sc, args.out, quiet=args.quiet, view=view,
                      hosts=rmt.run_hooks(sc, args, overrides),
                      start_trigger=args.start_trigger)

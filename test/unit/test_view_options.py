@@ -31,3 +31,11 @@ def test_view_source_overrides_and_a_feed_without_a_recorder_is_refused() -> Non
 
 def test_no_view_starts_no_viewer() -> None:
     assert "viewer" not in ViewOptions(None).params(load("paper"))
+
+
+def test_view_rate_goes_to_the_viewer_and_is_checked() -> None:
+    sc = load("paper")
+    assert ViewOptions("web", rate_hz=10.0).params(sc)["viewer"]["display_rate_hz"] == 10.0
+    for bad in (0.0, 31.0):
+        with pytest.raises(LaunchError, match="--view-rate"):
+            ViewOptions("web", rate_hz=bad).check_ports()
