@@ -263,9 +263,10 @@ class Recorder:
         shown = [s for s in config.topics if s in DISPLAY_TOPICS]
         self.feed = DisplayFeed((s.name for s in shown), config.display_rate_hz) \
             if config.display_rate_hz > 0 and shown else None
-        self.display_pubs = {} if self.feed is None else {
-            s.name: node.create_publisher(message_class(s.type), display_topic(s).name,
-                                          qos_profile(display_topic(s))) for s in shown}
+        copies = {} if self.feed is None else {s.name: display_topic(s) for s in shown}
+        self.display_pubs = {name: node.create_publisher(message_class(c.type), c.name,
+                                                         qos_profile(c))
+                             for name, c in copies.items()}
         self._status_msg = RecorderStatus()
         self.status_pub = node.create_publisher(RecorderStatus, RECORDER_STATUS.name,
                                                 qos_profile(RECORDER_STATUS))

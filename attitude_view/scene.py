@@ -35,6 +35,7 @@ import numpy as np
 from attitude_common import cdr
 from attitude_common import interfaces as itf
 from attitude_common.mrp import THETA_ORDER, mrp_to_quat
+from attitude_log.display_feed import MAX_RATE_HZ
 
 AXES = ("x", "y", "z")
 AXIS_COLORS = ((230, 60, 60), (60, 190, 60), (70, 110, 235))
@@ -45,7 +46,7 @@ BOX_HALF_SIZES_M = (0.6, 0.4, 0.25)   # drawn body, not to scale [m of the 3D vi
 LINK_COUNTERS = ("crc_failures", "auth_failures", "replays", "malformed", "gaps")
 STATUS_NAMES = {0: "OK", 1: "INITIALIZED", 2: "HELD", 3: "NO_REFERENCE", 4: "RESTARTED"}
 DEFAULT_DISPLAY_RATE_HZ = 30.0
-MAX_DISPLAY_RATE_HZ = 30.0
+MAX_DISPLAY_RATE_HZ = MAX_RATE_HZ   # the recorder's display feed has the same ceiling
 # The shown samples go to Rerun in batches, one ``send_columns`` per entity every
 # BATCH_PERIOD_S of the caller's clock: ``rr.log`` costs 70-100 us per call on the 2-core
 # host, a batch of 10 rows 12-24 us per row, and a displayed controller state is 7 entities.

@@ -184,12 +184,11 @@ class Viewer:
             functools.partial(self._on_message, itf.START.name),
             QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True)
         self.data_subs: list[Any] = []
-        #: what is read: "recorder" (the display feed) or "stack"; auto starts on the feed
-        self.source = "stack" if config.source == "stack" else "recorder"
+        self.source = ""   # what is read: "recorder" (the feed) or "stack" (_subscribe)
         self.settled = config.source != "auto"
         self._stack_seen_s: float | None = None
         self._next_check_s = 0.0
-        self._subscribe(self.source)
+        self._subscribe("stack" if config.source == "stack" else "recorder")   # auto: feed
 
     @property
     def subscriptions(self) -> list[Any]:

@@ -146,12 +146,20 @@ def cpu_between(series: list[tuple[float, float]], t0: float, t1: float) -> floa
     return float(np.interp(t1, ts, cpu) - np.interp(t0, ts, cpu))
 
 
-def lockstep_rate(out: Path, duration_s: float) -> dict[str, float]:
-    """Samples, wall time [s] and samples per wall second of a 100 Hz lockstep run, from
-    the plant log's start and completion times."""
+def plant_window(out: Path) -> tuple[float, float]:
+    """System times [s] of the plant log's "plant started" and "lockstep run complete"."""
     times = {m.group(2): float(m.group(1))
              for m in LOG_TIME.finditer((out / "logs" / "plant.log").read_text())}
-    wall = times["lockstep run complete"] - times["plant started"]
+    return times["plant started"], times["lockstep run complete"]
+
+
+def lockstep_rate(out: Path, duration_s: float,
+                  window: tuple[float, float] | None = None) -> dict[str, float]:
+    """Samples, wall time [s] and samples per wall second of a 100 Hz lockstep run, from
+    the plant log's start and completion times (``window``: ``plant_window(out)``, when the
+    caller has it already)."""
+    t0, t1 = window or plant_window(out)
+    wall = t1 - t0
     samples = round(duration_s * 100) + 1
     return {"samples": samples, "wall_s": wall, "samples_per_s": samples / wall}
 

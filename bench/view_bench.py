@@ -85,10 +85,8 @@ def lockstep(duration_s: float, arm: str) -> dict[str, Any]:
     loop nodes' CPU per sample [us] between the plant's "started" and "complete" lines
     (less sensitive to a busy host than throughput: it counts work, not waiting)."""
     out, per = run_stack(["paper", "--duration", str(duration_s)], arm)
-    rate = sb.lockstep_rate(out, duration_s)
-    times = {m.group(2): float(m.group(1))
-             for m in sb.LOG_TIME.finditer((out / "logs" / "plant.log").read_text())}
-    t0, t1 = times["plant started"], times["lockstep run complete"]
+    t0, t1 = window = sb.plant_window(out)
+    rate = sb.lockstep_rate(out, duration_s, window)
     loop_cpu_s = sum(sb.cpu_between(per[n]["series"], t0, t1) for n in LOOP_NODES if n in per)
     for row in per.values():
         row.pop("series", None)

@@ -73,8 +73,11 @@ class ViewOptions:
         starts (the servers themselves only log such an error)."""
         import socket
 
-        if self.view is not None and not 0.0 < self.rate_hz <= 30.0:
-            raise LaunchError(f"--view-rate: {self.rate_hz:g} Hz is not in (0, 30] Hz")
+        from attitude_log.display_feed import MAX_RATE_HZ
+
+        if self.view is not None and not 0.0 < self.rate_hz <= MAX_RATE_HZ:
+            raise LaunchError(f"--view-rate: {self.rate_hz:g} Hz is not in "
+                              f"(0, {MAX_RATE_HZ:g}] Hz")
         if self.view is not None and self.memory_limit_mb < 1:
             raise LaunchError(f"--view-memory-mb: {self.memory_limit_mb} MB is below 1 MB")
         ports = []

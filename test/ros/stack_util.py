@@ -42,3 +42,16 @@ def vec(v: Any) -> np.ndarray:
 
 def stamp_s(h: Any) -> float:
     return h.stamp.sec + h.stamp.nanosec * 1e-9
+
+
+def node_topics(probe: Any, name: str, publishers: bool) -> set[str]:
+    """The topics node ``name`` publishes (or subscribes to), as ``probe`` (a node of the
+    test's own) sees the graph; none before it has discovered that node."""
+    from rclpy._rclpy_pybind11 import NodeNameNonExistentError
+
+    query = (probe.get_publisher_names_and_types_by_node if publishers
+             else probe.get_subscriber_names_and_types_by_node)
+    try:
+        return {t for t, _ in query(name, "/")}
+    except NodeNameNonExistentError:
+        return set()

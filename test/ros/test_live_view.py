@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from stack_util import node_topics
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
@@ -223,17 +224,6 @@ def shown_of(log: Path, topic: str) -> int:
         if topic in m.group(1) else 0
 
 
-def viewer_subscriptions(node: Any) -> set[str]:
-    """The topics the viewer subscribes to, as ``node`` sees the graph (none before it has
-    discovered the viewer)."""
-    from rclpy._rclpy_pybind11 import NodeNameNonExistentError
-
-    try:
-        return {t for t, _ in node.get_subscriber_names_and_types_by_node("viewer", "/")}
-    except NodeNameNonExistentError:
-        return set()
-
-
 def test_the_viewer_reads_the_recorders_feed_and_adds_no_reader_to_the_loop(
         ros_env: dict[str, str], tmp_path: Path) -> None:
     """With a recorder running, the viewer (source auto) settles on the display feed: its
@@ -249,7 +239,7 @@ def test_the_viewer_reads_the_recorders_feed_and_adds_no_reader_to_the_loop(
             i = publish_until(pub, view_log, "reading the recorder's display feed", view)
             last = itf.display_topic(itf.LINK_HEALTH).name   # the viewer's last data reader
             end = time.monotonic() + 30
-            while last not in (subs := viewer_subscriptions(pub.node)):
+            while last not in (subs := node_topics(pub.node, "viewer", publishers=False)):
                 assert time.monotonic() < end, subs
                 i = publish_for(pub, 0.05, i)
             assert {t for t in subs if not t.startswith(itf.DISPLAY_PREFIX)} == \

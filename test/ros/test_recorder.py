@@ -24,6 +24,7 @@ from typing import Any
 import pytest
 import yaml
 from msg_samples import diff, fill, to_plain
+from stack_util import node_topics
 
 from attitude_common.interfaces import ATTITUDE, CLOCK, RECORDED_TOPICS, TopicSpec
 from attitude_common.msg_types import message_class
@@ -788,17 +789,6 @@ def log_tool_info(path: Path) -> str:
     return proc.stdout + proc.stderr
 
 
-def _node_publishers(node: Any, name: str) -> set[str]:
-    """The topics node ``name`` publishes, as ``node`` sees the graph (none before it has
-    discovered that node)."""
-    from rclpy._rclpy_pybind11 import NodeNameNonExistentError
-
-    try:
-        return {t for t, _ in node.get_publisher_names_and_types_by_node(name, "/")}
-    except NodeNameNonExistentError:
-        return set()
-
-
 @pytest.mark.ros
 def test_the_display_feed_relays_the_newest_message_at_most_30_times_a_second(
         ros_env: dict[str, str], tmp_path: Path, kill_at_end: list[Recorder]) -> None:
@@ -876,10 +866,10 @@ def test_the_display_feed_relays_the_newest_message_at_most_30_times_a_second(
     try:
         quiet.wait_ready()
         deadline = time.monotonic() + 30.0
-        while "/recorder/status" not in _node_publishers(probe.node, "recorder"):
+        while "/recorder/status" not in node_topics(probe.node, "recorder", publishers=True):
             assert time.monotonic() < deadline, quiet.output
             time.sleep(0.05)
-        assert feed_topic not in _node_publishers(probe.node, "recorder")
+        assert feed_topic not in node_topics(probe.node, "recorder", publishers=True)
     finally:
         probe.close()
     assert quiet.stop(signal.SIGINT) and quiet.proc.returncode == 0
