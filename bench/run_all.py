@@ -1,5 +1,6 @@
 """Run every benchmark and write bench/results/*.{md,json} (step and codec costs, fidelity,
-host floor, HIL, running stack, logs, campaigns, live view, multi-host, lockstep log chunks).
+host floor, HIL, running stack, logs, campaigns, live view (whole runs and paired windows),
+multi-host, lockstep log chunks).
 
 Usage (from the repository root): ``python bench/run_all.py`` (what ``make bench`` runs) or
 ``python -m bench.run_all``. ``--quick`` skips the 400 s continuous-time reference.
@@ -35,6 +36,7 @@ try:  # python -m bench.run_all
         stack_bench,
         step_cost,
         view_bench,
+        view_paired,
     )
 except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
     import campaign_bench  # type: ignore[no-redef]
@@ -49,6 +51,7 @@ except ImportError:  # python bench/run_all.py (the bench directory is sys.path[
     import stack_bench  # type: ignore[no-redef]
     import step_cost  # type: ignore[no-redef]
     import view_bench  # type: ignore[no-redef]
+    import view_paired  # type: ignore[no-redef]
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -136,7 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, bench_main, bench_args in (
             ("campaign core engine", campaign_step_cost.main, quick),
             ("campaigns", campaign_bench.main, ["--trials", "100"] if args.quick else []),
-            ("live view", view_bench.main, quick), ("multi-host", multihost_bench.main, quick),
+            ("live view", view_bench.main, quick),
+            ("live view, paired windows", view_paired.main, quick),
+            ("multi-host", multihost_bench.main, quick),
             ("lockstep log timeline and chunks", log_chunk_bench.main,
              ["--duration", "10", "--repeats", "1"] if args.quick else [])):
         t0 = time.perf_counter()

@@ -88,8 +88,8 @@ def lockstep(duration_s: float, arm: str) -> dict[str, Any]:
     t0, t1 = window = sb.plant_window(out)
     rate = sb.lockstep_rate(out, duration_s, window)
     loop_cpu_s = sum(sb.cpu_between(per[n]["series"], t0, t1) for n in LOOP_NODES if n in per)
-    for row in per.values():
-        row.pop("series", None)
+    for row in per.values():   # CPU share in the plant's window [% of a core]
+        row["run_cpu_percent"] = 100 * sb.cpu_between(row.pop("series", []), t0, t1) / (t1 - t0)
     return {"arm": arm, **rate, "loop_cpu_us_per_sample": 1e6 * loop_cpu_s / rate["samples"],
             "processes": per}
 
@@ -121,12 +121,13 @@ def realtime(duration_s: float, arm: str) -> dict[str, Any]:
 
 
 def _cpu(r: dict[str, Any], name: str) -> str:
-    """CPU over the process's life [% of a core], steady CPU (after STARTUP_S), peak RSS."""
+    """A process's CPU [% of a core]: in the plant's run window where known (lockstep),
+    else steady (after STARTUP_S); over its life in brackets; peak RSS."""
     p = r["processes"].get(name)
     if not p:
         return "-"
-    steady = p.get("steady_cpu_percent")
-    return (f"{p['cpu_percent']:.1f} % ({'-' if steady is None else f'{steady:.1f} %'}) / "
+    main = p.get("run_cpu_percent", p.get("steady_cpu_percent"))
+    return (f"{'-' if main is None else f'{main:.1f} %'} ({p['cpu_percent']:.1f} %) / "
             f"{p['peak_rss_MiB']:.0f} MiB")
 
 
@@ -189,9 +190,8 @@ def main(argv: list[str] | None = None) -> int:
         f"## Lockstep ({lock_s:g} s of sim time, {rounds} rounds)", "",
         "Loop CPU: plant + controller + reference CPU time from the plant's start to its "
         "last sample, per 100 Hz sample (sampled every 0.2 s, interpolated). Process CPU: "
-        "over its life, "
-        "(steady: from 8 s after its start), % of one core.", "",
-        "| run | arm | samples/s | loop CPU per sample | viewer node CPU (steady) / RSS | "
+        "in that same window (over its life in brackets), % of one core.", "",
+        "| run | arm | samples/s | loop CPU per sample | viewer node CPU (life) / RSS | "
         "web page server | recorder CPU |",
         "|---:|:---|---:|---:|---:|---:|---:|"]
     lines += [f"| {i + 1} | {r['arm']} | {r['samples_per_s']:.0f} | "
@@ -213,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
               "the host's own spread in these minutes.", "",
               f"## Realtime 100 Hz ({rt_s:g} s, {rt_rounds} rounds)", "",
               "| run | arm | answered | latency p50 | p99 | p99 own | host stalls | "
-              "viewer node CPU (steady) / RSS | web page server | controller CPU |",
+              "viewer node CPU, steady from 8 s after its start (life) / RSS | "
+              "web page server | controller CPU |",
               "|---:|:---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     lines += [f"| {i + 1} | {r['arm']} | {r['answered']} | "
               f"{r['latency_p50_ms']:.2f} ms | {r['latency_p99_ms']:.2f} ms | "
