@@ -13,6 +13,9 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 MAX_RATE_HZ = 30.0   # a display needs no more [Hz]
+#: what a live view shows by default [Hz] (the viewer's and the launcher's --view-rate): its
+#: CPU competes with a lockstep run on a small host (docs/live_view.md, "Cost")
+DEFAULT_VIEW_RATE_HZ = 10.0
 
 
 class DisplayFeedError(ValueError):

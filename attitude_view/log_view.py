@@ -75,7 +75,7 @@ def theta_of_run(run_dir: Path | None) -> tuple[float, ...] | None:
 def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,
              mode: str = "web", host: str = DEFAULT_HOST, grpc_port: int = DEFAULT_GRPC_PORT,
              web_port: int = DEFAULT_WEB_PORT, memory_limit_mb: int = DEFAULT_MEMORY_LIMIT_MB,
-             display_rate_hz: float = sc.DEFAULT_DISPLAY_RATE_HZ,
+             display_rate_hz: float = sc.REPLAY_DISPLAY_RATE_HZ,
              topics: Sequence[str] | None = None, stop: StopEvent | threading.Event | None = None,
              on_ready: Callable[[str], None] | None = None) -> ViewLogResult:
     """Play ``log`` into a Rerun view.
@@ -191,8 +191,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--web-port", type=int, default=DEFAULT_WEB_PORT, help="web page port")
     p.add_argument("--memory-limit-mb", type=int, default=DEFAULT_MEMORY_LIMIT_MB,
                    help="gRPC history kept for late viewers [MB] (default 256)")
-    p.add_argument("--display-rate", type=float, default=sc.DEFAULT_DISPLAY_RATE_HZ,
-                   help="most updates per topic per second [Hz] (default 30)")
+    p.add_argument("--display-rate", type=float, default=sc.REPLAY_DISPLAY_RATE_HZ,
+                   help=f"most updates per topic per second [Hz] (default "
+                   f"{sc.REPLAY_DISPLAY_RATE_HZ:g})")
     p.add_argument("--topics", nargs="+", help="topics to show (default: all of the view)")
     p.add_argument("--no-hold", action="store_true",
                    help="exit at the end of the log instead of serving until Ctrl-C")

@@ -13,10 +13,14 @@ log10 |e|); e_f; theta_hat with the true values as dotted markers when known (a 
 plant: Rerun draws no dashed lines); tau with saturated samples marked; the controller's
 status and rejection counters; the HIL link's health once ``/hil/link_health`` is seen.
 
-Shown samples are held per entity and sent with one ``send_columns`` every
-``BATCH_PERIOD_S`` (0.2 s) of the caller's clock, not one ``rr.log`` each: that was most of
-the viewer's CPU (``flush()`` sends what is held; the viewer and ``attitude-log view`` call
-it at the end).
+What it costs (the viewer competes with a lockstep run for CPU: on 2 cores, any process
+taking 5 % of a core cost the loop about 3 % of its throughput, bench/results/
+view_paired_freeze.md): a Rerun chunk costs 0.35-0.6 ms of CPU here whatever its size, so the
+plots' rows are held per entity and sent with one ``send_columns`` every ``BATCH_PERIOD_S``
+(1 s) of the caller's clock, and the two poses of the 3D view, which should follow the
+flight, are logged at once (one ``rr.log``, about 0.1 ms). ``flush()`` sends what is held;
+the viewer and ``attitude-log view`` call it at the end. Live, the view samples at most
+``DEFAULT_DISPLAY_RATE_HZ`` (10) times a second per topic; a replay defaults to 30.
 
 Frames: ``sigma_BN`` (MRP of B relative to N); Rerun's Transform3D rotation maps child
 coordinates to parent coordinates, which for the scalar-last quaternion of
@@ -35,7 +39,7 @@ import numpy as np
 from attitude_common import cdr
 from attitude_common import interfaces as itf
 from attitude_common.mrp import THETA_ORDER, mrp_to_quat
-from attitude_log.display_feed import MAX_RATE_HZ
+from attitude_log.display_feed import DEFAULT_VIEW_RATE_HZ, MAX_RATE_HZ
 
 AXES = ("x", "y", "z")
 AXIS_COLORS = ((230, 60, 60), (60, 190, 60), (70, 110, 235))
@@ -45,13 +49,15 @@ SATURATED_COLOR = (255, 0, 0)
 BOX_HALF_SIZES_M = (0.6, 0.4, 0.25)   # drawn body, not to scale [m of the 3D view]
 LINK_COUNTERS = ("crc_failures", "auth_failures", "replays", "malformed", "gaps")
 STATUS_NAMES = {0: "OK", 1: "INITIALIZED", 2: "HELD", 3: "NO_REFERENCE", 4: "RESTARTED"}
-DEFAULT_DISPLAY_RATE_HZ = 30.0
+DEFAULT_DISPLAY_RATE_HZ = DEFAULT_VIEW_RATE_HZ   # live [Hz]: 10 points a second per plot
 MAX_DISPLAY_RATE_HZ = MAX_RATE_HZ   # the recorder's display feed has the same ceiling
-# The shown samples go to Rerun in batches, one ``send_columns`` per entity every
-# BATCH_PERIOD_S of the caller's clock: ``rr.log`` costs 70-100 us per call on the 2-core
-# host, a batch of 10 rows 12-24 us per row, and a displayed controller state is 7 entities.
-# The view lags by at most this much (plus the viewer's drain period).
-BATCH_PERIOD_S = 0.2
+REPLAY_DISPLAY_RATE_HZ = MAX_DISPLAY_RATE_HZ   # attitude-log view: no loop to compete with
+# The plots' rows go to Rerun in batches, one ``send_columns`` per entity every
+# BATCH_PERIOD_S of the caller's clock: a chunk costs 0.35 ms of CPU (Scalars) to 0.6 ms
+# (Transform3D) on the 2-core host whatever its rows (20 us each), ``rr.log`` 0.1 ms, and
+# a displayed controller state is 7 entities. The plots lag by at most this much (plus the
+# viewer's drain period); the poses are logged at once.
+BATCH_PERIOD_S = 1.0
 
 
 class LinkSample(NamedTuple):
@@ -182,8 +188,9 @@ class Scene:
     ``rec``: an ``rr.RecordingStream``; ``display_rate_hz`` [Hz]: most updates per topic per
     second of the caller's clock; ``theta_true``: the plant's theta (THETA_ORDER) [kg m^2]
     when known (a simulated plant), drawn beside theta_hat; ``batch_period_s`` [s of the
-    caller's clock]: the shown rows are held and sent per entity at most this long after
-    they came (0: each at once). ``flush()`` sends what is held (call it before the end).
+    caller's clock]: the plots' rows are held and sent per entity at most this long after
+    they came (0: each at once; the 3D view's poses always go at once). ``flush()``
+    sends what is held (call it before the end).
     """
 
     def __init__(self, rec: Any, *, display_rate_hz: float = DEFAULT_DISPLAY_RATE_HZ,
@@ -194,8 +201,8 @@ class Scene:
             raise SceneError(f"batch_period_s: {batch_period_s!r} s is not a finite value "
                              ">= 0")
         self.batch_period_s = float(batch_period_s)
-        # entity path -> (kind "scalars" | "quaternion", times [s], rows), not yet sent
-        self._held: dict[str, tuple[str, list[float], list[Sequence[float]]]] = {}
+        # entity path -> (times [s], rows of scalars), not yet sent
+        self._held: dict[str, tuple[list[float], list[Sequence[float]]]] = {}
         self._sent_s: float | None = None   # caller's clock at the last flush [s]
         self._t_s = 0.0                     # the t timeline of the sample being shown [s]
         self.decimator = Decimator(1.0 / check_rate(display_rate_hz))
@@ -292,13 +299,21 @@ class Scene:
         return True
 
     # ------------------------------------------------------------------------- batching
-    def _row(self, path: str, values: Sequence[float], kind: str = "scalars") -> None:
-        """Hold one row of ``path`` at the current sample's time (sent by ``flush``)."""
+    def _row(self, path: str, values: Sequence[float]) -> None:
+        """Hold one row of scalars of ``path`` at the current sample's time (sent by
+        ``flush``)."""
         held = self._held.get(path)
         if held is None:
-            held = self._held[path] = (kind, [], [])
-        held[1].append(self._t_s)
-        held[2].append(values)
+            held = self._held[path] = ([], [])
+        held[0].append(self._t_s)
+        held[1].append(values)
+
+    def _pose(self, path: str, quaternion: Sequence[float]) -> None:
+        """Log one pose of the 3D view at once, at the current sample's time."""
+        import rerun as rr
+
+        self.rec.set_time("t", duration=self._t_s)
+        self.rec.log(path, rr.Transform3D(quaternion=quaternion))
 
     def flush_if_due(self, now_s: float) -> bool:
         """Send the held rows once ``batch_period_s`` of the caller's clock [s] passed since
@@ -315,19 +330,17 @@ class Scene:
         """Send every held row: one ``send_columns`` per entity."""
         import rerun as rr
 
-        for path, (kind, times, rows) in self._held.items():
-            index = [rr.TimeColumn("t", duration=np.asarray(times, dtype=float))]
-            values = np.asarray(rows, dtype=float)
-            columns = (rr.Transform3D.columns(quaternion=values) if kind == "quaternion"
-                       else rr.Scalars.columns(scalars=values))
-            self.rec.send_columns(path, indexes=index, columns=columns)
+        for path, (times, rows) in self._held.items():
+            self.rec.send_columns(
+                path, indexes=[rr.TimeColumn("t", duration=np.asarray(times, dtype=float))],
+                columns=rr.Scalars.columns(scalars=np.asarray(rows, dtype=float)))
         self._held.clear()
 
     def _attitude(self, s: cdr.AttitudeSample) -> None:
-        self._row("/world/body", mrp_to_quat(np.array(s.q, dtype=float)), "quaternion")
+        self._pose("/world/body", mrp_to_quat(np.array(s.q, dtype=float)))
 
     def _reference(self, s: cdr.ReferenceSampleCdr) -> None:
-        self._row("/world/reference", mrp_to_quat(np.array(s.q_d, dtype=float)), "quaternion")
+        self._pose("/world/reference", mrp_to_quat(np.array(s.q_d, dtype=float)))
 
     def _torque(self, s: cdr.TorqueSample) -> None:
         self._row("/tau/cmd", _vec(s.torque))

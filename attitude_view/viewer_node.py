@@ -328,7 +328,8 @@ def parse_cli(argv: Sequence[str]) -> list[str]:
     p.add_argument("--host", help=f"bind address of both servers (default {DEFAULT_HOST})")
     p.add_argument("--grpc-port", type=int, help=f"gRPC port (default {DEFAULT_GRPC_PORT})")
     p.add_argument("--web-port", type=int, help=f"web page port (default {DEFAULT_WEB_PORT})")
-    p.add_argument("--rate", type=float, help="display rate [Hz], at most 30 (default 30)")
+    p.add_argument("--rate", type=float, help=f"display rate [Hz], at most "
+                   f"{sc.MAX_DISPLAY_RATE_HZ:g} (default {sc.DEFAULT_DISPLAY_RATE_HZ:g})")
     p.add_argument("--memory-limit-mb", type=int,
                    help=f"gRPC history [MB] (default {DEFAULT_MEMORY_LIMIT_MB})")
     p.add_argument("--topics", nargs="+", help="topics to show (default: all of the view)")

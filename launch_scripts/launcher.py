@@ -27,6 +27,7 @@ import yaml
 from attitude_common import interfaces as itf
 from attitude_common.process import stop_process
 from attitude_common.shutdown import stop_signals
+from attitude_log.display_feed import DEFAULT_VIEW_RATE_HZ, MAX_RATE_HZ
 from launch_scripts import remote as rmt
 from launch_scripts.scenario import Scenario, ScenarioError, load
 
@@ -66,14 +67,12 @@ class ViewOptions:
     #: where the viewer reads: recorder (its display feed) | stack (the topics); None: the
     #: feed when the scenario records, else the topics
     source: str | None = None
-    rate_hz: float = 30.0      # most view updates per topic per second of wall time [Hz]
+    rate_hz: float = DEFAULT_VIEW_RATE_HZ   # most view updates per topic per wall second [Hz]
 
     def check_ports(self) -> None:
         """LaunchError naming the flag of a port that cannot be bound, before anything
         starts (the servers themselves only log such an error)."""
         import socket
-
-        from attitude_log.display_feed import MAX_RATE_HZ
 
         if self.view is not None and not 0.0 < self.rate_hz <= MAX_RATE_HZ:
             raise LaunchError(f"--view-rate: {self.rate_hz:g} Hz is not in "
@@ -721,9 +720,11 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--view-source", choices=("recorder", "stack"),
                    help="where --view reads: the recorder's display feed (default when the "
                    "run records: no extra reader on the loop's topics) or the stack's topics")
-    r.add_argument("--view-rate", type=float, default=30.0, metavar="HZ",
-                   help="most --view updates per topic per second, in (0, 30] (default 30; "
-                   "less spares a machine the run keeps busy)")
+    r.add_argument("--view-rate", type=float, default=DEFAULT_VIEW_RATE_HZ, metavar="HZ",
+                   help=f"most --view updates per topic per second, in (0, {MAX_RATE_HZ:g}] "
+                   f"(default {DEFAULT_VIEW_RATE_HZ:g}: "
+                   "on a 2-core host a lockstep run loses about half the CPU share the "
+                   "viewer takes; see docs/live_view.md)")
     r.add_argument("--foxglove", nargs="?", const=8765, type=int, metavar="PORT",
                    help="also serve the topics over the Foxglove WebSocket protocol "
                    "(default port 8765)")

@@ -149,6 +149,7 @@ def test_shown_rows_go_out_in_batches_and_flush_sends_the_rest(
     scene.flush()
     rec.flush()
     rec.disconnect()
+    assert "/world/body" not in counted.sends   # poses: logged at once, never held
     if batch_s == 0.0:
         assert sent_before_flush == shown    # one send per shown row
     else:
