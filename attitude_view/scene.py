@@ -14,7 +14,7 @@ plant: Rerun draws no dashed lines); tau with saturated samples marked; the cont
 status and rejection counters; the HIL link's health once ``/hil/link_health`` is seen.
 
 What it costs (the viewer competes with a lockstep run for CPU: on 2 cores, any process
-taking 5 % of a core cost the loop about 3 % of its throughput, bench/results/
+taking 5 % of a core cost the loop 4-6 % of its throughput, bench/results/
 view_paired_freeze.md): a Rerun chunk costs 0.35-0.6 ms of CPU here whatever its size, so the
 plots' rows are held per entity and sent with one ``send_columns`` every ``BATCH_PERIOD_S``
 (1 s) of the caller's clock, and the two poses of the 3D view, which should follow the

@@ -723,8 +723,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--view-rate", type=float, default=DEFAULT_VIEW_RATE_HZ, metavar="HZ",
                    help=f"most --view updates per topic per second, in (0, {MAX_RATE_HZ:g}] "
                    f"(default {DEFAULT_VIEW_RATE_HZ:g}: "
-                   "on a 2-core host a lockstep run loses about half the CPU share the "
-                   "viewer takes; see docs/live_view.md)")
+                   "on a 2-core host a lockstep run loses up to about the share of a core "
+                   "the viewer takes, 4 %% at 10 Hz; see docs/live_view.md)")
     r.add_argument("--foxglove", nargs="?", const=8765, type=int, metavar="PORT",
                    help="also serve the topics over the Foxglove WebSocket protocol "
                    "(default port 8765)")
