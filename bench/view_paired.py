@@ -23,10 +23,11 @@ pair. CPU: each process's CPU time at the window's edges (psutil), so the viewer
 its steady share and the loop's CPU per sample is counted per window.
 
 Arms (``--arms``): ``feed`` (the recorder's display feed at the viewer's default rate, as
-``--view`` runs it), ``feed10`` / ``feed30`` (the feed, ``--rate 10`` / ``30``), ``stack`` (the loop's own topics, ``--source stack``),
-``feed_idle`` / ``feed_nice`` (the feed, the viewer under SCHED_IDLE / nice 19), and
-``burn``: no viewer but a process that burns 2 ms of CPU 30 times a second at nice 10 (6 %
-of a core, what the viewer takes), to tell what any such process costs the loop.
+``--view`` runs it), ``feed10`` / ``feed30`` (the feed, ``--rate 10`` / ``30``), ``stack``
+(the loop's own topics, ``--source stack``), ``feed_idle`` / ``feed_nice`` (the feed, the
+viewer under SCHED_IDLE / nice 19), and ``burn``: no viewer but a process that burns 2 ms of
+CPU 30 times a second at nice 10 (5-6 % of a core, about what the viewer takes), to tell what
+any such process costs the loop.
 
 Run: ``python -m bench.view_paired [--cycles N] [--arms feed,stack] [--quick]``; writes
 bench/results/view_paired.{md,json}.
@@ -52,6 +53,7 @@ import numpy as np
 import psutil
 
 from attitude_common import interfaces as itf
+from attitude_common.process import stop_process
 from attitude_log.reader import read_bag
 from bench import stack_bench as sb
 from bench.view_bench import _free_port
@@ -170,14 +172,10 @@ def _start_viewer(arm: str, out: Path, env: dict[str, str]) -> subprocess.Popen:
 
 
 def _stop_viewer(viewer: subprocess.Popen) -> None:
+    """SIGCONT (a frozen viewer must run to stop), then stop_process."""
     if viewer.poll() is None:
         viewer.send_signal(signal.SIGCONT)
-        viewer.send_signal(signal.SIGINT)
-        try:
-            viewer.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            viewer.kill()
-            viewer.wait()
+    stop_process(viewer, timeout_s=20.0)
 
 
 def paired(arms: list[str], cycles: int, on_s: float, off_s: float, settle_s: float,
