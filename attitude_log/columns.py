@@ -413,7 +413,7 @@ def iter_raw(paths: LogPaths, topics: Sequence[str] | None = None, *,
             reader._validate_crcs = True  # SeekingReader checks chunk CRCs when set
             try:
                 for schema, channel, message in reader.iter_messages(
-                        topics=None if topics is None else list(topics), start_time=start_ns,
+                        topics=None if topics is None else list(topics), starting_at=start_ns,
                         log_time_order=log_time_order):
                     yield channel.topic, schema.name if schema else "", message
             except (McapError, ValueError, OSError, EOFError, KeyError) as exc:

@@ -20,7 +20,6 @@ import argparse
 import json
 import os
 import platform
-import re
 import shlex
 import subprocess
 import sys
@@ -37,12 +36,11 @@ from attitude_common import interfaces as itf
 from attitude_common.dds_domain import acquire_domain
 from attitude_common.stall_probe import overlaps
 from attitude_log.reader import read_bag
-from bench.stack_bench import _start_probes, _stop_probes
+from bench.stack_bench import _start_probes, _stop_probes, lockstep_rate
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
 STALL_THRESHOLD_MS = 1.0  # a probe gap above this counts as a host stall [ms]
-LOG_TIME = re.compile(r"\[(\d+\.\d+)\] \[plant\]: (plant started|lockstep run complete)")
 
 
 def _ip(*args: str) -> None:
@@ -112,12 +110,9 @@ def run_stack(ns_a: str, ns_b: str | None, domain: int, args: list[str]) -> Path
 
 
 def lockstep(ns_a: str, ns_b: str | None, domain: int, duration_s: float) -> dict[str, Any]:
+    """Samples per wall second of a 100 Hz lockstep run (``stack_bench.lockstep_rate``)."""
     out = run_stack(ns_a, ns_b, domain, ["paper", "--duration", str(duration_s)])
-    times = {m.group(2): float(m.group(1))
-             for m in LOG_TIME.finditer((out / "logs" / "plant.log").read_text())}
-    wall = times["lockstep run complete"] - times["plant started"]
-    samples = round(duration_s * 100) + 1
-    return {"samples": samples, "wall_s": wall, "samples_per_s": samples / wall}
+    return lockstep_rate(out, duration_s)
 
 
 def realtime(ns_a: str, ns_b: str | None, domain: int, duration_s: float) -> dict[str, Any]:
