@@ -293,6 +293,11 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
     rclpy.init(args=sys.argv if args is None else args)
     node: Node | None = None
     try:
+        # rclpy.spin's (global) executor, made before the node says it is ready: made after a
+        # stop signal has shut the context down, its guard conditions fail half-built and
+        # their __del__ prints tracebacks into the log (17 of 30 stops sent right after
+        # "reference ready" in realtime, before this)
+        rclpy.get_global_executor()
         try:
             node = make_node()
         except NodeConfigError as exc:

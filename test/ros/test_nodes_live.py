@@ -364,6 +364,40 @@ def test_signal_at_any_moment_stops_cleanly(ros_env: dict[str, str], node: str,
             assert text not in out, (sig, out)
 
 
+@pytest.mark.parametrize(("node", "params"), [
+    ("controller", ()),
+    ("reference", ("time_mode:=realtime",)),
+    ("plant", ("time_mode:=realtime", "min_attitude_subscribers:=0")),
+])
+def test_a_stop_the_moment_a_node_is_ready_leaves_no_traceback(
+        ros_env: dict[str, str], node: str, params: tuple[str, ...]) -> None:
+    """SIGINT as soon as the node's "ready" line is read (one merged stream, read line by
+    line: no polling delay): exit 0 and no traceback. Before rclpy.spin's executor was made
+    ahead of the node, the reference node built it after the signal had shut the context
+    down, and its half-built guard conditions printed tracebacks in 17 of 30 such stops."""
+    args = [a for p in params for a in ("-p", p)]
+    for _ in range(6):
+        proc = subprocess.Popen([sys.executable, "-m", NODES[node], "--ros-args", *args],
+                                env=ros_env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+        out = ""
+        try:
+            assert proc.stdout is not None
+            while f"{node} ready" not in out:
+                line = proc.stdout.readline()
+                assert line, f"exited {proc.wait()} before ready: {out}"
+                out += line
+            proc.send_signal(signal.SIGINT)
+            out += proc.communicate(timeout=30)[0]
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 0, out
+        for text in ("Traceback", "Exception ignored"):
+            assert text not in out, out
+
+
 @pytest.mark.parametrize(("node", "params", "name", "want"), [
     ("controller", ("k_s:=31.5",), "k_s", 31.5),                              # lockstep
     ("controller", ("time_mode:=realtime", "k_s:=32.5"), "k_s", 32.5),
