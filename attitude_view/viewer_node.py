@@ -96,7 +96,8 @@ def param_specs() -> tuple[ParamSpec, ...]:
         ParamSpec("topics", list(sc.VIEW_TOPICS), "topics to show (from "
                   "attitude_common.interfaces); a topic no node publishes is simply empty"),
         ParamSpec("display_rate_hz", sc.DEFAULT_DISPLAY_RATE_HZ, "most updates of the view "
-                  "per topic per second of wall time; in (0, 30]", "Hz", low=0.0, high=30.0),
+                  f"per topic per second of wall time; in (0, {sc.MAX_DISPLAY_RATE_HZ:g}]", "Hz",
+                  low=0.0, high=sc.MAX_DISPLAY_RATE_HZ),
         ParamSpec("mode", "web", "web: gRPC server + web viewer page; native: spawn the "
                   "native viewer (needs a display); none: keep the data in memory",
                   choices=MODES),

@@ -27,7 +27,6 @@ import datetime as dt
 import json
 import os
 import platform
-import socket
 from pathlib import Path
 from typing import Any
 
@@ -38,17 +37,12 @@ from attitude_common import cdr
 from attitude_common import interfaces as itf
 from attitude_common.stall_probe import overlaps
 from attitude_log.reader import read_bag
+from attitude_view.servers import free_port
 from bench import stack_bench as sb
 from bench.stack_bench import _start_probes, _stop_probes
 
 RESULTS = Path(__file__).parent / "results"
 STARTUP_S = 8.0   # steady CPU: counted from this long after a process started [s]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _name(p: psutil.Process) -> str:
@@ -70,7 +64,7 @@ def run_stack(args: list[str], arm: str) -> tuple[Path, dict[str, dict[str, floa
     adds ``--view-source stack``); each process's CPU share [% of one core] over its
     lifetime and from STARTUP_S on, and its peak RSS [MiB] (``stack_bench.run_stack``)."""
     extra = [] if arm == "off" else [
-        "--view", "--view-grpc-port", str(_free_port()), "--view-web-port", str(_free_port())]
+        "--view", "--view-grpc-port", str(free_port()), "--view-web-port", str(free_port())]
     if arm == "stack":
         extra += ["--view-source", "stack"]
     return sb.run_stack(args, extra, name_of=_name, startup_s=STARTUP_S,

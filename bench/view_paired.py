@@ -55,8 +55,8 @@ import psutil
 from attitude_common import interfaces as itf
 from attitude_common.process import stop_process
 from attitude_log.reader import read_bag
+from attitude_view.servers import free_port
 from bench import stack_bench as sb
-from bench.view_bench import _free_port
 
 RESULTS = Path(__file__).parent / "results"
 ARMS = {"feed": ["--source", "recorder"],
@@ -79,13 +79,12 @@ START_TIMEOUT_S = 120.0   # the stack up and the plant started [s]
 
 
 def _role(p: psutil.Process) -> str | None:
-    """Which of STACK (or "viewer") a process is, from its command line, or None."""
+    """Which of STACK a process is, from its command line, or None (the launcher runs no
+    viewer here: the bench starts its own)."""
     try:
         cmd = " ".join(p.cmdline())
     except psutil.Error:
         return None
-    if "attitude_view.viewer_node" in cmd:
-        return "viewer"
     return next((r for r in STACK if f"{r}_node" in cmd), None)
 
 
@@ -151,8 +150,7 @@ def _wait_started(out: Path, launcher: subprocess.Popen) -> None:
 def _stack_procs(launcher: subprocess.Popen) -> dict[str, psutil.Process]:
     procs: dict[str, psutil.Process] = {}
     for p in psutil.Process(launcher.pid).children(recursive=True):
-        role = _role(p)
-        if role is not None and role != "viewer":
+        if (role := _role(p)) is not None:
             procs[role] = p
     missing = set(STACK) - set(procs)
     if missing:
@@ -166,7 +164,7 @@ def _start_viewer(arm: str, out: Path, env: dict[str, str]) -> subprocess.Popen:
         return subprocess.Popen([sys.executable, *BURN], env=env)
     return subprocess.Popen(
         [*PREFIX.get(arm, []), sys.executable, "-m", "attitude_view.viewer_node", "--mode",
-         "web", "--grpc-port", str(_free_port()), "--web-port", str(_free_port()),
+         "web", "--grpc-port", str(free_port()), "--web-port", str(free_port()),
          "--run", str(out), *ARMS[arm]],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
