@@ -101,6 +101,7 @@ class TruthSample(NamedTuple):
     torque_applied: Vec3
     torque_disturbance: Vec3
     n_rejected_torque: int
+    n_rejected_unmatched: int
 
 
 class StateSample(NamedTuple):

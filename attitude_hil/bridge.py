@@ -134,6 +134,7 @@ class HilBridge(Node):
         self.tx_seq = 0
         self.n_published = 0  # device samples published since the start
         self.n_late = 0       # realtime: torques sent after a newer device frame had arrived
+        self.n_unmatched = 0  # TorqueCommands answering no sample this bridge published: not sent
         self.n_resent_in = 0  # lockstep: device samples received again (copies)
         self.n_resent_out = 0  # lockstep: answers sent again for a copy of an answered sample
         self.n_unexpected = 0  # lockstep: samples neither the next, current nor last one
@@ -474,6 +475,7 @@ class HilBridge(Node):
                              crc_failures=c["crc"], auth_failures=c["auth"],
                              replays=c["replay"], malformed=c["malformed"],
                              gaps=self.window.gaps, rtt_ms=float(self.rtt_ms),
+                             torque_unmatched=self.n_unmatched,
                              stale=self.watch.stale if stale is None else stale)
         stamp_ns = self.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)

@@ -51,7 +51,7 @@ def cases() -> dict[str, Callable[[], Any]]:
     att = cdr.encode_attitude(STAMP_NS, b"body", V, 7)
     tq = cdr.encode_torque(STAMP_NS, b"body", 7, V, False, False)
     ref = cdr.encode_reference(STAMP_NS, b"inertial", V, V, V, V, b"paper")
-    truth = cdr.encode_truth(STAMP_NS, b"body", 7, V, V, V, V, 0)
+    truth = cdr.encode_truth(STAMP_NS, b"body", 7, V, V, V, V, 0, 0)
     state = cdr.encode_state(STAMP_NS, b"body", 7, V, V, V, V, THETA, COUNTERS, 0, b"")
     state_msg = deserialize_message(state, ControllerState)
     return {
@@ -62,7 +62,7 @@ def cases() -> dict[str, Callable[[], Any]]:
         "encode_reference": lambda: cdr.encode_reference(STAMP_NS, b"inertial", V, V, V, V,
                                                          b"paper"),
         "decode_reference": lambda: cdr.decode_reference(ref),
-        "encode_truth": lambda: cdr.encode_truth(STAMP_NS, b"body", 7, V, V, V, V, 0),
+        "encode_truth": lambda: cdr.encode_truth(STAMP_NS, b"body", 7, V, V, V, V, 0, 0),
         "decode_truth": lambda: cdr.decode_truth(truth),
         "encode_state": lambda: cdr.encode_state(STAMP_NS, b"body", 7, V, V, V, V, THETA,
                                                  COUNTERS, 0, b""),

@@ -81,6 +81,7 @@ class PlantNode(Node):
                        duration_ns=self.duration_ns),
             self.plant.step, start_ns=0 if self.lockstep else None)
         self.n_rejected_torque = 0
+        self.n_rejected_unmatched = 0  # answers to no sample this plant published
         self.n_mismatched = 0
         self.n_clock_retries = 0
         self.answers: dict[int, cdr.TorqueSample] = {}
@@ -202,7 +203,8 @@ class PlantNode(Node):
         if self.truth_pub is not None:
             self.truth_pub.publish(cdr.encode_truth(
                 stamp_ns, self.frame_id, seq, tuple(p.sigma_BN), tuple(p.omega_BN_B),
-                tuple(p.tau_applied_B), tuple(p.tau_disturbance_B), self.n_rejected_torque))
+                tuple(p.tau_applied_B), tuple(p.tau_disturbance_B), self.n_rejected_torque,
+                self.n_rejected_unmatched))
 
     def close(self) -> None:
         """Shut the executor down while its guard conditions are still valid: left to the

@@ -11,4 +11,6 @@ uint64 replays                     # frames dropped for a repeated or old sequen
 uint64 malformed                   # frames dropped for a bad length, version or type
 uint64 gaps                        # missing device sequence numbers
 float64 rtt_ms                     # latest round-trip time [ms] (NaN when unknown)
+uint64 torque_unmatched            # TorqueCommands not sent: their seq and stamp answer no
+                                   # sample the bridge published (another stack, a stray publisher)
 bool stale                         # true while the device is silent beyond its timeout

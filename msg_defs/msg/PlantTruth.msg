@@ -11,4 +11,7 @@ geometry_msgs/Vector3 torque_applied   # torque applied over the last period [N*
                                        # (after saturation, without disturbance)
 geometry_msgs/Vector3 torque_disturbance  # disturbance torque at this time [N*m], body frame
 
-uint64 n_rejected_torque           # torque commands rejected (non-finite) since start
+uint64 n_rejected_torque           # torque commands rejected (malformed or non-finite) since start
+uint64 n_rejected_unmatched        # torque commands rejected since start because their seq and
+                                   # stamp answer no sample this plant published (another
+                                   # stack's controller, a stray publisher)

@@ -74,15 +74,16 @@ def test_reference(stamp_ns: int, frame: str, vs, trajectory: str) -> None:
     assert cdr.decode_reference(data) == (stamp_ns, frame, *vs, trajectory)
 
 
-@given(stamp, text, u64, st.tuples(vec, vec, vec, vec), u64)
-def test_truth(stamp_ns: int, frame: str, seq: int, vs, n_rej: int) -> None:
-    msg = _stamped(PlantTruth(seq=seq, n_rejected_torque=n_rej), stamp_ns, frame)
+@given(stamp, text, u64, st.tuples(vec, vec, vec, vec), u64, u64)
+def test_truth(stamp_ns: int, frame: str, seq: int, vs, n_rej: int, n_unm: int) -> None:
+    msg = _stamped(PlantTruth(seq=seq, n_rejected_torque=n_rej, n_rejected_unmatched=n_unm),
+                   stamp_ns, frame)
     for field, v in zip((msg.q, msg.omega, msg.torque_applied, msg.torque_disturbance), vs,
                         strict=True):
         _v(field, v)
     data = serialize_message(msg)
-    _same(cdr.encode_truth(stamp_ns, frame.encode(), seq, *vs, n_rej), data, msg)
-    assert cdr.decode_truth(data) == (stamp_ns, frame, seq, *vs, n_rej)
+    _same(cdr.encode_truth(stamp_ns, frame.encode(), seq, *vs, n_rej, n_unm), data, msg)
+    assert cdr.decode_truth(data) == (stamp_ns, frame, seq, *vs, n_rej, n_unm)
 
 
 @settings(max_examples=200)
@@ -250,7 +251,7 @@ def test_public_signatures_are_those_the_callers_use() -> None:
                                             "q_d_ddot", "q_d_dddot", "trajectory"]
     assert params(cdr.encode_truth) == ["stamp_ns", "frame_id", "seq", "q", "omega",
                                         "torque_applied", "torque_disturbance",
-                                        "n_rejected_torque"]
+                                        "n_rejected_torque", "n_rejected_unmatched"]
     assert params(cdr.encode_state) == ["stamp_ns", "frame_id", "seq", "e", "e_f", "p",
                                         "torque", "theta_hat", "counters", "status",
                                         "status_text"]
