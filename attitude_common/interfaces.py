@@ -50,6 +50,12 @@ START = TopicSpec("/stack/start", "std_msgs/msg/Header", depth=1, transient_loca
 # stack is up *and* a message came on this topic (a test harness, a rig's arm switch). Early
 # or late, the trigger never lets the run start before every node is matched.
 TRIGGER = TopicSpec("/stack/trigger", "std_msgs/msg/Header", depth=1, transient_local=True)
+# The run's own writers (msg_defs RunWriters), sent by the launcher once every node is matched
+# and before /stack/start: the recorder writes only their messages, counting the rest as
+# foreign (another stack or a stray node on the domain). Transient local: a recorder that
+# matches late still gets it.
+RUN_WRITERS = TopicSpec("/stack/run_writers", "msg_defs/msg/RunWriters", depth=1,
+                        transient_local=True)
 
 # What the recorder records by default: every topic of the stack, and the clock.
 RECORDED_TOPICS: tuple[TopicSpec, ...] = (

@@ -24,7 +24,7 @@ from attitude_common import cdr
 from attitude_common.interfaces import TopicSpec
 from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
-from attitude_common.rclpy_internals import RCL_ERRORS, takes_message_info, wait_set
+from attitude_common.rclpy_internals import RCL_ERRORS, GidTaker, takes_message_info, wait_set
 from attitude_common.shutdown import ignore_stop_signals, install_stop_handlers
 
 EXIT_START_TIMEOUT = 4  # exit code of the start gate: the start condition never came
@@ -160,9 +160,11 @@ class LeanSpinner:
     """
 
     def __init__(self, node: Node, subscriptions: Sequence[Any] | None = None,
-                 events: bool = False) -> None:
+                 events: bool = False, gids: Sequence[Any] = ()) -> None:
         """``events``: also wait on the subscriptions' QoS event handlers (message lost,
-        incompatible QoS) and run their callbacks."""
+        incompatible QoS) and run their callbacks. ``gids``: raw subscriptions (of
+        ``subscriptions``) whose message info also carries the writer's ``publisher_gid``
+        (``rclpy_internals.GidTaker``; their callbacks take (bytes, info))."""
         self.context = node.context
         self.subs = list(node.subscriptions if subscriptions is None else subscriptions)
         self.events = [h for s in self.subs for h in s.event_handlers] if events else []
@@ -170,6 +172,7 @@ class LeanSpinner:
         self._wait_set = wait_set(len(self.subs), len(self.events), self.context,
                                   len(self.services))
         self._with_info = [takes_message_info(s) for s in self.subs]
+        self._gid_takers = {id(s): GidTaker(s) for s in gids}
 
     def spin_once(self, timeout_s: float) -> int:
         """Wait up to ``timeout_s`` [s]; run every callback that is ready; return how many.
@@ -214,7 +217,9 @@ class LeanSpinner:
     def _take(self, sub: Any) -> Any:
         """One message or None; a shutdown (a signal) racing the take ends the spin."""
         try:
-            return sub.handle.take_message(sub.msg_type, sub.raw)
+            taker = self._gid_takers.get(id(sub))
+            return sub.handle.take_message(sub.msg_type, sub.raw) if taker is None \
+                else taker.take()
         except RuntimeError:
             if not self.context.ok():
                 raise ExternalShutdownException() from None

@@ -40,6 +40,11 @@ def _fmt_info(s: LogSummary) -> str:
     if s.sim_start_ns is not None:
         lines.append(f"sim time:  {s.sim_start_ns * 1e-9:.6f} .. {(s.sim_end_ns or 0) * 1e-9:.6f}"
                      f" s (from {s.sim_source} stamps)")
+    if s.foreign:
+        lines.append(f"foreign:   {sum(s.foreign.values())} messages of writers outside the run, "
+                     f"not recorded: " + "; ".join(
+                         f"{t} {n} ({', '.join(s.foreign_writers.get(t, [])) or '?'})"
+                         for t, n in s.foreign.items()))
     lines.append("topics:")
     width = max((len(n) for n in s.topics), default=0)
     for name, t in s.topics.items():

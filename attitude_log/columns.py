@@ -204,6 +204,10 @@ class LogSummary:
     # what log times are (schema.TIMELINES): sim_time (lockstep: the header stamps) or
     # reception (wall clock); a log that does not say is from before the record: reception
     timeline: str = TIMELINE_RECEPTION
+    # messages of writers outside the run, counted and not recorded (the recorder's writer
+    # check: another stack or a stray node on the domain), per topic; and who sent them
+    foreign: dict[str, int] = field(default_factory=dict)
+    foreign_writers: dict[str, list[str]] = field(default_factory=dict)
 
     @property
     def sim_timeline(self) -> bool:
@@ -234,6 +238,7 @@ class LogSummary:
             "log": str(self.paths.where), "bag": str(self.paths.bag_dir),
             "single_file": self.paths.file is not None, "complete": self.complete,
             "problem": self.problem, "missing": self.missing,
+            "foreign_messages": self.foreign, "foreign_writers": self.foreign_writers,
             "files": self.files, "message_count": self.message_count,
             "duration_s": self.duration_s, "start_ns": self.start_ns, "end_ns": self.end_ns,
             "log_time": self.timeline,
@@ -466,6 +471,7 @@ def _summary_of(paths: LogPaths) -> LogSummary:
         if said is not None:
             timelines = {str(said)}
         summ.missing = recording_gaps(meta)
+        summ.foreign, summ.foreign_writers = recording_foreign(meta)
         if summ.missing:
             summ.complete = False
             summ.problem = "messages never recorded: " + "; ".join(
@@ -499,11 +505,8 @@ def _one_timeline(said: set[str], paths: LogPaths) -> str:
     return said.pop()
 
 
-def recording_gaps(metadata: dict[str, Any]) -> dict[str, dict[str, int]]:
-    """What the recorder wrote into ``custom_data`` as never recorded (topics with a
-    non-zero count only): {"sequence_gaps": {topic: n}, "missed_at_start": {topic: n},
-    "messages_lost": {topic: n}}; ``missed_at_start`` counts what was published before the
-    recorder matched the writer."""
+def _recording_health(metadata: dict[str, Any]) -> dict[str, Any]:
+    """The recorder's ``custom_data`` record (``attitude_stack.recording``), {} if none."""
     import json
 
     text = (metadata.get("custom_data") or {}).get("attitude_stack.recording")
@@ -514,6 +517,25 @@ def recording_gaps(metadata: dict[str, Any]) -> dict[str, dict[str, int]]:
     except ValueError:
         raise LogError("metadata.yaml: custom_data attitude_stack.recording is not JSON") \
             from None
+    return health if isinstance(health, dict) else {}
+
+
+def recording_foreign(metadata: dict[str, Any]) -> tuple[dict[str, int], dict[str, list[str]]]:
+    """Messages of writers outside the run that the recorder counted and did not write:
+    ({topic: n}, {topic: [writer, ...]}) with non-zero topics only."""
+    health = _recording_health(metadata)
+    counts = {t: int(n) for t, n in (health.get("foreign_messages") or {}).items() if int(n)}
+    writers = {t: [str(w) for w in ws] for t, ws in (health.get("foreign_writers") or {}).items()
+               if t in counts}
+    return counts, writers
+
+
+def recording_gaps(metadata: dict[str, Any]) -> dict[str, dict[str, int]]:
+    """What the recorder wrote into ``custom_data`` as never recorded (topics with a
+    non-zero count only): {"sequence_gaps": {topic: n}, "missed_at_start": {topic: n},
+    "messages_lost": {topic: n}}; ``missed_at_start`` counts what was published before the
+    recorder matched the writer."""
+    health = _recording_health(metadata)
     out = {}
     for kind in ("sequence_gaps", "missed_at_start", "messages_lost"):
         per = {t: int(n) for t, n in (health.get(kind) or {}).items() if int(n)}

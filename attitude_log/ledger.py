@@ -106,3 +106,80 @@ class DurableWatermark:
         if seen:
             self.durable_ns = max(self.durable_ns, min(seen))
         return self.durable_ns
+
+
+#: messages a recorder holds while it waits for the run's writer list; past that it records
+#: every writer (and says so in the log's health: ``writers_checked`` false)
+HOLD_LIMIT = 100_000
+
+
+@dataclass
+class WriterFilter:
+    """Which writers' messages are the run's own, by writer GID (16 bytes).
+
+    A recorder started by the launcher learns the run's writers from ``/stack/run_writers``
+    (``set_own``); until then it holds what arrives (``admit`` returns None) and sorts the
+    held messages once the list comes, in their order of arrival. Messages of any other
+    writer (another stack on the domain, a stray node) are counted per topic and per writer
+    (``foreign``, ``foreign_writers``) and never written. ``check = False`` (a recorder
+    started by hand) writes every writer's messages, as a plain recorder does.
+
+    Parameters
+    ----------
+    check : bool
+        Whether to tell the run's writers from others.
+    hold_limit : int
+        Messages held at most while the list has not come [messages]; past that the filter
+        stops checking (``checked`` False) and releases what it held, so nothing is lost.
+    """
+
+    check: bool = True
+    hold_limit: int = HOLD_LIMIT
+    own: frozenset[bytes] | None = None
+    foreign: dict[str, int] = field(default_factory=dict)
+    foreign_writers: dict[str, set[bytes]] = field(default_factory=dict)
+    held: list[tuple[str, bytes, object]] = field(default_factory=list)
+    checked: bool = True
+
+    def __post_init__(self) -> None:
+        self.checked = self.check
+
+    def admit(self, topic: str, gid: bytes, item: object) -> bool | None:
+        """Whether the message ``item`` from writer ``gid`` on ``topic`` is to be written:
+        True (the run's, or not checking), False (foreign: counted), None (held until the
+        writer list comes; ``set_own`` or ``release`` gives it back)."""
+        if not self.checked:
+            return True
+        if self.own is None:
+            self.held.append((topic, gid, item))
+            if len(self.held) > self.hold_limit:
+                self.checked = False
+            return None
+        if gid in self.own:
+            return True
+        self.foreign[topic] = self.foreign.get(topic, 0) + 1
+        self.foreign_writers.setdefault(topic, set()).add(gid)
+        return False
+
+    def set_own(self, gids: Iterable[bytes]) -> list[object]:
+        """The run's writers are known: the held messages that are theirs, in order of
+        arrival (the others are counted as foreign). Only the first list counts."""
+        if self.own is None:
+            self.own = frozenset(bytes(g) for g in gids)
+        return self.release()
+
+    def release(self) -> list[object]:
+        """The held messages that are to be written now (all of them once the filter
+        stopped checking), counting the foreign ones; nothing stays held."""
+        held, self.held = self.held, []
+        if not self.checked:
+            return [item for _t, _g, item in held]
+        if self.own is None:
+            self.held = held
+            return []
+        return [item for topic, gid, item in held if self.admit(topic, gid, item)]
+
+    @property
+    def n_foreign(self) -> int:
+        """Messages of writers outside the run, not written."""
+        return sum(self.foreign.values())

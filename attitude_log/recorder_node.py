@@ -48,6 +48,7 @@ from attitude_common.interfaces import (
     DISPLAY_TOPICS,
     RECORDED_TOPICS,
     RECORDER_STATUS,
+    RUN_WRITERS,
     WATERMARK_TOPICS,
     TopicSpec,
     display_topic,
@@ -57,7 +58,7 @@ from attitude_common.msg_types import message_class
 from attitude_common.shutdown import StopEvent, install_stop_handlers
 from attitude_log.columns import stamp_ns
 from attitude_log.display_feed import MAX_RATE_HZ, DisplayFeed
-from attitude_log.ledger import DurableWatermark, SequenceGaps
+from attitude_log.ledger import DurableWatermark, SequenceGaps, WriterFilter
 from attitude_log.schema import (
     COMPRESSIONS,
     TIMELINE_RECEPTION,
@@ -81,6 +82,7 @@ SPIN_TIMEOUT_S = 0.1     # wait per executor turn [s]; bounds the reaction time 
 STATUS_HEARTBEAT_S = 1.0  # /recorder/status also goes out this often with nothing to flush [s]
 HEALTH_KEY = "attitude_stack.recording"  # metadata.yaml custom_data key (JSON text)
 LOG_TIME_CHOICES = ("auto", "reception")  # auto: sim time under use_sim_time, else reception
+WRITERS_CHOICES = ("any", "run")  # whose messages are recorded (see the ``writers`` parameter)
 
 
 @dataclass(frozen=True)
@@ -97,6 +99,7 @@ class RecorderConfig:
     chunk_span_s: float = 0.25       # most log time one chunk spans [s]; 0 = no bound
     log_time: str = "auto"           # LOG_TIME_CHOICES
     display_rate_hz: float = 30.0    # display feed rate [Hz of wall time]; 0 = no feed
+    writers: str = "any"             # WRITERS_CHOICES
 
 
 def param_specs() -> tuple[Any, ...]:
@@ -137,6 +140,11 @@ def param_specs() -> tuple[Any, ...]:
                   "effort, keep-last 1) at most this often per second of wall time, sent "
                   "only while a live view subscribes; 0: no feed", "Hz",
                   low=0.0, high=MAX_RATE_HZ),
+        ParamSpec("writers", "any", "whose messages are recorded: any = every writer on the "
+                  "topics (a recorder started by hand); run = only the run's own writers, "
+                  "which the launcher sends on /stack/run_writers before the start (until "
+                  "then messages are held); every other writer's messages are counted as "
+                  "foreign in metadata.yaml and never written", choices=WRITERS_CHOICES),
     )
 
 
@@ -183,11 +191,15 @@ def config_from_values(values: Mapping[str, Any]) -> RecorderConfig:
     log_time = str(values.get("log_time", "auto"))
     if log_time not in LOG_TIME_CHOICES:
         raise NodeConfigError(f"log_time: {log_time!r} is not one of {LOG_TIME_CHOICES}")
+    writers = str(values.get("writers", "any"))
+    if writers not in WRITERS_CHOICES:
+        raise NodeConfigError(f"writers: {writers!r} is not one of {WRITERS_CHOICES}")
     return RecorderConfig(output_dir=output_dir, topics=tuple(topics), flush_period_s=flush,
                           chunk_size_bytes=int(values["chunk_size_bytes"]),
                           compression=compression, queue_depth=int(values["queue_depth"]),
                           poll_period_s=poll, chunk_span_s=span, log_time=log_time,
-                          display_rate_hz=float(values.get("display_rate_hz", 30.0)))
+                          display_rate_hz=float(values.get("display_rate_hz", 30.0)),
+                          writers=writers)
 
 
 def timeline_of(config: RecorderConfig, use_sim_time: bool) -> str:
@@ -257,6 +269,15 @@ class Recorder:
                 msg_type, spec.name, functools.partial(self._on_message, spec), qos, raw=True,
                 event_callbacks=SubscriptionEventCallbacks(
                     message_lost=functools.partial(self._on_lost, spec.name))))
+        # whose messages are the run's: by writer GID, once the launcher named the writers
+        self.filter = WriterFilter(check=config.writers == "run")
+        self._foreign_names: dict[bytes, str] = {}
+        self.data_subscriptions = list(self.subscriptions)
+        if self.filter.check:
+            from msg_defs.msg import RunWriters
+
+            self.subscriptions.append(node.create_subscription(
+                RunWriters, RUN_WRITERS.name, self._on_run_writers, qos_profile(RUN_WRITERS)))
         # the display feed: what a live view reads instead of the per-sample topics
         # (created before the status publisher: discovery announces a participant's writers
         # in order, so a graph that shows /recorder/status shows the feed's too)
@@ -280,6 +301,46 @@ class Recorder:
         self._mono_minus_wall_s = time.monotonic() - time.time()
 
     def _on_message(self, spec: TopicSpec, data: bytes, info: Mapping[str, Any]) -> None:
+        """A raw message with its info (``publisher_gid`` included: see ``run``): written
+        when its writer is the run's, held while the run's writers are not yet known."""
+        verdict = self.filter.admit(spec.name, bytes(info.get("publisher_gid", b"")),
+                                    (spec, data, info))
+        if verdict:
+            self._write(spec, data, info)
+        elif verdict is False:
+            self._warn_foreign(spec.name, bytes(info.get("publisher_gid", b"")))
+        elif not self.filter.checked:
+            self.node.get_logger().warning(
+                f"no run writer list on {RUN_WRITERS.name} within {self.filter.hold_limit} "
+                f"messages: recording every writer (the log's health says writers_checked "
+                f"false)")
+            for item in self.filter.release():
+                self._write(*item)
+
+    def _on_run_writers(self, msg: Any) -> None:
+        gids = [bytes(msg.gids[16 * i:16 * (i + 1)]) for i in range(len(msg.gids) // 16)]
+        first = self.filter.own is None
+        for item in self.filter.set_own(gids):
+            self._write(*item)
+        if first:
+            self.node.get_logger().info(
+                f"run {msg.run_id}: {len(gids)} writers of the run's nodes "
+                f"({', '.join(sorted(set(msg.nodes)))}); other writers are not recorded "
+                f"({self.filter.n_foreign} messages so far)")
+
+    def _warn_foreign(self, topic: str, gid: bytes) -> None:
+        """Log each foreign writer once, with its node name when the graph knows it."""
+        if gid in self._foreign_names:
+            return
+        name = next((f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                     for i in self.node.get_publishers_info_by_topic(topic)
+                     if bytes(i.endpoint_gid) == gid), "unknown node")
+        self._foreign_names[gid] = name
+        self.node.get_logger().warning(
+            f"{topic}: messages from {name} (writer {gid.hex()}), which is not one of the "
+            f"run's writers: counted as foreign, not recorded")
+
+    def _write(self, spec: TopicSpec, data: bytes, info: Mapping[str, Any]) -> None:
         # the middleware's reception time (system clock), not the time of the take: the
         # recorder drains its queues every poll_period_s; flushes count from it
         received = int(info.get("received_timestamp") or 0) or self._system_clock.now().nanoseconds
@@ -367,6 +428,11 @@ class Recorder:
                                 if g.missed_start},
             "messages_lost": {t: n for t, n in self.lost.items() if n},
             "first_sequence": {t: g.first for t, g in self.gaps.items() if g.first is not None},
+            # writers outside the run (another stack, a stray node): counted, never written
+            "writers_checked": self.filter.checked and self.filter.own is not None,
+            "foreign_messages": dict(self.filter.foreign),
+            "foreign_writers": {t: sorted(self._foreign_names.get(g, g.hex()) for g in gs)
+                                for t, gs in self.filter.foreign_writers.items()},
         }
 
     def _add_topic(self, spec: TopicSpec) -> None:
@@ -409,7 +475,8 @@ def run(node: Node, config: RecorderConfig, stop: StopEvent) -> int:
         # One wait set over the raw subscriptions (and their message-lost events), every
         # ready queue drained per turn: the recorder takes every message of the stack, so
         # executor overhead per message counts.
-        spinner = LeanSpinner(node, recorder.subscriptions, events=True)
+        spinner = LeanSpinner(node, recorder.subscriptions, events=True,
+                              gids=recorder.data_subscriptions)
         logger.info(f"recorder ready: {len(recorder.subscriptions)} topics "
                     f"({', '.join(s.name for s in config.topics)}) -> {config.output_dir}; "
                     f"log time: {writer.timeline}")
@@ -441,8 +508,10 @@ def run(node: Node, config: RecorderConfig, stop: StopEvent) -> int:
         + (f", before the first received (matched late) {health['missed_at_start']}"
            if health["missed_at_start"] else "")
         + f", {sum(recorder.lost.values())} lost")
+    foreign = (f"; {recorder.filter.n_foreign} messages of writers outside the run not "
+               f"recorded {health['foreign_messages']}" if recorder.filter.n_foreign else "")
     logger.info(f"recorder: {writer.message_count} messages on {len(counts)} topics "
-                f"-> {config.output_dir}{missed}")
+                f"-> {config.output_dir}{missed}{foreign}")
     return EXIT_OK
 
 

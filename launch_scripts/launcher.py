@@ -25,6 +25,7 @@ from typing import Any, TextIO
 import yaml
 
 from attitude_common import interfaces as itf
+from attitude_common.domains import DomainBusyError
 from attitude_common.process import stop_process
 from attitude_common.shutdown import stop_signals
 from attitude_log.display_feed import DEFAULT_VIEW_RATE_HZ, MAX_RATE_HZ
@@ -180,6 +181,32 @@ def expected_graph(sc: Scenario) -> dict[str, tuple[set[str], set[str]]]:
     return g
 
 
+#: the launcher's own node: a second one on the domain is another run's
+LAUNCHER_NODE = "launcher"
+
+
+def run_nodes(sc: Scenario) -> frozenset[str]:
+    """The ROS node names of one run: its stack's nodes and the launcher."""
+    names = {LAUNCHER_NODE}
+    for pubs, subs in expected_graph(sc).values():
+        names |= pubs | subs
+    return frozenset(names)
+
+
+def other_stack(node_names: list[str], mine: frozenset[str]) -> list[str]:
+    """The run's node names that the graph shows more than once: another stack (or a
+    stray copy of one of its nodes) on the same domain. Sorted; empty when none."""
+    return sorted(n for n in mine if node_names.count(n) > 1)
+
+
+def own_writers(publishers: dict[str, list[tuple[str, bytes]]], mine: frozenset[str]
+                ) -> list[tuple[str, str, bytes]]:
+    """The run's writers, (topic, node, GID), from ``publishers`` (topic -> (node name,
+    writer GID) of each publisher the graph shows): those of the run's nodes."""
+    return [(topic, node, gid) for topic, pubs in publishers.items()
+            for node, gid in pubs if node in mine]
+
+
 def _nest(flat: dict[str, Any]) -> dict[str, Any]:
     """{"slew.axis": v} -> {"slew": {"axis": v}}, as ROS parameter files nest names."""
     out: dict[str, Any] = {}
@@ -296,6 +323,7 @@ def write_run_folder(sc: Scenario, out: Path | None) -> Path:
         params = dict(node_params)
         if node == "recorder":
             params["output_dir"] = str((out / "bag").resolve())
+            params["writers"] = "run"   # the run's own writers only (/stack/run_writers)
         if node == "plant":
             params["start_mode"] = "signal"
             params["min_attitude_subscribers"] = 2 if sc.record else 1
@@ -416,21 +444,30 @@ class GraphWatch:
         rclpy.init(context=self.context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
         self.node = Node("launcher", context=self.context)
         self.start_pub = self.node.create_publisher(Header, itf.START.name, qos_profile(itf.START))
-        self.last_state: Any = None
         # Progress only needs a recent state: the low-rate /controller/status copy (a
         # subscriber of the full-rate state took 10-20 % of a core at 1400 samples/s),
-        # best effort, depth 1.
+        # best effort, depth 1. It and the link's health are taken with their writer's GID
+        # (rclpy_internals.GidTaker, on a node the executor does not spin) and read only
+        # from the run's own controller and bridge (``adopt``): another stack or a stray
+        # node on the domain never shows in the progress line or the summary.
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-        self.node.create_subscription(
-            ControllerState, itf.CONTROLLER_STATUS.name, self._on_state,
-            QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.last_link: Any = None
+        self._own_node = Node("launcher_own", context=self.context)
+        self.status = OwnTopic(self._own_node, ControllerState, itf.CONTROLLER_STATUS.name,
+                               "controller",
+                               QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.link: OwnTopic | None = None
         if link_health:  # a few reports per second: reliable, so the last one arrives
             from msg_defs.msg import LinkHealth
 
-            self.node.create_subscription(LinkHealth, itf.LINK_HEALTH.name, self._on_link,
-                                          QoSProfile(depth=10))
+            self.link = OwnTopic(self._own_node, LinkHealth, itf.LINK_HEALTH.name,
+                                 "hil_bridge", QoSProfile(depth=10))
+        self.run_writers_pub: Any = None
+        if recorder:
+            from msg_defs.msg import RunWriters
+
+            self.run_writers_pub = self.node.create_publisher(
+                RunWriters, itf.RUN_WRITERS.name, qos_profile(itf.RUN_WRITERS))
         self.triggered = False   # a /stack/trigger came (``trigger``; --start-trigger)
         if trigger:
             self.node.create_subscription(Header, itf.TRIGGER.name, self._on_trigger,
@@ -446,14 +483,42 @@ class GraphWatch:
         self.executor.add_node(self.node)
         self.Header = Header
 
-    def _on_state(self, msg: Any) -> None:
-        self.last_state = msg
+    @property
+    def last_state(self) -> Any:
+        """The run's controller's newest /controller/status (None before the first)."""
+        return self.status.last
+
+    @property
+    def last_link(self) -> Any:
+        """The run's bridge's newest /hil/link_health (None: none yet, or not HIL)."""
+        return None if self.link is None else self.link.last
 
     def _on_trigger(self, _msg: Any) -> None:
         self.triggered = True
 
-    def _on_link(self, msg: Any) -> None:
-        self.last_link = msg
+    def node_names(self) -> list[str]:
+        """Every node name on the graph, once per node (the same name twice: two nodes)."""
+        return [name for name, _ns in self.node.get_node_names_and_namespaces()]
+
+    def publishers(self, topics: list[str]) -> dict[str, list[tuple[str, bytes]]]:
+        """topic -> (node name, writer GID) of each of its publishers on the graph."""
+        return {t: [(i.node_name, bytes(i.endpoint_gid))
+                    for i in self.node.get_publishers_info_by_topic(t)] for t in topics}
+
+    def adopt(self, run_id: str, writers: list[tuple[str, str, bytes]]) -> None:
+        """The run's own writers are known (``own_writers``): read the status and the link
+        only from them, and tell the recorder (``/stack/run_writers``)."""
+        for own in (self.status, self.link):
+            if own is not None:
+                own.adopt(writers)
+        if self.run_writers_pub is not None:
+            from msg_defs.msg import RunWriters
+
+            msg = RunWriters(run_id=run_id, topics=[w[0] for w in writers],
+                             nodes=[w[1] for w in writers],
+                             gids=[b for w in writers for b in w[2]])
+            msg.header.stamp = self.node.get_clock().now().to_msg()
+            self.run_writers_pub.publish(msg)
 
     def missing(self, graph: dict[str, tuple[set[str], set[str]]]) -> list[str]:
         out = []
@@ -471,6 +536,9 @@ class GraphWatch:
             if left <= 0:
                 return
             self.executor.spin_once(timeout_sec=0.0)
+            for own in (self.status, self.link):
+                if own is not None:
+                    own.take()
             time.sleep(min(left, 0.05))
 
     def wait_recorder_caught_up(self, stamp_ns: int | None, timeout_s: float = 15.0) -> bool:
@@ -501,8 +569,46 @@ class GraphWatch:
         self.start_pub.publish(msg)
 
     def close(self) -> None:
+        for own in (self.status, self.link):
+            if own is not None:
+                own.close()
+        self._own_node.destroy_node()
         self.node.destroy_node()
         self.rclpy.shutdown(context=self.context)
+
+
+class OwnTopic:
+    """One topic the launcher reads from the run's own writer alone (by writer GID).
+
+    ``node_name``: the run's node that publishes it; until ``adopt`` names its writer,
+    nothing is taken as the run's. ``last``: the newest message of that writer;
+    ``n_foreign``: messages of other writers seen since then, ignored."""
+
+    def __init__(self, node: Any, msg_type: Any, topic: str, node_name: str, qos: Any) -> None:
+        from attitude_common.rclpy_internals import GidTaker
+
+        self.msg_type, self.topic, self.node_name = msg_type, topic, node_name
+        self.sub = node.create_subscription(msg_type, topic, lambda _m: None, qos, raw=True)
+        self.taker = GidTaker(self.sub)
+        self.gids: frozenset[bytes] = frozenset()
+        self.last: Any = None
+        self.n_foreign = 0
+
+    def adopt(self, writers: list[tuple[str, str, bytes]]) -> None:
+        self.gids = frozenset(g for topic, node, g in writers
+                              if topic == self.topic and node == self.node_name)
+
+    def take(self) -> None:
+        from rclpy.serialization import deserialize_message
+
+        while (taken := self.taker.take()) is not None:
+            if taken[1]["publisher_gid"] in self.gids:
+                self.last = deserialize_message(taken[0], self.msg_type)
+            elif self.gids:
+                self.n_foreign += 1
+
+    def close(self) -> None:
+        self.taker.close()
 
 
 class Progress:
@@ -591,9 +697,19 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
     ``start_timeout_s`` (60 s by default) bounds the wait."""
     view = view or ViewOptions()
     view.check_ports()
-    run_dir = write_run_folder(sc, out)
     hosts = hosts or rmt.RunHooks(sc)
+    try:  # the run's DDS domain first: a run that cannot have it leaves no folder behind
+        domain = hosts.lease_domain()
+    except DomainBusyError as exc:
+        raise LaunchError(str(exc)) from None
+    try:
+        run_dir = write_run_folder(sc, out)
+    except BaseException:
+        hosts.release_domain()
+        raise
     hosts.bind(run_dir)
+    if not quiet:
+        print(f"attitude-stack: {hosts.domain_line()}", file=sys.stderr, flush=True)
     stack = Stack(sc, run_dir, hosts.env(child_env()))
     watch = GraphWatch(link_health=sc.plant_kind == "hil", recorder=sc.record,
                        trigger=start_trigger)
@@ -613,9 +729,11 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                 if not hosts.is_remote(node):
                     stack.start(node)
             graph = expected_graph(sc)
+            mine = run_nodes(sc)
             match_timeout_s = hosts.match_timeout(match_timeout_s)
             deadline = time.monotonic() + match_timeout_s
             while (missing := watch.missing(graph)) and not stop.is_set():
+                _refuse_other_stack(watch, mine, domain)
                 if (bad := stack.failed()) is not None:
                     raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
                                       f"during start-up; last lines of its log:\n"
@@ -627,6 +745,10 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                                       f"{', '.join(missing)}")
                 watch.spin(0.1)
             watch.spin(0.5)  # discovery seen in the graph; let endpoint matching settle
+            _refuse_other_stack(watch, mine, domain)
+            # the run's own writers, as the graph shows them now that every node is matched
+            topics = sorted({t.name for t in itf.RECORDED_TOPICS} | set(graph))
+            watch.adopt(run_dir.name, own_writers(watch.publishers(topics), mine))
             if start_trigger and not watch.triggered:
                 print(f"attitude-stack: the stack is up; waiting for {itf.TRIGGER.name} "
                       "(--start-trigger)", file=sys.stderr, flush=True)
@@ -687,6 +809,17 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
     link = link_counts(watch.last_link) if watch.last_link is not None else None
     return RunResult(run_dir, codes, time.monotonic() - t0, samples, n_rejected, link,
                      view_codes)
+
+
+def _refuse_other_stack(watch: GraphWatch, mine: frozenset[str], domain: int) -> None:
+    """LaunchError when the graph shows one of the run's node names twice: another stack
+    (or a copy of one of its nodes) on this domain, from another host or started by hand."""
+    if dups := other_stack(watch.node_names(), mine):
+        raise LaunchError(
+            f"another stack is on ROS_DOMAIN_ID {domain}: the graph shows "
+            f"{', '.join(repr(n) for n in dups)} more than once, so the two runs would take "
+            f"each other's messages. Stop the other one, or give this run another "
+            f"--domain-id (or none: a run then takes a free domain of its own)")
 
 
 def main(argv: list[str] | None = None) -> int:

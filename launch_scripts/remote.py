@@ -39,6 +39,7 @@ from typing import Any
 
 import yaml
 
+from attitude_common import domains
 from attitude_common.process import stop_process
 from attitude_common.shutdown import StopEvent, stop_signals
 from launch_scripts.scenario import Scenario, ScenarioError, load, resolve_path
@@ -54,6 +55,7 @@ EXIT_NO_RUN = 4       # the run was not seen, or never started, within the timeo
 EXIT_REFUSED = 2      # the scenario here differs from the run's, or a bad argument
 EXIT_VANISHED = 6     # the run's launcher left the graph while running
 HOSTS_FILE = "hosts.yaml"
+AUTO_DOMAIN_SOURCE = "domain_id: a free domain this run took (no other run here flies on it)"
 
 
 class _NoAliases(yaml.SafeDumper):
@@ -75,15 +77,18 @@ class Discovery:
     """The ROS 2 discovery settings of a run (ROS 2 Jazzy's variables).
 
     ``range``: ROS_AUTOMATIC_DISCOVERY_RANGE; ``static_peers``: ROS_STATIC_PEERS (addresses
-    or host names); ``domain_id``: ROS_DOMAIN_ID. ``source`` says where each came from."""
+    or host names); ``domain_id``: ROS_DOMAIN_ID, None while a run has yet to take a free
+    one (``RunHooks.lease_domain``). ``source`` says where each came from."""
 
     range: str = "LOCALHOST"
     static_peers: tuple[str, ...] = ()
-    domain_id: int = 0
+    domain_id: int | None = 0
     source: str = "default"
 
     def env(self) -> dict[str, str]:
         """The environment variables that put a process under these settings."""
+        if self.domain_id is None:
+            raise RuntimeError("Discovery.env: no domain yet (RunHooks.lease_domain first)")
         out = {"ROS_AUTOMATIC_DISCOVERY_RANGE": self.range, "ROS_DOMAIN_ID": str(self.domain_id)}
         out["ROS_STATIC_PEERS"] = ";".join(self.static_peers)
         return out
@@ -149,8 +154,10 @@ def discovery_section(raw: Any, key: str = "discovery") -> dict[str, Any]:
 
 def resolve_discovery(cli: Mapping[str, Any] | None = None,
                       scenario: Mapping[str, Any] | None = None,
-                      environ: Mapping[str, str] | None = None) -> Discovery:
-    """Command line over scenario over environment; range LOCALHOST and domain 0 if none.
+                      environ: Mapping[str, str] | None = None,
+                      auto_domain: bool = False) -> Discovery:
+    """Command line over scenario over environment; range LOCALHOST and domain 0 if none
+    (None with ``auto_domain``: a run then takes a free domain of its own).
 
     ``cli`` and ``scenario`` hold checked values (``discovery_section``); the environment's
     are checked here, naming the variable."""
@@ -179,7 +186,8 @@ def resolve_discovery(cli: Mapping[str, Any] | None = None,
                 break
     d = Discovery(range=values.get("range", "LOCALHOST"),
                   static_peers=tuple(values.get("static_peers", ())),
-                  domain_id=int(values.get("domain_id", 0)),
+                  domain_id=(int(values["domain_id"]) if "domain_id" in values
+                             else None if auto_domain else 0),
                   source=", ".join(sources) or "default")
     if d.range == "OFF" and d.static_peers:
         raise ScenarioError("ROS_STATIC_PEERS: ignored with ROS_AUTOMATIC_DISCOVERY_RANGE=OFF "
@@ -195,7 +203,9 @@ def add_discovery_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--static-peers", metavar="HOST[;HOST...]",
                         help="ROS_STATIC_PEERS: hosts to discover unicast (other subnets, no "
                              "multicast)")
-    parser.add_argument("--domain-id", type=int, help=f"ROS_DOMAIN_ID (0-{DOMAIN_MAX})")
+    parser.add_argument("--domain-id", type=int,
+                        help=f"ROS_DOMAIN_ID (0-{DOMAIN_MAX}; default: scenario, environment; "
+                             f"for a run, else a free domain it takes for itself)")
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
@@ -400,7 +410,9 @@ class RunHooks:
                  overrides: Mapping[str, Any] | None = None,
                  remote_timeout_s: float = 120.0) -> None:
         self.sc = sc
-        self.discovery = discovery or resolve_discovery(scenario=getattr(sc, "discovery", None))
+        self.discovery = discovery or resolve_discovery(
+            scenario=getattr(sc, "discovery", None), auto_domain=True)
+        self.lease: domains.DomainLease | None = None
         self.remote = check_remote_nodes(sc, remote)
         if not remote_timeout_s > 0:
             raise ScenarioError(f"--remote-timeout: must be > 0 [s], got {remote_timeout_s}")
@@ -409,9 +421,42 @@ class RunHooks:
         self.session: Session | None = None
         self._saved: dict[str, str | None] = {}
 
+    def lease_domain(self) -> int:
+        """Hold the run's DDS domain on this host (``attitude_common.domains``): the one
+        given, or a free one when none was; the domain. DomainBusyError (naming the domain
+        and the run that holds it) when another run here flies on the one given."""
+        import dataclasses
+
+        if self.lease is None:
+            self.lease = domains.lease_run_domain(self.discovery.domain_id)
+            if self.lease.auto:
+                self.discovery = dataclasses.replace(
+                    self.discovery, domain_id=self.lease.domain_id,
+                    source=", ".join(p for p in (self.discovery.source, AUTO_DOMAIN_SOURCE)
+                                     if p != "default"))
+        return self.lease.domain_id
+
+    def release_domain(self) -> None:
+        if self.lease is not None:
+            self.lease.release()
+
+    def domain_line(self) -> str:
+        """What the launcher prints about the run's domain."""
+        how = ("a free domain this run took for itself" if self.lease is not None
+               and self.lease.auto else "as given")
+        return (f"ROS_DOMAIN_ID={self.discovery.domain_id} ({how}; the run's other tools "
+                f"find it in {self.run_dir / domains.RUN_DISCOVERY_FILE}: attitude-view "
+                f"--run, attitude-log play --run, attitude-stack node --run)")
+
     def bind(self, run_dir: Path) -> None:
-        """The run folder is known: the run id (its name) and the other host's commands."""
+        """The run folder is known: the run id (its name), the other host's commands, and
+        ``discovery.yaml`` (what a process needs to join the run's graph)."""
+        self.lease_domain()
         self.run_dir, self.run_id = run_dir, run_dir.name
+        if self.lease is not None:
+            self.lease.describe(run_dir.resolve())
+        domains.write_run_discovery(run_dir, self.discovery.env(), self.discovery.source,
+                                    run_dir.name)
         self.commands = {n: node_command(n, self.sc, self.scenario_arg, self.overrides,
                                          self.run_id, self.discovery) for n in self.remote}
 
@@ -472,6 +517,7 @@ class RunHooks:
             self.session.write_hosts(self.run_dir, local_nodes)
         else:
             write_local_hosts(self.run_dir, local_nodes, self.discovery)
+        self.release_domain()
         for key, value in self._saved.items():
             if value is None:
                 os.environ.pop(key, None)
@@ -481,7 +527,8 @@ class RunHooks:
 
 def run_hooks(sc: Scenario, args: argparse.Namespace, overrides: Mapping[str, Any]) -> RunHooks:
     """RunHooks from ``attitude-stack run``'s arguments (ScenarioError naming a bad one)."""
-    d = resolve_discovery(cli_discovery(args), getattr(sc, "discovery", None))
+    d = resolve_discovery(cli_discovery(args), getattr(sc, "discovery", None),
+                          auto_domain=True)
     return RunHooks(sc, d, args.remote, args.scenario, overrides, args.remote_timeout)
 
 

@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PlantTruth.msg"
   "msg/LinkHealth.msg"
   "msg/RecorderStatus.msg"
+  "msg/RunWriters.msg"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs
 )
 

@@ -36,6 +36,7 @@ from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.answers import AnswerLedger, Verdict
 from attitude_common.lockstep import AnswerWait, ClockTicks
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.ros_util import (
@@ -81,7 +82,10 @@ class PlantNode(Node):
                        duration_ns=self.duration_ns),
             self.plant.step, start_ns=0 if self.lockstep else None)
         self.n_rejected_torque = 0
-        self.n_rejected_unmatched = 0  # answers to no sample this plant published
+        # the samples a torque may answer (seq and stamp): the one waited on in lockstep,
+        # the newest that torque_timeout_s still covers in realtime (attitude_common.answers)
+        self.ledger = AnswerLedger(1 if self.lockstep else max(
+            2, math.ceil(v["torque_timeout_s"] * v["rate_hz"]) + 1))
         self.n_mismatched = 0
         self.n_clock_retries = 0
         self.answers: dict[int, cdr.TorqueSample] = {}
@@ -139,11 +143,23 @@ class PlantNode(Node):
                                       f"{self.n_rejected_torque} so far",
                                       throttle_duration_sec=1.0)
             return
+        verdict = self.ledger.classify(cmd.seq, cmd.stamp_ns)
+        if verdict is Verdict.UNMATCHED:
+            self.get_logger().warning(
+                f"rejected a torque that answers no sample this plant published (seq "
+                f"{cmd.seq}, stamp {cmd.stamp_ns * 1e-9:.9f} s): another stack or a stray "
+                f"publisher on this domain? {self.ledger.n_unmatched} so far",
+                throttle_duration_sec=1.0)
+            return
         if self.lockstep:
-            if cmd.seq >= self.loop.k:
-                self.answers[cmd.seq] = cmd
+            self.answers[cmd.seq] = cmd
             return
         self.loop.command(self.steady.now().nanoseconds, tau)  # acts from now on
+
+    @property
+    def n_rejected_unmatched(self) -> int:
+        """Torques rejected because they answer no sample this plant published."""
+        return self.ledger.n_unmatched
 
     def on_recorder_status(self, msg: RecorderStatus) -> None:
         self.durable_ns = max(self.durable_ns, stamp_to_ns(msg.durable_stamp))
@@ -196,6 +212,7 @@ class PlantNode(Node):
         convert, per message)."""
         p = self.plant
         seq = self.loop.k
+        self.ledger.published(seq, stamp_ns)  # before it goes out: it may be answered now
         self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id,
                                                       tuple(p.measurement()), seq))
         if tick and self.clock_pub is not None:
@@ -269,7 +286,8 @@ class PlantNode(Node):
         held = (f"; held {self.n_holds} times ({self.hold_ns * 1e-9:.2f} s) for the recorder"
                 if self.flow else "")
         self.get_logger().info(f"lockstep run complete: {seq + 1} samples, "
-                               f"{self.n_rejected_torque} torques rejected{held}")
+                               f"{self.n_rejected_torque} torques rejected (malformed or "
+                               f"non-finite), {self.n_rejected_unmatched} unmatched{held}")
 
     def run_realtime(self) -> None:
         """Wall-clock timer at ``rate_hz``. Each tick integrates up to now on the steady
@@ -299,7 +317,10 @@ class PlantNode(Node):
             self.executor_.spin_once(timeout_sec=0.1)
         self.get_logger().info(f"realtime run complete: {self.seq + 1} samples, "
                                f"{self.n_stale_torque} stale-torque periods "
-                               f"({loop.n_uncommanded} before the first torque)")
+                               f"({loop.n_uncommanded} before the first torque), "
+                               f"{self.n_rejected_torque} torques rejected (malformed or "
+                               f"non-finite), {self.n_rejected_unmatched} unmatched, "
+                               f"{self.ledger.n_late} late")
 
 
 def main(args: list[str] | None = None) -> int:

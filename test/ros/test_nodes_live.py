@@ -255,10 +255,16 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
     assert first.publish_time_ns >= triggered_ns, "the run started before its trigger"
     states = messages(bag, itf.CONTROLLER_STATE.name)
     torques = messages(bag, itf.TORQUE.name)
-    # the only non-finite torque on the topic is the injected one: the controller never
-    # published one
-    assert sum(not np.all(np.isfinite(vec(t.torque))) for t in torques) == 1
+    # the injector is no writer of the run: the recorder counted its 5 attitudes and its
+    # torque as foreign and wrote none of them (the bag has no non-finite torque at all)
+    assert not any(not np.all(np.isfinite(vec(t.torque))) for t in torques)
     assert all(np.all(np.isfinite(vec(s.torque))) for s in states)
+    from attitude_log.columns import log_info
+
+    summary = log_info(bag)
+    assert summary.foreign == {itf.ATTITUDE.name: 5, itf.TORQUE.name: 1}, summary.foreign
+    assert summary.foreign_writers[itf.ATTITUDE.name] == ["/injector"]
+    assert summary.complete, summary.problem  # foreign messages are not missing ones
     last = states[-1]
     assert last.n_rejected_attitude == 4  # NaN, +inf, -inf, huge
     assert last.n_rejected_stamp == 1     # the finite one stamped in the past
@@ -266,6 +272,9 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
     assert len(held) == 5 and all(s.status == s.STATUS_HELD for s in held)
     truth = messages(bag, itf.PLANT_TRUTH.name)
     assert truth[-1].n_rejected_torque == 1
+    # the controller answered the 5 injected samples (held): answers to no sample the plant
+    # published, rejected by the plant and counted (attitude_common.answers)
+    assert truth[-1].n_rejected_unmatched == 5
     # the accepted samples are exactly those of an undisturbed loop
     from attitude_ctrl.controller import ControllerParams
     from attitude_ctrl.reference import PaperTrajectory

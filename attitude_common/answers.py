@@ -1,0 +1,101 @@
+"""Which torque commands answer a sample this plant published: the intake rule of every
+plant-side node (the simulated plant, the HIL bridge), once.
+
+Pure: no rclpy, no clocks. A ``TorqueCommand`` names the sample it answers by its ``seq``
+and header stamp. A plant acts on a command only when that pair is one it published itself:
+another stack's controller on the same DDS domain, a replayed log or a stray node publishing
+``/torque_cmd`` answer samples this plant never sent (other seqs, or the same seqs with
+other stamps), and are rejected and counted, never applied.
+
+- **lockstep** (``window = 1``): the only sample that may be answered is the one the plant
+  waits on; its first answer is taken, anything else is unmatched (a second answer to the
+  same sample too: its sample is no longer waiting).
+- **realtime** (``window = N``): the newest N published samples may be answered, each once.
+  An answer to one of them that is not the newest is *late* (a real controller that fell
+  behind): it is accepted, as before, and counted as late; what is not among them is
+  unmatched.
+
+Two plants with the same samples (two lockstep runs of one scenario, seq and stamps from
+0) cannot be told apart by this rule: runs on one host are kept apart by their DDS domain
+(``attitude_common.domains``), and this rule guards a run against whatever still reaches
+its domain.
+"""
+
+from __future__ import annotations
+
+import collections
+import enum
+
+__all__ = ["AnswerLedger", "Verdict"]
+
+
+class Verdict(enum.Enum):
+    """What a received command is to the plant."""
+
+    MATCH = "match"          # answers the newest published sample, first answer: act on it
+    LATE = "late"            # answers an older sample still in the window: act, count late
+    UNMATCHED = "unmatched"  # answers no sample awaiting an answer: reject, count
+
+
+class AnswerLedger:
+    """The samples a plant published that may still be answered, by (seq, stamp [ns]).
+
+    Parameters
+    ----------
+    window : int
+        How many of the newest published samples may be answered [samples], >= 1 (1 in
+        lockstep).
+    """
+
+    def __init__(self, window: int = 1) -> None:
+        if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+            raise ValueError(f"window: must be an integer >= 1 (got {window!r})")
+        self.window = window
+        self._open: collections.OrderedDict[tuple[int, int], None] = collections.OrderedDict()
+        self._newest: tuple[int, int] | None = None
+        self.n_match = 0
+        self.n_late = 0
+        self.n_unmatched = 0
+
+    def reset(self) -> None:
+        """Forget every published sample and zero the counters."""
+        self._open.clear()
+        self._newest = None
+        self.n_match = self.n_late = self.n_unmatched = 0
+
+    def published(self, seq: int, stamp_ns: int) -> None:
+        """Sample ``seq`` stamped ``stamp_ns`` [ns] went out: it may now be answered; the
+        oldest one leaves the window."""
+        key = (int(seq), int(stamp_ns))
+        self._open[key] = None
+        self._open.move_to_end(key)
+        self._newest = key
+        while len(self._open) > self.window:
+            self._open.popitem(last=False)
+
+    def classify(self, seq: int, stamp_ns: int) -> Verdict:
+        """The verdict on a command answering ``seq`` stamped ``stamp_ns`` [ns], counted; a
+        matched or late sample is closed (its next answer is unmatched).
+
+        Parameters
+        ----------
+        seq : int
+            The command's ``seq``.
+        stamp_ns : int
+            The command's header stamp [ns].
+
+        Returns
+        -------
+        Verdict
+            MATCH or LATE: act on it; UNMATCHED: reject it.
+        """
+        key = (int(seq), int(stamp_ns))
+        if key not in self._open:
+            self.n_unmatched += 1
+            return Verdict.UNMATCHED
+        del self._open[key]
+        if key == self._newest:
+            self.n_match += 1
+            return Verdict.MATCH
+        self.n_late += 1
+        return Verdict.LATE
