@@ -8,15 +8,13 @@ lives as long as the returned handle, so a crashed run frees its domain.
 
 from __future__ import annotations
 
-from typing import IO
-
 from attitude_common.domains import AUTO_DOMAIN_IDS as DOMAIN_IDS
-from attitude_common.domains import lock_dir, reserve_domain
+from attitude_common.domains import Reservation, lock_dir, reserve_domain
 
 __all__ = ["DOMAIN_IDS", "acquire_domain", "lock_dir"]
 
 
-def acquire_domain() -> tuple[int, IO[str]]:
+def acquire_domain() -> tuple[int, Reservation]:
     """A domain nobody else on this machine holds, and the handle that holds it; raises
     ``domains.DomainBusyError`` (a RuntimeError) when every domain is taken."""
     return reserve_domain()

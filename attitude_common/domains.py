@@ -28,11 +28,26 @@ import tempfile
 from collections.abc import MutableMapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
-__all__ = ["AUTO_DOMAIN_IDS", "RUN_DISCOVERY_FILE", "DomainBusyError", "DomainLease",
-           "RunDiscovery", "RunDiscoveryError", "join_run", "lease_run_domain", "lock_dir",
-           "read_run_discovery", "reserve_domain", "write_run_discovery"]
+__all__ = [
+    "AUTO_DOMAIN_IDS",
+    "RUN_DISCOVERY_FILE",
+    "DomainBusyError",
+    "DomainLease",
+    "JoinArgumentError",
+    "Reservation",
+    "RunDiscovery",
+    "RunDiscoveryError",
+    "add_join_arguments",
+    "join_from_args",
+    "join_run",
+    "lease_run_domain",
+    "lock_dir",
+    "read_run_discovery",
+    "reserve_domain",
+    "write_run_discovery",
+]
 
 # Fast DDS maps a domain to UDP ports; ids up to 232 are valid. 0 is the users' default:
 # a run that chooses its own domain never takes 0 (nor a domain anyone else holds).
@@ -53,11 +68,42 @@ class RunDiscoveryError(ValueError):
     """A run folder whose discovery.yaml is missing or unreadable; the message names it."""
 
 
+#: the environment variable that moves the lock folder (e.g. to a folder shared by
+#: containers on one host, whose /tmp differ); every user of a host must agree on it
+LOCK_DIR_VARIABLE = "ATTITUDE_STACK_DOMAIN_LOCKS"
+
+
 def lock_dir() -> Path:
-    """The folder of the lock files (``$TMPDIR/attitude_stack_domains``), created."""
-    path = Path(tempfile.gettempdir()) / "attitude_stack_domains"
-    path.mkdir(exist_ok=True)
+    """The folder of the lock files: ``$ATTITUDE_STACK_DOMAIN_LOCKS``, else
+    ``$TMPDIR/attitude_stack_domains``; created."""
+    path = Path(os.environ.get(LOCK_DIR_VARIABLE)
+                or Path(tempfile.gettempdir()) / "attitude_stack_domains")
+    path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def _lock_all(paths: list[Path]) -> list[IO[str]] | None:
+    """Every file of ``paths`` locked (in order), or None, holding none, when one is held."""
+    handles: list[IO[str]] = []
+    for path in paths:
+        handle = _try_lock(path)
+        if handle is None:
+            for h in handles:
+                h.close()
+            return None
+        handles.append(handle)
+    return handles
+
+
+def _legacy(domain_id: int) -> list[Path]:
+    """The lock of ``domain_id`` in the folder that versions before this scheme used for
+    their tests and benchmarks (``$TMPDIR/attitude_stack_test_domains``), when that folder
+    exists: a run of this version and the tests of an older checkout on the same host then
+    avoid each other's domains. Not with a lock folder of one's own (LOCK_DIR_VARIABLE)."""
+    folder = Path(tempfile.gettempdir()) / "attitude_stack_test_domains"
+    if os.environ.get(LOCK_DIR_VARIABLE) or not folder.is_dir():
+        return []
+    return [folder / f"{domain_id}.lock"]
 
 
 def _try_lock(path: Path) -> IO[str] | None:
@@ -144,28 +190,36 @@ def lease_run_domain(domain_id: int | None) -> DomainLease:
     start = os.getpid() % len(AUTO_DOMAIN_IDS)
     for i in range(len(AUTO_DOMAIN_IDS)):
         candidate = AUTO_DOMAIN_IDS[(start + i) % len(AUTO_DOMAIN_IDS)]
-        reservation = _try_lock(folder / f"{candidate}.lock")
-        if reservation is None:
-            continue
-        run_lock = _try_lock(folder / f"{candidate}.run.lock")
-        if run_lock is None:
-            reservation.close()
-            continue
-        return DomainLease(candidate, True, [reservation, run_lock])
+        handles = _lock_all([*_legacy(candidate), folder / f"{candidate}.lock",
+                             folder / f"{candidate}.run.lock"])
+        if handles is not None:  # the run lock last: DomainLease.describe writes into it
+            return DomainLease(candidate, True, handles)
     raise DomainBusyError(f"no ROS_DOMAIN_ID in {AUTO_DOMAIN_IDS.start}.."
                           f"{AUTO_DOMAIN_IDS.stop - 1} is free on this host; give one with "
                           f"--domain-id")
 
 
-def reserve_domain() -> tuple[int, IO[str]]:
+class Reservation:
+    """The locks of one reserved domain; ``close()`` frees it (so does the process's end)."""
+
+    def __init__(self, handles: list[IO[str]]) -> None:
+        self._handles = handles
+
+    def close(self) -> None:
+        for h in self._handles:
+            h.close()
+        self._handles = []
+
+
+def reserve_domain() -> tuple[int, Reservation]:
     """A domain nobody on this host holds, reserved (not flown): for whoever hands it to
     processes of its own (tests, the campaign's stack engine, benchmarks). The run that
     is then started on it takes the run lock beside this reservation.
 
     Returns
     -------
-    tuple of (int, file)
-        The domain and the open file that holds it (close it to free the domain).
+    tuple of (int, Reservation)
+        The domain and what holds it (close it to free the domain).
 
     Raises
     ------
@@ -180,9 +234,9 @@ def reserve_domain() -> tuple[int, IO[str]]:
         if run_lock is None:
             continue  # a run flies on it (with the reservation of whoever handed it out)
         run_lock.close()
-        handle = _try_lock(folder / f"{candidate}.lock")
-        if handle is not None:
-            return candidate, handle
+        handles = _lock_all([*_legacy(candidate), folder / f"{candidate}.lock"])
+        if handles is not None:
+            return candidate, Reservation(handles)
     raise DomainBusyError("every ROS_DOMAIN_ID is in use on this host")
 
 
@@ -259,4 +313,52 @@ def join_run(run_dir: Path | str, environ: MutableMapping[str, str] | None = Non
             target[key] = value
         else:
             target.pop(key, None)
+    return run
+
+
+# -- joining a run's graph from a tool's command line -------------------------------------
+DOMAIN_MAX = 232  # Fast DDS's default port mapping fits domain ids 0..232
+RANGES = ("LOCALHOST", "SUBNET", "OFF", "SYSTEM_DEFAULT")
+
+
+class JoinArgumentError(ValueError):
+    """A bad --run, --domain-id or --discovery-range; the message names the flag."""
+
+
+def add_join_arguments(parser: Any, what: str = "the stack") -> None:
+    """``--run DIR``, ``--domain-id N`` and ``--discovery-range R`` on a tool that joins a
+    running stack's graph (``attitude-view``, ``attitude-log play``): ``join_from_args``
+    applies them."""
+    parser.add_argument("--run", type=Path, metavar="DIR",
+                        help=f"join {what} of this run folder: its {RUN_DISCOVERY_FILE} "
+                             f"gives the domain and discovery settings (default: the "
+                             f"environment's ROS_DOMAIN_ID, else 0)")
+    parser.add_argument("--domain-id", type=int, metavar="N",
+                        help=f"ROS_DOMAIN_ID (0-{DOMAIN_MAX}); over --run and the environment")
+    parser.add_argument("--discovery-range", type=str.upper, choices=RANGES,
+                        help="ROS_AUTOMATIC_DISCOVERY_RANGE; over --run and the environment "
+                             "(default LOCALHOST)")
+
+
+def join_from_args(args: Any, environ: MutableMapping[str, str] | None = None
+                   ) -> RunDiscovery | None:
+    """Put ``environ`` (default: this process's) on the graph ``add_join_arguments``'s
+    flags name, before rclpy starts: the run folder's settings, then --domain-id and
+    --discovery-range over them. Returns the run's settings (None without --run);
+    JoinArgumentError naming the flag for a bad value."""
+    target = os.environ if environ is None else environ
+    run = None
+    if getattr(args, "run", None) is not None:
+        try:
+            run = join_run(args.run, target)
+        except RunDiscoveryError as exc:
+            raise JoinArgumentError(f"--run: {exc}") from None
+    domain = getattr(args, "domain_id", None)
+    if domain is not None:
+        if not 0 <= domain <= DOMAIN_MAX:
+            raise JoinArgumentError(f"--domain-id: {domain} is not in 0..{DOMAIN_MAX}")
+        target["ROS_DOMAIN_ID"] = str(domain)
+    if getattr(args, "discovery_range", None) is not None:
+        target["ROS_AUTOMATIC_DISCOVERY_RANGE"] = args.discovery_range
+    target.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     return run

@@ -50,6 +50,7 @@ from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.answers import AnswerLedger, Verdict
 from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait, ClockTicks
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.ros_util import (
@@ -134,7 +135,11 @@ class HilBridge(Node):
         self.tx_seq = 0
         self.n_published = 0  # device samples published since the start
         self.n_late = 0       # realtime: torques sent after a newer device frame had arrived
-        self.n_unmatched = 0  # TorqueCommands answering no sample this bridge published: not sent
+        # the samples a TorqueCommand may answer (attitude_common.answers): the one waited on
+        # in lockstep; in realtime the newest answer_window_s of them (shared by the reader
+        # thread, which publishes, and the main thread, which takes torques: under the lock)
+        self.ledger = AnswerLedger(1 if self.lockstep else max(
+            2, math.ceil(v["answer_window_s"] * v["rate_hz"])))
         self.n_resent_in = 0  # lockstep: device samples received again (copies)
         self.n_resent_out = 0  # lockstep: answers sent again for a copy of an answered sample
         self.n_unexpected = 0  # lockstep: samples neither the next, current nor last one
@@ -279,6 +284,7 @@ class HilBridge(Node):
                 return
             self.rx_mono[item.seq] = rx_mono
             self.n_published += 1
+            self.ledger.published(item.seq, stamp_ns)
             if len(self.rx_mono) > 1000:
                 self.rx_mono.pop(min(self.rx_mono))
         if resumed:
@@ -317,9 +323,17 @@ class HilBridge(Node):
             self.get_logger().warning(f"not sent: non-finite torque or seq out of range "
                                       f"(seq {cmd.seq})", throttle_duration_sec=1.0)
             return
+        with self.lock:
+            verdict = self.ledger.classify(cmd.seq, cmd.stamp_ns)
+        if verdict is Verdict.UNMATCHED:
+            self.get_logger().warning(
+                f"not sent: a torque that answers no sample this bridge published (seq "
+                f"{cmd.seq}, stamp {cmd.stamp_ns * 1e-9:.9f} s): another stack or a stray "
+                f"publisher on this domain? {self.n_unmatched} so far",
+                throttle_duration_sec=1.0)
+            return
         if self.lockstep:
-            if cmd.seq >= self.k_next:
-                self.answers[cmd.seq] = cmd
+            self.answers[cmd.seq] = cmd
             return
         with self.lock:
             rx = self.rx_mono.pop(int(cmd.seq), None)
@@ -331,6 +345,11 @@ class HilBridge(Node):
             self.split_ns.append((pub - rx, t_take - pub, time.monotonic_ns() - t_take))
 
     # -- lockstep ------------------------------------------------------------------------
+    @property
+    def n_unmatched(self) -> int:
+        """TorqueCommands not sent: they answer no sample this bridge published."""
+        return self.ledger.n_unmatched
+
     def on_sample_lockstep(self, item: Frame, q: tuple[float, float, float],
                            rx_mono: int) -> None:
         """Sample k = time_ns / period: the next one (held until published), a copy of the
@@ -388,6 +407,7 @@ class HilBridge(Node):
             self.check_mode()
             k, stamp_ns = self.k_next, self.k_next * self.period_ns
             tick = ticks.due(stamp_ns, self.done(stamp_ns))
+            self.ledger.published(k, stamp_ns)
             self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id,
                                                           self.pending_q, k))
             if tick and self.clock_pub is not None:
@@ -459,6 +479,8 @@ class HilBridge(Node):
             self.publish_health(stale=True)
         if q is not None:
             self.n_stale_published += 1
+            with self.lock:
+                self.ledger.published(seq, stamp_ns)
             self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id, q, seq,
                                                           stale=True))
 
@@ -516,6 +538,7 @@ class HilBridge(Node):
                     "stale_published": self.n_stale_published,
                     "published": self.n_published,
                     "unanswered": self.n_published - int(lat.size), "late": self.n_late,
+                    "torque_unmatched": self.n_unmatched,
                     "resent_in": self.n_resent_in, "resent_out": self.n_resent_out,
                     "unexpected": self.n_unexpected,
                     "device_hello": (None if self.hello is None else
@@ -540,7 +563,8 @@ class HilBridge(Node):
         return (f"frames in {d['frames_in']} out {d['frames_out']}, crc {d['crc']}, auth "
                 f"{d['auth']}, replays {d['replay']}, malformed {d['malformed']}, gaps "
                 f"{d['gaps']}, outages {d['outages']}, stale published "
-                f"{d['stale_published']}, {lat_text}")
+                f"{d['stale_published']}, torques answering no sample (not sent) "
+                f"{d['torque_unmatched']}, {lat_text}")
 
     def close(self) -> None:
         """Stop the reader, close the link, write the latency log, shut the executor down

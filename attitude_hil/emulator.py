@@ -29,6 +29,7 @@ Usage: ``python -m attitude_hil.emulator --key-file K --transport udp --bind
 from __future__ import annotations
 
 import argparse
+import collections
 import heapq
 import json
 import os
@@ -197,6 +198,11 @@ class Emulator:
         self.k_seqs: set[int] = set()  # lockstep: frame seqs that carried sample k
         self.ack: tuple[int, int, int] = (0, 0, 0)  # (seq, bridge time_ns, our rx time)
         self.sent_at: dict[int, int] = {}
+        # realtime: the frame seqs of the newest attitude samples a torque may answer (those
+        # the torque timeout still covers, at least 2); one answering anything else (not a
+        # sample of this device, or one long gone) is rejected as "unmatched", never applied
+        self.answerable: collections.deque[int] = collections.deque(
+            maxlen=max(2, -(-self.torque_timeout_ns // self.period_ns) + 1))
         self.first_answer_ns: int | None = None
         self.out_q: list[tuple[int, int, bytes]] = []
         self.in_q: list[tuple[int, int, Frame]] = []
@@ -247,6 +253,7 @@ class Emulator:
         frame = encode(self.key, MsgType.ATTITUDE, self.seq, time_ns, payload)
         self.sent_at[self.seq] = now_ns
         self.sent_at.pop(self.seq - 1000, None)
+        self.answerable.append(self.seq)
         if self.lockstep:
             self.k_seqs.add(self.seq)
         self.seq += 1
@@ -304,6 +311,9 @@ class Emulator:
             self.loop.sample(torque.tau)
             self.k_seqs = set()
             self.send_attitude(self.loop.t_ns, now_ns)
+            return
+        if torque.answers_seq not in self.answerable:
+            self.stats.rejected["unmatched"] = self.stats.rejected.get("unmatched", 0) + 1
             return
         self.loop.command(now_ns, torque.tau)  # the old torque up to now, this one from now
 

@@ -33,6 +33,11 @@ BRIDGE_PARAMS = (
               "this period)", "Hz", low=1.0, high=10000.0),
     ParamSpec("stale_timeout_s", 0.1, "realtime: device silence after which the attitude is "
               "stale", "s", low=1e-3),
+    ParamSpec("answer_window_s", 0.1, "realtime: a TorqueCommand is sent to the device only "
+              "when its seq and stamp are those of one of the samples published in the last "
+              "answer_window_s (at rate_hz; at least the newest 2); anything else answers no "
+              "sample of this bridge and is counted (LinkHealth torque_unmatched), never sent",
+              "s", low=1e-3, high=10.0),
     ParamSpec("health_period_s", 0.1, "period of LinkHealth reports (lockstep: of sim time)",
               "s", low=0.01),
     ParamSpec("time_mode", "realtime", "realtime: the device samples on its own clock; "

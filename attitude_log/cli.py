@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from attitude_common.domains import JoinArgumentError
 from attitude_log.columns import LogError, LogSummary
 from attitude_log.schema import BagError
 
@@ -45,6 +46,9 @@ def _fmt_info(s: LogSummary) -> str:
                      f"not recorded: " + "; ".join(
                          f"{t} {n} ({', '.join(s.foreign_writers.get(t, [])) or '?'})"
                          for t, n in s.foreign.items()))
+    if s.torque_unmatched is not None:
+        lines.append(f"plant:     {s.torque_unmatched} torque commands rejected as answering no "
+                     f"sample the plant published (another stack or a stray publisher)")
     lines.append("topics:")
     width = max((len(n) for n in s.topics), default=0)
     for name, t in s.topics.items():
@@ -62,7 +66,10 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_play(args: argparse.Namespace) -> int:
+    from attitude_common.domains import join_from_args
     from attitude_log.play import play
+
+    join_from_args(args)  # onto the run's domain (--run DIR, --domain-id), before rclpy
 
     r = play(args.log, rate=args.rate, clock=args.clock, topics=args.topics,
              exclude=args.exclude or (), remap=args.remap or (), start_offset_s=args.start_offset,
@@ -150,6 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "the played messages' header stamps)")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="play only these topics")
     p.add_argument("--exclude", nargs="+", metavar="TOPIC", help="do not play these topics")
+    from attitude_common.domains import add_join_arguments
+
+    add_join_arguments(p, "the stack")
     p.add_argument("--remap", nargs="+", metavar="OLD:=NEW", help="publish OLD as NEW")
     p.add_argument("--start-offset", type=float, default=0.0, metavar="S",
                    help="skip the first S seconds of the log")
@@ -196,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (LogError, BagError) as exc:
+    except (LogError, BagError, JoinArgumentError) as exc:
         print(f"attitude-log {args.command}: {exc}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:

@@ -208,6 +208,10 @@ class LogSummary:
     # check: another stack or a stray node on the domain), per topic; and who sent them
     foreign: dict[str, int] = field(default_factory=dict)
     foreign_writers: dict[str, list[str]] = field(default_factory=dict)
+    # torque commands the plant (or HIL bridge) rejected because they answered no sample it
+    # published: the last /plant/truth n_rejected_unmatched (or /hil/link_health
+    # torque_unmatched); None when the log has neither, or predates the field
+    torque_unmatched: int | None = None
 
     @property
     def sim_timeline(self) -> bool:
@@ -239,6 +243,7 @@ class LogSummary:
             "single_file": self.paths.file is not None, "complete": self.complete,
             "problem": self.problem, "missing": self.missing,
             "foreign_messages": self.foreign, "foreign_writers": self.foreign_writers,
+            "torque_unmatched": self.torque_unmatched,
             "files": self.files, "message_count": self.message_count,
             "duration_s": self.duration_s, "start_ns": self.start_ns, "end_ns": self.end_ns,
             "log_time": self.timeline,
@@ -662,7 +667,36 @@ def log_info(path: str | os.PathLike[str] | LogPaths, *,
         if "no MCAP summary" in str(exc):
             return _scan_summary(paths, str(exc))
         raise
-    return _summary_of(paths)
+    summ = _summary_of(paths)
+    summ.torque_unmatched = _last_count(paths, summ, UNMATCHED_COUNTERS)
+    return summ
+
+
+#: (topic, field) of the plant-side count of torques answering no sample it published
+UNMATCHED_COUNTERS = (("/plant/truth", "n_rejected_unmatched"),
+                      ("/hil/link_health", "torque_unmatched"))
+
+
+def _last_count(paths: LogPaths, summ: LogSummary,
+                counters: Sequence[tuple[str, str]]) -> int | None:
+    """The value of the first of ``counters`` (topic, field) whose topic the log has, in
+    that topic's last message (a cumulative count); None when none has one."""
+    for topic, name in counters:
+        info = summ.topics.get(topic)
+        if info is None or info.last_log_ns is None:
+            continue
+        last: tuple[str, str, bytes] | None = None
+        for file in paths.files():
+            with open(file, "rb") as stream:
+                reader = _open_reader(file, stream)
+                for schema, _ch, message in reader.iter_messages(
+                        topics=[topic], starting_at=info.last_log_ns):
+                    if schema is not None:
+                        last = (schema.name, schema.data.decode("utf-8"), message.data)
+        if last is None or name not in last[1]:
+            continue
+        return int(decode_columns(last[0], last[1], [last[2]], [name])[name][-1])
+    return None
 
 
 # --------------------------------------------------------------------------- columns

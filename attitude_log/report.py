@@ -57,6 +57,9 @@ class RunData:
     theta_true: np.ndarray | None  # (6,) from config.yaml, if known
     n_rejected_attitude: int
     link: dict[str, int] | None = None  # link_summary of /hil/link_health; None: no link
+    #: the plant's (or the bridge's) torque commands that answered no sample it published,
+    #: rejected (another stack or a stray publisher on the domain); None: not in this log
+    n_rejected_unmatched: int | None = None
 
 
 VEC = ("x", "y", "z")
@@ -159,10 +162,16 @@ def load_series(paths: columns.LogPaths) -> LogSeries:
         ref_stamps, ri = _last_per_stamp(columns.stamps_of(rc))
         q_d, q_d_dot = _stack(rc, "q_d")[ri], _stack(rc, "q_d_dot")[ri]
     truth_stamps, q_true, omega = np.zeros(0, np.int64), empty3, empty3
+    n_unmatched = None
     if truth_t in schemas:
-        tc = cols(truth_t, [*_vec_cols("q"), *_vec_cols("omega")])
+        # n_rejected_unmatched since the field exists (older logs lack it)
+        counted = ["n_rejected_unmatched"] if "n_rejected_unmatched" in schemas[truth_t][1] \
+            else []
+        tc = cols(truth_t, [*_vec_cols("q"), *_vec_cols("omega"), *counted])
         truth_stamps, ti = _last_per_stamp(columns.stamps_of(tc))
         q_true, omega = _stack(tc, "q")[ti], _stack(tc, "omega")[ti]
+        if counted and len(ti):
+            n_unmatched = int(np.max(tc["n_rejected_unmatched"]))
     elif att_t in schemas:
         ac = cols(att_t, _vec_cols("q"))
         truth_stamps, ai = _last_per_stamp(columns.stamps_of(ac))
@@ -175,14 +184,18 @@ def load_series(paths: columns.LogPaths) -> LogSeries:
         else empty3
     link = None
     if link_t in schemas:
-        hc = cols(link_t, [*LINK_COUNTERS, "stale"])
+        counted = ["torque_unmatched"] if "torque_unmatched" in schemas[link_t][1] else []
+        hc = cols(link_t, [*LINK_COUNTERS, "stale", *counted])
         link = link_summary(hc, hc["stale"])
+        if counted and len(hc["torque_unmatched"]):
+            n_unmatched = int(np.max(hc["torque_unmatched"]))
         del hc
     t0 = int(ts[0])  # realtime stamps are ROS (epoch) time: plot from the first sample
     run = RunData(
         t_state=(ts - t0) * 1e-9, e=e, theta_hat=theta, torque=tau,
         t_truth=((common - t0) * 1e-9 if has_truth else np.zeros(0)), omega_tilde=om,
-        theta_true=_theta_true(paths), n_rejected_attitude=n_rej, link=link)
+        theta_true=_theta_true(paths), n_rejected_attitude=n_rej, link=link,
+        n_rejected_unmatched=n_unmatched)
     return LogSeries(run, t0, (common - t0) * 1e-9, q_true[ia], q_d[ib])
 
 
@@ -226,6 +239,8 @@ def summary(d: RunData) -> dict[str, Any]:
         "theta_hat_final": dict(zip(THETA_ORDER, d.theta_hat[-1].tolist(), strict=True)),
         "n_rejected_attitude": d.n_rejected_attitude,
     }
+    if d.n_rejected_unmatched is not None:  # torques answering no sample of the plant's
+        out["n_rejected_unmatched"] = d.n_rejected_unmatched
     if d.link is not None:  # a HIL run: the link's own rejections, before the controller
         out["n_rejected_link"] = d.link["rejected"]
         out["link"] = dict(d.link)

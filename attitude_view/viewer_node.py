@@ -334,9 +334,14 @@ def parse_cli(argv: Sequence[str]) -> list[str]:
     p.add_argument("--memory-limit-mb", type=int,
                    help=f"gRPC history [MB] (default {DEFAULT_MEMORY_LIMIT_MB})")
     p.add_argument("--topics", nargs="+", help="topics to show (default: all of the view)")
-    p.add_argument("--run", type=Path, help="the run folder of the running stack: its "
-                   "config.yaml gives the simulated plant's true inertia")
+    from attitude_common.domains import JoinArgumentError, add_join_arguments, join_from_args
+
+    add_join_arguments(p, "the running stack")
     args = p.parse_args(argv[1:cut])
+    try:  # the run's domain (its discovery.yaml) and the flags over it, before rclpy starts
+        join_from_args(args)
+    except JoinArgumentError as exc:
+        raise NodeConfigError(str(exc)) from None
     ros = argv[cut:]
     extra = _overrides(args)
     if extra:

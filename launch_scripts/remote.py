@@ -47,8 +47,8 @@ from launch_scripts.scenario import Scenario, ScenarioError, load, resolve_path
 #: nodes that may run on another host. The plant's process end is the run's end and the
 #: recorder's bag is the run folder's log, so both stay with the launcher.
 REMOTE_CAPABLE = ("controller", "reference")
-RANGES = ("LOCALHOST", "SUBNET", "OFF", "SYSTEM_DEFAULT")
-DOMAIN_MAX = 232  # Fast DDS's default port mapping fits domain ids 0..232
+RANGES = domains.RANGES
+DOMAIN_MAX = domains.DOMAIN_MAX  # Fast DDS's default port mapping fits domain ids 0..232
 SESSION_TOPIC = "/stack/session"          # std_msgs/String, JSON: the launcher's run
 REMOTE_NODES_TOPIC = "/stack/remote_nodes"  # std_msgs/String, JSON: remote nodes' reports
 EXIT_NO_RUN = 4       # the run was not seen, or never started, within the timeout
@@ -735,6 +735,19 @@ def node_main(args: argparse.Namespace) -> int:
                 raise ScenarioError(f"--{key.replace('_', '-')}: must be > 0 [s], got {v}")
         sc = load(args.scenario, {"mode": args.mode, "duration_s": args.duration,
                                   "rate_hz": args.rate})
+        if args.run is not None:  # a run on this host: its id and discovery from its folder
+            try:
+                joined = domains.read_run_discovery(args.run)
+            except domains.RunDiscoveryError as exc:
+                raise ScenarioError(f"--run: {exc}") from None
+            args.run_id = args.run_id or joined.run_id
+            env = joined.env
+            for flag, value in (("domain_id", int(env["ROS_DOMAIN_ID"])),
+                                ("discovery_range",
+                                 env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or None),
+                                ("static_peers", env.get("ROS_STATIC_PEERS") or None)):
+                if getattr(args, flag) is None:
+                    setattr(args, flag, value)
         d = resolve_discovery(cli_discovery(args), getattr(sc, "discovery", None))
         if args.run_id is not None and not re.fullmatch(r"[A-Za-z0-9._:-]{1,200}", args.run_id):
             raise ScenarioError(f"--run-id: {args.run_id!r} has characters other than "
@@ -771,6 +784,9 @@ def add_node_parser(sub: Any) -> None:
                                     "first run announced on this domain")
     n.add_argument("--out", type=Path, help="local folder for the node's log and parameters "
                                             "(default runs/<run id>-<node>)")
+    n.add_argument("--run", type=Path, metavar="DIR",
+                   help=f"join the run of this run folder on this host: its run id and "
+                        f"{domains.RUN_DISCOVERY_FILE} (domain, discovery) unless given")
     n.add_argument("--mode", choices=("lockstep", "realtime"))
     n.add_argument("--duration", type=float, help="run length [s]")
     n.add_argument("--rate", type=float, help="sample and control rate [Hz]")

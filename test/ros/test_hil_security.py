@@ -154,7 +154,10 @@ def bridge(request: pytest.FixtureRequest, ros_env: dict[str, str],
            key_file: Path) -> Iterator[tuple[subprocess.Popen[str], Device, Probe]]:
     transport = request.param
     dev = Device(transport, hp.load_key(key_file))
+    # answer_window_s 5 s: the torque checks below answer device samples a second old (the
+    # bridge sends only answers to samples it published within the window)
     params = [f"key_file:={key_file}", "stale_timeout_s:=0.3", "health_period_s:=0.05",
+              "answer_window_s:=5.0",
               f"transport:={transport}"]
     if transport == "udp":
         port = free_port()
@@ -251,13 +254,26 @@ def test_bad_frames_rejected_counted_and_never_acted_on(
         assert h.crc_failures + h.malformed >= expect["crc"] + expect["malformed"] + 5, h
     assert proc.poll() is None  # nothing crashed
 
-    # torque direction: every TorqueCommand goes out as one authenticated TORQUE frame
+    # torque direction: every TorqueCommand that answers a sample the bridge published (its
+    # seq and stamp) goes out as one authenticated TORQUE frame; one that answers none (a
+    # stray publisher: a published seq under another stamp, a seq never published) is
+    # counted and never sent
     dev.recv_frames(0.1)
+    stamp_of = {m.seq: m.header.stamp for m in probe.attitude if not m.stale}
+    unmatched_before = probe.health[-1].torque_unmatched
+    strays = [TorqueCommand(seq=valid[-1]), TorqueCommand(seq=10**6)]
+    strays[0].header.stamp.sec = stamp_of[valid[-1]].sec + 1
+    for cmd in strays:
+        cmd.torque.x = 9.0
+        probe.torque_pub.publish(cmd)
     for k, seq in enumerate(valid[-3:]):
         cmd = TorqueCommand(seq=seq)
+        cmd.header.stamp = stamp_of[seq]
         cmd.torque.x, cmd.torque.y, cmd.torque.z = 1.0 + k, -2.0, 0.5
         cmd.held = k == 1
         probe.torque_pub.publish(cmd)
+    assert probe.spin(2.0, lambda: probe.health[-1].torque_unmatched >= unmatched_before + 2)
+    assert probe.health[-1].torque_unmatched == unmatched_before + 2
     probe.spin(0.5)
     frames = [f for f in dev.recv_frames(0.5) if isinstance(f, hp.Frame)]
     torques = [hp.unpack_torque(f.payload) for f in frames]

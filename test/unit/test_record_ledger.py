@@ -114,3 +114,33 @@ def test_flush_counts_from_reception_not_from_the_last_flush(tmp_path: Path) -> 
     meta = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())
     custom = meta["rosbag2_bagfile_information"]["custom_data"]
     assert json.loads(custom["attitude_stack.recording"]) == {"complete": True}
+
+
+# -- WriterFilter: the run's writers, by GID --------------------------------------------------
+def test_writer_filter_holds_until_the_run_writers_come_then_sorts_in_order() -> None:
+    from attitude_log.ledger import WriterFilter
+
+    own, stray = b"o" * 16, b"s" * 16
+    f = WriterFilter()
+    assert f.admit("/attitude", own, 1) is None
+    assert f.admit("/attitude", stray, 2) is None
+    assert f.admit("/torque_cmd", own, 3) is None
+    assert f.set_own([own]) == [1, 3]           # held, the run's, in order of arrival
+    assert f.foreign == {"/attitude": 1} and f.foreign_writers == {"/attitude": {stray}}
+    assert f.admit("/attitude", own, 4) is True
+    assert f.admit("/torque_cmd", stray, 5) is False
+    assert f.n_foreign == 2 and not f.held
+    assert f.set_own([stray]) == []              # only the first list counts
+    assert f.admit("/torque_cmd", stray, 6) is False
+
+
+def test_writer_filter_off_writes_everything_and_overflow_releases_all() -> None:
+    from attitude_log.ledger import WriterFilter
+
+    assert WriterFilter(check=False).admit("/attitude", b"x" * 16, 1) is True
+    f = WriterFilter(hold_limit=2)
+    assert f.admit("/a", b"1" * 16, "a") is None
+    assert f.admit("/a", b"2" * 16, "b") is None
+    assert f.admit("/a", b"3" * 16, "c") is None and not f.checked  # past the limit
+    assert f.release() == ["a", "b", "c"]                           # nothing lost
+    assert f.admit("/a", b"4" * 16, "d") is True and f.n_foreign == 0
