@@ -51,6 +51,9 @@ def fill(msg_cls: type, salt: int = 1) -> Any:
             base, _, size = type_name[:-1].partition("[")
             n = int(size) if size else 3
             setattr(msg, field, [_value(base, s + j) for j in range(n)])
+        elif type_name.startswith("sequence<"):  # unbounded: a few distinct elements
+            base = type_name[len("sequence<"):-1]
+            setattr(msg, field, [_value(base, s + j) for j in range(3)])
         elif "/" in type_name:
             setattr(msg, field, fill(message_class(type_name), s))
         else:

@@ -85,10 +85,49 @@ def test_no_other_module_touches_rclpy_internals() -> None:
     root = Path(__file__).resolve().parents[2]
     private = ("implementation_singleton", "_rclpy.", "._callback_type", "._parameter_overrides")
     offenders = []
-    for pkg in ("attitude_ctrl", "sim_plant", "launch_scripts", "bench"):
+    for pkg in ("attitude_ctrl", "sim_plant", "launch_scripts", "bench", "attitude_log",
+                "attitude_hil", "attitude_view", "attitude_campaign", "attitude_common"):
         for f in (root / pkg).rglob("*.py"):
             if f.name == "rclpy_internals.py":
                 continue
             text = f.read_text(encoding="utf-8")
             offenders += [f"{f.relative_to(root)}: {p}" for p in private if p in text]
     assert not offenders, offenders
+
+
+def test_gid_taker_gives_each_message_its_writers_gid(node: Node) -> None:
+    """GidTaker (rcl_take_serialized_message through ctypes): the same bytes and message
+    info as rclpy's own take, plus the writer's GID, which equals the graph's endpoint GID
+    of that publisher; two publishers are told apart. Breaks, naming the accessor, when an
+    upgrade changes rcl's or rmw's structs."""
+    sub = node.create_subscription(Header, "/internals_gid", lambda _m: None, 10, raw=True)
+    pubs = [node.create_publisher(Header, "/internals_gid", 10) for _ in range(2)]
+    try:
+        taker = internals.GidTaker(sub)
+    except (OSError, AttributeError) as exc:
+        pytest.fail(f"rclpy_internals.GidTaker: librcl/librcutils not usable: {exc!r}")
+    deadline = time.monotonic() + 10
+    while (sub.get_publisher_count() < 2 or len(node.get_publishers_info_by_topic(
+            "/internals_gid")) < 2) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    gids = {bytes(i.endpoint_gid) for i in node.get_publishers_info_by_topic("/internals_gid")}
+    assert len(gids) == 2
+    for i, pub in enumerate(pubs):
+        pub.publish(Header(frame_id=f"from {i}"))
+    got: list[tuple[bytes, dict]] = []
+    while len(got) < 2 and time.monotonic() < deadline:
+        if (taken := taker.take()) is not None:
+            got.append(taken)
+        else:
+            time.sleep(0.01)
+    taker.close()
+    assert len(got) == 2, "rclpy_internals.GidTaker: messages not taken"
+    from rclpy.serialization import deserialize_message
+
+    frames = [deserialize_message(data, Header).frame_id for data, _ in got]
+    assert sorted(frames) == ["from 0", "from 1"]
+    writers = [info["publisher_gid"] for _, info in got]
+    assert set(writers) == gids, "rclpy_internals.GidTaker: publisher_gid is not the writer's"
+    for _, info in got:
+        assert info["publication_sequence_number"] == 1
+        assert info["source_timestamp"] > 0 and info["received_timestamp"] > 0

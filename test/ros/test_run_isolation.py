@@ -191,12 +191,19 @@ def test_a_rogue_torque_publisher_never_acts_on_a_realtime_run(
     assert info.torque_unmatched == truth[-1].n_rejected_unmatched
     torques = np.array([vec(t.torque) for t in messages(out / "bag", itf.TORQUE.name)])
     assert not np.any(np.isclose(torques, ROGUE_TAU_N_M, rtol=0, atol=1e-9).all(axis=1))
-    # tracking as without the rogue: |e| at the end within 20 % of the clean run's
-    from attitude_log.report import load_run
+    # every torque the plant applied is one the run's own controller commanded, or zero (no
+    # torque yet, or timed out): the rogue's never entered the loop (exact, whatever the load)
+    commanded = {tuple(t) for t in torques} | {(0.0, 0.0, 0.0)}
+    strays = [tuple(a) for a in applied if tuple(a) not in commanded]
+    assert not strays, strays[:5]
+    # tracking as without the rogue: the RMS of |e| over the run within 20 % of the clean
+    # run's. (|e| at the end is no measure of that in realtime: 4 clean 20 s runs at once
+    # ended at 0.0195-0.029 on this host, while their RMS |e| stayed within 2 %.)
+    from attitude_log.report import load_run, summary
 
-    e_rogue = float(np.linalg.norm(load_run(out / "bag").e[-1]))
-    e_clean = float(np.linalg.norm(load_run(clean_out / "bag").e[-1]))
-    assert abs(e_rogue - e_clean) <= 0.2 * e_clean, (e_rogue, e_clean)
+    rms_rogue = summary(load_run(out / "bag"))["e_rms"]
+    rms_clean = summary(load_run(clean_out / "bag"))["e_rms"]
+    assert abs(rms_rogue - rms_clean) <= 0.2 * rms_clean, (rms_rogue, rms_clean)
     # the summary is the run's own controller's, not the stray status's
     assert "rejected: controller 0 attitude samples" in proc.stderr, proc.stderr
     assert str(FAKE_REJECTED) not in proc.stderr

@@ -294,9 +294,27 @@ def test_realtime_emulator_integrates_each_torque_from_its_arrival_to_its_timeou
         else:
             n_frames += 1
             new = (0.5 * x, -0.25 * x, 1.0)
-            emu.accept(hp.decode(KEY, torque_frame(n_frames, 1, new)), t)
+            # answering the newest attitude frame the device sent (its seq: emu.seq - 1)
+            emu.accept(hp.decode(KEY, torque_frame(n_frames, emu.seq - 1, new)), t)
             integrate_to(t)
             tau, rx = new, t
+
+
+def test_realtime_emulator_applies_only_torques_answering_its_recent_samples() -> None:
+    """A TORQUE frame that answers no attitude frame this device sent lately (a seq it
+    never sent, or one older than the torque timeout covers) is rejected as "unmatched"
+    and never applied; one answering a recent sample is."""
+    emu = Emulator(WireLink(), KEY, RigidBodyPlant(), rate_hz=100.0, torque_timeout_s=0.04,
+                   faults=Faults())
+    t = 1_000_000_000
+    for _ in range(10):   # attitude frames 0..9; the window holds the newest 5
+        emu.sample(t)
+        t += 10_000_000
+    wire(emu)
+    for n, answers in enumerate((999, 2, 9), start=1):
+        emu.accept(hp.decode(KEY, torque_frame(n, answers, (1.0, 2.0, 3.0 * n))), t)
+    assert emu.stats.rejected == {"unmatched": 2}
+    assert emu.loop.tau_cmd_B == (1.0, 2.0, 9.0)   # only the answer to frame 9 acts
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])

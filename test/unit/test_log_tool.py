@@ -143,7 +143,8 @@ def rclpy_run_data(folder: Path) -> object:
         (np.array(ts) - ts[0]) * 1e-9, np.array([vec(states[t].e) for t in ts]),
         np.array([list(states[t].theta_hat) for t in ts]),
         np.array([vec(states[t].torque) for t in ts]), (np.array(tt) - ts[0]) * 1e-9, om,
-        theta_from_inertia(J), int(states[ts[-1]].n_rejected_attitude))
+        theta_from_inertia(J), int(states[ts[-1]].n_rejected_attitude),
+        n_rejected_unmatched=int(truth[max(truth)].n_rejected_unmatched) if truth else None)
 
 
 def summary_of(out: Path) -> dict:
