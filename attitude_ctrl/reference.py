@@ -293,13 +293,19 @@ class _AxisRotationTrajectory:
         x0, x1 = 0.5 * lo, 0.5 * hi
         # Is there an x in [x0, x1] with x − δ ≡ π (mod 2π)? Then min w = −R.
         n = math.ceil((x0 - self._delta - math.pi) / (2.0 * math.pi))
+        R = self._R
         if self._delta + math.pi + 2.0 * math.pi * n <= x1:
-            w_min = -self._R
+            one_minus_w, one_plus_w = 1.0 + R, 1.0 - R
         else:
-            w_min = self._R * min(math.cos(x0 - self._delta), math.cos(x1 - self._delta))
-        if w_min <= -1.0 + 1e-15:
+            # w = R cos(y) at the end nearer y = ±π; 1 ∓ w written with sin²(y/2), so that a
+            # tiny rotation (cos(y) rounding to 1) keeps its |σ| ≈ |y|/2
+            half = max(abs(math.sin(0.5 * (x0 - self._delta))),
+                       abs(math.sin(0.5 * (x1 - self._delta))))
+            one_minus_w = (1.0 - R) + 2.0 * R * half * half
+            one_plus_w = (1.0 + R) - 2.0 * R * half * half
+        if one_plus_w <= 1e-15:
             return math.inf
-        return math.sqrt(max(0.0, (1.0 - w_min) / (1.0 + w_min)))
+        return math.sqrt(max(0.0, one_minus_w / one_plus_w))
 
 
 class SlewTrajectory(_AxisRotationTrajectory):
