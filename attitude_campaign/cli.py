@@ -4,8 +4,9 @@
 report/), ``resume DIR`` flies what its manifest is missing, ``rerun DIR INDEX`` flies one
 trial again in this process (``--engine stack``: as a real run of the nodes, with its full
 MCAP log) and checks its metrics against the manifest's, ``report DIR`` (re)writes the report.
-Exit codes: 0 done, 1 bad input or a failed run, 3 a rerun that differs, 130 interrupted
-(the manifest is valid; ``resume`` continues).
+Exit codes (docs/cli.md): 0 done, 1 a failure, 2 a bad campaign or argument, 9 a rerun
+that differs, 10 a campaign whose trials failed (the manifest says which), 130 interrupted
+(the manifest is valid; ``resume`` continues). The results folder is stdout's last line.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from attitude_campaign.campaign import CampaignError
+from attitude_common.cli import Exit, conventions
 
 PROG = "attitude-campaign"
 
@@ -42,10 +44,13 @@ def _cluster_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, help="embedded cluster: worker processes "
                    "(single-threaded; default one per core)")
     p.add_argument("--scheduler", help="an existing Dask scheduler, tcp://HOST:PORT or "
-                   "tls://HOST:PORT (then with --tls-ca/--tls-cert/--tls-key)")
-    p.add_argument("--tls-ca", type=Path, help="TLS: CA certificate (PEM)")
-    p.add_argument("--tls-cert", type=Path, help="TLS: this client's certificate (PEM)")
-    p.add_argument("--tls-key", type=Path, help="TLS: this client's private key (PEM)")
+                   "tls://HOST:PORT (then with --tls-ca/--tls-cert/--tls-key; default: an "
+                   "embedded cluster on this host)")
+    p.add_argument("--tls-ca", type=Path, help="TLS: CA certificate (PEM; default: no TLS)")
+    p.add_argument("--tls-cert", type=Path, help="TLS: this client's certificate (PEM; "
+                   "default: no TLS)")
+    p.add_argument("--tls-key", type=Path, help="TLS: this client's private key (PEM; "
+                   "default: no TLS)")
     p.add_argument("--batch-size", type=int, help="trials per task (default, core engine: "
                    "each controller's trials ordered by rate and duration, cut into one "
                    "task of equal samples per worker, at most 1000 trials; 1 with the "
@@ -67,13 +72,17 @@ def _finish(summary: Any, args: argparse.Namespace) -> int:
     if s.interrupted:
         print(f"{PROG}: interrupted; the manifest is complete up to here. Continue with:\n"
               f"  {PROG} resume {s.folder}", file=sys.stderr)
-        return 130
+        return Exit.INTERRUPTED
     if not args.no_report:
         from attitude_campaign.report import write_report
 
         print(f"{PROG}: report {write_report(s.folder)}", file=sys.stderr)
     print(s.folder)
-    return 0
+    if c["failed"]:
+        print(f"{PROG}: {c['failed']} (trial, controller) failed; their manifest lines say "
+              f"why", file=sys.stderr)
+        return Exit.TRIALS_FAILED
+    return Exit.OK
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -145,7 +154,7 @@ def _cmd_rerun(args: argparse.Namespace) -> int:
           + (f"reproduces the manifest's metrics {how}" if same else
              f"DIFFERS FROM the manifest ({old['status']} -> {new['status']}, largest "
              f"relative difference {diff:.3g}, allowed {tol:g})"), file=sys.stderr)
-    return 0 if same else 3
+    return Exit.OK if same else Exit.MISMATCH
 
 
 def write_series(camp: Any, controller: str, index: int, folder: Path) -> Path:
@@ -207,38 +216,56 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_list(args: argparse.Namespace) -> int:
+    import yaml
+
+    from attitude_campaign.campaign import CAMPAIGN_DIR
+
+    for path in sorted(CAMPAIGN_DIR.glob("*.yaml")):
+        raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+        print(f"{path.stem}  {raw.get('trials', '?')} trials of {raw.get('scenario', '?')}: "
+              f"{raw.get('description', '')}")
+    print(f"(files in {CAMPAIGN_DIR})", file=sys.stderr)
+    return Exit.OK
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub.add_parser("list", help="list the shipped campaigns",
+                   description="The shipped campaigns: name, trials, base scenario, "
+                   "description.").set_defaults(func=_cmd_list)
     r = sub.add_parser("run", help="run a campaign into a new results folder")
     r.add_argument("campaign", help="campaign file or shipped campaign name "
                    "(e.g. paper_dispersed)")
     r.add_argument("--out", type=Path, help="results folder (default "
                    "campaigns/<UTC time>-<name>)")
     r.add_argument("--trials", type=int, help="number of trials (default: the file's)")
-    r.add_argument("--controllers", help="comma-separated subset of the file's controllers")
+    r.add_argument("--controllers", metavar="NAME[,NAME...]",
+                   help="comma-separated subset of the file's controllers (default: all)")
     r.add_argument("--engine", choices=("core", "stack", "scalar"), default="core",
-                   help="core: vectorized in-process batches (default); stack: each trial a "
+                   help="core: vectorized in-process batches; stack: each trial a "
                    "real lockstep run of the nodes in its own DDS domain, with its log; "
                    "scalar: the scalar reference loop, one trial after the other")
     _cluster_args(r)
     r.set_defaults(func=_cmd_run)
     s = sub.add_parser("resume", help="fly what a campaign folder's manifest is missing")
-    s.add_argument("folder", type=Path)
+    s.add_argument("folder", type=Path, metavar="DIR", help="the campaign's results folder")
     _cluster_args(s)
     s.set_defaults(func=_cmd_resume)
     e = sub.add_parser("rerun", help="fly one trial again here and compare with the manifest")
-    e.add_argument("folder", type=Path)
-    e.add_argument("index", type=int)
+    e.add_argument("folder", type=Path, metavar="DIR", help="the campaign's results folder")
+    e.add_argument("index", type=int, metavar="INDEX",
+                   help="the trial's index, 0..trials-1 (the manifest's 'index')")
     e.add_argument("--controller", help="default: the campaign's first")
     e.add_argument("--engine", choices=("core", "stack", "scalar"),
                    help="default: the campaign's; stack writes the trial's full MCAP log "
                    "under DIR/rerun/logs/")
     e.set_defaults(func=_cmd_rerun)
     t = sub.add_parser("report", help="(re)write manifest.csv and report/ of a folder")
-    t.add_argument("folder", type=Path)
+    t.add_argument("folder", type=Path, metavar="DIR", help="the campaign's results folder")
     t.set_defaults(func=_cmd_report)
-    return p
+    return conventions(p)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -247,12 +274,15 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return int(args.func(args))
-    except (CampaignError, RunnerError, ValueError) as exc:
+    except (CampaignError, ValueError) as exc:   # the file or the command line: usage
         print(f"{PROG}: {exc}", file=sys.stderr)
-        return 1
+        return Exit.USAGE
+    except RunnerError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return Exit.FAILED
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
+        return Exit.INTERRUPTED
 
 
 if __name__ == "__main__":

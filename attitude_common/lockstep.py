@@ -10,7 +10,9 @@ from __future__ import annotations
 
 from typing import Any
 
-EXIT_LOCKSTEP_TIMEOUT = 3  # exit code: lockstep, a sample was not answered in time
+from attitude_common.cli import Exit
+
+EXIT_LOCKSTEP_TIMEOUT = Exit.LOCKSTEP_TIMEOUT  # lockstep: a sample was not answered in time
 RETRY_CLOCK_NS = 2_000_000_000  # re-announce the first tick while seq 0 is unanswered [ns]
 
 

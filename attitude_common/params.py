@@ -13,11 +13,13 @@ import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from attitude_common.cli import Exit
+
 if TYPE_CHECKING:
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.node import Node
 
-EXIT_BAD_PARAMETER = 2
+EXIT_BAD_PARAMETER = Exit.USAGE  # docs/cli.md, "Exit codes"
 
 
 class NodeConfigError(ValueError):

@@ -21,13 +21,14 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from attitude_common import cdr
+from attitude_common.cli import Exit, node_cli
 from attitude_common.interfaces import TopicSpec
 from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
 from attitude_common.rclpy_internals import RCL_ERRORS, takes_message_info, wait_set
 from attitude_common.shutdown import ignore_stop_signals, install_stop_handlers
 
-EXIT_START_TIMEOUT = 4  # exit code of the start gate: the start condition never came
+EXIT_START_TIMEOUT = Exit.START_TIMEOUT  # the start gate: the start condition never came
 
 
 def declare_parameters(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
@@ -232,7 +233,8 @@ def run_configured_node(name: str, specs: Sequence[ParamSpec],
                         args: Sequence[str] | None = None,
                         failures: tuple[type[BaseException], ...] = (),
                         failure_code: int = 1, failure_prefix: str = "failed: ",
-                        on_node: Callable[[Node], None] | None = None) -> int:
+                        on_node: Callable[[Node], None] | None = None,
+                        summary: str = "", prog: str | None = None) -> int:
     """The main of a node that runs its own loop until ``stop`` (a shutdown.StopEvent the caller
     got from ``attitude_common.shutdown`` before anything else) is set: the recorder, the
     viewer, the Foxglove endpoint.
@@ -241,10 +243,17 @@ def run_configured_node(name: str, specs: Sequence[ParamSpec],
     only sets ``stop``), the parameters are declared and frozen by ``to_config``, then
     ``run(node, config, stop)`` gives the exit code. Exit EXIT_BAD_PARAMETER with one line
     naming a bad ``--ros-args`` argument or parameter (a NodeConfigError or ValueError of
-    ``to_config``); ``failure_code`` with one line for an exception among ``failures``.
+    ``to_config``); ``failure_code`` with one line for an exception among ``failures`` (or
+    the exception's own ``exit_code``, e.g. ``attitude_view.servers.PortInUseError``).
     ``on_node`` sees the node once its parameters are read (e.g. to warn about unknown ones).
+    ``-h``/``--help``/``--version`` before ``--ros-args`` print (``summary``, the parameters)
+    and return 0 before rclpy starts (``attitude_common.cli.node_cli``; ``prog``: the
+    console name, by default ``name``).
     """
     from rclpy.signals import SignalHandlerOptions
+
+    if (code := node_cli(prog or name, name, summary, specs, args)) is not None:
+        return code
 
     context = rclpy.Context()
     try:
@@ -266,7 +275,7 @@ def run_configured_node(name: str, specs: Sequence[ParamSpec],
         return run(node, config, stop)
     except failures as exc:
         print(f"{name}: {failure_prefix}{exc}", file=sys.stderr, flush=True)
-        return failure_code
+        return int(getattr(exc, "exit_code", failure_code))
     finally:
         if node is not None:
             node.destroy_node()
@@ -276,8 +285,13 @@ def run_configured_node(name: str, specs: Sequence[ParamSpec],
 
 
 def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
-             spin: Callable[[Node], None] | None = None) -> int:
+             spin: Callable[[Node], None] | None = None, *, ros_name: str = "",
+             specs: Sequence[ParamSpec] = (), summary: str = "") -> int:
     """Init rclpy, build the node, spin it until shutdown; return the process exit code.
+
+    ``-h``/``--help``/``--version`` before ``--ros-args`` print the node's help (``summary``,
+    its ROS node name ``ros_name`` and its parameters ``specs``) or version and return 0
+    without starting rclpy (``attitude_common.cli.node_cli``).
 
     A NodeConfigError at construction prints one line naming the parameter and returns 2
     (no traceback). SIGINT and SIGTERM end the spin cleanly and return 0. ``spin`` replaces
@@ -289,6 +303,8 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
     # chains to ours, shuts the context down from C and so ends the spin
     # (ExternalShutdownException) even inside a middleware wait. Python's default handler
     # would raise KeyboardInterrupt on an arbitrary line, even in the cleanup below.
+    if (code := node_cli(name, ros_name or name, summary, specs, args)) is not None:
+        return code
     install_stop_handlers()
     rclpy.init(args=sys.argv if args is None else args)
     node: Node | None = None

@@ -258,7 +258,8 @@ def _spin(node: ControllerNode) -> None:
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(ControllerNode, "controller_node", args, spin=_spin)
+    return run_node(ControllerNode, "controller_node", args, spin=_spin, ros_name="controller",
+                    specs=PARAMS, summary=__doc__ or "")
 
 
 if __name__ == "__main__":

@@ -150,7 +150,8 @@ def _spin(node: ReferenceNode) -> None:
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(ReferenceNode, "reference_node", args, spin=_spin)
+    return run_node(ReferenceNode, "reference_node", args, spin=_spin, ros_name="reference",
+                    specs=PARAMS, summary=__doc__ or "")
 
 
 if __name__ == "__main__":

@@ -50,6 +50,7 @@ from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.cli import Exit
 from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait, ClockTicks
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.ros_util import (
@@ -82,7 +83,7 @@ from attitude_hil.protocol import (
 )
 from msg_defs.msg import AttitudeMRP, LinkHealth, TorqueCommand
 
-EXIT_DEVICE_MODE = 5  # the device's HELLO contradicts time_mode or rate_hz
+EXIT_DEVICE_MODE = Exit.DEVICE_MODE  # the device's HELLO contradicts time_mode or rate_hz
 PARAMS = BRIDGE_PARAMS  # declared by this node (specs: attitude_hil.node_params)
 
 
@@ -555,7 +556,8 @@ class HilBridge(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(HilBridge, "hil_bridge", args, spin=lambda node: node.spin())
+    return run_node(HilBridge, "hil_bridge", args, spin=lambda node: node.spin(),
+                    ros_name="hil_bridge", specs=PARAMS, summary=__doc__ or "")
 
 
 if __name__ == "__main__":

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from attitude_common.cli import Exit, conventions
 from attitude_common.shutdown import StopEvent, stop_signals
 from attitude_hil.link import Link, LinkError, PtyLink, SerialLink, UdpLink
 from attitude_hil.protocol import (
@@ -62,8 +63,8 @@ from attitude_hil.protocol import (
 from sim_plant.loop import LoopExecutive, LoopParams
 from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
 
-EXIT_BAD_ARGUMENT = 2
-EXIT_LINK = 3
+EXIT_BAD_ARGUMENT = Exit.USAGE
+EXIT_LINK = Exit.LINK_FAILED
 PLANT_KEYS = ("J_B", "sigma0", "omega0", "substeps", "integrator", "torque_limit_N_m",
               "disturbance_constant_N_m", "disturbance_sin_amplitude_N_m",
               "disturbance_sin_freq_rad_s", "noise_std", "noise_seed", "shadow_switch_norm")
@@ -377,17 +378,22 @@ def _host_port(text: str) -> tuple[str, int]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hw-emulator", description=__doc__.splitlines()[0])
     p.add_argument("--key-file", required=True, help="pre-shared key file (hex, mode 600)")
-    p.add_argument("--transport", choices=("udp", "pty", "serial"), default="udp")
+    p.add_argument("--transport", choices=("udp", "pty", "serial"), default="udp",
+                   help="the link: UDP datagrams, a pseudo-terminal this process creates, or "
+                   "a serial device")
     p.add_argument("--bind", type=_host_port, default=("127.0.0.1", 47001),
                    help="udp: local HOST:PORT (default 127.0.0.1:47001)")
     p.add_argument("--peer", type=_host_port, default=("127.0.0.1", 47000),
                    help="udp: the bridge's HOST:PORT (default 127.0.0.1:47000)")
-    p.add_argument("--pty-link", help="pty: path of the symlink to the pty's slave side")
-    p.add_argument("--serial-device", help="serial: device path")
+    p.add_argument("--pty-link", help="pty: path of the symlink to the pty's slave side "
+                   "(required with --transport pty; default: none)")
+    p.add_argument("--serial-device", help="serial: device path (required with --transport "
+                   "serial; default: none)")
     p.add_argument("--baudrate", type=int, default=115200, help="serial: baud rate [bit/s]")
     p.add_argument("--rate-hz", type=float, default=100.0, help="sample rate [Hz]")
     p.add_argument("--duration-s", type=float, default=0.0, help="wall time [s]; 0: forever")
-    p.add_argument("--plant-yaml", help="plant_node-style plant parameters (YAML mapping)")
+    p.add_argument("--plant-yaml", help="plant_node-style plant parameters (YAML mapping; "
+                   "default: plant_node's defaults)")
     p.add_argument("--torque-timeout-s", type=float, default=0.1,
                    help="realtime: a torque older than this is replaced by zero [s]")
     p.add_argument("--lockstep", action="store_true",
@@ -408,10 +414,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sched-priority", type=int, default=0,
                    help="SCHED_FIFO priority 1-99 of this process (needs root or "
                         "CAP_SYS_NICE); 0: the default scheduler")
-    p.add_argument("--stats-json", help="write counters and RTT percentiles here at exit")
+    p.add_argument("--stats-json", help="write counters and RTT percentiles here at exit "
+                   "(default: not written)")
     p.add_argument("--rtt-log", help="write every answered sample's send time and round trip "
-                   "here at exit (JSON; benchmarks: wall time = monotonic + wall_minus_mono_ns)")
-    return p
+                   "here at exit (JSON; benchmarks: wall time = monotonic + wall_minus_mono_ns; "
+                   "default: not written)")
+    return conventions(p)
 
 
 def check_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:

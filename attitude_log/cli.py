@@ -14,12 +14,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from attitude_common.cli import Exit, add_renamed, comma_list, conventions
 from attitude_log.columns import LogError, LogSummary
 from attitude_log.schema import BagError
 
-EXIT_OK = 0
-EXIT_ERROR = 1
-EXIT_MISMATCH = 3   # resim --check: the re-simulation differs from the log
+EXIT_OK = Exit.OK
+EXIT_ERROR = Exit.FAILED
+EXIT_MISMATCH = Exit.MISMATCH   # resim --check: the re-simulation differs from the log
 
 
 def _status(s: LogSummary) -> str:
@@ -59,14 +60,15 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_play(args: argparse.Namespace) -> int:
     from attitude_log.play import play
 
-    r = play(args.log, rate=args.rate, clock=args.clock, topics=args.topics,
-             exclude=args.exclude or (), remap=args.remap or (), start_offset_s=args.start_offset,
-             loop=args.loop, max_loops=args.loops, wait_for_subscribers_s=args.wait_for_subscribers)
+    r = play(args.log, rate=args.speed, clock=args.clock, topics=args.topics,
+             exclude=args.exclude or (), remap=args.remap or (),
+             start_offset_s=args.start_offset_s, loop=args.loop, max_loops=args.loops,
+             wait_for_subscribers_s=args.wait_for_subscribers_s)
     print(f"attitude-log play: {sum(r.counts.values())} messages on {len(r.counts)} topics in "
           f"{r.wall_s:.3f} s wall for {r.scheduled_s:.3f} s scheduled ({r.loops} "
           f"pass{'es' if r.loops != 1 else ''}); latest message {r.max_lateness_s * 1e3:.1f} ms "
           f"after its time", file=sys.stderr)
-    return EXIT_OK
+    return Exit.INTERRUPTED if r.interrupted else EXIT_OK
 
 
 def cmd_resim(args: argparse.Namespace) -> int:
@@ -79,7 +81,8 @@ def cmd_resim(args: argparse.Namespace) -> int:
           f"difference: torque {r.max_torque_diff_N_m:.6g} N m, theta_hat "
           f"{r.max_theta_diff_kg_m2:.6g} kg m^2 ({'exact match' if r.exact else 'differs'})")
     print(f"resim: outputs and comparison in {r.out_dir}"
-          + (" (report written)" if r.report_written else ""))
+          + (" (report written)" if r.report_written else ""), file=sys.stderr)
+    print(r.out_dir)   # the result: the folder, stdout's last line
     return EXIT_MISMATCH if args.check and not r.exact else EXIT_OK
 
 
@@ -100,9 +103,10 @@ def cmd_recover(args: argparse.Namespace) -> int:
     r = recover(args.log, args.out)
     print(f"recovered {r.messages} messages on {len(r.topics)} topics into {r.out_dir} "
           f"({r.chunks_ok} intact chunks, {r.chunks_damaged} damaged, {r.bytes_dropped} "
-          "unreadable bytes at the end)")
+          "unreadable bytes at the end)", file=sys.stderr)
     for topic, n in r.topics.items():
-        print(f"  {topic}: {n}")
+        print(f"  {topic}: {n}", file=sys.stderr)
+    print(r.out_dir)   # the result: the new bag folder
     return EXIT_OK
 
 
@@ -139,27 +143,34 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("play", cmd_play, "republish a log with its recorded timing",
                 "Republish the recorded messages with their recorded timing, like `ros2 bag "
                 "play`. /clock is played only with --clock.")
-    p.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    add_renamed(p, "--speed", "--rate", type=float, default=1.0, metavar="X",
+                help="playback speed, a factor over the recorded timing")
     p.add_argument("--clock", action="store_true",
                    help="publish /clock from the recorded sim time (the log's /clock, else "
                    "the played messages' header stamps)")
-    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="play only these topics")
-    p.add_argument("--exclude", nargs="+", metavar="TOPIC", help="do not play these topics")
-    p.add_argument("--remap", nargs="+", metavar="OLD:=NEW", help="publish OLD as NEW")
-    p.add_argument("--start-offset", type=float, default=0.0, metavar="S",
-                   help="skip the first S seconds of the log")
+    comma_list(p, "--topics", metavar="TOPIC",
+               help="play only these topics, comma-separated (default: every recorded "
+               "topic but /clock)")
+    comma_list(p, "--exclude", metavar="TOPIC",
+               help="do not play these topics, comma-separated (default: none)")
+    comma_list(p, "--remap", metavar="OLD:=NEW",
+               help="publish OLD as NEW, comma-separated (default: none)")
+    add_renamed(p, "--start-offset-s", "--start-offset", type=float, default=0.0, metavar="S",
+                help="skip the first S seconds of the log [s]")
     p.add_argument("--loop", action="store_true", help="start again at the end (Ctrl-C stops)")
     p.add_argument("--loops", type=int, default=None, metavar="N",
-                   help="with --loop: stop after N passes")
-    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
-                   help="wait up to S seconds until every played topic has a subscriber")
+                   help="with --loop: stop after N passes (default: until Ctrl-C)")
+    add_renamed(p, "--wait-for-subscribers-s", "--wait-for-subscribers", type=float,
+                default=0.0, metavar="S",
+                help="wait up to S seconds until every played topic has a subscriber [s]")
 
     p = command("resim", cmd_resim, "re-run a fresh controller on the recorded inputs",
                 "Feed the recorded attitude and reference, in order, into a fresh controller "
                 "process and compare torque and theta_hat with the log sample by sample.",
                 out="output folder (default: <run>/resim, numbered)")
     p.add_argument("--params", type=Path, help="controller parameters overriding the recorded "
-                   "ones (a ROS params file or a flat YAML mapping)")
+                   "ones (a ROS params file or a flat YAML mapping; default: the recorded "
+                   "ones)")
     p.add_argument("--check", action="store_true",
                    help=f"exit {EXIT_MISMATCH} unless the match is exact")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -176,12 +187,13 @@ def build_parser() -> argparse.ArgumentParser:
             "with a rebuilt metadata.yaml.", out="new bag folder (default: <bag>_recovered)")
 
     p = sub.add_parser("view", help="play a log into the live Rerun view", add_help=False,
-                       description="Play a log into the live view (attitude_view.log_view: "
-                       "LOG [--rate R] [--mode web|native] [--web-port P] ...; -h for all).")
+                       description="Play a log into the live view (attitude-log view -h "
+                       "lists its options).")
     p.add_argument("args", nargs=argparse.REMAINDER,
-                   help="LOG [--rate R] ... (attitude-log view -h lists them)")
+                   help="LOG [--speed X] [--view web|native] ... (attitude-log view -h "
+                   "lists them)")
     p.set_defaults(func=cmd_view)
-    return parser
+    return conventions(parser)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -196,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_ERROR
     except KeyboardInterrupt:
         print(f"attitude-log {args.command}: interrupted", file=sys.stderr)
-        return EXIT_ERROR
+        return Exit.INTERRUPTED
 
 
 if __name__ == "__main__":

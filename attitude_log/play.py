@@ -34,6 +34,7 @@ class PlayResult:
     scheduled_s: float = 0.0      # the log time played, divided by the rate [s of wall time]
     min_lateness_s: float = 0.0   # publish time minus due time, least and most [s]: never
     max_lateness_s: float = 0.0   # negative (nothing goes out early); the most shows the load
+    interrupted: bool = False     # stopped by Ctrl-C before the end
 
 
 def parse_remaps(remaps: Sequence[str]) -> dict[str, str]:
@@ -152,6 +153,7 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
     scheduled = 0.0
     lateness = [float("inf"), float("-inf")]
     t_wall0 = time.monotonic()
+    interrupted = False
     try:
         pubs = {t: node.create_publisher(classes[t], names.get(t, t), _qos(t)) for t in selected}
         clock_pub = None
@@ -195,10 +197,10 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
         for p in pubs.values():   # reliable topics: let the subscribers take everything
             p.wait_for_all_acked(Duration(seconds=5))
     except KeyboardInterrupt:
-        pass
+        interrupted = True
     finally:
         wall = time.monotonic() - t_wall0
         node.destroy_node()
         rclpy.shutdown(context=context)
     return PlayResult(counts, wall, loops, scheduled,
-                      *(lateness if counts else (0.0, 0.0)))
+                      *(lateness if counts else (0.0, 0.0)), interrupted=interrupted)

@@ -462,7 +462,8 @@ def main(args: Sequence[str] | None = None) -> int:
 
     return run_configured_node(NODE_NAME, param_specs(), config_from_values, run, stop, args,
                                failures=(BagError, OSError), failure_code=EXIT_FAILED,
-                               on_node=warn_unknown)
+                               on_node=warn_unknown, summary=__doc__ or "",
+                               prog="recorder_node")
 
 
 if __name__ == "__main__":

@@ -14,7 +14,8 @@ Off the control path, like the viewer: best-effort, volatile, keep-last ``queue_
 subscriptions drained every 1/``poll_rate_hz``; depth 1 forwards the newest message per topic
 per poll (a display), a deeper queue forwards every message a poll period holds.
 
-Exit 0 on SIGINT/SIGTERM, 2 for a bad parameter or a port in use (naming it), 1 otherwise.
+Exit 0 on SIGINT/SIGTERM, 2 for a bad parameter, 11 for a port in use (naming it), 1
+otherwise (docs/cli.md).
 """
 
 from __future__ import annotations
@@ -218,7 +219,8 @@ def main(args: Sequence[str] | None = None) -> int:
 
     return run_configured_node(NODE_NAME, param_specs(), config_from_values, run, stop,
                                args, failures=(ViewError,),
-                               failure_code=EXIT_BAD_PARAMETER, failure_prefix="")
+                               failure_code=EXIT_BAD_PARAMETER, failure_prefix="",
+                               summary=__doc__ or "")
 
 
 if __name__ == "__main__":

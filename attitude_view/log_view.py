@@ -1,10 +1,10 @@
-"""``attitude-log view LOG [--rate R]``: play a recorded log into the live view.
+"""``attitude-log view LOG [--speed X]``: play a recorded log into the live view.
 
 The same scene as the live viewer (``attitude_view.scene``), fed from the project's log
 reader (``attitude_log.columns.iter_raw``) and decoded with the project's codecs, paced by
-the messages' header stamps: a message is shown ``(stamp - first stamp) / rate`` after the
+the messages' header stamps: a message is shown ``(stamp - first stamp) / speed`` after the
 start (sim time in a lockstep log, whatever its log times: a log recorded before the
-sim-time timeline has reception log times, 10 s of flight in 0.66 s). ``--rate 0`` plays as
+sim-time timeline has reception log times, 10 s of flight in 0.66 s). ``--speed 0`` plays as
 fast as it can, decimated per second of stamp time instead of wall time. The true theta
 comes from the run folder's ``config.yaml`` when the log is a run's recording of a simulated
 plant. After the end, the servers stay up until Ctrl-C (``hold``), so the page can still be
@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from attitude_common.cli import Exit, add_renamed, comma_list, conventions
 from attitude_common.shutdown import StopEvent, stop_signals
 from attitude_log import columns
 from attitude_log.columns import LogError
@@ -35,8 +36,15 @@ from attitude_view.servers import (
     MODES,
     RerunView,
     ViewError,
+    add_server_arguments,
     start_rerun,
 )
+
+#: the command's description in its --help (plain text)
+DESCRIPTION = ("Play a recorded log into the live view (the scene of attitude-view), paced by "
+               "its header stamps; after the end, serve the view until Ctrl-C (--no-hold: "
+               "exit).")
+
 
 APP_ID = "attitude_stack"
 
@@ -182,19 +190,12 @@ def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The ``view`` subcommand's arguments (shared with ``attitude-log view``)."""
     p.add_argument("log", help="bag folder, run folder or .mcap file")
-    p.add_argument("--rate", type=float, default=1.0,
-                   help="speed factor over stamp time (default 1; 0: as fast as possible)")
-    p.add_argument("--mode", choices=MODES[:2], default="web",
-                   help="web (default: print the URL) or native (needs a display)")
-    p.add_argument("--host", default=DEFAULT_HOST, help="bind address (default 127.0.0.1)")
-    p.add_argument("--grpc-port", type=int, default=DEFAULT_GRPC_PORT, help="gRPC port")
-    p.add_argument("--web-port", type=int, default=DEFAULT_WEB_PORT, help="web page port")
-    p.add_argument("--memory-limit-mb", type=int, default=DEFAULT_MEMORY_LIMIT_MB,
-                   help="gRPC history kept for late viewers [MB] (default 256)")
-    p.add_argument("--display-rate", type=float, default=sc.REPLAY_DISPLAY_RATE_HZ,
-                   help=f"most updates per topic per second [Hz] (default "
-                   f"{sc.REPLAY_DISPLAY_RATE_HZ:g})")
-    p.add_argument("--topics", nargs="+", help="topics to show (default: all of the view)")
+    add_renamed(p, "--speed", "--rate", type=float, default=1.0, metavar="X",
+                help="playback speed, a factor over stamp time (0: as fast as possible)")
+    add_server_arguments(p, MODES[:2], defaults=True, old_rate="--display-rate",
+                         rate=sc.REPLAY_DISPLAY_RATE_HZ)
+    comma_list(p, "--topics", metavar="TOPIC",
+               help="topics to show, comma-separated (default: all of the view)")
     p.add_argument("--no-hold", action="store_true",
                    help="exit at the end of the log instead of serving until Ctrl-C")
 
@@ -202,35 +203,40 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run_cli(args: argparse.Namespace) -> int:
     """Run ``attitude-log view`` from parsed arguments; exit code."""
     with stop_signals() as stop:   # a signal-safe stop event (attitude_common.shutdown)
-        result = view_log(args.log, rate=args.rate, mode=args.mode, host=args.host,
-                          grpc_port=args.grpc_port, web_port=args.web_port,
-                          memory_limit_mb=args.memory_limit_mb,
-                          display_rate_hz=args.display_rate, topics=args.topics, stop=stop,
+        result = view_log(args.log, rate=args.speed, mode=args.view, host=args.view_host,
+                          grpc_port=args.view_grpc_port, web_port=args.view_web_port,
+                          memory_limit_mb=args.view_memory_mb,
+                          display_rate_hz=args.view_rate_hz, topics=args.topics, stop=stop,
                           on_ready=lambda url: print(f"attitude-log view: open {url}",
                                                      flush=True))
         print(f"attitude-log view: shown {sum(result.shown.values())} of "
               f"{sum(result.offered.values())} messages in {result.wall_s:.1f} s",
-              flush=True)
+              file=sys.stderr, flush=True)
+        interrupted = stop.is_set()   # before the end of the log
         view = result.view
         if view is not None:
             if not args.no_hold and not stop.is_set():
-                print("attitude-log view: end of the log; serving until Ctrl-C", flush=True)
+                print("attitude-log view: end of the log; serving until Ctrl-C",
+                      file=sys.stderr, flush=True)
                 while not stop.wait(0.5):
                     pass
             view.close()
-        return 0
+        return Exit.INTERRUPTED if interrupted else Exit.OK
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m attitude_view.log_view LOG [--rate R]`` (what ``attitude-log view`` runs)."""
-    p = argparse.ArgumentParser(prog="attitude-log view", description=__doc__.splitlines()[0])
+    """``python -m attitude_view.log_view LOG [--speed X]`` (what ``attitude-log view`` runs)."""
+    p = argparse.ArgumentParser(prog="attitude-log view", description=DESCRIPTION)
     add_arguments(p)
-    args = p.parse_args(argv)
+    args = conventions(p).parse_args(argv)
     try:
         return run_cli(args)
-    except (LogError, ViewError) as exc:
+    except ViewError as exc:
         print(f"attitude-log view: {exc}", file=sys.stderr)
-        return 1
+        return int(exc.exit_code)
+    except LogError as exc:
+        print(f"attitude-log view: {exc}", file=sys.stderr)
+        return Exit.FAILED
 
 
 if __name__ == "__main__":

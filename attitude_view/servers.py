@@ -14,6 +14,7 @@ Neither server reports a port in use (Rerun logs an error and carries on), so
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import ctypes
 import os
@@ -21,10 +22,13 @@ import signal
 import socket
 import subprocess
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
+
+from attitude_common.cli import Exit
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_GRPC_PORT = 9876
@@ -39,6 +43,50 @@ class ViewError(RuntimeError):
     """A live-view server cannot start (port in use, no display, no rerun binary); the
     message names the flag or parameter."""
 
+    exit_code = Exit.USAGE
+
+
+class PortInUseError(ViewError):
+    """A server's port cannot be bound; the message names the flag or parameter."""
+
+    exit_code = Exit.PORT_IN_USE
+
+
+def add_server_arguments(p: argparse.ArgumentParser, modes: Sequence[str],
+                         defaults: bool, old_rate: str, rate: float) -> None:
+    """The live view's server flags (docs/cli.md), shared by ``attitude-view`` and
+    ``attitude-log view``: ``--view``, ``--view-host``, ``--view-grpc-port``,
+    ``--view-web-port``, ``--view-memory-mb``, ``--view-rate-hz``, each with its old
+    spelling (``old_rate``: this tool's old name of the display rate, whose default is
+    ``rate`` [Hz]) for one release.
+    ``defaults``: give argparse the defaults (else None: the node's parameters decide)."""
+    from attitude_common.cli import add_renamed
+    from attitude_view.scene import MAX_DISPLAY_RATE_HZ
+
+    def d(value: Any) -> Any:
+        return value if defaults else None
+
+    add_renamed(p, "--view", "--mode", choices=tuple(modes), default=d("web"),
+                help="web: print the URL of the web viewer; native: a native window (needs "
+                "a display)" + ("; none: only the gRPC server" if "none" in modes else "")
+                + ("" if defaults else " (default web)"))
+    add_renamed(p, "--view-host", "--host", default=d(DEFAULT_HOST), metavar="HOST",
+                help="address both servers bind" + ("" if defaults else
+                                                    f" (default {DEFAULT_HOST})"))
+    add_renamed(p, "--view-grpc-port", "--grpc-port", type=int, default=d(DEFAULT_GRPC_PORT),
+                metavar="PORT", help="Rerun gRPC port" + ("" if defaults else
+                                                          f" (default {DEFAULT_GRPC_PORT})"))
+    add_renamed(p, "--view-web-port", "--web-port", type=int, default=d(DEFAULT_WEB_PORT),
+                metavar="PORT", help="web viewer port" + ("" if defaults else
+                                                          f" (default {DEFAULT_WEB_PORT})"))
+    add_renamed(p, "--view-memory-mb", "--memory-limit-mb", type=int,
+                default=d(DEFAULT_MEMORY_LIMIT_MB), metavar="MB",
+                help="history the gRPC server keeps for late viewers [MB]"
+                + ("" if defaults else f" (default {DEFAULT_MEMORY_LIMIT_MB})"))
+    add_renamed(p, "--view-rate-hz", old_rate, type=float, default=d(rate), metavar="HZ",
+                help=f"most updates per topic per second [Hz], at most "
+                f"{MAX_DISPLAY_RATE_HZ:g}" + ("" if defaults else f" (default {rate:g})"))
+
 
 def check_port_free(host: str, port: int, what: str) -> None:
     """ViewError naming ``what`` (a flag or parameter) if TCP ``port`` on ``host`` cannot
@@ -52,7 +100,7 @@ def check_port_free(host: str, port: int, what: str) -> None:
         try:
             s.bind((host, port))
         except OSError as exc:
-            raise ViewError(f"{what}: port {port} on {host} is in use or cannot be bound "
+            raise PortInUseError(f"{what}: port {port} on {host} is in use or cannot be bound "
                             f"({exc.strerror}); pick another port") from None
 
 

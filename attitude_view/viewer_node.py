@@ -27,8 +27,8 @@ launcher passes the scenario's; ``attitude-view --run DIR`` reads a run folder's
 ``config.yaml``; the plant node itself serves no parameter services to ask).
 
 Run: ``attitude-view`` (flags below) or ``python -m attitude_view.viewer_node --ros-args
--p web_port:=9090``. Exit 0 on SIGINT/SIGTERM, 2 for a bad parameter or a port in use (one
-line on stderr naming it), 1 on another failure.
+-p web_port:=9090``. Exit 0 on SIGINT/SIGTERM, 2 for a bad parameter, 11 for a port in use
+(one line on stderr naming it), 1 on another failure (docs/cli.md).
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from attitude_common import interfaces as itf
+from attitude_common.cli import add_renamed, comma_list, conventions
 from attitude_common.mrp import theta_from_inertia
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
 from attitude_common.shutdown import StopEvent, install_stop_handlers
@@ -56,6 +57,7 @@ from attitude_view.servers import (
     DEFAULT_WEB_PORT,
     MODES,
     ViewError,
+    add_server_arguments,
     start_rerun,
 )
 
@@ -285,10 +287,10 @@ def run(node: Node, config: ViewerConfig, stop: StopEvent) -> int:
 def _overrides(args: argparse.Namespace) -> list[str]:
     """The flags as ``-p name:=value`` ROS overrides."""
     out: list[str] = []
-    pairs = {"mode": args.mode, "source": args.source, "host": args.host,
-             "grpc_port": args.grpc_port,
-             "web_port": args.web_port, "display_rate_hz": args.rate,
-             "memory_limit_MB": args.memory_limit_mb}
+    pairs = {"mode": args.view, "source": args.view_source, "host": args.view_host,
+             "grpc_port": args.view_grpc_port,
+             "web_port": args.view_web_port, "display_rate_hz": args.view_rate_hz,
+             "memory_limit_MB": args.view_memory_mb}
     for name, value in pairs.items():
         if value is not None:
             out += ["-p", f"{name}:={value}"]
@@ -316,27 +318,29 @@ def inertia_of_run(run_dir: Path) -> list[float] | None:
         raise NodeConfigError(f"--run: {path}: no simulated plant's J_B ({exc})") from None
 
 
+def build_parser() -> argparse.ArgumentParser:
+    """``attitude-view``'s flags (each becomes a ``-p name:=value`` override)."""
+    p = argparse.ArgumentParser(
+        prog="attitude-view", description="Live Rerun view of a running attitude stack "
+        "(see docs/live_view.md). Any --ros-args -p name:=value override also works.")
+    add_server_arguments(p, MODES, defaults=False, old_rate="--rate",
+                         rate=sc.DEFAULT_DISPLAY_RATE_HZ)
+    add_renamed(p, "--view-source", "--source", choices=SOURCES,
+                help="recorder: the recorder's display feed; stack: the topics themselves; "
+                "auto (default): the feed when offered")
+    comma_list(p, "--topics", metavar="TOPIC",
+               help="topics to show, comma-separated (default: all of the view)")
+    p.add_argument("--run", type=Path, metavar="DIR", help="the run folder of the running "
+                   "stack: its config.yaml gives the simulated plant's true inertia (default: "
+                   "theta_hat is drawn without true values)")
+    return conventions(p)
+
+
 def parse_cli(argv: Sequence[str]) -> list[str]:
     """``attitude-view`` flags -> rclpy arguments (flags before ``--ros-args``)."""
     argv = list(argv)
     cut = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
-    p = argparse.ArgumentParser(
-        prog="attitude-view", description="Live Rerun view of a running attitude stack "
-        "(see docs/live_view.md). Any --ros-args -p name:=value override also works.")
-    p.add_argument("--mode", choices=MODES, help="web (default), native or none")
-    p.add_argument("--source", choices=SOURCES, help="recorder: the recorder's display "
-                   "feed; stack: the topics themselves; auto (default): the feed when offered")
-    p.add_argument("--host", help=f"bind address of both servers (default {DEFAULT_HOST})")
-    p.add_argument("--grpc-port", type=int, help=f"gRPC port (default {DEFAULT_GRPC_PORT})")
-    p.add_argument("--web-port", type=int, help=f"web page port (default {DEFAULT_WEB_PORT})")
-    p.add_argument("--rate", type=float, help=f"display rate [Hz], at most "
-                   f"{sc.MAX_DISPLAY_RATE_HZ:g} (default {sc.DEFAULT_DISPLAY_RATE_HZ:g})")
-    p.add_argument("--memory-limit-mb", type=int,
-                   help=f"gRPC history [MB] (default {DEFAULT_MEMORY_LIMIT_MB})")
-    p.add_argument("--topics", nargs="+", help="topics to show (default: all of the view)")
-    p.add_argument("--run", type=Path, help="the run folder of the running stack: its "
-                   "config.yaml gives the simulated plant's true inertia")
-    args = p.parse_args(argv[1:cut])
+    args = build_parser().parse_args(argv[1:cut])
     ros = argv[cut:]
     extra = _overrides(args)
     if extra:
@@ -361,7 +365,8 @@ def main(args: Sequence[str] | None = None) -> int:
 
     return run_configured_node(NODE_NAME, param_specs(), config_from_values, run, stop,
                                argv, failures=(ViewError,),
-                               failure_code=EXIT_BAD_PARAMETER, failure_prefix="")
+                               failure_code=EXIT_BAD_PARAMETER, failure_prefix="",
+                               prog="attitude-view")
 
 
 if __name__ == "__main__":

@@ -64,7 +64,8 @@ def run_stack(args: list[str], arm: str) -> tuple[Path, dict[str, dict[str, floa
     adds ``--view-source stack``); each process's CPU share [% of one core] over its
     lifetime and from STARTUP_S on, and its peak RSS [MiB] (``stack_bench.run_stack``)."""
     extra = [] if arm == "off" else [
-        "--view", "--view-grpc-port", str(free_port()), "--view-web-port", str(free_port())]
+        "--view", "--no-hold", "--view-grpc-port", str(free_port()),
+        "--view-web-port", str(free_port())]
     if arm == "stack":
         extra += ["--view-source", "stack"]
     return sb.run_stack(args, extra, name_of=_name, startup_s=STARTUP_S,

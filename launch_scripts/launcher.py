@@ -25,6 +25,7 @@ from typing import Any, TextIO
 import yaml
 
 from attitude_common import interfaces as itf
+from attitude_common.cli import Exit, add_renamed, conventions, node_failure_code, optional_values
 from attitude_common.process import stop_process
 from attitude_common.shutdown import stop_signals
 from attitude_log.display_feed import DEFAULT_VIEW_RATE_HZ, MAX_RATE_HZ
@@ -75,10 +76,11 @@ class ViewOptions:
         import socket
 
         if self.view is not None and not 0.0 < self.rate_hz <= MAX_RATE_HZ:
-            raise LaunchError(f"--view-rate: {self.rate_hz:g} Hz is not in "
-                              f"(0, {MAX_RATE_HZ:g}] Hz")
+            raise LaunchError(f"--view-rate-hz: {self.rate_hz:g} Hz is not in "
+                              f"(0, {MAX_RATE_HZ:g}] Hz", code=Exit.USAGE)
         if self.view is not None and self.memory_limit_mb < 1:
-            raise LaunchError(f"--view-memory-mb: {self.memory_limit_mb} MB is below 1 MB")
+            raise LaunchError(f"--view-memory-mb: {self.memory_limit_mb} MB is below 1 MB",
+                              code=Exit.USAGE)
         ports = []
         if self.view is not None:
             ports.append(("--view-grpc-port", self.grpc_port))
@@ -88,7 +90,7 @@ class ViewOptions:
             ports.append(("--foxglove", self.foxglove_port))
         for flag, port in ports:
             if not 1 <= port <= 65535:
-                raise LaunchError(f"{flag}: port {port} is not in 1..65535")
+                raise LaunchError(f"{flag}: port {port} is not in 1..65535", code=Exit.USAGE)
             host = "127.0.0.1" if flag == "--view-grpc-port" and self.view == "native" \
                 else self.host
             with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
@@ -97,7 +99,8 @@ class ViewOptions:
                     s.bind((host, port))
                 except OSError as exc:
                     raise LaunchError(f"{flag}: port {port} on {host} is in use or cannot "
-                                      f"be bound ({exc.strerror}); pick another port") from None
+                                      f"be bound ({exc.strerror}); pick another port",
+                                      code=Exit.PORT_IN_USE) from None
 
     def params(self, sc: Scenario) -> dict[str, dict[str, Any]]:
         """node -> parameters of the live view's processes."""
@@ -110,7 +113,8 @@ class ViewOptions:
             # the recorder's display feed when it runs: no extra reader on the loop's topics
             if self.source == "recorder" and not sc.record:
                 raise LaunchError("--view-source recorder: this scenario does not record "
-                                  "(record: false), so no recorder offers the display feed")
+                                  "(record: false), so no recorder offers the display feed",
+                                  code=Exit.USAGE)
             p["source"] = self.source or ("recorder" if sc.record else "stack")
             if sc.plant_kind != "hil":   # a simulated plant: theta_hat's true values
                 p["J_B"] = [float(x) for x in sc.nodes["plant"]["J_B"]]
@@ -137,7 +141,13 @@ class ViewOptions:
 
 
 class LaunchError(RuntimeError):
-    """A node failed or the stack could not be brought up; the message names the node."""
+    """A node failed or the stack could not be brought up; the message names the node.
+    ``code``: the launcher's exit code (docs/cli.md; a failed node's own code when the table
+    names its cause, ``cli.node_failure_code``)."""
+
+    def __init__(self, message: str, code: int = Exit.FAILED) -> None:
+        super().__init__(message)
+        self.code = int(code)
 
 
 @dataclass
@@ -151,6 +161,9 @@ class RunResult:
     link: dict[str, int] | None = None
     #: exit codes of the live view's processes (never the run's outcome)
     view_codes: dict[str, int] = field(default_factory=dict)
+    interrupted: bool = False   #: stopped by a signal (Ctrl-C) before the run was done
+    #: the live view, still serving after the run (``run(hold_view=True)``); None: stopped
+    held_view: Stack | None = None
 
 
 def plant_name(sc: Scenario) -> str:
@@ -369,6 +382,10 @@ class Stack:
                 p.wait()
         return {n: p.returncode for n, p in self.view_procs.items()}
 
+    def view_running(self) -> bool:
+        """Whether any process of the live view still runs."""
+        return any(p.poll() is None for p in self.view_procs.values())
+
     def failed(self) -> str | None:
         """The first node that exited non-zero, or a non-plant node that exited at all."""
         for node, p in self.procs.items():
@@ -579,7 +596,8 @@ def child_env() -> dict[str, str]:
 
 def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         quiet: bool = False, view: ViewOptions | None = None,
-        hosts: rmt.RunHooks | None = None, start_trigger: bool = False) -> RunResult:
+        hosts: rmt.RunHooks | None = None, start_trigger: bool = False,
+        hold_view: bool = False) -> RunResult:
     """Run one scenario end to end; raise LaunchError naming a node that failed.
 
     ``view``: the live view's processes, started first and stopped first; their ports are
@@ -588,7 +606,9 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
     every node here, discovery from the scenario or the environment.
     ``start_trigger``: once the stack is up, hold the start until a message on
     ``/stack/trigger`` (``TRIGGER``; one sent before counts too); the plant's
-    ``start_timeout_s`` (60 s by default) bounds the wait."""
+    ``start_timeout_s`` (60 s by default) bounds the wait.
+    ``hold_view``: a run that ended well leaves the live view's processes serving (they
+    hold the whole run's history); ``RunResult.held_view.stop_view()`` stops them."""
     view = view or ViewOptions()
     view.check_ports()
     run_dir = write_run_folder(sc, out)
@@ -600,14 +620,16 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
     progress = Progress(sc)
     t0 = time.monotonic()
     error: str | None = None
+    error_code = int(Exit.FAILED)
+    held = False
     codes: dict[str, int] = {}
     view_codes: dict[str, int] = {}
     with stop_signals() as stop:
         try:
             for node, params in view.params(sc).items():
                 stack.start_view(node, params)
-            for line in view.urls():
-                print(f"attitude-stack: {line}", file=sys.stderr, flush=True)
+            for line in view.urls():   # results: on stdout (docs/cli.md)
+                print(line, flush=True)
             hosts.attach(watch.node)
             for node in stack.nodes():
                 if not hosts.is_remote(node):
@@ -619,7 +641,8 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                 if (bad := stack.failed()) is not None:
                     raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
                                       f"during start-up; last lines of its log:\n"
-                                      f"{stack.tail(bad)}")
+                                      f"{stack.tail(bad)}",
+                                      node_failure_code(stack.procs[bad].returncode))
                 if time.monotonic() > deadline:
                     raise LaunchError(hosts.timeout_message(watch.node, match_timeout_s, missing)
                                       or f"the stack did not come up within "
@@ -634,7 +657,8 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                 if (bad := stack.failed()) is not None:
                     raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
                                       f"while waiting for {itf.TRIGGER.name}; last lines of "
-                                      f"its log:\n{stack.tail(bad)}")
+                                      f"its log:\n{stack.tail(bad)}",
+                                      node_failure_code(stack.procs[bad].returncode))
                 watch.spin(0.05)
             epoch_ns = 0 if sc.mode == "lockstep" else watch.node.get_clock().now().nanoseconds
             watch.send_start(epoch_ns)
@@ -648,7 +672,8 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                 if (bad := stack.failed()) is not None:
                     raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
                                       f"while running; last lines of its log:\n"
-                                      f"{stack.tail(bad)}")
+                                      f"{stack.tail(bad)}",
+                                      node_failure_code(stack.procs[bad].returncode))
                 watch.spin(0.1)
                 if not quiet:
                     progress.show(watch.last_state, link=watch.last_link)
@@ -662,12 +687,17 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                 progress.show(watch.last_state, final=True, link=watch.last_link)
             if plant.returncode not in (None, 0):
                 raise LaunchError(f"{plant_name(sc)} exited with code {plant.returncode}; last "
-                                  f"lines of its log:\n{stack.tail(plant_name(sc))}")
+                                  f"lines of its log:\n{stack.tail(plant_name(sc))}",
+                                  node_failure_code(plant.returncode))
         except LaunchError as exc:
-            error = str(exc)
+            error, error_code = str(exc), exc.code
         finally:
             hosts.ended(error)
-            view_codes = stack.stop_view()
+            # the live view outlives the nodes only to be held (hold_view), never on a
+            # failure or a stop
+            held = hold_view and error is None and not stop.is_set() and stack.view_running()
+            if not held:
+                view_codes = stack.stop_view()
             codes = stack.stop()
             hosts.finish(watch.spin, list(stack.procs))
             watch.close()
@@ -676,8 +706,11 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         node = next(iter(bad_codes))
         error = (f"{node} exited with code {bad_codes[node]} at shutdown; last lines of its "
                  f"log:\n{stack.tail(node)}")
+        error_code = node_failure_code(bad_codes[node])
     if error is not None:
-        raise LaunchError(error)
+        if held:
+            stack.stop_view()
+        raise LaunchError(error, error_code)
     if stop.is_set():
         print(f"attitude-stack: interrupted; stopped cleanly, log in {run_dir}", file=sys.stderr)
     # as of the last status (status_period_s of stamp time apart)
@@ -686,33 +719,51 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         else 0
     link = link_counts(watch.last_link) if watch.last_link is not None else None
     return RunResult(run_dir, codes, time.monotonic() - t0, samples, n_rejected, link,
-                     view_codes)
+                     view_codes, interrupted=stop.is_set(), held_view=stack if held else None)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="attitude-stack", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a scenario with every node in its own process")
+def _is_port(word: str) -> bool:
+    return word.isdigit()
+
+
+#: optional-value flags: they take the next word only when it is one of their values
+OPTIONAL_VALUES = {"--view": (lambda w: w in ("web", "native"), "web"),
+                   "--foxglove": (_is_port, "8765")}
+
+
+def add_run_parser(sub: Any) -> argparse.ArgumentParser:
+    """The ``run`` sub-command of attitude-stack."""
+    r = sub.add_parser("run", help="run a scenario with every node in its own process",
+                       description="Run a scenario with every node in its own process. "
+                       "Results (the live view's address, the run folder as the last "
+                       "line) go to stdout, progress and diagnostics to stderr.")
     r.add_argument("scenario", nargs="?", default="paper",
-                   help="scenario file or shipped scenario name (default: paper)")
-    r.add_argument("--mode", choices=("lockstep", "realtime"))
-    r.add_argument("--duration", type=float, help="run length [s]")
-    r.add_argument("--rate", type=float, help="sample and control rate [Hz]")
+                   help="scenario file or shipped scenario name (attitude-stack scenarios "
+                   "lists them)")
+    r.add_argument("--mode", choices=("lockstep", "realtime"),
+                   help="time mode (default: the scenario's, lockstep in the shipped ones)")
+    add_renamed(r, "--duration-s", "--duration", type=float, metavar="S",
+                help="run length [s] (default: the scenario's duration_s)")
+    add_renamed(r, "--rate-hz", "--rate", type=float, metavar="HZ",
+                help="sample and control rate [Hz] (default: the scenario's rate_hz)")
     r.add_argument("--out", type=Path, help="run folder (default runs/<UTC time>-<scenario>)")
     r.add_argument("--no-report", action="store_true", help="skip the report")
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.add_argument("--view", nargs="?", const="web", choices=("web", "native"),
-                   help="also run the live Rerun view: web (default; prints the URL) or "
-                   "native (needs a display); see docs/live_view.md")
+                   help="also run the live Rerun view: web (the value when none is given; "
+                   "prints the URL) or native (needs a display); default: no view; see "
+                   "docs/live_view.md")
+    r.add_argument("--no-hold", action="store_true",
+                   help="with --view or --foxglove: exit when the run ends instead of "
+                   "serving the view until Ctrl-C")
     r.add_argument("--view-host", default="127.0.0.1",
-                   help="address the live view's servers bind (default 127.0.0.1)")
-    r.add_argument("--view-grpc-port", type=int, default=9876,
-                   help="Rerun gRPC port of --view (default 9876)")
-    r.add_argument("--view-web-port", type=int, default=9090,
-                   help="web viewer port of --view web (default 9090)")
+                   help="address the live view's servers bind")
+    r.add_argument("--view-grpc-port", type=int, default=9876, metavar="PORT",
+                   help="Rerun gRPC port of --view")
+    r.add_argument("--view-web-port", type=int, default=9090, metavar="PORT",
+                   help="web viewer port of --view web")
     r.add_argument("--view-memory-mb", type=int, default=256, metavar="MB",
-                   help="history the --view gRPC server keeps for late viewers [MB] "
-                   "(default 256)")
+                   help="history the --view gRPC server keeps for late viewers [MB]")
     r.add_argument("--start-trigger", action="store_true",
                    help=f"bring the stack up, then start only once a message comes on "
                    f"{itf.TRIGGER.name} (std_msgs/Header, e.g. from a test harness or a "
@@ -720,49 +771,95 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--view-source", choices=("recorder", "stack"),
                    help="where --view reads: the recorder's display feed (default when the "
                    "run records: no extra reader on the loop's topics) or the stack's topics")
-    r.add_argument("--view-rate", type=float, default=DEFAULT_VIEW_RATE_HZ, metavar="HZ",
-                   help=f"most --view updates per topic per second, in (0, {MAX_RATE_HZ:g}] "
-                   f"(default {DEFAULT_VIEW_RATE_HZ:g}: "
-                   "on a 2-core host a lockstep run loses up to about the share of a core "
-                   "the viewer takes, 4 %% at 10 Hz; see docs/live_view.md)")
+    add_renamed(r, "--view-rate-hz", "--view-rate", type=float, default=DEFAULT_VIEW_RATE_HZ,
+                metavar="HZ", help=f"most --view updates per topic per second [Hz], in (0, "
+                f"{MAX_RATE_HZ:g}]; the cost of the view on a lockstep run: "
+                "docs/live_view.md")
     r.add_argument("--foxglove", nargs="?", const=8765, type=int, metavar="PORT",
-                   help="also serve the topics over the Foxglove WebSocket protocol "
-                   "(default port 8765)")
+                   help="also serve the topics over the Foxglove WebSocket protocol on PORT "
+                   "(8765 when none is given; default: no Foxglove server)")
     rmt.add_run_arguments(r)
+    return r
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """attitude-stack's command line (every sub-command)."""
+    from launch_scripts import inspect_stack
+
+    parser = argparse.ArgumentParser(prog="attitude-stack", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    add_run_parser(sub)
     rmt.add_node_parser(sub)
-    args = parser.parse_args(argv)
+    inspect_stack.add_parsers(sub)
+    return conventions(parser)
+
+
+def hold(result: RunResult) -> None:
+    """Serve the held live view until Ctrl-C (SIGINT) or SIGTERM, then stop it."""
+    stack = result.held_view
+    if stack is None:
+        return
+    print("attitude-stack: the run is over; the live view keeps serving it until Ctrl-C "
+          "(--no-hold: exit at once)", file=sys.stderr, flush=True)
+    try:
+        with stop_signals() as stop:
+            while not stop.wait(0.5) and stack.view_running():
+                pass
+    finally:
+        result.view_codes = stack.stop_view()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = optional_values(sys.argv[1:] if argv is None else argv, OPTIONAL_VALUES)
+    args = build_parser().parse_args(argv)
     if args.command == "node":
         return rmt.node_main(args)
+    if args.command != "run":
+        return int(args.func(args))
     try:
-        overrides = {"mode": args.mode, "duration_s": args.duration, "rate_hz": args.rate}
+        overrides = {"mode": args.mode, "duration_s": args.duration_s,
+                     "rate_hz": args.rate_hz}
         sc = load(args.scenario, overrides)
         if args.no_report:
             sc.report = False
         view = ViewOptions(args.view, args.view_host, args.view_grpc_port,
                            args.view_web_port, args.foxglove, args.view_memory_mb,
-                           args.view_source, args.view_rate)
+                           args.view_source, args.view_rate_hz)
         result = run(sc, args.out, quiet=args.quiet, view=view,
                      hosts=rmt.run_hooks(sc, args, overrides),
-                     start_trigger=args.start_trigger)
-    except (ScenarioError, LaunchError) as exc:
+                     start_trigger=args.start_trigger, hold_view=not args.no_hold)
+    except ScenarioError as exc:
         print(f"attitude-stack: {exc}", file=sys.stderr)
-        return 1
+        return Exit.USAGE
+    except LaunchError as exc:
+        print(f"attitude-stack: {exc}", file=sys.stderr)
+        return exc.code
+    if result.interrupted:
+        print(result.run_dir, flush=True)
+        return Exit.INTERRUPTED
     print(f"attitude-stack: run complete in {result.wall_s:.1f} s wall; "
           f"log {result.run_dir / 'bag'}", file=sys.stderr)
+    hil = sc.plant_kind == "hil"
+    print(f"attitude-stack: {rejection_summary(result.n_rejected, result.link, hil)} (as of "
+          f"the last status{' and link report' if hil else ''})", file=sys.stderr)
+    try:
+        if sc.report and sc.record:
+            from attitude_log.report import write_report
+
+            report_dir = write_report(result.run_dir / "bag", result.run_dir / "report")
+            print(f"attitude-stack: report {report_dir}", file=sys.stderr)
+        print(result.run_dir, flush=True)    # the result: the run folder, stdout's last line
+        hold(result)
+    except KeyboardInterrupt:   # between run()'s and hold()'s signal handling
+        if result.held_view is not None:
+            result.held_view.stop_view()
+        return Exit.INTERRUPTED
     for node, code in result.view_codes.items():
         if code not in (0, None):
             print(f"attitude-stack: the live view's {node} ended with code {code} (see "
                   f"{result.run_dir / 'logs' / (node + '.log')}); the run is unaffected",
                   file=sys.stderr)
-    hil = sc.plant_kind == "hil"
-    print(f"attitude-stack: {rejection_summary(result.n_rejected, result.link, hil)} (as of "
-          f"the last status{' and link report' if hil else ''})", file=sys.stderr)
-    if sc.report and sc.record:
-        from attitude_log.report import write_report
-
-        report_dir = write_report(result.run_dir / "bag", result.run_dir / "report")
-        print(f"attitude-stack: report {report_dir}", file=sys.stderr)
-    return 0
+    return Exit.OK
 
 
 if __name__ == "__main__":

@@ -39,6 +39,7 @@ from typing import Any
 
 import yaml
 
+from attitude_common.cli import Exit, add_renamed, conventions, node_failure_code
 from attitude_common.process import stop_process
 from attitude_common.shutdown import StopEvent, stop_signals
 from launch_scripts.scenario import Scenario, ScenarioError, load, resolve_path
@@ -50,9 +51,9 @@ RANGES = ("LOCALHOST", "SUBNET", "OFF", "SYSTEM_DEFAULT")
 DOMAIN_MAX = 232  # Fast DDS's default port mapping fits domain ids 0..232
 SESSION_TOPIC = "/stack/session"          # std_msgs/String, JSON: the launcher's run
 REMOTE_NODES_TOPIC = "/stack/remote_nodes"  # std_msgs/String, JSON: remote nodes' reports
-EXIT_NO_RUN = 4       # the run was not seen, or never started, within the timeout
-EXIT_REFUSED = 2      # the scenario here differs from the run's, or a bad argument
-EXIT_VANISHED = 6     # the run's launcher left the graph while running
+EXIT_NO_RUN = Exit.START_TIMEOUT       # the run was not seen, or never started, within the timeout
+EXIT_REFUSED = Exit.USAGE      # the scenario here differs from the run's, or a bad argument
+EXIT_VANISHED = Exit.LAUNCHER_GONE     # the run's launcher left the graph while running
 HOSTS_FILE = "hosts.yaml"
 
 
@@ -192,10 +193,13 @@ def add_discovery_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--discovery-range", type=str.upper, choices=RANGES,
                         help="ROS_AUTOMATIC_DISCOVERY_RANGE (default: scenario, environment, "
                              "else LOCALHOST)")
-    parser.add_argument("--static-peers", metavar="HOST[;HOST...]",
+    parser.add_argument("--static-peers", metavar="HOST[,HOST...]",
+                        type=lambda s: s.replace(",", ";"),
                         help="ROS_STATIC_PEERS: hosts to discover unicast (other subnets, no "
-                             "multicast)")
-    parser.add_argument("--domain-id", type=int, help=f"ROS_DOMAIN_ID (0-{DOMAIN_MAX})")
+                             "multicast); comma-separated (';' as in the variable also works; "
+                             "default: scenario, environment, else none)")
+    parser.add_argument("--domain-id", type=int, help=f"ROS_DOMAIN_ID (0-{DOMAIN_MAX}; default: "
+                        "scenario, environment, else 0)")
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
@@ -204,8 +208,8 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="NODE[,NODE...]",
                         help="nodes started on another host with attitude-stack node (the "
                              f"command is printed): {', '.join(REMOTE_CAPABLE)}")
-    parser.add_argument("--remote-timeout", type=float, default=120.0,
-                        help="wait this long for the remote nodes on the graph [s]")
+    add_renamed(parser, "--remote-timeout-s", "--remote-timeout", type=float, default=120.0,
+                metavar="S", help="wait this long for the remote nodes on the graph [s]")
     add_discovery_arguments(parser)
 
 
@@ -278,7 +282,8 @@ def node_command(node: str, sc: Scenario, scenario_arg: str, overrides: Mapping[
     except ScenarioError:
         shown = scenario_arg
     cmd = ["attitude-stack", "node", node, shown, "--run-id", run_id]
-    for flag, key in (("--mode", "mode"), ("--duration", "duration_s"), ("--rate", "rate_hz")):
+    for flag, key in (("--mode", "mode"), ("--duration-s", "duration_s"),
+                      ("--rate-hz", "rate_hz")):
         if overrides.get(key) is not None:
             cmd += [flag, f"{overrides[key]:g}" if isinstance(overrides[key], float)
                     else str(overrides[key])]
@@ -482,7 +487,7 @@ class RunHooks:
 def run_hooks(sc: Scenario, args: argparse.Namespace, overrides: Mapping[str, Any]) -> RunHooks:
     """RunHooks from ``attitude-stack run``'s arguments (ScenarioError naming a bad one)."""
     d = resolve_discovery(cli_discovery(args), getattr(sc, "discovery", None))
-    return RunHooks(sc, d, args.remote, args.scenario, overrides, args.remote_timeout)
+    return RunHooks(sc, d, args.remote, args.scenario, overrides, args.remote_timeout_s)
 
 
 # -- the other host's side: attitude-stack node -------------------------------------------------
@@ -563,7 +568,7 @@ class Supervisor:
                 return EXIT_NO_RUN
             self.spin(0.1)
         if stop.is_set():
-            return 0
+            return Exit.INTERRUPTED
         assert self.session is not None
         want = (self.session.get("params_sha256") or {}).get(self.node_name)
         if want != self.digest:
@@ -604,10 +609,11 @@ class Supervisor:
         while code is None:
             if stop.is_set():
                 self.log("interrupted")
+                code = Exit.INTERRUPTED
                 break
             if (rc := self.proc.poll()) is not None:
                 self.log(f"{self.node_name} exited with code {rc} before the run ended")
-                code = rc or 1
+                code = node_failure_code(rc)
                 break
             state = self.state()
             if state == "ended":
@@ -682,12 +688,12 @@ def node_main(args: argparse.Namespace) -> int:
         if args.node not in REMOTE_CAPABLE:
             raise ScenarioError(f"NODE: {args.node!r} cannot run on another host (possible: "
                                 f"{', '.join(REMOTE_CAPABLE)})")
-        for key in ("timeout", "vanish_timeout"):
+        for key in ("timeout_s", "vanish_timeout_s"):
             v = getattr(args, key)
             if not (v > 0 and v < 1e6):
                 raise ScenarioError(f"--{key.replace('_', '-')}: must be > 0 [s], got {v}")
-        sc = load(args.scenario, {"mode": args.mode, "duration_s": args.duration,
-                                  "rate_hz": args.rate})
+        sc = load(args.scenario, {"mode": args.mode, "duration_s": args.duration_s,
+                                  "rate_hz": args.rate_hz})
         d = resolve_discovery(cli_discovery(args), getattr(sc, "discovery", None))
         if args.run_id is not None and not re.fullmatch(r"[A-Za-z0-9._:-]{1,200}", args.run_id):
             raise ScenarioError(f"--run-id: {args.run_id!r} has characters other than "
@@ -705,7 +711,8 @@ def node_main(args: argparse.Namespace) -> int:
     if not d.static_peers:
         os.environ.pop("ROS_STATIC_PEERS", None)
     with stop_signals() as stop:
-        sup = Supervisor(args.node, sc, args.run_id, out, env, args.timeout, args.vanish_timeout)
+        sup = Supervisor(args.node, sc, args.run_id, out, env, args.timeout_s,
+                         args.vanish_timeout_s)
         try:
             code = sup.run(stop)
         finally:
@@ -719,18 +726,22 @@ def add_node_parser(sub: Any) -> None:
     n = sub.add_parser("node", help="run one node of a run on this host (the launcher runs "
                                     "with --remote NODE on another)")
     n.add_argument("node", help=f"node to run here: {', '.join(REMOTE_CAPABLE)}")
-    n.add_argument("scenario", help="the run's scenario file or shipped scenario name")
+    n.add_argument("scenario", help="the run's scenario file or shipped scenario name (the "
+                   "launcher prints the whole command)")
     n.add_argument("--run-id", help="the run to join (the launcher prints it); default: the "
                                     "first run announced on this domain")
     n.add_argument("--out", type=Path, help="local folder for the node's log and parameters "
                                             "(default runs/<run id>-<node>)")
-    n.add_argument("--mode", choices=("lockstep", "realtime"))
-    n.add_argument("--duration", type=float, help="run length [s]")
-    n.add_argument("--rate", type=float, help="sample and control rate [Hz]")
-    n.add_argument("--timeout", type=float, default=120.0,
-                   help="wait this long for the run to be announced and to start [s]")
-    n.add_argument("--vanish-timeout", type=float, default=10.0,
-                   help="stop after the run's launcher left the graph this long [s]")
+    n.add_argument("--mode", choices=("lockstep", "realtime"),
+                   help="time mode (default: the scenario's)")
+    add_renamed(n, "--duration-s", "--duration", type=float, metavar="S",
+                help="run length [s] (default: the scenario's duration_s)")
+    add_renamed(n, "--rate-hz", "--rate", type=float, metavar="HZ",
+                help="sample and control rate [Hz] (default: the scenario's rate_hz)")
+    add_renamed(n, "--timeout-s", "--timeout", type=float, default=120.0, metavar="S",
+                help="wait this long for the run to be announced and to start [s]")
+    add_renamed(n, "--vanish-timeout-s", "--vanish-timeout", type=float, default=10.0,
+                metavar="S", help="stop after the run's launcher left the graph this long [s]")
     add_discovery_arguments(n)
 
 
@@ -739,7 +750,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="attitude-stack")
     sub = parser.add_subparsers(dest="command", required=True)
     add_node_parser(sub)
-    return node_main(parser.parse_args(argv))
+    return node_main(conventions(parser).parse_args(argv))
 
 
 if __name__ == "__main__":

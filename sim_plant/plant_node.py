@@ -36,6 +36,7 @@ from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.cli import Exit
 from attitude_common.lockstep import AnswerWait, ClockTicks
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.ros_util import (
@@ -52,7 +53,7 @@ from sim_plant.loop import LoopExecutive, LoopParams
 from sim_plant.node_params import PLANT_PARAMS, plant_params
 from sim_plant.plant import RigidBodyPlant
 
-EXIT_RECORDER_TIMEOUT = 5
+EXIT_RECORDER_TIMEOUT = Exit.RECORDER_TIMEOUT
 
 PARAMS = PLANT_PARAMS  # declared by this node (specs: sim_plant.node_params)
 
@@ -303,7 +304,8 @@ class PlantNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(PlantNode, "plant_node", args, spin=lambda node: node.spin())
+    return run_node(PlantNode, "plant_node", args, spin=lambda node: node.spin(),
+                    ros_name="plant", specs=PARAMS, summary=__doc__ or "")
 
 
 if __name__ == "__main__":

@@ -192,7 +192,7 @@ def test_tls_cluster_killed_worker_every_trial_exactly_once(tmp_path: Path,
     no_cert = subprocess.run(cli("run", str(camp), "--out", str(tmp_path / "x"), "--scheduler",
                                  address, "--quiet"), cwd=REPO, capture_output=True, text=True,
                              timeout=60, check=False)
-    assert no_cert.returncode == 1 and "--tls-ca" in no_cert.stderr
+    assert no_cert.returncode == 2 and "--tls-ca" in no_cert.stderr   # usage
     assert not (tmp_path / "x").exists()
     wait_for("two workers", lambda: n_workers(address, sec) == 2)
     # w2 paused: the batches the scheduler hands it wait, so the run cannot end before w1

@@ -111,13 +111,13 @@ def run_of(tmp_path_factory: pytest.TempPathFactory,
             duration = OUTAGE_DURATION_S
         run = tmp / name
         if lockstep:
-            run_stack(domain_env_factory(), run, *args, "--duration", str(duration),
+            run_stack(domain_env_factory(), run, *args, "--duration-s", str(duration),
                       "--no-report", timeout_s=duration * 20 + 120)
         else:
             lock = Path(tempfile.gettempdir()) / "attitude_stack_hil_realtime.lock"
             with open(lock, "w") as handle:
                 fcntl.flock(handle, fcntl.LOCK_EX)  # one realtime stack at a time
-                run_stack(domain_env_factory(), run, *args, "--duration", str(duration),
+                run_stack(domain_env_factory(), run, *args, "--duration-s", str(duration),
                           "--no-report", timeout_s=duration + 180)
         RUNS[name] = run
         return run

@@ -348,7 +348,7 @@ def test_device_mode_contradicting_the_bridge_exits_5(
             dev.seq += 1
             probe.spin(0.05)
         out, _ = proc.communicate(timeout=10)
-        assert proc.returncode == 5, out
+        assert proc.returncode == 7, out   # Exit.DEVICE_MODE (docs/cli.md)
         assert name in out and "Traceback" not in out, out
         assert not probe.attitude
     finally:

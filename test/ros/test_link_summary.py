@@ -31,7 +31,7 @@ def test_hil_summary_counts_the_link_rejections(
     scenario.write_text(yaml.safe_dump(raw))
     run = tmp_path / "run"
     proc = run_stack(domain_env_factory(), run, str(scenario), "--mode", "lockstep",
-                     "--duration", str(DURATION_S), timeout_s=DURATION_S * 20 + 120)
+                     "--duration-s", str(DURATION_S), timeout_s=DURATION_S * 20 + 120)
     health = messages(run / "bag", itf.LINK_HEALTH.name)
     assert health, "no LinkHealth recorded"
     last = health[-1]

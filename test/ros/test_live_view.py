@@ -295,7 +295,7 @@ def test_viewer_names_an_unknown_topic_and_a_port_in_use(ros_env: dict[str, str]
         busy = subprocess.run([*base, "-p", f"web_port:={port}", "-p",
                                f"grpc_port:={free_port()}"], env=ros_env,
                               capture_output=True, text=True, timeout=60, check=False)
-    assert busy.returncode == 2
+    assert busy.returncode == 11   # a port in use (docs/cli.md)
     assert f"web_port: port {port} on 127.0.0.1 is in use" in busy.stderr
 
 
@@ -309,10 +309,10 @@ def test_launcher_names_the_flag_of_a_port_in_use(ros_env: dict[str, str],
         for flags, named in ((["--view", "--view-web-port", str(port)], "--view-web-port"),
                              (["--foxglove", str(port)], "--foxglove")):
             proc = subprocess.run(
-                [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration",
+                [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration-s",
                  "1", "--out", str(out), "--quiet", *flags], env=ros_env, capture_output=True,
                 text=True, timeout=60, check=False)
-            assert proc.returncode == 1
+            assert proc.returncode == 11   # a port in use, as the viewer's (docs/cli.md)
             assert f"{named}: port {port} on 127.0.0.1 is in use" in proc.stderr
             assert not out.exists()          # refused before the run started
 
@@ -325,7 +325,7 @@ def test_a_killed_viewer_never_fails_the_run_nor_touches_its_log(
 
     out, log = tmp_path / "run", tmp_path / "launcher.log"
     duration_s = 20.0   # lockstep: 1.5-4 s of wall time here; the kill comes ~0.2 s in
-    cmd = [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration",
+    cmd = [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration-s",
            str(duration_s),
            "--no-report", "--out", str(out), "--view", "--view-grpc-port", str(free_port()),
            "--view-web-port", str(free_port())]
@@ -486,7 +486,7 @@ def test_live_view_in_a_real_browser(ros_env: dict[str, str], tmp_path: Path) ->
 
     log = tmp_path / "launcher.log"
     cmd = [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--mode",
-           "realtime", "--duration", "25", "--no-report", "--out", str(tmp_path / "run"),
+           "realtime", "--duration-s", "25", "--no-report", "--out", str(tmp_path / "run"),
            "--view", "--view-grpc-port", str(free_port()), "--view-web-port", str(free_port())]
     with process(cmd, ros_env, log) as launcher:
         url = wait_for_line(log, r"live view: (http://\S+)", launcher).group(1)
@@ -494,7 +494,7 @@ def test_live_view_in_a_real_browser(ros_env: dict[str, str], tmp_path: Path) ->
         with chromium(tmp_path / "profile") as devtools:
             seen = asyncio.run(watch_in_browser(devtools, url, tmp_path))
         launcher.send_signal(signal.SIGINT)      # enough seen: stop the run cleanly
-        assert launcher.wait(timeout=60) == 0, log.read_text()
+        assert launcher.wait(timeout=60) == 130, log.read_text()   # interrupted
     for entity in VIEW_ENTITIES:
         assert seen["second"][entity] > seen["first"][entity], (entity, seen)
     assert b"3D" in seen["state"]                           # the 3D view's class

@@ -53,7 +53,7 @@ def recorded_numbers(bag: Path) -> dict[str, np.ndarray]:
 def test_lockstep_numbers_are_pinned(scenario: str, ros_env: dict[str, str],
                                      tmp_path: Path) -> None:
     out = tmp_path / scenario
-    run_stack(ros_env, out, scenario, "--mode", "lockstep", "--duration", str(DURATION_S),
+    run_stack(ros_env, out, scenario, "--mode", "lockstep", "--duration-s", str(DURATION_S),
               "--no-report")
     got = recorded_numbers(out / "bag")
     n = round(DURATION_S * 100) + 1

@@ -38,7 +38,7 @@ DURATION_S = 6.0
 def lockstep_run(tmp_path_factory: pytest.TempPathFactory,
                  domain_env_factory: Callable[[], dict[str, str]]) -> Path:
     out = tmp_path_factory.mktemp("log") / "run"
-    run_stack(domain_env_factory(), out, "paper", "--duration", str(DURATION_S), "--no-report")
+    run_stack(domain_env_factory(), out, "paper", "--duration-s", str(DURATION_S), "--no-report")
     return out
 
 
@@ -141,8 +141,8 @@ def test_play_into_a_fresh_controller_reproduces_its_torques(
         time.sleep(0.5)
         proc = subprocess.run(
             [sys.executable, "-m", "attitude_log.cli", "play", str(lockstep_run),
-             "--topics", itf.REFERENCE.name, itf.ATTITUDE.name, "--rate", "4",
-             "--wait-for-subscribers", "30"], env=ros_env, capture_output=True, text=True,
+             "--topics", itf.REFERENCE.name, itf.ATTITUDE.name, "--speed", "4",
+             "--wait-for-subscribers-s", "30"], env=ros_env, capture_output=True, text=True,
             timeout=120, check=False)
         assert proc.returncode == 0, proc.stderr
         recorded = [m.data for m in read_bag(lockstep_run / "bag",
@@ -247,7 +247,7 @@ def test_play_of_one_mcap_file_plays_that_file_only(
         proc = subprocess.run(
             [sys.executable, "-m", "attitude_log.cli", "play", str(loose_mcap),
              "--topics", itf.ATTITUDE.name, "--remap", "/attitude:=/single_attitude",
-             "--rate", "4", "--wait-for-subscribers", "30"],
+             "--speed", "4", "--wait-for-subscribers-s", "30"],
             env=ros_env, capture_output=True, text=True, timeout=120, check=False)
         assert proc.returncode == 0, proc.stderr
         assert f"{len(recorded)} messages on 1 topics" in proc.stderr, proc.stderr

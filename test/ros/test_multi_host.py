@@ -177,13 +177,13 @@ def test_lockstep_across_hosts_records_the_single_host_numbers(
     a, b = hosts
     single = tmp_path / "single"
     single_run = subprocess.Popen(
-        [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration", "2",
+        [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration-s", "2",
          "--out", str(single), "--quiet", "--no-report"], env=domain_env_factory(),
         stderr=subprocess.PIPE, text=True)
     out = tmp_path / "across"
-    proc, lines = start_launcher(a, ros_env, "paper", "--duration", "2", "--out", str(out),
+    proc, lines = start_launcher(a, ros_env, "paper", "--duration-s", "2", "--out", str(out),
                                  "--no-report", "--quiet", "--static-peers", b.address,
-                                 "--remote", "controller", "--remote-timeout", "60")
+                                 "--remote", "controller", "--remote-timeout-s", "60")
     cmd = printed_command(lines, "controller")
     assert cmd[cmd.index("--static-peers") + 1] == a.address  # A's address on the link
     assert cmd[cmd.index("--discovery-range") + 1] == "LOCALHOST"
@@ -251,7 +251,7 @@ def test_realtime_link_cut(hosts: tuple[Host, Host], ros_env: dict[str, str],
     out = tmp_path / "run"
     proc, lines = start_launcher(a, ros_env, str(scenario), "--out", str(out),
                                  "--discovery-range", "SUBNET", "--remote", "controller",
-                                 "--remote-timeout", "60")
+                                 "--remote-timeout-s", "60")
     cmd = printed_command(lines, "controller")
     node = b.popen([*cmd, "--out", str(tmp_path / "remote")], ros_env,
                    stderr=subprocess.PIPE, text=True)
@@ -343,11 +343,11 @@ def test_missing_remote_node_times_out_naming_it(hosts: tuple[Host, Host],
     the node gives up too; neither leaves a process behind."""
     a, b = hosts
     out = tmp_path / "run"
-    proc, lines = start_launcher(a, ros_env, "paper", "--duration", "2", "--out", str(out),
+    proc, lines = start_launcher(a, ros_env, "paper", "--duration-s", "2", "--out", str(out),
                                  "--quiet", "--no-report", "--discovery-range", "SUBNET",
-                                 "--remote", "controller", "--remote-timeout", "4")
+                                 "--remote", "controller", "--remote-timeout-s", "4")
     cmd = printed_command(lines, "controller")
-    local_only = [*cmd[:cmd.index("--discovery-range")], "--timeout", "6"]
+    local_only = [*cmd[:cmd.index("--discovery-range")], "--timeout-s", "6"]
     node = b.popen([*local_only, "--out", str(tmp_path / "remote")],
                    dict(ros_env, ROS_AUTOMATIC_DISCOVERY_RANGE=""), stderr=subprocess.PIPE,
                    text=True)

@@ -193,7 +193,7 @@ def test_bad_input_into_running_stack_is_rejected_and_counted(
     out = tmp_path / "run"
     result: dict[str, object] = {}
     runner = threading.Thread(target=lambda: result.setdefault(
-        "proc", run_stack(ros_env, out, "paper", "--duration", str(DURATION_S), "--no-report",
+        "proc", run_stack(ros_env, out, "paper", "--duration-s", str(DURATION_S), "--no-report",
                           "--start-trigger", check=False)))
     runner.start()
     context = rclpy.Context()

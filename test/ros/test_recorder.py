@@ -626,7 +626,7 @@ def test_sigkill_of_a_running_stacks_recorder_under_load_loses_nothing_older_tha
     out = tmp_path / "run"
     launcher = subprocess.Popen(
         [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--mode", mode,
-         "--duration", "120", "--out", str(out), "--no-report", "--quiet"], env=ros_env,
+         "--duration-s", "120", "--out", str(out), "--no-report", "--quiet"], env=ros_env,
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     witness = None
     try:

@@ -44,7 +44,7 @@ def paper_runs(tmp_path_factory: pytest.TempPathFactory,
     runs = []
     for _ in range(2):
         out = tmp_path_factory.mktemp("paper") / "run"
-        run_stack(domain_env_factory(), out, "paper", "--duration", str(DURATION_S),
+        run_stack(domain_env_factory(), out, "paper", "--duration-s", str(DURATION_S),
                   "--no-report")
         runs.append(out)
     return runs[0], runs[1]
@@ -183,7 +183,7 @@ def test_bad_scenario_rejected_before_any_process(tmp_path: Path, content: dict,
     scenario.write_text(yaml.safe_dump(content))
     proc = run_stack(dict(os.environ), tmp_path / "run", str(scenario), check=False,
                      timeout_s=60)
-    assert proc.returncode == 1
+    assert proc.returncode == 2   # a bad scenario: usage (docs/cli.md)
     assert key in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "run").exists(), "a process started / a folder was written"
@@ -217,7 +217,7 @@ def test_realtime_run_tracks(ros_env: dict[str, str], tmp_path: Path) -> None:
     benchmark measures); here we check that the stack works in this mode.
     """
     out = tmp_path / "rt"
-    run_stack(ros_env, out, "paper", "--mode", "realtime", "--duration", "6", "--no-report",
+    run_stack(ros_env, out, "paper", "--mode", "realtime", "--duration-s", "6", "--no-report",
               timeout_s=180)
     states = messages(out / "bag", itf.CONTROLLER_STATE.name)
     assert len(states) >= 0.6 * 600, len(states)
@@ -241,7 +241,7 @@ def test_ctrl_c_stops_cleanly_with_a_complete_log(ros_env: dict[str, str],
 
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "launch_scripts.launcher", "run", "paper",
-                             "--duration", "600", "--out", str(out), "--no-report"],
+                             "--duration-s", "600", "--out", str(out), "--no-report"],
                             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     deadline = time.monotonic() + 60
@@ -252,8 +252,9 @@ def test_ctrl_c_stops_cleanly_with_a_complete_log(ros_env: dict[str, str],
     time.sleep(2.0)
     proc.send_signal(signal.SIGINT)
     _out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 0, err
-    assert "interrupted; stopped cleanly" in err
+    assert proc.returncode == 130, err   # interrupted (docs/cli.md), not "run complete"
+    assert "interrupted; stopped cleanly" in err and "run complete" not in err
+    assert _out.strip() == str(out)      # the run folder, on stdout
     info = read_metadata(out / "bag")  # finalized: metadata.yaml written at close
     counts = {t["topic_metadata"]["name"]: t["message_count"]
               for t in info["topics_with_message_count"]}

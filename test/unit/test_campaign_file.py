@@ -117,11 +117,11 @@ def test_cli_refuses_a_bad_file_before_any_trial(tmp_path: Path,
     bad = write(tmp_path, with_(**{"disp:plant.J_B": {"inertia": {
         "principal": [[50, 60], [1, 2], [1, 2]]}}}))
     out = tmp_path / "results"
-    assert cli.main(["run", str(bad), "--out", str(out), "--quiet"]) == 1
+    assert cli.main(["run", str(bad), "--out", str(out), "--quiet"]) == 2  # usage
     err = capsys.readouterr().err
     assert "plant.J_B" in err and "triangle" in err
     assert not out.exists()  # no folder, no cluster, no trial
-    assert cli.main(["run", "no_such_campaign", "--out", str(out)]) == 1
+    assert cli.main(["run", "no_such_campaign", "--out", str(out)]) == 2
     assert "no shipped campaign" in capsys.readouterr().err
 
 

@@ -72,7 +72,7 @@ def test_remote_nodes_and_the_printed_command() -> None:
     cmd = shlex.split(remote.node_command("controller", sc, "paper", {"duration_s": 2.0},
                                           "run-7", d))
     assert cmd == ["attitude-stack", "node", "controller", "paper", "--run-id", "run-7",
-                   "--duration", "2", "--domain-id", "9", "--discovery-range", "LOCALHOST",
+                   "--duration-s", "2", "--domain-id", "9", "--discovery-range", "LOCALHOST",
                    "--static-peers", "127.0.0.1"]  # this host's address towards the peer
 
 
