@@ -247,7 +247,9 @@ def cmd_params(args: argparse.Namespace) -> int:
     _join(args)
     with graph_node(args.discovery_wait_s) as node:
         values = parameters(node, args.node, args.names, args.timeout_s)
-    print(yaml.safe_dump(values, sort_keys=False, default_flow_style=None).rstrip())
+    for name, value in values.items():   # one "name: value" line each (YAML)
+        text = yaml.safe_dump(value, default_flow_style=True, width=2**30)
+        print(f"{name}: {text.split(chr(10) + '...')[0].strip()}")
     return Exit.OK
 
 
