@@ -2,6 +2,8 @@
 # desired frame D w.r.t. the inertial frame N. The controller needs all four (eqs. 26-30).
 #
 # header.stamp    the time t at which q_d and its derivatives are evaluated
+# header.frame_id the frame the desired attitude is given against: the reference node's
+#                 frame_id parameter, default "inertial" (N)
 std_msgs/Header header
 
 geometry_msgs/Vector3 q_d          # MRP [dimensionless]

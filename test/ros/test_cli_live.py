@@ -2,7 +2,8 @@
 printed URL answering after the run until Ctrl-C, with stdout carrying the URL and the run
 folder; ``attitude-stack topics / echo / params`` see a running stack with no ros2cli.
 
-~45 s for the view (30 s of it the wait the issue asks for), ~40 s for the inspection."""
+~45 s for the view (30 s of it the wait the issue asks for), ~40 s for the inspection, ~12 s
+for the lockstep timeout."""
 
 from __future__ import annotations
 
@@ -110,3 +111,44 @@ def test_topics_echo_and_params_of_a_running_stack(ros_env: dict[str, str],
             if launcher.poll() is None:
                 launcher.kill()
                 launcher.wait()
+
+
+def test_an_unanswered_lockstep_sample_fails_the_run_with_exit_3(ros_env: dict[str, str],
+                                                                 tmp_path: Path) -> None:
+    """docs/qos.md and docs/cli.md: a controller that stops answering (SIGSTOP) makes the
+    plant exit 3 after lockstep_timeout_s, and the launcher passes that code on. ~15 s."""
+    import psutil
+    import yaml
+
+    scenario = tmp_path / "stall.yaml"
+    scenario.write_text(yaml.safe_dump({"name": "stall", "plant": {"lockstep_timeout_s": 2.0}}))
+    out = tmp_path / "run"
+    with open(tmp_path / "launcher.log", "w", encoding="utf-8") as log:
+        launcher = subprocess.Popen([*LAUNCHER, "run", str(scenario), "--duration-s", "600",
+                                     "--no-report", "--quiet", "--out", str(out)],
+                                    env=ros_env, stdout=log, stderr=subprocess.STDOUT, text=True)
+        controller = None
+        try:
+            plant_log = out / "logs" / "plant.log"
+            end = time.monotonic() + 90
+            while not (plant_log.exists() and "plant started" in plant_log.read_text()):
+                assert launcher.poll() is None and time.monotonic() < end
+                time.sleep(0.1)
+            controller = next(p for p in psutil.Process(launcher.pid).children()
+                              if "attitude_ctrl.controller_node" in " ".join(p.cmdline()))
+            controller.suspend()
+            end = time.monotonic() + 60
+            while "lockstep_timeout_s" not in plant_log.read_text():   # the plant gave up
+                assert time.monotonic() < end, plant_log.read_text()
+                time.sleep(0.1)
+            controller.resume()        # so that it stops on the launcher's SIGINT at once
+            code = launcher.wait(timeout=60)
+        finally:
+            if controller is not None and controller.is_running():
+                controller.resume()
+            if launcher.poll() is None:
+                launcher.kill()
+                launcher.wait()
+    text = (tmp_path / "launcher.log").read_text()
+    assert code == 3, text
+    assert "plant exited with code 3" in text, text
