@@ -24,7 +24,7 @@ the native viewer instead (needs a display).
 
 Where the plant is simulated, theta_hat is drawn with the true values from ``J_B`` (the
 launcher passes the scenario's; ``attitude-view --run DIR`` reads a run folder's
-``config.yaml``; the plant node itself serves no parameter services to ask).
+``config.yaml``, so the viewer needs no service call to the plant).
 
 Run: ``attitude-view`` (flags below) or ``python -m attitude_view.viewer_node --ros-args
 -p web_port:=9090``. Exit 0 on SIGINT/SIGTERM, 2 for a bad parameter, 11 for a port in use
