@@ -740,12 +740,7 @@ def add_run_parser(sub: Any) -> argparse.ArgumentParser:
     r.add_argument("scenario", nargs="?", default="paper",
                    help="scenario file or shipped scenario name (attitude-stack scenarios "
                    "lists them)")
-    r.add_argument("--mode", choices=("lockstep", "realtime"),
-                   help="time mode (default: the scenario's, lockstep in the shipped ones)")
-    add_renamed(r, "--duration-s", "--duration", type=float, metavar="S",
-                help="run length [s] (default: the scenario's duration_s)")
-    add_renamed(r, "--rate-hz", "--rate", type=float, metavar="HZ",
-                help="sample and control rate [Hz] (default: the scenario's rate_hz)")
+    rmt.add_override_arguments(r)
     r.add_argument("--out", type=Path, help="run folder (default runs/<UTC time>-<scenario>)")
     r.add_argument("--no-report", action="store_true", help="skip the report")
     r.add_argument("--quiet", action="store_true", help="no progress output")

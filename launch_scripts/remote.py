@@ -721,6 +721,18 @@ def node_main(args: argparse.Namespace) -> int:
     return code
 
 
+def add_override_arguments(parser: argparse.ArgumentParser) -> None:
+    """--mode, --duration-s, --rate-hz: the scenario's run-level keys overridden (``run`` and
+    ``node``; the old --duration and --rate still work for one release)."""
+    parser.add_argument("--mode", choices=("lockstep", "realtime"),
+                        help="time mode (default: the scenario's, lockstep in the shipped "
+                        "ones)")
+    add_renamed(parser, "--duration-s", "--duration", type=float, metavar="S",
+                help="run length [s] (default: the scenario's duration_s)")
+    add_renamed(parser, "--rate-hz", "--rate", type=float, metavar="HZ",
+                help="sample and control rate [Hz] (default: the scenario's rate_hz)")
+
+
 def add_node_parser(sub: Any) -> None:
     """The ``node`` sub-command of attitude-stack."""
     n = sub.add_parser("node", help="run one node of a run on this host (the launcher runs "
@@ -732,12 +744,7 @@ def add_node_parser(sub: Any) -> None:
                                     "first run announced on this domain")
     n.add_argument("--out", type=Path, help="local folder for the node's log and parameters "
                                             "(default runs/<run id>-<node>)")
-    n.add_argument("--mode", choices=("lockstep", "realtime"),
-                   help="time mode (default: the scenario's)")
-    add_renamed(n, "--duration-s", "--duration", type=float, metavar="S",
-                help="run length [s] (default: the scenario's duration_s)")
-    add_renamed(n, "--rate-hz", "--rate", type=float, metavar="HZ",
-                help="sample and control rate [Hz] (default: the scenario's rate_hz)")
+    add_override_arguments(n)
     add_renamed(n, "--timeout-s", "--timeout", type=float, default=120.0, metavar="S",
                 help="wait this long for the run to be announced and to start [s]")
     add_renamed(n, "--vanish-timeout-s", "--vanish-timeout", type=float, default=10.0,
