@@ -18,7 +18,7 @@ scene logs at most ``display_rate_hz`` samples per topic per second. Only ``/sta
 (one transient-local message: the run's epoch) is reliable.
 
 The data go to a Rerun gRPC server on ``host`` (127.0.0.1 unless opened) that keeps
-``memory_limit_MB`` of history for late viewers, and the web viewer is served on the same
+``memory_limit_mb`` of history for late viewers, and the web viewer is served on the same
 host (``attitude_view.servers``); the URL is printed on stdout. ``mode:=native`` spawns
 the native viewer instead (needs a display).
 
@@ -109,9 +109,12 @@ def param_specs() -> tuple[ParamSpec, ...]:
                   "(0: any free port)", "-", low=0, high=65535),
         ParamSpec("web_port", DEFAULT_WEB_PORT, "TCP port of the web viewer page", "-",
                   low=1, high=65535),
-        ParamSpec("memory_limit_MB", DEFAULT_MEMORY_LIMIT_MB, "history the gRPC server keeps "
+        ParamSpec("memory_limit_mb", DEFAULT_MEMORY_LIMIT_MB, "history the gRPC server keeps "
                   "for viewers that connect late; the oldest data is dropped beyond it", "MB",
                   low=1, high=1 << 20),
+        ParamSpec("memory_limit_MB", 0, "deprecated spelling of memory_limit_mb, read for "
+                  "one more release (a warning says so); 0: not given", "MB", low=0,
+                  high=1 << 20),
         ParamSpec("queue_depth", 1, "history of each best-effort subscription; 1 keeps only "
                   "the newest sample (what a display needs)", "messages", low=1, high=10000),
         ParamSpec("source", "auto", "where the samples come from: recorder = the recorder's "
@@ -123,6 +126,17 @@ def param_specs() -> tuple[ParamSpec, ...]:
                   "beside theta_hat; all zero: not known (attitude-stack passes the "
                   "scenario's; attitude-view --run DIR reads DIR/config.yaml)", "kg*m^2"),
     )
+
+
+def memory_limit_mb(values: Mapping[str, Any]) -> int:
+    """``memory_limit_mb``, or the deprecated ``memory_limit_MB`` when that was given (with a
+    warning on stderr, as the renamed flags of docs/cli.md)."""
+    old = int(values.get("memory_limit_MB", 0))
+    if old:
+        print("viewer: parameter memory_limit_MB is deprecated and goes in the next release; "
+              "use memory_limit_mb", file=sys.stderr, flush=True)
+        return old
+    return int(values["memory_limit_mb"])
 
 
 def config_from_values(values: Mapping[str, Any]) -> ViewerConfig:
@@ -154,7 +168,7 @@ def config_from_values(values: Mapping[str, Any]) -> ViewerConfig:
         theta = tuple(float(x) for x in theta_from_inertia(np.array(J).reshape(3, 3)))
     return ViewerConfig(topics=topics, display_rate_hz=rate, mode=mode, host=host,
                         grpc_port=int(values["grpc_port"]), web_port=int(values["web_port"]),
-                        memory_limit_mb=int(values["memory_limit_MB"]),
+                        memory_limit_mb=memory_limit_mb(values),
                         queue_depth=int(values["queue_depth"]), theta_true=theta,
                         source=source)
 
@@ -290,7 +304,7 @@ def _overrides(args: argparse.Namespace) -> list[str]:
     pairs = {"mode": args.view, "source": args.view_source, "host": args.view_host,
              "grpc_port": args.view_grpc_port,
              "web_port": args.view_web_port, "display_rate_hz": args.view_rate_hz,
-             "memory_limit_MB": args.view_memory_mb}
+             "memory_limit_mb": args.view_memory_mb}
     for name, value in pairs.items():
         if value is not None:
             out += ["-p", f"{name}:={value}"]

@@ -108,7 +108,7 @@ class ViewOptions:
         if self.view is not None:
             p: dict[str, Any] = {"mode": self.view, "host": self.host,
                                  "grpc_port": self.grpc_port, "web_port": self.web_port,
-                                 "memory_limit_MB": self.memory_limit_mb,
+                                 "memory_limit_mb": self.memory_limit_mb,
                                  "display_rate_hz": float(self.rate_hz)}
             # the recorder's display feed when it runs: no extra reader on the loop's topics
             if self.source == "recorder" and not sc.record:

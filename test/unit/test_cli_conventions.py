@@ -221,3 +221,13 @@ def test_a_node_answers_help_without_starting(name: str, ros_name: str, param: s
     assert f"ROS node name: {ros_name} " in proc.stdout
     assert f"\n  {param} = " in proc.stdout, proc.stdout
     assert "ready" not in proc.stdout + proc.stderr
+
+
+def test_the_viewer_parameter_memory_limit_mb_keeps_its_old_spelling(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from attitude_view.viewer_node import memory_limit_mb
+
+    assert memory_limit_mb({"memory_limit_mb": 100, "memory_limit_MB": 0}) == 100
+    assert capsys.readouterr().err == ""
+    assert memory_limit_mb({"memory_limit_mb": 100, "memory_limit_MB": 64}) == 64
+    assert "memory_limit_MB is deprecated" in capsys.readouterr().err
