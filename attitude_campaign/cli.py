@@ -72,6 +72,7 @@ def _finish(summary: Any, args: argparse.Namespace) -> int:
     if s.interrupted:
         print(f"{PROG}: interrupted; the manifest is complete up to here. Continue with:\n"
               f"  {PROG} resume {s.folder}", file=sys.stderr)
+        print(s.folder)
         return Exit.INTERRUPTED
     if not args.no_report:
         from attitude_campaign.report import write_report

@@ -231,3 +231,20 @@ def test_the_viewer_parameter_memory_limit_mb_keeps_its_old_spelling(
     assert capsys.readouterr().err == ""
     assert memory_limit_mb({"memory_limit_mb": 100, "memory_limit_MB": 64}) == 64
     assert "memory_limit_MB is deprecated" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("counts", "interrupted", "code"), [
+    ({"ok": 3, "diverged": 1, "failed": 0}, False, Exit.OK),       # diverged is a result
+    ({"ok": 3, "diverged": 0, "failed": 1}, False, Exit.TRIALS_FAILED),
+    ({"ok": 1, "diverged": 0, "failed": 1}, True, Exit.INTERRUPTED),
+])
+def test_a_campaign_with_failed_trials_exits_non_zero(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], counts: dict[str, int],
+        interrupted: bool, code: Exit) -> None:
+    from attitude_campaign import cli as campaign_cli
+    from attitude_campaign.runner import RunSummary
+
+    summary = RunSummary(tmp_path, sum(counts.values()), sum(counts.values()), counts, 0, 1.0,
+                         interrupted=interrupted, workers=1)
+    assert campaign_cli._finish(summary, argparse.Namespace(no_report=True)) == code
+    assert capsys.readouterr().out == f"{tmp_path}\n"   # the folder: stdout, alone
