@@ -505,13 +505,14 @@ def _main(argv: list[str] | None, stop: StopEvent, emus: list[Emulator]) -> int:
           f"{'lockstep' if a.lockstep else 'realtime'}, {a.mrp_set} MRP set, "
           f"faults latency {a.latency_ms:g} ms "
           f"jitter {a.jitter_ms:g} ms loss {a.loss:g} dup {a.duplicate:g} corrupt "
-          f"{a.corrupt:g} outage {a.outage_s:g} s at {a.outage_at_s:g} s", flush=True)
+          f"{a.corrupt:g} outage {a.outage_s:g} s at {a.outage_at_s:g} s", file=sys.stderr,
+          flush=True)
     try:
         emu.run()
     finally:
         link.close()
         stats = emu.stats.as_dict()
-        print(f"hw-emulator: stopped; {json.dumps(stats)}", flush=True)
+        print(f"hw-emulator: stopped; {json.dumps(stats)}", file=sys.stderr, flush=True)
         if a.stats_json:
             Path(a.stats_json).write_text(json.dumps(stats, indent=2) + "\n", encoding="utf-8")
         if a.rtt_log and emu.rtt_log is not None:
