@@ -62,7 +62,7 @@ def scenario(folder: Path, recorder: dict[str, Any]) -> Path:
 def run_once(scenario_file: Path, out: Path, duration_s: float) -> dict[str, Any]:
     """One launcher run; the recorder's CPU time [s] (its last sample before it exits)."""
     proc = subprocess.Popen([sys.executable, "-m", "launch_scripts.launcher", "run",
-                             str(scenario_file), "--duration", str(duration_s), "--out",
+                             str(scenario_file), "--duration-s", str(duration_s), "--out",
                              str(out), "--quiet", "--no-report"], env=_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     launcher = psutil.Process(proc.pid)

@@ -82,7 +82,7 @@ def run_stack(ns_a: str, ns_b: str | None, domain: int, args: list[str]) -> Path
     cmd = [sys.executable, "-m", "launch_scripts.launcher", "run", *args, "--out", str(out),
            "--quiet", "--no-report"]
     if ns_b is not None:
-        cmd += ["--remote", "controller", "--discovery-range", "SUBNET", "--remote-timeout", "60"]
+        cmd += ["--remote", "controller", "--discovery-range", "SUBNET", "--remote-timeout-s", "60"]
     launcher = subprocess.Popen(["ip", "netns", "exec", ns_a, *cmd], env=env, cwd=ROOT,
                                 stderr=subprocess.PIPE, text=True)
     node = None
@@ -111,7 +111,7 @@ def run_stack(ns_a: str, ns_b: str | None, domain: int, args: list[str]) -> Path
 
 def lockstep(ns_a: str, ns_b: str | None, domain: int, duration_s: float) -> dict[str, Any]:
     """Samples per wall second of a 100 Hz lockstep run (``stack_bench.lockstep_rate``)."""
-    out = run_stack(ns_a, ns_b, domain, ["paper", "--duration", str(duration_s)])
+    out = run_stack(ns_a, ns_b, domain, ["paper", "--duration-s", str(duration_s)])
     return lockstep_rate(out, duration_s)
 
 
@@ -119,8 +119,8 @@ def realtime(ns_a: str, ns_b: str | None, domain: int, duration_s: float) -> dic
     """A 100 Hz realtime run; latency attitude -> torque and its split by host stalls."""
     probes = _start_probes(duration_s + 120.0)
     try:
-        out = run_stack(ns_a, ns_b, domain, ["paper", "--mode", "realtime", "--rate", "100",
-                                             "--duration", str(duration_s)])
+        out = run_stack(ns_a, ns_b, domain, ["paper", "--mode", "realtime", "--rate-hz", "100",
+                                             "--duration-s", str(duration_s)])
     finally:
         stalls, fifo = _stop_probes(probes)
     from rclpy.serialization import deserialize_message

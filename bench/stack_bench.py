@@ -165,7 +165,7 @@ def lockstep_rate(out: Path, duration_s: float,
 
 
 def lockstep(duration_s: float) -> dict[str, Any]:
-    out, per = run_stack(["paper", "--duration", str(duration_s)])
+    out, per = run_stack(["paper", "--duration-s", str(duration_s)])
     return {**lockstep_rate(out, duration_s), "processes": per}
 
 
@@ -208,8 +208,8 @@ def realtime(rate_hz: float, duration_s: float, sched_priority: int = 0) -> dict
     probes = _start_probes(duration_s + 120.0)
     try:
         scenario = fifo_scenario(sched_priority) if sched_priority else "paper"
-        out, per = run_stack([scenario, "--mode", "realtime", "--rate", str(rate_hz),
-                              "--duration", str(duration_s)])
+        out, per = run_stack([scenario, "--mode", "realtime", "--rate-hz", str(rate_hz),
+                              "--duration-s", str(duration_s)])
     finally:
         stalls, fifo = _stop_probes(probes)
     bag = out / "bag"

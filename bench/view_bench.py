@@ -79,7 +79,7 @@ def lockstep(duration_s: float, arm: str) -> dict[str, Any]:
     """Samples per wall second of the paper scenario in lockstep (plant log times), and the
     loop nodes' CPU per sample [us] between the plant's "started" and "complete" lines
     (less sensitive to a busy host than throughput: it counts work, not waiting)."""
-    out, per = run_stack(["paper", "--duration", str(duration_s)], arm)
+    out, per = run_stack(["paper", "--duration-s", str(duration_s)], arm)
     t0, t1 = window = sb.plant_window(out)
     rate = sb.lockstep_rate(out, duration_s, window)
     loop_cpu_s = sum(sb.cpu_between(per[n]["series"], t0, t1) for n in LOOP_NODES if n in per)
@@ -93,7 +93,7 @@ def realtime(duration_s: float, arm: str) -> dict[str, Any]:
     """One realtime 100 Hz run: latency percentiles (all, and outside host stalls)."""
     probes = _start_probes(duration_s + 120.0)
     try:
-        out, per = run_stack(["paper", "--mode", "realtime", "--rate", "100", "--duration",
+        out, per = run_stack(["paper", "--mode", "realtime", "--rate-hz", "100", "--duration-s",
                               str(duration_s)], arm)
         for row in per.values():
             row.pop("series", None)

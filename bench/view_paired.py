@@ -59,10 +59,10 @@ from attitude_view.servers import free_port
 from bench import stack_bench as sb
 
 RESULTS = Path(__file__).parent / "results"
-ARMS = {"feed": ["--source", "recorder"],
-        "feed10": ["--source", "recorder", "--rate", "10"],
-        "feed30": ["--source", "recorder", "--rate", "30"],
-        "stack": ["--source", "stack"]}
+ARMS = {"feed": ["--view-source", "recorder"],
+        "feed10": ["--view-source", "recorder", "--view-rate-hz", "10"],
+        "feed30": ["--view-source", "recorder", "--view-rate-hz", "30"],
+        "stack": ["--view-source", "stack"]}
 #: a command the arm's viewer runs under (scheduling classes tried on it)
 PREFIX = {"feed_idle": ["chrt", "--idle", "0"], "feed_nice": ["nice", "-n", "19"]}
 ARMS.update({"feed_idle": ARMS["feed"], "feed_nice": ARMS["feed"], "burn": []})
@@ -163,8 +163,8 @@ def _start_viewer(arm: str, out: Path, env: dict[str, str]) -> subprocess.Popen:
     if arm == "burn":
         return subprocess.Popen([sys.executable, *BURN], env=env)
     return subprocess.Popen(
-        [*PREFIX.get(arm, []), sys.executable, "-m", "attitude_view.viewer_node", "--mode",
-         "web", "--grpc-port", str(free_port()), "--web-port", str(free_port()),
+        [*PREFIX.get(arm, []), sys.executable, "-m", "attitude_view.viewer_node", "--view",
+         "web", "--view-grpc-port", str(free_port()), "--view-web-port", str(free_port()),
          "--run", str(out), *ARMS[arm]],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
@@ -192,7 +192,7 @@ def paired(arms: list[str], cycles: int, on_s: float, off_s: float, settle_s: fl
     out = tmp / "run"
     env = sb._env()
     launcher = subprocess.Popen(
-        [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration",
+        [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration-s",
          "100000", "--out", str(out), "--quiet", "--no-report"],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     windows: list[_Window] = []
