@@ -278,9 +278,9 @@ def main(argv: list[str] | None = None) -> int:
     except (CampaignError, ValueError) as exc:   # the file or the command line: usage
         print(f"{PROG}: {exc}", file=sys.stderr)
         return Exit.USAGE
-    except RunnerError as exc:
+    except RunnerError as exc:   # RunnerUsageError: contradictory cluster options
         print(f"{PROG}: {exc}", file=sys.stderr)
-        return Exit.FAILED
+        return int(getattr(exc, "exit_code", Exit.FAILED))
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return Exit.INTERRUPTED

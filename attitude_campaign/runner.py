@@ -59,6 +59,12 @@ class RunnerError(RuntimeError):
     """The campaign could not be run (cluster, folder); the message says what."""
 
 
+class RunnerUsageError(RunnerError):
+    """The cluster options contradict each other (a command-line error: exit 2)."""
+
+    exit_code = 2   # attitude_common.cli.Exit.USAGE
+
+
 # -- worker side ---------------------------------------------------------------------------
 
 @functools.lru_cache(maxsize=8)
@@ -323,15 +329,17 @@ def check_cluster_args(workers: int | None, scheduler: str | None, security: Any
         raise RunnerError(f"--workers: expected >= 1, got {workers}")
     if scheduler is not None:
         if workers is not None:
-            raise RunnerError("--workers: only for the embedded cluster, not with --scheduler")
+            raise RunnerUsageError("--workers: only for the embedded cluster, not with "
+                                   "--scheduler")
         if not scheduler.startswith(("tcp://", "tls://")):
-            raise RunnerError(f"--scheduler: expected tcp://HOST:PORT or tls://HOST:PORT, got "
-                              f"{scheduler!r}")
+            raise RunnerUsageError(f"--scheduler: expected tcp://HOST:PORT or tls://HOST:PORT, "
+                                   f"got {scheduler!r}")
         if scheduler.startswith("tls://") and security is None:
-            raise RunnerError("--scheduler tls://...: needs --tls-ca, --tls-cert and --tls-key")
+            raise RunnerUsageError("--scheduler tls://...: needs --tls-ca, --tls-cert and "
+                                   "--tls-key")
         if scheduler.startswith("tcp://") and security is not None:
-            raise RunnerError("--tls-ca/--tls-cert/--tls-key: the scheduler address must be "
-                              "tls://")
+            raise RunnerUsageError("--tls-ca/--tls-cert/--tls-key: the scheduler address must "
+                                   "be tls://")
 
 
 @contextmanager
