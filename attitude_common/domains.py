@@ -325,16 +325,18 @@ class JoinArgumentError(ValueError):
     """A bad --run, --domain-id or --discovery-range; the message names the flag."""
 
 
-def add_join_arguments(parser: Any, what: str = "the stack") -> None:
+def add_join_arguments(parser: Any, what: str = "the stack", run: bool = True) -> None:
     """``--run DIR``, ``--domain-id N`` and ``--discovery-range R`` on a tool that joins a
     running stack's graph (``attitude-view``, ``attitude-log play``): ``join_from_args``
-    applies them."""
-    parser.add_argument("--run", type=Path, metavar="DIR",
-                        help=f"join {what} of this run folder: its {RUN_DISCOVERY_FILE} "
-                             f"gives the domain and discovery settings (default: the "
-                             f"environment's ROS_DOMAIN_ID, else 0)")
+    applies them. ``run`` False: the tool defines ``--run`` itself (saying more of it)."""
+    if run:
+        parser.add_argument("--run", type=Path, metavar="DIR",
+                            help=f"join {what} of this run folder: its {RUN_DISCOVERY_FILE} "
+                                 f"gives the domain and discovery settings (default: the "
+                                 f"environment's ROS_DOMAIN_ID, else 0)")
     parser.add_argument("--domain-id", type=int, metavar="N",
-                        help=f"ROS_DOMAIN_ID (0-{DOMAIN_MAX}); over --run and the environment")
+                        help=f"ROS_DOMAIN_ID (0-{DOMAIN_MAX}); over --run and the environment "
+                             f"(default: none)")
     parser.add_argument("--discovery-range", type=str.upper, choices=RANGES,
                         help="ROS_AUTOMATIC_DISCOVERY_RANGE; over --run and the environment "
                              "(default LOCALHOST)")

@@ -18,17 +18,17 @@ scene logs at most ``display_rate_hz`` samples per topic per second. Only ``/sta
 (one transient-local message: the run's epoch) is reliable.
 
 The data go to a Rerun gRPC server on ``host`` (127.0.0.1 unless opened) that keeps
-``memory_limit_MB`` of history for late viewers, and the web viewer is served on the same
+``memory_limit_mb`` of history for late viewers, and the web viewer is served on the same
 host (``attitude_view.servers``); the URL is printed on stdout. ``mode:=native`` spawns
 the native viewer instead (needs a display).
 
 Where the plant is simulated, theta_hat is drawn with the true values from ``J_B`` (the
 launcher passes the scenario's; ``attitude-view --run DIR`` reads a run folder's
-``config.yaml``; the plant node itself serves no parameter services to ask).
+``config.yaml``, so the viewer needs no service call to the plant).
 
 Run: ``attitude-view`` (flags below) or ``python -m attitude_view.viewer_node --ros-args
--p web_port:=9090``. Exit 0 on SIGINT/SIGTERM, 2 for a bad parameter or a port in use (one
-line on stderr naming it), 1 on another failure.
+-p web_port:=9090``. Exit 0 on SIGINT/SIGTERM, 2 for a bad parameter, 11 for a port in use
+(one line on stderr naming it), 1 on another failure (docs/cli.md).
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from attitude_common import interfaces as itf
+from attitude_common.cli import add_renamed, comma_list, conventions
 from attitude_common.mrp import theta_from_inertia
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
 from attitude_common.shutdown import StopEvent, install_stop_handlers
@@ -56,6 +57,7 @@ from attitude_view.servers import (
     DEFAULT_WEB_PORT,
     MODES,
     ViewError,
+    add_server_arguments,
     start_rerun,
 )
 
@@ -107,9 +109,12 @@ def param_specs() -> tuple[ParamSpec, ...]:
                   "(0: any free port)", "-", low=0, high=65535),
         ParamSpec("web_port", DEFAULT_WEB_PORT, "TCP port of the web viewer page", "-",
                   low=1, high=65535),
-        ParamSpec("memory_limit_MB", DEFAULT_MEMORY_LIMIT_MB, "history the gRPC server keeps "
+        ParamSpec("memory_limit_mb", DEFAULT_MEMORY_LIMIT_MB, "history the gRPC server keeps "
                   "for viewers that connect late; the oldest data is dropped beyond it", "MB",
                   low=1, high=1 << 20),
+        ParamSpec("memory_limit_MB", 0, "deprecated spelling of memory_limit_mb, read for "
+                  "one more release (a warning says so); 0: not given", "MB", low=0,
+                  high=1 << 20),
         ParamSpec("queue_depth", 1, "history of each best-effort subscription; 1 keeps only "
                   "the newest sample (what a display needs)", "messages", low=1, high=10000),
         ParamSpec("source", "auto", "where the samples come from: recorder = the recorder's "
@@ -121,6 +126,17 @@ def param_specs() -> tuple[ParamSpec, ...]:
                   "beside theta_hat; all zero: not known (attitude-stack passes the "
                   "scenario's; attitude-view --run DIR reads DIR/config.yaml)", "kg*m^2"),
     )
+
+
+def memory_limit_mb(values: Mapping[str, Any]) -> int:
+    """``memory_limit_mb``, or the deprecated ``memory_limit_MB`` when that was given (with a
+    warning on stderr, as the renamed flags of docs/cli.md)."""
+    old = int(values.get("memory_limit_MB", 0))
+    if old:
+        print("viewer: parameter memory_limit_MB is deprecated and goes in the next release; "
+              "use memory_limit_mb", file=sys.stderr, flush=True)
+        return old
+    return int(values["memory_limit_mb"])
 
 
 def config_from_values(values: Mapping[str, Any]) -> ViewerConfig:
@@ -152,7 +168,7 @@ def config_from_values(values: Mapping[str, Any]) -> ViewerConfig:
         theta = tuple(float(x) for x in theta_from_inertia(np.array(J).reshape(3, 3)))
     return ViewerConfig(topics=topics, display_rate_hz=rate, mode=mode, host=host,
                         grpc_port=int(values["grpc_port"]), web_port=int(values["web_port"]),
-                        memory_limit_mb=int(values["memory_limit_MB"]),
+                        memory_limit_mb=memory_limit_mb(values),
                         queue_depth=int(values["queue_depth"]), theta_true=theta,
                         source=source)
 
@@ -285,10 +301,10 @@ def run(node: Node, config: ViewerConfig, stop: StopEvent) -> int:
 def _overrides(args: argparse.Namespace) -> list[str]:
     """The flags as ``-p name:=value`` ROS overrides."""
     out: list[str] = []
-    pairs = {"mode": args.mode, "source": args.source, "host": args.host,
-             "grpc_port": args.grpc_port,
-             "web_port": args.web_port, "display_rate_hz": args.rate,
-             "memory_limit_MB": args.memory_limit_mb}
+    pairs = {"mode": args.view, "source": args.view_source, "host": args.view_host,
+             "grpc_port": args.view_grpc_port,
+             "web_port": args.view_web_port, "display_rate_hz": args.view_rate_hz,
+             "memory_limit_mb": args.view_memory_mb}
     for name, value in pairs.items():
         if value is not None:
             out += ["-p", f"{name}:={value}"]
@@ -316,28 +332,35 @@ def inertia_of_run(run_dir: Path) -> list[float] | None:
         raise NodeConfigError(f"--run: {path}: no simulated plant's J_B ({exc})") from None
 
 
+def build_parser() -> argparse.ArgumentParser:
+    """``attitude-view``'s flags (each becomes a ``-p name:=value`` override)."""
+    p = argparse.ArgumentParser(
+        prog="attitude-view", description="Live Rerun view of a running attitude stack "
+        "(see docs/live_view.md). Any --ros-args -p name:=value override also works.")
+    add_server_arguments(p, MODES, defaults=False, old_rate="--rate",
+                         rate=sc.DEFAULT_DISPLAY_RATE_HZ)
+    add_renamed(p, "--view-source", "--source", choices=SOURCES,
+                help="recorder: the recorder's display feed; stack: the topics themselves; "
+                "auto (default): the feed when offered")
+    comma_list(p, "--topics", metavar="TOPIC",
+               help="topics to show, comma-separated (default: all of the view)")
+    p.add_argument("--run", type=Path, metavar="DIR", help="the run folder of the running "
+                   "stack: the view joins its domain (discovery.yaml) and its config.yaml gives "
+                   "the simulated plant's true inertia (default: the environment's domain; "
+                   "theta_hat is drawn without true values)")
+    from attitude_common.domains import add_join_arguments
+
+    add_join_arguments(p, "the running stack", run=False)
+    return conventions(p)
+
+
 def parse_cli(argv: Sequence[str]) -> list[str]:
     """``attitude-view`` flags -> rclpy arguments (flags before ``--ros-args``)."""
     argv = list(argv)
     cut = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
-    p = argparse.ArgumentParser(
-        prog="attitude-view", description="Live Rerun view of a running attitude stack "
-        "(see docs/live_view.md). Any --ros-args -p name:=value override also works.")
-    p.add_argument("--mode", choices=MODES, help="web (default), native or none")
-    p.add_argument("--source", choices=SOURCES, help="recorder: the recorder's display "
-                   "feed; stack: the topics themselves; auto (default): the feed when offered")
-    p.add_argument("--host", help=f"bind address of both servers (default {DEFAULT_HOST})")
-    p.add_argument("--grpc-port", type=int, help=f"gRPC port (default {DEFAULT_GRPC_PORT})")
-    p.add_argument("--web-port", type=int, help=f"web page port (default {DEFAULT_WEB_PORT})")
-    p.add_argument("--rate", type=float, help=f"display rate [Hz], at most "
-                   f"{sc.MAX_DISPLAY_RATE_HZ:g} (default {sc.DEFAULT_DISPLAY_RATE_HZ:g})")
-    p.add_argument("--memory-limit-mb", type=int,
-                   help=f"gRPC history [MB] (default {DEFAULT_MEMORY_LIMIT_MB})")
-    p.add_argument("--topics", nargs="+", help="topics to show (default: all of the view)")
-    from attitude_common.domains import JoinArgumentError, add_join_arguments, join_from_args
+    args = build_parser().parse_args(argv[1:cut])
+    from attitude_common.domains import JoinArgumentError, join_from_args
 
-    add_join_arguments(p, "the running stack")
-    args = p.parse_args(argv[1:cut])
     try:  # the run's domain (its discovery.yaml) and the flags over it, before rclpy starts
         join_from_args(args)
     except JoinArgumentError as exc:
@@ -366,7 +389,8 @@ def main(args: Sequence[str] | None = None) -> int:
 
     return run_configured_node(NODE_NAME, param_specs(), config_from_values, run, stop,
                                argv, failures=(ViewError,),
-                               failure_code=EXIT_BAD_PARAMETER, failure_prefix="")
+                               failure_code=EXIT_BAD_PARAMETER, failure_prefix="",
+                               prog="attitude-view")
 
 
 if __name__ == "__main__":

@@ -64,7 +64,8 @@ def run_stack(args: list[str], arm: str) -> tuple[Path, dict[str, dict[str, floa
     adds ``--view-source stack``); each process's CPU share [% of one core] over its
     lifetime and from STARTUP_S on, and its peak RSS [MiB] (``stack_bench.run_stack``)."""
     extra = [] if arm == "off" else [
-        "--view", "--view-grpc-port", str(free_port()), "--view-web-port", str(free_port())]
+        "--view", "--no-hold", "--view-grpc-port", str(free_port()),
+        "--view-web-port", str(free_port())]
     if arm == "stack":
         extra += ["--view-source", "stack"]
     return sb.run_stack(args, extra, name_of=_name, startup_s=STARTUP_S,
@@ -78,7 +79,7 @@ def lockstep(duration_s: float, arm: str) -> dict[str, Any]:
     """Samples per wall second of the paper scenario in lockstep (plant log times), and the
     loop nodes' CPU per sample [us] between the plant's "started" and "complete" lines
     (less sensitive to a busy host than throughput: it counts work, not waiting)."""
-    out, per = run_stack(["paper", "--duration", str(duration_s)], arm)
+    out, per = run_stack(["paper", "--duration-s", str(duration_s)], arm)
     t0, t1 = window = sb.plant_window(out)
     rate = sb.lockstep_rate(out, duration_s, window)
     loop_cpu_s = sum(sb.cpu_between(per[n]["series"], t0, t1) for n in LOOP_NODES if n in per)
@@ -92,7 +93,7 @@ def realtime(duration_s: float, arm: str) -> dict[str, Any]:
     """One realtime 100 Hz run: latency percentiles (all, and outside host stalls)."""
     probes = _start_probes(duration_s + 120.0)
     try:
-        out, per = run_stack(["paper", "--mode", "realtime", "--rate", "100", "--duration",
+        out, per = run_stack(["paper", "--mode", "realtime", "--rate-hz", "100", "--duration-s",
                               str(duration_s)], arm)
         for row in per.values():
             row.pop("series", None)

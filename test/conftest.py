@@ -7,8 +7,15 @@ from collections.abc import Callable, Iterator
 from contextlib import ExitStack
 
 import pytest
+from hypothesis import settings
 
 from attitude_common.dds_domain import acquire_domain
+
+# No hypothesis deadline anywhere: a property test's verdict must not depend on how busy the
+# machine is (test_cdr's reference round trip took 430 ms of a 200 ms deadline beside two
+# other test sessions and failed). Tests still set their own max_examples.
+settings.register_profile("attitude_stack", deadline=None)
+settings.load_profile("attitude_stack")
 
 
 def ros_environment(domain: int) -> dict[str, str]:

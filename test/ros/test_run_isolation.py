@@ -244,6 +244,6 @@ def test_a_second_stack_on_the_domain_is_refused_naming_it(
     finally:
         other.terminate()
         other.wait(timeout=20)
-    assert proc.returncode != 0
+    assert proc.returncode == 12  # DOMAIN_IN_USE (docs/cli.md)
     assert (f"another stack is on ROS_DOMAIN_ID {ros_env['ROS_DOMAIN_ID']}: the graph "
             f"shows 'controller' more than once") in proc.stderr, proc.stderr
