@@ -200,6 +200,7 @@ def parameters(node: Any, target: str, names: Sequence[str], timeout_s: float) -
 # -- command line ---------------------------------------------------------------------------------
 def _join(args: argparse.Namespace) -> None:
     """Take the discovery settings of ``args`` into this process's environment."""
+    rmt.discovery_from_run(args)
     d = rmt.resolve_discovery(rmt.cli_discovery(args), None)
     os.environ.update(rmt.node_env(d))
     if not d.static_peers:
@@ -278,6 +279,7 @@ def add_parsers(sub: Any) -> None:
         p.add_argument("--discovery-wait-s", type=float, default=2.0, metavar="S",
                        help="time given to discovery before looking at the graph [s]")
         rmt.add_discovery_arguments(p)
+        rmt.add_run_folder_argument(p, "look at the stack")
         return p
 
     t = live("topics", "list the topics of a running stack with their types, publishers "

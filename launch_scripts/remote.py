@@ -196,6 +196,33 @@ def resolve_discovery(cli: Mapping[str, Any] | None = None,
     return d
 
 
+def add_run_folder_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--run DIR``: a running stack's run folder on this host (``discovery_from_run``)."""
+    parser.add_argument("--run", type=Path, metavar="DIR",
+                        help=f"{what} of this run folder on this host: its "
+                             f"{domains.RUN_DISCOVERY_FILE} gives the domain and discovery "
+                             f"settings the flags do not (default: none)")
+
+
+def discovery_from_run(args: argparse.Namespace) -> domains.RunDiscovery | None:
+    """Fill ``args``' discovery flags that were not given from ``--run DIR``'s
+    discovery.yaml; the run's settings (None without --run); ScenarioError naming --run
+    for a folder without a readable one."""
+    if getattr(args, "run", None) is None:
+        return None
+    try:
+        joined = domains.read_run_discovery(args.run)
+    except domains.RunDiscoveryError as exc:
+        raise ScenarioError(f"--run: {exc}") from None
+    env = joined.env
+    for flag, value in (("domain_id", int(env["ROS_DOMAIN_ID"])),
+                        ("discovery_range", env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or None),
+                        ("static_peers", env.get("ROS_STATIC_PEERS") or None)):
+        if getattr(args, flag) is None:
+            setattr(args, flag, value)
+    return joined
+
+
 def add_discovery_arguments(parser: argparse.ArgumentParser) -> None:
     """--discovery-range, --static-peers, --domain-id (shared by ``run`` and ``node``)."""
     parser.add_argument("--discovery-range", type=str.upper, choices=RANGES,
@@ -740,19 +767,8 @@ def node_main(args: argparse.Namespace) -> int:
                 raise ScenarioError(f"--{key.replace('_', '-')}: must be > 0 [s], got {v}")
         sc = load(args.scenario, {"mode": args.mode, "duration_s": args.duration_s,
                                   "rate_hz": args.rate_hz})
-        if args.run is not None:  # a run on this host: its id and discovery from its folder
-            try:
-                joined = domains.read_run_discovery(args.run)
-            except domains.RunDiscoveryError as exc:
-                raise ScenarioError(f"--run: {exc}") from None
+        if (joined := discovery_from_run(args)) is not None:
             args.run_id = args.run_id or joined.run_id
-            env = joined.env
-            for flag, value in (("domain_id", int(env["ROS_DOMAIN_ID"])),
-                                ("discovery_range",
-                                 env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or None),
-                                ("static_peers", env.get("ROS_STATIC_PEERS") or None)):
-                if getattr(args, flag) is None:
-                    setattr(args, flag, value)
         d = resolve_discovery(cli_discovery(args), getattr(sc, "discovery", None))
         if args.run_id is not None and not re.fullmatch(r"[A-Za-z0-9._:-]{1,200}", args.run_id):
             raise ScenarioError(f"--run-id: {args.run_id!r} has characters other than "
@@ -803,10 +819,7 @@ def add_node_parser(sub: Any) -> None:
                                     "first run announced on this domain")
     n.add_argument("--out", type=Path, help="local folder for the node's log and parameters "
                                             "(default runs/<run id>-<node>)")
-    n.add_argument("--run", type=Path, metavar="DIR",
-                   help=f"join the run of this run folder on this host: its run id and "
-                        f"{domains.RUN_DISCOVERY_FILE} (domain, discovery) unless given "
-                        f"(default: none)")
+    add_run_folder_argument(n, "join the run (its id unless --run-id says)")
     add_override_arguments(n)
     add_renamed(n, "--timeout-s", "--timeout", type=float, default=120.0, metavar="S",
                 help="wait this long for the run to be announced and to start [s]")

@@ -139,11 +139,21 @@ def test_play_into_a_fresh_controller_reproduces_its_torques(
             assert time.monotonic() < deadline, "controller did not come up"
             time.sleep(0.1)
         time.sleep(0.5)
+        # play finds the domain from a run folder's discovery.yaml (--run), as a user points
+        # it at a running stack; its own environment names no domain
+        from attitude_common import domains
+
+        target = tmp_path / "target_run"
+        target.mkdir()
+        domains.write_run_discovery(target, {"ROS_DOMAIN_ID": ros_env["ROS_DOMAIN_ID"],
+                                             "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"},
+                                    "test", "target_run")
         proc = subprocess.run(
             [sys.executable, "-m", "attitude_log.cli", "play", str(lockstep_run),
-             "--topics", itf.REFERENCE.name, itf.ATTITUDE.name, "--speed", "4",
-             "--wait-for-subscribers-s", "30"], env=ros_env, capture_output=True, text=True,
-            timeout=120, check=False)
+             "--topics", f"{itf.REFERENCE.name},{itf.ATTITUDE.name}", "--speed", "4",
+             "--wait-for-subscribers-s", "30", "--run", str(target)],
+            env={k: v for k, v in ros_env.items() if k != "ROS_DOMAIN_ID"},
+            capture_output=True, text=True, timeout=120, check=False)
         assert proc.returncode == 0, proc.stderr
         recorded = [m.data for m in read_bag(lockstep_run / "bag",
                                                  topics=[itf.TORQUE.name])]

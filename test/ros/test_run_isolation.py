@@ -247,3 +247,31 @@ def test_a_second_stack_on_the_domain_is_refused_naming_it(
     assert proc.returncode == 12  # DOMAIN_IN_USE (docs/cli.md)
     assert (f"another stack is on ROS_DOMAIN_ID {ros_env['ROS_DOMAIN_ID']}: the graph "
             f"shows 'controller' more than once") in proc.stderr, proc.stderr
+
+
+def test_tools_join_a_running_stack_by_its_run_folder(tmp_path: Path) -> None:
+    """A user's run (default environment: a domain of its own) and a second terminal:
+    `attitude-stack echo --run RUN` reads the run's status from the domain its
+    discovery.yaml names; the same command without --run (domain 0) finds nothing."""
+    out = tmp_path / "run"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--mode", "realtime",
+         "--duration-s", "15", "--no-report", "--quiet", "--out", str(out)], env=user_env(),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / domains.RUN_DISCOVERY_FILE).is_file():
+            assert time.monotonic() < deadline and run.poll() is None, run.stderr
+            time.sleep(0.1)
+        echo = [sys.executable, "-m", "launch_scripts.launcher", "echo",
+                itf.CONTROLLER_STATUS.name, "--count", "1", "--timeout-s", "30"]
+        joined = subprocess.run([*echo, "--run", str(out)], env=user_env(),
+                                capture_output=True, text=True, timeout=90, check=False)
+        assert joined.returncode == 0, joined.stderr
+        assert "n_steps" in joined.stdout
+        alone = subprocess.run([*echo[:-1], "3"], env=user_env(), capture_output=True,
+                               text=True, timeout=60, check=False)
+        assert alone.returncode != 0 and "n_steps" not in alone.stdout
+    finally:
+        run.communicate(timeout=120)
+    assert run.returncode == 0
