@@ -13,6 +13,7 @@ Two policies, one per time mode:
 from __future__ import annotations
 
 from collections import OrderedDict
+from typing import Any
 
 import numpy as np
 
@@ -25,20 +26,35 @@ class ReferenceBufferError(ValueError):
     """A reference buffer was configured with a bad value."""
 
 
+def taylor_step(q_d: Any, q_d_dot: Any, q_d_ddot: Any, q_d_dddot: Any, h: Any
+                ) -> tuple[Any, Any, Any, Any]:
+    """q_d and its three derivatives brought forward by ``h`` [s] (negative: backward):
+    the third-order Taylor step of ``extrapolate``, q⃛_d held. Elementwise, so it also
+    takes columns: (n, 3) arrays with ``h`` of shape (n, 1) (the report brings every
+    reference of a log to its truth stamps with it).
+
+    Returns
+    -------
+    tuple of 4 arrays
+        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at the new time.
+    """
+    q3 = q_d_dddot
+    q2 = q_d_ddot + q3 * h
+    q1 = q_d_dot + q_d_ddot * h + q3 * (0.5 * h * h)
+    q0 = q_d + q_d_dot * h + q_d_ddot * (0.5 * h * h) + q3 * (h * h * h / 6.0)
+    return q0, q1, q2, q3
+
+
 def extrapolate(ref: ReferenceSample, dt_s: float) -> ReferenceSample:
     """Bring ``ref`` forward by ``dt_s`` [s] (negative: backward) with its derivatives.
 
-    Third-order Taylor expansion; q⃛_d is held. Exact for trajectories whose q⃛_d is
-    constant over the step, error O(dt⁴) in q_d otherwise.
+    Third-order Taylor expansion (``taylor_step``); q⃛_d is held. Exact for trajectories
+    whose q⃛_d is constant over the step, error O(dt⁴) in q_d otherwise.
     """
     if dt_s == 0.0:
         return ref
-    h = dt_s
-    q3 = ref.q_d_dddot
-    q2 = ref.q_d_ddot + q3 * h
-    q1 = ref.q_d_dot + ref.q_d_ddot * h + q3 * (0.5 * h * h)
-    q0 = ref.q_d + ref.q_d_dot * h + ref.q_d_ddot * (0.5 * h * h) + q3 * (h * h * h / 6.0)
-    return ReferenceSample(q0, q1, q2, q3)
+    return ReferenceSample(*taylor_step(ref.q_d, ref.q_d_dot, ref.q_d_ddot, ref.q_d_dddot,
+                                        dt_s))
 
 
 class ReferenceBuffer:

@@ -52,14 +52,21 @@ class RunData:
     e: np.ndarray              # (n,3) attitude error
     theta_hat: np.ndarray      # (n,6) estimate, THETA_ORDER [kg m^2]
     torque: np.ndarray         # (n,3) commanded torque [N m]
-    t_truth: np.ndarray        # (m,) PlantTruth stamps matched with a reference
-    omega_tilde: np.ndarray    # (m,3) ω_d − ω [rad/s]
+    t_truth: np.ndarray        # (m,) PlantTruth stamps with a reference brought to them
+    omega_tilde: np.ndarray    # (m,3) ω_d − ω [rad/s] at t_truth
     theta_true: np.ndarray | None  # (6,) from config.yaml, if known
     n_rejected_attitude: int
     link: dict[str, int] | None = None  # link_summary of /hil/link_health; None: no link
     #: the plant's (or the bridge's) torque commands that answered no sample it published,
     #: rejected (another stack or a stray publisher on the domain); None: not in this log
     n_rejected_unmatched: int | None = None
+    #: (n,3) e = q_d − q_true at the state stamps t_state [-] (NaN where no truth sample has
+    #: that stamp): the error judged from the truth, whatever the controller reports; None
+    #: without /plant/truth (a HIL run: the controller's e stands)
+    e_truth: np.ndarray | None = None
+    #: whether the controller reports an estimate (θ̂ finite): a law that does not adapt
+    #: fills θ̂ with NaN, and the report then draws no Fig. 3 and gives no θ metrics
+    adaptive: bool = True
 
 
 VEC = ("x", "y", "z")
@@ -124,6 +131,48 @@ def _theta_true(paths: columns.LogPaths) -> np.ndarray | None:
     return None if J is None else theta_from_inertia(np.array(J, dtype=float).reshape(3, 3))
 
 
+#: how far a reference is brought to a truth stamp at most [s]: the controller's default
+#: ``reference_max_age_s``; a truth sample with no reference that near is left out
+REFERENCE_MAX_AGE_S = 0.5
+
+
+def reference_at(ref_stamps: np.ndarray, ref: tuple[np.ndarray, ...], t_ns: np.ndarray,
+                 max_age_s: float = REFERENCE_MAX_AGE_S
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The reference at each stamp of ``t_ns`` [ns], as the controller pairs them: the
+    reference of that very stamp when there is one (lockstep), else the newest one before it
+    brought forward with its derivatives (``reference_buffer.taylor_step``, realtime), at
+    most ``max_age_s`` [s] of it.
+
+    Parameters
+    ----------
+    ref_stamps : (r,) int ndarray
+        Reference stamps [ns], increasing.
+    ref : 4 (r, 3) ndarrays
+        q_d [-] and its three derivatives at those stamps.
+    t_ns : (m,) int ndarray
+        The stamps wanted [ns], increasing.
+
+    Returns
+    -------
+    keep : (m,) bool ndarray
+        Which stamps have a reference.
+    q_d, q_d_dot : (k, 3) ndarrays
+        q_d [-] and q̇_d [1/s] at the kept stamps.
+    """
+    from attitude_ctrl.reference_buffer import taylor_step
+
+    if len(ref_stamps) == 0 or len(t_ns) == 0:
+        return np.zeros(len(t_ns), bool), np.zeros((0, 3)), np.zeros((0, 3))
+    idx = np.searchsorted(ref_stamps, t_ns, side="right") - 1
+    keep = idx >= 0
+    dt_ns = np.where(keep, t_ns - ref_stamps[np.maximum(idx, 0)], 0)
+    keep &= dt_ns <= round(max_age_s * 1e9)
+    i, h = idx[keep], (dt_ns[keep] * 1e-9)[:, None]
+    q_d, q_d_dot, _q2, _q3 = taylor_step(ref[0][i], ref[1][i], ref[2][i], ref[3][i], h)
+    return keep, q_d, q_d_dot
+
+
 def load_series(paths: columns.LogPaths) -> LogSeries:
     """The report's series (``RunData``) and the attitudes for the 3D view of a checked log,
     decoded column-wise straight from the CDR bytes (``columns.decode_columns``, with the
@@ -156,11 +205,14 @@ def load_series(paths: columns.LogPaths) -> LogSeries:
     n_rej = int(sc["n_rejected_attitude"][si[-1]])
     del sc
     empty3 = np.zeros((0, 3))
-    ref_stamps, q_d, q_d_dot = np.zeros(0, np.int64), empty3, empty3
+    ref_stamps = np.zeros(0, np.int64)
+    ref = (empty3, empty3, empty3, empty3)   # q_d and its three derivatives, per stamp
     if ref_t in schemas:
-        rc = cols(ref_t, [*_vec_cols("q_d"), *_vec_cols("q_d_dot")])
+        names = ("q_d", "q_d_dot", "q_d_ddot", "q_d_dddot")
+        rc = cols(ref_t, [c for n in names for c in _vec_cols(n)])
         ref_stamps, ri = _last_per_stamp(columns.stamps_of(rc))
-        q_d, q_d_dot = _stack(rc, "q_d")[ri], _stack(rc, "q_d_dot")[ri]
+        ref = tuple(_stack(rc, n)[ri] for n in names)  # type: ignore[assignment]
+        del rc
     truth_stamps, q_true, omega = np.zeros(0, np.int64), empty3, empty3
     n_unmatched = None
     if truth_t in schemas:
@@ -176,12 +228,19 @@ def load_series(paths: columns.LogPaths) -> LogSeries:
         ac = cols(att_t, _vec_cols("q"))
         truth_stamps, ai = _last_per_stamp(columns.stamps_of(ac))
         q_true = _stack(ac, "q")[ai]
-    # ω̃ = ω_d − ω at stamps with both truth and reference
-    common, ia, ib = np.intersect1d(truth_stamps, ref_stamps, assume_unique=True,
-                                    return_indices=True)
+    # the reference at each truth (or attitude) stamp, brought there as the controller does
+    # (reference_at): e = q_d − q and ω̃ = ω_d − ω from the truth, in lockstep and realtime
+    keep, q_d_at, q_d_dot_at = reference_at(ref_stamps, ref, truth_stamps)
+    common, ia = truth_stamps[keep], np.flatnonzero(keep)
     has_truth = truth_t in schemas
-    om = (omega_from_mrp_rates_batch(q_d[ib], q_d_dot[ib]) - omega[ia]) if has_truth \
+    om = (omega_from_mrp_rates_batch(q_d_at, q_d_dot_at) - omega[ia]) if has_truth \
         else empty3
+    e_truth = None
+    if has_truth:   # on the state stamps: the plant stamps its truth with each sample
+        e_truth = np.full_like(e, np.nan)
+        pos = np.minimum(np.searchsorted(common, ts), max(len(common) - 1, 0))
+        hit = (common[pos] == ts) if len(common) else np.zeros(len(ts), bool)
+        e_truth[hit] = (q_d_at - q_true[ia])[pos[hit]]
     link = None
     if link_t in schemas:
         counted = ["torque_unmatched"] if "torque_unmatched" in schemas[link_t][1] else []
@@ -195,8 +254,9 @@ def load_series(paths: columns.LogPaths) -> LogSeries:
         t_state=(ts - t0) * 1e-9, e=e, theta_hat=theta, torque=tau,
         t_truth=((common - t0) * 1e-9 if has_truth else np.zeros(0)), omega_tilde=om,
         theta_true=_theta_true(paths), n_rejected_attitude=n_rej, link=link,
-        n_rejected_unmatched=n_unmatched)
-    return LogSeries(run, t0, (common - t0) * 1e-9, q_true[ia], q_d[ib])
+        n_rejected_unmatched=n_unmatched, e_truth=e_truth,
+        adaptive=bool(np.isfinite(theta).any()))
+    return LogSeries(run, t0, (common - t0) * 1e-9, q_true[ia], q_d_at)
 
 
 def load_run(bag_dir: Path | str | columns.LogPaths) -> RunData:
@@ -228,17 +288,38 @@ def link_summary(counters: dict[str, Any], stale: Any = ()) -> dict[str, int] | 
     return out
 
 
+def judged_error(d: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """(t [s], e [-], τ [N m], source) the run is judged by: e from the truth at the state
+    stamps that have one (``RunData.e_truth``), else the controller's own e."""
+    if d.e_truth is not None:
+        ok = np.isfinite(d.e_truth).all(axis=1)
+        if ok.any():
+            return d.t_state[ok], d.e_truth[ok], d.torque[ok], "truth"
+    return d.t_state, d.e, d.torque, "controller"
+
+
 def summary(d: RunData) -> dict[str, Any]:
     """Final and RMS errors, settle times, torque peak and effort (``attitude_ctrl.metrics``,
-    the campaigns' implementation too) and the final estimate."""
+    the campaigns' implementation too), judged from the truth where the log has it
+    (``e_source``; the controller's own figures under ``controller``, and the largest
+    difference between the two), and the final estimate of a law that adapts."""
+    t, e, tau, source = judged_error(d)
     out: dict[str, Any] = {
         "samples": len(d.t_state),
         "t_start_s": float(d.t_state[0]), "t_end_s": float(d.t_state[-1]),
-        "e_final": d.e[-1].tolist(),
-        **error_metrics(d.t_state, d.e, d.torque),
-        "theta_hat_final": dict(zip(THETA_ORDER, d.theta_hat[-1].tolist(), strict=True)),
+        "e_source": source,
+        "e_final": e[-1].tolist(),
+        **error_metrics(t, e, tau),
         "n_rejected_attitude": d.n_rejected_attitude,
     }
+    if source == "truth":
+        ok = np.isfinite(d.e_truth).all(axis=1)  # type: ignore[union-attr]
+        out["controller"] = {"e_final": d.e[-1].tolist(),
+                             **error_metrics(d.t_state, d.e, d.torque)}
+        out["e_controller_minus_truth_max"] = float(
+            np.max(np.linalg.norm(d.e[ok] - d.e_truth[ok], axis=1)))  # type: ignore[index]
+    if d.adaptive:
+        out["theta_hat_final"] = dict(zip(THETA_ORDER, d.theta_hat[-1].tolist(), strict=True))
     if d.n_rejected_unmatched is not None:  # torques answering no sample of the plant's
         out["n_rejected_unmatched"] = d.n_rejected_unmatched
     if d.link is not None:  # a HIL run: the link's own rejections, before the controller
@@ -248,7 +329,7 @@ def summary(d: RunData) -> dict[str, Any]:
         w = np.linalg.norm(d.omega_tilde, axis=1)
         out.update(omega_tilde_norm_final_rad_s=float(w[-1]),
                    omega_tilde_rms_rad_s=float(np.sqrt(np.mean(w ** 2))))
-    if d.theta_true is not None:
+    if d.theta_true is not None and d.adaptive:
         out["theta_true"] = dict(zip(THETA_ORDER, d.theta_true.tolist(), strict=True))
         out["theta_error_final"] = dict(zip(
             THETA_ORDER, (d.theta_hat[-1] - d.theta_true).tolist(), strict=True))
@@ -256,10 +337,12 @@ def summary(d: RunData) -> dict[str, Any]:
 
 
 def _figure(path: Path, t: np.ndarray, series: np.ndarray, labels: list[str], title: str,
-            ylabel: str, dashed: np.ndarray | None = None, lower: str | None = None) -> None:
+            ylabel: str, dashed: np.ndarray | None = None, lower: str | None = None,
+            also: tuple[np.ndarray, np.ndarray] | None = None) -> None:
     """One figure; ``lower`` adds a second panel: ``"norm_log"`` (the vector's norm on a
-    log axis: convergence over decades) or ``"zoom"`` (the run after its first quarter, so
-    that the start-up transient does not flatten the settling values)."""
+    log axis: convergence over decades; ``also`` (t, norm) is drawn there dotted) or
+    ``"zoom"`` (the run after its first quarter, so that the start-up transient does not
+    flatten the settling values)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -281,6 +364,10 @@ def _figure(path: Path, t: np.ndarray, series: np.ndarray, labels: list[str], ti
         low = axes[1, 0]
         norm = np.linalg.norm(series, axis=1)
         low.semilogy(t, np.where(norm > 0, norm, np.nan), color="k", linewidth=1.0)
+        if also is not None:
+            low.semilogy(also[0], np.where(also[1] > 0, also[1], np.nan), color="C3",
+                         linestyle=":", linewidth=1.0, label="controller's own")
+            low.legend(loc="best", fontsize=8)
         low.set_xlabel("time [s]")
         low.set_ylabel(f"|{labels[0].rstrip('0123456789')}| (log)")
         low.grid(True, which="both", alpha=0.3)
@@ -305,16 +392,22 @@ def write_figures(d: RunData, out_dir: Path, plot: RunData | None = None) -> Non
     summary.json of ``d`` (every sample) into ``out_dir``."""
     p = d if plot is None else plot
     out_dir.mkdir(parents=True, exist_ok=True)
-    _figure(out_dir / "fig1_attitude_error.png", p.t_state, p.e, ["e1", "e2", "e3"],
-            "Attitude tracking error e = q_d - q", "e [-]", lower="norm_log")
+    t_e, e, _tau, source = judged_error(p)
+    _figure(out_dir / "fig1_attitude_error.png", t_e, e, ["e1", "e2", "e3"],
+            "Attitude tracking error e = q_d - q" + (" (from truth; the controller's own "
+                                                      "|e| dotted)" if source == "truth"
+                                                      else " (as the controller reports)"),
+            "e [-]", lower="norm_log",
+            also=(p.t_state, np.linalg.norm(p.e, axis=1)) if source == "truth" else None)
     if len(p.t_truth):
         _figure(out_dir / "fig2_angular_velocity_error.png", p.t_truth, p.omega_tilde,
                 ["w~1", "w~2", "w~3"], "Angular velocity tracking error (from truth)",
                 "omega_d - omega [rad/s]")
-    _figure(out_dir / "fig3_inertia_estimates.png", p.t_state, p.theta_hat,
-            [f"theta_hat {n}" for n in THETA_ORDER],
-            "Inertia estimates (true values dashed)", "theta_hat [kg m^2]", p.theta_true,
-            lower="zoom")
+    if p.adaptive:   # a law that does not adapt reports no estimate (NaN): no Fig. 3
+        _figure(out_dir / "fig3_inertia_estimates.png", p.t_state, p.theta_hat,
+                [f"theta_hat {n}" for n in THETA_ORDER],
+                "Inertia estimates (true values dashed)", "theta_hat [kg m^2]",
+                p.theta_true, lower="zoom")
     _figure(out_dir / "fig4_control_torque.png", p.t_state, p.torque,
             ["tau1", "tau2", "tau3"], "Control torque", "tau [N m]")
     (out_dir / "summary.json").write_text(json.dumps(summary(d), indent=2) + "\n",
@@ -339,8 +432,12 @@ def _decimated(d: RunData) -> RunData:
         return slice(None, None, max(1, -(-n // PLOT_POINTS)))
 
     s, m = stride(len(d.t_state)), stride(len(d.t_truth))
-    return RunData(d.t_state[s], d.e[s], d.theta_hat[s], d.torque[s], d.t_truth[m],
-                   d.omega_tilde[m], d.theta_true, d.n_rejected_attitude, d.link)
+    import dataclasses
+
+    return dataclasses.replace(
+        d, t_state=d.t_state[s], e=d.e[s], theta_hat=d.theta_hat[s], torque=d.torque[s],
+        t_truth=d.t_truth[m], omega_tilde=d.omega_tilde[m],
+        e_truth=None if d.e_truth is None else d.e_truth[s])
 
 
 def default_report_dir(paths: columns.LogPaths) -> Path:

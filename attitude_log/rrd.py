@@ -4,7 +4,9 @@ What ``attitude-log report`` adds to the run report (``attitude_log.report``), f
 columns (``report.load_series``). On the timeline ``sim_time`` (the recorded stamps, from the
 first ControllerState): ``world/body/actual`` and ``world/body/desired`` (``Transform3D``
 rotations of the body axes from the true and desired MRPs, with ``TransformAxes3D``), and
-``plots/e``, ``plots/omega_tilde``, ``plots/theta_hat``, ``plots/tau`` (``Scalars``).
+``plots/e`` (the controller's), ``plots/e_truth`` (q_d − q from the truth, where the log has
+it), ``plots/omega_tilde``, ``plots/theta_hat`` (a law that adapts), ``plots/tau``
+(``Scalars``).
 """
 
 from __future__ import annotations
@@ -48,9 +50,14 @@ def write_rrd(series: LogSeries, path: Path, application_id: str = "attitude_sta
             rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE,
                                                             duration=series.t_attitude)],
                              columns=rr.Transform3D.columns(quaternion=mrp_to_quat_batch(q)))
+    ok = (np.isfinite(d.e_truth).all(axis=1) if d.e_truth is not None
+          else np.zeros(len(d.t_state), bool))
     plots = (("e", d.t_state, d.e, ["e1", "e2", "e3"]),
+             ("e_truth", d.t_state[ok], d.e_truth[ok] if d.e_truth is not None else d.e[ok],
+              ["e1 (truth)", "e2 (truth)", "e3 (truth)"]),
              ("omega_tilde", d.t_truth, d.omega_tilde, ["w~1", "w~2", "w~3"]),
-             ("theta_hat", d.t_state, d.theta_hat, list(THETA_ORDER)),
+             ("theta_hat", d.t_state if d.adaptive else d.t_state[:0], d.theta_hat,
+              list(THETA_ORDER)),
              ("tau", d.t_state, d.torque, ["tau1", "tau2", "tau3"]))
     for name, t, values, labels in plots:
         if not len(t):

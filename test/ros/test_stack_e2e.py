@@ -208,6 +208,10 @@ def test_report_figures_and_summary_match_the_log(paper_runs: tuple[Path, Path],
     assert summary["theta_true"]["J12"] == 1.2
     # ω̃ from truth: the loop tracks, so it shrinks over the run
     assert summary["omega_tilde_norm_final_rad_s"] < summary["omega_tilde_rms_rad_s"]
+    # e is judged from the truth; a noise-free lockstep run's controller saw exactly that
+    assert summary["e_source"] == "truth"
+    assert summary["e_controller_minus_truth_max"] <= 1e-12
+    assert summary["controller"]["e_norm_final"] == pytest.approx(summary["e_norm_final"])
 
 
 def test_realtime_run_tracks(ros_env: dict[str, str], tmp_path: Path) -> None:
@@ -217,8 +221,19 @@ def test_realtime_run_tracks(ros_env: dict[str, str], tmp_path: Path) -> None:
     benchmark measures); here we check that the stack works in this mode.
     """
     out = tmp_path / "rt"
-    run_stack(ros_env, out, "paper", "--mode", "realtime", "--duration-s", "6", "--no-report",
+    run_stack(ros_env, out, "paper", "--mode", "realtime", "--duration-s", "6",
               timeout_s=180)
+    # the report of a realtime run has all four figures: e and ω̃ come from the truth with
+    # the reference brought to each truth stamp (no reference shares a realtime stamp)
+    for name in ("fig1_attitude_error", "fig2_angular_velocity_error",
+                 "fig3_inertia_estimates", "fig4_control_torque"):
+        assert (out / "report" / f"{name}.png").stat().st_size > 10_000, name
+    summary = json.loads((out / "report" / "summary.json").read_text())
+    assert summary["e_source"] == "truth" and "omega_tilde_rms_rad_s" in summary
+    assert summary["omega_tilde_norm_final_rad_s"] < summary["omega_tilde_rms_rad_s"]
+    # the controller brings its newest reference to each sample as the report does (within
+    # the Taylor step's error: it may bring one a little newer than the sample back)
+    assert summary["e_controller_minus_truth_max"] < 1e-6, summary
     states = messages(out / "bag", itf.CONTROLLER_STATE.name)
     assert len(states) >= 0.6 * 600, len(states)
     stamps = np.array([stamp_s(s.header) for s in states])

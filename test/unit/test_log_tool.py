@@ -139,12 +139,27 @@ def rclpy_run_data(folder: Path) -> object:
     om = np.array([omega_from_mrp_rates(np.array(vec(refs[t].q_d)), np.array(vec(
         refs[t].q_d_dot))) - np.array(vec(truth[t].omega)) for t in tt]).reshape(-1, 3)
     J = np.array([20, 1.2, 0.9, 1.2, 17, 1.4, 0.9, 1.4, 15], dtype=float).reshape(3, 3)
+    # e from the truth at each state stamp, with the reference brought there one sample at
+    # a time as the controller's buffer does (newest reference at or before the stamp)
+    from attitude_ctrl.reference import ReferenceSample
+    from attitude_ctrl.reference_buffer import extrapolate
+
+    ref_ts = sorted(refs)
+    e_truth = np.full((len(ts), 3), np.nan)
+    for k, t in enumerate(ts):
+        older = [r for r in ref_ts if r <= t]
+        if t in truth and older and t - older[-1] <= 500_000_000:
+            m = refs[older[-1]]
+            r = extrapolate(ReferenceSample(*(np.array(vec(getattr(m, f))) for f in (
+                "q_d", "q_d_dot", "q_d_ddot", "q_d_dddot"))), (t - older[-1]) * 1e-9)
+            e_truth[k] = r.q_d - np.array(vec(truth[t].q))
     return report.RunData(
         (np.array(ts) - ts[0]) * 1e-9, np.array([vec(states[t].e) for t in ts]),
         np.array([list(states[t].theta_hat) for t in ts]),
         np.array([vec(states[t].torque) for t in ts]), (np.array(tt) - ts[0]) * 1e-9, om,
         theta_from_inertia(J), int(states[ts[-1]].n_rejected_attitude),
-        n_rejected_unmatched=int(truth[max(truth)].n_rejected_unmatched) if truth else None)
+        n_rejected_unmatched=int(truth[max(truth)].n_rejected_unmatched) if truth else None,
+        e_truth=e_truth if truth else None)
 
 
 def summary_of(out: Path) -> dict:
@@ -183,7 +198,8 @@ def test_report_and_rrd_match_the_log(run: tuple[Path, dict], tmp_path: Path) ->
             if col.startswith(("Scalars:", "Transform3D:quaternion")):
                 values[chunk.entity_path] = np.array(batch.column(col).to_pylist())
     assert rows == {e: N for e in ("/world/body/actual", "/world/body/desired", "/plots/e",
-                                   "/plots/omega_tilde", "/plots/theta_hat", "/plots/tau")}
+                                   "/plots/e_truth", "/plots/omega_tilde", "/plots/theta_hat",
+                                   "/plots/tau")}
     assert values["/plots/theta_hat"].shape == (N, 6)
     assert values["/plots/theta_hat"][-1].tolist() == list(last.theta_hat)
     q = values["/world/body/actual"][0]
