@@ -25,6 +25,7 @@ from rclpy.node import Node
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.log_gate import LogGate
 from attitude_common.params import apply_sched_priority
 from attitude_common.ros_util import (
     EXIT_START_TIMEOUT,
@@ -76,6 +77,8 @@ class ControllerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("controller")
+        # warnings on input paths: at most one per kind and second, decided cheaply
+        self.log_gate = LogGate(1.0)
         values = declare_parameters(self, PARAMS)
         self.core = AdaptiveController(controller_params(values))
         self.lockstep = values["time_mode"] == "lockstep"
@@ -113,7 +116,8 @@ class ControllerNode(Node):
         """An input that never reaches a step: counted by the core (``kind``, see
         AdaptiveController.note_rejected_input), one throttled warning, no answer."""
         self.core.note_rejected_input(kind)
-        self.get_logger().warning(why, throttle_duration_sec=1.0)
+        if self.log_gate("refused_input"):
+            self.get_logger().warning(why)
 
     def on_reference(self, data: bytes) -> None:
         try:
@@ -179,10 +183,11 @@ class ControllerNode(Node):
         q = msg.q
         norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
         used = "its shadow set -q/|q|^2" if tel.shadowed else "the set as given"
-        self.get_logger().info(
-            f"seq {msg.seq}: attitude |q| = {norm:.4g} taken as {used} (the set nearer the "
-            f"last accepted q, or q_d on a (re)start); {tel.n_input_switches} set changes, "
-            f"{tel.n_shadowed} samples on the shadow set so far", throttle_duration_sec=1.0)
+        if self.log_gate("shadow_set"):
+            self.get_logger().info(
+                f"seq {msg.seq}: attitude |q| = {norm:.4g} taken as {used} (the set nearer the "
+                f"last accepted q, or q_d on a (re)start); {tel.n_input_switches} set changes, "
+                f"{tel.n_shadowed} samples on the shadow set so far")
 
     def hold(self, msg: cdr.AttitudeSample, tel: ControllerTelemetry) -> None:
         """Answer a sample the core refused (its state untouched): last command, HELD."""
@@ -192,7 +197,8 @@ class ControllerNode(Node):
                    f" is above max_attitude_norm = {self.core.params.max_attitude_norm:g}")
         else:
             why = HOLD_TEXT.get(tel.status, tel.status)
-        self.get_logger().warning(f"seq {msg.seq}: {why}", throttle_duration_sec=1.0)
+        if self.log_gate("held"):
+            self.get_logger().warning(f"seq {msg.seq}: {why}")
         self.publish(msg, None, ControllerState.STATUS_HELD, why)
 
     def publish(self, msg: cdr.AttitudeSample, tel: ControllerTelemetry | None, status: int,

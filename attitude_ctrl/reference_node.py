@@ -21,6 +21,7 @@ from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.log_gate import LogGate
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.rclpy_internals import parameter_overrides
 from attitude_common.ros_util import (
@@ -49,6 +50,8 @@ class ReferenceNode(Node):
 
     def __init__(self) -> None:
         super().__init__("reference")
+        # warnings on input paths: at most one per kind and second, decided cheaply
+        self.log_gate = LogGate(1.0)
         v = declare_parameters(self, PARAMS)
         self.v = v
         self.trajectory = self.build_trajectory(v)
@@ -116,8 +119,8 @@ class ReferenceNode(Node):
             stamps = self.schedule.due(stamp_to_ns(msg.clock))
         except OffGridTickError as exc:
             self.n_rejected_clock += 1
-            self.get_logger().error(f"{exc} ({self.n_rejected_clock} rejected)",
-                                    throttle_duration_sec=1.0)
+            if self.log_gate("off_grid_clock"):
+                self.get_logger().error(f"{exc} ({self.n_rejected_clock} rejected)")
             return
         for stamp_ns in stamps:
             self.publish_at(stamp_ns)

@@ -53,6 +53,7 @@ from attitude_common import interfaces as itf
 from attitude_common.answers import AnswerLedger, Verdict
 from attitude_common.cli import Exit
 from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait, ClockTicks
+from attitude_common.log_gate import LogGate
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.ros_util import (
     LeanSpinner,
@@ -97,6 +98,8 @@ class HilBridge(Node):
 
     def __init__(self) -> None:
         super().__init__("hil_bridge")
+        # warnings on input paths: at most one per kind and second, decided cheaply
+        self.log_gate = LogGate(1.0)
         v = declare_parameters(self, PARAMS)
         self.v = v
         self.lockstep = v["time_mode"] == "lockstep"
@@ -202,7 +205,8 @@ class HilBridge(Node):
     def reject(self, exc: ProtocolError) -> None:
         with self.lock:
             self.counts[exc.kind] += 1
-        self.get_logger().warning(f"rejected frame: {exc}", throttle_duration_sec=1.0)
+        if self.log_gate("rejected_frame"):
+            self.get_logger().warning(f"rejected frame: {exc}")
 
     def on_hello(self, hello: Hello) -> None:
         """Check the device's announced mode and period against this bridge's."""
@@ -261,8 +265,8 @@ class HilBridge(Node):
                 items = self.link.recv(0.05)
             except (LinkError, OSError) as exc:
                 if self.running:
-                    self.get_logger().error(f"link receive failed: {exc}",
-                                            throttle_duration_sec=1.0)
+                    if self.log_gate("link_receive"):
+                        self.get_logger().error(f"link receive failed: {exc}")
                     time.sleep(0.05)
                 continue
             for item in items:
@@ -271,8 +275,8 @@ class HilBridge(Node):
                 except Exception as exc:  # rclpy after shutdown (context invalid)
                     if not rclpy.ok(context=self.context):
                         return
-                    self.get_logger().error(f"frame handling failed: {exc!r}",
-                                            throttle_duration_sec=1.0)
+                    if self.log_gate("frame_handling"):
+                        self.get_logger().error(f"frame handling failed: {exc!r}")
 
     def on_sample_realtime(self, item: Frame, q: tuple[float, float, float],
                            rx_mono: int, resumed: bool) -> None:
@@ -317,21 +321,22 @@ class HilBridge(Node):
         try:
             cmd = cdr.decode_torque(data)
         except cdr.CdrError as exc:
-            self.get_logger().warning(f"not sent: malformed torque ({exc})",
-                                      throttle_duration_sec=1.0)
+            if self.log_gate("malformed_torque"):
+                self.get_logger().warning(f"not sent: malformed torque ({exc})")
             return
         if not all(math.isfinite(x) for x in cmd.torque) or cmd.seq > SEQ_MAX:
-            self.get_logger().warning(f"not sent: non-finite torque or seq out of range "
-                                      f"(seq {cmd.seq})", throttle_duration_sec=1.0)
+            if self.log_gate("non_finite_torque"):
+                self.get_logger().warning(f"not sent: non-finite torque or seq out of range "
+                                          f"(seq {cmd.seq})")
             return
         with self.lock:
             verdict = self.ledger.classify(cmd.seq, cmd.stamp_ns)
         if verdict is Verdict.UNMATCHED:
-            self.get_logger().warning(
-                f"not sent: a torque that answers no sample this bridge published (seq "
-                f"{cmd.seq}, stamp {cmd.stamp_ns * 1e-9:.9f} s): another stack or a stray "
-                f"publisher on this domain? {self.n_unmatched} so far",
-                throttle_duration_sec=1.0)
+            if self.log_gate("unmatched_torque"):
+                self.get_logger().warning(
+                    f"not sent: a torque that answers no sample this bridge published (seq "
+                    f"{cmd.seq}, stamp {cmd.stamp_ns * 1e-9:.9f} s): another stack or a stray "
+                    f"publisher on this domain? {self.n_unmatched} so far")
             return
         if self.lockstep:
             self.answers[cmd.seq] = cmd
@@ -372,8 +377,9 @@ class HilBridge(Node):
             self.send_torque(item.seq, bytes(payload), None)
         else:
             self.n_unexpected += 1
-            self.get_logger().warning(f"lockstep: device sample {k} while waiting for "
-                                      f"{self.k_next}; ignored", throttle_duration_sec=1.0)
+            if self.log_gate("unexpected_sample"):
+                self.get_logger().warning(f"lockstep: device sample {k} while waiting for "
+                                          f"{self.k_next}; ignored")
 
     def poll_link(self, timeout_s: float) -> None:
         for item in self.link.recv(timeout_s):

@@ -39,6 +39,7 @@ from attitude_common import interfaces as itf
 from attitude_common.answers import AnswerLedger, Verdict
 from attitude_common.cli import Exit
 from attitude_common.lockstep import AnswerWait, ClockTicks
+from attitude_common.log_gate import LogGate
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.ros_util import (
     LeanSpinner,
@@ -64,6 +65,8 @@ class PlantNode(Node):
 
     def __init__(self) -> None:
         super().__init__("plant")
+        # warnings on input paths: at most one per kind and second, decided cheaply
+        self.log_gate = LogGate(1.0)
         v = declare_parameters(self, PARAMS)
         self.v = v
         self.plant = RigidBodyPlant(plant_params(v))
@@ -133,24 +136,24 @@ class PlantNode(Node):
             cmd = cdr.decode_torque(data)
         except cdr.CdrError as exc:
             self.n_rejected_torque += 1
-            self.get_logger().warning(f"rejected malformed torque ({exc}); "
-                                      f"{self.n_rejected_torque} so far",
-                                      throttle_duration_sec=1.0)
+            if self.log_gate("malformed_torque"):
+                self.get_logger().warning(f"rejected malformed torque ({exc}); "
+                                          f"{self.n_rejected_torque} so far")
             return
         tau = cmd.torque
         if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):
             self.n_rejected_torque += 1
-            self.get_logger().warning(f"rejected non-finite torque (seq {cmd.seq}); "
-                                      f"{self.n_rejected_torque} so far",
-                                      throttle_duration_sec=1.0)
+            if self.log_gate("non_finite_torque"):
+                self.get_logger().warning(f"rejected non-finite torque (seq {cmd.seq}); "
+                                          f"{self.n_rejected_torque} so far")
             return
         verdict = self.ledger.classify(cmd.seq, cmd.stamp_ns)
         if verdict is Verdict.UNMATCHED:
-            self.get_logger().warning(
-                f"rejected a torque that answers no sample this plant published (seq "
-                f"{cmd.seq}, stamp {cmd.stamp_ns * 1e-9:.9f} s): another stack or a stray "
-                f"publisher on this domain? {self.ledger.n_unmatched} so far",
-                throttle_duration_sec=1.0)
+            if self.log_gate("unmatched_torque"):
+                self.get_logger().warning(
+                    f"rejected a torque that answers no sample this plant published (seq "
+                    f"{cmd.seq}, stamp {cmd.stamp_ns * 1e-9:.9f} s): another stack or a stray "
+                    f"publisher on this domain? {self.ledger.n_unmatched} so far")
             return
         if self.lockstep:
             self.answers[cmd.seq] = cmd
@@ -308,8 +311,9 @@ class PlantNode(Node):
                 what = ("no torque yet" if loop.rx_ns is None else
                         f"torque older than torque_timeout_s = "
                         f"{self.v['torque_timeout_s']:g} s")
-                self.get_logger().warning(f"{what}: applying zero ({self.n_stale_torque} "
-                                          f"so far)", throttle_duration_sec=1.0)
+                if self.log_gate("stale_torque"):
+                    self.get_logger().warning(f"{what}: applying zero ({self.n_stale_torque} "
+                                              f"so far)")
             self.publish_sample(clock.now().nanoseconds, tick=True)
 
         self.publish_sample(clock.now().nanoseconds, tick=True)

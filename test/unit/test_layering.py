@@ -1,0 +1,154 @@
+"""The layering rules, enforced: each package imports only the packages below it, the pure
+cores never import rclpy, and no package imports itself in a circle.
+
+Read from the source (``ast``, every import, those inside functions too), so a lazy import
+that breaks a rule is caught as well as a top-level one. The order is the README's layout
+table (bottom layer first); a package added to the project must be placed in it here.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+#: bottom layer first: a package may import those before it, never those after it
+LAYERS = ("attitude_common", "attitude_ctrl", "sim_plant", "attitude_hil", "attitude_log",
+          "launch_scripts", "attitude_campaign", "attitude_view")
+
+#: modules that must run without ROS (the algorithms and their bookkeeping): no rclpy,
+#: no rosidl message packages, directly or through a project module that imports them
+PURE = ("attitude_common.answers", "attitude_common.domains", "attitude_common.interfaces",
+        "attitude_common.lockstep", "attitude_common.mrp", "attitude_common.params",
+        "attitude_ctrl.controller", "attitude_ctrl.reference", "attitude_ctrl.metrics",
+        "sim_plant.dynamics", "sim_plant.plant", "sim_plant.loop", "sim_plant.closed_loop",
+        "attitude_hil.protocol", "attitude_hil.link_clock", "attitude_log.ledger")
+ROS_PACKAGES = ("rclpy", "msg_defs", "std_msgs", "rosgraph_msgs", "builtin_interfaces",
+                "geometry_msgs")
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for pkg in LAYERS:
+        for f in (ROOT / pkg).rglob("*.py"):
+            rel = f.relative_to(ROOT).with_suffix("")
+            name = ".".join(rel.parts)
+            out[name.removesuffix(".__init__")] = f
+    return out
+
+
+def _runtime_nodes(tree: ast.AST) -> list[ast.AST]:
+    """Every node of ``tree`` but those under ``if TYPE_CHECKING:`` (never run)."""
+    out: list[ast.AST] = []
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        out.append(node)
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+                todo.extend(child.orelse)
+                continue
+            todo.append(child)
+    return out
+
+
+def _imports(path: Path, module: str) -> set[str]:
+    """Every module ``path`` imports at run time, absolute (relative imports resolved)."""
+    out: set[str] = set()
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    for node in _runtime_nodes(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                mod = f"{base}.{node.module}" if node.module else base
+            else:
+                mod = node.module or ""
+            out.add(mod)
+            out.update(f"{mod}.{a.name}" for a in node.names)
+    return out
+
+
+MODULES = _modules()
+GRAPH = {m: {i for i in _imports(p, m) if i in MODULES} | {i.split(".")[0] for i in
+                                                             _imports(p, m)}
+         for m, p in MODULES.items()}
+
+
+def test_every_package_imports_only_the_layers_below_it() -> None:
+    rank = {p: i for i, p in enumerate(LAYERS)}
+    bad = sorted(f"{m} -> {i}" for m, deps in GRAPH.items() for i in deps
+                 if i in MODULES and rank[i.split(".")[0]] > rank[m.split(".")[0]])
+    assert not bad, bad
+
+
+def test_the_pure_cores_never_reach_ros() -> None:
+    bad = []
+    for start in PURE:
+        assert start in MODULES, f"{start}: no such module (update PURE)"
+        seen, todo = set(), [start]
+        while todo:
+            m = todo.pop()
+            if m in seen:
+                continue
+            seen.add(m)
+            for dep in GRAPH[m]:
+                if dep.split(".")[0] in ROS_PACKAGES:
+                    bad.append(f"{start}: {m} imports {dep}")
+                elif dep in MODULES:
+                    todo.append(dep)
+    assert not bad, bad
+
+
+#: the circles that stand today (strongly connected groups of modules), each to be taken
+#: apart (#25: the launch layer in pieces; the campaign engine, #22); the test fails on any
+#: other, and on one of these that is gone or changed (then change it here)
+KNOWN_CIRCLES = {
+    frozenset({"launch_scripts.launcher", "launch_scripts.scenario", "launch_scripts.remote",
+               "launch_scripts.inspect_stack"}),
+    frozenset({"attitude_campaign.batch", "attitude_campaign.trial"}),
+}
+
+
+def _circles(edges: dict[str, set[str]]) -> set[frozenset[str]]:
+    """The strongly connected groups of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out: set[frozenset[str]] = set()
+
+    def visit(m: str) -> None:
+        index[m] = low[m] = len(index)
+        stack.append(m)
+        on_stack.add(m)
+        for d in sorted(edges[m]):
+            if d not in index:
+                visit(d)
+                low[m] = min(low[m], low[d])
+            elif d in on_stack:
+                low[m] = min(low[m], index[d])
+        if low[m] == index[m]:
+            group = set()
+            while True:
+                x = stack.pop()
+                on_stack.discard(x)
+                group.add(x)
+                if x == m:
+                    break
+            if len(group) > 1:
+                out.add(frozenset(group))
+
+    for m in sorted(edges):
+        if m not in index:
+            visit(m)
+    return out
+
+
+def test_no_module_imports_itself_in_a_circle() -> None:
+    """Among modules of one package (across packages the layers already forbid it)."""
+    edges = {m: {d for d in deps if d in MODULES and d != m
+                 and d.split(".")[0] == m.split(".")[0]} for m, deps in GRAPH.items()}
+    assert _circles(edges) == KNOWN_CIRCLES
