@@ -756,6 +756,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
             deadline = time.monotonic() + match_timeout_s
             while (missing := watch.missing(graph)) and not stop.is_set():
                 _refuse_other_stack(watch, mine, domain)
+                hosts.observe(watch.node)
                 if (bad := stack.failed()) is not None:
                     raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
                                       f"during start-up; last lines of its log:\n"
@@ -782,6 +783,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                                       f"its log:\n{stack.tail(bad)}",
                                       node_failure_code(stack.procs[bad].returncode))
                 watch.spin(0.05)
+            hosts.observe(watch.node)
             epoch_ns = 0 if sc.mode == "lockstep" else watch.node.get_clock().now().nanoseconds
             watch.send_start(epoch_ns)
             hosts.started()
@@ -797,6 +799,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                                       f"{stack.tail(bad)}",
                                       node_failure_code(stack.procs[bad].returncode))
                 watch.spin(0.1)
+                hosts.observe(watch.node)
                 if not quiet:
                     progress.show(watch.last_state, link=watch.last_link)
             if sc.record:  # the last answers reach the recorder's disk

@@ -354,7 +354,21 @@ class Session:
                                             durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.node = node
         self.digests = {n: params_digest(sc, n) for n in self.remote}
+        #: when each remote node was first and last seen on the graph (UTC, ISO 8601)
+        self.seen: dict[str, dict[str, str]] = {}
         self.announce("waiting")
+
+    def observe(self, node_names: set[str]) -> None:
+        """Note which remote nodes the graph shows now."""
+        now = dt.datetime.now(dt.UTC).isoformat(timespec="milliseconds")
+        for n in self.remote:
+            if n in node_names:
+                self.seen.setdefault(n, {"first_seen": now})["last_seen"] = now
+
+    def external(self, node: str) -> bool:
+        """A remote node that flew without ``attitude-stack node``: on the graph, never
+        reported on /stack/remote_nodes (a node of the user's own, any language)."""
+        return node in self.seen and node not in self.reports
 
     def _on_report(self, msg: Any) -> None:
         try:
@@ -384,12 +398,31 @@ class Session:
                 f"{', '.join(absent) or 'none absent, but not all matched'}")
         if refused:
             text += f"; refused on their host: {', '.join(refused)}"
+        for n in absent:  # a node with n's endpoints under another name: say that first
+            if others := self.namesakes(n, graph_missing):
+                text += (f"; the graph has {', '.join(repr(o) for o in others)} with the "
+                         f"endpoints of '{n}' but another name: the stack waits for a node "
+                         f"named '{n}' (rclpy Node('{n}'), or --ros-args -r __node:={n}; "
+                         f"docs/controllers.md)")
         text += f". Discovery in force: {self.discovery.describe()}."
         for n in absent:
             text += f"\n  on the other host: {self.command[n]}"
         if graph_missing:
             text += f"\n  still unmatched: {', '.join(graph_missing)}"
         return text
+
+    def namesakes(self, node: str, graph_missing: Sequence[str]) -> list[str]:
+        """Nodes on the graph, by name, that publish every topic ``node`` should publish
+        (from the launcher's ``graph_missing`` lines: "TOPIC: publisher NODE")."""
+        topics = [line.split(":")[0] for line in graph_missing
+                  if line.endswith(f": publisher {node}")]
+        if not topics:
+            return []
+        names: set[str] | None = None
+        for topic in topics:
+            have = {i.node_name for i in self.node.get_publishers_info_by_topic(topic)}
+            names = have if names is None else names & have
+        return sorted((names or set()) - {node})
 
     def wait_exited(self, spin: Any, timeout_s: float = 5.0) -> None:
         """After ``ended``: give the remote nodes a moment to report their exit."""
@@ -405,6 +438,10 @@ class Session:
                                      "addresses": me["addresses"]} for n in local_nodes}
         for n in self.remote:
             rep = self.reports.get(n, {})
+            if self.external(n):
+                nodes[n] = {"where": "external", "state": "seen on the graph; not started by "
+                            "attitude-stack node (the user's own node)", **self.seen[n]}
+                continue
             nodes[n] = {"where": "remote", "host": rep.get("host"),
                         "addresses": rep.get("addresses"), "pid": rep.get("node_pid"),
                         "supervisor_pid": rep.get("pid"),
@@ -417,6 +454,19 @@ class Session:
         path = run_dir / HOSTS_FILE
         path.write_text(_dump(self.hosts_record(local_nodes)), encoding="utf-8")
         return path
+
+
+def describe_external(run_dir: Path, nodes: Sequence[str]) -> None:
+    """A run whose ``nodes`` flew as the user's own nodes: config.yaml loses their sections
+    (the stack's parameters for them never applied) and says so under ``external_nodes``;
+    their parameter files go."""
+    path = run_dir / "config.yaml"
+    config = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    for n in nodes:
+        config.pop(n, None)
+        (run_dir / "params" / f"{n}.yaml").unlink(missing_ok=True)
+    config["external_nodes"] = sorted(set(config.get("external_nodes", [])) | set(nodes))
+    path.write_text(_dump(config), encoding="utf-8")
 
 
 def write_local_hosts(run_dir: Path, local_nodes: Sequence[str], d: Discovery) -> Path:
@@ -529,6 +579,11 @@ class RunHooks:
             return None
         return self.session.missing_message(set(node.get_node_names()), timeout_s, missing)
 
+    def observe(self, node: Any) -> None:
+        """Note which remote nodes the graph shows (``node``: the launcher's rclpy node)."""
+        if self.session is not None:
+            self.session.observe(set(node.get_node_names()))
+
     def started(self) -> None:
         if self.session is not None:
             self.session.announce("running")
@@ -546,6 +601,9 @@ class RunHooks:
             if joined:
                 self.session.wait_exited(spin)
             self.session.write_hosts(self.run_dir, local_nodes)
+            external = [n for n in self.remote if self.session.external(n)]
+            if external:
+                describe_external(self.run_dir, external)
         else:
             write_local_hosts(self.run_dir, local_nodes, self.discovery)
         self.release_domain()
