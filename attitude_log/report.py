@@ -114,7 +114,7 @@ def _schema_texts(paths: columns.LogPaths) -> dict[str, tuple[str, str]]:
     out: dict[str, tuple[str, str]] = {}
     for file in paths.files():
         with open(file, "rb") as stream:
-            summary = columns._open_reader(file, stream).get_summary()
+            summary = columns.open_reader(file, stream).get_summary()
         for ch in summary.channels.values():
             schema = summary.schemas[ch.schema_id]
             out[ch.topic] = (schema.name, schema.data.decode("utf-8"))
