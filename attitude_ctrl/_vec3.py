@@ -3,15 +3,19 @@
 Why: a numpy call on a (3,) array costs ~0.5-1 µs, while the same 3x3 product on floats
 costs well under that; the controller step needs a few dozen of them. Vectors are tuples
 ``(x, y, z)`` of floats. Every function mirrors a matrix formula in ``attitude_common.mrp``
-(tests check them against each other).
+(tests check them against each other). They are kernels (``attitude_common.kernel``): the
+controller node runs them as Python, the compiled campaign engine compiles the same source.
 """
 
 from __future__ import annotations
+
+from attitude_common.kernel import kernel
 
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
 
 
+@kernel
 def cross(a: Vec3, b: Vec3) -> Vec3:
     """a × b."""
     a0, a1, a2 = a
@@ -19,6 +23,7 @@ def cross(a: Vec3, b: Vec3) -> Vec3:
     return (a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0)
 
 
+@kernel
 def P_mul(q: Vec3, v: Vec3) -> Vec3:
     """P(q) v = 4/(1+qᵀq)² [(1−qᵀq) v − 2 q×v + 2 q (qᵀv)]."""
     q0, q1, q2 = q
@@ -35,6 +40,7 @@ def P_mul(q: Vec3, v: Vec3) -> Vec3:
     )
 
 
+@kernel
 def PT_mul(q: Vec3, v: Vec3) -> Vec3:
     """P(q)ᵀ v = 4/(1+qᵀq)² [(1−qᵀq) v + 2 q×v + 2 q (qᵀv)]."""
     q0, q1, q2 = q
@@ -51,6 +57,7 @@ def PT_mul(q: Vec3, v: Vec3) -> Vec3:
     )
 
 
+@kernel
 def TT_mul(q: Vec3, v: Vec3) -> Vec3:
     """T(q)ᵀ v = ½ [½(1−qᵀq) v − q×v + q (qᵀv)]."""
     q0, q1, q2 = q
@@ -65,6 +72,7 @@ def TT_mul(q: Vec3, v: Vec3) -> Vec3:
     )
 
 
+@kernel
 def Tdot_mul(q: Vec3, qd: Vec3, v: Vec3) -> Vec3:
     """Ṫ(q, q̇) v = ½ [−(qᵀq̇) v + q̇×v + q̇ (qᵀv) + q (q̇ᵀv)]."""
     q0, q1, q2 = q
@@ -80,6 +88,7 @@ def Tdot_mul(q: Vec3, qd: Vec3, v: Vec3) -> Vec3:
     )
 
 
+@kernel
 def LambdaT_mul(x: Vec3, y: Vec3) -> Vec6:
     """Λ(x)ᵀ y (6,), the transpose of eq. 13 applied to y."""
     x0, x1, x2 = x
@@ -94,6 +103,7 @@ def LambdaT_mul(x: Vec3, y: Vec3) -> Vec6:
     )
 
 
+@kernel
 def J_mul(t: Vec6, v: Vec3) -> Vec3:
     """J v with J built from θ = [J11 J22 J33 J12 J13 J23] (= Λ(v) θ)."""
     v0, v1, v2 = v
@@ -104,6 +114,7 @@ def J_mul(t: Vec6, v: Vec3) -> Vec3:
     )
 
 
+@kernel
 def ref_rates(qd: Vec3, qd1: Vec3, qd2: Vec3, qd3: Vec3) -> tuple[Vec3, Vec3, Vec3]:
     """Desired ω_d, ω̇_d, ω̈_d [rad/s, rad/s², rad/s³] from q_d and three derivatives.
 
@@ -126,6 +137,7 @@ def ref_rates(qd: Vec3, qd1: Vec3, qd2: Vec3, qd3: Vec3) -> tuple[Vec3, Vec3, Ve
     return w, wd, P_mul(qd, r)
 
 
+@kernel
 def WT_mul(q: Vec3, w: Vec3, wd: Vec3, v: Vec3) -> Vec6:
     """W(q, q̇, q̈)ᵀ v given ω, ω̇: Wᵀv = Λ(ω̇)ᵀu − Λ(ω)ᵀ(ω×u), u = P v."""
     u = P_mul(q, v)
@@ -134,6 +146,7 @@ def WT_mul(q: Vec3, w: Vec3, wd: Vec3, v: Vec3) -> Vec6:
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3], a[4] - b[4], a[5] - b[5])
 
 
+@kernel
 def WdotT_mul(q: Vec3, q1: Vec3, w: Vec3, wd: Vec3, wdd: Vec3, v: Vec3) -> Vec6:
     """Ẇᵀ v along the trajectory: Ẇᵀv = Mᵀ(Ṗv) + Ṁᵀ(Pv), with Ṗv = −P Ṫ P v.
 

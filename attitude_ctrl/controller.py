@@ -42,23 +42,25 @@ interpolating e linearly across a long gap is not meaningful.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from attitude_common.checks import as_float, positive_float
-from attitude_ctrl._vec3 import (
-    J_mul,
-    PT_mul,
-    TT_mul,
-    Vec3,
-    Vec6,
-    WdotT_mul,
-    WT_mul,
-    cross,
-    ref_rates,
+from attitude_ctrl.law_kernels import (
+    CODE_BAD_MEAS,
+    CODE_BAD_REF,
+    CODE_OUT_OF_RANGE,
+    CODE_PASS,
+    CODE_RESTARTED,
+    CODE_SOURCE_STALE,
+    CODE_STALE,
+    check_measurement,
+    foh_coefficients,
+    paper_state0,
+    paper_step,
+    zoh_coefficients,
 )
 from attitude_ctrl.reference import ReferenceSample
 
@@ -68,6 +70,7 @@ __all__ = [
     "ControllerParams",
     "ControllerTelemetry",
     "foh_coefficients",
+    "paper_params",
     "zoh_coefficients",
 ]
 
@@ -205,56 +208,7 @@ class ControllerTelemetry:
     n_stale: int = 0
 
 
-def foh_coefficients(a: float, h_s: float) -> tuple[float, float, float]:
-    """Ramp-invariant discretization of ẋ = −a x + u over h_s with u linear in time.
-
-    Parameters
-    ----------
-    a : float
-        Pole of the filter [1/s], > 0 (the controller's a = k + 1).
-    h_s : float
-        Sample interval [s], > 0.
-
-    Returns
-    -------
-    tuple of float
-        (Φ [-], β_prev [s], β_cur [s]) with x_n = Φ x_{n−1} + β_prev u_{n−1} + β_cur u_n.
-    """
-    x = a * h_s
-    phi = math.exp(-x)
-    if x < 1e-4:  # series: avoid cancellation in 1 − Φ(1 + x)
-        g = x * (0.5 - x * (1.0 / 3.0 - x * (0.125 - x / 30.0)))  # (1 − Φ(1+x))/x
-        c0 = h_s * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x / 24.0)))  # (1 − Φ)/a
-    else:
-        g = (-math.expm1(-x) - x * phi) / x
-        c0 = -math.expm1(-x) / a
-    b_prev = g / a
-    return phi, b_prev, c0 - b_prev
-
-
-def zoh_coefficients(a: float, h_s: float) -> tuple[float, float, float]:
-    """Step-invariant (zero-order-hold on the previous input) version of foh_coefficients.
-
-    Parameters
-    ----------
-    a : float
-        Pole of the filter [1/s], > 0.
-    h_s : float
-        Sample interval [s], > 0.
-
-    Returns
-    -------
-    tuple of float
-        (Φ [-], β_prev [s], 0.0): x_n = Φ x_{n−1} + β_prev u_{n−1}.
-    """
-    x = a * h_s
-    return math.exp(-x), -math.expm1(-x) / a, 0.0
-
-
-_ZERO3 = (0.0, 0.0, 0.0)
-_INF = math.inf
 _new_object = object.__new__
-_ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def _as3(v: Any, name: str) -> list[float]:
@@ -267,32 +221,29 @@ def _as3(v: Any, name: str) -> list[float]:
     return a.tolist()
 
 
-def _finite3(v: Sequence[float]) -> bool:
-    return math.isfinite(v[0] + v[1] + v[2])
+def paper_params(p: ControllerParams) -> tuple[Any, ...]:
+    """The kernel's parameter tuple (``law_kernels`` PaperParams) of ``p``.
+
+    Parameters
+    ----------
+    p : ControllerParams
+        Validated gains and options.
+
+    Returns
+    -------
+    tuple
+        (k, k + 1, k² + 1, Γ, θ̂(0) [kg·m²], torque limit [N·m] (inf: none), FOH, trapezoid,
+        max_step [ns], max_attitude_norm² [-]).
+    """
+    k = p.k
+    lim = math.inf if p.torque_limit_N_m is None else float(p.torque_limit_N_m)
+    return (k, k + 1.0, k * k + 1.0, tuple(p.gamma), tuple(p.theta_hat0), lim,
+            p.discretization == "foh", p.integration == "trapezoid",
+            round(p.max_step_s * 1e9), p.max_attitude_norm * p.max_attitude_norm)
 
 
-def _axpy6(x: Vec6, a: float, y: Vec6, z: Vec6) -> Vec6:
-    """x + a (y + z) for 6-tuples (one trapezoid / rectangle step of an integral)."""
-    return (
-        x[0] + a * (y[0] + z[0]),
-        x[1] + a * (y[1] + z[1]),
-        x[2] + a * (y[2] + z[2]),
-        x[3] + a * (y[3] + z[3]),
-        x[4] + a * (y[4] + z[4]),
-        x[5] + a * (y[5] + z[5]),
-    )
-
-
-def _theta6(g: Vec6, i1: Vec6, wte: Vec6, i2: Vec6, c: Vec6) -> Vec6:
-    """θ̂ = Γ (I1 + W_dᵀe − I2) + c (eq. 30 with the initial-estimate constant)."""
-    return (
-        g[0] * (i1[0] + wte[0] - i2[0]) + c[0],
-        g[1] * (i1[1] + wte[1] - i2[1]) + c[1],
-        g[2] * (i1[2] + wte[2] - i2[2]) + c[2],
-        g[3] * (i1[3] + wte[3] - i2[3]) + c[3],
-        g[4] * (i1[4] + wte[4] - i2[4]) + c[4],
-        g[5] * (i1[5] + wte[5] - i2[5]) + c[5],
-    )
+#: status code (law_kernels.CODE_*) -> status string
+_STATUS_OF = STATUS_VALUES
 
 
 class AdaptiveController:
@@ -304,36 +255,12 @@ class AdaptiveController:
 
     def __init__(self, params: ControllerParams | None = None) -> None:
         self.params = params if params is not None else ControllerParams()
-        p = self.params
-        self._k = p.k
-        self._a = p.k + 1.0
-        self._b = p.k * p.k + 1.0
-        self._gamma = p.gamma
-        self._coeffs = foh_coefficients if p.discretization == "foh" else zoh_coefficients
-        self._trapezoid = p.integration == "trapezoid"
-        self._limit = p.torque_limit_N_m
-        self._max_step_ns = round(p.max_step_s * 1e9)
-        self._max_norm2 = p.max_attitude_norm * p.max_attitude_norm
+        self._prm = paper_params(self.params)
         self.reset()
 
     def reset(self) -> None:
         """Return to the never-started state: the next accepted sample re-initializes."""
-        self._started = False
-        self._stamp_ns = 0
-        self._e: tuple[float, float, float] = _ZERO3
-        self._p: tuple[float, float, float] = _ZERO3
-        self._ef: tuple[float, float, float] = _ZERO3
-        self._g1: tuple[float, ...] = _ZERO6  # W_dᵀ(e + e_f) at the last sample
-        self._g2: tuple[float, ...] = _ZERO6  # Ẇ_dᵀ e at the last sample
-        self._I1: tuple[float, ...] = _ZERO6
-        self._I2: tuple[float, ...] = _ZERO6
-        self._c: tuple[float, ...] = _ZERO6
-        self._theta: tuple[float, ...] = self.params.theta_hat0
-        self._tau: tuple[float, float, float] = _ZERO3
-        self._saturated = False
-        self._q: tuple[float, float, float] = _ZERO3  # last accepted q (after the input stage)
-        self._shadowed = False  # the last accepted sample used the shadow set
-        self._h_cache = (-1, 0.0, 0.0, 0.0)
+        self._st: tuple[Any, ...] = paper_state0(self.params.theta_hat0)
         self.n_steps = 0
         self.n_rejected_measurement = 0
         self.n_rejected_reference = 0
@@ -348,22 +275,22 @@ class AdaptiveController:
     @property
     def theta_hat(self) -> np.ndarray:
         """Current θ̂ (6,) [kg·m²]."""
-        return np.array(self._theta)
+        return np.array(self._st[10])
 
     @property
     def p(self) -> np.ndarray:
         """Current filter state p (3,)."""
-        return np.array(self._p)
+        return np.array(self._st[3])
 
     @property
     def started(self) -> bool:
         """True once a sample has been accepted since the last reset."""
-        return self._started
+        return self._st[0]
 
     @property
     def last_stamp_ns(self) -> int:
         """Stamp of the last accepted sample [ns] (0 before any)."""
-        return self._stamp_ns
+        return self._st[1]
 
     @property
     def counters(self) -> tuple[int, int, int, int, int]:
@@ -394,26 +321,7 @@ class AdaptiveController:
 
     def state_snapshot(self) -> tuple[Any, ...]:
         """Every piece of internal state, for equality checks (tests, diagnostics)."""
-        return (
-            self._started,
-            self._stamp_ns,
-            self._e,
-            self._p,
-            self._ef,
-            self._g1,
-            self._g2,
-            self._I1,
-            self._I2,
-            self._c,
-            self._theta,
-            self._tau,
-            self._saturated,
-            self._q,
-            self._shadowed,
-            self.n_steps,
-            self.n_shadowed,
-            self.n_input_switches,
-        )
+        return (*self._st[:15], self.n_steps, self.n_shadowed, self.n_input_switches)
 
     def _telemetry(
         self, stamp_ns: int, status: str, accepted: bool, dt_s: float
@@ -422,16 +330,17 @@ class AdaptiveController:
         # fields through object.__setattr__ (2.7 µs of a ~20 µs step, measured), one dict
         # update costs 0.7 µs. The instance is the same (frozen, same fields, same repr);
         # test_controller.py checks the field set against dataclasses.fields.
+        st = self._st
         tel = _new_object(ControllerTelemetry)
         tel.__dict__.update(
-            e=np.array(self._e),
-            e_f=np.array(self._ef),
-            p=np.array(self._p),
-            tau_B=np.array(self._tau),
-            theta_hat=np.array(self._theta),
+            e=np.array(st[2]),
+            e_f=np.array(st[4]),
+            p=np.array(st[3]),
+            tau_B=np.array(st[11]),
+            theta_hat=np.array(st[10]),
             accepted=accepted,
             status=status,
-            saturated=self._saturated,
+            saturated=st[12],
             n_steps=self.n_steps,
             n_rejected_measurement=self.n_rejected_measurement,
             n_rejected_reference=self.n_rejected_reference,
@@ -440,39 +349,25 @@ class AdaptiveController:
             n_restarts=self.n_restarts,
             stamp_ns=stamp_ns,
             dt_s=dt_s,
-            shadowed=self._shadowed,
+            shadowed=st[14],
             n_shadowed=self.n_shadowed,
             n_input_switches=self.n_input_switches,
             n_stale=self.n_stale,
         )
         return tel
 
-    def _reject(self, stamp_ns: int, status: str) -> tuple[np.ndarray, ControllerTelemetry]:
-        if status in (STATUS_BAD_MEAS, STATUS_OUT_OF_RANGE):
+    def _reject(self, stamp_ns: int, code: int) -> tuple[np.ndarray, ControllerTelemetry]:
+        if code in (CODE_BAD_MEAS, CODE_OUT_OF_RANGE):
             self.n_rejected_measurement += 1
-        elif status == STATUS_BAD_REF:
+        elif code == CODE_BAD_REF:
             self.n_rejected_reference += 1
-        elif status == STATUS_STALE:
+        elif code == CODE_STALE:
             self.n_rejected_stamp += 1
-        elif status == STATUS_SOURCE_STALE:
+        elif code == CODE_SOURCE_STALE:
             self.n_stale += 1
         else:
             self.n_rejected_output += 1
-        return np.array(self._tau), self._telemetry(stamp_ns, status, False, 0.0)
-
-    def _check_measurement(self, stamp_ns: int, q: list[float], stale: bool) -> str | None:
-        """The rejection status of a measurement, or None when it may be stepped. Order (it
-        decides which counter a doubly bad sample lands in): non-finite, |q| out of range,
-        stamp not after the last accepted one, marked stale by its source."""
-        if not _finite3(q):
-            return STATUS_BAD_MEAS
-        if q[0] * q[0] + q[1] * q[1] + q[2] * q[2] > self._max_norm2:
-            return STATUS_OUT_OF_RANGE
-        if self._started and stamp_ns <= self._stamp_ns:
-            return STATUS_STALE
-        if stale:
-            return STATUS_SOURCE_STALE
-        return None
+        return np.array(self._st[11]), self._telemetry(stamp_ns, _STATUS_OF[code], False, 0.0)
 
     def screen(
         self, stamp_ns: int, sigma_BN: np.ndarray, stale: bool = False
@@ -497,10 +392,12 @@ class AdaptiveController:
         ControllerTelemetry or None
             The rejection's telemetry (``accepted=False``), or None when the sample passes.
         """
-        status = self._check_measurement(int(stamp_ns), _as3(sigma_BN, "sigma_BN"), stale)
-        if status is None:
+        st = self._st
+        code = check_measurement(st[0], st[1], self._prm[9], int(stamp_ns),
+                                 _as3(sigma_BN, "sigma_BN"), stale)
+        if code == CODE_PASS:
             return None
-        return self._reject(int(stamp_ns), status)[1]
+        return self._reject(int(stamp_ns), code)[1]
 
     def step(
         self, stamp_ns: int, sigma_BN: np.ndarray, ref: ReferenceSample, stale: bool = False
@@ -510,6 +407,8 @@ class AdaptiveController:
         σ_BN may be either MRP set of the attitude (short or continuous, switched at any
         sample): the input stage uses the one nearer the last accepted q (see the module
         docstring); ``telemetry.shadowed`` says whether it replaced σ_BN by −σ_BN/|σ_BN|².
+        The equations are ``law_kernels.paper_step``'s (the one source the compiled
+        campaign engine compiles); this method adds the counters and the telemetry.
 
         Parameters
         ----------
@@ -535,159 +434,21 @@ class AdaptiveController:
         if not isinstance(stamp_ns, int | np.integer):
             raise TypeError(f"stamp_ns: expected an integer number of ns, got {stamp_ns!r}")
         stamp_ns = int(stamp_ns)
-        q = _as3(sigma_BN, "sigma_BN")
-        r0 = _as3(ref.q_d, "ref.q_d")
-        r1 = _as3(ref.q_d_dot, "ref.q_d_dot")
-        r2 = _as3(ref.q_d_ddot, "ref.q_d_ddot")
-        r3 = _as3(ref.q_d_dddot, "ref.q_d_dddot")
-
-        # -- input checks: a rejection leaves every state untouched --------------------
-        bad = self._check_measurement(stamp_ns, q, stale)
-        if bad is not None:
-            return self._reject(stamp_ns, bad)
-        if not (_finite3(r0) and _finite3(r1) and _finite3(r2) and _finite3(r3)):
-            return self._reject(stamp_ns, STATUS_BAD_REF)
-
-        qd = (r0[0], r0[1], r0[2])
-        qd1 = (r1[0], r1[1], r1[2])
-        k = self._k
-        dt_ns = stamp_ns - self._stamp_ns
-        first = not self._started
-        restart = (not first) and dt_ns > self._max_step_ns
-
-        # -- input stage: σ_BN or its shadow set, whichever is nearer the last accepted q
-        # (q_d on the first sample and after a gap restart); the plain statement of the
-        # rule is mrp.nearer_mrp_set, this is its closed form (docs/algorithms.md)
-        q0, q1, q2 = q
-        ss = q0 * q0 + q1 * q1 + q2 * q2
-        rq = qd if (first or restart) else self._q
-        shadowed = 2.0 * (q0 * rq[0] + q1 * rq[1] + q2 * rq[2]) < ss - 1.0 and ss < _INF
-        qv = (-q0 / ss, -q1 / ss, -q2 / ss) if shadowed else (q0, q1, q2)
-        e = (qd[0] - qv[0], qd[1] - qv[1], qd[2] - qv[2])
-
-        # -- filter (eqs. 18-19) ---------------------------------------------------------
-        if first or restart:
-            p = (k * e[0], k * e[1], k * e[2])
-            h = 0.0
-        else:
-            h = dt_ns * 1e-9
-            p = self._filter_update(dt_ns, h, e)
-        ef = (p[0] - k * e[0], p[1] - k * e[1], p[2] - k * e[2])
-
-        # -- regressor products (W_d, Ẇ_d from the reference only) ---------------------
-        w, wd, wdd = ref_rates(qd, qd1, (r2[0], r2[1], r2[2]), (r3[0], r3[1], r3[2]))
-        g1 = WT_mul(qd, w, wd, (e[0] + ef[0], e[1] + ef[1], e[2] + ef[2]))
-        wte = WT_mul(qd, w, wd, e)
-        g2 = WdotT_mul(qd, qd1, w, wd, wdd, e)
-
-        I1, I2, c, theta = self._adapt(first, restart, h, g1, wte, g2)
-        tau, saturated = self._torque(theta, qd, qv, w, wd, e, ef)
-        if not (math.isfinite(sum(theta)) and _finite3(tau) and _finite3(p)):  # type: ignore[arg-type]
-            return self._reject(stamp_ns, STATUS_BAD_OUT)
-
-        # -- commit ----------------------------------------------------------------------
-        self._started = True
-        self._stamp_ns = stamp_ns
-        self._e = e
-        self._p = p
-        self._ef = ef
-        self._g1 = g1
-        self._g2 = g2
-        self._I1 = I1
-        self._I2 = I2
-        self._c = c
-        self._theta = theta
-        self._tau = tau
-        self._saturated = saturated
-        self._q = qv
+        old = self._st
+        st, code = paper_step(old, self._prm, stamp_ns, _as3(sigma_BN, "sigma_BN"),
+                              _as3(ref.q_d, "ref.q_d"), _as3(ref.q_d_dot, "ref.q_d_dot"),
+                              _as3(ref.q_d_ddot, "ref.q_d_ddot"),
+                              _as3(ref.q_d_dddot, "ref.q_d_dddot"), stale)
+        if st is old:
+            return self._reject(stamp_ns, code)
+        self._st = st
+        shadowed = st[14]
         if shadowed:
             self.n_shadowed += 1
-        if shadowed != self._shadowed:
-            if not first:
-                self.n_input_switches += 1
-            self._shadowed = shadowed
+        if shadowed != old[14] and old[0]:
+            self.n_input_switches += 1
         self.n_steps += 1
-        if restart:
+        if code == CODE_RESTARTED:
             self.n_restarts += 1
-            status = STATUS_RESTARTED
-        elif first:
-            status = STATUS_INITIALIZED
-        else:
-            status = STATUS_OK
-        return np.array(tau), self._telemetry(stamp_ns, status, True, h)
-
-    def _filter_update(self, dt_ns: int, h_s: float, e: Vec3) -> Vec3:
-        """p_n of the discretized filter (eq. 18-19) over h_s = dt_ns [s] from the last
-        accepted p and e; the coefficients are cached for a repeated interval."""
-        hc = self._h_cache
-        if hc[0] == dt_ns:
-            phi, bp, bc = hc[1], hc[2], hc[3]
-        else:
-            phi, bp, bc = self._coeffs(self._a, h_s)
-            self._h_cache = (dt_ns, phi, bp, bc)
-        b = self._b
-        ep = self._e
-        pp = self._p
-        bp *= b
-        bc *= b
-        return (
-            phi * pp[0] + bp * ep[0] + bc * e[0],
-            phi * pp[1] + bp * ep[1] + bc * e[1],
-            phi * pp[2] + bp * ep[2] + bc * e[2],
-        )
-
-    def _adapt(
-        self, first: bool, restart: bool, h_s: float, g1: Vec6, wte: Vec6, g2: Vec6
-    ) -> tuple[Vec6, Vec6, Vec6, Vec6]:
-        """Eq. 30: the two integrals over h_s [s], the constant c and θ̂ [kg·m²].
-
-        g1 = W_dᵀ(e + e_f), wte = W_dᵀe and g2 = Ẇ_dᵀe at this sample. Returns (I1, I2, c, θ̂).
-        """
-        gam = self._gamma
-        if first:
-            t0 = self.params.theta_hat0
-            c = tuple(t0[i] - gam[i] * wte[i] for i in range(6))
-            return _ZERO6, _ZERO6, c, t0  # type: ignore[return-value]
-        if restart:
-            # keep θ̂ continuous: re-anchor the constant, integrals restart at zero
-            I1 = I2 = _ZERO6
-            th = self._theta
-            c = tuple(th[i] - gam[i] * wte[i] for i in range(6))
-        else:
-            c = self._c
-            if self._trapezoid:
-                I1 = _axpy6(self._I1, 0.5 * h_s, self._g1, g1)
-                I2 = _axpy6(self._I2, 0.5 * h_s, self._g2, g2)
-            else:
-                I1 = _axpy6(self._I1, h_s, self._g1, _ZERO6)
-                I2 = _axpy6(self._I2, h_s, self._g2, _ZERO6)
-        return I1, I2, c, _theta6(gam, I1, wte, I2, c)  # type: ignore[return-value]
-
-    def _torque(
-        self, theta: Vec6, qd: Vec3, qv: Vec3, w: Vec3, wd: Vec3, e: Vec3, ef: Vec3
-    ) -> tuple[Vec3, bool]:
-        """Eq. 29, τ = Tᵀ(q)[W_d θ̂ − k e_f + e] with W_d θ̂ = Pᵀ(q_d)[Ĵω̇_d + ω_d×Ĵω_d],
-        then the per-axis limit. Returns (τ_B [N·m], saturated)."""
-        k = self._k
-        jw = J_mul(theta, w)
-        jwd = J_mul(theta, wd)
-        wjw = cross(w, jw)
-        wth = PT_mul(qd, (jwd[0] + wjw[0], jwd[1] + wjw[1], jwd[2] + wjw[2]))
-        tau = TT_mul(
-            qv,
-            (
-                wth[0] - k * ef[0] + e[0],
-                wth[1] - k * ef[1] + e[1],
-                wth[2] - k * ef[2] + e[2],
-            ),
-        )
-        lim = self._limit
-        if lim is not None:
-            t0, t1, t2 = tau
-            if not (-lim <= t0 <= lim and -lim <= t1 <= lim and -lim <= t2 <= lim):
-                return (
-                    min(lim, max(-lim, t0)),
-                    min(lim, max(-lim, t1)),
-                    min(lim, max(-lim, t2)),
-                ), True
-        return tau, False
+        h = (stamp_ns - old[1]) * 1e-9 if old[0] and code != CODE_RESTARTED else 0.0
+        return np.array(st[11]), self._telemetry(stamp_ns, _STATUS_OF[code], True, h)

@@ -26,6 +26,7 @@ from scipy.integrate import solve_ivp
 from attitude_common.mrp import T_of, regressor_W
 from attitude_ctrl.controller import AdaptiveController, ControllerParams
 from attitude_ctrl.reference import Trajectory
+from sim_plant.dynamics import rigid_body_rhs
 from sim_plant.loop import LoopExecutive, LoopParams
 from sim_plant.plant import PlantParams, RigidBodyPlant
 
@@ -173,25 +174,22 @@ def continuous_closed_loop(
     """
     cp = controller_params if controller_params is not None else ControllerParams()
     pp = plant_params if plant_params is not None else PlantParams()
-    J = pp.body.J_B
-    J_inv = pp.body.J_inv
+    body = pp.body
     k = cp.k
     gamma = np.array(cp.gamma)
 
     def f(t: float, x: np.ndarray) -> np.ndarray:
-        q, w, p, th = x[:3], x[3:6], x[6:9], x[9:15]
+        q, p, th = x[:3], x[6:9], x[9:15]
         r = trajectory.sample(t)
         e = r.q_d - q
         ef = -k * e + p
         W = regressor_W(r.q_d, r.q_d_dot, r.q_d_ddot)
         T = T_of(q)
         tau = T.T @ (W @ th - k * ef + e)
-        qdot = T @ w
         dx = np.empty(15)
-        dx[:3] = qdot
-        dx[3:6] = J_inv @ (tau - np.cross(w, J @ w))
+        dx[:6] = rigid_body_rhs(t, x[:6], tau, body)  # the plant's own equations
         dx[6:9] = -(k + 1.0) * p + (k * k + 1.0) * e
-        dx[9:15] = gamma * (W.T @ ((r.q_d_dot - qdot) + ef + e))
+        dx[9:15] = gamma * (W.T @ ((r.q_d_dot - dx[:3]) + ef + e))
         return dx
 
     r0 = trajectory.sample(0.0)

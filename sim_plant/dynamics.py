@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from sim_plant.plant_kernel import rigid_body_rhs_f
+
 __all__ = [
     "PAPER_INERTIA_B",
     "RigidBodyParams",
@@ -82,7 +84,8 @@ def _skew(a: np.ndarray) -> np.ndarray:
 
 
 def rigid_body_rhs(t: float, x: np.ndarray, u: np.ndarray, params: RigidBodyParams) -> np.ndarray:
-    """Rigid-body attitude dynamics and MRP kinematics, in python-control's f(t, x, u, params).
+    """Rigid-body attitude dynamics and MRP kinematics, in python-control's f(t, x, u, params):
+    ``plant_kernel.rigid_body_rhs_f`` (the one source) on arrays.
 
     Parameters
     ----------
@@ -100,16 +103,14 @@ def rigid_body_rhs(t: float, x: np.ndarray, u: np.ndarray, params: RigidBodyPara
     ndarray, shape (6,)
         dx/dt = [σ̇_BN [1/s], ω̇_BN_B [rad/s²]].
     """
-    s = x[:3]
-    w = x[3:6]
-    ss = float(s @ s)
-    sdot = 0.5 * (0.5 * (1.0 - ss) * w + np.cross(s, w) + s * float(s @ w))
     J = params.J_B
-    wdot = params.J_inv @ (np.asarray(u, dtype=float) - np.cross(w, J @ w))
-    out = np.empty(6)
-    out[:3] = sdot
-    out[3:] = wdot
-    return out
+    K = params.J_inv
+    s0, s1, s2, w0, w1, w2 = np.asarray(x, dtype=float).tolist()
+    u0, u1, u2 = np.asarray(u, dtype=float).tolist()
+    JK = (J[0, 0], J[0, 1], J[0, 2], J[1, 1], J[1, 2], J[2, 2],
+          K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2], K[2, 2])
+    return np.array(rigid_body_rhs_f(s0, s1, s2, w0, w1, w2, u0, u1, u2,
+                                     tuple(float(v) for v in JK)))
 
 
 def dcm_BN(sigma_BN: np.ndarray) -> np.ndarray:

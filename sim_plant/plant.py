@@ -3,8 +3,11 @@
 * The commanded torque is held constant over each period (zero-order hold), clipped per
   axis to ``torque_limit_N_m`` when set; a disturbance torque (constant + sinusoid,
   evaluated continuously in time) is added.
-* Integration: fixed-step RK4 with ``substeps`` steps per period (default, hand-written on
-  floats for speed), or scipy ``solve_ivp`` DOP853 (tight tolerances) for reference runs.
+* Integration: fixed-step RK4 with ``substeps`` steps per period (default), or scipy
+  ``solve_ivp`` DOP853 (tight tolerances) for reference runs. The equations (right-hand side,
+  RK4, disturbance, saturation, set bookkeeping) are ``sim_plant.plant_kernel``'s, the one
+  source that the compiled campaign engine compiles; this class holds their state, checks
+  its inputs and draws the noise.
 * Internal MRP state: kept on the short set |σ| ≤ 1 by switching to the shadow set after a
   step where |σ| > 1 (numerically healthy; the same attitude). The *continuous* MRP (the
   branch that started at ``sigma0`` and never jumps) is what ``sigma_BN`` and, by default,
@@ -21,7 +24,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,7 +35,16 @@ from sim_plant.dynamics import (
     RigidBodyParams,
     angular_momentum_N,
     kinetic_energy,
-    rigid_body_rhs,
+)
+from sim_plant.plant_kernel import (
+    disturbance_torque,
+    plant_publish,
+    plant_state0,
+    plant_step,
+    rigid_body_rhs_f,
+    saturate,
+    shadow,
+    true_sigma,
 )
 
 __all__ = [
@@ -41,6 +52,7 @@ __all__ = [
     "NonFiniteTorqueError",
     "PlantParams",
     "RigidBodyPlant",
+    "plant_kparams",
 ]
 
 INTEGRATORS = ("rk4", "dop853")
@@ -90,16 +102,9 @@ class DisturbanceParams:
         return not any(self.constant_N_m) and not any(self.sin_amplitude_N_m)
 
     def torque_B(self, t_s: float) -> tuple[float, float, float]:
-        """τ_dist at time t_s [s] in N·m."""
-        c = self.constant_N_m
-        a = self.sin_amplitude_N_m
-        ph = self.sin_phase_rad
-        f = self.sin_freq_rad_s
-        return (
-            c[0] + a[0] * math.sin(f * t_s + ph[0]),
-            c[1] + a[1] * math.sin(f * t_s + ph[1]),
-            c[2] + a[2] * math.sin(f * t_s + ph[2]),
-        )
+        """τ_dist at time t_s [s] in N·m (``plant_kernel.disturbance_torque``)."""
+        return disturbance_torque((*self.constant_N_m, *self.sin_amplitude_N_m,
+                                   self.sin_freq_rad_s, *self.sin_phase_rad), t_s)
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,95 +162,28 @@ class PlantParams:
 State6 = tuple[float, float, float, float, float, float]
 
 
-def _make_rk4(body: RigidBodyParams) -> Callable[..., tuple[State6, int]]:
-    """Build a float-only RK4 integrator over one period for this inertia.
+def plant_kparams(p: PlantParams) -> tuple[Any, ...]:
+    """The kernel's parameter tuple (``plant_kernel`` PlantKParams) of ``p``.
 
-    Returns ``period(x, tau, t0, h, n, dist)`` → (x_new, number of shadow switches); ``dist``
-    is None or a function t ↦ τ_dist(t). The state is switched to the shadow set after any
-    substep that leaves |σ| > 1.
+    Parameters
+    ----------
+    p : PlantParams
+        Validated plant configuration.
+
+    Returns
+    -------
+    tuple
+        (J and J⁻¹ upper triangles [kg·m², 1/(kg·m²)], substeps, torque limit [N·m] (inf:
+        none), disturbance (10 floats), whether there is one, switch norm² (0: off)).
     """
-    (J00, J01, J02), (_, J11, J12), (_, _, J22) = body.J_B.tolist()
-    (K00, K01, K02), (_, K11, K12), (_, _, K22) = body.J_inv.tolist()
-
-    def rhs(
-        s0: float, s1: float, s2: float, w0: float, w1: float, w2: float,
-        u0: float, u1: float, u2: float,
-    ) -> State6:  # fmt: skip
-        ss = s0 * s0 + s1 * s1 + s2 * s2
-        a = 0.25 * (1.0 - ss)
-        d = 0.5 * (s0 * w0 + s1 * w1 + s2 * w2)
-        h0 = J00 * w0 + J01 * w1 + J02 * w2
-        h1 = J01 * w0 + J11 * w1 + J12 * w2
-        h2 = J02 * w0 + J12 * w1 + J22 * w2
-        r0 = u0 - (w1 * h2 - w2 * h1)
-        r1 = u1 - (w2 * h0 - w0 * h2)
-        r2 = u2 - (w0 * h1 - w1 * h0)
-        return (
-            a * w0 + 0.5 * (s1 * w2 - s2 * w1) + d * s0,
-            a * w1 + 0.5 * (s2 * w0 - s0 * w2) + d * s1,
-            a * w2 + 0.5 * (s0 * w1 - s1 * w0) + d * s2,
-            K00 * r0 + K01 * r1 + K02 * r2,
-            K01 * r0 + K11 * r1 + K12 * r2,
-            K02 * r0 + K12 * r1 + K22 * r2,
-        )
-
-    def period(
-        x: State6,
-        tau: tuple[float, float, float],
-        t0: float,
-        h_period: float,
-        n: int,
-        dist: Callable[[float], tuple[float, float, float]] | None,
-    ) -> tuple[State6, int]:
-        s0, s1, s2, w0, w1, w2 = x
-        u0, u1, u2 = tau
-        h = h_period / n
-        hh = 0.5 * h
-        h6 = h / 6.0
-        switches = 0
-        ua = ub = uc = tau
-        for i in range(n):
-            if dist is not None:
-                t = t0 + i * h
-                da, db, dc = dist(t), dist(t + hh), dist(t + h)
-                ua = (u0 + da[0], u1 + da[1], u2 + da[2])
-                ub = (u0 + db[0], u1 + db[1], u2 + db[2])
-                uc = (u0 + dc[0], u1 + dc[1], u2 + dc[2])
-            a0, a1, a2, a3, a4, a5 = rhs(s0, s1, s2, w0, w1, w2, *ua)
-            b0, b1, b2, b3, b4, b5 = rhs(
-                s0 + hh * a0, s1 + hh * a1, s2 + hh * a2,
-                w0 + hh * a3, w1 + hh * a4, w2 + hh * a5, *ub,
-            )  # fmt: skip
-            c0, c1, c2, c3, c4, c5 = rhs(
-                s0 + hh * b0, s1 + hh * b1, s2 + hh * b2,
-                w0 + hh * b3, w1 + hh * b4, w2 + hh * b5, *ub,
-            )  # fmt: skip
-            d0, d1, d2, d3, d4, d5 = rhs(
-                s0 + h * c0, s1 + h * c1, s2 + h * c2,
-                w0 + h * c3, w1 + h * c4, w2 + h * c5, *uc,
-            )  # fmt: skip
-            s0 += h6 * (a0 + 2.0 * (b0 + c0) + d0)
-            s1 += h6 * (a1 + 2.0 * (b1 + c1) + d1)
-            s2 += h6 * (a2 + 2.0 * (b2 + c2) + d2)
-            w0 += h6 * (a3 + 2.0 * (b3 + c3) + d3)
-            w1 += h6 * (a4 + 2.0 * (b4 + c4) + d4)
-            w2 += h6 * (a5 + 2.0 * (b5 + c5) + d5)
-            ss = s0 * s0 + s1 * s1 + s2 * s2
-            if ss > 1.0:
-                s0 = -s0 / ss
-                s1 = -s1 / ss
-                s2 = -s2 / ss
-                switches += 1
-        return (s0, s1, s2, w0, w1, w2), switches
-
-    return period
-
-
-def _shadow(s: tuple[float, float, float]) -> tuple[float, float, float]:
-    ss = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
-    if ss == 0.0:
-        return (math.inf, math.inf, math.inf)
-    return (-s[0] / ss, -s[1] / ss, -s[2] / ss)
+    (J00, J01, J02), (_, J11, J12), (_, _, J22) = p.body.J_B.tolist()
+    (K00, K01, K02), (_, K11, K12), (_, _, K22) = p.body.J_inv.tolist()
+    d = p.disturbance
+    dist = (*d.constant_N_m, *d.sin_amplitude_N_m, d.sin_freq_rad_s, *d.sin_phase_rad)
+    lim = math.inf if p.torque_limit_N_m is None else float(p.torque_limit_N_m)
+    sw = 0.0 if p.shadow_switch_norm is None else float(p.shadow_switch_norm) ** 2
+    return ((J00, J01, J02, J11, J12, J22, K00, K01, K02, K11, K12, K22), p.substeps, lim,
+            dist, not d.is_zero, sw)
 
 
 class RigidBodyPlant:
@@ -253,27 +191,14 @@ class RigidBodyPlant:
 
     def __init__(self, params: PlantParams | None = None) -> None:
         self.params = params if params is not None else PlantParams()
-        self._period = _make_rk4(self.params.body)
-        d = self.params.disturbance
-        self._dist = None if d.is_zero else d.torque_B
+        self._kp = plant_kparams(self.params)
         self.reset()
 
     def reset(self) -> None:
         """Back to t = 0, the initial state, and a fresh noise generator."""
         p = self.params
-        s = p.sigma0
-        ss = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
-        long_branch = ss > 1.0
-        s_int = _shadow(s) if long_branch else s
-        self._x: State6 = (*s_int, *p.omega0)
-        self._cont_flip = long_branch  # continuous σ = shadow(internal) when True
-        self._pub_flip = long_branch  # published σ (before noise) = shadow(internal) when True
-        self._t_ns = 0
-        self._t_s = 0.0
+        self._st: tuple[Any, ...] = plant_state0(p.sigma0, p.omega0)
         self._tau_applied: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._tau_dist: tuple[float, float, float] = (
-            self._dist(0.0) if self._dist is not None else (0.0, 0.0, 0.0)
-        )
         self._rng = np.random.default_rng(int(p.noise_seed))
         self._publish()
 
@@ -281,28 +206,27 @@ class RigidBodyPlant:
     @property
     def t_s(self) -> float:
         """Simulation time [s]."""
-        return self._t_s
+        return self._st[4]
 
     @property
     def stamp_ns(self) -> int:
         """Simulation time as integer nanoseconds (sum of rounded periods)."""
-        return self._t_ns
+        return self._st[3]
 
     @property
     def sigma_BN(self) -> np.ndarray:
         """True MRP, continuous branch (starts at sigma0, never switched) (3,)."""
-        s = self._x[:3]
-        return np.array(_shadow(s) if self._cont_flip else s)
+        return np.array(true_sigma(self._st))
 
     @property
     def sigma_BN_short(self) -> np.ndarray:
         """True MRP on the short set |σ| ≤ 1 (3,)."""
-        return np.array(self._x[:3])
+        return np.array(self._st[0][:3])
 
     @property
     def omega_BN_B(self) -> np.ndarray:
         """True body rate [rad/s] (3,)."""
-        return np.array(self._x[3:])
+        return np.array(self._st[0][3:])
 
     @property
     def state(self) -> np.ndarray:
@@ -317,7 +241,9 @@ class RigidBodyPlant:
     @property
     def tau_disturbance_B(self) -> np.ndarray:
         """Disturbance torque at the current time [N·m]."""
-        return np.array(self._tau_dist)
+        if not self._kp[4]:
+            return np.zeros(3)
+        return np.array(disturbance_torque(self._kp[3], self._st[4]))
 
     def measurement(self) -> np.ndarray:
         """Published MRP at the current sample: continuous (or switched) set plus noise."""
@@ -333,15 +259,7 @@ class RigidBodyPlant:
 
     # -- stepping -----------------------------------------------------------------------
     def _publish(self) -> None:
-        s = self._x[:3]
-        lim = self.params.shadow_switch_norm
-        if lim is not None:
-            pub = _shadow(s) if self._pub_flip else s
-            if pub[0] * pub[0] + pub[1] * pub[1] + pub[2] * pub[2] > lim * lim:
-                self._pub_flip = not self._pub_flip
-            pub = _shadow(s) if self._pub_flip else s
-        else:
-            pub = _shadow(s) if self._cont_flip else s
+        self._st, pub = plant_publish(self._st, self._kp)
         meas = np.array(pub)
         if self.params.noise_std > 0.0:
             meas += self._rng.normal(0.0, self.params.noise_std, 3)
@@ -372,54 +290,40 @@ class RigidBodyPlant:
         h = float(period_s)
         if not math.isfinite(h) or h <= 0.0:
             raise ValueError(f"period_s: must be finite and > 0 (got {period_s!r})")
-        lim = self.params.torque_limit_N_m
-        if lim is not None:
-            t = [min(lim, max(-lim, x)) for x in t]
         tau3 = (t[0], t[1], t[2])
         if self.params.integrator == "rk4":
-            x, switches = self._period(
-                self._x, tau3, self._t_s, h, self.params.substeps, self._dist
-            )
+            self._st, self._tau_applied = plant_step(self._st, self._kp, tau3, h,
+                                                     round(h * 1e9))
         else:
-            x, switches = self._dop853(tau3, h)
-        if switches % 2:
-            self._cont_flip = not self._cont_flip
-            self._pub_flip = not self._pub_flip
-        self._x = x
-        self._tau_applied = tau3
-        self._t_ns += round(h * 1e9)
-        self._t_s = self._t_ns * 1e-9
-        if self._dist is not None:
-            self._tau_dist = self._dist(self._t_s)
+            self._dop853(saturate(tau3, self._kp[2]), h)
         self._publish()
 
-    def _dop853(self, tau: tuple[float, float, float], h: float) -> tuple[State6, int]:
-        body = self.params.body
-        dist = self._dist
-        u_const = np.array(tau)
-
-        def f(t: float, x: np.ndarray) -> np.ndarray:
-            u = u_const if dist is None else u_const + np.array(dist(t))
-            return rigid_body_rhs(t, x, u, body)
-
-        t0 = self._t_s
+    def _dop853(self, tau: tuple[float, float, float], h: float) -> None:
+        """The reference integrator: the same right-hand side (``rigid_body_rhs_f``) and
+        disturbance through scipy's DOP853 at tight tolerances; ``tau`` is saturated."""
         from scipy.integrate import solve_ivp  # ~1 s of import: only reference runs need it
 
-        sol = solve_ivp(
-            f,
-            (t0, t0 + h),
-            np.array(self._x),
-            method="DOP853",
-            rtol=self.params.dop853_rtol,
-            atol=self.params.dop853_atol,
-        )
+        JK, dist, has_dist = self._kp[0], self._kp[3], self._kp[4]
+        u0, u1, u2 = tau
+
+        def f(t: float, x: np.ndarray) -> np.ndarray:
+            d = disturbance_torque(dist, t) if has_dist else (0.0, 0.0, 0.0)
+            s0, s1, s2, w0, w1, w2 = x.tolist()
+            return np.array(rigid_body_rhs_f(s0, s1, s2, w0, w1, w2, u0 + d[0], u1 + d[1],
+                                             u2 + d[2], JK))
+
+        st = self._st
+        t0 = st[4]
+        sol = solve_ivp(f, (t0, t0 + h), np.array(st[0]), method="DOP853",
+                        rtol=self.params.dop853_rtol, atol=self.params.dop853_atol)
         if not sol.success:  # pragma: no cover - DOP853 does not fail on this smooth RHS
             raise RuntimeError(f"DOP853 failed: {sol.message}")
         xe = sol.y[:, -1].tolist()
         s = (xe[0], xe[1], xe[2])
-        ss = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
-        switches = 0
-        if ss > 1.0:
-            s = _shadow(s)
-            switches = 1
-        return (s[0], s[1], s[2], xe[3], xe[4], xe[5]), switches
+        flip = s[0] * s[0] + s[1] * s[1] + s[2] * s[2] > 1.0
+        if flip:
+            s = shadow(s)
+        t_ns = st[3] + round(h * 1e9)
+        self._st = ((s[0], s[1], s[2], xe[3], xe[4], xe[5]), st[1] != flip, st[2] != flip,
+                    t_ns, t_ns * 1e-9)
+        self._tau_applied = tau

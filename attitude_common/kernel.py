@@ -1,0 +1,165 @@
+"""Kernels: the equations written once, as plain functions that numba can compile.
+
+A *kernel* is a function of floats, ints, bools, tuples of them and numpy arrays, with no
+Python objects, no exceptions on the hot path and no allocation it could avoid: the subset
+of Python that ``numba.njit`` compiles. ``@kernel`` only records the function and returns it
+unchanged, so the nodes call the very same function object as plain Python (no numba import,
+no compile, no call overhead) and a compiled engine calls it compiled:
+
+* ``@kernel`` marks a function as kernel source (the controller's law, the baselines, the
+  plant: ``attitude_ctrl.law_kernels``, ``attitude_ctrl._vec3``, ``sim_plant.plant_kernel``).
+* ``jit(fn)`` compiles an *entry point* (e.g. the campaign engine's trial loop) with
+  ``numba.njit(cache=True)``; every recorded kernel is first made callable from compiled code
+  (``numba.extending.register_jitable``), so the entry point's calls into the kernels are
+  compiled from the same source, never from a port of it.
+
+Cache: numba keys a cached entry point on its own file only, not on the kernels it calls;
+the cache directory is therefore named after a hash of every kernel source file and of the
+entry point's file (``cache_dir``), so an edit anywhere in a kernel starts a new cache. It is
+``$ATTITUDE_KERNEL_CACHE`` or ``$XDG_CACHE_HOME/attitude_stack/kernels`` (default
+``~/.cache/attitude_stack/kernels``). A kernel that cannot be compiled, or a cache directory
+that cannot be written, raises ``KernelError`` naming the reason: no silent fallback to
+interpreted code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+__all__ = ["KernelError", "cache_dir", "compile_timed", "jit", "kernel", "kernels"]
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+_KERNELS: list[Callable[..., Any]] = []
+_REGISTERED: set[int] = set()
+
+
+class KernelError(RuntimeError):
+    """A kernel could not be compiled or its compiled code not cached; the message says why."""
+
+
+def kernel(fn: F) -> F:
+    """Record ``fn`` as kernel source and return it unchanged (see the module docstring).
+
+    Parameters
+    ----------
+    fn : callable
+        A numba-compatible function.
+
+    Returns
+    -------
+    callable
+        ``fn`` itself.
+    """
+    _KERNELS.append(fn)
+    return fn
+
+
+def kernels() -> tuple[Callable[..., Any], ...]:
+    """Every function recorded by ``@kernel`` so far (in import order)."""
+    return tuple(_KERNELS)
+
+
+def _source_files(extra: Callable[..., Any]) -> list[str]:
+    files = {inspect.getfile(f) for f in _KERNELS}
+    files.add(inspect.getfile(extra))
+    return sorted(files)
+
+
+def cache_dir(entry: Callable[..., Any]) -> Path:
+    """The compiled-code cache directory of ``entry`` (module docstring).
+
+    Parameters
+    ----------
+    entry : callable
+        The entry point to compile.
+
+    Returns
+    -------
+    Path
+        ``<root>/<python>-<numba>-<hash of the kernel sources>``.
+    """
+    import numba
+
+    h = hashlib.sha256()
+    for name in _source_files(entry):
+        h.update(name.encode())
+        h.update(Path(name).read_bytes())
+    root = os.environ.get("ATTITUDE_KERNEL_CACHE")
+    if not root:
+        base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        root = str(Path(base) / "attitude_stack" / "kernels")
+    tag = f"py{sys.version_info[0]}{sys.version_info[1]}-numba{numba.__version__}"
+    return Path(root) / f"{tag}-{h.hexdigest()[:16]}"
+
+
+def jit(entry: Callable[..., Any]) -> Any:
+    """``entry`` compiled with ``numba.njit(cache=True)``, the kernels it calls compiled with it.
+
+    Compilation itself happens at the first call (or ``dispatcher.compile(signature)``); a
+    failure there is numba's error, which callers wrap in ``KernelError`` (``warm`` of the
+    campaign engine does).
+
+    Parameters
+    ----------
+    entry : callable
+        A numba-compatible function calling kernels.
+
+    Returns
+    -------
+    numba dispatcher
+        Call it like ``entry``.
+
+    Raises
+    ------
+    KernelError
+        numba is not installed, or the cache directory cannot be created or written.
+    """
+    try:
+        import numba
+        from numba.extending import register_jitable
+    except ImportError as exc:
+        raise KernelError(f"the compiled engine needs numba ({exc}); install the pinned "
+                          "requirements (make setup)") from None
+    for fn in _KERNELS:
+        if id(fn) not in _REGISTERED:
+            register_jitable(fn)
+            _REGISTERED.add(id(fn))
+    where = cache_dir(entry)
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+        probe = where / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise KernelError(f"kernel cache {where}: cannot be written ({exc}); set "
+                          "ATTITUDE_KERNEL_CACHE to a writable directory") from None
+    # numba fixes a dispatcher's cache path when the dispatcher is made: point it at ours
+    # for this one and leave numba's global setting as it was
+    old = numba.config.CACHE_DIR
+    numba.config.CACHE_DIR = str(where)
+    try:
+        return numba.njit(cache=True)(entry)
+    finally:
+        numba.config.CACHE_DIR = old
+
+
+def compile_timed(dispatcher: Any, *args: Any) -> float:
+    """Call ``dispatcher(*args)`` once (compiling it, or loading it from the cache) and
+    return the wall time it took [s]; a compile failure raises ``KernelError``."""
+    t0 = time.perf_counter()
+    try:
+        dispatcher(*args)
+    except Exception as exc:  # numba's TypingError, LoweringError...: say which kernel
+        first = str(exc).strip().splitlines()
+        raise KernelError(f"kernel {getattr(dispatcher, '__name__', dispatcher)} cannot be "
+                          f"compiled: {type(exc).__name__}: "
+                          f"{first[0] if first else ''}") from exc
+    return time.perf_counter() - t0
