@@ -1,42 +1,35 @@
-"""Baseline controllers that a campaign flies beside the paper's (scalar reference cores).
+"""Baseline controllers that a campaign flies beside the paper's (their scalar cores).
 
-* ``known_inertia``: the paper's filter and law (``AdaptiveController``) with θ̂ held at the
-  true inertia and no adaptation. The scalar reference is the stack's own
-  ``AdaptiveController`` with θ̂(0) = θ_true and Γ = 5e-324 (the smallest float): every
-  adaptation increment Γ·(...) then rounds away, so θ̂ stays θ_true (to 1e-300 for a zero
-  component) and the step is otherwise the stack's, line for line (``known_inertia_params``).
-  The batch engine skips the adaptation instead.
+* ``known_inertia``: the paper's filter and law with θ̂ held at the true inertia and no
+  adaptation: ``law_kernels.paper_step`` (the stack's own law, the one source) with
+  θ̂(0) = θ_true and Γ = 5e-324 (the smallest float): every adaptation increment Γ·(...) then
+  rounds away, so θ̂ stays θ_true (to 1e-300 for a zero component) (``known_inertia_params``).
+  What adaptation buys at best: no one can fly it, no one knows J exactly.
+* ``nominal_inertia``: the same with θ̂ held at the scenario's *nominal* inertia (the base
+  scenario's ``plant.J_B``, or the controller option ``inertia_B``) while the plant's J is
+  dispersed (``nominal_inertia_params``): what adaptation buys against the uncertainty a
+  user really has.
 * ``mrp_feedback``: Schaub's MRP feedback law as Basilisk's ``mrpFeedback`` module
   implements it, fed the true body rate (plus optional gyro noise and bias), with the
-  attitude error of Basilisk's ``attTrackingError``. Read from AVSLab/basilisk (develop,
-  commit babdff7a60ae9654f269059f28d83c604ed8c5ad):
-  ``src/fswAlgorithms/attControl/mrpFeedback/mrpFeedback.c`` (``Update_mrpFeedback``,
-  ``controlLawType`` 0, no reaction wheels) and
-  ``src/fswAlgorithms/attGuidance/attTrackingError/attTrackingError.c``
-  (``computeAttitudeError``, no R0R offset) with ``subMRP`` of
-  ``src/architecture/utilities/rigidBodyKinematics.c``::
-
-      σ_BR = subMRP(σ_BN, σ_RN)  (short set),  ω_RN_B = [BN] ω_RN_N,  ω̇_RN_B = [BN] ω̇_RN_N
-      δω = ω_BR_B = ω_BN_B − ω_RN_B
-      Ki > 0:  ∫σ += K dt σ_BR, each component clipped to ±integral_limit;
-               z = ∫σ + [I] δω          (else z = 0)
-      L_r = K σ_BR + P δω + P Ki z − (ω_RN_B + Ki z) × ([I] ω_BN_B)
-            + [I](ω_BN_B × ω_RN_B − ω̇_RN_B) + L_known
-      τ = −L_r
-
-  dt is the time since the previous call, 0 on the first one. (Basilisk flags "no previous
-  call" with priorTime == 0, so a module first called at t = 0 also gets dt = 0 on its
-  second call; here only the first call has dt = 0.) The reference frame R is the desired
-  frame D: σ_RN = q_d, ω_RN_N = [RN]ᵀ ω_d and ω̇_RN_N = [RN]ᵀ ω̇_d with ω_d = P(q_d) q̇_d
-  and ω̇_d = P(q_d)(q̈_d − Ṫ ω_d) in R components (the derivative of ω_RN is the same seen
-  from N or R). [I] is the controller's inertia: the true one by default (this baseline then
-  differs from ``known_inertia`` only by measuring ω), or a given nominal one.
+  attitude error of Basilisk's ``attTrackingError``: ``law_kernels.att_tracking_error`` and
+  ``law_kernels.mrp_feedback_law`` (their docstrings have the equations). Read from
+  AVSLab/basilisk (``src/fswAlgorithms/attControl/mrpFeedback``, ``controlLawType`` 0, no
+  reaction wheels; ``attGuidance/attTrackingError``, no R0R offset; ``subMRP`` of
+  ``rigidBodyKinematics``) and checked against Basilisk's own ``mrpFeedback`` module (``bsk``
+  from PyPI, ``test/unit/test_basilisk_mrp_feedback.py``), the integral term included.
+  Basilisk's "never called" flag is ``priorTime == 0``: a module first called at t = 0 gets
+  dt = 0 on its second call too, so the second sample's integral increment is skipped, as
+  here. The reference frame R is the desired frame D. [I] is the controller's inertia: the
+  true one by default (this baseline then differs from ``known_inertia`` only by measuring
+  ω), or a given nominal one. The gyro noise is one ``normal(0, std, 3)`` draw per sample.
 
   For the campaign metrics its attitude error is e = q_d − q with q the measured MRP on the
-  set nearer q_d (the input stage's rule with q_d as the reference at every sample): this
-  law works on the short set σ_BR and may bring the body to q_d the other way round, where
-  the MRP continued from the start is the shadow of q_d (|e| = 2 for the paper's |q_d| = 1
-  although the attitude is right).
+  set nearer q_d (the input stage's rule, ``law_kernels.nearer_set``, with q_d as the
+  reference at every sample): this law works on the short set σ_BR and may bring the body to
+  q_d the other way round, where the MRP continued from the start is the shadow of q_d
+  (|e| = 2 for the paper's |q_d| = 1 although the attitude is right). A sample that the
+  controller node would refuse (``law_kernels.check_measurement``: non-finite, or |q| above
+  ``controller.max_attitude_norm``) is answered with the last torque, as the paper's law is.
 """
 
 from __future__ import annotations
@@ -48,9 +41,16 @@ from typing import Any
 
 import numpy as np
 
-from attitude_common.mrp import mrp_to_dcm, theta_from_inertia
-from attitude_ctrl._vec3 import ref_rates
+from attitude_common.mrp import theta_from_inertia
 from attitude_ctrl.controller import ControllerParams
+from attitude_ctrl.law_kernels import (
+    CODE_PASS,
+    att_tracking_error,
+    check_measurement,
+    mrp_feedback_law,
+    mrp_feedback_state0,
+    nearer_set,
+)
 from attitude_ctrl.reference import ReferenceSample
 
 __all__ = [
@@ -58,8 +58,8 @@ __all__ = [
     "MrpFeedback",
     "MrpFeedbackParams",
     "known_inertia_params",
-    "reference_frame_rates",
-    "sub_mrp",
+    "mrp_feedback_kparams",
+    "nominal_inertia_params",
 ]
 
 #: the adaptation gain that makes AdaptiveController's θ̂ constant (module docstring)
@@ -67,13 +67,31 @@ KNOWN_INERTIA_GAMMA: tuple[float, ...] = (5e-324,) * 6
 
 
 def known_inertia_params(base: ControllerParams, J_B: np.ndarray) -> ControllerParams:
-    """``base`` with θ̂(0) = θ of ``J_B`` [kg·m²] and Γ = KNOWN_INERTIA_GAMMA."""
+    """``base`` with θ̂(0) = θ of ``J_B`` [kg·m²] and Γ = KNOWN_INERTIA_GAMMA (no adaptation).
+
+    Parameters
+    ----------
+    base : ControllerParams
+        The trial's controller parameters.
+    J_B : array (3, 3) or (9,)
+        The inertia θ̂ is held at [kg·m²]: the plant's true one (``known_inertia``) or the
+        nominal one (``nominal_inertia``).
+
+    Returns
+    -------
+    ControllerParams
+    """
     theta = theta_from_inertia(np.asarray(J_B, dtype=float).reshape(3, 3))
     return ControllerParams(k_s=base.k_s, gamma=KNOWN_INERTIA_GAMMA,
                             theta_hat0=tuple(float(x) for x in theta),
                             torque_limit_N_m=base.torque_limit_N_m,
                             discretization=base.discretization,
-                            integration=base.integration, max_step_s=base.max_step_s)
+                            integration=base.integration, max_step_s=base.max_step_s,
+                            max_attitude_norm=base.max_attitude_norm)
+
+
+#: the same law with θ̂ held at a given (nominal) inertia
+nominal_inertia_params = known_inertia_params
 
 
 def _floats(value: Any, n: int, name: str) -> tuple[float, ...]:
@@ -133,28 +151,24 @@ class MrpFeedbackParams:
         return cls(**values)
 
 
-def sub_mrp(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Basilisk's ``subMRP(q1, q2)``: the MRP of the rotation from q2 to q1, short set."""
-    s1 = np.array(q1, dtype=float)
-    q2 = np.asarray(q2, dtype=float)
-    det = 1.0 + float(s1 @ s1) * float(q2 @ q2) + 2.0 * float(s1 @ q2)
-    if abs(det) < 0.1:
-        s1 = -s1 / float(s1 @ s1)
-        det = 1.0 + float(s1 @ s1) * float(q2 @ q2) + 2.0 * float(s1 @ q2)
-    q = 2.0 * np.cross(s1, q2) + (1.0 - float(q2 @ q2)) * s1 - (1.0 - float(s1 @ s1)) * q2
-    q = q / det
-    mag = float(q @ q)
-    return -q / mag if mag > 1.0 else q
+def mrp_feedback_kparams(params: MrpFeedbackParams, inertia_B: Any) -> tuple[Any, ...]:
+    """The kernel's parameter tuple of ``law_kernels.mrp_feedback_law``.
 
+    Parameters
+    ----------
+    params : MrpFeedbackParams
+        Gains and inputs.
+    inertia_B : array (3, 3) or (9,)
+        The plant's inertia [kg·m²] (``params.inertia_B`` wins when given).
 
-def reference_frame_rates(ref: ReferenceSample) -> tuple[np.ndarray, np.ndarray]:
-    """(ω_RN_N [rad/s], ω̇_RN_N [rad/s²]) of the desired frame, inertial components."""
-    qd = tuple(float(x) for x in ref.q_d)
-    w, wd, _ = ref_rates(qd, tuple(float(x) for x in ref.q_d_dot),
-                         tuple(float(x) for x in ref.q_d_ddot),
-                         tuple(float(x) for x in ref.q_d_dddot))
-    RN = mrp_to_dcm(np.array(qd))
-    return RN.T @ np.array(w), RN.T @ np.array(wd)
+    Returns
+    -------
+    tuple
+        (K, P, Ki, integral limit, [I] (9 floats, row-major) [kg·m²], L_known [N·m]).
+    """
+    J = params.inertia_B if params.inertia_B is not None else inertia_B
+    I9 = tuple(float(x) for x in np.asarray(J, dtype=float).reshape(9))
+    return (params.K, params.P, params.Ki, params.integral_limit, I9, params.known_torque_B)
 
 
 class MrpFeedback:
@@ -166,28 +180,31 @@ class MrpFeedback:
         Gains and inputs.
     inertia_B : array (3, 3) or (9,)
         The controller's inertia [kg·m²] (``params.inertia_B`` wins when given).
-    gyro_rng : numpy Generator or None
-        Source of the gyro noise (one ``normal(0, std, 3)`` per sample); needed when
-        ``params.gyro_noise_std_rad_s`` > 0.
+    max_attitude_norm : float
+        The controller node's input bound on |q| [-].
     """
 
     def __init__(self, params: MrpFeedbackParams, inertia_B: Sequence[float] | np.ndarray,
-                 gyro_rng: np.random.Generator | None = None) -> None:
+                 max_attitude_norm: float = math.inf) -> None:
         self.params = params
-        J = params.inertia_B if params.inertia_B is not None else inertia_B
-        self.I = np.asarray(J, dtype=float).reshape(3, 3)
-        if params.gyro_noise_std_rad_s > 0 and gyro_rng is None:
-            raise ValueError("mrp_feedback: gyro noise needs a generator")
-        self._rng = gyro_rng
+        self._prm = mrp_feedback_kparams(params, inertia_B)
+        self.I = np.array(self._prm[4]).reshape(3, 3)
+        self._max2 = float(max_attitude_norm) ** 2
+        self._bias = params.gyro_bias_rad_s
         self.reset()
 
     def reset(self) -> None:
-        """Back to the never-called state (integral zero)."""
-        self.int_sigma = np.zeros(3)
-        self.prior_ns: int | None = None
+        """Back to the never-called state (integral zero, priorTime 0)."""
+        self._st = mrp_feedback_state0()
         self.e = np.zeros(3)
         self.tau_B = np.zeros(3)
         self.n_steps = 0
+        self.n_rejected = 0
+
+    @property
+    def int_sigma(self) -> np.ndarray:
+        """Basilisk's int_sigma, ∫K σ_BR dt limited [s·N·m] (3,)."""
+        return np.array(self._st[0])
 
     @property
     def theta_hat(self) -> np.ndarray:
@@ -195,40 +212,26 @@ class MrpFeedback:
         return theta_from_inertia(self.I)
 
     def step(self, stamp_ns: int, sigma_BN: np.ndarray, omega_BN_B: np.ndarray,
-             ref: ReferenceSample) -> np.ndarray:
-        """Torque τ_B [N·m] (3,) from the measured σ_BN, the TRUE ω_BN_B [rad/s] (gyro noise
-        and bias are added here) and the reference at ``stamp_ns`` [ns]."""
-        p = self.params
-        sigma = np.asarray(sigma_BN, dtype=float)
-        omega = np.asarray(omega_BN_B, dtype=float) + np.array(p.gyro_bias_rad_s)
-        if p.gyro_noise_std_rad_s > 0:
-            omega = omega + self._rng.normal(0.0, p.gyro_noise_std_rad_s, 3)
-        dt = 0.0 if self.prior_ns is None else (stamp_ns - self.prior_ns) * 1e-9
-        self.prior_ns = stamp_ns
-        # the campaign's e: the measured set nearer q_d (module docstring)
-        rq = ref.q_d
-        ss = float(sigma @ sigma)
-        q = -sigma / ss if (2.0 * float(sigma @ rq) < ss - 1.0 and ss < math.inf) else sigma
-        self.e = ref.q_d - q
-        # attTrackingError
-        w_RN_N, dw_RN_N = reference_frame_rates(ref)
-        sigma_BR = sub_mrp(sigma, ref.q_d)
-        BN = mrp_to_dcm(sigma)
-        w_RN_B = BN @ w_RN_N
-        dw_RN_B = BN @ dw_RN_N
-        w_BR = omega - w_RN_B
-        # mrpFeedback
-        I = self.I
-        z = np.zeros(3)
-        if p.Ki > 0:
-            self.int_sigma = self.int_sigma + p.K * dt * sigma_BR
-            lim = p.integral_limit
-            self.int_sigma = np.clip(self.int_sigma, -lim, lim)
-            z = self.int_sigma + I @ w_BR
-        Lr = p.K * sigma_BR + p.P * w_BR + p.P * (p.Ki * z)
-        Lr = Lr - np.cross(w_RN_B + p.Ki * z, I @ omega)
-        Lr = Lr + I @ (np.cross(omega, w_RN_B) - dw_RN_B)
-        Lr = Lr + np.array(p.known_torque_B)
-        self.tau_B = -Lr
+             ref: ReferenceSample, gyro_noise_rad_s: Sequence[float] = (0.0, 0.0, 0.0)
+             ) -> np.ndarray:
+        """Torque τ_B [N·m] (3,) at ``stamp_ns`` [ns] from the measured σ_BN [-], the TRUE
+        ω_BN_B [rad/s] (the bias and ``gyro_noise_rad_s`` are added here) and the reference.
+
+        A sample the node's input rule refuses returns the last torque, state untouched."""
+        q = tuple(float(x) for x in sigma_BN)
+        if check_measurement(False, 0, self._max2, int(stamp_ns), q, False) != CODE_PASS:
+            self.n_rejected += 1
+            return self.tau_B.copy()
+        w = [float(x) for x in omega_BN_B]
+        b = self._bias
+        omega = ((w[0] + b[0]) + gyro_noise_rad_s[0], (w[1] + b[1]) + gyro_noise_rad_s[1],
+                 (w[2] + b[2]) + gyro_noise_rad_s[2])
+        r = tuple(tuple(float(x) for x in v)
+                  for v in (ref.q_d, ref.q_d_dot, ref.q_d_ddot, ref.q_d_dddot))
+        qv, _ = nearer_set(q, r[0])
+        self.e = np.array(r[0]) - np.array(qv)
+        guid = att_tracking_error(q, omega, r[0], r[1], r[2], r[3])
+        self._st, tau = mrp_feedback_law(self._st, self._prm, int(stamp_ns), *guid)
+        self.tau_B = np.array(tau)
         self.n_steps += 1
         return self.tau_B.copy()

@@ -10,10 +10,12 @@ is not dispersed, each trial gets its own noise seed from its seed sequence (rec
 
 ``run_scalar`` is the reference engine: the stack's scalar in-process loop, built from its
 pieces (``AdaptiveController``, ``RigidBodyPlant``, ``LoopExecutive``) as
-``sim_plant.closed_loop.run_sampled`` assembles them, plus the controller node's input rule
-(a sample with a non-finite q or |q| > ``controller.max_attitude_norm`` is answered with the
-last torque, untouched state, and counted). Samples n = 0..N, N = round(duration_s·rate_hz),
-stamped n·round(1e9/rate_hz) ns; virtual time whatever the scenario's mode.
+``sim_plant.closed_loop.run_sampled`` assembles them; the controller's input rule (a sample
+with a non-finite q or |q| > ``controller.max_attitude_norm`` is answered with the last
+torque, untouched state, and counted) is the core's own (``law_kernels.check_measurement``).
+Samples n = 0..N, N = round(duration_s·rate_hz), stamped n·round(1e9/rate_hz) ns; virtual
+time whatever the scenario's mode. The compiled core engine (``batch.run_batch``) runs the
+same kernels in the same order and gives the same numbers.
 
 Trial outcome (both engines): after the controller answers sample n, a non-finite true rate
 or torque, or |ω_BN_B| > ``omega_limit_rad_s`` (options, default 10 rad/s), stops the trial
@@ -24,8 +26,10 @@ controller's e (q_d − measured q, as ControllerState) and commanded τ, plus
 ``rejections`` (samples the node or the core rejected), ``samples`` and ``t_end_s``.
 
 Options (``options`` mapping of both engines): ``omega_limit_rad_s`` [rad/s];
-``mrp_feedback``: a mapping of ``baselines.MrpFeedbackParams`` fields; ``block`` (batch
-engine: samples per metrics block, default 256).
+``mrp_feedback``: a mapping of ``baselines.MrpFeedbackParams`` fields;
+``nominal_inertia_B``: the inertia ``nominal_inertia`` holds θ̂ at (9 values [kg·m²]; the
+campaign sets it from the base scenario's ``plant.J_B``); ``block``: accepted and ignored
+(the batch engine's metrics block of earlier versions).
 """
 
 from __future__ import annotations
@@ -40,7 +44,12 @@ from typing import Any
 
 import numpy as np
 
-from attitude_campaign.baselines import MrpFeedback, MrpFeedbackParams, known_inertia_params
+from attitude_campaign.baselines import (
+    MrpFeedback,
+    MrpFeedbackParams,
+    known_inertia_params,
+    nominal_inertia_params,
+)
 from attitude_campaign.dispersions import Dispersion, DispersionError, set_dotted, trial_rng
 from attitude_common.mrp import THETA_ORDER
 from attitude_common.numeric import number_from_text
@@ -64,7 +73,7 @@ __all__ = [
     "trial_config",
 ]
 
-CONTROLLERS: tuple[str, ...] = ("paper", "known_inertia", "mrp_feedback")
+CONTROLLERS: tuple[str, ...] = ("paper", "known_inertia", "nominal_inertia", "mrp_feedback")
 DEFAULT_OMEGA_LIMIT_RAD_S = 10.0
 RUN_LEVEL_KEYS = ("duration_s", "rate_hz", "transport_delay_samples")
 SECTIONS = ("controller", "plant", "reference")
@@ -323,6 +332,46 @@ def gyro_rng(spec: TrialSpec) -> np.random.Generator:
         spec.seed, spawn_key=(spec.index, 2))))
 
 
+def gyro_noise(spec: TrialSpec, params: MrpFeedbackParams, rows: int) -> np.ndarray | None:
+    """The mrp_feedback gyro noise of every sample (rows, 3) [rad/s], one draw per sample
+    from ``gyro_rng``; None without noise."""
+    if params.gyro_noise_std_rad_s <= 0:
+        return None
+    return gyro_rng(spec).normal(0.0, params.gyro_noise_std_rad_s, (rows, 3))
+
+
+def controller_params_of(controller: str, cfg: TrialConfig,
+                         options: Mapping[str, Any] | None) -> ControllerParams:
+    """The paper-law parameters a controller flies a trial with: the trial's own
+    (``paper``), θ̂ held at the true inertia (``known_inertia``) or at the nominal one
+    (``nominal_inertia``, option ``nominal_inertia_B``).
+
+    Parameters
+    ----------
+    controller : str
+        ``paper``, ``known_inertia`` or ``nominal_inertia``.
+    cfg : TrialConfig
+        The trial.
+    options : mapping or None
+        Engine options.
+
+    Returns
+    -------
+    ControllerParams
+    """
+    if controller == "known_inertia":
+        return known_inertia_params(cfg.controller, cfg.plant.J_B)
+    if controller == "nominal_inertia":
+        J = (options or {}).get("nominal_inertia_B")
+        if J is None:
+            raise ValueError("nominal_inertia: needs the nominal inertia (option "
+                             "nominal_inertia_B; a campaign takes the base scenario's)")
+        return nominal_inertia_params(cfg.controller, np.asarray(J, dtype=float))
+    if controller != "paper":
+        raise ValueError(f"controller: {controller!r} is not a paper-law controller")
+    return cfg.controller
+
+
 def failed(spec: TrialSpec, controller: str, exc: BaseException) -> TrialResult:
     """The result of a trial that raised."""
     tb = traceback.extract_tb(exc.__traceback__)
@@ -364,73 +413,72 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
     cfg = trial_config(spec.scenario)
     w_lim2 = omega_limit(options) ** 2
     plant = RigidBodyPlant(cfg.plant)
-    J_B = cfg.plant.J_B
-    mrp: MrpFeedback | None = None
-    ctrl: AdaptiveController | None = None
-    if controller == "mrp_feedback":
-        mp = MrpFeedbackParams.from_mapping((options or {}).get("mrp_feedback"))
-        mrp = MrpFeedback(mp, J_B, gyro_rng(spec) if mp.gyro_noise_std_rad_s > 0 else None)
-    elif controller == "known_inertia":
-        ctrl = AdaptiveController(known_inertia_params(cfg.controller, J_B))
-    else:
-        ctrl = AdaptiveController(cfg.controller)
-    loop = LoopExecutive(LoopParams(period_ns=cfg.period_ns, delay_samples=cfg.delay_samples),
-                         plant.step)
     n_last = cfg.n_last
     rows = n_last + 1
+    mrp: MrpFeedback | None = None
+    ctrl: AdaptiveController | None = None
+    gyro: np.ndarray | None = None
+    if controller == "mrp_feedback":
+        mp = MrpFeedbackParams.from_mapping((options or {}).get("mrp_feedback"))
+        mrp = MrpFeedback(mp, cfg.plant.J_B, cfg.max_attitude_norm)
+        gyro = gyro_noise(spec, mp, rows)
+    else:
+        ctrl = AdaptiveController(controller_params_of(controller, cfg, options))
+    loop = LoopExecutive(LoopParams(period_ns=cfg.period_ns, delay_samples=cfg.delay_samples),
+                         plant.step)
     t = (np.arange(rows, dtype=np.int64) * cfg.period_ns) * 1e-9
     e_n = np.full(rows, np.nan)
     tau_n = np.full(rows, np.nan)
     rec = {name: np.full((rows, m), np.nan) for name, m in
            (("e", 3), ("tau_B", 3), ("theta_hat", 6), ("sigma_BN", 3), ("omega_BN_B", 3))} \
         if record else {}
-    max2 = cfg.max_attitude_norm ** 2
-    node_rejected = 0
     tau = np.zeros(3)
     e = np.zeros(3)
     theta = ctrl.theta_hat if ctrl is not None else mrp.theta_hat  # type: ignore[union-attr]
     status = "ok"
     n = 0
     traj = cfg.trajectory
+    no_gyro = (0.0, 0.0, 0.0)
     for n in range(rows):
         stamp = n * cfg.period_ns
         ref = traj.sample(stamp * 1e-9)
         q = plant.measurement()
-        ss = float(q @ q)
-        if not ss <= max2:  # the controller node's input rule (also catches non-finite)
-            node_rejected += 1
-        elif mrp is not None:
-            tau = mrp.step(stamp, q, plant.omega_BN_B, ref)
+        if mrp is not None:
+            tau = mrp.step(stamp, q, plant.omega_BN_B, ref,
+                           gyro[n] if gyro is not None else no_gyro)
             e = mrp.e
         else:
             tau, tel = ctrl.step(stamp, q, ref)  # type: ignore[union-attr]
             e = tel.e
             theta = tel.theta_hat
         loop.command(stamp, tau)
-        e_n[n] = math.sqrt(float(e @ e))
-        tau_n[n] = math.sqrt(float(tau @ tau))
-        w = plant.omega_BN_B
+        e0, e1, e2 = e.tolist()
+        t0, t1, t2 = tau.tolist()
+        e_n[n] = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        tau_n[n] = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        w0, w1, w2 = w = plant.omega_BN_B.tolist()
         if record:
             rec["e"][n] = e
             rec["tau_B"][n] = tau
             rec["theta_hat"][n] = theta
             rec["sigma_BN"][n] = plant.sigma_BN
             rec["omega_BN_B"][n] = w
-        if not (float(w @ w) <= w_lim2 and math.isfinite(tau_n[n])):
+        if not (w0 * w0 + w1 * w1 + w2 * w2 <= w_lim2 and math.isfinite(tau_n[n])):
             status = "diverged"
             break
         if n == n_last:
             break
         loop.advance(stamp + cfg.period_ns)
     n_run = n + 1
-    core_rej = 0
     restarts = 0
     if ctrl is not None:
-        core_rej = (ctrl.n_rejected_measurement + ctrl.n_rejected_reference
+        rejected = (ctrl.n_rejected_measurement + ctrl.n_rejected_reference
                     + ctrl.n_rejected_stamp + ctrl.n_rejected_output)
         restarts = ctrl.n_restarts
+    else:
+        rejected = mrp.n_rejected  # type: ignore[union-attr]
     res = result_from_series(spec, controller, t[:n_run], e=None, tau_B=None,
-                             theta_hat=theta, n_rejected=node_rejected + core_rej,
+                             theta_hat=theta, n_rejected=rejected,
                              filter_restarts=restarts, status=status,
                              e_norm=e_n[:n_run], tau_norm=tau_n[:n_run])
     if record:
@@ -498,11 +546,8 @@ def decimate_1hz(t_s: np.ndarray, values: np.ndarray) -> list[float]:
 def run_batch(specs: Sequence[TrialSpec], controller: str, *,
               options: Mapping[str, Any] | None = None, record: bool = False,
               stats: dict[str, Any] | None = None) -> list[TrialResult]:
-    """The vectorized core engine (``attitude_campaign.batch.run_batch``, which see).
-
-    Trials of one batch with the same rate, duration and reference fly in one vectorized
-    loop: a batch of one rate vectorizes best.
-    """
+    """The compiled core engine (``attitude_campaign.batch.run_batch``, which see): one
+    compiled call per trial."""
     from attitude_campaign.batch import run_batch as _run_batch
 
     return _run_batch(specs, controller, options=options, record=record, stats=stats)

@@ -70,6 +70,7 @@ def kernels() -> tuple[Callable[..., Any], ...]:
 def _source_files(extra: Callable[..., Any]) -> list[str]:
     files = {inspect.getfile(f) for f in _KERNELS}
     files.add(inspect.getfile(extra))
+    files.add(__file__)  # how the kernels are compiled is part of the compiled code
     return sorted(files)
 
 

@@ -1,19 +1,22 @@
-"""The core engine against the scalar reference loop, and both against independent checks.
+"""The compiled core engine against the scalar reference loop, and both against independent
+checks.
 
-* paper / known_inertia: the vectorized batch equals the scalar loop (AdaptiveController,
-  RigidBodyPlant, LoopExecutive) to <= 1e-9 in e, τ, θ̂ and the true state, on dispersed
-  trials with noise, transport delays, two rates and torque limits; the scalar loop equals
+* paper / known_inertia / nominal_inertia / mrp_feedback: the compiled engine (one numba call
+  per trial over the kernels) equals the scalar loop (AdaptiveController, RigidBodyPlant,
+  LoopExecutive, MrpFeedback around the same kernels, run as Python) to <= 1e-12 relative in
+  e, τ, θ̂ and the true state and in every metric, on dispersed trials with noise, transport
+  delays, two rates, torque limits, disturbance torques, short-set publication and filter
+  restarts (none of them leaves the compiled path); the scalar loop equals
   sim_plant.closed_loop.run_sampled.
-* the batch plant equals RigidBodyPlant's RK4 bit for bit, shadow switches included.
-* mrp_feedback: batch = scalar, and both = an independent implementation written here
-  (rotation matrices and a matrix logarithm for σ_BR, Ṗ for ω̇_d); it converges in the
-  regulation case with Ki = 0.
+* mrp_feedback = an independent implementation written here (rotation matrices and a matrix
+  logarithm for σ_BR, Ṗ for ω̇_d, Basilisk's priorTime rule); it converges in the regulation
+  case with Ki = 0.
 * outcomes: a diverging trial stops early in both engines, a raising one is "failed" and
-  the rest go on, a trial the node would reject is flown by the scalar loop; a trial's
-  numbers do not depend on the batch it is in.
+  the rest go on, samples the node rejects are counted; a trial's numbers do not depend on
+  the batch it is in; the loop schedule is the LoopExecutive's.
 * metrics: the streaming ErrorMetrics equals a direct computation and report.settle_time.
 
-Cost: about 12 s.
+Cost: about 30 s (the first run compiles the kernel: about 10 s more).
 """
 
 from __future__ import annotations
@@ -26,19 +29,23 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from attitude_campaign.baselines import KNOWN_INERTIA_GAMMA
-from attitude_campaign.batch import _Group, _inertia_columns, run_batch
+from attitude_campaign.batch import run_batch, schedule
 from attitude_campaign.dispersions import parse_dispersions
 from attitude_campaign.trial import TrialSpec, make_trial, run_scalar
+from attitude_common.kernel import jit
 from attitude_common.mrp import P_dot, P_of, mrp_to_dcm, theta_from_inertia
 from attitude_ctrl.controller import ControllerParams
 from attitude_ctrl.metrics import ErrorMetrics, error_metrics, settle_time
 from attitude_ctrl.reference import PaperTrajectory
 from launch_scripts.scenario import resolve_path
 from sim_plant.closed_loop import run_sampled
-from sim_plant.plant import PlantParams, RigidBodyPlant
+from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant, plant_kparams
+from sim_plant.plant_kernel import plant_publish, plant_state0, plant_step, true_sigma
 
 SERIES = ("e", "tau_B", "theta_hat", "sigma_BN", "omega_BN_B")
-TOL = 1e-9
+TOL = 1e-9  # against the independent implementations
+SAME = 1e-12  # compiled engine vs scalar loop: the same kernels run (relative)
+NOMINAL = [20.0, 1.2, 0.9, 1.2, 17.0, 1.4, 0.9, 1.4, 15.0]
 
 
 def base_scenario(duration_s: float) -> dict:
@@ -59,6 +66,13 @@ DISPERSED = {
     "controller.torque_limit_N_m": {"choice": [0.0, 8.0]},
     "plant.torque_limit_N_m": {"choice": [0.0, 6.0]},
 }
+#: the plant features that once left the vectorized path: disturbances, short-set publication
+FEATURES = dict(DISPERSED, **{
+    "plant.disturbance_constant_N_m": {"uniform": [-0.05, 0.05], "size": 3},
+    "plant.disturbance_sin_amplitude_N_m": {"uniform": [0.0, 0.05], "size": 3},
+    "plant.disturbance_sin_freq_rad_s": {"uniform": [0.1, 2.0]},
+    "plant.shadow_switch_norm": {"choice": [0.0, 1.0, 1.2]},
+})
 
 
 @pytest.fixture(scope="module")
@@ -72,6 +86,16 @@ def specs() -> list[TrialSpec]:
     assert any(x["plant.noise_std"] > 0 for x in d)
     assert any(x["controller.torque_limit_N_m"] > 0 for x in d)
     assert any(x["plant.torque_limit_N_m"] > 0 for x in d)
+    return out
+
+
+@pytest.fixture(scope="module")
+def feature_specs() -> list[TrialSpec]:
+    out = [make_trial(base_scenario(3.0), parse_dispersions(FEATURES), 13, i)
+           for i in range(5)]
+    d = [s.dispersed for s in out]
+    assert any(x["plant.shadow_switch_norm"] > 0 for x in d)
+    assert any(x["plant.shadow_switch_norm"] == 0 for x in d)
     return out
 
 
@@ -99,20 +123,83 @@ def assert_same(a, b, tol: float = TOL) -> None:
             assert abs(x - y) <= tol * max(1.0, abs(y)), (key, x, y)  # e_rms, effort...
 
 
-@pytest.mark.parametrize("controller", ["paper", "known_inertia"])
-def test_batch_equals_the_scalar_loop(specs: list[TrialSpec], controller: str) -> None:
+def assert_equal_engines(a, b) -> None:
+    """The compiled engine and the scalar loop: the same kernels, the same numbers (to
+    SAME relative; 0 seen)."""
+    assert a.status == b.status, (a.error, b.error)
+    assert a.e_norm_1hz == pytest.approx(b.e_norm_1hz, rel=SAME, abs=0.0)
+    for name in SERIES:
+        x, y = a.series[name], b.series[name]
+        assert x.shape == y.shape
+        assert float(np.max(np.abs(x - y) / np.maximum(1.0, np.abs(y)))) <= SAME, name
+    for key, x in a.metrics.items():
+        y = b.metrics[key]
+        if isinstance(x, dict):
+            assert x.keys() == y.keys()
+            assert all(abs(x[k] - y[k]) <= SAME * max(1.0, abs(y[k])) for k in x), key
+        elif x is None or y is None:
+            assert x == y, key
+        else:
+            assert abs(x - y) <= SAME * max(1.0, abs(y)), (key, x, y)
+
+
+def options_of(controller: str) -> dict | None:
+    return {"nominal_inertia_B": NOMINAL} if controller == "nominal_inertia" else None
+
+
+@pytest.mark.parametrize("controller", ["paper", "known_inertia", "nominal_inertia"])
+def test_compiled_engine_equals_the_scalar_loop(specs: list[TrialSpec], controller: str
+                                                ) -> None:
     st: dict = {}
-    batch = run_batch(specs, controller, record=True, stats=st)
-    assert st == {"vectorized": len(specs), "scalar": 0, "group_errors": []}
+    opts = options_of(controller)
+    batch = run_batch(specs, controller, options=opts, record=True, stats=st)
+    assert st["compiled"] == len(specs) and st["scalar"] == 0
     for spec, b in zip(specs, batch, strict=True):
-        s = run_scalar(spec, controller, record=True)
+        s = run_scalar(spec, controller, options=opts, record=True)
         assert b.status == "ok"
-        assert_same(b, s)
+        assert_equal_engines(b, s)
         assert b.index == spec.index and b.controller == controller
-        if controller == "known_inertia":  # θ̂ held at the true inertia, no adaptation
-            theta = theta_from_inertia(np.array(spec.dispersed["plant.J_B"]).reshape(3, 3))
-            assert (b.series["theta_hat"] == theta).all()
-            assert np.abs(s.series["theta_hat"] - theta).max() <= 1e-300
+        held = {"known_inertia": np.array(spec.dispersed["plant.J_B"]),
+                "nominal_inertia": np.array(NOMINAL)}.get(controller)
+        if held is not None:  # θ̂ held at that inertia, no adaptation
+            theta = theta_from_inertia(held.reshape(3, 3))
+            assert np.abs(b.series["theta_hat"] - theta).max() <= 1e-300
+        else:
+            assert np.abs(np.diff(b.series["theta_hat"], axis=0)).max() > 0  # it adapts
+
+
+@pytest.mark.parametrize("controller", ["paper", "mrp_feedback"])
+def test_plant_features_stay_on_the_compiled_path(feature_specs: list[TrialSpec],
+                                                  controller: str) -> None:
+    """Disturbances, short-set publication and torque limits: compiled = scalar."""
+    st: dict = {}
+    batch = run_batch(feature_specs, controller, record=True, stats=st)
+    assert st["compiled"] == len(feature_specs)
+    for spec, b in zip(feature_specs, batch, strict=True):
+        assert b.status == "ok"
+        assert_equal_engines(b, run_scalar(spec, controller, record=True))
+    # the published set really switched where asked (the controller's input stage)
+    switched = [b for b, s in zip(batch, feature_specs, strict=True)
+                if s.dispersed["plant.shadow_switch_norm"] > 0]
+    assert switched
+
+
+def test_filter_restarts_are_flown_compiled() -> None:
+    """A period longer than max_step_s restarts the filter at every sample."""
+    base = base_scenario(3.0)
+    base["rate_hz"] = 5.0
+    base["controller"]["max_step_s"] = 0.1
+    spec = make_trial(base, [], 0, 0)
+    (b,) = run_batch([spec], "paper", record=True)
+    s = run_scalar(spec, "paper", record=True)
+    assert b.metrics["filter_restarts"] == 15 == s.metrics["filter_restarts"]
+    assert_equal_engines(b, s)
+
+
+def test_schedule_is_the_loop_executives() -> None:
+    """Command n acts over period n + delay; zero torque before the first one."""
+    assert schedule(10_000_000, 0, 4).tolist() == [0, 1, 2, 3]
+    assert schedule(10_000_000, 2, 5).tolist() == [-1, -1, 0, 1, 2]
 
 
 def test_scalar_loop_is_the_stacks_closed_loop() -> None:
@@ -127,42 +214,49 @@ def test_scalar_loop_is_the_stacks_closed_loop() -> None:
         assert np.array_equal(r.series[mine], theirs), mine
 
 
-def test_batch_plant_is_the_rigid_body_plant_bit_for_bit() -> None:
-    """_Group's RK4 on columns vs RigidBodyPlant.step on random inertias, torques and
-    states crossing |σ| = 1 (shadow switches, continuous set tracked)."""
+def _fly_plant(kst, kprm, tau, period_ns, out):  # an entry point over the plant kernels
+    for n in range(tau.shape[0]):
+        kst, _u = plant_step(kst, kprm, (tau[n, 0], tau[n, 1], tau[n, 2]), period_ns * 1e-9,
+                             period_ns)
+        kst, pub = plant_publish(kst, kprm)
+        s = true_sigma(kst)
+        x = kst[0]
+        for i in range(3):
+            out[n, i] = x[i]
+            out[n, 3 + i] = x[3 + i]
+            out[n, 6 + i] = s[i]
+            out[n, 9 + i] = pub[i]
+    return kst
+
+
+def test_compiled_plant_kernels_are_the_rigid_body_plant_bit_for_bit() -> None:
+    """plant_kernel compiled (numba) vs RigidBodyPlant.step (the same kernels as Python) on
+    random inertias, torques and states crossing |σ| = 1 (shadow switches, continuous set
+    tracked), with a disturbance, saturation and short-set publication."""
+    fly = jit(_fly_plant)
     rng = np.random.default_rng(5)
-    B = 5
-    Js = []
-    for _ in range(B):
+    n_switch = 0
+    for j in range(4):
         m = rng.uniform(10, 20, 3)
         R = Rotation.random(random_state=rng).as_matrix()
-        J = R @ np.diag(m) @ R.T
-        Js.append(0.5 * (J + J.T))
-    plants = [RigidBodyPlant(PlantParams(J_B=J, sigma0=tuple(rng.uniform(-0.6, 0.6, 3)),
-                                         omega0=tuple(rng.uniform(-5, 5, 3))))
-              for J in Js]
-    g = _Group.__new__(_Group)
-    J = np.array([p.params.body.J_B for p in plants])
-    g.Jc = np.array(_inertia_columns(J))
-    g.Kc = np.array(_inertia_columns(np.array([p.params.body.J_inv for p in plants])))
-    g.X = np.array([np.concatenate([p.sigma_BN, p.omega_BN_B]) for p in plants]).T
-    g.K1, g.K2, g.K3, g.K4, g.Yb = (np.empty((6, B)) for _ in range(5))
-    g.sc, g.t3 = np.empty((4, B)), np.empty((4, 3, B))
-    g.switches = np.zeros(B, dtype=np.int64)
-    g.cont_flip = np.zeros(B, dtype=bool)
-    g.substeps = 4
-    g.noisy = None
-    n_switch = 0
-    for _ in range(300):
-        tau = rng.normal(0, 3, (3, B))
-        for j, p in enumerate(plants):
-            p.step(tau[:, j], 0.01)
-        g._rk4(np.ascontiguousarray(tau), 0.01)
-        n_switch += int(g.switches.sum())
-        assert np.array_equal(g.X[0:3], np.array([p.sigma_BN_short for p in plants]).T)
-        assert np.array_equal(g.X[3:6], np.array([p.omega_BN_B for p in plants]).T)
-        assert np.array_equal(g._true_sigma(), np.array([p.sigma_BN for p in plants]).T)
-        assert np.array_equal(g._publish(0), np.array([p.measurement() for p in plants]).T)
+        J = 0.5 * (R @ np.diag(m) @ R.T + (R @ np.diag(m) @ R.T).T)
+        pp = PlantParams(J_B=J, sigma0=tuple(rng.uniform(-0.6, 0.6, 3)),
+                         omega0=tuple(rng.uniform(-5, 5, 3)), torque_limit_N_m=2.5,
+                         shadow_switch_norm=1.0 + 0.2 * j,
+                         disturbance=DisturbanceParams(constant_N_m=(0.1, -0.2, 0.05),
+                                                       sin_amplitude_N_m=(0.3, 0.1, 0.2),
+                                                       sin_freq_rad_s=0.7 + j))
+        plant = RigidBodyPlant(pp)
+        tau = rng.normal(0, 3, (300, 3))
+        out = np.empty((300, 12))
+        fly(plant_state0(pp.sigma0, pp.omega0), plant_kparams(pp), tau, 10_000_000, out)
+        for n in range(300):
+            plant.step(tau[n], 0.01)
+            assert np.array_equal(out[n, 0:3], plant.sigma_BN_short)
+            assert np.array_equal(out[n, 3:6], plant.omega_BN_B)
+            assert np.array_equal(out[n, 6:9], plant.sigma_BN)
+            assert np.array_equal(out[n, 9:12], plant.measurement())
+        n_switch += int(np.sum(np.abs(np.diff(out[:, 9:12], axis=0)).max(axis=1) > 0.5))
     assert n_switch > 5  # the set switching was exercised
 
 
@@ -174,7 +268,8 @@ def independent_mrp_feedback(series: dict, traj, period_s: float, K: float, P: f
                              ) -> np.ndarray:
     """Basilisk's mrpFeedback (controlLawType 0) fed the recorded states, written
     independently: σ_BR from the matrix logarithm of [BR] = [BN][RN]ᵀ, ω̇_d = Ṗ q̇_d + P q̈_d,
-    matrices throughout."""
+    matrices throughout. Basilisk's priorTime rule: the module first called at t = 0 has
+    dt = 0 on its first two calls."""
     out = []
     z_int = np.zeros(3)
     for n, t in enumerate(series["t_s"]):
@@ -193,7 +288,8 @@ def independent_mrp_feedback(series: dict, traj, period_s: float, K: float, P: f
         d_w = omega - w_RN_B
         z = np.zeros(3)
         if Ki > 0:
-            z_int = np.clip(z_int + K * (period_s if n else 0.0) * sigma_BR, -limit, limit)
+            z_int = np.clip(z_int + K * (period_s if n >= 2 else 0.0) * sigma_BR, -limit,
+                            limit)
             z = z_int + I @ d_w
         L = (K * sigma_BR + P * d_w + P * Ki * z - np.cross(w_RN_B + Ki * z, I @ omega)
              + I @ (np.cross(omega, w_RN_B) - dw_RN_B))
@@ -201,7 +297,7 @@ def independent_mrp_feedback(series: dict, traj, period_s: float, K: float, P: f
     return np.array(out)
 
 
-def test_mrp_feedback_batch_scalar_and_independent(specs: list[TrialSpec]) -> None:
+def test_mrp_feedback_compiled_scalar_and_independent(specs: list[TrialSpec]) -> None:
     gains = {"K": 8.0, "P": 25.0, "Ki": 0.02, "integral_limit": 0.05,
              "gyro_bias_rad_s": [1e-3, -2e-3, 5e-4]}
     ds = parse_dispersions({k: v for k, v in DISPERSED.items()
@@ -210,8 +306,8 @@ def test_mrp_feedback_batch_scalar_and_independent(specs: list[TrialSpec]) -> No
     batch = run_batch(quiet, "mrp_feedback", options={"mrp_feedback": gains}, record=True)
     for spec, b in zip(quiet, batch, strict=True):
         assert b.status == "ok"
-        assert_same(b, run_scalar(spec, "mrp_feedback", options={"mrp_feedback": gains},
-                                  record=True))
+        assert_equal_engines(b, run_scalar(spec, "mrp_feedback",
+                                           options={"mrp_feedback": gains}, record=True))
         I = np.array(spec.dispersed["plant.J_B"]).reshape(3, 3)
         tau = independent_mrp_feedback(b.series, PaperTrajectory(), 1.0 / spec.dispersed[
             "rate_hz"], 8.0, 25.0, 0.02, 0.05, I, np.array(gains["gyro_bias_rad_s"]))
@@ -222,8 +318,8 @@ def test_mrp_feedback_batch_scalar_and_independent(specs: list[TrialSpec]) -> No
     some = specs[:2]
     for spec, b in zip(some, run_batch(some, "mrp_feedback", options={"mrp_feedback": noisy},
                                        record=True), strict=True):
-        assert_same(b, run_scalar(spec, "mrp_feedback", options={"mrp_feedback": noisy},
-                                  record=True))
+        assert_equal_engines(b, run_scalar(spec, "mrp_feedback",
+                                           options={"mrp_feedback": noisy}, record=True))
 
 
 def test_mrp_feedback_regulation_converges_without_integral() -> None:
@@ -262,7 +358,7 @@ def test_mrp_feedback_error_is_taken_on_the_set_nearer_q_d() -> None:
 # -- outcomes ------------------------------------------------------------------------------
 
 
-def test_diverged_failed_and_fallback_trials() -> None:
+def test_diverged_failed_and_rejecting_trials() -> None:
     base = base_scenario(4.0)
     good = make_trial(base, [], 0, 0)
     zoh = copy.deepcopy(base)
@@ -282,14 +378,14 @@ def test_diverged_failed_and_fallback_trials() -> None:
     st: dict = {}
     out = run_batch(trials, "paper", record=True, stats=st)
     assert [r.status for r in out] == ["ok", "diverged", "diverged", "failed", "ok"]
-    assert st["scalar"] == 1 and st["vectorized"] == 3  # rejected -> scalar; bad failed
+    assert st["scalar"] == 0 and st["compiled"] == 4  # every trial compiled; bad failed
     assert "J_B" in out[3].error and "positive definite" in out[3].error
     assert out[3].metrics == {} and out[3].e_norm_1hz == []
     assert 1 < out[1].metrics["samples"] < 401
     assert out[2].metrics["samples"] == 1
     for r, spec in zip(out, trials, strict=True):
         if r.status != "failed":
-            assert_same(r, run_scalar(spec, "paper", record=True))
+            assert_equal_engines(r, run_scalar(spec, "paper", record=True))
     assert out[4].metrics["rejections"] > 0
     # a trial's numbers do not depend on its batch
     (alone,) = run_batch([good], "paper", record=True)
@@ -304,6 +400,8 @@ def test_bad_controller_or_options_fail_every_trial() -> None:
     assert r.status == "failed" and "pid" in r.error
     (r,) = run_batch([spec], "mrp_feedback", options={"mrp_feedback": {"Kp": 1.0}})
     assert r.status == "failed" and "mrp_feedback.Kp" in r.error
+    (r,) = run_batch([spec], "nominal_inertia")
+    assert r.status == "failed" and "nominal_inertia_B" in r.error
     assert run_scalar(spec, "mrp_feedback", options={"mrp_feedback": {"Kp": 1}}).status \
         == "failed"
     assert KNOWN_INERTIA_GAMMA[0] == 5e-324

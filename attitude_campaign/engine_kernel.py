@@ -1,0 +1,186 @@
+"""The compiled core engine's trial loop: one trial per call, the kernels compiled with it.
+
+``fly_trial`` is the campaign's sampled loop written over the kernels (the paper's law or
+mrp_feedback from ``attitude_ctrl.law_kernels``, the plant from ``sim_plant.plant_kernel``):
+the same calls in the same order as the scalar loop (``trial.run_scalar``: the
+``AdaptiveController`` / ``MrpFeedback`` and ``RigidBodyPlant`` classes around the same
+kernels, the ``LoopExecutive``), so its numbers are the scalar loop's. It holds no equation of
+its own. ``attitude_campaign.batch`` compiles it (``attitude_common.kernel.jit``) and feeds
+it arrays:
+
+* the reference at every stamp (``ref``, rows × 12: q_d, q̇_d, q̈_d, q⃛_d), sampled in Python
+  from the trial's trajectory (shared by the trials of one grid);
+* the loop rules as a schedule (``src``: the index of the command that acts over period n,
+  −1 for the zero torque before the first one), which ``sim_plant.loop.LoopExecutive`` itself
+  decides (``batch.schedule``): hold, transport delay, one piece per period;
+* the noise streams drawn in Python from each trial's own generators (MRP noise, gyro noise),
+  one row per sample, numpy's numbers as the scalar plant draws them.
+
+After the controller answers sample n, a non-finite torque or |ω_BN_B|² > ``w_lim2`` stops the
+trial (diverged); the per-sample |e| and |τ| (and, with ``record``, the series) are written
+into the caller's arrays.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from attitude_ctrl.law_kernels import (
+    CODE_BAD_MEAS,
+    CODE_BAD_REF,
+    CODE_OUT_OF_RANGE,
+    CODE_PASS,
+    CODE_RESTARTED,
+    CODE_STALE,
+    att_tracking_error,
+    check_measurement,
+    mrp_feedback_law,
+    nearer_set,
+    paper_step,
+)
+from sim_plant.plant_kernel import plant_publish, plant_step, true_sigma
+
+__all__ = ["LAW_MRP_FEEDBACK", "LAW_PAPER", "REC_COLUMNS", "fly_trial"]
+
+LAW_PAPER = 0  #: paper, known_inertia, nominal_inertia (law_kernels.paper_step)
+LAW_MRP_FEEDBACK = 1  #: law_kernels.att_tracking_error + mrp_feedback_law
+#: columns of the record array: e (3), τ_B (3), θ̂ (6), σ_BN continuous (3), ω_BN_B (3)
+REC_COLUMNS = 18
+
+
+def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: tuple,
+              theta_mrp: tuple, max_norm2: float, kst: tuple, kprm: tuple, n_last: int,
+              period_ns: int, ref: np.ndarray, src: np.ndarray, noise: np.ndarray,
+              gyro: np.ndarray, w_lim2: float, e_norm: np.ndarray, tau_norm: np.ndarray,
+              rec: np.ndarray) -> tuple:
+    """Fly one trial (module docstring).
+
+    Parameters
+    ----------
+    law : int
+        LAW_PAPER or LAW_MRP_FEEDBACK.
+    pst, pprm : tuple
+        The paper law's initial state and parameters (``law_kernels``; any valid pair for
+        mrp_feedback).
+    mst, mprm : tuple
+        mrp_feedback's initial state and parameters (any valid pair for the paper's law).
+    bias : 3 floats
+        mrp_feedback's gyro bias [rad/s].
+    theta_mrp : 6 floats
+        θ of mrp_feedback's inertia [kg·m²] (its constant θ̂).
+    max_norm2 : float
+        The node's input bound max_attitude_norm² [-] (mrp_feedback; the paper's law has
+        its own in ``pprm``).
+    kst, kprm : tuple
+        The plant's state at t = 0 and its parameters (``plant_kernel``).
+    n_last : int
+        The last sample's index N (samples 0..N).
+    period_ns : int
+        Sample period [ns].
+    ref : ndarray (N+1, 12)
+        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at each stamp.
+    src : ndarray (N,) of int64
+        The command acting over period n (−1: zero torque).
+    noise : ndarray (N+1, 3) or (0, 3)
+        MRP noise of each published sample [-] (empty: none).
+    gyro : ndarray (N+1, 3) or (0, 3)
+        Gyro noise of each sample [rad/s] (empty: none).
+    w_lim2 : float
+        Runaway bound |ω|² [rad²/s²].
+    e_norm, tau_norm : ndarray (N+1,)
+        Filled with |e| [-] and |τ| [N·m] of each sample flown.
+    rec : ndarray (N+1, REC_COLUMNS) or (0, REC_COLUMNS)
+        Filled with the series when not empty.
+
+    Returns
+    -------
+    tuple
+        (samples flown, diverged, measurement rejections, reference rejections, stamp
+        rejections, output rejections, filter restarts, final θ̂ (6 floats) [kg·m²]).
+    """
+    rows = n_last + 1
+    period_s = period_ns * 1e-9
+    hist = np.zeros((rows, 3))
+    noisy = noise.shape[0] > 0
+    gyro_on = gyro.shape[0] > 0
+    record = rec.shape[0] > 0
+    kst, pub = plant_publish(kst, kprm)
+    q = (pub[0] + noise[0, 0], pub[1] + noise[0, 1], pub[2] + noise[0, 2]) if noisy else pub
+    tau = (0.0, 0.0, 0.0)
+    e = (0.0, 0.0, 0.0)
+    theta = pprm[4] if law == LAW_PAPER else theta_mrp
+    n_meas = 0
+    n_ref = 0
+    n_stamp = 0
+    n_out = 0
+    n_restart = 0
+    diverged = False
+    n = 0
+    for n in range(rows):
+        stamp = n * period_ns
+        r0 = (ref[n, 0], ref[n, 1], ref[n, 2])
+        r1 = (ref[n, 3], ref[n, 4], ref[n, 5])
+        r2 = (ref[n, 6], ref[n, 7], ref[n, 8])
+        r3 = (ref[n, 9], ref[n, 10], ref[n, 11])
+        if law == LAW_PAPER:
+            pst, code = paper_step(pst, pprm, stamp, q, r0, r1, r2, r3, False)
+            if code == CODE_BAD_MEAS or code == CODE_OUT_OF_RANGE:  # noqa: PLR1714, SIM109
+                n_meas += 1
+            elif code == CODE_BAD_REF:
+                n_ref += 1
+            elif code == CODE_STALE:
+                n_stamp += 1
+            elif code == CODE_RESTARTED:
+                n_restart += 1
+            elif code > CODE_RESTARTED:
+                n_out += 1
+            tau = pst[11]
+            e = pst[2]
+            theta = pst[10]
+        elif check_measurement(False, 0, max_norm2, stamp, q, False) != CODE_PASS:
+            n_meas += 1
+        else:
+            x = kst[0]
+            if gyro_on:
+                omega = ((x[3] + bias[0]) + gyro[n, 0], (x[4] + bias[1]) + gyro[n, 1],
+                         (x[5] + bias[2]) + gyro[n, 2])
+            else:
+                omega = ((x[3] + bias[0]) + 0.0, (x[4] + bias[1]) + 0.0,
+                         (x[5] + bias[2]) + 0.0)
+            qv, _sh = nearer_set(q, r0)
+            e = (r0[0] - qv[0], r0[1] - qv[1], r0[2] - qv[2])
+            s_br, w_br, w_rn, dw_rn = att_tracking_error(q, omega, r0, r1, r2, r3)
+            mst, tau = mrp_feedback_law(mst, mprm, stamp, s_br, w_br, w_rn, dw_rn)
+        en = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        tn = math.sqrt(tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2])
+        e_norm[n] = en
+        tau_norm[n] = tn
+        x = kst[0]
+        if record:
+            s = true_sigma(kst)
+            for i in range(3):
+                rec[n, i] = e[i]
+                rec[n, 3 + i] = tau[i]
+                rec[n, 12 + i] = s[i]
+                rec[n, 15 + i] = x[3 + i]
+            for i in range(6):
+                rec[n, 6 + i] = theta[i]
+        if not (x[3] * x[3] + x[4] * x[4] + x[5] * x[5] <= w_lim2 and math.isfinite(tn)):
+            diverged = True
+            break
+        if n == n_last:
+            break
+        hist[n, 0] = tau[0]
+        hist[n, 1] = tau[1]
+        hist[n, 2] = tau[2]
+        j = src[n]
+        u = (hist[j, 0], hist[j, 1], hist[j, 2]) if j >= 0 else (0.0, 0.0, 0.0)
+        kst, _applied = plant_step(kst, kprm, u, period_s, period_ns)
+        kst, pub = plant_publish(kst, kprm)
+        if noisy:
+            q = (pub[0] + noise[n + 1, 0], pub[1] + noise[n + 1, 1], pub[2] + noise[n + 1, 2])
+        else:
+            q = pub
+    return n + 1, diverged, n_meas, n_ref, n_stamp, n_out, n_restart, theta
