@@ -71,8 +71,8 @@ def warm() -> dict[str, Any]:
     """Make the compiled trial loop ready in this process and say how long it took.
 
     Flies a two-sample trial of each law (which compiles the kernel, or loads it from the
-    disk cache) and records ``COMPILE_INFO``: ``seconds`` (wall time [s]) and ``cache``
-    (the cache directory).
+    disk cache) and records ``COMPILE_INFO``: ``seconds`` (wall time [s]), ``cache`` (the
+    cache directory) and ``source`` ("compiled" or "loaded from the cache").
 
     Returns
     -------
@@ -89,11 +89,14 @@ def warm() -> dict[str, Any]:
     from attitude_common.kernel import cache_dir
 
     fly = compiled()
+    where = cache_dir(ek.fly_trial)
+    cached = any(where.rglob("*.nbi"))
     t0 = time.perf_counter()
     for law in (ek.LAW_PAPER, ek.LAW_MRP_FEEDBACK):
         args = _tiny_trial(law)
         compile_timed(fly, *args)
-    COMPILE_INFO.update(seconds=time.perf_counter() - t0, cache=str(cache_dir(ek.fly_trial)))
+    COMPILE_INFO.update(seconds=time.perf_counter() - t0, cache=str(where),
+                        source="loaded from the cache" if cached else "compiled")
     return COMPILE_INFO
 
 

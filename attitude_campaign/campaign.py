@@ -13,7 +13,9 @@ A campaign is a YAML mapping::
       paper: {}                      # each with its options (a list of names: no options):
       mrp_feedback: {K: 10.0, P: 20.0, gyro_noise_std_rad_s: 1.0e-4}
                                      # any controller: omega_limit_rad_s (divergence stop),
-                                     # mrp_feedback: baselines.MrpFeedbackParams fields
+                                     # mrp_feedback: baselines.MrpFeedbackParams fields,
+                                     # nominal_inertia: inertia_B (default: the base
+                                     # scenario's plant.J_B)
     dispersions:                     # scenario key it sets -> its distribution
       plant.J_B: {inertia: {principal: [[18, 24], [15, 19], [12, 16]], rotation: uniform}}
       rate_hz: {choice: [50.0, 100.0]}
@@ -37,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from launch_scripts import scenario as scenario_mod
@@ -165,6 +168,17 @@ def from_mapping(raw: Mapping[str, Any], source: str = "", check: bool = True) -
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise CampaignError(f"seed: expected an integer >= 0, got {seed!r}")
     controllers = _controllers(raw.get("controllers", ["paper"]))
+    if "nominal_inertia" in controllers and "inertia_B" not in controllers["nominal_inertia"]:
+        # the nominal inertia is the base scenario's (what the user believes J is)
+        from sim_plant.dynamics import PAPER_INERTIA_B
+
+        J = (base.get("plant") or {}).get("J_B", PAPER_INERTIA_B)
+        try:
+            controllers["nominal_inertia"] = dict(controllers["nominal_inertia"], inertia_B=[
+                float(x) for x in np.asarray(J, dtype=float).reshape(9)])
+        except (TypeError, ValueError):
+            raise CampaignError(f"scenario: plant.J_B: not 9 numbers ({J!r}), needed by "
+                                f"nominal_inertia") from None
     dispersions = raw.get("dispersions") or {}
     if not isinstance(dispersions, dict):
         raise CampaignError(f"dispersions: expected a mapping scenario key -> distribution, "
@@ -226,8 +240,10 @@ COMMON_OPTIONS = ("omega_limit_rad_s", "block")
 
 def engine_options(controller: str, options: Mapping[str, Any] | None) -> dict[str, Any] | None:
     """The engines' ``options`` of a controller's campaign-file options: the common ones
-    (``omega_limit_rad_s`` [rad/s], ``block``) as they are, and for ``mrp_feedback`` its
-    gains and gyro model (``baselines.MrpFeedbackParams`` fields) under ``mrp_feedback``.
+    (``omega_limit_rad_s`` [rad/s], ``block``) as they are, for ``mrp_feedback`` its
+    gains and gyro model (``baselines.MrpFeedbackParams`` fields) under ``mrp_feedback``, for
+    ``nominal_inertia`` its ``inertia_B`` (the nominal inertia [kg·m²], 9 values; the
+    campaign fills in the base scenario's ``plant.J_B``) as ``nominal_inertia_B``.
     ValueError naming an option no engine takes, or a bad value."""
     from attitude_campaign import trial
     from attitude_campaign.baselines import MrpFeedbackParams
@@ -243,6 +259,18 @@ def engine_options(controller: str, options: Mapping[str, Any] | None) -> dict[s
         MrpFeedbackParams.from_mapping(rest)
         if rest:
             out["mrp_feedback"] = rest
+    elif controller == "nominal_inertia" and "inertia_B" in rest:
+        from sim_plant.dynamics import RigidBodyParams
+
+        J = rest.pop("inertia_B")
+        try:
+            J = RigidBodyParams(J_B=J).J_B  # symmetric positive definite, 3x3 or 9 values
+        except ValueError as exc:
+            raise ValueError(f"inertia_B: {exc}") from None
+        out["nominal_inertia_B"] = [float(x) for x in J.reshape(9)]
+        if rest:
+            raise ValueError(f"{', '.join(sorted(rest))}: unknown option (known: "
+                             f"{', '.join((*COMMON_OPTIONS, 'inertia_B'))})")
     elif rest:
         raise ValueError(f"{', '.join(sorted(rest))}: unknown option (known: "
                          f"{', '.join(COMMON_OPTIONS)})")
@@ -330,8 +358,6 @@ def _finite_tree(value: Any) -> bool:
     if isinstance(value, list | tuple):
         return all(_finite_tree(v) for v in value)
     try:
-        import numpy as np
-
         return bool(np.all(np.isfinite(np.asarray(value, dtype=float))))
     except (TypeError, ValueError):
         return True

@@ -218,8 +218,9 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--trials", type=int, help="number of trials (default: the file's)")
     r.add_argument("--controllers", help="comma-separated subset of the file's controllers")
     r.add_argument("--engine", choices=("core", "stack", "scalar"), default="core",
-                   help="core: vectorized in-process batches (default); stack: each trial a "
-                   "real lockstep run of the nodes in its own DDS domain, with its log; "
+                   help="core: every trial one compiled call of the kernels (default); "
+                   "stack: each trial a real lockstep run of the nodes in its own DDS "
+                   "domain, with its log; "
                    "scalar: the scalar reference loop, one trial after the other")
     _cluster_args(r)
     r.set_defaults(func=_cmd_run)

@@ -10,7 +10,9 @@ equal-cost batch per worker, at most ``MAX_BATCH`` trials) unless ``batch_size``
 
 * Embedded cluster (default): a ``LocalCluster`` of single-threaded worker processes, one
   per core (``workers``), listening on 127.0.0.1 only, no dashboard; started and stopped
-  here.
+  here. A core-engine campaign of at most ``IN_PROCESS_STEPS`` trial-steps with neither
+  ``workers`` nor ``scheduler`` given is flown in this process instead (the compiled loop
+  flies it in about the time a cluster takes to start).
 * ``scheduler``: the address of an existing cluster (``tcp://`` or ``tls://`` with a
   ``distributed.Security``). Its workers must have this package installed.
 * A worker that dies: Dask reschedules its batches elsewhere; a batch that killed workers
@@ -18,7 +20,8 @@ equal-cost batch per worker, at most ``MAX_BATCH`` trials) unless ``batch_size``
   each (index, controller) once (``ManifestWriter``).
 * Ctrl-C: the futures are cancelled, the cluster is stopped, the manifest holds every
   complete line; ``resume`` runs only what is missing.
-* Progress: a tqdm bar of trials (rate and ETA) with done / failed / diverged counts.
+* Progress: the core engine's kernel compile (or cache load) time, first; then a tqdm bar
+  of trials (rate and ETA) with done / failed / diverged counts.
 
 A trial that raises is recorded as ``failed`` with its error (the batch is re-flown one trial
 at a time to find which); the engines stop and mark diverging trials themselves.
@@ -79,7 +82,7 @@ def worker_name() -> str:
 
 
 def core_engine(options: Mapping[str, Any] | None = None) -> Engine:
-    """The vectorized core engine (``trial.run_batch``) with the controller's options (the
+    """The compiled core engine (``trial.run_batch``) with the controller's options (the
     scalar loop while the batch engine is not there)."""
     from attitude_campaign import trial
 
@@ -240,20 +243,19 @@ def campaign_text(camp: Campaign) -> str:
     return yaml.safe_dump(mf.plain(camp.as_dict()), sort_keys=False)
 
 
-#: most trials in one core-engine task (the vectorized loop's cost per trial-step levels off
-#: by about 1000: bench/results/campaign_core.md)
+#: most trials in one core-engine task (a task pays its worker's fixed costs once; the
+#: trials of one grid share the reference table: bench/results/campaign_kernel.md)
 MAX_BATCH = 1000
-#: dispersed keys that set a trial's sample grid (the core engine vectorizes trials of one
-#: grid together, and a trial's cost is its number of samples)
+#: dispersed keys that set a trial's sample grid (the core engine's trials of one grid share
+#: one reference table, and a trial's cost is its number of samples)
 GRID_KEYS = ("rate_hz", "duration_s")
 
 
 def default_batch_size(n_trials: int, workers: int, engine: str) -> int:
     """Trials per task: one for the stack engine (a trial is a run of processes) and the
     scalar loop; for the core engine one task per worker and controller,
-    ceil(n_trials / workers), at most ``MAX_BATCH`` (the vectorized loop costs ~8 µs per
-    trial-step at a batch of 100, ~2 µs at 1000: bench/results/campaign_core.md, and a task
-    pays its worker's fixed costs once)."""
+    ceil(n_trials / workers), at most ``MAX_BATCH`` (a task pays its worker's fixed costs
+    once)."""
     if engine in ("stack", "scalar"):
         return 1
     return max(1, min(MAX_BATCH, math.ceil(n_trials / max(workers, 1))))
@@ -382,10 +384,22 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
 
     text = campaign_text(camp)
     t0 = time.perf_counter()
+    if engine == "core":
+        # compile (or load) the kernel here first: a kernel that cannot compile stops the
+        # campaign before any trial, and the workers then load it from the disk cache
+        from attitude_campaign.batch import warm
+
+        info = warm()
+        if progress:
+            print(f"core engine: kernel {info['source']} in {info['seconds']:.1f} s "
+                  f"({info['cache']})", file=sys.stderr, flush=True)
     counts = dict.fromkeys(mf.STATUSES, 0)
     interrupted = False
     with mf.ManifestWriter(folder) as writer:
         todo = [k for k in keys if k not in writer.done]
+        if (engine == "core" and workers is None and scheduler is None
+                and small_campaign(camp, todo)):
+            return _run_in_process(camp, folder, todo, text, writer, counts, progress, t0)
         with cluster_client(workers, scheduler, security, dashboard) as (client, n_workers), \
                 tqdm(total=len(todo), unit="trial", disable=not progress, file=sys.stderr,
                      dynamic_ncols=True, smoothing=0.1) as bar:
@@ -441,6 +455,50 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
                     inflight.clear()
     return RunSummary(folder, len(keys), writer.n_written, counts, writer.n_duplicates,
                       time.perf_counter() - t0, interrupted, n_workers)
+
+
+#: a core-engine campaign of at most this many trial-steps is flown in the coordinator
+#: process when no cluster was asked for (``--workers``/``--scheduler``): about a second of
+#: one core, less than a cluster takes to start (bench/results/campaign_kernel.md)
+IN_PROCESS_STEPS = 1_500_000
+#: above this many trials the estimate itself (a draw per trial) is not worth it
+IN_PROCESS_MAX_TRIALS = 500
+
+
+def small_campaign(camp: Campaign, keys: Sequence[mf.Key]) -> bool:
+    """True when ``keys`` of ``camp`` add up to at most ``IN_PROCESS_STEPS`` trial-steps."""
+    if len(keys) > IN_PROCESS_MAX_TRIALS:
+        return False
+    steps = 0
+    for i, _c in keys:
+        rate, duration = grid_of(camp, i)
+        steps += round(rate * duration) + 1
+    return steps <= IN_PROCESS_STEPS
+
+
+def _run_in_process(camp: Campaign, folder: Path, todo: Sequence[mf.Key], text: str,
+                    writer: Any, counts: dict[str, int], progress: bool, t0: float
+                    ) -> RunSummary:
+    """Fly ``todo`` here, batch after batch (a small campaign: no cluster to start)."""
+    from tqdm import tqdm
+
+    interrupted = False
+    with tqdm(total=len(todo), unit="trial", disable=not progress, file=sys.stderr,
+              dynamic_ncols=True, smoothing=0.1) as bar, stop_signals() as stop:
+        if progress:
+            bar.write("core engine: a small campaign, flown in this process (no cluster)")
+        for controller, idx in batches(todo, 8):
+            if stop.is_set():
+                interrupted = True
+                break
+            for rec in writer.append(run_task(text, controller, idx, "core",
+                                              str(folder.resolve()))):
+                counts[rec["status"]] += 1
+            bar.update(len(idx))
+            bar.set_postfix(done=counts["ok"], diverged=counts["diverged"],
+                            failed=counts["failed"], refresh=False)
+    return RunSummary(folder, len(todo), writer.n_written, counts, writer.n_duplicates,
+                      time.perf_counter() - t0, interrupted, 1)
 
 
 def new_folder(camp: Campaign, out: Path | None) -> Path:

@@ -4,9 +4,10 @@
 #    kg m^2) with the principal axes rotated uniformly; only physical tensors
 #  - initial attitude uniform over SO(3), initial rate Gaussian per axis
 #  - MRP measurement noise, sample rate and transport delay
-# The same trials are flown by the three controllers: the paper's velocity-free adaptive law,
-# the same law with the true inertia and no adaptation, and Basilisk's mrpFeedback with
-# the true rate.
+# The same trials are flown by four controllers: the paper's velocity-free adaptive law, the
+# same law with theta_hat held at the true inertia (an upper bound no one can fly) and at the
+# scenario's nominal inertia (the paper's J, what a user believes) without adaptation, and
+# Basilisk's mrpFeedback with the true rate.
 name: paper_dispersed
 description: paper scenario, dispersed inertia, initial state, MRP noise, rate and delay
 scenario: paper
@@ -17,6 +18,7 @@ seed: 20261216
 controllers:
   paper: {}
   known_inertia: {}
+  nominal_inertia: {}
   mrp_feedback: {K: 10.0, P: 20.0, Ki: 0.0, integral_limit: 0.1, gyro_noise_std_rad_s: 1.0e-4,
                  gyro_bias_rad_s: [0.0, 0.0, 0.0]}
 dispersions:

@@ -223,7 +223,7 @@ def test_the_flown_state_has_the_dispersed_values() -> None:
     specs = [make_trial(base, ds, 2026, i) for i in (0, 1)]
     stats_: dict = {}
     results = run_batch(specs, "paper", record=True, stats=stats_)
-    assert stats_["vectorized"] == 2
+    assert stats_["compiled"] == 2
     J_base = np.array(base["plant"]["J_B"]).reshape(3, 3)
     for spec, res in zip(specs, results, strict=True):
         d = spec.dispersed

@@ -20,7 +20,7 @@ import yaml
 
 from attitude_campaign import campaign, cli
 from attitude_campaign import manifest as mf
-from attitude_campaign.campaign import CampaignError
+from attitude_campaign.campaign import CampaignError, engine_options
 
 GOOD: dict[str, Any] = {
     "name": "t", "scenario": "paper", "overrides": {"duration_s": 2.0}, "trials": 5,
@@ -54,7 +54,17 @@ def with_(**changes: Any) -> dict[str, Any]:
 def test_shipped_campaign_loads_and_round_trips() -> None:
     camp = campaign.load("paper_dispersed")
     assert camp.name == "paper_dispersed" and camp.trials == 1000
-    assert set(camp.controllers) == {"paper", "known_inertia", "mrp_feedback"}
+    assert set(camp.controllers) == {"paper", "known_inertia", "nominal_inertia",
+                                     "mrp_feedback"}
+    # nominal_inertia holds θ̂ at the base scenario's inertia (the paper's J), filled in
+    assert camp.controllers["nominal_inertia"]["inertia_B"] == [
+        20.0, 1.2, 0.9, 1.2, 17.0, 1.4, 0.9, 1.4, 15.0]
+    assert engine_options("nominal_inertia", camp.controllers["nominal_inertia"]) == {
+        "nominal_inertia_B": [20.0, 1.2, 0.9, 1.2, 17.0, 1.4, 0.9, 1.4, 15.0]}
+    with pytest.raises(ValueError, match=r"inertia_B: .*positive definite"):
+        engine_options("nominal_inertia", {"inertia_B": [1, 0, 0, 0, -1, 0, 0, 0, 1]})
+    with pytest.raises(ValueError, match="K: unknown option"):
+        engine_options("nominal_inertia", {"inertia_B": [1, 0, 0, 0, 1, 0, 0, 0, 1], "K": 1})
     keys = set(camp.dispersions)
     assert {"plant.J_B", "plant.sigma0", "plant.omega0", "plant.noise_std", "rate_hz",
             "transport_delay_samples"} <= keys
