@@ -15,7 +15,7 @@ ROS_ENV := AMENT_PREFIX_PATH=$(abspath $(VENV)) CMAKE_PREFIX_PATH=$(abspath $(VE
 MSG_SOURCES := $(wildcard msg_defs/msg/*.msg) msg_defs/CMakeLists.txt msg_defs/package.xml
 PYTEST_ARGS ?=
 
-.PHONY: help setup test lint bench demo lock clean distclean
+.PHONY: help setup basilisk test lint bench demo lock clean distclean
 
 help:
 	@echo "make demo   set up, then run the paper's scenario end to end"
@@ -23,6 +23,7 @@ help:
 	@echo "make lint   ruff over the repository"
 	@echo "make bench  set up, then run the benchmarks (results in bench/results/)"
 	@echo "make setup  only the setup (venv, pinned wheels, msg_defs, package)"
+	@echo "make basilisk  setup, plus Basilisk (bsk) for its test and the benchmarks"
 	@echo "make lock   re-resolve requirements/requirements.in into requirements/lock.txt"
 	@echo "make clean  remove build products (keeps .venv); make distclean removes .venv too"
 
@@ -91,7 +92,22 @@ lint: $(STAMPS)/deps
 test: setup lint
 	$(VENV)/bin/python -m pytest $(PYTEST_ARGS)
 
-bench: setup
+basilisk: $(STAMPS)/basilisk
+
+# Basilisk is the reference of a test and of the benchmarks, never a runtime dependency:
+# requirements/basilisk.txt says why it is installed without its own dependencies
+$(STAMPS)/basilisk: requirements/basilisk.txt $(STAMPS)/package
+	@echo "==> [basilisk] bsk without its dependencies (requirements/basilisk.txt)"
+	@$(VPY) -m pip install --disable-pip-version-check --no-deps -r requirements/basilisk.txt \
+	  > build/pip-basilisk.log 2>&1 \
+	  || { grep -v '^WARNING: Location' build/pip-basilisk.log | tail -30 >&2; \
+	       echo "setup failed at step 'basilisk': pip could not install requirements/basilisk.txt" \
+	            "(full log: build/pip-basilisk.log)" >&2; exit 1; }
+	@$(VPY) -c "from Basilisk.fswAlgorithms import mrpFeedback" \
+	  || { echo "setup failed at step 'basilisk': bsk installed but does not import" >&2; exit 1; }
+	@touch $@
+
+bench: setup $(STAMPS)/basilisk
 	$(VPY) bench/run_all.py
 
 demo: setup

@@ -50,6 +50,7 @@ from attitude_ctrl.law_kernels import (
     mrp_feedback_law,
     mrp_feedback_state0,
     nearer_set,
+    reference_rates_N,
 )
 from attitude_ctrl.reference import ReferenceSample
 
@@ -230,7 +231,8 @@ class MrpFeedback:
                   for v in (ref.q_d, ref.q_d_dot, ref.q_d_ddot, ref.q_d_dddot))
         qv, _ = nearer_set(q, r[0])
         self.e = np.array(r[0]) - np.array(qv)
-        guid = att_tracking_error(q, omega, r[0], r[1], r[2], r[3])
+        w_RN_N, dw_RN_N = reference_rates_N(r[0], r[1], r[2], r[3])
+        guid = att_tracking_error(q, omega, r[0], w_RN_N, dw_RN_N)
         self._st, tau = mrp_feedback_law(self._st, self._prm, int(stamp_ns), *guid)
         self.tau_B = np.array(tau)
         self.n_steps += 1

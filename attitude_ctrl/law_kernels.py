@@ -23,7 +23,8 @@ Parameters (``PaperParams``): 0 k, 1 a = k + 1, 2 b = k² + 1, 3 Γ diagonal, 4 
 [kg·m²], 5 per-axis torque limit [N·m] (inf: none), 6 FOH (else ZOH), 7 trapezoid (else
 rectangle), 8 max_step [ns], 9 max_attitude_norm² [-].
 
-**mrp_feedback** (``att_tracking_error`` + ``mrp_feedback_law``): Basilisk's
+**mrp_feedback** (``reference_rates_N`` + ``att_tracking_error`` + ``mrp_feedback_law``):
+Basilisk's
 ``attTrackingError`` (no R0R offset) and ``mrpFeedback`` (``controlLawType`` 0, no reaction
 wheels), ``baselines`` says from where and how it is checked against Basilisk itself.
 """
@@ -55,6 +56,7 @@ __all__ = [
     "nearer_set",
     "paper_state0",
     "paper_step",
+    "reference_rates_N",
     "sub_mrp",
     "zoh_coefficients",
 ]
@@ -409,12 +411,30 @@ def sub_mrp(q1: tuple, q2: tuple) -> tuple[float, float, float]:
 
 
 @kernel
-def att_tracking_error(sigma_BN: tuple, omega_BN_B: tuple, r0: tuple, r1: tuple, r2: tuple,
-                       r3: tuple) -> tuple:
-    """Basilisk's ``attTrackingError`` (no R0R offset) against the desired frame R = D.
+def reference_rates_N(r0: tuple, r1: tuple, r2: tuple, r3: tuple) -> tuple:
+    """The desired frame R = D as Basilisk's attitude reference message carries it.
 
     σ_RN = q_d; ω_RN_N = [RN]ᵀ ω_d, ω̇_RN_N = [RN]ᵀ ω̇_d with ω_d, ω̇_d of ``ref_rates`` in R
     components (the derivative of ω_RN is the same seen from N or R).
+
+    Parameters
+    ----------
+    r0, r1, r2, r3 : 3 floats each
+        q_d [-] and its three derivatives [1/s, 1/s², 1/s³].
+
+    Returns
+    -------
+    (ω_RN_N [rad/s], ω̇_RN_N [rad/s²])
+    """
+    w, wd, _wdd = ref_rates(r0, r1, r2, r3)
+    nqd = (-r0[0], -r0[1], -r0[2])  # [RN]ᵀ = [NR] = [BN] of −σ_RN
+    return mrp_dcm_mul(nqd, w), mrp_dcm_mul(nqd, wd)
+
+
+@kernel
+def att_tracking_error(sigma_BN: tuple, omega_BN_B: tuple, sigma_RN: tuple,
+                       omega_RN_N: tuple, domega_RN_N: tuple) -> tuple:
+    """Basilisk's ``attTrackingError`` (``computeAttitudeError``, no R0R offset).
 
     Parameters
     ----------
@@ -422,18 +442,18 @@ def att_tracking_error(sigma_BN: tuple, omega_BN_B: tuple, r0: tuple, r1: tuple,
         Measured MRP [-].
     omega_BN_B : 3 floats
         Measured body rate [rad/s].
-    r0, r1, r2, r3 : 3 floats each
-        q_d [-] and its three derivatives [1/s, 1/s², 1/s³].
+    sigma_RN : 3 floats
+        Reference MRP [-].
+    omega_RN_N, domega_RN_N : 3 floats each
+        Reference rate [rad/s] and its derivative [rad/s²], N components.
 
     Returns
     -------
     (σ_BR [-], ω_BR_B [rad/s], ω_RN_B [rad/s], ω̇_RN_B [rad/s²])
     """
-    w, wd, _wdd = ref_rates(r0, r1, r2, r3)
-    nqd = (-r0[0], -r0[1], -r0[2])  # [RN]ᵀ = [NR] = [BN] of −σ_RN
-    w_RN_B = mrp_dcm_mul(sigma_BN, mrp_dcm_mul(nqd, w))
-    dw_RN_B = mrp_dcm_mul(sigma_BN, mrp_dcm_mul(nqd, wd))
-    sigma_BR = sub_mrp(sigma_BN, r0)
+    sigma_BR = sub_mrp(sigma_BN, sigma_RN)
+    w_RN_B = mrp_dcm_mul(sigma_BN, omega_RN_N)
+    dw_RN_B = mrp_dcm_mul(sigma_BN, domega_RN_N)
     w_BR = (omega_BN_B[0] - w_RN_B[0], omega_BN_B[1] - w_RN_B[1], omega_BN_B[2] - w_RN_B[2])
     return sigma_BR, w_BR, w_RN_B, dw_RN_B
 
