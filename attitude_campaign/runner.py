@@ -379,9 +379,6 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
     Returns when every key has a line or on Ctrl-C (``interrupted``; the cluster is
     stopped and the manifest closed before returning).
     """
-    from distributed import as_completed
-    from tqdm import tqdm
-
     text = campaign_text(camp)
     t0 = time.perf_counter()
     if engine == "core":
@@ -400,6 +397,9 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
         if (engine == "core" and workers is None and scheduler is None
                 and small_campaign(camp, todo)):
             return _run_in_process(camp, folder, todo, text, writer, counts, progress, t0)
+        from distributed import as_completed
+        from tqdm import tqdm
+
         with cluster_client(workers, scheduler, security, dashboard) as (client, n_workers), \
                 tqdm(total=len(todo), unit="trial", disable=not progress, file=sys.stderr,
                      dynamic_ncols=True, smoothing=0.1) as bar:

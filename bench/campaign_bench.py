@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -55,18 +56,22 @@ def bench_campaign(folder: Path, duration_s: float = DURATION_S) -> Path:
     return path
 
 
-def run_one(trials: int, engine: str, workers: int | None,
-            duration_s: float = DURATION_S) -> dict[str, Any]:
-    """One campaign of ``trials`` through the CLI; wall time and peak memory."""
+def run_cli(camp: Path, trials: int, engine: str = "core", workers: int | None = None,
+            report: bool = False) -> dict[str, Any]:
+    """``attitude-campaign run CAMP --trials N`` in its own process: its wall time (start to
+    exit), the CPU time of it and its worker processes (getrusage of the waited-for
+    children), the coordinator's and the workers' peak RSS (psutil, every 20 ms), the
+    manifest's counts and trial-steps, and the first stderr lines (the kernel's line)."""
     with tempfile.TemporaryDirectory(prefix="campaign_bench_") as tmp:
-        camp = bench_campaign(Path(tmp), duration_s)
         out = Path(tmp) / "results"
         cmd = [sys.executable, "-m", "attitude_campaign.cli", "run", str(camp), "--trials",
-               str(trials), "--out", str(out), "--engine", engine, "--no-report", "--quiet"]
+               str(trials), "--out", str(out), "--engine", engine]
+        cmd += [] if report else ["--no-report", "--quiet"]
         if workers is not None:
             cmd += ["--workers", str(workers)]
         peak_coord = 0
         peak_workers = 0
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         with subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) as proc:
@@ -81,6 +86,7 @@ def run_one(trials: int, engine: str, workers: int | None,
                 time.sleep(0.02)
             _, stderr = proc.communicate()
         wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
         if proc.returncode != 0:
             raise RuntimeError(f"attitude-campaign failed ({proc.returncode}):\n{stderr}")
         lines = (out / "manifest.jsonl").read_text(encoding="utf-8").splitlines()
@@ -89,13 +95,23 @@ def run_one(trials: int, engine: str, workers: int | None,
         samples = sum(int(r["metrics"].get("samples", 0)) for r in recs)
         trial_wall = sum(float(r["wall_s"]) for r in recs)
         summary_line = next((x for x in stderr.splitlines() if "written in" in x), "")
-    return {"trials": trials, "engine": engine, "duration_s": duration_s, "wall_s": wall,
-            "counts": counts,
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"trials": trials, "engine": engine, "wall_s": wall, "counts": counts,
+            "cpu_s": cpu,
             "trial_steps": samples, "us_per_trial_step": wall / max(samples, 1) * 1e6,
             "worker_busy_s": trial_wall,
             "coordinator_peak_mb": peak_coord / 2**20,
             "worker_peak_mb": peak_workers / 2**20,
-            "workers": workers or os.cpu_count(), "summary": summary_line.strip()}
+            "workers": workers or os.cpu_count(), "summary": summary_line.strip(),
+            "stderr_head": stderr.splitlines()[:3]}
+
+
+def run_one(trials: int, engine: str, workers: int | None,
+            duration_s: float = DURATION_S) -> dict[str, Any]:
+    """One campaign of ``trials`` (this bench's campaign) through the CLI."""
+    with tempfile.TemporaryDirectory(prefix="campaign_bench_") as tmp:
+        res = run_cli(bench_campaign(Path(tmp), duration_s), trials, engine, workers)
+    return dict(res, duration_s=duration_s)
 
 
 def run_bench(trials: tuple[int, ...] = (1000, 10000), engine: str = "core",
