@@ -155,12 +155,9 @@ class MrpFeedbackParams:
 def mrp_feedback_kparams(params: MrpFeedbackParams, inertia_B: Any) -> tuple[Any, ...]:
     """The kernel's parameter tuple of ``law_kernels.mrp_feedback_law``.
 
-    Parameters
-    ----------
-    params : MrpFeedbackParams
-        Gains and inputs.
-    inertia_B : array (3, 3) or (9,)
-        The plant's inertia [kg·m²] (``params.inertia_B`` wins when given).
+    ``params`` gives the gains, the integral limit and the known torque; ``inertia_B`` (3×3
+    or 9 values [kg·m²], the plant's) is the controller's [I] unless ``params.inertia_B``
+    names another.
 
     Returns
     -------

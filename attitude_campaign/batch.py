@@ -245,23 +245,9 @@ def prepare(spec: TrialSpec, cfg: TrialConfig, controller: str,
 
 def fly(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None = None,
         record: bool = False) -> TrialResult:
-    """One trial through the compiled loop (raises for a bad trial; ``run_batch`` catches).
-
-    Parameters
-    ----------
-    spec : TrialSpec
-        The trial.
-    controller : str
-        One of ``trial.CONTROLLERS``.
-    options : mapping, optional
-        Engine options.
-    record : bool
-        Keep the per-sample series in ``TrialResult.series``.
-
-    Returns
-    -------
-    TrialResult
-    """
+    """Trial ``spec`` flown with ``controller`` (one of ``trial.CONTROLLERS``) and the engine
+    ``options`` through the compiled loop, its series kept with ``record``; raises for a bad
+    trial (``run_batch`` catches). Returns its TrialResult."""
     cfg = trial_config(spec.scenario)
     if cfg.plant.integrator != "rk4":  # the reference integrator is scipy's: scalar loop
         return run_scalar(spec, controller, options=options, record=record)

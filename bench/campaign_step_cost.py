@@ -1,14 +1,16 @@
-"""Cost per trial-step of the campaign ``core`` engine against batch size, beside the scalar loop.
+"""Cost per trial-step of the compiled ``core`` engine per controller, beside the scalar loop
+and Basilisk's closed loop measured in the same run (one core, in this process).
 
 A trial-step is one sample of one trial: the controller step, the loop rules and one
 control period of the plant (4 RK4 substeps). Trials are the paper scenario at 100 Hz with
 dispersed inertia, initial attitude and rate, MRP noise and transport delay (0-2 samples),
-the same for every engine. For each batch size the batch goes once through
-``attitude_campaign.batch.run_batch`` (setup included: resolving each trial, the per-stamp
-reference maps); the scalar loop (``trial.run_scalar``) flies single trials. Both wall and
-CPU time (``time.process_time``) are reported, with the load average: other work on this
-2-core machine stretches wall time, CPU time much less. The issue's goal, 1,000 trials of
-60 s at 100 Hz in <= 15 s on 2 workers, is < ~2 µs per trial-step per core at batch 1000.
+the same for every engine. The compiled engine (``attitude_campaign.batch.run_batch``: one
+numba call per trial, setup included: resolving each trial, the noise, the metrics) flies
+``n`` trials per controller after its kernel was loaded (``warm``, the first-use time is
+reported); the scalar loop (``trial.run_scalar``: the same kernels as Python) flies two;
+Basilisk (``bench.basilisk_loop``) flies ten. Wall and CPU time (``time.process_time``) are
+reported with the load average: other work on this 2-core machine stretches wall time, CPU
+time much less.
 
 Usage: ``python bench/campaign_step_cost.py [--quick]`` writes
 ``bench/results/campaign_core.md`` and ``.json``.
@@ -29,13 +31,19 @@ from typing import Any
 import numpy as np
 import yaml
 
+from attitude_campaign import batch
 from attitude_campaign.batch import run_batch
 from attitude_campaign.dispersions import parse_dispersions
 from attitude_campaign.trial import make_trial, run_scalar
 from launch_scripts.scenario import resolve_path
 
+try:
+    from bench import basilisk_loop
+except ImportError:  # run as a script from bench/
+    import basilisk_loop  # type: ignore[no-redef]
+
 RESULTS = Path(__file__).resolve().parent / "results"
-GOAL_US = 2.0  # per trial-step per core at batch 1000 (the issue's 15 s goal)
+GOAL_RATIO = 25.0  # compiled engine vs Basilisk per trial-step (issue 22's scale goal)
 DISPERSIONS = {
     "plant.J_B": {"inertia": {"principal": [[18, 22], [15, 19], [13, 17]],
                               "rotation": "uniform"}},
@@ -43,6 +51,11 @@ DISPERSIONS = {
     "plant.omega0": {"uniform": [-0.05, 0.05], "size": 3},
     "plant.noise_std": {"uniform": [0.0, 1e-4]},
     "transport_delay_samples": {"choice": [0, 1, 2]},
+}
+CONTROLLERS = ("paper", "known_inertia", "nominal_inertia", "mrp_feedback")
+OPTIONS: dict[str, Any] = {
+    "nominal_inertia": {"nominal_inertia_B": [20.0, 1.2, 0.9, 1.2, 17.0, 1.4, 0.9, 1.4, 15.0]},
+    "mrp_feedback": {"mrp_feedback": {"K": 10.0, "P": 20.0, "gyro_noise_std_rad_s": 1e-4}},
 }
 
 
@@ -61,87 +74,66 @@ def _timed(fn: Any) -> tuple[Any, float, float]:
 
 
 def run(quick: bool = False) -> dict[str, Any]:
-    """Measure; returns the rows of the table and the projection to the issue's campaign."""
-    duration = 5.0 if quick else 10.0
-    sizes = (1, 10, 100, 250, 500, 1000)
-    specs = trials(max(sizes), duration)
-    steps = round(duration * 100) + 1
-    rows: list[dict[str, Any]] = []
+    """Measure every row (module docstring)."""
     load0 = os.getloadavg()[0]
-    for controller in ("paper", "known_inertia", "mrp_feedback"):
-        for B in (sizes if controller == "paper" else (1000,)):
-            stats: dict[str, Any] = {}
-            res, wall, cpu = _timed(lambda B=B, c=controller, st=stats: run_batch(
-                specs[:B], c, stats=st))
-            assert stats["vectorized"] == B, stats
-            n_ok = sum(r.status == "ok" for r in res)
-            rows.append({"engine": "core", "controller": controller, "batch": B,
-                         "trial_steps": B * steps, "wall_s": wall, "cpu_s": cpu,
-                         "wall_us": wall / (B * steps) * 1e6,
-                         "cpu_us": cpu / (B * steps) * 1e6, "ok": n_ok})
-        n_scalar = 2 if quick else 4
-        res, wall, cpu = _timed(lambda c=controller, k=n_scalar: [run_scalar(s, c)
-                                                                   for s in specs[:k]])
-        rows.append({"engine": "scalar", "controller": controller, "batch": 1,
-                     "trial_steps": n_scalar * steps, "wall_s": wall, "cpu_s": cpu,
-                     "wall_us": wall / (n_scalar * steps) * 1e6,
-                     "cpu_us": cpu / (n_scalar * steps) * 1e6,
+    duration = 20.0 if quick else 60.0
+    n = 40 if quick else 200
+    specs = trials(n, duration)
+    info = batch.warm()
+    rows = []
+    for controller in CONTROLLERS:
+        res, wall, cpu = _timed(lambda c=controller: run_batch(specs, c,
+                                                               options=OPTIONS.get(c)))
+        steps = sum(r.metrics.get("samples", 0) for r in res)
+        rows.append({"engine": "core (compiled)", "controller": controller, "trials": n,
+                     "trial_steps": steps, "wall_s": wall, "cpu_s": cpu,
+                     "wall_us": wall / steps * 1e6, "cpu_us": cpu / steps * 1e6,
                      "ok": sum(r.status == "ok" for r in res)})
-    # the trials' own setup: make_trial with the loader's checks
-    _, _wall, cpu_mk = _timed(lambda: trials(200, duration))
-    # batch 1000 at two durations: the per-step slope and the per-batch setup
-    big = next(r for r in rows if r["engine"] == "core" and r["controller"] == "paper"
-               and r["batch"] == 1000)
-    short = trials(1000, 2.0)
-    _, _wall, cpu_short = _timed(lambda: run_batch(short, "paper"))
-    slope_us = (big["cpu_s"] - cpu_short) / (1000 * (steps - 201)) * 1e6
-    setup_s = cpu_short - slope_us * 1e-6 * 1000 * 201
-    campaign_steps = 1000 * 6001
-    engine_s = setup_s + slope_us * 1e-6 * campaign_steps
-    projected = {"cpu_us_per_trial_step": slope_us, "setup_s_per_1000": setup_s,
-                 "cpu_us_per_trial_step_60s": engine_s / campaign_steps * 1e6,
-                 "core_s_one_core": engine_s, "core_s_two_workers": engine_s / 2,
-                 "make_trial_ms": cpu_mk / 200 * 1e3,
-                 "make_trial_s_two_workers": cpu_mk / 200 * 1000 / 2,
-                 "goal_us": GOAL_US,
-                 "met": engine_s / campaign_steps * 1e6 <= GOAL_US}
+    for controller in ("paper", "mrp_feedback"):
+        res, wall, cpu = _timed(lambda c=controller: [
+            run_scalar(s, c, options=OPTIONS.get(c)) for s in specs[:2]])
+        steps = sum(r.metrics.get("samples", 0) for r in res)
+        rows.append({"engine": "scalar (kernels as Python)", "controller": controller,
+                     "trials": 2, "trial_steps": steps, "wall_s": wall, "cpu_s": cpu,
+                     "wall_us": wall / steps * 1e6, "cpu_us": cpu / steps * 1e6,
+                     "ok": sum(r.status == "ok" for r in res)})
+    b = basilisk_loop.measure(10, duration)
+    rows.append({"engine": "Basilisk closed loop", "controller": "mrpFeedback", "trials": 10,
+                 "trial_steps": b["trial_steps"], "wall_s": b["wall_s"], "cpu_s": b["cpu_s"],
+                 "wall_us": b["us_per_trial_step"], "cpu_us": b["cpu_us_per_trial_step"],
+                 "ok": 10})
+    paper = rows[0]
     return {"duration_s": duration, "rate_hz": 100.0, "substeps": 4, "rows": rows,
-            "projection": projected, "load_average_1min": [load0, os.getloadavg()[0]]}
+            "compile": info, "ratio_cpu": b["cpu_us_per_trial_step"] / paper["cpu_us"],
+            "ratio_wall": b["us_per_trial_step"] / paper["wall_us"], "goal_ratio": GOAL_RATIO,
+            "load_average_1min": [load0, os.getloadavg()[0]]}
 
 
 def to_markdown(res: dict[str, Any]) -> str:
-    """The table and the projection."""
+    """The table and the ratio to Basilisk."""
+    c = res["compile"]
     lines = [
         f"Paper scenario, {res['duration_s']:g} s at {res['rate_hz']:g} Hz, "
-        f"{res['substeps']} RK4 substeps, dispersed inertia / attitude / rate / noise / delay. "
-        f"Load average (1 min) {res['load_average_1min'][0]:.1f} before, "
-        f"{res['load_average_1min'][1]:.1f} after (2 cores): wall time includes other work, "
-        "CPU time is this process's.",
+        f"{res['substeps']} RK4 substeps, dispersed inertia / attitude / rate / noise / delay, "
+        f"one core in one process. Load average (1 min) {res['load_average_1min'][0]:.1f} "
+        f"before, {res['load_average_1min'][1]:.1f} after (2 cores): wall time includes other "
+        "work, CPU time is this process's. Kernel first use in this process: "
+        f"{c['source']} in {c['seconds']:.1f} s.",
         "",
-        "| engine | controller | batch | trial-steps | wall [s] | CPU [s] | wall / trial-step "
+        "| engine | controller | trials | trial-steps | wall [s] | CPU [s] | wall / trial-step "
         "[µs] | CPU / trial-step [µs] | ok |",
         "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in res["rows"]:
-        lines.append(f"| {r['engine']} | {r['controller']} | {r['batch']} | {r['trial_steps']} "
-                     f"| {r['wall_s']:.2f} | {r['cpu_s']:.2f} | {r['wall_us']:.2f} | "
-                     f"{r['cpu_us']:.2f} | {r['ok']} |")
-    p = res["projection"]
+        lines.append(f"| {r['engine']} | {r['controller']} | {r['trials']} | "
+                     f"{r['trial_steps']} | {r['wall_s']:.2f} | {r['cpu_s']:.2f} | "
+                     f"{r['wall_us']:.3f} | {r['cpu_us']:.3f} | {r['ok']} |")
     lines += [
         "",
-        "Batch rows include each batch's setup (resolving the trials, the reference maps); the "
-        "scalar rows fly trials one by one in the stack's in-process loop.",
-        "",
-        f"Batch 1000 flown again for 2 s separates the loop from the setup: "
-        f"{p['cpu_us_per_trial_step']:.2f} µs CPU per trial-step plus {p['setup_s_per_1000']:.2f}"
-        f" s per 1000 trials. Projection to the issue's campaign (1,000 paper trials x 60 s x "
-        f"100 Hz = 6.0 M trial-steps): {p['cpu_us_per_trial_step_60s']:.2f} µs per trial-step, "
-        f"{p['core_s_one_core']:.1f} s of engine CPU time on one core, "
-        f"{p['core_s_two_workers']:.1f} s on two workers (goal <= {p['goal_us']:g} µs: "
-        f"{'met' if p['met'] else 'NOT met'}); making the trials with the scenario loader's "
-        f"checks costs {p['make_trial_ms']:.1f} ms each, {p['make_trial_s_two_workers']:.1f} s "
-        f"on two workers. Cluster start and the coordinator are the runner's "
-        f"(bench/results/campaign.md).",
+        f"The compiled engine (paper) per trial-step is {res['ratio_cpu']:.1f}× cheaper than "
+        f"Basilisk's closed loop in CPU time ({res['ratio_wall']:.1f}× in wall time), in this "
+        f"process, setup and metrics included (goal of the whole campaign command: ≥ "
+        f"{res['goal_ratio']:g}×, bench/results/campaign_kernel.md).",
     ]
     return "\n".join(lines)
 
@@ -150,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     """Measure, print and write bench/results/campaign_core.{md,json}; 1 if the goal is
     missed."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="5 s trials instead of 10 s")
+    ap.add_argument("--quick", action="store_true", help="40 trials of 20 s instead of 200 of 60 s")
     args = ap.parse_args(argv)
     res = run(quick=args.quick)
     md = to_markdown(res)
@@ -159,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
             "platform": platform.platform(), "cpu_count": os.cpu_count(),
             "utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")}
     RESULTS.mkdir(parents=True, exist_ok=True)
-    header = (f"# Campaign core engine: cost per trial-step\n\nGenerated by `python "
+    header = (f"# Campaign core engine (compiled): cost per trial-step\n\nGenerated by `python "
               f"bench/campaign_step_cost.py` on {info['utc']}: Python {info['python']}, numpy "
               f"{info['numpy']}, {info['platform']}, {info['cpu_count']} CPUs.\n\n")
     for name, text in (("campaign_core.md", header + md + "\n"),
@@ -169,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         with tmp.open("w", encoding="utf-8") as f:
             f.write(text)
         tmp.replace(RESULTS / name)
-    return 0 if res["projection"]["met"] else 1
+    return 0 if res["ratio_cpu"] >= GOAL_RATIO else 1
 
 
 if __name__ == "__main__":

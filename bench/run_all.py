@@ -25,6 +25,7 @@ import scipy
 try:  # python -m bench.run_all
     from bench import (
         campaign_bench,
+        campaign_kernel,
         campaign_step_cost,
         codec_cost,
         fidelity,
@@ -40,6 +41,7 @@ try:  # python -m bench.run_all
     )
 except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
     import campaign_bench  # type: ignore[no-redef]
+    import campaign_kernel  # type: ignore[no-redef]
     import campaign_step_cost  # type: ignore[no-redef]
     import codec_cost  # type: ignore[no-redef]
     import fidelity  # type: ignore[no-redef]
@@ -138,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     quick = ["--quick"] if args.quick else []
     for name, bench_main, bench_args in (
             ("campaign core engine", campaign_step_cost.main, quick),
+            ("compiled engine vs Basilisk", campaign_kernel.main, quick),
             ("campaigns", campaign_bench.main, ["--trials", "100"] if args.quick else []),
             ("live view", view_bench.main, quick),
             ("live view, paired windows", view_paired.main, quick),
