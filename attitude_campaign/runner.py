@@ -486,7 +486,8 @@ def _run_in_process(camp: Campaign, folder: Path, todo: Sequence[mf.Key], text: 
     with tqdm(total=len(todo), unit="trial", disable=not progress, file=sys.stderr,
               dynamic_ncols=True, smoothing=0.1) as bar, stop_signals() as stop:
         if progress:
-            bar.write("core engine: a small campaign, flown in this process (no cluster)")
+            bar.write("core engine: a small campaign, flown in this process (no cluster)",
+                      file=sys.stderr)
         for controller, idx in batches(todo, 8):
             if stop.is_set():
                 interrupted = True

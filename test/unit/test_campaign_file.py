@@ -229,3 +229,26 @@ def test_default_core_batches_group_rates_and_balance_samples(tmp_path: Path) ->
     sizes = [len(idx) for _, idx in runner.grid_batches(
         runner.Campaign("x", {}, 2500, 0, {"paper": {}}, {}), many, workers=2)]
     assert sum(sizes) == 2500 and max(sizes) <= runner.MAX_BATCH and len(sizes) == 3
+
+
+def test_small_core_campaign_flies_in_process_and_reruns_exactly(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """No --workers, a few trials: flown in this process with the compiled engine (the
+    kernel's compile/load time printed first); ``rerun`` of any line with the campaign's
+    engine reproduces its metrics exactly (exit 0), for every controller."""
+    data = dict(GOOD, controllers={"paper": {}, "nominal_inertia": {},
+                                   "mrp_feedback": {"Ki": 0.01, "gyro_noise_std_rad_s": 1e-4}},
+                trials=3)
+    data["dispersions"] = dict(GOOD["dispersions"], **{"plant.noise_std": {"uniform": [0, 1e-4]}})
+    out = tmp_path / "res"
+    assert cli.main(["run", str(write(tmp_path, data)), "--out", str(out), "--no-report"]) == 0
+    err = capsys.readouterr().err
+    assert "core engine: kernel " in err and "flown in this process" in err
+    recs = list(mf.read(out))
+    assert len(recs) == 9 and {r["status"] for r in recs} == {"ok"}
+    nominal = next(r for r in recs if r["controller"] == "nominal_inertia")
+    assert nominal["metrics"]["theta_hat_final"] == {  # the paper's J, never adapted
+        "J11": 20.0, "J22": 17.0, "J33": 15.0, "J12": 1.2, "J13": 0.9, "J23": 1.4}
+    for controller in ("paper", "nominal_inertia", "mrp_feedback"):
+        assert cli.main(["rerun", str(out), "2", "--controller", controller]) == 0
+        assert "reproduces the manifest's metrics exactly" in capsys.readouterr().err
