@@ -58,6 +58,18 @@ def plain(value: Any) -> Any:
     return value
 
 
+#: a record as a worker sends it to the coordinator: (index, controller, status, its line)
+Packed = tuple[int, str, str, str]
+
+
+def pack(record: Mapping[str, Any]) -> Packed:
+    """A record packed for the coordinator: its key, its status and its manifest line (made
+    on the worker, so the coordinator writes it as it came, without building or parsing the
+    record)."""
+    return (int(record["index"]), str(record["controller"]), str(record["status"]),
+            line_of(record))
+
+
 def line_of(record: Mapping[str, Any]) -> str:
     """One manifest line (no newline) of a record; ManifestError if a field is missing."""
     missing = [f for f in FIELDS if f not in record]
@@ -71,23 +83,34 @@ def line_of(record: Mapping[str, Any]) -> str:
                       separators=(",", ":"))
 
 
-def _complete_lines(path: Path) -> tuple[list[bytes], int]:
-    """The complete lines of a manifest and the byte length they take (a torn last line,
-    without its newline or not JSON, is left out)."""
+def _lines(path: Path) -> Iterator[tuple[int, bytes, dict[str, Any]]]:
+    """(byte offset, line, record) of each complete line of a manifest, read as a stream (a
+    torn last line, without its newline, is left out); ManifestError for a complete line
+    that is not JSON. Memory: one line at a time, whatever the campaign's size."""
     if not path.is_file():
-        return [], 0
-    data = path.read_bytes()
-    lines = data.split(b"\n")
-    good: list[bytes] = []
+        return
+    with open(path, "rb") as f:
+        offset = 0
+        for i, raw in enumerate(f):
+            if not raw.endswith(b"\n"):  # the piece after the last newline is torn
+                return
+            line = raw[:-1]
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                raise ManifestError(f"{path}: line {i + 1} is not JSON") from None
+            yield offset, line, rec
+            offset += len(raw)
+
+
+def _complete_end(path: Path) -> tuple[set[Key], int]:
+    """The keys of a manifest's complete lines and the byte length those lines take."""
+    keys: set[Key] = set()
     end = 0
-    for i, raw in enumerate(lines[:-1]):  # the piece after the last newline is torn/empty
-        try:
-            json.loads(raw)
-        except json.JSONDecodeError:
-            raise ManifestError(f"{path}: line {i + 1} is not JSON") from None
-        good.append(raw)
-        end += len(raw) + 1
-    return good, end
+    for offset, line, rec in _lines(path):
+        keys.add((int(rec["index"]), str(rec["controller"])))
+        end = offset + len(line) + 1
+    return keys, end
 
 
 def read(path: Path | str) -> Iterator[dict[str, Any]]:
@@ -96,8 +119,7 @@ def read(path: Path | str) -> Iterator[dict[str, Any]]:
     if path.is_dir():
         path = path / MANIFEST
     seen: set[Key] = set()
-    for raw in _complete_lines(path)[0]:
-        rec = json.loads(raw)
+    for _offset, _line, rec in _lines(path):
         key = (int(rec["index"]), str(rec["controller"]))
         if key not in seen:
             seen.add(key)
@@ -114,11 +136,7 @@ class ManifestWriter:
 
     def __init__(self, folder: Path | str) -> None:
         self.path = Path(folder) / MANIFEST
-        lines, end = _complete_lines(self.path)
-        self.done: set[Key] = set()
-        for raw in lines:
-            rec = json.loads(raw)
-            self.done.add((int(rec["index"]), str(rec["controller"])))
+        self.done, end = _complete_end(self.path)
         self.n_written = 0
         self.n_duplicates = 0
         self._file: IO[bytes] = open(self.path, "ab")  # noqa: SIM115 - closed in close()
@@ -134,16 +152,34 @@ class ManifestWriter:
 
     def append(self, records: Iterable[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
         """Write the records whose key has no line yet; returns those written."""
+        records = list(records)
+        written = {(p[0], p[1]) for p in self.append_packed([pack(r) for r in records])}
+        return [r for r in records if (int(r["index"]), str(r["controller"])) in written]
+
+    def append_packed(self, packed: Iterable[Packed]) -> list[Packed]:
+        """``append`` for records a worker packed (``pack``): the line is written as it came,
+        without parsing it (the coordinator's memory then holds no record objects).
+
+        Parameters
+        ----------
+        packed : iterable of (index, controller, status, line)
+            Packed records.
+
+        Returns
+        -------
+        list
+            The packed records written (those whose key had no line yet).
+        """
         written = []
-        for rec in records:
-            key = (int(rec["index"]), str(rec["controller"]))
+        for p in packed:
+            key = (int(p[0]), str(p[1]))
             if key in self.done:
                 self.n_duplicates += 1
                 continue
-            self._file.write(line_of(rec).encode("utf-8") + b"\n")
+            self._file.write(p[3].encode("utf-8") + b"\n")
             self._file.flush()
             self.done.add(key)
-            written.append(rec)
+            written.append(p)
         if written:
             os.fsync(self._file.fileno())
         self.n_written += len(written)
@@ -190,19 +226,29 @@ def flat_row(rec: Mapping[str, Any]) -> dict[str, Any]:
 def write_csv(folder: Path | str) -> Path:
     """manifest.csv beside manifest.jsonl, the same table, sorted by controller and index."""
     folder = Path(folder)
-    rows = sorted((flat_row(r) for r in read(folder)),
-                  key=lambda r: (str(r["controller"]), int(r["index"])))
+    path = folder / MANIFEST
+    # two passes over the file, one record at a time (a 100,000-trial manifest held as rows
+    # took the coordinator to 883 MB): the columns and each key's line offset, then the rows
+    order: list[tuple[str, int, int]] = []
+    keys: set[Key] = set()
     columns: list[str] = []
     seen: set[str] = set()
-    for r in rows:
-        for k in r:
+    for offset, _line, rec in _lines(path):
+        key = (int(rec["index"]), str(rec["controller"]))
+        if key in keys:
+            continue
+        keys.add(key)
+        order.append((key[1], key[0], offset))
+        for k in flat_row(rec):
             if k not in seen:
                 seen.add(k)
                 columns.append(k)
+    order.sort()
     out = folder / CSV_NAME
-    with open(out, "w", newline="", encoding="utf-8") as f:
+    with open(path, "rb") as src, open(out, "w", newline="", encoding="utf-8") as f:
         w = csv.DictWriter(f, fieldnames=columns)
         w.writeheader()
-        for r in rows:
-            w.writerow(r)
+        for _c, _i, offset in order:
+            src.seek(offset)
+            w.writerow(flat_row(json.loads(src.readline())))
     return out

@@ -184,9 +184,11 @@ def run_trials(camp: Campaign, controller: str, indices: Sequence[int], engine: 
 
 
 def run_task(campaign_text: str, controller: str, indices: Sequence[int], engine: str,
-             folder: str | None) -> list[dict[str, Any]]:
-    """The Dask task: a batch of indices of the campaign given as its resolved YAML."""
-    return run_trials(_campaign_from_text(campaign_text), controller, indices, engine, folder)
+             folder: str | None) -> list[mf.Packed]:
+    """The Dask task: a batch of indices of the campaign given as its resolved YAML; the
+    records come back packed (``manifest.pack``: key, status and the manifest line)."""
+    return [mf.pack(r) for r in run_trials(_campaign_from_text(campaign_text), controller,
+                                           indices, engine, folder)]
 
 
 # -- coordinator side ----------------------------------------------------------------------
@@ -434,15 +436,16 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
                     for fut in ac.next_batch(block=False):
                         controller, idx = inflight.pop(fut)
                         try:
-                            records = fut.result()
+                            packed = fut.result()
                         except Exception as exc:  # e.g. KilledWorker
-                            records = [failed_record(i, controller, camp.seed, {},
-                                                     f"{type(exc).__name__}: {exc}", 0.0, "")
-                                       for i in idx]
+                            packed = [mf.pack(failed_record(
+                                i, controller, camp.seed, {}, f"{type(exc).__name__}: {exc}",
+                                0.0, "")) for i in idx]
                         fut.release()
-                        for rec in writer.append(records):
-                            counts[rec["status"]] += 1
-                        bar.update(len(records))
+                        for p in writer.append_packed(packed):
+                            counts[p[2]] += 1
+                        bar.update(len(packed))
+                        del packed
                         bar.set_postfix(done=counts["ok"], diverged=counts["diverged"],
                                         failed=counts["failed"], refresh=False)
                         if stop.is_set():
@@ -492,9 +495,9 @@ def _run_in_process(camp: Campaign, folder: Path, todo: Sequence[mf.Key], text: 
             if stop.is_set():
                 interrupted = True
                 break
-            for rec in writer.append(run_task(text, controller, idx, "core",
-                                              str(folder.resolve()))):
-                counts[rec["status"]] += 1
+            for p in writer.append_packed(run_task(text, controller, idx, "core",
+                                                   str(folder.resolve()))):
+                counts[p[2]] += 1
             bar.update(len(idx))
             bar.set_postfix(done=counts["ok"], diverged=counts["diverged"],
                             failed=counts["failed"], refresh=False)

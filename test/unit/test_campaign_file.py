@@ -177,7 +177,8 @@ def test_manifest_refuses_incomplete_records(tmp_path: Path) -> None:
         w.append([bad])
     with mf.ManifestWriter(tmp_path) as w, pytest.raises(mf.ManifestError, match="status"):
         w.append([rec(0, status="maybe")])
-    (tmp_path / mf.MANIFEST).write_text('{"index": 0}\nnot json\n')
+    # the manifest is read as a stream: the first complete line that is not JSON is named
+    (tmp_path / mf.MANIFEST).write_text(mf.line_of(rec(0)) + '\nnot json\n')
     with pytest.raises(mf.ManifestError, match="line 2"):
         mf.done_keys(tmp_path)
 
