@@ -5,8 +5,8 @@ batches of trial *indices* (each worker makes its own ``TrialSpec``s from the ca
 the index, so trial i is the same wherever it runs), keeps at most ``max_in_flight``
 batches submitted, and writes each batch's records to ``manifest.jsonl`` as it arrives
 (``as_completed``). Its memory is the set of finished keys plus a few batches. Core-engine
-batches: ``grid_batches`` (each controller's trials ordered by rate and duration, one
-equal-cost batch per worker, at most ``MAX_BATCH`` trials) unless ``batch_size`` is given.
+batches: ``core_batches`` (each controller's trials in index order, a few equal batches per
+worker, at most ``MAX_BATCH`` trials) unless ``batch_size`` is given.
 
 * Embedded cluster (default): a ``LocalCluster`` of single-threaded worker processes, one
   per core (``workers``), listening on 127.0.0.1 only, no dashboard; started and stopped
@@ -245,11 +245,11 @@ def campaign_text(camp: Campaign) -> str:
     return yaml.safe_dump(mf.plain(camp.as_dict()), sort_keys=False)
 
 
-#: most trials in one core-engine task (a task pays its worker's fixed costs once; the
-#: trials of one grid share the reference table: bench/results/campaign_kernel.md)
+#: most trials in one core-engine task (a task pays its worker's fixed costs once)
 MAX_BATCH = 1000
-#: dispersed keys that set a trial's sample grid (the core engine's trials of one grid share
-#: one reference table, and a trial's cost is its number of samples)
+#: core-engine tasks per worker at least (they even out the trials' different costs)
+TASKS_PER_WORKER = 4
+#: dispersed keys that set a trial's sample grid (a trial's cost is its number of samples)
 GRID_KEYS = ("rate_hz", "duration_s")
 
 
@@ -276,35 +276,26 @@ def grid_of(camp: Campaign, index: int) -> tuple[float, float]:
     return float(number_from_text(rate)), float(number_from_text(duration))
 
 
-def grid_batches(camp: Campaign, keys: Sequence[mf.Key], workers: int
-                 ) -> Iterator[tuple[str, list[int]]]:
-    """The core engine's default tasks: each controller's indices ordered by their sample
-    grid (rate, duration; then index), so that a batch holds few grids (one vectorized loop
-    per grid), cut into ceil(n / workers) batches (at least ceil(n / MAX_BATCH)) of equal
-    cost, a trial's cost being its number of samples (a 200 Hz trial costs four 50 Hz ones).
+def core_batches(keys: Sequence[mf.Key], workers: int) -> Iterator[tuple[str, list[int]]]:
+    """The core engine's default tasks: each controller's keys in their order, cut into
+    ``max(TASKS_PER_WORKER × workers, ceil(n / MAX_BATCH))`` consecutive batches of equal
+    size (at most ``MAX_BATCH``).
+
+    Nothing is drawn to make them (ordering 100,000 trials by their dispersed rate took the
+    coordinator 30-100 s before the first task): the compiled engine flies each trial alone,
+    the trials of one grid share the worker's cached reference table in any order, and a
+    few batches per worker even out the trials' different costs.
     """
     by_controller: dict[str, list[int]] = {}
     for i, c in keys:
         by_controller.setdefault(c, []).append(i)
-    dispersed_grid = any(d.key in GRID_KEYS for d in camp.parsed)
     for controller, indices in by_controller.items():
-        grids = {i: grid_of(camp, i) for i in indices} if dispersed_grid else {}
-        order = sorted(indices, key=lambda i: (grids.get(i, (0.0, 0.0)), i))
-        n_batches = min(len(order), max(workers, math.ceil(len(order) / MAX_BATCH)))
-        cost = [round(r * d) + 1 for r, d in (grids.get(i, (1.0, 1.0)) for i in order)]
-        total = sum(cost)
-        cur: list[int] = []
-        acc = 0
-        k = 1
-        for i, w in zip(order, cost, strict=True):
-            if cur and (acc >= total * k / n_batches or len(cur) >= MAX_BATCH):
-                yield controller, cur
-                cur = []
-                k += 1
-            cur.append(i)
-            acc += w
-        if cur:
-            yield controller, cur
+        n = len(indices)
+        n_batches = min(n, max(TASKS_PER_WORKER * max(workers, 1), math.ceil(n / MAX_BATCH)))
+        for k in range(n_batches):
+            part = indices[k * n // n_batches:(k + 1) * n // n_batches]
+            if part:
+                yield controller, part
 
 
 def batches(keys: Sequence[mf.Key], size: int) -> Iterator[tuple[str, list[int]]]:
@@ -409,7 +400,7 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
                 size = batch_size or default_batch_size(len(todo), n_workers, engine)
                 queue = deque(batches(todo, size))
             else:
-                queue = deque(grid_batches(camp, todo, n_workers))
+                queue = deque(core_batches(todo, n_workers))
             limit = max_in_flight or 2 * n_workers + 2
             inflight: dict[Any, tuple[str, list[int]]] = {}
             ac = as_completed()

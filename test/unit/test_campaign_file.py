@@ -206,30 +206,25 @@ def test_a_trial_the_scenario_refuses_fails_alone_and_a_runaway_is_stopped(
     assert [r["metrics"]["samples"] for r in ran] == [1, 1]
 
 
-def test_default_core_batches_group_rates_and_balance_samples(tmp_path: Path) -> None:
+def test_default_core_batches_cover_every_key_in_equal_consecutive_runs() -> None:
     """The coordinator's default core-engine tasks: every key once, one controller per
-    task, each controller's trials in (rate, index) order, one task per worker of about
-    equal samples (a 100 Hz trial costs two 50 Hz ones), at most MAX_BATCH trials. Cost:
-    ~0.3 s (load and 2 x 40 draws)."""
+    task, consecutive indices, at least TASKS_PER_WORKER per worker, at most MAX_BATCH
+    trials, sizes within one of each other; made from the keys alone (no campaign, so no
+    per-trial draw)."""
     from attitude_campaign import runner
-    from attitude_campaign.trial import draw
 
-    camp = campaign.load(write(tmp_path, with_(trials=40)))
-    keys = [(i, c) for c in camp.controllers for i in range(camp.trials)]
-    got = list(runner.grid_batches(camp, keys, workers=2))
+    keys = [(i, c) for c in ("paper", "known_inertia") for i in range(40)]
+    got = list(runner.core_batches(keys, workers=2))
     assert sorted((i, c) for c, idx in got for i in idx) == sorted(keys)
-    assert [c for c, _ in got] == ["paper", "paper", "known_inertia", "known_inertia"]
-    rate = {i: draw(camp.parsed, camp.seed, i)["rate_hz"] for i in range(camp.trials)}
-    assert set(rate.values()) == {50.0, 100.0}
-    for c in camp.controllers:
-        flat = [i for cc, idx in got if cc == c for i in idx]
-        assert flat == sorted(flat, key=lambda i: (rate[i], i))
-        cost = [sum(round(rate[i] * 2.0) + 1 for i in idx) for cc, idx in got if cc == c]
-        assert abs(cost[0] - cost[1]) <= 2 * 201  # within one 100 Hz trial of the middle
-    many = [(i, "paper") for i in range(2500)]
-    sizes = [len(idx) for _, idx in runner.grid_batches(
-        runner.Campaign("x", {}, 2500, 0, {"paper": {}}, {}), many, workers=2)]
-    assert sum(sizes) == 2500 and max(sizes) <= runner.MAX_BATCH and len(sizes) == 3
+    assert [c for c, _ in got] == ["paper"] * 8 + ["known_inertia"] * 8
+    for _c, idx in got:
+        assert idx == list(range(idx[0], idx[0] + len(idx)))
+    assert {len(idx) for _, idx in got} == {5}
+    many = [(i, "paper") for i in range(100_000)]
+    sizes = [len(idx) for _, idx in runner.core_batches(many, workers=2)]
+    assert sum(sizes) == 100_000 and max(sizes) <= runner.MAX_BATCH and len(sizes) == 100
+    assert max(sizes) - min(sizes) <= 1
+    assert [len(idx) for _, idx in runner.core_batches(many[:3], workers=2)] == [1, 1, 1]
 
 
 def test_small_core_campaign_flies_in_process_and_reruns_exactly(
