@@ -5,12 +5,14 @@ batches of trial *indices* (each worker makes its own ``TrialSpec``s from the ca
 the index, so trial i is the same wherever it runs), keeps at most ``max_in_flight``
 batches submitted, and writes each batch's records to ``manifest.jsonl`` as it arrives
 (``as_completed``). Its memory is the set of finished keys plus a few batches. Core-engine
-batches: ``grid_batches`` (each controller's trials ordered by rate and duration, one
-equal-cost batch per worker, at most ``MAX_BATCH`` trials) unless ``batch_size`` is given.
+batches: ``core_batches`` (each controller's trials in index order, a few equal batches per
+worker, at most ``MAX_BATCH`` trials) unless ``batch_size`` is given.
 
 * Embedded cluster (default): a ``LocalCluster`` of single-threaded worker processes, one
   per core (``workers``), listening on 127.0.0.1 only, no dashboard; started and stopped
-  here.
+  here. A core-engine campaign of at most ``IN_PROCESS_STEPS`` trial-steps with neither
+  ``workers`` nor ``scheduler`` given is flown in this process instead (the compiled loop
+  flies it in about the time a cluster takes to start).
 * ``scheduler``: the address of an existing cluster (``tcp://`` or ``tls://`` with a
   ``distributed.Security``). Its workers must have this package installed.
 * A worker that dies: Dask reschedules its batches elsewhere; a batch that killed workers
@@ -18,7 +20,8 @@ equal-cost batch per worker, at most ``MAX_BATCH`` trials) unless ``batch_size``
   each (index, controller) once (``ManifestWriter``).
 * Ctrl-C: the futures are cancelled, the cluster is stopped, the manifest holds every
   complete line; ``resume`` runs only what is missing.
-* Progress: a tqdm bar of trials (rate and ETA) with done / failed / diverged counts.
+* Progress: the core engine's kernel compile (or cache load) time, first; then a tqdm bar
+  of trials (rate and ETA) with done / failed / diverged counts.
 
 A trial that raises is recorded as ``failed`` with its error (the batch is re-flown one trial
 at a time to find which); the engines stop and mark diverging trials themselves.
@@ -85,7 +88,7 @@ def worker_name() -> str:
 
 
 def core_engine(options: Mapping[str, Any] | None = None) -> Engine:
-    """The vectorized core engine (``trial.run_batch``) with the controller's options (the
+    """The compiled core engine (``trial.run_batch``) with the controller's options (the
     scalar loop while the batch engine is not there)."""
     from attitude_campaign import trial
 
@@ -187,9 +190,11 @@ def run_trials(camp: Campaign, controller: str, indices: Sequence[int], engine: 
 
 
 def run_task(campaign_text: str, controller: str, indices: Sequence[int], engine: str,
-             folder: str | None) -> list[dict[str, Any]]:
-    """The Dask task: a batch of indices of the campaign given as its resolved YAML."""
-    return run_trials(_campaign_from_text(campaign_text), controller, indices, engine, folder)
+             folder: str | None) -> list[mf.Packed]:
+    """The Dask task: a batch of indices of the campaign given as its resolved YAML; the
+    records come back packed (``manifest.pack``: key, status and the manifest line)."""
+    return [mf.pack(r) for r in run_trials(_campaign_from_text(campaign_text), controller,
+                                           indices, engine, folder)]
 
 
 # -- coordinator side ----------------------------------------------------------------------
@@ -246,20 +251,19 @@ def campaign_text(camp: Campaign) -> str:
     return yaml.safe_dump(mf.plain(camp.as_dict()), sort_keys=False)
 
 
-#: most trials in one core-engine task (the vectorized loop's cost per trial-step levels off
-#: by about 1000: bench/results/campaign_core.md)
+#: most trials in one core-engine task (a task pays its worker's fixed costs once)
 MAX_BATCH = 1000
-#: dispersed keys that set a trial's sample grid (the core engine vectorizes trials of one
-#: grid together, and a trial's cost is its number of samples)
+#: core-engine tasks per worker at least (they even out the trials' different costs)
+TASKS_PER_WORKER = 4
+#: dispersed keys that set a trial's sample grid (a trial's cost is its number of samples)
 GRID_KEYS = ("rate_hz", "duration_s")
 
 
 def default_batch_size(n_trials: int, workers: int, engine: str) -> int:
     """Trials per task: one for the stack engine (a trial is a run of processes) and the
     scalar loop; for the core engine one task per worker and controller,
-    ceil(n_trials / workers), at most ``MAX_BATCH`` (the vectorized loop costs ~8 µs per
-    trial-step at a batch of 100, ~2 µs at 1000: bench/results/campaign_core.md, and a task
-    pays its worker's fixed costs once)."""
+    ceil(n_trials / workers), at most ``MAX_BATCH`` (a task pays its worker's fixed costs
+    once)."""
     if engine in ("stack", "scalar"):
         return 1
     return max(1, min(MAX_BATCH, math.ceil(n_trials / max(workers, 1))))
@@ -278,35 +282,26 @@ def grid_of(camp: Campaign, index: int) -> tuple[float, float]:
     return float(number_from_text(rate)), float(number_from_text(duration))
 
 
-def grid_batches(camp: Campaign, keys: Sequence[mf.Key], workers: int
-                 ) -> Iterator[tuple[str, list[int]]]:
-    """The core engine's default tasks: each controller's indices ordered by their sample
-    grid (rate, duration; then index), so that a batch holds few grids (one vectorized loop
-    per grid), cut into ceil(n / workers) batches (at least ceil(n / MAX_BATCH)) of equal
-    cost, a trial's cost being its number of samples (a 200 Hz trial costs four 50 Hz ones).
+def core_batches(keys: Sequence[mf.Key], workers: int) -> Iterator[tuple[str, list[int]]]:
+    """The core engine's default tasks: each controller's keys in their order, cut into
+    ``max(TASKS_PER_WORKER × workers, ceil(n / MAX_BATCH))`` consecutive batches of equal
+    size (at most ``MAX_BATCH``).
+
+    Nothing is drawn to make them (ordering 100,000 trials by their dispersed rate took the
+    coordinator 30-100 s before the first task): the compiled engine flies each trial alone,
+    the trials of one grid share the worker's cached reference table in any order, and a
+    few batches per worker even out the trials' different costs.
     """
     by_controller: dict[str, list[int]] = {}
     for i, c in keys:
         by_controller.setdefault(c, []).append(i)
-    dispersed_grid = any(d.key in GRID_KEYS for d in camp.parsed)
     for controller, indices in by_controller.items():
-        grids = {i: grid_of(camp, i) for i in indices} if dispersed_grid else {}
-        order = sorted(indices, key=lambda i: (grids.get(i, (0.0, 0.0)), i))
-        n_batches = min(len(order), max(workers, math.ceil(len(order) / MAX_BATCH)))
-        cost = [round(r * d) + 1 for r, d in (grids.get(i, (1.0, 1.0)) for i in order)]
-        total = sum(cost)
-        cur: list[int] = []
-        acc = 0
-        k = 1
-        for i, w in zip(order, cost, strict=True):
-            if cur and (acc >= total * k / n_batches or len(cur) >= MAX_BATCH):
-                yield controller, cur
-                cur = []
-                k += 1
-            cur.append(i)
-            acc += w
-        if cur:
-            yield controller, cur
+        n = len(indices)
+        n_batches = min(n, max(TASKS_PER_WORKER * max(workers, 1), math.ceil(n / MAX_BATCH)))
+        for k in range(n_batches):
+            part = indices[k * n // n_batches:(k + 1) * n // n_batches]
+            if part:
+                yield controller, part
 
 
 def batches(keys: Sequence[mf.Key], size: int) -> Iterator[tuple[str, list[int]]]:
@@ -385,15 +380,27 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
     Returns when every key has a line or on Ctrl-C (``interrupted``; the cluster is
     stopped and the manifest closed before returning).
     """
-    from distributed import as_completed
-    from tqdm import tqdm
-
     text = campaign_text(camp)
     t0 = time.perf_counter()
+    if engine == "core":
+        # compile (or load) the kernel here first: a kernel that cannot compile stops the
+        # campaign before any trial, and the workers then load it from the disk cache
+        from attitude_campaign.batch import warm
+
+        info = warm()
+        if progress:
+            print(f"core engine: kernel {info['source']} in {info['seconds']:.1f} s "
+                  f"({info['cache']})", file=sys.stderr, flush=True)
     counts = dict.fromkeys(mf.STATUSES, 0)
     interrupted = False
     with mf.ManifestWriter(folder) as writer:
         todo = [k for k in keys if k not in writer.done]
+        if (engine == "core" and workers is None and scheduler is None
+                and small_campaign(camp, todo)):
+            return _run_in_process(camp, folder, todo, text, writer, counts, progress, t0)
+        from distributed import as_completed
+        from tqdm import tqdm
+
         with cluster_client(workers, scheduler, security, dashboard) as (client, n_workers), \
                 tqdm(total=len(todo), unit="trial", disable=not progress, file=sys.stderr,
                      dynamic_ncols=True, smoothing=0.1) as bar:
@@ -401,7 +408,7 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
                 size = batch_size or default_batch_size(len(todo), n_workers, engine)
                 queue = deque(batches(todo, size))
             else:
-                queue = deque(grid_batches(camp, todo, n_workers))
+                queue = deque(core_batches(todo, n_workers))
             limit = max_in_flight or 2 * n_workers + 2
             inflight: dict[Any, tuple[str, list[int]]] = {}
             ac = as_completed()
@@ -428,15 +435,16 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
                     for fut in ac.next_batch(block=False):
                         controller, idx = inflight.pop(fut)
                         try:
-                            records = fut.result()
+                            packed = fut.result()
                         except Exception as exc:  # e.g. KilledWorker
-                            records = [failed_record(i, controller, camp.seed, {},
-                                                     f"{type(exc).__name__}: {exc}", 0.0, "")
-                                       for i in idx]
+                            packed = [mf.pack(failed_record(
+                                i, controller, camp.seed, {}, f"{type(exc).__name__}: {exc}",
+                                0.0, "")) for i in idx]
                         fut.release()
-                        for rec in writer.append(records):
-                            counts[rec["status"]] += 1
-                        bar.update(len(records))
+                        for p in writer.append_packed(packed):
+                            counts[p[2]] += 1
+                        bar.update(len(packed))
+                        del packed
                         bar.set_postfix(done=counts["ok"], diverged=counts["diverged"],
                                         failed=counts["failed"], refresh=False)
                         if stop.is_set():
@@ -449,6 +457,51 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
                     inflight.clear()
     return RunSummary(folder, len(keys), writer.n_written, counts, writer.n_duplicates,
                       time.perf_counter() - t0, interrupted, n_workers)
+
+
+#: a core-engine campaign of at most this many trial-steps is flown in the coordinator
+#: process when no cluster was asked for (``--workers``/``--scheduler``): about a second of
+#: one core, less than a cluster takes to start (bench/results/campaign_kernel.md)
+IN_PROCESS_STEPS = 1_500_000
+#: above this many trials the estimate itself (a draw per trial) is not worth it
+IN_PROCESS_MAX_TRIALS = 500
+
+
+def small_campaign(camp: Campaign, keys: Sequence[mf.Key]) -> bool:
+    """True when ``keys`` of ``camp`` add up to at most ``IN_PROCESS_STEPS`` trial-steps."""
+    if len(keys) > IN_PROCESS_MAX_TRIALS:
+        return False
+    steps = 0
+    for i, _c in keys:
+        rate, duration = grid_of(camp, i)
+        steps += round(rate * duration) + 1
+    return steps <= IN_PROCESS_STEPS
+
+
+def _run_in_process(camp: Campaign, folder: Path, todo: Sequence[mf.Key], text: str,
+                    writer: Any, counts: dict[str, int], progress: bool, t0: float
+                    ) -> RunSummary:
+    """Fly ``todo`` here, batch after batch (a small campaign: no cluster to start)."""
+    from tqdm import tqdm
+
+    interrupted = False
+    with tqdm(total=len(todo), unit="trial", disable=not progress, file=sys.stderr,
+              dynamic_ncols=True, smoothing=0.1) as bar, stop_signals() as stop:
+        if progress:
+            bar.write("core engine: a small campaign, flown in this process (no cluster)",
+                      file=sys.stderr)
+        for controller, idx in batches(todo, 8):
+            if stop.is_set():
+                interrupted = True
+                break
+            for p in writer.append_packed(run_task(text, controller, idx, "core",
+                                                   str(folder.resolve()))):
+                counts[p[2]] += 1
+            bar.update(len(idx))
+            bar.set_postfix(done=counts["ok"], diverged=counts["diverged"],
+                            failed=counts["failed"], refresh=False)
+    return RunSummary(folder, len(todo), writer.n_written, counts, writer.n_duplicates,
+                      time.perf_counter() - t0, interrupted, 1)
 
 
 def new_folder(camp: Campaign, out: Path | None) -> Path:

@@ -20,7 +20,7 @@ import yaml
 
 from attitude_campaign import campaign, cli
 from attitude_campaign import manifest as mf
-from attitude_campaign.campaign import CampaignError
+from attitude_campaign.campaign import CampaignError, engine_options
 
 GOOD: dict[str, Any] = {
     "name": "t", "scenario": "paper", "overrides": {"duration_s": 2.0}, "trials": 5,
@@ -54,7 +54,17 @@ def with_(**changes: Any) -> dict[str, Any]:
 def test_shipped_campaign_loads_and_round_trips() -> None:
     camp = campaign.load("paper_dispersed")
     assert camp.name == "paper_dispersed" and camp.trials == 1000
-    assert set(camp.controllers) == {"paper", "known_inertia", "mrp_feedback"}
+    assert set(camp.controllers) == {"paper", "known_inertia", "nominal_inertia",
+                                     "mrp_feedback"}
+    # nominal_inertia holds θ̂ at the base scenario's inertia (the paper's J), filled in
+    assert camp.controllers["nominal_inertia"]["inertia_B"] == [
+        20.0, 1.2, 0.9, 1.2, 17.0, 1.4, 0.9, 1.4, 15.0]
+    assert engine_options("nominal_inertia", camp.controllers["nominal_inertia"]) == {
+        "nominal_inertia_B": [20.0, 1.2, 0.9, 1.2, 17.0, 1.4, 0.9, 1.4, 15.0]}
+    with pytest.raises(ValueError, match=r"inertia_B: .*positive definite"):
+        engine_options("nominal_inertia", {"inertia_B": [1, 0, 0, 0, -1, 0, 0, 0, 1]})
+    with pytest.raises(ValueError, match="K: unknown option"):
+        engine_options("nominal_inertia", {"inertia_B": [1, 0, 0, 0, 1, 0, 0, 0, 1], "K": 1})
     keys = set(camp.dispersions)
     assert {"plant.J_B", "plant.sigma0", "plant.omega0", "plant.noise_std", "rate_hz",
             "transport_delay_samples"} <= keys
@@ -167,7 +177,8 @@ def test_manifest_refuses_incomplete_records(tmp_path: Path) -> None:
         w.append([bad])
     with mf.ManifestWriter(tmp_path) as w, pytest.raises(mf.ManifestError, match="status"):
         w.append([rec(0, status="maybe")])
-    (tmp_path / mf.MANIFEST).write_text('{"index": 0}\nnot json\n')
+    # the manifest is read as a stream: the first complete line that is not JSON is named
+    (tmp_path / mf.MANIFEST).write_text(mf.line_of(rec(0)) + '\nnot json\n')
     with pytest.raises(mf.ManifestError, match="line 2"):
         mf.done_keys(tmp_path)
 
@@ -195,27 +206,45 @@ def test_a_trial_the_scenario_refuses_fails_alone_and_a_runaway_is_stopped(
     assert [r["metrics"]["samples"] for r in ran] == [1, 1]
 
 
-def test_default_core_batches_group_rates_and_balance_samples(tmp_path: Path) -> None:
+def test_default_core_batches_cover_every_key_in_equal_consecutive_runs() -> None:
     """The coordinator's default core-engine tasks: every key once, one controller per
-    task, each controller's trials in (rate, index) order, one task per worker of about
-    equal samples (a 100 Hz trial costs two 50 Hz ones), at most MAX_BATCH trials. Cost:
-    ~0.3 s (load and 2 x 40 draws)."""
+    task, consecutive indices, at least TASKS_PER_WORKER per worker, at most MAX_BATCH
+    trials, sizes within one of each other; made from the keys alone (no campaign, so no
+    per-trial draw)."""
     from attitude_campaign import runner
-    from attitude_campaign.trial import draw
 
-    camp = campaign.load(write(tmp_path, with_(trials=40)))
-    keys = [(i, c) for c in camp.controllers for i in range(camp.trials)]
-    got = list(runner.grid_batches(camp, keys, workers=2))
+    keys = [(i, c) for c in ("paper", "known_inertia") for i in range(40)]
+    got = list(runner.core_batches(keys, workers=2))
     assert sorted((i, c) for c, idx in got for i in idx) == sorted(keys)
-    assert [c for c, _ in got] == ["paper", "paper", "known_inertia", "known_inertia"]
-    rate = {i: draw(camp.parsed, camp.seed, i)["rate_hz"] for i in range(camp.trials)}
-    assert set(rate.values()) == {50.0, 100.0}
-    for c in camp.controllers:
-        flat = [i for cc, idx in got if cc == c for i in idx]
-        assert flat == sorted(flat, key=lambda i: (rate[i], i))
-        cost = [sum(round(rate[i] * 2.0) + 1 for i in idx) for cc, idx in got if cc == c]
-        assert abs(cost[0] - cost[1]) <= 2 * 201  # within one 100 Hz trial of the middle
-    many = [(i, "paper") for i in range(2500)]
-    sizes = [len(idx) for _, idx in runner.grid_batches(
-        runner.Campaign("x", {}, 2500, 0, {"paper": {}}, {}), many, workers=2)]
-    assert sum(sizes) == 2500 and max(sizes) <= runner.MAX_BATCH and len(sizes) == 3
+    assert [c for c, _ in got] == ["paper"] * 8 + ["known_inertia"] * 8
+    for _c, idx in got:
+        assert idx == list(range(idx[0], idx[0] + len(idx)))
+    assert {len(idx) for _, idx in got} == {5}
+    many = [(i, "paper") for i in range(100_000)]
+    sizes = [len(idx) for _, idx in runner.core_batches(many, workers=2)]
+    assert sum(sizes) == 100_000 and max(sizes) <= runner.MAX_BATCH and len(sizes) == 100
+    assert max(sizes) - min(sizes) <= 1
+    assert [len(idx) for _, idx in runner.core_batches(many[:3], workers=2)] == [1, 1, 1]
+
+
+def test_small_core_campaign_flies_in_process_and_reruns_exactly(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """No --workers, a few trials: flown in this process with the compiled engine (the
+    kernel's compile/load time printed first); ``rerun`` of any line with the campaign's
+    engine reproduces its metrics exactly (exit 0), for every controller."""
+    data = dict(GOOD, controllers={"paper": {}, "nominal_inertia": {},
+                                   "mrp_feedback": {"Ki": 0.01, "gyro_noise_std_rad_s": 1e-4}},
+                trials=3)
+    data["dispersions"] = dict(GOOD["dispersions"], **{"plant.noise_std": {"uniform": [0, 1e-4]}})
+    out = tmp_path / "res"
+    assert cli.main(["run", str(write(tmp_path, data)), "--out", str(out), "--no-report"]) == 0
+    err = capsys.readouterr().err
+    assert "core engine: kernel " in err and "flown in this process" in err
+    recs = list(mf.read(out))
+    assert len(recs) == 9 and {r["status"] for r in recs} == {"ok"}
+    nominal = next(r for r in recs if r["controller"] == "nominal_inertia")
+    assert nominal["metrics"]["theta_hat_final"] == {  # the paper's J, never adapted
+        "J11": 20.0, "J22": 17.0, "J33": 15.0, "J12": 1.2, "J13": 0.9, "J23": 1.4}
+    for controller in ("paper", "nominal_inertia", "mrp_feedback"):
+        assert cli.main(["rerun", str(out), "2", "--controller", controller]) == 0
+        assert "reproduces the manifest's metrics exactly" in capsys.readouterr().err
