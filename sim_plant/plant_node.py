@@ -294,10 +294,17 @@ class PlantNode(Node):
                                f"non-finite), {self.n_rejected_unmatched} unmatched{held}")
 
     def run_realtime(self) -> None:
-        """Wall-clock timer at ``rate_hz``. Each tick integrates up to now on the steady
-        clock (the ROS system clock can be set or slewed while running; an interval must
-        not be), each torque from its arrival on (``LoopExecutive.command`` in
-        ``on_torque``), and stamps the sample with ROS time."""
+        """Ticks at ``rate_hz`` on the steady clock. Each tick integrates up to now on the
+        steady clock (the ROS system clock can be set or slewed while running; an interval
+        must not be), each torque from its arrival on (``LoopExecutive.command`` in
+        ``on_torque``), and stamps the sample with ROS time.
+
+        The wait between ticks is ``LeanSpinner``'s (the torque subscription and the
+        parameter services), not rclpy's executor: the executor costs about 0.34 ms of CPU
+        per message (measured: a 200 Hz stray publisher added 1.1 s of plant CPU in a 15 s
+        run, 3,193 messages, and stale-torque periods under load), the spinner drains every
+        queued message per wake-up. A tick that comes late is taken at once; ticks missed
+        meanwhile are skipped, as an rclpy timer does."""
         clock = self.get_clock()
         loop = self.loop
         loop.reset(self.steady.now().nanoseconds)
@@ -317,9 +324,15 @@ class PlantNode(Node):
             self.publish_sample(clock.now().nanoseconds, tick=True)
 
         self.publish_sample(clock.now().nanoseconds, tick=True)
-        self.create_timer(self.period_ns * 1e-9, tick)
+        spinner = LeanSpinner(self, [self.torque_sub])
+        period = self.period_ns
+        next_tick = self.steady.now().nanoseconds + period
         while rclpy.ok(context=self.context) and not loop.done:
-            self.executor_.spin_once(timeout_sec=0.1)
+            now = self.steady.now().nanoseconds
+            if now >= next_tick:
+                tick()
+                next_tick += period * max(1, -(-(now - next_tick + 1) // period))
+            spinner.spin_once(max(0, next_tick - self.steady.now().nanoseconds) * 1e-9)
         self.get_logger().info(f"realtime run complete: {self.seq + 1} samples, "
                                f"{self.n_stale_torque} stale-torque periods "
                                f"({loop.n_uncommanded} before the first torque), "
