@@ -64,6 +64,9 @@ class RunData:
     #: that stamp): the error judged from the truth, whatever the controller reports; None
     #: without /plant/truth (a HIL run: the controller's e stands)
     e_truth: np.ndarray | None = None
+    #: (n,) which states the controller stepped (``STEPPED_STATUS``): a held or
+    #: no-reference state repeats an older e, so only these compare with the truth's e
+    stepped: np.ndarray | None = None
     #: whether the controller reports an estimate (θ̂ finite): a law that does not adapt
     #: fills θ̂ with NaN, and the report then draws no Fig. 3 and gives no θ metrics
     adaptive: bool = True
@@ -131,6 +134,10 @@ def _theta_true(paths: columns.LogPaths) -> np.ndarray | None:
     return None if J is None else theta_from_inertia(np.array(J, dtype=float).reshape(3, 3))
 
 
+#: ControllerState statuses of a stepped sample (OK, INITIALIZED, RESTARTED): its e is the
+#: controller's view of that very sample
+STEPPED_STATUS = (0, 1, 4)
+
 #: how far a reference is brought to a truth stamp at most [s]: the controller's default
 #: ``reference_max_age_s``; a truth sample with no reference that near is left out
 REFERENCE_MAX_AGE_S = 0.5
@@ -196,13 +203,14 @@ def load_series(paths: columns.LogPaths) -> LogSeries:
         return columns.decode_columns(ros_type, text, raw.pop(topic, []), stamp + fields)
 
     sc = cols(state_t, [*_vec_cols("e"), *_vec_cols("torque"), "theta_hat",
-                        "n_rejected_attitude"])
+                        "n_rejected_attitude", "status"])
     ts, si = _last_per_stamp(columns.stamps_of(sc))
     if len(ts) == 0:
         raise columns.LogError(f"{paths.where}: no {state_t} messages to report on")
     e, tau = _stack(sc, "e")[si], _stack(sc, "torque")[si]
     theta = sc["theta_hat"].astype(float)[si]
     n_rej = int(sc["n_rejected_attitude"][si[-1]])
+    stepped = np.isin(sc["status"][si], STEPPED_STATUS)
     del sc
     empty3 = np.zeros((0, 3))
     ref_stamps = np.zeros(0, np.int64)
@@ -254,7 +262,7 @@ def load_series(paths: columns.LogPaths) -> LogSeries:
         t_state=(ts - t0) * 1e-9, e=e, theta_hat=theta, torque=tau,
         t_truth=((common - t0) * 1e-9 if has_truth else np.zeros(0)), omega_tilde=om,
         theta_true=_theta_true(paths), n_rejected_attitude=n_rej, link=link,
-        n_rejected_unmatched=n_unmatched, e_truth=e_truth,
+        n_rejected_unmatched=n_unmatched, e_truth=e_truth, stepped=stepped,
         adaptive=bool(np.isfinite(theta).any()))
     return LogSeries(run, t0, (common - t0) * 1e-9, q_true[ia], q_d_at)
 
@@ -302,7 +310,7 @@ def summary(d: RunData) -> dict[str, Any]:
     """Final and RMS errors, settle times, torque peak and effort (``attitude_ctrl.metrics``,
     the campaigns' implementation too), judged from the truth where the log has it
     (``e_source``; the controller's own figures under ``controller``, and the largest
-    difference between the two), and the final estimate of a law that adapts."""
+    difference between the two over the samples the controller stepped), and the final estimate of a law that adapts."""
     t, e, tau, source = judged_error(d)
     out: dict[str, Any] = {
         "samples": len(d.t_state),
@@ -314,6 +322,8 @@ def summary(d: RunData) -> dict[str, Any]:
     }
     if source == "truth":
         ok = np.isfinite(d.e_truth).all(axis=1)  # type: ignore[union-attr]
+        if d.stepped is not None and (ok & d.stepped).any():
+            ok &= d.stepped
         out["controller"] = {"e_final": d.e[-1].tolist(),
                              **error_metrics(d.t_state, d.e, d.torque)}
         out["e_controller_minus_truth_max"] = float(
@@ -437,7 +447,8 @@ def _decimated(d: RunData) -> RunData:
     return dataclasses.replace(
         d, t_state=d.t_state[s], e=d.e[s], theta_hat=d.theta_hat[s], torque=d.torque[s],
         t_truth=d.t_truth[m], omega_tilde=d.omega_tilde[m],
-        e_truth=None if d.e_truth is None else d.e_truth[s])
+        e_truth=None if d.e_truth is None else d.e_truth[s],
+        stepped=None if d.stepped is None else d.stepped[s])
 
 
 def default_report_dir(paths: columns.LogPaths) -> Path:
