@@ -310,7 +310,8 @@ def summary(d: RunData) -> dict[str, Any]:
     """Final and RMS errors, settle times, torque peak and effort (``attitude_ctrl.metrics``,
     the campaigns' implementation too), judged from the truth where the log has it
     (``e_source``; the controller's own figures under ``controller``, and the largest
-    difference between the two over the samples the controller stepped), and the final estimate of a law that adapts."""
+    difference between the two over the samples the controller stepped), and the final
+    estimate of a law that adapts."""
     t, e, tau, source = judged_error(d)
     out: dict[str, Any] = {
         "samples": len(d.t_state),
