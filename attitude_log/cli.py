@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from attitude_common.cli import Exit, add_renamed, comma_list, conventions
+from attitude_common.domains import JoinArgumentError
 from attitude_log.columns import LogError, LogSummary
 from attitude_log.schema import BagError
 
@@ -41,6 +42,14 @@ def _fmt_info(s: LogSummary) -> str:
     if s.sim_start_ns is not None:
         lines.append(f"sim time:  {s.sim_start_ns * 1e-9:.6f} .. {(s.sim_end_ns or 0) * 1e-9:.6f}"
                      f" s (from {s.sim_source} stamps)")
+    if s.foreign:
+        lines.append(f"foreign:   {sum(s.foreign.values())} messages of writers outside the run, "
+                     f"not recorded: " + "; ".join(
+                         f"{t} {n} ({', '.join(s.foreign_writers.get(t, [])) or '?'})"
+                         for t, n in s.foreign.items()))
+    if s.torque_unmatched is not None:
+        lines.append(f"plant:     {s.torque_unmatched} torque commands rejected as answering no "
+                     f"sample the plant published (another stack or a stray publisher)")
     lines.append("topics:")
     width = max((len(n) for n in s.topics), default=0)
     for name, t in s.topics.items():
@@ -58,7 +67,10 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_play(args: argparse.Namespace) -> int:
+    from attitude_common.domains import join_from_args
     from attitude_log.play import play
+
+    join_from_args(args)  # onto the run's domain (--run DIR, --domain-id), before rclpy
 
     r = play(args.log, rate=args.speed, clock=args.clock, topics=args.topics,
              exclude=args.exclude or (), remap=args.remap or (),
@@ -153,6 +165,9 @@ def build_parser() -> argparse.ArgumentParser:
                "topic but /clock)")
     comma_list(p, "--exclude", metavar="TOPIC",
                help="do not play these topics, comma-separated (default: none)")
+    from attitude_common.domains import add_join_arguments
+
+    add_join_arguments(p, "the stack")
     comma_list(p, "--remap", metavar="OLD:=NEW",
                help="publish OLD as NEW, comma-separated (default: none)")
     add_renamed(p, "--start-offset-s", "--start-offset", type=float, default=0.0, metavar="S",
@@ -203,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (LogError, BagError) as exc:
+    except (LogError, BagError, JoinArgumentError) as exc:
         print(f"attitude-log {args.command}: {exc}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:

@@ -344,9 +344,11 @@ def build_parser() -> argparse.ArgumentParser:
                 "auto (default): the feed when offered")
     comma_list(p, "--topics", metavar="TOPIC",
                help="topics to show, comma-separated (default: all of the view)")
-    p.add_argument("--run", type=Path, metavar="DIR", help="the run folder of the running "
-                   "stack: its config.yaml gives the simulated plant's true inertia (default: "
-                   "theta_hat is drawn without true values)")
+    from attitude_common.domains import add_join_arguments
+
+    # --run DIR: the run's domain (discovery.yaml) and its simulated plant's true inertia
+    # (config.yaml); --domain-id, --discovery-range over it
+    add_join_arguments(p, "the running stack")
     return conventions(p)
 
 
@@ -355,6 +357,12 @@ def parse_cli(argv: Sequence[str]) -> list[str]:
     argv = list(argv)
     cut = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
     args = build_parser().parse_args(argv[1:cut])
+    from attitude_common.domains import JoinArgumentError, join_from_args
+
+    try:  # the run's domain (its discovery.yaml) and the flags over it, before rclpy starts
+        join_from_args(args)
+    except JoinArgumentError as exc:
+        raise NodeConfigError(str(exc)) from None
     ros = argv[cut:]
     extra = _overrides(args)
     if extra:

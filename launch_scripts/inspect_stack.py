@@ -7,9 +7,10 @@ running stack is doing, without a ROS install (``ros2cli`` is not available as w
 * ``echo TOPIC``: the next ``--count`` messages of a topic, as YAML-like text.
 * ``params NODE``: a node's parameters and their values, through its parameter services.
 
-Each joins the graph as a small rclpy node of its own (``attitude_stack_inspect``) under the
-discovery settings of ``run`` (``--domain-id``, ``--discovery-range``, ``--static-peers``,
-the scenario-free part of ``launch_scripts.remote.resolve_discovery``). Results go to
+Each joins the graph as a small rclpy node of its own (``attitude_stack_inspect``): the run's
+domain from ``--run DIR`` (its ``discovery.yaml``: every run takes a domain of its own), or
+``--domain-id`` / ``--discovery-range`` / the environment, as ``attitude-view`` does
+(``attitude_common.domains.join_from_args``). Results go to
 stdout, diagnostics to stderr; exit 0, 1 when the topic or node is not found or sent
 nothing in time, 2 for a bad argument (docs/cli.md).
 """
@@ -17,7 +18,6 @@ nothing in time, 2 for a bad argument (docs/cli.md).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -28,7 +28,7 @@ import yaml
 
 from attitude_common import interfaces as itf
 from attitude_common.cli import Exit
-from launch_scripts import remote as rmt
+from attitude_common.domains import add_join_arguments
 from launch_scripts.scenario import SCENARIO_DIR, ScenarioError
 
 
@@ -199,11 +199,14 @@ def parameters(node: Any, target: str, names: Sequence[str], timeout_s: float) -
 
 # -- command line ---------------------------------------------------------------------------------
 def _join(args: argparse.Namespace) -> None:
-    """Take the discovery settings of ``args`` into this process's environment."""
-    d = rmt.resolve_discovery(rmt.cli_discovery(args), None)
-    os.environ.update(rmt.node_env(d))
-    if not d.static_peers:
-        os.environ.pop("ROS_STATIC_PEERS", None)
+    """Put this process on the run's graph (``--run DIR``, ``--domain-id``,
+    ``--discovery-range``), before rclpy starts: ScenarioError naming a bad flag."""
+    from attitude_common.domains import JoinArgumentError, join_from_args
+
+    try:
+        join_from_args(args)
+    except JoinArgumentError as exc:
+        raise ScenarioError(str(exc)) from None
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
@@ -277,7 +280,7 @@ def add_parsers(sub: Any) -> None:
                            "no ROS install needed).")
         p.add_argument("--discovery-wait-s", type=float, default=2.0, metavar="S",
                        help="time given to discovery before looking at the graph [s]")
-        rmt.add_discovery_arguments(p)
+        add_join_arguments(p, "the running stack")
         return p
 
     t = live("topics", "list the topics of a running stack with their types, publishers "

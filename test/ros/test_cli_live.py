@@ -88,17 +88,20 @@ def test_topics_echo_and_params_of_a_running_stack(ros_env: dict[str, str],
                 assert launcher.poll() is None and time.monotonic() < end, \
                     (tmp_path / "launcher.log").read_text()
                 time.sleep(0.2)
-            topics = tool(ros_env, "topics", "--measure-s", "2")
+            # the tools find the run's domain in its folder (discovery.yaml), not the env
+            elsewhere = {k: v for k, v in ros_env.items() if k != "ROS_DOMAIN_ID"}
+            topics = tool(elsewhere, "topics", "--run", str(out), "--measure-s", "2")
             assert topics.returncode == 0, topics.stderr
             rows = {ln.split()[0]: ln for ln in topics.stdout.splitlines()}
             assert "msg_defs/msg/AttitudeMRP" in rows["/attitude"]
             assert "pub: plant " in rows["/attitude"] and "controller" in rows["/attitude"]
             rate = float(rows["/attitude"].split("msg/s")[0].split()[-1])
             assert 50.0 < rate < 150.0, rows["/attitude"]        # 100 Hz, wall clock
-            echo = tool(ros_env, "echo", "/controller/status", "--count", "2")
+            echo = tool(elsewhere, "echo", "/controller/status", "--count", "2", "--run",
+                        str(out))
             assert echo.returncode == 0, echo.stderr
             assert echo.stdout.count("---") == 2 and "n_steps:" in echo.stdout, echo.stdout
-            params = tool(ros_env, "params", "controller", "k_s", "time_mode")
+            params = tool(ros_env, "params", "controller", "k_s", "time_mode")   # env's domain
             assert params.returncode == 0, params.stderr
             assert params.stdout.splitlines() == ["k_s: 49.0", "time_mode: realtime"]
             missing = tool(ros_env, "params", "no_such_node", "--timeout-s", "1")
