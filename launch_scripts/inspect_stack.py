@@ -96,6 +96,20 @@ def topic_table(node: Any) -> list[dict[str, Any]]:
     return rows
 
 
+def settled_topic_table(node: Any, patience_s: float) -> list[dict[str, Any]]:
+    """``topic_table`` once two looks 0.5 s apart agree (discovery still going on a loaded
+    host adds endpoints), at most ``patience_s`` [s] more."""
+    rows = topic_table(node)
+    end = time.monotonic() + patience_s
+    while time.monotonic() < end:
+        _spin(node, 0.5)
+        again = topic_table(node)
+        if again == rows:
+            break
+        rows = again
+    return rows
+
+
 def _qos(node: Any, topic: str) -> Any:
     """The stack's QoS for one of its topics; for another, best effort (matches any
     publisher), transient local when every publisher keeps its last messages."""
@@ -222,7 +236,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 def cmd_topics(args: argparse.Namespace) -> int:
     _join(args)
     with graph_node(args.discovery_wait_s) as node:
-        rows = topic_table(node)
+        rows = settled_topic_table(node, args.discovery_wait_s)
         rates = measure_rates(node, rows, args.measure_s) if args.measure_s > 0 else None
     if not rows:
         print("attitude-stack topics: no topic on the graph (is a stack running under these "

@@ -19,6 +19,19 @@ from attitude_view.servers import free_port
 LAUNCHER = [sys.executable, "-m", "launch_scripts.launcher"]
 
 
+def stop_launcher(proc: subprocess.Popen[str]) -> None:
+    """After a test, failed or not: SIGINT, which makes the launcher stop its nodes (each in a
+    session of its own, so a SIGKILL of the launcher alone would leave them running on the
+    test's domain for the next test to meet); SIGKILL only if that did not end it."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 def read_until(proc: subprocess.Popen[str], want: str, timeout_s: float = 120.0) -> list[str]:
     """stdout lines of ``proc`` up to and with the first that equals ``want``."""
     lines: list[str] = []
@@ -61,9 +74,7 @@ def test_lockstep_view_url_still_answers_30_s_after_the_run(ros_env: dict[str, s
             proc.send_signal(signal.SIGINT)
             assert proc.wait(timeout=30) == 0, err.read_text()   # the hold's normal end
         finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+            stop_launcher(proc)
     viewer_log = (out / "logs" / "viewer.log").read_text()
     assert "Traceback" not in viewer_log, viewer_log
 
@@ -90,7 +101,8 @@ def test_topics_echo_and_params_of_a_running_stack(ros_env: dict[str, str],
                 time.sleep(0.2)
             # the tools find the run's domain in its folder (discovery.yaml), not the env
             elsewhere = {k: v for k, v in ros_env.items() if k != "ROS_DOMAIN_ID"}
-            topics = tool(elsewhere, "topics", "--run", str(out), "--measure-s", "2")
+            topics = tool(elsewhere, "topics", "--run", str(out), "--measure-s", "2",
+                          "--discovery-wait-s", "5")   # a loaded host discovers slowly
             assert topics.returncode == 0, topics.stderr
             rows = {ln.split()[0]: ln for ln in topics.stdout.splitlines()}
             assert "msg_defs/msg/AttitudeMRP" in rows["/attitude"]
@@ -111,9 +123,7 @@ def test_topics_echo_and_params_of_a_running_stack(ros_env: dict[str, str],
             launcher.send_signal(signal.SIGINT)
             assert launcher.wait(timeout=60) == 130
         finally:
-            if launcher.poll() is None:
-                launcher.kill()
-                launcher.wait()
+            stop_launcher(launcher)
 
 
 def test_an_unanswered_lockstep_sample_fails_the_run_with_exit_3(ros_env: dict[str, str],
@@ -149,9 +159,7 @@ def test_an_unanswered_lockstep_sample_fails_the_run_with_exit_3(ros_env: dict[s
         finally:
             if controller is not None and controller.is_running():
                 controller.resume()
-            if launcher.poll() is None:
-                launcher.kill()
-                launcher.wait()
+            stop_launcher(launcher)
     text = (tmp_path / "launcher.log").read_text()
     assert code == 3, text
     assert "plant exited with code 3" in text, text
