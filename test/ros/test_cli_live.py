@@ -14,22 +14,10 @@ import time
 import urllib.request
 from pathlib import Path
 
+from attitude_common.process import stop_process
 from attitude_view.servers import free_port
 
 LAUNCHER = [sys.executable, "-m", "launch_scripts.launcher"]
-
-
-def stop_launcher(proc: subprocess.Popen[str]) -> None:
-    """After a test, failed or not: SIGINT, which makes the launcher stop its nodes (each in a
-    session of its own, so a SIGKILL of the launcher alone would leave them running on the
-    test's domain for the next test to meet); SIGKILL only if that did not end it."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def read_until(proc: subprocess.Popen[str], want: str, timeout_s: float = 120.0) -> list[str]:
@@ -74,7 +62,7 @@ def test_lockstep_view_url_still_answers_30_s_after_the_run(ros_env: dict[str, s
             proc.send_signal(signal.SIGINT)
             assert proc.wait(timeout=30) == 0, err.read_text()   # the hold's normal end
         finally:
-            stop_launcher(proc)
+            stop_process(proc, timeout_s=60)
     viewer_log = (out / "logs" / "viewer.log").read_text()
     assert "Traceback" not in viewer_log, viewer_log
 
@@ -123,7 +111,7 @@ def test_topics_echo_and_params_of_a_running_stack(ros_env: dict[str, str],
             launcher.send_signal(signal.SIGINT)
             assert launcher.wait(timeout=60) == 130
         finally:
-            stop_launcher(launcher)
+            stop_process(launcher, timeout_s=60)
 
 
 def test_an_unanswered_lockstep_sample_fails_the_run_with_exit_3(ros_env: dict[str, str],
@@ -159,7 +147,7 @@ def test_an_unanswered_lockstep_sample_fails_the_run_with_exit_3(ros_env: dict[s
         finally:
             if controller is not None and controller.is_running():
                 controller.resume()
-            stop_launcher(launcher)
+            stop_process(launcher, timeout_s=60)
     text = (tmp_path / "launcher.log").read_text()
     assert code == 3, text
     assert "plant exited with code 3" in text, text

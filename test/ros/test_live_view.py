@@ -29,6 +29,7 @@ from stack_util import node_topics
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.process import stop_process
 from attitude_view.servers import stop_server
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"   # test/artifacts (gitignored)
@@ -50,13 +51,7 @@ def process(cmd: list[str], env: dict[str, str], log: Path) -> Iterator[subproce
         try:
             yield p
         finally:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            stop_process(p, timeout_s=10)
 
 
 def wait_for_line(log: Path, pattern: str, proc: subprocess.Popen[str],
