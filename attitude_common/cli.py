@@ -114,9 +114,18 @@ def subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentP
     return out
 
 
+def exit_codes_epilog() -> str:
+    """One line of every exit code, for the end of each tool's --help."""
+    return ("exit codes: " + "; ".join(f"{int(e)} {e.name.lower().replace('_', ' ')}"
+                                       for e in Exit) + " (docs/cli.md)")
+
+
 def conventions(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """``--version`` and the defaults-showing help on ``parser`` and its sub-commands."""
+    """``--version``, the defaults-showing help and the exit codes at its end, on ``parser``
+    and its sub-commands."""
     parser.formatter_class = HelpFormatter
+    if parser.epilog is None:
+        parser.epilog = exit_codes_epilog()
     if not any("--version" in a.option_strings for a in parser._actions):
         parser.add_argument("--version", action="version", version=version_line(parser.prog),
                             help="print the version and exit")
@@ -219,8 +228,7 @@ def node_help(prog: str, node_name: str, summary: str, specs: Iterable[Any]) -> 
         unit = f" [{s.unit}]" if s.unit else ""
         lines.append(f"  {s.name} = {s.default!r}{unit}")
         lines.append(f"      {s.description}")
-    lines += ["", "Exit codes: docs/cli.md (0 done, 2 bad parameter, 3 lockstep timeout, 4 "
-              "start timeout, ...). Every parameter of every node: docs/parameters.md."]
+    lines += ["", exit_codes_epilog(), "Every parameter of every node: docs/parameters.md."]
     return "\n".join(lines) + "\n"
 
 

@@ -133,6 +133,11 @@ def test_renames_keep_the_old_spelling_with_a_warning(
         assert vars(old_args) == vars(new_args), (tool, old, new)
 
 
+def test_every_help_ends_with_the_exit_codes() -> None:
+    for tool, p in tool_parsers().items():
+        assert "3 lockstep timeout" in p.format_help().replace("\n", " "), tool
+
+
 def test_the_exit_code_table_is_the_enum() -> None:
     rows = [(int(code), name, meaning) for code, name, meaning in table("Exit codes")]
     assert rows == [(int(e), e.name, cli.EXIT_MEANING[e]) for e in Exit]
