@@ -870,9 +870,12 @@ def add_run_parser(sub: Any) -> argparse.ArgumentParser:
                        description="Run a scenario with every node in its own process. "
                        "Results (the live view's address, the run folder as the last "
                        "line) go to stdout, progress and diagnostics to stderr.")
+    from launch_scripts.scenario import SCENARIO_DIR
+
+    shipped = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml")))
     r.add_argument("scenario", nargs="?", default="paper",
-                   help="scenario file or shipped scenario name (attitude-stack scenarios "
-                   "lists them)")
+                   help=f"scenario file or shipped scenario name: {shipped} (attitude-stack "
+                   "scenarios describes them)")
     rmt.add_override_arguments(r)
     r.add_argument("--out", type=Path, help="run folder (default runs/<UTC time>-<scenario>)")
     r.add_argument("--no-report", action="store_true", help="skip the report")
@@ -914,7 +917,10 @@ def build_parser() -> argparse.ArgumentParser:
     """attitude-stack's command line (every sub-command)."""
     from launch_scripts import inspect_stack
 
-    parser = argparse.ArgumentParser(prog="attitude-stack", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="attitude-stack", description="attitude-stack: run a scenario with every node in "
+        "its own OS process, run one node of it on another host, list the shipped scenarios, "
+        "and look at a running stack (topics, messages, parameters) without ros2cli.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_run_parser(sub)
     rmt.add_node_parser(sub)
