@@ -41,6 +41,7 @@ class Exit(enum.IntEnum):
     MISMATCH = 9            #: resim --check, campaign rerun: the result differs from the log
     TRIALS_FAILED = 10      #: a campaign finished, but some trials failed
     PORT_IN_USE = 11        #: a server port (live view, Foxglove) cannot be bound
+    DOMAIN_IN_USE = 12      #: the run's DDS domain: another run here, or another stack's nodes
     INTERRUPTED = 130       #: stopped by Ctrl-C (SIGINT) or SIGTERM before it was done
 
 
@@ -58,6 +59,8 @@ EXIT_MEANING: dict[Exit, str] = {
     Exit.MISMATCH: "resim --check, campaign rerun: the result differs from the recorded one",
     Exit.TRIALS_FAILED: "a campaign finished, but some trials failed",
     Exit.PORT_IN_USE: "a server port (live view, Foxglove) cannot be bound",
+    Exit.DOMAIN_IN_USE: "the run's DDS domain is flown by another run on this host, or the "
+                        "graph shows another stack's nodes on it",
     Exit.INTERRUPTED: "stopped by Ctrl-C (SIGINT) or SIGTERM before it was done",
 }
 

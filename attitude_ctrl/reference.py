@@ -287,19 +287,28 @@ class _AxisRotationTrajectory:
         )
 
     def max_mrp_norm(self, duration_s: float) -> float:
-        """Exact max |q_d| [-] over [0, duration_s] [s] (``Trajectory.max_mrp_norm``):
-        |σ|² = (1 − w)/(1 + w), w = R cos(φ/2 − δ)."""
+        """Exact max |q_d| [-] over [0, duration_s] [s] (``Trajectory.max_mrp_norm``).
+
+        |σ| = |v|/(1 + w) for the attitude quaternion (v, w) falls as w rises, and
+        w = R cos(φ/2 − δ); so the max is at the φ of the range where w is least: an end of
+        the range, or inside it where φ/2 − δ ≡ π (mod 2π). |σ| is evaluated there from the
+        quaternion itself, |v|/(1 + w): no 1 − w, which rounds to 0 for a rotation of 1e-12."""
         lo, hi = self._phi_range(duration_s)
-        x0, x1 = 0.5 * lo, 0.5 * hi
-        # Is there an x in [x0, x1] with x − δ ≡ π (mod 2π)? Then min w = −R.
-        n = math.ceil((x0 - self._delta - math.pi) / (2.0 * math.pi))
-        if self._delta + math.pi + 2.0 * math.pi * n <= x1:
-            w_min = -self._R
-        else:
-            w_min = self._R * min(math.cos(x0 - self._delta), math.cos(x1 - self._delta))
-        if w_min <= -1.0 + 1e-15:
-            return math.inf
-        return math.sqrt(max(0.0, (1.0 - w_min) / (1.0 + w_min)))
+        candidates = [lo, hi]
+        # Is there an x = φ/2 in [lo/2, hi/2] with x − δ ≡ π (mod 2π)? Then w = −R there.
+        n = math.ceil((0.5 * lo - self._delta - math.pi) / (2.0 * math.pi))
+        x = self._delta + math.pi + 2.0 * math.pi * n
+        if x <= 0.5 * hi:
+            candidates.append(2.0 * x)
+        a = self._axis
+        worst = 0.0
+        for phi in candidates:
+            c, s_ = math.cos(0.5 * phi), math.sin(0.5 * phi)
+            b = self._M @ np.array([a[0] * s_, a[1] * s_, a[2] * s_, c])
+            if b[3] <= -1.0 + 1e-15:
+                return math.inf
+            worst = max(worst, float(np.linalg.norm(b[:3])) / (1.0 + float(b[3])))
+        return worst
 
 
 class SlewTrajectory(_AxisRotationTrajectory):

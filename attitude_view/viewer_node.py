@@ -344,11 +344,13 @@ def build_parser() -> argparse.ArgumentParser:
                 "auto (default): the feed when offered")
     comma_list(p, "--topics", metavar="TOPIC",
                help="topics to show, comma-separated (default: all of the view)")
+    p.add_argument("--run", type=Path, metavar="DIR", help="the run folder of the running "
+                   "stack: the view joins its domain (discovery.yaml) and its config.yaml gives "
+                   "the simulated plant's true inertia (default: the environment's domain; "
+                   "theta_hat is drawn without true values)")
     from attitude_common.domains import add_join_arguments
 
-    # --run DIR: the run's domain (discovery.yaml) and its simulated plant's true inertia
-    # (config.yaml); --domain-id, --discovery-range over it
-    add_join_arguments(p, "the running stack")
+    add_join_arguments(p, "the running stack", run=False)
     return conventions(p)
 
 

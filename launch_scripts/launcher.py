@@ -721,7 +721,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
     try:  # the run's DDS domain first: a run that cannot have it leaves no folder behind
         domain = hosts.lease_domain()
     except DomainBusyError as exc:
-        raise LaunchError(str(exc)) from None
+        raise LaunchError(str(exc), Exit.DOMAIN_IN_USE) from None
     try:
         run_dir = write_run_folder(sc, out)
     except BaseException:
@@ -852,7 +852,8 @@ def _refuse_other_stack(watch: GraphWatch, mine: frozenset[str], domain: int) ->
             f"another stack is on ROS_DOMAIN_ID {domain}: the graph shows "
             f"{', '.join(repr(n) for n in dups)} more than once, so the two runs would take "
             f"each other's messages. Stop the other one, or give this run another "
-            f"--domain-id (or none: a run then takes a free domain of its own)")
+            f"--domain-id (or none: a run then takes a free domain of its own)",
+            Exit.DOMAIN_IN_USE)
 
 
 def _is_port(word: str) -> bool:
