@@ -336,7 +336,7 @@ def add_join_arguments(parser: Any, what: str = "the stack", run: bool = True) -
                                  f"environment's ROS_DOMAIN_ID, else 0)")
     parser.add_argument("--domain-id", type=int, metavar="N",
                         help=f"ROS_DOMAIN_ID (0-{DOMAIN_MAX}); over --run and the environment "
-                             f"(default: none)")
+                             f"(default: --run's, else the environment's, else 0)")
     parser.add_argument("--discovery-range", type=str.upper, choices=RANGES,
                         help="ROS_AUTOMATIC_DISCOVERY_RANGE; over --run and the environment "
                              "(default LOCALHOST)")

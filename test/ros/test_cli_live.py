@@ -14,6 +14,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+from attitude_common.process import stop_process
 from attitude_view.servers import free_port
 
 LAUNCHER = [sys.executable, "-m", "launch_scripts.launcher"]
@@ -61,9 +62,7 @@ def test_lockstep_view_url_still_answers_30_s_after_the_run(ros_env: dict[str, s
             proc.send_signal(signal.SIGINT)
             assert proc.wait(timeout=30) == 0, err.read_text()   # the hold's normal end
         finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+            stop_process(proc, timeout_s=60)
     viewer_log = (out / "logs" / "viewer.log").read_text()
     assert "Traceback" not in viewer_log, viewer_log
 
@@ -88,17 +87,21 @@ def test_topics_echo_and_params_of_a_running_stack(ros_env: dict[str, str],
                 assert launcher.poll() is None and time.monotonic() < end, \
                     (tmp_path / "launcher.log").read_text()
                 time.sleep(0.2)
-            topics = tool(ros_env, "topics", "--measure-s", "2")
+            # the tools find the run's domain in its folder (discovery.yaml), not the env
+            elsewhere = {k: v for k, v in ros_env.items() if k != "ROS_DOMAIN_ID"}
+            topics = tool(elsewhere, "topics", "--run", str(out), "--measure-s", "2",
+                          "--discovery-wait-s", "5")   # a loaded host discovers slowly
             assert topics.returncode == 0, topics.stderr
             rows = {ln.split()[0]: ln for ln in topics.stdout.splitlines()}
             assert "msg_defs/msg/AttitudeMRP" in rows["/attitude"]
             assert "pub: plant " in rows["/attitude"] and "controller" in rows["/attitude"]
             rate = float(rows["/attitude"].split("msg/s")[0].split()[-1])
             assert 50.0 < rate < 150.0, rows["/attitude"]        # 100 Hz, wall clock
-            echo = tool(ros_env, "echo", "/controller/status", "--count", "2")
+            echo = tool(elsewhere, "echo", "/controller/status", "--count", "2", "--run",
+                        str(out))
             assert echo.returncode == 0, echo.stderr
             assert echo.stdout.count("---") == 2 and "n_steps:" in echo.stdout, echo.stdout
-            params = tool(ros_env, "params", "controller", "k_s", "time_mode")
+            params = tool(ros_env, "params", "controller", "k_s", "time_mode")   # env's domain
             assert params.returncode == 0, params.stderr
             assert params.stdout.splitlines() == ["k_s: 49.0", "time_mode: realtime"]
             missing = tool(ros_env, "params", "no_such_node", "--timeout-s", "1")
@@ -108,9 +111,7 @@ def test_topics_echo_and_params_of_a_running_stack(ros_env: dict[str, str],
             launcher.send_signal(signal.SIGINT)
             assert launcher.wait(timeout=60) == 130
         finally:
-            if launcher.poll() is None:
-                launcher.kill()
-                launcher.wait()
+            stop_process(launcher, timeout_s=60)
 
 
 def test_an_unanswered_lockstep_sample_fails_the_run_with_exit_3(ros_env: dict[str, str],
@@ -146,9 +147,7 @@ def test_an_unanswered_lockstep_sample_fails_the_run_with_exit_3(ros_env: dict[s
         finally:
             if controller is not None and controller.is_running():
                 controller.resume()
-            if launcher.poll() is None:
-                launcher.kill()
-                launcher.wait()
+            stop_process(launcher, timeout_s=60)
     text = (tmp_path / "launcher.log").read_text()
     assert code == 3, text
     assert "plant exited with code 3" in text, text
