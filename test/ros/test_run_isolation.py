@@ -55,7 +55,7 @@ def assert_pinned(bag: Path, scenario: str = "paper") -> None:
 def test_two_runs_started_together_record_exactly_their_own(tmp_path: Path) -> None:
     """Two `attitude-stack run paper` from the same (default) environment at once: each on
     a domain of its own, each records the single-run numbers and its own samples only."""
-    cmd = [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration",
+    cmd = [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration-s",
            "20", "--no-report"]
     procs = [subprocess.Popen([*cmd, "--out", str(tmp_path / name)], env=user_env(),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -167,12 +167,12 @@ def test_a_rogue_torque_publisher_never_acts_on_a_realtime_run(
     clean_out = tmp_path / "clean"
     clean = subprocess.Popen(
         [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--mode",
-         "realtime", "--duration", duration, "--no-report", "--quiet", "--out",
+         "realtime", "--duration-s", duration, "--no-report", "--quiet", "--out",
          str(clean_out)], env=user_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
     out = tmp_path / "rogue"
     proc = _run_with_trigger(ros_env, out, rogue, 2, "paper", "--mode", "realtime",
-                             "--duration", duration)
+                             "--duration-s", duration)
     _clean_out, clean_err = clean.communicate(timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert clean.returncode == 0, clean_err
@@ -215,7 +215,7 @@ def test_a_rogue_torque_publisher_leaves_a_hil_lockstep_run_pinned(
     """HIL lockstep over UDP with the rogue on the run's domain: the bridge sends none of
     its torques to the device, counts them, and the run records the pinned numbers."""
     out = tmp_path / "hil"
-    proc = _run_with_trigger(ros_env, out, rogue, 2, "hil_lockstep", "--duration", "20")
+    proc = _run_with_trigger(ros_env, out, rogue, 2, "hil_lockstep", "--duration-s", "20")
     assert proc.returncode == 0, proc.stderr
     assert_pinned(out / "bag")
     health = messages(out / "bag", itf.LINK_HEALTH.name)
@@ -239,7 +239,7 @@ def test_a_second_stack_on_the_domain_is_refused_naming_it(
         for line in other.stdout:
             if "controller ready" in line:
                 break
-        proc = run_stack(ros_env, tmp_path / "run", "paper", "--duration", "2",
+        proc = run_stack(ros_env, tmp_path / "run", "paper", "--duration-s", "2",
                          "--no-report", check=False)
     finally:
         other.terminate()
