@@ -29,6 +29,7 @@ from typing import Any
 from urllib.parse import quote
 
 from attitude_common.cli import Exit
+from attitude_common.ports import free_port
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_GRPC_PORT = 9876
@@ -102,13 +103,6 @@ def check_port_free(host: str, port: int, what: str) -> None:
         except OSError as exc:
             raise PortInUseError(f"{what}: port {port} on {host} is in use or cannot be bound "
                             f"({exc.strerror}); pick another port") from None
-
-
-def free_port(host: str = DEFAULT_HOST) -> int:
-    """A TCP port on ``host`` that nothing holds right now."""
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
 
 
 def web_url(host: str, web_port: int, grpc_url: str) -> str:

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from attitude_common.ports import free_port
 from attitude_common.stall_probe import overlaps
 from bench.stack_bench import _start_probes, _stop_probes
 
@@ -117,12 +118,6 @@ def dds_ping(count: int, rate_hz: float) -> dict[str, list[int]]:
             rclpy.shutdown()
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _child(args: list[str]) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "bench.host_floor", *args],
                             stdout=subprocess.PIPE, text=True, env=dict(os.environ))
@@ -144,7 +139,7 @@ def _stats(log: dict[str, list[int]], stalls: np.ndarray) -> dict[str, Any]:
 def run_bench(count: int = 3000, rate_hz: float = 100.0) -> dict[str, Any]:
     """Both floors, one after the other, each with the stall probes beside it."""
     out: dict[str, Any] = {"count": count, "rate_hz": rate_hz}
-    port = _free_udp_port()
+    port = free_port(kind="udp")
     echo = _child(["udp-echo", "--port", str(port)])
     probes = _start_probes(count / rate_hz + 60.0)
     try:

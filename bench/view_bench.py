@@ -35,9 +35,9 @@ import psutil
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.ports import free_port
 from attitude_common.stall_probe import overlaps
 from attitude_log.reader import read_bag
-from attitude_view.servers import free_port
 from bench import stack_bench as sb
 from bench.stack_bench import _start_probes, _stop_probes
 

@@ -53,9 +53,9 @@ import numpy as np
 import psutil
 
 from attitude_common import interfaces as itf
+from attitude_common.ports import free_port
 from attitude_common.process import stop_process
 from attitude_log.reader import read_bag
-from attitude_view.servers import free_port
 from bench import stack_bench as sb
 
 RESULTS = Path(__file__).parent / "results"

@@ -27,6 +27,7 @@ import yaml
 from attitude_common import interfaces as itf
 from attitude_common.cli import Exit, add_renamed, conventions, node_failure_code, optional_values
 from attitude_common.domains import DomainBusyError
+from attitude_common.ports import free_port
 from attitude_common.process import stop_process
 from attitude_common.shutdown import stop_signals
 from attitude_log.display_feed import DEFAULT_VIEW_RATE_HZ, MAX_RATE_HZ
@@ -232,15 +233,6 @@ def _nest(flat: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that nothing holds right now (for the emulated link)."""
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def prepare_hil(sc: Scenario, out: Path) -> None:
     """Resolve run-time HIL settings: free ports, a per-run key, the emulator's pty path."""
     hil = sc.hil
@@ -248,7 +240,7 @@ def prepare_hil(sc: Scenario, out: Path) -> None:
     if hil["start_emulator"]:
         for key in ("udp_bind_port", "device_port"):
             if bridge[key] == 0:
-                bridge[key] = _free_udp_port()
+                bridge[key] = free_port(kind="udp")
         if not bridge["key_file"]:
             from attitude_hil.protocol import write_key
 

@@ -26,18 +26,13 @@ import rclpy
 from rclpy.node import Node
 
 from attitude_common import interfaces as itf
+from attitude_common.ports import free_port
 from attitude_common.process import stop_process
 from attitude_common.ros_util import qos_profile
 from attitude_hil import protocol as hp
 from msg_defs.msg import AttitudeMRP, LinkHealth, TorqueCommand
 
 pytestmark = [pytest.mark.ros, pytest.mark.xdist_group("hil")]
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Probe:
@@ -160,7 +155,7 @@ def bridge(request: pytest.FixtureRequest, ros_env: dict[str, str],
               "answer_window_s:=5.0",
               f"transport:={transport}"]
     if transport == "udp":
-        port = free_port()
+        port = free_port(kind="udp")
         dev.bridge = ("127.0.0.1", port)
         params += [f"udp_bind_port:={port}", f"device_port:={dev.port}"]
     else:
@@ -346,7 +341,7 @@ def test_device_mode_contradicting_the_bridge_exits_5(
     """A HELLO whose STEP flag or period disagrees with the bridge's configuration stops the
     bridge with code 5, naming the parameter; nothing of that device is published."""
     dev = Device("udp", hp.load_key(key_file))
-    port = free_port()
+    port = free_port(kind="udp")
     dev.bridge = ("127.0.0.1", port)
     params = [f"key_file:={key_file}", f"udp_bind_port:={port}", f"device_port:={dev.port}",
               "min_attitude_subscribers:=0", *bridge_params]

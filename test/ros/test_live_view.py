@@ -29,17 +29,12 @@ from stack_util import node_topics
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.ports import free_port
 from attitude_view.servers import stop_server
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"   # test/artifacts (gitignored)
 VIEW_ENTITIES = ("/world/body", "/world/reference", "/e", "/e_norm", "/e_f", "/theta/hat",
                  "/theta/true", "/tau/cmd", "/counters/controller")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @contextlib.contextmanager

@@ -26,3 +26,4 @@ def test_period_zero_lets_everything_through_and_bad_periods_are_refused() -> No
     for bad in (-1.0, float("nan")):
         with pytest.raises(ValueError, match=r"^period_s"):
             LogGate(bad)
+
