@@ -32,6 +32,8 @@ from attitude_common import interfaces as itf
 from attitude_common.ports import free_port
 from attitude_view.servers import stop_server
 
+pytestmark = [pytest.mark.ros]
+
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"   # test/artifacts (gitignored)
 VIEW_ENTITIES = ("/world/body", "/world/reference", "/e", "/e_norm", "/e_f", "/theta/hat",
                  "/theta/true", "/tau/cmd", "/counters/controller")
