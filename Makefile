@@ -108,7 +108,7 @@ $(STAMPS)/basilisk: requirements/basilisk.txt $(STAMPS)/package
 	@touch $@
 
 bench: setup $(STAMPS)/basilisk
-	$(VPY) bench/run_all.py
+	$(VPY) -m bench.run_all
 
 demo: setup
 	$(VENV)/bin/attitude-stack run paper --out runs/demo-$$(date -u +%Y%m%dT%H%M%SZ)

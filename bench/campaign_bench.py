@@ -200,9 +200,9 @@ def main(argv: list[str] | None = None) -> int:
     md = to_markdown(res)
     print(md)
     if not args.print_only:
-        from bench.run_all import _write, machine
+        from bench.common import machine, write_result
 
-        _write("campaign", TITLE, md, res, machine())
+        write_result("campaign", TITLE, md, res, machine())
     return 0
 
 

@@ -36,11 +36,7 @@ from typing import Any
 
 import yaml
 
-try:
-    from bench import basilisk_loop, campaign_bench
-except ImportError:  # run as a script from bench/
-    import basilisk_loop  # type: ignore[no-redef]
-    import campaign_bench  # type: ignore[no-redef]
+from bench import basilisk_loop, campaign_bench
 
 TITLE = "Compiled core engine vs Basilisk's closed loop (same run)"
 BSK_TRIALS = 10
@@ -176,11 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     md = to_markdown(res)
     print(md)
     if not args.print_only:
-        try:
-            from bench.run_all import _write, machine
-        except ImportError:  # pragma: no cover - run as a script
-            from run_all import _write, machine  # type: ignore[no-redef]
-        _write("campaign_kernel", TITLE, md, res, machine())
+        from bench.common import machine, write_result
+
+        write_result("campaign_kernel", TITLE, md, res, machine())
     met = (res["scale"]["ratio_to_basilisk"] >= GOALS["scale_ratio_min"]
            and res["cliff_ratio"] <= GOALS["cliff_ratio_max"]
            and res["iteration_ratio"] <= 1.0

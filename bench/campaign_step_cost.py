@@ -12,7 +12,7 @@ Basilisk (``bench.basilisk_loop``) flies ten. Wall and CPU time (``time.process_
 reported with the load average: other work on this 2-core machine stretches wall time, CPU
 time much less.
 
-Usage: ``python bench/campaign_step_cost.py [--quick]`` writes
+Usage: ``python -m bench.campaign_step_cost [--quick]`` writes
 ``bench/results/campaign_core.md`` and ``.json``.
 """
 
@@ -35,12 +35,8 @@ from attitude_campaign import batch
 from attitude_campaign.batch import run_batch
 from attitude_campaign.dispersions import parse_dispersions
 from attitude_campaign.trial import make_trial, run_scalar
+from bench import basilisk_loop
 from launch_scripts.scenario import resolve_path
-
-try:
-    from bench import basilisk_loop
-except ImportError:  # run as a script from bench/
-    import basilisk_loop  # type: ignore[no-redef]
 
 RESULTS = Path(__file__).resolve().parent / "results"
 GOAL_RATIO = 25.0  # compiled engine vs Basilisk per trial-step (issue 22's scale goal)

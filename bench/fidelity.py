@@ -10,7 +10,7 @@ compared at the samples with a tight continuous-time solve_ivp (DOP853, rtol 1e-
 
 Variants: the chosen FOH filter + trapezoidal eq. 30 integrals, the plain ZOH filter
 (baseline) and FOH + rectangular integrals. A second table runs 400 s (e → 0, θ̂4..6 →
-J12, J13, J23). Run: ``python bench/fidelity.py`` (prints markdown).
+J12, J13, J23). Run: ``python -m bench.fidelity`` (prints markdown).
 """
 
 from __future__ import annotations

@@ -39,17 +39,9 @@ import yaml
 from attitude_common.dds_domain import acquire_domain
 from attitude_common.stall_probe import overlaps
 from attitude_log.reader import read_bag
+from bench.common import STALL_THRESHOLD_MS, start_probes, stop_probes
 from launch_scripts.launcher import run
 from launch_scripts.scenario import load, resolve_path
-
-try:  # python -m bench.<module>, or pytest from the repository root
-    from bench.stack_bench import STALL_THRESHOLD_MS, _start_probes, _stop_probes
-except ImportError:  # python bench/run_all.py (the bench directory is sys.path[0])
-    from stack_bench import (  # type: ignore[no-redef]
-        STALL_THRESHOLD_MS,
-        _start_probes,
-        _stop_probes,
-    )
 
 LATENCY_RATE_HZ = 100.0
 LATENCY_DURATION_S = 20.0
@@ -168,7 +160,7 @@ def accuracy(tmp: Path, runs: int, duration_s: float, sched_priority: int = 0
     rows: list[dict[str, Any]] = []
     for i in range(runs):
         for kind in ("sim", "hil"):
-            probes = _start_probes(duration_s + 120.0)
+            probes = start_probes(duration_s + 120.0)
             t0 = time.time_ns()
             tag = f"acc{sched_priority}-{kind}{i}"
             try:
@@ -178,7 +170,7 @@ def accuracy(tmp: Path, runs: int, duration_s: float, sched_priority: int = 0
                 else:
                     out = _run(hil_scenario, tmp, tag, duration_s=duration_s)
             finally:
-                stalls, fifo = _stop_probes(probes)
+                stalls, fifo = stop_probes(probes)
             row: dict[str, Any] = {"kind": kind, "run": i, "e_end": e_end(out / "bag"),
                                    "probe_sched_fifo": fifo,
                                    "host_stalls": _stall_summary(stalls, t0, time.time_ns())}
@@ -381,6 +373,6 @@ if __name__ == "__main__":
         print(to_markdown(run_bench(quick=True)))
         print(f"[{time.perf_counter() - t0:.0f} s]")
     else:
-        from bench.run_all import _write, machine
+        from bench.common import machine, write_result
 
-        write_results(_write, machine())
+        write_results(write_result, machine())

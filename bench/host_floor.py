@@ -35,7 +35,7 @@ import numpy as np
 
 from attitude_common.ports import free_port
 from attitude_common.stall_probe import overlaps
-from bench.stack_bench import _start_probes, _stop_probes
+from bench.common import start_probes, stop_probes
 
 
 def _pace(t0_ns: int, k: int, period_ns: int) -> None:
@@ -141,26 +141,26 @@ def run_bench(count: int = 3000, rate_hz: float = 100.0) -> dict[str, Any]:
     out: dict[str, Any] = {"count": count, "rate_hz": rate_hz}
     port = free_port(kind="udp")
     echo = _child(["udp-echo", "--port", str(port)])
-    probes = _start_probes(count / rate_hz + 60.0)
+    probes = start_probes(count / rate_hz + 60.0)
     try:
         time.sleep(0.5)
         ping = _child(["udp-ping", "--port", str(port), "--count", str(count),
                        "--rate", str(rate_hz)])
         udp_log = json.loads(ping.communicate(timeout=count / rate_hz + 60)[0])
     finally:
-        stalls, fifo = _stop_probes(probes)
+        stalls, fifo = stop_probes(probes)
         echo.kill()
         echo.wait()
     out["udp"] = _stats(udp_log, stalls)
     out["probe_sched_fifo"] = fifo
     pong = subprocess.Popen([sys.executable, "-m", "bench.pingpong", "pong"],
                             env=dict(os.environ))
-    probes = _start_probes(count / rate_hz + 60.0)
+    probes = start_probes(count / rate_hz + 60.0)
     try:
         ping = _child(["dds-ping", "--count", str(count), "--rate", str(rate_hz)])
         dds_log = json.loads(ping.communicate(timeout=count / rate_hz + 120)[0])
     finally:
-        stalls, _ = _stop_probes(probes)
+        stalls, _ = stop_probes(probes)
         pong.send_signal(2)
         try:
             pong.wait(timeout=10)

@@ -34,10 +34,7 @@ from typing import Any
 
 import psutil
 
-try:
-    from bench.stack_bench import RESULTS, _env
-except ImportError:  # python bench/log_chunk_bench.py
-    from stack_bench import RESULTS, _env  # type: ignore[no-redef]
+from bench.common import RESULTS, stack_env
 
 DURATION_S = 30.0   # sim time of each run [s]
 REPEATS = 2
@@ -63,7 +60,7 @@ def run_once(scenario_file: Path, out: Path, duration_s: float) -> dict[str, Any
     """One launcher run; the recorder's CPU time [s] (its last sample before it exits)."""
     proc = subprocess.Popen([sys.executable, "-m", "launch_scripts.launcher", "run",
                              str(scenario_file), "--duration-s", str(duration_s), "--out",
-                             str(out), "--quiet", "--no-report"], env=_env(),
+                             str(out), "--quiet", "--no-report"], env=stack_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     launcher = psutil.Process(proc.pid)
     cpu = 0.0

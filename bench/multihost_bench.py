@@ -36,11 +36,11 @@ from attitude_common import interfaces as itf
 from attitude_common.dds_domain import acquire_domain
 from attitude_common.stall_probe import overlaps
 from attitude_log.reader import read_bag
-from bench.stack_bench import _start_probes, _stop_probes, lockstep_rate
+from bench.common import STALL_THRESHOLD_MS, start_probes, stop_probes
+from bench.stack_bench import lockstep_rate
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
-STALL_THRESHOLD_MS = 1.0  # a probe gap above this counts as a host stall [ms]
 
 
 def _ip(*args: str) -> None:
@@ -117,12 +117,12 @@ def lockstep(ns_a: str, ns_b: str | None, domain: int, duration_s: float) -> dic
 
 def realtime(ns_a: str, ns_b: str | None, domain: int, duration_s: float) -> dict[str, Any]:
     """A 100 Hz realtime run; latency attitude -> torque and its split by host stalls."""
-    probes = _start_probes(duration_s + 120.0)
+    probes = start_probes(duration_s + 120.0)
     try:
         out = run_stack(ns_a, ns_b, domain, ["paper", "--mode", "realtime", "--rate-hz", "100",
                                              "--duration-s", str(duration_s)])
     finally:
-        stalls, fifo = _stop_probes(probes)
+        stalls, fifo = stop_probes(probes)
     from rclpy.serialization import deserialize_message
 
     from msg_defs.msg import AttitudeMRP, TorqueCommand

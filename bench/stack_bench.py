@@ -18,7 +18,6 @@ import json
 import os
 import platform
 import re
-import signal
 import subprocess
 import sys
 import tempfile
@@ -31,30 +30,16 @@ import numpy as np
 import psutil
 
 from attitude_common import interfaces as itf
-from attitude_common.dds_domain import acquire_domain
 from attitude_common.stall_probe import overlaps
 from attitude_log.reader import read_bag
+from bench.common import RESULTS, STALL_THRESHOLD_MS, stack_env, start_probes, stop_probes
 
-RESULTS = Path(__file__).parent / "results"
-STALL_THRESHOLD_MS = 1.0  # a probe gap above this counts as a host stall [ms]
 LOG_TIME = re.compile(r"\[(\d+\.\d+)\] \[plant\]: (plant started|lockstep run complete)")
-
-
-_DOMAIN: list[tuple[int, Any]] = []  # this process's exclusive domain, taken once
-
-
-def _env() -> dict[str, str]:
-    """The environment of every process a benchmark starts: one exclusive DDS domain for
-    this benchmark process (the runs are sequential), held until it exits."""
-    if not _DOMAIN:
-        _DOMAIN.append(acquire_domain())
-    return dict(os.environ, ROS_DOMAIN_ID=str(_DOMAIN[0][0]),
-                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
 
 
 def pingpong(count: int) -> dict[str, float]:
     """The bare two-process ping-pong of bench/pingpong.py."""
-    env = _env()
+    env = stack_env()
     pong = subprocess.Popen([sys.executable, "-m", "bench.pingpong", "pong"], env=env)
     try:
         out = subprocess.run([sys.executable, "-m", "bench.pingpong", "ping", "--count",
@@ -89,7 +74,7 @@ def run_stack(args: list[str], extra: list[str] | None = None,
     out = Path(tempfile.mkdtemp(prefix=prefix)) / "run"
     proc = subprocess.Popen([sys.executable, "-m", "launch_scripts.launcher", "run", *args,
                              "--out", str(out), "--quiet", "--no-report", *(extra or [])],
-                            env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=stack_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     launcher = psutil.Process(proc.pid)
     stats: dict[int, dict[str, Any]] = {}
@@ -169,49 +154,16 @@ def lockstep(duration_s: float) -> dict[str, Any]:
     return {**lockstep_rate(out, duration_s), "processes": per}
 
 
-def _start_probes(duration_s: float) -> list[tuple[subprocess.Popen, Path]]:
-    """One attitude_common.stall_probe per CPU, for the length of a realtime run."""
-    probes = []
-    for cpu in sorted(os.sched_getaffinity(0)):
-        out = Path(tempfile.mkstemp(prefix=f"stall_probe{cpu}_", suffix=".json")[1])
-        probes.append((subprocess.Popen(
-            [sys.executable, "-m", "attitude_common.stall_probe", "--cpu", str(cpu), "--duration",
-             str(duration_s), "--threshold-ms", str(STALL_THRESHOLD_MS), "--out", str(out)]),
-                       out))
-    return probes
-
-
-def _stop_probes(probes: list[tuple[subprocess.Popen, Path]]) -> tuple[np.ndarray, bool]:
-    """The union of the stall intervals [wall ns] the probes saw, (n, 2) sorted and
-    disjoint; and whether all probes ran at SCHED_FIFO 99."""
-    intervals: list[tuple[int, int]] = []
-    fifo = True
-    for proc, out in probes:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=30)
-        data = json.loads(out.read_text())
-        fifo = fifo and data["sched_fifo"]
-        intervals += [tuple(x) for x in data["stalls_ns"]]
-        out.unlink()
-    merged: list[list[int]] = []  # the union: the VM's CPUs mostly stall together
-    for start, end in sorted(intervals):
-        if merged and start <= merged[-1][1]:
-            merged[-1][1] = max(merged[-1][1], end)
-        else:
-            merged.append([start, end])
-    return np.array(merged, dtype=np.int64).reshape(-1, 2), fifo
-
-
 def realtime(rate_hz: float, duration_s: float, sched_priority: int = 0) -> dict[str, Any]:
     """One realtime run with a stall probe per CPU beside it; late periods and slow answers
     are split into those a host stall overlaps and the stack's own."""
-    probes = _start_probes(duration_s + 120.0)
+    probes = start_probes(duration_s + 120.0)
     try:
         scenario = fifo_scenario(sched_priority) if sched_priority else "paper"
         out, per = run_stack([scenario, "--mode", "realtime", "--rate-hz", str(rate_hz),
                               "--duration-s", str(duration_s)])
     finally:
-        stalls, fifo = _stop_probes(probes)
+        stalls, fifo = stop_probes(probes)
     bag = out / "bag"
     from rclpy.serialization import deserialize_message
 

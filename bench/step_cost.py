@@ -2,7 +2,7 @@
 
 Targets (issue 3): controller step ≤ 30 µs, plant period with RK4 and 4 substeps ≤ 60 µs.
 Inputs are those of a real closed-loop run of the paper's scenario at 100 Hz, so every
-branch taken is the normal one. Run: ``python bench/step_cost.py`` (prints markdown).
+branch taken is the normal one. Run: ``python -m bench.step_cost`` (prints markdown).
 """
 
 from __future__ import annotations

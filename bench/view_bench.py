@@ -39,7 +39,7 @@ from attitude_common.ports import free_port
 from attitude_common.stall_probe import overlaps
 from attitude_log.reader import read_bag
 from bench import stack_bench as sb
-from bench.stack_bench import _start_probes, _stop_probes
+from bench.common import start_probes, stop_probes
 
 RESULTS = Path(__file__).parent / "results"
 STARTUP_S = 8.0   # steady CPU: counted from this long after a process started [s]
@@ -91,14 +91,14 @@ def lockstep(duration_s: float, arm: str) -> dict[str, Any]:
 
 def realtime(duration_s: float, arm: str) -> dict[str, Any]:
     """One realtime 100 Hz run: latency percentiles (all, and outside host stalls)."""
-    probes = _start_probes(duration_s + 120.0)
+    probes = start_probes(duration_s + 120.0)
     try:
         out, per = run_stack(["paper", "--mode", "realtime", "--rate-hz", "100", "--duration-s",
                               str(duration_s)], arm)
         for row in per.values():
             row.pop("series", None)
     finally:
-        stalls, _fifo = _stop_probes(probes)
+        stalls, _fifo = stop_probes(probes)
     bag = out / "bag"
     att = {cdr.decode_attitude(m.data).seq: m.publish_time_ns
            for m in read_bag(bag, topics=[itf.ATTITUDE.name])}

@@ -56,7 +56,7 @@ from attitude_common import interfaces as itf
 from attitude_common.ports import free_port
 from attitude_common.process import stop_process
 from attitude_log.reader import read_bag
-from bench import stack_bench as sb
+from bench.common import stack_env
 
 RESULTS = Path(__file__).parent / "results"
 ARMS = {"feed": ["--view-source", "recorder"],
@@ -190,7 +190,7 @@ def paired(arms: list[str], cycles: int, on_s: float, off_s: float, settle_s: fl
                          "there would load every window")
     tmp = Path(tempfile.mkdtemp(prefix="view_paired_"))
     out = tmp / "run"
-    env = sb._env()
+    env = stack_env()
     launcher = subprocess.Popen(
         [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--duration-s",
          "100000", "--out", str(out), "--quiet", "--no-report"],
