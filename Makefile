@@ -20,7 +20,7 @@ PYTEST_ARGS ?=
 help:
 	@echo "make demo   set up, then run the paper's scenario end to end"
 	@echo "make test   set up, then lint and run the whole test suite"
-	@echo "make lint   ruff over the repository"
+	@echo "make lint   ruff over the repository, mypy over the packages"
 	@echo "make bench  set up, then run the benchmarks (results in bench/results/)"
 	@echo "make setup  only the setup (venv, pinned wheels, msg_defs, package)"
 	@echo "make basilisk  setup, plus Basilisk (bsk) for its test and the benchmarks"
@@ -88,6 +88,7 @@ $(STAMPS)/package: $(STAMPS)/msgs setup.py setup.cfg package.xml
 
 lint: $(STAMPS)/deps
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 
 test: setup lint
 	$(VENV)/bin/python -m pytest $(PYTEST_ARGS)

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from attitude_common.mrp import theta_from_inertia
-from attitude_ctrl.controller import ControllerParams
+from attitude_ctrl.controller import ControllerParams, as_vec3
 from attitude_ctrl.law_kernels import (
     CODE_PASS,
     att_tracking_error,
@@ -216,7 +216,7 @@ class MrpFeedback:
         ω_BN_B [rad/s] (the bias and ``gyro_noise_rad_s`` are added here) and the reference.
 
         A sample the node's input rule refuses returns the last torque, state untouched."""
-        q = tuple(float(x) for x in sigma_BN)
+        q = as_vec3(sigma_BN, "sigma_BN")
         if check_measurement(False, 0, self._max2, int(stamp_ns), q, False) != CODE_PASS:
             self.n_rejected += 1
             return self.tau_B.copy()
@@ -224,8 +224,7 @@ class MrpFeedback:
         b = self._bias
         omega = ((w[0] + b[0]) + gyro_noise_rad_s[0], (w[1] + b[1]) + gyro_noise_rad_s[1],
                  (w[2] + b[2]) + gyro_noise_rad_s[2])
-        r = tuple(tuple(float(x) for x in v)
-                  for v in (ref.q_d, ref.q_d_dot, ref.q_d_ddot, ref.q_d_dddot))
+        r = tuple(as_vec3(v) for v in (ref.q_d, ref.q_d_dot, ref.q_d_ddot, ref.q_d_dddot))
         qv, _ = nearer_set(q, r[0])
         self.e = np.array(r[0]) - np.array(qv)
         w_RN_N, dw_RN_N = reference_rates_N(r[0], r[1], r[2], r[3])

@@ -93,7 +93,10 @@ def trial_rng(seed: int, index: int) -> np.random.Generator:
 class Dispersion(Protocol):
     """A distribution that sets one scenario key."""
 
-    key: str
+    @property
+    def key(self) -> str:
+        """The scenario key it sets."""
+        ...
 
     def sample(self, rng: np.random.Generator) -> float | int | np.ndarray:
         """One draw (a number, or a float array for a vector key)."""
@@ -277,9 +280,9 @@ class InertiaDispersion:
             if not lo > 0.0:
                 raise DispersionError(f"{self.key}: principal moment {i + 1} lower bound "
                                       f"{lo:g} must be > 0 (positive definite)")
-        lo = np.array([p[0] for p in self.principal])
-        hi = np.array([p[1] for p in self.principal])
-        probe = np.random.default_rng(0).uniform(lo, hi, (_INERTIA_PROBE_DRAWS, 3))
+        lows = np.array([p[0] for p in self.principal])
+        highs = np.array([p[1] for p in self.principal])
+        probe = np.random.default_rng(0).uniform(lows, highs, (_INERTIA_PROBE_DRAWS, 3))
         share = float(np.mean(_triangle_ok(probe)))
         if not share >= MIN_ACCEPTANCE * 10:
             raise DispersionError(

@@ -306,16 +306,16 @@ def core_batches(keys: Sequence[mf.Key], workers: int) -> Iterator[tuple[str, li
 
 def batches(keys: Sequence[mf.Key], size: int) -> Iterator[tuple[str, list[int]]]:
     """Consecutive runs of one controller's indices, ``size`` at most."""
-    cur_c: str | None = None
+    cur_c = ""
     cur: list[int] = []
     for i, c in keys:
         if c != cur_c or len(cur) >= size:
             if cur:
-                yield cur_c, cur  # type: ignore[misc]
+                yield cur_c, cur
             cur_c, cur = c, []
         cur.append(i)
     if cur:
-        yield cur_c, cur  # type: ignore[misc]
+        yield cur_c, cur
 
 
 def check_cluster_args(workers: int | None, scheduler: str | None, security: Any) -> None:

@@ -434,7 +434,7 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
         if record else {}
     tau = np.zeros(3)
     e = np.zeros(3)
-    theta = ctrl.theta_hat if ctrl is not None else mrp.theta_hat  # type: ignore[union-attr]
+    theta = ctrl.theta_hat if ctrl is not None else mrp.theta_hat  # type: ignore[union-attr]  # one of the two is set (the controller's kind)
     status = "ok"
     n = 0
     traj = cfg.trajectory
@@ -448,7 +448,7 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
                            gyro[n] if gyro is not None else no_gyro)
             e = mrp.e
         else:
-            tau, tel = ctrl.step(stamp, q, ref)  # type: ignore[union-attr]
+            tau, tel = ctrl.step(stamp, q, ref)  # type: ignore[union-attr]  # set: no mrp
             e = tel.e
             theta = tel.theta_hat
         loop.command(stamp, tau)
@@ -476,7 +476,7 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
                     + ctrl.n_rejected_stamp + ctrl.n_rejected_output)
         restarts = ctrl.n_restarts
     else:
-        rejected = mrp.n_rejected  # type: ignore[union-attr]
+        rejected = mrp.n_rejected  # type: ignore[union-attr]  # set: no ctrl
     res = result_from_series(spec, controller, t[:n_run], e=None, tau_B=None,
                              theta_hat=theta, n_rejected=rejected,
                              filter_restarts=restarts, status=status,

@@ -202,7 +202,7 @@ class MessageCodec:
         argument to several fields. Names ending in ``_ns`` bind a Time as int ns."""
         defaults = {"stamp_ns": "header.stamp", "frame_id": "header.frame_id"}
         bindings = []
-        for name in sample._fields:
+        for name in sample._fields:  # type: ignore[attr-defined]  # a NamedTuple class
             spec = (paths or {}).get(name, defaults.get(name, name))
             chosen = tuple(f for p in ((spec,) if isinstance(spec, str) else spec)
                            for f in self._under(p))
@@ -307,7 +307,7 @@ class MessageCodec:
                 next_pos = f"_p{i} + _Z{i}[_m{i}]"
             args = [enc_value(f) for f in fixed]
             targets = _targets(fixed, var)
-            if not last:
+            if string is not None:
                 enc.append(f"    _n{i} = len({enc_value(string)})")
                 args.append(f"_n{i} + 1")
                 targets.append(f"_n{i}")
@@ -315,7 +315,7 @@ class MessageCodec:
             if targets:
                 dec.append(f"        {', '.join(targets)}, = _D{i}{e_index}.unpack_from("
                            f"data, {d_at})")
-            if last:
+            if string is None:
                 break
             pieces.append(enc_value(string))
             after, after_string = self._segments[i + 1]

@@ -185,8 +185,8 @@ def lease_run_domain(domain_id: int | None) -> DomainLease:
                 f"each other's messages. Give another --domain-id, or none: a run then "
                 f"takes a free domain of its own")
         reservation = _try_lock(folder / f"{domain_id}.lock")  # so no run picks it
-        handles = [h for h in (reservation, run_lock) if h is not None]
-        return DomainLease(domain_id, False, handles)
+        held = [h for h in (reservation, run_lock) if h is not None]
+        return DomainLease(domain_id, False, held)
     start = os.getpid() % len(AUTO_DOMAIN_IDS)
     for i in range(len(AUTO_DOMAIN_IDS)):
         candidate = AUTO_DOMAIN_IDS[(start + i) % len(AUTO_DOMAIN_IDS)]

@@ -144,12 +144,13 @@ def jit(entry: Callable[..., Any]) -> Any:
                           "ATTITUDE_KERNEL_CACHE to a writable directory") from None
     # numba fixes a dispatcher's cache path when the dispatcher is made: point it at ours
     # for this one and leave numba's global setting as it was
-    old = numba.config.CACHE_DIR
-    numba.config.CACHE_DIR = str(where)
+    config: Any = numba.config  # its settings are set at import from the environment
+    old = config.CACHE_DIR
+    config.CACHE_DIR = str(where)
     try:
         return numba.njit(cache=True)(entry)
     finally:
-        numba.config.CACHE_DIR = old
+        config.CACHE_DIR = old
 
 
 def compile_timed(dispatcher: Any, *args: Any) -> float:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import rclpy
@@ -211,9 +211,10 @@ class LeanSpinner:
         """Answer each ready service request (rclpy's executor does the same per request)."""
         for srv in self.services:
             if srv.handle.pointer in ready:
-                taken = srv.handle.service_take_request(srv.srv_type.Request)
+                srv_type: Any = srv.srv_type  # a generated service class: Request, Response
+                taken = srv.handle.service_take_request(srv_type.Request)
                 if taken is not None and taken[1] is not None:
-                    srv.send_response(srv.callback(taken[0], srv.srv_type.Response()), taken[1])
+                    srv.send_response(srv.callback(taken[0], srv_type.Response()), taken[1])
 
     def _take(self, sub: Any) -> Any:
         """One message or None; a shutdown (a signal) racing the take ends the spin."""
@@ -289,8 +290,11 @@ def run_configured_node(name: str, specs: Sequence[ParamSpec],
         ignore_stop_signals()   # the process exits next: a late stop must not kill it
 
 
-def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
-             spin: Callable[[Node], None] | None = None, *, ros_name: str = "",
+NodeT = TypeVar("NodeT", bound=Node)
+
+
+def run_node(make_node: Callable[[], NodeT], name: str, args: list[str] | None = None,
+             spin: Callable[[NodeT], None] | None = None, *, ros_name: str = "",
              specs: Sequence[ParamSpec] = (), summary: str = "") -> int:
     """Init rclpy, build the node, spin it until shutdown; return the process exit code.
 

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -211,14 +211,23 @@ class ControllerTelemetry:
 _new_object = object.__new__
 
 
-def _as3(v: Any, name: str) -> list[float]:
-    """A 3-vector as a list of Python floats (fast for a float (3,) ndarray)."""
+def _as3(v: Any, name: str) -> tuple[float, float, float]:
+    """A 3-vector as a tuple of Python floats, the kernels' vector (fast for a float (3,)
+    ndarray)."""
     if type(v) is np.ndarray and v.shape == (3,):
-        return v.tolist()
+        x, y, z = v.tolist()
+        return (x, y, z)
     a = np.asarray(v, dtype=float)
     if a.shape != (3,):
         raise ValueError(f"{name}: expected 3 components, got shape {a.shape}")
-    return a.tolist()
+    x, y, z = a.tolist()
+    return (x, y, z)
+
+
+def as_vec3(v: Any, name: str = "vector") -> tuple[float, float, float]:
+    """``v`` (3 numbers: a sequence or a (3,) array) as the kernels' 3-tuple of floats;
+    ValueError naming ``name`` for another shape."""
+    return _as3(v, name)
 
 
 def paper_params(p: ControllerParams) -> tuple[Any, ...]:
@@ -260,7 +269,9 @@ class AdaptiveController:
 
     def reset(self) -> None:
         """Return to the never-started state: the next accepted sample re-initializes."""
-        self._st: tuple[Any, ...] = paper_state0(self.params.theta_hat0)
+        # theta_hat0 holds 6 values (ControllerParams checks it)
+        self._st: tuple[Any, ...] = paper_state0(
+            cast(tuple[float, float, float, float, float, float], self.params.theta_hat0))
         self.n_steps = 0
         self.n_rejected_measurement = 0
         self.n_rejected_reference = 0

@@ -248,7 +248,8 @@ class Emulator:
         """An ATTITUDE frame of the plant's current measurement, sampled at ``time_ns``
         (wall time in realtime, k * period in lockstep)."""
         ack_seq, ack_time, ack_rx = self.ack
-        payload = pack_attitude(Attitude(tuple(float(x) for x in self.plant.measurement()),
+        q = self.plant.measurement()
+        payload = pack_attitude(Attitude((float(q[0]), float(q[1]), float(q[2])),
                                          ack_seq, ack_time,
                                          max(0, now_ns - ack_rx) if ack_seq else 0))
         frame = encode(self.key, MsgType.ATTITUDE, self.seq, time_ns, payload)
@@ -311,7 +312,7 @@ class Emulator:
             # exactly as plant_node's lockstep plant: one period with the answer held
             self.loop.sample(torque.tau)
             self.k_seqs = set()
-            self.send_attitude(self.loop.t_ns, now_ns)
+            self.send_attitude(self.loop.t_known_ns, now_ns)
             return
         if torque.answers_seq not in self.answerable:
             self.stats.rejected["unmatched"] = self.stats.rejected.get("unmatched", 0) + 1
@@ -372,7 +373,7 @@ class Emulator:
             elif now >= resend_at:
                 if self.stats.frames_in == 0:
                     self.send_hello(now)
-                self.send_attitude(self.loop.t_ns, now)
+                self.send_attitude(self.loop.t_known_ns, now)
                 self.stats.resends += 1
                 resend_at = now + self.resend_ns
             self._pump(now, resend_at)
@@ -460,7 +461,12 @@ def main(argv: list[str] | None = None) -> int:
     # the stack's shutdown scheme, installed first (and the caller's handlers back after):
     # a signal during set-up ends it cleanly, one during the run stops the loop at its turn
     emus: list[Emulator] = []
-    with stop_signals(lambda: [setattr(e, "stop", True) for e in emus]) as stop:
+
+    def stop_all() -> None:
+        for e in emus:
+            e.stop = True
+
+    with stop_signals(stop_all) as stop:
         return _main(argv, stop, emus)
 
 

@@ -56,8 +56,9 @@ class DisplayFeed:
         period the schedule restarts from now."""
         if self._due_s is not None and now_s < self._due_s:
             return []
-        late = self._due_s is None or now_s - self._due_s >= self.period_s
-        self._due_s = (now_s if late else self._due_s) + self.period_s
+        due = self._due_s
+        start = now_s if due is None or now_s - due >= self.period_s else due
+        self._due_s = start + self.period_s
         out = [(t, self._newest[t]) for t in self.topics if t in self._newest]
         self._newest.clear()
         self.released += len(out)

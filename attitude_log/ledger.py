@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 MAX_STREAMS = 8   # publishers told apart per topic (see SequenceGaps)
 
@@ -138,13 +139,13 @@ class WriterFilter:
     own: frozenset[bytes] | None = None
     foreign: dict[str, int] = field(default_factory=dict)
     foreign_writers: dict[str, set[bytes]] = field(default_factory=dict)
-    held: list[tuple[str, bytes, object]] = field(default_factory=list)
+    held: list[tuple[str, bytes, tuple[Any, ...]]] = field(default_factory=list)
     checked: bool = True
 
     def __post_init__(self) -> None:
         self.checked = self.check
 
-    def admit(self, topic: str, gid: bytes, item: object) -> bool | None:
+    def admit(self, topic: str, gid: bytes, item: tuple[Any, ...]) -> bool | None:
         """Whether the message ``item`` from writer ``gid`` on ``topic`` is to be written:
         True (the run's, or not checking), False (foreign: counted), None (held until the
         writer list comes; ``set_own`` or ``release`` gives it back)."""
@@ -161,14 +162,14 @@ class WriterFilter:
         self.foreign_writers.setdefault(topic, set()).add(gid)
         return False
 
-    def set_own(self, gids: Iterable[bytes]) -> list[object]:
+    def set_own(self, gids: Iterable[bytes]) -> list[tuple[Any, ...]]:
         """The run's writers are known: the held messages that are theirs, in order of
         arrival (the others are counted as foreign). Only the first list counts."""
         if self.own is None:
             self.own = frozenset(bytes(g) for g in gids)
         return self.release()
 
-    def release(self) -> list[object]:
+    def release(self) -> list[tuple[Any, ...]]:
         """The held messages that are to be written now (all of them once the filter
         stopped checking), counting the foreign ones; nothing stays held."""
         held, self.held = self.held, []

@@ -5,7 +5,7 @@ straight from its bytes (``stamp_ns``)."""
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from typing import Any
+from typing import Any, Literal
 
 from attitude_log.log_check import open_reader
 from attitude_log.log_paths import LogError, LogPaths
@@ -17,7 +17,7 @@ _CDR_LE = 0x01           # encapsulation id low byte: CDR little endian
 def stamp_ns(data: bytes | memoryview) -> int:
     """Header stamp [ns] of a CDR message whose first field is a ``builtin_interfaces/Time``
     (``std_msgs/Header`` first, or ``rosgraph_msgs/Clock``)."""
-    order = "little" if data[1] == _CDR_LE else "big"
+    order: Literal["little", "big"] = "little" if data[1] == _CDR_LE else "big"
     sec = int.from_bytes(data[4:8], order, signed=True)
     nsec = int.from_bytes(data[8:12], order)
     return sec * 1_000_000_000 + nsec

@@ -202,5 +202,6 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
         wall = time.monotonic() - t_wall0
         node.destroy_node()
         rclpy.shutdown(context=context)
-    return PlayResult(counts, wall, loops, scheduled,
-                      *(lateness if counts else (0.0, 0.0)), interrupted=interrupted)
+    late_min, late_max = lateness if counts else (0.0, 0.0)
+    return PlayResult(counts, wall, loops, scheduled, late_min, late_max,
+                      interrupted=interrupted)

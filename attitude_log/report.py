@@ -219,7 +219,7 @@ def load_series(paths: columns.LogPaths) -> LogSeries:
         names = ("q_d", "q_d_dot", "q_d_ddot", "q_d_dddot")
         rc = cols(ref_t, [c for n in names for c in _vec_cols(n)])
         ref_stamps, ri = _last_per_stamp(columns.stamps_of(rc))
-        ref = tuple(_stack(rc, n)[ri] for n in names)  # type: ignore[assignment]
+        ref = tuple(_stack(rc, n)[ri] for n in names)
         del rc
     truth_stamps, q_true, omega = np.zeros(0, np.int64), empty3, empty3
     n_unmatched = None
@@ -321,14 +321,14 @@ def summary(d: RunData) -> dict[str, Any]:
         **error_metrics(t, e, tau),
         "n_rejected_attitude": d.n_rejected_attitude,
     }
-    if source == "truth":
-        ok = np.isfinite(d.e_truth).all(axis=1)  # type: ignore[union-attr]
+    if source == "truth" and d.e_truth is not None:
+        ok = np.isfinite(d.e_truth).all(axis=1)
         if d.stepped is not None and (ok & d.stepped).any():
             ok &= d.stepped
         out["controller"] = {"e_final": d.e[-1].tolist(),
                              **error_metrics(d.t_state, d.e, d.torque)}
         out["e_controller_minus_truth_max"] = float(
-            np.max(np.linalg.norm(d.e[ok] - d.e_truth[ok], axis=1)))  # type: ignore[index]
+            np.max(np.linalg.norm(d.e[ok] - d.e_truth[ok], axis=1)))
     if d.adaptive:
         out["theta_hat_final"] = dict(zip(THETA_ORDER, d.theta_hat[-1].tolist(), strict=True))
     if d.n_rejected_unmatched is not None:  # torques answering no sample of the plant's

@@ -31,7 +31,7 @@ its transpose), so the quaternion goes in as it is.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -151,8 +151,8 @@ class Decimator:
         if due is not None and now_s < due:
             return False
         # next slot one period after this one; after a pause, one period from now
-        late = due is None or now_s - due >= self.period_s
-        self._due[key] = (now_s if late else due) + self.period_s
+        start = now_s if due is None or now_s - due >= self.period_s else due
+        self._due[key] = start + self.period_s
         return True
 
 
@@ -214,7 +214,7 @@ class Scene:
         self.shown: dict[str, int] = {}      # topic -> samples logged
         self.offered: dict[str, int] = {}    # topic -> samples offered
         self._status: int | None = None
-        self._handlers = {
+        self._handlers: dict[str, Callable[[Any], None]] = {
             itf.ATTITUDE.name: self._attitude, itf.REFERENCE.name: self._reference,
             itf.TORQUE.name: self._torque, itf.CONTROLLER_STATE.name: self._state,
             itf.CONTROLLER_STATUS.name: self._state, itf.PLANT_TRUTH.name: self._truth,
@@ -308,7 +308,7 @@ class Scene:
         held[0].append(self._t_s)
         held[1].append(values)
 
-    def _pose(self, path: str, quaternion: Sequence[float]) -> None:
+    def _pose(self, path: str, quaternion: Any) -> None:
         """Log one pose of the 3D view at once, at the current sample's time."""
         import rerun as rr
 

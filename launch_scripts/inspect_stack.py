@@ -22,7 +22,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, cast
 
 import yaml
 
@@ -64,7 +64,7 @@ def graph_node(settle_s: float) -> Iterator[Any]:
         end = time.monotonic() + settle_s
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
-        node.executor_ = executor
+        cast(Any, node).executor_ = executor   # the graph node carries its executor
         yield node
     finally:
         node.destroy_node()

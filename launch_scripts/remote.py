@@ -730,7 +730,7 @@ class Supervisor:
         self.log(f"started {self.node_name} (pid {self.proc.pid}), log "
                  f"{self.out / 'logs' / (self.node_name + '.log')}")
 
-    def follow(self, stop: dict[str, bool]) -> int:
+    def follow(self, stop: StopEvent) -> int:
         """Until the run ends (stop the node), the node exits, the run never starts, or the
         launcher vanishes from the graph; the exit code."""
         assert self.proc is not None

@@ -396,8 +396,8 @@ def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:
             raise ScenarioError(f"hil.emulator.{key}: {number} is outside [{low}, {high}] {unit}")
     for key, (default, *_rest) in HIL_EMULATOR_KEYS.items():
         emulator[key] = emu_given.get(key, default)
-    for key, (default, _choices) in HIL_EMULATOR_CHOICES.items():
-        emulator[key] = emu_given.get(key, default)
+    for key, (choice, _choices) in HIL_EMULATOR_CHOICES.items():
+        emulator[key] = emu_given.get(key, choice)
     if emu_given and not start_emulator:
         raise ScenarioError("hil.emulator: given, but start_emulator is false")
     return {"start_emulator": start_emulator, "bridge": bridge, "emulator": emulator}

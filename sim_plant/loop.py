@@ -48,6 +48,10 @@ __all__ = [
 
 ZERO_TORQUE_B: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
+#: a command as the transports hand it over: 3 floats (a sequence or a (3,) ndarray), or None
+#: for a sample without one
+TorqueIn = Sequence[float] | Any | None
+
 #: One piece of an integration: (start [ns], end [ns], whether the command acts; else zero)
 Segment = tuple[int, int, bool]
 
@@ -223,7 +227,7 @@ class LoopExecutive:
             Time the plant is at [ns]; None: taken from the first ``advance``/``command``.
         """
         self.start_ns = start_ns
-        self.t_ns: int | None = start_ns
+        self.t_ns: int | None = start_ns  # see ``t_known_ns`` for a loop that has a time
         self.k = 0
         self.tau_B: Sequence[float] = ZERO_TORQUE_B
         self.rx_ns: int | None = None
@@ -267,7 +271,7 @@ class LoopExecutive:
                 self._step(self.tau_B if acts else ZERO_TORQUE_B, (b - a) * 1e-9)
         self.t_ns = to_ns
 
-    def command(self, now_ns: int, tau_B: Sequence[float] | None) -> Sequence[float]:
+    def command(self, now_ns: int, tau_B: TorqueIn) -> Sequence[float]:
         """A command comes at ``now_ns``: integrate up to then with the old torque, then
         apply the hold and delay rules; what leaves the delay line acts from ``now_ns``.
 
@@ -323,7 +327,7 @@ class LoopExecutive:
             return False
         return True
 
-    def sample(self, tau_cmd_B: Sequence[float] | None) -> Sequence[float]:
+    def sample(self, tau_cmd_B: TorqueIn) -> Sequence[float]:
         """Sampled loop: the command answering sample k (None: dropped) comes at t_k; the
         plant is integrated over [t_k, t_k + period] and k advances.
 
@@ -365,6 +369,15 @@ class LoopExecutive:
     def elapsed_ns(self) -> int:
         """Time integrated since the start [ns]."""
         return 0 if self.t_ns is None or self.start_ns is None else self.t_ns - self.start_ns
+
+    @property
+    def t_known_ns(self) -> int:
+        """``t_ns`` of a loop that has a time [ns]: one made with ``start_ns`` (a sampled
+        loop, t = k * period from 0) or after its first ``advance``/``command``/``reset``;
+        RuntimeError before."""
+        if self.t_ns is None:
+            raise RuntimeError("LoopExecutive: no time yet (no start_ns, nothing advanced)")
+        return self.t_ns
 
     @property
     def done(self) -> bool:

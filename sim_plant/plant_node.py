@@ -263,7 +263,7 @@ class PlantNode(Node):
         hint = (f"is the controller running, and is the reference node's lockstep_lead_s >= "
                 f"clock_period_s = {self.v['clock_period_s']:g} s?")
         while True:
-            seq, stamp_ns, last = loop.k, loop.t_ns, loop.done  # sampled: t_ns = k * period
+            seq, stamp_ns, last = loop.k, loop.t_known_ns, loop.done  # sampled: k * period
             tick = ticks.due(stamp_ns, last)
             if self.flow:
                 self.hold_for_recorder(spinner)
