@@ -792,6 +792,8 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                                       node_failure_code(stack.procs[bad].returncode))
                 watch.spin(0.1)
                 hosts.observe(watch.node)
+                # a copy of one of the run's nodes can answer its samples as well: stop
+                _refuse_other_stack(watch, mine, domain, "appeared during the run: ")
                 if not quiet:
                     progress.show(watch.last_state, link=watch.last_link)
             if sc.record:  # the last answers reach the recorder's disk
@@ -839,12 +841,15 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                      view_codes, interrupted=stop.is_set(), held_view=stack if held else None)
 
 
-def _refuse_other_stack(watch: GraphWatch, mine: frozenset[str], domain: int) -> None:
+def _refuse_other_stack(watch: GraphWatch, mine: frozenset[str], domain: int,
+                        when: str = "") -> None:
     """LaunchError when the graph shows one of the run's node names twice: another stack
-    (or a copy of one of its nodes) on this domain, from another host or started by hand."""
+    (or a copy of one of its nodes) on this domain, from another host or started by hand.
+    Checked until the start and every turn of the run (discovery of a node that was there
+    before can take longer than a short run's start-up); ``when`` prefixes the reason."""
     if dups := other_stack(watch.node_names(), mine):
         raise LaunchError(
-            f"another stack is on ROS_DOMAIN_ID {domain}: the graph shows "
+            f"another stack is on ROS_DOMAIN_ID {domain}: {when}the graph shows "
             f"{', '.join(repr(n) for n in dups)} more than once, so the two runs would take "
             f"each other's messages. Stop the other one, or give this run another "
             f"--domain-id (or none: a run then takes a free domain of its own)",

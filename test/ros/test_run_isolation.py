@@ -239,14 +239,17 @@ def test_a_second_stack_on_the_domain_is_refused_naming_it(
         for line in other.stdout:
             if "controller ready" in line:
                 break
-        proc = run_stack(ros_env, tmp_path / "run", "paper", "--duration-s", "2",
+        # long enough that the launcher's discovery of the node that was there first is
+        # certain to land before the run ends (it is checked until the start and every
+        # turn of the run)
+        proc = run_stack(ros_env, tmp_path / "run", "paper", "--duration-s", "120",
                          "--no-report", check=False)
     finally:
         other.terminate()
         other.wait(timeout=20)
     assert proc.returncode == 12  # DOMAIN_IN_USE (docs/cli.md)
-    assert (f"another stack is on ROS_DOMAIN_ID {ros_env['ROS_DOMAIN_ID']}: the graph "
-            f"shows 'controller' more than once") in proc.stderr, proc.stderr
+    assert f"another stack is on ROS_DOMAIN_ID {ros_env['ROS_DOMAIN_ID']}: " in proc.stderr
+    assert "the graph shows 'controller' more than once" in proc.stderr, proc.stderr
 
 
 def test_tools_join_a_running_stack_by_its_run_folder(tmp_path: Path) -> None:
