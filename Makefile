@@ -118,7 +118,7 @@ lock: $(STAMPS)/venv
 	$(VPY) tools/lock_requirements.py
 
 clean:
-	rm -rf build log install .pytest_cache .ruff_cache
+	rm -rf build log install .pytest_cache .ruff_cache .mypy_cache
 
 distclean: clean
 	rm -rf $(VENV)
