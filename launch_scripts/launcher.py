@@ -414,6 +414,15 @@ class Stack:
                 return node
         return None
 
+    def check_alive(self, phase: str) -> None:
+        """LaunchError naming the first node that failed (``failed``) ``phase`` ("while
+        running"), with the tail of its log and its own exit code where the exit-code table
+        names its cause (``cli.node_failure_code``)."""
+        if (bad := self.failed()) is not None:
+            code = self.procs[bad].returncode
+            raise LaunchError(f"{bad} exited with code {code} {phase}; last lines of its "
+                              f"log:\n{self.tail(bad)}", node_failure_code(code))
+
     def tail(self, node: str, lines: int = 20) -> str:
         log = self.logs[node]
         if not log.closed:
@@ -749,11 +758,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
             while (missing := watch.missing(graph)) and not stop.is_set():
                 _refuse_other_stack(watch, mine, domain)
                 hosts.observe(watch.node)
-                if (bad := stack.failed()) is not None:
-                    raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
-                                      f"during start-up; last lines of its log:\n"
-                                      f"{stack.tail(bad)}",
-                                      node_failure_code(stack.procs[bad].returncode))
+                stack.check_alive("during start-up")
                 if time.monotonic() > deadline:
                     raise LaunchError(hosts.timeout_message(watch.node, match_timeout_s, missing)
                                       or f"the stack did not come up within "
@@ -769,11 +774,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                 print(f"attitude-stack: the stack is up; waiting for {itf.TRIGGER.name} "
                       "(--start-trigger)", file=sys.stderr, flush=True)
             while start_trigger and not watch.triggered and not stop.is_set():
-                if (bad := stack.failed()) is not None:
-                    raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
-                                      f"while waiting for {itf.TRIGGER.name}; last lines of "
-                                      f"its log:\n{stack.tail(bad)}",
-                                      node_failure_code(stack.procs[bad].returncode))
+                stack.check_alive(f"while waiting for {itf.TRIGGER.name}")
                 watch.spin(0.05)
             hosts.observe(watch.node)
             epoch_ns = 0 if sc.mode == "lockstep" else watch.node.get_clock().now().nanoseconds
@@ -785,11 +786,7 @@ def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
                       f"{sc.duration_s:g} s) -> {run_dir}", file=sys.stderr)
             plant = stack.procs[plant_name(sc)]
             while plant.poll() is None and not stop.is_set():
-                if (bad := stack.failed()) is not None:
-                    raise LaunchError(f"{bad} exited with code {stack.procs[bad].returncode} "
-                                      f"while running; last lines of its log:\n"
-                                      f"{stack.tail(bad)}",
-                                      node_failure_code(stack.procs[bad].returncode))
+                stack.check_alive("while running")
                 watch.spin(0.1)
                 hosts.observe(watch.node)
                 # a copy of one of the run's nodes can answer its samples as well: stop
