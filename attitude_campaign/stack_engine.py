@@ -3,7 +3,7 @@
 A trial's scenario (``TrialSpec.scenario``, the launcher's format) is written to
 ``<logs>/scenarios/<index>-<controller>.yaml`` and flown by the launcher in its own process
 (``python -m launch_scripts.launcher run FILE --out <logs>/<index>-<controller>``), on a DDS
-domain that no other run on this machine holds (``attitude_common.dds_domain``), discovery
+domain that no other run on this machine holds (``attitude_common.domains``), discovery
 on this host only. Its metrics come from the recorded log through the project's log loader
 (``attitude_log.report.load_series``) and the core engines' rules (the divergence stop, then
 ``trial.result_from_series``), so every engine reports the same numbers for the same e, τ,
@@ -76,7 +76,7 @@ def trial_scenario(spec: Any, controller: str = "paper") -> dict[str, Any]:
 
 def fly(spec: Any, controller: str, logs: Path, timeout_s: float | None = None) -> Path:
     """Run one trial with the launcher; returns its run folder (StackTrialError if not)."""
-    from attitude_common.dds_domain import acquire_domain
+    from attitude_common.domains import reserve_domain
 
     run = run_dir_of(logs, spec.index, controller)
     scen_dir = Path(logs) / "scenarios"
@@ -90,7 +90,7 @@ def fly(spec: Any, controller: str, logs: Path, timeout_s: float | None = None) 
         shutil.rmtree(run)
     duration = float(spec.scenario.get("duration_s", 120.0))
     timeout = timeout_s if timeout_s is not None else 120.0 + 20.0 * duration
-    domain, handle = acquire_domain()
+    domain, handle = reserve_domain()
     try:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
                    ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import scipy
 
-from attitude_common.dds_domain import acquire_domain
+from attitude_common.domains import reserve_domain
 
 RESULTS = Path(__file__).resolve().parent / "results"
 STALL_THRESHOLD_MS = 1.0  # a probe gap above this counts as a host stall [ms]
@@ -34,7 +34,7 @@ def stack_env() -> dict[str, str]:
     """The environment of every process a benchmark starts: one exclusive DDS domain for
     this benchmark process (the runs are sequential), held until it exits."""
     if not _DOMAIN:
-        _DOMAIN.append(acquire_domain())
+        _DOMAIN.append(reserve_domain())
     return dict(os.environ, ROS_DOMAIN_ID=str(_DOMAIN[0][0]),
                 ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
 
@@ -71,12 +71,12 @@ def write_result(name: str, title: str, md: str, data: dict[str, Any],
 
 
 def start_probes(duration_s: float) -> list[tuple[subprocess.Popen, Path]]:
-    """One attitude_common.stall_probe per CPU, for the length of a realtime run."""
+    """One bench.stall_probe per CPU, for the length of a realtime run."""
     probes = []
     for cpu in sorted(os.sched_getaffinity(0)):
         out = Path(tempfile.mkstemp(prefix=f"stall_probe{cpu}_", suffix=".json")[1])
         probes.append((subprocess.Popen(
-            [sys.executable, "-m", "attitude_common.stall_probe", "--cpu", str(cpu), "--duration",
+            [sys.executable, "-m", "bench.stall_probe", "--cpu", str(cpu), "--duration",
              str(duration_s), "--threshold-ms", str(STALL_THRESHOLD_MS), "--out", str(out)]),
                        out))
     return probes

@@ -8,7 +8,7 @@ to hw_emulator), realtime, on an exclusive ROS domain:
   ``attitude-stack run paper --mode realtime --duration 60``, ACCURACY_RUNS of each,
   interleaved; |e(60)| (median |e| over the run's last 0.25 s of controller states), the
   median of each kind and their ratio (target: HIL within 20 % of the sim plant). A stall
-  probe per CPU (``attitude_common/stall_probe.py``, SCHED_FIFO 99) runs beside every run.
+  probe per CPU (``bench/stall_probe.py``, SCHED_FIFO 99) runs beside every run.
 * device round trip at 100 Hz (emulator: attitude frame sent -> its torque frame
   accepted), per sample from the HIL accuracy runs, split by the probes into round trips a
   host stall overlaps and the stack's own (target: p99 <= 2 ms outside host stalls).
@@ -36,10 +36,10 @@ from typing import Any
 import numpy as np
 import yaml
 
-from attitude_common.dds_domain import acquire_domain
-from attitude_common.stall_probe import overlaps
+from attitude_common.domains import reserve_domain
 from attitude_log.reader import read_bag
 from bench.common import STALL_THRESHOLD_MS, start_probes, stop_probes
+from bench.stall_probe import overlaps
 from launch_scripts.launcher import run
 from launch_scripts.scenario import load, resolve_path
 
@@ -203,7 +203,7 @@ def accuracy(tmp: Path, runs: int, duration_s: float, sched_priority: int = 0
 
 def run_bench(quick: bool = False) -> dict[str, Any]:
     """All measurements; ~11 minutes (quick: ~2)."""
-    domain, handle = acquire_domain()
+    domain, handle = reserve_domain()
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     results: dict[str, Any] = {}
     try:

@@ -10,7 +10,7 @@ CPU, a back-to-back ping-pong does not):
 * ``dds``: a bare rclpy ping-pong (``bench/pingpong.py``'s pong, the stack's message types and
   QoS), the pinger sleeping to each period's deadline.
 
-A stall probe per CPU (``attitude_common/stall_probe.py``) runs beside; round trips a host stall
+A stall probe per CPU (``bench/stall_probe.py``) runs beside; round trips a host stall
 overlaps are counted apart. The DDS p99 (outside stalls) plus the UDP echo's
 shortest round trip is a floor under the device round trip's p99: no bridge can beat it on
 this host.
@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 
 from attitude_common.ports import free_port
-from attitude_common.stall_probe import overlaps
 from bench.common import start_probes, stop_probes
+from bench.stall_probe import overlaps
 
 
 def _pace(t0_ns: int, k: int, period_ns: int) -> None:

@@ -8,7 +8,7 @@ recorder in A, the controller in B started with the command the launcher prints
 - lockstep throughput: sim samples per wall second of the paper scenario (plant log times);
 - realtime at 100 Hz: attitude -> torque latency p50/p99 from the DDS source timestamps in
   the bag (the torque's publish time minus the attitude's; both namespaces share the
-  machine's clock), with a stall probe per CPU beside the run (attitude_common.stall_probe)
+  machine's clock), with a stall probe per CPU beside the run (bench.stall_probe)
   so that answers a host stall overlaps are counted apart.
 
 Run: ``python -m bench.multihost_bench [--quick]``; writes bench/results/multihost.{md,json}.
@@ -33,11 +33,11 @@ from typing import Any
 import numpy as np
 
 from attitude_common import interfaces as itf
-from attitude_common.dds_domain import acquire_domain
-from attitude_common.stall_probe import overlaps
+from attitude_common.domains import reserve_domain
 from attitude_log.reader import read_bag
 from bench.common import STALL_THRESHOLD_MS, start_probes, stop_probes
 from bench.stack_bench import lockstep_rate
+from bench.stall_probe import overlaps
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     ls_dur, rt_dur = (5.0, 10.0) if args.quick else (20.0, 30.0)
     load_before = " ".join(f"{x:.2f}" for x in os.getloadavg())
-    domain, handle = acquire_domain()
+    domain, handle = reserve_domain()
     try:
         with two_hosts() as (a, b):
             rounds = [{"same_host": lockstep(a, None, domain, ls_dur),

@@ -30,9 +30,9 @@ import numpy as np
 import psutil
 
 from attitude_common import interfaces as itf
-from attitude_common.stall_probe import overlaps
 from attitude_log.reader import read_bag
 from bench.common import RESULTS, STALL_THRESHOLD_MS, stack_env, start_probes, stop_probes
+from bench.stall_probe import overlaps
 
 LOG_TIME = re.compile(r"\[(\d+\.\d+)\] \[plant\]: (plant started|lockstep run complete)")
 
@@ -303,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
               f"CPU / peak RSS (last round, whole process lifetimes): "
               f"{_proc_table(rounds[-1]['lockstep']['processes'])}", "",
               "## Realtime", "",
-              "A stall probe per CPU (`attitude_common/stall_probe.py`, SCHED_FIFO 99, waking "
+              "A stall probe per CPU (`bench/stall_probe.py`, SCHED_FIFO 99, waking "
               "every "
               f"0.5 ms) runs beside the stack; a gap above {STALL_THRESHOLD_MS:g} ms there is a "
               "host stall: no process of this machine could have run. Late periods and slow "

@@ -8,7 +8,7 @@ subscribes to the loop's topics themselves, as before the feed):
   nodes' CPU per sample (plant + controller + reference);
 - realtime 100 Hz attitude-to-torque latency p50/p99 (DDS source timestamps in the bag: the
   torque's publish time minus the attitude's), with a stall probe per CPU beside the run
-  (``attitude_common.stall_probe``) so that the answers a host stall overlaps are counted
+  (``bench.stall_probe``) so that the answers a host stall overlaps are counted
   apart (``p99 own``);
 - the CPU share and peak RSS of the viewer node and of the web page server it starts, at
   100 Hz realtime.
@@ -36,10 +36,10 @@ import psutil
 from attitude_common import cdr
 from attitude_common import interfaces as itf
 from attitude_common.ports import free_port
-from attitude_common.stall_probe import overlaps
 from attitude_log.reader import read_bag
 from bench import stack_bench as sb
 from bench.common import start_probes, stop_probes
+from bench.stall_probe import overlaps
 
 RESULTS = Path(__file__).parent / "results"
 STARTUP_S = 8.0   # steady CPU: counted from this long after a process started [s]

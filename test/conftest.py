@@ -9,7 +9,7 @@ from contextlib import ExitStack
 import pytest
 from hypothesis import settings
 
-from attitude_common.dds_domain import acquire_domain
+from attitude_common.domains import reserve_domain
 
 # No hypothesis deadline anywhere: a property test's verdict must not depend on how busy the
 # machine is (test_cdr's reference round trip took 430 ms of a 200 ms deadline beside two
@@ -30,7 +30,7 @@ def domain_env_factory() -> Iterator[Callable[[], dict[str, str]]]:
     """Make environments on fresh, exclusive domains (for module- and session-scoped runs)."""
     with ExitStack() as stack:
         def make() -> dict[str, str]:
-            domain, handle = acquire_domain()
+            domain, handle = reserve_domain()
             stack.callback(handle.close)
             return ros_environment(domain)
 
@@ -45,7 +45,7 @@ def ros_env(monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[str, str]]:
     parallel, and other pytest sessions, never see each other's participants. Returns the
     environment to hand to child processes; the test's own process is switched to it too.
     """
-    domain, handle = acquire_domain()
+    domain, handle = reserve_domain()
     env = ros_environment(domain)
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION",
                 "PYTHONUNBUFFERED"):

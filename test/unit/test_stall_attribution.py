@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from attitude_common.stall_probe import overlaps
+from bench.stall_probe import overlaps
 
 
 def test_overlaps_against_a_brute_force_check() -> None:

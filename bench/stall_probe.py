@@ -9,7 +9,7 @@ a stall or to the stack itself.
 
 ``overlaps`` is that attribution: which intervals a recorded stall overlaps.
 
-Run: ``python -m attitude_common.stall_probe --cpu N --duration S --out FILE.json`` (needs root or
+Run: ``python -m bench.stall_probe --cpu N --duration S --out FILE.json`` (needs root or
 CAP_SYS_NICE for SCHED_FIFO; without it the probe runs at normal priority and says so).
 """
 
