@@ -24,6 +24,7 @@ from attitude_common import cdr
 from attitude_common.cli import Exit, node_cli
 from attitude_common.interfaces import TopicSpec
 from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait
+from attitude_common.log_gate import LogGate
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
 from attitude_common.rclpy_internals import RCL_ERRORS, GidTaker, takes_message_info, wait_set
 from attitude_common.shutdown import ignore_stop_signals, install_stop_handlers
@@ -145,6 +146,18 @@ def answer_wait_turn(node: Node, wait: AnswerWait, now_ns: int, clock_pub: Any,
             f"{hint}")
         raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
     return retried
+
+
+class StackNode(Node):
+    """A node of the stack: its declared parameters, checked (``v``: name -> value, from
+    ``specs``; NodeConfigError naming a bad one), and a gate for the warnings of its input
+    paths (``log_gate``: at most one per kind and second, decided cheaply, see
+    ``attitude_common.log_gate``)."""
+
+    def __init__(self, name: str, specs: Sequence[ParamSpec]) -> None:
+        super().__init__(name)
+        self.log_gate = LogGate(1.0)
+        self.v = declare_parameters(self, specs)
 
 
 class LeanSpinner:

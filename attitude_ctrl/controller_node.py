@@ -21,16 +21,14 @@ import time
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
-from attitude_common.log_gate import LogGate
 from attitude_common.params import apply_sched_priority
 from attitude_common.ros_util import (
     EXIT_START_TIMEOUT,
     LeanSpinner,
-    declare_parameters,
+    StackNode,
     qos_profile,
     run_node,
 )
@@ -72,14 +70,12 @@ def reference_from_cdr(ref: cdr.ReferenceSampleCdr) -> ReferenceSample:
                            np.array(ref.q_d_dddot))
 
 
-class ControllerNode(Node):
+class ControllerNode(StackNode):
     """Thin wrapper: messages -> AdaptiveController.step -> messages."""
 
     def __init__(self) -> None:
-        super().__init__("controller")
-        # warnings on input paths: at most one per kind and second, decided cheaply
-        self.log_gate = LogGate(1.0)
-        values = declare_parameters(self, PARAMS)
+        super().__init__("controller", PARAMS)
+        values = self.v
         self.core = AdaptiveController(controller_params(values))
         self.lockstep = values["time_mode"] == "lockstep"
         self.refs = ReferenceBuffer("exact" if self.lockstep else "extrapolate",

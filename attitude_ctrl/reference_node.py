@@ -15,18 +15,16 @@ from __future__ import annotations
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
-from attitude_common.log_gate import LogGate
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.rclpy_internals import parameter_overrides
 from attitude_common.ros_util import (
     LeanSpinner,
-    declare_parameters,
+    StackNode,
     qos_profile,
     run_node,
     stamp_to_ns,
@@ -45,15 +43,12 @@ from msg_defs.msg import AttitudeReference
 PARAMS = REFERENCE_PARAMS  # declared by this node (specs: attitude_ctrl.node_params)
 
 
-class ReferenceNode(Node):
+class ReferenceNode(StackNode):
     """Thin wrapper: Trajectory.sample(t) -> AttitudeReference."""
 
     def __init__(self) -> None:
-        super().__init__("reference")
-        # warnings on input paths: at most one per kind and second, decided cheaply
-        self.log_gate = LogGate(1.0)
-        v = declare_parameters(self, PARAMS)
-        self.v = v
+        super().__init__("reference", PARAMS)
+        v = self.v
         self.trajectory = self.build_trajectory(v)
         self.pub = self.create_publisher(AttitudeReference, itf.REFERENCE.name,
                                          qos_profile(itf.REFERENCE))

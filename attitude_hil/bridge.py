@@ -44,7 +44,6 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
@@ -53,12 +52,11 @@ from attitude_common import interfaces as itf
 from attitude_common.answers import AnswerLedger, Verdict
 from attitude_common.cli import Exit
 from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait, ClockTicks
-from attitude_common.log_gate import LogGate
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.ros_util import (
     LeanSpinner,
+    StackNode,
     answer_wait_turn,
-    declare_parameters,
     qos_profile,
     run_node,
     wait_for_start,
@@ -93,15 +91,12 @@ class DeviceModeError(RuntimeError):
     """The device's HELLO contradicts the bridge's configuration."""
 
 
-class HilBridge(Node):
+class HilBridge(StackNode):
     """Device link <-> AttitudeMRP (+ /clock in lockstep) / TorqueCommand / LinkHealth."""
 
     def __init__(self) -> None:
-        super().__init__("hil_bridge")
-        # warnings on input paths: at most one per kind and second, decided cheaply
-        self.log_gate = LogGate(1.0)
-        v = declare_parameters(self, PARAMS)
-        self.v = v
+        super().__init__("hil_bridge", PARAMS)
+        v = self.v
         self.lockstep = v["time_mode"] == "lockstep"
         if self.lockstep and self.get_parameter("use_sim_time").value:
             raise NodeConfigError("use_sim_time: the lockstep bridge owns /clock; run it "

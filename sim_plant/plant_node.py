@@ -30,7 +30,6 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
@@ -39,12 +38,11 @@ from attitude_common import interfaces as itf
 from attitude_common.answers import AnswerLedger, Verdict
 from attitude_common.cli import Exit
 from attitude_common.lockstep import AnswerWait, ClockTicks
-from attitude_common.log_gate import LogGate
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.ros_util import (
     LeanSpinner,
+    StackNode,
     answer_wait_turn,
-    declare_parameters,
     qos_profile,
     run_node,
     stamp_to_ns,
@@ -60,15 +58,12 @@ EXIT_RECORDER_TIMEOUT = Exit.RECORDER_TIMEOUT
 PARAMS = PLANT_PARAMS  # declared by this node (specs: sim_plant.node_params)
 
 
-class PlantNode(Node):
+class PlantNode(StackNode):
     """Thin wrapper: RigidBodyPlant <-> AttitudeMRP / TorqueCommand / PlantTruth / clock."""
 
     def __init__(self) -> None:
-        super().__init__("plant")
-        # warnings on input paths: at most one per kind and second, decided cheaply
-        self.log_gate = LogGate(1.0)
-        v = declare_parameters(self, PARAMS)
-        self.v = v
+        super().__init__("plant", PARAMS)
+        v = self.v
         self.plant = RigidBodyPlant(plant_params(v))
         self.period_ns = round(1e9 / v["rate_hz"])
         self.lockstep = v["time_mode"] == "lockstep"
