@@ -73,6 +73,12 @@ class AnswerLedger:
         while len(self._open) > self.window:
             self._open.popitem(last=False)
 
+    def unmatched_text(self, seq: int, stamp_ns: int, what: str) -> str:
+        """The warning for a command answering no sample (``what``: who rejected it and how,
+        e.g. "rejected a torque that answers no sample this plant published")."""
+        return (f"{what} (seq {seq}, stamp {stamp_ns * 1e-9:.9f} s): another stack or a "
+                f"stray publisher on this domain? {self.n_unmatched} so far")
+
     def classify(self, seq: int, stamp_ns: int) -> Verdict:
         """The verdict on a command answering ``seq`` stamped ``stamp_ns`` [ns], counted; a
         matched or late sample is closed (its next answer is unmatched).

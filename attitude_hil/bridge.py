@@ -328,10 +328,9 @@ class HilBridge(StackNode):
             verdict = self.ledger.classify(cmd.seq, cmd.stamp_ns)
         if verdict is Verdict.UNMATCHED:
             if self.log_gate("unmatched_torque"):
-                self.get_logger().warning(
-                    f"not sent: a torque that answers no sample this bridge published (seq "
-                    f"{cmd.seq}, stamp {cmd.stamp_ns * 1e-9:.9f} s): another stack or a stray "
-                    f"publisher on this domain? {self.n_unmatched} so far")
+                self.get_logger().warning(self.ledger.unmatched_text(
+                    cmd.seq, cmd.stamp_ns, "not sent: a torque that answers no sample this "
+                    "bridge published"))
             return
         if self.lockstep:
             self.answers[cmd.seq] = cmd

@@ -145,10 +145,9 @@ class PlantNode(StackNode):
         verdict = self.ledger.classify(cmd.seq, cmd.stamp_ns)
         if verdict is Verdict.UNMATCHED:
             if self.log_gate("unmatched_torque"):
-                self.get_logger().warning(
-                    f"rejected a torque that answers no sample this plant published (seq "
-                    f"{cmd.seq}, stamp {cmd.stamp_ns * 1e-9:.9f} s): another stack or a stray "
-                    f"publisher on this domain? {self.ledger.n_unmatched} so far")
+                self.get_logger().warning(self.ledger.unmatched_text(
+                    cmd.seq, cmd.stamp_ns, "rejected a torque that answers no sample this "
+                    "plant published"))
             return
         if self.lockstep:
             self.answers[cmd.seq] = cmd
