@@ -173,6 +173,7 @@ def to_plain(msg: Any) -> Any:
 
 def echo(node: Any, topic: str, count: int, timeout_s: float) -> list[Any]:
     """The next ``count`` messages on ``topic`` (InspectError if none in ``timeout_s``)."""
+    _spin(node, timeout_s, until=lambda: topic in dict(node.get_topic_names_and_types()))
     types = dict(node.get_topic_names_and_types())
     if topic not in types:
         raise InspectError(f"TOPIC: {topic} is not on the graph (attitude-stack topics "
@@ -192,7 +193,14 @@ def parameters(node: Any, target: str, names: Sequence[str], timeout_s: float) -
     from rclpy.parameter_client import AsyncParameterClient
 
     target = target if target.startswith("/") else "/" + target
-    running = {f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()}
+
+    def running_nodes() -> set[str]:
+        return {f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()}
+
+    # discovery of a busy graph can take longer than the settle time: wait for the node
+    # as long as the timeout allows before calling it missing
+    _spin(node, timeout_s, until=lambda: target in running_nodes())
+    running = running_nodes()
     if target not in running:
         raise InspectError(f"NODE: {target} is not on the graph (running: "
                            f"{', '.join(sorted(r for r in running if not _own(r[1:]))) or 'none'})")
