@@ -303,12 +303,12 @@ class Recorder:
     def _on_message(self, spec: TopicSpec, data: bytes, info: Mapping[str, Any]) -> None:
         """A raw message with its info (``publisher_gid`` included: see ``run``): written
         when its writer is the run's, held while the run's writers are not yet known."""
-        verdict = self.filter.admit(spec.name, bytes(info.get("publisher_gid", b"")),
-                                    (spec, data, info))
+        gid = info.get("publisher_gid", b"")   # bytes already (GidTaker)
+        verdict = self.filter.admit(spec.name, gid, (spec, data, info))
         if verdict:
             self._write(spec, data, info)
         elif verdict is False:
-            self._warn_foreign(spec.name, bytes(info.get("publisher_gid", b"")))
+            self._warn_foreign(spec.name, gid)
         elif not self.filter.checked:
             self.node.get_logger().warning(
                 f"no run writer list on {RUN_WRITERS.name} within {self.filter.hold_limit} "
