@@ -8,12 +8,14 @@ ROS). ``rcl_interfaces`` is imported only when a node asks for a descriptor.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from attitude_common.cli import Exit
+from attitude_common.numeric import integral_hint, number_from_text
 
 if TYPE_CHECKING:
     from rcl_interfaces.msg import ParameterDescriptor
@@ -50,6 +52,53 @@ class ParamSpec:
                 return f"{value} is above {self.high} [{self.unit}]"
         return None
 
+    def coerce(self, value: Any, key: str | None = None) -> Any:
+        """``value`` checked against this spec's type (the default's), range and choices, a
+        numeric string such as '1e-4' read as a number (``attitude_common.numeric``); an int
+        for a float parameter becomes a float. NodeConfigError naming ``key`` (default: the
+        parameter's name) otherwise: what a scenario, a campaign and a hosted law's
+        parameters are all checked with.
+
+        Parameters
+        ----------
+        value : Any
+            The given value (from YAML or a mapping).
+        key : str, optional
+            The name the message uses (e.g. ``controller.Kp``).
+
+        Returns
+        -------
+        Any
+            The value as the node declares it.
+        """
+        key = key or self.name
+        d = self.default
+        if isinstance(d, bool):
+            if not isinstance(value, bool):
+                raise NodeConfigError(f"{key}: expected true/false, got {value!r}")
+        elif isinstance(d, float):
+            value = number_from_text(value)
+            if not _finite_number(value):
+                raise NodeConfigError(f"{key}: expected a finite number [{self.unit}], got "
+                                      f"{value!r}")
+            value = float(value)
+        elif isinstance(d, int):
+            value = number_from_text(value, integer=True)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise NodeConfigError(f"{key}: expected an integer [{self.unit}], got "
+                                      f"{value!r}{integral_hint(value)}")
+        elif isinstance(d, str):
+            if not isinstance(value, str):
+                raise NodeConfigError(f"{key}: expected a string, got {value!r}")
+        elif isinstance(d, list) and d and isinstance(d[0], str):
+            if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
+                raise NodeConfigError(f"{key}: expected a list of strings, got {value!r}")
+        elif isinstance(d, list):
+            value = _number_list(value, key, self.unit, len(d))
+        if (problem := self.problem(value)) is not None:
+            raise NodeConfigError(f"{key}: {problem}")
+        return value
+
     def descriptor(self) -> ParameterDescriptor:
         """The rcl_interfaces descriptor a node declares this parameter with."""
         from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -69,6 +118,59 @@ class ParamSpec:
                 from_value=-(2**63) if self.low is None else int(self.low),
                 to_value=2**63 - 1 if self.high is None else int(self.high), step=0)]
         return d
+
+
+def _finite_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(
+        value)
+
+
+def _number_list(value: Any, key: str, unit: str, n: int) -> list[float]:
+    """``value`` as a list of ``n`` finite floats (``ParamSpec.coerce``)."""
+    if isinstance(value, list | tuple):
+        value = [number_from_text(x) for x in value]
+    if not isinstance(value, list) or not all(_finite_number(x) for x in value):
+        raise NodeConfigError(f"{key}: expected a list of finite numbers [{unit}], got "
+                              f"{value!r}")
+    if len(value) != n:
+        raise NodeConfigError(f"{key}: expected {n} values, got {len(value)}")
+    return [float(x) for x in value]
+
+
+def check_values(specs: tuple[ParamSpec, ...] | list[ParamSpec], given: Any,
+                 section: str) -> dict[str, Any]:
+    """Every parameter of ``specs``: the given value checked (``ParamSpec.coerce``) or the
+    default. NodeConfigError naming ``section.key`` for a bad or unknown key.
+
+    Parameters
+    ----------
+    specs : sequence of ParamSpec
+        The parameters.
+    given : mapping or None
+        The given values by name.
+    section : str
+        The prefix of the names in messages (``controller``).
+
+    Returns
+    -------
+    dict
+        name -> value, in the order of ``specs``.
+    """
+    given = {} if given is None else given
+    if not isinstance(given, dict):
+        raise NodeConfigError(f"{section}: expected a mapping of parameters, got {given!r}")
+    by_name = {s.name: s for s in specs}
+    out: dict[str, Any] = {}
+    for key, value in given.items():
+        if key not in by_name:
+            raise NodeConfigError(f"{section}.{key}: unknown parameter (known: "
+                                  f"{', '.join(sorted(by_name))})")
+        out[key] = by_name[key].coerce(value, f"{section}.{key}")
+    return {s.name: out[s.name] if s.name in out else _copy(s.default) for s in specs}
+
+
+def _copy(value: Any) -> Any:
+    return list(value) if isinstance(value, list) else value
 
 
 SCHED_PRIORITY = ParamSpec(

@@ -67,6 +67,7 @@ from attitude_ctrl.reference import ReferenceSample
 __all__ = [
     "STATUS_VALUES",
     "AdaptiveController",
+    "InputCounters",
     "ControllerParams",
     "ControllerTelemetry",
     "foh_coefficients",
@@ -255,7 +256,82 @@ def paper_params(p: ControllerParams) -> tuple[Any, ...]:
 _STATUS_OF = STATUS_VALUES
 
 
-class AdaptiveController:
+class InputCounters:
+    """The input counters every controller core keeps (what ControllerState carries), and
+    the rule that files a rejection code under one of them: shared by ``AdaptiveController``
+    and the host of a user's law (``attitude_ctrl.laws.HostedController``)."""
+
+    def reset_counters(self) -> None:
+        """Every counter back to 0."""
+        self.n_steps = 0
+        self.n_rejected_measurement = 0
+        self.n_rejected_reference = 0
+        self.n_rejected_stamp = 0
+        self.n_rejected_output = 0
+        self.n_restarts = 0
+        self.n_shadowed = 0
+        self.n_input_switches = 0
+        self.n_stale = 0
+
+    @property
+    def counters(self) -> tuple[int, int, int, int, int]:
+        """The input counters as ControllerState carries them: (n_rejected_attitude,
+        n_rejected_reference, n_rejected_stamp, n_stale, n_steps), counts since reset."""
+        return (self.n_rejected_measurement, self.n_rejected_reference,
+                self.n_rejected_stamp, self.n_stale, self.n_steps)
+
+    @property
+    def n_rejected(self) -> int:
+        """Samples rejected since reset (measurement, reference, stamp and output)."""
+        return (self.n_rejected_measurement + self.n_rejected_reference
+                + self.n_rejected_stamp + self.n_rejected_output)
+
+    def note_rejected_input(self, kind: str) -> None:
+        """Count an input refused before it could reach ``step``.
+
+        Parameters
+        ----------
+        kind : str
+            ``"measurement"`` (e.g. bytes that do not decode to an attitude sample),
+            ``"reference"`` (malformed or non-finite reference, refused by the buffer) or
+            ``"stale"`` (a sample too old on arrival to act on, counted with n_stale).
+        """
+        if kind == "measurement":
+            self.n_rejected_measurement += 1
+        elif kind == "reference":
+            self.n_rejected_reference += 1
+        elif kind == "stale":
+            self.n_stale += 1
+        else:
+            raise ValueError(f"kind: expected 'measurement', 'reference' or 'stale', got "
+                             f"{kind!r}")
+
+    def count_rejection(self, code: int) -> None:
+        """File the rejection ``code`` (``law_kernels.CODE_*``) under its counter."""
+        if code in (CODE_BAD_MEAS, CODE_OUT_OF_RANGE):
+            self.n_rejected_measurement += 1
+        elif code == CODE_BAD_REF:
+            self.n_rejected_reference += 1
+        elif code == CODE_STALE:
+            self.n_rejected_stamp += 1
+        elif code == CODE_SOURCE_STALE:
+            self.n_stale += 1
+        else:
+            self.n_rejected_output += 1
+
+    def count_accepted(self, shadowed: bool, was_shadowed: bool, was_started: bool,
+                       restarted: bool) -> None:
+        """Count an accepted sample: steps, shadow-set use and switches, restarts."""
+        if shadowed:
+            self.n_shadowed += 1
+        if shadowed != was_shadowed and was_started:
+            self.n_input_switches += 1
+        self.n_steps += 1
+        if restarted:
+            self.n_restarts += 1
+
+
+class AdaptiveController(InputCounters):
     """Sampled adaptive controller: ``step`` once per measurement; ``reset`` forgets all state.
 
     Inputs per step: the measurement stamp [ns], the measured MRP σ_BN and the reference
@@ -272,15 +348,7 @@ class AdaptiveController:
         # theta_hat0 holds 6 values (ControllerParams checks it)
         self._st: tuple[Any, ...] = paper_state0(
             cast(tuple[float, float, float, float, float, float], self.params.theta_hat0))
-        self.n_steps = 0
-        self.n_rejected_measurement = 0
-        self.n_rejected_reference = 0
-        self.n_rejected_stamp = 0
-        self.n_rejected_output = 0
-        self.n_restarts = 0
-        self.n_shadowed = 0
-        self.n_input_switches = 0
-        self.n_stale = 0
+        self.reset_counters()
 
     # -- read-only views of the state (copies) -------------------------------------------
     @property
@@ -302,33 +370,6 @@ class AdaptiveController:
     def last_stamp_ns(self) -> int:
         """Stamp of the last accepted sample [ns] (0 before any)."""
         return self._st[1]
-
-    @property
-    def counters(self) -> tuple[int, int, int, int, int]:
-        """The input counters as ControllerState carries them: (n_rejected_attitude,
-        n_rejected_reference, n_rejected_stamp, n_stale, n_steps), counts since reset."""
-        return (self.n_rejected_measurement, self.n_rejected_reference,
-                self.n_rejected_stamp, self.n_stale, self.n_steps)
-
-    def note_rejected_input(self, kind: str) -> None:
-        """Count an input refused before it could reach ``step``.
-
-        Parameters
-        ----------
-        kind : str
-            ``"measurement"`` (e.g. bytes that do not decode to an attitude sample),
-            ``"reference"`` (malformed or non-finite reference, refused by the buffer) or
-            ``"stale"`` (a sample too old on arrival to act on, counted with n_stale).
-        """
-        if kind == "measurement":
-            self.n_rejected_measurement += 1
-        elif kind == "reference":
-            self.n_rejected_reference += 1
-        elif kind == "stale":
-            self.n_stale += 1
-        else:
-            raise ValueError(f"kind: expected 'measurement', 'reference' or 'stale', got "
-                             f"{kind!r}")
 
     def state_snapshot(self) -> tuple[Any, ...]:
         """Every piece of internal state, for equality checks (tests, diagnostics)."""
@@ -368,16 +409,7 @@ class AdaptiveController:
         return tel
 
     def _reject(self, stamp_ns: int, code: int) -> tuple[np.ndarray, ControllerTelemetry]:
-        if code in (CODE_BAD_MEAS, CODE_OUT_OF_RANGE):
-            self.n_rejected_measurement += 1
-        elif code == CODE_BAD_REF:
-            self.n_rejected_reference += 1
-        elif code == CODE_STALE:
-            self.n_rejected_stamp += 1
-        elif code == CODE_SOURCE_STALE:
-            self.n_stale += 1
-        else:
-            self.n_rejected_output += 1
+        self.count_rejection(code)
         return np.array(self._st[11]), self._telemetry(stamp_ns, _STATUS_OF[code], False, 0.0)
 
     def screen(
@@ -453,13 +485,6 @@ class AdaptiveController:
         if st is old:
             return self._reject(stamp_ns, code)
         self._st = st
-        shadowed = st[14]
-        if shadowed:
-            self.n_shadowed += 1
-        if shadowed != old[14] and old[0]:
-            self.n_input_switches += 1
-        self.n_steps += 1
-        if code == CODE_RESTARTED:
-            self.n_restarts += 1
+        self.count_accepted(st[14], old[14], old[0], code == CODE_RESTARTED)
         h = (stamp_ns - old[1]) * 1e-9 if old[0] and code != CODE_RESTARTED else 0.0
         return np.array(st[11]), self._telemetry(stamp_ns, _STATUS_OF[code], True, h)

@@ -4,7 +4,9 @@ Subscribes to exactly two topics, the attitude samples (``AttitudeMRP``) and the
 (``AttitudeReference``); publishes ``TorqueCommand`` and ``ControllerState`` once per attitude
 sample. It never sees an angular velocity. All algorithm lives in
 ``attitude_ctrl.controller.AdaptiveController``; this node converts messages, pairs each
-sample with the reference at its stamp (``ReferenceBuffer``) and publishes. Either MRP set
+sample with the reference at its stamp (``ReferenceBuffer``) and publishes. With ``law`` set
+to a hosted law (``attitude_ctrl.laws``, ``docs/controllers.md``) the core is that law in
+``HostedController`` instead, with the same interface: the node is the same. Either MRP set
 may arrive (a sensor's short set or the continuous one): the core's input stage chooses, and
 the node only logs a line when that choice changes.
 
@@ -29,6 +31,7 @@ from attitude_common.ros_util import (
     EXIT_START_TIMEOUT,
     LeanSpinner,
     StackNode,
+    declare_parameters,
     qos_profile,
     run_node,
 )
@@ -42,7 +45,8 @@ from attitude_ctrl.controller import (
     AdaptiveController,
     ControllerTelemetry,
 )
-from attitude_ctrl.node_params import CONTROLLER_PARAMS, controller_params
+from attitude_ctrl.laws import HostedController
+from attitude_ctrl.node_params import CONTROLLER_PARAMS, LAW_PARAM, controller_specs, make_core
 from attitude_ctrl.reference import ReferenceSample
 from attitude_ctrl.reference_buffer import ReferenceBuffer
 from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
@@ -74,9 +78,11 @@ class ControllerNode(StackNode):
     """Thin wrapper: messages -> AdaptiveController.step -> messages."""
 
     def __init__(self) -> None:
-        super().__init__("controller", PARAMS)
+        # the law first: its parameters (the paper's, or a hosted law's PARAMS) follow it
+        super().__init__("controller", (LAW_PARAM,))
+        self.v.update(declare_parameters(self, controller_specs(self.v["law"])[1:]))
         values = self.v
-        self.core = AdaptiveController(controller_params(values))
+        self.core: AdaptiveController | HostedController = make_core(values)
         self.lockstep = values["time_mode"] == "lockstep"
         self.refs = ReferenceBuffer("exact" if self.lockstep else "extrapolate",
                                     capacity=values["buffer_size"],
@@ -101,9 +107,11 @@ class ControllerNode(StackNode):
         self.min_torque_subscribers = values["min_torque_subscribers"]
         self.match_timeout_s = values["match_timeout_s"]
         apply_sched_priority(values["sched_priority"], self)
-        self.get_logger().info(
-            f"controller ready: k={self.core.params.k:g}, mode={values['time_mode']}, "
-            f"discretization={values['discretization']}")
+        core = self.core
+        law = (f"k={core.params.k:g}, discretization={values['discretization']}"
+               if isinstance(core, AdaptiveController) else
+               f"law {core.law.label()} ({values['law']}), adaptive={core.law.adaptive}")
+        self.get_logger().info(f"controller ready: {law}, mode={values['time_mode']}")
 
     # -- inputs ------------------------------------------------------------------------
     # Both subscriptions are raw: samples are decoded by attitude_common.cdr and answers are

@@ -8,7 +8,16 @@ the core's frozen parameters (``controller_params``) without starting ROS.
 from __future__ import annotations
 
 from attitude_common.params import SCHED_PRIORITY, NodeConfigError, ParamSpec
-from attitude_ctrl.controller import ControllerParams
+from attitude_ctrl.controller import AdaptiveController, ControllerParams
+from attitude_ctrl.laws import (
+    PAPER,
+    ControlLaw,
+    HostedController,
+    HostParams,
+    LawError,
+    load_law,
+    make_law,
+)
 from attitude_ctrl.reference import TRAJECTORY_NAMES
 
 REFERENCE_PARAMS = (
@@ -34,7 +43,13 @@ REFERENCE_PARAMS = (
     SCHED_PRIORITY,
 )
 
-CONTROLLER_PARAMS = (
+LAW_PARAM = ParamSpec("law", "paper", "the control law: paper (the paper's adaptive law), "
+                      "a built-in hosted law (filtered_pd), an entry point of the group "
+                      "attitude_stack.controllers, package.module:Class or /path/file.py:Class "
+                      "(docs/controllers.md)")
+
+#: the paper's law only
+PAPER_PARAMS = (
     ParamSpec("k_s", 49.0, "extra gain k_s > 0; filter and feedback gain k = 1 + k_s "
               "(paper: k = 50)", "-", low=1e-12),
     ParamSpec("gamma", [5e4, 5e4, 5e4, 1e5, 1e5, 1e5],
@@ -42,13 +57,17 @@ CONTROLLER_PARAMS = (
               "kg*m^2 per (unit error * s)"),
     ParamSpec("theta_hat0", [0.0] * 6,
               "initial inertia estimate, order J11 J22 J33 J12 J13 J23", "kg*m^2"),
-    ParamSpec("torque_limit_N_m", 0.0, "per-axis saturation of the commanded torque; "
-              "0 disables it", "N*m", low=0.0),
     ParamSpec("discretization", "foh", "filter discretization", choices=("foh", "zoh")),
     ParamSpec("integration", "trapezoid", "integration of the eq. 30 integrals",
               choices=("trapezoid", "rectangular")),
     ParamSpec("max_step_s", 0.5, "a sample interval longer than this restarts the filter "
               "(p = k e); the estimate is kept", "s", low=1e-6),
+)
+
+#: every law: the host's rules and the node's pairing, start gate and status
+HOST_PARAMS = (
+    ParamSpec("torque_limit_N_m", 0.0, "per-axis saturation of the commanded torque; "
+              "0 disables it", "N*m", low=0.0),
     ParamSpec("time_mode", "lockstep", "how samples pair with references: lockstep = the "
               "reference at exactly the sample's stamp; realtime = the newest reference "
               "extrapolated to it", choices=("lockstep", "realtime")),
@@ -77,6 +96,9 @@ CONTROLLER_PARAMS = (
     SCHED_PRIORITY,
 )
 
+#: the node's parameters with the paper's law (the default)
+CONTROLLER_PARAMS = (LAW_PARAM, *PAPER_PARAMS, *HOST_PARAMS)
+
 
 def controller_params(values: dict) -> ControllerParams:
     """The core's frozen parameters from the node's declared values."""
@@ -89,3 +111,63 @@ def controller_params(values: dict) -> ControllerParams:
             max_step_s=values["max_step_s"], max_attitude_norm=values["max_attitude_norm"])
     except ValueError as exc:
         raise NodeConfigError(str(exc)) from None
+
+
+def controller_specs(law: str | None = None) -> tuple[ParamSpec, ...]:
+    """The controller node's parameters with the law ``law`` (``laws.load_law`` names;
+    None or ``paper``: the paper's): ``law``, the law's own, then the host's. NodeConfigError
+    naming ``law`` for a law that cannot be loaded or whose parameters take a host's name.
+
+    Parameters
+    ----------
+    law : str, optional
+        The ``law`` parameter's value (a file path already absolute: ``resolve_law_spec``).
+
+    Returns
+    -------
+    tuple of ParamSpec
+    """
+    if law is None or law == PAPER:
+        return CONTROLLER_PARAMS
+    cls = hosted_law(law)
+    taken = {s.name for s in (LAW_PARAM, *HOST_PARAMS)}
+    clash = sorted(taken & {s.name for s in cls.PARAMS})
+    if clash:
+        raise NodeConfigError(f"law: {law!r}: its parameter {clash[0]!r} has the name of a "
+                              f"controller node parameter; rename it")
+    return (LAW_PARAM, *cls.PARAMS, *HOST_PARAMS)
+
+
+def hosted_law(law: str) -> type[ControlLaw]:
+    """The class of the hosted law ``law``; NodeConfigError naming ``law``."""
+    try:
+        return load_law(law)
+    except LawError as exc:
+        raise NodeConfigError(str(exc)) from None
+
+
+def make_core(values: dict) -> AdaptiveController | HostedController:
+    """The controller core of the node's declared values (``controller_specs(values['law'])``):
+    ``AdaptiveController`` for the paper's law, else the hosted law in ``HostedController``.
+    NodeConfigError naming the parameter.
+
+    Parameters
+    ----------
+    values : dict
+        Parameter name -> value.
+
+    Returns
+    -------
+    AdaptiveController or HostedController
+    """
+    law = values.get("law", PAPER)
+    if law == PAPER:
+        return AdaptiveController(controller_params(values))
+    cls = hosted_law(law)
+    try:
+        instance = make_law(cls, {s.name: values[s.name] for s in cls.PARAMS if s.name in values})
+        host = HostParams(max_attitude_norm=values["max_attitude_norm"],
+                          torque_limit_N_m=values["torque_limit_N_m"] or None)
+    except LawError as exc:
+        raise NodeConfigError(str(exc)) from None
+    return HostedController(instance, host)

@@ -87,13 +87,19 @@ def recorded_params(paths: LogPaths) -> dict[str, Any]:
 
 def merged_params(paths: LogPaths, override: Path | None) -> tuple[dict[str, Any], bool]:
     """(parameters for the fresh controller, whether ``override`` changed any)."""
-    from attitude_ctrl.controller_node import PARAMS
+    from attitude_common.params import NodeConfigError
+    from attitude_ctrl.node_params import controller_specs
 
-    known = {p.name for p in PARAMS}
-    base = {k: v for k, v in recorded_params(paths).items() if k in known}
+    recorded = recorded_params(paths)
+    extra = _ros_params(columns.read_yaml(override), override) if override is not None else {}
+    law = extra.get("law", recorded.get("law"))
+    try:  # the law's parameters (the paper's, or a hosted law's own)
+        known = {p.name for p in controller_specs(law if isinstance(law, str) else None)}
+    except NodeConfigError as exc:
+        raise LogError(f"the run's controller: {exc}") from None
+    base = {k: v for k, v in recorded.items() if k in known}
     changed = False
     if override is not None:
-        extra = _ros_params(columns.read_yaml(override), override)
         unknown = sorted(set(extra) - known - {"use_sim_time"})
         if unknown:
             raise LogError(f"{override}: the controller has no parameter {unknown[0]!r} "
@@ -271,6 +277,15 @@ def _spawn_controller(out: Path, values: dict[str, Any]
     return proc, log_file, topic
 
 
+def _max_diff(a: np.ndarray, b: np.ndarray) -> float:
+    """max |a − b|, where NaN on both sides (θ̂ of a law that does not adapt) is equal and
+    NaN on one side only is a difference (inf)."""
+    d = np.abs(a - b)
+    both = np.isnan(a) & np.isnan(b)
+    d = np.where(both, 0.0, np.where(np.isnan(d), np.inf, d))
+    return float(np.max(d)) if d.size else 0.0
+
+
 def _compare(out: Path, rec: tuple[np.ndarray, np.ndarray, np.ndarray],
              new: tuple[np.ndarray, np.ndarray, np.ndarray], fed: int,
              changed: bool) -> ResimResult:
@@ -282,8 +297,8 @@ def _compare(out: Path, rec: tuple[np.ndarray, np.ndarray, np.ndarray],
     common, ia, ib = np.intersect1d(rec_t, new_t, assume_unique=True, return_indices=True)
     if len(common) == 0:
         raise LogError("no re-simulated sample has the stamp of a recorded one")
-    d_tau = float(np.max(np.abs(rec_tau[ia] - new_tau[ib])))
-    d_theta = float(np.max(np.abs(rec_theta[ia] - new_theta[ib])))
+    d_tau = _max_diff(rec_tau[ia], new_tau[ib])
+    d_theta = _max_diff(rec_theta[ia], new_theta[ib])
     result = ResimResult(out, fed, len(common), d_tau, d_theta, changed, False)
     if changed or not result.exact:
         t = (common - common[0]) * 1e-9

@@ -20,9 +20,10 @@ from typing import Any
 
 import yaml
 
-from attitude_common.numeric import integral_hint, number_from_text
-from attitude_common.params import NodeConfigError, ParamSpec
-from attitude_ctrl.node_params import CONTROLLER_PARAMS, REFERENCE_PARAMS, controller_params
+from attitude_common.numeric import number_from_text
+from attitude_common.params import NodeConfigError, ParamSpec, check_values
+from attitude_ctrl.laws import LawError, resolve_law_spec
+from attitude_ctrl.node_params import REFERENCE_PARAMS, controller_specs, make_core
 from attitude_ctrl.reference import make_trajectory, trajectory_parameter_names
 from sim_plant.node_params import PLANT_PARAMS, plant_params
 
@@ -145,66 +146,39 @@ def resolve_path(name_or_path: str | Path) -> Path:
     return shipped_file(name_or_path, SCENARIO_DIR, "scenario", ScenarioError)
 
 
-def _is_finite_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(
-        value)
-
-
 def _check_value(section: str, spec: ParamSpec, value: Any) -> Any:
-    """``value`` of ``section.<spec.name>`` checked against the spec's type (the default's),
-    range and choices, numeric strings such as '1e-4' read as numbers (module docstring);
-    ScenarioError naming the key otherwise."""
-    key = f"{section}.{spec.name}"
-    d = spec.default
-    if isinstance(d, bool):
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{key}: expected true/false, got {value!r}")
-    elif isinstance(d, float):
-        value = number_from_text(value)
-        if not _is_finite_number(value):
-            raise ScenarioError(f"{key}: expected a finite number [{spec.unit}], got "
-                                f"{value!r}")
-        value = float(value)
-    elif isinstance(d, int):
-        value = number_from_text(value, integer=True)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(f"{key}: expected an integer [{spec.unit}], got {value!r}"
-                                f"{integral_hint(value)}")
-    elif isinstance(d, str):
-        if not isinstance(value, str):
-            raise ScenarioError(f"{key}: expected a string, got {value!r}")
-    elif isinstance(d, list) and d and isinstance(d[0], str):
-        if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
-            raise ScenarioError(f"{key}: expected a list of strings, got {value!r}")
-    elif isinstance(d, list):
-        if isinstance(value, list):
-            value = [number_from_text(x) for x in value]
-        if not isinstance(value, list) or not all(_is_finite_number(x) for x in value):
-            raise ScenarioError(f"{key}: expected a list of finite numbers [{spec.unit}], got "
-                                f"{value!r}")
-        if len(value) != len(d):
-            raise ScenarioError(f"{key}: expected {len(d)} values, got {len(value)}")
-        value = [float(x) for x in value]
-    if (problem := spec.problem(value)) is not None:
-        raise ScenarioError(f"{key}: {problem}")
-    return value
+    """``value`` of ``section.<spec.name>`` checked by the spec (``ParamSpec.coerce``: type,
+    range, choices, numeric strings); ScenarioError naming the key otherwise."""
+    try:
+        return spec.coerce(value, f"{section}.{spec.name}")
+    except NodeConfigError as exc:
+        raise ScenarioError(str(exc)) from None
 
 
 def _section(raw: dict, section: str, specs: tuple[ParamSpec, ...],
              extra: frozenset[str] = frozenset()) -> dict[str, Any]:
     given = raw.get(section) or {}
+    if isinstance(given, dict):
+        given = {k: v for k, v in given.items() if k not in extra}
+    try:
+        return check_values(specs, given, section)
+    except NodeConfigError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+def _controller_section(raw: dict, path: Path) -> dict[str, Any]:
+    """The controller section, checked against the parameters of its ``law`` (the paper's by
+    default; a hosted law's own, ``attitude_ctrl.laws``). A law file's relative path is taken
+    from the scenario's folder and recorded absolute."""
+    given = raw.get("controller") or {}
     if not isinstance(given, dict):
-        raise ScenarioError(f"{section}: expected a mapping of parameters, got {given!r}")
-    by_name = {s.name: s for s in specs}
-    out: dict[str, Any] = {}
-    for key, value in given.items():
-        if key in extra:
-            continue
-        if key not in by_name:
-            raise ScenarioError(f"{section}.{key}: unknown parameter (known: "
-                                f"{', '.join(sorted(by_name))})")
-        out[key] = _check_value(section, by_name[key], value)
-    return {s.name: out.get(s.name, s.default) for s in specs}
+        raise ScenarioError(f"controller: expected a mapping of parameters, got {given!r}")
+    try:
+        law = resolve_law_spec(given.get("law", "paper"), path.parent)
+        specs = controller_specs(law)
+    except (LawError, NodeConfigError) as exc:
+        raise ScenarioError(f"controller.{exc}") from None
+    return _section({"controller": {**given, "law": law}}, "controller", specs)
 
 
 def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
@@ -256,7 +230,7 @@ def from_mapping(raw: Any, path: str | Path = "scenario",
         raise ScenarioError("transport_delay_samples: must be >= 0")
 
     ref = _section(raw, "reference", REFERENCE_PARAMS, frozenset({"params"}))
-    ctrl = _section(raw, "controller", CONTROLLER_PARAMS)
+    ctrl = _controller_section(raw, path)
     plant = _section(raw, "plant", PLANT_PARAMS)
     from attitude_log import recorder_node  # heavy import, only needed here
 
@@ -285,7 +259,7 @@ def from_mapping(raw: Any, path: str | Path = "scenario",
     try:
         make_trajectory(ref["trajectory"], traj_params, max_mrp_norm=ref["max_mrp_norm"],
                         duration_s=ref["duration_s"])
-        controller_params(ctrl)
+        make_core(ctrl)
         plant_params(plant)
     except (ValueError, NodeConfigError) as exc:
         raise ScenarioError(str(exc)) from None

@@ -135,13 +135,19 @@ def test_regressor_W_equals_eq7_dynamics(
 def test_half_Jstar_dot_minus_Cstar_is_skew(
     q: np.ndarray, qd: np.ndarray, x: np.ndarray, theta: np.ndarray
 ) -> None:
-    """xᵀ(½J̇* − C*)x = 0 (eq. 9); J̇* by a finite difference along q̇."""
+    """xᵀ(½J̇* − C*)x = 0 (eq. 9); J̇* by a finite difference along q̇.
+
+    The difference is taken along the unit direction of q̇ with a step of h and scaled by
+    |q̇| afterwards: a step of h·q̇ itself shrinks with a small q̇ (hypothesis found
+    |q̇| = 6e-8) until the difference is rounding noise."""
     J = _random_spd(theta)
     h = 1e-6
-    Jp, _ = _Jstar_Cstar(J, q + h * qd, qd)
-    Jm, _ = _Jstar_Cstar(J, q - h * qd, qd)
+    speed = float(np.linalg.norm(qd))
+    u = qd / speed if speed > 0.0 else qd
+    Jp, _ = _Jstar_Cstar(J, q + h * u, qd)
+    Jm, _ = _Jstar_Cstar(J, q - h * u, qd)
     _, Cs = _Jstar_Cstar(J, q, qd)
-    N = 0.5 * (Jp - Jm) / (2 * h) - Cs
+    N = 0.5 * speed * (Jp - Jm) / (2 * h) - Cs
     scale = max(1.0, float(np.abs(N).max()))
     np.testing.assert_allclose(N + N.T, np.zeros((3, 3)), atol=1e-6 * scale)
     assert abs(x @ N @ x) <= 1e-6 * scale * max(1.0, float(x @ x))
