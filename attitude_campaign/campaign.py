@@ -167,7 +167,8 @@ def from_mapping(raw: Mapping[str, Any], source: str = "", check: bool = True) -
     seed = raw.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise CampaignError(f"seed: expected an integer >= 0, got {seed!r}")
-    controllers = _controllers(raw.get("controllers", ["paper"]))
+    controllers = _controllers(raw.get("controllers", ["paper"]),
+                               Path(source).parent if source else None)
     if "nominal_inertia" in controllers and "inertia_B" not in controllers["nominal_inertia"]:
         # the nominal inertia is the base scenario's (what the user believes J is)
         from sim_plant.dynamics import PAPER_INERTIA_B
@@ -207,8 +208,12 @@ def from_mapping(raw: Mapping[str, Any], source: str = "", check: bool = True) -
     return camp
 
 
-def _controllers(value: Any) -> dict[str, dict[str, Any]]:
+def _controllers(value: Any, base_dir: Path | None = None) -> dict[str, dict[str, Any]]:
+    """The ``controllers`` section: name -> options, each checked (``engine_options``). A
+    name outside ``trial.CONTROLLERS`` must name its hosted law (``law:``); a law file's
+    relative path is taken from the campaign file's folder and recorded absolute."""
     from attitude_campaign.trial import CONTROLLERS
+    from attitude_ctrl.laws import LawError, resolve_law_spec
 
     if isinstance(value, str):
         value = [value]
@@ -219,18 +224,26 @@ def _controllers(value: Any) -> dict[str, dict[str, Any]]:
                             f"options, got {value!r}")
     out: dict[str, dict[str, Any]] = {}
     for name, given in value.items():
-        if name not in CONTROLLERS:
-            raise CampaignError(f"controllers.{name}: unknown controller (known: "
-                                f"{', '.join(CONTROLLERS)})")
         options = given or {}
         if not isinstance(options, dict):
             raise CampaignError(f"controllers.{name}: expected a mapping of options, got "
                                 f"{options!r}")
+        if name not in CONTROLLERS and "law" not in options:
+            raise CampaignError(f"controllers.{name}: unknown controller (known: "
+                                f"{', '.join(CONTROLLERS)}; or a law of your own: "
+                                f"{name}: {{law: module:Class or path/file.py:Class, its "
+                                f"parameters...}}, docs/controllers.md)")
+        options = dict(options)
         try:
+            if "law" in options:
+                if name in CONTROLLERS:
+                    raise ValueError(f"law: {name} is a built-in controller; give your law "
+                                     f"another name")
+                options["law"] = resolve_law_spec(options["law"], base_dir)
             engine_options(str(name), options)
-        except ValueError as exc:
+        except (ValueError, LawError) as exc:
             raise CampaignError(f"controllers.{name}: {exc}") from None
-        out[str(name)] = dict(options)
+        out[str(name)] = options
     return out
 
 
@@ -255,7 +268,9 @@ def engine_options(controller: str, options: Mapping[str, Any] | None) -> dict[s
     if "block" in out and (isinstance(out["block"], bool) or not isinstance(out["block"], int)
                            or out["block"] < 1):
         raise ValueError(f"block: expected an integer >= 1, got {out['block']!r}")
-    if controller == "mrp_feedback":
+    if "law" in rest or controller in HOSTED_BUILTINS:
+        out.update(_law_options(controller, rest))
+    elif controller == "mrp_feedback":
         MrpFeedbackParams.from_mapping(rest)
         if rest:
             out["mrp_feedback"] = rest
@@ -275,6 +290,23 @@ def engine_options(controller: str, options: Mapping[str, Any] | None) -> dict[s
         raise ValueError(f"{', '.join(sorted(rest))}: unknown option (known: "
                          f"{', '.join(COMMON_OPTIONS)})")
     return out or None
+
+
+#: built-in controllers that are hosted laws (``attitude_ctrl.laws.BUILTIN_LAWS``)
+HOSTED_BUILTINS = ("filtered_pd",)
+
+
+def _law_options(controller: str, rest: dict[str, Any]) -> dict[str, Any]:
+    """A hosted law's engine options: ``law`` (its spec) and ``law_params`` (its parameters,
+    checked against its ``PARAMS``: ``laws.make_law``)."""
+    from attitude_ctrl.laws import load_law, make_law
+
+    spec = rest.pop("law", controller)
+    cls = load_law(spec)
+    params = dict(rest)
+    rest.clear()
+    make_law(cls, params)
+    return {"law": spec, "law_params": params}
 
 
 def _set_key(raw: dict[str, Any], key: str, value: Any, where: str) -> None:

@@ -127,7 +127,7 @@ def _cmd_rerun(args: argparse.Namespace) -> int:
     if engine == "stack":
         from attitude_campaign.stack_engine import check_controllers
 
-        check_controllers({controller: {}})
+        check_controllers({controller: camp.controllers[controller]})
         folder = args.folder / "rerun"
         folder.mkdir(exist_ok=True)
     (rec,) = runner.run_trials(camp, controller, [args.index], engine, str(folder))

@@ -391,6 +391,7 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
         if progress:
             print(f"core engine: kernel {info['source']} in {info['seconds']:.1f} s "
                   f"({info['cache']})", file=sys.stderr, flush=True)
+            _say_hosted_engines(camp)
     counts = dict.fromkeys(mf.STATUSES, 0)
     interrupted = False
     with mf.ManifestWriter(folder) as writer:
@@ -457,6 +458,18 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
                     inflight.clear()
     return RunSummary(folder, len(keys), writer.n_written, counts, writer.n_duplicates,
                       time.perf_counter() - t0, interrupted, n_workers)
+
+
+def _say_hosted_engines(camp: Campaign) -> None:
+    """One progress line per hosted law: compiled (and how long it took) or plain."""
+    from attitude_campaign import trial
+    from attitude_campaign.campaign import engine_options
+    from attitude_campaign.engine_hosted import engine_line
+
+    for name, given in camp.controllers.items():
+        options = engine_options(name, given)
+        if trial.is_hosted(name, options):
+            print(engine_line(name, options), file=sys.stderr, flush=True)
 
 
 #: a core-engine campaign of at most this many trial-steps is flown in the coordinator

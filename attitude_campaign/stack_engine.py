@@ -42,8 +42,13 @@ class StackTrialError(RuntimeError):
 
 
 def check_controllers(controllers: Mapping[str, Any]) -> None:
-    """CampaignError naming a controller the stack cannot fly (before any trial starts)."""
-    bad = [c for c in controllers if c not in STACK_CONTROLLERS]
+    """CampaignError naming a controller the stack cannot fly (before any trial starts):
+    the stack flies ``paper``, ``known_inertia`` and every hosted law (the controller node
+    hosts it)."""
+    from attitude_campaign.trial import is_hosted
+
+    bad = [c for c, opts in controllers.items()
+           if c not in STACK_CONTROLLERS and not is_hosted(c, opts)]
     if bad:
         raise CampaignError(f"--engine stack: controller {', '.join(bad)} has no node (the "
                             f"stack flies {', '.join(STACK_CONTROLLERS)}; use --controllers "
@@ -55,13 +60,26 @@ def run_dir_of(logs: Path, index: int, controller: str) -> Path:
     return Path(logs) / f"{index:06d}-{controller}"
 
 
-def trial_scenario(spec: Any, controller: str = "paper") -> dict[str, Any]:
+def trial_scenario(spec: Any, controller: str = "paper",
+                   options: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The trial's scenario as the launcher reads it: lockstep, recorded, no run report; for
-    ``known_inertia`` the controller starts at the true θ and does not adapt."""
+    ``known_inertia`` the controller starts at the true θ and does not adapt; a hosted law
+    (``options``' ``law`` and ``law_params``, or a built-in one) replaces the paper's
+    parameters in the controller section, the host's (input bound, torque limit...) kept."""
     import copy
+
+    from attitude_campaign.trial import is_hosted
 
     raw = copy.deepcopy(dict(spec.scenario))
     raw.update(mode="lockstep", record=True, report=False, name=f"trial{spec.index:06d}")
+    if is_hosted(controller, options):
+        from attitude_ctrl.node_params import HOST_PARAMS
+
+        host = {s.name for s in HOST_PARAMS}
+        given = raw.get("controller") or {}
+        raw["controller"] = {**{k: v for k, v in given.items() if k in host},
+                             "law": (options or {}).get("law", controller),
+                             **dict((options or {}).get("law_params") or {})}
     if controller == "known_inertia":
         from attitude_common.mrp import theta_from_inertia
         from sim_plant.dynamics import PAPER_INERTIA_B
@@ -74,7 +92,8 @@ def trial_scenario(spec: Any, controller: str = "paper") -> dict[str, Any]:
     return raw
 
 
-def fly(spec: Any, controller: str, logs: Path, timeout_s: float | None = None) -> Path:
+def fly(spec: Any, controller: str, logs: Path, timeout_s: float | None = None,
+        options: Mapping[str, Any] | None = None) -> Path:
     """Run one trial with the launcher; returns its run folder (StackTrialError if not)."""
     from attitude_common.domains import reserve_domain
 
@@ -83,7 +102,7 @@ def fly(spec: Any, controller: str, logs: Path, timeout_s: float | None = None) 
     scen_dir.mkdir(parents=True, exist_ok=True)
     scen = scen_dir / f"{spec.index:06d}-{controller}.yaml"
     with open(scen, "w", encoding="utf-8") as f:
-        yaml.safe_dump(_plain(trial_scenario(spec, controller)), f, sort_keys=False)
+        yaml.safe_dump(_plain(trial_scenario(spec, controller, options)), f, sort_keys=False)
     if run.exists():  # a rerun, or a batch Dask ran again after a worker died
         import shutil
 
@@ -184,8 +203,8 @@ def stack_engine(logs: Path, options: Mapping[str, Any] | None = None) -> Any:
     """The engine function ``(specs, controller) -> [TrialResult]`` writing under ``logs``."""
 
     def run(specs: Sequence[Any], controller: str) -> list[Any]:
-        check_controllers({controller: {}})
-        return [result_from_log(s, controller, fly(s, controller, logs), options)
-                for s in specs]
+        check_controllers({controller: options or {}})
+        return [result_from_log(s, controller, fly(s, controller, logs, options=options),
+                                options) for s in specs]
 
     return run

@@ -54,6 +54,7 @@ from attitude_campaign.dispersions import Dispersion, DispersionError, set_dotte
 from attitude_common.mrp import THETA_ORDER
 from attitude_common.numeric import number_from_text
 from attitude_ctrl.controller import AdaptiveController, ControllerParams
+from attitude_ctrl.laws import HostedController
 from attitude_ctrl.metrics import ErrorMetrics
 from attitude_ctrl.reference import Trajectory, make_trajectory
 from sim_plant.loop import LoopExecutive, LoopParams
@@ -73,7 +74,8 @@ __all__ = [
     "trial_config",
 ]
 
-CONTROLLERS: tuple[str, ...] = ("paper", "known_inertia", "nominal_inertia", "mrp_feedback")
+CONTROLLERS: tuple[str, ...] = ("paper", "known_inertia", "nominal_inertia", "mrp_feedback",
+                                 "filtered_pd")
 DEFAULT_OMEGA_LIMIT_RAD_S = 10.0
 RUN_LEVEL_KEYS = ("duration_s", "rate_hz", "transport_delay_samples")
 SECTIONS = ("controller", "plant", "reference")
@@ -372,6 +374,26 @@ def controller_params_of(controller: str, cfg: TrialConfig,
     return cfg.controller
 
 
+def is_hosted(controller: str, options: Mapping[str, Any] | None) -> bool:
+    """True when ``controller`` is a hosted law: a built-in one (``filtered_pd``) or one its
+    engine options name (``law``, ``campaign.engine_options``)."""
+    from attitude_ctrl.laws import BUILTIN_LAWS
+
+    return controller in BUILTIN_LAWS or isinstance((options or {}).get("law"), str)
+
+
+def hosted_core(controller: str, cfg: TrialConfig, options: Mapping[str, Any] | None
+                ) -> HostedController:
+    """The hosted law ``controller`` (its options' ``law`` and ``law_params``) in the host,
+    with the trial's input bound and torque limit (its controller section)."""
+    from attitude_ctrl.laws import HostedController, HostParams, load_law, make_law
+
+    opts = options or {}
+    law = make_law(load_law(str(opts.get("law", controller))), opts.get("law_params"))
+    return HostedController(law, HostParams(max_attitude_norm=cfg.max_attitude_norm,
+                                            torque_limit_N_m=cfg.controller.torque_limit_N_m))
+
+
 def failed(spec: TrialSpec, controller: str, exc: BaseException) -> TrialResult:
     """The result of a trial that raised."""
     tb = traceback.extract_tb(exc.__traceback__)
@@ -408,20 +430,24 @@ def run_scalar(spec: TrialSpec, controller: str, *, options: Mapping[str, Any] |
 
 def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None,
                 record: bool) -> TrialResult:
-    if controller not in CONTROLLERS:
-        raise ValueError(f"controller: {controller!r} is not one of {', '.join(CONTROLLERS)}")
+    hosted = is_hosted(controller, options)
+    if controller not in CONTROLLERS and not hosted:
+        raise ValueError(f"controller: {controller!r} is not one of {', '.join(CONTROLLERS)} "
+                         f"and names no hosted law")
     cfg = trial_config(spec.scenario)
     w_lim2 = omega_limit(options) ** 2
     plant = RigidBodyPlant(cfg.plant)
     n_last = cfg.n_last
     rows = n_last + 1
     mrp: MrpFeedback | None = None
-    ctrl: AdaptiveController | None = None
+    ctrl: AdaptiveController | HostedController | None = None
     gyro: np.ndarray | None = None
     if controller == "mrp_feedback":
         mp = MrpFeedbackParams.from_mapping((options or {}).get("mrp_feedback"))
         mrp = MrpFeedback(mp, cfg.plant.J_B, cfg.max_attitude_norm)
         gyro = gyro_noise(spec, mp, rows)
+    elif hosted:
+        ctrl = hosted_core(controller, cfg, options)
     else:
         ctrl = AdaptiveController(controller_params_of(controller, cfg, options))
     loop = LoopExecutive(LoopParams(period_ns=cfg.period_ns, delay_samples=cfg.delay_samples),
@@ -472,8 +498,7 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
     n_run = n + 1
     restarts = 0
     if ctrl is not None:
-        rejected = (ctrl.n_rejected_measurement + ctrl.n_rejected_reference
-                    + ctrl.n_rejected_stamp + ctrl.n_rejected_output)
+        rejected = ctrl.n_rejected
         restarts = ctrl.n_restarts
     else:
         rejected = mrp.n_rejected  # type: ignore[union-attr]  # set: no ctrl
@@ -527,7 +552,9 @@ def result_from_series(spec: TrialSpec, controller: str, t_s: np.ndarray,
     metrics: dict[str, Any] = dict(acc.run_result(0))
     th = np.asarray(theta_hat, dtype=float)
     th = th[-1] if th.ndim == 2 else th
-    metrics.update(theta_hat_final=theta_dict(th), filter_restarts=int(filter_restarts),
+    if not np.isnan(th).all():  # a law that does not adapt has no θ̂ to report
+        metrics["theta_hat_final"] = theta_dict(th)
+    metrics.update(filter_restarts=int(filter_restarts),
                    rejections=int(n_rejected), samples=len(t),
                    t_end_s=float(t[-1]) if len(t) else 0.0)
     return TrialResult(spec.index, controller, status, metrics, decimate_1hz(t, en))
@@ -547,7 +574,13 @@ def run_batch(specs: Sequence[TrialSpec], controller: str, *,
               options: Mapping[str, Any] | None = None, record: bool = False,
               stats: dict[str, Any] | None = None) -> list[TrialResult]:
     """The compiled core engine (``attitude_campaign.batch.run_batch``, which see): one
-    compiled call per trial."""
+    compiled call per trial; a hosted law (``options["law"]``) through
+    ``attitude_campaign.engine_hosted.run_hosted`` (compiled for a KernelLaw, else the scalar
+    loop)."""
+    if is_hosted(controller, options):
+        from attitude_campaign.engine_hosted import run_hosted
+
+        return run_hosted(specs, controller, options=options, record=record, stats=stats)
     from attitude_campaign.batch import run_batch as _run_batch
 
     return _run_batch(specs, controller, options=options, record=record, stats=stats)

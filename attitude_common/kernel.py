@@ -67,10 +67,30 @@ def kernels() -> tuple[Callable[..., Any], ...]:
     return tuple(_KERNELS)
 
 
-def _source_files(extra: Callable[..., Any]) -> list[str]:
-    files = {inspect.getfile(f) for f in _KERNELS}
-    files.add(inspect.getfile(extra))
-    files.add(__file__)  # how the kernels are compiled is part of the compiled code
+def _source_files(entry: Callable[..., Any]) -> list[str]:
+    """The files of ``entry`` and of every kernel it calls, directly or through other
+    kernels (the global names their code refers to): what its compiled code is made of.
+    It depends on the source alone, not on which other modules happen to be imported (a
+    law file loaded in one process and not in another must not change the cache of the
+    campaign engine)."""
+    recorded = {id(f) for f in _KERNELS}
+    files = {inspect.getfile(entry), __file__}  # how kernels are compiled is part of it
+    todo, seen = [entry], {id(entry)}
+    while todo:
+        fn = todo.pop()
+        code = getattr(fn, "__code__", None)
+        if code is None:
+            continue
+        names = set(code.co_names)
+        for const in code.co_consts:  # nested functions (closures, comprehensions)
+            if inspect.iscode(const):
+                names.update(const.co_names)
+        for name in names:
+            target: Any = fn.__globals__.get(name)
+            if target is not None and id(target) in recorded and id(target) not in seen:
+                seen.add(id(target))
+                files.add(inspect.getfile(target))
+                todo.append(target)
     return sorted(files)
 
 
@@ -101,8 +121,12 @@ def cache_dir(entry: Callable[..., Any]) -> Path:
     return Path(root) / f"{tag}-{h.hexdigest()[:16]}"
 
 
-def jit(entry: Callable[..., Any]) -> Any:
+def jit(entry: Callable[..., Any], cache: bool = True) -> Any:
     """``entry`` compiled with ``numba.njit(cache=True)``, the kernels it calls compiled with it.
+
+    ``cache=False`` for an entry point that takes compiled functions as arguments (a hosted
+    law's kernels: ``attitude_campaign.engine_hosted``): numba's cache keys such code on the
+    argument's name, not on its source, so an edited law could load stale code.
 
     Compilation itself happens at the first call (or ``dispatcher.compile(signature)``); a
     failure there is numba's error, which callers wrap in ``KernelError`` (``warm`` of the
@@ -133,6 +157,8 @@ def jit(entry: Callable[..., Any]) -> Any:
         if id(fn) not in _REGISTERED:
             register_jitable(fn)
             _REGISTERED.add(id(fn))
+    if not cache:
+        return numba.njit(cache=False)(entry)
     where = cache_dir(entry)
     try:
         where.mkdir(parents=True, exist_ok=True)

@@ -67,9 +67,9 @@ from attitude_ctrl.reference import ReferenceSample
 __all__ = [
     "STATUS_VALUES",
     "AdaptiveController",
-    "InputCounters",
     "ControllerParams",
     "ControllerTelemetry",
+    "InputCounters",
     "foh_coefficients",
     "paper_params",
     "zoh_coefficients",

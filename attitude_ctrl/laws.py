@@ -34,7 +34,7 @@ import importlib
 import importlib.util
 import math
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -151,9 +151,10 @@ class KernelLaw(ControlLaw):
     (``@attitude_common.kernel.kernel``), or the compile fails and says which.
     """
 
-    init: ClassVar[Callable[[tuple], tuple]]
-    update: ClassVar[Callable[..., tuple]]
-    estimate: ClassVar[Callable[[tuple], tuple] | None] = None
+    # staticmethods of kernels (typed Any: a callable class attribute would read as a method)
+    init: ClassVar[Any]  #: init(prm) -> state
+    update: ClassVar[Any]  #: update(state, prm, stamp_ns, q, r0, r1, r2, r3) -> (state, tau_B)
+    estimate: ClassVar[Any] = None  #: estimate(state) -> θ̂ (6) [kg·m²]; adaptive laws
 
     @classmethod
     def pack(cls, params: Mapping[str, Any]) -> tuple:
@@ -428,6 +429,7 @@ class HostedController(InputCounters):
         if code != CODE_PASS:
             return self._reject(stamp_ns, code)
         law = self.law
+        raw: Any
         if isinstance(law, KernelLaw):
             st, raw = law.propose(stamp_ns, qv, r)
         else:

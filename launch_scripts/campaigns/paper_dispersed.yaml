@@ -4,10 +4,12 @@
 #    kg m^2) with the principal axes rotated uniformly; only physical tensors
 #  - initial attitude uniform over SO(3), initial rate Gaussian per axis
 #  - MRP measurement noise, sample rate and transport delay
-# The same trials are flown by four controllers: the paper's velocity-free adaptive law, the
+# The same trials are flown by five controllers: the paper's velocity-free adaptive law, the
 # same law with theta_hat held at the true inertia (an upper bound no one can fly) and at the
-# scenario's nominal inertia (the paper's J, what a user believes) without adaptation, and
-# Basilisk's mrpFeedback with the true rate.
+# scenario's nominal inertia (the paper's J, what a user believes) without adaptation,
+# Basilisk's mrpFeedback with the true rate, and filtered_pd, a velocity-free PD on filtered
+# differences of e (the simplest law without omega: what the paper's filter and adaptation
+# add over it; a hosted law, docs/controllers.md).
 name: paper_dispersed
 description: paper scenario, dispersed inertia, initial state, MRP noise, rate and delay
 scenario: paper
@@ -21,6 +23,7 @@ controllers:
   nominal_inertia: {}
   mrp_feedback: {K: 10.0, P: 20.0, Ki: 0.0, integral_limit: 0.1, gyro_noise_std_rad_s: 1.0e-4,
                  gyro_bias_rad_s: [0.0, 0.0, 0.0]}
+  filtered_pd: {Kp: 200.0, Kd: 220.0, cutoff_rad_s: 20.0}
 dispersions:
   plant.J_B:
     inertia:

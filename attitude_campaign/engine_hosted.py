@@ -1,0 +1,349 @@
+"""Campaign engines for hosted laws (``attitude_ctrl.laws``): compiled for a KernelLaw, plain
+for any other law.
+
+``fly_hosted`` is the campaign's sampled loop with a hosted law: the host's stages
+(``attitude_ctrl.host_kernels``) around the law's ``update``, the plant from
+``sim_plant.plant_kernel``, in the order of the scalar loop (``trial.run_scalar`` with
+``HostedController``), so a KernelLaw's numbers are the scalar loop's. The law's ``update``
+and ``estimate`` are compiled with numba from the law's own source and passed in as
+first-class functions; the loop itself is compiled once (``attitude_common.kernel.jit``).
+
+A law without the compiled form (a plain ``ControlLaw``) is flown by the scalar loop, trial
+by trial (``stats["engine"]`` says which). A law whose kernels do not compile fails its
+trials with numba's reason (``KernelError``), never silently falling back.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from attitude_common.kernel import KernelError, jit, kernel
+from attitude_ctrl.host_kernels import host_accept, host_input, host_output, host_state0
+from attitude_ctrl.law_kernels import (
+    CODE_BAD_MEAS,
+    CODE_BAD_REF,
+    CODE_OUT_OF_RANGE,
+    CODE_PASS,
+    CODE_STALE,
+)
+from attitude_ctrl.laws import ControlLaw, KernelLaw
+from sim_plant.plant_kernel import plant_publish, plant_step, true_sigma
+
+__all__ = ["REC_COLUMNS", "compiled_law", "fly_hosted", "nan_estimate"]
+
+#: columns of the record array: e (3), τ_B (3), θ̂ (6), σ_BN continuous (3), ω_BN_B (3)
+REC_COLUMNS = 18
+NAN6 = (math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
+
+
+@kernel
+def nan_estimate(st: tuple) -> tuple:
+    """θ̂ of a law that does not adapt: NaN (6)."""
+    return (math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
+
+
+def fly_hosted(update: Any, estimate: Any, lst: tuple, lprm: tuple, max_norm2: float,
+               lim: float, kst: tuple, kprm: tuple, n_last: int, period_ns: int,
+               ref: np.ndarray, src: np.ndarray, noise: np.ndarray, w_lim2: float,
+               e_norm: np.ndarray, tau_norm: np.ndarray, rec: np.ndarray) -> tuple:
+    """Fly one trial with a hosted law (module docstring).
+
+    Parameters
+    ----------
+    update, estimate : compiled functions
+        The law's ``update`` and ``estimate`` (``nan_estimate`` for a law that does not
+        adapt).
+    lst, lprm : tuple
+        The law's initial state and parameter tuple.
+    max_norm2 : float
+        max_attitude_norm² [-].
+    lim : float
+        Per-axis torque limit [N·m] (inf: none).
+    kst, kprm : tuple
+        The plant's state at t = 0 and its parameters (``plant_kernel``).
+    n_last : int
+        The last sample's index N.
+    period_ns : int
+        Sample period [ns].
+    ref : ndarray (N+1, 12)
+        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at each stamp.
+    src : ndarray (N,) of int64
+        The command acting over period n (−1: zero torque).
+    noise : ndarray (N+1, 3) or (0, 3)
+        MRP noise of each published sample [-].
+    w_lim2 : float
+        Runaway bound |ω|² [rad²/s²].
+    e_norm, tau_norm : ndarray (N+1,)
+        Filled with |e| [-] and |τ| [N·m] of each sample flown.
+    rec : ndarray (N+1, REC_COLUMNS) or (0, REC_COLUMNS)
+        Filled with the series when not empty.
+
+    Returns
+    -------
+    tuple
+        (samples flown, diverged, measurement, reference, stamp and output rejections,
+        final θ̂ (6 floats) [kg·m²]).
+    """
+    rows = n_last + 1
+    period_s = period_ns * 1e-9
+    hist = np.zeros((rows, 3))
+    noisy = noise.shape[0] > 0
+    record = rec.shape[0] > 0
+    kst, pub = plant_publish(kst, kprm)
+    q = (pub[0] + noise[0, 0], pub[1] + noise[0, 1], pub[2] + noise[0, 2]) if noisy else pub
+    hst = host_state0()
+    tau = (0.0, 0.0, 0.0)
+    e = (0.0, 0.0, 0.0)
+    theta = estimate(lst)
+    n_meas = 0
+    n_ref = 0
+    n_stamp = 0
+    n_out = 0
+    diverged = False
+    n = 0
+    for n in range(rows):
+        stamp = n * period_ns
+        r0 = (ref[n, 0], ref[n, 1], ref[n, 2])
+        r1 = (ref[n, 3], ref[n, 4], ref[n, 5])
+        r2 = (ref[n, 6], ref[n, 7], ref[n, 8])
+        r3 = (ref[n, 9], ref[n, 10], ref[n, 11])
+        code, qv, shadowed = host_input(hst, max_norm2, stamp, q, r0, r1, r2, r3, False)
+        if code == CODE_PASS:
+            st, raw = update(lst, lprm, stamp, qv, r0, r1, r2, r3)
+            code, out, _sat = host_output(raw, lim)
+            if code == CODE_PASS:
+                lst = st
+                hst, _status = host_accept(hst, stamp, qv, shadowed)
+                tau = out
+                e = (r0[0] - qv[0], r0[1] - qv[1], r0[2] - qv[2])
+                theta = estimate(lst)
+        if code == CODE_BAD_MEAS or code == CODE_OUT_OF_RANGE:  # noqa: PLR1714, SIM109
+            n_meas += 1
+        elif code == CODE_BAD_REF:
+            n_ref += 1
+        elif code == CODE_STALE:
+            n_stamp += 1
+        elif code != CODE_PASS:
+            n_out += 1
+        en = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        tn = math.sqrt(tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2])
+        e_norm[n] = en
+        tau_norm[n] = tn
+        x = kst[0]
+        if record:
+            s = true_sigma(kst)
+            for i in range(3):
+                rec[n, i] = e[i]
+                rec[n, 3 + i] = tau[i]
+                rec[n, 12 + i] = s[i]
+                rec[n, 15 + i] = x[3 + i]
+            for i in range(6):
+                rec[n, 6 + i] = theta[i]
+        if not (x[3] * x[3] + x[4] * x[4] + x[5] * x[5] <= w_lim2 and math.isfinite(tn)):
+            diverged = True
+            break
+        if n == n_last:
+            break
+        hist[n, 0] = tau[0]
+        hist[n, 1] = tau[1]
+        hist[n, 2] = tau[2]
+        j = src[n]
+        u = (hist[j, 0], hist[j, 1], hist[j, 2]) if j >= 0 else (0.0, 0.0, 0.0)
+        kst, _applied = plant_step(kst, kprm, u, period_s, period_ns)
+        kst, pub = plant_publish(kst, kprm)
+        if noisy:
+            q = (pub[0] + noise[n + 1, 0], pub[1] + noise[n + 1, 1], pub[2] + noise[n + 1, 2])
+        else:
+            q = pub
+    return n + 1, diverged, n_meas, n_ref, n_stamp, n_out, theta
+
+
+_COMPILED: dict[Any, Any] = {}
+
+
+def compiled_law(cls: type[ControlLaw]) -> tuple[Any, Any, Any, float]:
+    """(compiled loop, compiled update, compiled estimate, compile seconds) of a KernelLaw,
+    made and compiled once per process and class (a two-sample trial at rest compiles it:
+    ``warm_law``). Not cached on disk: the loop takes the law's functions as arguments
+    (``attitude_common.kernel.jit``, ``cache=False``), so an edited law is never stale.
+
+    Raises
+    ------
+    KernelError
+        Not a KernelLaw, numba is missing, or the law's kernels do not compile (the message
+        says which and why).
+    """
+    if not (isinstance(cls, type) and issubclass(cls, KernelLaw)):
+        raise KernelError(f"law {cls!r}: not a KernelLaw, it has no compiled form")
+    if cls not in _COMPILED:
+        import numba
+
+        t0 = time.perf_counter()
+        if "loop" not in _COMPILED:
+            _COMPILED["loop"] = jit(fly_hosted, cache=False)
+        est = cls.estimate if cls.estimate is not None else nan_estimate
+        made = (_COMPILED["loop"], numba.njit(cls.update), numba.njit(est))
+        law = cls(None)
+        try:
+            made[0](*_tiny_trial(made[1], made[2], law))
+        except Exception as exc:  # numba's TypingError...: say which law and why
+            first = str(exc).strip().splitlines()
+            raise KernelError(f"law {cls.label()}: its kernels cannot be compiled "
+                              f"({type(exc).__name__}: {first[0] if first else ''}); make "
+                              f"every function it calls a kernel (docs/controllers.md)") \
+                from exc
+        _COMPILED[cls] = (*made, time.perf_counter() - t0)
+    return _COMPILED[cls]
+
+
+def _tiny_trial(update: Any, estimate: Any, law: KernelLaw) -> tuple[Any, ...]:
+    """Arguments of a two-sample trial at rest (the argument types of every real trial)."""
+    from sim_plant.plant import PlantParams, plant_kparams
+    from sim_plant.plant_kernel import plant_state0
+
+    ref = np.zeros((2, 12))
+    ref[:, 0] = 0.1
+    return (update, estimate, law.state, law.prm, math.inf, math.inf,
+            plant_state0((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), plant_kparams(PlantParams()), 1,
+            10_000_000, ref, np.array([-1], dtype=np.int64), np.zeros((0, 3)), 100.0,
+            np.zeros(2), np.zeros(2), np.zeros((0, REC_COLUMNS)))
+
+
+def law_of(controller: str, options: Mapping[str, Any] | None) -> type[ControlLaw]:
+    """The hosted law class of a controller (its engine options' ``law``, else its name:
+    ``campaign.engine_options``)."""
+    from attitude_ctrl.laws import load_law
+
+    return load_law(str((options or {}).get("law", controller)))
+
+
+def run_hosted(specs: Sequence[Any], controller: str, *,
+               options: Mapping[str, Any] | None = None, record: bool = False,
+               stats: dict[str, Any] | None = None) -> list[Any]:
+    """Fly trials with a hosted law: the compiled loop for a KernelLaw (``fly_hosted``),
+    the scalar loop for any other law. Results in the order of ``specs``; a trial that
+    raises, or a law that cannot be loaded or compiled, gives "failed" results with the
+    reason.
+
+    Parameters
+    ----------
+    specs : sequence of TrialSpec
+        The trials.
+    controller : str
+        The controller's name in the campaign.
+    options : mapping, optional
+        Engine options with ``law`` and ``law_params`` (``campaign.engine_options``).
+    record : bool
+        Keep per-sample series.
+    stats : dict, optional
+        Filled with ``engine`` ("compiled" or "plain"), ``compiled``, ``scalar`` and, for
+        a compiled law, ``compile`` ({"seconds": s}).
+
+    Returns
+    -------
+    list of TrialResult
+    """
+    from attitude_campaign import trial
+
+    try:
+        cls = law_of(controller, options)
+    except Exception as exc:
+        return [trial.failed(s, controller, exc) for s in specs]
+    if not issubclass(cls, KernelLaw):
+        out = [trial.run_scalar(s, controller, options=options, record=record) for s in specs]
+        if stats is not None:
+            stats.update(engine="plain", compiled=0,
+                         scalar=sum(1 for r in out if r.status != "failed"))
+        return out
+    try:
+        compiled_law(cls)
+    except KernelError as exc:
+        return [trial.failed(s, controller, exc) for s in specs]
+    out = []
+    for spec in specs:
+        try:
+            out.append(_fly(spec, controller, cls, options, record))
+        except Exception as exc:
+            out.append(trial.failed(spec, controller, exc))
+    if stats is not None:
+        stats.update(engine="compiled", scalar=0,
+                     compiled=sum(1 for r in out if r.status != "failed"),
+                     compile={"seconds": _COMPILED[cls][3], "source": "compiled"})
+    return out
+
+
+def _fly(spec: Any, controller: str, cls: type[KernelLaw], options: Mapping[str, Any] | None,
+         record: bool) -> Any:
+    """One trial of a KernelLaw through the compiled loop (``run_hosted``)."""
+    from attitude_campaign import batch, trial
+    from sim_plant.plant import plant_kparams
+    from sim_plant.plant_kernel import plant_state0
+
+    cfg = trial.trial_config(spec.scenario)
+    if cfg.plant.integrator != "rk4":  # the reference integrator is scipy's: scalar loop
+        return trial.run_scalar(spec, controller, options=options, record=record)
+    law = trial.hosted_core(controller, cfg, options).law
+    assert isinstance(law, KernelLaw)
+    loop, update, estimate, _s = compiled_law(cls)
+    rows = cfg.n_last + 1
+    p = cfg.plant
+    noise = (np.random.default_rng(int(p.noise_seed)).normal(0.0, p.noise_std, (rows, 3))
+             if p.noise_std > 0.0 else np.zeros((0, 3)))
+    lim = math.inf if cfg.controller.torque_limit_N_m is None else \
+        float(cfg.controller.torque_limit_N_m)
+    e_norm, tau_norm = np.zeros(rows), np.zeros(rows)
+    rec = np.zeros((rows if record else 0, REC_COLUMNS))
+    n_run, diverged, n_meas, n_ref, n_stamp, n_out, theta = loop(
+        update, estimate, law.state, law.prm, cfg.max_attitude_norm ** 2, lim,
+        plant_state0(p.sigma0, p.omega0), plant_kparams(p), cfg.n_last, cfg.period_ns,
+        batch.reference_table(cfg), batch.schedule(cfg.period_ns, cfg.delay_samples,
+                                                   cfg.n_last),
+        noise, trial.omega_limit(options) ** 2, e_norm, tau_norm, rec)
+    t = (np.arange(n_run, dtype=np.int64) * cfg.period_ns) * 1e-9
+    res = trial.result_from_series(spec, controller, t, e=None, tau_B=None,
+                                   theta_hat=np.array(theta),
+                                   n_rejected=n_meas + n_ref + n_stamp + n_out,
+                                   status="diverged" if diverged else "ok",
+                                   e_norm=e_norm[:n_run], tau_norm=tau_norm[:n_run])
+    if record:
+        r = rec[:n_run]
+        res.series = {"t_s": t, "e": r[:, 0:3].copy(), "tau_B": r[:, 3:6].copy(),
+                      "theta_hat": r[:, 6:12].copy(), "sigma_BN": r[:, 12:15].copy(),
+                      "omega_BN_B": r[:, 15:18].copy()}
+    return res
+
+
+def engine_line(controller: str, options: Mapping[str, Any] | None) -> str:
+    """The progress line of a hosted law: compiled here first (a law whose kernels do not
+    compile is said here, before any trial), or why it flies on the plain engine.
+
+    Parameters
+    ----------
+    controller : str
+        The controller's name in the campaign.
+    options : mapping or None
+        Its engine options (``campaign.engine_options``).
+
+    Returns
+    -------
+    str
+        One line for the campaign's progress output.
+    """
+    try:
+        cls = law_of(controller, options)
+    except Exception as exc:
+        return f"controller {controller}: the law cannot be loaded ({exc}); its trials fail"
+    if not issubclass(cls, KernelLaw):
+        return (f"controller {controller}: law {cls.label()} has no compiled form (a plain "
+                f"ControlLaw): the plain engine, the scalar loop in Python, flies it")
+    try:
+        seconds = compiled_law(cls)[3]
+    except KernelError as exc:
+        return f"controller {controller}: {exc}; its trials fail"
+    return (f"controller {controller}: law {cls.label()} compiled in {seconds:.1f} s "
+            f"(compiled engine; compiled again in each worker, not cached)")
