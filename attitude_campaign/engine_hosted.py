@@ -192,13 +192,22 @@ def compiled_law(cls: type[ControlLaw]) -> tuple[Any, Any, Any, float]:
         try:
             made[0](*_tiny_trial(made[1], made[2], law))
         except Exception as exc:  # numba's TypingError...: say which law and why
-            first = str(exc).strip().splitlines()
             raise KernelError(f"law {cls.label()}: its kernels cannot be compiled "
-                              f"({type(exc).__name__}: {first[0] if first else ''}); make "
-                              f"every function it calls a kernel (docs/controllers.md)") \
-                from exc
+                              f"({type(exc).__name__}: {_numba_reason(exc)}); every function "
+                              f"it calls must be a kernel (docs/controllers.md)") from exc
         _COMPILED[cls] = (*made, time.perf_counter() - t0)
     return _COMPILED[cls]
+
+
+def _numba_reason(exc: BaseException) -> str:
+    """The informative lines of numba's error (it opens with the pipeline step's name and
+    colour codes), at most 400 characters."""
+    import re
+
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()
+             and not ln.strip().startswith(("Failed in ", "During:", "File ", "^"))]
+    return " | ".join(lines)[:400] or type(exc).__name__
 
 
 def _tiny_trial(update: Any, estimate: Any, law: KernelLaw) -> tuple[Any, ...]:
