@@ -208,7 +208,7 @@ def test_a_non_finite_torque_is_refused_and_the_kernel_state_dropped(law_file: P
     host.step(0, np.zeros(3), _ref())
     before = host.law.state  # type: ignore[attr-defined]
     host.law.prm = (math.inf, 0.5)  # type: ignore[attr-defined]  # the law now gives inf·0
-    tau, tel = host.step(10, np.array([0.1, 0.2, -0.1]), _ref())
+    _tau, tel = host.step(10, np.array([0.1, 0.2, -0.1]), _ref())
     assert tel.status == "rejected_nonfinite_output" and host.n_rejected_output == 1
     assert host.law.state == before  # type: ignore[attr-defined]
 
