@@ -57,6 +57,17 @@ TRIGGER = TopicSpec("/stack/trigger", "std_msgs/msg/Header", depth=1, transient_
 RUN_WRITERS = TopicSpec("/stack/run_writers", "msg_defs/msg/RunWriters", depth=1,
                         transient_local=True)
 
+# Nodes on other hosts (``--remote``, ``attitude-stack node``; docs/deployment.md). The
+# launcher announces its run here: JSON in std_msgs/String ``data`` (run_id, state waiting |
+# running | ended, params_sha256 per remote node, the launcher's host). Transient local,
+# depth 1: a node that joins late gets the run's current state, and only that.
+SESSION = TopicSpec("/stack/session", "std_msgs/msg/String", depth=1, transient_local=True)
+# Each ``attitude-stack node`` reports on this topic (JSON: run_id, node, state joined |
+# refused | exited, its host, pid and log folder). Transient local: a report sent before the
+# launcher matched still reaches it; a node sends three at most, so the depth loses none.
+REMOTE_NODES = TopicSpec("/stack/remote_nodes", "std_msgs/msg/String", depth=50,
+                         transient_local=True)
+
 # What the recorder records by default: every topic of the stack, and the clock.
 RECORDED_TOPICS: tuple[TopicSpec, ...] = (
     CLOCK, ATTITUDE, REFERENCE, TORQUE, CONTROLLER_STATE, CONTROLLER_STATUS, PLANT_TRUTH,

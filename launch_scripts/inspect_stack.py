@@ -9,7 +9,7 @@ running stack is doing, without a ROS install (``ros2cli`` is not available as w
 
 Each joins the graph as a small rclpy node of its own (``attitude_stack_inspect``) under the
 discovery settings of ``run`` (``--domain-id``, ``--discovery-range``, ``--static-peers``,
-the scenario-free part of ``launch_scripts.remote.resolve_discovery``). Results go to
+the scenario-free part of ``launch_scripts.config.resolve_discovery``). Results go to
 stdout, diagnostics to stderr; exit 0, 1 when the topic or node is not found or sent
 nothing in time, 2 for a bad argument (docs/cli.md).
 """
@@ -28,8 +28,10 @@ import yaml
 
 from attitude_common import interfaces as itf
 from attitude_common.cli import Exit
-from launch_scripts import remote as rmt
-from launch_scripts.scenario import SCENARIO_DIR, ScenarioError
+from launch_scripts import config
+from launch_scripts.config import ScenarioError
+from launch_scripts.processes import node_env
+from launch_scripts.scenario import SCENARIO_DIR
 
 
 class InspectError(RuntimeError):
@@ -222,9 +224,9 @@ def parameters(node: Any, target: str, names: Sequence[str], timeout_s: float) -
 # -- command line ---------------------------------------------------------------------------------
 def _join(args: argparse.Namespace) -> None:
     """Take the discovery settings of ``args`` into this process's environment."""
-    rmt.discovery_from_run(args)
-    d = rmt.resolve_discovery(rmt.cli_discovery(args), None)
-    os.environ.update(rmt.node_env(d))
+    config.discovery_from_run(args)
+    d = config.resolve_discovery(config.cli_discovery(args), None)
+    os.environ.update(node_env(d))
     if not d.static_peers:
         os.environ.pop("ROS_STATIC_PEERS", None)
 
@@ -300,8 +302,8 @@ def add_parsers(sub: Any) -> None:
                            "no ROS install needed).")
         p.add_argument("--discovery-wait-s", type=float, default=2.0, metavar="S",
                        help="time given to discovery before looking at the graph [s]")
-        rmt.add_discovery_arguments(p)
-        rmt.add_run_folder_argument(p, "look at the stack")
+        config.add_discovery_arguments(p)
+        config.add_run_folder_argument(p, "look at the stack")
         return p
 
     t = live("topics", "list the topics of a running stack with their types, publishers "

@@ -1,4 +1,4 @@
-"""Nodes on other hosts: discovery settings, the run's session, and ``attitude-stack node``.
+"""Nodes on other hosts: the run's session, ``--remote`` and ``attitude-stack node``.
 
 A run with ``--remote controller`` starts every node but the named ones here. The launcher
 announces the run on ``/stack/session`` (its id, its state, a digest of each remote node's
@@ -10,53 +10,64 @@ starts, waits for that run's announcement, refuses parameters that differ from t
 ``/stack/remote_nodes`` (host, addresses, pid), and stops the node when the run says it
 ended, or after a timeout when the run never starts or vanishes.
 
-Discovery follows ROS 2 Jazzy (``ROS_AUTOMATIC_DISCOVERY_RANGE``, ``ROS_STATIC_PEERS``,
-``ROS_DOMAIN_ID``), from the command line, the scenario's ``discovery:`` section or the
-environment, in that order; the range stays ``LOCALHOST`` unless one of them says otherwise.
-What the Fast DDS of the wheels does with them was measured (docs/deployment.md).
+Here: what the protocol's messages say and what each side does with them (``Session`` on
+the launcher's side, ``Supervisor`` on the other host's), the run's ``RunHooks`` (the
+domain, discovery and remote nodes of ``launcher.run``), ``hosts.yaml`` and the ``node``
+sub-command. Elsewhere: the discovery settings and the remote-node checks
+(``launch_scripts.config``), the ROS endpoints and why the messages are JSON
+(``launch_scripts.graph``), the node processes and the run folder
+(``launch_scripts.processes``).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
-import fcntl
-import hashlib
-import ipaddress
 import json
 import os
 import re
 import shlex
-import socket
-import struct
 import subprocess
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import yaml
 
 from attitude_common import domains
+from attitude_common import interfaces as itf
 from attitude_common.cli import Exit, add_renamed, conventions, node_failure_code
 from attitude_common.process import stop_process
 from attitude_common.shutdown import StopEvent, stop_signals
-from launch_scripts.scenario import Scenario, ScenarioError, load, resolve_path
+from launch_scripts import processes
+from launch_scripts.config import (
+    REMOTE_CAPABLE,
+    Discovery,
+    ScenarioError,
+    add_discovery_arguments,
+    add_run_folder_argument,
+    check_remote_nodes,
+    cli_discovery,
+    discovery_from_env,
+    discovery_from_run,
+    params_digest,
+    resolve_discovery,
+)
+from launch_scripts.graph import RemoteNodeEndpoint, SessionEndpoint
+from launch_scripts.processes import address_towards, host_info
+from launch_scripts.scenario import Scenario, load, resolve_path
 
-#: nodes that may run on another host. The plant's process end is the run's end and the
-#: recorder's bag is the run folder's log, so both stay with the launcher.
-REMOTE_CAPABLE = ("controller", "reference")
-RANGES = domains.RANGES
-DOMAIN_MAX = domains.DOMAIN_MAX  # Fast DDS's default port mapping fits domain ids 0..232
-SESSION_TOPIC = "/stack/session"          # std_msgs/String, JSON: the launcher's run
-REMOTE_NODES_TOPIC = "/stack/remote_nodes"  # std_msgs/String, JSON: remote nodes' reports
 EXIT_NO_RUN = Exit.START_TIMEOUT       # the run was not seen, or never started, within the timeout
 EXIT_REFUSED = Exit.USAGE      # the scenario here differs from the run's, or a bad argument
 EXIT_VANISHED = Exit.LAUNCHER_GONE     # the run's launcher left the graph while running
 HOSTS_FILE = "hosts.yaml"
 AUTO_DOMAIN_SOURCE = "domain_id: a free domain this run took (no other run here flies on it)"
+#: the protocol's topics (``attitude_common.interfaces``)
+SESSION_TOPIC = itf.SESSION.name
+REMOTE_NODES_TOPIC = itf.REMOTE_NODES.name
 
 
 class _NoAliases(yaml.SafeDumper):
@@ -66,246 +77,6 @@ class _NoAliases(yaml.SafeDumper):
 
 def _dump(doc: Any) -> str:
     return yaml.dump(doc, Dumper=_NoAliases, sort_keys=False)
-
-
-class RemoteError(RuntimeError):
-    """A remote run could not be set up or joined; the message says which node or setting."""
-
-
-# -- discovery ----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Discovery:
-    """The ROS 2 discovery settings of a run (ROS 2 Jazzy's variables).
-
-    ``range``: ROS_AUTOMATIC_DISCOVERY_RANGE; ``static_peers``: ROS_STATIC_PEERS (addresses
-    or host names); ``domain_id``: ROS_DOMAIN_ID, None while a run has yet to take a free
-    one (``RunHooks.lease_domain``). ``source`` says where each came from."""
-
-    range: str = "LOCALHOST"
-    static_peers: tuple[str, ...] = ()
-    domain_id: int | None = 0
-    source: str = "default"
-
-    def env(self) -> dict[str, str]:
-        """The environment variables that put a process under these settings."""
-        if self.domain_id is None:
-            raise RuntimeError("Discovery.env: no domain yet (RunHooks.lease_domain first)")
-        out = {"ROS_AUTOMATIC_DISCOVERY_RANGE": self.range, "ROS_DOMAIN_ID": str(self.domain_id)}
-        out["ROS_STATIC_PEERS"] = ";".join(self.static_peers)
-        return out
-
-    def describe(self) -> str:
-        peers = ";".join(self.static_peers) or "(none)"
-        hint = ""
-        if self.range == "LOCALHOST" and not self.static_peers:
-            hint = (" -- LOCALHOST without static peers finds nodes on this machine only; "
-                    "use --discovery-range SUBNET or --static-peers HOST")
-        return (f"ROS_DOMAIN_ID={self.domain_id}, ROS_AUTOMATIC_DISCOVERY_RANGE={self.range}, "
-                f"ROS_STATIC_PEERS={peers} (from {self.source}){hint}")
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"range": self.range, "static_peers": list(self.static_peers),
-                "domain_id": self.domain_id, "source": self.source}
-
-
-def _check_peer(peer: str, key: str) -> str:
-    peer = peer.strip()
-    try:
-        ipaddress.ip_address(peer)
-        return peer
-    except ValueError:
-        pass
-    if not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9.-]{0,252})", peer):
-        raise ScenarioError(f"{key}: {peer!r} is not an IP address or host name")
-    return peer
-
-
-def discovery_section(raw: Any, key: str = "discovery") -> dict[str, Any]:
-    """Check a scenario's ``discovery:`` mapping (range, static_peers, domain_id); the
-    checked values, ScenarioError naming the key otherwise."""
-    if raw is None:
-        return {}
-    if not isinstance(raw, dict):
-        raise ScenarioError(f"{key}: expected a mapping (range, static_peers, domain_id)")
-    out: dict[str, Any] = {}
-    for k, v in raw.items():
-        if k == "range":
-            if not isinstance(v, str) or v.upper() not in RANGES:
-                raise ScenarioError(f"{key}.range: {v!r} is not one of {', '.join(RANGES)}")
-            out["range"] = v.upper()
-        elif k == "static_peers":
-            peers = [p for p in v.split(";") if p.strip()] if isinstance(v, str) else v
-            if not isinstance(peers, list) or not all(isinstance(p, str) for p in peers):
-                raise ScenarioError(f"{key}.static_peers: expected a list of addresses, "
-                                    f"got {v!r}")
-            out["static_peers"] = tuple(_check_peer(p, f"{key}.static_peers") for p in peers)
-        elif k == "domain_id":
-            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= DOMAIN_MAX:
-                raise ScenarioError(f"{key}.domain_id: expected an integer in [0, "
-                                    f"{DOMAIN_MAX}], got {v!r}")
-            out["domain_id"] = v
-        else:
-            raise ScenarioError(f"{key}.{k}: unknown setting (known: range, static_peers, "
-                                f"domain_id)")
-    if out.get("range") == "OFF" and out.get("static_peers"):
-        raise ScenarioError(f"{key}.static_peers: ignored with range OFF (Fast DDS then "
-                            f"discovers nothing, measured); use LOCALHOST or SUBNET")
-    return out
-
-
-def resolve_discovery(cli: Mapping[str, Any] | None = None,
-                      scenario: Mapping[str, Any] | None = None,
-                      environ: Mapping[str, str] | None = None,
-                      auto_domain: bool = False) -> Discovery:
-    """Command line over scenario over environment; range LOCALHOST and domain 0 if none
-    (None with ``auto_domain``: a run then takes a free domain of its own).
-
-    ``cli`` and ``scenario`` hold checked values (``discovery_section``); the environment's
-    are checked here, naming the variable."""
-    environ = os.environ if environ is None else environ
-    env_vals: dict[str, Any] = {}
-    if environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE"):
-        env_vals["range"] = environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]
-    if environ.get("ROS_STATIC_PEERS"):
-        env_vals["static_peers"] = environ["ROS_STATIC_PEERS"]
-    if environ.get("ROS_DOMAIN_ID"):
-        try:
-            env_vals["domain_id"] = int(environ["ROS_DOMAIN_ID"])
-        except ValueError:
-            raise ScenarioError(f"ROS_DOMAIN_ID: {environ['ROS_DOMAIN_ID']!r} is not an "
-                                f"integer") from None
-    env_vals = discovery_section(env_vals, "environment ROS_*") if env_vals else {}
-    layers = (("command line", dict(cli or {})), ("scenario", dict(scenario or {})),
-              ("environment", env_vals))
-    values: dict[str, Any] = {}
-    sources: list[str] = []
-    for key in ("range", "static_peers", "domain_id"):
-        for name, layer in layers:
-            if layer.get(key) is not None:
-                values[key] = layer[key]
-                sources.append(f"{key}: {name}")
-                break
-    d = Discovery(range=values.get("range", "LOCALHOST"),
-                  static_peers=tuple(values.get("static_peers", ())),
-                  domain_id=(int(values["domain_id"]) if "domain_id" in values
-                             else None if auto_domain else 0),
-                  source=", ".join(sources) or "default")
-    if d.range == "OFF" and d.static_peers:
-        raise ScenarioError("ROS_STATIC_PEERS: ignored with ROS_AUTOMATIC_DISCOVERY_RANGE=OFF "
-                            "(Fast DDS then discovers nothing, measured)")
-    return d
-
-
-def add_run_folder_argument(parser: argparse.ArgumentParser, what: str) -> None:
-    """``--run DIR``: a running stack's run folder on this host (``discovery_from_run``)."""
-    parser.add_argument("--run", type=Path, metavar="DIR",
-                        help=f"{what} of this run folder on this host: its "
-                             f"{domains.RUN_DISCOVERY_FILE} gives the domain and discovery "
-                             f"settings the flags do not (default: none)")
-
-
-def discovery_from_run(args: argparse.Namespace) -> domains.RunDiscovery | None:
-    """Fill ``args``' discovery flags that were not given from ``--run DIR``'s
-    discovery.yaml; the run's settings (None without --run); ScenarioError naming --run
-    for a folder without a readable one."""
-    if getattr(args, "run", None) is None:
-        return None
-    try:
-        joined = domains.read_run_discovery(args.run)
-    except domains.RunDiscoveryError as exc:
-        raise ScenarioError(f"--run: {exc}") from None
-    env = joined.env
-    for flag, value in (("domain_id", int(env["ROS_DOMAIN_ID"])),
-                        ("discovery_range", env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or None),
-                        ("static_peers", env.get("ROS_STATIC_PEERS") or None)):
-        if getattr(args, flag) is None:
-            setattr(args, flag, value)
-    return joined
-
-
-def add_discovery_arguments(parser: argparse.ArgumentParser) -> None:
-    """--discovery-range, --static-peers, --domain-id (shared by ``run`` and ``node``)."""
-    parser.add_argument("--discovery-range", type=str.upper, choices=RANGES,
-                        help="ROS_AUTOMATIC_DISCOVERY_RANGE (default: scenario, environment, "
-                             "else LOCALHOST)")
-    parser.add_argument("--static-peers", metavar="HOST[,HOST...]",
-                        type=lambda s: s.replace(",", ";"),
-                        help="ROS_STATIC_PEERS: hosts to discover unicast (other subnets, no "
-                             "multicast); comma-separated (';' as in the variable also works; "
-                             "default: scenario, environment, else none)")
-    parser.add_argument("--domain-id", type=int, help=f"ROS_DOMAIN_ID (0-{DOMAIN_MAX}; default: "
-                        "scenario, environment; else, for a run, a free domain it takes for "
-                        "itself, for a node 0)")
-
-
-def add_run_arguments(parser: argparse.ArgumentParser) -> None:
-    """``attitude-stack run``'s --remote, --remote-timeout and discovery options."""
-    parser.add_argument("--remote", type=lambda s: [n for n in s.split(",") if n], default=[],
-                        metavar="NODE[,NODE...]",
-                        help="nodes started on another host with attitude-stack node (the "
-                             f"command is printed): {', '.join(REMOTE_CAPABLE)}")
-    add_renamed(parser, "--remote-timeout-s", "--remote-timeout", type=float, default=120.0,
-                metavar="S", help="wait this long for the remote nodes on the graph [s]")
-    add_discovery_arguments(parser)
-
-
-def cli_discovery(args: argparse.Namespace) -> dict[str, Any]:
-    """The checked discovery values given on the command line (ScenarioError if bad)."""
-    given = {"range": args.discovery_range, "static_peers": args.static_peers,
-             "domain_id": args.domain_id}
-    return discovery_section({k: v for k, v in given.items() if v is not None},
-                             "command line discovery")
-
-
-# -- hosts ----------------------------------------------------------------------------------
-def ipv4_addresses() -> list[str]:
-    """This host's (this network namespace's) IPv4 addresses, loopback excluded."""
-    out = []
-    for _index, name in socket.if_nameindex():
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                packed = fcntl.ioctl(s.fileno(), 0x8915,  # SIOCGIFADDR
-                                     struct.pack("256s", name[:15].encode()))
-            except OSError:
-                continue
-        addr = socket.inet_ntoa(packed[20:24])
-        if not addr.startswith("127."):
-            out.append(addr)
-    return out
-
-
-def address_towards(peer: str) -> str | None:
-    """This host's address on the route to ``peer`` (what the peer must list), or None."""
-    try:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.connect((peer, 7400))  # UDP connect sends nothing; it only picks the route
-            return str(s.getsockname()[0])
-    except OSError:
-        return None
-
-
-def host_info() -> dict[str, Any]:
-    return {"host": socket.gethostname(), "addresses": ipv4_addresses(), "pid": os.getpid()}
-
-
-# -- the parameters a remote node must share with the run -------------------------------------
-def params_digest(sc: Scenario, node: str) -> str:
-    """sha256 of a node's resolved parameters (what its parameter file holds)."""
-    text = yaml.safe_dump(sc.nodes[node], sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def check_remote_nodes(sc: Scenario, remote: Sequence[str]) -> list[str]:
-    """The ``--remote`` list, checked (ScenarioError naming the node)."""
-    out = []
-    for node in remote:
-        if node not in REMOTE_CAPABLE:
-            raise ScenarioError(f"--remote: {node!r} cannot run on another host (possible: "
-                                f"{', '.join(REMOTE_CAPABLE)}; the plant and the recorder "
-                                f"stay with the launcher)")
-        if node not in out:
-            out.append(node)
-    return out
 
 
 def node_command(node: str, sc: Scenario, scenario_arg: str, overrides: Mapping[str, Any],
@@ -335,24 +106,15 @@ def node_command(node: str, sc: Scenario, scenario_arg: str, overrides: Mapping[
 class Session:
     """The launcher's announcement of a run with remote nodes, and what they reported.
 
-    Uses the launcher's own rclpy node (``watch.node``; spun by the launcher)."""
+    Uses the launcher's own rclpy node (``watch.node``; spun by the launcher), through
+    ``graph.SessionEndpoint``."""
 
     def __init__(self, node: Any, sc: Scenario, run_id: str, remote: Sequence[str],
                  d: Discovery, command: Mapping[str, str]) -> None:
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from std_msgs.msg import String
-
-        self.String = String
         self.sc, self.run_id, self.remote, self.discovery = sc, run_id, list(remote), d
         self.command = dict(command)
-        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.pub = node.create_publisher(String, SESSION_TOPIC, qos)
         self.reports: dict[str, dict[str, Any]] = {}
-        node.create_subscription(String, REMOTE_NODES_TOPIC, self._on_report,
-                                 QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        self.node = node
+        self.link = SessionEndpoint(node, self._on_report)
         self.digests = {n: params_digest(sc, n) for n in self.remote}
         #: when each remote node was first and last seen on the graph (UTC, ISO 8601)
         self.seen: dict[str, dict[str, str]] = {}
@@ -370,13 +132,8 @@ class Session:
         reported on /stack/remote_nodes (a node of the user's own, any language)."""
         return node in self.seen and node not in self.reports
 
-    def _on_report(self, msg: Any) -> None:
-        try:
-            rep = json.loads(msg.data)
-        except ValueError:
-            return
-        if not isinstance(rep, dict) or rep.get("run_id") != self.run_id or \
-                rep.get("node") not in self.remote:
+    def _on_report(self, rep: dict[str, Any]) -> None:
+        if rep.get("run_id") != self.run_id or rep.get("node") not in self.remote:
             return
         self.reports.setdefault(rep["node"], {}).update(rep)
 
@@ -385,7 +142,7 @@ class Session:
         self.state = state
         body = {"run_id": self.run_id, "state": state, "params_sha256": self.digests,
                 **host_info(), **extra}
-        self.pub.publish(self.String(data=json.dumps(body)))
+        self.link.announce(body)
 
     def missing_message(self, seen_nodes: set[str], timeout_s: float,
                         graph_missing: Sequence[str]) -> str:
@@ -420,7 +177,7 @@ class Session:
             return []
         names: set[str] | None = None
         for topic in topics:
-            have = {i.node_name for i in self.node.get_publishers_info_by_topic(topic)}
+            have = self.link.publisher_names(topic)
             names = have if names is None else names & have
         return sorted((names or set()) - {node})
 
@@ -506,8 +263,6 @@ class RunHooks:
         """Hold the run's DDS domain on this host (``attitude_common.domains``): the one
         given, or a free one when none was; the domain. DomainBusyError (naming the domain
         and the run that holds it) when another run here flies on the one given."""
-        import dataclasses
-
         if self.lease is None:
             self.lease = domains.lease_run_domain(self.discovery.domain_id)
             if self.lease.auto:
@@ -573,16 +328,18 @@ class RunHooks:
         lines += [f"  {c}" for c in self.commands.values()]
         print("\n".join(lines), file=sys.stderr, flush=True)
 
-    def timeout_message(self, node: Any, timeout_s: float, missing: Sequence[str]) -> str | None:
-        """The launcher's error when the graph is not complete in time; None: no remote."""
+    def timeout_message(self, node_names: Sequence[str], timeout_s: float,
+                        missing: Sequence[str]) -> str | None:
+        """The launcher's error when the graph is not complete in time (``node_names``: the
+        nodes the graph shows); None: no remote."""
         if self.session is None:
             return None
-        return self.session.missing_message(set(node.get_node_names()), timeout_s, missing)
+        return self.session.missing_message(set(node_names), timeout_s, missing)
 
-    def observe(self, node: Any) -> None:
-        """Note which remote nodes the graph shows (``node``: the launcher's rclpy node)."""
+    def observe(self, node_names: Sequence[str]) -> None:
+        """Note which remote nodes the graph shows (``node_names``, once per launcher turn)."""
         if self.session is not None:
-            self.session.observe(set(node.get_node_names()))
+            self.session.observe(set(node_names))
 
     def started(self) -> None:
         if self.session is not None:
@@ -627,38 +384,17 @@ class Supervisor:
 
     def __init__(self, node: str, sc: Scenario, run_id: str | None, out: Path,
                  env: dict[str, str], timeout_s: float, vanish_s: float) -> None:
-        import rclpy
-        from rclpy.node import Node
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from std_msgs.msg import String
-
-        self.rclpy, self.String = rclpy, String
         self.node_name, self.sc, self.run_id, self.out = node, sc, run_id, out
         self.env, self.timeout_s, self.vanish_s = env, timeout_s, vanish_s
         self.digest = params_digest(sc, node)
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
-        self.ros = Node(f"remote_supervisor_{node}", context=self.context)
-        tl = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.session: dict[str, Any] | None = None
-        self.session_sub = self.ros.create_subscription(String, SESSION_TOPIC,
-                                                        self._on_session, tl)
-        self.report_pub = self.ros.create_publisher(
-            String, REMOTE_NODES_TOPIC,
-            QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.ros)
+        self.link = RemoteNodeEndpoint(node, self._on_session)
         self.proc: subprocess.Popen | None = None
+        self.log_file: TextIO | None = None
         self.events: list[dict[str, Any]] = []
 
-    def _on_session(self, msg: Any) -> None:
-        try:
-            body = json.loads(msg.data)
-        except ValueError:
-            return
-        if not isinstance(body, dict) or "run_id" not in body:
+    def _on_session(self, body: dict[str, Any]) -> None:
+        if "run_id" not in body:
             return
         if self.run_id is None and body.get("state") == "waiting":
             self.run_id = str(body["run_id"])  # no --run-id: the first run announced
@@ -676,12 +412,10 @@ class Supervisor:
         body = {"run_id": self.run_id, "node": self.node_name, "state": state,
                 "params_sha256": self.digest, "out": str(self.out.resolve()), **host_info(),
                 **extra}
-        self.report_pub.publish(self.String(data=json.dumps(body)))
+        self.link.report(body)
 
     def spin(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while (left := end - time.monotonic()) > 0:
-            self.executor.spin_once(timeout_sec=min(left, 0.05))
+        self.link.spin(seconds)
 
     def state(self) -> str | None:
         return None if self.session is None else self.session.get("state")
@@ -719,14 +453,10 @@ class Supervisor:
         return code
 
     def start_node(self) -> None:
-        from launch_scripts.launcher import NODE_MODULES
-
-        log = open(self.out / "logs" / f"{self.node_name}.log", "w", encoding="utf-8")  # noqa: SIM115
-        self.log_file = log
-        cmd = [sys.executable, "-m", NODE_MODULES[self.node_name], "--ros-args",
-               "--params-file", str(self.out / "params" / f"{self.node_name}.yaml")]
-        self.proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
-                                     start_new_session=True)
+        self.proc, self.log_file = processes.spawn(
+            processes.NODE_MODULES[self.node_name],
+            processes.params_file_args(self.out / "params" / f"{self.node_name}.yaml"),
+            self.out / "logs" / f"{self.node_name}.log", self.env)
         self.log(f"started {self.node_name} (pid {self.proc.pid}), log "
                  f"{self.out / 'logs' / (self.node_name + '.log')}")
 
@@ -755,7 +485,7 @@ class Supervisor:
                 self.log(f"the run did not start within {self.timeout_s:g} s")
                 code = EXIT_NO_RUN
                 break
-            if self.session_sub.get_publisher_count() == 0:
+            if not self.link.launcher_on_graph():
                 gone_since = gone_since or time.monotonic()
                 if time.monotonic() - gone_since > self.vanish_s:
                     self.log(f"the run's launcher left the graph {self.vanish_s:g} s ago")
@@ -771,7 +501,8 @@ class Supervisor:
         if self.proc is None:
             return 0
         rc = stop_process(self.proc, timeout_s)
-        self.log_file.close()
+        if self.log_file is not None:
+            self.log_file.close()
         return int(rc or 0)
 
     def close(self) -> None:
@@ -781,35 +512,7 @@ class Supervisor:
             {"node": self.node_name, "run_id": self.run_id, **host_info(),
              "params_sha256": self.digest, "events": self.events}, indent=1),
             encoding="utf-8")
-        self.ros.destroy_node()
-        self.rclpy.shutdown(context=self.context)
-
-
-def discovery_from_env(env: Mapping[str, str]) -> Discovery:
-    return resolve_discovery(environ=env)
-
-
-def node_env(d: Discovery) -> dict[str, str]:
-    """The environment of a remote node: the launcher's child environment under ``d``."""
-    from launch_scripts.launcher import child_env
-
-    env = child_env()
-    env.update(d.env())
-    if not d.static_peers:
-        env.pop("ROS_STATIC_PEERS", None)
-    return env
-
-
-def prepare_node_folder(sc: Scenario, node: str, out: Path) -> Path:
-    """The local folder of a remote node: config.yaml, params/<node>.yaml, logs/ (the
-    launcher's own parameter files; the other nodes' are left out)."""
-    from launch_scripts.launcher import write_run_folder
-
-    write_run_folder(sc, out)
-    for path in (out / "params").iterdir():
-        if path.name != f"{node}.yaml":
-            path.unlink()
-    return out
+        self.link.close()
 
 
 def node_main(args: argparse.Namespace) -> int:
@@ -835,11 +538,11 @@ def node_main(args: argparse.Namespace) -> int:
         if out is None:
             stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
             out = Path("runs") / f"{args.run_id or stamp + '-' + sc.name}-{args.node}"
-        prepare_node_folder(sc, args.node, out)
+        processes.prepare_node_folder(sc, args.node, out)
     except (ScenarioError, RuntimeError) as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return EXIT_REFUSED
-    env = node_env(d)
+    env = processes.node_env(d)
     os.environ.update(env)  # the supervisor's own participant, under the same settings
     if not d.static_peers:
         os.environ.pop("ROS_STATIC_PEERS", None)
@@ -852,6 +555,17 @@ def node_main(args: argparse.Namespace) -> int:
             sup.close()
     print(f"{prog}: exit {code}; log {out}", file=sys.stderr)
     return code
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """``attitude-stack run``'s --remote, --remote-timeout and discovery options."""
+    parser.add_argument("--remote", type=lambda s: [n for n in s.split(",") if n], default=[],
+                        metavar="NODE[,NODE...]",
+                        help="nodes started on another host with attitude-stack node (the "
+                             f"command is printed): {', '.join(REMOTE_CAPABLE)}")
+    add_renamed(parser, "--remote-timeout-s", "--remote-timeout", type=float, default=120.0,
+                metavar="S", help="wait this long for the remote nodes on the graph [s]")
+    add_discovery_arguments(parser)
 
 
 def add_override_arguments(parser: argparse.ArgumentParser) -> None:

@@ -24,6 +24,7 @@ from attitude_common.numeric import integral_hint, number_from_text
 from attitude_common.params import NodeConfigError, ParamSpec
 from attitude_ctrl.node_params import CONTROLLER_PARAMS, REFERENCE_PARAMS, controller_params
 from attitude_ctrl.reference import make_trajectory, trajectory_parameter_names
+from launch_scripts.config import ScenarioError, discovery_section
 from sim_plant.node_params import PLANT_PARAMS, plant_params
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -71,10 +72,6 @@ HIL_EMULATOR_CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
 }
 
 
-class ScenarioError(ValueError):
-    """A scenario file has an unknown key or a bad value; the message names the key."""
-
-
 @dataclass
 class Scenario:
     """A resolved scenario: run-level settings and each node's full parameter set."""
@@ -91,7 +88,7 @@ class Scenario:
     plant_kind: str = "sim"
     # hil only: {"bridge": hil_bridge params, "start_emulator": bool, "emulator": faults}
     hil: dict[str, Any] = field(default_factory=dict)
-    # the checked discovery: section (launch_scripts.remote.discovery_section); {}: none
+    # the checked discovery: section (launch_scripts.config.discovery_section); {}: none
     discovery: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
@@ -292,8 +289,6 @@ def from_mapping(raw: Any, path: str | Path = "scenario",
     ref_flat = dict(ref)
     ref_flat.update({f"{ref['trajectory']}.{k}": v for k, v in traj_params.items()})
     sc.nodes = {"reference": ref_flat, "controller": ctrl, "plant": plant, "recorder": rec}
-    from launch_scripts.remote import discovery_section
-
     sc.discovery = discovery_section(raw.get("discovery"))
     sc.plant_kind = raw.get("plant_kind", "sim")
     if sc.plant_kind not in PLANT_KINDS:

@@ -8,7 +8,7 @@
 the recorder, viewer and Foxglove modules) with the node's ROS name, the key of its
 ``--params-file``. ``docs/topics.md``: every ``TopicSpec`` of ``attitude_common.interfaces``
 (in the order of that file) with type and QoS, its publishers and subscribers as the
-launcher expects them on the live graph (``launch_scripts.launcher.expected_graph``) plus
+launcher expects them on the live graph (``launch_scripts.config.expected_graph``) plus
 the endpoints outside that check (``EXTRA_ENDPOINTS`` below), and the ``msg_defs`` message
 definitions. A topic added to ``interfaces.py`` appears on the next run; its endpoints come
 from ``expected_graph`` or, where it is not there, from ``EXTRA_ENDPOINTS``. Takes ~1 s, no
@@ -117,31 +117,36 @@ def parameters_page() -> str:
 
 
 # -- topics -------------------------------------------------------------------------------------
-#: endpoints that expected_graph does not check: topic -> (publishers, subscribers, note)
-EXTRA_ENDPOINTS: dict[str, tuple[str, str, str]] = {
+#: endpoints that expected_graph does not check: topic -> (publishers, subscribers, note,
+#: when)
+EXTRA_ENDPOINTS: dict[str, tuple[str, str, str, str]] = {
     "/stack/start": ("launcher", "every node (start gate)",
-                     "the launcher's one \"go\"; the stamp is the run's epoch (0 in lockstep)"),
+                     "the launcher's one \"go\"; the stamp is the run's epoch (0 in lockstep)",
+                     "every run"),
     "/stack/trigger": ("a test harness, a rig's arm switch", "launcher (`--start-trigger`)",
-                       "the external ready the launcher waits for before its \"go\""),
+                       "the external ready the launcher waits for before its \"go\"",
+                       "every run"),
+    "/stack/session": ("launcher", "`attitude-stack node` (remote_supervisor_NODE)",
+                       "the launcher's announcement of a run with nodes on other hosts, JSON "
+                       "in `data` (`launch_scripts/graph.py` says why JSON; "
+                       "`docs/deployment.md`)", "a run with `--remote`"),
+    "/stack/remote_nodes": ("`attitude-stack node` (remote_supervisor_NODE)", "launcher",
+                            "a remote node's reports (joined, refused, exited), JSON in "
+                            "`data`", "a run with `--remote`"),
 }
 
 #: endpoints with QoS of their own (not the TopicSpec's): what, topic, QoS, where
 OWN_QOS: tuple[tuple[str, str, str, str], ...] = (
     ("launcher (progress line)", "`/controller/status`", "best effort, volatile, depth 1",
-     "`launch_scripts/launcher.py` `GraphWatch`"),
+     "`launch_scripts/graph.py` `GraphWatch`"),
     ("launcher (HIL summary)", "`/hil/link_health`", "reliable, volatile, depth 10",
-     "`launch_scripts/launcher.py` `GraphWatch`"),
+     "`launch_scripts/graph.py` `GraphWatch`"),
     ("viewer (`attitude-view`)", "`/display/<topic>` or the topics themselves",
      "best effort, volatile, keep-last `queue_depth` (1)", "`attitude_view/viewer_node.py`"),
     ("viewer (`attitude-view`)", "`/stack/start`", "reliable, transient local, depth 1",
      "`attitude_view/viewer_node.py`"),
     ("Foxglove endpoint", "the shown topics and `/attitude`, `/reference`",
      "best effort, volatile (the display QoS)", "`attitude_view/foxglove_server.py`"),
-    ("launcher and `attitude-stack node`", "`/stack/session` (std_msgs/String, JSON: the "
-     "run's state)", "reliable, transient local, depth 1", "`launch_scripts/remote.py`"),
-    ("`attitude-stack node` and launcher", "`/stack/remote_nodes` (std_msgs/String, JSON: "
-     "a remote node's reports)", "reliable, transient local, depth 5 (publisher) / 50 "
-     "(subscriber)", "`launch_scripts/remote.py`"),
     ("`attitude-stack topics/echo`", "any topic", "the TopicSpec's for the stack's topics, "
      "else best effort", "`launch_scripts/inspect_stack.py`"),
 )
@@ -156,7 +161,7 @@ def topic_specs() -> list[Any]:
 
 def graphs() -> dict[str, dict[str, tuple[set[str], set[str]]]]:
     """The live graph the launcher waits for, per kind of run (sim/HIL x lockstep/realtime)."""
-    from launch_scripts.launcher import expected_graph
+    from launch_scripts.config import expected_graph
     from launch_scripts.scenario import load
 
     out = {}
@@ -184,7 +189,7 @@ def topics_page() -> str:
            "who publishes and subscribes it. The QoS is the same in both time modes "
            "(`docs/qos.md` says why). Publishers and subscribers are the ROS node names the "
            "launcher waits for on the live graph before it starts a run "
-           "(`launch_scripts.launcher.expected_graph`), for the shipped `paper` (sim) and "
+           "(`launch_scripts.config.expected_graph`), for the shipped `paper` (sim) and "
            "`hil_udp` (HIL) scenarios in each mode; `when` says in which kinds of run they "
            "are there (`recorder` only when the scenario records). `attitude-stack topics` "
            "lists the live graph of a running stack.", "",
@@ -201,10 +206,10 @@ def topics_page() -> str:
                 subs |= g[spec.name][1]
                 when.append(kind)
         if spec.name in EXTRA_ENDPOINTS:
-            p, s, note = EXTRA_ENDPOINTS[spec.name]
+            p, s, note, extra_when = EXTRA_ENDPOINTS[spec.name]
             pubs.add(p)
             subs.add(s)
-            when = ["every run"]
+            when = [extra_when]
             notes.append(f"- `{spec.name}`: {note}.")
         shown_when = "every run" if len(when) == len(kinds) else ", ".join(when) or "—"
         out.append(f"| `{spec.name}` | `{spec.type}` | {_qos(spec)} | {_names(pubs)} | "

@@ -28,7 +28,7 @@ import yaml
 from stack_util import messages, run_stack, stamp_s, vec
 
 from attitude_common import interfaces as itf
-from launch_scripts.launcher import write_run_folder
+from launch_scripts.processes import write_run_folder
 from launch_scripts.scenario import SCENARIO_DIR, load
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.xdist_group("hil")]

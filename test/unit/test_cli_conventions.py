@@ -28,7 +28,7 @@ def tool_parsers() -> dict[str, argparse.ArgumentParser]:
     from attitude_hil.emulator import build_parser as emulator_parser
     from attitude_log.cli import build_parser as log_parser
     from attitude_view import log_view, viewer_node
-    from launch_scripts.launcher import build_parser as stack_parser
+    from launch_scripts.cli import build_parser as stack_parser
 
     out: dict[str, argparse.ArgumentParser] = {}
 
@@ -171,7 +171,7 @@ def test_the_old_users_of_a_code_take_it_from_the_table() -> None:
 def test_optional_values_never_swallow_the_scenario(argv: list[str], scenario: str,
                                                     view: str | None,
                                                     foxglove: int | None) -> None:
-    from launch_scripts.launcher import OPTIONAL_VALUES, build_parser
+    from launch_scripts.cli import OPTIONAL_VALUES, build_parser
 
     args = build_parser().parse_args(cli.optional_values(["run", *argv], OPTIONAL_VALUES))
     assert (args.scenario, args.view, args.foxglove) == (scenario, view, foxglove)

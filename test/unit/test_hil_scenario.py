@@ -9,7 +9,8 @@ import pytest
 import yaml
 
 from attitude_hil.protocol import load_key, write_key
-from launch_scripts.launcher import emulator_args, expected_graph, write_run_folder
+from launch_scripts.config import expected_graph
+from launch_scripts.processes import emulator_args, write_run_folder
 from launch_scripts.scenario import SCENARIO_DIR, ScenarioError, load
 
 

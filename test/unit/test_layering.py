@@ -23,7 +23,8 @@ PURE = ("attitude_common.answers", "attitude_common.domains", "attitude_common.i
         "attitude_common.lockstep", "attitude_common.mrp", "attitude_common.params",
         "attitude_ctrl.controller", "attitude_ctrl.reference", "attitude_ctrl.metrics",
         "sim_plant.dynamics", "sim_plant.plant", "sim_plant.loop", "sim_plant.closed_loop",
-        "attitude_hil.protocol", "attitude_hil.link_clock", "attitude_log.ledger")
+        "attitude_hil.protocol", "attitude_hil.link_clock", "attitude_log.ledger",
+        "launch_scripts.config")
 ROS_PACKAGES = ("rclpy", "msg_defs", "std_msgs", "rosgraph_msgs", "builtin_interfaces",
                 "geometry_msgs")
 
@@ -103,11 +104,9 @@ def test_the_pure_cores_never_reach_ros() -> None:
 
 
 #: the circles that stand today (strongly connected groups of modules), each to be taken
-#: apart (#25: the launch layer in pieces; the campaign engine, #22); the test fails on any
-#: other, and on one of these that is gone or changed (then change it here)
+#: apart (the campaign engine, #22); the test fails on any other, and on one of these that
+#: is gone or changed (then change it here)
 KNOWN_CIRCLES = {
-    frozenset({"launch_scripts.launcher", "launch_scripts.scenario", "launch_scripts.remote",
-               "launch_scripts.inspect_stack"}),
     frozenset({"attitude_campaign.batch", "attitude_campaign.trial"}),
 }
 

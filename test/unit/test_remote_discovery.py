@@ -1,4 +1,5 @@
-"""Discovery settings and the remote-node checks of launch_scripts.remote (no ROS; ~1 s).
+"""Discovery settings and the remote-node checks (launch_scripts.config) and the ``node``
+command of launch_scripts.remote (no ROS; ~1 s).
 
 The DDS behaviour behind the rules (what Fast DDS does with each setting across two hosts)
 is exercised by test/ros/test_multi_host.py."""
@@ -10,17 +11,17 @@ from pathlib import Path
 
 import pytest
 
-from launch_scripts import remote
+from launch_scripts import config, remote
 from launch_scripts.scenario import ScenarioError, load
 
 
 def test_precedence_command_line_scenario_environment_default() -> None:
     env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "subnet", "ROS_STATIC_PEERS": "10.0.0.9",
            "ROS_DOMAIN_ID": "17"}
-    d = remote.resolve_discovery({"static_peers": ("10.0.0.2",)}, {"domain_id": 5}, env)
+    d = config.resolve_discovery({"static_peers": ("10.0.0.2",)}, {"domain_id": 5}, env)
     assert (d.range, d.static_peers, d.domain_id) == ("SUBNET", ("10.0.0.2",), 5)
     assert d.source == "range: environment, static_peers: command line, domain_id: scenario"
-    default = remote.resolve_discovery(environ={})
+    default = config.resolve_discovery(environ={})
     assert (default.range, default.static_peers, default.domain_id) == ("LOCALHOST", (), 0)
     assert default.env() == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
                              "ROS_DOMAIN_ID": "0", "ROS_STATIC_PEERS": ""}
@@ -38,15 +39,15 @@ def test_precedence_command_line_scenario_environment_default() -> None:
 ])
 def test_bad_discovery_section_names_the_key(section: dict, key: str) -> None:
     with pytest.raises(ScenarioError, match=rf"^{key}: "):
-        remote.discovery_section(section)
+        config.discovery_section(section)
 
 
 def test_bad_environment_names_the_variable() -> None:
     with pytest.raises(ScenarioError, match=r"^ROS_DOMAIN_ID: 'x'"):
-        remote.resolve_discovery(environ={"ROS_DOMAIN_ID": "x"})
+        config.resolve_discovery(environ={"ROS_DOMAIN_ID": "x"})
     with pytest.raises(ScenarioError, match=r"^environment ROS_\*\.range"):
-        remote.resolve_discovery(environ={"ROS_AUTOMATIC_DISCOVERY_RANGE": "EVERYWHERE"})
-    peers = remote.resolve_discovery(environ={"ROS_STATIC_PEERS": "10.0.0.1;host-b.lan;"})
+        config.resolve_discovery(environ={"ROS_AUTOMATIC_DISCOVERY_RANGE": "EVERYWHERE"})
+    peers = config.resolve_discovery(environ={"ROS_STATIC_PEERS": "10.0.0.1;host-b.lan;"})
     assert peers.static_peers == ("10.0.0.1", "host-b.lan")
 
 
@@ -65,10 +66,10 @@ def test_scenario_discovery_section(tmp_path: Path) -> None:
 def test_remote_nodes_and_the_printed_command() -> None:
     sc = load("paper", {"duration_s": 2.0})
     with pytest.raises(ScenarioError, match=r"^--remote: 'plant' cannot run on another host"):
-        remote.check_remote_nodes(sc, ["controller", "plant"])
-    assert remote.check_remote_nodes(sc, ["controller", "reference", "controller"]) == [
+        config.check_remote_nodes(sc, ["controller", "plant"])
+    assert config.check_remote_nodes(sc, ["controller", "reference", "controller"]) == [
         "controller", "reference"]
-    d = remote.Discovery(range="LOCALHOST", static_peers=("127.0.0.1",), domain_id=9)
+    d = config.Discovery(range="LOCALHOST", static_peers=("127.0.0.1",), domain_id=9)
     cmd = shlex.split(remote.node_command("controller", sc, "paper", {"duration_s": 2.0},
                                           "run-7", d))
     assert cmd == ["attitude-stack", "node", "controller", "paper", "--run-id", "run-7",
@@ -78,8 +79,8 @@ def test_remote_nodes_and_the_printed_command() -> None:
 
 def test_params_digest_tells_resolved_parameters_apart() -> None:
     a, b = load("paper", {"duration_s": 2.0}), load("paper", {"duration_s": 3.0})
-    assert remote.params_digest(a, "controller") == remote.params_digest(b, "controller")
-    assert remote.params_digest(a, "reference") != remote.params_digest(b, "reference")
+    assert config.params_digest(a, "controller") == config.params_digest(b, "controller")
+    assert config.params_digest(a, "reference") != config.params_digest(b, "reference")
 
 
 def test_node_refuses_a_bad_scenario_before_any_process(tmp_path: Path,

@@ -1,4 +1,4 @@
-"""Where the launcher's live view reads (launch_scripts.launcher.ViewOptions.params): the
+"""Where the launcher's live view reads (launch_scripts.config.ViewOptions.params): the
 recorder's display feed when the run records, the loop's topics otherwise, or what
 --view-source says; a feed asked of a run that does not record is refused, naming the flag.
 No ROS: the launcher's parameter files only."""
@@ -9,7 +9,7 @@ import dataclasses
 
 import pytest
 
-from launch_scripts.launcher import LaunchError, ViewOptions
+from launch_scripts.config import LaunchError, ViewOptions
 from launch_scripts.scenario import load
 
 
