@@ -574,13 +574,9 @@ def run_batch(specs: Sequence[TrialSpec], controller: str, *,
               options: Mapping[str, Any] | None = None, record: bool = False,
               stats: dict[str, Any] | None = None) -> list[TrialResult]:
     """The compiled core engine (``attitude_campaign.batch.run_batch``, which see): one
-    compiled call per trial; a hosted law (``options["law"]``) through
-    ``attitude_campaign.engine_hosted.run_hosted`` (compiled for a KernelLaw, else the scalar
-    loop)."""
-    if is_hosted(controller, options):
-        from attitude_campaign.engine_hosted import run_hosted
-
-        return run_hosted(specs, controller, options=options, record=record, stats=stats)
+    compiled call per trial. Hosted laws (``is_hosted``) fly on
+    ``attitude_campaign.engine_hosted.run_hosted`` (the campaign runner's core engine picks
+    it)."""
     from attitude_campaign.batch import run_batch as _run_batch
 
     return _run_batch(specs, controller, options=options, record=record, stats=stats)

@@ -55,7 +55,8 @@ def test_shipped_campaign_loads_and_round_trips() -> None:
     camp = campaign.load("paper_dispersed")
     assert camp.name == "paper_dispersed" and camp.trials == 1000
     assert set(camp.controllers) == {"paper", "known_inertia", "nominal_inertia",
-                                     "mrp_feedback"}
+                                     "mrp_feedback", "filtered_pd"}
+    assert camp.controllers["filtered_pd"] == {"Kp": 200.0, "Kd": 220.0, "cutoff_rad_s": 20.0}
     # nominal_inertia holds θ̂ at the base scenario's inertia (the paper's J), filled in
     assert camp.controllers["nominal_inertia"]["inertia_B"] == [
         20.0, 1.2, 0.9, 1.2, 17.0, 1.4, 0.9, 1.4, 15.0]

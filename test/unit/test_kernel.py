@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -64,15 +65,42 @@ def test_an_unwritable_cache_stops_with_a_reason(tmp_path: Path,
 
 def test_cache_directory_follows_the_kernel_sources(tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("ATTITUDE_KERNEL_CACHE", str(tmp_path))
+    """The cache is named after the sources of the entry point and of the kernels it
+    reaches: an edit of one of them starts a new cache; a kernel it does not call (another
+    module a process happens to import, such as a user's law) does not."""
+    import importlib.util
+
+    monkeypatch.setenv("ATTITUDE_KERNEL_CACHE", str(tmp_path / "cache"))
     a = kmod.cache_dir(engine_kernel.fly_trial)
-    assert a.parent == tmp_path and a == kmod.cache_dir(engine_kernel.fly_trial)
-    # one more kernel source file (this one) is part of the hash
-    kmod._KERNELS.append(_not_compilable)
+    assert a.parent == tmp_path / "cache" and a == kmod.cache_dir(engine_kernel.fly_trial)
+    files = {Path(f).name for f in kmod._source_files(engine_kernel.fly_trial)}
+    assert {"engine_kernel.py", "law_kernels.py", "plant_kernel.py", "_vec3.py",
+            "kernel.py"} <= files and "test_kernel.py" not in files
+    kmod._KERNELS.append(_not_compilable)  # recorded, but not reached by fly_trial
     try:
-        assert kmod.cache_dir(engine_kernel.fly_trial) != a
+        assert kmod.cache_dir(engine_kernel.fly_trial) == a
     finally:
         kmod._KERNELS.remove(_not_compilable)
+    # an entry point and its kernel in files of their own: edit the kernel's file
+    (tmp_path / "kmod_a.py").write_text(
+        "from attitude_common.kernel import kernel\n\n\n@kernel\ndef f(x):\n"
+        "    return x + 1.0\n", encoding="utf-8")
+    (tmp_path / "kmod_b.py").write_text(
+        "from kmod_a import f\n\n\ndef entry(x):\n    return f(x)\n", encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    spec = importlib.util.spec_from_file_location("kmod_b", tmp_path / "kmod_b.py")
+    assert spec is not None and spec.loader is not None
+    mod_b = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod_b)
+    try:
+        before = kmod.cache_dir(mod_b.entry)
+        assert str(tmp_path / "kmod_a.py") in kmod._source_files(mod_b.entry)
+        with open(tmp_path / "kmod_a.py", "a", encoding="utf-8") as f:
+            f.write("# an edit\n")
+        assert kmod.cache_dir(mod_b.entry) != before
+    finally:
+        kmod._KERNELS.remove(sys.modules["kmod_a"].f)
+        sys.modules.pop("kmod_a", None)
 
 
 def test_compiled_paper_step_equals_the_python_one() -> None:

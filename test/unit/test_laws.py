@@ -275,7 +275,7 @@ def test_the_compiled_engine_flies_a_kernel_law_as_the_scalar_loop(law_file: Pat
     options = campaign.engine_options(name, {} if name == "filtered_pd" else
                                       {"law": f"{law_file}:Grows"})
     stats: dict = {}
-    compiled = trial.run_batch(specs, name, options=options, record=True, stats=stats)
+    compiled = run_hosted(specs, name, options=options, record=True, stats=stats)
     assert stats["engine"] == "compiled" and stats["compiled"] == 4
     for c in compiled:
         s = trial.run_scalar(specs[c.index], name, options=options, record=True)
@@ -302,7 +302,7 @@ def test_a_plain_law_flies_on_the_plain_engine(law_file: Path) -> None:
 
 def test_a_law_that_cannot_compile_fails_its_trials_saying_why(law_file: Path) -> None:
     _camp, specs = _specs(2, 1.0)
-    res = trial.run_batch(specs, "broken", options={"law": f"{law_file}:Broken"})
+    res = run_hosted(specs, "broken", options={"law": f"{law_file}:Broken"})
     assert [r.status for r in res] == ["failed", "failed"]
     assert "KernelError: law Broken: its kernels cannot be compiled" in str(res[0].error)
     with pytest.raises(Exception, match="cannot be compiled"):
@@ -337,7 +337,7 @@ class Raises(ControlLaw):
         raise ZeroDivisionError("my bug")
 ''', encoding="utf-8")
     _camp, specs = _specs(1, 1.0)
-    (res,) = trial.run_batch(specs, "r", options={"law": f"{path}:Raises"})
+    (res,) = run_hosted(specs, "r", options={"law": f"{path}:Raises"})
     assert res.status == "failed" and "ZeroDivisionError: my bug" in str(res.error)
 
 
