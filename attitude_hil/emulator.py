@@ -62,37 +62,11 @@ from attitude_hil.protocol import (
     unpack_torque,
 )
 from sim_plant.loop import LoopExecutive, LoopParams
-from sim_plant.plant import DisturbanceParams, PlantParams, RigidBodyPlant
+from sim_plant.node_params import plant_params_of
+from sim_plant.plant import RigidBodyPlant
 
 EXIT_BAD_ARGUMENT = Exit.USAGE
 EXIT_LINK = Exit.LINK_FAILED
-PLANT_KEYS = ("J_B", "sigma0", "omega0", "substeps", "integrator", "torque_limit_N_m",
-              "disturbance_constant_N_m", "disturbance_sin_amplitude_N_m",
-              "disturbance_sin_freq_rad_s", "noise_std", "noise_seed", "shadow_switch_norm")
-
-
-def plant_params_from(values: dict[str, Any]) -> PlantParams:
-    """PlantParams from plant_node-style keys (the scenario's plant section); ValueError if bad."""
-    unknown = set(values) - set(PLANT_KEYS)
-    if unknown:
-        raise ValueError(f"unknown plant keys {sorted(unknown)} (known: {', '.join(PLANT_KEYS)})")
-    v = values
-    dist = DisturbanceParams(
-        constant_N_m=tuple(v.get("disturbance_constant_N_m", (0.0, 0.0, 0.0))),
-        sin_amplitude_N_m=tuple(v.get("disturbance_sin_amplitude_N_m", (0.0, 0.0, 0.0))),
-        sin_freq_rad_s=float(v.get("disturbance_sin_freq_rad_s", 0.0)))
-    kw: dict[str, Any] = {"disturbance": dist}
-    for key in ("J_B", "substeps", "integrator", "noise_std", "noise_seed"):
-        if key in v:
-            kw[key] = v[key]
-    for key in ("sigma0", "omega0"):
-        if key in v:
-            kw[key] = tuple(v[key])
-    kw["torque_limit_N_m"] = v.get("torque_limit_N_m") or None
-    kw["shadow_switch_norm"] = v.get("shadow_switch_norm") or None
-    return PlantParams(**kw)
-
-
 @dataclass
 class Faults:
     """Wire faults; probabilities in [0, 1], times in seconds."""
@@ -485,7 +459,7 @@ def _main(argv: list[str] | None, stop: StopEvent, emus: list[Emulator]) -> int:
         values = dict(raw or {})
         if a.mrp_set == "short":
             values["shadow_switch_norm"] = 1.0  # switch whenever |sigma| > 1: the short set
-        plant = RigidBodyPlant(plant_params_from(values))
+        plant = RigidBodyPlant(plant_params_of(values))
     except (OSError, ValueError, TypeError, yaml.YAMLError) as exc:
         print(f"hw-emulator: --plant-yaml: {exc}", file=sys.stderr)
         return EXIT_BAD_ARGUMENT

@@ -151,11 +151,9 @@ def prepare_hil(sc: Scenario, out: Path) -> None:
 def emulator_args(sc: Scenario, run_dir: Path) -> list[str]:
     """hw_emulator's command-line arguments for this run."""
     b, f = sc.hil["bridge"], sc.hil["emulator"]
-    plant = sc.nodes["plant"]
-    from attitude_hil.emulator import PLANT_KEYS
-
+    plant = sc.nodes["plant"]  # the emulator reads the plant section as plant_node does
     (run_dir / "params" / "hw_emulator_plant.yaml").write_text(
-        yaml.safe_dump({k: plant[k] for k in PLANT_KEYS}, sort_keys=False), encoding="utf-8")
+        yaml.safe_dump(dict(plant), sort_keys=False), encoding="utf-8")
     args = ["--key-file", b["key_file"], "--rate-hz", str(sc.rate_hz),
             "--plant-yaml", str(run_dir / "params" / "hw_emulator_plant.yaml"),
             "--torque-timeout-s", str(plant["torque_timeout_s"]),

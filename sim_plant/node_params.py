@@ -7,7 +7,7 @@ the core's frozen parameters (``plant_params``) without starting ROS.
 
 from __future__ import annotations
 
-from attitude_common.params import SCHED_PRIORITY, NodeConfigError, ParamSpec
+from attitude_common.params import SCHED_PRIORITY, NodeConfigError, ParamSpec, check_values
 from sim_plant.dynamics import PAPER_INERTIA_B
 from sim_plant.plant import DisturbanceParams, PlantParams
 
@@ -86,3 +86,11 @@ def plant_params(v: dict) -> PlantParams:
             shadow_switch_norm=v["shadow_switch_norm"] or None)
     except ValueError as exc:
         raise NodeConfigError(str(exc)) from None
+
+
+def plant_params_of(given: dict | None, section: str = "plant") -> PlantParams:
+    """The core's frozen parameters from a plant section (plant_node parameter names; the
+    rest default): the one reading of a plant section for the plant node's scenario and for
+    ``hw-emulator --plant-yaml``. NodeConfigError naming ``section.key`` for an unknown key
+    or a bad value."""
+    return plant_params(check_values(PLANT_PARAMS, given or {}, section))

@@ -17,8 +17,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from attitude_hil import protocol as hp
-from attitude_hil.emulator import Emulator, Faults, main, plant_params_from
+from attitude_hil.emulator import Emulator, Faults, main
 from attitude_hil.link import Link, PtyLink, SerialLink, UdpLink
+from sim_plant.node_params import plant_params_of as plant_params_from
 from sim_plant.plant import RigidBodyPlant
 
 KEY = os.urandom(32)
@@ -110,7 +111,7 @@ def test_emulator_bad_key_or_plant_exit_2(tmp_path: Path) -> None:
     bad = tmp_path / "plant.yaml"
     bad.write_text("J_B: [1, 2, 3]\n")
     assert main(["--key-file", str(key), "--plant-yaml", str(bad)]) == 2
-    with pytest.raises(ValueError, match="unknown plant keys"):
+    with pytest.raises(ValueError, match=r"plant\.inertia: unknown parameter"):
         plant_params_from({"inertia": 1})
 
 
