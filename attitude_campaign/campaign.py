@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import copy
 import math
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -162,7 +161,8 @@ def from_mapping(raw: Mapping[str, Any], source: str = "", check: bool = True) -
     for key, value in overrides.items():
         _set_key(base, str(key), value, "overrides")
     base["mode"] = "lockstep"  # a trial is virtual time, whatever the base says
-    sc = check_scenario(base, "scenario") if check else None
+    sc = check_scenario(base, "scenario", Path(source).parent if source else None) \
+        if check else None
     trials = _check_trials(raw.get("trials", 100), "trials")
     seed = raw.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -323,16 +323,15 @@ def _set_key(raw: dict[str, Any], key: str, value: Any, where: str) -> None:
         f"{where}.{key}: {p} is not a mapping in the scenario"))
 
 
-def check_scenario(raw: Mapping[str, Any], where: str) -> scenario_mod.Scenario:
-    """``scenario.load`` of a raw mapping (through a temporary file, as the launcher reads
-    it); CampaignError naming ``where`` and the key."""
-    with tempfile.TemporaryDirectory(prefix="campaign-check-") as tmp:
-        path = Path(tmp) / "scenario.yaml"
-        path.write_text(yaml.safe_dump(dict(raw), sort_keys=False), encoding="utf-8")
-        try:
-            return scenario_mod.load(path)
-        except scenario_mod.ScenarioError as exc:
-            raise CampaignError(f"{where}: {exc}") from None
+def check_scenario(raw: Mapping[str, Any], where: str,
+                   folder: Path | None = None) -> scenario_mod.Scenario:
+    """The scenario loader's checks on a raw mapping (``scenario.from_mapping``, what
+    ``load`` runs on a file's mapping; relative paths in it from ``folder``, the campaign
+    file's); CampaignError naming ``where`` and the key."""
+    try:
+        return scenario_mod.from_mapping(dict(raw), (folder or Path(".")) / "scenario.yaml")
+    except scenario_mod.ScenarioError as exc:
+        raise CampaignError(f"{where}: {exc}") from None
 
 
 def check_dispersion_key(sc: scenario_mod.Scenario, key: str) -> None:
