@@ -348,7 +348,7 @@ def check_dispersion_key(sc: scenario_mod.Scenario, key: str) -> None:
     if section not in NODE_SECTIONS:
         raise CampaignError(f"{where}: unknown scenario key ({section!r} is not one of "
                             f"{', '.join(NODE_SECTIONS)})")
-    params = sc.nodes[section]
+    params = sc.params_for(section)
     if section == "reference" and parts[1] == "params" and len(parts) == 3:
         from attitude_ctrl.reference import trajectory_parameter_names
 

@@ -264,7 +264,7 @@ def check_remote_nodes(sc: Scenario, remote: Sequence[str]) -> list[str]:
 
 def params_digest(sc: Scenario, node: str) -> str:
     """sha256 of a node's resolved parameters (what its parameter file holds)."""
-    text = yaml.safe_dump(sc.nodes[node], sort_keys=True)
+    text = yaml.safe_dump(sc.params_for(node), sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -291,7 +291,7 @@ def expected_graph(sc: Scenario) -> dict[str, tuple[set[str], set[str]]]:
     }
     if sc.plant_kind == "hil":
         g[itf.LINK_HEALTH.name] = ({"hil_bridge"}, rec)
-    elif sc.nodes["plant"]["publish_truth"]:
+    elif sc.params_for("plant")["publish_truth"]:
         g[itf.PLANT_TRUTH.name] = ({"plant"}, rec)
     if sc.mode == "lockstep":
         g[itf.CLOCK.name] = ({plant}, {"reference"} | rec)
@@ -386,7 +386,7 @@ class ViewOptions:
                                   code=Exit.USAGE)
             p["source"] = self.source or ("recorder" if sc.record else "stack")
             if sc.plant_kind != "hil":   # a simulated plant: theta_hat's true values
-                p["J_B"] = [float(x) for x in sc.nodes["plant"]["J_B"]]
+                p["J_B"] = [float(x) for x in sc.params_for("plant")["J_B"]]
             out["viewer"] = p
         if self.foxglove_port is not None:
             out["foxglove"] = {"host": self.host, "port": self.foxglove_port}

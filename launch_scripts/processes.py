@@ -139,7 +139,7 @@ def prepare_hil(sc: Scenario, out: Path) -> None:
             bridge["key_file"] = str((out / "hil.key").resolve())
         if bridge["transport"] == "serial":
             bridge["serial_device"] = str((out / "hil_pty").resolve())
-    plant = sc.nodes["plant"]
+    plant = sc.params_for("plant")
     bridge.update(time_mode=sc.mode, duration_s=float(sc.duration_s),
                   rate_hz=float(sc.rate_hz), start_mode="signal",
                   clock_period_s=float(plant["clock_period_s"]),
@@ -151,7 +151,7 @@ def prepare_hil(sc: Scenario, out: Path) -> None:
 def emulator_args(sc: Scenario, run_dir: Path) -> list[str]:
     """hw_emulator's command-line arguments for this run."""
     b, f = sc.hil["bridge"], sc.hil["emulator"]
-    plant = sc.nodes["plant"]  # the emulator reads the plant section as plant_node does
+    plant = sc.params_for("plant")  # the emulator reads the plant section as plant_node does
     (run_dir / "params" / "hw_emulator_plant.yaml").write_text(
         yaml.safe_dump(dict(plant), sort_keys=False), encoding="utf-8")
     args = ["--key-file", b["key_file"], "--rate-hz", str(sc.rate_hz),
@@ -203,7 +203,7 @@ def output_folder(out: Path | None, parent: str, name: str, error: type[Exceptio
 
 def _launch_params(sc: Scenario, node: str, out: Path) -> dict[str, Any]:
     """A node's parameter file's values: the scenario's, and those the launcher sets."""
-    params = dict(sc.nodes[node])
+    params = sc.params_for(node)
     if node == "recorder":
         params["output_dir"] = str((out / "bag").resolve())
         params["writers"] = "run"   # the run's own writers only (/stack/run_writers)

@@ -92,6 +92,14 @@ class Scenario:
     # the checked discovery: section (launch_scripts.config.discovery_section); {}: none
     discovery: dict[str, Any] = field(default_factory=dict)
 
+    def params_for(self, node: str) -> dict[str, Any]:
+        """The full parameter set of ``node`` (``reference``, ``controller``, ``plant``,
+        ``recorder``) as the node declares it: what its params file holds. A copy."""
+        if node not in self.nodes:
+            raise ScenarioError(f"{node}: not a node of this scenario (its nodes: "
+                                f"{', '.join(self.nodes)})")
+        return dict(self.nodes[node])
+
     def as_dict(self) -> dict[str, Any]:
         """The resolved config, as written to the run folder's config.yaml."""
         return {"name": self.name, "description": self.description, "mode": self.mode,
