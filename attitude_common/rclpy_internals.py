@@ -46,7 +46,10 @@ def parameter_overrides(node: Node) -> dict[str, Any]:
 # Jazzy (RMW_GID_STORAGE_SIZE 16).
 import ctypes  # noqa: E402
 import sys  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
+
+from rclpy.executors import ExternalShutdownException  # noqa: E402
 
 GID_SIZE = 16
 _RCL_RET_OK = 0
@@ -153,3 +156,89 @@ class GidTaker:
 
     def __del__(self) -> None:
         self.close()
+
+
+class LeanSpinner:
+    """Wait on a node's subscriptions and run their callbacks, with little Python per turn.
+
+    rclpy's executors rebuild the wait set, enter a context manager per entity and go
+    through generators on every turn: measured here at ~0.25 ms of Python per turn, more
+    than the DDS round trip itself, and on the lockstep critical path twice per sample.
+    This spinner keeps one wait set over a fixed list of subscriptions and the node's
+    services (its parameter services: ``ros2 param`` is answered between two samples; no
+    timers or guard conditions, the lockstep nodes have none) and drains each ready queue.
+    The subscriptions must outlive the spinner. A shutdown (SIGINT, SIGTERM) is seen at the
+    next turn, so keep timeouts short.
+    """
+
+    def __init__(self, node: Node, subscriptions: Sequence[Any] | None = None,
+                 events: bool = False, gids: Sequence[Any] = ()) -> None:
+        """``events``: also wait on the subscriptions' QoS event handlers (message lost,
+        incompatible QoS) and run their callbacks. ``gids``: raw subscriptions (of
+        ``subscriptions``) whose message info also carries the writer's ``publisher_gid``
+        (``rclpy_internals.GidTaker``; their callbacks take (bytes, info))."""
+        self.context = node.context
+        self.subs = list(node.subscriptions if subscriptions is None else subscriptions)
+        self.events = [h for s in self.subs for h in s.event_handlers] if events else []
+        self.services = list(node.services)
+        self._wait_set = wait_set(len(self.subs), len(self.events), self.context,
+                                  len(self.services))
+        self._with_info = [takes_message_info(s) for s in self.subs]
+        self._gid_takers = {id(s): GidTaker(s) for s in gids}
+
+    def spin_once(self, timeout_s: float) -> int:
+        """Wait up to ``timeout_s`` [s]; run every callback that is ready; return how many.
+
+        Raises ExternalShutdownException once the context is shut down."""
+        ws = self._wait_set
+        ws.clear_entities()
+        for sub in self.subs:
+            ws.add_subscription(sub.handle)
+        for handler in self.events:
+            handler.add_to_wait_set(ws)
+        for srv in self.services:
+            ws.add_service(srv.handle)
+        ws.wait(int(timeout_s * 1e9))
+        if not self.context.ok():
+            raise ExternalShutdownException()
+        if self.services:
+            self._serve(ws.get_ready_entities("service"))
+        ready = ws.get_ready_entities("subscription")
+        n = 0
+        for handler in self.events:
+            if handler.is_ready(ws) and (data := handler.take_data()) is not None:
+                handler.callback(data)
+        for sub, with_info in zip(self.subs, self._with_info, strict=True):
+            if sub.handle.pointer in ready:
+                while (taken := self._take(sub)) is not None:
+                    if with_info:
+                        sub.callback(taken[0], taken[1])
+                    else:
+                        sub.callback(taken[0])
+                    n += 1
+        return n
+
+    def _serve(self, ready: Any) -> None:
+        """Answer each ready service request (rclpy's executor does the same per request)."""
+        for srv in self.services:
+            if srv.handle.pointer in ready:
+                srv_type: Any = srv.srv_type  # a generated service class: Request, Response
+                taken = srv.handle.service_take_request(srv_type.Request)
+                if taken is not None and taken[1] is not None:
+                    srv.send_response(srv.callback(taken[0], srv_type.Response()), taken[1])
+
+    def _take(self, sub: Any) -> Any:
+        """One message or None; a shutdown (a signal) racing the take ends the spin."""
+        try:
+            taker = self._gid_takers.get(id(sub))
+            return sub.handle.take_message(sub.msg_type, sub.raw) if taker is None \
+                else taker.take()
+        except RuntimeError:
+            if not self.context.ok():
+                raise ExternalShutdownException() from None
+            raise
+
+    def spin(self) -> None:
+        """Run until shutdown."""
+        while True:
+            self.spin_once(0.1)

@@ -145,8 +145,9 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
     import rclpy
     from rclpy.node import Node
 
-    context = rclpy.Context()
-    rclpy.init(context=context)
+    from attitude_common.ros_util import private_context
+
+    context = private_context(signals=True)  # as before: rclpy's own handlers end a play
     node = Node("attitude_log_play", context=context)
     counts: dict[str, int] = {}
     loops = 0

@@ -159,10 +159,9 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
     import rclpy
     from rclpy.node import Node
 
-    from attitude_common.ros_util import qos_profile
+    from attitude_common.ros_util import private_context, qos_profile
 
-    context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+    context = private_context()
     node = Node("attitude_log_resim", context=context)
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
     executor.add_node(node)

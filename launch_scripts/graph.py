@@ -55,12 +55,11 @@ class GraphWatch:
         from rclpy.node import Node
         from std_msgs.msg import Header
 
-        from attitude_common.ros_util import qos_profile
+        from attitude_common.ros_util import private_context, qos_profile
         from msg_defs.msg import ControllerState
 
         self.rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+        self.context = private_context()
         self.node = Node("launcher", context=self.context)
         self.start_pub = self.node.create_publisher(Header, itf.START.name, qos_profile(itf.START))
         # Progress only needs a recent state: the low-rate /controller/status copy (a
@@ -269,11 +268,10 @@ class RemoteNodeEndpoint:
         from rclpy.node import Node
         from std_msgs.msg import String
 
-        from attitude_common.ros_util import qos_profile
+        from attitude_common.ros_util import private_context, qos_profile
 
         self.rclpy, self.String = rclpy, String
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+        self.context = private_context()
         self.ros = Node(f"remote_supervisor_{node_name}", context=self.context)
 
         def heard(msg: Any) -> None:

@@ -57,8 +57,9 @@ def graph_node(settle_s: float) -> Iterator[Any]:
     import rclpy
     from rclpy.node import Node
 
-    context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+    from attitude_common.ros_util import private_context
+
+    context = private_context()
     node = Node("attitude_stack_inspect", context=context)
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
     executor.add_node(node)

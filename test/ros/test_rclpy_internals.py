@@ -83,7 +83,8 @@ def test_no_other_module_touches_rclpy_internals() -> None:
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[2]
-    private = ("implementation_singleton", "_rclpy.", "._callback_type", "._parameter_overrides")
+    private = ("implementation_singleton", "_rclpy.", "._callback_type", "._parameter_overrides",
+               ".handle.", ".handle)")  # C handles of subscriptions and services
     offenders = []
     for pkg in ("attitude_ctrl", "sim_plant", "launch_scripts", "bench", "attitude_log",
                 "attitude_hil", "attitude_view", "attitude_campaign", "attitude_common"):
@@ -92,6 +93,9 @@ def test_no_other_module_touches_rclpy_internals() -> None:
                 continue
             text = f.read_text(encoding="utf-8")
             offenders += [f"{f.relative_to(root)}: {p}" for p in private if p in text]
+            # the product initializes rclpy in one place (the benches measure plain rclpy)
+            if "rclpy.init(" in text and f.name != "ros_util.py" and pkg != "bench":
+                offenders.append(f"{f.relative_to(root)}: rclpy.init (use ros_util)")
     assert not offenders, offenders
 
 
