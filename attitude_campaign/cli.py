@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from attitude_campaign.campaign import CampaignError
-from attitude_common.cli import Exit, conventions
+from attitude_common.cli import Exit, as_flags, conventions
 
 PROG = "attitude-campaign"
 
@@ -270,6 +270,11 @@ def parser() -> argparse.ArgumentParser:
     return conventions(p)
 
 
+#: the library's parameter names in errors -> this command's flags (attitude_common.cli.as_flags)
+FLAGS = {"engine": "--engine", "workers": "--workers", "scheduler": "--scheduler",
+         "security": "--tls-ca/--tls-cert/--tls-key"}
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     from attitude_campaign.runner import RunnerError
@@ -277,10 +282,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except (CampaignError, ValueError) as exc:   # the file or the command line: usage
-        print(f"{PROG}: {exc}", file=sys.stderr)
+        print(f"{PROG}: {as_flags(exc, FLAGS)}", file=sys.stderr)
         return Exit.USAGE
     except RunnerError as exc:   # RunnerUsageError: contradictory cluster options
-        print(f"{PROG}: {exc}", file=sys.stderr)
+        print(f"{PROG}: {as_flags(exc, FLAGS)}", file=sys.stderr)
         return int(getattr(exc, "exit_code", Exit.FAILED))
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)

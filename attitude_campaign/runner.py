@@ -134,7 +134,7 @@ def make_engine(name: str, options: Mapping[str, Any] | None, folder: Path | Non
         if folder is None:
             raise RunnerError("engine stack: needs the campaign folder for its logs")
         return stack_engine(folder / "logs", options)
-    raise RunnerError(f"--engine: {name!r} is not one of {', '.join(ENGINES)}")
+    raise RunnerError(f"engine: {name!r} is not one of {', '.join(ENGINES)}")
 
 
 def record_of(result: Any, spec: Any, seed: int, wall_s: float, worker: str) -> dict[str, Any]:
@@ -326,20 +326,20 @@ def batches(keys: Sequence[mf.Key], size: int) -> Iterator[tuple[str, list[int]]
 def check_cluster_args(workers: int | None, scheduler: str | None, security: Any) -> None:
     """RunnerError for cluster arguments that cannot work (before any folder is made)."""
     if workers is not None and workers < 1:
-        raise RunnerError(f"--workers: expected >= 1, got {workers}")
+        raise RunnerError(f"workers: expected >= 1, got {workers}")
     if scheduler is not None:
         if workers is not None:
-            raise RunnerUsageError("--workers: only for the embedded cluster, not with "
+            raise RunnerUsageError("workers: only for the embedded cluster, not with "
                                    "--scheduler")
         if not scheduler.startswith(("tcp://", "tls://")):
-            raise RunnerUsageError(f"--scheduler: expected tcp://HOST:PORT or tls://HOST:PORT, "
+            raise RunnerUsageError(f"scheduler: expected tcp://HOST:PORT or tls://HOST:PORT, "
                                    f"got {scheduler!r}")
         if scheduler.startswith("tls://") and security is None:
-            raise RunnerUsageError("--scheduler tls://...: needs --tls-ca, --tls-cert and "
-                                   "--tls-key")
+            raise RunnerUsageError("scheduler: a tls:// address needs the TLS files "
+                                   "(security: CA, certificate and key)")
         if scheduler.startswith("tcp://") and security is not None:
-            raise RunnerUsageError("--tls-ca/--tls-cert/--tls-key: the scheduler address must "
-                                   "be tls://")
+            raise RunnerUsageError("security: TLS files given, but the scheduler address is "
+                                   "tcp://; it must be tls://")
 
 
 @contextmanager
@@ -356,7 +356,7 @@ def cluster_client(workers: int | None, scheduler: str | None,
         try:
             client = Client(scheduler, security=security, timeout=30)
         except (OSError, TimeoutError) as exc:
-            raise RunnerError(f"--scheduler: cannot reach {scheduler} ({exc})") from None
+            raise RunnerError(f"scheduler: cannot reach {scheduler} ({exc})") from None
         with client:
             n = len(client.scheduler_info()["workers"])
             if n == 0:
@@ -535,7 +535,7 @@ def run_campaign(camp: Campaign, out: Path | None = None, engine: str = "core",
                  **kwargs: Any) -> RunSummary:
     """A new campaign folder (campaign.yaml), every trial of every controller, the CSV."""
     if engine not in ENGINES:
-        raise RunnerError(f"--engine: {engine!r} is not one of {', '.join(ENGINES)}")
+        raise RunnerError(f"engine: {engine!r} is not one of {', '.join(ENGINES)}")
     if engine == "stack":
         from attitude_campaign.stack_engine import check_controllers
 

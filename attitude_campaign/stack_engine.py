@@ -50,7 +50,7 @@ def check_controllers(controllers: Mapping[str, Any]) -> None:
     bad = [c for c, opts in controllers.items()
            if c not in STACK_CONTROLLERS and not is_hosted(c, opts)]
     if bad:
-        raise CampaignError(f"--engine stack: controller {', '.join(bad)} has no node (the "
+        raise CampaignError(f"engine stack: controller {', '.join(bad)} has no node (the "
                             f"stack flies {', '.join(STACK_CONTROLLERS)}; use --controllers "
                             f"{','.join(STACK_CONTROLLERS)} or --engine core)")
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import enum
 import sys
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, TextIO
 
 PACKAGE = "attitude_stack"
@@ -68,6 +68,34 @@ EXIT_MEANING: dict[Exit, str] = {
 #: the causes a supervisor (the launcher) passes on when a node exits with their code
 NODE_CAUSES = frozenset({Exit.USAGE, Exit.LOCKSTEP_TIMEOUT, Exit.START_TIMEOUT,
                          Exit.RECORDER_TIMEOUT, Exit.DEVICE_MODE, Exit.LINK_FAILED})
+
+
+def as_flags(message: object, flags: Mapping[str, str]) -> str:
+    """A library error's text as its command line says it: each parameter name the library
+    names (``start_offset_s: ...``, at the start or after a space or a parenthesis, followed
+    by a colon or a space and a word: ``engine stack: ...``) replaced by the flag that sets it
+    (``--start-offset-s: ...``). Library functions name their values; each CLI maps them to
+    its flags with this.
+
+    Parameters
+    ----------
+    message : object
+        The error (its ``str``).
+    flags : mapping
+        Parameter name -> flag.
+
+    Returns
+    -------
+    str
+    """
+    import re
+
+    text = str(message)
+    if not flags:
+        return text
+    names = "|".join(re.escape(n) for n in sorted(flags, key=len, reverse=True))
+    pattern = re.compile(rf"(^|[ (])({names})(?=:| \w+:)")
+    return pattern.sub(lambda m: m.group(1) + flags[m.group(2)], text)
 
 
 def node_failure_code(returncode: int | None) -> int:

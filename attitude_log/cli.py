@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from attitude_common.cli import Exit, add_renamed, comma_list, conventions
+from attitude_common.cli import Exit, add_renamed, as_flags, comma_list, conventions
 from attitude_common.domains import JoinArgumentError
 from attitude_log.columns import LogError, LogSummary
 from attitude_log.schema import BagError
@@ -211,6 +211,10 @@ def build_parser() -> argparse.ArgumentParser:
     return conventions(parser)
 
 
+#: the library's parameter names in errors -> this command's flags (attitude_common.cli.as_flags)
+FLAGS = {"rate": "--speed", "start_offset_s": "--start-offset-s"}
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["view"]:   # its options are attitude_view.log_view's own
@@ -219,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except (LogError, BagError, JoinArgumentError) as exc:
-        print(f"attitude-log {args.command}: {exc}", file=sys.stderr)
+        print(f"attitude-log {args.command}: {as_flags(exc, FLAGS)}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
         print(f"attitude-log {args.command}: interrupted", file=sys.stderr)

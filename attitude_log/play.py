@@ -128,9 +128,9 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
     again at the end (``max_loops`` bounds it); ``wait_for_subscribers_s``: wait up to this
     long [s] until every played topic has a subscriber. Ctrl-C stops cleanly."""
     if not rate > 0:
-        raise LogError(f"--rate must be positive, got {rate}")
+        raise LogError(f"rate: must be positive, got {rate}")
     if start_offset_s < 0:
-        raise LogError(f"--start-offset must be >= 0 s, got {start_offset_s}")
+        raise LogError(f"start_offset_s: must be >= 0 s, got {start_offset_s}")
     names = parse_remaps(remap)
     paths, selected, synth = plan(log, topics, exclude, clock)
     classes = {t: message_class(ty) for t, ty in selected.items()}
@@ -138,7 +138,7 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
     t_first = summary.start_ns
     start_ns = t_first + int(start_offset_s * 1e9)
     if start_ns > summary.end_ns:
-        raise LogError(f"--start-offset {start_offset_s:g} s is past the log's end "
+        raise LogError(f"start_offset_s: {start_offset_s:g} s is past the log's end "
                        f"({summary.duration_s:.3f} s)")
     stamped = {t for t in selected if t != itf.CLOCK.name}
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from attitude_common.cli import Exit, add_renamed, comma_list, conventions
+from attitude_common.cli import Exit, add_renamed, as_flags, comma_list, conventions
 from attitude_common.shutdown import StopEvent, stop_signals
 from attitude_log import columns
 from attitude_log.columns import LogError
@@ -115,7 +115,7 @@ def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,
     import rerun as rr
 
     if not rate >= 0:
-        raise LogError(f"--rate must be >= 0 (0: as fast as possible), got {rate}")
+        raise LogError(f"rate: must be >= 0 (0: as fast as possible), got {rate}")
     try:
         sc.check_rate(display_rate_hz, "--display-rate")
     except sc.SceneError as exc:
@@ -235,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"attitude-log view: {exc}", file=sys.stderr)
         return int(exc.exit_code)
     except LogError as exc:
-        print(f"attitude-log view: {exc}", file=sys.stderr)
+        print(f"attitude-log view: {as_flags(exc, {'rate': '--speed'})}", file=sys.stderr)
         return Exit.FAILED
 
 

@@ -253,3 +253,23 @@ def test_a_campaign_with_failed_trials_exits_non_zero(
                          interrupted=interrupted, workers=1)
     assert campaign_cli._finish(summary, argparse.Namespace(no_report=True)) == code
     assert capsys.readouterr().out == f"{tmp_path}\n"   # the folder: stdout, alone
+
+
+def test_library_errors_name_values_and_each_cli_names_its_flags(tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]
+                                                                  ) -> None:
+    """A library function's error names its parameter; the CLI says the flag that sets it
+    (attitude-log play: --speed, not the library's rate)."""
+    from attitude_common.cli import as_flags
+
+    assert as_flags("rate: must be positive, got -1", {"rate": "--speed"}) == \
+        "--speed: must be positive, got -1"
+    assert as_flags("engine stack: no node", {"engine": "--engine"}) == "--engine stack: no node"
+    assert as_flags("other: x", {"rate": "--speed"}) == "other: x"
+    from attitude_log import cli as log_cli
+    from attitude_log import play
+
+    with pytest.raises(play.LogError, match=r"^rate: must be positive"):
+        play.play(tmp_path / "none", rate=-1.0)
+    assert log_cli.main(["play", str(tmp_path / "none"), "--speed", "-1"]) != 0
+    assert "--speed: must be positive" in capsys.readouterr().err

@@ -75,7 +75,7 @@ def test_as_fast_as_possible_decimates_in_stamp_time(tmp_path: Path) -> None:
 
 def test_bad_input_names_it(tmp_path: Path) -> None:
     run = write_run(tmp_path / "run")
-    with pytest.raises(LogError, match="--rate must be >= 0"):
+    with pytest.raises(LogError, match=r"^rate: must be >= 0"):
         view_log(run, rate=-1.0, mode="none")
     with pytest.raises(LogError, match="--topics: unknown topic '/nope'"):
         view_log(run, topics=["/nope"], mode="none")
