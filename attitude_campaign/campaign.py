@@ -325,11 +325,11 @@ def _set_key(raw: dict[str, Any], key: str, value: Any, where: str) -> None:
 
 def check_scenario(raw: Mapping[str, Any], where: str,
                    folder: Path | None = None) -> scenario_mod.Scenario:
-    """The scenario loader's checks on a raw mapping (``scenario.from_mapping``, what
+    """The scenario loader's checks on a raw mapping (``scenario.resolve``, what
     ``load`` runs on a file's mapping; relative paths in it from ``folder``, the campaign
     file's); CampaignError naming ``where`` and the key."""
     try:
-        return scenario_mod.from_mapping(dict(raw), (folder or Path(".")) / "scenario.yaml")
+        return scenario_mod.resolve(dict(raw), (folder or Path(".")) / "scenario.yaml")
     except scenario_mod.ScenarioError as exc:
         raise CampaignError(f"{where}: {exc}") from None
 

@@ -2,7 +2,7 @@
 
 ``make_trial`` draws a trial's dispersions (``dispersions.trial_rng(seed, index)``) into a
 copy of the base scenario's raw mapping and checks the result with the scenario loader's
-own checks (``launch_scripts.scenario.from_mapping``, what ``load`` runs on a file's
+own checks (``launch_scripts.scenario.resolve``, what ``load`` runs on a file's
 mapping), so a trial is a scenario the stack could fly.
 When the scenario has measurement noise (``plant.noise_std`` > 0) and ``plant.noise_seed``
 is not dispersed, each trial gets its own noise seed from its seed sequence (recorded under
@@ -168,12 +168,12 @@ def _set_key(scenario: dict[str, Any], key: str, value: Any) -> None:
 
 
 def validate_scenario(scenario: Mapping[str, Any]) -> Any:
-    """The scenario loader's checks on a raw mapping (``launch_scripts.scenario.from_mapping``,
+    """The scenario loader's checks on a raw mapping (``launch_scripts.scenario.resolve``,
     what ``load`` runs after reading the file; no file or YAML round trip); returns its
     Scenario, raises its ScenarioError (naming the key)."""
     from launch_scripts import scenario as scenario_mod
 
-    return scenario_mod.from_mapping(_jsonable(dict(scenario)), "trial")
+    return scenario_mod.resolve(_jsonable(dict(scenario)), "trial")
 
 
 def draw(dispersions: Sequence[Dispersion], seed: int, index: int) -> dict[str, Any]:

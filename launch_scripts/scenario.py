@@ -193,16 +193,65 @@ def load(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> S
         raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
     except yaml.YAMLError as exc:
         raise ScenarioError(f"{path}: not valid YAML ({exc})") from None
-    return from_mapping(raw, path, overrides)
+    return resolve(raw, path, overrides)
 
 
-def from_mapping(raw: Any, path: str | Path = "scenario",
-                 overrides: dict[str, Any] | None = None) -> Scenario:
-    """Check and resolve a scenario's raw mapping (``load`` without the file: the same
-    checks and messages). ``path``: where it came from, for messages, the default name (its
-    stem) and hil key/device paths relative to its folder. ``raw``'s top level is not
-    modified."""
+def resolve(raw: Any, path: str | Path = "scenario",
+            overrides: dict[str, Any] | None = None) -> Scenario:
+    """Check and resolve a scenario's raw mapping: the one scenario resolver (the launcher,
+    ``attitude-stack node``, the campaign and its trials, ``hw-emulator``'s plant section all
+    go through it or its node parameter specs). ``load`` runs it on a file's mapping, with
+    the same checks and messages. ``path``: where it came from, for messages, the default
+    name (its stem) and relative paths (hil key/device files, a law file) from its folder.
+    ``raw``'s top level is not modified."""
     path = Path(path)
+    raw, sc = _run_level(raw, path, overrides)
+    ref = _section(raw, "reference", REFERENCE_PARAMS, frozenset({"params"}))
+    ctrl = _controller_section(raw, path)
+    plant = _section(raw, "plant", PLANT_PARAMS)
+    from attitude_log import recorder_node  # heavy import, only needed here
+
+    rec = _section(raw, "recorder", recorder_node.param_specs(), frozenset({"output_dir"}))
+    # run-level keys win over node sections, so one place sets the mode, rate and duration
+    for node in (ref, ctrl, plant):
+        node["time_mode"] = sc.mode
+    plant.update(rate_hz=float(sc.rate_hz), duration_s=float(sc.duration_s),
+                 transport_delay_samples=sc.transport_delay_samples)
+    ref["rate_hz"] = float(sc.rate_hz)
+    ref["duration_s"] = float(sc.duration_s)  # the bound is checked over this run
+    if sc.mode == "lockstep":
+        _check_lockstep_pacing(ref, ctrl, plant, float(sc.rate_hz))
+    traj_params = _trajectory_params(raw, ref)
+    try:  # the cores' own checks, on the resolved values
+        make_trajectory(ref["trajectory"], traj_params, max_mrp_norm=ref["max_mrp_norm"],
+                        duration_s=ref["duration_s"])
+        make_core(ctrl)
+        plant_params(plant)
+    except (ValueError, NodeConfigError) as exc:
+        raise ScenarioError(str(exc)) from None
+    ref_flat = dict(ref)
+    ref_flat.update({f"{ref['trajectory']}.{k}": v for k, v in traj_params.items()})
+    sc.nodes = {"reference": ref_flat, "controller": ctrl, "plant": plant, "recorder": rec}
+    sc.discovery = discovery_section(raw.get("discovery"))
+    sc.plant_kind = raw.get("plant_kind", "sim")
+    if sc.plant_kind not in PLANT_KINDS:
+        raise ScenarioError(f"plant_kind: {sc.plant_kind!r} is not one of "
+                            f"{', '.join(PLANT_KINDS)}")
+    if sc.plant_kind == "hil":
+        sc.hil = _hil_section(raw, sc, path)
+    elif raw.get("hil") is not None:
+        raise ScenarioError("hil: given, but plant_kind is not hil")
+    return sc
+
+
+#: ``resolve``'s earlier name
+from_mapping = resolve
+
+
+def _run_level(raw: Any, path: Path, overrides: dict[str, Any] | None
+               ) -> tuple[dict[str, Any], Scenario]:
+    """The run-level keys checked (``overrides`` applied): a copy of ``raw`` and the
+    Scenario without its nodes."""
     if not isinstance(raw, dict):
         raise ScenarioError(f"{path}: expected a mapping at the top level")
     raw = dict(raw)
@@ -233,24 +282,11 @@ def from_mapping(raw: Any, path: str | Path = "scenario",
         raise ScenarioError(f"rate_hz: must be within [1, 10000] Hz, got {sc.rate_hz}")
     if sc.transport_delay_samples < 0:
         raise ScenarioError("transport_delay_samples: must be >= 0")
+    return raw, sc
 
-    ref = _section(raw, "reference", REFERENCE_PARAMS, frozenset({"params"}))
-    ctrl = _controller_section(raw, path)
-    plant = _section(raw, "plant", PLANT_PARAMS)
-    from attitude_log import recorder_node  # heavy import, only needed here
 
-    rec = _section(raw, "recorder", recorder_node.param_specs(), frozenset({"output_dir"}))
-    # run-level keys win over node sections, so one place sets the mode, rate and duration
-    for node in (ref, ctrl, plant):
-        node["time_mode"] = sc.mode
-    plant.update(rate_hz=float(sc.rate_hz), duration_s=float(sc.duration_s),
-                 transport_delay_samples=sc.transport_delay_samples)
-    ref["rate_hz"] = float(sc.rate_hz)
-    ref["duration_s"] = float(sc.duration_s)  # the bound is checked over this run
-
-    if sc.mode == "lockstep":
-        _check_lockstep_pacing(ref, ctrl, plant, float(sc.rate_hz))
-
+def _trajectory_params(raw: dict[str, Any], ref: dict[str, Any]) -> dict[str, Any]:
+    """``reference.params``, numbers read, each a parameter of the chosen trajectory."""
     traj_params = (raw.get("reference") or {}).get("params") or {}
     if not isinstance(traj_params, dict):
         raise ScenarioError("reference.params: expected a mapping of trajectory parameters")
@@ -261,26 +297,7 @@ def from_mapping(raw: Any, path: str | Path = "scenario",
         if key not in known:
             raise ScenarioError(f"reference.params.{key}: unknown parameter of trajectory "
                                 f"{ref['trajectory']!r} (known: {', '.join(known)})")
-    try:
-        make_trajectory(ref["trajectory"], traj_params, max_mrp_norm=ref["max_mrp_norm"],
-                        duration_s=ref["duration_s"])
-        make_core(ctrl)
-        plant_params(plant)
-    except (ValueError, NodeConfigError) as exc:
-        raise ScenarioError(str(exc)) from None
-    ref_flat = dict(ref)
-    ref_flat.update({f"{ref['trajectory']}.{k}": v for k, v in traj_params.items()})
-    sc.nodes = {"reference": ref_flat, "controller": ctrl, "plant": plant, "recorder": rec}
-    sc.discovery = discovery_section(raw.get("discovery"))
-    sc.plant_kind = raw.get("plant_kind", "sim")
-    if sc.plant_kind not in PLANT_KINDS:
-        raise ScenarioError(f"plant_kind: {sc.plant_kind!r} is not one of "
-                            f"{', '.join(PLANT_KINDS)}")
-    if sc.plant_kind == "hil":
-        sc.hil = _hil_section(raw, sc, path)
-    elif raw.get("hil") is not None:
-        raise ScenarioError("hil: given, but plant_kind is not hil")
-    return sc
+    return traj_params
 
 
 def _check_lockstep_pacing(ref: dict[str, Any], ctrl: dict[str, Any], plant: dict[str, Any],

@@ -157,16 +157,16 @@ def test_a_law_parameter_named_like_a_host_parameter_is_refused(tmp_path: Path) 
 
 
 def test_a_scenario_names_its_law_relative_to_its_folder(law_file: Path) -> None:
-    sc = scenario.from_mapping({"controller": {"law": "./my_laws.py:Grows", "k": 50}},
+    sc = scenario.resolve({"controller": {"law": "./my_laws.py:Grows", "k": 50}},
                                law_file.parent / "s.yaml")
     ctrl = sc.nodes["controller"]
     assert ctrl["law"] == f"{law_file}:Grows" and ctrl["k"] == 50.0 and "k_s" not in ctrl
     core = make_core(ctrl)
     assert isinstance(core, HostedController) and core.law.params == {"k": 50.0, "g": 0.5}
     with pytest.raises(scenario.ScenarioError, match=r"controller\.gamma: unknown parameter"):
-        scenario.from_mapping({"controller": {"law": "filtered_pd", "gamma": [1.0] * 6}})
+        scenario.resolve({"controller": {"law": "filtered_pd", "gamma": [1.0] * 6}})
     with pytest.raises(scenario.ScenarioError, match=r"^controller\.law: 'nope'"):
-        scenario.from_mapping({"controller": {"law": "nope"}})
+        scenario.resolve({"controller": {"law": "nope"}})
 
 
 # -- the host ------------------------------------------------------------------------------
