@@ -147,26 +147,17 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
     out = _free_dir(Path(out_dir).absolute() if out_dir else paths.default_output("resim"))
     if paths.inside_input(out):
         raise LogError(f"refusing to write into the input {paths.where}")
-    raw = columns.collect_topics(paths, [itf.ATTITUDE.name, itf.REFERENCE.name,
-                                        itf.CONTROLLER_STATE.name])
-    attitudes = sorted(raw[itf.ATTITUDE.name], key=columns.stamp_ns)
-    refs = sorted(raw[itf.REFERENCE.name], key=columns.stamp_ns)
-    ref_stamps = {columns.stamp_ns(r) for r in refs}
-    state_text = message_definition_text(itf.CONTROLLER_STATE.type)
-    rec_t, rec_tau, rec_theta = _state_arrays(raw.pop(itf.CONTROLLER_STATE.name), state_text)
-
+    attitudes, refs, rec = _recorded_inputs(paths)
     proc, log_file, topic = _spawn_controller(out, values)
     import rclpy
     from rclpy.node import Node
 
-    from attitude_common.ros_util import private_context, qos_profile
+    from attitude_common.ros_util import private_context
 
     context = private_context()
     node = Node("attitude_log_resim", context=context)
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
-
     answers: dict[str, dict[int, bytes]] = {itf.TORQUE.name: {}, itf.CONTROLLER_STATE.name: {}}
     # a lockstep log's bag is on sim time (log time = header stamp), as the recorder writes it
     writer = BagWriter(out / "bag", timeline=TIMELINE_SIM if lockstep else TIMELINE_RECEPTION)
@@ -174,13 +165,6 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
     def record(name: str, cls_type: str, data: bytes) -> None:
         now = node.get_clock().now().nanoseconds
         writer.write(name, cls_type, data, columns.stamp_ns(data) if lockstep else now, now)
-    fed = 0
-
-    def on(name: str, cls_type: str) -> Any:
-        def cb(data: bytes) -> None:
-            answers[name][columns.stamp_ns(data)] = data
-            record(name, cls_type, data)
-        return cb
 
     def controller_failed() -> None:
         if proc.poll() is not None:
@@ -190,19 +174,9 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
                            f"{tail[-1] if tail else '(no output)'}")
 
     try:
-        pub_att = node.create_publisher(AttitudeMRP, topic[itf.ATTITUDE.name],
-                                        qos_profile(itf.ATTITUDE))
-        pub_ref = node.create_publisher(AttitudeReference, topic[itf.REFERENCE.name],
-                                        qos_profile(itf.REFERENCE))
-        node.create_subscription(TorqueCommand, topic[itf.TORQUE.name],
-                                 on(itf.TORQUE.name, itf.TORQUE.type),
-                                 qos_profile(itf.TORQUE), raw=True)
-        node.create_subscription(ControllerState, topic[itf.CONTROLLER_STATE.name],
-                                 on(itf.CONTROLLER_STATE.name, itf.CONTROLLER_STATE.type),
-                                 qos_profile(itf.CONTROLLER_STATE), raw=True)
-        _wait_matched(node, executor, (pub_att, pub_ref),
-                      (topic[itf.TORQUE.name], topic[itf.CONTROLLER_STATE.name]),
-                      controller_failed)
+        pub_att, pub_ref = _endpoints(node, executor, topic, answers, record, controller_failed)
+        fed = 0
+        ref_stamps = {columns.stamp_ns(r) for r in refs}
         ri = 0
         for att in attitudes:
             stamp = columns.stamp_ns(att)
@@ -231,8 +205,51 @@ def resim(log: str | os.PathLike[str], params: Path | None = None,
         rclpy.shutdown(context=context)
         writer.close()
 
+    state_text = message_definition_text(itf.CONTROLLER_STATE.type)
     new = _state_arrays(list(answers[itf.CONTROLLER_STATE.name].values()), state_text)
-    return _compare(out, (rec_t, rec_tau, rec_theta), new, fed, changed)
+    return _compare(out, rec, new, fed, changed)
+
+
+def _recorded_inputs(paths: LogPaths) -> tuple[list[bytes], list[bytes],
+                                               tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The log's attitude samples and references (CDR, in stamp order) and its recorded
+    controller answers (stamps [ns], τ_B [N·m], θ̂ [kg·m²])."""
+    raw = columns.collect_topics(paths, [itf.ATTITUDE.name, itf.REFERENCE.name,
+                                        itf.CONTROLLER_STATE.name])
+    attitudes = sorted(raw[itf.ATTITUDE.name], key=columns.stamp_ns)
+    refs = sorted(raw[itf.REFERENCE.name], key=columns.stamp_ns)
+    state_text = message_definition_text(itf.CONTROLLER_STATE.type)
+    return attitudes, refs, _state_arrays(raw.pop(itf.CONTROLLER_STATE.name), state_text)
+
+
+def _endpoints(node: Any, executor: Any, topic: dict[str, str],
+               answers: dict[str, dict[int, bytes]], record: Any,
+               controller_failed: Any) -> tuple[Any, Any]:
+    """The feeder's publishers (attitude, reference) and its subscriptions to the fresh
+    controller's answers (kept in ``answers`` by stamp and recorded), matched."""
+    from attitude_common.ros_util import qos_profile
+    from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
+
+    def on(name: str, cls_type: str) -> Any:
+        def cb(data: bytes) -> None:
+            answers[name][columns.stamp_ns(data)] = data
+            record(name, cls_type, data)
+        return cb
+
+    pub_att = node.create_publisher(AttitudeMRP, topic[itf.ATTITUDE.name],
+                                    qos_profile(itf.ATTITUDE))
+    pub_ref = node.create_publisher(AttitudeReference, topic[itf.REFERENCE.name],
+                                    qos_profile(itf.REFERENCE))
+    node.create_subscription(TorqueCommand, topic[itf.TORQUE.name],
+                             on(itf.TORQUE.name, itf.TORQUE.type),
+                             qos_profile(itf.TORQUE), raw=True)
+    node.create_subscription(ControllerState, topic[itf.CONTROLLER_STATE.name],
+                             on(itf.CONTROLLER_STATE.name, itf.CONTROLLER_STATE.type),
+                             qos_profile(itf.CONTROLLER_STATE), raw=True)
+    _wait_matched(node, executor, (pub_att, pub_ref),
+                  (topic[itf.TORQUE.name], topic[itf.CONTROLLER_STATE.name]),
+                  controller_failed)
+    return pub_att, pub_ref
 
 
 def _wait_matched(node: Any, executor: Any, pubs: tuple[Any, ...], answer_topics: tuple[str, ...],

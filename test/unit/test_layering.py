@@ -151,3 +151,34 @@ def test_no_module_imports_itself_in_a_circle() -> None:
     edges = {m: {d for d in deps if d in MODULES and d != m
                  and d.split(".")[0] == m.split(".")[0]} for m, deps in GRAPH.items()}
     assert _circles(edges) == KNOWN_CIRCLES
+
+
+#: the longest a function outside the tests may be without a waiver [lines]
+MAX_FUNCTION_LINES = 80
+WAIVER = "# long-function:"
+
+
+def _long_functions() -> list[str]:
+    """Functions over MAX_FUNCTION_LINES lines (decorators excluded, docstring included) in
+    the product packages, the tools, the benches and the examples, unless their ``def`` line
+    or the line above it carries ``# long-function: <why>`` with a reason."""
+    out = []
+    for pkg in (*LAYERS, "tools", "bench", "examples"):
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            lines = f.read_text(encoding="utf-8").splitlines()
+            for node in ast.walk(ast.parse("\n".join(lines))):
+                if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                    continue
+                length = (node.end_lineno or node.lineno) - node.lineno + 1
+                if length <= MAX_FUNCTION_LINES:
+                    continue
+                near = " ".join(lines[max(0, node.lineno - 2):node.lineno])
+                reason = near.partition(WAIVER)[2].strip()
+                if len(reason) < 20:  # a waiver says why, in words
+                    out.append(f"{f.relative_to(ROOT)}:{node.lineno} {node.name}: {length} "
+                               f"lines")
+    return out
+
+
+def test_no_function_is_over_80_lines_without_a_waiver_that_says_why() -> None:
+    assert not _long_functions(), _long_functions()
