@@ -10,9 +10,12 @@ plant integrator is the reference DOP853 (scipy), flown by the scalar loop
 
 What Python prepares per trial (``prepare``): the parameters as kernel tuples (the classes'
 own ``paper_params`` / ``plant_kparams`` / ``mrp_feedback_kparams``), the reference table
-and the loop schedule (both cached per sample grid: ``reference_table``, ``schedule``), and
-the noise streams from the trial's generators. The metrics are ``trial.result_from_series``'
-on the kernel's |e| and |τ|: the one metric path of every engine.
+and the loop schedule (both cached per sample grid: ``reference_table``, with the desired
+rates computed once per grid by the compiled ``engine_kernel.reference_rates``, and
+``schedule``), and the noise streams from the trial's generators. The metrics are computed in
+the compiled loop (``attitude_ctrl.metrics.series_metrics``: the numbers of ``ErrorMetrics``,
+the one metric definition of every engine; ``test_campaign_engine`` checks both agree
+exactly) and put in the result by ``trial.result_from_series``.
 
 Compilation: the first call in a process loads the compiled code from the cache (about a
 second) or compiles it (``warm`` measures which; the campaign prints it before the first
@@ -49,13 +52,16 @@ from attitude_common.kernel import KernelError, compile_timed, jit
 from attitude_common.mrp import theta_from_inertia
 from attitude_ctrl.controller import paper_params
 from attitude_ctrl.law_kernels import mrp_feedback_state0, paper_state0
+from attitude_ctrl.metrics import THRESHOLDS, metrics_from_row
 from sim_plant.loop import ZERO_TORQUE_B, LoopExecutive, LoopParams
 from sim_plant.plant import plant_kparams
 from sim_plant.plant_kernel import plant_state0
 
 __all__ = ["KernelError", "prepare", "reference_table", "run_batch", "schedule", "warm"]
 
-_FLY: dict[str, Any] = {}  # "fly": the compiled fly_trial of this process
+_FLY: dict[str, Any] = {}  # "fly", "rates": the compiled entry points of this process
+_THRESHOLDS = np.array(THRESHOLDS, dtype=float)
+_THRESHOLDS.setflags(write=False)
 #: how the compiled trial loop was made ready in this process: {"seconds": s, "source": ...}
 COMPILE_INFO: dict[str, Any] = {}
 
@@ -65,6 +71,13 @@ def compiled() -> Any:
     if "fly" not in _FLY:
         _FLY["fly"] = jit(ek.fly_trial)
     return _FLY["fly"]
+
+
+def compiled_rates() -> Any:
+    """The compiled ``engine_kernel.reference_rates`` (made once per process)."""
+    if "rates" not in _FLY:
+        _FLY["rates"] = jit(ek.reference_rates)
+    return _FLY["rates"]
 
 
 def warm() -> dict[str, Any]:
@@ -95,6 +108,7 @@ def warm() -> dict[str, Any]:
     for law in (ek.LAW_PAPER, ek.LAW_MRP_FEEDBACK):
         args = _tiny_trial(law)
         compile_timed(fly, *args)
+    compile_timed(compiled_rates(), np.zeros((2, ek.REF_COLUMNS)))
     COMPILE_INFO.update(seconds=time.perf_counter() - t0, cache=str(where),
                         source="loaded from the cache" if cached else "compiled")
     return COMPILE_INFO
@@ -108,17 +122,19 @@ def _tiny_trial(law: int) -> tuple[Any, ...]:
     pprm = paper_params(ControllerParams())
     mprm = mrp_feedback_kparams(MrpFeedbackParams(), np.eye(3))
     kprm = plant_kparams(PlantParams())
-    ref = np.zeros((2, 12))
+    ref = np.zeros((2, ek.REF_COLUMNS))
     ref[:, 0] = 0.1
     return (law, paper_state0(pprm[4]), pprm, mrp_feedback_state0(), mprm, (0.0, 0.0, 0.0),
             (1.0, 1.0, 1.0, 0.0, 0.0, 0.0), math.inf, plant_state0((0.0, 0.0, 0.0),
                                                                    (0.0, 0.0, 0.0)),
             kprm, 1, 10_000_000, ref, np.array([-1], dtype=np.int64), np.zeros((0, 3)),
-            np.zeros((0, 3)), 100.0, np.zeros(2), np.zeros(2), np.zeros((0, ek.REC_COLUMNS)))
+            np.zeros((0, 3)), 100.0, np.zeros(2), np.zeros(2), np.zeros((0, ek.REC_COLUMNS)),
+            _THRESHOLDS, np.zeros(len(THRESHOLDS) + 4))
 
 
 def reference_table(cfg: TrialConfig) -> np.ndarray:
-    """q_d, q̇_d, q̈_d, q⃛_d at every stamp n·period_ns of the trial (N+1, 12), read-only;
+    """q_d, q̇_d, q̈_d, q⃛_d at every stamp n·period_ns of the trial, then the desired rates
+    ω_d, ω̇_d, ω̈_d from them (the compiled ``engine_kernel.reference_rates``), read-only;
     cached per (trajectory, period, N): the trials of one grid share one table.
 
     Parameters
@@ -128,8 +144,8 @@ def reference_table(cfg: TrialConfig) -> np.ndarray:
 
     Returns
     -------
-    ndarray (N+1, 12)
-        [-, 1/s, 1/s², 1/s³].
+    ndarray (N+1, engine_kernel.REF_COLUMNS)
+        [-, 1/s, 1/s², 1/s³, rad/s, rad/s², rad/s³].
     """
     return _reference_table(cfg.reference_key, cfg.period_ns, cfg.n_last, cfg.trajectory)
 
@@ -142,13 +158,14 @@ def _reference_table(key: str, period_ns: int, n_last: int, traj: Any) -> np.nda
     k = (key, period_ns, n_last)
     table = _REF_CACHE.get(k)
     if table is None:
-        table = np.empty((n_last + 1, 12))
+        table = np.empty((n_last + 1, ek.REF_COLUMNS))
         for n in range(n_last + 1):
             s = traj.sample(n * period_ns * 1e-9)
             table[n, 0:3] = s.q_d
             table[n, 3:6] = s.q_d_dot
             table[n, 6:9] = s.q_d_ddot
             table[n, 9:12] = s.q_d_dddot
+        compiled_rates()(table)
         table.setflags(write=False)
         if len(_REF_CACHE) >= _REF_CACHE_MAX:
             _REF_CACHE.pop(next(iter(_REF_CACHE)))
@@ -225,7 +242,7 @@ def prepare(spec: TrialSpec, cfg: TrialConfig, controller: str,
         theta_mrp = tuple(float(x) for x in theta_from_inertia(np.array(mprm[4]).reshape(3, 3)))
         gyro = gyro_noise(spec, mp, rows)
     else:
-        mprm = mrp_feedback_kparams(MrpFeedbackParams(), J_B)
+        mprm = _unused_mrp_kparams()
         pprm = paper_params(controller_params_of(controller, cfg, options))
         law = ek.LAW_PAPER
         bias = (0.0, 0.0, 0.0)
@@ -239,8 +256,15 @@ def prepare(spec: TrialSpec, cfg: TrialConfig, controller: str,
             cfg.n_last, cfg.period_ns, reference_table(cfg),
             schedule(cfg.period_ns, cfg.delay_samples, cfg.n_last), noise,
             gyro if gyro is not None else np.zeros((0, 3)), omega_limit(options) ** 2,
-            np.zeros(rows), np.zeros(rows),
-            np.zeros((rows if record else 0, ek.REC_COLUMNS)))
+            np.empty(rows), np.empty(rows),
+            np.zeros((rows if record else 0, ek.REC_COLUMNS)), _THRESHOLDS,
+            np.empty(len(THRESHOLDS) + 4))
+
+
+@functools.lru_cache(maxsize=1)
+def _unused_mrp_kparams() -> tuple[Any, ...]:
+    """A valid mrp_feedback parameter tuple for a paper-law trial (which does not read it)."""
+    return mrp_feedback_kparams(MrpFeedbackParams(), np.eye(3))
 
 
 def fly(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None = None,
@@ -253,14 +277,15 @@ def fly(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None = No
         return run_scalar(spec, controller, options=options, record=record)
     args = prepare(spec, cfg, controller, options, record)
     n_run, diverged, n_meas, n_ref, n_stamp, n_out, n_restart, theta = compiled()(*args)
-    e_norm, tau_norm, rec = args[-3], args[-2], args[-1]
+    e_norm, tau_norm, rec, row = args[17], args[18], args[19], args[21]
     t = (np.arange(n_run, dtype=np.int64) * cfg.period_ns) * 1e-9
     res = result_from_series(spec, controller, t, e=None, tau_B=None,
                              theta_hat=np.array(theta),
                              n_rejected=n_meas + n_ref + n_stamp + n_out,
                              filter_restarts=n_restart,
                              status="diverged" if diverged else "ok",
-                             e_norm=e_norm[:n_run], tau_norm=tau_norm[:n_run])
+                             e_norm=e_norm[:n_run], tau_norm=tau_norm[:n_run],
+                             metrics=metrics_from_row(row))
     if record:
         r = rec[:n_run]
         res.series = {"t_s": t, "e": r[:, 0:3].copy(), "tau_B": r[:, 3:6].copy(),

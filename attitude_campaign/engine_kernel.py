@@ -8,8 +8,10 @@ kernels, the ``LoopExecutive``), so its numbers are the scalar loop's. It holds 
 its own. ``attitude_campaign.batch`` compiles it (``attitude_common.kernel.jit``) and feeds
 it arrays:
 
-* the reference at every stamp (``ref``, rows × 12: q_d, q̇_d, q̈_d, q⃛_d), sampled in Python
-  from the trial's trajectory (shared by the trials of one grid);
+* the reference at every stamp (``ref``, rows × ``REF_COLUMNS``: q_d, q̇_d, q̈_d, q⃛_d, then
+  the desired rates ω_d, ω̇_d, ω̈_d of ``ref_rates``), sampled in Python from the trial's
+  trajectory, the rates computed from it by ``reference_rates`` (compiled): one table shared
+  by the trials of one grid, so the rates are not recomputed per trial and sample;
 * the loop rules as a schedule (``src``: the index of the command that acts over period n,
   −1 for the zero torque before the first one), which ``sim_plant.loop.LoopExecutive`` itself
   decides (``batch.schedule``): hold, transport delay, one piece per period;
@@ -18,7 +20,8 @@ it arrays:
 
 After the controller answers sample n, a non-finite torque or |ω_BN_B|² > ``w_lim2`` stops the
 trial (diverged); the per-sample |e| and |τ| (and, with ``record``, the series) are written
-into the caller's arrays.
+into the caller's arrays, and the trial's metrics (``attitude_ctrl.metrics.series_metrics``,
+the same numbers as ``ErrorMetrics``) into ``metrics``.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import math
 
 import numpy as np
 
+from attitude_ctrl._vec3 import ref_rates
 from attitude_ctrl.law_kernels import (
     CODE_BAD_MEAS,
     CODE_BAD_REF,
@@ -38,24 +42,49 @@ from attitude_ctrl.law_kernels import (
     check_measurement,
     mrp_feedback_law,
     nearer_set,
-    paper_step,
+    paper_step_rates,
     reference_rates_N,
 )
+from attitude_ctrl.metrics import series_metrics
 from sim_plant.plant_kernel import plant_publish, plant_step, true_sigma
 
-__all__ = ["LAW_MRP_FEEDBACK", "LAW_PAPER", "REC_COLUMNS", "fly_trial"]
+__all__ = ["LAW_MRP_FEEDBACK", "LAW_PAPER", "REC_COLUMNS", "REF_COLUMNS", "fly_trial",
+           "reference_rates"]
 
 LAW_PAPER = 0  #: paper, known_inertia, nominal_inertia (law_kernels.paper_step)
 LAW_MRP_FEEDBACK = 1  #: law_kernels.att_tracking_error + mrp_feedback_law
 #: columns of the record array: e (3), τ_B (3), θ̂ (6), σ_BN continuous (3), ω_BN_B (3)
 REC_COLUMNS = 18
+#: columns of the reference table: q_d, q̇_d, q̈_d, q⃛_d (12), ω_d, ω̇_d, ω̈_d (9)
+REF_COLUMNS = 21
+
+
+def reference_rates(ref: np.ndarray) -> None:
+    """Fill columns 12..20 of a reference table with ω_d [rad/s], ω̇_d [rad/s²] and ω̈_d
+    [rad/s³] of ``ref_rates`` of columns 0..11 (q_d and its derivatives), row by row.
+
+    Parameters
+    ----------
+    ref : ndarray (rows, REF_COLUMNS)
+        Columns 0..11 given; 12..20 written.
+    """
+    for n in range(ref.shape[0]):
+        w, wd, wdd = ref_rates((ref[n, 0], ref[n, 1], ref[n, 2]),
+                               (ref[n, 3], ref[n, 4], ref[n, 5]),
+                               (ref[n, 6], ref[n, 7], ref[n, 8]),
+                               (ref[n, 9], ref[n, 10], ref[n, 11]))
+        for i in range(3):
+            ref[n, 12 + i] = w[i]
+            ref[n, 15 + i] = wd[i]
+            ref[n, 18 + i] = wdd[i]
 
 
 def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: tuple,
               theta_mrp: tuple, max_norm2: float, kst: tuple, kprm: tuple, n_last: int,
               period_ns: int, ref: np.ndarray, src: np.ndarray, noise: np.ndarray,
               gyro: np.ndarray, w_lim2: float, e_norm: np.ndarray, tau_norm: np.ndarray,
-              rec: np.ndarray) -> tuple:
+              rec: np.ndarray, thresholds: np.ndarray, metrics: np.ndarray
+              ) -> tuple:
     """Fly one trial (module docstring).
 
     Parameters
@@ -80,8 +109,9 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
         The last sample's index N (samples 0..N).
     period_ns : int
         Sample period [ns].
-    ref : ndarray (N+1, 12)
-        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at each stamp.
+    ref : ndarray (N+1, REF_COLUMNS)
+        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at each stamp, then ω_d [rad/s], ω̇_d
+        [rad/s²], ω̈_d [rad/s³] (``reference_rates``).
     src : ndarray (N,) of int64
         The command acting over period n (−1: zero torque).
     noise : ndarray (N+1, 3) or (0, 3)
@@ -94,6 +124,10 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
         Filled with |e| [-] and |τ| [N·m] of each sample flown.
     rec : ndarray (N+1, REC_COLUMNS) or (0, REC_COLUMNS)
         Filled with the series when not empty.
+    thresholds : ndarray (k,)
+        The settle-time thresholds of the metrics [-] (``metrics.THRESHOLDS``).
+    metrics : ndarray (k + 4,)
+        Filled with the metrics of the samples flown (``series_metrics``).
 
     Returns
     -------
@@ -126,7 +160,11 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
         r2 = (ref[n, 6], ref[n, 7], ref[n, 8])
         r3 = (ref[n, 9], ref[n, 10], ref[n, 11])
         if law == LAW_PAPER:
-            pst, code = paper_step(pst, pprm, stamp, q, r0, r1, r2, r3, False)
+            w = (ref[n, 12], ref[n, 13], ref[n, 14])
+            wd = (ref[n, 15], ref[n, 16], ref[n, 17])
+            wdd = (ref[n, 18], ref[n, 19], ref[n, 20])
+            pst, code = paper_step_rates(pst, pprm, stamp, q, r0, r1, r2, r3, w, wd, wdd,
+                                         False)
             if code == CODE_BAD_MEAS or code == CODE_OUT_OF_RANGE:  # noqa: PLR1714, SIM109
                 n_meas += 1
             elif code == CODE_BAD_REF:
@@ -185,4 +223,9 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
             q = (pub[0] + noise[n + 1, 0], pub[1] + noise[n + 1, 1], pub[2] + noise[n + 1, 2])
         else:
             q = pub
-    return n + 1, diverged, n_meas, n_ref, n_stamp, n_out, n_restart, theta
+    m = n + 1
+    t = np.empty(m)
+    for k in range(m):
+        t[k] = (k * period_ns) * 1e-9  # as the scalar loop's stamps: whole ns, then seconds
+    series_metrics(t, e_norm, tau_norm, m, thresholds, metrics)
+    return m, diverged, n_meas, n_ref, n_stamp, n_out, n_restart, theta

@@ -490,7 +490,8 @@ def result_from_series(spec: TrialSpec, controller: str, t_s: np.ndarray,
                        e: np.ndarray | None, tau_B: np.ndarray | None, theta_hat: np.ndarray,
                        n_rejected: int = 0, *, filter_restarts: int = 0, status: str = "ok",
                        e_norm: np.ndarray | None = None,
-                       tau_norm: np.ndarray | None = None) -> TrialResult:
+                       tau_norm: np.ndarray | None = None,
+                       metrics: Mapping[str, float | None] | None = None) -> TrialResult:
     """A TrialResult from a trial's per-sample series (any engine: the one metric path).
 
     Parameters
@@ -513,6 +514,9 @@ def result_from_series(spec: TrialSpec, controller: str, t_s: np.ndarray,
         "ok" or "diverged".
     e_norm, tau_norm : ndarray (n,), optional
         |e| and |τ| when already computed.
+    metrics : mapping, optional
+        The ``ErrorMetrics`` metrics of these series when already computed (the compiled
+        engine's ``metrics.series_metrics``: the same numbers), as ``run_result`` gives them.
 
     Returns
     -------
@@ -522,15 +526,17 @@ def result_from_series(spec: TrialSpec, controller: str, t_s: np.ndarray,
     en = np.linalg.norm(np.asarray(e, dtype=float), axis=1) if e_norm is None else e_norm
     tn = np.linalg.norm(np.asarray(tau_B, dtype=float), axis=1) if tau_norm is None \
         else tau_norm
-    acc = ErrorMetrics(1)
-    acc.update(t, en[:, None], tn[:, None])
-    metrics: dict[str, Any] = dict(acc.run_result(0))
+    if metrics is None:
+        acc = ErrorMetrics(1)
+        acc.update(t, en[:, None], tn[:, None])
+        metrics = acc.run_result(0)
+    out: dict[str, Any] = dict(metrics)
     th = np.asarray(theta_hat, dtype=float)
     th = th[-1] if th.ndim == 2 else th
-    metrics.update(theta_hat_final=theta_dict(th), filter_restarts=int(filter_restarts),
+    out.update(theta_hat_final=theta_dict(th), filter_restarts=int(filter_restarts),
                    rejections=int(n_rejected), samples=len(t),
                    t_end_s=float(t[-1]) if len(t) else 0.0)
-    return TrialResult(spec.index, controller, status, metrics, decimate_1hz(t, en))
+    return TrialResult(spec.index, controller, status, out, decimate_1hz(t, en))
 
 
 def decimate_1hz(t_s: np.ndarray, values: np.ndarray) -> list[float]:

@@ -56,6 +56,7 @@ __all__ = [
     "nearer_set",
     "paper_state0",
     "paper_step",
+    "paper_step_rates",
     "reference_rates_N",
     "sub_mrp",
     "zoh_coefficients",
@@ -258,6 +259,10 @@ def paper_step(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tu
                r2: tuple, r3: tuple, stale: bool) -> tuple[tuple, int]:
     """One sample of the paper's sampled law (module docstring: ``st``, ``prm``).
 
+    ``paper_step_rates`` with the desired rates ω_d, ω̇_d, ω̈_d of ``ref_rates`` taken from
+    this sample's reference (a pure function of it: a caller whose reference is a table may
+    compute them once per row and call ``paper_step_rates`` itself, with the same numbers).
+
     Parameters
     ----------
     st : PaperState
@@ -270,6 +275,41 @@ def paper_step(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tu
         Measured MRP σ_BN [-], either set.
     r0, r1, r2, r3 : 3 floats each
         q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at ``stamp_ns``.
+    stale : bool
+        The source marked the sample stale.
+
+    Returns
+    -------
+    (PaperState, int)
+        ``paper_step_rates``'.
+    """
+    w, wd, wdd = ref_rates((r0[0], r0[1], r0[2]), (r1[0], r1[1], r1[2]),
+                           (r2[0], r2[1], r2[2]), (r3[0], r3[1], r3[2]))
+    return paper_step_rates(st, prm, stamp_ns, q, r0, r1, r2, r3, w, wd, wdd, stale)
+
+
+@kernel
+def paper_step_rates(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tuple,
+                     r2: tuple, r3: tuple, w: tuple, wd: tuple, wdd: tuple, stale: bool
+                     ) -> tuple[tuple, int]:
+    """One sample of the paper's sampled law (module docstring: ``st``, ``prm``), the
+    desired rates given (``paper_step`` computes them).
+
+    Parameters
+    ----------
+    st : PaperState
+        The state after the last accepted sample.
+    prm : PaperParams
+        Gains and options.
+    stamp_ns : int
+        Stamp of the sample [ns].
+    q : 3 floats
+        Measured MRP σ_BN [-], either set.
+    r0, r1, r2, r3 : 3 floats each
+        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at ``stamp_ns``.
+    w, wd, wdd : 3 floats each
+        ω_d [rad/s], ω̇_d [rad/s²], ω̈_d [rad/s³] of ``ref_rates(r0, r1, r2, r3)`` (unused
+        when the sample is rejected).
     stale : bool
         The source marked the sample stale.
 
@@ -321,7 +361,6 @@ def paper_step(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tu
              phi * pp[2] + bp * ep[2] + bc * e[2])
     ef = (p[0] - k * e[0], p[1] - k * e[1], p[2] - k * e[2])
     # regressor products (W_d, Ẇ_d from the reference only)
-    w, wd, wdd = ref_rates(qd, qd1, (r2[0], r2[1], r2[2]), (r3[0], r3[1], r3[2]))
     g1 = WT_mul(qd, w, wd, (e[0] + ef[0], e[1] + ef[1], e[2] + ef[2]))
     wte = WT_mul(qd, w, wd, e)
     g2 = WdotT_mul(qd, qd1, w, wd, wdd, e)

@@ -17,16 +17,25 @@ Metrics (names as in summary.json):
 * ``torque_effort_N2_m2_s`` [N²·m²·s]: Σ_k |τ_k|² (t_{k+1} − t_k), each sample's command
   held until the next sample (the last one acts over no interval).
 
+``series_metrics`` is the same reduction of one whole run written as a kernel
+(``attitude_common.kernel``): the compiled campaign engine computes a trial's metrics in its
+trial loop with it, and ``test_campaign_engine`` checks that it gives ``ErrorMetrics``'
+numbers exactly (the same operations in the same order).
+
 Pure numpy, no rclpy.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
-__all__ = ["THRESHOLDS", "ErrorMetrics", "error_metrics", "metric_names", "settle_time"]
+from attitude_common.kernel import kernel
+
+__all__ = ["THRESHOLDS", "ErrorMetrics", "error_metrics", "metric_names", "metrics_from_row",
+           "series_metrics", "settle_time"]
 
 #: |e| thresholds of the settle times [-]
 THRESHOLDS: tuple[float, ...] = (1e-2, 1e-3)
@@ -235,3 +244,83 @@ def error_metrics(t_s: np.ndarray, e: np.ndarray, torque_B: np.ndarray,
     acc.update(np.asarray(t_s, dtype=float), np.linalg.norm(np.asarray(e, dtype=float), axis=1),
                np.linalg.norm(np.asarray(torque_B, dtype=float), axis=1))
     return acc.run_result(0)
+
+
+@kernel
+def series_metrics(t_s: np.ndarray, e_norm: np.ndarray, torque_norm: np.ndarray, m: int,
+                   thresholds: np.ndarray, out: np.ndarray) -> None:
+    """The metrics of one run's first ``m`` samples into ``out``: ``ErrorMetrics`` fed the
+    whole run at once, in the same operations and order (so the same numbers).
+
+    Parameters
+    ----------
+    t_s : ndarray (>= m,)
+        Sample times [s], increasing.
+    e_norm : ndarray (>= m,)
+        |e| [-].
+    torque_norm : ndarray (>= m,)
+        |τ| [N·m].
+    m : int
+        Samples of the run (>= 0).
+    thresholds : ndarray (k,)
+        The |e| thresholds of the settle times [-] (``THRESHOLDS``).
+    out : ndarray (k + 4,)
+        Filled in ``metric_names()`` order: e_norm_final [-], e_rms [-], the k settle times
+        [s] (NaN: None), torque_norm_max_N_m [N·m], torque_effort_N2_m2_s [N²·m²·s]; every
+        entry NaN when m = 0.
+    """
+    k = thresholds.shape[0]
+    if m <= 0:
+        for i in range(k + 4):
+            out[i] = math.nan
+        return
+    sum_e2 = 0.0  # sequential sums, as np.add.accumulate in ErrorMetrics.update
+    effort = 0.0
+    tau_max = torque_norm[0]
+    for j in range(m):
+        x = e_norm[j]
+        sum_e2 = sum_e2 + x * x
+        y = torque_norm[j]
+        if math.isnan(y) or math.isnan(tau_max):  # max propagates NaN, as ndarray.max
+            tau_max = math.nan
+        elif y > tau_max:
+            tau_max = y
+        if j + 1 < m:
+            effort = effort + (y * y) * (t_s[j + 1] - t_s[j])
+    out[0] = e_norm[m - 1]
+    out[1] = math.sqrt(sum_e2 / m)
+    for i in range(k):
+        thr = thresholds[i]
+        last_above = -1
+        for j in range(m - 1, -1, -1):
+            if e_norm[j] >= thr:
+                last_above = j
+                break
+        if last_above < 0:  # never above: settled from the first sample
+            out[2 + i] = t_s[0]
+        elif last_above >= m - 1:  # above at the end: not settled (None)
+            out[2 + i] = math.nan
+        else:
+            out[2 + i] = t_s[last_above + 1]
+    out[2 + k] = tau_max
+    out[3 + k] = effort
+
+
+def metrics_from_row(row: np.ndarray) -> dict[str, float | None]:
+    """``series_metrics``' output as ``ErrorMetrics.run_result`` returns it (a settle time
+    of NaN is None).
+
+    Parameters
+    ----------
+    row : ndarray (len(THRESHOLDS) + 4,)
+        ``series_metrics``' ``out``.
+
+    Returns
+    -------
+    dict of str to float or None
+        Metric name -> value (units in the names).
+    """
+    out: dict[str, float | None] = {}
+    for name, v in zip(metric_names(), row.tolist(), strict=True):
+        out[name] = None if (name.startswith("time_e_below") and math.isnan(v)) else v
+    return out

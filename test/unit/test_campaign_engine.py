@@ -14,7 +14,8 @@ checks.
 * outcomes: a diverging trial stops early in both engines, a raising one is "failed" and
   the rest go on, samples the node rejects are counted; a trial's numbers do not depend on
   the batch it is in; the loop schedule is the LoopExecutive's.
-* metrics: the streaming ErrorMetrics equals a direct computation and report.settle_time.
+* metrics: the streaming ErrorMetrics equals a direct computation and report.settle_time;
+  the compiled engine's metrics (series_metrics) are ErrorMetrics' bit for bit.
 
 Cost: about 30 s (the first run compiles the kernel: about 10 s more).
 """
@@ -35,7 +36,14 @@ from attitude_campaign.trial import TrialSpec, make_trial, run_scalar
 from attitude_common.kernel import jit
 from attitude_common.mrp import P_dot, P_of, mrp_to_dcm, theta_from_inertia
 from attitude_ctrl.controller import ControllerParams
-from attitude_ctrl.metrics import ErrorMetrics, error_metrics, settle_time
+from attitude_ctrl.metrics import (
+    THRESHOLDS,
+    ErrorMetrics,
+    error_metrics,
+    metrics_from_row,
+    series_metrics,
+    settle_time,
+)
 from attitude_ctrl.reference import PaperTrajectory
 from launch_scripts.scenario import resolve_path
 from sim_plant.closed_loop import run_sampled
@@ -442,3 +450,55 @@ def test_streaming_metrics_equal_the_direct_computation() -> None:
         for key, x in one.items():
             assert (got[key] is None and x is None) or np.isclose(got[key], x, rtol=1e-12), key
     assert acc.run_result(1)["time_e_below_0.001_s"] is None  # ends above the threshold
+
+
+def _error_metrics_of(t: np.ndarray, en: np.ndarray, tn: np.ndarray) -> dict:
+    acc = ErrorMetrics(1)
+    acc.update(t, en[:, None], tn[:, None])
+    return acc.run_result(0)
+
+
+def test_compiled_metrics_are_error_metrics_exactly() -> None:
+    """series_metrics (the compiled engine's metrics), compiled and as Python, gives
+    ErrorMetrics' numbers bit for bit: settled, never above, above at the end, one sample,
+    a non-finite torque (a diverged trial's last sample), no sample."""
+    fn = jit(series_metrics)
+    thr = np.array(THRESHOLDS)
+    rng = np.random.default_rng(7)
+    n = 2001
+    t = (np.arange(n, dtype=np.int64) * 10_000_000) * 1e-9
+    base = np.exp(-t) * np.abs(rng.normal(0, 0.3, n))
+    ends_above = base.copy()
+    ends_above[-1] = 0.5
+    never = np.full(n, 1e-5)
+    late = base.copy()
+    late[1500] = 0.02
+    cases = [(base, n), (ends_above, n), (never, n), (late, n), (base, 1), (late, 1600)]
+    tn = np.abs(rng.normal(0, 2.0, n))
+    tn_nan = tn.copy()
+    tn_nan[999] = np.nan
+    for en, m in cases:
+        for tau in (tn, tn_nan):
+            want = _error_metrics_of(t[:m], en[:m], tau[:m])
+            for f in (fn, series_metrics):
+                out = np.zeros(len(THRESHOLDS) + 4)
+                f(t, en, tau, m, thr, out)
+                got = metrics_from_row(out)
+                assert got.keys() == want.keys()
+                for k, w in want.items():
+                    g = got[k]
+                    assert (g is None and w is None) or g == w or (
+                        np.isnan(g) and np.isnan(w)), (k, m, g, w)
+    out = np.zeros(len(THRESHOLDS) + 4)
+    fn(t, base, tn, 0, thr, out)
+    assert np.all(np.isnan(out))
+
+
+def test_compiled_trial_metrics_are_error_metrics_exactly(specs: list[TrialSpec]) -> None:
+    """A compiled trial's metrics equal ErrorMetrics on the same |e| and |τ| series."""
+    for r in run_batch(specs, "paper", record=True):
+        s = r.series
+        en = np.linalg.norm(s["e"], axis=1)
+        tn = np.linalg.norm(s["tau_B"], axis=1)
+        want = _error_metrics_of(s["t_s"], en, tn)
+        assert {k: r.metrics[k] for k in want} == want

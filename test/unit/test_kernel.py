@@ -28,8 +28,8 @@ def test_nodes_and_engine_call_the_same_kernels() -> None:
         fn = getattr(law_kernels, name)
         assert id(fn) in recorded
         assert getattr(controller, name) is fn
-    for name in ("paper_step", "check_measurement", "att_tracking_error", "mrp_feedback_law",
-                 "nearer_set"):
+    for name in ("paper_step_rates", "check_measurement", "att_tracking_error",
+                 "mrp_feedback_law", "nearer_set"):
         assert getattr(engine_kernel, name) is getattr(law_kernels, name)
     for name in ("att_tracking_error", "mrp_feedback_law", "nearer_set",
                  "check_measurement"):
