@@ -11,8 +11,9 @@ the controller's math).
 * ``rigid_body_rhs_f``: the right-hand side (paper eqs. 1-2, 5), total torque τ [N·m].
 * ``rk4_period``: fixed-step RK4 over one period with the control torque held and the
   disturbance (``disturbance_torque``: constant + sinusoid, continuous in time) added at
-  each stage's time; the state is switched to the shadow set after any substep that leaves
-  |σ| > 1, and the switches are counted.
+  each stage's time (evaluated once per distinct time: a substep's start that is its
+  predecessor's end reuses that value); the state is switched to the shadow set after any
+  substep that leaves |σ| > 1, and the switches are counted.
 * ``plant_step``: one period as the plant does it: saturation (``saturate``), the
   integration, the bookkeeping of which set is the continuous one and which is published,
   the time in whole nanoseconds.
@@ -134,12 +135,17 @@ def rk4_period(x: tuple, tau: tuple, t0: float, h_period: float, n: int, JK: tup
     a0_, a1_, a2_ = u0, u1, u2
     b0_, b1_, b2_ = u0, u1, u2
     c0_, c1_, c2_ = u0, u1, u2
+    dc = (0.0, 0.0, 0.0)
+    t_end = math.nan  # the last substep's end time [s] (NaN: none yet)
     for i in range(n):
         if has_dist:
             t = t0 + i * h
-            da = disturbance_torque(dist, t)
+            # a substep starts where the last one ended when the two times are the same
+            # float: the disturbance there is the one already evaluated (same number)
+            da = dc if t == t_end else disturbance_torque(dist, t)
             db = disturbance_torque(dist, t + hh)
-            dc = disturbance_torque(dist, t + h)
+            t_end = t + h
+            dc = disturbance_torque(dist, t_end)
             a0_, a1_, a2_ = u0 + da[0], u1 + da[1], u2 + da[2]
             b0_, b1_, b2_ = u0 + db[0], u1 + db[1], u2 + db[2]
             c0_, c1_, c2_ = u0 + dc[0], u1 + dc[1], u2 + dc[2]
