@@ -43,7 +43,7 @@ from attitude_ctrl.law_kernels import (
     mrp_feedback_law,
     nearer_set,
     paper_step_rates,
-    reference_rates_N,
+    reference_rates_N_of,
 )
 from attitude_ctrl.metrics import series_metrics
 from sim_plant.plant_kernel import plant_publish, plant_step, true_sigma
@@ -190,7 +190,8 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
                          (x[5] + bias[2]) + 0.0)
             qv, _sh = nearer_set(q, r0)
             e = (r0[0] - qv[0], r0[1] - qv[1], r0[2] - qv[2])
-            w_RN_N, dw_RN_N = reference_rates_N(r0, r1, r2, r3)
+            w_RN_N, dw_RN_N = reference_rates_N_of(r0, (ref[n, 12], ref[n, 13], ref[n, 14]),
+                                                   (ref[n, 15], ref[n, 16], ref[n, 17]))
             s_br, w_br, w_rn, dw_rn = att_tracking_error(q, omega, r0, w_RN_N, dw_RN_N)
             mst, tau = mrp_feedback_law(mst, mprm, stamp, s_br, w_br, w_rn, dw_rn)
         en = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])

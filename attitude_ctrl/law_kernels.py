@@ -58,6 +58,7 @@ __all__ = [
     "paper_step",
     "paper_step_rates",
     "reference_rates_N",
+    "reference_rates_N_of",
     "sub_mrp",
     "zoh_coefficients",
 ]
@@ -466,6 +467,13 @@ def reference_rates_N(r0: tuple, r1: tuple, r2: tuple, r3: tuple) -> tuple:
     (ω_RN_N [rad/s], ω̇_RN_N [rad/s²])
     """
     w, wd, _wdd = ref_rates(r0, r1, r2, r3)
+    return reference_rates_N_of(r0, w, wd)
+
+
+@kernel
+def reference_rates_N_of(r0: tuple, w: tuple, wd: tuple) -> tuple:
+    """``reference_rates_N`` from ω_d [rad/s] and ω̇_d [rad/s²] already computed
+    (``ref_rates``) at q_d = ``r0`` [-]: (ω_RN_N [rad/s], ω̇_RN_N [rad/s²])."""
     nqd = (-r0[0], -r0[1], -r0[2])  # [RN]ᵀ = [NR] = [BN] of −σ_RN
     return mrp_dcm_mul(nqd, w), mrp_dcm_mul(nqd, wd)
 
