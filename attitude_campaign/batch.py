@@ -57,7 +57,8 @@ from sim_plant.loop import ZERO_TORQUE_B, LoopExecutive, LoopParams
 from sim_plant.plant import plant_kparams
 from sim_plant.plant_kernel import plant_state0
 
-__all__ = ["KernelError", "prepare", "reference_table", "run_batch", "schedule", "warm"]
+__all__ = ["KernelError", "prepare", "reference_table", "result_of", "run_batch", "schedule",
+           "warm"]
 
 _FLY: dict[str, Any] = {}  # "fly", "rates": the compiled entry points of this process
 _THRESHOLDS = np.array(THRESHOLDS, dtype=float)
@@ -276,7 +277,14 @@ def fly(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None = No
     if cfg.plant.integrator != "rk4":  # the reference integrator is scipy's: scalar loop
         return run_scalar(spec, controller, options=options, record=record)
     args = prepare(spec, cfg, controller, options, record)
-    n_run, diverged, n_meas, n_ref, n_stamp, n_out, n_restart, theta = compiled()(*args)
+    return result_of(spec, controller, cfg, args, compiled()(*args), record)
+
+
+def result_of(spec: TrialSpec, controller: str, cfg: TrialConfig, args: tuple[Any, ...],
+              out: tuple[Any, ...], record: bool) -> TrialResult:
+    """The TrialResult of a compiled trial: ``fly_trial``'s arguments ``args`` (``prepare``,
+    its arrays now filled) and its return value ``out``; the series with ``record``."""
+    n_run, diverged, n_meas, n_ref, n_stamp, n_out, n_restart, theta = out
     e_norm, tau_norm, rec, row = args[17], args[18], args[19], args[21]
     t = (np.arange(n_run, dtype=np.int64) * cfg.period_ns) * 1e-9
     res = result_from_series(spec, controller, t, e=None, tau_B=None,

@@ -19,6 +19,10 @@ measurements of ``BSK_TRIALS`` trials taken before, between and after the campai
 * **Memory**: 100,000 trials × 60 s, 2 workers: the coordinator's peak RSS and the wall
   time (no report). Goal: coordinator <= 500 MB.
 
+And where a trial's cost goes (``budget``, in this process, CPU time of ``BUDGET_TRIALS``
+trials of each campaign after a warm-up): the worker's per-trial steps one by one (drawing
+and checking the trial, its setup, the compiled loop, the result, its manifest record).
+
 The machine is shared (2 cores): every figure is a ratio of two costs measured minutes
 apart, and the load average is recorded. Run: ``python -m bench.campaign_kernel
 [--quick]`` writes bench/results/campaign_kernel.{md,json}; needs ``make basilisk``.
@@ -40,6 +44,9 @@ from bench import basilisk_loop, campaign_bench
 
 TITLE = "Compiled core engine vs Basilisk's closed loop (same run)"
 BSK_TRIALS = 10
+BUDGET_TRIALS = 200  #: trials timed per campaign by ``budget`` (after 20 of warm-up)
+#: the worker's per-trial steps ``budget`` times, in order
+BUDGET_PARTS = ("make_trial", "setup", "compiled loop", "result", "record")
 GOALS = {"scale_ratio_min": 25.0, "cliff_ratio_max": 1.3, "coordinator_mb_max": 500.0}
 FEATURES = {
     "plant.disturbance_constant_N_m": {"uniform": [-0.05, 0.05], "size": 3},
@@ -74,6 +81,49 @@ def basilisk(samples: list[dict[str, Any]], trials: int = BSK_TRIALS) -> dict[st
     return r
 
 
+def budget(path: Path, trials: int = BUDGET_TRIALS, warmup: int = 20) -> dict[str, Any]:
+    """CPU time of each per-trial step of the worker (``BUDGET_PARTS``), as
+    ``runner.run_trials`` and ``batch.fly`` do them, over ``trials`` trials of campaign file
+    ``path`` (``paper`` controller) after ``warmup`` trials (the grid caches filled).
+
+    Returns
+    -------
+    dict
+        ``ms_per_trial`` and ``us_per_trial_step`` per step, ``trial_steps`` per trial.
+    """
+    import time
+
+    from attitude_campaign import batch, manifest, runner
+    from attitude_campaign.campaign import load
+    from attitude_campaign.trial import make_trial, trial_config
+
+    camp = load(path)
+    batch.warm()
+    fly = batch.compiled()
+    cpu = dict.fromkeys(BUDGET_PARTS, 0.0)
+    steps = 0
+    for i in range(warmup + trials):
+        c = [time.process_time()]
+        spec = make_trial(camp.base, camp.parsed, camp.seed, i)
+        c.append(time.process_time())
+        cfg = trial_config(spec.scenario)
+        args = batch.prepare(spec, cfg, "paper", None, False)
+        c.append(time.process_time())
+        out = fly(*args)
+        c.append(time.process_time())
+        res = batch.result_of(spec, "paper", cfg, args, out, False)
+        c.append(time.process_time())
+        manifest.pack(runner.record_of(res, spec, camp.seed, 0.0, "budget"))
+        c.append(time.process_time())
+        if i >= warmup:
+            steps += int(out[0])
+            for k, name in enumerate(BUDGET_PARTS):
+                cpu[name] += c[k + 1] - c[k]
+    return {"trials": trials, "trial_steps": steps / trials,
+            "ms_per_trial": {k: v / trials * 1e3 for k, v in cpu.items()},
+            "us_per_trial_step": {k: v / steps * 1e6 for k, v in cpu.items()}}
+
+
 def run_bench(quick: bool = False) -> dict[str, Any]:
     n_scale, n_cliff, n_memory = (2_000, 300, 10_000) if quick else (10_000, 1_000, 100_000)
     bsk: list[dict[str, Any]] = []
@@ -81,6 +131,8 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="campaign_kernel_") as tmp:
         plain = campaign_file(Path(tmp), False, "kernel_plain")
         feat = campaign_file(Path(tmp), True, "kernel_features")
+        print("budget: per-trial CPU of the worker's steps", flush=True)
+        out["budget"] = {"plain": budget(plain), "features": budget(feat)}
         basilisk(bsk)
         print(f"scale: {n_scale} trials", flush=True)
         out["scale"] = campaign_bench.run_cli(plain, n_scale, workers=2)
@@ -160,7 +212,29 @@ def to_markdown(res: dict[str, Any]) -> str:
         f"Kernel compile / cache load as the campaign printed it: "
         f"{'; '.join(x for x in it.get('stderr_head', []) if 'kernel' in x) or 'n/a'}.",
     ]
+    if "budget" in res:
+        lines += ["", *budget_markdown(res["budget"])]
     return "\n".join(lines)
+
+
+def budget_markdown(bud: dict[str, Any]) -> list[str]:
+    """The per-trial budget (``budget``) as a table: CPU µs per trial-step and ms per trial
+    of each step, plain campaign / with the features."""
+    p, f = bud["plain"], bud["features"]
+    rows = [f"Where a trial's CPU goes (one process, {p['trials']} trials of each campaign "
+            f"after a warm-up, {p['trial_steps']:,.0f} trial-steps a trial): CPU µs per "
+            "trial-step (ms per trial), plain / with the features. Not counted: the "
+            "processes' start, imports and kernel load, Dask, the coordinator's manifest "
+            "and CSV.", "",
+            "| step | plain | with features |", "| --- | ---: | ---: |"]
+    for name in BUDGET_PARTS:
+        rows.append(f"| {name} | {p['us_per_trial_step'][name]:.3f} "
+                    f"({p['ms_per_trial'][name]:.2f}) | {f['us_per_trial_step'][name]:.3f} "
+                    f"({f['ms_per_trial'][name]:.2f}) |")
+    tp = sum(p["us_per_trial_step"].values())
+    tf = sum(f["us_per_trial_step"].values())
+    rows.append(f"| total | {tp:.3f} | {tf:.3f} (ratio {tf / tp:.2f}) |")
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
