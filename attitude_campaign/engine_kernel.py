@@ -30,6 +30,7 @@ import math
 
 import numpy as np
 
+from attitude_common.kernel import entry
 from attitude_ctrl._vec3 import ref_rates
 from attitude_ctrl.law_kernels import (
     CODE_BAD_MEAS,
@@ -59,6 +60,7 @@ REC_COLUMNS = 18
 REF_COLUMNS = 21
 
 
+@entry
 def reference_rates(ref: np.ndarray) -> None:
     """Fill columns 12..20 of a reference table with ω_d [rad/s], ω̇_d [rad/s²] and ω̈_d
     [rad/s³] of ``ref_rates`` of columns 0..11 (q_d and its derivatives), row by row.
@@ -79,6 +81,7 @@ def reference_rates(ref: np.ndarray) -> None:
             ref[n, 18 + i] = wdd[i]
 
 
+@entry
 def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: tuple,
               theta_mrp: tuple, max_norm2: float, kst: tuple, kprm: tuple, n_last: int,
               period_ns: int, ref: np.ndarray, src: np.ndarray, noise: np.ndarray,

@@ -15,7 +15,11 @@ no compile, no call overhead) and a compiled engine calls it compiled:
 
 Cache: numba keys a cached entry point on its own file only, not on the kernels it calls;
 the cache directory is therefore named after a hash of every kernel source file and of the
-entry point's file (``cache_dir``), so an edit anywhere in a kernel starts a new cache. It is
+entry point's file (``cache_dir``), so an edit anywhere in a kernel starts a new cache. The
+hash is of each file as this process loaded it (read when its first ``@kernel`` or
+``@entry`` ran), and ``jit`` refuses (``KernelError``) a source file that changed on disk
+since: otherwise the code compiled from the loaded functions would be cached under the
+edited file's hash, and every later process would load that stale code for the new source. It is
 ``$ATTITUDE_KERNEL_CACHE`` or ``$XDG_CACHE_HOME/attitude_stack/kernels`` (default
 ``~/.cache/attitude_stack/kernels``). A kernel that cannot be compiled, or a cache directory
 that cannot be written, raises ``KernelError`` naming the reason: no silent fallback to
@@ -33,12 +37,21 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["KernelError", "cache_dir", "compile_timed", "jit", "kernel", "kernels"]
+__all__ = ["KernelError", "cache_dir", "compile_timed", "entry", "jit", "kernel", "kernels"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 _KERNELS: list[Callable[..., Any]] = []
 _REGISTERED: set[int] = set()
+_LOADED: dict[str, bytes] = {}  # source file -> its bytes when this process first used it
+
+
+def _loaded_source(fn: Callable[..., Any] | str) -> bytes:
+    """The bytes of ``fn``'s source file (or of the file ``fn``) as first read here."""
+    name = fn if isinstance(fn, str) else inspect.getfile(fn)
+    if name not in _LOADED:
+        _LOADED[name] = Path(name).read_bytes()
+    return _LOADED[name]
 
 
 class KernelError(RuntimeError):
@@ -58,7 +71,16 @@ def kernel(fn: F) -> F:
     callable
         ``fn`` itself.
     """
+    _loaded_source(fn)  # the file as it is imported
     _KERNELS.append(fn)
+    return fn
+
+
+def entry(fn: F) -> F:
+    """Mark ``fn`` as an entry point that ``jit`` compiles (its file is read as it is
+    imported, as a kernel's); returns ``fn`` unchanged. Optional: ``jit`` reads an unmarked
+    entry's file at its first call."""
+    _loaded_source(fn)
     return fn
 
 
@@ -72,6 +94,9 @@ def _source_files(extra: Callable[..., Any]) -> list[str]:
     files.add(inspect.getfile(extra))
     files.add(__file__)  # how the kernels are compiled is part of the compiled code
     return sorted(files)
+
+
+_loaded_source(__file__)
 
 
 def cache_dir(entry: Callable[..., Any]) -> Path:
@@ -92,7 +117,7 @@ def cache_dir(entry: Callable[..., Any]) -> Path:
     h = hashlib.sha256()
     for name in _source_files(entry):
         h.update(name.encode())
-        h.update(Path(name).read_bytes())
+        h.update(_loaded_source(name))
     root = os.environ.get("ATTITUDE_KERNEL_CACHE")
     if not root:
         base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
@@ -121,7 +146,8 @@ def jit(entry: Callable[..., Any]) -> Any:
     Raises
     ------
     KernelError
-        numba is not installed, or the cache directory cannot be created or written.
+        numba is not installed, a source file changed on disk since it was imported, or
+        the cache directory cannot be created or written.
     """
     try:
         import numba
@@ -129,6 +155,11 @@ def jit(entry: Callable[..., Any]) -> Any:
     except ImportError as exc:
         raise KernelError(f"the compiled engine needs numba ({exc}); install the pinned "
                           "requirements (make setup)") from None
+    for name in _source_files(entry):
+        if Path(name).read_bytes() != _loaded_source(name):
+            raise KernelError(f"kernel source {name} changed on disk since this process "
+                              "imported it: its compiled code would be cached under the new "
+                              "source's name; restart the process")
     for fn in _KERNELS:
         if id(fn) not in _REGISTERED:
             register_jitable(fn)

@@ -5,7 +5,8 @@
   ``@kernel`` recorded (no port anywhere).
 * A kernel that cannot compile, or a cache that cannot be written, raises KernelError naming
   why: no silent fallback to interpreted code.
-* The cache directory changes when any kernel source changes.
+* The cache directory changes when any kernel source changes; a source changed on disk since
+  the process imported it is refused (its cache would hold the old code under the new name).
 """
 
 from __future__ import annotations
@@ -73,6 +74,29 @@ def test_cache_directory_follows_the_kernel_sources(tmp_path: Path,
         assert kmod.cache_dir(engine_kernel.fly_trial) != a
     finally:
         kmod._KERNELS.remove(_not_compilable)
+
+
+def test_a_source_changed_since_import_is_refused(tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    import importlib.util
+
+    monkeypatch.setenv("ATTITUDE_KERNEL_CACHE", str(tmp_path / "cache"))
+    src = tmp_path / "edited_kernels.py"
+    src.write_text("from attitude_common.kernel import kernel\n\n\n@kernel\n"
+                   "def twice(x):\n    return 2.0 * x\n\n\ndef run(x):\n"
+                   "    return twice(x)\n", encoding="utf-8")
+    spec = importlib.util.spec_from_file_location("edited_kernels", src)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    try:
+        src.write_text(src.read_text(encoding="utf-8").replace("2.0", "3.0"),
+                       encoding="utf-8")
+        with pytest.raises(KernelError, match=r"edited_kernels\.py changed on disk"):
+            jit(mod.run)
+    finally:
+        kmod._KERNELS.remove(mod.twice)
+        kmod._LOADED.pop(str(src), None)
 
 
 def test_compiled_paper_step_equals_the_python_one() -> None:
