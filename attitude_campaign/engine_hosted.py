@@ -22,7 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from attitude_common.kernel import KernelError, jit, kernel
+from attitude_campaign.engine_kernel import (
+    REC_COLUMNS,
+    after_answer,
+    finish,
+    first_sample,
+    ref_row,
+)
+from attitude_common.kernel import KernelError, entry, jit, kernel
 from attitude_ctrl.host_kernels import host_accept, host_input, host_output, host_state0
 from attitude_ctrl.law_kernels import (
     CODE_BAD_MEAS,
@@ -32,12 +39,9 @@ from attitude_ctrl.law_kernels import (
     CODE_STALE,
 )
 from attitude_ctrl.laws import ControlLaw, KernelLaw
-from sim_plant.plant_kernel import plant_publish, plant_step, true_sigma
 
 __all__ = ["REC_COLUMNS", "compiled_law", "fly_hosted", "nan_estimate"]
 
-#: columns of the record array: e (3), τ_B (3), θ̂ (6), σ_BN continuous (3), ω_BN_B (3)
-REC_COLUMNS = 18
 NAN6 = (math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
 
 
@@ -47,10 +51,12 @@ def nan_estimate(st: tuple) -> tuple:
     return (math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
 
 
+@entry
 def fly_hosted(update: Any, estimate: Any, lst: tuple, lprm: tuple, max_norm2: float,
                lim: float, kst: tuple, kprm: tuple, n_last: int, period_ns: int,
                ref: np.ndarray, src: np.ndarray, noise: np.ndarray, w_lim2: float,
-               e_norm: np.ndarray, tau_norm: np.ndarray, rec: np.ndarray) -> tuple:
+               e_norm: np.ndarray, tau_norm: np.ndarray, rec: np.ndarray,
+               thresholds: np.ndarray, metrics: np.ndarray) -> tuple:
     """Fly one trial with a hosted law (module docstring).
 
     Parameters
@@ -70,8 +76,8 @@ def fly_hosted(update: Any, estimate: Any, lst: tuple, lprm: tuple, max_norm2: f
         The last sample's index N.
     period_ns : int
         Sample period [ns].
-    ref : ndarray (N+1, 12)
-        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at each stamp.
+    ref : ndarray (N+1, engine_kernel.REF_COLUMNS)
+        The reference table (``batch.reference_table``: q_d [-] and its derivatives first).
     src : ndarray (N,) of int64
         The command acting over period n (−1: zero torque).
     noise : ndarray (N+1, 3) or (0, 3)
@@ -82,6 +88,8 @@ def fly_hosted(update: Any, estimate: Any, lst: tuple, lprm: tuple, max_norm2: f
         Filled with |e| [-] and |τ| [N·m] of each sample flown.
     rec : ndarray (N+1, REC_COLUMNS) or (0, REC_COLUMNS)
         Filled with the series when not empty.
+    thresholds, metrics : ndarray
+        As ``engine_kernel.fly_trial``'s: the metrics computed in the loop.
 
     Returns
     -------
@@ -89,13 +97,8 @@ def fly_hosted(update: Any, estimate: Any, lst: tuple, lprm: tuple, max_norm2: f
         (samples flown, diverged, measurement, reference, stamp and output rejections,
         final θ̂ (6 floats) [kg·m²]).
     """
-    rows = n_last + 1
-    period_s = period_ns * 1e-9
-    hist = np.zeros((rows, 3))
-    noisy = noise.shape[0] > 0
-    record = rec.shape[0] > 0
-    kst, pub = plant_publish(kst, kprm)
-    q = (pub[0] + noise[0, 0], pub[1] + noise[0, 1], pub[2] + noise[0, 2]) if noisy else pub
+    hist = np.zeros((n_last + 1, 3))
+    kst, q = first_sample(kst, kprm, noise)
     hst = host_state0()
     tau = (0.0, 0.0, 0.0)
     e = (0.0, 0.0, 0.0)
@@ -106,12 +109,9 @@ def fly_hosted(update: Any, estimate: Any, lst: tuple, lprm: tuple, max_norm2: f
     n_out = 0
     diverged = False
     n = 0
-    for n in range(rows):
+    for n in range(n_last + 1):
         stamp = n * period_ns
-        r0 = (ref[n, 0], ref[n, 1], ref[n, 2])
-        r1 = (ref[n, 3], ref[n, 4], ref[n, 5])
-        r2 = (ref[n, 6], ref[n, 7], ref[n, 8])
-        r3 = (ref[n, 9], ref[n, 10], ref[n, 11])
+        r0, r1, r2, r3 = ref_row(ref, n)
         code, qv, shadowed = host_input(hst, max_norm2, stamp, q, r0, r1, r2, r3, False)
         if code == CODE_PASS:
             st, raw = update(lst, lprm, stamp, qv, r0, r1, r2, r3)
@@ -130,37 +130,13 @@ def fly_hosted(update: Any, estimate: Any, lst: tuple, lprm: tuple, max_norm2: f
             n_stamp += 1
         elif code != CODE_PASS:
             n_out += 1
-        en = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-        tn = math.sqrt(tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2])
-        e_norm[n] = en
-        tau_norm[n] = tn
-        x = kst[0]
-        if record:
-            s = true_sigma(kst)
-            for i in range(3):
-                rec[n, i] = e[i]
-                rec[n, 3 + i] = tau[i]
-                rec[n, 12 + i] = s[i]
-                rec[n, 15 + i] = x[3 + i]
-            for i in range(6):
-                rec[n, 6 + i] = theta[i]
-        if not (x[3] * x[3] + x[4] * x[4] + x[5] * x[5] <= w_lim2 and math.isfinite(tn)):
-            diverged = True
+        stop, diverged, kst, q = after_answer(n, n_last, e, tau, theta, kst, kprm, hist, src,
+                                              noise, period_ns, w_lim2, e_norm, tau_norm,
+                                              rec)
+        if stop:
             break
-        if n == n_last:
-            break
-        hist[n, 0] = tau[0]
-        hist[n, 1] = tau[1]
-        hist[n, 2] = tau[2]
-        j = src[n]
-        u = (hist[j, 0], hist[j, 1], hist[j, 2]) if j >= 0 else (0.0, 0.0, 0.0)
-        kst, _applied = plant_step(kst, kprm, u, period_s, period_ns)
-        kst, pub = plant_publish(kst, kprm)
-        if noisy:
-            q = (pub[0] + noise[n + 1, 0], pub[1] + noise[n + 1, 1], pub[2] + noise[n + 1, 2])
-        else:
-            q = pub
-    return n + 1, diverged, n_meas, n_ref, n_stamp, n_out, theta
+    m = finish(n, period_ns, e_norm, tau_norm, thresholds, metrics)
+    return m, diverged, n_meas, n_ref, n_stamp, n_out, theta
 
 
 _COMPILED: dict[Any, Any] = {}
@@ -212,15 +188,18 @@ def _numba_reason(exc: BaseException) -> str:
 
 def _tiny_trial(update: Any, estimate: Any, law: KernelLaw) -> tuple[Any, ...]:
     """Arguments of a two-sample trial at rest (the argument types of every real trial)."""
+    from attitude_campaign.batch import THRESHOLDS_ARRAY
+    from attitude_campaign.engine_kernel import REF_COLUMNS
     from sim_plant.plant import PlantParams, plant_kparams
     from sim_plant.plant_kernel import plant_state0
 
-    ref = np.zeros((2, 12))
+    ref = np.zeros((2, REF_COLUMNS))
     ref[:, 0] = 0.1
     return (update, estimate, law.state, law.prm, math.inf, math.inf,
             plant_state0((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), plant_kparams(PlantParams()), 1,
             10_000_000, ref, np.array([-1], dtype=np.int64), np.zeros((0, 3)), 100.0,
-            np.zeros(2), np.zeros(2), np.zeros((0, REC_COLUMNS)))
+            np.zeros(2), np.zeros(2), np.zeros((0, REC_COLUMNS)), THRESHOLDS_ARRAY,
+            np.empty(len(THRESHOLDS_ARRAY) + 4))
 
 
 def law_of(controller: str, options: Mapping[str, Any] | None) -> type[ControlLaw]:
@@ -301,30 +280,21 @@ def _fly(spec: Any, controller: str, cls: type[KernelLaw], options: Mapping[str,
     loop, update, estimate, _s = compiled_law(cls)
     rows = cfg.n_last + 1
     p = cfg.plant
-    noise = (np.random.default_rng(int(p.noise_seed)).normal(0.0, p.noise_std, (rows, 3))
-             if p.noise_std > 0.0 else np.zeros((0, 3)))
     lim = math.inf if cfg.controller.torque_limit_N_m is None else \
         float(cfg.controller.torque_limit_N_m)
     e_norm, tau_norm = np.zeros(rows), np.zeros(rows)
     rec = np.zeros((rows if record else 0, REC_COLUMNS))
+    row = np.empty(len(batch.THRESHOLDS_ARRAY) + 4)
     n_run, diverged, n_meas, n_ref, n_stamp, n_out, theta = loop(
         update, estimate, law.state, law.prm, cfg.max_attitude_norm ** 2, lim,
         plant_state0(p.sigma0, p.omega0), plant_kparams(p), cfg.n_last, cfg.period_ns,
         batch.reference_table(cfg), batch.schedule(cfg.period_ns, cfg.delay_samples,
                                                    cfg.n_last),
-        noise, trial.omega_limit(options) ** 2, e_norm, tau_norm, rec)
-    t = (np.arange(n_run, dtype=np.int64) * cfg.period_ns) * 1e-9
-    res = trial.result_from_series(spec, controller, t, e=None, tau_B=None,
-                                   theta_hat=np.array(theta),
-                                   n_rejected=n_meas + n_ref + n_stamp + n_out,
-                                   status="diverged" if diverged else "ok",
-                                   e_norm=e_norm[:n_run], tau_norm=tau_norm[:n_run])
-    if record:
-        r = rec[:n_run]
-        res.series = {"t_s": t, "e": r[:, 0:3].copy(), "tau_B": r[:, 3:6].copy(),
-                      "theta_hat": r[:, 6:12].copy(), "sigma_BN": r[:, 12:15].copy(),
-                      "omega_BN_B": r[:, 15:18].copy()}
-    return res
+        batch.noise_of(cfg), trial.omega_limit(options) ** 2, e_norm, tau_norm, rec,
+        batch.THRESHOLDS_ARRAY, row)
+    return batch.series_result(spec, controller, cfg, n_run, diverged,
+                               n_meas + n_ref + n_stamp + n_out, 0, theta, e_norm, tau_norm,
+                               rec if record else None, row)
 
 
 def engine_line(controller: str, options: Mapping[str, Any] | None) -> str:

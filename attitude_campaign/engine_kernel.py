@@ -8,8 +8,10 @@ kernels, the ``LoopExecutive``), so its numbers are the scalar loop's. It holds 
 its own. ``attitude_campaign.batch`` compiles it (``attitude_common.kernel.jit``) and feeds
 it arrays:
 
-* the reference at every stamp (``ref``, rows × 12: q_d, q̇_d, q̈_d, q⃛_d), sampled in Python
-  from the trial's trajectory (shared by the trials of one grid);
+* the reference at every stamp (``ref``, rows × ``REF_COLUMNS``: q_d, q̇_d, q̈_d, q⃛_d, then
+  the desired rates ω_d, ω̇_d, ω̈_d of ``ref_rates``), sampled in Python from the trial's
+  trajectory, the rates computed from it by ``reference_rates`` (compiled): one table shared
+  by the trials of one grid, so the rates are not recomputed per trial and sample;
 * the loop rules as a schedule (``src``: the index of the command that acts over period n,
   −1 for the zero torque before the first one), which ``sim_plant.loop.LoopExecutive`` itself
   decides (``batch.schedule``): hold, transport delay, one piece per period;
@@ -18,7 +20,8 @@ it arrays:
 
 After the controller answers sample n, a non-finite torque or |ω_BN_B|² > ``w_lim2`` stops the
 trial (diverged); the per-sample |e| and |τ| (and, with ``record``, the series) are written
-into the caller's arrays.
+into the caller's arrays, and the trial's metrics (``attitude_ctrl.metrics.series_metrics``,
+the same numbers as ``ErrorMetrics``) into ``metrics``.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ import math
 
 import numpy as np
 
+from attitude_common.kernel import entry, kernel
+from attitude_ctrl._vec3 import ref_rates
 from attitude_ctrl.law_kernels import (
     CODE_BAD_MEAS,
     CODE_BAD_REF,
@@ -38,24 +43,127 @@ from attitude_ctrl.law_kernels import (
     check_measurement,
     mrp_feedback_law,
     nearer_set,
-    paper_step,
-    reference_rates_N,
+    paper_step_rates,
+    reference_rates_N_of,
 )
+from attitude_ctrl.metrics import series_metrics
 from sim_plant.plant_kernel import plant_publish, plant_step, true_sigma
 
-__all__ = ["LAW_MRP_FEEDBACK", "LAW_PAPER", "REC_COLUMNS", "fly_trial"]
+__all__ = ["LAW_MRP_FEEDBACK", "LAW_PAPER", "REC_COLUMNS", "REF_COLUMNS", "fly_trial",
+           "reference_rates"]
 
 LAW_PAPER = 0  #: paper, known_inertia, nominal_inertia (law_kernels.paper_step)
 LAW_MRP_FEEDBACK = 1  #: law_kernels.att_tracking_error + mrp_feedback_law
 #: columns of the record array: e (3), τ_B (3), θ̂ (6), σ_BN continuous (3), ω_BN_B (3)
 REC_COLUMNS = 18
+#: columns of the reference table: q_d, q̇_d, q̈_d, q⃛_d (12), ω_d, ω̇_d, ω̈_d (9)
+REF_COLUMNS = 21
 
 
+@entry
+def reference_rates(ref: np.ndarray) -> None:
+    """Fill columns 12..20 of a reference table with ω_d [rad/s], ω̇_d [rad/s²] and ω̈_d
+    [rad/s³] of ``ref_rates`` of columns 0..11 (q_d and its derivatives), row by row.
+
+    Parameters
+    ----------
+    ref : ndarray (rows, REF_COLUMNS)
+        Columns 0..11 given; 12..20 written.
+    """
+    for n in range(ref.shape[0]):
+        w, wd, wdd = ref_rates((ref[n, 0], ref[n, 1], ref[n, 2]),
+                               (ref[n, 3], ref[n, 4], ref[n, 5]),
+                               (ref[n, 6], ref[n, 7], ref[n, 8]),
+                               (ref[n, 9], ref[n, 10], ref[n, 11]))
+        for i in range(3):
+            ref[n, 12 + i] = w[i]
+            ref[n, 15 + i] = wd[i]
+            ref[n, 18 + i] = wdd[i]
+
+
+@kernel
+def first_sample(kst: tuple, kprm: tuple, noise: np.ndarray) -> tuple:
+    """The plant's first published sample, with its noise: (the plant's state, q [-])."""
+    kst, pub = plant_publish(kst, kprm)
+    if noise.shape[0] > 0:
+        return kst, (pub[0] + noise[0, 0], pub[1] + noise[0, 1], pub[2] + noise[0, 2])
+    return kst, pub
+
+
+@kernel
+def ref_row(ref: np.ndarray, n: int) -> tuple:
+    """q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] of row n of a reference table."""
+    return ((ref[n, 0], ref[n, 1], ref[n, 2]), (ref[n, 3], ref[n, 4], ref[n, 5]),
+            (ref[n, 6], ref[n, 7], ref[n, 8]), (ref[n, 9], ref[n, 10], ref[n, 11]))
+
+
+@kernel
+def after_answer(n: int, n_last: int, e: tuple, tau: tuple, theta: tuple, kst: tuple,
+                 kprm: tuple, hist: np.ndarray, src: np.ndarray, noise: np.ndarray,
+                 period_ns: int, w_lim2: float, e_norm: np.ndarray, tau_norm: np.ndarray,
+                 rec: np.ndarray) -> tuple:
+    """What every compiled loop does after the controller answered sample n (its e [-], τ_B
+    [N·m] and θ̂ [kg·m²]): |e| and |τ| (and the record row) written, the runaway check, then
+    the plant flown over period n with the command the schedule says acts there, and the
+    next published sample (with its noise).
+
+    Returns
+    -------
+    tuple
+        (stop the loop, diverged, the plant's state, the next measured q [-]).
+    """
+    en = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    tn = math.sqrt(tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2])
+    e_norm[n] = en
+    tau_norm[n] = tn
+    x = kst[0]
+    if rec.shape[0] > 0:
+        s = true_sigma(kst)
+        for i in range(3):
+            rec[n, i] = e[i]
+            rec[n, 3 + i] = tau[i]
+            rec[n, 12 + i] = s[i]
+            rec[n, 15 + i] = x[3 + i]
+        for i in range(6):
+            rec[n, 6 + i] = theta[i]
+    zero = (0.0, 0.0, 0.0)
+    if not (x[3] * x[3] + x[4] * x[4] + x[5] * x[5] <= w_lim2 and math.isfinite(tn)):
+        return True, True, kst, zero
+    if n == n_last:
+        return True, False, kst, zero
+    hist[n, 0] = tau[0]
+    hist[n, 1] = tau[1]
+    hist[n, 2] = tau[2]
+    j = src[n]
+    u = (hist[j, 0], hist[j, 1], hist[j, 2]) if j >= 0 else zero
+    kst, _applied = plant_step(kst, kprm, u, period_ns * 1e-9, period_ns)
+    kst, pub = plant_publish(kst, kprm)
+    if noise.shape[0] > 0:
+        return False, False, kst, (pub[0] + noise[n + 1, 0], pub[1] + noise[n + 1, 1],
+                                   pub[2] + noise[n + 1, 2])
+    return False, False, kst, pub
+
+
+@kernel
+def finish(n: int, period_ns: int, e_norm: np.ndarray, tau_norm: np.ndarray,
+           thresholds: np.ndarray, metrics: np.ndarray) -> int:
+    """The metrics of the n + 1 samples flown into ``metrics`` (``series_metrics``, on the
+    scalar loop's stamps: whole ns, then seconds); returns n + 1."""
+    m = n + 1
+    t = np.empty(m)
+    for k in range(m):
+        t[k] = (k * period_ns) * 1e-9
+    series_metrics(t, e_norm, tau_norm, m, thresholds, metrics)
+    return m
+
+
+@entry
 def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: tuple,
               theta_mrp: tuple, max_norm2: float, kst: tuple, kprm: tuple, n_last: int,
               period_ns: int, ref: np.ndarray, src: np.ndarray, noise: np.ndarray,
               gyro: np.ndarray, w_lim2: float, e_norm: np.ndarray, tau_norm: np.ndarray,
-              rec: np.ndarray) -> tuple:
+              rec: np.ndarray, thresholds: np.ndarray, metrics: np.ndarray
+              ) -> tuple:
     """Fly one trial (module docstring).
 
     Parameters
@@ -80,8 +188,9 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
         The last sample's index N (samples 0..N).
     period_ns : int
         Sample period [ns].
-    ref : ndarray (N+1, 12)
-        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at each stamp.
+    ref : ndarray (N+1, REF_COLUMNS)
+        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at each stamp, then ω_d [rad/s], ω̇_d
+        [rad/s²], ω̈_d [rad/s³] (``reference_rates``).
     src : ndarray (N,) of int64
         The command acting over period n (−1: zero torque).
     noise : ndarray (N+1, 3) or (0, 3)
@@ -94,6 +203,10 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
         Filled with |e| [-] and |τ| [N·m] of each sample flown.
     rec : ndarray (N+1, REC_COLUMNS) or (0, REC_COLUMNS)
         Filled with the series when not empty.
+    thresholds : ndarray (k,)
+        The settle-time thresholds of the metrics [-] (``metrics.THRESHOLDS``).
+    metrics : ndarray (k + 4,)
+        Filled with the metrics of the samples flown (``series_metrics``).
 
     Returns
     -------
@@ -101,14 +214,9 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
         (samples flown, diverged, measurement rejections, reference rejections, stamp
         rejections, output rejections, filter restarts, final θ̂ (6 floats) [kg·m²]).
     """
-    rows = n_last + 1
-    period_s = period_ns * 1e-9
-    hist = np.zeros((rows, 3))
-    noisy = noise.shape[0] > 0
+    hist = np.zeros((n_last + 1, 3))
     gyro_on = gyro.shape[0] > 0
-    record = rec.shape[0] > 0
-    kst, pub = plant_publish(kst, kprm)
-    q = (pub[0] + noise[0, 0], pub[1] + noise[0, 1], pub[2] + noise[0, 2]) if noisy else pub
+    kst, q = first_sample(kst, kprm, noise)
     tau = (0.0, 0.0, 0.0)
     e = (0.0, 0.0, 0.0)
     theta = pprm[4] if law == LAW_PAPER else theta_mrp
@@ -119,14 +227,15 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
     n_restart = 0
     diverged = False
     n = 0
-    for n in range(rows):
+    for n in range(n_last + 1):
         stamp = n * period_ns
-        r0 = (ref[n, 0], ref[n, 1], ref[n, 2])
-        r1 = (ref[n, 3], ref[n, 4], ref[n, 5])
-        r2 = (ref[n, 6], ref[n, 7], ref[n, 8])
-        r3 = (ref[n, 9], ref[n, 10], ref[n, 11])
+        r0, r1, r2, r3 = ref_row(ref, n)
         if law == LAW_PAPER:
-            pst, code = paper_step(pst, pprm, stamp, q, r0, r1, r2, r3, False)
+            w = (ref[n, 12], ref[n, 13], ref[n, 14])
+            wd = (ref[n, 15], ref[n, 16], ref[n, 17])
+            wdd = (ref[n, 18], ref[n, 19], ref[n, 20])
+            pst, code = paper_step_rates(pst, pprm, stamp, q, r0, r1, r2, r3, w, wd, wdd,
+                                         False)
             if code == CODE_BAD_MEAS or code == CODE_OUT_OF_RANGE:  # noqa: PLR1714, SIM109
                 n_meas += 1
             elif code == CODE_BAD_REF:
@@ -152,37 +261,14 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
                          (x[5] + bias[2]) + 0.0)
             qv, _sh = nearer_set(q, r0)
             e = (r0[0] - qv[0], r0[1] - qv[1], r0[2] - qv[2])
-            w_RN_N, dw_RN_N = reference_rates_N(r0, r1, r2, r3)
+            w_RN_N, dw_RN_N = reference_rates_N_of(r0, (ref[n, 12], ref[n, 13], ref[n, 14]),
+                                                   (ref[n, 15], ref[n, 16], ref[n, 17]))
             s_br, w_br, w_rn, dw_rn = att_tracking_error(q, omega, r0, w_RN_N, dw_RN_N)
             mst, tau = mrp_feedback_law(mst, mprm, stamp, s_br, w_br, w_rn, dw_rn)
-        en = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-        tn = math.sqrt(tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2])
-        e_norm[n] = en
-        tau_norm[n] = tn
-        x = kst[0]
-        if record:
-            s = true_sigma(kst)
-            for i in range(3):
-                rec[n, i] = e[i]
-                rec[n, 3 + i] = tau[i]
-                rec[n, 12 + i] = s[i]
-                rec[n, 15 + i] = x[3 + i]
-            for i in range(6):
-                rec[n, 6 + i] = theta[i]
-        if not (x[3] * x[3] + x[4] * x[4] + x[5] * x[5] <= w_lim2 and math.isfinite(tn)):
-            diverged = True
+        stop, diverged, kst, q = after_answer(n, n_last, e, tau, theta, kst, kprm, hist, src,
+                                              noise, period_ns, w_lim2, e_norm, tau_norm,
+                                              rec)
+        if stop:
             break
-        if n == n_last:
-            break
-        hist[n, 0] = tau[0]
-        hist[n, 1] = tau[1]
-        hist[n, 2] = tau[2]
-        j = src[n]
-        u = (hist[j, 0], hist[j, 1], hist[j, 2]) if j >= 0 else (0.0, 0.0, 0.0)
-        kst, _applied = plant_step(kst, kprm, u, period_s, period_ns)
-        kst, pub = plant_publish(kst, kprm)
-        if noisy:
-            q = (pub[0] + noise[n + 1, 0], pub[1] + noise[n + 1, 1], pub[2] + noise[n + 1, 2])
-        else:
-            q = pub
-    return n + 1, diverged, n_meas, n_ref, n_stamp, n_out, n_restart, theta
+    m = finish(n, period_ns, e_norm, tau_norm, thresholds, metrics)
+    return m, diverged, n_meas, n_ref, n_stamp, n_out, n_restart, theta
