@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from attitude_campaign.dispersions import NODE_SECTIONS, RUN_LEVEL_KEYS
 from launch_scripts import scenario as scenario_mod
 
 CAMPAIGN_DIR = Path(__file__).resolve().parent.parent / "launch_scripts" / "campaigns"
@@ -54,9 +55,10 @@ CAMPAIGN_KEYS = {
     "controllers": "controllers to fly: a list of names or a mapping name -> options",
     "dispersions": "mapping scenario key -> distribution",
 }
-#: run-level scenario keys a dispersion may set (numbers)
-RUN_LEVEL_NUMBERS = ("duration_s", "rate_hz", "transport_delay_samples")
-NODE_SECTIONS = ("reference", "controller", "plant")
+#: run-level scenario keys a dispersion may set (numbers), and the node sections: the one
+#: copy of each is in ``dispersions``
+RUN_LEVEL_NUMBERS = RUN_LEVEL_KEYS
+
 #: trials whose scenarios are checked in full before the run starts
 N_CHECKED_TRIALS = 4
 
@@ -310,17 +312,14 @@ def _law_options(controller: str, rest: dict[str, Any]) -> dict[str, Any]:
 
 
 def _set_key(raw: dict[str, Any], key: str, value: Any, where: str) -> None:
-    """Set scenario key ``key`` (dotted, as a dispersion names it) in a raw mapping."""
-    parts = key.split(".")
-    if len(parts) == 1:
-        if parts[0] not in scenario_mod.RUN_KEYS or parts[0] in NODE_SECTIONS:
-            raise CampaignError(f"{where}.{key}: not a run-level scenario key")
-        raw[key] = value
-        return
-    from attitude_campaign.dispersions import set_dotted
+    """Set scenario key ``key`` (dotted, as a dispersion names it) in a raw mapping; any
+    run-level key but the node sections (``dispersions.set_scenario_key``)."""
+    from attitude_campaign.dispersions import set_scenario_key
 
-    set_dotted(raw, parts, value, lambda p: CampaignError(
-        f"{where}.{key}: {p} is not a mapping in the scenario"))
+    sections = (*NODE_SECTIONS, "recorder", "hil", "discovery")
+    set_scenario_key(raw, key, value, lambda msg: CampaignError(f"{where}.{msg}"),
+                     [k for k in scenario_mod.RUN_KEYS if k not in NODE_SECTIONS], sections,
+                     nested=True)
 
 
 def check_scenario(raw: Mapping[str, Any], where: str,

@@ -445,6 +445,56 @@ def parse_dispersion(key: str, spec: Mapping[str, Any] | Sequence[Any]) -> Dispe
     return _scalar_law(key, spec)
 
 
+#: run-level scenario keys a dispersion may set (numbers)
+RUN_LEVEL_KEYS = ("duration_s", "rate_hz", "transport_delay_samples")
+#: the node sections of a scenario whose parameters a dispersion or an override may set
+NODE_SECTIONS = ("reference", "controller", "plant")
+
+
+def set_scenario_key(raw: dict[str, Any], key: str, value: Any,
+                     error: Callable[[str], Exception],
+                     run_keys: Sequence[str] = RUN_LEVEL_KEYS,
+                     sections: Sequence[str] = NODE_SECTIONS, nested: bool = False) -> None:
+    """Set the scenario key ``key`` in a raw scenario mapping, as a dispersion or a campaign
+    override names it: a run-level key of ``run_keys``, ``<section>.<parameter>`` of a node
+    section, or ``reference.params.<name>``; ``error(message)`` is raised for anything else
+    (the message starts with the key; the caller adds where it came from).
+
+    Parameters
+    ----------
+    raw : dict
+        The scenario mapping, changed in place.
+    key : str
+        The dotted key.
+    value : Any
+        The value (in the key's own unit).
+    error : callable
+        Makes the exception of a bad key.
+    run_keys : sequence of str
+        The run-level keys allowed.
+    sections : sequence of str
+        The sections a dotted key may start with.
+    nested : bool
+        Any depth below the section (a campaign's overrides: ``hil.emulator.loss``); else
+        ``section.parameter`` or ``reference.params.name`` only (a dispersion).
+    """
+    parts = key.split(".")
+    if len(parts) == 1:
+        if key not in run_keys:
+            raise error(f"{key}: not a settable run-level key (known: {', '.join(run_keys)}; "
+                        f"node parameters are section.parameter)")
+        raw[key] = value
+        return
+    if parts[0] not in sections:
+        raise error(f"{key}: unknown scenario section {parts[0]!r} (known: "
+                    f"{', '.join(sections)})")
+    if not nested and len(parts) > 2 and not (parts[0] == "reference"
+                                              and parts[1] == "params" and len(parts) == 3):
+        raise error(f"{key}: expected section.parameter (or reference.params.name)")
+    set_dotted(raw, parts, value, lambda part: error(
+        f"{key}: {part} is not a mapping in the scenario"))
+
+
 def set_dotted(root: dict[str, Any], parts: Sequence[str], value: Any,
                not_mapping: Callable[[str], Exception]) -> None:
     """Set ``value`` at the dotted path ``parts`` (a key split at its dots, ``plant.J_B``)

@@ -28,15 +28,12 @@ from attitude_campaign.engine_kernel import (
     finish,
     first_sample,
     ref_row,
+    tally,
 )
 from attitude_common.kernel import KernelError, entry, jit, kernel
 from attitude_ctrl.host_kernels import host_accept, host_input, host_output, host_state0
 from attitude_ctrl.law_kernels import (
-    CODE_BAD_MEAS,
-    CODE_BAD_REF,
-    CODE_OUT_OF_RANGE,
     CODE_PASS,
-    CODE_STALE,
 )
 from attitude_ctrl.laws import ControlLaw, KernelLaw
 
@@ -70,26 +67,10 @@ def fly_hosted(update: Any, estimate: Any, lst: tuple, lprm: tuple, max_norm2: f
         max_attitude_norm² [-].
     lim : float
         Per-axis torque limit [N·m] (inf: none).
-    kst, kprm : tuple
-        The plant's state at t = 0 and its parameters (``plant_kernel``).
-    n_last : int
-        The last sample's index N.
-    period_ns : int
-        Sample period [ns].
-    ref : ndarray (N+1, engine_kernel.REF_COLUMNS)
-        The reference table (``batch.reference_table``: q_d [-] and its derivatives first).
-    src : ndarray (N,) of int64
-        The command acting over period n (−1: zero torque).
-    noise : ndarray (N+1, 3) or (0, 3)
-        MRP noise of each published sample [-].
-    w_lim2 : float
-        Runaway bound |ω|² [rad²/s²].
-    e_norm, tau_norm : ndarray (N+1,)
-        Filled with |e| [-] and |τ| [N·m] of each sample flown.
-    rec : ndarray (N+1, REC_COLUMNS) or (0, REC_COLUMNS)
-        Filled with the series when not empty.
-    thresholds, metrics : ndarray
-        As ``engine_kernel.fly_trial``'s: the metrics computed in the loop.
+    kst, kprm, n_last, period_ns, ref, src, noise, w_lim2, e_norm, tau_norm, rec, \
+    thresholds, metrics
+        As ``engine_kernel.fly_trial``'s (the plant, the sample grid, its reference table
+        and schedule, the noise, the runaway bound, and the arrays filled).
 
     Returns
     -------
@@ -103,10 +84,7 @@ def fly_hosted(update: Any, estimate: Any, lst: tuple, lprm: tuple, max_norm2: f
     tau = (0.0, 0.0, 0.0)
     e = (0.0, 0.0, 0.0)
     theta = estimate(lst)
-    n_meas = 0
-    n_ref = 0
-    n_stamp = 0
-    n_out = 0
+    counts = (0, 0, 0, 0, 0)  # engine_kernel.tally's
     diverged = False
     n = 0
     for n in range(n_last + 1):
@@ -122,21 +100,14 @@ def fly_hosted(update: Any, estimate: Any, lst: tuple, lprm: tuple, max_norm2: f
                 tau = out
                 e = (r0[0] - qv[0], r0[1] - qv[1], r0[2] - qv[2])
                 theta = estimate(lst)
-        if code == CODE_BAD_MEAS or code == CODE_OUT_OF_RANGE:  # noqa: PLR1714, SIM109
-            n_meas += 1
-        elif code == CODE_BAD_REF:
-            n_ref += 1
-        elif code == CODE_STALE:
-            n_stamp += 1
-        elif code != CODE_PASS:
-            n_out += 1
+        counts = tally(code, counts)
         stop, diverged, kst, q = after_answer(n, n_last, e, tau, theta, kst, kprm, hist, src,
                                               noise, period_ns, w_lim2, e_norm, tau_norm,
                                               rec)
         if stop:
             break
     m = finish(n, period_ns, e_norm, tau_norm, thresholds, metrics)
-    return m, diverged, n_meas, n_ref, n_stamp, n_out, theta
+    return m, diverged, counts[0], counts[1], counts[2], counts[3], theta
 
 
 _COMPILED: dict[Any, Any] = {}

@@ -82,6 +82,25 @@ def reference_rates(ref: np.ndarray) -> None:
 
 
 @kernel
+def tally(code: int, counts: tuple) -> tuple:
+    """``counts`` (measurement, reference, stamp and output rejections, filter restarts)
+    with the step's status ``code`` (``law_kernels.CODE_*``) counted; accepted codes and
+    CODE_PASS count nothing."""
+    n_meas, n_ref, n_stamp, n_out, n_restart = counts
+    if code == CODE_BAD_MEAS or code == CODE_OUT_OF_RANGE:  # noqa: PLR1714, SIM109
+        n_meas += 1
+    elif code == CODE_BAD_REF:
+        n_ref += 1
+    elif code == CODE_STALE:
+        n_stamp += 1
+    elif code == CODE_RESTARTED:
+        n_restart += 1
+    elif code > CODE_RESTARTED:
+        n_out += 1
+    return (n_meas, n_ref, n_stamp, n_out, n_restart)
+
+
+@kernel
 def first_sample(kst: tuple, kprm: tuple, noise: np.ndarray) -> tuple:
     """The plant's first published sample, with its noise: (the plant's state, q [-])."""
     kst, pub = plant_publish(kst, kprm)
@@ -220,11 +239,7 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
     tau = (0.0, 0.0, 0.0)
     e = (0.0, 0.0, 0.0)
     theta = pprm[4] if law == LAW_PAPER else theta_mrp
-    n_meas = 0
-    n_ref = 0
-    n_stamp = 0
-    n_out = 0
-    n_restart = 0
+    counts = (0, 0, 0, 0, 0)  # rejections: measurement, reference, stamp, output; restarts
     diverged = False
     n = 0
     for n in range(n_last + 1):
@@ -236,21 +251,13 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
             wdd = (ref[n, 18], ref[n, 19], ref[n, 20])
             pst, code = paper_step_rates(pst, pprm, stamp, q, r0, r1, r2, r3, w, wd, wdd,
                                          False)
-            if code == CODE_BAD_MEAS or code == CODE_OUT_OF_RANGE:  # noqa: PLR1714, SIM109
-                n_meas += 1
-            elif code == CODE_BAD_REF:
-                n_ref += 1
-            elif code == CODE_STALE:
-                n_stamp += 1
-            elif code == CODE_RESTARTED:
-                n_restart += 1
-            elif code > CODE_RESTARTED:
-                n_out += 1
+            counts = tally(code, counts)
             tau = pst[11]
             e = pst[2]
             theta = pst[10]
         elif check_measurement(False, 0, max_norm2, stamp, q, False) != CODE_PASS:
-            n_meas += 1
+            # unstarted, so only CODE_BAD_MEAS or CODE_OUT_OF_RANGE: a measurement rejection
+            counts = tally(CODE_BAD_MEAS, counts)
         else:
             x = kst[0]
             if gyro_on:
@@ -271,4 +278,4 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
         if stop:
             break
     m = finish(n, period_ns, e_norm, tau_norm, thresholds, metrics)
-    return m, diverged, n_meas, n_ref, n_stamp, n_out, n_restart, theta
+    return m, diverged, counts[0], counts[1], counts[2], counts[3], counts[4], theta

@@ -50,7 +50,12 @@ from attitude_campaign.baselines import (
     known_inertia_params,
     nominal_inertia_params,
 )
-from attitude_campaign.dispersions import Dispersion, DispersionError, set_dotted, trial_rng
+from attitude_campaign.dispersions import (
+    Dispersion,
+    DispersionError,
+    set_scenario_key,
+    trial_rng,
+)
 from attitude_common.mrp import THETA_ORDER
 from attitude_common.numeric import number_from_text
 from attitude_ctrl.controller import AdaptiveController, ControllerParams
@@ -77,8 +82,6 @@ __all__ = [
 CONTROLLERS: tuple[str, ...] = ("paper", "known_inertia", "nominal_inertia", "mrp_feedback",
                                  "filtered_pd")
 DEFAULT_OMEGA_LIMIT_RAD_S = 10.0
-RUN_LEVEL_KEYS = ("duration_s", "rate_hz", "transport_delay_samples")
-SECTIONS = ("controller", "plant", "reference")
 
 
 @dataclass(frozen=True)
@@ -148,23 +151,7 @@ def _jsonable(value: Any) -> Any:
 
 
 def _set_key(scenario: dict[str, Any], key: str, value: Any) -> None:
-    parts = key.split(".")
-    if len(parts) == 1:
-        if key not in RUN_LEVEL_KEYS:
-            raise DispersionError(f"{key}: not a dispersible run-level key (known: "
-                                  f"{', '.join(RUN_LEVEL_KEYS)}; node parameters are "
-                                  f"section.parameter)")
-        scenario[key] = value
-        return
-    if parts[0] not in SECTIONS:
-        raise DispersionError(f"{key}: unknown scenario section {parts[0]!r} (known: "
-                              f"{', '.join(SECTIONS)})")
-    if len(parts) > 2 and not (parts[0] == "reference" and parts[1] == "params"
-                               and len(parts) == 3):
-        raise DispersionError(f"{key}: expected section.parameter (or "
-                              f"reference.params.name)")
-    set_dotted(scenario, parts, value, lambda part: DispersionError(
-        f"{key}: {part} is not a mapping in the base scenario"))
+    set_scenario_key(scenario, key, value, DispersionError)
 
 
 def validate_scenario(scenario: Mapping[str, Any]) -> Any:

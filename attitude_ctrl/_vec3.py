@@ -42,19 +42,10 @@ def P_mul(q: Vec3, v: Vec3) -> Vec3:
 
 @kernel
 def PT_mul(q: Vec3, v: Vec3) -> Vec3:
-    """P(q)ᵀ v = 4/(1+qᵀq)² [(1−qᵀq) v + 2 q×v + 2 q (qᵀv)]."""
-    q0, q1, q2 = q
-    v0, v1, v2 = v
-    s = q0 * q0 + q1 * q1 + q2 * q2
-    c = 4.0 / ((1.0 + s) * (1.0 + s))
-    a = c * (1.0 - s)
-    d = 2.0 * c * (q0 * v0 + q1 * v1 + q2 * v2)
-    c2 = 2.0 * c
-    return (
-        a * v0 + c2 * (q1 * v2 - q2 * v1) + d * q0,
-        a * v1 + c2 * (q2 * v0 - q0 * v2) + d * q1,
-        a * v2 + c2 * (q0 * v1 - q1 * v0) + d * q2,
-    )
+    """P(q)ᵀ v = 4/(1+qᵀq)² [(1−qᵀq) v + 2 q×v + 2 q (qᵀv)] = P(−q) v: the q×v term is the
+    only one odd in q. Bit for bit the same as writing it out, since IEEE negation is
+    exact: (−a)·b = −(a·b), x − (−y) = x + y."""
+    return P_mul((-q[0], -q[1], -q[2]), v)
 
 
 @kernel

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
@@ -123,11 +124,17 @@ class ControllerNode(StackNode):
         if self.log_gate("refused_input"):
             self.get_logger().warning(why)
 
-    def on_reference(self, data: bytes) -> None:
+    def decoded(self, decode: Any, data: bytes, kind: str, what: str) -> Any:
+        """``decode(data)``, or None with the input refused (``kind``) when the bytes are
+        malformed (nothing to answer: without a seq and stamp no answer could be paired)."""
         try:
-            msg = cdr.decode_reference(data)
+            return decode(data)
         except cdr.CdrError as exc:
-            self.refuse("reference", f"rejected malformed reference ({exc})")
+            self.refuse(kind, f"rejected malformed {what} ({exc})")
+            return None
+
+    def on_reference(self, data: bytes) -> None:
+        if (msg := self.decoded(cdr.decode_reference, data, "reference", "reference")) is None:
             return
         stamp_ns = msg.stamp_ns
         if not self.refs.add(stamp_ns, reference_from_cdr(msg)):
@@ -137,11 +144,8 @@ class ControllerNode(StackNode):
             self.step(self.pending.pop(stamp_ns))
 
     def on_attitude(self, data: bytes) -> None:
-        try:
-            msg = cdr.decode_attitude(data)
-        except cdr.CdrError as exc:
-            # nothing to answer: without a seq and stamp no answer could be paired
-            self.refuse("measurement", f"rejected malformed attitude sample ({exc})")
+        if (msg := self.decoded(cdr.decode_attitude, data, "measurement",
+                                "attitude sample")) is None:
             return
         stamp_ns = msg.stamp_ns
         if self.max_age_ns and (age_ns := self.get_clock().now().nanoseconds - stamp_ns) > \

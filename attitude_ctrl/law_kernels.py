@@ -263,26 +263,7 @@ def paper_step(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tu
     ``paper_step_rates`` with the desired rates ω_d, ω̇_d, ω̈_d of ``ref_rates`` taken from
     this sample's reference (a pure function of it: a caller whose reference is a table may
     compute them once per row and call ``paper_step_rates`` itself, with the same numbers).
-
-    Parameters
-    ----------
-    st : PaperState
-        The state after the last accepted sample.
-    prm : PaperParams
-        Gains and options.
-    stamp_ns : int
-        Stamp of the sample [ns].
-    q : 3 floats
-        Measured MRP σ_BN [-], either set.
-    r0, r1, r2, r3 : 3 floats each
-        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at ``stamp_ns``.
-    stale : bool
-        The source marked the sample stale.
-
-    Returns
-    -------
-    (PaperState, int)
-        ``paper_step_rates``'.
+    Parameters and return value: ``paper_step_rates``', without ``w``, ``wd`` and ``wdd``.
     """
     w, wd, wdd = ref_rates((r0[0], r0[1], r0[2]), (r1[0], r1[1], r1[2]),
                            (r2[0], r2[1], r2[2]), (r3[0], r3[1], r3[2]))

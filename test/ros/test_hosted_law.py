@@ -25,20 +25,12 @@ from attitude_common import interfaces as itf
 pytestmark = [pytest.mark.ros]
 
 LAW_SOURCE = '''
-"""My law: a PD on the filtered difference of e, plus T(q)^T Kf q_d_dot."""
-from attitude_common.kernel import kernel
+"""My law: T(q)^T (Kp e + Kd (filtered difference of e) + Kf q_d_dot)."""
+import math
+
 from attitude_common.params import ParamSpec
+from attitude_ctrl._vec3 import TT_mul  # a kernel of the project: T(q)^T v
 from attitude_ctrl.laws import KernelLaw
-
-
-@kernel
-def _tt(q, v):
-    s = q[0] * q[0] + q[1] * q[1] + q[2] * q[2]
-    a = 0.25 * (1.0 - s)
-    d = 0.5 * (q[0] * v[0] + q[1] * v[1] + q[2] * v[2])
-    return (a * v[0] - 0.5 * (q[1] * v[2] - q[2] * v[1]) + d * q[0],
-            a * v[1] - 0.5 * (q[2] * v[0] - q[0] * v[2]) + d * q[1],
-            a * v[2] - 0.5 * (q[0] * v[1] - q[1] * v[0]) + d * q[2])
 
 
 def init(prm):
@@ -49,15 +41,15 @@ def update(st, prm, stamp_ns, q, r0, r1, r2, r3):
     kp, kd, wc, kf = prm
     e = (r0[0] - q[0], r0[1] - q[1], r0[2] - q[2])
     d = st[3]
-    if st[0]:
+    if st[0]:  # a dirty derivative: the difference of e through exp(-wc h)
         h = (stamp_ns - st[1]) * 1e-9
-        g = h * wc / (1.0 + h * wc)
-        last = st[2]
-        d = (d[0] + g * ((e[0] - last[0]) / h - d[0]), d[1] + g * ((e[1] - last[1]) / h - d[1]),
-             d[2] + g * ((e[2] - last[2]) / h - d[2]))
+        a = math.exp(-wc * h)
+        de = ((e[0] - st[2][0]) / h, (e[1] - st[2][1]) / h, (e[2] - st[2][2]) / h)
+        d = (a * d[0] + (1.0 - a) * de[0], a * d[1] + (1.0 - a) * de[1],
+             a * d[2] + (1.0 - a) * de[2])
     u = (kp * e[0] + kd * d[0] + kf * r1[0], kp * e[1] + kd * d[1] + kf * r1[1],
          kp * e[2] + kd * d[2] + kf * r1[2])
-    return (True, stamp_ns, e, d), _tt(q, u)
+    return (True, stamp_ns, e, d), TT_mul(q, u)
 
 
 class MyPD(KernelLaw):
