@@ -289,7 +289,7 @@ def result_of(spec: TrialSpec, controller: str, cfg: TrialConfig, args: tuple[An
                          args[17], args[18], args[19] if record else None, args[21])
 
 
-def series_result(spec: TrialSpec, controller: str, cfg: TrialConfig, n_run: int,
+def series_result(spec: TrialSpec, controller: str, cfg: TrialConfig, n_run: int,  # noqa: PLR0913  a compiled loop's outputs, flat as numba returns them
                   diverged: bool, n_rejected: int, n_restart: int, theta: Any,
                   e_norm: np.ndarray, tau_norm: np.ndarray, rec: np.ndarray | None,
                   row: np.ndarray) -> TrialResult:

@@ -177,6 +177,9 @@ def finish(n: int, period_ns: int, e_norm: np.ndarray, tau_norm: np.ndarray,
 
 
 @entry
+# long-function: the compiled trial loop is one function so that numba compiles one loop with
+# its state in registers; what it shares with the hosted-law loop is in kernels already
+# (first_sample, ref_row, tally, after_answer, finish), and half of it is the docstring
 def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: tuple,
               theta_mrp: tuple, max_norm2: float, kst: tuple, kprm: tuple, n_last: int,
               period_ns: int, ref: np.ndarray, src: np.ndarray, noise: np.ndarray,

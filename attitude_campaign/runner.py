@@ -376,7 +376,7 @@ def cluster_client(workers: int | None, scheduler: str | None,
         yield client, n
 
 
-def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str = "core",
+def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str = "core",  # noqa: PLR0913  the run command's options, keyword arguments with defaults
              workers: int | None = None, scheduler: str | None = None,
              security: Any = None, batch_size: int | None = None, progress: bool = True,
              max_in_flight: int | None = None, dashboard: str | None = None) -> RunSummary:
@@ -388,15 +388,7 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
     text = campaign_text(camp)
     t0 = time.perf_counter()
     if engine == "core":
-        # compile (or load) the kernel here first: a kernel that cannot compile stops the
-        # campaign before any trial, and the workers then load it from the disk cache
-        from attitude_campaign.batch import warm
-
-        info = warm()
-        if progress:
-            print(f"core engine: kernel {info['source']} in {info['seconds']:.1f} s "
-                  f"({info['cache']})", file=sys.stderr, flush=True)
-            _say_hosted_engines(camp)
+        _warm_core(camp, progress)
     counts = dict.fromkeys(mf.STATUSES, 0)
     interrupted = False
     with mf.ManifestWriter(folder) as writer:
@@ -463,6 +455,19 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
                     inflight.clear()
     return RunSummary(folder, len(keys), writer.n_written, counts, writer.n_duplicates,
                       time.perf_counter() - t0, interrupted, n_workers)
+
+
+def _warm_core(camp: Campaign, progress: bool) -> None:
+    """Compile (or load) the core engine's kernel here first, and each hosted law's: a
+    kernel that cannot compile stops the campaign before any trial (a hosted law's fails its
+    trials, said here), and the workers then load the engine from the disk cache."""
+    from attitude_campaign.batch import warm
+
+    info = warm()
+    if progress:
+        print(f"core engine: kernel {info['source']} in {info['seconds']:.1f} s "
+              f"({info['cache']})", file=sys.stderr, flush=True)
+        _say_hosted_engines(camp)
 
 
 def _say_hosted_engines(camp: Campaign) -> None:

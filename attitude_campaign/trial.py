@@ -415,7 +415,22 @@ def run_scalar(spec: TrialSpec, controller: str, *, options: Mapping[str, Any] |
         return failed(spec, controller, exc)
 
 
-def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None,
+def _scalar_core(spec: TrialSpec, controller: str, cfg: TrialConfig,
+                 options: Mapping[str, Any] | None, hosted: bool
+                 ) -> tuple[MrpFeedback | None, AdaptiveController | HostedController | None,
+                            np.ndarray | None]:
+    """The controller the scalar loop flies: (mrp_feedback and its gyro noise, or the
+    paper's law / a hosted law in its core)."""
+    if controller == "mrp_feedback":
+        mp = MrpFeedbackParams.from_mapping((options or {}).get("mrp_feedback"))
+        return (MrpFeedback(mp, cfg.plant.J_B, cfg.max_attitude_norm), None,
+                gyro_noise(spec, mp, cfg.n_last + 1))
+    if hosted:
+        return None, hosted_core(controller, cfg, options), None
+    return None, AdaptiveController(controller_params_of(controller, cfg, options)), None
+
+
+def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None,  # noqa: PLR0915  the reference scalar loop, in the order of the compiled one
                 record: bool) -> TrialResult:
     hosted = is_hosted(controller, options)
     if controller not in CONTROLLERS and not hosted:
@@ -426,17 +441,7 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
     plant = RigidBodyPlant(cfg.plant)
     n_last = cfg.n_last
     rows = n_last + 1
-    mrp: MrpFeedback | None = None
-    ctrl: AdaptiveController | HostedController | None = None
-    gyro: np.ndarray | None = None
-    if controller == "mrp_feedback":
-        mp = MrpFeedbackParams.from_mapping((options or {}).get("mrp_feedback"))
-        mrp = MrpFeedback(mp, cfg.plant.J_B, cfg.max_attitude_norm)
-        gyro = gyro_noise(spec, mp, rows)
-    elif hosted:
-        ctrl = hosted_core(controller, cfg, options)
-    else:
-        ctrl = AdaptiveController(controller_params_of(controller, cfg, options))
+    mrp, ctrl, gyro = _scalar_core(spec, controller, cfg, options, hosted)
     loop = LoopExecutive(LoopParams(period_ns=cfg.period_ns, delay_samples=cfg.delay_samples),
                          plant.step)
     t = (np.arange(rows, dtype=np.int64) * cfg.period_ns) * 1e-9
@@ -498,7 +503,7 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
     return res
 
 
-def result_from_series(spec: TrialSpec, controller: str, t_s: np.ndarray,
+def result_from_series(spec: TrialSpec, controller: str, t_s: np.ndarray,  # noqa: PLR0913  every engine's one metric path: any engine's series and counts
                        e: np.ndarray | None, tau_B: np.ndarray | None, theta_hat: np.ndarray,
                        n_rejected: int = 0, *, filter_restarts: int = 0, status: str = "ok",
                        e_norm: np.ndarray | None = None,

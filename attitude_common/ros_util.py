@@ -189,7 +189,7 @@ def private_context(args: Sequence[str] | None = None, *, signals: bool = False)
     return context
 
 
-def run_configured_node(name: str, specs: Sequence[ParamSpec],
+def run_configured_node(name: str, specs: Sequence[ParamSpec],  # noqa: PLR0913  the node runner's hooks and CLI texts, keyword-only
                         to_config: Callable[[dict[str, Any]], Any],
                         run: Callable[[Node, Any, Any], int], stop: Any,
                         args: Sequence[str] | None = None,

@@ -271,7 +271,10 @@ def paper_step(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tu
 
 
 @kernel
-def paper_step_rates(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tuple,
+# long-function: the paper's sampled law (input stage, eqs. 20, 30, 29, saturation) in the
+# order its docstring and docs/algorithms.md number it, so the equations read top to bottom;
+# its pieces that stand alone are kernels already (foh_coefficients, eq29_torque, _theta6)
+def paper_step_rates(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tuple,  # noqa: PLR0912, PLR0915  the paper's law in its equations' order
                      r2: tuple, r3: tuple, w: tuple, wd: tuple, wdd: tuple, stale: bool
                      ) -> tuple[tuple, int]:
     """One sample of the paper's sampled law (module docstring: ``st``, ``prm``), the

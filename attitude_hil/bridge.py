@@ -98,17 +98,7 @@ class HilBridge(StackNode):
         super().__init__("hil_bridge", PARAMS)
         v = self.v
         self.lockstep = v["time_mode"] == "lockstep"
-        if self.lockstep and self.get_parameter("use_sim_time").value:
-            raise NodeConfigError("use_sim_time: the lockstep bridge owns /clock; run it "
-                                  "with use_sim_time false")
-        if v["serial_stopbits"] not in (1.0, 1.5, 2.0):
-            raise NodeConfigError(f"serial_stopbits: {v['serial_stopbits']} is not 1, 1.5 or 2")
-        if not v["key_file"]:
-            raise NodeConfigError("key_file: required (path of the pre-shared key)")
-        try:
-            self.key = load_key(v["key_file"])
-        except KeyFileError as exc:
-            raise NodeConfigError(str(exc)) from None
+        self.key = self.checked_key()
         self.period_ns = round(1e9 / v["rate_hz"])
         self.duration_ns = round(v["duration_s"] * 1e9)
         self.frame_id = v["frame_id"].encode()
@@ -177,6 +167,22 @@ class HilBridge(StackNode):
                                f"device rate {v['rate_hz']:g} Hz"
                                + ("" if self.lockstep else
                                   f", stale after {v['stale_timeout_s']:g} s"))
+
+    def checked_key(self) -> bytes:
+        """The rules between parameters, checked at start (NodeConfigError naming the
+        parameter), and the pre-shared key read from ``key_file``."""
+        v = self.v
+        if self.lockstep and self.get_parameter("use_sim_time").value:
+            raise NodeConfigError("use_sim_time: the lockstep bridge owns /clock; run it "
+                                  "with use_sim_time false")
+        if v["serial_stopbits"] not in (1.0, 1.5, 2.0):
+            raise NodeConfigError(f"serial_stopbits: {v['serial_stopbits']} is not 1, 1.5 or 2")
+        if not v["key_file"]:
+            raise NodeConfigError("key_file: required (path of the pre-shared key)")
+        try:
+            return load_key(v["key_file"])
+        except KeyFileError as exc:
+            raise NodeConfigError(str(exc)) from None
 
     def open_link(self) -> Link:
         v = self.v

@@ -147,7 +147,7 @@ class Emulator:
       signal, or a lost frame in either direction never stalls the loop for good.
     """
 
-    def __init__(self, link: Link, key: bytes, plant: RigidBodyPlant, rate_hz: float,
+    def __init__(self, link: Link, key: bytes, plant: RigidBodyPlant, rate_hz: float,  # noqa: PLR0913  the device's settings, as its CLI gives them
                  torque_timeout_s: float, faults: Faults, duration_s: float = 0.0,
                  lockstep: bool = False, resend_s: float = 0.1,
                  hello_period_s: float = 1.0) -> None:

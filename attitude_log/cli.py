@@ -212,7 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: the library's parameter names in errors -> this command's flags (attitude_common.cli.as_flags)
-FLAGS = {"rate": "--speed", "start_offset_s": "--start-offset-s"}
+FLAGS = {"rate": "--speed", "start_offset_s": "--start-offset-s", "topics": "--topics",
+         "display_rate_hz": "--display-rate"}
 
 
 def main(argv: list[str] | None = None) -> int:

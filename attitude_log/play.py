@@ -118,7 +118,36 @@ def _advance_clock(clock_pub: Any, stamp_ns: int, last_ns: int | None) -> int | 
     return stamp_ns
 
 
-def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
+def _play_pass(paths: Any, topics: list[str], start_ns: int, rate: float,  # noqa: PLR0913  one pass's inputs and the counters it updates
+               pubs: dict[str, Any], clock_pub: Any, stamped: set[str], names: dict[str, str],
+               counts: dict[str, int], lateness: list[float],
+               last_clock: list[int | None]) -> float:
+    """One pass over the log from ``start_ns``, each message published at its due wall time
+    (``rate`` × log time), /clock advanced from the stamped topics; ``counts``,
+    ``lateness`` [min, max] [s] and ``last_clock`` updated. Returns the pass's scheduled
+    span [s]."""
+    loop_t0 = time.monotonic()
+    loop_span = 0.0
+    for topic, _type, message in columns.iter_raw(paths, topics, start_ns=start_ns):
+        if message.log_time < start_ns:
+            continue
+        due = loop_t0 + (message.log_time - start_ns) * 1e-9 / rate
+        delay = due - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        late = time.monotonic() - due
+        lateness[0], lateness[1] = min(lateness[0], late), max(lateness[1], late)
+        loop_span = due - loop_t0
+        if clock_pub is not None and topic in stamped and len(message.data) >= 12:
+            last_clock[0] = _advance_clock(clock_pub, columns.stamp_ns(message.data),
+                                           last_clock[0])
+        pubs[topic].publish(bytes(message.data))
+        out = names.get(topic, topic)
+        counts[out] = counts.get(out, 0) + 1
+    return loop_span
+
+
+def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,  # noqa: PLR0913  play's options, keyword-only, as attitude-log play's flags
          topics: Sequence[str] | None = None, exclude: Sequence[str] = (),
          remap: Sequence[str] = (), start_offset_s: float = 0.0, loop: bool = False,
          max_loops: int | None = None, wait_for_subscribers_s: float = 0.0,
@@ -166,27 +195,10 @@ def play(log: str | os.PathLike[str], *, rate: float = 1.0, clock: bool = False,
         if wait_for_subscribers_s > 0:
             _wait_for_subscribers(pubs, names, wait_for_subscribers_s)
         t_wall0 = time.monotonic()
-        last_clock = None
+        last_clock: list[int | None] = [None]
         while True:
-            loop_t0 = time.monotonic()
-            loop_span = 0.0
-            for topic, _type, message in columns.iter_raw(paths, list(selected),
-                                                         start_ns=start_ns):
-                if message.log_time < start_ns:
-                    continue
-                due = loop_t0 + (message.log_time - start_ns) * 1e-9 / rate
-                delay = due - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                late = time.monotonic() - due
-                lateness[0], lateness[1] = min(lateness[0], late), max(lateness[1], late)
-                loop_span = due - loop_t0
-                if clock_pub is not None and topic in stamped and len(message.data) >= 12:
-                    last_clock = _advance_clock(clock_pub, columns.stamp_ns(message.data),
-                                                last_clock)
-                pubs[topic].publish(bytes(message.data))
-                out = names.get(topic, topic)
-                counts[out] = counts.get(out, 0) + 1
+            loop_span = _play_pass(paths, list(selected), start_ns, rate, pubs, clock_pub,
+                                   stamped, names, counts, lateness, last_clock)
             loops += 1
             scheduled += loop_span
             if progress is not None:

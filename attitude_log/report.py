@@ -180,6 +180,39 @@ def reference_at(ref_stamps: np.ndarray, ref: tuple[np.ndarray, ...], t_ns: np.n
     return keep, q_d, q_d_dot
 
 
+def _reference_columns(cols: Any, present: bool, topic: str
+                       ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """(stamps [ns], (q_d, q̇_d, q̈_d, q⃛_d) per stamp) of the reference topic, empty
+    without one; ``cols(topic, fields)`` decodes a topic's columns."""
+    empty3 = np.zeros((0, 3))
+    if not present:
+        return np.zeros(0, np.int64), (empty3, empty3, empty3, empty3)
+    names = ("q_d", "q_d_dot", "q_d_ddot", "q_d_dddot")
+    rc = cols(topic, [c for n in names for c in _vec_cols(n)])
+    ref_stamps, ri = _last_per_stamp(columns.stamps_of(rc))
+    return ref_stamps, tuple(_stack(rc, n)[ri] for n in names)
+
+
+def _truth_columns(cols: Any, schemas: dict[str, Any], truth_t: str, att_t: str
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int | None]:
+    """(stamps [ns], q_true [-], ω [rad/s], unmatched torques or None) from /plant/truth;
+    without it the attitude samples stand for q (no ω)."""
+    empty3 = np.zeros((0, 3))
+    if truth_t in schemas:
+        # n_rejected_unmatched since the field exists (older logs lack it)
+        counted = ["n_rejected_unmatched"] if "n_rejected_unmatched" in schemas[truth_t][1] \
+            else []
+        tc = cols(truth_t, [*_vec_cols("q"), *_vec_cols("omega"), *counted])
+        stamps, ti = _last_per_stamp(columns.stamps_of(tc))
+        unmatched = int(np.max(tc["n_rejected_unmatched"])) if counted and len(ti) else None
+        return stamps, _stack(tc, "q")[ti], _stack(tc, "omega")[ti], unmatched
+    if att_t in schemas:
+        ac = cols(att_t, _vec_cols("q"))
+        stamps, ai = _last_per_stamp(columns.stamps_of(ac))
+        return stamps, _stack(ac, "q")[ai], empty3, None
+    return np.zeros(0, np.int64), empty3, empty3, None
+
+
 def load_series(paths: columns.LogPaths) -> LogSeries:
     """The report's series (``RunData``) and the attitudes for the 3D view of a checked log,
     decoded column-wise straight from the CDR bytes (``columns.decode_columns``, with the
@@ -213,29 +246,8 @@ def load_series(paths: columns.LogPaths) -> LogSeries:
     stepped = np.isin(sc["status"][si], STEPPED_STATUS)
     del sc
     empty3 = np.zeros((0, 3))
-    ref_stamps = np.zeros(0, np.int64)
-    ref = (empty3, empty3, empty3, empty3)   # q_d and its three derivatives, per stamp
-    if ref_t in schemas:
-        names = ("q_d", "q_d_dot", "q_d_ddot", "q_d_dddot")
-        rc = cols(ref_t, [c for n in names for c in _vec_cols(n)])
-        ref_stamps, ri = _last_per_stamp(columns.stamps_of(rc))
-        ref = tuple(_stack(rc, n)[ri] for n in names)
-        del rc
-    truth_stamps, q_true, omega = np.zeros(0, np.int64), empty3, empty3
-    n_unmatched = None
-    if truth_t in schemas:
-        # n_rejected_unmatched since the field exists (older logs lack it)
-        counted = ["n_rejected_unmatched"] if "n_rejected_unmatched" in schemas[truth_t][1] \
-            else []
-        tc = cols(truth_t, [*_vec_cols("q"), *_vec_cols("omega"), *counted])
-        truth_stamps, ti = _last_per_stamp(columns.stamps_of(tc))
-        q_true, omega = _stack(tc, "q")[ti], _stack(tc, "omega")[ti]
-        if counted and len(ti):
-            n_unmatched = int(np.max(tc["n_rejected_unmatched"]))
-    elif att_t in schemas:
-        ac = cols(att_t, _vec_cols("q"))
-        truth_stamps, ai = _last_per_stamp(columns.stamps_of(ac))
-        q_true = _stack(ac, "q")[ai]
+    ref_stamps, ref = _reference_columns(cols, ref_t in schemas, ref_t)
+    truth_stamps, q_true, omega, n_unmatched = _truth_columns(cols, schemas, truth_t, att_t)
     # the reference at each truth (or attitude) stamp, brought there as the controller does
     # (reference_at): e = q_d − q and ω̃ = ω_d − ω from the truth, in lockstep and realtime
     keep, q_d_at, q_d_dot_at = reference_at(ref_stamps, ref, truth_stamps)
@@ -347,7 +359,7 @@ def summary(d: RunData) -> dict[str, Any]:
     return out
 
 
-def _figure(path: Path, t: np.ndarray, series: np.ndarray, labels: list[str], title: str,
+def _figure(path: Path, t: np.ndarray, series: np.ndarray, labels: list[str], title: str,  # noqa: PLR0913  a figure's optional panels, keyword arguments with defaults
             ylabel: str, dashed: np.ndarray | None = None, lower: str | None = None,
             also: tuple[np.ndarray, np.ndarray] | None = None) -> None:
     """One figure; ``lower`` adds a second panel: ``"norm_log"`` (the vector's norm on a

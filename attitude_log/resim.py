@@ -132,7 +132,7 @@ def _state_arrays(datas: list[bytes], text: str) -> tuple[np.ndarray, np.ndarray
     return uniq, tau, cols["theta_hat"][idx]
 
 
-def resim(log: str | os.PathLike[str], params: Path | None = None,
+def resim(log: str | os.PathLike[str], params: Path | None = None,  # noqa: PLR0915  the feeder: set up, feed in stamp order, compare
           out_dir: Path | None = None, answer_timeout_s: float = ANSWER_TIMEOUT_S,
           progress: Any = None) -> ResimResult:
     """Re-simulate ``log`` (module docstring); LogError for an unusable log, bad parameters

@@ -126,7 +126,7 @@ def decompress(compression: str, data: bytes, size: int) -> bytes:
     raise ValueError(f"unknown chunk compression {compression!r}")
 
 
-def _scan_records(scan: McapScan, data: bytes | memoryview, start: int, end: int,
+def _scan_records(scan: McapScan, data: bytes | memoryview, start: int, end: int,  # noqa: PLR0912  one branch per MCAP record kind
                   top_level: bool) -> int | None:
     """Parse records in ``data[start:end]`` into ``scan``; the offset where parsing had to
     stop (a record cut off or unparsable), or None when every record was read."""

@@ -154,7 +154,7 @@ def _duration(ns: int) -> dict[str, int]:
     return {"sec": sec, "nsec": nsec}
 
 
-def qos_dict(*, depth: int = 0, history: str = "keep_last", reliability: str = "reliable",
+def qos_dict(*, depth: int = 0, history: str = "keep_last", reliability: str = "reliable",  # noqa: PLR0913  the QoS fields of a rosbag2 profile, keyword-only
              durability: str = "volatile", liveliness: str = "automatic",
              deadline_ns: int = INFINITE_DURATION_NS, lifespan_ns: int = INFINITE_DURATION_NS,
              liveliness_lease_duration_ns: int = INFINITE_DURATION_NS,

@@ -80,7 +80,67 @@ def theta_of_run(run_dir: Path | None) -> tuple[float, ...] | None:
     return tuple(float(x) for x in theta_from_inertia(np.array(J).reshape(3, 3)))
 
 
-def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,
+def _checked(log: str | os.PathLike[str], rate: float, display_rate_hz: float,
+             topics: Sequence[str] | None) -> tuple[Any, list[str]]:
+    """The log's summary and the topics to show, every argument checked (LogError naming
+    ``rate``, ``display_rate_hz`` or ``topics``; the CLI says its flags)."""
+    if not rate >= 0:
+        raise LogError(f"rate: must be >= 0 (0: as fast as possible), got {rate}")
+    try:
+        sc.check_rate(display_rate_hz, "display_rate_hz")
+    except sc.SceneError as exc:
+        raise LogError(str(exc)) from None
+    summary = columns.log_info(log)
+    if summary.cut_off:
+        raise LogError(f"{summary.paths.where}: {summary.problem} (attitude-log recover "
+                       f"first)")
+    available = [n for n in summary.topics if n in sc.DECODERS]
+    if topics:
+        try:
+            wanted = sc.check_topics(topics, "topics")
+        except sc.SceneError as exc:
+            raise LogError(str(exc)) from None
+        chosen = columns.check_topics(wanted, summary.topics)
+    else:
+        chosen = [n for n in sc.VIEW_TOPICS if n in available]
+    if not chosen:
+        raise LogError(f"{summary.paths.where}: none of the view's topics "
+                       f"{list(sc.VIEW_TOPICS)} is in the log")
+    return summary, list(chosen)
+
+
+def _replay(paths: Any, chosen: list[str], scene: Any, rate: float,
+            stop: StopEvent | threading.Event | None, result: ViewLogResult,
+            t0: float) -> None:
+    """Every message of ``chosen`` into ``scene``, paced by the newest stamp at ``rate``
+    (0: as fast as possible) from wall time ``t0`` [s]; undecodable ones counted."""
+    first: int | None = None
+    newest = 0
+    for topic, _type, message in columns.iter_raw(paths, chosen):
+        if stop is not None and stop.is_set():
+            break
+        try:
+            sample = sc.DECODERS[topic](bytes(message.data))
+        except ValueError:   # CdrError: skip it, count it
+            result.rejected += 1
+            continue
+        stamp = int(sample.stamp_ns)
+        if first is None:
+            first = stamp
+        newest = max(newest, stamp - first)   # pace by the newest stamp: never backwards
+        if rate > 0:
+            due = newest * 1e-9 / rate
+            delay = t0 + due - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            now = due
+        else:
+            now = newest * 1e-9
+        scene.update(topic, sample, now)
+    scene.flush()
+
+
+def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,  # noqa: PLR0913  the view's options, keyword-only, as its CLI's flags
              mode: str = "web", host: str = DEFAULT_HOST, grpc_port: int = DEFAULT_GRPC_PORT,
              web_port: int = DEFAULT_WEB_PORT, memory_limit_mb: int = DEFAULT_MEMORY_LIMIT_MB,
              display_rate_hz: float = sc.REPLAY_DISPLAY_RATE_HZ,
@@ -102,7 +162,7 @@ def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,
         Most updates per topic per second [Hz] (of wall time; of stamp time with rate 0).
     topics : sequence of str or None
         Topics to show (default: those of the view the log has); LogError naming
-        ``--topics`` for one the view cannot show or the log does not have.
+        ``topics`` for one the view cannot show or the log does not have.
     stop : StopEvent or threading.Event or None
         Set to stop early.
     on_ready : callable or None
@@ -114,28 +174,7 @@ def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,
     """
     import rerun as rr
 
-    if not rate >= 0:
-        raise LogError(f"rate: must be >= 0 (0: as fast as possible), got {rate}")
-    try:
-        sc.check_rate(display_rate_hz, "--display-rate")
-    except sc.SceneError as exc:
-        raise LogError(str(exc)) from None
-    summary = columns.log_info(log)
-    if summary.cut_off:
-        raise LogError(f"{summary.paths.where}: {summary.problem} (attitude-log recover "
-                       f"first)")
-    available = [n for n in summary.topics if n in sc.DECODERS]
-    if topics:
-        try:
-            wanted = sc.check_topics(topics, "--topics")
-        except sc.SceneError as exc:
-            raise LogError(str(exc)) from None
-        chosen = columns.check_topics(wanted, summary.topics)
-    else:
-        chosen = [n for n in sc.VIEW_TOPICS if n in available]
-    if not chosen:
-        raise LogError(f"{summary.paths.where}: none of the view's topics "
-                       f"{list(sc.VIEW_TOPICS)} is in the log")
+    summary, chosen = _checked(log, rate, display_rate_hz, topics)
     view: RerunView | None = None
     if rec is None:
         rec = rr.RecordingStream(APP_ID)
@@ -152,31 +191,8 @@ def view_log(log: str | os.PathLike[str], *, rate: float = 1.0, rec: Any = None,
     if on_ready is not None:
         on_ready(result.url)
     t0 = time.monotonic()
-    first: int | None = None
-    newest = 0
     try:
-        for topic, _type, message in columns.iter_raw(summary.paths, chosen):
-            if stop is not None and stop.is_set():
-                break
-            try:
-                sample = sc.DECODERS[topic](bytes(message.data))
-            except ValueError:   # CdrError: skip it, count it
-                result.rejected += 1
-                continue
-            stamp = int(sample.stamp_ns)
-            if first is None:
-                first = stamp
-            newest = max(newest, stamp - first)   # pace by the newest stamp: never backwards
-            if rate > 0:
-                due = newest * 1e-9 / rate
-                delay = t0 + due - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                now = due
-            else:
-                now = newest * 1e-9
-            scene.update(topic, sample, now)
-        scene.flush()
+        _replay(summary.paths, chosen, scene, rate, stop, result, t0)
         rec.flush(timeout_sec=10.0)
     except BaseException:
         if view is not None:
@@ -224,6 +240,10 @@ def run_cli(args: argparse.Namespace) -> int:
         return Exit.INTERRUPTED if interrupted else Exit.OK
 
 
+#: view_log's parameter names in errors -> the flags (attitude_common.cli.as_flags)
+FLAGS = {"rate": "--speed", "display_rate_hz": "--display-rate", "topics": "--topics"}
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m attitude_view.log_view LOG [--speed X]`` (what ``attitude-log view`` runs)."""
     p = argparse.ArgumentParser(prog="attitude-log view", description=DESCRIPTION)
@@ -235,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"attitude-log view: {exc}", file=sys.stderr)
         return int(exc.exit_code)
     except LogError as exc:
-        print(f"attitude-log view: {as_flags(exc, {'rate': '--speed'})}", file=sys.stderr)
+        print(f"attitude-log view: {as_flags(exc, FLAGS)}", file=sys.stderr)
         return Exit.FAILED
 
 

@@ -132,29 +132,11 @@ def _rotated(i: int) -> tuple[str, ...]:
     return ARMS[k:] + ARMS[:k]
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="one short round of each kind")
-    ap.add_argument("--rounds", type=int, default=6, help="lockstep rounds (default 6)")
-    ap.add_argument("--rt-rounds", type=int, default=3, help="realtime rounds (default 3)")
-    args = ap.parse_args(argv)
-    rounds, rt_rounds = (1, 1) if args.quick else (max(1, args.rounds),
-                                                  max(1, args.rt_rounds))
-    load_before = os.getloadavg()
-    lock_s, rt_s = (10.0, 15.0) if args.quick else (60.0, 30.0)
-    lock: list[dict[str, Any]] = []
-    rt: list[dict[str, Any]] = []
-    for i in range(rounds):
-        for arm in _rotated(i):
-            lock.append(lockstep(lock_s, arm))
-            print(f"lockstep {arm}: {lock[-1]['samples_per_s']:.0f} samples/s, loop CPU "
-                  f"{lock[-1]['loop_cpu_us_per_sample']:.0f} us/sample", flush=True)
-    for i in range(rt_rounds):
-        for arm in _rotated(i):
-            rt.append(realtime(rt_s, arm))
-            print(f"realtime {arm}: p99 {rt[-1]['latency_p99_ms']:.2f} ms "
-                  f"(own {rt[-1]['latency_own_p99_ms']:.2f} ms), viewer "
-                  f"{_cpu(rt[-1], 'viewer_node')}", flush=True)
+def _report_lines(lock: list[dict[str, Any]], rt: list[dict[str, Any]], rounds: int,  # noqa: PLR0913  the measured rounds and the run's settings for the page
+                  rt_rounds: int, lock_s: float, rt_s: float, quick: bool,
+                  load_before: tuple[float, ...], when: str) -> list[str]:
+    """The results page (view.md) of the measured rounds."""
+    args = argparse.Namespace(quick=quick)
 
     def med(rows: list[dict[str, Any]], arm: str, key: str) -> float:
         return float(np.median([r[key] for r in rows if r["arm"] == arm]))
@@ -171,7 +153,6 @@ def main(argv: list[str] | None = None) -> int:
     def spread(values: list[float]) -> str:
         return f"median {np.median(values):.3f}, range {min(values):.3f}-{max(values):.3f}"
 
-    when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     load = f"load average {load_before[0]:.1f} before, {os.getloadavg()[0]:.1f} after"
     lines = [
         "# Live view cost (`--view`)", "",
@@ -224,6 +205,36 @@ def main(argv: list[str] | None = None) -> int:
         "keep-last 1); with it the loop's publishers have no reader more than without a "
         "view. In the stack arm they deliver every sample of six topics to one more reader.",
         ""]
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one short round of each kind")
+    ap.add_argument("--rounds", type=int, default=6, help="lockstep rounds (default 6)")
+    ap.add_argument("--rt-rounds", type=int, default=3, help="realtime rounds (default 3)")
+    args = ap.parse_args(argv)
+    rounds, rt_rounds = (1, 1) if args.quick else (max(1, args.rounds),
+                                                  max(1, args.rt_rounds))
+    load_before = os.getloadavg()
+    lock_s, rt_s = (10.0, 15.0) if args.quick else (60.0, 30.0)
+    lock: list[dict[str, Any]] = []
+    rt: list[dict[str, Any]] = []
+    for i in range(rounds):
+        for arm in _rotated(i):
+            lock.append(lockstep(lock_s, arm))
+            print(f"lockstep {arm}: {lock[-1]['samples_per_s']:.0f} samples/s, loop CPU "
+                  f"{lock[-1]['loop_cpu_us_per_sample']:.0f} us/sample", flush=True)
+    for i in range(rt_rounds):
+        for arm in _rotated(i):
+            rt.append(realtime(rt_s, arm))
+            print(f"realtime {arm}: p99 {rt[-1]['latency_p99_ms']:.2f} ms "
+                  f"(own {rt[-1]['latency_own_p99_ms']:.2f} ms), viewer "
+                  f"{_cpu(rt[-1], 'viewer_node')}", flush=True)
+
+    when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    lines = _report_lines(lock, rt, rounds, rt_rounds, lock_s, rt_s, args.quick, load_before,
+                          when)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "view.md").write_text("\n".join(lines), encoding="utf-8")
     (RESULTS / "view.json").write_text(json.dumps({"generated": when, "lockstep": lock,

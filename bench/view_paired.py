@@ -176,7 +176,7 @@ def _stop_viewer(viewer: subprocess.Popen) -> None:
     stop_process(viewer, timeout_s=20.0)
 
 
-def paired(arms: list[str], cycles: int, on_s: float, off_s: float, settle_s: float,
+def paired(arms: list[str], cycles: int, on_s: float, off_s: float, settle_s: float,  # noqa: PLR0912  one branch per window phase and method
            quiet_s: float, method: str = "restart") -> dict[str, Any]:
     """One long lockstep run; ``cycles`` times each arm in turn, each on window between two
     off windows. ``method``: ``restart`` starts a viewer for each on window and stops it
@@ -283,6 +283,33 @@ def bootstrap_ci(values: list[float], stat: Any = np.median, n: int = 10000,
     return float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))
 
 
+def _arm_summary(arms: list[str], pairs: list[dict[str, Any]], lines: list[str]
+                 ) -> dict[str, Any]:
+    """Per arm: the paired ratios' median, 95 % CI and mean, the loop, viewer and recorder
+    CPU; one table row each appended to ``lines``."""
+    summary: dict[str, Any] = {}
+    for arm in arms:
+        p = [x for x in pairs if x["arm"] == arm]
+        ratios = [x["ratio"] for x in p]
+        lo, hi = bootstrap_ci(ratios)
+        vc = [x["viewer_cpu_percent"] for x in p]
+        summary[arm] = {"pairs": len(p), "ratio_median": float(np.median(ratios)),
+                        "ratio_ci95": [lo, hi], "ratio_mean": float(np.mean(ratios)),
+                        "loop_cpu_ratio_median": float(np.median(
+                            [x["loop_cpu_ratio"] for x in p])),
+                        "viewer_cpu_percent_median": float(np.median(vc)),
+                        "recorder_cpu_delta_percent_median": float(np.median(
+                            [x["recorder_cpu_delta_percent"] for x in p]))}
+        s = summary[arm]
+        lines.append(
+            f"| {arm} | {len(p)} | **{s['ratio_median']:.3f}** ({lo:.3f}-{hi:.3f}), "
+            f"{s['ratio_mean']:.3f}, {min(ratios):.3f}-{max(ratios):.3f} | "
+            f"{s['loop_cpu_ratio_median']:.3f} | {s['viewer_cpu_percent_median']:.1f} % "
+            f"({min(vc):.1f}-{max(vc):.1f} %) | "
+            f"{s['recorder_cpu_delta_percent_median']:+.1f} % |")
+    return summary
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--arms", default="feed,stack",
@@ -328,26 +355,7 @@ def main(argv: list[str] | None = None) -> int:
         "sample on / off (median) | viewer CPU (median, range) | recorder CPU on - off "
         "(median) |",
         "|:---|---:|---:|---:|---:|---:|"]
-    summary: dict[str, Any] = {}
-    for arm in arms:
-        p = [x for x in pairs if x["arm"] == arm]
-        ratios = [x["ratio"] for x in p]
-        lo, hi = bootstrap_ci(ratios)
-        vc = [x["viewer_cpu_percent"] for x in p]
-        summary[arm] = {"pairs": len(p), "ratio_median": float(np.median(ratios)),
-                        "ratio_ci95": [lo, hi], "ratio_mean": float(np.mean(ratios)),
-                        "loop_cpu_ratio_median": float(np.median(
-                            [x["loop_cpu_ratio"] for x in p])),
-                        "viewer_cpu_percent_median": float(np.median(vc)),
-                        "recorder_cpu_delta_percent_median": float(np.median(
-                            [x["recorder_cpu_delta_percent"] for x in p]))}
-        s = summary[arm]
-        lines.append(
-            f"| {arm} | {len(p)} | **{s['ratio_median']:.3f}** ({lo:.3f}-{hi:.3f}), "
-            f"{s['ratio_mean']:.3f}, {min(ratios):.3f}-{max(ratios):.3f} | "
-            f"{s['loop_cpu_ratio_median']:.3f} | {s['viewer_cpu_percent_median']:.1f} % "
-            f"({min(vc):.1f}-{max(vc):.1f} %) | "
-            f"{s['recorder_cpu_delta_percent_median']:+.1f} % |")
+    summary = _arm_summary(arms, pairs, lines)
     lines += ["", f"Off windows alone: {min(offs):.0f}-{max(offs):.0f} samples/s over the "
               f"run (median {np.median(offs):.0f}); viewer RSS at the end of its window "
               f"{min(res['viewer_rss_MiB']):.0f}-{max(res['viewer_rss_MiB']):.0f} MiB.", "",

@@ -317,7 +317,7 @@ def _check_lockstep_pacing(ref: dict[str, Any], ctrl: dict[str, Any], plant: dic
                             f"puts ahead at {rate_hz:g} Hz")
 
 
-def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:
+def _hil_section(raw: dict, sc: Scenario, path: Path) -> dict[str, Any]:  # noqa: PLR0912, PLR0915  every hil key checked in place, naming it
     """Check the ``hil:`` section; relative key/device paths are taken from the file's folder.
 
     Ports 0 (the defaults with ``start_emulator``) are picked by the launcher at run time;

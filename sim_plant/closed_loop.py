@@ -47,7 +47,12 @@ class ClosedLoopResult:
     n_samples_run: int  #: samples actually simulated
 
 
-def run_sampled(
+#: the per-sample arrays of a ClosedLoopResult: name -> shape of one row
+SERIES: dict[str, tuple[int, ...]] = {"t_s": (), "e": (3,), "theta_hat": (6,), "tau_B": (3,),
+                                      "sigma_BN": (3,), "omega_BN_B": (3,)}
+
+
+def run_sampled(  # noqa: PLR0913  the in-process loop's settings, each with its default
     trajectory: Trajectory,
     rate_hz: float,
     duration_s: float,
@@ -98,12 +103,7 @@ def run_sampled(
     ctrl = AdaptiveController(controller_params)
     plant = RigidBodyPlant(plant_params)
     rows = n_total + 1 if record else 1
-    t_arr = np.full(rows, np.nan)
-    e_arr = np.full((rows, 3), np.nan)
-    th_arr = np.full((rows, 6), np.nan)
-    tau_arr = np.full((rows, 3), np.nan)
-    sig_arr = np.full((rows, 3), np.nan)
-    om_arr = np.full((rows, 3), np.nan)
+    arr = {name: np.full((rows, *shape), np.nan) for name, shape in SERIES.items()}
     loop = LoopExecutive(LoopParams(period_ns=period_ns, delay_samples=delay_samples),
                          plant.step)
     drops = set(drop_samples)
@@ -118,12 +118,10 @@ def run_sampled(
         sig = plant.sigma_BN
         e = ref.q_d - sig
         row = n if record else 0
-        t_arr[row] = stamp * 1e-9
-        e_arr[row] = e
-        th_arr[row] = ctrl.theta_hat
-        tau_arr[row] = cmd
-        sig_arr[row] = sig
-        om_arr[row] = plant.omega_BN_B
+        for name, value in (("t_s", stamp * 1e-9), ("e", e), ("theta_hat", ctrl.theta_hat),
+                            ("tau_B", cmd), ("sigma_BN", sig),
+                            ("omega_BN_B", plant.omega_BN_B)):
+            arr[name][row] = value
         ee = float(e @ e)
         if not ee <= div2 or not np.isfinite(cmd).all():
             bounded = False
@@ -131,16 +129,7 @@ def run_sampled(
         if n == n_total:
             break
         loop.advance(stamp + period_ns)  # [t_n, t_n+1] with the (delayed) command held
-    return ClosedLoopResult(
-        t_s=t_arr,
-        e=e_arr,
-        theta_hat=th_arr,
-        tau_B=tau_arr,
-        sigma_BN=sig_arr,
-        omega_BN_B=om_arr,
-        bounded=bounded,
-        n_samples_run=n + 1,
-    )
+    return ClosedLoopResult(**arr, bounded=bounded, n_samples_run=n + 1)
 
 
 def continuous_closed_loop(

@@ -161,7 +161,7 @@ WAIVER = "# long-function:"
 def _long_functions() -> list[str]:
     """Functions over MAX_FUNCTION_LINES lines (decorators excluded, docstring included) in
     the product packages, the tools, the benches and the examples, unless their ``def`` line
-    or the line above it carries ``# long-function: <why>`` with a reason."""
+    or the comment block right above it says ``# long-function: <why>``, with a reason."""
     out = []
     for pkg in (*LAYERS, "tools", "bench", "examples"):
         for f in sorted((ROOT / pkg).rglob("*.py")):
@@ -172,8 +172,11 @@ def _long_functions() -> list[str]:
                 length = (node.end_lineno or node.lineno) - node.lineno + 1
                 if length <= MAX_FUNCTION_LINES:
                     continue
-                near = " ".join(lines[max(0, node.lineno - 2):node.lineno])
-                reason = near.partition(WAIVER)[2].strip()
+                k = node.lineno - 1  # the def line, and the comment block right above it
+                while k > 0 and lines[k - 1].lstrip().startswith("#"):
+                    k -= 1
+                near = " ".join(x.strip().lstrip("#") for x in lines[k:node.lineno])
+                reason = near.partition(WAIVER.lstrip("# "))[2].strip()
                 if len(reason) < 20:  # a waiver says why, in words
                     out.append(f"{f.relative_to(ROOT)}:{node.lineno} {node.name}: {length} "
                                f"lines")

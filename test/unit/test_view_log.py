@@ -77,11 +77,11 @@ def test_bad_input_names_it(tmp_path: Path) -> None:
     run = write_run(tmp_path / "run")
     with pytest.raises(LogError, match=r"^rate: must be >= 0"):
         view_log(run, rate=-1.0, mode="none")
-    with pytest.raises(LogError, match="--topics: unknown topic '/nope'"):
+    with pytest.raises(LogError, match=r"^topics: unknown topic '/nope'"):
         view_log(run, topics=["/nope"], mode="none")
     with pytest.raises(LogError, match="/reference"):   # the view knows it; the log has not
         view_log(run, topics=[itf.REFERENCE.name], mode="none")
-    with pytest.raises(LogError, match="--display-rate: 100 Hz"):
+    with pytest.raises(LogError, match=r"^display_rate_hz: 100 Hz"):
         view_log(run, display_rate_hz=100.0, mode="none")
 
 
