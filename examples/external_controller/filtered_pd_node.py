@@ -54,11 +54,11 @@ def qos(transient_local: bool = False) -> QoSProfile:
 
 
 def ns(stamp: object) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec  # type: ignore[attr-defined]
+    return stamp.sec * 1_000_000_000 + stamp.nanosec  # type: ignore[attr-defined]  # a builtin_interfaces Time
 
 
 def vec(v: object) -> tuple[float, float, float]:
-    return (v.x, v.y, v.z)  # type: ignore[attr-defined]
+    return (v.x, v.y, v.z)  # type: ignore[attr-defined]  # a geometry_msgs Vector3
 
 
 class FilteredPD:
@@ -80,7 +80,7 @@ class FilteredPD:
             g = h * self.wc / (1.0 + h * self.wc)
             self.ef_dot = tuple(self.ef_dot[i] + g * ((e[i] - self.last[1][i]) / h
                                                       - self.ef_dot[i]) for i in range(3))
-        self.last = (stamp_ns, e)  # type: ignore[assignment]
+        self.last = (stamp_ns, e)  # type: ignore[assignment]  # e: a 3-tuple built by a generator
         u = tuple(self.kp * e[i] + self.kd * self.ef_dot[i] for i in range(3))
         qq = q[0] ** 2 + q[1] ** 2 + q[2] ** 2
         # T(q)ᵀ u = ¼ ((1 − qᵀq) u − 2 q × u + 2 q (qᵀu))
