@@ -272,7 +272,7 @@ def fly(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None = No
     """Trial ``spec`` flown with ``controller`` (one of ``trial.CONTROLLERS``) and the engine
     ``options`` through the compiled loop, its series kept with ``record``; raises for a bad
     trial (``run_batch`` catches). Returns its TrialResult."""
-    cfg = trial_config(spec.scenario)
+    cfg = trial_config(spec)
     if cfg.plant.integrator != "rk4":  # the reference integrator is scipy's: scalar loop
         return run_scalar(spec, controller, options=options, record=record)
     args = prepare(spec, cfg, controller, options, record)

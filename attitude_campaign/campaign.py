@@ -163,6 +163,12 @@ def from_mapping(raw: Mapping[str, Any], source: str = "", check: bool = True) -
     for key, value in overrides.items():
         _set_key(base, str(key), value, "overrides")
     base["mode"] = "lockstep"  # a trial is virtual time, whatever the base says
+    law = (base.get("controller") or {}).get("law", "paper") if isinstance(
+        base.get("controller") or {}, dict) else "paper"
+    if law != "paper":
+        raise CampaignError(f"scenario: controller.law: {law!r}: a campaign names its laws "
+                            f"under controllers: (e.g. mine: {{law: {law}}}); the base "
+                            f"scenario's controller section is the paper law's")
     sc = check_scenario(base, "scenario", Path(source).parent if source else None) \
         if check else None
     trials = _check_trials(raw.get("trials", 100), "trials")

@@ -243,7 +243,7 @@ def _fly(spec: Any, controller: str, cls: type[KernelLaw], options: Mapping[str,
     from sim_plant.plant import plant_kparams
     from sim_plant.plant_kernel import plant_state0
 
-    cfg = trial.trial_config(spec.scenario)
+    cfg = trial.trial_config(spec)
     if cfg.plant.integrator != "rk4":  # the reference integrator is scipy's: scalar loop
         return trial.run_scalar(spec, controller, options=options, record=record)
     law = trial.hosted_core(controller, cfg, options).law

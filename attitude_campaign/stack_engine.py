@@ -166,7 +166,7 @@ def result_from_log(spec: Any, controller: str, run: Path,
 
     paths = columns.open_log(run / "bag", verify_crc=False)
     d = load_series(paths).run
-    cfg = trial.trial_config(spec.scenario)
+    cfg = trial.trial_config(spec)
     n_rows = cfg.n_last + 1
     t_s = np.asarray(d.t_state, dtype=float)
     if len(t_s) != n_rows:

@@ -39,7 +39,7 @@ import json
 import math
 import traceback
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -61,7 +61,7 @@ from attitude_common.numeric import number_from_text
 from attitude_ctrl.controller import AdaptiveController, ControllerParams
 from attitude_ctrl.laws import HostedController
 from attitude_ctrl.metrics import ErrorMetrics
-from attitude_ctrl.reference import Trajectory, make_trajectory
+from attitude_ctrl.reference import Trajectory
 from sim_plant.loop import LoopExecutive, LoopParams
 from sim_plant.plant import PlantParams, RigidBodyPlant
 
@@ -104,6 +104,9 @@ class TrialSpec:
     seed: int
     scenario: Mapping[str, Any]
     dispersed: Mapping[str, Any]
+    #: the scenario as resolved when ``make_trial`` checked it (``launch_scripts.scenario.
+    #: resolve``): the engines fly this very object (``trial_config``); None when unchecked
+    resolved: Any = field(default=None, compare=False, repr=False)
 
 
 @dataclass
@@ -224,12 +227,13 @@ def make_trial(base: Mapping[str, Any], dispersions: Sequence[Dispersion], seed:
         noise_seed = int(ss.generate_state(1)[0] & 0x7FFFFFFF)
         _set_key(scenario, "plant.noise_seed", noise_seed)
         dispersed["plant.noise_seed"] = noise_seed
+    resolved = None
     if validate:
         try:
-            validate_scenario(scenario)
+            resolved = validate_scenario(scenario)
         except ValueError as exc:
             raise DispersionError(f"trial {index}: {exc}") from None
-    return TrialSpec(int(index), int(seed), scenario, dispersed)
+    return TrialSpec(int(index), int(seed), scenario, dispersed, resolved)
 
 
 # -- resolution of a (validated) trial scenario ---------------------------------------------
@@ -250,55 +254,42 @@ class TrialConfig:
     max_attitude_norm: float  #: the controller node's input bound [-]
 
 
-def _node_values(raw: Mapping[str, Any], section: str, params: Sequence[Any]) -> dict[str, Any]:
-    values = {s.name: copy.copy(s.default) for s in params}
-    given = raw.get(section) or {}
-    for key, v in given.items():
-        d = values.get(key)
-        if isinstance(d, bool | str):
-            values[key] = v
-        elif isinstance(d, int):
-            values[key] = number_from_text(v, integer=True)
-        elif isinstance(d, list) and isinstance(v, list):
-            values[key] = [number_from_text(x) for x in v]
-        else:
-            values[key] = number_from_text(v)
-    return values
-
-
-def trial_config(scenario: Mapping[str, Any]) -> TrialConfig:
-    """Resolve a trial scenario's raw mapping (validated by ``make_trial``) for the engines.
+def trial_config(trial: TrialSpec | Mapping[str, Any]) -> TrialConfig:
+    """What the engines need of a trial, from its scenario as the scenario resolver resolved
+    it (``launch_scripts.scenario.resolve``: the very object the launcher would run; the
+    one ``make_trial`` kept, else resolved here).
 
     Parameters
     ----------
-    scenario : mapping
-        ``TrialSpec.scenario``.
+    trial : TrialSpec or mapping
+        The trial, or a trial scenario's raw mapping (``TrialSpec.scenario``).
 
     Returns
     -------
     TrialConfig
+
+    Raises
+    ------
+    ScenarioError
+        The scenario does not resolve (names the key).
     """
     # the rclpy-free parameter modules (the nodes declare these specs): a Dask worker never
     # imports rclpy
-    from attitude_ctrl import node_params as ctrl_specs
-    from sim_plant import node_params as plant_specs
+    from attitude_ctrl.node_params import controller_params
+    from sim_plant.node_params import plant_params
 
-    rate = float(number_from_text(scenario.get("rate_hz", 100.0)))
-    duration = float(number_from_text(scenario.get("duration_s", 120.0)))
-    delay = int(number_from_text(scenario.get("transport_delay_samples", 0), integer=True))
-    ctrl = _node_values(scenario, "controller", ctrl_specs.CONTROLLER_PARAMS)
-    plant = _node_values(scenario, "plant", plant_specs.PLANT_PARAMS)
-    plant.update(rate_hz=rate, duration_s=duration, transport_delay_samples=delay)
-    ref = _node_values(scenario, "reference", ctrl_specs.REFERENCE_PARAMS)
-    raw_ref = scenario.get("reference") or {}
-    params = {k: [number_from_text(x) for x in v] if isinstance(v, list) else number_from_text(v)
-              for k, v in (raw_ref.get("params") or {}).items()}
-    traj = make_trajectory(ref["trajectory"], params, max_mrp_norm=ref["max_mrp_norm"],
-                           duration_s=duration)
-    key = json.dumps({"trajectory": ref["trajectory"], "params": params}, sort_keys=True)
+    sc = trial.resolved if isinstance(trial, TrialSpec) else None
+    if sc is None:
+        sc = validate_scenario(trial.scenario if isinstance(trial, TrialSpec) else trial)
+    ctrl = sc.params_for("controller")
+    ref = sc.params_for("reference")
+    rate, duration = float(sc.rate_hz), float(sc.duration_s)
+    key = json.dumps({"trajectory": ref["trajectory"], "params": sc.trajectory_params},
+                     sort_keys=True)
     return TrialConfig(rate_hz=rate, period_ns=round(1e9 / rate), n_last=round(duration * rate),
-                       delay_samples=delay, controller=ctrl_specs.controller_params(ctrl),
-                       plant=plant_specs.plant_params(plant), trajectory=traj,
+                       delay_samples=int(sc.transport_delay_samples),
+                       controller=controller_params(ctrl),
+                       plant=plant_params(sc.params_for("plant")), trajectory=sc.trajectory,
                        reference_key=key, max_attitude_norm=float(ctrl["max_attitude_norm"]))
 
 
@@ -436,7 +427,7 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
     if controller not in CONTROLLERS and not hosted:
         raise ValueError(f"controller: {controller!r} is not one of {', '.join(CONTROLLERS)} "
                          f"and names no hosted law")
-    cfg = trial_config(spec.scenario)
+    cfg = trial_config(spec)
     w_lim2 = omega_limit(options) ** 2
     plant = RigidBodyPlant(cfg.plant)
     n_last = cfg.n_last

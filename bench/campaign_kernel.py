@@ -106,7 +106,7 @@ def budget(path: Path, trials: int = BUDGET_TRIALS, warmup: int = 20) -> dict[st
         c = [time.process_time()]
         spec = make_trial(camp.base, camp.parsed, camp.seed, i)
         c.append(time.process_time())
-        cfg = trial_config(spec.scenario)
+        cfg = trial_config(spec)
         args = batch.prepare(spec, cfg, "paper", None, False)
         c.append(time.process_time())
         out = fly(*args)

@@ -91,6 +91,11 @@ class Scenario:
     hil: dict[str, Any] = field(default_factory=dict)
     # the checked discovery: section (launch_scripts.config.discovery_section); {}: none
     discovery: dict[str, Any] = field(default_factory=dict)
+    #: the reference node's trajectory as resolved (``attitude_ctrl.reference``), and its
+    #: parameters as given: what a campaign trial flies (not written to config.yaml)
+    trajectory: Any = field(default=None, compare=False, repr=False)
+    trajectory_params: dict[str, Any] = field(default_factory=dict, compare=False,
+                                              repr=False)
 
     def params_for(self, node: str) -> dict[str, Any]:
         """The full parameter set of ``node`` (``reference``, ``controller``, ``plant``,
@@ -223,8 +228,10 @@ def resolve(raw: Any, path: str | Path = "scenario",
         _check_lockstep_pacing(ref, ctrl, plant, float(sc.rate_hz))
     traj_params = _trajectory_params(raw, ref)
     try:  # the cores' own checks, on the resolved values
-        make_trajectory(ref["trajectory"], traj_params, max_mrp_norm=ref["max_mrp_norm"],
-                        duration_s=ref["duration_s"])
+        sc.trajectory = make_trajectory(ref["trajectory"], traj_params,
+                                        max_mrp_norm=ref["max_mrp_norm"],
+                                        duration_s=ref["duration_s"])
+        sc.trajectory_params = traj_params
         make_core(ctrl)
         plant_params(plant)
     except (ValueError, NodeConfigError) as exc:
