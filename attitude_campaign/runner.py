@@ -88,21 +88,17 @@ def worker_name() -> str:
 
 
 def core_engine(options: Mapping[str, Any] | None = None) -> Engine:
-    """The compiled core engine (``trial.run_batch``; a hosted law's
-    ``engine_hosted.run_hosted``) with the controller's options (the scalar loop while the
-    batch engine is not there)."""
+    """The compiled core engine (``batch.run_batch``; a hosted law's
+    ``engine_hosted.run_hosted``) with the controller's options."""
     from attitude_campaign import trial
-
-    batch = getattr(trial, "run_batch", None)
-    if batch is None:
-        return scalar_engine(options)
+    from attitude_campaign.batch import run_batch
 
     def run(specs: Sequence[Any], controller: str) -> list[Any]:
         if trial.is_hosted(controller, options):  # a KernelLaw compiled, else the scalar loop
             from attitude_campaign.engine_hosted import run_hosted
 
             return run_hosted(list(specs), controller, options=options)
-        return list(batch(list(specs), controller, options=options))
+        return list(run_batch(list(specs), controller, options=options))
 
     return run
 

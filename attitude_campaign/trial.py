@@ -74,7 +74,6 @@ __all__ = [
     "draw",
     "make_trial",
     "result_from_series",
-    "run_batch",
     "run_scalar",
     "trial_config",
 ]
@@ -557,15 +556,3 @@ def decimate_1hz(t_s: np.ndarray, values: np.ndarray) -> list[float]:
     j = np.arange(int(stamps[-1] // 1_000_000_000) + 1, dtype=np.int64) * 1_000_000_000
     k = np.searchsorted(stamps, j, side="left")
     return [float(values[i]) for i in k if i < len(values)]
-
-
-def run_batch(specs: Sequence[TrialSpec], controller: str, *,
-              options: Mapping[str, Any] | None = None, record: bool = False,
-              stats: dict[str, Any] | None = None) -> list[TrialResult]:
-    """The compiled core engine (``attitude_campaign.batch.run_batch``, which see): one
-    compiled call per trial. Hosted laws (``is_hosted``) fly on
-    ``attitude_campaign.engine_hosted.run_hosted`` (the campaign runner's core engine picks
-    it)."""
-    from attitude_campaign.batch import run_batch as _run_batch
-
-    return _run_batch(specs, controller, options=options, record=record, stats=stats)

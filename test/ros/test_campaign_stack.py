@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import yaml
 
-from attitude_campaign import campaign, cli, runner, stack_engine, trial
+from attitude_campaign import batch, campaign, cli, runner, stack_engine, trial
 from attitude_campaign import manifest as mf
 
 pytestmark = [pytest.mark.ros, pytest.mark.xdist_group("stack")]
@@ -74,7 +74,7 @@ def test_stack_rerun_equals_core_and_scalar(folder: Path, controller: str,
     spec = trial.make_trial(camp.base, camp.parsed, camp.seed, 0)
     stack = stack_engine.result_from_log(spec, controller, run)
     scalar = trial.run_scalar(spec, controller, record=True)
-    (core,) = trial.run_batch([spec], controller, record=True)
+    (core,) = batch.run_batch([spec], controller, record=True)
     assert stack.status == scalar.status == core.status == "ok"
     n = len(scalar.series["t_s"])
     assert n == 101 and len(stack.series["t_s"]) == n

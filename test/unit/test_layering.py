@@ -106,9 +106,7 @@ def test_the_pure_cores_never_reach_ros() -> None:
 #: the circles that stand today (strongly connected groups of modules), each to be taken
 #: apart (the campaign engine, #22); the test fails on any other, and on one of these that
 #: is gone or changed (then change it here)
-KNOWN_CIRCLES = {
-    frozenset({"attitude_campaign.batch", "attitude_campaign.trial"}),
-}
+KNOWN_CIRCLES: set[frozenset[str]] = set()  # none left
 
 
 def _circles(edges: dict[str, set[str]]) -> set[frozenset[str]]:
