@@ -101,9 +101,9 @@ def fly_hosted(update: Any, estimate: Any, lst: tuple, lprm: tuple, max_norm2: f
                 e = (r0[0] - qv[0], r0[1] - qv[1], r0[2] - qv[2])
                 theta = estimate(lst)
         counts = tally(code, counts)
-        stop, diverged, kst, q = after_answer(n, n_last, e, tau, theta, kst, kprm, hist, src,
-                                              noise, period_ns, w_lim2, e_norm, tau_norm,
-                                              rec)
+        stop, diverged, kst, q = after_answer(n, n_last, r0, e, tau, theta, kst, kprm, hist,
+                                              src, noise, period_ns, w_lim2, e_norm,
+                                              tau_norm, rec)
         if stop:
             break
     m = finish(n, period_ns, e_norm, tau_norm, thresholds, metrics)

@@ -117,27 +117,31 @@ def ref_row(ref: np.ndarray, n: int) -> tuple:
 
 
 @kernel
-def after_answer(n: int, n_last: int, e: tuple, tau: tuple, theta: tuple, kst: tuple,
-                 kprm: tuple, hist: np.ndarray, src: np.ndarray, noise: np.ndarray,
-                 period_ns: int, w_lim2: float, e_norm: np.ndarray, tau_norm: np.ndarray,
-                 rec: np.ndarray) -> tuple:
+def after_answer(n: int, n_last: int, q_d: tuple, e: tuple, tau: tuple, theta: tuple,
+                 kst: tuple, kprm: tuple, hist: np.ndarray, src: np.ndarray,
+                 noise: np.ndarray, period_ns: int, w_lim2: float, e_norm: np.ndarray,
+                 tau_norm: np.ndarray, rec: np.ndarray) -> tuple:
     """What every compiled loop does after the controller answered sample n (its e [-], τ_B
-    [N·m] and θ̂ [kg·m²]): |e| and |τ| (and the record row) written, the runaway check, then
-    the plant flown over period n with the command the schedule says acts there, and the
-    next published sample (with its noise).
+    [N·m] and θ̂ [kg·m²]; q_d [-] the sample's reference): |e| from the truth (q_d − σ_BN of
+    the plant's state at the sample, σ_BN in the set nearer q_d: the attitude error whichever
+    set a law tracks; the campaign judges any controller by the truth) and |τ| written, the
+    record row (with the controller's own e), the runaway check, then the plant flown over
+    period n with the command the schedule says acts there, and the next published sample
+    (with its noise).
 
     Returns
     -------
     tuple
         (stop the loop, diverged, the plant's state, the next measured q [-]).
     """
-    en = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    s = true_sigma(kst)
+    v, _shadow = nearer_set(s, q_d)  # the attitude's set nearer q_d: e whichever set it tracks
+    et = (q_d[0] - v[0], q_d[1] - v[1], q_d[2] - v[2])
     tn = math.sqrt(tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2])
-    e_norm[n] = en
+    e_norm[n] = math.sqrt(et[0] * et[0] + et[1] * et[1] + et[2] * et[2])
     tau_norm[n] = tn
     x = kst[0]
     if rec.shape[0] > 0:
-        s = true_sigma(kst)
         for i in range(3):
             rec[n, i] = e[i]
             rec[n, 3 + i] = tau[i]
@@ -275,9 +279,9 @@ def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: 
                                                    (ref[n, 15], ref[n, 16], ref[n, 17]))
             s_br, w_br, w_rn, dw_rn = att_tracking_error(q, omega, r0, w_RN_N, dw_RN_N)
             mst, tau = mrp_feedback_law(mst, mprm, stamp, s_br, w_br, w_rn, dw_rn)
-        stop, diverged, kst, q = after_answer(n, n_last, e, tau, theta, kst, kprm, hist, src,
-                                              noise, period_ns, w_lim2, e_norm, tau_norm,
-                                              rec)
+        stop, diverged, kst, q = after_answer(n, n_last, r0, e, tau, theta, kst, kprm, hist,
+                                              src, noise, period_ns, w_lim2, e_norm,
+                                              tau_norm, rec)
         if stop:
             break
     m = finish(n, period_ns, e_norm, tau_norm, thresholds, metrics)

@@ -15,6 +15,7 @@ increment rounds away (``KNOWN_INERTIA_GAMMA_NODE``; ``baselines.known_inertia_p
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -151,7 +152,8 @@ def result_from_log(spec: Any, controller: str, run: Path,
                     options: Mapping[str, Any] | None = None) -> Any:
     """The trial's TrialResult from its recorded log, by the core engines' rules.
 
-    e, τ, θ̂ per sample from ControllerState (the project's log loader,
+    e (the controller's, in the series), τ, θ̂ per sample from ControllerState and |e| from
+    the truth (q_d − σ_BN at the state stamps: the project's log loader,
     ``attitude_log.report.load_series``), the true rate from PlantTruth. The run is cut where
     the core engines stop it (a non-finite torque or |ω_BN_B| above ``omega_limit_rad_s``
     after the answer to a sample: "diverged"); the metrics of the samples kept come from
@@ -165,7 +167,8 @@ def result_from_log(spec: Any, controller: str, run: Path,
     from attitude_log.report import load_series
 
     paths = columns.open_log(run / "bag", verify_crc=False)
-    d = load_series(paths).run
+    series = load_series(paths)
+    d = series.run
     cfg = trial.trial_config(spec)
     n_rows = cfg.n_last + 1
     t_s = np.asarray(d.t_state, dtype=float)
@@ -177,7 +180,13 @@ def result_from_log(spec: Any, controller: str, run: Path,
                          "n_rejected_stamp"])
     truth = _topic_columns(paths, itf.PLANT_TRUTH.name, ["omega.x", "omega.y", "omega.z"])
     omega = np.column_stack([truth["omega.x"], truth["omega.y"], truth["omega.z"]])
-    e_n = np.linalg.norm(np.asarray(d.e, dtype=float), axis=1)
+    if d.e_truth is None or len(series.q_true) != n_rows:
+        raise StackTrialError(f"trial {spec.index}: the log has no /plant/truth at every "
+                              f"sample to judge the controller by")
+    # judged by the truth at each sample, as the core engines judge it (trial.truth_error)
+    e_n = np.array([math.sqrt(x * x + y * y + z * z) for x, y, z in (
+        trial.truth_error(qd, qt) for qd, qt in zip(series.q_desired, series.q_true,
+                                                    strict=True))])
     tau_n = np.linalg.norm(np.asarray(d.torque, dtype=float), axis=1)
     w_lim2 = trial.omega_limit(options) ** 2
     # PlantTruth at stamp n is the state the controller answered at sample n

@@ -23,6 +23,7 @@ Cost: about 30 s (the first run compiles the kernel: about 10 s more).
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -495,10 +496,16 @@ def test_compiled_metrics_are_error_metrics_exactly() -> None:
 
 
 def test_compiled_trial_metrics_are_error_metrics_exactly(specs: list[TrialSpec]) -> None:
-    """A compiled trial's metrics equal ErrorMetrics on the same |e| and |τ| series."""
-    for r in run_batch(specs, "paper", record=True):
+    """A compiled trial's metrics equal ErrorMetrics on the same |e| (by the truth:
+    trial.truth_error of q_d and the recorded true σ_BN) and |τ| series."""
+    from attitude_campaign.batch import reference_table
+    from attitude_campaign.trial import trial_config, truth_error
+
+    for spec, r in zip(specs, run_batch(specs, "paper", record=True), strict=True):
         s = r.series
-        en = np.linalg.norm(s["e"], axis=1)
+        q_d = reference_table(trial_config(spec))[:len(s["t_s"]), 0:3]
+        en = np.array([math.sqrt(x * x + y * y + z * z) for x, y, z in (
+            truth_error(a, b) for a, b in zip(q_d, s["sigma_BN"], strict=True))])
         tn = np.linalg.norm(s["tau_B"], axis=1)
         want = _error_metrics_of(s["t_s"], en, tn)
         assert {k: r.metrics[k] for k in want} == want
