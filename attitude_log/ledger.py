@@ -86,12 +86,23 @@ class DurableWatermark:
 
     ``taken()`` is called for each message written, ``flushed()`` after each flush. A topic
     that has carried no message yet does not hold the mark back (a run without
-    ``/plant/truth`` must not stall); the mark never decreases.
+    ``/plant/truth`` must not stall) unless it is ``expect``-ed: a topic a writer of the run
+    publishes holds the mark at 0 until its first message is written. Without that, a
+    recorder whose reader matched the controller's writer late (under load: the controller
+    counts the recorder as matched from its own side, the recorder's side can follow seconds
+    later) let the mark run on over attitude and reference alone, the plant never held, and
+    every torque of those seconds was missing from the log. The mark never decreases.
     """
 
     def __init__(self, topics: Iterable[str]) -> None:
         self._newest: dict[str, int] = dict.fromkeys(topics, -1)
+        self._expected: set[str] = set()
         self.durable_ns = 0
+
+    def expect(self, topics: Iterable[str]) -> None:
+        """The watched ``topics`` that a writer of the run publishes (``/stack/run_writers``):
+        each holds the mark back from now on until its first message was written."""
+        self._expected |= {t for t in topics if t in self._newest}
 
     def watches(self, topic: str) -> bool:
         return topic in self._newest
@@ -103,6 +114,8 @@ class DurableWatermark:
 
     def flushed(self) -> int:
         """Everything written so far is on disk; returns the new mark [ns]."""
+        if any(self._newest[t] < 0 for t in self._expected):
+            return self.durable_ns   # a run writer's topic with nothing written yet
         seen = [s for s in self._newest.values() if s >= 0]
         if seen:
             self.durable_ns = max(self.durable_ns, min(seen))

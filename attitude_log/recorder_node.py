@@ -320,6 +320,8 @@ class Recorder:
     def _on_run_writers(self, msg: Any) -> None:
         gids = [bytes(msg.gids[16 * i:16 * (i + 1)]) for i in range(len(msg.gids) // 16)]
         first = self.filter.own is None
+        if first:   # the run's writers' topics hold the durable mark until they carry data
+            self.watermark.expect(msg.topics)
         for item in self.filter.set_own(gids):
             self._write(*item)
         if first:

@@ -87,6 +87,23 @@ def test_watermark_is_the_slowest_seen_topic_and_never_decreases() -> None:
     assert mark.flushed() == 30
 
 
+def test_watermark_waits_for_every_topic_a_run_writer_publishes() -> None:
+    """A topic of the run's writers (``/stack/run_writers``) that carried nothing yet holds
+    the mark at 0: a recorder whose reader matched the controller late must not report
+    attitude and reference durable while every torque so far is missing."""
+    mark = DurableWatermark(["/attitude", "/torque_cmd", "/plant/truth"])
+    mark.expect(["/attitude", "/torque_cmd", "/clock", "/recorder/status"])  # no truth
+    mark.taken("/attitude", 30)
+    assert mark.flushed() == 0                   # /torque_cmd expected, nothing written yet
+    mark.taken("/torque_cmd", 0)
+    assert mark.flushed() == 0
+    mark.taken("/torque_cmd", 20)
+    assert mark.flushed() == 20                  # /plant/truth has no run writer: no hold
+    mark.taken("/attitude", 40)
+    mark.taken("/torque_cmd", 40)
+    assert mark.flushed() == 40
+
+
 def _data() -> bytes:
     return b"\x00\x01\x00\x00" + bytes(8)  # a rosgraph_msgs/Clock at t = 0, CDR LE
 
