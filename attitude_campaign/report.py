@@ -122,7 +122,7 @@ def summarize(folder: Path) -> tuple[dict[str, Any], dict[str, list[dict[str, An
     by_ctrl: dict[str, list[dict[str, Any]]] = {}
     for r in mf.read(folder):
         by_ctrl.setdefault(r["controller"], []).append(r)
-    # every engine judges e by the truth (trial.truth_error), as a run's report does
+    # every engine judges e by the truth (metrics.truth_error), as a run's report does
     out: dict[str, Any] = {"folder": str(folder), "e_source": "truth", "controllers": {}}
     for c, recs in by_ctrl.items():
         counts = {s: sum(1 for r in recs if r["status"] == s) for s in mf.STATUSES}

@@ -163,6 +163,7 @@ def result_from_log(spec: Any, controller: str, run: Path,
     """
     from attitude_campaign import trial
     from attitude_common import interfaces as itf
+    from attitude_ctrl.metrics import truth_error
     from attitude_log import columns
     from attitude_log.report import load_series
 
@@ -183,9 +184,9 @@ def result_from_log(spec: Any, controller: str, run: Path,
     if d.e_truth is None or len(series.q_true) != n_rows:
         raise StackTrialError(f"trial {spec.index}: the log has no /plant/truth at every "
                               f"sample to judge the controller by")
-    # judged by the truth at each sample, as the core engines judge it (trial.truth_error)
+    # judged by the truth at each sample, as the core engines judge it (metrics.truth_error)
     e_n = np.array([math.sqrt(x * x + y * y + z * z) for x, y, z in (
-        trial.truth_error(qd, qt) for qd, qt in zip(series.q_desired, series.q_true,
+        truth_error(qd, qt) for qd, qt in zip(series.q_desired, series.q_true,
                                                     strict=True))])
     tau_n = np.linalg.norm(np.asarray(d.torque, dtype=float), axis=1)
     w_lim2 = trial.omega_limit(options) ** 2

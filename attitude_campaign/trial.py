@@ -21,8 +21,9 @@ Trial outcome (both engines): after the controller answers sample n, a non-finit
 or torque, or |ω_BN_B| > ``omega_limit_rad_s`` (options, default 10 rad/s), stops the trial
 there: status "diverged", metrics over the samples flown. An exception: status "failed"
 with its error text. Metrics: ``attitude_ctrl.metrics`` (the names of summary.json) on e
-judged by the truth (``truth_error``: q_d − the true σ_BN in its set nearer q_d, whatever the
-controller believes; its own e is in the recorded series) and the commanded τ, plus
+judged by the truth (``attitude_ctrl.metrics.truth_error``: q_d − the true σ_BN in its set
+nearer q_d, whatever the controller believes; its own e is in the recorded series) and the
+commanded τ, plus
 ``theta_hat_final`` (a mapping J11..J23 as in summary.json; not for a law that does not
 adapt), ``filter_restarts``,
 ``rejections`` (samples the node or the core rejected), ``samples`` and ``t_end_s``.
@@ -61,9 +62,8 @@ from attitude_campaign.dispersions import (
 from attitude_common.mrp import THETA_ORDER
 from attitude_common.numeric import number_from_text
 from attitude_ctrl.controller import AdaptiveController, ControllerParams
-from attitude_ctrl.law_kernels import nearer_set
 from attitude_ctrl.laws import HostedController
-from attitude_ctrl.metrics import ErrorMetrics
+from attitude_ctrl.metrics import ErrorMetrics, truth_error
 from attitude_ctrl.reference import Trajectory
 from sim_plant.loop import LoopExecutive, LoopParams
 from sim_plant.plant import PlantParams, RigidBodyPlant
@@ -354,16 +354,6 @@ def controller_params_of(controller: str, cfg: TrialConfig,
     return cfg.controller
 
 
-def truth_error(q_d: np.ndarray, sigma_BN: np.ndarray) -> tuple[float, float, float]:
-    """e by the truth, as every engine judges a controller: q_d − σ_BN with σ_BN (the true
-    attitude) in its MRP set nearer q_d (``law_kernels.nearer_set``), so the attitude error
-    whichever set a law tracks [-]; the compiled engines' ``engine_kernel.after_answer``
-    computes the same, in the same order."""
-    a, b, c = q_d.tolist()
-    v, _shadow = nearer_set(tuple(sigma_BN.tolist()), (a, b, c))
-    return (a - v[0], b - v[1], c - v[2])
-
-
 def is_hosted(controller: str, options: Mapping[str, Any] | None) -> bool:
     """True when ``controller`` is a hosted law: a built-in one (``filtered_pd``) or one its
     engine options name (``law``, ``campaign.engine_options``)."""
@@ -523,7 +513,8 @@ def result_from_series(spec: TrialSpec, controller: str, t_s: np.ndarray,  # noq
     t_s : ndarray (n,)
         Sample times from the first sample [s] (whole ns, as stamps give them).
     e, tau_B : ndarray (n, 3), or None with ``e_norm`` / ``tau_norm``
-        e [-] (by the truth, ``truth_error``) and commanded τ [N·m] at each sample.
+        e [-] (by the truth, ``attitude_ctrl.metrics.truth_error``) and commanded τ [N·m] at
+        each sample.
     theta_hat : ndarray (6,) or (n, 6)
         The final (or per-sample) θ̂ [kg·m²].
     n_rejected : int

@@ -324,3 +324,30 @@ def metrics_from_row(row: np.ndarray) -> dict[str, float | None]:
     for name, v in zip(metric_names(), row.tolist(), strict=True):
         out[name] = None if (name.startswith("time_e_below") and math.isnan(v)) else v
     return out
+
+
+def truth_error(q_d: np.ndarray, sigma_BN: np.ndarray) -> tuple[float, float, float]:
+    """The attitude error by the truth, as every report and campaign engine judges a
+    controller: q_d − σ_BN with σ_BN (the true attitude) in its MRP set nearer q_d
+    (``law_kernels.nearer_set``), so the error of the attitude whichever set a law tracks
+    [-]. The compiled engines' ``engine_kernel.after_answer`` computes the same, in the same
+    order.
+
+    Parameters
+    ----------
+    q_d : ndarray (3,)
+        Desired MRP [-].
+    sigma_BN : ndarray (3,)
+        True MRP [-], either set.
+
+    Returns
+    -------
+    3 floats
+        e [-].
+    """
+    from attitude_ctrl.law_kernels import nearer_set
+
+    a, b, c = (float(x) for x in q_d)
+    x0, x1, x2 = (float(x) for x in sigma_BN)
+    v, _shadow = nearer_set((x0, x1, x2), (a, b, c))
+    return (a - v[0], b - v[1], c - v[2])

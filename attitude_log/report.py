@@ -31,7 +31,7 @@ import numpy as np
 
 from attitude_common import interfaces as itf
 from attitude_common.mrp import THETA_ORDER, theta_from_inertia
-from attitude_ctrl.metrics import error_metrics
+from attitude_ctrl.metrics import error_metrics, truth_error
 from attitude_log import columns
 from attitude_log.rrd import RRD_NAME, write_rrd
 from attitude_log.schema import BagError
@@ -260,7 +260,9 @@ def load_series(paths: columns.LogPaths) -> LogSeries:
         e_truth = np.full_like(e, np.nan)
         pos = np.minimum(np.searchsorted(common, ts), max(len(common) - 1, 0))
         hit = (common[pos] == ts) if len(common) else np.zeros(len(ts), bool)
-        e_truth[hit] = (q_d_at - q_true[ia])[pos[hit]]
+        # q_true in its set nearer q_d: the attitude's error whichever set the law tracks
+        e_all = np.array([truth_error(a, b) for a, b in zip(q_d_at, q_true[ia], strict=True)])
+        e_truth[hit] = e_all.reshape(-1, 3)[pos[hit]]
     link = None
     if link_t in schemas:
         counted = ["torque_unmatched"] if "torque_unmatched" in schemas[link_t][1] else []

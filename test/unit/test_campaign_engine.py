@@ -497,9 +497,10 @@ def test_compiled_metrics_are_error_metrics_exactly() -> None:
 
 def test_compiled_trial_metrics_are_error_metrics_exactly(specs: list[TrialSpec]) -> None:
     """A compiled trial's metrics equal ErrorMetrics on the same |e| (by the truth:
-    trial.truth_error of q_d and the recorded true σ_BN) and |τ| series."""
+    metrics.truth_error of q_d and the recorded true σ_BN) and |τ| series."""
     from attitude_campaign.batch import reference_table
-    from attitude_campaign.trial import trial_config, truth_error
+    from attitude_campaign.trial import trial_config
+    from attitude_ctrl.metrics import truth_error
 
     for spec, r in zip(specs, run_batch(specs, "paper", record=True), strict=True):
         s = r.series

@@ -356,3 +356,15 @@ def test_filtered_pd_tracks_in_the_scalar_loop() -> None:
     e = np.linalg.norm(res.series["e"], axis=1)  # type: ignore[index]
     assert res.status == "ok" and e[0] > 0.5 and e[-1] < 0.02, (e[0], e[-1])
     assert traj.sample(0.0).q_d.shape == (3,)
+
+
+def test_the_truth_error_is_the_attitudes_whichever_set_it_is_in() -> None:
+    """metrics.truth_error (every report's and engine's e): the true σ in its set nearer
+    q_d, so a law that tracks q_d's shadow set has zero error, not |q_d − σ| ≈ 2."""
+    from attitude_ctrl.metrics import truth_error
+
+    q_d = np.array([0.3, -0.2, 0.1])
+    shadow = -q_d / (q_d @ q_d)  # the same attitude
+    np.testing.assert_allclose(truth_error(q_d, shadow), 0.0, atol=1e-15)
+    near = q_d + np.array([1e-3, 0.0, 0.0])
+    np.testing.assert_allclose(truth_error(q_d, near), [-1e-3, 0.0, 0.0], atol=1e-15)
