@@ -77,7 +77,10 @@ def _campaign_from_text(text: str) -> Campaign:
 
 
 def worker_name() -> str:
-    """The Dask worker's name, or host:pid outside a worker."""
+    """The Dask worker's name, or host:pid outside a worker (a process that never imported
+    distributed is no worker: importing it costs 0.2 s, a small campaign's whole run)."""
+    if "distributed" not in sys.modules:
+        return f"{socket.gethostname()}:{os.getpid()}"
     try:
         from distributed import get_worker
 

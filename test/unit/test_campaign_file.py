@@ -249,3 +249,16 @@ def test_small_core_campaign_flies_in_process_and_reruns_exactly(
     for controller in ("paper", "nominal_inertia", "mrp_feedback"):
         assert cli.main(["rerun", str(out), "2", "--controller", controller]) == 0
         assert "reproduces the manifest's metrics exactly" in capsys.readouterr().err
+
+
+def test_a_small_campaign_does_not_import_dask() -> None:
+    """worker_name outside a worker: host:pid, without importing distributed (0.2 s of a
+    40-trial iteration's 2 s)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, attitude_campaign.runner as r; name = r.worker_name(); "
+            "print(name.count(':'), 'distributed' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120).stdout.split()
+    assert out == ["1", "False"], out
