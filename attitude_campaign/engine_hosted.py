@@ -35,7 +35,7 @@ from attitude_ctrl.host_kernels import host_accept, host_input, host_output, hos
 from attitude_ctrl.law_kernels import (
     CODE_PASS,
 )
-from attitude_ctrl.laws import ControlLaw, KernelLaw
+from attitude_ctrl.laws import ControlLaw, KernelLaw, make_law
 
 __all__ = ["REC_COLUMNS", "compiled_law", "fly_hosted", "nan_estimate"]
 
@@ -246,7 +246,7 @@ def _fly(spec: Any, controller: str, cls: type[KernelLaw], options: Mapping[str,
     cfg = trial.trial_config(spec)
     if cfg.plant.integrator != "rk4":  # the reference integrator is scipy's: scalar loop
         return trial.run_scalar(spec, controller, options=options, record=record)
-    law = trial.hosted_core(controller, cfg, options).law
+    law = make_law(cls, (options or {}).get("law_params"))  # the class is loaded already
     assert isinstance(law, KernelLaw)
     loop, update, estimate, _s = compiled_law(cls)
     rows = cfg.n_last + 1

@@ -306,6 +306,29 @@ class InputCounters:
             raise ValueError(f"kind: expected 'measurement', 'reference' or 'stale', got "
                              f"{kind!r}")
 
+    def telemetry(self, stamp_ns: int, status: str, accepted: bool, dt_s: float,  # noqa: PLR0913  the fields of one ControllerTelemetry, positional: on the step path
+                  e: np.ndarray, e_f: np.ndarray, p: np.ndarray, tau_B: np.ndarray,
+                  theta_hat: np.ndarray, saturated: bool, shadowed: bool
+                  ) -> ControllerTelemetry:
+        """A step's ControllerTelemetry: its state (e, e_f, p, τ_B, θ̂, saturated, shadowed)
+        with this core's counters.
+
+        Filled without the dataclass __init__: a frozen dataclass sets each of its 19
+        fields through object.__setattr__ (2.7 µs of a ~20 µs step, measured), one dict
+        update costs 0.7 µs. The instance is the same (frozen, same fields, same repr);
+        test_controller.py checks the field set against dataclasses.fields."""
+        tel = _new_object(ControllerTelemetry)
+        tel.__dict__.update(
+            e=e, e_f=e_f, p=p, tau_B=tau_B, theta_hat=theta_hat, accepted=accepted,
+            status=status, saturated=saturated, n_steps=self.n_steps,
+            n_rejected_measurement=self.n_rejected_measurement,
+            n_rejected_reference=self.n_rejected_reference,
+            n_rejected_stamp=self.n_rejected_stamp,
+            n_rejected_output=self.n_rejected_output, n_restarts=self.n_restarts,
+            stamp_ns=stamp_ns, dt_s=dt_s, shadowed=shadowed, n_shadowed=self.n_shadowed,
+            n_input_switches=self.n_input_switches, n_stale=self.n_stale)
+        return tel
+
     def count_rejection(self, code: int) -> None:
         """File the rejection ``code`` (``law_kernels.CODE_*``) under its counter."""
         if code in (CODE_BAD_MEAS, CODE_OUT_OF_RANGE):
@@ -378,35 +401,10 @@ class AdaptiveController(InputCounters):
     def _telemetry(
         self, stamp_ns: int, status: str, accepted: bool, dt_s: float
     ) -> ControllerTelemetry:
-        # Filled without the dataclass __init__: a frozen dataclass sets each of its 19
-        # fields through object.__setattr__ (2.7 µs of a ~20 µs step, measured), one dict
-        # update costs 0.7 µs. The instance is the same (frozen, same fields, same repr);
-        # test_controller.py checks the field set against dataclasses.fields.
         st = self._st
-        tel = _new_object(ControllerTelemetry)
-        tel.__dict__.update(
-            e=np.array(st[2]),
-            e_f=np.array(st[4]),
-            p=np.array(st[3]),
-            tau_B=np.array(st[11]),
-            theta_hat=np.array(st[10]),
-            accepted=accepted,
-            status=status,
-            saturated=st[12],
-            n_steps=self.n_steps,
-            n_rejected_measurement=self.n_rejected_measurement,
-            n_rejected_reference=self.n_rejected_reference,
-            n_rejected_stamp=self.n_rejected_stamp,
-            n_rejected_output=self.n_rejected_output,
-            n_restarts=self.n_restarts,
-            stamp_ns=stamp_ns,
-            dt_s=dt_s,
-            shadowed=st[14],
-            n_shadowed=self.n_shadowed,
-            n_input_switches=self.n_input_switches,
-            n_stale=self.n_stale,
-        )
-        return tel
+        return self.telemetry(stamp_ns, status, accepted, dt_s, np.array(st[2]),
+                              np.array(st[4]), np.array(st[3]), np.array(st[11]),
+                              np.array(st[10]), st[12], st[14])
 
     def _reject(self, stamp_ns: int, code: int) -> tuple[np.ndarray, ControllerTelemetry]:
         self.count_rejection(code)

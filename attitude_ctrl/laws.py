@@ -29,6 +29,7 @@ campaign's folder).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
 import importlib.util
@@ -104,6 +105,7 @@ class ControlLaw:
         self.params: dict[str, Any] = check_values(self.PARAMS, dict(params or {}),
                                                    self.label())
         self.check(self.params)
+        self._configure()
         self.reset()
 
     @classmethod
@@ -113,6 +115,10 @@ class ControlLaw:
 
     def check(self, params: Mapping[str, Any]) -> None:
         """Rules between parameters; raise ValueError naming the parameter. Default: none."""
+
+    def _configure(self) -> None:
+        """What the form derives from the checked parameters before the first ``reset``
+        (a KernelLaw: its ``prm``); nothing for a plain law."""
 
     def reset(self) -> None:
         """Forget every state: the next sample starts the law afresh."""
@@ -163,9 +169,9 @@ class KernelLaw(ControlLaw):
         return tuple(tuple(params[s.name]) if isinstance(params[s.name], list)
                      else params[s.name] for s in cls.PARAMS)
 
-    def check(self, params: Mapping[str, Any]) -> None:
-        """Also builds ``prm`` (``pack``) once."""
-        self.prm = type(self).pack(params)
+    def _configure(self) -> None:
+        """``prm`` (``pack``), once: a subclass's own ``check`` leaves it alone."""
+        self.prm = type(self).pack(self.params)
 
     def reset(self) -> None:
         """The state back to ``init(prm)``."""
@@ -236,11 +242,19 @@ def load_law(spec: str, base_dir: str | Path | None = None) -> type[ControlLaw]:
         Unknown name, import failure (with the error), not a ControlLaw, or a KernelLaw
         without ``init``/``update`` (or an adaptive one without ``estimate``).
     """
-    spec = resolve_law_spec(spec, base_dir)
+    return _load_resolved(resolve_law_spec(spec, base_dir))
+
+
+@functools.lru_cache(maxsize=64)
+def _load_resolved(spec: str) -> type[ControlLaw]:
+    """``load_law`` of a resolved spec, once per process: a campaign asks for its law on
+    every trial, and scanning the installed packages' entry points costs ~5 ms a time (the
+    module is imported once anyway)."""
     if spec == PAPER:
         raise LawError("law: 'paper' is the stack's own law (AdaptiveController), not a "
                        "hosted one")
-    target = BUILTIN_LAWS.get(spec) or _entry_point(spec) or spec
+    # an entry point has a plain name; module:Class and file.py:Class are not looked up
+    target = BUILTIN_LAWS.get(spec) or (None if ":" in spec else _entry_point(spec)) or spec
     where, sep, attr = target.rpartition(":")
     if not sep or not where or not attr:
         known = ", ".join([PAPER, *BUILTIN_LAWS, *_entry_point_names()])
@@ -381,16 +395,10 @@ class HostedController(InputCounters):
 
     def _telemetry(self, stamp_ns: int, code: int, accepted: bool, dt_s: float
                    ) -> ControllerTelemetry:
-        return ControllerTelemetry(
-            e=np.array(self._e), e_f=np.zeros(3), p=np.zeros(3), tau_B=np.array(self._tau),
-            theta_hat=self.theta_hat, accepted=accepted, status=STATUS_VALUES[code],
-            saturated=self._saturated, n_steps=self.n_steps,
-            n_rejected_measurement=self.n_rejected_measurement,
-            n_rejected_reference=self.n_rejected_reference,
-            n_rejected_stamp=self.n_rejected_stamp, n_rejected_output=self.n_rejected_output,
-            n_restarts=self.n_restarts, stamp_ns=stamp_ns, dt_s=dt_s,
-            shadowed=bool(self._hst[3]), n_shadowed=self.n_shadowed,
-            n_input_switches=self.n_input_switches, n_stale=self.n_stale)
+        z = np.zeros(3)
+        return self.telemetry(stamp_ns, STATUS_VALUES[code], accepted, dt_s, np.array(self._e),
+                              z, z.copy(), np.array(self._tau), self.theta_hat,
+                              self._saturated, bool(self._hst[3]))
 
     def _reject(self, stamp_ns: int, code: int) -> tuple[np.ndarray, ControllerTelemetry]:
         self.count_rejection(code)

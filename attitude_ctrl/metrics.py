@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from attitude_common.kernel import kernel
+from attitude_ctrl.law_kernels import nearer_set
 
 __all__ = ["THRESHOLDS", "ErrorMetrics", "error_metrics", "metric_names", "metrics_from_row",
            "series_metrics", "settle_time"]
@@ -345,8 +346,6 @@ def truth_error(q_d: np.ndarray, sigma_BN: np.ndarray) -> tuple[float, float, fl
     3 floats
         e [-].
     """
-    from attitude_ctrl.law_kernels import nearer_set
-
     a, b, c = (float(x) for x in q_d)
     x0, x1, x2 = (float(x) for x in sigma_BN)
     v, _shadow = nearer_set((x0, x1, x2), (a, b, c))
