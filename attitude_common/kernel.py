@@ -24,6 +24,15 @@ edited file's hash, and every later process would load that stale code for the n
 ``~/.cache/attitude_stack/kernels``). A kernel that cannot be compiled, or a cache directory
 that cannot be written, raises ``KernelError`` naming the reason: no silent fallback to
 interpreted code.
+
+Compiled with ``error_model="numpy"``: numba's default (``"python"``) tests the divisor of
+every float division so as to raise ZeroDivisionError as Python does. No kernel divides by
+a number that can be zero: each divisor is either guarded (the shadow set at σ = 0, |σ|² > 1
+before a switch) or validated positive (gains, periods). The tests cost ~8% of the campaign's
+trial loop (0.457 → 0.417 µs per trial-step, bench/results/README.md). Were a divisor ever
+zero, the compiled code would give inf or NaN, which the loops' non-finite checks refuse, where
+the kernel run as Python raises. A hosted law's own functions are compiled with numba's
+defaults (``engine_hosted``): a user's division by zero fails its trial, as it does in Python.
 """
 
 from __future__ import annotations
@@ -40,6 +49,9 @@ from typing import Any, TypeVar
 __all__ = ["KernelError", "cache_dir", "compile_timed", "entry", "jit", "kernel", "kernels"]
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+#: numba options of every kernel and entry point compiled here (module docstring)
+COMPILE_OPTIONS: dict[str, Any] = {"error_model": "numpy"}
 
 _KERNELS: list[Callable[..., Any]] = []
 _REGISTERED: set[int] = set()
@@ -147,7 +159,8 @@ def cache_dir(entry: Callable[..., Any]) -> Path:
 
 
 def jit(entry: Callable[..., Any], cache: bool = True) -> Any:
-    """``entry`` compiled with ``numba.njit(cache=True)``, the kernels it calls compiled with it.
+    """``entry`` compiled with ``numba.njit(cache=True, **COMPILE_OPTIONS)``, the kernels it
+    calls compiled with it.
 
     ``cache=False`` for an entry point that takes compiled functions as arguments (a hosted
     law's kernels: ``attitude_campaign.engine_hosted``): numba's cache keys such code on the
@@ -186,10 +199,10 @@ def jit(entry: Callable[..., Any], cache: bool = True) -> Any:
                               "source's name; restart the process")
     for fn in _KERNELS:
         if id(fn) not in _REGISTERED:
-            register_jitable(fn)
+            register_jitable(**COMPILE_OPTIONS)(fn)
             _REGISTERED.add(id(fn))
     if not cache:
-        return numba.njit(cache=False)(entry)
+        return numba.njit(cache=False, **COMPILE_OPTIONS)(entry)
     where = cache_dir(entry)
     try:
         where.mkdir(parents=True, exist_ok=True)
@@ -205,7 +218,7 @@ def jit(entry: Callable[..., Any], cache: bool = True) -> Any:
     old = config.CACHE_DIR
     config.CACHE_DIR = str(where)
     try:
-        return numba.njit(cache=True)(entry)
+        return numba.njit(cache=True, **COMPILE_OPTIONS)(entry)
     finally:
         config.CACHE_DIR = old
 
