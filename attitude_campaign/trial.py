@@ -291,7 +291,9 @@ def trial_config(trial: TrialSpec | Mapping[str, Any]) -> TrialConfig:
     return TrialConfig(rate_hz=rate, period_ns=round(1e9 / rate), n_last=round(duration * rate),
                        delay_samples=int(sc.transport_delay_samples),
                        controller=controller_params(ctrl),
-                       plant=plant_params(sc.params_for("plant")), trajectory=sc.trajectory,
+                       plant=(sc.plant_params if sc.plant_params is not None
+                              else plant_params(sc.params_for("plant"))),
+                       trajectory=sc.trajectory,
                        reference_key=key, max_attitude_norm=float(ctrl["max_attitude_norm"]))
 
 

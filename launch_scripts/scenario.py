@@ -96,6 +96,9 @@ class Scenario:
     trajectory: Any = field(default=None, compare=False, repr=False)
     trajectory_params: dict[str, Any] = field(default_factory=dict, compare=False,
                                               repr=False)
+    #: the plant's parameters as ``resolve`` checked them (``sim_plant.plant.PlantParams``
+    #: of ``nodes["plant"]``): a campaign trial flies this object, not a second build of it
+    plant_params: Any = field(default=None, compare=False, repr=False)
 
     def params_for(self, node: str) -> dict[str, Any]:
         """The full parameter set of ``node`` (``reference``, ``controller``, ``plant``,
@@ -233,7 +236,7 @@ def resolve(raw: Any, path: str | Path = "scenario",
                                         duration_s=ref["duration_s"])
         sc.trajectory_params = traj_params
         make_core(ctrl)
-        plant_params(plant)
+        sc.plant_params = plant_params(plant)
     except (ValueError, NodeConfigError) as exc:
         raise ScenarioError(str(exc)) from None
     ref_flat = dict(ref)
