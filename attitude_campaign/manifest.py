@@ -20,6 +20,8 @@ import csv
 import json
 import math
 import os
+import pickle
+import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
@@ -224,31 +226,45 @@ def flat_row(rec: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def write_csv(folder: Path | str) -> Path:
-    """manifest.csv beside manifest.jsonl, the same table, sorted by controller and index."""
+    """manifest.csv beside manifest.jsonl, the same table, sorted by controller and index.
+
+    Each line is parsed once: its flat row goes to a spill file (its values, pickled, under
+    one of the few column layouts the rows have), then the rows are written in key order
+    from there. Memory: one row and a (key, offset) per key, whatever the campaign's size (a
+    100,000-trial manifest held as rows took the coordinator to 883 MB). Parsing every line
+    twice, as this did before, took 1.35 s for 10,000 trials here (the spill: 0.88 s).
+    """
     folder = Path(folder)
-    path = folder / MANIFEST
-    # two passes over the file, one record at a time (a 100,000-trial manifest held as rows
-    # took the coordinator to 883 MB): the columns and each key's line offset, then the rows
     order: list[tuple[str, int, int]] = []
     keys: set[Key] = set()
-    columns: list[str] = []
-    seen: set[str] = set()
-    for offset, _line, rec in _lines(path):
-        key = (int(rec["index"]), str(rec["controller"]))
-        if key in keys:
-            continue
-        keys.add(key)
-        order.append((key[1], key[0], offset))
-        for k in flat_row(rec):
-            if k not in seen:
-                seen.add(k)
-                columns.append(k)
-    order.sort()
+    columns: dict[str, int] = {}  # column -> its place, in order of first appearance
+    layouts: dict[tuple[str, ...], int] = {}
     out = folder / CSV_NAME
-    with open(path, "rb") as src, open(out, "w", newline="", encoding="utf-8") as f:
-        w = csv.DictWriter(f, fieldnames=columns)
-        w.writeheader()
-        for _c, _i, offset in order:
-            src.seek(offset)
-            w.writerow(flat_row(json.loads(src.readline())))
+    with tempfile.TemporaryFile(dir=folder) as spill:
+        for _offset, _line, rec in _lines(folder / MANIFEST):
+            key = (int(rec["index"]), str(rec["controller"]))
+            if key in keys:
+                continue
+            keys.add(key)
+            row = flat_row(rec)
+            names = tuple(row)
+            layout = layouts.get(names)
+            if layout is None:
+                layout = layouts[names] = len(layouts)
+                for k in names:
+                    columns.setdefault(k, len(columns))
+            order.append((key[1], key[0], spill.tell()))
+            pickle.dump((layout, tuple(row.values())), spill, pickle.HIGHEST_PROTOCOL)
+        order.sort()
+        places = [[columns[k] for k in names] for names in layouts]  # in layout order
+        with open(out, "w", newline="", encoding="utf-8") as f:
+            w = csv.writer(f)
+            w.writerow(columns)
+            for _c, _i, pos in order:
+                spill.seek(pos)
+                layout, values = pickle.load(spill)
+                cells: list[Any] = [""] * len(columns)
+                for j, v in zip(places[layout], values, strict=True):
+                    cells[j] = v
+                w.writerow(cells)
     return out

@@ -171,6 +171,42 @@ def test_manifest_once_per_key_torn_line_and_missing(tmp_path: Path) -> None:
     assert rows[-1]["metrics.theta_hat_final.J11"] == "1.0"
 
 
+def test_csv_of_rows_with_different_columns_is_the_plain_table(tmp_path: Path) -> None:
+    """write_csv (one parse per line, rows spilled under their column layout) gives the
+    table that holding every flat row and writing them with a DictWriter gives: columns in
+    order of first appearance, a row's missing cells empty, the first line of a key kept."""
+    failed = {**rec(4), "status": "failed", "error": "ValueError: boom", "metrics": {}}
+    extra = rec(2, "mrp_feedback")
+    extra["dispersions"]["plant.noise_std"] = 1e-5  # a column the first rows do not have
+    lines = [rec(3), failed, extra, rec(1), rec(3), rec(0, "mrp_feedback")]
+    with mf.ManifestWriter(tmp_path) as w:
+        w.append(lines)
+    with open(tmp_path / mf.MANIFEST, "a", encoding="utf-8") as f:  # a key written twice
+        f.write(mf.line_of({**rec(1), "wall_s": 9.0}) + "\n")
+    rows: dict[tuple[str, int], dict[str, Any]] = {}
+    columns: list[str] = []
+    for line in (tmp_path / mf.MANIFEST).read_text().splitlines():
+        r = json.loads(line)
+        row = mf.flat_row(r)
+        rows.setdefault((r["controller"], r["index"]), row)
+        columns += [k for k in row if k not in columns]
+    want = tmp_path / "want.csv"
+    with open(want, "w", newline="", encoding="utf-8") as f:
+        dw = csv.DictWriter(f, fieldnames=columns)
+        dw.writeheader()
+        for k in sorted(rows):
+            dw.writerow(rows[k])
+    got = mf.write_csv(tmp_path)
+    assert got.read_bytes() == want.read_bytes()
+    table = list(csv.DictReader(got.open(encoding="utf-8")))
+    assert [(r["controller"], r["index"]) for r in table] == [
+        ("mrp_feedback", "0"), ("mrp_feedback", "2"), ("paper", "1"), ("paper", "3"),
+        ("paper", "4")]
+    assert table[0]["plant.noise_std"] == "" and table[1]["plant.noise_std"] == "1e-05"
+    assert table[2]["wall_s"] == "0.5"  # the first line of (1, paper), not the later one
+    assert table[4]["error"] == "ValueError: boom" and table[4]["metrics.e_norm_final"] == ""
+
+
 def test_manifest_refuses_incomplete_records(tmp_path: Path) -> None:
     bad = rec(0)
     del bad["worker"]
