@@ -15,6 +15,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
@@ -169,6 +170,18 @@ def test_manifest_once_per_key_torn_line_and_missing(tmp_path: Path) -> None:
     assert rows[0]["controller"] == "known_inertia" and rows[1]["plant.J_B[8]"] == "0.0"
     assert rows[-1]["metrics.e_norm_final"] == str(0.1 * 3)
     assert rows[-1]["metrics.theta_hat_final.J11"] == "1.0"
+
+
+def test_plain_makes_json_ready_values() -> None:
+    """Numpy scalars and arrays become numbers and lists, tuples lists, non-finite floats
+    None (JSON has no NaN), bools stay bools; plain Python leaves pass unchanged."""
+    got = mf.plain({"a": np.array([1.5, np.nan]), 3: (np.int64(2), np.float32(0.5)),
+                    "b": [True, np.bool_(False), float("inf"), -0.0, 7, "x", None],
+                    "c": np.float64(-np.inf)})
+    assert got == {"a": [1.5, None], "3": [2, 0.5], "b": [True, False, None, -0.0, 7, "x",
+                                                          None], "c": None}
+    assert type(got["3"][0]) is int and type(got["b"][1]) is bool
+    assert json.loads(json.dumps(got, allow_nan=False)) == got
 
 
 def test_csv_of_rows_with_different_columns_is_the_plain_table(tmp_path: Path) -> None:
