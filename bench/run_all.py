@@ -24,6 +24,7 @@ from bench import (
     host_floor,
     log_bench,
     log_chunk_bench,
+    loop_parts,
     multihost_bench,
     stack_bench,
     step_cost,
@@ -89,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, bench_main, bench_args in (
             ("campaign core engine", campaign_step_cost.main, quick),
             ("compiled engine vs Basilisk", campaign_kernel.main, quick),
+            ("compiled trial loop's parts", loop_parts.main, quick),
             ("campaigns", campaign_bench.main, ["--trials", "100"] if args.quick else []),
             ("live view", view_bench.main, quick),
             ("live view, paired windows", view_paired.main, quick),
