@@ -28,8 +28,9 @@ interpreted code.
 Compiled with ``error_model="numpy"``: numba's default (``"python"``) tests the divisor of
 every float division so as to raise ZeroDivisionError as Python does. No kernel divides by
 a number that can be zero: each divisor is either guarded (the shadow set at σ = 0, |σ|² > 1
-before a switch) or validated positive (gains, periods). The tests cost ~8% of the campaign's
-trial loop (0.457 → 0.417 µs per trial-step, bench/results/README.md). Were a divisor ever
+before a switch) or validated positive (gains, periods). The tests cost ~10% of the campaign's
+trial loop (0.457 → 0.413 CPU µs per trial-step over 120 trials of paper_dispersed, one
+process, best of 3: issue 22's note of 2026-12-18). Were a divisor ever
 zero, the compiled code would give inf or NaN, which the loops' non-finite checks refuse, where
 the kernel run as Python raises. A hosted law's own functions are compiled with numba's
 defaults (``engine_hosted``): a user's division by zero fails its trial, as it does in Python.
