@@ -61,8 +61,9 @@ __all__ = ["KernelError", "prepare", "reference_table", "result_of", "run_batch"
            "warm"]
 
 _FLY: dict[str, Any] = {}  # "fly", "rates": the compiled entry points of this process
-_THRESHOLDS = np.array(THRESHOLDS, dtype=float)
-_THRESHOLDS.setflags(write=False)
+#: the settle-time thresholds of the compiled metrics (``metrics.THRESHOLDS``), read-only
+THRESHOLDS_ARRAY = np.array(THRESHOLDS, dtype=float)
+THRESHOLDS_ARRAY.setflags(write=False)
 #: how the compiled trial loop was made ready in this process: {"seconds": s, "source": ...}
 COMPILE_INFO: dict[str, Any] = {}
 
@@ -130,7 +131,7 @@ def _tiny_trial(law: int) -> tuple[Any, ...]:
                                                                    (0.0, 0.0, 0.0)),
             kprm, 1, 10_000_000, ref, np.array([-1], dtype=np.int64), np.zeros((0, 3)),
             np.zeros((0, 3)), 100.0, np.zeros(2), np.zeros(2), np.zeros((0, ek.REC_COLUMNS)),
-            _THRESHOLDS, np.zeros(len(THRESHOLDS) + 4))
+            THRESHOLDS_ARRAY, np.zeros(len(THRESHOLDS) + 4))
 
 
 def reference_table(cfg: TrialConfig) -> np.ndarray:
@@ -257,7 +258,7 @@ def prepare(spec: TrialSpec, cfg: TrialConfig, controller: str,
             schedule(cfg.period_ns, cfg.delay_samples, cfg.n_last), noise,
             gyro if gyro is not None else np.zeros((0, 3)), omega_limit(options) ** 2,
             np.empty(rows), np.empty(rows),
-            np.zeros((rows if record else 0, ek.REC_COLUMNS)), _THRESHOLDS,
+            np.zeros((rows if record else 0, ek.REC_COLUMNS)), THRESHOLDS_ARRAY,
             np.empty(len(THRESHOLDS) + 4))
 
 
@@ -318,10 +319,6 @@ def noise_of(cfg: TrialConfig) -> np.ndarray:
     rows = cfg.n_last + 1
     return (np.random.default_rng(int(p.noise_seed)).normal(0.0, p.noise_std, (rows, 3))
             if p.noise_std > 0.0 else np.zeros((0, 3)))
-
-
-#: the settle-time thresholds of the compiled metrics (``metrics.THRESHOLDS``), read-only
-THRESHOLDS_ARRAY = _THRESHOLDS
 
 
 def run_batch(specs: Sequence[TrialSpec], controller: str, *,

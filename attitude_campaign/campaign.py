@@ -55,10 +55,6 @@ CAMPAIGN_KEYS = {
     "controllers": "controllers to fly: a list of names or a mapping name -> options",
     "dispersions": "mapping scenario key -> distribution",
 }
-#: run-level scenario keys a dispersion may set (numbers), and the node sections: the one
-#: copy of each is in ``dispersions``
-RUN_LEVEL_NUMBERS = RUN_LEVEL_KEYS
-
 #: trials whose scenarios are checked in full before the run starts
 N_CHECKED_TRIALS = 4
 
@@ -268,6 +264,7 @@ def engine_options(controller: str, options: Mapping[str, Any] | None) -> dict[s
     ValueError naming an option no engine takes, or a bad value."""
     from attitude_campaign import trial
     from attitude_campaign.baselines import MrpFeedbackParams
+    from attitude_ctrl.laws import BUILTIN_LAWS
 
     rest = dict(options or {})
     out = {k: rest.pop(k) for k in COMMON_OPTIONS if k in rest}
@@ -276,7 +273,7 @@ def engine_options(controller: str, options: Mapping[str, Any] | None) -> dict[s
     if "block" in out and (isinstance(out["block"], bool) or not isinstance(out["block"], int)
                            or out["block"] < 1):
         raise ValueError(f"block: expected an integer >= 1, got {out['block']!r}")
-    if "law" in rest or controller in HOSTED_BUILTINS:
+    if "law" in rest or controller in BUILTIN_LAWS:
         out.update(_law_options(controller, rest))
     elif controller == "mrp_feedback":
         MrpFeedbackParams.from_mapping(rest)
@@ -298,10 +295,6 @@ def engine_options(controller: str, options: Mapping[str, Any] | None) -> dict[s
         raise ValueError(f"{', '.join(sorted(rest))}: unknown option (known: "
                          f"{', '.join(COMMON_OPTIONS)})")
     return out or None
-
-
-#: built-in controllers that are hosted laws (``attitude_ctrl.laws.BUILTIN_LAWS``)
-HOSTED_BUILTINS = ("filtered_pd",)
 
 
 def _law_options(controller: str, rest: dict[str, Any]) -> dict[str, Any]:
@@ -344,9 +337,9 @@ def check_dispersion_key(sc: scenario_mod.Scenario, key: str) -> None:
     where = f"dispersions.{key}"
     parts = key.split(".")
     if len(parts) == 1:
-        if key not in RUN_LEVEL_NUMBERS:
+        if key not in RUN_LEVEL_KEYS:
             raise CampaignError(f"{where}: unknown scenario key (a run-level one is one of "
-                                f"{', '.join(RUN_LEVEL_NUMBERS)}; a node parameter is "
+                                f"{', '.join(RUN_LEVEL_KEYS)}; a node parameter is "
                                 f"<node>.<parameter>)")
         return
     section, rest = parts[0], ".".join(parts[1:])
@@ -365,7 +358,7 @@ def check_dispersion_key(sc: scenario_mod.Scenario, key: str) -> None:
     if rest not in params or "." in rest:
         raise CampaignError(f"{where}: unknown parameter of {section} (known: "
                             f"{', '.join(sorted(k for k in params if '.' not in k))})")
-    if rest == "time_mode" or rest in RUN_LEVEL_NUMBERS:
+    if rest == "time_mode" or rest in RUN_LEVEL_KEYS:
         raise CampaignError(f"{where}: set by the launcher from the run-level keys; disperse "
                             f"the run-level key instead")
 

@@ -30,7 +30,7 @@ from attitude_campaign.engine_kernel import (
     ref_row,
     tally,
 )
-from attitude_common.kernel import KernelError, entry, jit, kernel
+from attitude_common.kernel import KernelError, entry, jit, kernel, numba_reason
 from attitude_ctrl.host_kernels import host_accept, host_input, host_output, host_state0
 from attitude_ctrl.law_kernels import (
     CODE_PASS,
@@ -38,9 +38,6 @@ from attitude_ctrl.law_kernels import (
 from attitude_ctrl.laws import ControlLaw, KernelLaw, make_law
 
 __all__ = ["REC_COLUMNS", "compiled_law", "fly_hosted", "nan_estimate"]
-
-NAN6 = (math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
-
 
 @kernel
 def nan_estimate(st: tuple) -> tuple:
@@ -116,7 +113,7 @@ _COMPILED: dict[Any, Any] = {}
 def compiled_law(cls: type[ControlLaw]) -> tuple[Any, Any, Any, float]:
     """(compiled loop, compiled update, compiled estimate, compile seconds) of a KernelLaw,
     made and compiled once per process and class (a two-sample trial at rest compiles it:
-    ``warm_law``). Not cached on disk: the loop takes the law's functions as arguments
+    ``_tiny_trial``). Not cached on disk: the loop takes the law's functions as arguments
     (``attitude_common.kernel.jit``, ``cache=False``), so an edited law is never stale.
 
     Raises
@@ -140,21 +137,10 @@ def compiled_law(cls: type[ControlLaw]) -> tuple[Any, Any, Any, float]:
             made[0](*_tiny_trial(made[1], made[2], law))
         except Exception as exc:  # numba's TypingError...: say which law and why
             raise KernelError(f"law {cls.label()}: its kernels cannot be compiled "
-                              f"({type(exc).__name__}: {_numba_reason(exc)}); every function "
+                              f"({type(exc).__name__}: {numba_reason(exc)}); every function "
                               f"it calls must be a kernel (docs/controllers.md)") from exc
         _COMPILED[cls] = (*made, time.perf_counter() - t0)
     return _COMPILED[cls]
-
-
-def _numba_reason(exc: BaseException) -> str:
-    """The informative lines of numba's error (it opens with the pipeline step's name and
-    colour codes), at most 400 characters."""
-    import re
-
-    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()
-             and not ln.strip().startswith(("Failed in ", "During:", "File ", "^"))]
-    return " | ".join(lines)[:400] or type(exc).__name__
 
 
 def _tiny_trial(update: Any, estimate: Any, law: KernelLaw) -> tuple[Any, ...]:
@@ -171,14 +157,6 @@ def _tiny_trial(update: Any, estimate: Any, law: KernelLaw) -> tuple[Any, ...]:
             10_000_000, ref, np.array([-1], dtype=np.int64), np.zeros((0, 3)), 100.0,
             np.zeros(2), np.zeros(2), np.zeros((0, REC_COLUMNS)), THRESHOLDS_ARRAY,
             np.empty(len(THRESHOLDS_ARRAY) + 4))
-
-
-def law_of(controller: str, options: Mapping[str, Any] | None) -> type[ControlLaw]:
-    """The hosted law class of a controller (its engine options' ``law``, else its name:
-    ``campaign.engine_options``)."""
-    from attitude_ctrl.laws import load_law
-
-    return load_law(str((options or {}).get("law", controller)))
 
 
 def run_hosted(specs: Sequence[Any], controller: str, *,
@@ -210,7 +188,7 @@ def run_hosted(specs: Sequence[Any], controller: str, *,
     from attitude_campaign import trial
 
     try:
-        cls = law_of(controller, options)
+        cls = trial.law_of(controller, options)
     except Exception as exc:
         return [trial.failed(s, controller, exc) for s in specs]
     if not issubclass(cls, KernelLaw):
@@ -251,13 +229,12 @@ def _fly(spec: Any, controller: str, cls: type[KernelLaw], options: Mapping[str,
     loop, update, estimate, _s = compiled_law(cls)
     rows = cfg.n_last + 1
     p = cfg.plant
-    lim = math.inf if cfg.controller.torque_limit_N_m is None else \
-        float(cfg.controller.torque_limit_N_m)
+    host = trial.host_params(cfg)
     e_norm, tau_norm = np.zeros(rows), np.zeros(rows)
     rec = np.zeros((rows if record else 0, REC_COLUMNS))
     row = np.empty(len(batch.THRESHOLDS_ARRAY) + 4)
     n_run, diverged, n_meas, n_ref, n_stamp, n_out, theta = loop(
-        update, estimate, law.state, law.prm, cfg.max_attitude_norm ** 2, lim,
+        update, estimate, law.state, law.prm, host.max_norm2, host.limit,
         plant_state0(p.sigma0, p.omega0), plant_kparams(p), cfg.n_last, cfg.period_ns,
         batch.reference_table(cfg), batch.schedule(cfg.period_ns, cfg.delay_samples,
                                                    cfg.n_last),
@@ -284,8 +261,10 @@ def engine_line(controller: str, options: Mapping[str, Any] | None) -> str:
     str
         One line for the campaign's progress output.
     """
+    from attitude_campaign import trial
+
     try:
-        cls = law_of(controller, options)
+        cls = trial.law_of(controller, options)
     except Exception as exc:
         return f"controller {controller}: the law cannot be loaded ({exc}); its trials fail"
     if not issubclass(cls, KernelLaw):

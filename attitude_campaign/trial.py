@@ -62,7 +62,7 @@ from attitude_campaign.dispersions import (
 from attitude_common.mrp import THETA_ORDER
 from attitude_common.numeric import number_from_text
 from attitude_ctrl.controller import AdaptiveController, ControllerParams
-from attitude_ctrl.laws import HostedController
+from attitude_ctrl.laws import BUILTIN_LAWS, ControlLaw, HostedController, HostParams
 from attitude_ctrl.metrics import ErrorMetrics, truth_error
 from attitude_ctrl.reference import Trajectory
 from sim_plant.loop import LoopExecutive, LoopParams
@@ -82,7 +82,7 @@ __all__ = [
 ]
 
 CONTROLLERS: tuple[str, ...] = ("paper", "known_inertia", "nominal_inertia", "mrp_feedback",
-                                 "filtered_pd")
+                                 *BUILTIN_LAWS)
 DEFAULT_OMEGA_LIMIT_RAD_S = 10.0
 
 
@@ -278,7 +278,6 @@ def trial_config(trial: TrialSpec | Mapping[str, Any]) -> TrialConfig:
     # the rclpy-free parameter modules (the nodes declare these specs): a Dask worker never
     # imports rclpy
     from attitude_ctrl.node_params import controller_params
-    from sim_plant.node_params import plant_params
 
     sc = trial.resolved if isinstance(trial, TrialSpec) else None
     if sc is None:
@@ -291,9 +290,7 @@ def trial_config(trial: TrialSpec | Mapping[str, Any]) -> TrialConfig:
     return TrialConfig(rate_hz=rate, period_ns=round(1e9 / rate), n_last=round(duration * rate),
                        delay_samples=int(sc.transport_delay_samples),
                        controller=controller_params(ctrl),
-                       plant=(sc.plant_params if sc.plant_params is not None
-                              else plant_params(sc.params_for("plant"))),
-                       trajectory=sc.trajectory,
+                       plant=sc.plant_params, trajectory=sc.trajectory,
                        reference_key=key, max_attitude_norm=float(ctrl["max_attitude_norm"]))
 
 
@@ -359,21 +356,32 @@ def controller_params_of(controller: str, cfg: TrialConfig,
 def is_hosted(controller: str, options: Mapping[str, Any] | None) -> bool:
     """True when ``controller`` is a hosted law: a built-in one (``filtered_pd``) or one its
     engine options name (``law``, ``campaign.engine_options``)."""
-    from attitude_ctrl.laws import BUILTIN_LAWS
-
     return controller in BUILTIN_LAWS or isinstance((options or {}).get("law"), str)
+
+
+def law_of(controller: str, options: Mapping[str, Any] | None) -> type[ControlLaw]:
+    """The hosted law class of a controller (its engine options' ``law``, else its name:
+    ``campaign.engine_options``)."""
+    from attitude_ctrl.laws import load_law
+
+    return load_law(str((options or {}).get("law", controller)))
+
+
+def host_params(cfg: TrialConfig) -> HostParams:
+    """The host's settings of a trial: its input bound and torque limit (its controller
+    section)."""
+    return HostParams(max_attitude_norm=cfg.max_attitude_norm,
+                      torque_limit_N_m=cfg.controller.torque_limit_N_m)
 
 
 def hosted_core(controller: str, cfg: TrialConfig, options: Mapping[str, Any] | None
                 ) -> HostedController:
     """The hosted law ``controller`` (its options' ``law`` and ``law_params``) in the host,
-    with the trial's input bound and torque limit (its controller section)."""
-    from attitude_ctrl.laws import HostedController, HostParams, load_law, make_law
+    with the trial's host settings (``host_params``)."""
+    from attitude_ctrl.laws import make_law
 
-    opts = options or {}
-    law = make_law(load_law(str(opts.get("law", controller))), opts.get("law_params"))
-    return HostedController(law, HostParams(max_attitude_norm=cfg.max_attitude_norm,
-                                            torque_limit_N_m=cfg.controller.torque_limit_N_m))
+    law = make_law(law_of(controller, options), (options or {}).get("law_params"))
+    return HostedController(law, host_params(cfg))
 
 
 def failed(spec: TrialSpec, controller: str, exc: BaseException) -> TrialResult:

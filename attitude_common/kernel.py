@@ -47,7 +47,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["KernelError", "cache_dir", "compile_timed", "entry", "jit", "kernel", "kernels"]
+__all__ = ["KernelError", "cache_dir", "compile_timed", "entry", "jit", "kernel", "kernels",
+           "numba_reason"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -231,8 +232,17 @@ def compile_timed(dispatcher: Any, *args: Any) -> float:
     try:
         dispatcher(*args)
     except Exception as exc:  # numba's TypingError, LoweringError...: say which kernel
-        first = str(exc).strip().splitlines()
         raise KernelError(f"kernel {getattr(dispatcher, '__name__', dispatcher)} cannot be "
-                          f"compiled: {type(exc).__name__}: "
-                          f"{first[0] if first else ''}") from exc
+                          f"compiled: {type(exc).__name__}: {numba_reason(exc)}") from exc
     return time.perf_counter() - t0
+
+
+def numba_reason(exc: BaseException) -> str:
+    """The informative lines of numba's error (it opens with the pipeline step's name and
+    colour codes), at most 400 characters."""
+    import re
+
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()
+             and not ln.strip().startswith(("Failed in ", "During:", "File ", "^"))]
+    return " | ".join(lines)[:400] or type(exc).__name__

@@ -51,7 +51,7 @@ from attitude_ctrl.controller import (
     as_vec3,
 )
 from attitude_ctrl.host_kernels import host_accept, host_input, host_output, host_state0
-from attitude_ctrl.law_kernels import CODE_PASS
+from attitude_ctrl.law_kernels import CODE_PASS, check_measurement
 from attitude_ctrl.reference import ReferenceSample
 
 __all__ = [
@@ -409,9 +409,9 @@ class HostedController(InputCounters):
         """The measurement checks before a reference is at hand (``AdaptiveController.
         screen``): the rejection's telemetry, or None when the sample passes."""
         q = as_vec3(sigma_BN, "sigma_BN")
-        ok = (0.0, 0.0, 0.0)
-        code, _qv, _sh = host_input(self._hst, self._max2, int(stamp_ns), q, ok, ok, ok, ok,
-                                    stale)
+        # host_input's measurement half: its reference half waits for the reference
+        code = check_measurement(self._hst[0], self._hst[1], self._max2, int(stamp_ns), q,
+                                 stale)
         if code == CODE_PASS:
             return None
         return self._reject(int(stamp_ns), code)[1]

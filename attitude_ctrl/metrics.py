@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from attitude_common.kernel import kernel
+from attitude_ctrl.controller import as_vec3
 from attitude_ctrl.law_kernels import nearer_set
 
 __all__ = ["THRESHOLDS", "ErrorMetrics", "error_metrics", "metric_names", "metrics_from_row",
@@ -216,8 +217,7 @@ class ErrorMetrics:
         res = self.result()
         out: dict[str, float | None] = {}
         for name, arr in res.items():
-            x = float(arr[j])
-            out[name] = None if (name.startswith("time_e_below") and np.isnan(x)) else x
+            out[name] = _summary_value(name, float(arr[j]))
         return out
 
 
@@ -323,8 +323,13 @@ def metrics_from_row(row: np.ndarray) -> dict[str, float | None]:
     """
     out: dict[str, float | None] = {}
     for name, v in zip(metric_names(), row.tolist(), strict=True):
-        out[name] = None if (name.startswith("time_e_below") and math.isnan(v)) else v
+        out[name] = _summary_value(name, v)
     return out
+
+
+def _summary_value(name: str, x: float) -> float | None:
+    """A metric as a run's summary gives it: a settle time never reached (NaN) is None."""
+    return None if (name.startswith("time_e_below") and math.isnan(x)) else x
 
 
 def truth_error(q_d: np.ndarray, sigma_BN: np.ndarray) -> tuple[float, float, float]:
@@ -346,7 +351,6 @@ def truth_error(q_d: np.ndarray, sigma_BN: np.ndarray) -> tuple[float, float, fl
     3 floats
         e [-].
     """
-    a, b, c = (float(x) for x in q_d)
-    x0, x1, x2 = (float(x) for x in sigma_BN)
-    v, _shadow = nearer_set((x0, x1, x2), (a, b, c))
+    a, b, c = as_vec3(q_d, "q_d")
+    v, _shadow = nearer_set(as_vec3(sigma_BN, "sigma_BN"), (a, b, c))
     return (a - v[0], b - v[1], c - v[2])

@@ -212,8 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: the library's parameter names in errors -> this command's flags (attitude_common.cli.as_flags)
-FLAGS = {"rate": "--speed", "start_offset_s": "--start-offset-s", "topics": "--topics",
-         "display_rate_hz": "--display-rate"}
+FLAGS = {"rate": "--speed", "start_offset_s": "--start-offset-s"}
 
 
 def main(argv: list[str] | None = None) -> int:
