@@ -528,7 +528,7 @@ def _run_in_process(camp: Campaign, folder: Path, todo: Sequence[mf.Key], text: 
 
 def new_folder(camp: Campaign, out: Path | None) -> Path:
     """The results folder: ``out`` (must be empty or new) or campaigns/<UTC time>-<name>."""
-    from launch_scripts.launcher import output_folder
+    from launch_scripts.processes import output_folder
 
     out = output_folder(out, "campaigns", camp.name, RunnerError, " (use resume to continue)")
     out.mkdir(parents=True, exist_ok=True)

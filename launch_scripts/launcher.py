@@ -21,8 +21,8 @@ The launch layer in pieces (each module's docstring says more):
 * ``scenario``: the scenario schema.
 
 The names other packages and tools import from here (``LaunchError``, ``ViewOptions``,
-``expected_graph``, ``write_run_folder``, ``output_folder``, ``emulator_args``,
-``build_parser``, ``OPTIONAL_VALUES``) are re-exported from their modules.
+``expected_graph``, ``write_run_folder``, ``build_parser``, ``OPTIONAL_VALUES``) are
+re-exported from their modules.
 """
 
 from __future__ import annotations
@@ -53,15 +53,13 @@ from launch_scripts.graph import GraphWatch
 from launch_scripts.processes import (
     Stack,
     child_env,
-    emulator_args,
-    output_folder,
     write_run_folder,
 )
 from launch_scripts.scenario import Scenario, load
 
 __all__ = ["OPTIONAL_VALUES", "LaunchError", "RunResult", "ViewOptions", "build_parser",
-           "emulator_args", "expected_graph", "link_counts", "main", "output_folder",
-           "rejection_summary", "run", "write_run_folder"]
+           "expected_graph", "link_counts", "main", "rejection_summary", "run",
+           "write_run_folder"]
 
 
 @dataclass

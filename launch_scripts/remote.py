@@ -65,9 +65,6 @@ EXIT_REFUSED = Exit.USAGE      # the scenario here differs from the run's, or a 
 EXIT_VANISHED = Exit.LAUNCHER_GONE     # the run's launcher left the graph while running
 HOSTS_FILE = "hosts.yaml"
 AUTO_DOMAIN_SOURCE = "domain_id: a free domain this run took (no other run here flies on it)"
-#: the protocol's topics (``attitude_common.interfaces``)
-SESSION_TOPIC = itf.SESSION.name
-REMOTE_NODES_TOPIC = itf.REMOTE_NODES.name
 
 
 class _NoAliases(yaml.SafeDumper):
@@ -423,7 +420,7 @@ class Supervisor:
     def run(self, stop: StopEvent) -> int:
         """Wait for the run, start the node, follow the run; the exit code."""
         what = f"run {self.run_id}" if self.run_id else "a run"
-        self.log(f"waiting up to {self.timeout_s:g} s for {what} on {SESSION_TOPIC} "
+        self.log(f"waiting up to {self.timeout_s:g} s for {what} on {itf.SESSION.name} "
                  f"(discovery {discovery_from_env(self.env).describe()})")
         deadline = time.monotonic() + self.timeout_s
         while self.session is None and not stop.is_set():

@@ -254,10 +254,6 @@ def resolve(raw: Any, path: str | Path = "scenario",
     return sc
 
 
-#: ``resolve``'s earlier name
-from_mapping = resolve
-
-
 def _run_level(raw: Any, path: Path, overrides: dict[str, Any] | None
                ) -> tuple[dict[str, Any], Scenario]:
     """The run-level keys checked (``overrides`` applied): a copy of ``raw`` and the
