@@ -1,15 +1,17 @@
-"""The ``core`` engine: every trial flown by one compiled call of the kernels.
+"""The ``core`` engine: every trial of every controller flown by one compiled call.
 
-Each trial of a batch is one call of ``engine_kernel.fly_trial`` compiled by numba
-(``attitude_common.kernel.jit``, cached on disk): the paper's law (or a baseline) and the
-plant from their one source (``attitude_ctrl.law_kernels``, ``sim_plant.plant_kernel``), with
-the trial's own rate, transport delay, disturbance, published-set switching, torque limits,
-noise, filter restarts and rejections. No trial leaves the compiled path, except one whose
-plant integrator is the reference DOP853 (scipy), flown by the scalar loop
-(``trial.run_scalar``) with the same kernels.
+Each trial of a batch is one call of the one trial loop (``engine_kernel.fly``) compiled by
+numba (``attitude_common.kernel.jit``): specialized to a built-in law and cached on disk
+(``engine_kernel.fly_paper``...), or compiled in this process with a user's KernelLaw
+(``compiled_entry``). The law (``attitude_ctrl.registry``: the paper's, its baselines, a
+user's) and the plant come from their one source, with the trial's own rate, transport
+delay, disturbance, published-set switching, torque limits, noise, filter restarts and
+rejections. No trial leaves the compiled path, except one whose plant integrator is the
+reference DOP853 (scipy) or whose law has no compiled form (a plain ``ControlLaw``): the
+scalar loop (``trial.run_scalar``) flies those, with the same host.
 
-What Python prepares per trial (``prepare``): the parameters as kernel tuples (the classes'
-own ``paper_params`` / ``plant_kparams`` / ``mrp_feedback_kparams``), the reference table
+What Python prepares per trial (``prepare``, a ``TrialArgs``): the law's state and
+parameters (``trial.controller_law``), the plant's (``plant_kparams``), the reference table
 and the loop schedule (both cached per sample grid: ``reference_table``, with the desired
 rates computed once per grid by the compiled ``engine_kernel.reference_rates``, and
 ``schedule``), and the noise streams from the trial's generators. The metrics are computed in
@@ -34,45 +36,37 @@ from typing import Any
 import numpy as np
 
 from attitude_campaign import engine_kernel as ek
-from attitude_campaign.baselines import MrpFeedbackParams, mrp_feedback_kparams
 from attitude_campaign.trial import (
-    CONTROLLERS,
     TrialConfig,
     TrialResult,
     TrialSpec,
-    controller_params_of,
+    controller_law,
     failed,
     gyro_noise,
+    host_params,
     omega_limit,
+    rate_sensor,
     result_from_series,
     run_scalar,
     trial_config,
 )
-from attitude_common.kernel import KernelError, compile_timed, jit
-from attitude_common.mrp import theta_from_inertia
-from attitude_ctrl.controller import paper_params
-from attitude_ctrl.law_kernels import mrp_feedback_state0, paper_state0
+from attitude_common.kernel import COMPILE_OPTIONS, KernelError, compile_timed, jit, numba_reason
+from attitude_ctrl import registry
+from attitude_ctrl.laws import BUILTIN_LAWS, ControlLaw, KernelLaw, load_law
 from attitude_ctrl.metrics import THRESHOLDS, metrics_from_row
 from sim_plant.loop import ZERO_TORQUE_B, LoopExecutive, LoopParams
 from sim_plant.plant import plant_kparams
 from sim_plant.plant_kernel import plant_state0
 
-__all__ = ["KernelError", "prepare", "reference_table", "result_of", "run_batch", "schedule",
-           "warm"]
+__all__ = ["KernelError", "compiled_entry", "engine_line", "prepare", "reference_table",
+           "result_of", "run_batch", "schedule", "warm"]
 
-_FLY: dict[str, Any] = {}  # "fly", "rates": the compiled entry points of this process
 #: the settle-time thresholds of the compiled metrics (``metrics.THRESHOLDS``), read-only
 THRESHOLDS_ARRAY = np.array(THRESHOLDS, dtype=float)
 THRESHOLDS_ARRAY.setflags(write=False)
 #: how the compiled trial loop was made ready in this process: {"seconds": s, "source": ...}
 COMPILE_INFO: dict[str, Any] = {}
-
-
-def compiled() -> Any:
-    """The compiled ``fly_trial`` (made once per process; compiled at its first call)."""
-    if "fly" not in _FLY:
-        _FLY["fly"] = jit(ek.fly_trial)
-    return _FLY["fly"]
+_FLY: dict[Any, Any] = {}  # law class or entry name -> compiled entry; "rates"
 
 
 def compiled_rates() -> Any:
@@ -82,12 +76,88 @@ def compiled_rates() -> Any:
     return _FLY["rates"]
 
 
-def warm() -> dict[str, Any]:
-    """Make the compiled trial loop ready in this process and say how long it took.
+def _builtin_entry(cls: type[KernelLaw]) -> Any:
+    """The cached entry of a built-in law class (``engine_kernel.BUILTIN_ENTRIES``), or None."""
+    for name, fn in ek.BUILTIN_ENTRIES.items():
+        if BUILTIN_LAWS.get(name) == f"{cls.__module__}:{cls.__qualname__}":
+            return fn
+    return None
 
-    Flies a two-sample trial of each law (which compiles the kernel, or loads it from the
-    disk cache) and records ``COMPILE_INFO``: ``seconds`` (wall time [s]), ``cache`` (the
-    cache directory) and ``source`` ("compiled" or "loaded from the cache").
+
+def compiled_entry(cls: type[ControlLaw]) -> tuple[Any, float, str]:
+    """The compiled trial loop of a KernelLaw class: (entry, seconds, source), made once per
+    process and class.
+
+    A built-in law's entry is the one loop specialized to it (``engine_kernel.fly_paper``...),
+    cached on disk; a user's law gets the same loop compiled here with its own kernels
+    (``numba.njit``, numba's defaults for the law's functions, not cached: numba would key it
+    on the law's name, not its source, so an edited law could load stale code). A two-sample
+    trial at rest compiles it (``_tiny_trial``).
+
+    Raises
+    ------
+    KernelError
+        Not a KernelLaw, numba is missing, or the kernels do not compile (the message says
+        which law and why).
+    """
+    if not (isinstance(cls, type) and issubclass(cls, KernelLaw)):
+        raise KernelError(f"law {cls!r}: not a KernelLaw, it has no compiled form")
+    if cls in _FLY:
+        return _FLY[cls]  # type: ignore[no-any-return]  # (entry, seconds, source)
+    t0 = time.perf_counter()
+    builtin = _builtin_entry(cls)
+    source = "compiled"
+    if builtin is not None:
+        from attitude_common.kernel import cache_dir
+
+        fn = jit(builtin)
+        if any(cache_dir(builtin).rglob("*.nbi")):
+            source = "loaded from the cache"
+    else:
+        fn = _user_entry(cls)
+    law = cls(None)
+    try:
+        fn(_tiny_trial(law))
+    except Exception as exc:  # numba's TypingError...: say which law and why
+        raise KernelError(f"law {cls.label()}: its kernels cannot be compiled "
+                          f"({type(exc).__name__}: {numba_reason(exc)}); every function it "
+                          f"calls must be a kernel (docs/controllers.md)") from exc
+    _FLY[cls] = (fn, time.perf_counter() - t0, source)
+    return _FLY[cls]  # type: ignore[no-any-return]  # (entry, seconds, source)
+
+
+def _user_entry(cls: type[KernelLaw]) -> Any:
+    """The one loop compiled with a user's law (``compiled_entry``)."""
+    import numba
+
+    jit(ek.nan_estimate, cache=False)  # registers every recorded kernel with numba
+    est = numba.njit(cls.estimate) if cls.estimate is not None else ek.nan_estimate
+    if cls.engine_update is not None:
+        upd = numba.njit(cls.engine_update)
+    else:
+        law_update = numba.njit(cls.update)
+        if "rate" in cls.NEEDS:
+            def adapt(st: Any, prm: Any, stamp: Any, q: Any, ref: Any, omega: Any) -> Any:
+                return law_update(st, prm, stamp, q, ref[0], ref[1], ref[2], ref[3], omega)
+        else:
+            def adapt(st: Any, prm: Any, stamp: Any, q: Any, ref: Any, omega: Any) -> Any:
+                return law_update(st, prm, stamp, q, ref[0], ref[1], ref[2], ref[3])
+        upd = numba.njit(adapt)
+    fly = ek.fly
+
+    def fly_law(a: Any) -> Any:
+        return fly(upd, est, a)
+
+    return numba.njit(cache=False, **COMPILE_OPTIONS)(fly_law)
+
+
+def warm(classes: Sequence[type[ControlLaw]] = ()) -> dict[str, Any]:
+    """Make the compiled trial loops ready in this process and say how long it took.
+
+    Flies a two-sample trial of each built-in law (which compiles its entry, or loads it
+    from the disk cache) and of each KernelLaw of ``classes``, and records ``COMPILE_INFO``:
+    ``seconds`` (wall time [s]), ``cache`` (the cache directory of the paper's entry) and
+    ``source`` ("compiled" or "loaded from the cache").
 
     Returns
     -------
@@ -97,41 +167,37 @@ def warm() -> dict[str, Any]:
     Raises
     ------
     KernelError
-        The kernel cannot be compiled or its cache not written (the message says why).
+        A kernel cannot be compiled or its cache not written (the message says why).
     """
-    if COMPILE_INFO:
-        return COMPILE_INFO
     from attitude_common.kernel import cache_dir
 
-    fly = compiled()
-    where = cache_dir(ek.fly_trial)
-    cached = any(where.rglob("*.nbi"))
+    todo = [load_law(n) for n in ek.BUILTIN_ENTRIES] + [
+        c for c in classes if isinstance(c, type) and issubclass(c, KernelLaw)]
+    if COMPILE_INFO and all(c in _FLY for c in todo):
+        return COMPILE_INFO
     t0 = time.perf_counter()
-    for law in (ek.LAW_PAPER, ek.LAW_MRP_FEEDBACK):
-        args = _tiny_trial(law)
-        compile_timed(fly, *args)
+    sources = [compiled_entry(c)[2] for c in todo]
     compile_timed(compiled_rates(), np.zeros((2, ek.REF_COLUMNS)))
-    COMPILE_INFO.update(seconds=time.perf_counter() - t0, cache=str(where),
-                        source="loaded from the cache" if cached else "compiled")
+    COMPILE_INFO.update(seconds=time.perf_counter() - t0 + COMPILE_INFO.get("seconds", 0.0),
+                        cache=str(cache_dir(ek.fly_paper)),
+                        source="compiled" if "compiled" in sources else "loaded from the cache")
     return COMPILE_INFO
 
 
-def _tiny_trial(law: int) -> tuple[Any, ...]:
-    """Arguments of a two-sample trial at rest (the argument types of every real trial)."""
-    from attitude_ctrl.controller import ControllerParams
+def _tiny_trial(law: KernelLaw) -> ek.TrialArgs:
+    """A two-sample trial at rest with ``law`` (the argument types of every real trial)."""
     from sim_plant.plant import PlantParams
 
-    pprm = paper_params(ControllerParams())
-    mprm = mrp_feedback_kparams(MrpFeedbackParams(), np.eye(3))
-    kprm = plant_kparams(PlantParams())
     ref = np.zeros((2, ek.REF_COLUMNS))
     ref[:, 0] = 0.1
-    return (law, paper_state0(pprm[4]), pprm, mrp_feedback_state0(), mprm, (0.0, 0.0, 0.0),
-            (1.0, 1.0, 1.0, 0.0, 0.0, 0.0), math.inf, plant_state0((0.0, 0.0, 0.0),
-                                                                   (0.0, 0.0, 0.0)),
-            kprm, 1, 10_000_000, ref, np.array([-1], dtype=np.int64), np.zeros((0, 3)),
-            np.zeros((0, 3)), 100.0, np.zeros(2), np.zeros(2), np.zeros((0, ek.REC_COLUMNS)),
-            THRESHOLDS_ARRAY, np.zeros(len(THRESHOLDS) + 4))
+    return ek.TrialArgs(
+        lst=law.state, lprm=law.prm, max_norm2=math.inf, lim=math.inf, gap_ns=law.gap_ns(),
+        as_measured=not type(law).CONTINUOUS_SET,
+        kst=plant_state0((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), kprm=plant_kparams(PlantParams()),
+        n_last=1, period_ns=10_000_000, ref=ref, src=np.array([-1], dtype=np.int64),
+        noise=np.zeros((0, 3)), gyro_bias=(0.0, 0.0, 0.0), gyro=np.zeros((0, 3)), w_lim2=100.0,
+        e_norm=np.zeros(2), tau_norm=np.zeros(2), rec=np.zeros((0, ek.REC_COLUMNS)),
+        thresholds=THRESHOLDS_ARRAY, metrics=np.zeros(len(THRESHOLDS) + 4))
 
 
 def reference_table(cfg: TrialConfig) -> np.ndarray:
@@ -213,16 +279,16 @@ def schedule(period_ns: int, delay_samples: int, n_last: int) -> np.ndarray:
     return out
 
 
-def prepare(spec: TrialSpec, cfg: TrialConfig, controller: str,
-            options: Mapping[str, Any] | None, record: bool) -> tuple[Any, ...]:
-    """``fly_trial``'s arguments for one trial (module docstring).
+def prepare(spec: TrialSpec, cfg: TrialConfig, law: KernelLaw,
+            options: Mapping[str, Any] | None, record: bool) -> ek.TrialArgs:
+    """The compiled loop's arguments for one trial (module docstring).
 
     Parameters
     ----------
     spec, cfg : TrialSpec, TrialConfig
         The trial and its resolved configuration.
-    controller : str
-        One of ``trial.CONTROLLERS``.
+    law : KernelLaw
+        The controller's law for this trial (``trial.controller_law``).
     options : mapping or None
         The engine options (``trial`` module docstring).
     record : bool
@@ -230,64 +296,50 @@ def prepare(spec: TrialSpec, cfg: TrialConfig, controller: str,
 
     Returns
     -------
-    tuple
-        The arguments, in ``fly_trial``'s order.
+    TrialArgs
     """
     rows = cfg.n_last + 1
-    J_B = cfg.plant.J_B
-    if controller == "mrp_feedback":
-        mp = MrpFeedbackParams.from_mapping((options or {}).get("mrp_feedback"))
-        mprm = mrp_feedback_kparams(mp, J_B)
-        pprm = paper_params(cfg.controller)
-        law = ek.LAW_MRP_FEEDBACK
-        bias = tuple(mp.gyro_bias_rad_s)
-        theta_mrp = tuple(float(x) for x in theta_from_inertia(np.array(mprm[4]).reshape(3, 3)))
-        gyro = gyro_noise(spec, mp, rows)
-    else:
-        mprm = _unused_mrp_kparams()
-        pprm = paper_params(controller_params_of(controller, cfg, options))
-        law = ek.LAW_PAPER
-        bias = (0.0, 0.0, 0.0)
-        theta_mrp = pprm[4]
-        gyro = None
+    host = host_params(cfg)
+    bias, gyro = (0.0, 0.0, 0.0), None
+    if "rate" in type(law).NEEDS:
+        sensor = rate_sensor(options)
+        bias = tuple(sensor.gyro_bias_rad_s)
+        gyro = gyro_noise(spec, sensor, rows)
     p = cfg.plant
-    noise = noise_of(cfg)
-    return (law, paper_state0(pprm[4]), pprm, mrp_feedback_state0(), mprm, bias, theta_mrp,
-            cfg.max_attitude_norm ** 2, plant_state0(p.sigma0, p.omega0), plant_kparams(p),
-            cfg.n_last, cfg.period_ns, reference_table(cfg),
-            schedule(cfg.period_ns, cfg.delay_samples, cfg.n_last), noise,
-            gyro if gyro is not None else np.zeros((0, 3)), omega_limit(options) ** 2,
-            np.empty(rows), np.empty(rows),
-            np.zeros((rows if record else 0, ek.REC_COLUMNS)), THRESHOLDS_ARRAY,
-            np.empty(len(THRESHOLDS) + 4))
-
-
-@functools.lru_cache(maxsize=1)
-def _unused_mrp_kparams() -> tuple[Any, ...]:
-    """A valid mrp_feedback parameter tuple for a paper-law trial (which does not read it)."""
-    return mrp_feedback_kparams(MrpFeedbackParams(), np.eye(3))
+    return ek.TrialArgs(
+        lst=law.state, lprm=law.prm, max_norm2=host.max_norm2, lim=host.limit,
+        gap_ns=law.gap_ns(), as_measured=not type(law).CONTINUOUS_SET,
+        kst=plant_state0(p.sigma0, p.omega0), kprm=plant_kparams(p),
+        n_last=cfg.n_last, period_ns=cfg.period_ns, ref=reference_table(cfg),
+        src=schedule(cfg.period_ns, cfg.delay_samples, cfg.n_last), noise=noise_of(cfg),
+        gyro_bias=bias, gyro=gyro if gyro is not None else np.zeros((0, 3)),
+        w_lim2=omega_limit(options) ** 2, e_norm=np.empty(rows), tau_norm=np.empty(rows),
+        rec=np.zeros((rows if record else 0, ek.REC_COLUMNS)), thresholds=THRESHOLDS_ARRAY,
+        metrics=np.empty(len(THRESHOLDS) + 4))
 
 
 def fly(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None = None,
         record: bool = False) -> TrialResult:
-    """Trial ``spec`` flown with ``controller`` (one of ``trial.CONTROLLERS``) and the engine
-    ``options`` through the compiled loop, its series kept with ``record``; raises for a bad
+    """Trial ``spec`` flown with ``controller`` (``attitude_ctrl.registry``) and the engine
+    ``options`` through the compiled loop, its series kept with ``record``; the scalar loop
+    for a plain ControlLaw or the reference integrator (DOP853, scipy). Raises for a bad
     trial (``run_batch`` catches). Returns its TrialResult."""
     cfg = trial_config(spec)
-    if cfg.plant.integrator != "rk4":  # the reference integrator is scipy's: scalar loop
+    law = controller_law(controller, cfg, options)
+    if cfg.plant.integrator != "rk4" or not isinstance(law, KernelLaw):
         return run_scalar(spec, controller, options=options, record=record)
-    args = prepare(spec, cfg, controller, options, record)
-    return result_of(spec, controller, cfg, args, compiled()(*args), record)
+    args = prepare(spec, cfg, law, options, record)
+    return result_of(spec, controller, cfg, args, compiled_entry(type(law))[0](args), record)
 
 
-def result_of(spec: TrialSpec, controller: str, cfg: TrialConfig, args: tuple[Any, ...],
+def result_of(spec: TrialSpec, controller: str, cfg: TrialConfig, args: ek.TrialArgs,
               out: tuple[Any, ...], record: bool) -> TrialResult:
-    """The TrialResult of a compiled trial: ``fly_trial``'s arguments ``args`` (``prepare``,
-    its arrays now filled) and its return value ``out``; the series with ``record``."""
-    n_run, diverged, n_meas, n_ref, n_stamp, n_out, n_restart, theta = out
-    return series_result(spec, controller, cfg, n_run, diverged,
-                         n_meas + n_ref + n_stamp + n_out, n_restart, theta,
-                         args[17], args[18], args[19] if record else None, args[21])
+    """The TrialResult of a compiled trial: the loop's arguments ``args`` (``prepare``, its
+    arrays now filled) and its return value ``out``; the series with ``record``."""
+    n_run, diverged, counts, theta = out
+    return series_result(spec, controller, cfg, n_run, diverged, sum(counts[:5]), counts[5],
+                         theta, args.e_norm, args.tau_norm, args.rec if record else None,
+                         args.metrics)
 
 
 def series_result(spec: TrialSpec, controller: str, cfg: TrialConfig, n_run: int,  # noqa: PLR0913  a compiled loop's outputs, flat as numba returns them
@@ -331,48 +383,77 @@ def run_batch(specs: Sequence[TrialSpec], controller: str, *,
     specs : sequence of TrialSpec
         The trials (any mix of rates, delays, disturbances...).
     controller : str
-        One of ``trial.CONTROLLERS``.
+        A controller of ``attitude_ctrl.registry`` (a user's law: its options' ``law``).
     options : mapping, optional
         ``trial`` module docstring (``omega_limit_rad_s``, ``mrp_feedback``,
-        ``nominal_inertia_B``).
+        ``nominal_inertia_B``, ``law``, ``law_params``).
     record : bool
         Keep per-sample series in each result (tests).
     stats : dict, optional
-        Filled with ``compiled`` (trials the compiled loop flew), ``scalar`` (DOP853
-        trials) and ``compile`` (``COMPILE_INFO``).
+        Filled with ``engine`` ("compiled" or "plain": a law without the compiled form),
+        ``compiled`` (trials the compiled loop flew), ``scalar`` (plain-law and DOP853
+        trials) and ``compile`` ({"seconds", "source"} of the law's loop).
 
     Returns
     -------
     list of TrialResult
-        In the order of ``specs``; a trial that raises is "failed", the others go on.
-
-    Raises
-    ------
-    KernelError
-        The compiled loop cannot be made (never a silent fallback).
+        In the order of ``specs``; a trial that raises, or a law that cannot be loaded or
+        compiled, is "failed" with the reason, the others go on.
     """
-    if controller not in CONTROLLERS:
-        err = ValueError(f"controller: {controller!r} is not one of {', '.join(CONTROLLERS)}")
-        return [failed(s, controller, err) for s in specs]
-    info = warm()
+    try:
+        cls = registry.lookup(controller, options).law_class()
+        compiled = isinstance(cls, type) and issubclass(cls, KernelLaw)
+        if compiled:
+            _entry, seconds, source = compiled_entry(cls)
+            compiled_rates()
+    except Exception as exc:
+        return [failed(s, controller, exc) for s in specs]
     out: list[TrialResult] = []
-    n_scalar = 0
     for spec in specs:
         try:
-            r = fly(spec, controller, options, record)
-        except KernelError:
-            raise
+            out.append(fly(spec, controller, options, record))
         except Exception as exc:
-            r = failed(spec, controller, exc)
-        out.append(r)
+            out.append(failed(spec, controller, exc))
     if stats is not None:
-        for spec, r in zip(specs, out, strict=True):
-            if r.status != "failed" and _is_dop853(spec):
-                n_scalar += 1
-        stats.update(compiled=sum(1 for r in out if r.status != "failed") - n_scalar,
-                     scalar=n_scalar, compile=dict(info))
+        ok = [r.status != "failed" for r in out]
+        n_scalar = sum(1 for spec, good in zip(specs, ok, strict=True)
+                       if good and (not compiled or _is_dop853(spec)))
+        stats.update(engine="compiled" if compiled else "plain", scalar=n_scalar,
+                     compiled=sum(ok) - n_scalar)
+        if compiled:
+            stats["compile"] = {"seconds": seconds, "source": source}
     return out
 
 
 def _is_dop853(spec: TrialSpec) -> bool:
     return str((spec.scenario.get("plant") or {}).get("integrator", "rk4")) != "rk4"
+
+
+def engine_line(controller: str, options: Mapping[str, Any] | None) -> str:
+    """The progress line of a controller's engine: its law compiled here first (a law whose
+    kernels do not compile is said here, before any trial), or why the plain engine flies it.
+
+    Parameters
+    ----------
+    controller : str
+        The controller's name in the campaign.
+    options : mapping or None
+        Its engine options (``campaign.engine_options``).
+
+    Returns
+    -------
+    str
+        One line for the campaign's progress output.
+    """
+    try:
+        cls = registry.lookup(controller, options).law_class()
+    except Exception as exc:
+        return f"controller {controller}: the law cannot be loaded ({exc}); its trials fail"
+    if not issubclass(cls, KernelLaw):
+        return (f"controller {controller}: law {cls.label()} has no compiled form (a plain "
+                f"ControlLaw): the plain engine, the scalar loop in Python, flies it")
+    try:
+        _fn, seconds, source = compiled_entry(cls)
+    except KernelError as exc:
+        return f"controller {controller}: {exc}; its trials fail"
+    return f"controller {controller}: law {cls.label()} {source} in {seconds:.1f} s"

@@ -13,7 +13,7 @@ A campaign is a YAML mapping::
       paper: {}                      # each with its options (a list of names: no options):
       mrp_feedback: {K: 10.0, P: 20.0, gyro_noise_std_rad_s: 1.0e-4}
                                      # any controller: omega_limit_rad_s (divergence stop),
-                                     # mrp_feedback: baselines.MrpFeedbackParams fields,
+                                     # mrp_feedback: mrp_feedback.MrpFeedbackParams fields,
                                      # nominal_inertia: inertia_B (default: the base
                                      # scenario's plant.J_B)
     dispersions:                     # scenario key it sets -> its distribution
@@ -258,13 +258,13 @@ COMMON_OPTIONS = ("omega_limit_rad_s", "block")
 def engine_options(controller: str, options: Mapping[str, Any] | None) -> dict[str, Any] | None:
     """The engines' ``options`` of a controller's campaign-file options: the common ones
     (``omega_limit_rad_s`` [rad/s], ``block``) as they are, for ``mrp_feedback`` its
-    gains and gyro model (``baselines.MrpFeedbackParams`` fields) under ``mrp_feedback``, for
+    gains and gyro model (``mrp_feedback.MrpFeedbackParams`` fields) under ``mrp_feedback``, for
     ``nominal_inertia`` its ``inertia_B`` (the nominal inertia [kg·m²], 9 values; the
     campaign fills in the base scenario's ``plant.J_B``) as ``nominal_inertia_B``.
     ValueError naming an option no engine takes, or a bad value."""
     from attitude_campaign import trial
-    from attitude_campaign.baselines import MrpFeedbackParams
-    from attitude_ctrl.laws import BUILTIN_LAWS
+    from attitude_ctrl import registry
+    from attitude_ctrl.mrp_feedback import MrpFeedbackParams
 
     rest = dict(options or {})
     out = {k: rest.pop(k) for k in COMMON_OPTIONS if k in rest}
@@ -273,7 +273,8 @@ def engine_options(controller: str, options: Mapping[str, Any] | None) -> dict[s
     if "block" in out and (isinstance(out["block"], bool) or not isinstance(out["block"], int)
                            or out["block"] < 1):
         raise ValueError(f"block: expected an integer >= 1, got {out['block']!r}")
-    if "law" in rest or controller in BUILTIN_LAWS:
+    builtin = registry.BUILTIN.get(controller)
+    if "law" in rest or (builtin is not None and builtin.law_options):
         out.update(_law_options(controller, rest))
     elif controller == "mrp_feedback":
         MrpFeedbackParams.from_mapping(rest)

@@ -1,12 +1,15 @@
-"""The compiled core engine's trial loop: one trial per call, the kernels compiled with it.
+"""The compiled core engine's trial loop: one loop for every law, one trial per call.
 
-``fly_trial`` is the campaign's sampled loop written over the kernels (the paper's law or
-mrp_feedback from ``attitude_ctrl.law_kernels``, the plant from ``sim_plant.plant_kernel``):
-the same calls in the same order as the scalar loop (``trial.run_scalar``: the
-``AdaptiveController`` / ``MrpFeedback`` and ``RigidBodyPlant`` classes around the same
-kernels, the ``LoopExecutive``), so its numbers are the scalar loop's. It holds no equation of
-its own. ``attitude_campaign.batch`` compiles it (``attitude_common.kernel.jit``) and feeds
-it arrays:
+``fly`` is the campaign's sampled loop written over the kernels: the one host's stages
+(``attitude_ctrl.host_kernels``: the input stage, the output stage, the one tally rule)
+around the law's ``engine_update`` (the paper's, mrp_feedback's, filtered_pd's or a user's
+law, passed in as a kernel), the plant from ``sim_plant.plant_kernel``, in the order of the
+scalar loop (``trial.run_scalar``: ``laws.HostedController`` and ``RigidBodyPlant`` around
+the same kernels, the ``LoopExecutive``), so its numbers are the scalar loop's. It holds no
+equation of its own. Its inputs are one named structure (``TrialArgs``). The built-in laws
+have an entry each (``fly_paper``...: the loop specialized to the law, cached on disk);
+``attitude_campaign.batch`` compiles them (``attitude_common.kernel.jit``), makes a user's
+law's entry, and feeds them arrays:
 
 * the reference at every stamp (``ref``, rows × ``REF_COLUMNS``: q_d, q̇_d, q̈_d, q⃛_d, then
   the desired rates ω_d, ω̇_d, ω̈_d of ``ref_rates``), sampled in Python from the trial's
@@ -18,8 +21,9 @@ it arrays:
 * the noise streams drawn in Python from each trial's own generators (MRP noise, gyro noise),
   one row per sample, numpy's numbers as the scalar plant draws them.
 
-After the controller answers sample n, a non-finite torque or |ω_BN_B|² > ``w_lim2`` stops the
-trial (diverged); the per-sample |e| and |τ| (and, with ``record``, the series) are written
+A law that needs a rate measurement gets the rate sensor's (``rate_measurement``: the true
+rate plus the trial's gyro bias and noise). After the controller answers sample n, a
+non-finite torque or |ω_BN_B|² > ``w_lim2`` stops the trial (diverged); the per-sample |e| and |τ| (and, with ``record``, the series) are written
 into the caller's arrays, and the trial's metrics (``attitude_ctrl.metrics.series_metrics``,
 the same numbers as ``ErrorMetrics``) into ``metrics``.
 """
@@ -30,30 +34,25 @@ import math
 
 import numpy as np
 
+from typing import Any, NamedTuple
+
 from attitude_common.kernel import entry, kernel
 from attitude_ctrl._vec3 import ref_rates
+from attitude_ctrl.filtered_pd import pd_update
+from attitude_ctrl.host_kernels import host_accept, host_input, host_output, host_state0, tally
 from attitude_ctrl.law_kernels import (
-    CODE_BAD_MEAS,
-    CODE_BAD_REF,
-    CODE_OUT_OF_RANGE,
     CODE_PASS,
-    CODE_RESTARTED,
-    CODE_STALE,
-    att_tracking_error,
-    check_measurement,
-    mrp_feedback_law,
     nearer_set,
-    paper_step_rates,
-    reference_rates_N_of,
+    paper_estimate,
+    paper_update_rates,
 )
 from attitude_ctrl.metrics import series_metrics
+from attitude_ctrl.mrp_feedback import mrpf_engine_update, mrpf_estimate
 from sim_plant.plant_kernel import plant_publish, plant_step, true_sigma
 
-__all__ = ["LAW_MRP_FEEDBACK", "LAW_PAPER", "REC_COLUMNS", "REF_COLUMNS", "fly_trial",
+__all__ = ["BUILTIN_ENTRIES", "REC_COLUMNS", "REF_COLUMNS", "TrialArgs", "fly",
+           "fly_filtered_pd", "fly_mrp_feedback", "fly_paper", "nan_estimate",
            "reference_rates"]
-
-LAW_PAPER = 0  #: paper, known_inertia, nominal_inertia (law_kernels.paper_step)
-LAW_MRP_FEEDBACK = 1  #: law_kernels.att_tracking_error + mrp_feedback_law
 #: columns of the record array: e (3), τ_B (3), θ̂ (6), σ_BN continuous (3), ω_BN_B (3)
 REC_COLUMNS = 18
 #: columns of the reference table: q_d, q̇_d, q̈_d, q⃛_d (12), ω_d, ω̇_d, ω̈_d (9)
@@ -82,38 +81,12 @@ def reference_rates(ref: np.ndarray) -> None:
 
 
 @kernel
-def tally(code: int, counts: tuple) -> tuple:
-    """``counts`` (measurement, reference, stamp and output rejections, filter restarts)
-    with the step's status ``code`` (``law_kernels.CODE_*``) counted; accepted codes and
-    CODE_PASS count nothing."""
-    n_meas, n_ref, n_stamp, n_out, n_restart = counts
-    if code == CODE_BAD_MEAS or code == CODE_OUT_OF_RANGE:  # noqa: PLR1714, SIM109
-        n_meas += 1
-    elif code == CODE_BAD_REF:
-        n_ref += 1
-    elif code == CODE_STALE:
-        n_stamp += 1
-    elif code == CODE_RESTARTED:
-        n_restart += 1
-    elif code > CODE_RESTARTED:
-        n_out += 1
-    return (n_meas, n_ref, n_stamp, n_out, n_restart)
-
-
-@kernel
 def first_sample(kst: tuple, kprm: tuple, noise: np.ndarray) -> tuple:
     """The plant's first published sample, with its noise: (the plant's state, q [-])."""
     kst, pub = plant_publish(kst, kprm)
     if noise.shape[0] > 0:
         return kst, (pub[0] + noise[0, 0], pub[1] + noise[0, 1], pub[2] + noise[0, 2])
     return kst, pub
-
-
-@kernel
-def ref_row(ref: np.ndarray, n: int) -> tuple:
-    """q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] of row n of a reference table."""
-    return ((ref[n, 0], ref[n, 1], ref[n, 2]), (ref[n, 3], ref[n, 4], ref[n, 5]),
-            (ref[n, 6], ref[n, 7], ref[n, 8]), (ref[n, 9], ref[n, 10], ref[n, 11]))
 
 
 @kernel
@@ -180,109 +153,151 @@ def finish(n: int, period_ns: int, e_norm: np.ndarray, tau_norm: np.ndarray,
     return m
 
 
-@entry
-# long-function: the compiled trial loop is one function so that numba compiles one loop with
-# its state in registers; what it shares with the hosted-law loop is in kernels already
-# (first_sample, ref_row, tally, after_answer, finish), and half of it is the docstring
-def fly_trial(law: int, pst: tuple, pprm: tuple, mst: tuple, mprm: tuple, bias: tuple,
-              theta_mrp: tuple, max_norm2: float, kst: tuple, kprm: tuple, n_last: int,
-              period_ns: int, ref: np.ndarray, src: np.ndarray, noise: np.ndarray,
-              gyro: np.ndarray, w_lim2: float, e_norm: np.ndarray, tau_norm: np.ndarray,
-              rec: np.ndarray, thresholds: np.ndarray, metrics: np.ndarray
-              ) -> tuple:
-    """Fly one trial (module docstring).
+class TrialArgs(NamedTuple):
+    """Everything one trial of the compiled loop takes (``fly``), by name: the law, the
+    host's settings, the plant, the sample grid with its reference table and schedule, the
+    sensors' noise, the runaway bound, and the arrays the loop fills."""
+
+    lst: tuple  #: the law's initial state (``init(prm)``)
+    lprm: tuple  #: the law's parameter tuple (``pack``)
+    max_norm2: float  #: the host's input bound max_attitude_norm² [-]
+    lim: float  #: the host's per-axis torque limit [N·m] (inf: none)
+    gap_ns: int  #: the law's restart gap [ns] (0: none)
+    as_measured: bool  #: hand the law σ_BN as measured, not the continuous set
+    kst: tuple  #: the plant's state at t = 0 (``plant_kernel``)
+    kprm: tuple  #: the plant's parameters
+    n_last: int  #: the last sample's index N (samples 0..N)
+    period_ns: int  #: sample period [ns]
+    ref: np.ndarray  #: (N+1, REF_COLUMNS) reference table (``reference_rates``)
+    src: np.ndarray  #: (N,) int64: the command acting over period n (−1: zero torque)
+    noise: np.ndarray  #: (N+1, 3) or (0, 3): MRP noise of each published sample [-]
+    gyro_bias: tuple  #: rate sensor bias [rad/s] (a law that needs a rate)
+    gyro: np.ndarray  #: (N+1, 3) or (0, 3): rate sensor noise of each sample [rad/s]
+    w_lim2: float  #: runaway bound |ω|² [rad²/s²]
+    e_norm: np.ndarray  #: (N+1,) filled with |e| [-] by the truth
+    tau_norm: np.ndarray  #: (N+1,) filled with |τ| [N·m]
+    rec: np.ndarray  #: (N+1, REC_COLUMNS) or (0, REC_COLUMNS): the series when recorded
+    thresholds: np.ndarray  #: the settle-time thresholds of the metrics [-]
+    metrics: np.ndarray  #: (k + 4,) filled with the metrics (``series_metrics``)
+
+
+@kernel
+def ref_row7(ref: np.ndarray, n: int) -> tuple:
+    """Row n of a reference table: q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³], ω_d
+    [rad/s], ω̇_d [rad/s²], ω̈_d [rad/s³] (a law's ``engine_update`` takes these)."""
+    return ((ref[n, 0], ref[n, 1], ref[n, 2]), (ref[n, 3], ref[n, 4], ref[n, 5]),
+            (ref[n, 6], ref[n, 7], ref[n, 8]), (ref[n, 9], ref[n, 10], ref[n, 11]),
+            (ref[n, 12], ref[n, 13], ref[n, 14]), (ref[n, 15], ref[n, 16], ref[n, 17]),
+            (ref[n, 18], ref[n, 19], ref[n, 20]))
+
+
+@kernel
+def rate_measurement(kst: tuple, bias: tuple, gyro: np.ndarray, n: int) -> tuple:
+    """The rate sensor at sample n: the true ω_BN_B plus bias plus noise [rad/s]."""
+    x = kst[0]
+    if gyro.shape[0] > 0:
+        return ((x[3] + bias[0]) + gyro[n, 0], (x[4] + bias[1]) + gyro[n, 1],
+                (x[5] + bias[2]) + gyro[n, 2])
+    return ((x[3] + bias[0]) + 0.0, (x[4] + bias[1]) + 0.0, (x[5] + bias[2]) + 0.0)
+
+
+@kernel
+def fly(update: Any, estimate: Any, a: TrialArgs) -> tuple:
+    """Fly one trial with one law (module docstring): the one trial loop of every law.
 
     Parameters
     ----------
-    law : int
-        LAW_PAPER or LAW_MRP_FEEDBACK.
-    pst, pprm : tuple
-        The paper law's initial state and parameters (``law_kernels``; any valid pair for
-        mrp_feedback).
-    mst, mprm : tuple
-        mrp_feedback's initial state and parameters (any valid pair for the paper's law).
-    bias : 3 floats
-        mrp_feedback's gyro bias [rad/s].
-    theta_mrp : 6 floats
-        θ of mrp_feedback's inertia [kg·m²] (its constant θ̂).
-    max_norm2 : float
-        The node's input bound max_attitude_norm² [-] (mrp_feedback; the paper's law has
-        its own in ``pprm``).
-    kst, kprm : tuple
-        The plant's state at t = 0 and its parameters (``plant_kernel``).
-    n_last : int
-        The last sample's index N (samples 0..N).
-    period_ns : int
-        Sample period [ns].
-    ref : ndarray (N+1, REF_COLUMNS)
-        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at each stamp, then ω_d [rad/s], ω̇_d
-        [rad/s²], ω̈_d [rad/s³] (``reference_rates``).
-    src : ndarray (N,) of int64
-        The command acting over period n (−1: zero torque).
-    noise : ndarray (N+1, 3) or (0, 3)
-        MRP noise of each published sample [-] (empty: none).
-    gyro : ndarray (N+1, 3) or (0, 3)
-        Gyro noise of each sample [rad/s] (empty: none).
-    w_lim2 : float
-        Runaway bound |ω|² [rad²/s²].
-    e_norm, tau_norm : ndarray (N+1,)
-        Filled with |e| [-] and |τ| [N·m] of each sample flown.
-    rec : ndarray (N+1, REC_COLUMNS) or (0, REC_COLUMNS)
-        Filled with the series when not empty.
-    thresholds : ndarray (k,)
-        The settle-time thresholds of the metrics [-] (``metrics.THRESHOLDS``).
-    metrics : ndarray (k + 4,)
-        Filled with the metrics of the samples flown (``series_metrics``).
+    update : kernel
+        The law's ``engine_update(state, prm, stamp_ns, q, ref, omega) -> (state, τ_B)``.
+    estimate : kernel
+        The law's ``estimate(state) -> θ̂`` (``nan_estimate`` for a law that does not adapt).
+    a : TrialArgs
+        The trial.
 
     Returns
     -------
     tuple
-        (samples flown, diverged, measurement rejections, reference rejections, stamp
-        rejections, output rejections, filter restarts, final θ̂ (6 floats) [kg·m²]).
+        (samples flown, diverged, the counters (``host_kernels.COUNTERS``), final θ̂ (6
+        floats) [kg·m²]).
     """
-    hist = np.zeros((n_last + 1, 3))
-    gyro_on = gyro.shape[0] > 0
-    kst, q = first_sample(kst, kprm, noise)
+    hist = np.zeros((a.n_last + 1, 3))
+    kst, q = first_sample(a.kst, a.kprm, a.noise)
+    hst = host_state0()
+    lst = a.lst
     tau = (0.0, 0.0, 0.0)
     e = (0.0, 0.0, 0.0)
-    theta = pprm[4] if law == LAW_PAPER else theta_mrp
-    counts = (0, 0, 0, 0, 0)  # rejections: measurement, reference, stamp, output; restarts
+    theta = estimate(lst)
+    counts = (0, 0, 0, 0, 0, 0)
     diverged = False
     n = 0
-    for n in range(n_last + 1):
-        stamp = n * period_ns
-        r0, r1, r2, r3 = ref_row(ref, n)
-        if law == LAW_PAPER:
-            w = (ref[n, 12], ref[n, 13], ref[n, 14])
-            wd = (ref[n, 15], ref[n, 16], ref[n, 17])
-            wdd = (ref[n, 18], ref[n, 19], ref[n, 20])
-            pst, code = paper_step_rates(pst, pprm, stamp, q, r0, r1, r2, r3, w, wd, wdd,
-                                         False)
-            counts = tally(code, counts)
-            tau = pst[11]
-            e = pst[2]
-            theta = pst[10]
-        elif check_measurement(False, 0, max_norm2, stamp, q, False) != CODE_PASS:
-            # unstarted, so only CODE_BAD_MEAS or CODE_OUT_OF_RANGE: a measurement rejection
-            counts = tally(CODE_BAD_MEAS, counts)
-        else:
-            x = kst[0]
-            if gyro_on:
-                omega = ((x[3] + bias[0]) + gyro[n, 0], (x[4] + bias[1]) + gyro[n, 1],
-                         (x[5] + bias[2]) + gyro[n, 2])
-            else:
-                omega = ((x[3] + bias[0]) + 0.0, (x[4] + bias[1]) + 0.0,
-                         (x[5] + bias[2]) + 0.0)
-            qv, _sh = nearer_set(q, r0)
-            e = (r0[0] - qv[0], r0[1] - qv[1], r0[2] - qv[2])
-            w_RN_N, dw_RN_N = reference_rates_N_of(r0, (ref[n, 12], ref[n, 13], ref[n, 14]),
-                                                   (ref[n, 15], ref[n, 16], ref[n, 17]))
-            s_br, w_br, w_rn, dw_rn = att_tracking_error(q, omega, r0, w_RN_N, dw_RN_N)
-            mst, tau = mrp_feedback_law(mst, mprm, stamp, s_br, w_br, w_rn, dw_rn)
-        stop, diverged, kst, q = after_answer(n, n_last, r0, e, tau, theta, kst, kprm, hist,
-                                              src, noise, period_ns, w_lim2, e_norm,
-                                              tau_norm, rec)
+    for n in range(a.n_last + 1):
+        stamp = n * a.period_ns
+        ref = ref_row7(a.ref, n)
+        r0 = ref[0]
+        code, qv, shadowed, restart = host_input(hst, a.max_norm2, a.gap_ns, stamp, q, r0,
+                                                 ref[1], ref[2], ref[3], False)
+        if code == CODE_PASS:
+            st, raw = update(lst, a.lprm, stamp, q if a.as_measured else qv, ref,
+                             rate_measurement(kst, a.gyro_bias, a.gyro, n))
+            code, out, _sat = host_output(raw, a.lim)
+            if code == CODE_PASS:
+                lst = st
+                hst, code = host_accept(hst, stamp, qv, shadowed, restart)
+                tau = out
+                e = (r0[0] - qv[0], r0[1] - qv[1], r0[2] - qv[2])
+                theta = estimate(lst)
+        counts = tally(code, counts)
+        stop, diverged, kst, q = after_answer(n, a.n_last, r0, e, tau, theta, kst, a.kprm,
+                                              hist, a.src, a.noise, a.period_ns, a.w_lim2,
+                                              a.e_norm, a.tau_norm, a.rec)
         if stop:
             break
-    m = finish(n, period_ns, e_norm, tau_norm, thresholds, metrics)
-    return m, diverged, counts[0], counts[1], counts[2], counts[3], counts[4], theta
+    m = finish(n, a.period_ns, a.e_norm, a.tau_norm, a.thresholds, a.metrics)
+    return m, diverged, counts, theta
+
+
+@kernel
+def nan_estimate(st: tuple) -> tuple:
+    """θ̂ of a law that does not adapt: NaN (6)."""
+    return (math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
+
+
+@kernel
+def paper_engine_update(st: tuple, prm: tuple, stamp_ns: int, q: tuple, ref: tuple,
+                        omega: tuple) -> tuple:
+    """The paper's law with the desired rates of the table (``law_kernels.paper_update``)."""
+    return paper_update_rates(st, prm, stamp_ns, q, ref[0], ref[1], ref[2], ref[3], ref[4],
+                              ref[5], ref[6])
+
+
+@kernel
+def pd_engine_update(st: tuple, prm: tuple, stamp_ns: int, q: tuple, ref: tuple,
+                     omega: tuple) -> tuple:
+    """``filtered_pd``'s update (``filtered_pd.pd_update``) in the loop's form."""
+    return pd_update(st, prm, stamp_ns, q, ref[0], ref[1], ref[2], ref[3])
+
+
+# The built-in laws' trials: the one loop, specialized per law and cached on disk (numba
+# caches an entry point by its own signature; one with the law's kernels as arguments would
+# never hit the cache). A user's law gets the same loop compiled in its process (batch).
+@entry
+def fly_paper(a: TrialArgs) -> tuple:
+    """``fly`` with the paper's law (paper, known_inertia, nominal_inertia)."""
+    return fly(paper_engine_update, paper_estimate, a)
+
+
+@entry
+def fly_mrp_feedback(a: TrialArgs) -> tuple:
+    """``fly`` with mrp_feedback."""
+    return fly(mrpf_engine_update, mrpf_estimate, a)
+
+
+@entry
+def fly_filtered_pd(a: TrialArgs) -> tuple:
+    """``fly`` with filtered_pd."""
+    return fly(pd_engine_update, nan_estimate, a)
+
+
+#: the cached entry of each built-in law, by its ``laws.load_law`` name
+BUILTIN_ENTRIES: dict[str, Any] = {"paper": fly_paper, "mrp_feedback": fly_mrp_feedback,
+                                   "filtered_pd": fly_filtered_pd}

@@ -92,10 +92,10 @@ def driver(records: list[dict[str, Any]], metric: str = FINAL_KEY) -> dict[str, 
 def rerun_command(folder: Path, index: int, controller: str) -> str:
     """The command that flies one trial again; with the stack (full MCAP log) when the stack
     can fly that controller."""
-    from attitude_campaign.stack_engine import STACK_CONTROLLERS
+    from attitude_campaign.stack_engine import flies
 
     cmd = ["attitude-campaign", "rerun", str(folder), str(index), "--controller", controller]
-    if controller in STACK_CONTROLLERS:
+    if flies(controller):
         cmd += ["--engine", "stack"]
     return shlex.join(cmd)
 

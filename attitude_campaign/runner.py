@@ -91,16 +91,11 @@ def worker_name() -> str:
 
 
 def core_engine(options: Mapping[str, Any] | None = None) -> Engine:
-    """The compiled core engine (``batch.run_batch``; a hosted law's
-    ``engine_hosted.run_hosted``) with the controller's options."""
-    from attitude_campaign import trial
+    """The compiled core engine (``batch.run_batch``: every controller, a plain law's trials
+    on the scalar loop) with the controller's options."""
     from attitude_campaign.batch import run_batch
 
     def run(specs: Sequence[Any], controller: str) -> list[Any]:
-        if trial.is_hosted(controller, options):  # a KernelLaw compiled, else the scalar loop
-            from attitude_campaign.engine_hosted import run_hosted
-
-            return run_hosted(list(specs), controller, options=options)
         return list(run_batch(list(specs), controller, options=options))
 
     return run
@@ -470,14 +465,15 @@ def _warm_core(camp: Campaign, progress: bool) -> None:
 
 
 def _say_hosted_engines(camp: Campaign) -> None:
-    """One progress line per hosted law: compiled (and how long it took) or plain."""
-    from attitude_campaign import trial
+    """One progress line per user's law: compiled (and how long it took) or plain (the
+    built-in laws' line is the core engine's)."""
+    from attitude_campaign.batch import engine_line
     from attitude_campaign.campaign import engine_options
-    from attitude_campaign.engine_hosted import engine_line
+    from attitude_ctrl import registry
 
     for name, given in camp.controllers.items():
         options = engine_options(name, given)
-        if trial.is_hosted(name, options):
+        if not registry.lookup(name, options).builtin:
             print(engine_line(name, options), file=sys.stderr, flush=True)
 
 

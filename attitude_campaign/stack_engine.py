@@ -7,10 +7,11 @@ domain that no other run on this machine holds (``attitude_common.domains``), di
 on this host only. Its metrics come from the recorded log through the project's log loader
 (``attitude_log.report.load_series``) and the core engines' rules (the divergence stop, then
 ``trial.result_from_series``), so every engine reports the same numbers for the same e, τ,
-θ̂. The stack flies the stack's own controller node: ``paper`` as the scenario says,
-``known_inertia`` with θ̂(0) = θ of the trial's J_B and a Γ so small that every adaptation
-increment rounds away (``KNOWN_INERTIA_GAMMA_NODE``; ``baselines.known_inertia_params``).
-``mrp_feedback`` is a campaign baseline with no node.
+θ̂. The stack flies the stack's own controller node with the registry's law
+(``attitude_ctrl.registry``): ``paper`` as the scenario says, ``known_inertia`` and
+``nominal_inertia`` with adaptation off and θ̂(0) = θ of the true or the nominal inertia,
+``filtered_pd`` and a user's law with their parameters. ``mrp_feedback`` needs a measured
+rate, which the stack has no sensor for: campaigns fly it on the core engine.
 """
 
 from __future__ import annotations
@@ -28,12 +29,6 @@ import yaml
 
 from attitude_campaign.campaign import CampaignError
 
-STACK_CONTROLLERS = ("paper", "known_inertia")
-#: Γ of known_inertia in the controller node: the smallest normal double. The scalar core's
-#: 5e-324 (``baselines.KNOWN_INERTIA_GAMMA``) is subnormal, and the ROS parameter file parser
-#: reads a number strtod flags as out of range as a string; with either Γ every
-#: adaptation increment rounds away, so θ̂ stays at the true θ in both.
-KNOWN_INERTIA_GAMMA_NODE = sys.float_info.min
 #: ControllerState.STATUS_RESTARTED (msg_defs): the first sample after a gap > max_step_s
 STATUS_RESTARTED = 4
 
@@ -42,18 +37,24 @@ class StackTrialError(RuntimeError):
     """The launcher failed for a trial; the message holds the tail of its output."""
 
 
-def check_controllers(controllers: Mapping[str, Any]) -> None:
-    """CampaignError naming a controller the stack cannot fly (before any trial starts):
-    the stack flies ``paper``, ``known_inertia`` and every hosted law (the controller node
-    hosts it)."""
-    from attitude_campaign.trial import is_hosted
+def flies(controller: str, options: Mapping[str, Any] | None = None) -> bool:
+    """True when the stack can fly ``controller`` (``attitude_ctrl.registry.stack_flies``:
+    every law the controller node hosts, i.e. all but one that needs a rate measurement)."""
+    from attitude_ctrl import registry
 
-    bad = [c for c, opts in controllers.items()
-           if c not in STACK_CONTROLLERS and not is_hosted(c, opts)]
+    try:
+        return registry.stack_flies(registry.lookup(controller, options))
+    except Exception:  # an unknown controller or a law that does not load: no node either
+        return False
+
+
+def check_controllers(controllers: Mapping[str, Any]) -> None:
+    """CampaignError naming a controller the stack cannot fly (before any trial starts)."""
+    bad = [c for c, opts in controllers.items() if not flies(c, opts)]
     if bad:
-        raise CampaignError(f"engine stack: controller {', '.join(bad)} has no node (the "
-                            f"stack flies {', '.join(STACK_CONTROLLERS)}; use --controllers "
-                            f"{','.join(STACK_CONTROLLERS)} or --engine core)")
+        raise CampaignError(f"engine stack: controller {', '.join(bad)} has no node (it needs "
+                            f"a measured rate, which the stack has no sensor for; use "
+                            f"--engine core)")
 
 
 def run_dir_of(logs: Path, index: int, controller: str) -> Path:
@@ -63,33 +64,41 @@ def run_dir_of(logs: Path, index: int, controller: str) -> Path:
 
 def trial_scenario(spec: Any, controller: str = "paper",
                    options: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The trial's scenario as the launcher reads it: lockstep, recorded, no run report; for
-    ``known_inertia`` the controller starts at the true θ and does not adapt; a hosted law
-    (``options``' ``law`` and ``law_params``, or a built-in one) replaces the paper's
-    parameters in the controller section, the host's (input bound, torque limit...) kept."""
+    """The trial's scenario as the launcher reads it: lockstep, recorded, no run report, the
+    controller section set from the registry's entry (``attitude_ctrl.registry``, the same
+    rules as ``trial.controller_law``): a law whose parameters are its options
+    (``filtered_pd``, a user's) replaces the paper's parameters, the host's (input bound,
+    torque limit...) kept; the entry's fixed parameters (adaptation off) and inputs (θ̂(0) =
+    the true or the nominal inertia) are set."""
     import copy
 
-    from attitude_campaign.trial import is_hosted
+    from attitude_common.mrp import theta_from_inertia
+    from attitude_ctrl import registry
+    from attitude_ctrl.node_params import HOST_PARAMS
+    from sim_plant.dynamics import PAPER_INERTIA_B
 
+    entry = registry.lookup(controller, options)
     raw = copy.deepcopy(dict(spec.scenario))
     raw.update(mode="lockstep", record=True, report=False, name=f"trial{spec.index:06d}")
-    if is_hosted(controller, options):
-        from attitude_ctrl.node_params import HOST_PARAMS
-
+    given = raw.get("controller") or {}
+    if entry.law_options:
         host = {s.name for s in HOST_PARAMS}
-        given = raw.get("controller") or {}
         raw["controller"] = {**{k: v for k, v in given.items() if k in host},
-                             "law": (options or {}).get("law", controller),
+                             "law": entry.law,
                              **dict((options or {}).get("law_params") or {})}
-    if controller == "known_inertia":
-        from attitude_common.mrp import theta_from_inertia
-        from sim_plant.dynamics import PAPER_INERTIA_B
-
+    ctrl = raw.setdefault("controller", {})
+    ctrl.update(entry.fixed)
+    J = None
+    if "theta_true" in entry.inputs:
         J = (raw.get("plant") or {}).get("J_B", PAPER_INERTIA_B)
+    elif "nominal_inertia" in entry.inputs:
+        J = (options or {}).get("nominal_inertia_B")
+        if J is None:
+            raise ValueError(f"{controller}: needs the nominal inertia (option "
+                             f"nominal_inertia_B)")
+    if J is not None:
         theta = theta_from_inertia(np.asarray(J, dtype=float).reshape(3, 3))
-        ctrl = raw.setdefault("controller", {})
         ctrl["theta_hat0"] = [float(x) for x in theta]
-        ctrl["gamma"] = [KNOWN_INERTIA_GAMMA_NODE] * 6
     return raw
 
 

@@ -47,23 +47,19 @@ from typing import Any
 
 import numpy as np
 
-from attitude_campaign.baselines import (
-    MrpFeedback,
-    MrpFeedbackParams,
-    known_inertia_params,
-    nominal_inertia_params,
-)
 from attitude_campaign.dispersions import (
     Dispersion,
     DispersionError,
     set_scenario_key,
     trial_rng,
 )
-from attitude_common.mrp import THETA_ORDER
+from attitude_common.mrp import THETA_ORDER, theta_from_inertia
 from attitude_common.numeric import number_from_text
-from attitude_ctrl.controller import AdaptiveController, ControllerParams
-from attitude_ctrl.laws import BUILTIN_LAWS, ControlLaw, HostedController, HostParams
+from attitude_ctrl import registry
+from attitude_ctrl.controller import ControllerParams
+from attitude_ctrl.laws import ControlLaw, HostedController, HostParams, make_law
 from attitude_ctrl.metrics import ErrorMetrics, truth_error
+from attitude_ctrl.mrp_feedback import MrpFeedbackParams
 from attitude_ctrl.reference import Trajectory
 from sim_plant.loop import LoopExecutive, LoopParams
 from sim_plant.plant import PlantParams, RigidBodyPlant
@@ -81,8 +77,8 @@ __all__ = [
     "trial_config",
 ]
 
-CONTROLLERS: tuple[str, ...] = ("paper", "known_inertia", "nominal_inertia", "mrp_feedback",
-                                 *BUILTIN_LAWS)
+#: the built-in controllers (``attitude_ctrl.registry``)
+CONTROLLERS: tuple[str, ...] = registry.names()
 DEFAULT_OMEGA_LIMIT_RAD_S = 10.0
 
 
@@ -254,6 +250,8 @@ class TrialConfig:
     trajectory: Trajectory
     reference_key: str  #: the reference section as canonical JSON (batch grouping)
     max_attitude_norm: float  #: the controller node's input bound [-]
+    #: the scenario's controller section as the node reads it (the law's parameters)
+    controller_values: Mapping[str, Any] = field(default_factory=dict)
 
 
 def trial_config(trial: TrialSpec | Mapping[str, Any]) -> TrialConfig:
@@ -291,7 +289,8 @@ def trial_config(trial: TrialSpec | Mapping[str, Any]) -> TrialConfig:
                        delay_samples=int(sc.transport_delay_samples),
                        controller=controller_params(ctrl),
                        plant=sc.plant_params, trajectory=sc.trajectory,
-                       reference_key=key, max_attitude_norm=float(ctrl["max_attitude_norm"]))
+                       reference_key=key, max_attitude_norm=float(ctrl["max_attitude_norm"]),
+                       controller_values=ctrl)
 
 
 def omega_limit(options: Mapping[str, Any] | None) -> float:
@@ -308,63 +307,62 @@ def theta_dict(theta: np.ndarray) -> dict[str, float]:
 
 
 def gyro_rng(spec: TrialSpec) -> np.random.Generator:
-    """The generator of the mrp_feedback baseline's gyro noise for this trial."""
+    """The generator of the rate sensor's noise for this trial (a law that needs a rate)."""
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(
         spec.seed, spawn_key=(spec.index, 2))))
 
 
+def rate_sensor(options: Mapping[str, Any] | None) -> MrpFeedbackParams:
+    """The rate sensor of a law that needs a rate: the gyro noise and bias of the options'
+    ``mrp_feedback`` mapping (``MrpFeedbackParams``' ``gyro_*`` fields)."""
+    return MrpFeedbackParams.from_mapping((options or {}).get("mrp_feedback"))
+
+
 def gyro_noise(spec: TrialSpec, params: MrpFeedbackParams, rows: int) -> np.ndarray | None:
-    """The mrp_feedback gyro noise of every sample (rows, 3) [rad/s], one draw per sample
-    from ``gyro_rng``; None without noise."""
+    """The rate sensor's noise at every sample (rows, 3) [rad/s], one draw per sample from
+    ``gyro_rng``; None without noise."""
     if params.gyro_noise_std_rad_s <= 0:
         return None
     return gyro_rng(spec).normal(0.0, params.gyro_noise_std_rad_s, (rows, 3))
 
 
-def controller_params_of(controller: str, cfg: TrialConfig,
-                         options: Mapping[str, Any] | None) -> ControllerParams:
-    """The paper-law parameters a controller flies a trial with: the trial's own
-    (``paper``), θ̂ held at the true inertia (``known_inertia``) or at the nominal one
-    (``nominal_inertia``, option ``nominal_inertia_B``).
+def controller_law(controller: str, cfg: TrialConfig, options: Mapping[str, Any] | None
+                   ) -> ControlLaw:
+    """The law ``controller`` flies this trial with (``attitude_ctrl.registry``).
 
-    Parameters
-    ----------
-    controller : str
-        ``paper``, ``known_inertia`` or ``nominal_inertia``.
-    cfg : TrialConfig
-        The trial.
-    options : mapping or None
-        Engine options.
+    The law's parameters are, in order: the trial scenario's controller section (as the
+    controller node reads it), the options' ``law_params``, the entry's fixed ones, then
+    the inputs the entry needs from the trial: ``theta_true`` (θ̂(0) = θ of the plant's
+    J_B), ``nominal_inertia`` (θ̂(0) = θ of the options' ``nominal_inertia_B``), ``inertia``
+    (mrp_feedback's gains of the options' ``mrp_feedback`` and [I] = the plant's J_B unless
+    given).
 
-    Returns
-    -------
-    ControllerParams
+    Raises
+    ------
+    ValueError
+        An unknown controller, a missing input, or a parameter the law refuses (LawError).
     """
-    if controller == "known_inertia":
-        return known_inertia_params(cfg.controller, cfg.plant.J_B)
-    if controller == "nominal_inertia":
+    entry = registry.lookup(controller, options)
+    cls = entry.law_class()
+    names = {s.name for s in cls.PARAMS}
+    params: dict[str, Any] = {k: v for k, v in cfg.controller_values.items() if k in names}
+    params.update((options or {}).get("law_params") or {})
+    params.update(entry.fixed)
+    if "theta_true" in entry.inputs:
+        params["theta_hat0"] = _theta_of(cfg.plant.J_B)
+    if "nominal_inertia" in entry.inputs:
         J = (options or {}).get("nominal_inertia_B")
         if J is None:
-            raise ValueError("nominal_inertia: needs the nominal inertia (option "
-                             "nominal_inertia_B; a campaign takes the base scenario's)")
-        return nominal_inertia_params(cfg.controller, np.asarray(J, dtype=float))
-    if controller != "paper":
-        raise ValueError(f"controller: {controller!r} is not a paper-law controller")
-    return cfg.controller
+            raise ValueError(f"{controller}: needs the nominal inertia (option "
+                             f"nominal_inertia_B; a campaign takes the base scenario's)")
+        params["theta_hat0"] = _theta_of(J)
+    if "inertia" in entry.inputs:
+        params.update(rate_sensor(options).law_params(cfg.plant.J_B))
+    return make_law(cls, params)
 
 
-def is_hosted(controller: str, options: Mapping[str, Any] | None) -> bool:
-    """True when ``controller`` is a hosted law: a built-in one (``filtered_pd``) or one its
-    engine options name (``law``, ``campaign.engine_options``)."""
-    return controller in BUILTIN_LAWS or isinstance((options or {}).get("law"), str)
-
-
-def law_of(controller: str, options: Mapping[str, Any] | None) -> type[ControlLaw]:
-    """The hosted law class of a controller (its engine options' ``law``, else its name:
-    ``campaign.engine_options``)."""
-    from attitude_ctrl.laws import load_law
-
-    return load_law(str((options or {}).get("law", controller)))
+def _theta_of(J_B: Any) -> list[float]:
+    return [float(x) for x in theta_from_inertia(np.asarray(J_B, dtype=float).reshape(3, 3))]
 
 
 def host_params(cfg: TrialConfig) -> HostParams:
@@ -372,16 +370,6 @@ def host_params(cfg: TrialConfig) -> HostParams:
     section)."""
     return HostParams(max_attitude_norm=cfg.max_attitude_norm,
                       torque_limit_N_m=cfg.controller.torque_limit_N_m)
-
-
-def hosted_core(controller: str, cfg: TrialConfig, options: Mapping[str, Any] | None
-                ) -> HostedController:
-    """The hosted law ``controller`` (its options' ``law`` and ``law_params``) in the host,
-    with the trial's host settings (``host_params``)."""
-    from attitude_ctrl.laws import make_law
-
-    law = make_law(law_of(controller, options), (options or {}).get("law_params"))
-    return HostedController(law, host_params(cfg))
 
 
 def failed(spec: TrialSpec, controller: str, exc: BaseException) -> TrialResult:
@@ -418,33 +406,19 @@ def run_scalar(spec: TrialSpec, controller: str, *, options: Mapping[str, Any] |
         return failed(spec, controller, exc)
 
 
-def _scalar_core(spec: TrialSpec, controller: str, cfg: TrialConfig,
-                 options: Mapping[str, Any] | None, hosted: bool
-                 ) -> tuple[MrpFeedback | None, AdaptiveController | HostedController | None,
-                            np.ndarray | None]:
-    """The controller the scalar loop flies: (mrp_feedback and its gyro noise, or the
-    paper's law / a hosted law in its core)."""
-    if controller == "mrp_feedback":
-        mp = MrpFeedbackParams.from_mapping((options or {}).get("mrp_feedback"))
-        return (MrpFeedback(mp, cfg.plant.J_B, cfg.max_attitude_norm), None,
-                gyro_noise(spec, mp, cfg.n_last + 1))
-    if hosted:
-        return None, hosted_core(controller, cfg, options), None
-    return None, AdaptiveController(controller_params_of(controller, cfg, options)), None
-
-
 def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None,  # noqa: PLR0915  the reference scalar loop, in the order of the compiled one
                 record: bool) -> TrialResult:
-    hosted = is_hosted(controller, options)
-    if controller not in CONTROLLERS and not hosted:
-        raise ValueError(f"controller: {controller!r} is not one of {', '.join(CONTROLLERS)} "
-                         f"and names no hosted law")
     cfg = trial_config(spec)
     w_lim2 = omega_limit(options) ** 2
     plant = RigidBodyPlant(cfg.plant)
     n_last = cfg.n_last
     rows = n_last + 1
-    mrp, ctrl, gyro = _scalar_core(spec, controller, cfg, options, hosted)
+    ctrl = HostedController(controller_law(controller, cfg, options), host_params(cfg))
+    gyro = bias = None
+    if ctrl.needs_rate:
+        sensor = rate_sensor(options)
+        bias = sensor.gyro_bias_rad_s
+        gyro = gyro_noise(spec, sensor, rows)
     loop = LoopExecutive(LoopParams(period_ns=cfg.period_ns, delay_samples=cfg.delay_samples),
                          plant.step)
     t = (np.arange(rows, dtype=np.int64) * cfg.period_ns) * 1e-9
@@ -453,25 +427,22 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
     rec = {name: np.full((rows, m), np.nan) for name, m in
            (("e", 3), ("tau_B", 3), ("theta_hat", 6), ("sigma_BN", 3), ("omega_BN_B", 3))} \
         if record else {}
-    tau = np.zeros(3)
-    e = np.zeros(3)
-    theta = ctrl.theta_hat if ctrl is not None else mrp.theta_hat  # type: ignore[union-attr]  # one of the two is set (the controller's kind)
+    theta = ctrl.theta_hat
     status = "ok"
     n = 0
     traj = cfg.trajectory
-    no_gyro = (0.0, 0.0, 0.0)
     for n in range(rows):
         stamp = n * cfg.period_ns
         ref = traj.sample(stamp * 1e-9)
         q = plant.measurement()
-        if mrp is not None:
-            tau = mrp.step(stamp, q, plant.omega_BN_B, ref,
-                           gyro[n] if gyro is not None else no_gyro)
-            e = mrp.e
-        else:
-            tau, tel = ctrl.step(stamp, q, ref)  # type: ignore[union-attr]  # set: no mrp
-            e = tel.e
-            theta = tel.theta_hat
+        omega = None
+        if bias is not None:  # the rate sensor: true rate, bias, noise (engine_kernel's)
+            w0, w1, w2 = plant.omega_BN_B.tolist()
+            g = gyro[n] if gyro is not None else (0.0, 0.0, 0.0)
+            omega = ((w0 + bias[0]) + g[0], (w1 + bias[1]) + g[1], (w2 + bias[2]) + g[2])
+        tau, tel = ctrl.step(stamp, q, ref, omega_BN_B=omega)
+        e = tel.e
+        theta = tel.theta_hat
         loop.command(stamp, tau)
         e0, e1, e2 = truth_error(ref.q_d, plant.sigma_BN)  # the controller's own e: recorded
         t0, t1, t2 = tau.tolist()
@@ -491,15 +462,9 @@ def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | N
             break
         loop.advance(stamp + cfg.period_ns)
     n_run = n + 1
-    restarts = 0
-    if ctrl is not None:
-        rejected = ctrl.n_rejected
-        restarts = ctrl.n_restarts
-    else:
-        rejected = mrp.n_rejected  # type: ignore[union-attr]  # set: no ctrl
     res = result_from_series(spec, controller, t[:n_run], e=None, tau_B=None,
-                             theta_hat=theta, n_rejected=rejected,
-                             filter_restarts=restarts, status=status,
+                             theta_hat=theta, n_rejected=ctrl.n_rejected + ctrl.n_stale,
+                             filter_restarts=ctrl.n_restarts, status=status,
                              e_norm=e_n[:n_run], tau_norm=tau_n[:n_run])
     if record:
         res.series = {"t_s": t[:n_run].copy(), **{k: v[:n_run].copy() for k, v in rec.items()}}

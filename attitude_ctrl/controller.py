@@ -43,30 +43,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
 from attitude_common.checks import as_float, positive_float
-from attitude_ctrl.law_kernels import (
-    CODE_BAD_MEAS,
-    CODE_BAD_REF,
-    CODE_OUT_OF_RANGE,
-    CODE_PASS,
-    CODE_RESTARTED,
-    CODE_SOURCE_STALE,
-    CODE_STALE,
-    check_measurement,
-    foh_coefficients,
-    paper_state0,
-    paper_step,
-    zoh_coefficients,
-)
-from attitude_ctrl.reference import ReferenceSample
+from attitude_ctrl.host_kernels import COUNTERS, tally
+from attitude_ctrl.law_kernels import foh_coefficients, zoh_coefficients
 
 __all__ = [
     "STATUS_VALUES",
-    "AdaptiveController",
     "ControllerParams",
     "ControllerTelemetry",
     "InputCounters",
@@ -133,6 +119,9 @@ class ControllerParams:
     max_step_s: float = 0.5
     #: measurements with |σ_BN| above this [-] are rejected as implausible; inf = no bound
     max_attitude_norm: float = math.inf
+    #: False: θ̂ stays θ̂(0) and eq. 30 is not computed (``known_inertia``,
+    #: ``nominal_inertia``: the law with θ̂ held at an inertia)
+    adaptation: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "k_s", positive_float(self.k_s, "k_s"))
@@ -162,6 +151,9 @@ class ControllerParams:
         if self.max_attitude_norm != math.inf:
             object.__setattr__(self, "max_attitude_norm",
                                positive_float(self.max_attitude_norm, "max_attitude_norm"))
+        if not isinstance(self.adaptation, bool | np.bool_):
+            raise ValueError(f"adaptation: expected true or false, got {self.adaptation!r}")
+        object.__setattr__(self, "adaptation", bool(self.adaptation))
 
     @property
     def k(self) -> float:
@@ -232,7 +224,10 @@ def as_vec3(v: Any, name: str = "vector") -> tuple[float, float, float]:
 
 
 def paper_params(p: ControllerParams) -> tuple[Any, ...]:
-    """The kernel's parameter tuple (``law_kernels`` PaperParams) of ``p``.
+    """The kernel's parameter tuple (``law_kernels`` PaperParams, ``PAPER_PARAMS``) of ``p``.
+
+    The torque limit and the input bound of ``p`` are the host's (``laws.HostParams``), not
+    the law's.
 
     Parameters
     ----------
@@ -242,24 +237,17 @@ def paper_params(p: ControllerParams) -> tuple[Any, ...]:
     Returns
     -------
     tuple
-        (k, k + 1, k² + 1, Γ, θ̂(0) [kg·m²], torque limit [N·m] (inf: none), FOH, trapezoid,
-        max_step [ns], max_attitude_norm² [-]).
+        (k, k + 1, k² + 1, Γ, θ̂(0) [kg·m²], FOH, trapezoid, max_step [ns], adaptation).
     """
     k = p.k
-    lim = math.inf if p.torque_limit_N_m is None else float(p.torque_limit_N_m)
-    return (k, k + 1.0, k * k + 1.0, tuple(p.gamma), tuple(p.theta_hat0), lim,
+    return (k, k + 1.0, k * k + 1.0, tuple(p.gamma), tuple(p.theta_hat0),
             p.discretization == "foh", p.integration == "trapezoid",
-            round(p.max_step_s * 1e9), p.max_attitude_norm * p.max_attitude_norm)
-
-
-#: status code (law_kernels.CODE_*) -> status string
-_STATUS_OF = STATUS_VALUES
+            round(p.max_step_s * 1e9), p.adaptation)
 
 
 class InputCounters:
-    """The input counters every controller core keeps (what ControllerState carries), and
-    the rule that files a rejection code under one of them: shared by ``AdaptiveController``
-    and the host of a user's law (``attitude_ctrl.laws.HostedController``)."""
+    """The counters the host keeps (what ControllerState carries; ``attitude_ctrl.laws.
+    HostedController``), filed by the one rule of every engine (``host_kernels.tally``)."""
 
     def reset_counters(self) -> None:
         """Every counter back to 0."""
@@ -329,18 +317,17 @@ class InputCounters:
             n_input_switches=self.n_input_switches, n_stale=self.n_stale)
         return tel
 
+    @property
+    def counts(self) -> tuple[int, int, int, int, int, int]:
+        """The counters in ``host_kernels.COUNTERS`` order (what ``tally`` keeps)."""
+        return (self.n_rejected_measurement, self.n_rejected_reference, self.n_rejected_stamp,
+                self.n_rejected_output, self.n_stale, self.n_restarts)
+
     def count_rejection(self, code: int) -> None:
-        """File the rejection ``code`` (``law_kernels.CODE_*``) under its counter."""
-        if code in (CODE_BAD_MEAS, CODE_OUT_OF_RANGE):
-            self.n_rejected_measurement += 1
-        elif code == CODE_BAD_REF:
-            self.n_rejected_reference += 1
-        elif code == CODE_STALE:
-            self.n_rejected_stamp += 1
-        elif code == CODE_SOURCE_STALE:
-            self.n_stale += 1
-        else:
-            self.n_rejected_output += 1
+        """File the rejection ``code`` (``law_kernels.CODE_*``) under its counter
+        (``host_kernels.tally``, the rule of every engine)."""
+        for name, value in zip(COUNTERS, tally(code, self.counts), strict=True):
+            setattr(self, name, value)
 
     def count_accepted(self, shadowed: bool, was_shadowed: bool, was_started: bool,
                        restarted: bool) -> None:
@@ -352,137 +339,3 @@ class InputCounters:
         self.n_steps += 1
         if restarted:
             self.n_restarts += 1
-
-
-class AdaptiveController(InputCounters):
-    """Sampled adaptive controller: ``step`` once per measurement; ``reset`` forgets all state.
-
-    Inputs per step: the measurement stamp [ns], the measured MRP σ_BN and the reference
-    sample at the same stamp. Output: torque τ_B [N·m] (3,) and ControllerTelemetry.
-    """
-
-    def __init__(self, params: ControllerParams | None = None) -> None:
-        self.params = params if params is not None else ControllerParams()
-        self._prm = paper_params(self.params)
-        self.reset()
-
-    def reset(self) -> None:
-        """Return to the never-started state: the next accepted sample re-initializes."""
-        # theta_hat0 holds 6 values (ControllerParams checks it)
-        self._st: tuple[Any, ...] = paper_state0(
-            cast(tuple[float, float, float, float, float, float], self.params.theta_hat0))
-        self.reset_counters()
-
-    # -- read-only views of the state (copies) -------------------------------------------
-    @property
-    def theta_hat(self) -> np.ndarray:
-        """Current θ̂ (6,) [kg·m²]."""
-        return np.array(self._st[10])
-
-    @property
-    def p(self) -> np.ndarray:
-        """Current filter state p (3,)."""
-        return np.array(self._st[3])
-
-    @property
-    def started(self) -> bool:
-        """True once a sample has been accepted since the last reset."""
-        return self._st[0]
-
-    @property
-    def last_stamp_ns(self) -> int:
-        """Stamp of the last accepted sample [ns] (0 before any)."""
-        return self._st[1]
-
-    def state_snapshot(self) -> tuple[Any, ...]:
-        """Every piece of internal state, for equality checks (tests, diagnostics)."""
-        return (*self._st[:15], self.n_steps, self.n_shadowed, self.n_input_switches)
-
-    def _telemetry(
-        self, stamp_ns: int, status: str, accepted: bool, dt_s: float
-    ) -> ControllerTelemetry:
-        st = self._st
-        return self.telemetry(stamp_ns, status, accepted, dt_s, np.array(st[2]),
-                              np.array(st[4]), np.array(st[3]), np.array(st[11]),
-                              np.array(st[10]), st[12], st[14])
-
-    def _reject(self, stamp_ns: int, code: int) -> tuple[np.ndarray, ControllerTelemetry]:
-        self.count_rejection(code)
-        return np.array(self._st[11]), self._telemetry(stamp_ns, _STATUS_OF[code], False, 0.0)
-
-    def screen(
-        self, stamp_ns: int, sigma_BN: np.ndarray, stale: bool = False
-    ) -> ControllerTelemetry | None:
-        """The measurement checks of ``step``, before a reference is at hand.
-
-        A node answers a bad sample at once instead of holding it until its reference
-        arrives. A rejection is counted here (and leaves every state untouched); a sample
-        that passes is counted by the ``step`` that follows.
-
-        Parameters
-        ----------
-        stamp_ns : int
-            Stamp of the sample [ns].
-        sigma_BN : array_like, shape (3,)
-            Measured MRP of the body frame B relative to N [-], either set.
-        stale : bool
-            True when the source marked the sample stale (held, not stepped).
-
-        Returns
-        -------
-        ControllerTelemetry or None
-            The rejection's telemetry (``accepted=False``), or None when the sample passes.
-        """
-        st = self._st
-        code = check_measurement(st[0], st[1], self._prm[9], int(stamp_ns),
-                                 _as3(sigma_BN, "sigma_BN"), stale)
-        if code == CODE_PASS:
-            return None
-        return self._reject(int(stamp_ns), code)[1]
-
-    def step(
-        self, stamp_ns: int, sigma_BN: np.ndarray, ref: ReferenceSample, stale: bool = False
-    ) -> tuple[np.ndarray, ControllerTelemetry]:
-        """Process one sample: stamp [ns], measured σ_BN (3,), reference at that stamp.
-
-        σ_BN may be either MRP set of the attitude (short or continuous, switched at any
-        sample): the input stage uses the one nearer the last accepted q (see the module
-        docstring); ``telemetry.shadowed`` says whether it replaced σ_BN by −σ_BN/|σ_BN|².
-        The equations are ``law_kernels.paper_step``'s (the one source the compiled
-        campaign engine compiles); this method adds the counters and the telemetry.
-
-        Parameters
-        ----------
-        stamp_ns : int
-            Stamp of the sample [ns]; must be after the last accepted one.
-        sigma_BN : array_like, shape (3,)
-            Measured MRP of B relative to N [-], either set.
-        ref : ReferenceSample
-            q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at ``stamp_ns``.
-        stale : bool
-            True when the source marked the sample stale (held, not stepped).
-
-        Returns
-        -------
-        tau_B : ndarray, shape (3,)
-            Commanded torque [N·m], body frame (the last accepted one on a rejection).
-        telemetry : ControllerTelemetry
-            This step's e, e_f, p, θ̂, status and counters.
-
-        Raises TypeError/ValueError only for programming errors (non-integer stamp, wrong
-        array shapes).
-        """
-        if not isinstance(stamp_ns, int | np.integer):
-            raise TypeError(f"stamp_ns: expected an integer number of ns, got {stamp_ns!r}")
-        stamp_ns = int(stamp_ns)
-        old = self._st
-        st, code = paper_step(old, self._prm, stamp_ns, _as3(sigma_BN, "sigma_BN"),
-                              _as3(ref.q_d, "ref.q_d"), _as3(ref.q_d_dot, "ref.q_d_dot"),
-                              _as3(ref.q_d_ddot, "ref.q_d_ddot"),
-                              _as3(ref.q_d_dddot, "ref.q_d_dddot"), stale)
-        if st is old:
-            return self._reject(stamp_ns, code)
-        self._st = st
-        self.count_accepted(st[14], old[14], old[0], code == CODE_RESTARTED)
-        h = (stamp_ns - old[1]) * 1e-9 if old[0] and code != CODE_RESTARTED else 0.0
-        return np.array(st[11]), self._telemetry(stamp_ns, _STATUS_OF[code], True, h)

@@ -2,11 +2,11 @@
 
 Subscribes to exactly two topics, the attitude samples (``AttitudeMRP``) and the reference
 (``AttitudeReference``); publishes ``TorqueCommand`` and ``ControllerState`` once per attitude
-sample. It never sees an angular velocity. All algorithm lives in
-``attitude_ctrl.controller.AdaptiveController``; this node converts messages, pairs each
-sample with the reference at its stamp (``ReferenceBuffer``) and publishes. With ``law`` set
-to a hosted law (``attitude_ctrl.laws``, ``docs/controllers.md``) the core is that law in
-``HostedController`` instead, with the same interface: the node is the same. Either MRP set
+sample. It never sees an angular velocity. All algorithm lives in the law (the paper's by
+default, ``attitude_ctrl.paper_law``; any other with ``law``: ``docs/controllers.md``) and
+the one host around every law (``attitude_ctrl.laws.HostedController``); this node converts
+messages, pairs each sample with the reference at its stamp (``ReferenceBuffer``) and
+publishes. Either MRP set
 may arrive (a sensor's short set or the continuous one): the core's input stage chooses, and
 the node only logs a line when that choice changes.
 
@@ -43,7 +43,6 @@ from attitude_ctrl.controller import (
     STATUS_RESTARTED,
     STATUS_SOURCE_STALE,
     STATUS_STALE,
-    AdaptiveController,
     ControllerTelemetry,
 )
 from attitude_ctrl.laws import HostedController
@@ -76,14 +75,14 @@ def reference_from_cdr(ref: cdr.ReferenceSampleCdr) -> ReferenceSample:
 
 
 class ControllerNode(StackNode):
-    """Thin wrapper: messages -> AdaptiveController.step -> messages."""
+    """Thin wrapper: messages -> the host's step (``laws.HostedController``) -> messages."""
 
     def __init__(self) -> None:
         # the law first: its parameters (the paper's, or a hosted law's PARAMS) follow it
         super().__init__("controller", (LAW_PARAM,))
         self.v.update(declare_parameters(self, controller_specs(self.v["law"])[1:]))
         values = self.v
-        self.core: AdaptiveController | HostedController = make_core(values)
+        self.core: HostedController = make_core(values)
         self.lockstep = values["time_mode"] == "lockstep"
         self.refs = ReferenceBuffer("exact" if self.lockstep else "extrapolate",
                                     capacity=values["buffer_size"],
@@ -109,9 +108,9 @@ class ControllerNode(StackNode):
         self.match_timeout_s = values["match_timeout_s"]
         apply_sched_priority(values["sched_priority"], self)
         core = self.core
-        law = (f"k={core.params.k:g}, discretization={values['discretization']}"
-               if isinstance(core, AdaptiveController) else
-               f"law {core.law.label()} ({values['law']}), adaptive={core.law.adaptive}")
+        law = (f"law {core.law.label()} ({values['law']}), adaptive={core.law.adaptive}"
+               + (f", k={1.0 + values['k_s']:g}, discretization={values['discretization']}"
+                  if "k_s" in values and "discretization" in values else ""))
         self.get_logger().info(f"controller ready: {law}, mode={values['time_mode']}")
 
     # -- inputs ------------------------------------------------------------------------
@@ -119,7 +118,7 @@ class ControllerNode(StackNode):
     # encoded by it, so no rosidl Python object is built on the lockstep path.
     def refuse(self, kind: str, why: str) -> None:
         """An input that never reaches a step: counted by the core (``kind``, see
-        AdaptiveController.note_rejected_input), one throttled warning, no answer."""
+        controller.InputCounters.note_rejected_input), one throttled warning, no answer."""
         self.core.note_rejected_input(kind)
         if self.log_gate("refused_input"):
             self.get_logger().warning(why)

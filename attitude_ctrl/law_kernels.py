@@ -1,27 +1,29 @@
 """The control laws as kernels: the one source of every equation a controller computes.
 
 Plain functions of floats, ints, bools and tuples (``attitude_common.kernel``): the
-controller node runs them as Python through ``AdaptiveController``, the campaign's scalar
-loop through the same class and ``baselines.MrpFeedback``, and the compiled campaign engine
-(``attitude_campaign.engine_kernel``) compiles this very source. Nothing here imports numpy.
+controller node and the scalar loop run them as Python through the one host
+(``attitude_ctrl.laws.HostedController``: ``PaperLaw``, ``MrpFeedbackLaw``), and the compiled
+campaign engine (``attitude_campaign.engine_kernel``) compiles this very source. Nothing here
+imports numpy.
 
-**The paper's law** (``paper_step``; equations and discretization in
-``attitude_ctrl.controller``'s docstring and ``docs/algorithms.md``): the input stage (either
-MRP set, the one nearer the last accepted q; the rejections), the FOH or ZOH filter, the
-trapezoid or rectangle integrals of eq. 30, the eq. 29 torque, its saturation and the filter
-restart after a gap. ``known_inertia`` and ``nominal_inertia`` are this law with θ̂(0) set to
-an inertia and Γ = 5e-324 (every adaptation increment rounds away: ``baselines``).
+**The paper's law** (``paper_update``; equations and discretization in
+``attitude_ctrl.controller``'s docstring and ``docs/algorithms.md``): the FOH or ZOH filter,
+the trapezoid or rectangle integrals of eq. 30, the eq. 29 torque and the filter restart
+after a gap. The input stage (either MRP set, the rejections) and the output stage (refusal,
+the torque limit) are the host's, as for every law (``host_kernels``).
 
-State (``PaperState``, a tuple, index: meaning): 0 started, 1 stamp of the last accepted
-sample [ns], 2 e [-], 3 p, 4 e_f, 5 W_dᵀ(e + e_f) at the last sample, 6 Ẇ_dᵀe at the last
-sample, 7 I1 and 8 I2 (the two integrals of eq. 30), 9 the constant c [kg·m²], 10 θ̂ [kg·m²],
-11 τ_B [N·m] (after saturation), 12 saturated, 13 the last accepted q (after the input
-stage) [-], 14 whether it was the shadow set, 15 the filter-coefficient cache
-(interval [ns], Φ, β_prev, β_cur).
+State (``PaperState``, a tuple; its fields are ``PAPER_STATE`` in order, read through the
+``ST_*`` index constants made from that list): started, the stamp of the last accepted
+sample [ns], e [-], p, e_f, W_dᵀ(e + e_f) and Ẇ_dᵀe at the last sample, I1 and I2 (the two
+integrals of eq. 30), the constant c [kg·m²], θ̂ [kg·m²], the filter-coefficient cache
+(interval [ns], Φ, β_prev, β_cur). The host keeps what every law shares (the last q and its
+set, the torque after the limit: ``host_kernels``).
 
-Parameters (``PaperParams``): 0 k, 1 a = k + 1, 2 b = k² + 1, 3 Γ diagonal, 4 θ̂(0)
-[kg·m²], 5 per-axis torque limit [N·m] (inf: none), 6 FOH (else ZOH), 7 trapezoid (else
-rectangle), 8 max_step [ns], 9 max_attitude_norm² [-].
+Parameters (``PaperParams``, fields ``PAPER_PARAMS``, constants ``P_*``): k, a = k + 1,
+b = k² + 1, Γ diagonal, θ̂(0) [kg·m²], FOH (else ZOH), trapezoid (else rectangle),
+max_step [ns], adaptation on. ``known_inertia`` and ``nominal_inertia`` are this law with
+adaptation off (θ̂ held at θ̂(0): the true or the nominal inertia; ``attitude_ctrl.
+registry``).
 
 **mrp_feedback** (``reference_rates_N`` + ``att_tracking_error`` + ``mrp_feedback_law``):
 Basilisk's
@@ -54,9 +56,15 @@ __all__ = [
     "mrp_feedback_law",
     "mrp_feedback_state0",
     "nearer_set",
+    "PAPER_PARAMS",
+    "PAPER_STATE",
+    "eq29_torque",
+    "paper_estimate",
+    "paper_gap_ns",
+    "paper_signals",
     "paper_state0",
-    "paper_step",
-    "paper_step_rates",
+    "paper_update",
+    "paper_update_rates",
     "reference_rates_N",
     "reference_rates_N_of",
     "sub_mrp",
@@ -78,6 +86,17 @@ CODE_SOURCE_STALE = 9
 _ZERO3 = (0.0, 0.0, 0.0)
 _ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 _INF = math.inf
+
+#: the fields of the paper law's state tuple, in order (module docstring)
+PAPER_STATE = ("started", "stamp_ns", "e", "p", "e_f", "g1", "g2", "I1", "I2", "c",
+               "theta_hat", "coef")
+(ST_STARTED, ST_STAMP, ST_E, ST_P, ST_EF, ST_G1, ST_G2, ST_I1, ST_I2, ST_C, ST_THETA,
+ ST_COEF) = range(len(PAPER_STATE))
+#: the fields of the paper law's parameter tuple, in order (module docstring)
+PAPER_PARAMS = ("k", "a", "b", "gamma", "theta_hat0", "foh", "trapezoid", "max_step_ns",
+                "adapt")
+(P_K, P_A, P_B, P_GAMMA, P_THETA0, P_FOH, P_TRAPEZOID, P_MAX_STEP_NS,
+ P_ADAPT) = range(len(PAPER_PARAMS))
 
 
 @kernel
@@ -198,9 +217,9 @@ def check_measurement(started: bool, last_stamp_ns: int, max_norm2: float, stamp
 
 @kernel
 def paper_state0(theta_hat0: tuple[float, float, float, float, float, float]) -> tuple:
-    """The never-started state of ``paper_step`` (θ̂ = θ̂(0) [kg·m²])."""
+    """The never-started state of the paper's law (``PAPER_STATE``; θ̂ = θ̂(0) [kg·m²])."""
     return (False, 0, _ZERO3, _ZERO3, _ZERO3, _ZERO6, _ZERO6, _ZERO6, _ZERO6, _ZERO6,
-            theta_hat0, _ZERO3, False, _ZERO3, False, (-1, 0.0, 0.0, 0.0))
+            theta_hat0, (-1, 0.0, 0.0, 0.0))
 
 
 @kernel
@@ -238,47 +257,43 @@ def _anchor6(theta: tuple, gam: tuple, wte: tuple) -> tuple:
 
 
 @kernel
-def eq29_torque(theta: tuple, k: float, lim: float, qd: tuple, qv: tuple, w: tuple,
-                wd: tuple, e: tuple, ef: tuple) -> tuple[tuple[float, float, float], bool]:
-    """Eq. 29, τ = Tᵀ(q)[W_d θ̂ − k e_f + e] with W_d θ̂ = Pᵀ(q_d)[Ĵω̇_d + ω_d×Ĵω_d], then
-    the per-axis limit ``lim`` [N·m] (inf: none). Returns (τ_B [N·m], saturated)."""
+def eq29_torque(theta: tuple, k: float, qd: tuple, qv: tuple, w: tuple, wd: tuple, e: tuple,
+                ef: tuple) -> tuple[float, float, float]:
+    """Eq. 29, τ = Tᵀ(q)[W_d θ̂ − k e_f + e] with W_d θ̂ = Pᵀ(q_d)[Ĵω̇_d + ω_d×Ĵω_d] [N·m]
+    (before the host's per-axis limit)."""
     jw = J_mul(theta, w)
     jwd = J_mul(theta, wd)
     wjw = cross(w, jw)
     wth = PT_mul(qd, (jwd[0] + wjw[0], jwd[1] + wjw[1], jwd[2] + wjw[2]))
-    tau = TT_mul(qv, (wth[0] - k * ef[0] + e[0], wth[1] - k * ef[1] + e[1],
-                      wth[2] - k * ef[2] + e[2]))
-    t0, t1, t2 = tau
-    if not (-lim <= t0 <= lim and -lim <= t1 <= lim and -lim <= t2 <= lim):
-        return (min(lim, max(-lim, t0)), min(lim, max(-lim, t1)),
-                min(lim, max(-lim, t2))), True
-    return tau, False
+    return TT_mul(qv, (wth[0] - k * ef[0] + e[0], wth[1] - k * ef[1] + e[1],
+                       wth[2] - k * ef[2] + e[2]))
 
 
 @kernel
-def paper_step(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tuple,
-               r2: tuple, r3: tuple, stale: bool) -> tuple[tuple, int]:
-    """One sample of the paper's sampled law (module docstring: ``st``, ``prm``).
-
-    ``paper_step_rates`` with the desired rates ω_d, ω̇_d, ω̈_d of ``ref_rates`` taken from
-    this sample's reference (a pure function of it: a caller whose reference is a table may
-    compute them once per row and call ``paper_step_rates`` itself, with the same numbers).
-    Parameters and return value: ``paper_step_rates``', without ``w``, ``wd`` and ``wdd``.
-    """
+def paper_update(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tuple,
+                 r2: tuple, r3: tuple) -> tuple[tuple, tuple[float, float, float]]:
+    """One accepted sample of the paper's law: ``paper_update_rates`` with the desired rates
+    ω_d, ω̇_d, ω̈_d of ``ref_rates`` taken from this sample's reference (a pure function of
+    it: an engine whose reference is a table computes them once per row and calls
+    ``paper_update_rates``, with the same numbers). The law's ``update`` (``KernelLaw``)."""
     w, wd, wdd = ref_rates((r0[0], r0[1], r0[2]), (r1[0], r1[1], r1[2]),
                            (r2[0], r2[1], r2[2]), (r3[0], r3[1], r3[2]))
-    return paper_step_rates(st, prm, stamp_ns, q, r0, r1, r2, r3, w, wd, wdd, stale)
+    return paper_update_rates(st, prm, stamp_ns, q, r0, r1, r2, r3, w, wd, wdd)
 
 
 @kernel
-# long-function: the paper's sampled law (input stage, eqs. 20, 30, 29, saturation) in the
-# order its docstring and docs/algorithms.md number it, so the equations read top to bottom;
-# its pieces that stand alone are kernels already (foh_coefficients, eq29_torque, _theta6)
-def paper_step_rates(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tuple,  # noqa: PLR0912, PLR0915  the paper's law in its equations' order
-                     r2: tuple, r3: tuple, w: tuple, wd: tuple, wdd: tuple, stale: bool
-                     ) -> tuple[tuple, int]:
-    """One sample of the paper's sampled law (module docstring: ``st``, ``prm``), the
-    desired rates given (``paper_step`` computes them).
+# long-function: the paper's sampled law (eqs. 18-20, 30, 29) in the order its docstring and
+# docs/algorithms.md number it, so the equations read top to bottom; its pieces that stand
+# alone are kernels already (foh_coefficients, eq29_torque, _theta6)
+def paper_update_rates(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: tuple,  # noqa: PLR0915  the paper's law in its equations' order
+                       r2: tuple, r3: tuple, w: tuple, wd: tuple, wdd: tuple
+                       ) -> tuple[tuple, tuple[float, float, float]]:
+    """One accepted sample of the paper's sampled law (module docstring: ``st``, ``prm``),
+    the desired rates given.
+
+    The host (``attitude_ctrl.host_kernels``) has refused what its input stage refuses and
+    chosen the MRP set ``q``; a gap longer than max_step (``prm[P_MAX_STEP_NS]``) restarts
+    the filter here (p = k e, θ̂ kept) as the host's input stage restarts its set choice.
 
     Parameters
     ----------
@@ -287,100 +302,108 @@ def paper_step_rates(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, 
     prm : PaperParams
         Gains and options.
     stamp_ns : int
-        Stamp of the sample [ns].
+        Stamp of the sample [ns], after the last accepted one.
     q : 3 floats
-        Measured MRP σ_BN [-], either set.
+        σ_BN [-], the set the host chose (continuous).
     r0, r1, r2, r3 : 3 floats each
-        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at ``stamp_ns``.
+        q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at ``stamp_ns`` (finite).
     w, wd, wdd : 3 floats each
-        ω_d [rad/s], ω̇_d [rad/s²], ω̈_d [rad/s³] of ``ref_rates(r0, r1, r2, r3)`` (unused
-        when the sample is rejected).
-    stale : bool
-        The source marked the sample stale.
+        ω_d [rad/s], ω̇_d [rad/s²], ω̈_d [rad/s³] of ``ref_rates(r0, r1, r2, r3)``.
 
     Returns
     -------
-    (PaperState, int)
-        The new state (``st`` itself on a rejection: every state untouched) and the status
-        code (CODE_INITIALIZED, CODE_OK, CODE_RESTARTED, or a rejection's).
+    (PaperState, 3 floats)
+        The new state and τ_B [N·m]; a NaN torque when θ̂, p or τ is not finite (the host
+        then refuses the sample and keeps the old state).
     """
-    started = st[0]
-    code = check_measurement(started, st[1], prm[9], stamp_ns, q, stale)
-    if code != CODE_PASS:
-        return st, code
-    if not (math.isfinite(r0[0] + r0[1] + r0[2]) and math.isfinite(r1[0] + r1[1] + r1[2])
-            and math.isfinite(r2[0] + r2[1] + r2[2])
-            and math.isfinite(r3[0] + r3[1] + r3[2])):
-        return st, CODE_BAD_REF
-    k = prm[0]
-    gam = prm[3]
+    started = st[ST_STARTED]
+    k = prm[P_K]
+    gam = prm[P_GAMMA]
     qd = (r0[0], r0[1], r0[2])
     qd1 = (r1[0], r1[1], r1[2])
-    dt_ns = stamp_ns - st[1]
+    dt_ns = stamp_ns - st[ST_STAMP]
     first = not started
-    restart = started and dt_ns > prm[8]
-    # input stage: σ_BN or its shadow set, whichever is nearer the last accepted q (q_d on
-    # the first sample and after a gap restart)
-    qv, shadowed = nearer_set((q[0], q[1], q[2]), qd if (first or restart) else st[13])
+    restart = started and dt_ns > prm[P_MAX_STEP_NS]
+    qv = q
     e = (qd[0] - qv[0], qd[1] - qv[1], qd[2] - qv[2])
     # filter (eqs. 18-19); the coefficients are cached for a repeated interval
-    hc = st[15]
+    hc = st[ST_COEF]
     if first or restart:
         p = (k * e[0], k * e[1], k * e[2])
         h = 0.0
     else:
         h = dt_ns * 1e-9
         if hc[0] != dt_ns:
-            if prm[6]:
-                phi, bp, bc = foh_coefficients(prm[1], h)
+            if prm[P_FOH]:
+                phi, bp, bc = foh_coefficients(prm[P_A], h)
             else:
-                phi, bp, bc = zoh_coefficients(prm[1], h)
+                phi, bp, bc = zoh_coefficients(prm[P_A], h)
             hc = (dt_ns, phi, bp, bc)
-        b = prm[2]
+        b = prm[P_B]
         phi = hc[1]
         bp = hc[2] * b
         bc = hc[3] * b
-        ep = st[2]
-        pp = st[3]
+        ep = st[ST_E]
+        pp = st[ST_P]
         p = (phi * pp[0] + bp * ep[0] + bc * e[0], phi * pp[1] + bp * ep[1] + bc * e[1],
              phi * pp[2] + bp * ep[2] + bc * e[2])
     ef = (p[0] - k * e[0], p[1] - k * e[1], p[2] - k * e[2])
-    # regressor products (W_d, Ẇ_d from the reference only)
-    g1 = WT_mul(qd, w, wd, (e[0] + ef[0], e[1] + ef[1], e[2] + ef[2]))
-    wte = WT_mul(qd, w, wd, e)
-    g2 = WdotT_mul(qd, qd1, w, wd, wdd, e)
-    # eq. 30: the integrals over h, the constant and θ̂
-    if first:
-        I1 = _ZERO6
-        I2 = _ZERO6
-        c = _anchor6(prm[4], gam, wte)
-        theta = prm[4]
-    elif restart:  # keep θ̂ continuous: re-anchor the constant, integrals restart at zero
-        I1 = _ZERO6
-        I2 = _ZERO6
-        c = _anchor6(st[10], gam, wte)
-        theta = _theta6(gam, I1, wte, I2, c)
-    else:
-        c = st[9]
-        if prm[7]:
-            I1 = _axpy6(st[7], 0.5 * h, st[5], g1)
-            I2 = _axpy6(st[8], 0.5 * h, st[6], g2)
+    if prm[P_ADAPT]:
+        # regressor products (W_d, Ẇ_d from the reference only)
+        g1 = WT_mul(qd, w, wd, (e[0] + ef[0], e[1] + ef[1], e[2] + ef[2]))
+        wte = WT_mul(qd, w, wd, e)
+        g2 = WdotT_mul(qd, qd1, w, wd, wdd, e)
+        # eq. 30: the integrals over h, the constant and θ̂
+        if first:
+            I1 = _ZERO6
+            I2 = _ZERO6
+            c = _anchor6(prm[P_THETA0], gam, wte)
+            theta = prm[P_THETA0]
+        elif restart:  # keep θ̂ continuous: re-anchor the constant, integrals restart at 0
+            I1 = _ZERO6
+            I2 = _ZERO6
+            c = _anchor6(st[ST_THETA], gam, wte)
+            theta = _theta6(gam, I1, wte, I2, c)
         else:
-            I1 = _axpy6(st[7], h, st[5], _ZERO6)
-            I2 = _axpy6(st[8], h, st[6], _ZERO6)
-        theta = _theta6(gam, I1, wte, I2, c)
-    tau, saturated = eq29_torque(theta, k, prm[5], qd, qv, w, wd, e, ef)
+            c = st[ST_C]
+            if prm[P_TRAPEZOID]:
+                I1 = _axpy6(st[ST_I1], 0.5 * h, st[ST_G1], g1)
+                I2 = _axpy6(st[ST_I2], 0.5 * h, st[ST_G2], g2)
+            else:
+                I1 = _axpy6(st[ST_I1], h, st[ST_G1], _ZERO6)
+                I2 = _axpy6(st[ST_I2], h, st[ST_G2], _ZERO6)
+            theta = _theta6(gam, I1, wte, I2, c)
+    else:  # adaptation off: θ̂ stays θ̂(0), eq. 30 is not computed
+        g1 = _ZERO6
+        g2 = _ZERO6
+        I1 = _ZERO6
+        I2 = _ZERO6
+        c = _ZERO6
+        theta = prm[P_THETA0]
+    tau = eq29_torque(theta, k, qd, qv, w, wd, e, ef)
     if not (math.isfinite(theta[0] + theta[1] + theta[2] + theta[3] + theta[4] + theta[5])
             and math.isfinite(tau[0] + tau[1] + tau[2])
             and math.isfinite(p[0] + p[1] + p[2])):
-        return st, CODE_BAD_OUT
-    new = (True, stamp_ns, e, p, ef, g1, g2, I1, I2, c, theta, tau, saturated, qv,
-           shadowed, hc)
-    if restart:
-        return new, CODE_RESTARTED
-    if first:
-        return new, CODE_INITIALIZED
-    return new, CODE_OK
+        return st, (math.nan, math.nan, math.nan)
+    return (True, stamp_ns, e, p, ef, g1, g2, I1, I2, c, theta, hc), tau
+
+
+@kernel
+def paper_estimate(st: tuple) -> tuple:
+    """θ̂ of the paper's state [kg·m²] (J11 J22 J33 J12 J13 J23)."""
+    return st[ST_THETA]
+
+
+@kernel
+def paper_signals(st: tuple) -> tuple:
+    """(e_f, p) of the paper's state: the synthesized velocity error and the filter state."""
+    return st[ST_EF], st[ST_P]
+
+
+@kernel
+def paper_gap_ns(prm: tuple) -> int:
+    """The paper law's restart gap, max_step [ns]."""
+    return prm[P_MAX_STEP_NS]
 
 
 # -- mrp_feedback: Basilisk's attTrackingError + mrpFeedback ----------------------------------

@@ -20,11 +20,12 @@ Two forms:
   an adaptive law, and ``pack(params) -> prm``. ``reset``/``step`` run those functions as
   Python; a campaign compiles them (``attitude_campaign.engine_hosted``).
 
-Naming a law (``load_law``): ``paper`` (the paper's law, ``AdaptiveController``, which keeps
-its own input stage inside its kernel), a built-in name (``filtered_pd``), the name of an
-entry point of the group ``attitude_stack.controllers`` of an installed package,
-``package.module:Class``, or ``path/to/file.py:Class`` (relative paths from the scenario's or
-campaign's folder).
+Naming a law (``load_law``): a built-in name (``paper``, the paper's law, ``PaperLaw``;
+``mrp_feedback``; ``filtered_pd``), the name of an entry point of the group
+``attitude_stack.controllers`` of an installed package, ``package.module:Class``, or
+``path/to/file.py:Class`` (relative paths from the scenario's or campaign's folder). The
+paper's law is a ``KernelLaw`` like any other, flown by the same host; the controllers built
+on these laws (``known_inertia``...) are ``attitude_ctrl.registry``'s.
 """
 
 from __future__ import annotations
@@ -67,12 +68,16 @@ __all__ = [
     "resolve_law_spec",
 ]
 
-PAPER = "paper"  #: the paper's law: AdaptiveController, not a hosted law
-#: built-in hosted laws: name -> module:Class
-BUILTIN_LAWS: dict[str, str] = {"filtered_pd": "attitude_ctrl.filtered_pd:FilteredPD"}
+PAPER = "paper"  #: the paper's law (``attitude_ctrl.paper_law.PaperLaw``)
+#: the built-in laws: name -> module:Class (the controllers built on them: ``registry``)
+BUILTIN_LAWS: dict[str, str] = {"paper": "attitude_ctrl.paper_law:PaperLaw",
+                                "mrp_feedback": "attitude_ctrl.mrp_feedback:MrpFeedbackLaw",
+                                "filtered_pd": "attitude_ctrl.filtered_pd:FilteredPD"}
 ENTRY_POINT_GROUP = "attitude_stack.controllers"
 NAN6 = (math.nan,) * 6
 Vec3 = tuple[float, float, float]
+#: what a law may need (``ControlLaw.NEEDS``)
+NEEDS_KNOWN = ("rate",)
 
 
 class LawError(ValueError):
@@ -98,6 +103,14 @@ class ControlLaw:
     name: ClassVar[str] = ""
     adaptive: ClassVar[bool] = False
     PARAMS: ClassVar[tuple[ParamSpec, ...]] = ()
+    #: what the law takes beyond the attitude and the reference: ``"rate"`` (a measured body
+    #: rate ω_BN_B [rad/s], handed to ``step``/``update`` as a last argument; the stack has
+    #: no rate sensor, so only campaigns fly such a law)
+    NEEDS: ClassVar[tuple[str, ...]] = ()
+    #: True: the law is handed the MRP set nearer the last sample (continuous, whichever set
+    #: the sensor sends); False: σ_BN as measured, for a law that takes either set itself
+    #: (Basilisk's subMRP). The host's e and its set bookkeeping are the continuous set's.
+    CONTINUOUS_SET: ClassVar[bool] = True
 
     def __init__(self, params: Mapping[str, Any] | None = None) -> None:
         """Check ``params`` against ``PARAMS`` (defaults for the rest), run ``check`` and
@@ -148,6 +161,20 @@ class ControlLaw:
         does not adapt."""
         return NAN6
 
+    def gap_ns(self) -> int:
+        """The restart gap [ns]: a sample interval longer than this is a restart (the host
+        starts its set choice again from q_d and counts it; the law restarts what it says it
+        restarts). Default 0: no gap rule."""
+        return 0
+
+    def signals(self) -> tuple[Vec3, Vec3]:
+        """(e_f, p): the law's synthesized velocity error and filter state, which
+        ``/controller/state`` carries; zeros for a law without them."""
+        return _ZERO3, _ZERO3
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
 
 class KernelLaw(ControlLaw):
     """A law written as kernels (module docstring): the form the compiled engine runs.
@@ -159,8 +186,18 @@ class KernelLaw(ControlLaw):
 
     # staticmethods of kernels (typed Any: a callable class attribute would read as a method)
     init: ClassVar[Any]  #: init(prm) -> state
-    update: ClassVar[Any]  #: update(state, prm, stamp_ns, q, r0, r1, r2, r3) -> (state, tau_B)
+    #: update(state, prm, stamp_ns, q, r0, r1, r2, r3[, omega]) -> (state, tau_B); omega for
+    #: a law that NEEDS "rate"
+    update: ClassVar[Any]
     estimate: ClassVar[Any] = None  #: estimate(state) -> θ̂ (6) [kg·m²]; adaptive laws
+    #: optional: signals_of(state) -> (e_f, p), ``signals``
+    signals_of: ClassVar[Any] = None
+    #: optional: gap_of(prm) -> int [ns], ``gap_ns``
+    gap_of: ClassVar[Any] = None
+    #: optional, for the compiled loop: engine_update(state, prm, stamp_ns, q, ref, omega)
+    #: -> (state, tau_B), ``ref`` the 7 rows q_d, q̇_d, q̈_d, q⃛_d, ω_d, ω̇_d, ω̈_d (the desired
+    #: rates of ``ref_rates``, computed once per grid); made from ``update`` when missing
+    engine_update: ClassVar[Any] = None
 
     @classmethod
     def pack(cls, params: Mapping[str, Any]) -> tuple:
@@ -194,6 +231,16 @@ class KernelLaw(ControlLaw):
         est = type(self).estimate
         return NAN6 if est is None else tuple(est(self.state))
 
+    def gap_ns(self) -> int:
+        """``gap_of(prm)``, else no gap rule (0)."""
+        gap = type(self).gap_of
+        return 0 if gap is None else int(gap(self.prm))
+
+    def signals(self) -> tuple[Vec3, Vec3]:
+        """``signals_of(state)``, else zeros."""
+        sig = type(self).signals_of
+        return (_ZERO3, _ZERO3) if sig is None else sig(self.state)
+
 
 def _ref4(ref: ReferenceSample) -> tuple[Vec3, Vec3, Vec3, Vec3]:
     return (as_vec3(ref.q_d, "ref.q_d"), as_vec3(ref.q_d_dot, "ref.q_d_dot"),
@@ -222,7 +269,7 @@ def resolve_law_spec(spec: str, base_dir: str | Path | None = None) -> str:
 
 
 def load_law(spec: str, base_dir: str | Path | None = None) -> type[ControlLaw]:
-    """The law class ``spec`` names (module docstring; not ``paper``, which is not hosted).
+    """The law class ``spec`` names (module docstring).
 
     Parameters
     ----------
@@ -250,14 +297,11 @@ def _load_resolved(spec: str) -> type[ControlLaw]:
     """``load_law`` of a resolved spec, once per process: a campaign asks for its law on
     every trial, and scanning the installed packages' entry points costs ~5 ms a time (the
     module is imported once anyway)."""
-    if spec == PAPER:
-        raise LawError("law: 'paper' is the stack's own law (AdaptiveController), not a "
-                       "hosted one")
     # an entry point has a plain name; module:Class and file.py:Class are not looked up
     target = BUILTIN_LAWS.get(spec) or (None if ":" in spec else _entry_point(spec)) or spec
     where, sep, attr = target.rpartition(":")
     if not sep or not where or not attr:
-        known = ", ".join([PAPER, *BUILTIN_LAWS, *_entry_point_names()])
+        known = ", ".join([*BUILTIN_LAWS, *_entry_point_names()])
         raise LawError(f"law: {spec!r} is neither a known law ({known}) nor module:Class "
                        f"or path/file.py:Class")
     try:
@@ -287,6 +331,10 @@ def _check_form(cls: type[ControlLaw], spec: str) -> None:
     names = [s.name for s in cls.PARAMS]
     if len(set(names)) != len(names):
         raise LawError(f"law: {spec!r}: PARAMS names a parameter twice")
+    unknown = [n for n in cls.NEEDS if n not in NEEDS_KNOWN]
+    if unknown:
+        raise LawError(f"law: {spec!r}: NEEDS {unknown[0]!r}, which no host provides (known: "
+                       f"{', '.join(NEEDS_KNOWN)})")
 
 
 def _entry_point(name: str) -> str | None:
@@ -353,13 +401,15 @@ class HostParams:
 
 
 class HostedController(InputCounters):
-    """A law with the host's rules around it; the interface of ``AdaptiveController`` (the
-    controller node, the scalar loop and the campaign's scalar engine use either).
+    """The one host: a law with the rules of every controller of the stack around it (the
+    controller node, the scalar loop and ``resim`` run every law through it; the compiled
+    campaign loop runs the same host kernels).
 
     ``screen``/``step`` refuse what the input stage refuses (state untouched, counted, the
     last torque held); an accepted sample steps the law with the continuous MRP set; a
     non-finite torque is refused (a KernelLaw's new state is dropped; a plain law keeps
-    what its own step did); the torque is clipped per axis.
+    what its own step did); the torque is clipped per axis; a sample after a gap longer
+    than the law's ``gap_ns`` restarts the set choice from q_d and is counted.
     """
 
     def __init__(self, law: ControlLaw, params: HostParams | None = None) -> None:
@@ -367,6 +417,16 @@ class HostedController(InputCounters):
         self.params = params if params is not None else HostParams()
         self._max2 = self.params.max_norm2
         self._lim = self.params.limit
+        cls = type(law)
+        self._kernel = isinstance(law, KernelLaw)
+        self._update = cls.update if self._kernel else None
+        self._prm = law.prm if isinstance(law, KernelLaw) else None
+        self._rate = "rate" in cls.NEEDS
+        self._as_measured = not cls.CONTINUOUS_SET
+        self._gap = law.gap_ns()
+        # the telemetry's law functions, looked up once (the node's step path)
+        self._estimate = cls.estimate if self._kernel else None
+        self._signals = cls.signals_of if self._kernel else None
         self.reset()
 
     def reset(self) -> None:
@@ -379,25 +439,49 @@ class HostedController(InputCounters):
         self.reset_counters()
 
     @property
+    def needs_rate(self) -> bool:
+        """True when the law takes a measured body rate (``step``'s ``omega_BN_B``)."""
+        return self._rate
+
+    @property
     def theta_hat(self) -> np.ndarray:
         """The law's θ̂ (6,) [kg·m²] (NaN for a law that does not adapt)."""
         return np.array(self.law.theta_hat(), dtype=float)
 
     @property
     def p(self) -> np.ndarray:
-        """No filter state of the host's own: zeros (ControllerState's p)."""
-        return np.zeros(3)
+        """The law's filter state p (3,) (zeros for a law without one)."""
+        return np.array(self.law.signals()[1])
 
     @property
     def started(self) -> bool:
         """True once a sample has been accepted since the last reset."""
         return bool(self._hst[0])
 
+    @property
+    def last_stamp_ns(self) -> int:
+        """Stamp of the last accepted sample [ns] (0 before any)."""
+        return int(self._hst[1])
+
+    def state_snapshot(self) -> tuple[Any, ...]:
+        """Every piece of internal state, for equality checks (tests, diagnostics)."""
+        law_state = self.law.state if isinstance(self.law, KernelLaw) else None
+        return (self._hst, law_state, self._tau, self._e, self._saturated,
+                self.n_steps, self.n_shadowed, self.n_input_switches, self.n_restarts)
+
     def _telemetry(self, stamp_ns: int, code: int, accepted: bool, dt_s: float
                    ) -> ControllerTelemetry:
-        z = np.zeros(3)
+        law = self.law
+        if self._signals is not None:
+            ef, p = self._signals(law.state)  # type: ignore[attr-defined]  # a KernelLaw
+        else:
+            ef, p = law.signals()
+        if self._estimate is not None:
+            theta = np.array(self._estimate(law.state))  # type: ignore[attr-defined]  # a KernelLaw
+        else:
+            theta = self.theta_hat
         return self.telemetry(stamp_ns, STATUS_VALUES[code], accepted, dt_s, np.array(self._e),
-                              z, z.copy(), np.array(self._tau), self.theta_hat,
+                              np.array(ef), np.array(p), np.array(self._tau), theta,
                               self._saturated, bool(self._hst[3]))
 
     def _reject(self, stamp_ns: int, code: int) -> tuple[np.ndarray, ControllerTelemetry]:
@@ -406,8 +490,26 @@ class HostedController(InputCounters):
 
     def screen(self, stamp_ns: int, sigma_BN: Any, stale: bool = False
                ) -> ControllerTelemetry | None:
-        """The measurement checks before a reference is at hand (``AdaptiveController.
-        screen``): the rejection's telemetry, or None when the sample passes."""
+        """The measurement checks of ``step``, before a reference is at hand.
+
+        A node answers a bad sample at once instead of holding it until its reference
+        arrives. A rejection is counted here (and leaves every state untouched); a sample
+        that passes is counted by the ``step`` that follows.
+
+        Parameters
+        ----------
+        stamp_ns : int
+            Stamp of the sample [ns].
+        sigma_BN : array_like, shape (3,)
+            Measured MRP of the body frame B relative to N [-], either set.
+        stale : bool
+            True when the source marked the sample stale (held, not stepped).
+
+        Returns
+        -------
+        ControllerTelemetry or None
+            The rejection's telemetry (``accepted=False``), or None when the sample passes.
+        """
         q = as_vec3(sigma_BN, "sigma_BN")
         # host_input's measurement half: its reference half waits for the reference
         code = check_measurement(self._hst[0], self._hst[1], self._max2, int(stamp_ns), q,
@@ -416,41 +518,67 @@ class HostedController(InputCounters):
             return None
         return self._reject(int(stamp_ns), code)[1]
 
-    def step(self, stamp_ns: int, sigma_BN: Any, ref: ReferenceSample, stale: bool = False
-             ) -> tuple[np.ndarray, ControllerTelemetry]:
+    def step(self, stamp_ns: int, sigma_BN: Any, ref: ReferenceSample, stale: bool = False,
+             omega_BN_B: Any = None) -> tuple[np.ndarray, ControllerTelemetry]:
         """One sample: the input stage, the law, the output stage (class docstring).
+
+        Parameters
+        ----------
+        stamp_ns : int
+            Stamp of the sample [ns]; must be after the last accepted one.
+        sigma_BN : array_like, shape (3,)
+            Measured MRP of B relative to N [-], either set.
+        ref : ReferenceSample
+            q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³] at ``stamp_ns``.
+        stale : bool
+            True when the source marked the sample stale (held, not stepped).
+        omega_BN_B : 3 floats, optional
+            The measured body rate [rad/s], for a law that needs it (``needs_rate``).
 
         Returns
         -------
         tau_B : ndarray (3,)
             The torque to command [N·m] (the last accepted one on a refusal).
         telemetry : ControllerTelemetry
-            e = q_d − q (the set used), τ_B, θ̂, status and counters; e_f and p are zeros.
+            e = q_d − q (the set used), the law's e_f and p, τ_B, θ̂, status and counters.
+
+        Raises TypeError/ValueError only for programming errors (non-integer stamp, wrong
+        array shapes, a law that needs a rate stepped without one).
         """
         if not isinstance(stamp_ns, int | np.integer):
             raise TypeError(f"stamp_ns: expected an integer number of ns, got {stamp_ns!r}")
         stamp_ns = int(stamp_ns)
         r = _ref4(ref)
         hst = self._hst
-        code, qv, shadowed = host_input(hst, self._max2, stamp_ns,
-                                        as_vec3(sigma_BN, "sigma_BN"), *r, stale)
+        q = as_vec3(sigma_BN, "sigma_BN")
+        code, qv, shadowed, restart = host_input(hst, self._max2, self._gap, stamp_ns, q, *r,
+                                                 stale)
         if code != CODE_PASS:
             return self._reject(stamp_ns, code)
         law = self.law
+        ql = q if self._as_measured else qv
         raw: Any
-        if isinstance(law, KernelLaw):
-            st, raw = law.propose(stamp_ns, qv, r)
+        if self._update is not None:
+            if self._rate:
+                st, raw = self._update(law.state, self._prm, stamp_ns, ql,  # type: ignore[attr-defined]  # a KernelLaw
+                                       *r, as_vec3(omega_BN_B, "omega_BN_B"))
+            else:
+                st, raw = self._update(law.state, self._prm, stamp_ns, ql, *r)  # type: ignore[attr-defined]  # a KernelLaw
+        elif self._rate:
+            st, raw = None, law.step(stamp_ns, ql, ref, as_vec3(omega_BN_B, "omega_BN_B"))  # type: ignore[call-arg]  # a law that NEEDS rate takes it
         else:
-            st, raw = None, law.step(stamp_ns, qv, ref)
-        code, tau, saturated = host_output(as_vec3(raw, "tau_B"), self._lim)
+            st, raw = None, law.step(stamp_ns, ql, ref)
+        if type(raw) is not tuple or len(raw) != 3:  # a kernel's torque is a 3-tuple already
+            raw = as_vec3(raw, "tau_B")
+        code, tau, saturated = host_output(raw, self._lim)
         if code != CODE_PASS:
             return self._reject(stamp_ns, code)
-        if isinstance(law, KernelLaw):
-            law.state = st  # type: ignore[assignment]  # set: KernelLaw proposed it
-        self._hst, code = host_accept(hst, stamp_ns, qv, shadowed)
-        self.count_accepted(shadowed, hst[3], hst[0], False)
+        if self._update is not None:
+            law.state = st  # type: ignore[attr-defined]  # a KernelLaw: its proposed state
+        self._hst, code = host_accept(hst, stamp_ns, qv, shadowed, restart)
+        self.count_accepted(shadowed, hst[3], hst[0], restart)
         self._tau = tau
         self._e = (r[0][0] - qv[0], r[0][1] - qv[1], r[0][2] - qv[2])
         self._saturated = saturated
-        dt_s = (stamp_ns - hst[1]) * 1e-9 if hst[0] else 0.0
+        dt_s = (stamp_ns - hst[1]) * 1e-9 if hst[0] and not restart else 0.0
         return np.array(tau), self._telemetry(stamp_ns, code, True, dt_s)

@@ -8,7 +8,7 @@ the core's frozen parameters (``controller_params``) without starting ROS.
 from __future__ import annotations
 
 from attitude_common.params import SCHED_PRIORITY, NodeConfigError, ParamSpec
-from attitude_ctrl.controller import AdaptiveController, ControllerParams
+from attitude_ctrl.controller import ControllerParams
 from attitude_ctrl.laws import (
     PAPER,
     ControlLaw,
@@ -18,6 +18,7 @@ from attitude_ctrl.laws import (
     load_law,
     make_law,
 )
+from attitude_ctrl.paper_law import PAPER_PARAMS
 from attitude_ctrl.reference import TRAJECTORY_NAMES
 
 REFERENCE_PARAMS = (
@@ -47,22 +48,6 @@ LAW_PARAM = ParamSpec("law", "paper", "the control law: paper (the paper's adapt
                       "a built-in hosted law (filtered_pd), an entry point of the group "
                       "attitude_stack.controllers, package.module:Class or /path/file.py:Class "
                       "(docs/controllers.md)")
-
-#: the paper's law only
-PAPER_PARAMS = (
-    ParamSpec("k_s", 49.0, "extra gain k_s > 0; filter and feedback gain k = 1 + k_s "
-              "(paper: k = 50)", "-", low=1e-12),
-    ParamSpec("gamma", [5e4, 5e4, 5e4, 1e5, 1e5, 1e5],
-              "diagonal of the adaptation gain Gamma, order J11 J22 J33 J12 J13 J23, all > 0",
-              "kg*m^2 per (unit error * s)"),
-    ParamSpec("theta_hat0", [0.0] * 6,
-              "initial inertia estimate, order J11 J22 J33 J12 J13 J23", "kg*m^2"),
-    ParamSpec("discretization", "foh", "filter discretization", choices=("foh", "zoh")),
-    ParamSpec("integration", "trapezoid", "integration of the eq. 30 integrals",
-              choices=("trapezoid", "rectangular")),
-    ParamSpec("max_step_s", 0.5, "a sample interval longer than this restarts the filter "
-              "(p = k e); the estimate is kept", "s", low=1e-6),
-)
 
 #: every law: the host's rules and the node's pairing, start gate and status
 HOST_PARAMS = (
@@ -108,7 +93,8 @@ def controller_params(values: dict) -> ControllerParams:
             theta_hat0=tuple(values["theta_hat0"]),
             torque_limit_N_m=values["torque_limit_N_m"] or None,
             discretization=values["discretization"], integration=values["integration"],
-            max_step_s=values["max_step_s"], max_attitude_norm=values["max_attitude_norm"])
+            max_step_s=values["max_step_s"], max_attitude_norm=values["max_attitude_norm"],
+            adaptation=values.get("adaptation", True))
     except ValueError as exc:
         raise NodeConfigError(str(exc)) from None
 
@@ -130,6 +116,8 @@ def controller_specs(law: str | None = None) -> tuple[ParamSpec, ...]:
     if law is None or law == PAPER:
         return CONTROLLER_PARAMS
     cls = hosted_law(law)
+    if cls.PARAMS is PAPER_PARAMS:  # the paper's law under another name (an entry point...)
+        return CONTROLLER_PARAMS
     taken = {s.name for s in (LAW_PARAM, *HOST_PARAMS)}
     clash = sorted(taken & {s.name for s in cls.PARAMS})
     if clash:
@@ -146,10 +134,9 @@ def hosted_law(law: str) -> type[ControlLaw]:
         raise NodeConfigError(str(exc)) from None
 
 
-def make_core(values: dict) -> AdaptiveController | HostedController:
+def make_core(values: dict) -> HostedController:
     """The controller core of the node's declared values (``controller_specs(values['law'])``):
-    ``AdaptiveController`` for the paper's law, else the hosted law in ``HostedController``.
-    NodeConfigError naming the parameter.
+    the law (the paper's by default) in the one host. NodeConfigError naming the parameter.
 
     Parameters
     ----------
@@ -158,12 +145,12 @@ def make_core(values: dict) -> AdaptiveController | HostedController:
 
     Returns
     -------
-    AdaptiveController or HostedController
+    HostedController
     """
-    law = values.get("law", PAPER)
-    if law == PAPER:
-        return AdaptiveController(controller_params(values))
-    cls = hosted_law(law)
+    cls = hosted_law(values.get("law", PAPER))
+    if "rate" in cls.NEEDS:
+        raise NodeConfigError(f"law: {values.get('law')!r} needs a measured body rate, which "
+                              f"the stack has no sensor for (campaigns fly it)")
     try:
         instance = make_law(cls, {s.name: values[s.name] for s in cls.PARAMS if s.name in values})
         host = HostParams(max_attitude_norm=values["max_attitude_norm"],

@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from attitude_ctrl.controller import AdaptiveController, ControllerParams
+from attitude_ctrl.controller import ControllerParams
+from attitude_ctrl.paper_law import paper_controller
 from attitude_ctrl.reference import PaperTrajectory
 from sim_plant.plant import PlantParams, RigidBodyPlant
 
@@ -55,7 +56,7 @@ def run(n: int = 20000) -> dict[str, dict[str, float]]:
     period_ns = 10_000_000
     # recorded inputs of a real closed loop (measurements, references, torques)
     plant = RigidBodyPlant()
-    ctrl = AdaptiveController()
+    ctrl = paper_controller()
     meas, refs, taus = [], [], []
     for i in range(n):
         r = traj.sample(i * period_ns * 1e-9)
@@ -68,7 +69,7 @@ def run(n: int = 20000) -> dict[str, dict[str, float]]:
 
     results: dict[str, dict[str, float]] = {}
     for disc in ("foh", "zoh"):
-        c = AdaptiveController(ControllerParams(discretization=disc))
+        c = paper_controller(ControllerParams(discretization=disc))
         name = "controller_step" if disc == "foh" else "controller_step_zoh"
         results[name] = _summary(
             _time_calls(lambda i, c=c: c.step(i * period_ns, meas[i], refs[i]), n)

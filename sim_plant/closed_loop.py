@@ -24,7 +24,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from attitude_common.mrp import T_of, regressor_W
-from attitude_ctrl.controller import AdaptiveController, ControllerParams
+from attitude_ctrl.controller import ControllerParams
+from attitude_ctrl.paper_law import paper_controller
 from attitude_ctrl.reference import Trajectory
 from sim_plant.dynamics import rigid_body_rhs
 from sim_plant.loop import LoopExecutive, LoopParams
@@ -100,7 +101,7 @@ def run_sampled(  # noqa: PLR0913  the in-process loop's settings, each with its
         raise ValueError("delay_samples: must be >= 0")
     period_ns = round(1e9 / rate_hz)
     n_total = round(duration_s * rate_hz)
-    ctrl = AdaptiveController(controller_params)
+    ctrl = paper_controller(controller_params)
     plant = RigidBodyPlant(plant_params)
     rows = n_total + 1 if record else 1
     arr = {name: np.full((rows, *shape), np.nan) for name, shape in SERIES.items()}

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from attitude_ctrl.controller import AdaptiveController, ControllerParams
+from attitude_ctrl.paper_law import paper_controller
+from attitude_ctrl.controller import ControllerParams
 from attitude_ctrl.reference import PaperTrajectory
 from sim_plant.closed_loop import ClosedLoopResult, continuous_closed_loop, run_sampled
 from sim_plant.plant import PlantParams, RigidBodyPlant
@@ -181,7 +182,7 @@ def _replay(res: ClosedLoopResult, plant_params: PlantParams) -> tuple[int, int,
     other set than the continuous truth, samples the controller's input stage replaced,
     samples whose torque differs from the run's)."""
     plant = RigidBodyPlant(plant_params)
-    ctrl = AdaptiveController()
+    ctrl = paper_controller()
     traj = PaperTrajectory()
     other = shadowed = differ = 0
     for n in range(res.n_samples_run):

@@ -16,11 +16,12 @@ from scipy.integrate import quad, solve_ivp
 from attitude_common.mrp import T_of, nearer_mrp_set, regressor_W, regressor_W_dot, shadow_set
 from attitude_ctrl.controller import (
     STATUS_VALUES,
-    AdaptiveController,
     ControllerParams,
     foh_coefficients,
     zoh_coefficients,
 )
+from attitude_ctrl.laws import HostedController
+from attitude_ctrl.paper_law import paper_controller
 from attitude_ctrl.reference import HoldTrajectory, PaperTrajectory, ReferenceSample
 
 MS = 1_000_000  # ns per ms
@@ -90,7 +91,7 @@ def test_step_equals_reference_implementation(
 ) -> None:
     """Random variable intervals (1-40 ms), gains and θ̂(0)."""
     params = ControllerParams(k_s=k_s, theta_hat0=tuple(theta0))
-    ctrl = AdaptiveController(params)
+    ctrl = paper_controller(params)
     ref = _Reference(params)
     t_ns = 3 * MS
     for n, gap in enumerate([0, *gaps_ms]):
@@ -112,7 +113,7 @@ def test_step_equals_reference_implementation(
 def test_first_sample_initializes_as_the_paper() -> None:
     """p(0) = k e(0) → e_f(0) = 0; θ̂(0) as set; τ(0) = Tᵀ(q)[W_d θ̂(0) + e]."""
     th0 = (18.0, 16.0, 14.0, 1.0, 1.0, 1.0)
-    ctrl = AdaptiveController(ControllerParams(theta_hat0=th0))
+    ctrl = paper_controller(ControllerParams(theta_hat0=th0))
     r = _ref_at(0.0)
     q = np.array([0.01, -0.02, 0.03])
     tau, tel = ctrl.step(0, q, r)
@@ -147,7 +148,7 @@ def test_foh_filter_is_exact_for_a_ramp_error_and_uses_the_stamps() -> None:
         return np.array([0.05, 0.0, -0.05]) + rate * t
 
     stamps = np.cumsum([0, 7, 13, 2, 40, 5, 21, 100, 3]) * MS
-    ctrl = AdaptiveController()
+    ctrl = paper_controller()
     for s in stamps:
         _, tel = ctrl.step(int(s), q_at(s * 1e-9), hold)
     e0 = hold.q_d - q_at(0.0)
@@ -157,13 +158,13 @@ def test_foh_filter_is_exact_for_a_ramp_error_and_uses_the_stamps() -> None:
     )
     np.testing.assert_allclose(tel.p, sol.y[:, -1], rtol=1e-9, atol=1e-12)
     # ZOH is not exact for a ramp (the measured reason it is not used)
-    zoh = AdaptiveController(ControllerParams(discretization="zoh"))
+    zoh = paper_controller(ControllerParams(discretization="zoh"))
     for s in stamps:
         _, tz = zoh.step(int(s), q_at(s * 1e-9), hold)
     assert np.abs(tz.p - sol.y[:, -1]).max() > 1e-4
 
 
-def _run(ctrl: AdaptiveController, n0: int, n1: int, t_off_ns: int = 0) -> list[np.ndarray]:
+def _run(ctrl: HostedController, n0: int, n1: int, t_off_ns: int = 0) -> list[np.ndarray]:
     out = []
     for n in range(n0, n1):
         t_ns = t_off_ns + n * 10 * MS
@@ -173,8 +174,8 @@ def _run(ctrl: AdaptiveController, n0: int, n1: int, t_off_ns: int = 0) -> list[
 
 
 def test_reset_mid_run_really_clears_state() -> None:
-    fresh = _run(AdaptiveController(), 0, 30)
-    ctrl = AdaptiveController()
+    fresh = _run(paper_controller(), 0, 30)
+    ctrl = paper_controller()
     _run(ctrl, 0, 50)
     assert ctrl.started and ctrl.n_steps == 50
     assert np.abs(ctrl.theta_hat).max() > 1e-3 and np.abs(ctrl.p).max() > 1e-3
@@ -196,8 +197,8 @@ MAX_NORM = 3.0  # max_attitude_norm of the controllers in the rejection test [-]
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 15), st.sampled_from(BAD_KINDS), st.integers(0, 2))
 def test_rejected_input_leaves_every_state_untouched(at: int, kind: str, comp: int) -> None:
-    ctrl = AdaptiveController(ControllerParams(max_attitude_norm=MAX_NORM))
-    clean = AdaptiveController(ControllerParams(max_attitude_norm=MAX_NORM))
+    ctrl = paper_controller(ControllerParams(max_attitude_norm=MAX_NORM))
+    clean = paper_controller(ControllerParams(max_attitude_norm=MAX_NORM))
     taus_clean = _run(clean, 0, 25)
     taus = _run(ctrl, 0, at)
     snap = ctrl.state_snapshot()
@@ -257,7 +258,7 @@ def test_rejected_input_leaves_every_state_untouched(at: int, kind: str, comp: i
 def test_check_order_decides_the_counter_and_inputs_refused_before_the_core_count() -> None:
     """A doubly bad sample lands in the first check's counter (non-finite, |q| bound, stamp,
     source-stale): the order ControllerState's counters have always had on the wire."""
-    ctrl = AdaptiveController(ControllerParams(max_attitude_norm=1.5))
+    ctrl = paper_controller(ControllerParams(max_attitude_norm=1.5))
     _run(ctrl, 0, 5)
     old = 2 * 10 * MS  # before the last accepted stamp
     assert ctrl.screen(old, np.array([np.nan, 0.0, 0.0]), True).status == \
@@ -274,11 +275,11 @@ def test_check_order_decides_the_counter_and_inputs_refused_before_the_core_coun
     with pytest.raises(ValueError, match="kind"):
         ctrl.note_rejected_input("torque")
     # unbounded by default: the core alone accepts any finite |q| (the node sets the bound)
-    assert AdaptiveController().screen(0, np.array([1e150, 0.0, 0.0])) is None
+    assert paper_controller().screen(0, np.array([1e150, 0.0, 0.0])) is None
 
 
 def test_nonfinite_output_is_rejected() -> None:
-    ctrl = AdaptiveController()
+    ctrl = paper_controller()
     _run(ctrl, 0, 3)
     snap = ctrl.state_snapshot()
     _, tel = ctrl.step(30 * MS, np.array([1e160, 1e160, 1e160]), _ref_at(0.03))
@@ -289,8 +290,8 @@ def test_nonfinite_output_is_rejected() -> None:
 
 def test_saturation_clips_the_output_only() -> None:
     lim = 0.05
-    sat = AdaptiveController(ControllerParams(torque_limit_N_m=lim))
-    free = AdaptiveController()
+    sat = paper_controller(ControllerParams(torque_limit_N_m=lim))
+    free = paper_controller()
     any_sat = False
     for n in range(40):
         t_ns = n * 10 * MS
@@ -304,7 +305,7 @@ def test_saturation_clips_the_output_only() -> None:
 
 
 def test_gap_longer_than_max_step_restarts_the_filter_and_keeps_theta() -> None:
-    ctrl = AdaptiveController(ControllerParams(max_step_s=0.1))
+    ctrl = paper_controller(ControllerParams(max_step_s=0.1))
     _run(ctrl, 0, 20)
     th = ctrl.theta_hat
     t_ns = 19 * 10 * MS + 150 * MS
@@ -321,7 +322,7 @@ def test_gap_longer_than_max_step_restarts_the_filter_and_keeps_theta() -> None:
     _, tel = ctrl.step(t_ns + 10 * MS, _meas(41), _ref_at(t_ns * 1e-9 + 0.01))
     assert tel.status == "ok" and tel.n_restarts == 1
     # exactly max_step_s is still a normal step
-    c2 = AdaptiveController(ControllerParams(max_step_s=0.1))
+    c2 = paper_controller(ControllerParams(max_step_s=0.1))
     c2.step(0, _meas(0), _ref_at(0.0))
     assert c2.step(100 * MS, _meas(1), _ref_at(0.1))[1].status == "ok"
 
@@ -330,7 +331,7 @@ def test_integration_and_discretization_options_differ() -> None:
     outs = {}
     for disc in ("foh", "zoh"):
         for integ in ("trapezoid", "rectangular"):
-            c = AdaptiveController(ControllerParams(discretization=disc, integration=integ))
+            c = paper_controller(ControllerParams(discretization=disc, integration=integ))
             outs[disc, integ] = np.array(_run(c, 0, 20))
     keys = list(outs)
     for i in range(len(keys)):
@@ -339,7 +340,7 @@ def test_integration_and_discretization_options_differ() -> None:
 
 
 def test_programming_errors_raise() -> None:
-    ctrl = AdaptiveController()
+    ctrl = paper_controller()
     with pytest.raises(TypeError, match="stamp_ns"):
         ctrl.step(0.01, np.zeros(3), _ref_at(0.0))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="3 components"):
@@ -353,8 +354,8 @@ def test_programming_errors_raise() -> None:
     ctrl.step(np.int64(5), np.zeros(3), _ref_at(0.0))  # numpy integers are fine
     assert ctrl.last_stamp_ns == 5
     # plain sequences are accepted and give the same result as arrays
-    a, _ = AdaptiveController().step(0, [0.1, 0.2, 0.3], _ref_at(0.0))
-    b, _ = AdaptiveController().step(0, np.array([0.1, 0.2, 0.3]), _ref_at(0.0))
+    a, _ = paper_controller().step(0, [0.1, 0.2, 0.3], _ref_at(0.0))
+    b, _ = paper_controller().step(0, np.array([0.1, 0.2, 0.3]), _ref_at(0.0))
     np.testing.assert_array_equal(a, b)
 
 
@@ -447,8 +448,8 @@ def test_input_stage_recovers_the_continuous_branch_whatever_set_is_given(
         flip = np.array(mask)
     flip &= norms > 1e-3  # a shadow of 1e3 at most
     given_q = np.array([shadow_set(q) if f else q for q, f in zip(path, flip, strict=True)])
-    cont = AdaptiveController()
-    mixed = AdaptiveController()
+    cont = paper_controller()
+    mixed = paper_controller()
     chosen = []
     for n in range(80):
         t_ns = n * 10 * MS
@@ -473,7 +474,7 @@ def test_input_stage_is_the_identity_on_a_continuous_input() -> None:
     """Continuous input nearer q_d than its shadow at the start: never replaced, so the
     arithmetic is that of a controller without the input stage (bit-identical)."""
     path = _path([0.1, 0.3, 1.0], [0.5, -0.2, 1.0], 0.2, 1.5 * math.pi, 200)  # |σ| to 2.4
-    ctrl = AdaptiveController()
+    ctrl = paper_controller()
     for n, q in enumerate(path):
         t_ns = n * 10 * MS
         _, tel = ctrl.step(t_ns, q, _ref_at(t_ns * 1e-9))
@@ -498,7 +499,7 @@ def test_first_sample_takes_the_set_nearer_q_d_as_the_plain_rule(
     # away from ties (|Δd²| below rounding, e.g. |σ| = 1 with r = 0) either choice is right
     assume(s == 0.0 or abs(2.0 * float(q @ r) - (s - 1.0)) > 1e-9 * (1.0 + s + abs(float(q @ r))))
     want, want_sh = nearer_mrp_set(q, r)
-    _, tel = AdaptiveController().step(0, q, HoldTrajectory(tuple(q_d)).sample(0.0))
+    _, tel = paper_controller().step(0, q, HoldTrajectory(tuple(q_d)).sample(0.0))
     assert tel.shadowed == want_sh and tel.n_shadowed == int(want_sh)
     np.testing.assert_allclose(r - tel.e, want, rtol=1e-14, atol=1e-14)
 
@@ -506,15 +507,15 @@ def test_first_sample_takes_the_set_nearer_q_d_as_the_plain_rule(
 def test_input_stage_edge_cases() -> None:
     r = _ref_at(0.0)  # |q_d| = 1
     # σ = 0: the shadow is at infinity, σ is kept
-    _, tel = AdaptiveController().step(0, np.zeros(3), r)
+    _, tel = paper_controller().step(0, np.zeros(3), r)
     assert not tel.shadowed
     np.testing.assert_array_equal(tel.e, r.q_d)
     # the shadow of q_d itself (|q_d| = 1: −q_d, 180° the other way round) becomes q_d: e = 0
-    _, tel = AdaptiveController().step(0, -r.q_d, r)
+    _, tel = paper_controller().step(0, -r.q_d, r)
     assert tel.shadowed
     np.testing.assert_allclose(tel.e, 0.0, atol=1e-15)
     # |σ|² overflowing has no computable shadow: kept, then rejected as before
-    ctrl = AdaptiveController()
+    ctrl = paper_controller()
     _run(ctrl, 0, 3)
     _, tel = ctrl.step(30 * MS, np.array([1e160, 1e160, 1e160]), _ref_at(0.03))
     assert tel.status == "rejected_nonfinite_output" and tel.n_shadowed == 0
@@ -523,7 +524,7 @@ def test_input_stage_edge_cases() -> None:
 def test_reset_mid_run_clears_the_input_stage() -> None:
     """After a run that ended on the long branch (memory |q| = 2.4), a reset forgets it:
     the next sample chooses as on a fresh controller (nearer q_d), not nearer the old q."""
-    ctrl = AdaptiveController()
+    ctrl = paper_controller()
     path = _path([0.0, 0.0, 1.0], [0.0, 0.0, 1.0], 0.0, 1.5 * math.pi, 120)  # σ_z → 2.41
     for n, q in enumerate(path):  # given as the short set
         t_ns = n * 10 * MS
@@ -531,7 +532,7 @@ def test_reset_mid_run_clears_the_input_stage() -> None:
     assert tel.shadowed and tel.n_shadowed > 10 and tel.n_input_switches == 1
     np.testing.assert_allclose(_ref_at(t_ns * 1e-9).q_d - tel.e, path[-1], rtol=1e-13)
     ctrl.reset()
-    fresh = AdaptiveController()
+    fresh = paper_controller()
     assert ctrl.state_snapshot() == fresh.state_snapshot()
     hold = HoldTrajectory((0.0, 0.0, 0.45)).sample(0.0)
     # σ = (0, 0, −0.5): nearer q_d as given (0.95 vs 1.55); its shadow (0, 0, 2) would be
@@ -552,12 +553,12 @@ def test_telemetry_is_the_dataclass_with_every_field() -> None:
 
     from attitude_ctrl.controller import ControllerTelemetry
 
-    _, tel = AdaptiveController().step(0, _meas(0), _ref_at(0.0))
+    _, tel = paper_controller().step(0, _meas(0), _ref_at(0.0))
     names = [f.name for f in dataclasses.fields(ControllerTelemetry)]
     assert list(vars(tel)) == names
     again = ControllerTelemetry(**vars(tel))
     assert repr(again) == repr(tel)
     with pytest.raises(dataclasses.FrozenInstanceError):
         tel.accepted = False  # type: ignore[misc]
-    _, bad = AdaptiveController().step(0, np.array([np.nan, 0, 0]), _ref_at(0.0))
+    _, bad = paper_controller().step(0, np.array([np.nan, 0, 0]), _ref_at(0.0))
     assert list(vars(bad)) == names
