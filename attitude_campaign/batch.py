@@ -300,7 +300,8 @@ def prepare(spec: TrialSpec, cfg: TrialConfig, law: KernelLaw,
     """
     rows = cfg.n_last + 1
     host = host_params(cfg)
-    bias, gyro = (0.0, 0.0, 0.0), None
+    bias: tuple[float, ...] = (0.0, 0.0, 0.0)
+    gyro = None
     if "rate" in type(law).NEEDS:
         sensor = rate_sensor(options)
         bias = tuple(sensor.gyro_bias_rad_s)

@@ -22,19 +22,19 @@ law's entry, and feeds them arrays:
   one row per sample, numpy's numbers as the scalar plant draws them.
 
 A law that needs a rate measurement gets the rate sensor's (``rate_measurement``: the true
-rate plus the trial's gyro bias and noise). After the controller answers sample n, a
-non-finite torque or |ω_BN_B|² > ``w_lim2`` stops the trial (diverged); the per-sample |e| and |τ| (and, with ``record``, the series) are written
-into the caller's arrays, and the trial's metrics (``attitude_ctrl.metrics.series_metrics``,
-the same numbers as ``ErrorMetrics``) into ``metrics``.
+rate plus the trial's gyro bias and noise). After the controller answers sample n, a non-
+finite torque or |ω_BN_B|² > ``w_lim2`` stops the trial (diverged); the per-sample |e| and
+|τ| (and, with ``record``, the series) are written into the caller's arrays, and the trial's
+metrics (``attitude_ctrl.metrics.series_metrics``, the same numbers as ``ErrorMetrics``)
+into ``metrics``.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import numpy as np
-
-from typing import Any, NamedTuple
 
 from attitude_common.kernel import entry, kernel
 from attitude_ctrl._vec3 import ref_rates
@@ -244,7 +244,8 @@ def fly(update: Any, estimate: Any, a: TrialArgs) -> tuple:
                 lst = st
                 hst, code = host_accept(hst, stamp, qv, shadowed, restart)
                 tau = out
-                e = (r0[0] - qv[0], r0[1] - qv[1], r0[2] - qv[2])
+                qe = nearer_set(q, r0)[0] if a.as_measured else qv  # laws.HostedController
+                e = (r0[0] - qe[0], r0[1] - qe[1], r0[2] - qe[2])
                 theta = estimate(lst)
         counts = tally(code, counts)
         stop, diverged, kst, q = after_answer(n, a.n_last, r0, e, tau, theta, kst, a.kprm,

@@ -406,7 +406,7 @@ def run_scalar(spec: TrialSpec, controller: str, *, options: Mapping[str, Any] |
         return failed(spec, controller, exc)
 
 
-def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None,  # noqa: PLR0915  the reference scalar loop, in the order of the compiled one
+def _run_scalar(spec: TrialSpec, controller: str, options: Mapping[str, Any] | None,
                 record: bool) -> TrialResult:
     cfg = trial_config(spec)
     w_lim2 = omega_limit(options) ** 2

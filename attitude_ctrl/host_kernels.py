@@ -67,7 +67,7 @@ def host_state0() -> tuple[bool, int, Vec3, bool]:
 
 
 @kernel
-def host_input(hst: tuple, max_norm2: float, gap_ns: int, stamp_ns: int, q: Vec3, r0: Vec3,  # noqa: PLR0913  a kernel's inputs are flat
+def host_input(hst: tuple, max_norm2: float, gap_ns: int, stamp_ns: int, q: Vec3, r0: Vec3,
                r1: Vec3, r2: Vec3, r3: Vec3, stale: bool) -> tuple[int, Vec3, bool, bool]:
     """The input stage: may this sample be stepped, and with which MRP set.
 

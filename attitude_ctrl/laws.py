@@ -52,7 +52,7 @@ from attitude_ctrl.controller import (
     as_vec3,
 )
 from attitude_ctrl.host_kernels import host_accept, host_input, host_output, host_state0
-from attitude_ctrl.law_kernels import CODE_PASS, check_measurement
+from attitude_ctrl.law_kernels import CODE_PASS, check_measurement, nearer_set
 from attitude_ctrl.reference import ReferenceSample
 
 __all__ = [
@@ -109,7 +109,8 @@ class ControlLaw:
     NEEDS: ClassVar[tuple[str, ...]] = ()
     #: True: the law is handed the MRP set nearer the last sample (continuous, whichever set
     #: the sensor sends); False: σ_BN as measured, for a law that takes either set itself
-    #: (Basilisk's subMRP). The host's e and its set bookkeeping are the continuous set's.
+    #: (Basilisk's subMRP): such a law may bring the body to q_d the other way round, so the
+    #: host's e is then taken on the set nearer q_d.
     CONTINUOUS_SET: ClassVar[bool] = True
 
     def __init__(self, params: Mapping[str, Any] | None = None) -> None:
@@ -419,14 +420,13 @@ class HostedController(InputCounters):
         self._lim = self.params.limit
         cls = type(law)
         self._kernel = isinstance(law, KernelLaw)
-        self._update = cls.update if self._kernel else None
-        self._prm = law.prm if isinstance(law, KernelLaw) else None
+        self._update = law.update if isinstance(law, KernelLaw) else None
         self._rate = "rate" in cls.NEEDS
         self._as_measured = not cls.CONTINUOUS_SET
         self._gap = law.gap_ns()
         # the telemetry's law functions, looked up once (the node's step path)
-        self._estimate = cls.estimate if self._kernel else None
-        self._signals = cls.signals_of if self._kernel else None
+        self._estimate = law.estimate if isinstance(law, KernelLaw) else None
+        self._signals = law.signals_of if isinstance(law, KernelLaw) else None
         self.reset()
 
     def reset(self) -> None:
@@ -560,10 +560,10 @@ class HostedController(InputCounters):
         raw: Any
         if self._update is not None:
             if self._rate:
-                st, raw = self._update(law.state, self._prm, stamp_ns, ql,  # type: ignore[attr-defined]  # a KernelLaw
+                st, raw = self._update(law.state, law.prm, stamp_ns, ql,  # type: ignore[attr-defined]  # a KernelLaw
                                        *r, as_vec3(omega_BN_B, "omega_BN_B"))
             else:
-                st, raw = self._update(law.state, self._prm, stamp_ns, ql, *r)  # type: ignore[attr-defined]  # a KernelLaw
+                st, raw = self._update(law.state, law.prm, stamp_ns, ql, *r)  # type: ignore[attr-defined]  # a KernelLaw
         elif self._rate:
             st, raw = None, law.step(stamp_ns, ql, ref, as_vec3(omega_BN_B, "omega_BN_B"))  # type: ignore[call-arg]  # a law that NEEDS rate takes it
         else:
@@ -578,7 +578,8 @@ class HostedController(InputCounters):
         self._hst, code = host_accept(hst, stamp_ns, qv, shadowed, restart)
         self.count_accepted(shadowed, hst[3], hst[0], restart)
         self._tau = tau
-        self._e = (r[0][0] - qv[0], r[0][1] - qv[1], r[0][2] - qv[2])
+        qe = nearer_set(q, r[0])[0] if self._as_measured else qv  # the e of its set choice
+        self._e = (r[0][0] - qe[0], r[0][1] - qe[1], r[0][2] - qe[2])
         self._saturated = saturated
         dt_s = (stamp_ns - hst[1]) * 1e-9 if hst[0] and not restart else 0.0
         return np.array(tau), self._telemetry(stamp_ns, code, True, dt_s)

@@ -5,9 +5,10 @@ The equations are ``law_kernels.att_tracking_error`` and ``law_kernels.mrp_feedb
 (their docstrings say from where in Basilisk and how they are checked against Basilisk
 itself: ``test/unit/test_basilisk_mrp_feedback.py``). The host hands the law σ_BN as
 measured (``CONTINUOUS_SET = False``), as Basilisk's navigation message would: its
-``subMRP`` makes σ_BR the short set whichever set comes in. The measured rate is the true ω_BN_B plus the rate sensor's bias and noise
-(``MrpFeedbackParams``' ``gyro_*``): the campaign's loops measure it, the stack has no rate
-sensor, so only campaigns fly this law (``attitude_ctrl.registry``).
+``subMRP`` makes σ_BR the short set whichever set comes in. The measured rate is the true
+ω_BN_B plus the rate sensor's bias and noise (``MrpFeedbackParams``' ``gyro_*``): the
+campaign's loops measure it, the stack has no rate sensor, so only campaigns fly this law
+(``attitude_ctrl.registry``).
 
 State: (∫σ [s·N·m], priorTime [ns], θ of [I] [kg·m²], constant). Parameters (``prm``):
 (K [N·m], P [N·m·s], Ki [1/s], integral limit [s·N·m], [I] as 9 floats row-major [kg·m²],

@@ -3,7 +3,7 @@ checks.
 
 * paper / known_inertia / nominal_inertia / mrp_feedback: the compiled engine (one numba call
   per trial over the kernels) equals the scalar loop (AdaptiveController, RigidBodyPlant,
-  LoopExecutive, MrpFeedback around the same kernels, run as Python) to <= 1e-12 relative in
+  LoopExecutive and the one host around the same kernels, run as Python) to <= 1e-12 relative in
   e, τ, θ̂ and the true state and in every metric, on dispersed trials with noise, transport
   delays, two rates, torque limits, disturbance torques, short-set publication and filter
   restarts (none of them leaves the compiled path); the scalar loop equals
@@ -30,7 +30,6 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from attitude_campaign.baselines import KNOWN_INERTIA_GAMMA
 from attitude_campaign.batch import run_batch, schedule
 from attitude_campaign.dispersions import parse_dispersions
 from attitude_campaign.trial import TrialSpec, make_trial, run_scalar
@@ -413,7 +412,6 @@ def test_bad_controller_or_options_fail_every_trial() -> None:
     assert r.status == "failed" and "nominal_inertia_B" in r.error
     assert run_scalar(spec, "mrp_feedback", options={"mrp_feedback": {"Kp": 1}}).status \
         == "failed"
-    assert KNOWN_INERTIA_GAMMA[0] == 5e-324
 
 
 # -- metrics -------------------------------------------------------------------------------

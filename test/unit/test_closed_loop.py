@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from attitude_ctrl.paper_law import paper_controller
 from attitude_ctrl.controller import ControllerParams
+from attitude_ctrl.paper_law import paper_controller
 from attitude_ctrl.reference import PaperTrajectory
 from sim_plant.closed_loop import ClosedLoopResult, continuous_closed_loop, run_sampled
 from sim_plant.plant import PlantParams, RigidBodyPlant

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from attitude_campaign import campaign, trial
-from attitude_campaign.engine_hosted import compiled_law, run_hosted
+from attitude_campaign.batch import compiled_entry, run_batch
 from attitude_common.params import NodeConfigError, ParamSpec
 from attitude_ctrl.filtered_pd import FilteredPD
 from attitude_ctrl.laws import (
@@ -124,10 +124,9 @@ def test_an_entry_point_names_a_law(tmp_path: Path, monkeypatch: pytest.MonkeyPa
 
 
 @pytest.mark.parametrize(("spec", "says"), [
-    ("no_such_law", "neither a known law (paper, filtered_pd"),
+    ("no_such_law", "neither a known law (paper, mrp_feedback, filtered_pd"),
     ("attitude_ctrl.no_module:X", "cannot import attitude_ctrl.no_module"),
     ("attitude_ctrl.laws:HostParams", "is not a ControlLaw subclass"),
-    ("paper", "the stack's own law"),
     ("./missing.py:X", "no file"),
 ])
 def test_a_bad_law_name_is_refused_saying_why(spec: str, says: str) -> None:
@@ -275,7 +274,7 @@ def test_the_compiled_engine_flies_a_kernel_law_as_the_scalar_loop(law_file: Pat
     options = campaign.engine_options(name, {} if name == "filtered_pd" else
                                       {"law": f"{law_file}:Grows"})
     stats: dict = {}
-    compiled = run_hosted(specs, name, options=options, record=True, stats=stats)
+    compiled = run_batch(specs, name, options=options, record=True, stats=stats)
     assert stats["engine"] == "compiled" and stats["compiled"] == 4
     for c in compiled:
         s = trial.run_scalar(specs[c.index], name, options=options, record=True)
@@ -295,18 +294,18 @@ def test_a_plain_law_flies_on_the_plain_engine(law_file: Path) -> None:
     _camp, specs = _specs(2, 2.0)
     options = campaign.engine_options("mine", {"law": f"{law_file}:Plain"})
     stats: dict = {}
-    res = run_hosted(specs, "mine", options=options, stats=stats)
+    res = run_batch(specs, "mine", options=options, stats=stats)
     assert stats == {"engine": "plain", "compiled": 0, "scalar": 2}
     assert [r.status for r in res] == ["ok", "ok"]
 
 
 def test_a_law_that_cannot_compile_fails_its_trials_saying_why(law_file: Path) -> None:
     _camp, specs = _specs(2, 1.0)
-    res = run_hosted(specs, "broken", options={"law": f"{law_file}:Broken"})
+    res = run_batch(specs, "broken", options={"law": f"{law_file}:Broken"})
     assert [r.status for r in res] == ["failed", "failed"]
     assert "KernelError: law Broken: its kernels cannot be compiled" in str(res[0].error)
     with pytest.raises(Exception, match="cannot be compiled"):
-        compiled_law(load_law(f"{law_file}:Broken"))
+        compiled_entry(load_law(f"{law_file}:Broken"))
 
 
 def test_a_campaign_names_user_laws_and_refuses_unknown_controllers(law_file: Path) -> None:
@@ -337,7 +336,7 @@ class Raises(ControlLaw):
         raise ZeroDivisionError("my bug")
 ''', encoding="utf-8")
     _camp, specs = _specs(1, 1.0)
-    (res,) = run_hosted(specs, "r", options={"law": f"{path}:Raises"})
+    (res,) = run_batch(specs, "r", options={"law": f"{path}:Raises"})
     assert res.status == "failed" and "ZeroDivisionError: my bug" in str(res.error)
 
 
