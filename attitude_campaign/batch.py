@@ -347,7 +347,7 @@ def series_result(spec: TrialSpec, controller: str, cfg: TrialConfig, n_run: int
                   diverged: bool, n_rejected: int, n_restart: int, theta: Any,
                   e_norm: np.ndarray, tau_norm: np.ndarray, rec: np.ndarray | None,
                   row: np.ndarray) -> TrialResult:
-    """The TrialResult of any compiled loop (``fly_trial``, ``engine_hosted.fly_hosted``):
+    """The TrialResult of the compiled loop (``engine_kernel.fly``):
     its samples flown, outcome, counters and final θ̂, its |e| and |τ|, its metrics row and,
     when recorded, its record array (``engine_kernel.REC_COLUMNS``)."""
     t = (np.arange(n_run, dtype=np.int64) * cfg.period_ns) * 1e-9

@@ -29,7 +29,7 @@ adapt), ``filter_restarts``,
 ``rejections`` (samples the node or the core rejected), ``samples`` and ``t_end_s``.
 
 Options (``options`` mapping of both engines): ``omega_limit_rad_s`` [rad/s];
-``mrp_feedback``: a mapping of ``baselines.MrpFeedbackParams`` fields;
+``mrp_feedback``: a mapping of ``attitude_ctrl.mrp_feedback.MrpFeedbackParams`` fields;
 ``nominal_inertia_B``: the inertia ``nominal_inertia`` holds θ̂ at (9 values [kg·m²]; the
 campaign sets it from the base scenario's ``plant.J_B``); ``block``: accepted and ignored
 (the batch engine's metrics block of earlier versions).

@@ -33,7 +33,8 @@ trial loop (0.457 → 0.413 CPU µs per trial-step over 120 trials of paper_disp
 process, best of 3: issue 22's note of 2026-12-18). Were a divisor ever
 zero, the compiled code would give inf or NaN, which the loops' non-finite checks refuse, where
 the kernel run as Python raises. A hosted law's own functions are compiled with numba's
-defaults (``engine_hosted``): a user's division by zero fails its trial, as it does in Python.
+defaults (``attitude_campaign.batch``): a user's division by zero fails its trial, as it does
+in Python.
 """
 
 from __future__ import annotations
@@ -165,7 +166,7 @@ def jit(entry: Callable[..., Any], cache: bool = True) -> Any:
     calls compiled with it.
 
     ``cache=False`` for an entry point that takes compiled functions as arguments (a hosted
-    law's kernels: ``attitude_campaign.engine_hosted``): numba's cache keys such code on the
+    law's kernels: ``attitude_campaign.batch.compiled_entry``): numba's cache keys such code on the
     argument's name, not on its source, so an edited law could load stale code.
 
     Compilation itself happens at the first call (or ``dispatcher.compile(signature)``); a

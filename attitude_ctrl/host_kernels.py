@@ -3,7 +3,7 @@
 A law the stack hosts (``attitude_ctrl.laws``) computes only its torque. What every
 controller of the stack must do around it is written here once, for the controller node and
 the scalar loop (``laws.HostedController``, plain Python) and the compiled campaign engine
-(``attitude_campaign.engine_hosted``, which compiles this source):
+(``attitude_campaign.engine_kernel.fly``, which compiles this source):
 
 * **the input stage** (``host_input``): a sample with a non-finite q, |q| above
   ``max_attitude_norm``, a stamp that does not advance or marked stale by its source is

@@ -28,7 +28,8 @@ registry``).
 **mrp_feedback** (``reference_rates_N`` + ``att_tracking_error`` + ``mrp_feedback_law``):
 Basilisk's
 ``attTrackingError`` (no R0R offset) and ``mrpFeedback`` (``controlLawType`` 0, no reaction
-wheels), ``baselines`` says from where and how it is checked against Basilisk itself.
+wheels), ``attitude_ctrl.mrp_feedback`` says from where and how it is checked against
+Basilisk itself.
 """
 
 from __future__ import annotations

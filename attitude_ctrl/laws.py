@@ -18,7 +18,7 @@ Two forms:
   ``attitude_common.kernel``): ``init(prm) -> state``, ``update(state, prm, stamp_ns, q, q_d,
   q_d_dot, q_d_ddot, q_d_dddot) -> (state, tau_B)``, optionally ``estimate(state) -> θ̂`` for
   an adaptive law, and ``pack(params) -> prm``. ``reset``/``step`` run those functions as
-  Python; a campaign compiles them (``attitude_campaign.engine_hosted``).
+  Python; a campaign compiles them into its one trial loop (``attitude_campaign.batch``).
 
 Naming a law (``load_law``): a built-in name (``paper``, the paper's law, ``PaperLaw``;
 ``mrp_feedback``; ``filtered_pd``), the name of an entry point of the group

@@ -95,11 +95,12 @@ def budget(path: Path, trials: int = BUDGET_TRIALS, warmup: int = 20) -> dict[st
 
     from attitude_campaign import batch, manifest, runner
     from attitude_campaign.campaign import load
-    from attitude_campaign.trial import make_trial, trial_config
+    from attitude_campaign.trial import controller_law, make_trial, trial_config
+    from attitude_ctrl.paper_law import PaperLaw
 
     camp = load(path)
     batch.warm()
-    fly = batch.compiled()
+    fly = batch.compiled_entry(PaperLaw)[0]
     cpu = dict.fromkeys(BUDGET_PARTS, 0.0)
     steps = 0
     for i in range(warmup + trials):
@@ -107,9 +108,10 @@ def budget(path: Path, trials: int = BUDGET_TRIALS, warmup: int = 20) -> dict[st
         spec = make_trial(camp.base, camp.parsed, camp.seed, i)
         c.append(time.process_time())
         cfg = trial_config(spec)
-        args = batch.prepare(spec, cfg, "paper", None, False)
+        args = batch.prepare(spec, cfg, controller_law("paper", cfg, None), None,  # type: ignore[arg-type]  # a KernelLaw
+                             False)
         c.append(time.process_time())
-        out = fly(*args)
+        out = fly(args)
         c.append(time.process_time())
         res = batch.result_of(spec, "paper", cfg, args, out, False)
         c.append(time.process_time())

@@ -6,10 +6,11 @@ samples, each the best of ``REPEATS`` (CPU-bound, one core):
 
 * **plant**: ``plant_kernel.plant_step`` + ``plant_publish`` per sample with a constant
   torque: the RK4 substeps of one period (the scenario's ``substeps``, 4);
-* **law**: ``law_kernels.paper_step_rates`` per sample on the trial's reference table, with a
+* **law**: the paper's law in the loop's form (``engine_kernel.paper_engine_update``, i.e.
+  ``law_kernels.paper_update_rates``) per sample on the trial's reference table, with a
   measurement that moves a little each sample (every branch the normal one);
-* **trial loop**: ``engine_kernel.fly_trial`` itself (plant, law, truth error, schedule,
-  tallies, metrics).
+* **trial loop**: ``engine_kernel.fly_paper`` itself (the one loop with the paper's law:
+  the host's stages, plant, law, truth error, schedule, tallies, metrics).
 
 "The loop's own work" is the trial loop minus the other two. Issue 22's scale goal is set on
 the whole campaign command; this bench says what the kernel alone costs of it. Every loop
@@ -37,7 +38,6 @@ def _loops() -> tuple[Any, Any]:
 
     import attitude_campaign.engine_kernel as ek
     from attitude_common.kernel import COMPILE_OPTIONS
-    from attitude_ctrl.law_kernels import paper_step_rates
     from sim_plant.plant_kernel import plant_publish, plant_step
 
     @numba.njit(**COMPILE_OPTIONS)
@@ -52,14 +52,10 @@ def _loops() -> tuple[Any, Any]:
     def law_only(pst: tuple, pprm: tuple, ref: Any, n: int, period_ns: int) -> float:
         acc = 0.0
         for i in range(n):
-            r0, r1, r2, r3 = ek.ref_row(ref, i)
-            w = (ref[i, 12], ref[i, 13], ref[i, 14])
-            wd = (ref[i, 15], ref[i, 16], ref[i, 17])
-            wdd = (ref[i, 18], ref[i, 19], ref[i, 20])
             q = (0.1 + 1e-9 * i, 0.2, 0.3)
-            pst, _code = paper_step_rates(pst, pprm, i * period_ns, q, r0, r1, r2, r3, w, wd,
-                                          wdd, False)
-            acc += pst[11][0]
+            pst, tau = ek.paper_engine_update(pst, pprm, i * period_ns, q, ek.ref_row7(ref, i),
+                                              (0.0, 0.0, 0.0))
+            acc += tau[0]
         return acc
 
     return plant_only, law_only
@@ -78,28 +74,27 @@ def _best_us(fn: Any, args: tuple[Any, ...], steps: int, repeats: int) -> float:
 
 def measure(repeats: int = REPEATS) -> dict[str, Any]:
     """The three loops' CPU µs per trial-step and the rest (module docstring)."""
-    from attitude_campaign import batch, engine_kernel
+    from attitude_campaign import batch
     from attitude_campaign.campaign import load
-    from attitude_campaign.trial import make_trial, trial_config
+    from attitude_campaign.trial import controller_law, make_trial, trial_config
     from bench.campaign_kernel import campaign_file
 
     with tempfile.TemporaryDirectory() as d:
         camp = load(campaign_file(Path(d), False, "loop_parts"))
     spec = make_trial(camp.base, camp.parsed, camp.seed, TRIAL_INDEX)
     cfg = trial_config(spec)
-    args = batch.prepare(spec, cfg, "paper", None, False)
-    code = engine_kernel.fly_trial.__code__
-    a = dict(zip(code.co_varnames[:code.co_argcount], args, strict=True))
-    n = int(a["n_last"])
+    law = controller_law("paper", cfg, None)
+    a = batch.prepare(spec, cfg, law, None, False)  # type: ignore[arg-type]  # a KernelLaw
+    n = int(a.n_last)
     plant_only, law_only = _loops()
-    fly = batch.compiled()
-    plant = _best_us(plant_only, (a["kst"], a["kprm"], n, a["period_ns"]), n, repeats)
-    law = _best_us(law_only, (a["pst"], a["pprm"], a["ref"], n, a["period_ns"]), n, repeats)
-    loop = _best_us(fly, args, n + 1, repeats)
+    fly = batch.compiled_entry(type(law))[0]
+    plant = _best_us(plant_only, (a.kst, a.kprm, n, a.period_ns), n, repeats)
+    law_us = _best_us(law_only, (a.lst, a.lprm, a.ref, n, a.period_ns), n, repeats)
+    loop = _best_us(fly, (a,), n + 1, repeats)
     return {"trial": TRIAL_INDEX, "repeats": repeats, "rate_hz": cfg.rate_hz, "samples": n + 1,
-            "substeps": int(a["kprm"][1]), "us_per_trial_step": {
-                "plant": plant, "law": law, "trial loop": loop,
-                "the loop's own work": loop - plant - law}}
+            "substeps": int(a.kprm[1]), "us_per_trial_step": {
+                "plant": plant, "law": law_us, "trial loop": loop,
+                "the loop's own work": loop - plant - law_us}}
 
 
 def to_markdown(res: dict[str, Any]) -> str:
