@@ -25,6 +25,7 @@ from attitude_common.params import NodeConfigError, ParamSpec, check_values
 from attitude_ctrl.laws import LawError, resolve_law_spec
 from attitude_ctrl.node_params import REFERENCE_PARAMS, controller_specs, make_core
 from attitude_ctrl.reference import make_trajectory, trajectory_parameter_names
+from attitude_log.recorder_params import param_specs as recorder_param_specs
 from launch_scripts.config import ScenarioError, discovery_section
 from sim_plant.node_params import PLANT_PARAMS, plant_params
 
@@ -217,9 +218,7 @@ def resolve(raw: Any, path: str | Path = "scenario",
     ref = _section(raw, "reference", REFERENCE_PARAMS, frozenset({"params"}))
     ctrl = _controller_section(raw, path)
     plant = _section(raw, "plant", PLANT_PARAMS)
-    from attitude_log import recorder_node  # heavy import, only needed here
-
-    rec = _section(raw, "recorder", recorder_node.param_specs(), frozenset({"output_dir"}))
+    rec = _section(raw, "recorder", recorder_param_specs(), frozenset({"output_dir"}))
     # run-level keys win over node sections, so one place sets the mode, rate and duration
     for node in (ref, ctrl, plant):
         node["time_mode"] = sc.mode

@@ -39,7 +39,7 @@ def nodes() -> list[tuple[str, str, str, Sequence[Any]]]:
     """(ROS node name, console entry point, scenario section, specs) of every node."""
     from attitude_ctrl.node_params import CONTROLLER_PARAMS, REFERENCE_PARAMS
     from attitude_hil.node_params import BRIDGE_PARAMS
-    from attitude_log import recorder_node
+    from attitude_log import recorder_params
     from attitude_view import foxglove_server, viewer_node
     from sim_plant.node_params import PLANT_PARAMS
 
@@ -49,7 +49,7 @@ def nodes() -> list[tuple[str, str, str, Sequence[Any]]]:
          "`params:`)", REFERENCE_PARAMS),
         ("plant", "plant_node", "`plant:`", PLANT_PARAMS),
         ("hil_bridge", "hil_bridge", "`hil: bridge:`", BRIDGE_PARAMS),
-        ("recorder", "recorder_node", "`recorder:`", recorder_node.param_specs()),
+        ("recorder", "recorder_node", "`recorder:`", recorder_params.param_specs()),
         ("viewer", "attitude-view", "none (`attitude-stack run --view*` flags)",
          viewer_node.param_specs()),
         ("foxglove", "`python -m attitude_view.foxglove_server`", "none (`--foxglove`)",

@@ -351,7 +351,7 @@ def test_read_bag_rejects_what_is_not_a_finished_ros2_bag(tmp_path: Path) -> Non
 
 def test_config_validation_names_the_parameter(tmp_path: Path) -> None:
     from attitude_common.params import NodeConfigError
-    from attitude_log.recorder_node import config_from_values
+    from attitude_log.recorder_params import config_from_values
 
     good = {"output_dir": str(tmp_path / "b"), "topics": ["/clock", "/attitude", "/clock"],
             "flush_period_s": 0.5, "chunk_size_bytes": 4096, "compression": "none",

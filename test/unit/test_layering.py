@@ -2,32 +2,20 @@
 cores never import rclpy, and no package imports itself in a circle.
 
 Read from the source (``ast``, every import, those inside functions too), so a lazy import
-that breaks a rule is caught as well as a top-level one. The order is the README's layout
-table (bottom layer first); a package added to the project must be placed in it here.
+that breaks a rule is caught as well as a top-level one. The order and the rclpy-free list
+are ``attitude_common.layers``' (defined once; the README's layout table and
+docs/architecture.md follow the order, checked here).
 """
 
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
+from attitude_common.layers import LAYERS, RCLPY_FREE, ROS_PACKAGES
+
 ROOT = Path(__file__).resolve().parents[2]
-
-#: bottom layer first: a package may import those before it, never those after it
-LAYERS = ("attitude_common", "attitude_ctrl", "sim_plant", "attitude_hil", "attitude_log",
-          "launch_scripts", "attitude_campaign", "attitude_view")
-
-#: modules that must run without ROS (the algorithms and their bookkeeping): no rclpy,
-#: no rosidl message packages, directly or through a project module that imports them
-PURE = ("attitude_common.answers", "attitude_common.domains", "attitude_common.interfaces",
-        "attitude_common.lockstep", "attitude_common.mrp", "attitude_common.params",
-        "attitude_ctrl.controller", "attitude_ctrl.reference", "attitude_ctrl.metrics",
-        "sim_plant.dynamics", "sim_plant.plant", "sim_plant.loop", "sim_plant.closed_loop",
-        "attitude_hil.protocol", "attitude_hil.link_clock", "attitude_log.ledger",
-        "launch_scripts.config")
-ROS_PACKAGES = ("rclpy", "msg_defs", "std_msgs", "rosgraph_msgs", "builtin_interfaces",
-                "geometry_msgs")
-
 
 def _modules() -> dict[str, Path]:
     out = {}
@@ -73,6 +61,9 @@ def _imports(path: Path, module: str) -> set[str]:
 
 
 MODULES = _modules()
+#: the rclpy-free modules (``attitude_common.layers.RCLPY_FREE``, a package expanded)
+PURE = tuple(sorted({m for name in RCLPY_FREE for m in MODULES
+                     if m == name or m.startswith(name + ".")}))
 GRAPH = {m: {i for i in _imports(p, m) if i in MODULES} | {i.split(".")[0] for i in
                                                              _imports(p, m)}
          for m, p in MODULES.items()}
@@ -85,10 +76,21 @@ def test_every_package_imports_only_the_layers_below_it() -> None:
     assert not bad, bad
 
 
+def test_the_docs_list_the_layers_in_their_order() -> None:
+    """The README's layout table and docs/architecture.md's layer table name the packages
+    in ``LAYERS`` order (one definition; the docs follow it)."""
+    for page in (ROOT / "README.md", ROOT / "docs" / "architecture.md"):
+        rows = [m.group(1) for line in page.read_text(encoding="utf-8").splitlines()
+                if line.startswith("|") and (m := re.search(r"`(\w+)/`", line))]
+        assert [r for r in rows if r in LAYERS] == list(LAYERS), page.name
+
+
 def test_the_pure_cores_never_reach_ros() -> None:
     bad = []
+    for name in RCLPY_FREE:
+        assert any(m == name or m.startswith(name + ".") for m in MODULES), \
+            f"{name}: no such module or package (update attitude_common.layers.RCLPY_FREE)"
     for start in PURE:
-        assert start in MODULES, f"{start}: no such module (update PURE)"
         seen, todo = set(), [start]
         while todo:
             m = todo.pop()
