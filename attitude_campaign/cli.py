@@ -87,7 +87,8 @@ def _finish(summary: Any, args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from attitude_campaign import campaign, runner
+    from attitude_campaign import campaign
+    from attitude_campaign import coordinator as runner
 
     camp = campaign.load(args.campaign)
     ctrls = [c.strip() for c in args.controllers.split(",")] if args.controllers else None
@@ -102,7 +103,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_resume(args: argparse.Namespace) -> int:
-    from attitude_campaign import runner
+    from attitude_campaign import coordinator as runner
 
     summary = runner.resume_campaign(
         args.folder, workers=args.workers, scheduler=args.scheduler,
@@ -112,10 +113,10 @@ def _cmd_resume(args: argparse.Namespace) -> int:
 
 
 def _cmd_rerun(args: argparse.Namespace) -> int:
+    from attitude_campaign import coordinator, worker
     from attitude_campaign import manifest as mf
-    from attitude_campaign import runner
 
-    camp, info = runner.read_resolved(args.folder)
+    camp, info = coordinator.read_resolved(args.folder)
     controller = args.controller or next(iter(camp.controllers))
     if controller not in camp.controllers:
         raise CampaignError(f"--controller: {controller!r} is not among the campaign's "
@@ -130,7 +131,7 @@ def _cmd_rerun(args: argparse.Namespace) -> int:
         check_controllers({controller: camp.controllers[controller]})
         folder = args.folder / "rerun"
         folder.mkdir(exist_ok=True)
-    (rec,) = runner.run_trials(camp, controller, [args.index], engine, str(folder))
+    (rec,) = worker.run_trials(camp, controller, [args.index], engine, str(folder))
     old = next((r for r in mf.read(args.folder)
                 if r["index"] == args.index and r["controller"] == controller), None)
     new = json.loads(mf.line_of(rec))
@@ -277,7 +278,7 @@ FLAGS = {"engine": "--engine", "workers": "--workers", "scheduler": "--scheduler
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    from attitude_campaign.runner import RunnerError
+    from attitude_campaign.worker import RunnerError
 
     try:
         return int(args.func(args))

@@ -83,7 +83,7 @@ def basilisk(samples: list[dict[str, Any]], trials: int = BSK_TRIALS) -> dict[st
 
 def budget(path: Path, trials: int = BUDGET_TRIALS, warmup: int = 20) -> dict[str, Any]:
     """CPU time of each per-trial step of the worker (``BUDGET_PARTS``), as
-    ``runner.run_trials`` and ``batch.fly`` do them, over ``trials`` trials of campaign file
+    ``worker.run_trials`` and ``batch.fly`` do them, over ``trials`` trials of campaign file
     ``path`` (``paper`` controller) after ``warmup`` trials (the grid caches filled).
 
     Returns
@@ -93,7 +93,7 @@ def budget(path: Path, trials: int = BUDGET_TRIALS, warmup: int = 20) -> dict[st
     """
     import time
 
-    from attitude_campaign import batch, manifest, runner
+    from attitude_campaign import batch, manifest, worker
     from attitude_campaign.campaign import load
     from attitude_campaign.trial import controller_law, make_trial, trial_config
     from attitude_ctrl.paper_law import PaperLaw
@@ -115,7 +115,7 @@ def budget(path: Path, trials: int = BUDGET_TRIALS, warmup: int = 20) -> dict[st
         c.append(time.process_time())
         res = batch.result_of(spec, "paper", cfg, args, out, False)
         c.append(time.process_time())
-        manifest.pack(runner.record_of(res, spec, camp.seed, 0.0, "budget"))
+        manifest.pack(worker.record_of(res, spec, camp.seed, 0.0, "budget"))
         c.append(time.process_time())
         if i >= warmup:
             steps += int(out[0])

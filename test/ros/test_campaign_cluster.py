@@ -7,7 +7,7 @@ the repository, which is how an uninstalled checkout gets the package onto a wor
 ``openssl`` CLI, SIGKILL and SIGINT sent to one process id each (SIGSTOP / SIGCONT pause
 workers so that the run is still going when the kill or the interrupt comes, however fast
 the machine). The records are checked against the same trials flown in this process
-(``runner.run_trials``): a trial's record does not depend on the worker that flew it, on a
+(``worker.run_trials``): a trial's record does not depend on the worker that flew it, on a
 worker dying, or on an interruption and a resume.
 
 Cost (2 cores, core engine, 2 s trials): about 45 s in all on a quiet machine (the loopback
@@ -30,8 +30,10 @@ import psutil
 import pytest
 import yaml
 
-from attitude_campaign import campaign, runner
+from attitude_campaign import campaign
+from attitude_campaign import coordinator as runner
 from attitude_campaign import manifest as mf
+from attitude_campaign import worker as campaign_worker
 
 pytestmark = [pytest.mark.xdist_group("campaign_cluster")]
 
@@ -144,7 +146,7 @@ def in_process(camp_path: Path, keys: list[tuple[int, str]]) -> dict[tuple[int, 
     engine's last bits depend on which trials share a batch), through the manifest's JSON."""
     camp = campaign.load(camp_path)
     return comparable([json.loads(mf.line_of(r)) for i, c in keys
-                       for r in runner.run_trials(camp, c, [i])])
+                       for r in campaign_worker.run_trials(camp, c, [i])])
 
 
 def lines(folder: Path) -> list[dict[str, Any]]:

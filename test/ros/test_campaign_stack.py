@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 import yaml
 
-from attitude_campaign import batch, campaign, cli, runner, stack_engine, trial
+from attitude_campaign import batch, campaign, cli, stack_engine, trial
+from attitude_campaign import coordinator as runner
 from attitude_campaign import manifest as mf
 
 pytestmark = [pytest.mark.ros, pytest.mark.xdist_group("stack")]

@@ -239,19 +239,19 @@ def test_a_trial_the_scenario_refuses_fails_alone_and_a_runaway_is_stopped(
     level for trials 5..7 only, past the first trials checked at load time; those are
     recorded as failed with the key in the error and the others fly. A rate bound below
     the initial rate stops every trial at its first sample as diverged."""
-    from attitude_campaign import runner
+    from attitude_campaign import worker
 
     data = with_(seed=0, trials=8, controllers={"paper": {}, "known_inertia": {
         "omega_limit_rad_s": 0.05}}, overrides={"duration_s": 1.0, "rate_hz": 50.0},
         dispersions={"plant.noise_std": {"uniform": [-0.5e-4, 1e-4]},
                      "plant.omega0": {"uniform": [0.1, 0.2], "size": 3}})
     camp = campaign.load(write(tmp_path, data))
-    recs = runner.run_trials(camp, "paper", list(range(8)))
+    recs = worker.run_trials(camp, "paper", list(range(8)))
     assert [r["status"] for r in recs] == ["ok"] * 5 + ["failed"] * 3
     for r in recs[5:]:
         assert "plant.noise_std" in r["error"] and r["metrics"] == {}
     assert all(r["metrics"]["samples"] == 51 for r in recs[:5])
-    ran = runner.run_trials(camp, "known_inertia", [0, 1])
+    ran = worker.run_trials(camp, "known_inertia", [0, 1])
     assert [r["status"] for r in ran] == ["diverged", "diverged"]
     assert [r["metrics"]["samples"] for r in ran] == [1, 1]
 
@@ -261,7 +261,7 @@ def test_default_core_batches_cover_every_key_in_equal_consecutive_runs() -> Non
     task, consecutive indices, at least TASKS_PER_WORKER per worker, at most MAX_BATCH
     trials, sizes within one of each other; made from the keys alone (no campaign, so no
     per-trial draw)."""
-    from attitude_campaign import runner
+    from attitude_campaign import coordinator as runner
 
     keys = [(i, c) for c in ("paper", "known_inertia") for i in range(40)]
     got = list(runner.core_batches(keys, workers=2))
@@ -306,7 +306,7 @@ def test_a_small_campaign_does_not_import_dask() -> None:
     import subprocess
     import sys
 
-    code = ("import sys, attitude_campaign.runner as r; name = r.worker_name(); "
+    code = ("import sys, attitude_campaign.worker as r; name = r.worker_name(); "
             "print(name.count(':'), 'distributed' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=120).stdout.split()

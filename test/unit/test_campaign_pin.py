@@ -5,7 +5,7 @@ controller core (issue 30) and kept as ``test/data/campaign_pin_200.json.gz``.
 The record is the campaign's own manifest (``attitude-campaign run paper_dispersed --trials
 200``) on main 9d82a71, reduced to what a trial computes (index, controller, status,
 metrics, e_norm_1hz). Here the same trials are flown as a worker flies them
-(``runner.run_trials``, the core engine, in this process) and compared to 1e-12 relative.
+(``worker.run_trials``, the core engine, in this process) and compared to 1e-12 relative.
 
 Cost: about 10 s (the hosted law's compile included).
 """
@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from attitude_campaign import campaign, runner
+from attitude_campaign import campaign, worker
 
 PIN = Path(__file__).resolve().parents[1] / "data" / "campaign_pin_200.json.gz"
 REL = 1e-12
@@ -57,7 +57,7 @@ def test_the_shipped_campaign_flies_the_recorded_numbers(controller: str) -> Non
     assert controller in camp.controllers
     recorded = {r["index"]: r for r in PINNED["rows"] if r["controller"] == controller}
     assert sorted(recorded) == list(range(PINNED["trials"]))
-    records = runner.run_trials(camp, controller, sorted(recorded))
+    records = worker.run_trials(camp, controller, sorted(recorded))
     for rec in records:
         pin = recorded[rec["index"]]
         where = f"{controller} trial {rec['index']}"

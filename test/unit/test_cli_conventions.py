@@ -247,7 +247,7 @@ def test_a_campaign_with_failed_trials_exits_non_zero(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], counts: dict[str, int],
         interrupted: bool, code: Exit) -> None:
     from attitude_campaign import cli as campaign_cli
-    from attitude_campaign.runner import RunSummary
+    from attitude_campaign.coordinator import RunSummary
 
     summary = RunSummary(tmp_path, sum(counts.values()), sum(counts.values()), counts, 0, 1.0,
                          interrupted=interrupted, workers=1)

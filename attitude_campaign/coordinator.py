@@ -1,4 +1,6 @@
-"""Run a campaign on Dask: batches of trials as tasks, results streamed to the manifest.
+"""The campaign's coordinator: plan the batches, schedule them on Dask (or fly a small
+campaign here), collect the results into the manifest. The worker side, what a task runs,
+is ``attitude_campaign.worker``.
 
 The coordinator (this process) never holds the campaign's trials or results: it submits
 batches of trial *indices* (each worker makes its own ``TrialSpec``s from the campaign and
@@ -32,11 +34,10 @@ from __future__ import annotations
 import functools
 import math
 import os
-import socket
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,154 +47,20 @@ import yaml
 
 from attitude_campaign import manifest as mf
 from attitude_campaign.campaign import Campaign, CampaignError, from_mapping
+from attitude_campaign.worker import ENGINES, RunnerError, failed_record, run_task
 from attitude_common.shutdown import stop_signals
 
-ENGINES = ("core", "stack", "scalar")
 POLL_S = 0.05  # how often the coordinator looks for a Ctrl-C while no result is ready [s]
 RESOLVED = "campaign.yaml"
 #: keys of campaign.yaml that are about the run, not the campaign
 RUN_INFO_KEYS = ("engine", "versions", "created_utc")
 
-#: an engine: a batch of trial specs and a controller name -> one result per spec, in order
-Engine = Callable[[Sequence[Any], str], list[Any]]
-
-
-class RunnerError(RuntimeError):
-    """The campaign could not be run (cluster, folder); the message says what."""
 
 
 class RunnerUsageError(RunnerError):
     """The cluster options contradict each other (a command-line error: exit 2)."""
 
     exit_code = 2   # attitude_common.cli.Exit.USAGE
-
-
-# -- worker side ---------------------------------------------------------------------------
-
-@functools.lru_cache(maxsize=8)
-def _campaign_from_text(text: str) -> Campaign:
-    """The campaign a task names (parsed once per worker process)."""
-    return from_mapping(yaml.safe_load(text), source="campaign.yaml", check=False)
-
-
-def worker_name() -> str:
-    """The Dask worker's name, or host:pid outside a worker (a process that never imported
-    distributed is no worker: importing it costs 0.2 s, a small campaign's whole run)."""
-    if "distributed" not in sys.modules:
-        return f"{socket.gethostname()}:{os.getpid()}"
-    try:
-        from distributed import get_worker
-
-        w = get_worker()
-        return str(w.name if w.name is not None else w.address)
-    except (ImportError, ValueError):
-        return f"{socket.gethostname()}:{os.getpid()}"
-
-
-def core_engine(options: Mapping[str, Any] | None = None) -> Engine:
-    """The compiled core engine (``batch.run_batch``: every controller, a plain law's trials
-    on the scalar loop) with the controller's options."""
-    from attitude_campaign.batch import run_batch
-
-    def run(specs: Sequence[Any], controller: str) -> list[Any]:
-        return list(run_batch(list(specs), controller, options=options))
-
-    return run
-
-
-def scalar_engine(options: Mapping[str, Any] | None = None) -> Engine:
-    """The scalar reference loop (``trial.run_scalar``), one trial after the other."""
-    from attitude_campaign import trial
-
-    def run(specs: Sequence[Any], controller: str) -> list[Any]:
-        return [trial.run_scalar(s, controller, options=options) for s in specs]
-
-    return run
-
-
-def make_engine(name: str, options: Mapping[str, Any] | None, folder: Path | None,
-                controller: str = "paper") -> Engine:
-    """Engine ``name`` (core | scalar | stack) with the campaign file's options of
-    ``controller`` (``campaign.engine_options``); the stack engine logs under ``folder``."""
-    from attitude_campaign.campaign import engine_options
-
-    options = engine_options(controller, options)
-    if name == "core":
-        return core_engine(options)
-    if name == "scalar":
-        return scalar_engine(options)
-    if name == "stack":
-        from attitude_campaign.stack_engine import stack_engine
-
-        if folder is None:
-            raise RunnerError("engine stack: needs the campaign folder for its logs")
-        return stack_engine(folder / "logs", options)
-    raise RunnerError(f"engine: {name!r} is not one of {', '.join(ENGINES)}")
-
-
-def record_of(result: Any, spec: Any, seed: int, wall_s: float, worker: str) -> dict[str, Any]:
-    """The manifest record of one trial's result."""
-    return {"index": int(spec.index), "controller": str(result.controller), "seed": seed,
-            "status": result.status, "error": result.error,
-            "dispersions": dict(spec.dispersed), "metrics": dict(result.metrics),
-            "wall_s": wall_s, "worker": worker, "e_norm_1hz": list(result.e_norm_1hz)}
-
-
-def failed_record(index: int, controller: str, seed: int, dispersed: Mapping[str, Any],
-                  error: str, wall_s: float, worker: str) -> dict[str, Any]:
-    return {"index": index, "controller": controller, "seed": seed, "status": "failed",
-            "error": error, "dispersions": dict(dispersed), "metrics": {}, "wall_s": wall_s,
-            "worker": worker, "e_norm_1hz": []}
-
-
-def run_trials(camp: Campaign, controller: str, indices: Sequence[int], engine: str = "core",
-               folder: str | None = None) -> list[dict[str, Any]]:
-    """Fly trials ``indices`` of ``camp`` with ``controller``; one manifest record each.
-
-    The batch goes through the engine at once; if that raises, each trial is flown alone
-    so that only the trials that raise are ``failed`` (with their error).
-    """
-    from attitude_campaign.trial import make_trial
-
-    who = worker_name()
-    fn = make_engine(engine, camp.controllers.get(controller) or None,
-                     Path(folder) if folder else None, controller)
-    specs = []
-    records: dict[int, dict[str, Any]] = {}
-    for i in indices:
-        try:
-            specs.append(make_trial(camp.base, camp.parsed, camp.seed, i))
-        except Exception as exc:  # a trial that raises is recorded
-            records[i] = failed_record(i, controller, camp.seed, {},
-                                       f"{type(exc).__name__}: {exc}", 0.0, who)
-    t0 = time.perf_counter()
-    try:
-        results = fn(specs, controller) if specs else []
-        if len(results) != len(specs):
-            raise RuntimeError(f"engine returned {len(results)} results for {len(specs)}")
-        each = (time.perf_counter() - t0) / max(len(specs), 1)
-        for spec, res in zip(specs, results, strict=True):
-            records[spec.index] = record_of(res, spec, camp.seed, each, who)
-    except Exception:  # find the trials that raise, one at a time
-        for spec in specs:
-            t1 = time.perf_counter()
-            try:
-                (res,) = fn([spec], controller)
-                records[spec.index] = record_of(res, spec, camp.seed,
-                                                time.perf_counter() - t1, who)
-            except Exception as exc:
-                records[spec.index] = failed_record(
-                    spec.index, controller, camp.seed, spec.dispersed,
-                    f"{type(exc).__name__}: {exc}", time.perf_counter() - t1, who)
-    return [records[i] for i in indices]
-
-
-def run_task(campaign_text: str, controller: str, indices: Sequence[int], engine: str,
-             folder: str | None) -> list[mf.Packed]:
-    """The Dask task: a batch of indices of the campaign given as its resolved YAML; the
-    records come back packed (``manifest.pack``: key, status and the manifest line)."""
-    return [mf.pack(r) for r in run_trials(_campaign_from_text(campaign_text), controller,
-                                           indices, engine, folder)]
 
 
 # -- coordinator side ----------------------------------------------------------------------
@@ -390,65 +257,85 @@ def run_keys(camp: Campaign, folder: Path, keys: Sequence[mf.Key], engine: str =
         if (engine == "core" and workers is None and scheduler is None
                 and small_campaign(camp, todo)):
             return _run_in_process(camp, folder, todo, text, writer, counts, progress, t0)
-        from distributed import as_completed
         from tqdm import tqdm
 
         with cluster_client(workers, scheduler, security, dashboard) as (client, n_workers), \
                 tqdm(total=len(todo), unit="trial", disable=not progress, file=sys.stderr,
                      dynamic_ncols=True, smoothing=0.1) as bar:
-            if batch_size or engine != "core":
-                size = batch_size or default_batch_size(len(todo), n_workers, engine)
-                queue = deque(batches(todo, size))
-            else:
-                queue = deque(core_batches(todo, n_workers))
-            limit = max_in_flight or 2 * n_workers + 2
-            inflight: dict[Any, tuple[str, list[int]]] = {}
-            ac = as_completed()
-
-            def submit() -> None:
-                while queue and len(inflight) < limit:
-                    controller, idx = queue.popleft()
-                    fut = client.submit(run_task, text, controller, idx, engine,
-                                        str(folder.resolve()), pure=False,
-                                        key=f"trials-{controller}-{idx[0]}-{len(idx)}-"
-                                            f"{os.urandom(4).hex()}")
-                    inflight[fut] = (controller, idx)
-                    ac.add(fut)
-
-            # Ctrl-C (SIGINT/SIGTERM) only sets ``stop`` (the stack's shutdown scheme): a
-            # KeyboardInterrupt raised inside Dask's client calls could be swallowed there,
-            # and the run then went on to the end (seen: exit 0 after a Ctrl-C)
-            with stop_signals() as stop:
-                submit()
-                while not ac.is_empty() and not stop.is_set():
-                    if not ac.has_ready():
-                        stop.wait(POLL_S)
-                        continue
-                    for fut in ac.next_batch(block=False):
-                        controller, idx = inflight.pop(fut)
-                        try:
-                            packed = fut.result()
-                        except Exception as exc:  # e.g. KilledWorker
-                            packed = [mf.pack(failed_record(
-                                i, controller, camp.seed, {}, f"{type(exc).__name__}: {exc}",
-                                0.0, "")) for i in idx]
-                        fut.release()
-                        for p in writer.append_packed(packed):
-                            counts[p[2]] += 1
-                        bar.update(len(packed))
-                        del packed
-                        bar.set_postfix(done=counts["ok"], diverged=counts["diverged"],
-                                        failed=counts["failed"], refresh=False)
-                        if stop.is_set():
-                            break
-                        submit()
-                if stop.is_set():
-                    interrupted = True
-                    for fut in list(inflight):
-                        fut.cancel()
-                    inflight.clear()
+            queue = plan_batches(todo, engine, batch_size, n_workers)
+            task = functools.partial(run_task, text)
+            interrupted = _collect(client, queue, max_in_flight or 2 * n_workers + 2, task,
+                                   (engine, str(folder.resolve())), camp.seed, writer,
+                                   counts, bar)
     return RunSummary(folder, len(keys), writer.n_written, counts, writer.n_duplicates,
                       time.perf_counter() - t0, interrupted, n_workers)
+
+
+def plan_batches(todo: Sequence[mf.Key], engine: str, batch_size: int | None,
+                 n_workers: int) -> deque[tuple[str, list[int]]]:
+    """The batches (controller, indices) the keys ``todo`` are flown in: ``batch_size``
+    trials each when given (or with an engine other than ``core``: ``default_batch_size``),
+    else ``core_batches``."""
+    if batch_size or engine != "core":
+        size = batch_size or default_batch_size(len(todo), n_workers, engine)
+        return deque(batches(todo, size))
+    return deque(core_batches(todo, n_workers))
+
+
+def _collect(client: Any, queue: deque[tuple[str, list[int]]], limit: int,  # noqa: PLR0913  the collect loop's inputs
+             task: Callable[..., Any], task_args: tuple[str, str], seed: int,
+             writer: mf.ManifestWriter, counts: dict[str, int], bar: Any) -> bool:
+    """Submit the batches of ``queue`` (``task(controller, indices, *task_args)``), at most
+    ``limit`` in flight, and append each batch's records to the manifest as it completes;
+    a batch that raised (e.g. KilledWorker) is recorded as failed. Returns True when
+    interrupted (Ctrl-C or SIGTERM: the futures are cancelled)."""
+    from distributed import as_completed
+
+    inflight: dict[Any, tuple[str, list[int]]] = {}
+    ac = as_completed()
+
+    def submit() -> None:
+        while queue and len(inflight) < limit:
+            controller, idx = queue.popleft()
+            fut = client.submit(task, controller, idx, *task_args, pure=False,
+                                key=f"trials-{controller}-{idx[0]}-{len(idx)}-"
+                                    f"{os.urandom(4).hex()}")
+            inflight[fut] = (controller, idx)
+            ac.add(fut)
+
+    # Ctrl-C (SIGINT/SIGTERM) only sets ``stop`` (the stack's shutdown scheme): a
+    # KeyboardInterrupt raised inside Dask's client calls could be swallowed there, and the
+    # run then went on to the end (seen: exit 0 after a Ctrl-C)
+    with stop_signals() as stop:
+        submit()
+        while not ac.is_empty() and not stop.is_set():
+            if not ac.has_ready():
+                stop.wait(POLL_S)
+                continue
+            for fut in ac.next_batch(block=False):
+                controller, idx = inflight.pop(fut)
+                try:
+                    packed = fut.result()
+                except Exception as exc:  # e.g. KilledWorker
+                    packed = [mf.pack(failed_record(i, controller, seed, {},
+                                                    f"{type(exc).__name__}: {exc}", 0.0, ""))
+                              for i in idx]
+                fut.release()
+                for p in writer.append_packed(packed):
+                    counts[p[2]] += 1
+                bar.update(len(packed))
+                del packed
+                bar.set_postfix(done=counts["ok"], diverged=counts["diverged"],
+                                failed=counts["failed"], refresh=False)
+                if stop.is_set():
+                    break
+                submit()
+        if not stop.is_set():
+            return False
+        for fut in list(inflight):
+            fut.cancel()
+        inflight.clear()
+        return True
 
 
 def _warm_core(camp: Campaign, progress: bool) -> None:
