@@ -5,8 +5,9 @@ Node layer only (imports rclpy); the cores never import this module.
 
 from __future__ import annotations
 
+import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TypeVar
 
 import numpy as np
@@ -160,7 +161,8 @@ class StackNode(Node):
         self.v = declare_parameters(self, specs)
 
 
-def private_context(args: Sequence[str] | None = None, *, signals: bool = False) -> Any:
+def private_context(args: Sequence[str] | None = None, *, signals: bool = False,
+                    env: Mapping[str, str] | None = None) -> Any:
     """A private rclpy Context, initialized: how every tool of the stack (the launcher's
     graph node, the remote supervisor, ``attitude-log play``/``resim``, ``attitude-stack
     topics/echo/params``) and ``run_configured_node`` start rclpy. Node processes use the
@@ -174,6 +176,11 @@ def private_context(args: Sequence[str] | None = None, *, signals: bool = False)
     signals : bool
         Install rclpy's SIGINT/SIGTERM handlers (default: no; the tools handle the signals
         themselves, ``attitude_common.shutdown``).
+    env : mapping, optional
+        The ROS discovery variables (``ROS_DOMAIN_ID``, ``ROS_AUTOMATIC_DISCOVERY_RANGE``,
+        ``ROS_STATIC_PEERS``...) this context joins with: the middleware reads them while
+        the context starts, so they are set for that moment only and the process's own
+        environment is left as it was. A variable given as "" is unset for that moment.
 
     Returns
     -------
@@ -183,9 +190,22 @@ def private_context(args: Sequence[str] | None = None, *, signals: bool = False)
     from rclpy.signals import SignalHandlerOptions
 
     context = rclpy.Context()
-    rclpy.init(args=None if args is None else list(args), context=context,
-               signal_handler_options=(SignalHandlerOptions.ALL if signals
-                                       else SignalHandlerOptions.NO))
+    saved = {k: os.environ.get(k) for k in (env or {})}
+    try:
+        for key, value in (env or {}).items():
+            if value:
+                os.environ[key] = value
+            else:
+                os.environ.pop(key, None)
+        rclpy.init(args=None if args is None else list(args), context=context,
+                   signal_handler_options=(SignalHandlerOptions.ALL if signals
+                                           else SignalHandlerOptions.NO))
+    finally:
+        for key, old in saved.items():
+            if old is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = old
     return context
 
 

@@ -70,7 +70,7 @@ class Discovery:
 
     ``range``: ROS_AUTOMATIC_DISCOVERY_RANGE; ``static_peers``: ROS_STATIC_PEERS (addresses
     or host names); ``domain_id``: ROS_DOMAIN_ID, None while a run has yet to take a free
-    one (``RunHooks.lease_domain``). ``source`` says where each came from."""
+    one (``RunNetwork.lease_domain``). ``source`` says where each came from."""
 
     range: str = "LOCALHOST"
     static_peers: tuple[str, ...] = ()
@@ -80,7 +80,7 @@ class Discovery:
     def env(self) -> dict[str, str]:
         """The environment variables that put a process under these settings."""
         if self.domain_id is None:
-            raise RuntimeError("Discovery.env: no domain yet (RunHooks.lease_domain first)")
+            raise RuntimeError("Discovery.env: no domain yet (RunNetwork.lease_domain first)")
         out = {"ROS_AUTOMATIC_DISCOVERY_RANGE": self.range, "ROS_DOMAIN_ID": str(self.domain_id)}
         out["ROS_STATIC_PEERS"] = ";".join(self.static_peers)
         return out

@@ -47,10 +47,11 @@ class GraphWatch:
     """A small rclpy node of the launcher's own: graph checks, start signal, progress.
 
     ``link_health``: also keep the last /hil/link_health report (HIL runs: the link's own
-    rejections, for the progress line and the final summary)."""
+    rejections, for the progress line and the final summary). ``env``: the run's discovery
+    variables (``RunNetwork.discovery_env``), which the node joins with."""
 
     def __init__(self, link_health: bool = False, recorder: bool = False,
-                 trigger: bool = False) -> None:
+                 trigger: bool = False, env: Mapping[str, str] | None = None) -> None:
         import rclpy
         from rclpy.node import Node
         from std_msgs.msg import Header
@@ -59,7 +60,7 @@ class GraphWatch:
         from msg_defs.msg import ControllerState
 
         self.rclpy = rclpy
-        self.context = private_context()
+        self.context = private_context(env=env)  # the run's discovery, for this context only
         self.node = Node("launcher", context=self.context)
         self.start_pub = self.node.create_publisher(Header, itf.START.name, qos_profile(itf.START))
         # Progress only needs a recent state: the low-rate /controller/status copy (a

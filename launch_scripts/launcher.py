@@ -16,7 +16,8 @@ The launch layer in pieces (each module's docstring says more):
 * ``config``: pure settings (discovery, the expected graph, the live view, the errors);
 * ``processes``: the node table, the environment, the run folder, ``spawn`` and ``Stack``;
 * ``graph``: rclpy, the launcher's node (``GraphWatch``) and the remote protocol's ends;
-* ``remote``: nodes on other hosts (``RunHooks``, ``attitude-stack node``);
+* ``remote``: the run's network (``RunNetwork``: its domain, discovery and nodes on other
+  hosts) and ``attitude-stack node``;
 * ``cli``: the command line; ``inspect_stack``: scenarios/topics/echo/params;
 * ``scenario``: the scenario schema.
 
@@ -137,7 +138,7 @@ def rejection_summary(n_rejected: int, link: dict[str, int] | None, hil: bool = 
 
 def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         quiet: bool = False, view: ViewOptions | None = None,
-        hosts: rmt.RunHooks | None = None, start_trigger: bool = False,
+        hosts: rmt.RunNetwork | None = None, start_trigger: bool = False,
         hold_view: bool = False) -> RunResult:
     """Run one scenario end to end; raise LaunchError naming a node that failed.
 
@@ -189,9 +190,10 @@ class _Run:
         self.view_codes: dict[str, int] = {}
 
     # -- 1 resolve: the view's ports, the domain, the run folder (nothing runs yet) ---------
-    def resolve(self, out: Path | None, view: ViewOptions, hosts: rmt.RunHooks | None) -> None:
+    def resolve(self, out: Path | None, view: ViewOptions, hosts: rmt.RunNetwork | None
+                ) -> None:
         view.check_ports()
-        self.hosts = hosts or rmt.RunHooks(self.sc)
+        self.hosts = hosts or rmt.RunNetwork(self.sc)
         try:  # the run's DDS domain first: a run that cannot have it leaves no folder behind
             self.domain = self.hosts.lease_domain()
         except DomainBusyError as exc:
@@ -206,7 +208,8 @@ class _Run:
             print(f"attitude-stack: {self.hosts.domain_line()}", file=sys.stderr, flush=True)
         self.stack = Stack(self.sc, self.run_dir, self.hosts.env(child_env()))
         self.watch = GraphWatch(link_health=self.sc.plant_kind == "hil",
-                                recorder=self.sc.record, trigger=self.start_trigger)
+                                recorder=self.sc.record, trigger=self.start_trigger,
+                                env=self.hosts.discovery_env())
         self.progress = Progress(self.sc)
         self.t0 = time.monotonic()
 
@@ -369,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
                            args.view_web_port, args.foxglove, args.view_memory_mb,
                            args.view_source, args.view_rate_hz)
         result = run(sc, args.out, quiet=args.quiet, view=view,
-                     hosts=rmt.run_hooks(sc, args, overrides),
+                     hosts=rmt.run_network(sc, args, overrides),
                      start_trigger=args.start_trigger, hold_view=not args.no_hold)
     except ScenarioError as exc:
         print(f"attitude-stack: {exc}", file=sys.stderr)

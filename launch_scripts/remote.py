@@ -11,7 +11,7 @@ starts, waits for that run's announcement, refuses parameters that differ from t
 ended, or after a timeout when the run never starts or vanishes.
 
 Here: what the protocol's messages say and what each side does with them (``Session`` on
-the launcher's side, ``Supervisor`` on the other host's), the run's ``RunHooks`` (the
+the launcher's side, ``Supervisor`` on the other host's), the run's ``RunNetwork`` (the
 domain, discovery and remote nodes of ``launcher.run``), ``hosts.yaml`` and the ``node``
 sub-command. Elsewhere: the discovery settings and the remote-node checks
 (``launch_scripts.config``), the ROS endpoints and why the messages are JSON
@@ -234,8 +234,10 @@ def write_local_hosts(run_dir: Path, local_nodes: Sequence[str], d: Discovery) -
     return path
 
 
-class RunHooks:
-    """What ``launcher.run`` does for discovery and remote nodes, in one place.
+class RunNetwork:
+    """A run's place on the network, in one place: its DDS domain (held on this host while
+    the run lasts), its discovery settings (the environment its processes join with) and
+    its nodes on other hosts (announced, waited for, told the run's end).
 
     ``remote``: nodes started on another host (``--remote``); ``scenario_arg`` and
     ``overrides``: how the scenario was named and changed here, for the printed command."""
@@ -254,7 +256,6 @@ class RunHooks:
         self.remote_timeout_s = remote_timeout_s
         self.scenario_arg, self.overrides = scenario_arg or sc.name, dict(overrides or {})
         self.session: Session | None = None
-        self._saved: dict[str, str | None] = {}
 
     def lease_domain(self) -> int:
         """Hold the run's DDS domain on this host (``attitude_common.domains``): the one
@@ -293,17 +294,24 @@ class RunHooks:
         self.commands = {n: node_command(n, self.sc, self.scenario_arg, self.overrides,
                                          self.run_id, self.discovery) for n in self.remote}
 
-    def env(self, base: dict[str, str]) -> dict[str, str]:
-        """The node processes' environment under the run's discovery settings; the
-        launcher's own process (its graph watch) is put under them too."""
-        env = dict(base)
-        env.update(self.discovery.env())
-        for key, value in self.discovery.env().items():
-            self._saved.setdefault(key, os.environ.get(key))
-            os.environ[key] = value
+    def discovery_env(self) -> dict[str, str]:
+        """The run's discovery variables (ROS_DOMAIN_ID, the discovery range, the static
+        peers; "" for a variable that must be unset), for the launcher's own rclpy context
+        (``GraphWatch(env=...)``); the process's environment is left as it is."""
+        env = dict(self.discovery.env())
         if not self.discovery.static_peers:
-            env.pop("ROS_STATIC_PEERS", None)
-            os.environ.pop("ROS_STATIC_PEERS", None)
+            env["ROS_STATIC_PEERS"] = ""
+        return env
+
+    def env(self, base: dict[str, str]) -> dict[str, str]:
+        """The node processes' environment: ``base`` under the run's discovery settings (a
+        new mapping; ``base`` and ``os.environ`` are not changed)."""
+        env = dict(base)
+        for key, value in self.discovery_env().items():
+            if value:
+                env[key] = value
+            else:
+                env.pop(key, None)
         return env
 
     def is_remote(self, node: str) -> bool:
@@ -361,18 +369,14 @@ class RunHooks:
         else:
             write_local_hosts(self.run_dir, local_nodes, self.discovery)
         self.release_domain()
-        for key, value in self._saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
 
 
-def run_hooks(sc: Scenario, args: argparse.Namespace, overrides: Mapping[str, Any]) -> RunHooks:
-    """RunHooks from ``attitude-stack run``'s arguments (ScenarioError naming a bad one)."""
+def run_network(sc: Scenario, args: argparse.Namespace, overrides: Mapping[str, Any]
+                ) -> RunNetwork:
+    """RunNetwork from ``attitude-stack run``'s arguments (ScenarioError naming a bad one)."""
     d = resolve_discovery(cli_discovery(args), getattr(sc, "discovery", None),
                           auto_domain=True)
-    return RunHooks(sc, d, args.remote, args.scenario, overrides, args.remote_timeout_s)
+    return RunNetwork(sc, d, args.remote, args.scenario, overrides, args.remote_timeout_s)
 
 
 # -- the other host's side: attitude-stack node -------------------------------------------------
