@@ -181,7 +181,7 @@ class TrialArgs(NamedTuple):
     metrics: np.ndarray  #: (k + 4,) filled with the metrics (``series_metrics``)
 
 
-@kernel
+@kernel(inline=True)
 def ref_row7(ref: np.ndarray, n: int) -> tuple:
     """Row n of a reference table: q_d [-], q̇_d [1/s], q̈_d [1/s²], q⃛_d [1/s³], ω_d
     [rad/s], ω̇_d [rad/s²], ω̈_d [rad/s³] (a law's ``engine_update`` takes these)."""
@@ -191,7 +191,7 @@ def ref_row7(ref: np.ndarray, n: int) -> tuple:
             (ref[n, 18], ref[n, 19], ref[n, 20]))
 
 
-@kernel
+@kernel(inline=True)
 def rate_measurement(kst: tuple, bias: tuple, gyro: np.ndarray, n: int) -> tuple:
     """The rate sensor at sample n: the true ω_BN_B plus bias plus noise [rad/s]."""
     x = kst[0]
@@ -220,8 +220,14 @@ def fly(update: Any, estimate: Any, a: TrialArgs) -> tuple:
         (samples flown, diverged, the counters (``host_kernels.COUNTERS``), final θ̂ (6
         floats) [kg·m²]).
     """
-    hist = np.zeros((a.n_last + 1, 3))
-    kst, q = first_sample(a.kst, a.kprm, a.noise)
+    # the fields read once: a NamedTuple's field read inside the loop costs ~15 % of it
+    # (0.37 -> 0.32 µs per trial-step, one trial, best of 30, 2026-12-24)
+    n_last, period_ns, ref_t, lprm, lim = a.n_last, a.period_ns, a.ref, a.lprm, a.lim
+    max_norm2, gap_ns, as_measured, kprm = a.max_norm2, a.gap_ns, a.as_measured, a.kprm
+    src, noise, gyro_bias, gyro, w_lim2 = a.src, a.noise, a.gyro_bias, a.gyro, a.w_lim2
+    e_norm, tau_norm, rec = a.e_norm, a.tau_norm, a.rec
+    hist = np.zeros((n_last + 1, 3))
+    kst, q = first_sample(a.kst, kprm, noise)
     hst = host_state0()
     lst = a.lst
     tau = (0.0, 0.0, 0.0)
@@ -230,30 +236,30 @@ def fly(update: Any, estimate: Any, a: TrialArgs) -> tuple:
     counts = (0, 0, 0, 0, 0, 0)
     diverged = False
     n = 0
-    for n in range(a.n_last + 1):
-        stamp = n * a.period_ns
-        ref = ref_row7(a.ref, n)
+    for n in range(n_last + 1):
+        stamp = n * period_ns
+        ref = ref_row7(ref_t, n)
         r0 = ref[0]
-        code, qv, shadowed, restart = host_input(hst, a.max_norm2, a.gap_ns, stamp, q, r0,
+        code, qv, shadowed, restart = host_input(hst, max_norm2, gap_ns, stamp, q, r0,
                                                  ref[1], ref[2], ref[3], False)
         if code == CODE_PASS:
-            st, raw = update(lst, a.lprm, stamp, q if a.as_measured else qv, ref,
-                             rate_measurement(kst, a.gyro_bias, a.gyro, n))
-            code, out, _sat = host_output(raw, a.lim)
+            st, raw = update(lst, lprm, stamp, q if as_measured else qv, ref,
+                             rate_measurement(kst, gyro_bias, gyro, n))
+            code, out, _sat = host_output(raw, lim)
             if code == CODE_PASS:
                 lst = st
                 hst, code = host_accept(hst, stamp, qv, shadowed, restart)
                 tau = out
-                qe = nearer_set(q, r0)[0] if a.as_measured else qv  # laws.HostedController
+                qe = nearer_set(q, r0)[0] if as_measured else qv  # laws.HostedController
                 e = (r0[0] - qe[0], r0[1] - qe[1], r0[2] - qe[2])
                 theta = estimate(lst)
         counts = tally(code, counts)
-        stop, diverged, kst, q = after_answer(n, a.n_last, r0, e, tau, theta, kst, a.kprm,
-                                              hist, a.src, a.noise, a.period_ns, a.w_lim2,
-                                              a.e_norm, a.tau_norm, a.rec)
+        stop, diverged, kst, q = after_answer(n, n_last, r0, e, tau, theta, kst, kprm, hist,
+                                              src, noise, period_ns, w_lim2, e_norm,
+                                              tau_norm, rec)
         if stop:
             break
-    m = finish(n, a.period_ns, a.e_norm, a.tau_norm, a.thresholds, a.metrics)
+    m = finish(n, period_ns, e_norm, tau_norm, a.thresholds, a.metrics)
     return m, diverged, counts, theta
 
 
@@ -263,7 +269,7 @@ def nan_estimate(st: tuple) -> tuple:
     return (math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
 
 
-@kernel
+@kernel(inline=True)
 def paper_engine_update(st: tuple, prm: tuple, stamp_ns: int, q: tuple, ref: tuple,
                         omega: tuple) -> tuple:
     """The paper's law with the desired rates of the table (``law_kernels.paper_update``)."""
@@ -271,7 +277,7 @@ def paper_engine_update(st: tuple, prm: tuple, stamp_ns: int, q: tuple, ref: tup
                               ref[5], ref[6])
 
 
-@kernel
+@kernel(inline=True)
 def pd_engine_update(st: tuple, prm: tuple, stamp_ns: int, q: tuple, ref: tuple,
                      omega: tuple) -> tuple:
     """``filtered_pd``'s update (``filtered_pd.pd_update``) in the loop's form."""

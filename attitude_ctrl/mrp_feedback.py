@@ -122,7 +122,7 @@ def mrpf_update(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: t
     return _mrpf_step(st, prm, stamp_ns, q, r0, w_RN_N, dw_RN_N, omega)
 
 
-@kernel
+@kernel(inline=True)
 def mrpf_engine_update(st: tuple, prm: tuple, stamp_ns: int, q: tuple, ref: tuple,
                        omega: tuple) -> tuple:
     """``mrpf_update`` with the reference's desired rates from the grid's table."""
