@@ -248,9 +248,18 @@ def main(argv: list[str] | None = None) -> int:
     md = to_markdown(res)
     print(md)
     if not args.print_only:
-        from bench.common import machine, write_result
+        from bench.common import Figure, write_result
 
-        write_result("campaign_kernel", TITLE, md, res, machine())
+        write_result("campaign_kernel", TITLE, md, res, figures=[
+            Figure("scale: cheaper than Basilisk per trial-step, whole 10,000-trial command",
+                   res["scale"]["ratio_to_basilisk"], "×",
+                   f">= {GOALS['scale_ratio_min']:g}×"),
+            Figure("no feature cliff", res["cliff_ratio"], "×",
+                   f"<= {GOALS['cliff_ratio_max']:g}×"),
+            Figure("iteration: 40 trials vs Basilisk's on one core", res["iteration_ratio"],
+                   "×", "<= 1×"),
+            Figure("memory: coordinator peak", res["memory"]["coordinator_peak_mb"], "MB",
+                   f"<= {GOALS['coordinator_mb_max']:g} MB")])
     met = (res["scale"]["ratio_to_basilisk"] >= GOALS["scale_ratio_min"]
            and res["cliff_ratio"] <= GOALS["cliff_ratio_max"]
            and res["iteration_ratio"] <= 1.0

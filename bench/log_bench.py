@@ -11,7 +11,6 @@ Results: ``bench/results/log_bench.md`` and ``.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import shutil
@@ -22,7 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
-RESULTS = Path(__file__).resolve().parent / "results"
+from bench.common import Figure, write_result
+
 TARGETS = {"info": {"wall_s": 2.0}, "report": {"wall_s": 60.0, "peak_rss_mib": 1024.0}}
 
 
@@ -108,21 +108,20 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if not args.keep and args.log_dir is None:
             shutil.rmtree(folder, ignore_errors=True)
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "log_bench.json").write_text(json.dumps(result, indent=2) + "\n",
-                                            encoding="utf-8")
     ok = (info["wall_s"] < TARGETS["info"]["wall_s"]
           and rep["wall_s"] < TARGETS["report"]["wall_s"]
           and rep["peak_rss_mib"] < TARGETS["report"]["peak_rss_mib"])
-    md = (f"# attitude-log on a {args.duration:g} s, 100 Hz log\n\n"
-          f"{n} messages, MCAP {size / 2**20:.1f} MiB (zstd), generated in {gen_s:.1f} s; "
+    md = (f"{n} messages, MCAP {size / 2**20:.1f} MiB (zstd), generated in {gen_s:.1f} s; "
           f"{os.cpu_count()} cores.\n\n"
           "| command | wall [s] | peak RSS [MiB] | target |\n|---|---|---|---|\n"
           f"| info | {info['wall_s']:.2f} | {info['peak_rss_mib']:.0f} | < 2 s |\n"
           f"| report (PNGs + summary + .rrd) | {rep['wall_s']:.2f} | "
           f"{rep['peak_rss_mib']:.0f} | < 60 s, < 1024 MiB |\n\n"
           f"Targets met: {'yes' if ok else 'NO'}.\n")
-    (RESULTS / "log_bench.md").write_text(md, encoding="utf-8")
+    write_result("log_bench", f"attitude-log on a {args.duration:g} s, 100 Hz log", md, result,
+                 figures=[Figure("attitude-log info", info["wall_s"], "s", "< 2 s"),
+                          Figure("attitude-log report", rep["wall_s"], "s", "< 60 s"),
+                          Figure("report peak RSS", rep["peak_rss_mib"], "MiB", "< 1024 MiB")])
     print(md)
     return 0 if ok else 1
 

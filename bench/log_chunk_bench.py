@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import json
 import struct
 import subprocess
 import sys
@@ -34,7 +33,7 @@ from typing import Any
 
 import psutil
 
-from bench.common import RESULTS, stack_env
+from bench.common import Figure, stack_env, write_result
 
 DURATION_S = 30.0   # sim time of each run [s]
 REPEATS = 2
@@ -198,10 +197,11 @@ def main(argv: list[str] | None = None) -> int:
     res = run_bench(args.duration, args.repeats)
     md = to_markdown(res)
     print(md)
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "log_chunk.md").write_text("# Lockstep log timeline and chunks\n\n" + md + "\n",
-                                          encoding="utf-8")
-    (RESULTS / "log_chunk.json").write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+    write_result("log_chunk", "Lockstep log timeline and chunks", md, res,
+                 figures=[Figure("MCAP size, chunk span on / off", res.get("size_ratio"), "×"),
+                          Figure("recorder CPU, chunk span on / off", res.get("cpu_ratio"),
+                                 "×")],
+                 command="python -m bench.log_chunk_bench")
     return 0
 
 

@@ -12,7 +12,10 @@ samples, each the best of ``REPEATS`` (CPU-bound, one core):
 * **trial loop**: ``engine_kernel.fly_paper`` itself (the one loop with the paper's law:
   the host's stages, plant, law, truth error, schedule, tallies, metrics).
 
-"The loop's own work" is the trial loop minus the other two. Issue 22's scale goal is set on
+"The loop's own work" is the trial loop minus the other two. The same trial is then flown
+by the scalar reference loop (``trial.run_scalar``: the one host and ``RigidBodyPlant`` as
+Python, the loop executive), once, for the compiled loop's speedup over it (this was
+``bench/campaign_step_cost.py``). Issue 22's scale goal is set on
 the whole campaign command; this bench says what the kernel alone costs of it. Every loop
 calls the shipped kernels (no copy of an equation here), compiled with the engine's options
 (``attitude_common.kernel.COMPILE_OPTIONS``). Run: ``python -m bench.loop_parts [--quick]``
@@ -91,7 +94,13 @@ def measure(repeats: int = REPEATS) -> dict[str, Any]:
     plant = _best_us(plant_only, (a.kst, a.kprm, n, a.period_ns), n, repeats)
     law_us = _best_us(law_only, (a.lst, a.lprm, a.ref, n, a.period_ns), n, repeats)
     loop = _best_us(fly, (a,), n + 1, repeats)
-    return {"trial": TRIAL_INDEX, "repeats": repeats, "rate_hz": cfg.rate_hz, "samples": n + 1,
+    from attitude_campaign.trial import run_scalar
+
+    t = time.process_time()
+    run_scalar(spec, "paper")
+    scalar = (time.process_time() - t) / (n + 1) * 1e6
+    return {"scalar_loop_us_per_trial_step": scalar, "compiled_speedup": scalar / loop,
+            "trial": TRIAL_INDEX, "repeats": repeats, "rate_hz": cfg.rate_hz, "samples": n + 1,
             "substeps": int(a.kprm[1]), "us_per_trial_step": {
                 "plant": plant, "law": law_us, "trial loop": loop,
                 "the loop's own work": loop - plant - law_us}}
@@ -105,12 +114,15 @@ def to_markdown(res: dict[str, Any]) -> str:
             f"trial-step, best of {res['repeats']}.", "", "| part | µs per trial-step |",
             "| --- | ---: |"]
     rows += [f"| {k} | {v:.3f} |" for k, v in u.items()]
+    rows += ["", f"The same trial in the scalar reference loop: "
+                 f"{res['scalar_loop_us_per_trial_step']:.1f} µs per trial-step, "
+                 f"{res['compiled_speedup']:.0f}× the compiled loop's."]
     return "\n".join(rows)
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m bench.loop_parts [--print-only]``."""
-    from bench.common import machine, write_result
+    from bench.common import Figure, write_result
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--print-only", action="store_true", help="print, do not write results")
@@ -120,7 +132,11 @@ def main(argv: list[str] | None = None) -> int:
     md = to_markdown(res)
     print(md)
     if not args.print_only:
-        write_result("loop_parts", TITLE, md, res, machine())
+        u = res["us_per_trial_step"]
+        write_result("loop_parts", TITLE, md, res, figures=[
+            *(Figure(k, v, "CPU µs per trial-step") for k, v in u.items()),
+            Figure("compiled loop's speedup over the scalar loop", res["compiled_speedup"],
+                   "×")])
     return 0
 
 

@@ -17,7 +17,6 @@ Run: ``python -m bench.multihost_bench [--quick]``; writes bench/results/multiho
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import shlex
@@ -35,11 +34,10 @@ import numpy as np
 from attitude_common import interfaces as itf
 from attitude_common.domains import reserve_domain
 from attitude_log.reader import read_bag
-from bench.common import STALL_THRESHOLD_MS, start_probes, stop_probes
+from bench.common import STALL_THRESHOLD_MS, split_title, start_probes, stop_probes, write_result
 from bench.stack_bench import lockstep_rate
 from bench.stall_probe import overlaps
 
-RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -214,10 +212,9 @@ def main(argv: list[str] | None = None) -> int:
                "lockstep": rounds, "realtime": rt,
                "loadavg_before": load_before,
                "loadavg": " ".join(f"{x:.2f}" for x in os.getloadavg())}
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "multihost.json").write_text(json.dumps(results, indent=2) + "\n")
     md = render(results)
-    (RESULTS / "multihost.md").write_text(md)
+    write_result("multihost", *split_title(md), results,
+                 command="python -m bench.multihost_bench")
     print(md)
     return 0
 

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 import os
 import platform
 from pathlib import Path
@@ -38,10 +37,9 @@ from attitude_common import interfaces as itf
 from attitude_common.ports import free_port
 from attitude_log.reader import read_bag
 from bench import stack_bench as sb
-from bench.common import start_probes, stop_probes
+from bench.common import split_title, start_probes, stop_probes, write_result
 from bench.stall_probe import overlaps
 
-RESULTS = Path(__file__).parent / "results"
 STARTUP_S = 8.0   # steady CPU: counted from this long after a process started [s]
 
 
@@ -234,11 +232,9 @@ def main(argv: list[str] | None = None) -> int:
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     lines = _report_lines(lock, rt, rounds, rt_rounds, lock_s, rt_s, args.quick, load_before,
                           when)
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "view.md").write_text("\n".join(lines), encoding="utf-8")
-    (RESULTS / "view.json").write_text(json.dumps({"generated": when, "lockstep": lock,
-                                                   "realtime": rt}, indent=2),
-                                       encoding="utf-8")
+    write_result("view", *split_title("\n".join(lines)),
+                 {"generated": when, "lockstep": lock, "realtime": rt},
+                 command="python -m bench.view_bench")
     print("\n".join(lines))
     return 0
 

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 import os
 import platform
 import shutil
@@ -56,9 +55,8 @@ from attitude_common import interfaces as itf
 from attitude_common.ports import free_port
 from attitude_common.process import stop_process
 from attitude_log.reader import read_bag
-from bench.common import stack_env
+from bench.common import Figure, split_title, stack_env, write_result
 
-RESULTS = Path(__file__).parent / "results"
 ARMS = {"feed": ["--view-source", "recorder"],
         "feed10": ["--view-source", "recorder", "--view-rate-hz", "10"],
         "feed30": ["--view-source", "recorder", "--view-rate-hz", "30"],
@@ -366,12 +364,12 @@ def main(argv: list[str] | None = None) -> int:
               + (f"{r['cpu_percent']['viewer']:.1f} %" if "viewer" in r["cpu_percent"]
                  else "-")
               + f" | {r['cpu_percent']['recorder']:.1f} % |" for i, r in enumerate(rows)]
-    RESULTS.mkdir(exist_ok=True)
     stem = "view_paired" if args.method == "restart" else f"view_paired_{args.method}"
-    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
-    (RESULTS / f"{stem}.json").write_text(json.dumps(
-        {"generated": when, "args": vars(args), "summary": summary, **res}, indent=2),
-        encoding="utf-8")
+    write_result(stem, *split_title("\n".join(lines)),
+                 {"generated": when, "args": vars(args), "summary": summary, **res},
+                 figures=[Figure(f"lockstep throughput, {arm} / off (median of pairs)",
+                                 s["ratio_median"], "×") for arm, s in summary.items()],
+                 command=f"python -m bench.view_paired --method {args.method}")
     print("\n".join(lines))
     return 0
 
