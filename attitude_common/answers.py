@@ -15,6 +15,10 @@ other stamps), and are rejected and counted, never applied.
   behind): it is accepted, as before, and counted as late; what is not among them is
   unmatched.
 
+``TorqueIntake`` is the whole intake of one raw command, the same for both plant-side nodes:
+the bytes decoded (``attitude_common.cdr``), a non-finite torque or a ``seq`` past the link's
+range refused, then this rule; the node only logs and acts.
+
 Two plants with the same samples (two lockstep runs of one scenario, seq and stamps from
 0) cannot be told apart by this rule: runs on one host are kept apart by their DDS domain
 (``attitude_common.domains``), and this rule guards a run against whatever still reaches
@@ -25,8 +29,14 @@ from __future__ import annotations
 
 import collections
 import enum
+import math
+import threading
+from contextlib import AbstractContextManager, nullcontext
+from dataclasses import dataclass
 
-__all__ = ["AnswerLedger", "Verdict"]
+from attitude_common import cdr
+
+__all__ = ["AnswerLedger", "Taken", "TorqueIntake", "Verdict"]
 
 
 class Verdict(enum.Enum):
@@ -105,3 +115,62 @@ class AnswerLedger:
             return Verdict.MATCH
         self.n_late += 1
         return Verdict.LATE
+
+
+@dataclass(frozen=True)
+class Taken:
+    """What ``TorqueIntake.take`` made of one raw command.
+
+    ``cmd`` is set when it decoded; ``verdict`` is MATCH or LATE for a command to act on;
+    otherwise ``refused`` names why (``malformed_torque``, ``non_finite_torque``,
+    ``unmatched_torque``: also the nodes' log-gate keys) and ``why`` says it in words (the
+    node puts its own verb in front: "rejected", "not sent")."""
+
+    cmd: cdr.TorqueSample | None
+    verdict: Verdict | None
+    refused: str | None = None
+    why: str = ""
+
+
+class TorqueIntake:
+    """The intake of raw ``TorqueCommand`` bytes on the plant side (module docstring).
+
+    Parameters
+    ----------
+    ledger : AnswerLedger
+        The samples this plant published that may be answered.
+    seq_max : int
+        The largest ``seq`` the plant can answer with (the HIL link's 32 bits).
+    lock : threading.Lock, optional
+        Taken around the ledger (the HIL bridge's reader thread publishes samples).
+    """
+
+    def __init__(self, ledger: AnswerLedger, seq_max: int = 2**63 - 1,
+                 lock: threading.Lock | None = None) -> None:
+        self.ledger = ledger
+        self.seq_max = seq_max
+        self._lock: AbstractContextManager[object] = lock if lock is not None else nullcontext()
+        self.n_refused = 0  #: malformed, non-finite or out-of-range commands
+
+    def take(self, data: bytes) -> Taken:
+        """Decode ``data``, check it and classify it by the answer rule (counted)."""
+        try:
+            cmd = cdr.decode_torque(data)
+        except cdr.CdrError as exc:
+            self.n_refused += 1
+            return Taken(None, None, "malformed_torque", f"malformed torque ({exc}); "
+                                                         f"{self.n_refused} refused so far")
+        t = cmd.torque
+        if not (math.isfinite(t[0]) and math.isfinite(t[1]) and math.isfinite(t[2])
+                and 0 <= cmd.seq <= self.seq_max):
+            self.n_refused += 1
+            return Taken(cmd, None, "non_finite_torque",
+                         f"non-finite torque or seq out of range (seq {cmd.seq}); "
+                         f"{self.n_refused} refused so far")
+        with self._lock:
+            verdict = self.ledger.classify(cmd.seq, cmd.stamp_ns)
+            if verdict is not Verdict.UNMATCHED:
+                return Taken(cmd, verdict)
+            why = self.ledger.unmatched_text(cmd.seq, cmd.stamp_ns,
+                                             "a torque that answers no sample of this plant")
+        return Taken(cmd, None, "unmatched_torque", why)

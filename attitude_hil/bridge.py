@@ -49,7 +49,7 @@ from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
-from attitude_common.answers import AnswerLedger, Verdict
+from attitude_common.answers import AnswerLedger, TorqueIntake
 from attitude_common.cli import Exit
 from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait, ClockTicks
 from attitude_common.params import NodeConfigError, apply_sched_priority
@@ -129,6 +129,7 @@ class HilBridge(StackNode):
         # thread, which publishes, and the main thread, which takes torques: under the lock)
         self.ledger = AnswerLedger(1 if self.lockstep else max(
             2, math.ceil(v["answer_window_s"] * v["rate_hz"])))
+        self.intake = TorqueIntake(self.ledger, SEQ_MAX, self.lock)
         self.n_resent_in = 0  # lockstep: device samples received again (copies)
         self.n_resent_out = 0  # lockstep: answers sent again for a copy of an answered sample
         self.n_unexpected = 0  # lockstep: samples neither the next, current nor last one
@@ -317,27 +318,17 @@ class HilBridge(StackNode):
         return pack_torque(Torque(answers_seq, cmd.torque, flags))
 
     def on_torque(self, data: bytes) -> None:
-        """A raw TorqueCommand; malformed, non-finite or out-of-range ones are not sent."""
+        """A raw TorqueCommand through the plant side's intake (``answers.TorqueIntake``, the
+        plant node's too): malformed, non-finite, out-of-range and unmatched ones are not
+        sent."""
         t_take = time.monotonic_ns()
-        try:
-            cmd = cdr.decode_torque(data)
-        except cdr.CdrError as exc:
-            if self.log_gate("malformed_torque"):
-                self.get_logger().warning(f"not sent: malformed torque ({exc})")
+        taken = self.intake.take(data)
+        if taken.refused is not None:
+            if self.log_gate(taken.refused):
+                self.get_logger().warning(f"not sent: {taken.why}")
             return
-        if not all(math.isfinite(x) for x in cmd.torque) or cmd.seq > SEQ_MAX:
-            if self.log_gate("non_finite_torque"):
-                self.get_logger().warning(f"not sent: non-finite torque or seq out of range "
-                                          f"(seq {cmd.seq})")
-            return
-        with self.lock:
-            verdict = self.ledger.classify(cmd.seq, cmd.stamp_ns)
-        if verdict is Verdict.UNMATCHED:
-            if self.log_gate("unmatched_torque"):
-                self.get_logger().warning(self.ledger.unmatched_text(
-                    cmd.seq, cmd.stamp_ns, "not sent: a torque that answers no sample this "
-                    "bridge published"))
-            return
+        cmd = taken.cmd
+        assert cmd is not None  # an accepted command decoded
         if self.lockstep:
             self.answers[cmd.seq] = cmd
             return

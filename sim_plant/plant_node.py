@@ -35,7 +35,7 @@ from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
-from attitude_common.answers import AnswerLedger, Verdict
+from attitude_common.answers import AnswerLedger, TorqueIntake
 from attitude_common.cli import Exit
 from attitude_common.lockstep import AnswerWait, ClockTicks
 from attitude_common.params import NodeConfigError, apply_sched_priority
@@ -80,11 +80,11 @@ class PlantNode(StackNode):
                                           else round(v["torque_timeout_s"] * 1e9)),
                        duration_ns=self.duration_ns),
             self.plant.step, start_ns=0 if self.lockstep else None)
-        self.n_rejected_torque = 0
         # the samples a torque may answer (seq and stamp): the one waited on in lockstep,
         # the newest that torque_timeout_s still covers in realtime (attitude_common.answers)
         self.ledger = AnswerLedger(1 if self.lockstep else max(
             2, math.ceil(v["torque_timeout_s"] * v["rate_hz"]) + 1))
+        self.intake = TorqueIntake(self.ledger)
         self.n_mismatched = 0
         self.n_clock_retries = 0
         self.answers: dict[int, cdr.TorqueSample] = {}
@@ -125,34 +125,25 @@ class PlantNode(StackNode):
         self.started = True
 
     def on_torque(self, data: bytes) -> None:
-        """A raw ``TorqueCommand`` (decoded by ``attitude_common.cdr``, no rosidl objects on
-        the lockstep path); malformed or non-finite ones are rejected and counted."""
-        try:
-            cmd = cdr.decode_torque(data)
-        except cdr.CdrError as exc:
-            self.n_rejected_torque += 1
-            if self.log_gate("malformed_torque"):
-                self.get_logger().warning(f"rejected malformed torque ({exc}); "
-                                          f"{self.n_rejected_torque} so far")
+        """A raw ``TorqueCommand`` through the plant side's intake (``answers.TorqueIntake``:
+        decoded by ``attitude_common.cdr``, no rosidl objects on the lockstep path;
+        malformed, non-finite and unmatched ones rejected and counted)."""
+        taken = self.intake.take(data)
+        if taken.refused is not None:
+            if self.log_gate(taken.refused):
+                self.get_logger().warning(f"rejected {taken.why}")
             return
-        tau = cmd.torque
-        if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):
-            self.n_rejected_torque += 1
-            if self.log_gate("non_finite_torque"):
-                self.get_logger().warning(f"rejected non-finite torque (seq {cmd.seq}); "
-                                          f"{self.n_rejected_torque} so far")
-            return
-        verdict = self.ledger.classify(cmd.seq, cmd.stamp_ns)
-        if verdict is Verdict.UNMATCHED:
-            if self.log_gate("unmatched_torque"):
-                self.get_logger().warning(self.ledger.unmatched_text(
-                    cmd.seq, cmd.stamp_ns, "rejected a torque that answers no sample this "
-                    "plant published"))
-            return
+        cmd = taken.cmd
+        assert cmd is not None  # an accepted command decoded
         if self.lockstep:
             self.answers[cmd.seq] = cmd
             return
-        self.loop.command(self.steady.now().nanoseconds, tau)  # acts from now on
+        self.loop.command(self.steady.now().nanoseconds, cmd.torque)  # acts from now on
+
+    @property
+    def n_rejected_torque(self) -> int:
+        """Torques rejected as malformed or non-finite."""
+        return self.intake.n_refused
 
     @property
     def n_rejected_unmatched(self) -> int:

@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from attitude_common.answers import AnswerLedger, Verdict
+from attitude_common import cdr
+from attitude_common.answers import AnswerLedger, TorqueIntake, Verdict
 
 PERIOD_NS = 10_000_000
 
@@ -82,3 +83,25 @@ def test_window_must_be_a_positive_integer() -> None:
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match=r"^window"):
             AnswerLedger(bad)  # type: ignore[arg-type]
+
+
+def test_the_intake_refuses_what_no_plant_acts_on_and_takes_the_answer() -> None:
+    """The one intake of both plant-side nodes (the sim plant, the HIL bridge): malformed
+    bytes, a non-finite torque and a seq past the link's range are refused and counted; an
+    answer to the waited sample is taken once; a second one is unmatched."""
+    ledger = AnswerLedger(1)
+    intake = TorqueIntake(ledger, seq_max=2**32 - 1)
+    ledger.published(7, 70_000_000)
+    good = cdr.encode_torque(70_000_000, b"body", 7, (0.1, -0.2, 0.3), False, False)
+    assert intake.take(b"\x00\x01\x00").refused == "malformed_torque"
+    nan = cdr.encode_torque(70_000_000, b"body", 7, (float("nan"), 0.0, 0.0), False, False)
+    big = cdr.encode_torque(70_000_000, b"body", 2**32, (0.0, 0.0, 0.0), False, False)
+    assert intake.take(nan).refused == "non_finite_torque"
+    assert intake.take(big).refused == "non_finite_torque"
+    assert intake.n_refused == 3 and ledger.n_unmatched == 0
+    taken = intake.take(good)
+    assert taken.verdict is Verdict.MATCH and taken.cmd is not None
+    assert taken.cmd.torque == (0.1, -0.2, 0.3) and taken.refused is None
+    again = intake.take(good)
+    assert again.refused == "unmatched_torque" and "seq 7" in again.why
+    assert ledger.n_unmatched == 1 and intake.n_refused == 3
