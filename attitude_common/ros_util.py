@@ -160,6 +160,18 @@ class StackNode(Node):
         self.log_gate = LogGate(1.0)
         self.v = declare_parameters(self, specs)
 
+    def take_torque(self, intake: Any, data: bytes, refused: str) -> cdr.TorqueSample | None:
+        """A raw TorqueCommand through a plant-side node's ``intake``
+        (``attitude_common.answers.TorqueIntake``): the command to act on, or None for one
+        it refused (counted there; one gated warning here, ``refused`` its verb: "rejected",
+        "not sent")."""
+        taken = intake.take(data)
+        if taken.refused is None:
+            return taken.cmd  # type: ignore[no-any-return]  # TorqueIntake.take's
+        if self.log_gate(taken.refused):
+            self.get_logger().warning(f"{refused} {taken.why}")
+        return None
+
 
 def private_context(args: Sequence[str] | None = None, *, signals: bool = False,
                     env: Mapping[str, str] | None = None) -> Any:

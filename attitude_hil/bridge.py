@@ -322,13 +322,8 @@ class HilBridge(StackNode):
         plant node's too): malformed, non-finite, out-of-range and unmatched ones are not
         sent."""
         t_take = time.monotonic_ns()
-        taken = self.intake.take(data)
-        if taken.refused is not None:
-            if self.log_gate(taken.refused):
-                self.get_logger().warning(f"not sent: {taken.why}")
+        if (cmd := self.take_torque(self.intake, data, "not sent:")) is None:
             return
-        cmd = taken.cmd
-        assert cmd is not None  # an accepted command decoded
         if self.lockstep:
             self.answers[cmd.seq] = cmd
             return

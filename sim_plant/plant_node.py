@@ -128,13 +128,8 @@ class PlantNode(StackNode):
         """A raw ``TorqueCommand`` through the plant side's intake (``answers.TorqueIntake``:
         decoded by ``attitude_common.cdr``, no rosidl objects on the lockstep path;
         malformed, non-finite and unmatched ones rejected and counted)."""
-        taken = self.intake.take(data)
-        if taken.refused is not None:
-            if self.log_gate(taken.refused):
-                self.get_logger().warning(f"rejected {taken.why}")
+        if (cmd := self.take_torque(self.intake, data, "rejected")) is None:
             return
-        cmd = taken.cmd
-        assert cmd is not None  # an accepted command decoded
         if self.lockstep:
             self.answers[cmd.seq] = cmd
             return
