@@ -204,9 +204,10 @@ class ControllerTelemetry:
 _new_object = object.__new__
 
 
-def _as3(v: Any, name: str) -> tuple[float, float, float]:
-    """A 3-vector as a tuple of Python floats, the kernels' vector (fast for a float (3,)
-    ndarray)."""
+def as_vec3(v: Any, name: str = "vector") -> tuple[float, float, float]:
+    """``v`` (3 numbers: a sequence or a (3,) array) as the kernels' 3-tuple of floats (fast
+    for a float (3,) ndarray: the host calls it five times a step); ValueError naming
+    ``name`` for another shape."""
     if type(v) is np.ndarray and v.shape == (3,):
         x, y, z = v.tolist()
         return (x, y, z)
@@ -215,12 +216,6 @@ def _as3(v: Any, name: str) -> tuple[float, float, float]:
         raise ValueError(f"{name}: expected 3 components, got shape {a.shape}")
     x, y, z = a.tolist()
     return (x, y, z)
-
-
-def as_vec3(v: Any, name: str = "vector") -> tuple[float, float, float]:
-    """``v`` (3 numbers: a sequence or a (3,) array) as the kernels' 3-tuple of floats;
-    ValueError naming ``name`` for another shape."""
-    return _as3(v, name)
 
 
 def paper_params(p: ControllerParams) -> tuple[Any, ...]:

@@ -277,8 +277,7 @@ def paper_update(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple, r1: 
     ω_d, ω̇_d, ω̈_d of ``ref_rates`` taken from this sample's reference (a pure function of
     it: an engine whose reference is a table computes them once per row and calls
     ``paper_update_rates``, with the same numbers). The law's ``update`` (``KernelLaw``)."""
-    w, wd, wdd = ref_rates((r0[0], r0[1], r0[2]), (r1[0], r1[1], r1[2]),
-                           (r2[0], r2[1], r2[2]), (r3[0], r3[1], r3[2]))
+    w, wd, wdd = ref_rates(r0, r1, r2, r3)
     return paper_update_rates(st, prm, stamp_ns, q, r0, r1, r2, r3, w, wd, wdd)
 
 
@@ -320,8 +319,8 @@ def paper_update_rates(st: tuple, prm: tuple, stamp_ns: int, q: tuple, r0: tuple
     started = st[ST_STARTED]
     k = prm[P_K]
     gam = prm[P_GAMMA]
-    qd = (r0[0], r0[1], r0[2])
-    qd1 = (r1[0], r1[1], r1[2])
+    qd = r0
+    qd1 = r1
     dt_ns = stamp_ns - st[ST_STAMP]
     first = not started
     restart = started and dt_ns > prm[P_MAX_STEP_NS]

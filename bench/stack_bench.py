@@ -265,6 +265,18 @@ def _proc_table(per: dict[str, dict[str, float]]) -> str:
                      for n, v in sorted(per.items()))
 
 
+def _figures(results: dict[str, Any]) -> list[Figure]:
+    """The headline figures of a run of this benchmark."""
+    rt100 = results["realtime"][0]
+    return [Figure("lockstep throughput / bare ping-pong (median)", results["ratio_median"],
+                   "×", ">= 0.5"),
+            Figure("realtime 100 Hz latency p99", rt100["latency_p99_ms"], "ms", "<= 2 ms"),
+            Figure("realtime 100 Hz latency p99 outside host stalls",
+                   rt100["latency_own_p99_ms"], "ms"),
+            Figure("realtime 100 Hz late periods (the stack's own)",
+                   rt100["late_periods_own"], "periods", "0")]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short runs (smoke test)")
@@ -335,16 +347,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in results["realtime"]:
         lines += ["", f"{r['rate_hz']:g} Hz{_fifo_label(r)} CPU / peak "
                   f"RSS: {_proc_table(r['processes'])}"]
-    rt100 = results["realtime"][0]
     write_result("stack", "Running-stack benchmarks", "\n".join(lines), results,
-                 figures=[Figure("lockstep throughput / bare ping-pong (median)",
-                                 results["ratio_median"], "×", ">= 0.5"),
-                          Figure("realtime 100 Hz latency p99", rt100["latency_p99_ms"], "ms",
-                                 "<= 2 ms"),
-                          Figure("realtime 100 Hz latency p99 outside host stalls",
-                                 rt100["latency_own_p99_ms"], "ms"),
-                          Figure("realtime 100 Hz late periods (the stack's own)",
-                                 rt100["late_periods_own"], "periods", "0")])
+                 figures=_figures(results))
     print("\n".join(lines))
     return 0
 
