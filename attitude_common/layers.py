@@ -26,7 +26,8 @@ RCLPY_FREE: tuple[str, ...] = (
     "attitude_ctrl.paper_law", "attitude_ctrl.mrp_feedback", "attitude_ctrl.filtered_pd",
     "attitude_ctrl.registry", "attitude_ctrl.node_params",
     "sim_plant.dynamics", "sim_plant.plant", "sim_plant.loop", "sim_plant.closed_loop",
-    "attitude_hil.protocol", "attitude_hil.link_clock", "attitude_log.ledger",
+    "attitude_hil.protocol", "attitude_hil.link_clock", "attitude_hil.session",
+    "attitude_log.ledger",
     "attitude_log.recorder_params", "launch_scripts.config", "launch_scripts.scenario",
     "attitude_campaign",
 )

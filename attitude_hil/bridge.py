@@ -62,25 +62,22 @@ from attitude_common.ros_util import (
     wait_for_start,
 )
 from attitude_hil.link import Link, LinkError, SerialLink, UdpLink
-from attitude_hil.link_clock import DeviceClock, LinkWatch, round_trip_ns
+from attitude_hil.link_clock import DeviceClock
 from attitude_hil.node_params import BRIDGE_PARAMS, PARITY
 from attitude_hil.protocol import (
     FLAG_HELD,
     FLAG_SATURATED,
     SEQ_MAX,
     Frame,
-    Hello,
     KeyFileError,
     MsgType,
     ProtocolError,
-    SeqWindow,
     Torque,
     encode,
     load_key,
     pack_torque,
-    unpack_attitude,
-    unpack_hello,
 )
+from attitude_hil.session import DeviceSession, Resend
 from msg_defs.msg import AttitudeMRP, LinkHealth, TorqueCommand
 
 EXIT_DEVICE_MODE = Exit.DEVICE_MODE  # the device's HELLO contradicts time_mode or rate_hz
@@ -104,12 +101,10 @@ class HilBridge(StackNode):
         self.frame_id = v["frame_id"].encode()
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.lock = threading.Lock()
-        self.window = SeqWindow()
-        self.counts = dict(frames_in=0, frames_out=0, crc=0, auth=0, replay=0, malformed=0)
-        self.rtt_ms = math.nan
-        self.hello: Hello | None = None
-        self.mode_error: str | None = None
-        self.watch = LinkWatch(round(v["stale_timeout_s"] * 1e9))  # on the monotonic clock
+        # the protocol's state on this side (rclpy-free: attitude_hil.session), under the lock
+        self.session = DeviceSession(self.lockstep, self.period_ns,
+                                     round(v["stale_timeout_s"] * 1e9), v["time_mode"],
+                                     v["rate_hz"])
         self.device_clock = DeviceClock()  # device time_ns -> ROS stamps
         self.n_stale_published = 0
         self.last_q: tuple[float, float, float] | None = None
@@ -130,18 +125,9 @@ class HilBridge(StackNode):
         self.ledger = AnswerLedger(1 if self.lockstep else max(
             2, math.ceil(v["answer_window_s"] * v["rate_hz"])))
         self.intake = TorqueIntake(self.ledger, SEQ_MAX, self.lock)
-        self.n_resent_in = 0  # lockstep: device samples received again (copies)
-        self.n_resent_out = 0  # lockstep: answers sent again for a copy of an answered sample
-        self.n_unexpected = 0  # lockstep: samples neither the next, current nor last one
         self.started = v["start_mode"] == "subscribers"
         self.live = False  # the start condition is met (signal and matched subscribers)
         self.running = True
-        # lockstep state: sample k_next waits to be published / answered
-        self.k_next = 0
-        self.k_published = False
-        self.k_copy_seq = 0  # newest frame seq that carried sample k_next
-        self.pending_q: tuple[float, float, float] | None = None  # sample k_next's q
-        self.last_answer: tuple[int, bytes] | None = None  # (k, TORQUE payload) last answered
         self.answers: dict[int, cdr.TorqueSample] = {}
         self.attitude_pub = self.create_publisher(AttitudeMRP, itf.ATTITUDE.name,
                                                   qos_profile(itf.ATTITUDE))
@@ -203,61 +189,24 @@ class HilBridge(StackNode):
             name = "udp_bind_port" if v["transport"] == "udp" else "serial_device"
             raise NodeConfigError(f"{name}: {exc}") from None
 
-    # -- device -> bridge: the checks common to both modes ------------------------------
-    def reject(self, exc: ProtocolError) -> None:
-        with self.lock:
-            self.counts[exc.kind] += 1
-        if self.log_gate("rejected_frame"):
-            self.get_logger().warning(f"rejected frame: {exc}")
-
-    def on_hello(self, hello: Hello) -> None:
-        """Check the device's announced mode and period against this bridge's."""
-        first = self.hello is None
-        self.hello = hello
-        if first:
-            mode = "lockstep (STEP)" if hello.step else "realtime"
-            self.get_logger().info(f"device HELLO: {mode}, period {hello.period_ns} ns")
-        if hello.step != self.lockstep:
-            self.mode_error = (f"time_mode: {self.v['time_mode']}, but the device announced "
-                               f"{'lockstep (HELLO flag STEP)' if hello.step else 'realtime'}"
-                               f"; configure both ends alike")
-        elif self.lockstep and hello.period_ns != self.period_ns:
-            self.mode_error = (f"rate_hz: {self.v['rate_hz']:g} Hz is a period of "
-                               f"{self.period_ns} ns, the device steps {hello.period_ns} ns")
-
+    # -- device -> bridge: the checks are the session's (attitude_hil.session) ------------
     def on_item(self, item: Frame | ProtocolError, rx_mono: int) -> None:
-        """Check one received frame and, if it passes, act on it."""
-        if isinstance(item, ProtocolError):
-            self.reject(item)
-            return
-        try:
-            if item.type == MsgType.HELLO:
-                hello = unpack_hello(item.payload)
-                with self.lock:
-                    self.window.check(item.seq)
-                self.on_hello(hello)
-                return
-            if item.type != MsgType.ATTITUDE:
-                raise ProtocolError("malformed", f"unexpected {item.type.name} frame")
-            att = unpack_attitude(item.payload)
-            if self.lockstep and item.time_ns % self.period_ns:
-                raise ProtocolError("malformed", f"lockstep sample time {item.time_ns} ns is "
-                                                 f"not a multiple of {self.period_ns} ns")
-            with self.lock:
-                self.window.check(item.seq)
-        except ProtocolError as exc:
-            self.reject(exc)
-            return
+        """One received item through the session's checks; act on what passes."""
         with self.lock:
-            self.counts["frames_in"] += 1
-            resumed = self.watch.frame(rx_mono)
-            rtt = round_trip_ns(att.ack_seq, att.ack_time_ns, att.ack_delay_ns, rx_mono)
-            if rtt is not None:
-                self.rtt_ms = rtt * 1e-6
+            got = self.session.receive(item, rx_mono)
+        if isinstance(got, ProtocolError):
+            if self.log_gate("rejected_frame"):
+                self.get_logger().warning(f"rejected frame: {got}")
+            return
+        if got.hello is not None:
+            if got.first:
+                mode = "lockstep (STEP)" if got.hello.step else "realtime"
+                self.get_logger().info(f"device HELLO: {mode}, period {got.hello.period_ns} ns")
+            return
         if self.lockstep:
-            self.on_sample_lockstep(item, att.q, rx_mono)
+            self.on_sample_lockstep(got.frame, got.q, rx_mono)
         else:
-            self.on_sample_realtime(item, att.q, rx_mono, resumed)
+            self.on_sample_realtime(got.frame, got.q, rx_mono, got.resumed)
 
     # -- realtime ------------------------------------------------------------------------
     def read_loop(self) -> None:
@@ -284,7 +233,7 @@ class HilBridge(StackNode):
                            rx_mono: int, resumed: bool) -> None:
         ros_now = self.get_clock().now().nanoseconds
         with self.lock:
-            publish = self.live and self.mode_error is None
+            publish = self.live and self.session.mode_error is None
             stamp_ns = self.device_clock.stamp(item.time_ns, ros_now, publish)
             self.last_q, self.last_seq = q, item.seq
             if not publish:
@@ -307,7 +256,7 @@ class HilBridge(StackNode):
         with self.lock:
             self.tx_seq += 1
             frame = encode(self.key, MsgType.TORQUE, self.tx_seq, now, payload)
-            self.counts["frames_out"] += 1
+            self.session.sent()
         self.link.send(frame)
         if rx is not None:
             self.latency_ns.append(time.monotonic_ns() - rx)
@@ -344,36 +293,26 @@ class HilBridge(StackNode):
 
     def on_sample_lockstep(self, item: Frame, q: tuple[float, float, float],
                            rx_mono: int) -> None:
-        """Sample k = time_ns / period: the next one (held until published), a copy of the
-        one being answered, or a copy of the last answered one (its answer was lost: send
-        it again)."""
-        k = item.time_ns // self.period_ns
-        if k == self.k_next:
-            if self.k_copy_seq:
-                self.n_resent_in += 1
-            self.k_copy_seq = item.seq
-            self.pending_q = q
-            if self.live:  # latency from the first copy seen after the start
-                self.rx_mono.setdefault(k, rx_mono)
-        elif self.last_answer is not None and k == self.last_answer[0]:
-            self.n_resent_in += 1
-            self.n_resent_out += 1
-            payload = bytearray(self.last_answer[1])
-            payload[0:4] = item.seq.to_bytes(4, "little")  # answers this copy
-            self.send_torque(item.seq, bytes(payload), None)
-        else:
-            self.n_unexpected += 1
+        """A device sample in lockstep (``DeviceSession.lockstep_sample``): held until it is
+        published, an answer sent again, or an unexpected one logged."""
+        got = self.session.lockstep_sample(item, q)
+        if isinstance(got, Resend):
+            self.send_torque(got.seq, got.payload, None)
+        elif got is None:
             if self.log_gate("unexpected_sample"):
-                self.get_logger().warning(f"lockstep: device sample {k} while waiting for "
-                                          f"{self.k_next}; ignored")
+                self.get_logger().warning(f"lockstep: device sample "
+                                          f"{item.time_ns // self.period_ns} while waiting for "
+                                          f"{self.session.k_next}; ignored")
+        elif self.live:  # latency from the first copy seen after the start
+            self.rx_mono.setdefault(got, rx_mono)
 
     def poll_link(self, timeout_s: float) -> None:
         for item in self.link.recv(timeout_s):
             self.on_item(item, time.monotonic_ns())
 
     def check_mode(self) -> None:
-        if self.mode_error is not None:
-            self.get_logger().error(self.mode_error)
+        if self.session.mode_error is not None:
+            self.get_logger().error(self.session.mode_error)
             raise SystemExit(EXIT_DEVICE_MODE)
 
     def run_lockstep(self) -> None:
@@ -383,14 +322,15 @@ class HilBridge(StackNode):
         ticks = ClockTicks(max(round(self.v["clock_period_s"] * 1e9), 1))
         health_period_ns = round(self.v["health_period_s"] * 1e9)
         next_health_ns = 0
+        ses = self.session
         while True:
             # 1. the device's sample k_next (after a HELLO with STEP)
             deadline = self.steady.now().nanoseconds + timeout_ns
-            while self.pending_q is None or self.hello is None:
+            while not ses.ready():
                 self.check_mode()
                 if self.steady.now().nanoseconds > deadline:
-                    what = ("no HELLO with the STEP flag" if self.hello is None else
-                            f"no sample {self.k_next}")
+                    what = ("no HELLO with the STEP flag" if ses.hello is None else
+                            f"no sample {ses.k_next}")
                     self.get_logger().error(
                         f"lockstep: {what} from the device within lockstep_timeout_s = "
                         f"{self.v['lockstep_timeout_s']:g} s; is it running, in lockstep, "
@@ -398,11 +338,12 @@ class HilBridge(StackNode):
                     raise SystemExit(EXIT_LOCKSTEP_TIMEOUT)
                 self.poll_link(0.05)
             self.check_mode()
-            k, stamp_ns = self.k_next, self.k_next * self.period_ns
+            k, stamp_ns = ses.k_next, ses.k_next * self.period_ns
             tick = ticks.due(stamp_ns, self.done(stamp_ns))
             self.ledger.published(k, stamp_ns)
+            assert ses.pending_q is not None  # ready()
             self.attitude_pub.publish(cdr.encode_attitude(stamp_ns, self.frame_id,
-                                                          self.pending_q, k))
+                                                          ses.pending_q, k))
             if tick and self.clock_pub is not None:
                 self.clock_pub.publish(cdr.encode_clock(stamp_ns))
             self.n_published += 1
@@ -420,13 +361,10 @@ class HilBridge(StackNode):
                 if spinner.spin_once(0.005) == 0:
                     self.poll_link(0.0)
             # 3. to the device, answering the newest copy of the sample
-            payload = self.torque_payload(answer, self.k_copy_seq)
-            self.send_torque(self.k_copy_seq, payload, self.rx_mono.pop(k, None))
-            self.last_answer = (k, payload)
-            self.k_next += 1
-            self.k_copy_seq = 0
-            self.pending_q = None
-        self.get_logger().info(f"lockstep run complete: {self.k_next + 1} samples")
+            payload = self.torque_payload(answer, ses.k_copy_seq)
+            self.send_torque(ses.k_copy_seq, payload, self.rx_mono.pop(k, None))
+            ses.answered(payload)
+        self.get_logger().info(f"lockstep run complete: {ses.k_next + 1} samples")
 
     def done(self, stamp_ns: int) -> bool:
         return self.duration_ns > 0 and stamp_ns >= self.duration_ns
@@ -456,7 +394,7 @@ class HilBridge(StackNode):
     def stale_check(self, now: int) -> None:
         # frames waiting in the socket/tty mean this process was late, not the device silent
         with self.lock:
-            silent, newly = self.watch.check(now, self.link.pending)
+            silent, newly = self.session.watch.check(now, self.link.pending)
             if not silent:
                 return
             q, seq = self.last_q, self.last_seq
@@ -466,7 +404,7 @@ class HilBridge(StackNode):
         if newly:
             self.get_logger().warning(f"device silent for more than stale_timeout_s = "
                                       f"{self.v['stale_timeout_s']:g} s: publishing stale "
-                                      f"attitude (outage {self.watch.n_outages})")
+                                      f"attitude (outage {self.session.watch.n_outages})")
             # stale=True as decided under the lock above: the reader thread may end the
             # episode (a frame arrives) before publish_health reads the state again
             self.publish_health(stale=True)
@@ -485,13 +423,14 @@ class HilBridge(StackNode):
         """LinkHealth, stamped with ROS time (realtime) or the sample's sim time (lockstep);
         ``stale`` overrides the watch's current state (the message that opens an outage)."""
         with self.lock:
-            c = dict(self.counts)
+            ses = self.session
+            c = dict(ses.counts)
             msg = LinkHealth(frames_in=c["frames_in"], frames_out=c["frames_out"],
                              crc_failures=c["crc"], auth_failures=c["auth"],
                              replays=c["replay"], malformed=c["malformed"],
-                             gaps=self.window.gaps, rtt_ms=float(self.rtt_ms),
+                             gaps=ses.window.gaps, rtt_ms=float(ses.rtt_ms),
                              torque_unmatched=self.n_unmatched,
-                             stale=self.watch.stale if stale is None else stale)
+                             stale=ses.watch.stale if stale is None else stale)
         stamp_ns = self.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         self.health_pub.publish(msg)
@@ -512,7 +451,7 @@ class HilBridge(StackNode):
         else:
             self.run_realtime()
             self.stop_reader()  # the last LinkHealth and the latency log then agree
-        self.publish_health(self.k_next * self.period_ns if self.lockstep else None)
+        self.publish_health(self.session.k_next * self.period_ns if self.lockstep else None)
         for pub in (self.attitude_pub, self.clock_pub, self.health_pub):
             if pub is not None and not pub.wait_for_all_acked(Duration(seconds=2.0)):
                 self.get_logger().warning(f"{pub.topic_name}: not every subscriber "
@@ -526,17 +465,18 @@ class HilBridge(StackNode):
     def stats(self) -> dict:
         lat = np.array(self.latency_ns, dtype=float) * 1e-6
         with self.lock:
-            data = {"mode": self.v["time_mode"], "n": int(lat.size), **dict(self.counts),
-                    "gaps": self.window.gaps, "outages": self.watch.n_outages,
+            ses = self.session
+            data = {"mode": self.v["time_mode"], "n": int(lat.size), **dict(ses.counts),
+                    "gaps": ses.window.gaps, "outages": ses.watch.n_outages,
                     "stale_published": self.n_stale_published,
                     "published": self.n_published,
                     "unanswered": self.n_published - int(lat.size), "late": self.n_late,
                     "torque_unmatched": self.n_unmatched,
-                    "resent_in": self.n_resent_in, "resent_out": self.n_resent_out,
-                    "unexpected": self.n_unexpected,
-                    "device_hello": (None if self.hello is None else
-                                     {"step": self.hello.step,
-                                      "period_ns": self.hello.period_ns})}
+                    "resent_in": ses.n_resent_in, "resent_out": ses.n_resent_out,
+                    "unexpected": ses.n_unexpected,
+                    "device_hello": (None if ses.hello is None else
+                                     {"step": ses.hello.step,
+                                      "period_ns": ses.hello.period_ns})}
         if lat.size:
             data.update(p50_ms=float(np.percentile(lat, 50)),
                         p99_ms=float(np.percentile(lat, 99)), max_ms=float(lat.max()))
