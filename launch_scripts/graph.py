@@ -264,7 +264,8 @@ class RemoteNodeEndpoint:
     (``on_session`` gets each JSON object) and publishes this host's reports on
     ``/stack/remote_nodes``."""
 
-    def __init__(self, node_name: str, on_session: Callable[[dict[str, Any]], None]) -> None:
+    def __init__(self, node_name: str, on_session: Callable[[dict[str, Any]], None],
+                 env: Mapping[str, str] | None = None) -> None:
         import rclpy
         from rclpy.node import Node
         from std_msgs.msg import String
@@ -272,7 +273,7 @@ class RemoteNodeEndpoint:
         from attitude_common.ros_util import private_context, qos_profile
 
         self.rclpy, self.String = rclpy, String
-        self.context = private_context()
+        self.context = private_context(env=env)  # the run's discovery, for this context only
         self.ros = Node(f"remote_supervisor_{node_name}", context=self.context)
 
         def heard(msg: Any) -> None:

@@ -25,7 +25,6 @@ import argparse
 import dataclasses
 import datetime as dt
 import json
-import os
 import re
 import shlex
 import subprocess
@@ -389,7 +388,10 @@ class Supervisor:
         self.env, self.timeout_s, self.vanish_s = env, timeout_s, vanish_s
         self.digest = params_digest(sc, node)
         self.session: dict[str, Any] | None = None
-        self.link = RemoteNodeEndpoint(node, self._on_session)
+        # the supervisor's own participant joins under the node's environment (set for its
+        # context's start only; "" unsets the static peers the node does not have)
+        self.link = RemoteNodeEndpoint(node, self._on_session,
+                                       {"ROS_STATIC_PEERS": "", **env})
         self.proc: subprocess.Popen | None = None
         self.log_file: TextIO | None = None
         self.events: list[dict[str, Any]] = []
@@ -544,9 +546,6 @@ def node_main(args: argparse.Namespace) -> int:
         print(f"{prog}: {exc}", file=sys.stderr)
         return EXIT_REFUSED
     env = processes.node_env(d)
-    os.environ.update(env)  # the supervisor's own participant, under the same settings
-    if not d.static_peers:
-        os.environ.pop("ROS_STATIC_PEERS", None)
     with stop_signals() as stop:
         sup = Supervisor(args.node, sc, args.run_id, out, env, args.timeout_s,
                          args.vanish_timeout_s)
