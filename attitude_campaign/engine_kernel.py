@@ -48,7 +48,7 @@ from attitude_ctrl.law_kernels import (
 )
 from attitude_ctrl.metrics import series_metrics
 from attitude_ctrl.mrp_feedback import mrpf_engine_update, mrpf_estimate
-from sim_plant.plant_kernel import plant_publish, plant_step, true_sigma
+from sim_plant.plant_kernel import X_STATE, plant_publish, plant_step, true_sigma
 
 __all__ = ["BUILTIN_ENTRIES", "REC_COLUMNS", "REF_COLUMNS", "TrialArgs", "fly",
            "fly_filtered_pd", "fly_mrp_feedback", "fly_paper", "nan_estimate",
@@ -113,7 +113,7 @@ def after_answer(n: int, n_last: int, q_d: tuple, e: tuple, tau: tuple, theta: t
     tn = math.sqrt(tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2])
     e_norm[n] = math.sqrt(et[0] * et[0] + et[1] * et[1] + et[2] * et[2])
     tau_norm[n] = tn
-    x = kst[0]
+    x = kst[X_STATE]
     if rec.shape[0] > 0:
         for i in range(3):
             rec[n, i] = e[i]
@@ -194,7 +194,7 @@ def ref_row7(ref: np.ndarray, n: int) -> tuple:
 @kernel(inline=True)
 def rate_measurement(kst: tuple, bias: tuple, gyro: np.ndarray, n: int) -> tuple:
     """The rate sensor at sample n: the true ω_BN_B plus bias plus noise [rad/s]."""
-    x = kst[0]
+    x = kst[X_STATE]
     if gyro.shape[0] > 0:
         return ((x[3] + bias[0]) + gyro[n, 0], (x[4] + bias[1]) + gyro[n, 1],
                 (x[5] + bias[2]) + gyro[n, 2])

@@ -46,8 +46,18 @@ from attitude_ctrl.law_kernels import (
     nearer_set,
 )
 
-__all__ = ["COUNTERS", "HOST_STATE", "host_accept", "host_input", "host_output",
-           "host_state0", "tally"]
+__all__ = [
+    "COUNTERS",
+    "HOST_STATE",
+    "H_SHADOWED",
+    "H_STAMP",
+    "H_STARTED",
+    "host_accept",
+    "host_input",
+    "host_output",
+    "host_state0",
+    "tally",
+]
 
 Vec3 = tuple[float, float, float]
 _INF = math.inf

@@ -51,7 +51,15 @@ from attitude_ctrl.controller import (
     InputCounters,
     as_vec3,
 )
-from attitude_ctrl.host_kernels import host_accept, host_input, host_output, host_state0
+from attitude_ctrl.host_kernels import (
+    H_SHADOWED,
+    H_STAMP,
+    H_STARTED,
+    host_accept,
+    host_input,
+    host_output,
+    host_state0,
+)
 from attitude_ctrl.law_kernels import CODE_PASS, check_measurement, nearer_set
 from attitude_ctrl.reference import ReferenceSample
 
@@ -457,12 +465,12 @@ class HostedController(InputCounters):
     @property
     def started(self) -> bool:
         """True once a sample has been accepted since the last reset."""
-        return bool(self._hst[0])
+        return bool(self._hst[H_STARTED])
 
     @property
     def last_stamp_ns(self) -> int:
         """Stamp of the last accepted sample [ns] (0 before any)."""
-        return int(self._hst[1])
+        return int(self._hst[H_STAMP])
 
     def state_snapshot(self) -> tuple[Any, ...]:
         """Every piece of internal state, for equality checks (tests, diagnostics)."""
@@ -484,7 +492,7 @@ class HostedController(InputCounters):
         buf = np.array((*self._e, *ef, *p, *self._tau, *theta), dtype=float)
         return self.telemetry(stamp_ns, STATUS_VALUES[code], accepted, dt_s, buf[0:3],
                               buf[3:6], buf[6:9], buf[9:12], buf[12:18], self._saturated,
-                              bool(self._hst[3]))
+                              bool(self._hst[H_SHADOWED]))
 
     def _reject(self, stamp_ns: int, code: int) -> tuple[np.ndarray, ControllerTelemetry]:
         self.count_rejection(code)
@@ -514,7 +522,8 @@ class HostedController(InputCounters):
         """
         q = as_vec3(sigma_BN, "sigma_BN")
         # host_input's measurement half: its reference half waits for the reference
-        code = check_measurement(self._hst[0], self._hst[1], self._max2, int(stamp_ns), q,
+        hst = self._hst
+        code = check_measurement(hst[H_STARTED], hst[H_STAMP], self._max2, int(stamp_ns), q,
                                  stale)
         if code == CODE_PASS:
             return None
@@ -579,10 +588,10 @@ class HostedController(InputCounters):
         if self._update is not None:
             law.state = st  # type: ignore[attr-defined]  # a KernelLaw: its proposed state
         self._hst, code = host_accept(hst, stamp_ns, qv, shadowed, restart)
-        self.count_accepted(shadowed, hst[3], hst[0], restart)
+        self.count_accepted(shadowed, hst[H_SHADOWED], hst[H_STARTED], restart)
         self._tau = tau
         qe = nearer_set(q, r[0])[0] if self._as_measured else qv  # the e of its set choice
         self._e = (r[0][0] - qe[0], r[0][1] - qe[1], r[0][2] - qe[2])
         self._saturated = saturated
-        dt_s = (stamp_ns - hst[1]) * 1e-9 if hst[0] and not restart else 0.0
+        dt_s = (stamp_ns - hst[H_STAMP]) * 1e-9 if hst[H_STARTED] and not restart else 0.0
         return np.array(tau), self._telemetry(stamp_ns, code, True, dt_s)

@@ -20,6 +20,7 @@ from typing import Any, ClassVar
 from attitude_common.params import ParamSpec
 from attitude_ctrl.controller import ControllerParams, paper_params
 from attitude_ctrl.law_kernels import (
+    P_THETA0,
     paper_estimate,
     paper_gap_ns,
     paper_signals,
@@ -50,7 +51,7 @@ PAPER_PARAMS = (
 
 
 def _init(prm: tuple) -> tuple:
-    return paper_state0(prm[4])
+    return paper_state0(prm[P_THETA0])
 
 
 class PaperLaw(KernelLaw):

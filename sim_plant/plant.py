@@ -37,6 +37,15 @@ from sim_plant.dynamics import (
     kinetic_energy,
 )
 from sim_plant.plant_kernel import (
+    K_DIST,
+    K_HAS_DIST,
+    K_JK,
+    K_LIMIT,
+    X_CONT_FLIP,
+    X_PUB_FLIP,
+    X_STATE,
+    X_T_NS,
+    X_T_S,
     disturbance_torque,
     plant_publish,
     plant_state0,
@@ -206,12 +215,12 @@ class RigidBodyPlant:
     @property
     def t_s(self) -> float:
         """Simulation time [s]."""
-        return self._st[4]
+        return self._st[X_T_S]
 
     @property
     def stamp_ns(self) -> int:
         """Simulation time as integer nanoseconds (sum of rounded periods)."""
-        return self._st[3]
+        return self._st[X_T_NS]
 
     @property
     def sigma_BN(self) -> np.ndarray:
@@ -221,12 +230,12 @@ class RigidBodyPlant:
     @property
     def sigma_BN_short(self) -> np.ndarray:
         """True MRP on the short set |σ| ≤ 1 (3,)."""
-        return np.array(self._st[0][:3])
+        return np.array(self._st[X_STATE][:3])
 
     @property
     def omega_BN_B(self) -> np.ndarray:
         """True body rate [rad/s] (3,)."""
-        return np.array(self._st[0][3:])
+        return np.array(self._st[X_STATE][3:])
 
     @property
     def state(self) -> np.ndarray:
@@ -241,9 +250,9 @@ class RigidBodyPlant:
     @property
     def tau_disturbance_B(self) -> np.ndarray:
         """Disturbance torque at the current time [N·m]."""
-        if not self._kp[4]:
+        if not self._kp[K_HAS_DIST]:
             return np.zeros(3)
-        return np.array(disturbance_torque(self._kp[3], self._st[4]))
+        return np.array(disturbance_torque(self._kp[K_DIST], self._st[X_T_S]))
 
     def measurement(self) -> np.ndarray:
         """Published MRP at the current sample: continuous (or switched) set plus noise."""
@@ -295,7 +304,7 @@ class RigidBodyPlant:
             self._st, self._tau_applied = plant_step(self._st, self._kp, tau3, h,
                                                      round(h * 1e9))
         else:
-            self._dop853(saturate(tau3, self._kp[2]), h)
+            self._dop853(saturate(tau3, self._kp[K_LIMIT]), h)
         self._publish()
 
     def _dop853(self, tau: tuple[float, float, float], h: float) -> None:
@@ -303,7 +312,7 @@ class RigidBodyPlant:
         disturbance through scipy's DOP853 at tight tolerances; ``tau`` is saturated."""
         from scipy.integrate import solve_ivp  # ~1 s of import: only reference runs need it
 
-        JK, dist, has_dist = self._kp[0], self._kp[3], self._kp[4]
+        JK, dist, has_dist = self._kp[K_JK], self._kp[K_DIST], self._kp[K_HAS_DIST]
         u0, u1, u2 = tau
 
         def f(t: float, x: np.ndarray) -> np.ndarray:
@@ -313,8 +322,8 @@ class RigidBodyPlant:
                                              u2 + d[2], JK))
 
         st = self._st
-        t0 = st[4]
-        sol = solve_ivp(f, (t0, t0 + h), np.array(st[0]), method="DOP853",
+        t0 = st[X_T_S]
+        sol = solve_ivp(f, (t0, t0 + h), np.array(st[X_STATE]), method="DOP853",
                         rtol=self.params.dop853_rtol, atol=self.params.dop853_atol)
         if not sol.success:  # pragma: no cover - DOP853 does not fail on this smooth RHS
             raise RuntimeError(f"DOP853 failed: {sol.message}")
@@ -323,7 +332,8 @@ class RigidBodyPlant:
         flip = s[0] * s[0] + s[1] * s[1] + s[2] * s[2] > 1.0
         if flip:
             s = shadow(s)
-        t_ns = st[3] + round(h * 1e9)
-        self._st = ((s[0], s[1], s[2], xe[3], xe[4], xe[5]), st[1] != flip, st[2] != flip,
+        t_ns = st[X_T_NS] + round(h * 1e9)
+        self._st = ((s[0], s[1], s[2], xe[3], xe[4], xe[5]), st[X_CONT_FLIP] != flip,
+                    st[X_PUB_FLIP] != flip,
                     t_ns, t_ns * 1e-9)
         self._tau_applied = tau

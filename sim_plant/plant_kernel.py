@@ -22,12 +22,13 @@ the controller's math).
   Noise is added by the caller from its own generator (numpy's stream: the scalar plant
   draws it per sample, the compiled engine per trial in one block, the same numbers).
 
-State (``PlantState``): (x = (σ on the short set (3) [-], ω_BN_B (3) [rad/s]),
-continuous-set flip, published-set flip, t [ns], t [s]); a flip means "the shadow of the
-internal σ". Parameters (``PlantKParams``): (J's upper triangle (J11, J12, J13, J22, J23,
-J33) [kg·m²] followed by J⁻¹'s, RK4 substeps, torque limit [N·m] (inf: none), disturbance
-(c (3) [N·m], a (3) [N·m], f [rad/s], φ (3) [rad]), whether there is one, the published-set
-switch norm² (0: the continuous set is published)).
+State (``PlantState``, fields ``PLANT_STATE``, read through the ``X_*`` constants made from
+that list): x = (σ on the short set (3) [-], ω_BN_B (3) [rad/s]), the continuous-set flip,
+the published-set flip, t [ns], t [s]; a flip means "the shadow of the internal σ".
+Parameters (``PlantKParams``, fields ``PLANT_PARAMS``, constants ``K_*``): J's upper
+triangle (J11, J12, J13, J22, J23, J33) [kg·m²] followed by J⁻¹'s, RK4 substeps, torque
+limit [N·m] (inf: none), disturbance (c (3) [N·m], a (3) [N·m], f [rad/s], φ (3) [rad]),
+whether there is one, the published-set switch norm² (0: the continuous set is published).
 """
 
 from __future__ import annotations
@@ -36,7 +37,17 @@ import math
 
 from attitude_common.kernel import kernel
 
+#: the fields of the plant's state tuple, in order (module docstring)
+PLANT_STATE = ("x", "continuous_flip", "published_flip", "t_ns", "t_s")
+X_STATE, X_CONT_FLIP, X_PUB_FLIP, X_T_NS, X_T_S = range(len(PLANT_STATE))
+#: the fields of the plant's parameter tuple, in order (module docstring)
+PLANT_PARAMS = ("JK", "substeps", "torque_limit", "disturbance", "has_disturbance",
+                "switch_norm2")
+K_JK, K_SUBSTEPS, K_LIMIT, K_DIST, K_HAS_DIST, K_SWITCH2 = range(len(PLANT_PARAMS))
+
 __all__ = [
+    "PLANT_PARAMS",
+    "PLANT_STATE",
     "disturbance_torque",
     "plant_publish",
     "plant_state0",
@@ -207,26 +218,26 @@ def plant_state0(sigma0: tuple, omega0: tuple) -> tuple:
 @kernel
 def true_sigma(st: tuple) -> tuple[float, float, float]:
     """The true MRP on the continuous branch [-] (starts at σ(0), never switched)."""
-    x = st[0]
+    x = st[X_STATE]
     s = (x[0], x[1], x[2])
-    return shadow(s) if st[1] else s
+    return shadow(s) if st[X_CONT_FLIP] else s
 
 
 @kernel
 def plant_publish(st: tuple, prm: tuple) -> tuple[tuple, tuple[float, float, float]]:
     """The published MRP before noise [-], and the state with the published-set choice
     updated (hysteresis: the set switches when its norm exceeds ``shadow_switch_norm``)."""
-    x = st[0]
+    x = st[X_STATE]
     s = (x[0], x[1], x[2])
-    lim2 = prm[5]
+    lim2 = prm[K_SWITCH2]
     if lim2 > 0.0:
-        flip = st[2]
+        flip = st[X_PUB_FLIP]
         pub = shadow(s) if flip else s
         if pub[0] * pub[0] + pub[1] * pub[1] + pub[2] * pub[2] > lim2:
             flip = not flip
         pub = shadow(s) if flip else s
-        return (st[0], st[1], flip, st[3], st[4]), pub
-    return st, (shadow(s) if st[1] else s)
+        return (st[X_STATE], st[X_CONT_FLIP], flip, st[X_T_NS], st[X_T_S]), pub
+    return st, (shadow(s) if st[X_CONT_FLIP] else s)
 
 
 @kernel
@@ -240,11 +251,12 @@ def plant_step(st: tuple, prm: tuple, tau: tuple, h_s: float, dt_ns: int
         The state at the end of the period (before ``plant_publish``) and the control torque
         actually applied (after saturation) [N·m].
     """
-    u = saturate(tau, prm[2])
-    x, switches = rk4_period(st[0], u, st[4], h_s, prm[1], prm[0], prm[3], prm[4])
-    cont, pub = st[1], st[2]
+    u = saturate(tau, prm[K_LIMIT])
+    x, switches = rk4_period(st[X_STATE], u, st[X_T_S], h_s, prm[K_SUBSTEPS], prm[K_JK],
+                             prm[K_DIST], prm[K_HAS_DIST])
+    cont, pub = st[X_CONT_FLIP], st[X_PUB_FLIP]
     if switches % 2:
         cont = not cont
         pub = not pub
-    t_ns = st[3] + dt_ns
+    t_ns = st[X_T_NS] + dt_ns
     return (x, cont, pub, t_ns, t_ns * 1e-9), u
