@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
+from rclpy.duration import Duration
 from rclpy.node import Node
 from stack_util import messages, run_stack, vec
 from std_msgs.msg import Header
@@ -121,10 +122,20 @@ class Rogue:
             time.sleep(max(0.0, nxt - time.monotonic()))
 
     def start_when_matched(self, n_torque_readers: int, timeout_s: float = 60.0) -> None:
+        """Pull the run's trigger once ``n_torque_readers`` readers matched the rogue's
+        torques and acknowledged some of them (reliable QoS): the plant side then holds
+        rogue torques before the run starts, whatever the load and however short the run,
+        so that every test below has its premise (the rogue reached the run) by design."""
         deadline = time.monotonic() + timeout_s
         while self.torque_pub.get_subscription_count() < n_torque_readers:
             assert time.monotonic() < deadline, "the run's torque readers never matched"
             time.sleep(0.05)
+        sent = self.sent
+        while self.sent < sent + 20:
+            assert time.monotonic() < deadline, "the rogue's thread publishes nothing"
+            time.sleep(0.01)
+        assert self.torque_pub.wait_for_all_acked(Duration(seconds=max(
+            1.0, deadline - time.monotonic()))), "the run's readers never took the rogue's torques"
         self.trigger.publish(Header(frame_id="rogue test"))
 
     def close(self) -> None:
@@ -159,23 +170,21 @@ def _run_with_trigger(env: dict[str, str], out: Path, rogue: Rogue, n_readers: i
 @pytest.mark.slow
 def test_a_rogue_torque_publisher_never_acts_on_a_realtime_run(
         ros_env: dict[str, str], rogue: Rogue, tmp_path: Path) -> None:
-    """Realtime, the rogue on the run's domain: the plant never applies its torque, counts
-    it, and the run tracks as a clean run does (a run of the same scenario at the same time,
-    on a domain it took itself); the launcher's summary shows its own controller's counts,
-    not the stray status's."""
-    duration = "20"
-    clean_out = tmp_path / "clean"
-    clean = subprocess.Popen(
-        [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--mode",
-         "realtime", "--duration-s", duration, "--no-report", "--quiet", "--out",
-         str(clean_out)], env=user_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True)
+    """Realtime, the rogue on the run's domain: the plant never applies its torque (every
+    torque it applied is one the run's own controller commanded, or zero: exact, whatever
+    the load), counts it, the log holds none of it; the launcher's summary shows its own
+    controller's counts, not the stray status's.
+
+    Not asserted: that the run tracks as a clean run does. That compared the RMS of |e| with
+    a clean run started beside it (within 20 %), and failed in 1 of 3 fresh-clone CI runs
+    next to a realtime soak: in realtime the tracking depends on how many periods the host
+    let each run miss, which is the host's load, not the rogue's doing (the rogue's torques
+    never reach the plant: the exact check below). How realtime tracking holds up under load
+    is a benchmark's question (bench.stack_bench, beside a stall probe), not a test's."""
     out = tmp_path / "rogue"
     proc = _run_with_trigger(ros_env, out, rogue, 2, "paper", "--mode", "realtime",
-                             "--duration-s", duration)
-    _clean_out, clean_err = clean.communicate(timeout=300)
+                             "--duration-s", "20")
     assert proc.returncode == 0, proc.stderr
-    assert clean.returncode == 0, clean_err
     assert rogue.sent > 100
     truth = messages(out / "bag", itf.PLANT_TRUTH.name)
     applied = np.array([vec(t.torque_applied) for t in truth])
@@ -196,14 +205,7 @@ def test_a_rogue_torque_publisher_never_acts_on_a_realtime_run(
     commanded = {tuple(t) for t in torques} | {(0.0, 0.0, 0.0)}
     strays = [tuple(a) for a in applied if tuple(a) not in commanded]
     assert not strays, strays[:5]
-    # tracking as without the rogue: the RMS of |e| over the run within 20 % of the clean
-    # run's. (|e| at the end is no measure of that in realtime: 4 clean 20 s runs at once
-    # ended at 0.0195-0.029 on this host, while their RMS |e| stayed within 2 %.)
-    from attitude_log.report import load_run, summary
-
-    rms_rogue = summary(load_run(out / "bag"))["e_rms"]
-    rms_clean = summary(load_run(clean_out / "bag"))["e_rms"]
-    assert abs(rms_rogue - rms_clean) <= 0.2 * rms_clean, (rms_rogue, rms_clean)
+    assert len(applied) > 100 and np.any(np.abs(applied) > 0)  # the loop did fly
     # the summary is the run's own controller's, not the stray status's
     assert "rejected: controller 0 attitude samples" in proc.stderr, proc.stderr
     assert str(FAKE_REJECTED) not in proc.stderr
