@@ -65,11 +65,11 @@ def run_dir_of(logs: Path, index: int, controller: str) -> Path:
 def trial_scenario(spec: Any, controller: str = "paper",
                    options: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The trial's scenario as the launcher reads it: lockstep, recorded, no run report, the
-    controller section set from the registry's entry (``attitude_ctrl.registry``, the same
-    rules as ``trial.controller_law``): a law whose parameters are its options
-    (``filtered_pd``, a user's) replaces the paper's parameters, the host's (input bound,
-    torque limit...) kept; the entry's fixed parameters (adaptation off) and inputs (θ̂(0) =
-    the true or the nominal inertia) are set."""
+    controller section set from the registry's entry (``attitude_ctrl.registry``) by the
+    rule of ``trial.controller_law``: the scenario's section (only its host parameters for a
+    law whose parameters are its options: ``filtered_pd``, a user's), the law, the inputs
+    (θ̂(0) = the true or the nominal inertia), the options' ``law_params``, the fixed
+    parameters (adaptation off)."""
     import copy
 
     from attitude_common.mrp import theta_from_inertia
@@ -81,13 +81,12 @@ def trial_scenario(spec: Any, controller: str = "paper",
     raw = copy.deepcopy(dict(spec.scenario))
     raw.update(mode="lockstep", record=True, report=False, name=f"trial{spec.index:06d}")
     given = raw.get("controller") or {}
-    if entry.law_options:
+    if entry.law_options:  # the law's parameters are its options: the host's kept alone
         host = {s.name for s in HOST_PARAMS}
-        raw["controller"] = {**{k: v for k, v in given.items() if k in host},
-                             "law": entry.law,
-                             **dict((options or {}).get("law_params") or {})}
-    ctrl = raw.setdefault("controller", {})
-    ctrl.update(entry.fixed)
+        ctrl = {k: v for k, v in given.items() if k in host}
+    else:
+        ctrl = dict(given)
+    ctrl["law"] = entry.law
     J = None
     if "theta_true" in entry.inputs:
         J = (raw.get("plant") or {}).get("J_B", PAPER_INERTIA_B)
@@ -99,6 +98,9 @@ def trial_scenario(spec: Any, controller: str = "paper",
     if J is not None:
         theta = theta_from_inertia(np.asarray(J, dtype=float).reshape(3, 3))
         ctrl["theta_hat0"] = [float(x) for x in theta]
+    ctrl.update(dict((options or {}).get("law_params") or {}))
+    ctrl.update(entry.fixed)
+    raw["controller"] = ctrl
     return raw
 
 

@@ -330,12 +330,18 @@ def controller_law(controller: str, cfg: TrialConfig, options: Mapping[str, Any]
                    ) -> ControlLaw:
     """The law ``controller`` flies this trial with (``attitude_ctrl.registry``).
 
-    The law's parameters are, in order: the trial scenario's controller section (as the
-    controller node reads it), the options' ``law_params``, the entry's fixed ones, then
-    the inputs the entry needs from the trial: ``theta_true`` (θ̂(0) = θ of the plant's
-    J_B), ``nominal_inertia`` (θ̂(0) = θ of the options' ``nominal_inertia_B``), ``inertia``
-    (mrp_feedback's gains of the options' ``mrp_feedback`` and [I] = the plant's J_B unless
-    given).
+    The law's parameters, each step over the one before (``stack_engine.trial_scenario``
+    builds the stack's controller section by the same rule):
+
+    1. the trial scenario's controller section, as the controller node reads it (the paper's
+       law and the controllers on it); none for a law whose parameters are its options
+       (``Controller.law_options``: filtered_pd, a user's law);
+    2. the inputs the entry needs from the trial: ``theta_true`` (θ̂(0) = θ of the plant's
+       J_B), ``nominal_inertia`` (θ̂(0) = θ of the options' ``nominal_inertia_B``),
+       ``inertia`` (mrp_feedback's gains of the options' ``mrp_feedback``, [I] = the plant's
+       J_B unless given);
+    3. the options' ``law_params``;
+    4. the entry's fixed parameters (adaptation off).
 
     Raises
     ------
@@ -345,9 +351,8 @@ def controller_law(controller: str, cfg: TrialConfig, options: Mapping[str, Any]
     entry = registry.lookup(controller, options)
     cls = entry.law_class()
     names = {s.name for s in cls.PARAMS}
-    params: dict[str, Any] = {k: v for k, v in cfg.controller_values.items() if k in names}
-    params.update((options or {}).get("law_params") or {})
-    params.update(entry.fixed)
+    params: dict[str, Any] = {} if entry.law_options else {
+        k: v for k, v in cfg.controller_values.items() if k in names}
     if "theta_true" in entry.inputs:
         params["theta_hat0"] = _theta_of(cfg.plant.J_B)
     if "nominal_inertia" in entry.inputs:
@@ -358,6 +363,8 @@ def controller_law(controller: str, cfg: TrialConfig, options: Mapping[str, Any]
         params["theta_hat0"] = _theta_of(J)
     if "inertia" in entry.inputs:
         params.update(rate_sensor(options).law_params(cfg.plant.J_B))
+    params.update((options or {}).get("law_params") or {})
+    params.update(entry.fixed)
     return make_law(cls, params)
 
 

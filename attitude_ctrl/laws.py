@@ -490,6 +490,9 @@ class HostedController(InputCounters):
         # one fresh buffer, five views of it: one array a step instead of five (the node's
         # step path: ~0.8 µs of a ~15 µs step, measured)
         buf = np.array((*self._e, *ef, *p, *self._tau, *theta), dtype=float)
+        if buf.size != 18:
+            raise ValueError(f"{law.label()}: theta_hat() must give 6 values and signals() two "
+                             f"3-vectors (telemetry of {buf.size - 6} values besides e, τ)")
         return self.telemetry(stamp_ns, STATUS_VALUES[code], accepted, dt_s, buf[0:3],
                               buf[3:6], buf[6:9], buf[9:12], buf[12:18], self._saturated,
                               bool(self._hst[H_SHADOWED]))
@@ -580,8 +583,8 @@ class HostedController(InputCounters):
             st, raw = None, law.step(stamp_ns, ql, ref, as_vec3(omega_BN_B, "omega_BN_B"))  # type: ignore[call-arg]  # a law that NEEDS rate takes it
         else:
             st, raw = None, law.step(stamp_ns, ql, ref)
-        if type(raw) is not tuple or len(raw) != 3:  # a kernel's torque is a 3-tuple already
-            raw = as_vec3(raw, "tau_B")
+        if self._update is None or type(raw) is not tuple or len(raw) != 3:
+            raw = as_vec3(raw, "tau_B")  # a kernel's torque is a 3-tuple of floats already
         code, tau, saturated = host_output(raw, self._lim)
         if code != CODE_PASS:
             return self._reject(stamp_ns, code)
