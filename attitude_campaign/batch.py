@@ -66,7 +66,9 @@ THRESHOLDS_ARRAY = np.array(THRESHOLDS, dtype=float)
 THRESHOLDS_ARRAY.setflags(write=False)
 #: how the compiled trial loop was made ready in this process: {"seconds": s, "source": ...}
 COMPILE_INFO: dict[str, Any] = {}
-_FLY: dict[Any, Any] = {}  # law class or entry name -> compiled entry; "rates"
+#: law class -> (compiled entry, seconds, source), or the KernelError it failed with;
+#: "rates": the compiled reference_rates
+_FLY: dict[Any, Any] = {}
 
 
 def compiled_rates() -> Any:
@@ -103,7 +105,20 @@ def compiled_entry(cls: type[ControlLaw]) -> tuple[Any, float, str]:
     if not (isinstance(cls, type) and issubclass(cls, KernelLaw)):
         raise KernelError(f"law {cls!r}: not a KernelLaw, it has no compiled form")
     if cls in _FLY:
-        return _FLY[cls]  # type: ignore[no-any-return]  # (entry, seconds, source)
+        made = _FLY[cls]
+        if isinstance(made, KernelError):  # failed once in this process: the same reason
+            raise made
+        return made  # type: ignore[no-any-return]  # (entry, seconds, source)
+    try:
+        _FLY[cls] = _compile_entry(cls)
+    except KernelError as exc:
+        _FLY[cls] = exc
+        raise
+    return _FLY[cls]  # type: ignore[no-any-return]  # (entry, seconds, source)
+
+
+def _compile_entry(cls: type[KernelLaw]) -> tuple[Any, float, str]:
+    """``compiled_entry``'s work: the entry made and compiled by a two-sample trial."""
     t0 = time.perf_counter()
     builtin = _builtin_entry(cls)
     source = "compiled"
@@ -113,29 +128,35 @@ def compiled_entry(cls: type[ControlLaw]) -> tuple[Any, float, str]:
         fn = jit(builtin)
         if any(cache_dir(builtin).rglob("*.nbi")):
             source = "loaded from the cache"
-    else:
-        fn = _user_entry(cls)
-    law = cls(None)
     try:
+        law = cls(None)
+    except Exception as exc:  # its defaults are what the compile trial flies
+        raise KernelError(f"law {cls.label()}: cannot be built with its default parameters "
+                          f"to compile it ({type(exc).__name__}: {exc})") from exc
+    try:
+        if builtin is None:
+            fn = _user_entry(cls)
         fn(_tiny_trial(law))
     except Exception as exc:  # numba's TypingError...: say which law and why
         raise KernelError(f"law {cls.label()}: its kernels cannot be compiled "
                           f"({type(exc).__name__}: {numba_reason(exc)}); every function it "
                           f"calls must be a kernel (docs/controllers.md)") from exc
-    _FLY[cls] = (fn, time.perf_counter() - t0, source)
-    return _FLY[cls]  # type: ignore[no-any-return]  # (entry, seconds, source)
+    return fn, time.perf_counter() - t0, source
 
 
 def _user_entry(cls: type[KernelLaw]) -> Any:
     """The one loop compiled with a user's law (``compiled_entry``)."""
     import numba
 
+    def njit(fn: Any) -> Any:  # a law's own kernels, numba's defaults (an already-jitted one
+        return numba.njit(getattr(fn, "py_func", fn))  # as its Python function)
+
     jit(ek.nan_estimate, cache=False)  # registers every recorded kernel with numba
-    est = numba.njit(cls.estimate) if cls.estimate is not None else ek.nan_estimate
+    est = njit(cls.estimate) if cls.estimate is not None else ek.nan_estimate
     if cls.engine_update is not None:
-        upd = numba.njit(cls.engine_update)
+        upd = njit(cls.engine_update)
     else:
-        law_update = numba.njit(cls.update)
+        law_update = njit(cls.update)
         if "rate" in cls.NEEDS:
             def adapt(st: Any, prm: Any, stamp: Any, q: Any, ref: Any, omega: Any) -> Any:
                 return law_update(st, prm, stamp, q, ref[0], ref[1], ref[2], ref[3], omega)
@@ -408,6 +429,8 @@ def run_batch(specs: Sequence[TrialSpec], controller: str, *,
             _entry, seconds, source = compiled_entry(cls)
             compiled_rates()
     except Exception as exc:
+        if stats is not None:
+            stats.update(engine="failed", compiled=0, scalar=0, error=str(exc))
         return [failed(s, controller, exc) for s in specs]
     out: list[TrialResult] = []
     for spec in specs:
@@ -455,6 +478,6 @@ def engine_line(controller: str, options: Mapping[str, Any] | None) -> str:
                 f"ControlLaw): the plain engine, the scalar loop in Python, flies it")
     try:
         _fn, seconds, source = compiled_entry(cls)
-    except KernelError as exc:
+    except Exception as exc:
         return f"controller {controller}: {exc}; its trials fail"
     return f"controller {controller}: law {cls.label()} {source} in {seconds:.1f} s"

@@ -298,17 +298,30 @@ def engine_options(controller: str, options: Mapping[str, Any] | None) -> dict[s
     return out or None
 
 
+#: the rate sensor's options of a law that needs a rate (``trial.rate_sensor``)
+RATE_SENSOR_OPTIONS = ("gyro_noise_std_rad_s", "gyro_bias_rad_s")
+
+
 def _law_options(controller: str, rest: dict[str, Any]) -> dict[str, Any]:
     """A hosted law's engine options: ``law`` (its spec) and ``law_params`` (its parameters,
-    checked against its ``PARAMS``: ``laws.make_law``)."""
+    checked against its ``PARAMS``: ``laws.make_law``); for a law that needs a rate, its
+    rate sensor's ``gyro_*`` options apart (``rate_sensor``)."""
+    from attitude_campaign.trial import rate_sensor
     from attitude_ctrl.laws import load_law, make_law
 
     spec = rest.pop("law", controller)
     cls = load_law(spec)
+    out: dict[str, Any] = {"law": spec}
+    if "rate" in cls.NEEDS:
+        sensor = {k: rest.pop(k) for k in RATE_SENSOR_OPTIONS if k in rest}
+        if sensor:
+            out["rate_sensor"] = sensor
+            rate_sensor(out)  # checked
     params = dict(rest)
     rest.clear()
     make_law(cls, params)
-    return {"law": spec, "law_params": params}
+    out["law_params"] = params
+    return out
 
 
 def _set_key(raw: dict[str, Any], key: str, value: Any, where: str) -> None:

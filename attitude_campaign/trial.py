@@ -9,7 +9,7 @@ is not dispersed, each trial gets its own noise seed from its seed sequence (rec
 ``plant.noise_seed``), so trials do not share one noise sequence.
 
 ``run_scalar`` is the reference engine: the stack's scalar in-process loop, built from its
-pieces (``AdaptiveController``, ``RigidBodyPlant``, ``LoopExecutive``) as
+pieces (the one host ``laws.HostedController``, ``RigidBodyPlant``, ``LoopExecutive``) as
 ``sim_plant.closed_loop.run_sampled`` assembles them; the controller's input rule (a sample
 with a non-finite q or |q| > ``controller.max_attitude_norm`` is answered with the last
 torque, untouched state, and counted) is the core's own (``law_kernels.check_measurement``).
@@ -313,9 +313,12 @@ def gyro_rng(spec: TrialSpec) -> np.random.Generator:
 
 
 def rate_sensor(options: Mapping[str, Any] | None) -> MrpFeedbackParams:
-    """The rate sensor of a law that needs a rate: the gyro noise and bias of the options'
-    ``mrp_feedback`` mapping (``MrpFeedbackParams``' ``gyro_*`` fields)."""
-    return MrpFeedbackParams.from_mapping((options or {}).get("mrp_feedback"))
+    """The rate sensor of a law that needs a rate: the gyro noise and bias
+    (``MrpFeedbackParams``' ``gyro_*`` fields) of the options' ``rate_sensor`` mapping (a
+    law given by ``law:``), else of their ``mrp_feedback`` mapping (the built-in entry's
+    options, its gains beside)."""
+    opts = options or {}
+    return MrpFeedbackParams.from_mapping(opts.get("rate_sensor") or opts.get("mrp_feedback"))
 
 
 def gyro_noise(spec: TrialSpec, params: MrpFeedbackParams, rows: int) -> np.ndarray | None:

@@ -189,9 +189,9 @@ def nearer_mrp_set(sigma: np.ndarray, sigma_ref: np.ndarray) -> tuple[np.ndarray
     "Nearer" is the Euclidean distance in MRP space; a tie, σ = 0 (shadow at infinity) and a
     non-finite shadow keep σ. The two sets are |σ| + 1/|σ| ≥ 2 apart, so the choice follows
     a continuous MRP branch whenever ``sigma_ref`` (the previous point of that branch) is
-    less than 1 from it. This is the plain statement of the controller's input stage
-    (AdaptiveController.step does the same in closed form on floats: the shadow is nearer r
-    iff 2 σ·r < |σ|² − 1).
+    less than 1 from it. This is the plain statement of the controller's input stage (the
+    host's, ``host_kernels.host_input``, does it in closed form on floats: the shadow is
+    nearer r iff 2 σ·r < |σ|² − 1).
 
     Parameters
     ----------

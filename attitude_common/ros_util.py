@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 import numpy as np
@@ -173,8 +174,30 @@ class StackNode(Node):
         return None
 
 
-def private_context(args: Sequence[str] | None = None, *, signals: bool = False,
-                    env: Mapping[str, str] | None = None) -> Any:
+@contextmanager
+def scoped_environ(env: Mapping[str, str] | None) -> Iterator[None]:
+    """``env``'s variables in ``os.environ`` for the block only, then as they were ("" unsets
+    one for the block). For an rclpy context that must join a run's discovery: the
+    middleware reads ROS_DOMAIN_ID and the discovery settings when the context starts, and
+    Fast DDS its profiles file when the context's participant is made, at its first node:
+    create both inside the block. The process's own environment is left as it was."""
+    saved = {k: os.environ.get(k) for k in (env or {})}
+    try:
+        for key, value in (env or {}).items():
+            if value:
+                os.environ[key] = value
+            else:
+                os.environ.pop(key, None)
+        yield
+    finally:
+        for key, old in saved.items():
+            if old is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = old
+
+
+def private_context(args: Sequence[str] | None = None, *, signals: bool = False) -> Any:
     """A private rclpy Context, initialized: how every tool of the stack (the launcher's
     graph node, the remote supervisor, ``attitude-log play``/``resim``, ``attitude-stack
     topics/echo/params``) and ``run_configured_node`` start rclpy. Node processes use the
@@ -188,11 +211,6 @@ def private_context(args: Sequence[str] | None = None, *, signals: bool = False,
     signals : bool
         Install rclpy's SIGINT/SIGTERM handlers (default: no; the tools handle the signals
         themselves, ``attitude_common.shutdown``).
-    env : mapping, optional
-        The ROS discovery variables (``ROS_DOMAIN_ID``, ``ROS_AUTOMATIC_DISCOVERY_RANGE``,
-        ``ROS_STATIC_PEERS``...) this context joins with: the middleware reads them while
-        the context starts, so they are set for that moment only and the process's own
-        environment is left as it was. A variable given as "" is unset for that moment.
 
     Returns
     -------
@@ -202,22 +220,9 @@ def private_context(args: Sequence[str] | None = None, *, signals: bool = False,
     from rclpy.signals import SignalHandlerOptions
 
     context = rclpy.Context()
-    saved = {k: os.environ.get(k) for k in (env or {})}
-    try:
-        for key, value in (env or {}).items():
-            if value:
-                os.environ[key] = value
-            else:
-                os.environ.pop(key, None)
-        rclpy.init(args=None if args is None else list(args), context=context,
-                   signal_handler_options=(SignalHandlerOptions.ALL if signals
-                                           else SignalHandlerOptions.NO))
-    finally:
-        for key, old in saved.items():
-            if old is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = old
+    rclpy.init(args=None if args is None else list(args), context=context,
+               signal_handler_options=(SignalHandlerOptions.ALL if signals
+                                       else SignalHandlerOptions.NO))
     return context
 
 

@@ -31,6 +31,11 @@ two distances compare in closed form: the shadow is nearer r iff 2 σ·r < |σ|�
 and a |σ|² that overflows keep σ). Telemetry counts the samples that used the shadow
 (``n_shadowed``) and the choice changes (``n_input_switches``).
 
+The law (``paper_law.PaperLaw``, its equations in ``law_kernels.paper_update``) is flown by
+the one host (``laws.HostedController``) like every law: the input stage above, the
+rejections and the torque limit are the host's (``host_kernels``); this module holds the
+paper's parameters (``ControllerParams``), the telemetry and the counters.
+
 Rejected samples (non-finite measurement or reference, stamp not after the last accepted
 one, non-finite result) leave every state untouched; the step then returns the last
 accepted torque (zero before the first) with ``accepted=False`` and a status/counter in the

@@ -121,9 +121,9 @@ def write_result(name: str, title: str, md: str, data: dict[str, Any],
     tmp = RESULTS / f"{name}.md.tmp"
     tmp.write_text(header + md.rstrip() + "\n", encoding="utf-8")
     tmp.replace(RESULTS / f"{name}.md")
-    doc = {"schema": SCHEMA, "name": name, "title": title, "utc": info["utc"],
-           "git_revision": rev, "machine": info, "figures": [asdict(f) for f in figures],
-           **data}
+    doc = {**data,  # the schema's own keys last: a bench's "machine" text cannot replace them
+           "schema": SCHEMA, "name": name, "title": title, "utc": info["utc"],
+           "git_revision": rev, "machine": info, "figures": [asdict(f) for f in figures]}
     tmp = RESULTS / f"{name}.json.tmp"
     tmp.write_text(json.dumps(doc, indent=2, default=_plain) + "\n", encoding="utf-8")
     tmp.replace(RESULTS / f"{name}.json")

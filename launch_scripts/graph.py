@@ -56,12 +56,13 @@ class GraphWatch:
         from rclpy.node import Node
         from std_msgs.msg import Header
 
-        from attitude_common.ros_util import private_context, qos_profile
+        from attitude_common.ros_util import private_context, qos_profile, scoped_environ
         from msg_defs.msg import ControllerState
 
         self.rclpy = rclpy
-        self.context = private_context(env=env)  # the run's discovery, for this context only
-        self.node = Node("launcher", context=self.context)
+        with scoped_environ(env):  # the run's discovery, for this context and its participant
+            self.context = private_context()
+            self.node = Node("launcher", context=self.context)
         self.start_pub = self.node.create_publisher(Header, itf.START.name, qos_profile(itf.START))
         # Progress only needs a recent state: the low-rate /controller/status copy (a
         # subscriber of the full-rate state took 10-20 % of a core at 1400 samples/s),
@@ -270,11 +271,12 @@ class RemoteNodeEndpoint:
         from rclpy.node import Node
         from std_msgs.msg import String
 
-        from attitude_common.ros_util import private_context, qos_profile
+        from attitude_common.ros_util import private_context, qos_profile, scoped_environ
 
         self.rclpy, self.String = rclpy, String
-        self.context = private_context(env=env)  # the run's discovery, for this context only
-        self.ros = Node(f"remote_supervisor_{node_name}", context=self.context)
+        with scoped_environ(env):  # the node's environment, for this context and participant
+            self.context = private_context()
+            self.ros = Node(f"remote_supervisor_{node_name}", context=self.context)
 
         def heard(msg: Any) -> None:
             if (body := _decoded(msg)) is not None:

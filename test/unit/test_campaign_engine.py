@@ -2,8 +2,8 @@
 checks.
 
 * paper / known_inertia / nominal_inertia / mrp_feedback: the compiled engine (one numba call
-  per trial over the kernels) equals the scalar loop (AdaptiveController, RigidBodyPlant,
-  LoopExecutive and the one host around the same kernels, run as Python) to <= 1e-12 relative in
+  per trial over the kernels) equals the scalar loop (the one host, RigidBodyPlant and the
+  LoopExecutive around the same kernels, run as Python) to <= 1e-12 relative in
   e, τ, θ̂ and the true state and in every metric, on dispersed trials with noise, transport
   delays, two rates, torque limits, disturbance torques, short-set publication and filter
   restarts (none of them leaves the compiled path); the scalar loop equals

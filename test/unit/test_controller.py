@@ -1,6 +1,7 @@
-"""AdaptiveController: discrete equations against a re-implementation written here (numpy
-matrices, filter coefficients by numerical quadrature), FOH exactness, reset, rejection,
-saturation, the gap restart and parameter validation."""
+"""The paper's law in the one host (``paper_law.paper_controller``): discrete equations
+against a re-implementation written here (numpy matrices, filter coefficients by numerical
+quadrature), FOH exactness, reset, rejection, saturation, the gap restart and parameter
+validation."""
 
 from __future__ import annotations
 

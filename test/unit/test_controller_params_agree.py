@@ -85,3 +85,19 @@ def test_mrp_feedback_options_under_law_are_not_overwritten() -> None:
     options = engine_options("mrp_feedback", {"law": "mrp_feedback", "K": 5.0})
     law = controller_law("mrp_feedback", trial_config(_spec()), options)
     assert law.params["K"] == 5.0
+
+
+def test_a_rate_law_under_law_gets_its_rate_sensor() -> None:
+    """mrp_feedback named by ``law:`` (as a user's law that needs a rate is): its gyro options
+    go to the rate sensor, its gains to the law."""
+    from attitude_campaign.trial import rate_sensor
+
+    options = engine_options("m2", {"law": "mrp_feedback", "K": 4.0,
+                                    "gyro_noise_std_rad_s": 2e-4,
+                                    "gyro_bias_rad_s": [1e-3, 0.0, 0.0]})
+    assert options is not None
+    assert options["law_params"] == {"K": 4.0}
+    sensor = rate_sensor(options)
+    assert sensor.gyro_noise_std_rad_s == 2e-4 and sensor.gyro_bias_rad_s == (1e-3, 0.0, 0.0)
+    with pytest.raises(ValueError, match="gyro_noise_std_rad_s"):
+        engine_options("m3", {"law": "mrp_feedback", "gyro_noise_std_rad_s": -1.0})

@@ -308,6 +308,61 @@ def test_a_law_that_cannot_compile_fails_its_trials_saying_why(law_file: Path) -
         compiled_entry(load_law(f"{law_file}:Broken"))
 
 
+EDGE_LAWS = '''
+import numba
+
+from attitude_common.params import ParamSpec
+from attitude_ctrl.laws import KernelLaw
+
+
+def init(prm):
+    return (0.0,)
+
+
+@numba.njit
+def update(st, prm, stamp_ns, q, r0, r1, r2, r3):
+    return st, (-prm[0] * q[0], -prm[0] * q[1], -prm[0] * q[2])
+
+
+class Jitted(KernelLaw):
+    """Its update is numba.njit'ed already."""
+    PARAMS = (ParamSpec("g", 2.0, "gain", "N*m", low=0.0),)
+    init = staticmethod(init)
+    update = staticmethod(update)
+
+
+class NeedsGiven(KernelLaw):
+    """Its default gain is refused by its own check: only the campaign's value is valid."""
+    PARAMS = (ParamSpec("g", 0.0, "gain", "N*m", low=0.0),)
+    init = staticmethod(init)
+    update = staticmethod(update)
+
+    def check(self, params):
+        if params["g"] <= 0.0:
+            raise ValueError("g: must be > 0")
+'''
+
+
+def test_a_law_that_cannot_be_built_fails_its_trials_and_never_the_campaign(
+        tmp_path: Path) -> None:
+    """A law whose defaults its own check refuses cannot be compiled (the compile trial flies
+    the defaults): the engine line and every trial say so; an already-jitted update compiles."""
+    from attitude_campaign.batch import engine_line
+
+    path = tmp_path / "edge_laws.py"
+    path.write_text(EDGE_LAWS, encoding="utf-8")
+    _camp, specs = _specs(1, 1.0)
+    stats: dict = {}
+    opts = {"law": f"{path}:NeedsGiven", "law_params": {"g": 1.0}}
+    res = run_batch(specs, "n", options=opts, stats=stats)
+    assert res[0].status == "failed" and "default parameters" in str(res[0].error)
+    assert stats["engine"] == "failed" and "g: must be > 0" in stats["error"]
+    assert "its trials fail" in engine_line("n", opts)
+    stats = {}
+    (ok,) = run_batch(specs, "j", options={"law": f"{path}:Jitted"}, stats=stats)
+    assert ok.status == "ok" and stats["engine"] == "compiled", (ok.error, stats)
+
+
 def test_a_campaign_names_user_laws_and_refuses_unknown_controllers(law_file: Path) -> None:
     raw = {"scenario": {"duration_s": 2.0}, "trials": 2,
            "controllers": {"paper": {}, "filtered_pd": {"Kp": 100},
