@@ -428,7 +428,6 @@ class HostedController(InputCounters):
         self._max2 = self.params.max_norm2
         self._lim = self.params.limit
         cls = type(law)
-        self._kernel = isinstance(law, KernelLaw)
         self._update = law.update if isinstance(law, KernelLaw) else None
         self._rate = "rate" in cls.NEEDS
         self._as_measured = not cls.CONTINUOUS_SET
@@ -562,8 +561,7 @@ class HostedController(InputCounters):
         if not isinstance(stamp_ns, _INTEGERS):
             raise TypeError(f"stamp_ns: expected an integer number of ns, got {stamp_ns!r}")
         stamp_ns = int(stamp_ns)
-        r = (as_vec3(ref.q_d, "ref.q_d"), as_vec3(ref.q_d_dot, "ref.q_d_dot"),
-             as_vec3(ref.q_d_ddot, "ref.q_d_ddot"), as_vec3(ref.q_d_dddot, "ref.q_d_dddot"))
+        r = _ref4(ref)
         hst = self._hst
         q = as_vec3(sigma_BN, "sigma_BN")
         code, qv, shadowed, restart = host_input(hst, self._max2, self._gap, stamp_ns, q, *r,

@@ -30,6 +30,7 @@ from attitude_common.params import ParamSpec
 from attitude_ctrl.law_kernels import (
     att_tracking_error,
     mrp_feedback_law,
+    mrp_feedback_state0,
     reference_rates_N,
     reference_rates_N_of,
 )
@@ -38,7 +39,6 @@ from attitude_ctrl.laws import KernelLaw
 __all__ = ["MrpFeedbackLaw", "MrpFeedbackParams", "mrpf_engine_update", "mrpf_estimate",
            "mrpf_update"]
 
-_ZERO3 = (0.0, 0.0, 0.0)
 
 
 def _floats(value: Any, n: int, name: str) -> tuple[float, ...]:
@@ -137,7 +137,9 @@ def mrpf_estimate(st: tuple) -> tuple:
 
 
 def _init(prm: tuple) -> tuple:
-    return (_ZERO3, 0, prm[6])
+    """Basilisk's never-called state (``mrp_feedback_state0``) and θ of the law's [I]."""
+    int_sigma, prior = mrp_feedback_state0()
+    return (int_sigma, prior, prm[6])
 
 
 class MrpFeedbackLaw(KernelLaw):
