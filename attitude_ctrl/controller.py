@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -249,6 +249,11 @@ class InputCounters:
     """The counters the host keeps (what ControllerState carries; ``attitude_ctrl.laws.
     HostedController``), filed by the one rule of every engine (``host_kernels.tally``)."""
 
+    #: every counter the host keeps, by name (a checkpoint stores them in this order)
+    COUNTER_NAMES: ClassVar[tuple[str, ...]] = (
+        "n_steps", "n_rejected_measurement", "n_rejected_reference", "n_rejected_stamp",
+        "n_rejected_output", "n_restarts", "n_shadowed", "n_input_switches", "n_stale")
+
     def reset_counters(self) -> None:
         """Every counter back to 0."""
         self.n_steps = 0
@@ -260,6 +265,19 @@ class InputCounters:
         self.n_shadowed = 0
         self.n_input_switches = 0
         self.n_stale = 0
+
+    @property
+    def all_counters(self) -> tuple[int, ...]:
+        """Every counter, in ``COUNTER_NAMES`` order."""
+        return tuple(getattr(self, name) for name in self.COUNTER_NAMES)
+
+    def set_counters(self, values: tuple[int, ...]) -> None:
+        """The counters from ``all_counters``' tuple (a restored checkpoint)."""
+        if len(values) != len(self.COUNTER_NAMES):
+            raise ValueError(f"counters: expected {len(self.COUNTER_NAMES)} values, got "
+                             f"{len(values)}")
+        for name, value in zip(self.COUNTER_NAMES, values, strict=True):
+            setattr(self, name, int(value))
 
     @property
     def counters(self) -> tuple[int, int, int, int, int]:

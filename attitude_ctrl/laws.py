@@ -182,6 +182,17 @@ class ControlLaw:
         ``/controller/state`` carries; zeros for a law without them."""
         return _ZERO3, _ZERO3
 
+    def get_state(self) -> Any:
+        """The law's whole state, for a checkpoint (``HostedController.checkpoint``): by
+        default every attribute but its parameters, which the restarted node sets again. A
+        law whose state holds something that cannot be pickled overrides this and
+        ``set_state``."""
+        return {k: v for k, v in vars(self).items() if k != "params"}
+
+    def set_state(self, state: Any) -> None:
+        """The state ``get_state`` gave, back (a restarted node's law, after ``reset``)."""
+        vars(self).update(state)
+
 
 _ZERO3 = (0.0, 0.0, 0.0)
 
@@ -250,6 +261,20 @@ class KernelLaw(ControlLaw):
         """``signals_of(state)``, else zeros."""
         sig = type(self).signals_of
         return (_ZERO3, _ZERO3) if sig is None else sig(self.state)
+
+    def get_state(self) -> Any:
+        """The kernels' state tuple: the whole state of a KernelLaw."""
+        return self.state
+
+    def set_state(self, state: Any) -> None:
+        self.state = _as_tuples(state)
+
+
+def _as_tuples(value: Any) -> Any:
+    """``value`` with every list made a tuple (a state read back keeps the kernels' types)."""
+    if isinstance(value, list | tuple):
+        return tuple(_as_tuples(v) for v in value)
+    return value
 
 
 def _ref4(ref: ReferenceSample) -> tuple[Vec3, Vec3, Vec3, Vec3]:
@@ -470,6 +495,33 @@ class HostedController(InputCounters):
     def last_stamp_ns(self) -> int:
         """Stamp of the last accepted sample [ns] (0 before any)."""
         return int(self._hst[H_STAMP])
+
+    def checkpoint(self) -> tuple[Any, ...]:
+        """The host's and the law's whole state after the last sample, for a restarted node
+        to go on from (``restore``): the host state (set choice, stamp), the law's state
+        (``ControlLaw.get_state``), the last torque, e and saturation, and every counter.
+        Stored with pickle (``attitude_common.checkpoint``)."""
+        return (self._hst, self.law.get_state(), self._tau, self._e, self._saturated,
+                self.all_counters)
+
+    def restore(self, ckpt: tuple[Any, ...]) -> None:
+        """Go on from ``checkpoint``'s tuple: the next ``step`` computes exactly what the
+        checkpointed controller's next step would have. ValueError when the tuple is not a
+        checkpoint of this host (another law's, or damaged)."""
+        try:
+            hst, law_state, tau, e, saturated, counters = ckpt
+            hst = _as_tuples(hst)
+            if len(hst) != len(host_state0()):
+                raise ValueError(f"host state of {len(hst)} values, expected "
+                                 f"{len(host_state0())}")
+            tau3, e3 = as_vec3(tau, "tau_B"), as_vec3(e, "e")
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"not a checkpoint of this controller ({exc})") from None
+        self.reset()
+        self.law.set_state(law_state)
+        self._hst = hst
+        self._tau, self._e, self._saturated = tau3, e3, bool(saturated)
+        self.set_counters(tuple(counters))
 
     def state_snapshot(self) -> tuple[Any, ...]:
         """Every piece of internal state, for equality checks (tests, diagnostics)."""
