@@ -8,8 +8,9 @@ another stack's controller on the same DDS domain, a replayed log or a stray nod
 other stamps), and are rejected and counted, never applied.
 
 - **lockstep** (``window = 1``): the only sample that may be answered is the one the plant
-  waits on; its first answer is taken, anything else is unmatched (a second answer to the
-  same sample too: its sample is no longer waiting).
+  waits on; its first answer is taken, anything else is unmatched. A second answer to a
+  sample just answered is a *repeat* (a controller restarted from its checkpoint sends its
+  last answer again: docs/supervision.md): ignored and counted apart, never applied.
 - **realtime** (``window = N``): the newest N published samples may be answered, each once.
   An answer to one of them that is not the newest is *late* (a real controller that fell
   behind): it is accepted, as before, and counted as late; what is not among them is
@@ -45,6 +46,7 @@ class Verdict(enum.Enum):
     MATCH = "match"          # answers the newest published sample, first answer: act on it
     LATE = "late"            # answers an older sample still in the window: act, count late
     UNMATCHED = "unmatched"  # answers no sample awaiting an answer: reject, count
+    REPEAT = "repeat"        # the same answer to a sample already answered: ignore, count
 
 
 class AnswerLedger:
@@ -63,15 +65,21 @@ class AnswerLedger:
         self.window = window
         self._open: collections.OrderedDict[tuple[int, int], None] = collections.OrderedDict()
         self._newest: tuple[int, int] | None = None
+        # the answered samples still remembered: a second answer to one is a repeat (a
+        # restarted controller sends its last answer again), not a foreign command
+        self._closed: collections.OrderedDict[tuple[int, int], None] = \
+            collections.OrderedDict()
         self.n_match = 0
         self.n_late = 0
         self.n_unmatched = 0
+        self.n_repeated = 0
 
     def reset(self) -> None:
         """Forget every published sample and zero the counters."""
         self._open.clear()
+        self._closed.clear()
         self._newest = None
-        self.n_match = self.n_late = self.n_unmatched = 0
+        self.n_match = self.n_late = self.n_unmatched = self.n_repeated = 0
 
     def published(self, seq: int, stamp_ns: int) -> None:
         """Sample ``seq`` stamped ``stamp_ns`` [ns] went out: it may now be answered; the
@@ -103,13 +111,20 @@ class AnswerLedger:
         Returns
         -------
         Verdict
-            MATCH or LATE: act on it; UNMATCHED: reject it.
+            MATCH or LATE: act on it; UNMATCHED: reject it; REPEAT: a second answer to one
+            of the last ``window + 1`` samples answered, ignored.
         """
         key = (int(seq), int(stamp_ns))
         if key not in self._open:
+            if key in self._closed:
+                self.n_repeated += 1
+                return Verdict.REPEAT
             self.n_unmatched += 1
             return Verdict.UNMATCHED
         del self._open[key]
+        self._closed[key] = None
+        while len(self._closed) > self.window + 1:
+            self._closed.popitem(last=False)
         if key == self._newest:
             self.n_match += 1
             return Verdict.MATCH
@@ -123,8 +138,8 @@ class Taken:
 
     ``cmd`` is set when it decoded; ``verdict`` is MATCH or LATE for a command to act on;
     otherwise ``refused`` names why (``malformed_torque``, ``non_finite_torque``,
-    ``unmatched_torque``: also the nodes' log-gate keys) and ``why`` says it in words (the
-    node puts its own verb in front: "rejected", "not sent")."""
+    ``unmatched_torque``, ``repeated_torque``: also the nodes' log-gate keys) and ``why``
+    says it in words (the node puts its own verb in front: "rejected", "not sent")."""
 
     cmd: cdr.TorqueSample | None
     verdict: Verdict | None
@@ -169,6 +184,11 @@ class TorqueIntake:
                          f"{self.n_refused} refused so far")
         with self._lock:
             verdict = self.ledger.classify(cmd.seq, cmd.stamp_ns)
+            if verdict is Verdict.REPEAT:
+                return Taken(cmd, None, "repeated_torque",
+                             f"a repeated answer to seq {cmd.seq}, already taken (a "
+                             f"restarted controller sends its last answer again); "
+                             f"{self.ledger.n_repeated} so far")
             if verdict is not Verdict.UNMATCHED:
                 return Taken(cmd, verdict)
             why = self.ledger.unmatched_text(cmd.seq, cmd.stamp_ns,

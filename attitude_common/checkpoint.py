@@ -14,8 +14,9 @@ while the other is being written. A slot is a seqlock, without a checksum:
 A write first marks its slot invalid (generation 0, with the new length), then stores the
 payload and the trailing generation, and the leading generation last, as one aligned 8-byte
 store. A write cut short by a kill leaves the slot marked invalid and it is skipped; the
-reader takes the complete slot with the highest generation. (A checksum would cost more than the copy
-itself: zlib.crc32 of the controller's ~600 bytes takes 0.22 µs, the copy 0.08 µs.)
+reader takes the complete slot with the highest generation. (A checksum would cost more
+than the copy itself: zlib.crc32 of the controller's ~600 bytes takes 0.22 µs, the copy
+0.08 µs.)
 
 The payload is the ``pickle`` of the node's state (the host's tuples, a plain law's own
 objects). ``marshal`` costs as much (0.88 against 0.96 µs for the controller's state) and
@@ -34,8 +35,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["CheckpointError", "CheckpointWriter", "Checkpoint", "read_checkpoint",
-           "checkpoint_path"]
+__all__ = ["Checkpoint", "CheckpointError", "CheckpointWriter", "checkpoint_path",
+           "read_checkpoint"]
 
 MAGIC = b"ATCKPT01"
 _HEAD = struct.Struct("<QIB")    # generation, payload length, kind (1: pickle)
@@ -183,7 +184,7 @@ def read_checkpoint(path: str | os.PathLike[str]) -> Checkpoint | None:
     try:
         if kind != KIND_PICKLE:
             raise ValueError(f"unknown payload kind {kind}")
-        state = pickle.loads(payload)  # noqa: S301  the run's own file, written by its own node
+        state = pickle.loads(payload)   # the run's own file, written by its own node
     except Exception as exc:
         raise CheckpointError(f"{p}: generation {gen} cannot be decoded ({exc})") from None
     return Checkpoint(gen, state)

@@ -21,6 +21,10 @@ class TopicSpec:
     depth: int = 2000
     reliable: bool = True
     transient_local: bool = False
+    #: writers keep their history for a reader that joins late and asks for it
+    #: (TRANSIENT_LOCAL offered; ``qos_profile(spec, history=True)``), every other reader
+    #: stays VOLATILE, so a foreign volatile writer still matches them
+    offered_history: bool = False
 
 
 # /clock and /reference are transient-local: a subscriber whose match completes just after
@@ -28,7 +32,10 @@ class TopicSpec:
 # them under load, and the run stalled at seq 0). A late joiner gets recent history, which
 # for these two topics is harmless (the newest clock wins; references pair by stamp).
 CLOCK = TopicSpec("/clock", "rosgraph_msgs/msg/Clock", transient_local=True)
-ATTITUDE = TopicSpec("/attitude", "msg_defs/msg/AttitudeMRP")
+# /attitude's writers offer their history: a controller restarted from its checkpoint asks
+# for it and so receives the sample the plant waits on (docs/supervision.md); the samples it
+# had answered before the kill it skips by stamp.
+ATTITUDE = TopicSpec("/attitude", "msg_defs/msg/AttitudeMRP", offered_history=True)
 REFERENCE = TopicSpec("/reference", "msg_defs/msg/AttitudeReference", transient_local=True)
 TORQUE = TopicSpec("/torque_cmd", "msg_defs/msg/TorqueCommand")
 CONTROLLER_STATE = TopicSpec("/controller/state", "msg_defs/msg/ControllerState")

@@ -20,11 +20,11 @@ LAYERS: tuple[str, ...] = ("attitude_common", "attitude_ctrl", "sim_plant", "att
 RCLPY_FREE: tuple[str, ...] = (
     "attitude_common.answers", "attitude_common.domains", "attitude_common.interfaces",
     "attitude_common.lockstep", "attitude_common.mrp", "attitude_common.params",
-    "attitude_common.kernel", "attitude_common.layers",
+    "attitude_common.kernel", "attitude_common.layers", "attitude_common.checkpoint",
     "attitude_ctrl.controller", "attitude_ctrl.reference", "attitude_ctrl.metrics",
     "attitude_ctrl.laws", "attitude_ctrl.host_kernels", "attitude_ctrl.law_kernels",
     "attitude_ctrl.paper_law", "attitude_ctrl.mrp_feedback", "attitude_ctrl.filtered_pd",
-    "attitude_ctrl.registry", "attitude_ctrl.node_params",
+    "attitude_ctrl.registry", "attitude_ctrl.node_params", "attitude_ctrl.node_checkpoint",
     "sim_plant.dynamics", "sim_plant.plant", "sim_plant.loop", "sim_plant.closed_loop",
     "attitude_hil.protocol", "attitude_hil.link_clock", "attitude_hil.session",
     "attitude_log.ledger",

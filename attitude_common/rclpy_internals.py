@@ -112,6 +112,35 @@ def _rcl() -> tuple[Any, Any]:
     return _LIBS["rcl"], _LIBS["rcutils"]
 
 
+def publisher_gid(pub: Any) -> bytes:
+    """The GID of ``pub``'s writer (16 bytes, as ``TopicEndpointInfo.endpoint_gid`` gives
+    it): how a node finds itself in the launcher's list of the run's writers
+    (``/stack/run_writers``) after a restart. rclpy has no accessor; rcl gives the rmw
+    handle and the loaded rmw implementation the GID."""
+    rcl, _rcutils = _rcl()
+    if "gid" not in _LIBS:
+        for name in ("librmw_implementation.so", "librmw_fastrtps_cpp.so",
+                     "librmw_cyclonedds_cpp.so"):
+            try:
+                lib = ctypes.CDLL(_loaded_library(name))
+                fn = lib.rmw_get_gid_for_publisher
+            except (OSError, AttributeError):
+                continue
+            fn.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Gid)]
+            fn.restype = ctypes.c_int
+            rcl.rcl_publisher_get_rmw_handle.argtypes = [ctypes.c_void_p]
+            rcl.rcl_publisher_get_rmw_handle.restype = ctypes.c_void_p
+            _LIBS["gid"] = fn
+            break
+        else:
+            raise RuntimeError("no loaded rmw implementation exports rmw_get_gid_for_publisher")
+    handle = rcl.rcl_publisher_get_rmw_handle(pub.handle.pointer)
+    gid = _Gid()
+    if not handle or _LIBS["gid"](handle, ctypes.byref(gid)) != _RCL_RET_OK:
+        raise _rclpy.RCLError(f"rmw_get_gid_for_publisher failed on {pub.topic_name}")
+    return bytes(gid.data)
+
+
 class GidTaker:
     """Takes the CDR bytes of one raw subscription's messages with their writer's GID.
 

@@ -67,13 +67,14 @@ def _accept_all(_params: list[Any]) -> SetParametersResult:
     return SetParametersResult(successful=True)
 
 
-def qos_profile(spec: TopicSpec) -> QoSProfile:
-    """The rclpy QoS of a stack topic."""
+def qos_profile(spec: TopicSpec, history: bool = False) -> QoSProfile:
+    """The rclpy QoS of a stack topic; ``history``: this endpoint takes part in the topic's
+    ``offered_history`` (its writers, and a reader that asks for the history)."""
+    durable = spec.transient_local or (history and spec.offered_history)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
         reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
-                    else DurabilityPolicy.VOLATILE))
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE)
 
 
 def vec3(msg: Vector3) -> np.ndarray:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,7 +28,9 @@ from rclpy.executors import ExternalShutdownException
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
-from attitude_common.params import apply_sched_priority
+from attitude_common.checkpoint import CheckpointError, CheckpointWriter, read_checkpoint
+from attitude_common.params import NodeConfigError, apply_sched_priority
+from attitude_common.rclpy_internals import publisher_gid
 from attitude_common.ros_util import (
     EXIT_START_TIMEOUT,
     LeanSpinner,
@@ -46,10 +49,17 @@ from attitude_ctrl.controller import (
     ControllerTelemetry,
 )
 from attitude_ctrl.laws import HostedController
+from attitude_ctrl.node_checkpoint import NodeCheckpoint
 from attitude_ctrl.node_params import CONTROLLER_PARAMS, LAW_PARAM, controller_specs, make_core
 from attitude_ctrl.reference import ReferenceSample
 from attitude_ctrl.reference_buffer import ReferenceBuffer
-from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
+from msg_defs.msg import (
+    AttitudeMRP,
+    AttitudeReference,
+    ControllerState,
+    RunWriters,
+    TorqueCommand,
+)
 
 PARAMS = CONTROLLER_PARAMS  # declared by this node (specs: attitude_ctrl.node_params)
 
@@ -99,8 +109,23 @@ class ControllerNode(StackNode):
                                                 qos_profile(itf.CONTROLLER_STATUS))
         self.status_period_ns = round(values["status_period_s"] * 1e9)
         self.next_status_ns: int | None = None  # stamp from which the next status is due
+        # a restart (a valid checkpoint at checkpoint_path): the state it holds, and in
+        # lockstep the plant's history of samples, in which the waited one is (docs/
+        # supervision.md)
+        self.replayed_until_ns = -1   # samples stamped up to this were answered before [ns]
+        self.n_replayed = 0           # ... and skipped on their second delivery
+        self.resend: tuple[bytes, bytes] | None = None   # the restored answer, sent again
+        self.restored: NodeCheckpoint | None = None
+        self.ckpt: CheckpointWriter | None = None
+        if values["checkpoint_path"]:
+            self.restored = self.restore(values["checkpoint_path"], values["law"])
+            try:
+                self.ckpt = CheckpointWriter(values["checkpoint_path"])
+            except CheckpointError as exc:
+                raise NodeConfigError(f"checkpoint_path: {exc}") from None
         self.create_subscription(AttitudeMRP, itf.ATTITUDE.name, self.on_attitude,
-                                 qos_profile(itf.ATTITUDE), raw=True)
+                                 qos_profile(itf.ATTITUDE, history=self.restored is not None
+                                             and self.lockstep), raw=True)
         self.create_subscription(AttitudeReference, itf.REFERENCE.name, self.on_reference,
                                  qos_profile(itf.REFERENCE), raw=True)
         self.max_age_ns = 0 if self.lockstep else round(values["max_sample_age_s"] * 1e9)
@@ -112,6 +137,36 @@ class ControllerNode(StackNode):
                + (f", k={1.0 + values['k_s']:g}, discretization={values['discretization']}"
                   if "k_s" in values and "discretization" in values else ""))
         self.get_logger().info(f"controller ready: {law}, mode={values['time_mode']}")
+        if (ck := self.restored) is not None:
+            self.get_logger().info(
+                f"restored from {values['checkpoint_path']}: the state after seq {ck.seq} "
+                f"(t = {ck.stamp_ns * 1e-9:.3f} s, {self.core.n_steps} steps); samples up to "
+                f"it are skipped, its answer is sent again")
+
+    # -- the checkpoint ----------------------------------------------------------------
+    def restore(self, path: str, law: str) -> NodeCheckpoint | None:
+        """Go on from the checkpoint at ``path`` when there is a valid one (None: none, a
+        first start). NodeConfigError naming ``checkpoint_path`` when it cannot be read or
+        belongs to another law."""
+        if not Path(path).exists():
+            return None
+        try:
+            got = read_checkpoint(path)
+            if got is None:
+                return None
+            ck = NodeCheckpoint(*got.state)
+            if ck.law != law:
+                raise CheckpointError(f"{path}: a checkpoint of law {ck.law!r}, and this node "
+                                      f"flies {law!r}")
+            self.core.restore(ck.core)
+        except (CheckpointError, TypeError, ValueError) as exc:
+            raise NodeConfigError(f"checkpoint_path: {exc}") from None
+        self.replayed_until_ns = ck.stamp_ns
+        self.next_status_ns = ck.next_status_ns
+        self.input_shadowed = ck.input_shadowed
+        self.last = self.core.last_accepted()
+        self.resend = (ck.torque, ck.state)
+        return ck
 
     # -- inputs ------------------------------------------------------------------------
     # Both subscriptions are raw: samples are decoded by attitude_common.cdr and answers are
@@ -147,6 +202,9 @@ class ControllerNode(StackNode):
                                 "attitude sample")) is None:
             return
         stamp_ns = msg.stamp_ns
+        if stamp_ns <= self.replayed_until_ns:   # answered before the restart
+            self.n_replayed += 1
+            return
         if self.max_age_ns and (age_ns := self.get_clock().now().nanoseconds - stamp_ns) > \
                 self.max_age_ns:
             # answering it would act on a state gone
@@ -221,8 +279,8 @@ class ControllerNode(StackNode):
         tau = tuple(shown.tau_B) if shown is not None else ZERO3
         held = tel is None or not tel.accepted
         saturated = bool(shown.saturated) if shown is not None else False
-        self.torque_pub.publish(cdr.encode_torque(stamp_ns, frame, msg.seq, tau, saturated,
-                                                  held))
+        torque = cdr.encode_torque(stamp_ns, frame, msg.seq, tau, saturated, held)
+        self.torque_pub.publish(torque)
         state = cdr.encode_state(
             stamp_ns, frame, msg.seq,
             tuple(shown.e) if shown is not None else ZERO3,
@@ -235,6 +293,10 @@ class ControllerNode(StackNode):
                 stamp_ns < self.next_status_ns - self.status_period_ns:
             self.status_pub.publish(state)
             self.next_status_ns = stamp_ns + self.status_period_ns
+        if self.ckpt is not None:   # after the answer went out: the state it leaves
+            self.ckpt.write(NodeCheckpoint(self.v["law"], core.checkpoint(), stamp_ns,
+                                           msg.seq, self.next_status_ns, self.input_shadowed,
+                                           torque, state))
 
     def wait_for_outputs(self) -> None:
         """Before the first answer: ``min_torque_subscribers`` on /torque_cmd, and every
@@ -265,8 +327,54 @@ class ControllerNode(StackNode):
             f"{p.topic_name} {p.get_subscription_count()}" for p in pubs))
 
 
+    def wait_for_adoption(self) -> None:
+        """A restored node, before its first answer: when a launcher lists the run's writers
+        (``/stack/run_writers``, for the recorder and its own status reader), wait until the
+        list names this node's new torque writer, so that no answer of the new instance is
+        taken for a foreign one. Exit code 4 after ``match_timeout_s``."""
+        if self.count_publishers(itf.RUN_WRITERS.name) == 0:
+            return
+        mine = publisher_gid(self.torque_pub)
+        listed: list[bool] = [False]
+
+        def heard(msg: Any) -> None:
+            gids = bytes(msg.gids)
+            listed[0] = listed[0] or any(gids[i:i + 16] == mine
+                                         for i in range(0, len(gids), 16))
+
+        sub = self.create_subscription(RunWriters, itf.RUN_WRITERS.name, heard,
+                                       qos_profile(itf.RUN_WRITERS))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        deadline = steady.now().nanoseconds + round(self.match_timeout_s * 1e9)
+        spinner = LeanSpinner(self, [sub])
+        while not listed[0]:
+            if steady.now().nanoseconds > deadline:
+                self.get_logger().error(f"restored, but {itf.RUN_WRITERS.name} did not name "
+                                        f"this node's writers within match_timeout_s = "
+                                        f"{self.match_timeout_s:g} s")
+                raise SystemExit(EXIT_START_TIMEOUT)
+            if not self.context.ok():
+                raise ExternalShutdownException()
+            spinner.spin_once(0.05)
+        self.destroy_subscription(sub)
+        self.get_logger().info(f"{itf.RUN_WRITERS.name} names this node's writers")
+
+    def send_restored_answer(self) -> None:
+        """The restored answer once more: the plant may wait on it (a kill between the
+        answer and its delivery); a plant that had it takes the copy as a repeat, and the
+        recorder writes it once (docs/supervision.md)."""
+        if self.resend is not None:
+            torque, state = self.resend
+            self.torque_pub.publish(torque)
+            self.state_pub.publish(state)
+            self.resend = None
+
+
 def _spin(node: ControllerNode) -> None:
     node.wait_for_outputs()
+    if node.restored is not None:
+        node.wait_for_adoption()
+        node.send_restored_answer()
     LeanSpinner(node).spin()
 
 

@@ -60,7 +60,7 @@ from attitude_ctrl.host_kernels import (
     host_output,
     host_state0,
 )
-from attitude_ctrl.law_kernels import CODE_PASS, check_measurement, nearer_set
+from attitude_ctrl.law_kernels import CODE_OK, CODE_PASS, check_measurement, nearer_set
 from attitude_ctrl.reference import ReferenceSample
 
 __all__ = [
@@ -522,6 +522,13 @@ class HostedController(InputCounters):
         self._hst = hst
         self._tau, self._e, self._saturated = tau3, e3, bool(saturated)
         self.set_counters(tuple(counters))
+
+    def last_accepted(self) -> ControllerTelemetry | None:
+        """The telemetry of the last accepted sample as a held answer shows it (e, e_f, τ_B,
+        saturation; status ok), None before any: what a restored node holds."""
+        if not self.started:
+            return None
+        return self._telemetry(self.last_stamp_ns, CODE_OK, True, 0.0)
 
     def state_snapshot(self) -> tuple[Any, ...]:
         """Every piece of internal state, for equality checks (tests, diagnostics)."""

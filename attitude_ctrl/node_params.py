@@ -78,6 +78,9 @@ HOST_PARAMS = (
               "(seen); 0 does not wait", "subscribers", low=0, high=1000),
     ParamSpec("match_timeout_s", 60.0, "wall time to wait for min_torque_subscribers before "
               "exiting with code 4", "s", low=0.1, high=3600.0),
+    ParamSpec("checkpoint_path", "", "file of the node's checkpoint, written after every "
+              "answer; a node that finds a valid one at start goes on from it (a restart: "
+              "docs/supervision.md); empty: no checkpoint"),
     SCHED_PRIORITY,
 )
 

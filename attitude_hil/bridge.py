@@ -130,7 +130,7 @@ class HilBridge(StackNode):
         self.running = True
         self.answers: dict[int, cdr.TorqueSample] = {}
         self.attitude_pub = self.create_publisher(AttitudeMRP, itf.ATTITUDE.name,
-                                                  qos_profile(itf.ATTITUDE))
+                                                  qos_profile(itf.ATTITUDE, history=True))
         self.health_pub = self.create_publisher(LinkHealth, itf.LINK_HEALTH.name,
                                                 qos_profile(itf.LINK_HEALTH))
         self.clock_pub = (self.create_publisher(ClockMsg, itf.CLOCK.name,

@@ -175,11 +175,21 @@ class WriterFilter:
         self.foreign_writers.setdefault(topic, set()).add(gid)
         return False
 
-    def set_own(self, gids: Iterable[bytes]) -> list[tuple[Any, ...]]:
+    #: the writer of the first list (the run's launcher); only its later lists count
+    sender: bytes | None = None
+
+    def set_own(self, gids: Iterable[bytes], sender: bytes | None = None
+                ) -> list[tuple[Any, ...]]:
         """The run's writers are known: the held messages that are theirs, in order of
-        arrival (the others are counted as foreign). Only the first list counts."""
+        arrival (the others are counted as foreign). The first list sets them; a later one
+        from the same ``sender`` (the launcher's writer GID: a restarted node's new
+        writers, docs/supervision.md) adds its writers, one from anyone else (or with no
+        sender) is ignored."""
         if self.own is None:
             self.own = frozenset(bytes(g) for g in gids)
+            self.sender = sender
+        elif sender is not None and sender == self.sender:
+            self.own |= frozenset(bytes(g) for g in gids)
         return self.release()
 
     def release(self) -> list[tuple[Any, ...]]:
@@ -197,3 +207,31 @@ class WriterFilter:
     def n_foreign(self) -> int:
         """Messages of writers outside the run, not written."""
         return sum(self.foreign.values())
+
+
+REPEAT_MEMORY = 64   # stamps remembered per topic for telling a repeat (see RepeatFilter)
+
+
+@dataclass
+class RepeatFilter:
+    """Tells a repeated message on a per-sample topic: the same bytes under a stamp already
+    written. A controller restarted from its checkpoint sends its last answer again (the
+    plant may not have had it) and, in lockstep, answers again a sample that its dead
+    instance answered after the checkpoint; the two are the same bytes, and the log keeps
+    one. A message with other bytes under a known stamp is new and written. The newest
+    ``REPEAT_MEMORY`` stamps of each topic are remembered."""
+
+    seen: dict[str, dict[int, bytes]] = field(default_factory=dict)
+    repeated: dict[str, int] = field(default_factory=dict)
+
+    def repeat(self, topic: str, stamp_ns: int, data: bytes) -> bool:
+        """True (counted) when ``data`` stamped ``stamp_ns`` was written on ``topic``
+        already; otherwise remember it and return False."""
+        known = self.seen.setdefault(topic, {})
+        if known.get(stamp_ns) == data:
+            self.repeated[topic] = self.repeated.get(topic, 0) + 1
+            return True
+        known[stamp_ns] = data
+        if len(known) > REPEAT_MEMORY:
+            del known[next(iter(known))]
+        return False

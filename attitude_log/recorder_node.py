@@ -54,7 +54,7 @@ from attitude_common.msg_types import message_class
 from attitude_common.shutdown import StopEvent, install_stop_handlers
 from attitude_log.columns import stamp_ns
 from attitude_log.display_feed import DisplayFeed
-from attitude_log.ledger import DurableWatermark, SequenceGaps, WriterFilter
+from attitude_log.ledger import DurableWatermark, RepeatFilter, SequenceGaps, WriterFilter
 from attitude_log.recorder_params import (
     RecorderConfig,
     config_from_values,
@@ -138,6 +138,7 @@ class Recorder:
                             for s in config.topics}
         self.watermark = DurableWatermark(
             s.name for s in config.topics if s in WATERMARK_TOPICS)
+        self._repeatable = frozenset(s.name for s in config.topics if s in WATERMARK_TOPICS)
         self.subscriptions = []
         for spec in config.topics:
             qos = qos_profile(spec)
@@ -152,11 +153,19 @@ class Recorder:
         self.filter = WriterFilter(check=config.writers == "run")
         self._foreign_names: dict[bytes, str] = {}
         self.data_subscriptions = list(self.subscriptions)
+        self.gid_subscriptions = list(self.subscriptions)   # taken with their writer's GID
         if self.filter.check:
             from msg_defs.msg import RunWriters
 
-            self.subscriptions.append(node.create_subscription(
-                RunWriters, RUN_WRITERS.name, self._on_run_writers, qos_profile(RUN_WRITERS)))
+            self._RunWriters = RunWriters
+            # raw, with its writer's GID: only the first list's sender may add to it
+            writers_sub = node.create_subscription(
+                RunWriters, RUN_WRITERS.name, self._on_run_writers, qos_profile(RUN_WRITERS),
+                raw=True)
+            self.subscriptions.append(writers_sub)
+            self.gid_subscriptions.append(writers_sub)
+        # a restarted controller's second copy of an answer, written once
+        self.repeats = RepeatFilter()
         # the display feed: what a live view reads instead of the per-sample topics
         # (created before the status publisher: discovery announces a participant's writers
         # in order, so a graph that shows /recorder/status shows the feed's too)
@@ -196,18 +205,25 @@ class Recorder:
             for item in self.filter.release():
                 self._write(*item)
 
-    def _on_run_writers(self, msg: Any) -> None:
+    def _on_run_writers(self, data: bytes, info: Mapping[str, Any]) -> None:
+        from rclpy.serialization import deserialize_message
+
+        msg = deserialize_message(data, self._RunWriters)
         gids = [bytes(msg.gids[16 * i:16 * (i + 1)]) for i in range(len(msg.gids) // 16)]
         first = self.filter.own is None
         if first:   # the run's writers' topics hold the durable mark until they carry data
             self.watermark.expect(msg.topics)
-        for item in self.filter.set_own(gids):
+        before = self.filter.own or frozenset()
+        for item in self.filter.set_own(gids, info.get("publisher_gid", b"")):
             self._write(*item)
         if first:
             self.node.get_logger().info(
                 f"run {msg.run_id}: {len(gids)} writers of the run's nodes "
                 f"({', '.join(sorted(set(msg.nodes)))}); other writers are not recorded "
                 f"({self.filter.n_foreign} messages so far)")
+        elif added := (self.filter.own or frozenset()) - before:
+            self.node.get_logger().info(f"run {msg.run_id}: {len(added)} more writers of the "
+                                        f"run's nodes (a restarted node)")
 
     def _warn_foreign(self, topic: str, gid: bytes) -> None:
         """Log each foreign writer once, with its node name when the graph knows it."""
@@ -222,6 +238,9 @@ class Recorder:
             f"run's writers: counted as foreign, not recorded")
 
     def _write(self, spec: TopicSpec, data: bytes, info: Mapping[str, Any]) -> None:
+        if spec.name in self._repeatable and len(data) >= 12 and \
+                self.repeats.repeat(spec.name, stamp_ns(data), data):
+            return   # the same message again (a restarted node's): written once
         # the middleware's reception time (system clock), not the time of the take: the
         # recorder drains its queues every poll_period_s; flushes count from it
         received = int(info.get("received_timestamp") or 0) or self._system_clock.now().nanoseconds
@@ -312,6 +331,8 @@ class Recorder:
             # writers outside the run (another stack, a stray node): counted, never written
             "writers_checked": self.filter.checked and self.filter.own is not None,
             "foreign_messages": dict(self.filter.foreign),
+            # the same message twice (a restarted node's repeated answer): written once
+            "repeated_messages": dict(self.repeats.repeated),
             "foreign_writers": {t: sorted(self._foreign_names.get(g, g.hex()) for g in gs)
                                 for t, gs in self.filter.foreign_writers.items()},
         }
@@ -357,7 +378,7 @@ def run(node: Node, config: RecorderConfig, stop: StopEvent) -> int:
         # ready queue drained per turn: the recorder takes every message of the stack, so
         # executor overhead per message counts.
         spinner = LeanSpinner(node, recorder.subscriptions, events=True,
-                              gids=recorder.data_subscriptions)
+                              gids=recorder.gid_subscriptions)
         logger.info(f"recorder ready: {len(recorder.subscriptions)} topics "
                     f"({', '.join(s.name for s in config.topics)}) -> {config.output_dir}; "
                     f"log time: {writer.timeline}")

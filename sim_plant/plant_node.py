@@ -90,7 +90,7 @@ class PlantNode(StackNode):
         self.answers: dict[int, cdr.TorqueSample] = {}
         self.started = v["start_mode"] == "subscribers"
         self.attitude_pub = self.create_publisher(AttitudeMRP, itf.ATTITUDE.name,
-                                                  qos_profile(itf.ATTITUDE))
+                                                  qos_profile(itf.ATTITUDE, history=True))
         self.truth_pub = (self.create_publisher(PlantTruth, itf.PLANT_TRUTH.name,
                                                 qos_profile(itf.PLANT_TRUTH))
                           if v["publish_truth"] else None)

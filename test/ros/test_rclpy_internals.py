@@ -135,3 +135,20 @@ def test_gid_taker_gives_each_message_its_writers_gid(node: Node) -> None:
     for _, info in got:
         assert info["publication_sequence_number"] == 1
         assert info["source_timestamp"] > 0 and info["received_timestamp"] > 0
+
+
+def test_publisher_gid_is_the_graphs_endpoint_gid(node: Node) -> None:
+    """publisher_gid (rcl's rmw handle, the rmw implementation's GID through ctypes): each
+    of two publishers' GIDs is the one the graph shows for it, and they differ."""
+    pubs = [node.create_publisher(Header, "/internals_pub_gid", 10) for _ in range(2)]
+    try:
+        mine = [internals.publisher_gid(p) for p in pubs]
+    except (OSError, AttributeError, RuntimeError) as exc:
+        pytest.fail(f"rclpy_internals.publisher_gid: not usable: {exc!r}")
+    deadline = time.monotonic() + 10
+    while len(node.get_publishers_info_by_topic("/internals_pub_gid")) < 2 and \
+            time.monotonic() < deadline:
+        time.sleep(0.05)
+    graph = {bytes(i.endpoint_gid) for i in node.get_publishers_info_by_topic(
+        "/internals_pub_gid")}
+    assert len(set(mine)) == 2 and set(mine) == graph

@@ -19,11 +19,15 @@ def test_lockstep_takes_the_first_answer_of_the_waited_sample_only() -> None:
     assert ledger.classify(0, 1) is Verdict.UNMATCHED          # right seq, other stamp
     assert ledger.classify(1, PERIOD_NS) is Verdict.UNMATCHED  # a sample not yet sent
     assert ledger.classify(0, 0) is Verdict.MATCH
-    assert ledger.classify(0, 0) is Verdict.UNMATCHED          # answered already
+    assert ledger.classify(0, 0) is Verdict.REPEAT             # answered already: ignored
     ledger.published(1, PERIOD_NS)
-    assert ledger.classify(0, 0) is Verdict.UNMATCHED          # gone with the window
+    assert ledger.classify(0, 0) is Verdict.REPEAT             # still remembered as answered
     assert ledger.classify(1, PERIOD_NS) is Verdict.MATCH
-    assert (ledger.n_match, ledger.n_late, ledger.n_unmatched) == (2, 0, 5)
+    ledger.published(2, 2 * PERIOD_NS)
+    ledger.classify(2, 2 * PERIOD_NS)
+    assert ledger.classify(0, 0) is Verdict.UNMATCHED          # forgotten: window + 1 kept
+    assert (ledger.n_match, ledger.n_late, ledger.n_unmatched, ledger.n_repeated) == \
+        (3, 0, 4, 2)
 
 
 def test_two_identical_plants_cannot_be_told_apart_only_the_first_answer_counts() -> None:
@@ -32,7 +36,7 @@ def test_two_identical_plants_cannot_be_told_apart_only_the_first_answer_counts(
     ledger = AnswerLedger(1)
     ledger.published(5, 5 * PERIOD_NS)
     assert ledger.classify(5, 5 * PERIOD_NS) is Verdict.MATCH
-    assert ledger.classify(5, 5 * PERIOD_NS) is Verdict.UNMATCHED
+    assert ledger.classify(5, 5 * PERIOD_NS) is Verdict.REPEAT   # never acted on twice
 
 
 def test_realtime_window_late_and_expired_answers() -> None:
@@ -71,12 +75,15 @@ def test_any_answer_acts_at_most_once_and_only_for_a_published_sample(
             published.append((i, 10 * i))
             ledger.published(i, 10 * i)
         verdict = ledger.classify(seq, stamp)
-        if verdict is not Verdict.UNMATCHED:
+        if verdict is Verdict.REPEAT:
+            assert (seq, stamp) in acted
+        elif verdict is not Verdict.UNMATCHED:
             assert (seq, stamp) in published[-window:]
             acted.append((seq, stamp))
     assert len(acted) == len(set(acted))
     assert ledger.n_match + ledger.n_late == len(acted)
-    assert ledger.n_match + ledger.n_late + ledger.n_unmatched == len(answers)
+    assert ledger.n_match + ledger.n_late + ledger.n_unmatched + ledger.n_repeated == \
+        len(answers)
 
 
 def test_window_must_be_a_positive_integer() -> None:
@@ -88,7 +95,7 @@ def test_window_must_be_a_positive_integer() -> None:
 def test_the_intake_refuses_what_no_plant_acts_on_and_takes_the_answer() -> None:
     """The one intake of both plant-side nodes (the sim plant, the HIL bridge): malformed
     bytes, a non-finite torque and a seq past the link's range are refused and counted; an
-    answer to the waited sample is taken once; a second one is unmatched."""
+    answer to the waited sample is taken once; a second one is a repeat, never acted on."""
     ledger = AnswerLedger(1)
     intake = TorqueIntake(ledger, seq_max=2**32 - 1)
     ledger.published(7, 70_000_000)
@@ -103,5 +110,8 @@ def test_the_intake_refuses_what_no_plant_acts_on_and_takes_the_answer() -> None
     assert taken.verdict is Verdict.MATCH and taken.cmd is not None
     assert taken.cmd.torque == (0.1, -0.2, 0.3) and taken.refused is None
     again = intake.take(good)
-    assert again.refused == "unmatched_torque" and "seq 7" in again.why
-    assert ledger.n_unmatched == 1 and intake.n_refused == 3
+    assert again.refused == "repeated_torque" and "seq 7" in again.why
+    assert again.verdict is None
+    assert ledger.n_repeated == 1 and ledger.n_unmatched == 0 and intake.n_refused == 3
+    other = cdr.encode_torque(80_000_000, b"body", 8, (0.0, 0.0, 0.0), False, False)
+    assert intake.take(other).refused == "unmatched_torque" and ledger.n_unmatched == 1

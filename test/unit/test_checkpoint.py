@@ -81,7 +81,7 @@ def test_a_torn_slot_is_skipped_and_the_other_one_read(tmp_path: Path) -> None:
 def test_not_a_checkpoint_is_refused_naming_the_file(tmp_path: Path) -> None:
     bad = tmp_path / "x.ckpt"
     bad.write_bytes(b"hello")
-    with pytest.raises(CheckpointError, match="x.ckpt: not a checkpoint file"):
+    with pytest.raises(CheckpointError, match=r"x\.ckpt: not a checkpoint file"):
         read_checkpoint(bad)
     with pytest.raises(CheckpointError, match="cannot read"):
         read_checkpoint(tmp_path / "missing.ckpt")
@@ -188,7 +188,7 @@ class _Plain(ControlLaw):
     def reset(self) -> None:
         self.acc = np.zeros(3)
 
-    def step(self, stamp_ns, sigma_BN, ref):  # noqa: ANN001, ANN201
+    def step(self, stamp_ns, sigma_BN, ref):
         self.acc = self.acc + (np.asarray(ref.q_d) - np.asarray(sigma_BN))
         return 3.0 * self.acc
 

@@ -151,6 +151,37 @@ def test_writer_filter_holds_until_the_run_writers_come_then_sorts_in_order() ->
     assert f.admit("/torque_cmd", stray, 6) is False
 
 
+def test_a_later_writer_list_adds_writers_only_from_the_first_lists_sender() -> None:
+    """A restarted node's new writers come in a later list of the launcher's (same sender
+    GID); a list from any other writer changes nothing."""
+    from attitude_log.ledger import WriterFilter
+
+    launcher, rogue = b"L" * 16, b"R" * 16
+    own, new, stray = b"o" * 16, b"n" * 16, b"s" * 16
+    f = WriterFilter()
+    f.set_own([own], launcher)
+    assert f.admit("/torque_cmd", new, 1) is False      # not yet named: foreign
+    f.set_own([stray], rogue)
+    f.set_own([stray], None)
+    assert f.admit("/torque_cmd", stray, 2) is False
+    f.set_own([own, new], launcher)
+    assert f.admit("/torque_cmd", new, 3) is True and f.admit("/attitude", own, 4) is True
+
+
+def test_a_repeat_is_the_same_bytes_under_a_written_stamp() -> None:
+    from attitude_log.ledger import REPEAT_MEMORY, RepeatFilter
+
+    r = RepeatFilter()
+    assert not r.repeat("/torque_cmd", 10, b"a")
+    assert r.repeat("/torque_cmd", 10, b"a")            # the same answer again
+    assert not r.repeat("/torque_cmd", 10, b"b")        # other bytes: new, written
+    assert not r.repeat("/controller/state", 10, b"a")  # another topic
+    for stamp in range(11, 11 + REPEAT_MEMORY):
+        r.repeat("/torque_cmd", stamp, b"x")
+    assert not r.repeat("/torque_cmd", 10, b"b")        # forgotten past the memory
+    assert r.repeated == {"/torque_cmd": 1}
+
+
 def test_writer_filter_off_writes_everything_and_overflow_releases_all() -> None:
     from attitude_log.ledger import WriterFilter
 
