@@ -42,6 +42,7 @@ class Exit(enum.IntEnum):
     TRIALS_FAILED = 10      #: a campaign finished, but some trials failed
     PORT_IN_USE = 11        #: a server port (live view, Foxglove) cannot be bound
     DOMAIN_IN_USE = 12      #: the run's DDS domain: another run here, or another stack's nodes
+    RESTARTS_SPENT = 13     #: a node failed once more than its supervision's restart budget
     INTERRUPTED = 130       #: stopped by Ctrl-C (SIGINT) or SIGTERM before it was done
 
 
@@ -61,6 +62,8 @@ EXIT_MEANING: dict[Exit, str] = {
     Exit.PORT_IN_USE: "a server port (live view, Foxglove) cannot be bound",
     Exit.DOMAIN_IN_USE: "the run's DDS domain is flown by another run on this host, or the "
                         "graph shows another stack's nodes on it",
+    Exit.RESTARTS_SPENT: "a node failed once more than its supervision policy's restart "
+                         "budget allows (max_restarts within within_s)",
     Exit.INTERRUPTED: "stopped by Ctrl-C (SIGINT) or SIGTERM before it was done",
 }
 

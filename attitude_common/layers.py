@@ -29,6 +29,7 @@ RCLPY_FREE: tuple[str, ...] = (
     "attitude_hil.protocol", "attitude_hil.link_clock", "attitude_hil.session",
     "attitude_log.ledger",
     "attitude_log.recorder_params", "launch_scripts.config", "launch_scripts.scenario",
+    "launch_scripts.supervision",
     "attitude_campaign",
 )
 

@@ -328,11 +328,11 @@ class ControllerNode(StackNode):
 
 
     def wait_for_adoption(self) -> None:
-        """A restored node, before its first answer: when a launcher lists the run's writers
-        (``/stack/run_writers``, for the recorder and its own status reader), wait until the
-        list names this node's new torque writer, so that no answer of the new instance is
-        taken for a foreign one. Exit code 4 after ``match_timeout_s``."""
-        if self.count_publishers(itf.RUN_WRITERS.name) == 0:
+        """A restored node, before its first answer, with ``await_run_writers``: wait until
+        the launcher's list of the run's writers (``/stack/run_writers``, which the
+        recorder writes by) names this node's new torque writer, so that no answer of the
+        new instance is taken for a foreign one. Exit code 4 after ``match_timeout_s``."""
+        if not self.v["await_run_writers"]:
             return
         mine = publisher_gid(self.torque_pub)
         listed: list[bool] = [False]

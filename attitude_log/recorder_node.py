@@ -240,7 +240,11 @@ class Recorder:
     def _write(self, spec: TopicSpec, data: bytes, info: Mapping[str, Any]) -> None:
         if spec.name in self._repeatable and len(data) >= 12 and \
                 self.repeats.repeat(spec.name, stamp_ns(data), data):
-            return   # the same message again (a restarted node's): written once
+            # the same message again (a restarted node's): written once, but its writer's
+            # sequence number arrived
+            self.gaps[spec.name].see(int(info.get("publication_sequence_number") or 0),
+                                     self._publishers[spec.name])
+            return
         # the middleware's reception time (system clock), not the time of the take: the
         # recorder drains its queues every poll_period_s; flushes count from it
         received = int(info.get("received_timestamp") or 0) or self._system_clock.now().nanoseconds

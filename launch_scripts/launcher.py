@@ -28,13 +28,15 @@ re-exported from their modules.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
 from attitude_common import interfaces as itf
+from attitude_common.checkpoint import CheckpointError, checkpoint_path, read_checkpoint
 from attitude_common.cli import Exit, optional_values
 from attitude_common.domains import DomainBusyError
 from attitude_common.shutdown import StopEvent, stop_signals
@@ -57,10 +59,11 @@ from launch_scripts.processes import (
     write_run_folder,
 )
 from launch_scripts.scenario import Scenario, load
+from launch_scripts.supervision import Restart, RestartBudget, cause_of
 
 __all__ = ["OPTIONAL_VALUES", "LaunchError", "RunResult", "ViewOptions", "build_parser",
-           "expected_graph", "link_counts", "main", "rejection_summary", "run",
-           "write_run_folder"]
+           "expected_graph", "link_counts", "main", "rejection_summary", "restart_summary",
+           "run", "write_run_folder"]
 
 
 @dataclass
@@ -77,6 +80,8 @@ class RunResult:
     interrupted: bool = False   #: stopped by a signal (Ctrl-C) before the run was done
     #: the live view, still serving after the run (``run(hold_view=True)``); None: stopped
     held_view: Stack | None = None
+    #: the nodes restarted during the run, in order (``supervision``; restarts.json)
+    restarts: list[Restart] = field(default_factory=list)
 
 
 class Progress:
@@ -136,6 +141,16 @@ def rejection_summary(n_rejected: int, link: dict[str, int] | None, hil: bool = 
     return text
 
 
+def restart_summary(restarts: list[Restart]) -> str:
+    """The closing line of a run's restarts: per node, how many and why."""
+    by_node: dict[str, list[str]] = {}
+    for r in restarts:
+        by_node.setdefault(r.node, []).append(r.cause)
+    return "restarted: " + "; ".join(
+        f"{node} {len(causes)} times ({', '.join(sorted(set(causes)))})"
+        for node, causes in by_node.items())
+
+
 def run(sc: Scenario, out: Path | None = None, match_timeout_s: float = 60.0,
         quiet: bool = False, view: ViewOptions | None = None,
         hosts: rmt.RunNetwork | None = None, start_trigger: bool = False,
@@ -188,6 +203,14 @@ class _Run:
         self.held = False
         self.codes: dict[str, int] = {}
         self.view_codes: dict[str, int] = {}
+        # supervision (docs/supervision.md): the budgets, the restarts so far, a restart
+        # waiting for its delay, a restarted node waiting for its new writers on the graph
+        self.budgets = {n: RestartBudget(p) for n, p in sc.supervision.items()}
+        self.restarts: list[Restart] = []
+        self.due: dict[str, tuple[float, Restart]] = {}
+        self.adopting: dict[str, tuple[float, Restart]] = {}
+        self.writers: list[tuple[str, str, bytes]] = []
+        self.writer_topics: list[str] = []
 
     # -- 1 resolve: the view's ports, the domain, the run folder (nothing runs yet) ---------
     def resolve(self, out: Path | None, view: ViewOptions, hosts: rmt.RunNetwork | None
@@ -246,7 +269,9 @@ class _Run:
         watch, sc = self.watch, self.sc
         # the run's own writers, as the graph shows them now that every node is matched
         topics = sorted({t.name for t in itf.RECORDED_TOPICS} | set(self.graph))
-        watch.adopt(self.run_dir.name, own_writers(watch.publishers(topics), self.mine))
+        self.writer_topics = topics
+        self.writers = own_writers(watch.publishers(topics), self.mine)
+        watch.adopt(self.run_dir.name, self.writers)
         if self.start_trigger and not watch.triggered:
             print(f"attitude-stack: the stack is up; waiting for {itf.TRIGGER.name} "
                   "(--start-trigger)", file=sys.stderr, flush=True)
@@ -266,7 +291,7 @@ class _Run:
     def supervise(self) -> None:
         plant = self.stack.procs[plant_name(self.sc)]
         while plant.poll() is None and not self.stop.is_set():
-            self.stack.check_alive("while running")
+            self._supervise_nodes()
             self.watch.spin(0.1)
             names = self.watch.node_names()   # once per turn, for both checks
             self.hosts.observe(names)
@@ -323,7 +348,97 @@ class _Run:
         link = link_counts(self.watch.last_link) if self.watch.last_link is not None else None
         return RunResult(self.run_dir, self.codes, time.monotonic() - self.t0, samples,
                          n_rejected, link, self.view_codes, interrupted=self.stop.is_set(),
-                         held_view=self.stack if self.held else None)
+                         held_view=self.stack if self.held else None,
+                         restarts=list(self.restarts))
+
+    # -- supervision: restarts (docs/supervision.md) ----------------------------------------
+    def _supervise_nodes(self) -> None:
+        """The liveness check of a running stack: a node that ended is restarted when its
+        policy says so and its budget allows (after ``delay_s``), else the run fails naming
+        it (RESTARTS_SPENT once the budget is spent). A restarted node's new writers are
+        adopted as the run's once the graph shows them all."""
+        plant = plant_name(self.sc)
+        now = time.monotonic()
+        for node, proc in self.stack.procs.items():
+            rc = proc.poll()
+            if rc is None or (node == plant and rc == 0) or node in self.due:
+                continue
+            policy = self.sc.supervision.get(node)
+            if policy is None or not policy.restart or rc == Exit.USAGE:
+                raise self.stack.exit_error(node, "while running")
+            if not self.budgets[node].allow(now - self.t0):
+                raise LaunchError(
+                    f"{node} failed again ({cause_of(rc)}), and its restart budget is spent: "
+                    f"supervision.{node}.max_restarts = {policy.max_restarts} within "
+                    f"{policy.within_s:g} s; last lines of its log:\n{self.stack.tail(node)}",
+                    Exit.RESTARTS_SPENT)
+            self.due[node] = (now + policy.delay_s, self._restart_record(node, rc, now))
+        for node, (at, rec) in list(self.due.items()):
+            if now >= at:
+                del self.due[node]
+                n = sum(1 for r in self.restarts if r.node == node) + 1
+                self.restarts.append(rec)
+                line = rec.line(n, self.sc.supervision[node])
+                print(f"attitude-stack: {line}", file=sys.stderr, flush=True)
+                self.stack.restart(node, line)
+                self.adopting[node] = (time.monotonic(), rec)
+                self._write_restarts()
+        if self.adopting:
+            self._adopt_restarted()
+
+    def _restart_record(self, node: str, rc: int, now: float) -> Restart:
+        state = self.watch.last_state
+        sim_t = (state.header.stamp.sec + state.header.stamp.nanosec * 1e-9
+                 if state is not None else None)
+        rec = Restart(node, cause_of(rc), rc, now - self.t0, sim_t)
+        if node == "controller":
+            try:
+                got = read_checkpoint(checkpoint_path(self.run_dir, node))
+            except CheckpointError:
+                got = None   # no checkpoint yet (it died before its first answer)
+            if got is not None:
+                from attitude_ctrl.node_checkpoint import NodeCheckpoint
+
+                ck = NodeCheckpoint(*got.state)
+                rec.restored_seq, rec.restored_t_s = ck.seq, ck.stamp_ns * 1e-9
+        return rec
+
+    def _adopt_restarted(self) -> None:
+        """Each restarted node whose new writers the graph shows on every topic it publishes
+        joins the run's writers (``/stack/run_writers`` again: the recorder adds them, and a
+        restored controller answers only once it is named)."""
+        pubs = self.watch.publishers(self.writer_topics)
+        known = {g for _t, _n, g in self.writers}
+        for node, (t_start, rec) in list(self.adopting.items()):
+            topics = {t for t, (p, _s) in self.graph.items() if node in p}
+            fresh = [(t, n, g) for t, lst in pubs.items() for n, g in lst
+                     if n == node and g not in known]
+            if not topics <= {t for t, _n, _g in fresh}:
+                continue
+            self.writers += fresh
+            self.watch.adopt(self.run_dir.name, self.writers)
+            rec.back_after_s = time.monotonic() - t_start
+            del self.adopting[node]
+            if not self.quiet:
+                print(f"attitude-stack: {node} is back ({rec.back_after_s:.1f} s after its "
+                      f"restart); its new writers are the run's", file=sys.stderr, flush=True)
+            self._write_restarts()
+
+    def _write_restarts(self) -> None:
+        """restarts.json in the run folder, rewritten at each change (a launcher killed
+        mid-run leaves what happened until then)."""
+        path = self.run_dir / "restarts.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps([asdict(r) for r in self.restarts], indent=2) + "\n",
+                       encoding="utf-8")
+        tmp.replace(path)
+
+    def _recently_restarted(self, node: str, window_s: float = 30.0) -> int:
+        """Restarts of ``node`` within ``window_s`` [s]: a SIGKILLed instance stays on the
+        graph until its DDS participant's lease runs out (20 s for Fast DDS), beside the
+        new one, under the same name."""
+        now = time.monotonic() - self.t0
+        return sum(1 for r in self.restarts if r.node == node and now - r.wall_s < window_s)
 
     def _refuse_other_stack(self, node_names: list[str], when: str = "") -> None:
         """LaunchError when the graph (``node_names``) shows one of the run's node names
@@ -331,7 +446,9 @@ class _Run:
         host or started by hand. Checked until the start and every turn of the run
         (discovery of a node that was there before can take longer than a short run's
         start-up); ``when`` prefixes the reason."""
-        if dups := other_stack(node_names, self.mine):
+        dups = [n for n in other_stack(node_names, self.mine)
+                if node_names.count(n) > 1 + self._recently_restarted(n)]
+        if dups:
             raise LaunchError(
                 f"another stack is on ROS_DOMAIN_ID {self.domain}: {when}the graph shows "
                 f"{', '.join(repr(n) for n in dups)} more than once, so the two runs would "
@@ -388,6 +505,9 @@ def main(argv: list[str] | None = None) -> int:
     hil = sc.plant_kind == "hil"
     print(f"attitude-stack: {rejection_summary(result.n_rejected, result.link, hil)} (as of "
           f"the last status{' and link report' if hil else ''})", file=sys.stderr)
+    if result.restarts:
+        print(f"attitude-stack: {restart_summary(result.restarts)} (restarts.json)",
+              file=sys.stderr)
     try:
         if sc.report and sc.record:
             from attitude_log.report import write_report

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 import yaml
 
+from attitude_common.checkpoint import checkpoint_path
 from attitude_common.cli import node_failure_code
 from attitude_common.ports import free_port
 from attitude_common.process import stop_process
@@ -215,6 +216,10 @@ def _launch_params(sc: Scenario, node: str, out: Path) -> dict[str, Any]:
         # answer nothing before the plant (and the recorder) matched the torque publisher:
         # a recorder that matched late missed the first 614 torques once, under load
         params["min_torque_subscribers"] = 2 if sc.record else 1
+        if sc.supervision.get("controller") is not None and \
+                sc.supervision["controller"].restart:   # what a restart goes on from
+            params["checkpoint_path"] = str(checkpoint_path(out.resolve(), "controller"))
+            params["await_run_writers"] = sc.record
     if node == "reference" and sc.mode == "realtime":
         params["wait_for_start"] = True
     params["use_sim_time"] = sc.mode == "lockstep" and node != "plant"
@@ -252,11 +257,12 @@ def prepare_node_folder(sc: Scenario, node: str, out: Path) -> Path:
 
 # -- processes --------------------------------------------------------------------------------
 def spawn(module: str, args: Sequence[str], log_path: Path,
-          env: Mapping[str, str]) -> tuple[subprocess.Popen, TextIO]:
-    """Start ``python -m module *args`` with stdout and stderr into ``log_path``, in a
-    session of its own (a Ctrl-C at the terminal reaches the launcher only, which then stops
-    the nodes in order); the process and its open log."""
-    log = open(log_path, "w", encoding="utf-8")  # noqa: SIM115 (closed by the caller)
+          env: Mapping[str, str], append: bool = False) -> tuple[subprocess.Popen, TextIO]:
+    """Start ``python -m module *args`` with stdout and stderr into ``log_path`` (after what
+    it holds with ``append``: a restart), in a session of its own (a Ctrl-C at the terminal
+    reaches the launcher only, which then stops the nodes in order); the process and its
+    open log."""
+    log = open(log_path, "a" if append else "w", encoding="utf-8")  # noqa: SIM115 (closed by the caller)
     proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=log,
                             stderr=subprocess.STDOUT, env=dict(env), start_new_session=True)
     return proc, log
@@ -307,6 +313,19 @@ class Stack:
                 params_file_args(self.run_dir / "params" / f"{node}.yaml"))
         self.procs[node], self.logs[node] = spawn(
             NODE_MODULES[node], args, self.run_dir / "logs" / f"{node}.log", self.env)
+
+    def restart(self, node: str, line: str) -> None:
+        """Start ``node`` again after it ended; its log goes on in the same file, after a
+        line saying why (``line``)."""
+        old = self.logs.pop(node, None)
+        if old is not None and not old.closed:
+            old.close()
+        log_path = self.run_dir / "logs" / f"{node}.log"
+        with open(log_path, "a", encoding="utf-8") as log:
+            log.write(f"\n==== attitude-stack: {line} ====\n\n")
+        args = params_file_args(self.run_dir / "params" / f"{node}.yaml")
+        self.procs[node], self.logs[node] = spawn(NODE_MODULES[node], args, log_path,
+                                                  self.env, append=True)
 
     def start_view(self, node: str, params: dict[str, Any]) -> None:
         """One process of the live view, with its own params file and log."""

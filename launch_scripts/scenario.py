@@ -14,7 +14,7 @@ float, an integer key only an integer literal); non-finite numbers are refused.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ from attitude_ctrl.node_params import REFERENCE_PARAMS, controller_specs, make_c
 from attitude_ctrl.reference import make_trajectory, trajectory_parameter_names
 from attitude_log.recorder_params import param_specs as recorder_param_specs
 from launch_scripts.config import ScenarioError, discovery_section
+from launch_scripts.supervision import supervision_section
 from sim_plant.node_params import PLANT_PARAMS, plant_params
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -47,6 +48,7 @@ RUN_KEYS = {
     "hil": "hil link settings: hil_bridge parameters, start_emulator, emulator faults",
     "discovery": "ROS 2 discovery: range (LOCALHOST | SUBNET | OFF | SYSTEM_DEFAULT), "
                  "static_peers [addresses], domain_id (docs/deployment.md)",
+    "supervision": "per node: restart, max_restarts, within_s, delay_s (docs/supervision.md)",
 }
 MODES = ("lockstep", "realtime")
 PLANT_KINDS = ("sim", "hil")
@@ -92,6 +94,8 @@ class Scenario:
     hil: dict[str, Any] = field(default_factory=dict)
     # the checked discovery: section (launch_scripts.config.discovery_section); {}: none
     discovery: dict[str, Any] = field(default_factory=dict)
+    #: node -> its restart policy (launch_scripts.supervision), defaults filled in
+    supervision: dict[str, Any] = field(default_factory=dict)
     #: the reference node's trajectory as resolved (``attitude_ctrl.reference``), and its
     #: parameters as given: what a campaign trial flies (not written to config.yaml)
     trajectory: Any = field(default=None, compare=False, repr=False)
@@ -117,6 +121,7 @@ class Scenario:
                 "record": self.record, "report": self.report, "plant_kind": self.plant_kind,
                 **({"hil": self.hil} if self.plant_kind == "hil" else {}),
                 **({"discovery": _plain(self.discovery)} if self.discovery else {}),
+                "supervision": {n: asdict(p) for n, p in self.supervision.items()},
                 **self.nodes}
 
 
@@ -242,6 +247,7 @@ def resolve(raw: Any, path: str | Path = "scenario",
     ref_flat.update({f"{ref['trajectory']}.{k}": v for k, v in traj_params.items()})
     sc.nodes = {"reference": ref_flat, "controller": ctrl, "plant": plant, "recorder": rec}
     sc.discovery = discovery_section(raw.get("discovery"))
+    sc.supervision = supervision_section(raw.get("supervision"))
     sc.plant_kind = raw.get("plant_kind", "sim")
     if sc.plant_kind not in PLANT_KINDS:
         raise ScenarioError(f"plant_kind: {sc.plant_kind!r} is not one of "

@@ -1,0 +1,239 @@
+"""Supervision end to end (docs/supervision.md): real launcher, real node processes, real
+SIGKILLs, the recorded log.
+
+- lockstep: a controller SIGKILLed three times (the third within its first second) comes
+  back from its checkpoint each time, and the log equals the uninterrupted run's byte for
+  byte on every per-sample topic, with the same count of samples;
+- realtime: the run completes with θ̂ restored, and the samples without a fresh torque per
+  kill are counted;
+- the budget spent ends the run with RESTARTS_SPENT, naming the node and the policy.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from attitude_common import interfaces as itf
+from attitude_common.checkpoint import checkpoint_path, read_checkpoint
+from attitude_common.cli import Exit
+from attitude_ctrl.node_checkpoint import NodeCheckpoint
+from attitude_log.reader import read_bag
+
+from stack_util import messages
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+COMPARED = (itf.ATTITUDE, itf.REFERENCE, itf.TORQUE, itf.CONTROLLER_STATE,
+            itf.CONTROLLER_STATUS, itf.PLANT_TRUTH)
+
+
+def _node_pids(run_dir: Path, node: str) -> list[int]:
+    """The pids of ``node``'s processes of the run in ``run_dir`` (its params file on the
+    command line)."""
+    marker = str(run_dir / "params" / f"{node}.yaml")
+    out = []
+    for p in Path("/proc").iterdir():
+        if not p.name.isdigit():
+            continue
+        try:
+            cmd = (p / "cmdline").read_bytes().decode(errors="replace")
+            state = (p / "stat").read_text().split()[2]
+        except OSError:
+            continue
+        if marker in cmd and "launch_scripts" not in cmd and state != "Z":
+            out.append(int(p.name))
+    return out
+
+
+def _answered(run_dir: Path) -> NodeCheckpoint | None:
+    path = checkpoint_path(run_dir, "controller")
+    if not path.exists():
+        return None
+    got = read_checkpoint(path)
+    return None if got is None else NodeCheckpoint(*got.state)
+
+
+def _launch(env: dict[str, str], out: Path, scenario: Path, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "launch_scripts.launcher", "run", str(scenario), "--out",
+         str(out), "--no-report", *args], env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+
+
+def _wait(launcher: subprocess.Popen, what: str, cond: Callable[[], Any],
+          timeout_s: float = 120.0) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while not (got := cond()):
+        if launcher.poll() is not None:
+            _out, err = launcher.communicate()
+            pytest.fail(f"the run ended while waiting for {what}:\n{err}")
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.02)
+    return got
+
+
+def _kill_controller(launcher: subprocess.Popen, out: Path, *, after_seq: int | None,
+                     young_s: float | None = None, old_pid: int | None = None) -> int:
+    """SIGKILL the controller once its checkpoint passed ``after_seq`` (or, ``young_s``,
+    that long after a new instance than ``old_pid`` appeared); its pid."""
+    def new_pid() -> int | None:
+        pids = [p for p in _node_pids(out, "controller") if p != old_pid]
+        return pids[0] if len(pids) == 1 else None
+
+    pid = _wait(launcher, "a controller process", new_pid)
+    if young_s is not None:
+        time.sleep(young_s)
+    else:
+        _wait(launcher, f"seq {after_seq}",
+              lambda: (ck := _answered(out)) is not None and ck.seq >= after_seq)
+    os.kill(pid, signal.SIGKILL)
+    return pid
+
+
+def _scenario(tmp_path: Path, mode: str, duration_s: float, **extra: object) -> Path:
+    from launch_scripts.scenario import SCENARIO_DIR
+
+    raw = yaml.safe_load((SCENARIO_DIR / "paper.yaml").read_text())
+    raw.update(name=f"supervised_{mode}", mode=mode, duration_s=duration_s, **extra)
+    path = tmp_path / f"{mode}.yaml"
+    path.write_text(yaml.safe_dump(raw), encoding="utf-8")
+    return path
+
+
+def test_lockstep_through_three_controller_kills_changes_no_number(
+        domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path) -> None:
+    """The property users can trust: every logged sample of a lockstep run whose controller
+    is SIGKILLed three times (the third within the first second of its instance) equals the
+    uninterrupted run's, byte for byte, with the same count of samples."""
+    scenario = _scenario(tmp_path, "lockstep", 60.0)
+    clean_out, killed_out = tmp_path / "clean", tmp_path / "killed"
+    clean = subprocess.Popen(
+        [sys.executable, "-m", "launch_scripts.launcher", "run", str(scenario), "--out",
+         str(clean_out), "--no-report", "--quiet"], env=domain_env_factory(),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    launcher = _launch(domain_env_factory(), killed_out, scenario)
+    try:
+        first = _kill_controller(launcher, killed_out, after_seq=1500)
+        restored = _wait(launcher, "the restored controller's first answers",
+                         lambda: (ck := _answered(killed_out)) is not None and ck.seq > 1600
+                         and ck)
+        second = _kill_controller(launcher, killed_out, after_seq=restored.seq + 1000,
+                                  old_pid=first)
+        _kill_controller(launcher, killed_out, after_seq=None, young_s=0.3, old_pid=second)
+        _out, err = launcher.communicate(timeout=240)
+        clean_err = clean.communicate(timeout=240)[1]
+    finally:
+        for p in (launcher, clean):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(30)
+    assert clean.returncode == 0, clean_err
+    assert launcher.returncode == 0, err
+    restarts = json.loads((killed_out / "restarts.json").read_text())
+    assert [r["node"] for r in restarts] == ["controller"] * 3, restarts
+    assert all(r["cause"] == "killed by SIGKILL" for r in restarts)
+    assert restarts[0]["restored_seq"] >= 1500
+    assert "restarted: controller 3 times (killed by SIGKILL)" in err
+    for spec in COMPARED:
+        a = [m.data for m in read_bag(clean_out / "bag", topics=[spec.name])]
+        b = [m.data for m in read_bag(killed_out / "bag", topics=[spec.name])]
+        every_sample = spec not in (itf.REFERENCE, itf.CONTROLLER_STATUS)  # (lead, rate)
+        assert len(a) == len(b) and (len(a) == 6001 or not every_sample), \
+            (spec.name, len(a), len(b))
+        differ = [i for i, (x, y) in enumerate(zip(a, b, strict=True)) if x != y]
+        assert not differ, f"{spec.name}: {len(differ)} samples differ, first at {differ[:5]}"
+    truth = messages(killed_out / "bag", itf.PLANT_TRUTH.name)
+    assert truth[-1].n_rejected_unmatched == 0   # the repeats are no foreign commands
+    from attitude_log.columns import log_info
+
+    health = log_info(killed_out / "bag")
+    assert health.complete, health.problem
+
+
+def test_realtime_through_a_controller_kill_keeps_theta_hat(
+        domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path) -> None:
+    """Realtime: the controller SIGKILLed 6 s in comes back from its checkpoint; θ̂ of its
+    first answer equals θ̂ of the last answer before the kill to 1e-2 relative, and the run
+    completes with exit 0. The samples the plant took without a fresh torque are counted
+    (docs/supervision.md gives the measured figure)."""
+    scenario = _scenario(tmp_path, "realtime", 15.0)
+    out = tmp_path / "rt"
+    launcher = _launch(domain_env_factory(), out, scenario, "--quiet")
+    try:
+        _kill_controller(launcher, out, after_seq=600)
+        _out, err = launcher.communicate(timeout=120)
+    finally:
+        if launcher.poll() is None:
+            launcher.send_signal(signal.SIGINT)
+            launcher.wait(30)
+    assert launcher.returncode == 0, err
+    restarts = json.loads((out / "restarts.json").read_text())
+    assert len(restarts) == 1 and restarts[0]["back_after_s"] is not None
+    states = messages(out / "bag", itf.CONTROLLER_STATE.name)
+    seqs = [s.seq for s in states]
+    gap = int(np.argmax(np.diff(seqs))) + 1      # the first answer of the new instance
+    assert seqs[gap] - seqs[gap - 1] > 1, "no gap in the answers: the kill did not land"
+    before = np.array(states[gap - 1].theta_hat)
+    after = np.array(states[gap].theta_hat)
+    assert np.all(np.abs(before) > 0), before
+    np.testing.assert_allclose(after, before, rtol=1e-2)
+    assert seqs[gap - 1] == restarts[0]["restored_seq"]
+    print(f"realtime kill: {seqs[gap] - seqs[gap - 1] - 1} samples without a fresh torque "
+          f"(back {restarts[0]['back_after_s']:.2f} s after the restart)")
+
+
+def test_a_spent_restart_budget_ends_the_run_naming_the_policy(
+        domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path) -> None:
+    """max_restarts 1: the first kill is restarted, the second ends the run with exit code
+    RESTARTS_SPENT and a message naming the node and the policy."""
+    scenario = _scenario(tmp_path, "lockstep", 300.0,
+                         supervision={"controller": {"max_restarts": 1}})
+    out = tmp_path / "budget"
+    launcher = _launch(domain_env_factory(), out, scenario, "--quiet")
+    try:
+        first = _kill_controller(launcher, out, after_seq=300)
+        _kill_controller(launcher, out, after_seq=None, young_s=0.5, old_pid=first)
+        _out, err = launcher.communicate(timeout=120)
+    finally:
+        if launcher.poll() is None:
+            launcher.send_signal(signal.SIGINT)
+            launcher.wait(30)
+    assert launcher.returncode == Exit.RESTARTS_SPENT, err
+    assert "controller failed again (killed by SIGKILL), and its restart budget is spent: " \
+           "supervision.controller.max_restarts = 1 within 60 s" in err, err
+    assert len(json.loads((out / "restarts.json").read_text())) == 1
+
+
+def test_without_a_restart_policy_a_killed_controller_ends_the_run(
+        domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path) -> None:
+    """supervision.controller.restart false: today's rule, the run ends naming the node."""
+    scenario = _scenario(tmp_path, "lockstep", 300.0,
+                         supervision={"controller": {"restart": False}})
+    out = tmp_path / "off"
+    launcher = _launch(domain_env_factory(), out, scenario, "--quiet")
+    try:
+        plant_log = out / "logs" / "plant.log"
+        _wait(launcher, "the plant's start", lambda: plant_log.exists()
+              and "plant started" in plant_log.read_text())
+        time.sleep(0.5)
+        os.kill(_node_pids(out, "controller")[0], signal.SIGKILL)
+        _out, err = launcher.communicate(timeout=120)
+    finally:
+        if launcher.poll() is None:
+            launcher.send_signal(signal.SIGINT)
+            launcher.wait(30)
+    assert launcher.returncode == Exit.FAILED, err
+    assert "controller exited with code -9 while running" in err, err
+    assert not checkpoint_path(out, "controller").exists()   # no policy, no checkpoint
