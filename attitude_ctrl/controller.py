@@ -268,8 +268,11 @@ class InputCounters:
 
     @property
     def all_counters(self) -> tuple[int, ...]:
-        """Every counter, in ``COUNTER_NAMES`` order."""
-        return tuple(getattr(self, name) for name in self.COUNTER_NAMES)
+        """Every counter, in ``COUNTER_NAMES`` order (spelled out: the node's checkpoint
+        takes it every sample, and a getattr loop costs 1.3 µs)."""
+        return (self.n_steps, self.n_rejected_measurement, self.n_rejected_reference,
+                self.n_rejected_stamp, self.n_rejected_output, self.n_restarts,
+                self.n_shadowed, self.n_input_switches, self.n_stale)
 
     def set_counters(self, values: tuple[int, ...]) -> None:
         """The counters from ``all_counters``' tuple (a restored checkpoint)."""

@@ -123,9 +123,8 @@ class ControllerNode(StackNode):
                 self.ckpt = CheckpointWriter(values["checkpoint_path"])
             except CheckpointError as exc:
                 raise NodeConfigError(f"checkpoint_path: {exc}") from None
-        self.create_subscription(AttitudeMRP, itf.ATTITUDE.name, self.on_attitude,
-                                 qos_profile(itf.ATTITUDE, history=self.restored is not None
-                                             and self.lockstep), raw=True)
+        if self.restored is None:   # a restored node subscribes once it may answer
+            self.subscribe_attitude()
         self.create_subscription(AttitudeReference, itf.REFERENCE.name, self.on_reference,
                                  qos_profile(itf.REFERENCE), raw=True)
         self.max_age_ns = 0 if self.lockstep else round(values["max_sample_age_s"] * 1e9)
@@ -142,6 +141,15 @@ class ControllerNode(StackNode):
                 f"restored from {values['checkpoint_path']}: the state after seq {ck.seq} "
                 f"(t = {ck.stamp_ns * 1e-9:.3f} s, {self.core.n_steps} steps); samples up to "
                 f"it are skipped, its answer is sent again")
+
+    def subscribe_attitude(self) -> None:
+        """The attitude subscription. A restored lockstep node asks for the plant's history
+        (the waited sample is in it; those it answered before are skipped by stamp); a
+        restored realtime node takes fresh samples only: it subscribes once it may answer,
+        so no backlog of samples gone stale queues up while it waits."""
+        self.create_subscription(AttitudeMRP, itf.ATTITUDE.name, self.on_attitude,
+                                 qos_profile(itf.ATTITUDE, history=self.restored is not None
+                                             and self.lockstep), raw=True)
 
     # -- the checkpoint ----------------------------------------------------------------
     def restore(self, path: str, law: str) -> NodeCheckpoint | None:
@@ -294,9 +302,10 @@ class ControllerNode(StackNode):
             self.status_pub.publish(state)
             self.next_status_ns = stamp_ns + self.status_period_ns
         if self.ckpt is not None:   # after the answer went out: the state it leaves
-            self.ckpt.write(NodeCheckpoint(self.v["law"], core.checkpoint(), stamp_ns,
-                                           msg.seq, self.next_status_ns, self.input_shadowed,
-                                           torque, state))
+            # a plain tuple in NodeCheckpoint's field order (pickling the NamedTuple itself
+            # costs twice as much, 5.3 against 2.6 µs); read back by name
+            self.ckpt.write((self.v["law"], core.checkpoint(), stamp_ns, msg.seq,
+                             self.next_status_ns, self.input_shadowed, torque, state))
 
     def wait_for_outputs(self) -> None:
         """Before the first answer: ``min_torque_subscribers`` on /torque_cmd, and every
@@ -375,6 +384,7 @@ def _spin(node: ControllerNode) -> None:
     if node.restored is not None:
         node.wait_for_adoption()
         node.send_restored_answer()
+        node.subscribe_attitude()
     LeanSpinner(node).spin()
 
 

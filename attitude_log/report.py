@@ -23,7 +23,8 @@ import argparse
 import json
 import os
 import sys
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +71,10 @@ class RunData:
     #: whether the controller reports an estimate (θ̂ finite): a law that does not adapt
     #: fills θ̂ with NaN, and the report then draws no Fig. 3 and gives no θ metrics
     adaptive: bool = True
+    #: the run's node restarts (the run folder's restarts.json, ``launch_scripts.
+    #: supervision.Restart``), each with ``t_s`` (its restored stamp, on t_state's axis, or
+    #: None) and ``samples_without_fresh_torque`` from the log; empty: none or not known
+    restarts: list[dict[str, Any]] = field(default_factory=list)
 
 
 VEC = ("x", "y", "z")
@@ -121,6 +126,37 @@ def _schema_texts(paths: columns.LogPaths) -> dict[str, tuple[str, str]]:
         for ch in summary.channels.values():
             schema = summary.schemas[ch.schema_id]
             out[ch.topic] = (schema.name, schema.data.decode("utf-8"))
+    return out
+
+
+def _restarts(paths: columns.LogPaths, t0_ns: int, state_ns: np.ndarray,
+              attitude_ns: np.ndarray) -> list[dict[str, Any]]:
+    """The run folder's restarts.json, each restart placed on the figures' time axis (its
+    restored stamp from ``t0_ns``) and with the samples the plant published between the
+    last answer before it and the first after it (``samples_without_fresh_torque``)."""
+    path = paths.run_dir / "restarts.json" if paths.run_dir is not None else None
+    if path is None or not path.is_file():
+        return []
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    out = []
+    for given in raw if isinstance(raw, list) else []:
+        if not isinstance(given, dict):
+            continue
+        r = dict(given)
+        t = r.get("restored_t_s")
+        r["t_s"] = None
+        if isinstance(t, int | float):
+            stamp = round(t * 1e9)
+            r["t_s"] = (stamp - t0_ns) * 1e-9
+            after = state_ns[state_ns > stamp]
+            nxt = int(after[0]) if len(after) else None
+            r["samples_without_fresh_torque"] = (
+                int(np.count_nonzero((attitude_ns > stamp) & (attitude_ns < nxt)))
+                if nxt is not None and len(attitude_ns) else None)
+        out.append(r)
     return out
 
 
@@ -277,7 +313,8 @@ def load_series(paths: columns.LogPaths) -> LogSeries:
         t_truth=((common - t0) * 1e-9 if has_truth else np.zeros(0)), omega_tilde=om,
         theta_true=_theta_true(paths), n_rejected_attitude=n_rej, link=link,
         n_rejected_unmatched=n_unmatched, e_truth=e_truth, stepped=stepped,
-        adaptive=bool(np.isfinite(theta).any()))
+        adaptive=bool(np.isfinite(theta).any()),
+        restarts=_restarts(paths, t0, ts, truth_stamps))
     return LogSeries(run, t0, (common - t0) * 1e-9, q_true[ia], q_d_at)
 
 
@@ -358,12 +395,20 @@ def summary(d: RunData) -> dict[str, Any]:
         out["theta_true"] = dict(zip(THETA_ORDER, d.theta_true.tolist(), strict=True))
         out["theta_error_final"] = dict(zip(
             THETA_ORDER, (d.theta_hat[-1] - d.theta_true).tolist(), strict=True))
+    # every node restart of the run (docs/supervision.md), with its place on the figures
+    out["restarts"] = [{k: r.get(k) for k in RESTART_KEYS} for r in d.restarts]
     return out
+
+
+#: what summary.json keeps of each restart
+RESTART_KEYS = ("node", "cause", "exit_code", "wall_s", "t_s", "restored_seq",
+                "restored_t_s", "back_after_s", "samples_without_fresh_torque")
 
 
 def _figure(path: Path, t: np.ndarray, series: np.ndarray, labels: list[str], title: str,  # noqa: PLR0913  a figure's optional panels, keyword arguments with defaults
             ylabel: str, dashed: np.ndarray | None = None, lower: str | None = None,
-            also: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+            also: tuple[np.ndarray, np.ndarray] | None = None,
+            marks: Sequence[tuple[float, str]] = ()) -> None:
     """One figure; ``lower`` adds a second panel: ``"norm_log"`` (the vector's norm on a
     log axis: convergence over decades; ``also`` (t, norm) is drawn there dotted) or
     ``"zoom"`` (the run after its first quarter, so that the start-up transient does not
@@ -407,6 +452,11 @@ def _figure(path: Path, t: np.ndarray, series: np.ndarray, labels: list[str], ti
         low.set_ylabel(ylabel)
         low.set_title("after the first quarter of the run", fontsize=9)
         low.grid(True, alpha=0.3)
+    for ax_ in axes[:, 0]:   # the restarts (docs/supervision.md): a line and its node
+        for t_mark, label in marks:
+            ax_.axvline(t_mark, color="0.4", linestyle="-.", linewidth=0.8)
+            ax_.annotate(f"{label} restarted", (t_mark, 1.0), xycoords=("data", "axes fraction"),
+                         rotation=90, va="top", ha="right", fontsize=7, color="0.3")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -418,23 +468,25 @@ def write_figures(d: RunData, out_dir: Path, plot: RunData | None = None) -> Non
     p = d if plot is None else plot
     out_dir.mkdir(parents=True, exist_ok=True)
     t_e, e, _tau, source = judged_error(p)
+    marks = [(r["t_s"], r["node"]) for r in d.restarts if r.get("t_s") is not None]
     _figure(out_dir / "fig1_attitude_error.png", t_e, e, ["e1", "e2", "e3"],
             "Attitude tracking error e = q_d - q" + (" (from truth; the controller's own "
                                                       "|e| dotted)" if source == "truth"
                                                       else " (as the controller reports)"),
             "e [-]", lower="norm_log",
-            also=(p.t_state, np.linalg.norm(p.e, axis=1)) if source == "truth" else None)
+            also=(p.t_state, np.linalg.norm(p.e, axis=1)) if source == "truth" else None,
+            marks=marks)
     if len(p.t_truth):
         _figure(out_dir / "fig2_angular_velocity_error.png", p.t_truth, p.omega_tilde,
                 ["w~1", "w~2", "w~3"], "Angular velocity tracking error (from truth)",
-                "omega_d - omega [rad/s]")
+                "omega_d - omega [rad/s]", marks=marks)
     if p.adaptive:   # a law that does not adapt reports no estimate (NaN): no Fig. 3
         _figure(out_dir / "fig3_inertia_estimates.png", p.t_state, p.theta_hat,
                 [f"theta_hat {n}" for n in THETA_ORDER],
                 "Inertia estimates (true values dashed)", "theta_hat [kg m^2]",
-                p.theta_true, lower="zoom")
+                p.theta_true, lower="zoom", marks=marks)
     _figure(out_dir / "fig4_control_torque.png", p.t_state, p.torque,
-            ["tau1", "tau2", "tau3"], "Control torque", "tau [N m]")
+            ["tau1", "tau2", "tau3"], "Control torque", "tau [N m]", marks=marks)
     (out_dir / "summary.json").write_text(json.dumps(summary(d), indent=2) + "\n",
                                           encoding="utf-8")
 

@@ -21,6 +21,7 @@ from typing import Any
 from bench import (
     campaign_bench,
     campaign_kernel,
+    checkpoint_cost,
     codec_cost,
     hil_bench,
     host_floor,
@@ -119,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     _step("host floor", lambda: _host_floor(info, args.quick), ran)
     _step("hil", lambda: hil_bench.write_results(write_result, info), ran)
     for name, bench_main, bench_args in (
+            ("controller checkpoint", checkpoint_cost.main, quick),
             ("running stack", stack_bench.main, quick),
             ("log tool", log_bench.main, ["--duration", "600"] if args.quick else []),
             ("compiled engine vs Basilisk", campaign_kernel.main, quick),

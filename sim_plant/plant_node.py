@@ -271,7 +271,8 @@ class PlantNode(StackNode):
                 if self.flow else "")
         self.get_logger().info(f"lockstep run complete: {seq + 1} samples, "
                                f"{self.n_rejected_torque} torques rejected (malformed or "
-                               f"non-finite), {self.n_rejected_unmatched} unmatched{held}")
+                               f"non-finite), {self.n_rejected_unmatched} unmatched, "
+                               f"{self.ledger.n_repeated} repeated{held}")
 
     def run_realtime(self) -> None:
         """Ticks at ``rate_hz`` on the steady clock. Each tick integrates up to now on the

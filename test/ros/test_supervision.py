@@ -190,6 +190,12 @@ def test_realtime_through_a_controller_kill_keeps_theta_hat(
     assert np.all(np.abs(before) > 0), before
     np.testing.assert_allclose(after, before, rtol=1e-2)
     assert seqs[gap - 1] == restarts[0]["restored_seq"]
+    from attitude_log.report import summary_dict
+
+    shown = summary_dict(out / "bag")["restarts"]   # summary.json's record of it
+    assert [r["node"] for r in shown] == ["controller"]
+    assert shown[0]["samples_without_fresh_torque"] == seqs[gap] - seqs[gap - 1] - 1
+    assert shown[0]["t_s"] is not None and shown[0]["t_s"] > 5.0
     print(f"realtime kill: {seqs[gap] - seqs[gap - 1] - 1} samples without a fresh torque "
           f"(back {restarts[0]['back_after_s']:.2f} s after the restart)")
 
