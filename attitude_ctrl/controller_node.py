@@ -123,8 +123,11 @@ class ControllerNode(StackNode):
                 self.ckpt = CheckpointWriter(values["checkpoint_path"])
             except CheckpointError as exc:
                 raise NodeConfigError(f"checkpoint_path: {exc}") from None
-        if self.restored is None:   # a restored node subscribes once it may answer
-            self.subscribe_attitude()
+        self.draining = False   # a restored realtime node: skipping its stale backlog
+        self.attitude_sub = self.create_subscription(
+            AttitudeMRP, itf.ATTITUDE.name, self.on_attitude,
+            qos_profile(itf.ATTITUDE, history=self.restored is not None and self.lockstep),
+            raw=True)
         self.create_subscription(AttitudeReference, itf.REFERENCE.name, self.on_reference,
                                  qos_profile(itf.REFERENCE), raw=True)
         self.max_age_ns = 0 if self.lockstep else round(values["max_sample_age_s"] * 1e9)
@@ -142,14 +145,21 @@ class ControllerNode(StackNode):
                 f"(t = {ck.stamp_ns * 1e-9:.3f} s, {self.core.n_steps} steps); samples up to "
                 f"it are skipped, its answer is sent again")
 
-    def subscribe_attitude(self) -> None:
-        """The attitude subscription. A restored lockstep node asks for the plant's history
-        (the waited sample is in it; those it answered before are skipped by stamp); a
-        restored realtime node takes fresh samples only: it subscribes once it may answer,
-        so no backlog of samples gone stale queues up while it waits."""
-        self.create_subscription(AttitudeMRP, itf.ATTITUDE.name, self.on_attitude,
-                                 qos_profile(itf.ATTITUDE, history=self.restored is not None
-                                             and self.lockstep), raw=True)
+    def skip_backlog(self) -> None:
+        """A restored realtime node, once it may answer: the samples that queued while it
+        waited (for its outputs' match and its adoption) are gone stale; they are taken and
+        skipped (``n_replayed``), and the next fresh one is answered. A restored lockstep
+        node instead answers from the plant's history (the waited sample is in it; the
+        samples it answered before are skipped by stamp)."""
+        if self.lockstep:
+            return
+        self.draining = True
+        spinner = LeanSpinner(self, [self.attitude_sub])
+        while spinner.spin_once(0.0):
+            pass
+        self.draining = False
+        self.get_logger().info(f"skipped {self.n_replayed} samples that queued up while "
+                               f"restarting; answering from the next one")
 
     # -- the checkpoint ----------------------------------------------------------------
     def restore(self, path: str, law: str) -> NodeCheckpoint | None:
@@ -210,8 +220,8 @@ class ControllerNode(StackNode):
                                 "attitude sample")) is None:
             return
         stamp_ns = msg.stamp_ns
-        if stamp_ns <= self.replayed_until_ns:   # answered before the restart
-            self.n_replayed += 1
+        if stamp_ns <= self.replayed_until_ns or self.draining:   # answered before the
+            self.n_replayed += 1                                  # restart, or gone stale
             return
         if self.max_age_ns and (age_ns := self.get_clock().now().nanoseconds - stamp_ns) > \
                 self.max_age_ns:
@@ -384,7 +394,7 @@ def _spin(node: ControllerNode) -> None:
     if node.restored is not None:
         node.wait_for_adoption()
         node.send_restored_answer()
-        node.subscribe_attitude()
+        node.skip_backlog()
     LeanSpinner(node).spin()
 
 
