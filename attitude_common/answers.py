@@ -34,6 +34,7 @@ import math
 import threading
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
+from typing import Any
 
 from attitude_common import cdr
 
@@ -80,6 +81,19 @@ class AnswerLedger:
         self._closed.clear()
         self._newest = None
         self.n_match = self.n_late = self.n_unmatched = self.n_repeated = 0
+
+    def checkpoint(self) -> tuple[Any, ...]:
+        """The ledger's whole state as plain values (a restarted plant node's)."""
+        return (tuple(self._open), tuple(self._closed), self._newest, self.n_match,
+                self.n_late, self.n_unmatched, self.n_repeated)
+
+    def restore(self, ckpt: tuple[Any, ...]) -> None:
+        """Go on from ``checkpoint``'s tuple."""
+        open_, closed, newest, self.n_match, self.n_late, self.n_unmatched, \
+            self.n_repeated = ckpt
+        self._open = collections.OrderedDict((tuple(k), None) for k in open_)
+        self._closed = collections.OrderedDict((tuple(k), None) for k in closed)
+        self._newest = None if newest is None else tuple(newest)
 
     def published(self, seq: int, stamp_ns: int) -> None:
         """Sample ``seq`` stamped ``stamp_ns`` [ns] went out: it may now be answered; the

@@ -28,7 +28,9 @@ from attitude_common.interfaces import TopicSpec
 from attitude_common.lockstep import EXIT_LOCKSTEP_TIMEOUT, AnswerWait
 from attitude_common.log_gate import LogGate
 from attitude_common.params import EXIT_BAD_PARAMETER, NodeConfigError, ParamSpec
-from attitude_common.rclpy_internals import RCL_ERRORS, LeanSpinner  # noqa: F401  # LeanSpinner: re-exported, the nodes import it from here
+
+# LeanSpinner: re-exported, the nodes import it from here
+from attitude_common.rclpy_internals import RCL_ERRORS, LeanSpinner
 from attitude_common.shutdown import ignore_stop_signals, install_stop_handlers
 
 EXIT_START_TIMEOUT = Exit.START_TIMEOUT  # the start gate: the start condition never came
@@ -173,6 +175,42 @@ class StackNode(Node):
         if self.log_gate(taken.refused):
             self.get_logger().warning(f"{refused} {taken.why}")
         return None
+
+
+def wait_until_listed(node: Node, pub: Any, timeout_s: float) -> None:
+    """A restarted node, before it publishes (docs/supervision.md): return once the
+    launcher's list of the run's writers (``/stack/run_writers``, transient local: the
+    recorder writes only listed writers) names ``pub``'s writer. A restarted node has a new
+    DDS identity, and the launcher lists it once the graph shows every topic of the new
+    instance. SystemExit(EXIT_START_TIMEOUT) after ``timeout_s`` [s]."""
+    from attitude_common import interfaces as itf
+    from attitude_common.rclpy_internals import publisher_gid
+    from msg_defs.msg import RunWriters
+
+    mine = publisher_gid(pub)
+    listed = [False]
+
+    def heard(msg: Any) -> None:
+        gids = bytes(msg.gids)
+        listed[0] = listed[0] or any(gids[i:i + 16] == mine for i in range(0, len(gids), 16))
+
+    sub = node.create_subscription(RunWriters, itf.RUN_WRITERS.name, heard,
+                                   qos_profile(itf.RUN_WRITERS))
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
+    deadline = steady.now().nanoseconds + round(timeout_s * 1e9)
+    spinner = LeanSpinner(node, [sub])
+    try:
+        while not listed[0]:
+            if steady.now().nanoseconds > deadline:
+                node.get_logger().error(f"restored, but {itf.RUN_WRITERS.name} did not name "
+                                        f"this node's writers within {timeout_s:g} s")
+                raise SystemExit(EXIT_START_TIMEOUT)
+            if not node.context.ok():
+                raise ExternalShutdownException()
+            spinner.spin_once(0.05)
+    finally:
+        node.destroy_subscription(sub)
+    node.get_logger().info(f"{itf.RUN_WRITERS.name} names this node's writers")
 
 
 @contextmanager

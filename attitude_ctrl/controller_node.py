@@ -30,7 +30,6 @@ from attitude_common import cdr
 from attitude_common import interfaces as itf
 from attitude_common.checkpoint import CheckpointError, CheckpointWriter, read_checkpoint
 from attitude_common.params import NodeConfigError, apply_sched_priority
-from attitude_common.rclpy_internals import publisher_gid
 from attitude_common.ros_util import (
     EXIT_START_TIMEOUT,
     LeanSpinner,
@@ -38,6 +37,7 @@ from attitude_common.ros_util import (
     declare_parameters,
     qos_profile,
     run_node,
+    wait_until_listed,
 )
 from attitude_ctrl.controller import (
     STATUS_BAD_MEAS,
@@ -53,13 +53,7 @@ from attitude_ctrl.node_checkpoint import NodeCheckpoint
 from attitude_ctrl.node_params import CONTROLLER_PARAMS, LAW_PARAM, controller_specs, make_core
 from attitude_ctrl.reference import ReferenceSample
 from attitude_ctrl.reference_buffer import ReferenceBuffer
-from msg_defs.msg import (
-    AttitudeMRP,
-    AttitudeReference,
-    ControllerState,
-    RunWriters,
-    TorqueCommand,
-)
+from msg_defs.msg import AttitudeMRP, AttitudeReference, ControllerState, TorqueCommand
 
 PARAMS = CONTROLLER_PARAMS  # declared by this node (specs: attitude_ctrl.node_params)
 
@@ -115,6 +109,11 @@ class ControllerNode(StackNode):
         self.replayed_until_ns = -1   # samples stamped up to this were answered before [ns]
         self.n_replayed = 0           # ... and skipped on their second delivery
         self.resend: tuple[bytes, bytes] | None = None   # the restored answer, sent again
+        # the last answer: (seq, stamp [ns], TorqueCommand, ControllerState as CDR); the same
+        # sample again (a restarted plant sends its pending sample once more) gets the same
+        # answer again, bytes and all
+        self.last_answer: tuple[int, int, bytes, bytes] | None = None
+        self.n_repeated_samples = 0
         self.restored: NodeCheckpoint | None = None
         self.ckpt: CheckpointWriter | None = None
         if values["checkpoint_path"]:
@@ -184,6 +183,7 @@ class ControllerNode(StackNode):
         self.input_shadowed = ck.input_shadowed
         self.last = self.core.last_accepted()
         self.resend = (ck.torque, ck.state)
+        self.last_answer = (ck.seq, ck.stamp_ns, ck.torque, ck.state)
         return ck
 
     # -- inputs ------------------------------------------------------------------------
@@ -220,6 +220,12 @@ class ControllerNode(StackNode):
                                 "attitude sample")) is None:
             return
         stamp_ns = msg.stamp_ns
+        last = self.last_answer
+        if last is not None and msg.seq == last[0] and stamp_ns == last[1]:
+            self.n_repeated_samples += 1   # the same sample again: the same answer again
+            self.torque_pub.publish(last[2])
+            self.state_pub.publish(last[3])
+            return
         if stamp_ns <= self.replayed_until_ns or self.draining:   # answered before the
             self.n_replayed += 1                                  # restart, or gone stale
             return
@@ -311,6 +317,7 @@ class ControllerNode(StackNode):
                 stamp_ns < self.next_status_ns - self.status_period_ns:
             self.status_pub.publish(state)
             self.next_status_ns = stamp_ns + self.status_period_ns
+        self.last_answer = (msg.seq, stamp_ns, torque, state)
         if self.ckpt is not None:   # after the answer went out: the state it leaves
             # a plain tuple in NodeCheckpoint's field order (pickling the NamedTuple itself
             # costs twice as much, 5.3 against 2.6 µs); read back by name
@@ -347,36 +354,11 @@ class ControllerNode(StackNode):
 
 
     def wait_for_adoption(self) -> None:
-        """A restored node, before its first answer, with ``await_run_writers``: wait until
-        the launcher's list of the run's writers (``/stack/run_writers``, which the
-        recorder writes by) names this node's new torque writer, so that no answer of the
-        new instance is taken for a foreign one. Exit code 4 after ``match_timeout_s``."""
-        if not self.v["await_run_writers"]:
-            return
-        mine = publisher_gid(self.torque_pub)
-        listed: list[bool] = [False]
-
-        def heard(msg: Any) -> None:
-            gids = bytes(msg.gids)
-            listed[0] = listed[0] or any(gids[i:i + 16] == mine
-                                         for i in range(0, len(gids), 16))
-
-        sub = self.create_subscription(RunWriters, itf.RUN_WRITERS.name, heard,
-                                       qos_profile(itf.RUN_WRITERS))
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        deadline = steady.now().nanoseconds + round(self.match_timeout_s * 1e9)
-        spinner = LeanSpinner(self, [sub])
-        while not listed[0]:
-            if steady.now().nanoseconds > deadline:
-                self.get_logger().error(f"restored, but {itf.RUN_WRITERS.name} did not name "
-                                        f"this node's writers within match_timeout_s = "
-                                        f"{self.match_timeout_s:g} s")
-                raise SystemExit(EXIT_START_TIMEOUT)
-            if not self.context.ok():
-                raise ExternalShutdownException()
-            spinner.spin_once(0.05)
-        self.destroy_subscription(sub)
-        self.get_logger().info(f"{itf.RUN_WRITERS.name} names this node's writers")
+        """A restored node, before its first answer, with ``await_run_writers``: until the
+        launcher's list of the run's writers names its new torque writer
+        (``ros_util.wait_until_listed``); exit code 4 after ``match_timeout_s``."""
+        if self.v["await_run_writers"]:
+            wait_until_listed(self, self.torque_pub, self.match_timeout_s)
 
     def send_restored_answer(self) -> None:
         """The restored answer once more: the plant may wait on it (a kill between the

@@ -43,6 +43,7 @@ from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 from attitude_common.interfaces import (
+    CLOCK,
     DISPLAY_TOPICS,
     RECORDER_STATUS,
     RUN_WRITERS,
@@ -138,7 +139,10 @@ class Recorder:
                             for s in config.topics}
         self.watermark = DurableWatermark(
             s.name for s in config.topics if s in WATERMARK_TOPICS)
-        self._repeatable = frozenset(s.name for s in config.topics if s in WATERMARK_TOPICS)
+        # the per-sample topics and /clock (a restarted plant sends its pending sample and
+        # its tick again: the same bytes, written once)
+        self._repeatable = frozenset(s.name for s in config.topics
+                                     if s in WATERMARK_TOPICS or s.name == CLOCK.name)
         self.subscriptions = []
         for spec in config.topics:
             qos = qos_profile(spec)

@@ -37,7 +37,7 @@ from typing import Any, TextIO
 
 from attitude_common import interfaces as itf
 from attitude_common.checkpoint import CheckpointError, checkpoint_path, read_checkpoint
-from attitude_common.cli import Exit, optional_values
+from attitude_common.cli import NODE_CAUSES, Exit, optional_values
 from attitude_common.domains import DomainBusyError
 from attitude_common.shutdown import StopEvent, stop_signals
 from launch_scripts import remote as rmt
@@ -60,6 +60,10 @@ from launch_scripts.processes import (
 )
 from launch_scripts.scenario import Scenario, load
 from launch_scripts.supervision import Restart, RestartBudget, cause_of
+from sim_plant.loop import LoopExecutive
+from sim_plant.plant_kernel import X_T_NS
+
+LOOP_STATE = LoopExecutive.STATE
 
 __all__ = ["OPTIONAL_VALUES", "LaunchError", "RunResult", "ViewOptions", "build_parser",
            "expected_graph", "link_counts", "main", "rejection_summary", "restart_summary",
@@ -289,9 +293,11 @@ class _Run:
 
     # -- 5 supervise: until the plant ends (or a node fails, or another stack shows) --------
     def supervise(self) -> None:
-        plant = self.stack.procs[plant_name(self.sc)]
-        while plant.poll() is None and not self.stop.is_set():
-            self._supervise_nodes()
+        plant = plant_name(self.sc)
+        while not self.stop.is_set():
+            self._supervise_nodes()   # a failed node restarted (the plant too), or LaunchError
+            if self.stack.procs[plant].poll() is not None and plant not in self.due:
+                break                 # the plant (the newest one) is done
             self.watch.spin(0.1)
             names = self.watch.node_names()   # once per turn, for both checks
             self.hosts.observe(names)
@@ -364,7 +370,9 @@ class _Run:
             if rc is None or (node == plant and rc == 0) or node in self.due:
                 continue
             policy = self.sc.supervision.get(node)
-            if policy is None or not policy.restart or rc == Exit.USAGE:
+            if policy is None or not policy.restart or rc in NODE_CAUSES:
+                # a cause a restart cannot mend (a bad parameter, a timeout on another
+                # node, a link that cannot open): the run fails as before
                 raise self.stack.exit_error(node, "while running")
             if not self.budgets[node].allow(now - self.t0):
                 raise LaunchError(
@@ -391,16 +399,24 @@ class _Run:
         sim_t = (state.header.stamp.sec + state.header.stamp.nanosec * 1e-9
                  if state is not None else None)
         rec = Restart(node, cause_of(rc), rc, now - self.t0, sim_t)
-        if node == "controller":
+        if node in ("controller", "plant"):
             try:
                 got = read_checkpoint(checkpoint_path(self.run_dir, node))
             except CheckpointError:
-                got = None   # no checkpoint yet (it died before its first answer)
-            if got is not None:
+                got = None   # no checkpoint yet (it died before its first sample)
+            if got is not None and node == "controller":
                 from attitude_ctrl.node_checkpoint import NodeCheckpoint
 
                 ck = NodeCheckpoint(*got.state)
                 rec.restored_seq, rec.restored_t_s = ck.seq, ck.stamp_ns * 1e-9
+            elif got is not None:
+                from sim_plant.node_checkpoint import PlantCheckpoint
+
+                pk = PlantCheckpoint(*got.state)
+                loop = dict(zip(LOOP_STATE, pk.loop, strict=False))
+                rec.restored_seq = int(loop["k"])
+                rec.restored_t_s = pk.plant[0][X_T_NS] * 1e-9 \
+                    if self.sc.mode == "lockstep" else None   # realtime: steady-clock time
         return rec
 
     def _adopt_restarted(self) -> None:

@@ -208,6 +208,10 @@ def _launch_params(sc: Scenario, node: str, out: Path) -> dict[str, Any]:
     if node == "recorder":
         params["output_dir"] = str((out / "bag").resolve())
         params["writers"] = "run"   # the run's own writers only (/stack/run_writers)
+    if node in ("plant", "controller") and sc.supervision.get(node) is not None and \
+            sc.supervision[node].restart:   # what a restart goes on from
+        params["checkpoint_path"] = str(checkpoint_path(out.resolve(), node))
+        params["await_run_writers"] = sc.record
     if node == "plant":
         params["start_mode"] = "signal"
         params["min_attitude_subscribers"] = 2 if sc.record else 1
@@ -216,10 +220,6 @@ def _launch_params(sc: Scenario, node: str, out: Path) -> dict[str, Any]:
         # answer nothing before the plant (and the recorder) matched the torque publisher:
         # a recorder that matched late missed the first 614 torques once, under load
         params["min_torque_subscribers"] = 2 if sc.record else 1
-        if sc.supervision.get("controller") is not None and \
-                sc.supervision["controller"].restart:   # what a restart goes on from
-            params["checkpoint_path"] = str(checkpoint_path(out.resolve(), "controller"))
-            params["await_run_writers"] = sc.record
     if node == "reference" and sc.mode == "realtime":
         params["wait_for_start"] = True
     params["use_sim_time"] = sc.mode == "lockstep" and node != "plant"

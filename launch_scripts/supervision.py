@@ -8,11 +8,11 @@ A scenario's ``supervision:`` section sets the policy per node::
       controller: {restart: true, max_restarts: 5, within_s: 60, delay_s: 0}
 
 A node restarts only when it can come back *with its state*: the controller from its
-checkpoint (``attitude_ctrl.node_checkpoint``), the reference from the run's own clock and
-start signal (it keeps no state of its own). The plant (sim or HIL bridge), the emulator and
-the recorder do not restart yet: a plant restarted from its initial state would fly another
-run, so a failure of one of them still ends the run, and ``restart: true`` for them is
-refused before anything starts.
+checkpoint (``attitude_ctrl.node_checkpoint``), the simulated plant from its own
+(``sim_plant.node_checkpoint``), the reference from the run's own clock and start signal
+(it keeps no state of its own). The HIL bridge, the emulator and the recorder do not restart
+yet: a failure of one of them still ends the run, and ``restart: true`` for them is refused
+before anything starts.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ __all__ = ["RESTARTABLE", "Restart", "RestartBudget", "RestartPolicy", "cause_of
 #: the nodes that come back with their state, and how (docs/supervision.md)
 RESTARTABLE: dict[str, str] = {
     "controller": "from its checkpoint (RUN/state/controller.ckpt)",
+    "plant": "from its checkpoint (RUN/state/plant.ckpt)",
     "reference": "from the run's /clock (lockstep) or start signal (realtime)",
 }
 #: the nodes a policy may name
@@ -147,8 +148,9 @@ class Restart:
     def line(self, n: int, policy: RestartPolicy) -> str:
         """The launcher's line for this restart (the ``n``-th of its node)."""
         when = f"sim {self.sim_t_s:.3f} s, " if self.sim_t_s is not None else ""
-        restored = (f"; restored from seq {self.restored_seq} (t = {self.restored_t_s:.3f} s)"
+        at = f" (t = {self.restored_t_s:.3f} s)" if self.restored_t_s is not None else ""
+        restored = (f"; restored from seq {self.restored_seq}{at}"
                     if self.restored_seq is not None else "; no checkpoint yet: from its "
-                    "initial state" if self.node == "controller" else "")
+                    "initial state" if self.node in ("controller", "plant") else "")
         return (f"{self.node} {self.cause} ({when}wall {self.wall_s:.1f} s); restart {n} of "
                 f"at most {policy.max_restarts} within {policy.within_s:g} s{restored}")

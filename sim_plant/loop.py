@@ -240,6 +240,28 @@ class LoopExecutive:
         self.n_held = 0
         self.n_commands = 0
 
+    #: the executive's whole state, by name (``checkpoint`` stores it in this order)
+    STATE = ("start_ns", "t_ns", "k", "tau_B", "rx_ns", "tau_cmd_B", "n_expired",
+             "n_uncommanded", "n_held", "n_commands")
+
+    def checkpoint(self) -> tuple[Any, ...]:
+        """Every piece of state (``STATE``, then the delay line), as plain values."""
+        return (*(tuple(v) if name in ("tau_B", "tau_cmd_B") else v
+                  for name, v in ((n, getattr(self, n)) for n in self.STATE)),
+                None if self._delay is None else tuple(tuple(t) for t in self._delay))
+
+    def restore(self, ckpt: tuple[Any, ...]) -> None:
+        """Go on from ``checkpoint``'s tuple (a restarted plant node)."""
+        if len(ckpt) != len(self.STATE) + 1:
+            raise ValueError(f"not a checkpoint of this loop ({len(ckpt)} values)")
+        for name, value in zip(self.STATE, ckpt, strict=False):
+            setattr(self, name, tuple(value) if name in ("tau_B", "tau_cmd_B") else value)
+        delay = ckpt[-1]
+        if (delay is None) != (self._delay is None):
+            raise ValueError("not a checkpoint of this loop (its delay line differs)")
+        if delay is not None:
+            self._delay = collections.deque(tuple(t) for t in delay)
+
     # -- the rules ---------------------------------------------------------------------
     def _take(self, tau_B: Sequence[float] | None) -> Sequence[float]:
         """Hold and delay rules: the newest command (``None``: keep it), through the delay

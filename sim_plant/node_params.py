@@ -67,6 +67,12 @@ PLANT_PARAMS = (
     ParamSpec("frame_id", "body", "frame_id of the published messages"),
     ParamSpec("progress_period_s", 5.0, "wall time between progress lines in the log", "s",
               low=0.1),
+    ParamSpec("checkpoint_path", "", "file of the plant's checkpoint, written before every "
+              "sample goes out; a plant that finds a valid one at start goes on from it (a "
+              "restart: docs/supervision.md); empty: no checkpoint"),
+    ParamSpec("await_run_writers", False, "after a restore from checkpoint_path: publish "
+              "nothing until /stack/run_writers names this node's attitude writer (the "
+              "launcher sets it when the run records)"),
     SCHED_PRIORITY,
 )
 

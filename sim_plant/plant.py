@@ -71,6 +71,13 @@ class NonFiniteTorqueError(ValueError):
     """The torque given to the plant is not a finite (3,) vector; nothing was integrated."""
 
 
+def _as_tuples(value: Any) -> Any:
+    """``value`` with every list made a tuple (the kernels' state types)."""
+    if isinstance(value, list | tuple):
+        return tuple(_as_tuples(v) for v in value)
+    return value
+
+
 def _vec3(value: Any, name: str) -> tuple[float, float, float]:
     try:
         v = np.asarray(value, dtype=float)
@@ -265,6 +272,31 @@ class RigidBodyPlant:
     def angular_momentum_N(self) -> np.ndarray:
         """Inertial angular momentum [N·m·s]."""
         return angular_momentum_N(self.sigma_BN_short, self.omega_BN_B, self.params.body)
+
+    # -- checkpoint ---------------------------------------------------------------------
+    def checkpoint(self) -> tuple[Any, ...]:
+        """The whole state, as plain values (a restarted plant node goes on from it,
+        ``restore``): the kernel state (σ, ω, the set flips, t), the applied torque, the
+        noise generator's state and the measurement drawn for the current sample."""
+        noisy = self.params.noise_std > 0.0
+        return (self._st, self._tau_applied,
+                self._rng.bit_generator.state if noisy else None, tuple(self._meas.tolist()))
+
+    def restore(self, ckpt: tuple[Any, ...]) -> None:
+        """Go on from ``checkpoint``'s tuple: every later step and measurement is what the
+        checkpointed plant's would have been. ValueError when it is not one."""
+        try:
+            st, tau, rng_state, meas = ckpt
+            st = _as_tuples(st)
+            if len(st) != len(self._st) or len(meas) != 3 or len(tau) != 3:
+                raise ValueError("wrong lengths")
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"not a checkpoint of this plant ({exc})") from None
+        self._st = st
+        self._tau_applied = (float(tau[0]), float(tau[1]), float(tau[2]))
+        if rng_state is not None:
+            self._rng.bit_generator.state = rng_state
+        self._meas = np.array(meas, dtype=float)
 
     # -- stepping -----------------------------------------------------------------------
     def _publish(self) -> None:

@@ -36,6 +36,7 @@ from std_msgs.msg import Header
 from attitude_common import cdr
 from attitude_common import interfaces as itf
 from attitude_common.answers import AnswerLedger, TorqueIntake
+from attitude_common.checkpoint import CheckpointError, CheckpointWriter, read_checkpoint
 from attitude_common.cli import Exit
 from attitude_common.lockstep import AnswerWait, ClockTicks
 from attitude_common.params import NodeConfigError, apply_sched_priority
@@ -47,9 +48,11 @@ from attitude_common.ros_util import (
     run_node,
     stamp_to_ns,
     wait_for_start,
+    wait_until_listed,
 )
 from msg_defs.msg import AttitudeMRP, PlantTruth, RecorderStatus, TorqueCommand
 from sim_plant.loop import LoopExecutive, LoopParams
+from sim_plant.node_checkpoint import PlantCheckpoint
 from sim_plant.node_params import PLANT_PARAMS, plant_params
 from sim_plant.plant import RigidBodyPlant
 
@@ -115,10 +118,52 @@ class PlantNode(StackNode):
                                      qos_profile(itf.START))
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
+        # a restart (a valid checkpoint at checkpoint_path): the state at the sample it
+        # was about to publish (lockstep) or had published (realtime); docs/supervision.md
+        self.restored: PlantCheckpoint | None = None
+        self.ckpt: CheckpointWriter | None = None
+        if v["checkpoint_path"]:
+            self.restored = self.restore(v["checkpoint_path"])
+            try:
+                self.ckpt = CheckpointWriter(v["checkpoint_path"])
+            except CheckpointError as exc:
+                raise NodeConfigError(f"checkpoint_path: {exc}") from None
         apply_sched_priority(v["sched_priority"], self)
         self.get_logger().info(
             f"plant ready: {v['time_mode']} at {v['rate_hz']:g} Hz, "
             f"duration {v['duration_s']:g} s, delay {v['transport_delay_samples']} samples")
+
+    # -- the checkpoint ----------------------------------------------------------------
+    def restore(self, path: str) -> PlantCheckpoint | None:
+        """Go on from the checkpoint at ``path`` when there is a valid one (None: none, a
+        first start). NodeConfigError naming ``checkpoint_path`` otherwise."""
+        from pathlib import Path
+
+        if not Path(path).exists():
+            return None
+        try:
+            got = read_checkpoint(path)
+            if got is None:
+                return None
+            ck = PlantCheckpoint(*got.state)
+            self.plant.restore(ck.plant)
+            self.loop.restore(ck.loop)
+            self.ledger.restore(ck.ledger)
+        except (CheckpointError, TypeError, ValueError) as exc:
+            raise NodeConfigError(f"checkpoint_path: {exc}") from None
+        self.intake.n_refused = ck.n_refused
+        self.n_mismatched, self.n_clock_retries = ck.n_mismatched, ck.n_clock_retries
+        self.get_logger().info(
+            f"restored from {path}: sample {self.loop.k} at t = "
+            f"{self.plant.stamp_ns * 1e-9:.3f} s; it goes out again")
+        return ck
+
+    def write_checkpoint(self, next_tick_ns: int) -> None:
+        """The whole state now (``PlantCheckpoint``'s fields, a plain tuple)."""
+        if self.ckpt is not None:
+            self.ckpt.write((self.plant.checkpoint(), self.loop.checkpoint(),
+                             self.ledger.checkpoint(), self.intake.n_refused,
+                             self.n_mismatched, self.n_clock_retries, next_tick_ns))
 
     # -- inputs ------------------------------------------------------------------------
     def on_start(self, _msg: Header) -> None:
@@ -221,6 +266,8 @@ class PlantNode(StackNode):
 
     def spin(self) -> None:
         self.wait_for_start()
+        if self.restored is not None and self.v["await_run_writers"]:
+            wait_until_listed(self, self.attitude_pub, self.v["start_timeout_s"])
         self.get_logger().info("plant started")
         (self.run_lockstep if self.lockstep else self.run_realtime)()
         self.flush_outputs()
@@ -240,10 +287,13 @@ class PlantNode(StackNode):
             [self.recorder_sub] if self.recorder_sub is not None else []))
         wall0 = next_progress = self.steady.now().nanoseconds
         ticks = ClockTicks(max(round(self.v["clock_period_s"] * 1e9), 1))
+        if self.restored is not None:
+            ticks.next_tick_ns = self.restored.next_tick_ns
         hint = (f"is the controller running, and is the reference node's lockstep_lead_s >= "
                 f"clock_period_s = {self.v['clock_period_s']:g} s?")
         while True:
             seq, stamp_ns, last = loop.k, loop.t_known_ns, loop.done  # sampled: k * period
+            self.write_checkpoint(ticks.next_tick_ns)   # before the sample goes out
             tick = ticks.due(stamp_ns, last)
             if self.flow:
                 self.hold_for_recorder(spinner)
@@ -288,7 +338,10 @@ class PlantNode(StackNode):
         meanwhile are skipped, as an rclpy timer does."""
         clock = self.get_clock()
         loop = self.loop
-        loop.reset(self.steady.now().nanoseconds)
+        if self.restored is None:
+            loop.reset(self.steady.now().nanoseconds)
+        # restored: the next tick integrates from the checkpoint's time to now, with the
+        # torque then in force for at most torque_timeout_s, zero after (the loop's rules)
 
         def tick() -> None:
             k = loop.k
@@ -303,8 +356,11 @@ class PlantNode(StackNode):
                     self.get_logger().warning(f"{what}: applying zero ({self.n_stale_torque} "
                                               f"so far)")
             self.publish_sample(clock.now().nanoseconds, tick=True)
+            self.write_checkpoint(0)
 
-        self.publish_sample(clock.now().nanoseconds, tick=True)
+        if self.restored is None:
+            self.publish_sample(clock.now().nanoseconds, tick=True)
+            self.write_checkpoint(0)
         spinner = LeanSpinner(self, [self.torque_sub])
         period = self.period_ns
         next_tick = self.steady.now().nanoseconds + period

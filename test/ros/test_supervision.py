@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from stack_util import messages
 
 from attitude_common import interfaces as itf
 from attitude_common.checkpoint import checkpoint_path, read_checkpoint
@@ -31,12 +32,10 @@ from attitude_common.cli import Exit
 from attitude_ctrl.node_checkpoint import NodeCheckpoint
 from attitude_log.reader import read_bag
 
-from stack_util import messages
-
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 COMPARED = (itf.ATTITUDE, itf.REFERENCE, itf.TORQUE, itf.CONTROLLER_STATE,
-            itf.CONTROLLER_STATUS, itf.PLANT_TRUTH)
+            itf.CONTROLLER_STATUS, itf.PLANT_TRUTH, itf.CLOCK)
 
 
 def _node_pids(run_dir: Path, node: str) -> list[int]:
@@ -112,11 +111,12 @@ def _scenario(tmp_path: Path, mode: str, duration_s: float, **extra: object) -> 
     return path
 
 
-def test_lockstep_through_three_controller_kills_changes_no_number(
+def test_lockstep_through_controller_and_plant_kills_changes_no_number(
         domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path) -> None:
     """The property users can trust: every logged sample of a lockstep run whose controller
-    is SIGKILLed three times (the third within the first second of its instance) equals the
-    uninterrupted run's, byte for byte, with the same count of samples."""
+    is SIGKILLed three times (the third within the first second of its instance) and its
+    plant once equals the uninterrupted run's, byte for byte, with the same count of
+    samples."""
     scenario = _scenario(tmp_path, "lockstep", 60.0)
     clean_out, killed_out = tmp_path / "clean", tmp_path / "killed"
     clean = subprocess.Popen(
@@ -126,11 +126,15 @@ def test_lockstep_through_three_controller_kills_changes_no_number(
     launcher = _launch(domain_env_factory(), killed_out, scenario)
     try:
         first = _kill_controller(launcher, killed_out, after_seq=1500)
-        restored = _wait(launcher, "the restored controller's first answers",
-                         lambda: (ck := _answered(killed_out)) is not None and ck.seq > 1600
-                         and ck)
-        second = _kill_controller(launcher, killed_out, after_seq=restored.seq + 1000,
-                                  old_pid=first)
+        _wait(launcher, "the restored controller's first answers",
+              lambda: (ck := _answered(killed_out)) is not None and ck.seq > 1600)
+        plant = _wait(launcher, "the plant", lambda: _node_pids(killed_out, "plant"))[0]
+        _wait(launcher, "seq 2500", lambda: (ck := _answered(killed_out)) is not None
+              and ck.seq >= 2500)
+        os.kill(plant, signal.SIGKILL)
+        _wait(launcher, "the restarted plant",
+              lambda: [p for p in _node_pids(killed_out, "plant") if p != plant])
+        second = _kill_controller(launcher, killed_out, after_seq=3500, old_pid=first)
         _kill_controller(launcher, killed_out, after_seq=None, young_s=0.3, old_pid=second)
         _out, err = launcher.communicate(timeout=240)
         clean_err = clean.communicate(timeout=240)[1]
@@ -142,14 +146,16 @@ def test_lockstep_through_three_controller_kills_changes_no_number(
     assert clean.returncode == 0, clean_err
     assert launcher.returncode == 0, err
     restarts = json.loads((killed_out / "restarts.json").read_text())
-    assert [r["node"] for r in restarts] == ["controller"] * 3, restarts
+    assert [r["node"] for r in restarts] == ["controller", "plant", "controller",
+                                             "controller"], restarts
     assert all(r["cause"] == "killed by SIGKILL" for r in restarts)
-    assert restarts[0]["restored_seq"] >= 1500
-    assert "restarted: controller 3 times (killed by SIGKILL)" in err
+    assert restarts[0]["restored_seq"] >= 1500 and restarts[1]["restored_seq"] >= 2500
+    assert "restarted: controller 3 times (killed by SIGKILL); plant 1 times (killed by " \
+           "SIGKILL)" in err, err
     for spec in COMPARED:
         a = [m.data for m in read_bag(clean_out / "bag", topics=[spec.name])]
         b = [m.data for m in read_bag(killed_out / "bag", topics=[spec.name])]
-        every_sample = spec not in (itf.REFERENCE, itf.CONTROLLER_STATUS)  # (lead, rate)
+        every_sample = spec not in (itf.REFERENCE, itf.CONTROLLER_STATUS, itf.CLOCK)
         assert len(a) == len(b) and (len(a) == 6001 or not every_sample), \
             (spec.name, len(a), len(b))
         differ = [i for i, (x, y) in enumerate(zip(a, b, strict=True)) if x != y]
