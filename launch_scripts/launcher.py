@@ -215,6 +215,7 @@ class _Run:
         self.adopting: dict[str, tuple[float, Restart]] = {}
         self.writers: list[tuple[str, str, bytes]] = []
         self.writer_topics: list[str] = []
+        self.epoch_ns = 0
 
     # -- 1 resolve: the view's ports, the domain, the run folder (nothing runs yet) ---------
     def resolve(self, out: Path | None, view: ViewOptions, hosts: rmt.RunNetwork | None
@@ -284,6 +285,7 @@ class _Run:
             watch.spin(0.05)
         self.hosts.observe(watch.node_names())
         epoch_ns = 0 if sc.mode == "lockstep" else watch.node.get_clock().now().nanoseconds
+        self.epoch_ns = epoch_ns   # t = 0 of the run (a restart's time is told from it)
         watch.send_start(epoch_ns)
         self.hosts.started()
         self.progress.t0 = time.monotonic()
@@ -396,8 +398,8 @@ class _Run:
 
     def _restart_record(self, node: str, rc: int, now: float) -> Restart:
         state = self.watch.last_state
-        sim_t = (state.header.stamp.sec + state.header.stamp.nanosec * 1e-9
-                 if state is not None else None)
+        sim_t = ((state.header.stamp.sec * 1_000_000_000 + state.header.stamp.nanosec
+                  - self.epoch_ns) * 1e-9 if state is not None else None)
         rec = Restart(node, cause_of(rc), rc, now - self.t0, sim_t)
         if node in ("controller", "plant"):
             try:

@@ -139,7 +139,8 @@ class Restart:
     cause: str                        #: ``cause_of`` the instance that ended
     exit_code: int
     wall_s: float                     #: wall time of the run when the end was seen [s]
-    sim_t_s: float | None             #: the last status's stamp then [s] (None: no status)
+    #: the last status's stamp then [s from the run's t = 0] (None: no status yet)
+    sim_t_s: float | None
     restored_seq: int | None = None   #: the controller: the checkpoint's answered sample
     restored_t_s: float | None = None  #: ... and its stamp [s]
     back_after_s: float | None = None  #: wall time until the new instance was adopted [s]
@@ -147,7 +148,7 @@ class Restart:
 
     def line(self, n: int, policy: RestartPolicy) -> str:
         """The launcher's line for this restart (the ``n``-th of its node)."""
-        when = f"sim {self.sim_t_s:.3f} s, " if self.sim_t_s is not None else ""
+        when = f"t {self.sim_t_s:.3f} s, " if self.sim_t_s is not None else ""
         at = f" (t = {self.restored_t_s:.3f} s)" if self.restored_t_s is not None else ""
         restored = (f"; restored from seq {self.restored_seq}{at}"
                     if self.restored_seq is not None else "; no checkpoint yet: from its "
