@@ -164,8 +164,8 @@ class Recorder:
             self._RunWriters = RunWriters
             # raw, with its writer's GID: only the first list's sender may add to it
             writers_sub = node.create_subscription(
-                RunWriters, RUN_WRITERS.name, self._on_run_writers, qos_profile(RUN_WRITERS),
-                raw=True)
+                RunWriters, RUN_WRITERS.name, self._on_run_writers,  # type: ignore[arg-type]  # raw, with message info: (bytes, info), as rclpy calls it
+                qos_profile(RUN_WRITERS), raw=True)
             self.subscriptions.append(writers_sub)
             self.gid_subscriptions.append(writers_sub)
         # a restarted controller's second copy of an answer, written once

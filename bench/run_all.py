@@ -29,6 +29,7 @@ from bench import (
     log_chunk_bench,
     loop_parts,
     multihost_bench,
+    soak,
     stack_bench,
     step_cost,
     view_bench,
@@ -129,6 +130,9 @@ def main(argv: list[str] | None = None) -> int:
             ("live view", view_bench.main, quick),
             ("live view, paired windows", view_paired.main, quick),
             ("multi-host", multihost_bench.main, quick),
+            ("soak (10 min; the 2 h figure: python -m bench.soak)", soak.main,
+             ["--duration-s", "120", "--every-s", "10", "--settle-s", "30"] if args.quick
+             else ["--quick"]),
             ("lockstep log timeline and chunks", log_chunk_bench.main,
              ["--duration", "10", "--repeats", "1"] if args.quick else [])):
         _step(name, _main_of(bench_main, bench_args), ran)
