@@ -28,6 +28,7 @@ re-exported from their modules.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
@@ -145,6 +146,33 @@ def rejection_summary(n_rejected: int, link: dict[str, int] | None, hil: bool = 
     return text
 
 
+def process_stopped(pid: int) -> bool:
+    """Whether process ``pid`` is stopped (``T``: SIGSTOP, SIGTSTP; ``t``: traced)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[-1].split()[0] in ("T", "t")
+
+
+def _checkpoint_seq(run_dir: Path, node: str) -> int | None:
+    """The sample of ``node``'s newest checkpoint: the controller's last answered seq, the
+    plant's sample about to go out (its loop's k); None: none (yet)."""
+    try:
+        got = read_checkpoint(checkpoint_path(run_dir, node))
+    except CheckpointError:
+        return None
+    if got is None:
+        return None
+    if node == "controller":
+        from attitude_ctrl.node_checkpoint import NodeCheckpoint
+
+        return int(NodeCheckpoint(*got.state).seq)
+    from sim_plant.node_checkpoint import PlantCheckpoint
+
+    return int(dict(zip(LOOP_STATE, PlantCheckpoint(*got.state).loop, strict=False))["k"])
+
+
 def restart_summary(restarts: list[Restart]) -> str:
     """The closing line of a run's restarts: per node, how many and why."""
     by_node: dict[str, list[str]] = {}
@@ -216,6 +244,11 @@ class _Run:
         self.writers: list[tuple[str, str, bytes]] = []
         self.writer_topics: list[str] = []
         self.epoch_ns = 0
+        # hangs: since when a node's process is stopped; the controller's last answered
+        # seq and since when a sample has waited for it; why a node was killed as hung
+        self.stopped_since: dict[str, float] = {}
+        self.answered: tuple[int, float] | None = None
+        self.hung: dict[str, str] = {}
 
     # -- 1 resolve: the view's ports, the domain, the run folder (nothing runs yet) ---------
     def resolve(self, out: Path | None, view: ViewOptions, hosts: rmt.RunNetwork | None
@@ -395,12 +428,66 @@ class _Run:
                 self._write_restarts()
         if self.adopting:
             self._adopt_restarted()
+        self._find_hangs(now)
+
+    def _find_hangs(self, now: float) -> None:
+        """A node whose process is stopped (SIGSTOP, a debugger) for its policy's
+        ``hang_s``, or a controller that answers nothing for ``hang_s`` while the plant's
+        newest checkpointed sample waits for it (a law stuck in a loop), is hung: it is
+        killed, and restarted by the rule of a node that died (``cause``: hung)."""
+        stopped = False
+        for node, proc in self.stack.procs.items():
+            policy = self.sc.supervision.get(node)
+            if policy is None or not policy.restart or policy.hang_s <= 0 or \
+                    node in self.adopting or node in self.due or proc.poll() is not None:
+                self.stopped_since.pop(node, None)
+                continue
+            if process_stopped(proc.pid):
+                stopped = True
+                since = self.stopped_since.setdefault(node, now)
+                if now - since >= policy.hang_s:
+                    self._kill_hung(node, proc, f"hung: its process stopped for "
+                                                f"{now - since:.1f} s")
+            else:
+                self.stopped_since.pop(node, None)
+        if not stopped:
+            self._controller_progress(now)
+
+    def _controller_progress(self, now: float) -> None:
+        policy = self.sc.supervision.get("controller")
+        proc = self.stack.procs.get("controller")
+        if policy is None or proc is None or not policy.restart or policy.hang_s <= 0 or \
+                "controller" in self.adopting or "controller" in self.due:
+            self.answered = None
+            return
+        answered = _checkpoint_seq(self.run_dir, "controller")
+        waiting = _checkpoint_seq(self.run_dir, "plant")   # the plant's newest sample
+        if answered is None or waiting is None:
+            return   # no answer yet, or a plant that keeps no checkpoint: no rule
+        if self.answered is None or self.answered[0] != answered:
+            self.answered = (answered, now)
+            return
+        # lockstep: the sample after the last answer went out; realtime: two did
+        pending = waiting > answered + (0 if self.sc.mode == "lockstep" else 1)
+        if pending and now - self.answered[1] >= policy.hang_s:
+            self._kill_hung("controller", proc, f"hung: answered nothing for "
+                                                f"{now - self.answered[1]:.1f} s while "
+                                                f"sample {answered + 1} waited")
+            self.answered = None
+
+    def _kill_hung(self, node: str, proc: Any, why: str) -> None:
+        self.hung[node] = why
+        if not self.quiet:
+            print(f"attitude-stack: {node} {why}; killing it", file=sys.stderr, flush=True)
+        with contextlib.suppress(ProcessLookupError):
+            proc.kill()
+        self.stopped_since.pop(node, None)
 
     def _restart_record(self, node: str, rc: int, now: float) -> Restart:
         state = self.watch.last_state
         sim_t = ((state.header.stamp.sec * 1_000_000_000 + state.header.stamp.nanosec
                   - self.epoch_ns) * 1e-9 if state is not None else None)
-        rec = Restart(node, cause_of(rc), rc, now - self.t0, sim_t)
+        rec = Restart(node, self.hung.pop(node, "") or cause_of(rc), rc, now - self.t0, sim_t)
         if node in ("controller", "plant"):
             try:
                 got = read_checkpoint(checkpoint_path(self.run_dir, node))

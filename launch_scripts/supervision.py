@@ -41,6 +41,8 @@ KEYS = {
     "max_restarts": "restarts allowed within within_s; one more failure ends the run",
     "within_s": "the window of max_restarts [s of wall time]",
     "delay_s": "wall time between a failure and the restart [s]",
+    "hang_s": "a node stopped (SIGSTOP) this long, or a controller that answers nothing "
+              "this long while a sample waits, is hung: killed and restarted [s]; 0: off",
 }
 
 
@@ -52,6 +54,7 @@ class RestartPolicy:
     max_restarts: int = 5
     within_s: float = 60.0
     delay_s: float = 0.0
+    hang_s: float = 3.0
 
 
 def default_policy(node: str) -> RestartPolicy:

@@ -293,10 +293,12 @@ class PlantNode(StackNode):
                 f"clock_period_s = {self.v['clock_period_s']:g} s?")
         while True:
             seq, stamp_ns, last = loop.k, loop.t_known_ns, loop.done  # sampled: k * period
-            self.write_checkpoint(ticks.next_tick_ns)   # before the sample goes out
-            tick = ticks.due(stamp_ns, last)
             if self.flow:
                 self.hold_for_recorder(spinner)
+            # just before the sample goes out (after a hold for the recorder: the launcher's
+            # hang rule reads a checkpointed sample as one the controller has)
+            self.write_checkpoint(ticks.next_tick_ns)
+            tick = ticks.due(stamp_ns, last)
             self.publish_sample(stamp_ns, tick)
             if self.flow:
                 self.undurable.append((stamp_ns, self.steady.now().nanoseconds))

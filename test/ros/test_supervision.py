@@ -111,13 +111,14 @@ def _scenario(tmp_path: Path, mode: str, duration_s: float, **extra: object) -> 
     return path
 
 
-def test_lockstep_through_controller_and_plant_kills_changes_no_number(
+def test_lockstep_through_kills_and_a_hang_changes_no_number(
         domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path) -> None:
     """The property users can trust: every logged sample of a lockstep run whose controller
-    is SIGKILLed three times (the third within the first second of its instance) and its
-    plant once equals the uninterrupted run's, byte for byte, with the same count of
-    samples."""
-    scenario = _scenario(tmp_path, "lockstep", 60.0)
+    is SIGKILLed three times (the third within the first second of its instance) and
+    SIGSTOPped once (a hang: the launcher kills it after hang_s), and its plant SIGKILLed
+    once, equals the uninterrupted run's, byte for byte, with the same count of samples."""
+    scenario = _scenario(tmp_path, "lockstep", 60.0,
+                         supervision={"controller": {"max_restarts": 10}})
     clean_out, killed_out = tmp_path / "clean", tmp_path / "killed"
     clean = subprocess.Popen(
         [sys.executable, "-m", "launch_scripts.launcher", "run", str(scenario), "--out",
@@ -135,7 +136,14 @@ def test_lockstep_through_controller_and_plant_kills_changes_no_number(
         _wait(launcher, "the restarted plant",
               lambda: [p for p in _node_pids(killed_out, "plant") if p != plant])
         second = _kill_controller(launcher, killed_out, after_seq=3500, old_pid=first)
-        _kill_controller(launcher, killed_out, after_seq=None, young_s=0.3, old_pid=second)
+        third = _kill_controller(launcher, killed_out, after_seq=None, young_s=0.3,
+                                 old_pid=second)
+        # a hang: the fourth instance SIGSTOPped; the launcher kills it after hang_s
+        fourth = _wait(launcher, "a fourth controller", lambda: [
+            p for p in _node_pids(killed_out, "controller") if p != third])[0]
+        _wait(launcher, "seq 4500", lambda: (ck := _answered(killed_out)) is not None
+              and ck.seq >= 4500)
+        os.kill(fourth, signal.SIGSTOP)
         _out, err = launcher.communicate(timeout=240)
         clean_err = clean.communicate(timeout=240)[1]
     finally:
@@ -147,11 +155,12 @@ def test_lockstep_through_controller_and_plant_kills_changes_no_number(
     assert launcher.returncode == 0, err
     restarts = json.loads((killed_out / "restarts.json").read_text())
     assert [r["node"] for r in restarts] == ["controller", "plant", "controller",
-                                             "controller"], restarts
-    assert all(r["cause"] == "killed by SIGKILL" for r in restarts)
+                                             "controller", "controller"], restarts
+    assert all(r["cause"] == "killed by SIGKILL" for r in restarts[:4])
+    assert restarts[4]["cause"].startswith("hung: its process stopped for 3."), restarts[4]
     assert restarts[0]["restored_seq"] >= 1500 and restarts[1]["restored_seq"] >= 2500
-    assert "restarted: controller 3 times (killed by SIGKILL); plant 1 times (killed by " \
-           "SIGKILL)" in err, err
+    assert restarts[4]["restored_seq"] >= 4500
+    assert "plant 1 times (killed by SIGKILL)" in err, err
     for spec in COMPARED:
         a = [m.data for m in read_bag(clean_out / "bag", topics=[spec.name])]
         b = [m.data for m in read_bag(killed_out / "bag", topics=[spec.name])]
@@ -249,3 +258,50 @@ def test_without_a_restart_policy_a_killed_controller_ends_the_run(
     assert launcher.returncode == Exit.FAILED, err
     assert "controller exited with code -9 while running" in err, err
     assert not checkpoint_path(out, "controller").exists()   # no policy, no checkpoint
+
+
+STUCK_LAW = """
+import time
+
+from attitude_ctrl.laws import ControlLaw
+
+
+class StuckAfter2s(ControlLaw):
+    \"\"\"A proportional law that never returns from its step once t >= 2 s.\"\"\"
+
+    name = "stuck_after_2s"
+
+    def reset(self):
+        pass
+
+    def step(self, stamp_ns, sigma_BN, ref):
+        while stamp_ns >= 2_000_000_000:
+            time.sleep(0.01)
+        return [10.0 * (float(ref.q_d[i]) - sigma_BN[i]) for i in range(3)]
+"""
+
+
+def test_a_law_stuck_in_a_loop_is_killed_as_hung_until_the_budget_is_spent(
+        domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path) -> None:
+    """A hosted law that never returns: the controller answers nothing while a sample
+    waits, so the launcher kills it after hang_s and restarts it; the restored law takes
+    the same sample and hangs again, until the budget is spent (exit 13, the cause named)."""
+    law = tmp_path / "stuck_law.py"
+    law.write_text(STUCK_LAW, encoding="utf-8")
+    scenario = _scenario(tmp_path, "lockstep", 300.0,
+                         controller={"law": f"{law}:StuckAfter2s"},
+                         supervision={"controller": {"max_restarts": 1, "hang_s": 2.0}})
+    out = tmp_path / "stuck"
+    launcher = _launch(domain_env_factory(), out, scenario)
+    try:
+        _out, err = launcher.communicate(timeout=180)
+    finally:
+        if launcher.poll() is None:
+            launcher.send_signal(signal.SIGINT)
+            launcher.wait(30)
+    assert launcher.returncode == Exit.RESTARTS_SPENT, err
+    assert "controller hung: answered nothing for 2." in err, err
+    assert "while sample 200 waited" in err, err
+    restarts = json.loads((out / "restarts.json").read_text())
+    assert len(restarts) == 1 and restarts[0]["cause"].startswith("hung: answered nothing")
+    assert restarts[0]["restored_seq"] == 199
