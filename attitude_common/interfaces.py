@@ -75,6 +75,13 @@ SESSION = TopicSpec("/stack/session", "std_msgs/msg/String", depth=1, transient_
 REMOTE_NODES = TopicSpec("/stack/remote_nodes", "std_msgs/msg/String", depth=50,
                          transient_local=True)
 
+# The run's events (docs/supervision.md): one JSON object in std_msgs/String ``data`` per
+# event of the launcher's supervision (a node restarted, adopted back, hung), sent by the
+# launcher and recorded with the run (the launcher adds it to its recorder's topics), so a
+# log and its replay show them. Reliable, depth 100, transient local: a recorder restarted
+# later still gets what happened before.
+EVENTS = TopicSpec("/stack/events", "std_msgs/msg/String", depth=100, transient_local=True)
+
 # What the recorder records by default: every topic of the stack, and the clock.
 RECORDED_TOPICS: tuple[TopicSpec, ...] = (
     CLOCK, ATTITUDE, REFERENCE, TORQUE, CONTROLLER_STATE, CONTROLLER_STATUS, PLANT_TRUTH,
@@ -108,7 +115,7 @@ def display_topic(spec: TopicSpec) -> TopicSpec:
 
 def topic_by_name(name: str) -> TopicSpec:
     """The stack's spec for ``name``; KeyError naming it if the stack has no such topic."""
-    for spec in (*RECORDED_TOPICS, START, RECORDER_STATUS):
+    for spec in (*RECORDED_TOPICS, START, RECORDER_STATUS, EVENTS):
         if spec.name == name:
             return spec
     raise KeyError(f"unknown topic {name!r}; the stack's topics are "

@@ -88,6 +88,12 @@ class GraphWatch:
 
             self.run_writers_pub = self.node.create_publisher(
                 RunWriters, itf.RUN_WRITERS.name, qos_profile(itf.RUN_WRITERS))
+        # the run's events (itf.EVENTS; docs/supervision.md), JSON in std_msgs/String
+        from std_msgs.msg import String
+
+        self.String = String
+        self.events_pub = self.node.create_publisher(String, itf.EVENTS.name,
+                                                     qos_profile(itf.EVENTS))
         self.triggered = False   # a /stack/trigger came (``trigger``; --start-trigger)
         if trigger:
             self.node.create_subscription(Header, itf.TRIGGER.name, self._on_trigger,
@@ -182,6 +188,10 @@ class GraphWatch:
                 return True
             self.spin(0.02)
         return False
+
+    def send_event(self, body: Mapping[str, Any]) -> None:
+        """One event of the run on ``/stack/events`` (JSON)."""
+        self.events_pub.publish(self.String(data=json.dumps(dict(body), sort_keys=True)))
 
     def send_start(self, epoch_ns: int) -> None:
         msg = self.Header(frame_id="start")

@@ -306,7 +306,8 @@ class _Run:
     def start_signal(self) -> None:
         watch, sc = self.watch, self.sc
         # the run's own writers, as the graph shows them now that every node is matched
-        topics = sorted({t.name for t in itf.RECORDED_TOPICS} | set(self.graph))
+        topics = sorted({t.name for t in itf.RECORDED_TOPICS} | set(self.graph)
+                        | {itf.EVENTS.name})
         self.writer_topics = topics
         self.writers = own_writers(watch.publishers(topics), self.mine)
         watch.adopt(self.run_dir.name, self.writers)
@@ -426,6 +427,7 @@ class _Run:
                 self.stack.restart(node, line)
                 self.adopting[node] = (time.monotonic(), rec)
                 self._write_restarts()
+                self.watch.send_event({"event": "restarted", "n": n, **asdict(rec)})
         if self.adopting:
             self._adopt_restarted()
         self._find_hangs(now)
@@ -524,6 +526,8 @@ class _Run:
             self.watch.adopt(self.run_dir.name, self.writers)
             rec.back_after_s = time.monotonic() - t_start
             del self.adopting[node]
+            self.watch.send_event({"event": "back", "node": node,
+                                   "back_after_s": rec.back_after_s})
             if not self.quiet:
                 print(f"attitude-stack: {node} is back ({rec.back_after_s:.1f} s after its "
                       f"restart); its new writers are the run's", file=sys.stderr, flush=True)

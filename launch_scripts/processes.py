@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 import yaml
 
+from attitude_common import interfaces as itf
 from attitude_common.checkpoint import checkpoint_path
 from attitude_common.cli import node_failure_code
 from attitude_common.ports import free_port
@@ -208,6 +209,8 @@ def _launch_params(sc: Scenario, node: str, out: Path) -> dict[str, Any]:
     if node == "recorder":
         params["output_dir"] = str((out / "bag").resolve())
         params["writers"] = "run"   # the run's own writers only (/stack/run_writers)
+        if itf.EVENTS.name not in params["topics"]:   # the launcher's events, with the run
+            params["topics"] = [*params["topics"], itf.EVENTS.name]
     if node in ("plant", "controller") and sc.supervision.get(node) is not None and \
             sc.supervision[node].restart:   # what a restart goes on from
         params["checkpoint_path"] = str(checkpoint_path(out.resolve(), node))

@@ -171,6 +171,10 @@ def test_lockstep_through_kills_and_a_hang_changes_no_number(
         assert not differ, f"{spec.name}: {len(differ)} samples differ, first at {differ[:5]}"
     truth = messages(killed_out / "bag", itf.PLANT_TRUTH.name)
     assert truth[-1].n_rejected_unmatched == 0   # the repeats are no foreign commands
+    events = [json.loads(m.data) for m in messages(killed_out / "bag", itf.EVENTS.name)]
+    assert [e["node"] for e in events if e["event"] == "restarted"] == \
+        [r["node"] for r in restarts]              # the log tells the restarts too
+    assert not messages(clean_out / "bag", itf.EVENTS.name)
     from attitude_log.columns import log_info
 
     health = log_info(killed_out / "bag")
