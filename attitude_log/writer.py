@@ -59,6 +59,71 @@ def flush_to_os(writer: Any, stream: IO[bytes]) -> None:
     stream.flush()
 
 
+class SpilledChunkIndex:
+    """The MCAP writer's list of chunk indexes, kept on disk instead of in memory.
+
+    ``mcap.writer.Writer`` keeps one ChunkIndex object per chunk until ``finish`` writes
+    them into the summary: ~470 bytes of Python objects a chunk, measured with tracemalloc,
+    and a recorder that flushes four times a second closes 14,400 chunks an hour (the
+    recorder's RSS grew 17-20 MB/h in 40-minute soaks, issue #31). Here each index is
+    serialized as its MCAP record into a spill file beside the log as the chunk closes, and
+    read back one at a time at ``finish``: the memory stays flat however long the run. The
+    spill file goes at close; a recorder killed leaves it (``attitude-log recover`` builds
+    the indexes from the chunks, never from it).
+
+    It stands in for the writer's private list (``_Writer__chunk_indices``: ``append`` and
+    iteration are all the writer does with it); ``test_record_ledger`` checks that the
+    installed mcap still has that attribute and writes the same summary through it.
+    """
+
+    def __init__(self, path: Path) -> None:
+        from mcap.data_stream import RecordBuilder
+
+        self.path = path
+        self._file: IO[bytes] = open(path, "w+b")  # noqa: SIM115 (closed in close())
+        self._builder = RecordBuilder()
+        self.count = 0
+
+    def append(self, index: Any) -> None:
+        builder = self._builder
+        index.write(builder)
+        self._file.write(builder.end())
+        self.count += 1
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __iter__(self) -> Any:
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import ChunkIndex
+
+        self._file.flush()
+        self._file.seek(0)
+        stream = ReadDataStream(self._file)
+        for _ in range(self.count):
+            stream.read1()        # opcode
+            stream.read8()        # record length
+            yield ChunkIndex.read(stream)
+        self._file.seek(0, os.SEEK_END)
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.close()
+        self.path.unlink(missing_ok=True)
+
+
+def spill_chunk_indexes(writer: Any, path: Path) -> SpilledChunkIndex:
+    """Put a ``SpilledChunkIndex`` at ``path`` in place of ``writer``'s chunk-index list
+    (before its first chunk). BagError when the installed mcap has no such list."""
+    attr = "_Writer__chunk_indices"
+    if not isinstance(getattr(writer, attr, None), list) or getattr(writer, attr):
+        raise BagError(f"mcap.writer.Writer has no empty {attr} list (mcap upgraded?): the "
+                       f"chunk indexes cannot be kept on disk")
+    spilled = SpilledChunkIndex(path)
+    setattr(writer, attr, spilled)
+    return spilled
+
+
 @dataclass
 class _Topic:
     name: str
@@ -119,6 +184,9 @@ class BagWriter:
                               compression={"zstd": CompressionType.ZSTD,
                                            "lz4": CompressionType.LZ4,
                                            "none": CompressionType.NONE}[compression])
+        # the chunk indexes on disk until the summary (SpilledChunkIndex: flat memory)
+        self._chunk_index = spill_chunk_indexes(self._writer,
+                                                self.path / f".{self.mcap_path.name}.index")
         self._writer.start(profile=MCAP_PROFILE, library="attitude_stack attitude_log.writer")
         self.custom_data: dict[str, str] = {}  # metadata.yaml custom_data (rosbag2 v9)
         self.timeline = timeline
@@ -286,6 +354,7 @@ class BagWriter:
             self._writer.finish()
         finally:
             self._stream.close()
+            self._chunk_index.close()
         tmp = self.path / (METADATA_FILE + ".tmp")
         tmp.write_text(_yaml({"rosbag2_bagfile_information": info}), encoding="utf-8")
         tmp.replace(self.path / METADATA_FILE)

@@ -26,6 +26,7 @@ that is not a JSON object is dropped here).
 
 from __future__ import annotations
 
+import collections
 import json
 import time
 from collections.abc import Callable, Mapping
@@ -98,12 +99,16 @@ class GraphWatch:
         if trigger:
             self.node.create_subscription(Header, itf.TRIGGER.name, self._on_trigger,
                                           qos_profile(itf.TRIGGER))
-        self.recorder_status: list[Any] = []   # /recorder/status messages, in order
+        # the newest /recorder/status messages, in order (a bounded window: a list of all
+        # of them grew the launcher by 6-7 MB/h in realtime soaks, issue #31), and how
+        # many came in all
+        self.recorder_status: collections.deque[Any] = collections.deque(maxlen=16)
+        self.n_recorder_status = 0
         if recorder:
             from msg_defs.msg import RecorderStatus
 
             self.node.create_subscription(RecorderStatus, itf.RECORDER_STATUS.name,
-                                          self.recorder_status.append,
+                                          self._on_recorder_status,
                                           qos_profile(itf.RECORDER_STATUS))
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -118,6 +123,10 @@ class GraphWatch:
     def last_link(self) -> Any:
         """The run's bridge's newest /hil/link_health (None: none yet, or not HIL)."""
         return None if self.link is None else self.link.last
+
+    def _on_recorder_status(self, msg: Any) -> None:
+        self.recorder_status.append(msg)
+        self.n_recorder_status += 1
 
     def _on_trigger(self, _msg: Any) -> None:
         self.triggered = True
@@ -177,13 +186,13 @@ class GraphWatch:
         the reference node still publishes). False after ``timeout_s`` [s]."""
         from attitude_common.ros_util import stamp_to_ns
 
-        seen = len(self.recorder_status)
+        seen = self.n_recorder_status
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             st = self.recorder_status
             if stamp_ns is not None and st and stamp_to_ns(st[-1].durable_stamp) >= stamp_ns:
                 return True
-            if stamp_ns is None and len(st) >= seen + 2 and \
+            if stamp_ns is None and self.n_recorder_status >= seen + 2 and \
                     st[-1].durable_stamp == st[-2].durable_stamp:
                 return True
             self.spin(0.02)

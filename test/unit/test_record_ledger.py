@@ -192,3 +192,56 @@ def test_writer_filter_off_writes_everything_and_overflow_releases_all() -> None
     assert f.admit("/a", b"3" * 16, "c") is None and not f.checked  # past the limit
     assert f.release() == ["a", "b", "c"]                           # nothing lost
     assert f.admit("/a", b"4" * 16, "d") is True and f.n_foreign == 0
+
+
+# -- the chunk indexes on disk: a long recording's memory stays flat ---------------------
+def _flush_chunks(writer: BagWriter, first: int, n: int) -> None:
+    for i in range(first, first + n):
+        writer.write("/clock", "rosgraph_msgs/msg/Clock", _data(), i * 10_000_000, i, i)
+        writer.flush()                     # one chunk per message: the worst case
+
+
+def test_chunk_indexes_go_to_disk_and_the_summary_still_has_every_one(tmp_path: Path) -> None:
+    """The MCAP summary written through SpilledChunkIndex lists every chunk, a reader
+    finds every message through it, and the spill file is gone at close."""
+    from mcap.reader import make_reader
+
+    from attitude_log.writer import SpilledChunkIndex
+
+    with BagWriter(tmp_path / "bag", flush_period_s=0.25) as writer:
+        writer.add_topic("/clock", "rosgraph_msgs/msg/Clock")
+        assert isinstance(writer._writer._Writer__chunk_indices, SpilledChunkIndex)  # type: ignore[attr-defined]
+        _flush_chunks(writer, 1, 300)
+        spill = writer._chunk_index.path
+        assert spill.exists() and spill.stat().st_size > 0
+    assert not spill.exists()
+    with open(writer.mcap_path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and len(summary.chunk_indexes) >= 300
+        times = [m.log_time for _s, _c, m in reader.iter_messages()]
+    assert times == [i * 10_000_000 for i in range(1, 301)]
+
+
+def test_a_long_recordings_python_memory_does_not_grow_with_its_chunks(
+        tmp_path: Path) -> None:
+    """tracemalloc over 3,000 more chunks after 500: what the writer keeps grows by less
+    than 20 bytes a chunk (the mcap writer's own list kept ~470 bytes a chunk, measured: a
+    recorder flushing 4 times a second grew 17-20 MB/h)."""
+    import gc
+    import tracemalloc
+
+    with BagWriter(tmp_path / "bag", flush_period_s=0.25) as writer:
+        writer.add_topic("/clock", "rosgraph_msgs/msg/Clock")
+        _flush_chunks(writer, 1, 500)
+        gc.collect()
+        tracemalloc.start()
+        try:
+            before = tracemalloc.take_snapshot()
+            _flush_chunks(writer, 501, 3000)
+            gc.collect()
+            after = tracemalloc.take_snapshot()
+        finally:
+            tracemalloc.stop()
+        grown = sum(s.size_diff for s in after.compare_to(before, "filename"))
+    assert grown < 20 * 3000, f"{grown} bytes for 3000 chunks"
