@@ -17,6 +17,7 @@ its derivatives.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from pathlib import Path
@@ -116,12 +117,16 @@ class ControllerNode(StackNode):
         self.n_repeated_samples = 0
         self.restored: NodeCheckpoint | None = None
         self.ckpt: CheckpointWriter | None = None
-        if values["checkpoint_path"]:
+        # a warm standby (standby_for_pid): idle until that process ends, then it restores
+        # and answers (``take_over``)
+        self.standby_for = int(values["standby_for_pid"])
+        if self.standby_for and (self.lockstep or not values["checkpoint_path"]):
+            raise NodeConfigError("standby_for_pid: a standby runs in realtime and takes over "
+                                  "from checkpoint_path; set time_mode realtime and "
+                                  "checkpoint_path")
+        if values["checkpoint_path"] and not self.standby_for:
             self.restored = self.restore(values["checkpoint_path"], values["law"])
-            try:
-                self.ckpt = CheckpointWriter(values["checkpoint_path"])
-            except CheckpointError as exc:
-                raise NodeConfigError(f"checkpoint_path: {exc}") from None
+            self.ckpt = self.open_checkpoint()
         self.draining = False   # a restored realtime node: skipping its stale backlog
         self.attitude_sub = self.create_subscription(
             AttitudeMRP, itf.ATTITUDE.name, self.on_attitude,
@@ -161,6 +166,33 @@ class ControllerNode(StackNode):
                                f"restarting; answering from the next one")
 
     # -- the checkpoint ----------------------------------------------------------------
+    def open_checkpoint(self) -> CheckpointWriter:
+        try:
+            return CheckpointWriter(self.v["checkpoint_path"])
+        except CheckpointError as exc:
+            raise NodeConfigError(f"checkpoint_path: {exc}") from None
+
+    def take_over(self) -> None:
+        """A standby whose primary ended: restore the checkpoint it left (none: start
+        afresh), write our own from now on, and answer from the next sample."""
+        ck = self.restore(self.v["checkpoint_path"], self.v["law"])
+        self.restored = ck
+        # what it took over from, for the launcher's record (the checkpoint file moves on
+        # at our first answer): RUN/state/<node name>.takeover.json, written atomically
+        record = Path(self.v["checkpoint_path"]).with_name(f"{self.get_name()}.takeover.json")
+        tmp = record.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"pid": self.standby_for,
+                                   "restored_seq": None if ck is None else ck.seq,
+                                   "restored_stamp_ns": None if ck is None else ck.stamp_ns}),
+                       encoding="utf-8")
+        tmp.replace(record)
+        self.ckpt = self.open_checkpoint()
+        self.standby_for = 0
+        self.get_logger().info(
+            "took over: " + (f"the state after seq {ck.seq} (t = {ck.stamp_ns * 1e-9:.3f} s); "
+                             f"answering from the next sample" if ck is not None else
+                             "no checkpoint: from the initial state"))
+
     def restore(self, path: str, law: str) -> NodeCheckpoint | None:
         """Go on from the checkpoint at ``path`` when there is a valid one (None: none, a
         first start). NodeConfigError naming ``checkpoint_path`` when it cannot be read or
@@ -216,6 +248,8 @@ class ControllerNode(StackNode):
             self.step(self.pending.pop(stamp_ns))
 
     def on_attitude(self, data: bytes) -> None:
+        if self.standby_for:   # a standby: matched, idle
+            return
         if (msg := self.decoded(cdr.decode_attitude, data, "measurement",
                                 "attitude sample")) is None:
             return
@@ -371,9 +405,38 @@ class ControllerNode(StackNode):
             self.resend = None
 
 
+def _standby(node: ControllerNode) -> None:
+    """A standby's life: matched and listed as the run's, it watches its primary's process
+    (a pidfd: woken the moment it ends) while it spins, taking its references and dropping
+    its samples, then takes over."""
+    import os
+    import select
+
+    if node.v["await_run_writers"]:
+        wait_until_listed(node, node.torque_pub, node.match_timeout_s)
+    try:
+        fd = os.pidfd_open(node.standby_for)
+    except ProcessLookupError:
+        fd = -1   # it ended before we could watch it
+    poller = select.poll()
+    if fd >= 0:
+        poller.register(fd, select.POLLIN)
+    node.get_logger().info(f"standby for pid {node.standby_for}: ready")
+    spinner = LeanSpinner(node)
+    try:
+        while fd >= 0 and not poller.poll(0):
+            spinner.spin_once(0.005)
+    finally:
+        if fd >= 0:
+            os.close(fd)
+    node.take_over()
+
+
 def _spin(node: ControllerNode) -> None:
     node.wait_for_outputs()
-    if node.restored is not None:
+    if node.standby_for:
+        _standby(node)
+    elif node.restored is not None:
         node.wait_for_adoption()
         node.send_restored_answer()
         node.skip_backlog()

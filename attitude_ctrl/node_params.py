@@ -81,6 +81,10 @@ HOST_PARAMS = (
     ParamSpec("checkpoint_path", "", "file of the node's checkpoint, written after every "
               "answer; a node that finds a valid one at start goes on from it (a restart: "
               "docs/supervision.md); empty: no checkpoint"),
+    ParamSpec("standby_for_pid", 0, "realtime: run as the warm standby of the controller "
+              "process with this pid: matched and idle, it takes over from checkpoint_path "
+              "the moment that process ends (docs/supervision.md); 0: an ordinary controller",
+              "-", low=0, high=2**22),
     ParamSpec("await_run_writers", False, "after a restore from checkpoint_path: answer "
               "nothing until /stack/run_writers names this node's torque writer (the "
               "launcher sets it when the run records: its recorder writes only the listed "

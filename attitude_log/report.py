@@ -146,10 +146,10 @@ def _restarts(paths: columns.LogPaths, t0_ns: int, state_ns: np.ndarray,
         if not isinstance(given, dict):
             continue
         r = dict(given)
-        t = r.get("restored_t_s")
+        t, exact = r.get("restored_t_s"), r.get("restored_stamp_ns")
         r["t_s"] = None
-        if isinstance(t, int | float):
-            stamp = round(t * 1e9)
+        if isinstance(exact, int) or isinstance(t, int | float):
+            stamp = exact if isinstance(exact, int) else round(float(t or 0.0) * 1e9)
             r["t_s"] = (stamp - t0_ns) * 1e-9
             after = state_ns[state_ns > stamp]
             nxt = int(after[0]) if len(after) else None

@@ -229,7 +229,7 @@ class _Run:
     def __init__(self, sc: Scenario, quiet: bool, start_trigger: bool) -> None:
         self.sc, self.quiet, self.start_trigger = sc, quiet, start_trigger
         self.graph = expected_graph(sc)
-        self.mine = run_nodes(sc)
+        self.mine = set(run_nodes(sc))   # (and the controller's standbys, as they start)
         self.error: str | None = None
         self.error_code = int(Exit.FAILED)
         self.held = False
@@ -240,7 +240,7 @@ class _Run:
         self.budgets = {n: RestartBudget(p) for n, p in sc.supervision.items()}
         self.restarts: list[Restart] = []
         self.due: dict[str, tuple[float, Restart]] = {}
-        self.adopting: dict[str, tuple[float, Restart]] = {}
+        self.adopting: dict[str, tuple[float, Restart | None]] = {}  # None: a standby
         self.writers: list[tuple[str, str, bytes]] = []
         self.writer_topics: list[str] = []
         self.epoch_ns = 0
@@ -249,6 +249,7 @@ class _Run:
         self.stopped_since: dict[str, float] = {}
         self.answered: tuple[int, float] | None = None
         self.hung: dict[str, str] = {}
+        self.n_standbys = self.n_lost_standbys = 0   # the controller's standbys started, lost
 
     # -- 1 resolve: the view's ports, the domain, the run folder (nothing runs yet) ---------
     def resolve(self, out: Path | None, view: ViewOptions, hosts: rmt.RunNetwork | None
@@ -284,6 +285,8 @@ class _Run:
         for node in self.stack.nodes():
             if not self.hosts.is_remote(node):
                 self.stack.start(node)
+        if self._wants_standby():
+            self._start_standby()
 
     # -- 3 wait for the graph: every publisher and subscriber of the stack matched ----------
     def wait_for_graph(self, match_timeout_s: float) -> None:
@@ -309,7 +312,7 @@ class _Run:
         topics = sorted({t.name for t in itf.RECORDED_TOPICS} | set(self.graph)
                         | {itf.EVENTS.name})
         self.writer_topics = topics
-        self.writers = own_writers(watch.publishers(topics), self.mine)
+        self.writers = own_writers(watch.publishers(topics), frozenset(self.mine))
         watch.adopt(self.run_dir.name, self.writers)
         if self.start_trigger and not watch.triggered:
             print(f"attitude-stack: the stack is up; waiting for {itf.TRIGGER.name} "
@@ -394,6 +397,72 @@ class _Run:
                          restarts=list(self.restarts))
 
     # -- supervision: restarts (docs/supervision.md) ----------------------------------------
+    def _wants_standby(self) -> bool:
+        """A realtime run whose local controller restarts with a standby."""
+        policy = self.sc.supervision.get("controller")
+        return (self.sc.mode == "realtime" and policy is not None and policy.restart
+                and policy.standby and not self.hosts.is_remote("controller"))
+
+    def _start_standby(self) -> None:
+        """A warm standby for the controller process now running (ROS node
+        ``controller_standby_<n>``); its writers are adopted once the graph shows them."""
+        self.n_standbys += 1
+        name = f"controller_standby_{self.n_standbys}"
+        self.mine.add(name)
+        self.stack.start_standby(name, self.stack.procs["controller"].pid)
+        if self.writers:   # after the start signal: adopted as a restarted node is
+            self.adopting[name] = (time.monotonic(), None)
+
+    def _take_over(self, rc: int, now: float) -> bool:
+        """The controller ended and a standby is alive: the standby takes over (it watches
+        the process and is already answering), is promoted, and a new standby starts.
+        False when there is no live standby."""
+        alive = [n for n, p in self.stack.standbys.items() if p.poll() is None]
+        if not alive:
+            return False
+        name = alive[0]
+        rec = self._restart_record("controller", rc, now)
+        rec.extra["taken_over_by"] = name
+        rec.back_after_s = 0.0
+        # the sample it went on from: its own record (the checkpoint moves on at its first
+        # answer); it writes it within milliseconds of the end it watches
+        record = checkpoint_path(self.run_dir, "controller").with_name(f"{name}.takeover.json")
+        deadline = time.monotonic() + 2.0
+        while not record.exists() and time.monotonic() < deadline:
+            self.watch.spin(0.01)
+        try:
+            took = json.loads(record.read_text(encoding="utf-8"))
+            rec.restored_seq = took["restored_seq"]
+            rec.restored_stamp_ns = took["restored_stamp_ns"]
+            rec.restored_t_s = (None if rec.restored_stamp_ns is None
+                                else rec.restored_stamp_ns * 1e-9)
+        except (OSError, ValueError, KeyError):
+            rec.restored_seq = rec.restored_t_s = rec.restored_stamp_ns = None
+        n = sum(1 for r in self.restarts if r.node == "controller") + 1
+        self.restarts.append(rec)
+        print(f"attitude-stack: {rec.line(n, self.sc.supervision['controller'])}",
+              file=sys.stderr, flush=True)
+        self.stack.promote(name)
+        self._write_restarts()
+        self.watch.send_event({"event": "restarted", "n": n, **asdict(rec)})
+        self._start_standby()
+        return True
+
+    def _supervise_standbys(self) -> None:
+        """A standby that ended (before any takeover) is replaced, three times at most."""
+        for name, proc in list(self.stack.standbys.items()):
+            if proc.poll() is None:
+                continue
+            del self.stack.standbys[name]
+            self.n_lost_standbys += 1
+            print(f"attitude-stack: the controller's standby {name} ended "
+                  f"({cause_of(proc.returncode)})" + ("; starting another" if
+                                                    self.n_lost_standbys <= 3 else
+                                                    "; no more standbys: a failure restarts"),
+                  file=sys.stderr, flush=True)
+            if self.n_lost_standbys <= 3:
+                self._start_standby()
+
     def _supervise_nodes(self) -> None:
         """The liveness check of a running stack: a node that ended is restarted when its
         policy says so and its budget allows (after ``delay_s``), else the run fails naming
@@ -416,6 +485,8 @@ class _Run:
                     f"supervision.{node}.max_restarts = {policy.max_restarts} within "
                     f"{policy.within_s:g} s; last lines of its log:\n{self.stack.tail(node)}",
                     Exit.RESTARTS_SPENT)
+            if node == "controller" and self._take_over(rc, now):
+                break   # procs changed: the next turn looks again
             self.due[node] = (now + policy.delay_s, self._restart_record(node, rc, now))
         for node, (at, rec) in list(self.due.items()):
             if now >= at:
@@ -430,6 +501,8 @@ class _Run:
                 self.watch.send_event({"event": "restarted", "n": n, **asdict(rec)})
         if self.adopting:
             self._adopt_restarted()
+        if self.stack.standbys:
+            self._supervise_standbys()
         self._find_hangs(now)
 
     def _find_hangs(self, now: float) -> None:
@@ -500,14 +573,16 @@ class _Run:
 
                 ck = NodeCheckpoint(*got.state)
                 rec.restored_seq, rec.restored_t_s = ck.seq, ck.stamp_ns * 1e-9
+                rec.restored_stamp_ns = int(ck.stamp_ns)
             elif got is not None:
                 from sim_plant.node_checkpoint import PlantCheckpoint
 
                 pk = PlantCheckpoint(*got.state)
                 loop = dict(zip(LOOP_STATE, pk.loop, strict=False))
                 rec.restored_seq = int(loop["k"])
-                rec.restored_t_s = pk.plant[0][X_T_NS] * 1e-9 \
-                    if self.sc.mode == "lockstep" else None   # realtime: steady-clock time
+                if self.sc.mode == "lockstep":   # (realtime: its time is the steady clock's)
+                    rec.restored_stamp_ns = int(pk.plant[0][X_T_NS])
+                    rec.restored_t_s = rec.restored_stamp_ns * 1e-9
         return rec
 
     def _adopt_restarted(self) -> None:
@@ -517,15 +592,19 @@ class _Run:
         pubs = self.watch.publishers(self.writer_topics)
         known = {g for _t, _n, g in self.writers}
         for node, (t_start, rec) in list(self.adopting.items()):
-            topics = {t for t, (p, _s) in self.graph.items() if node in p}
+            standby = node in self.stack.standbys
+            topics = {t for t, (p, _s) in self.graph.items()
+                      if (node if not standby else "controller") in p}
             fresh = [(t, n, g) for t, lst in pubs.items() for n, g in lst
                      if n == node and g not in known]
             if not topics <= {t for t, _n, _g in fresh}:
                 continue
             self.writers += fresh
             self.watch.adopt(self.run_dir.name, self.writers)
-            rec.back_after_s = time.monotonic() - t_start
             del self.adopting[node]
+            if rec is None:   # a standby: ready to take over
+                continue
+            rec.back_after_s = time.monotonic() - t_start
             self.watch.send_event({"event": "back", "node": node,
                                    "back_after_s": rec.back_after_s})
             if not self.quiet:
@@ -555,7 +634,7 @@ class _Run:
         host or started by hand. Checked until the start and every turn of the run
         (discovery of a node that was there before can take longer than a short run's
         start-up); ``when`` prefixes the reason."""
-        dups = [n for n in other_stack(node_names, self.mine)
+        dups = [n for n in other_stack(node_names, frozenset(self.mine))
                 if node_names.count(n) > 1 + self._recently_restarted(n)]
         if dups:
             raise LaunchError(

@@ -302,6 +302,10 @@ class Stack:
         self.env = env
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, TextIO] = {}
+        #: the controller's warm standbys (docs/supervision.md), by ROS node name; not in
+        #: ``procs``: a standby is no node of the run until it takes over (``promote``)
+        self.standbys: dict[str, subprocess.Popen] = {}
+        self.log_stems: dict[str, str] = {}   # node -> its log file's stem (a promoted one)
         self.view_procs: dict[str, subprocess.Popen] = {}   # not in procs: never fail the run
 
     def nodes(self) -> list[str]:
@@ -317,12 +321,36 @@ class Stack:
         self.procs[node], self.logs[node] = spawn(
             NODE_MODULES[node], args, self.run_dir / "logs" / f"{node}.log", self.env)
 
+    def start_standby(self, name: str, primary_pid: int) -> None:
+        """A warm standby of the controller process ``primary_pid``, ROS node ``name``: the
+        controller's parameters and ``standby_for_pid``, in params/<name>.yaml."""
+        params = yaml.safe_load((self.run_dir / "params" / "controller.yaml").read_text(
+            encoding="utf-8"))["controller"]["ros__parameters"]
+        params["standby_for_pid"] = int(primary_pid)
+        path = self.run_dir / "params" / f"{name}.yaml"
+        path.write_text(yaml.safe_dump({name: {"ros__parameters": params}}, sort_keys=False),
+                        encoding="utf-8")
+        self.standbys[name], self.logs[name] = spawn(
+            NODE_MODULES["controller"], [*params_file_args(path), "-r", f"__node:={name}"],
+            self.run_dir / "logs" / f"{name}.log", self.env)
+
+    def promote(self, name: str) -> None:
+        """The standby ``name`` took over: it is the run's controller from now on (its log
+        stays logs/<name>.log)."""
+        old = self.logs.pop("controller", None)
+        if old is not None and not old.closed:
+            old.close()
+        self.procs["controller"] = self.standbys.pop(name)
+        self.logs["controller"] = self.logs.pop(name)
+        self.log_stems["controller"] = name
+
     def restart(self, node: str, line: str) -> None:
         """Start ``node`` again after it ended; its log goes on in the same file, after a
         line saying why (``line``)."""
         old = self.logs.pop(node, None)
         if old is not None and not old.closed:
             old.close()
+        self.log_stems.pop(node, None)
         log_path = self.run_dir / "logs" / f"{node}.log"
         with open(log_path, "a", encoding="utf-8") as log:
             log.write(f"\n==== attitude-stack: {line} ====\n\n")
@@ -375,12 +403,16 @@ class Stack:
         return exit_error(node, self.procs[node].returncode, phase, self.tail(node))
 
     def tail(self, node: str, lines: int = 20) -> str:
-        return log_tail(self.run_dir / "logs" / f"{node}.log", self.logs[node], lines)
+        stem = self.log_stems.get(node, node)
+        return log_tail(self.run_dir / "logs" / f"{stem}.log", self.logs.get(node), lines)
 
     def stop(self, timeout_s: float = 15.0) -> dict[str, int]:
         """SIGINT each running node in STOP_ORDER, waiting for each; SIGKILL if stuck
         (the live view's processes are stopped before, by ``stop_view``)."""
         for node in HIL_STOP_ORDER if self.sc.plant_kind == "hil" else STOP_ORDER:
+            if node == "controller":   # its standbys first: none takes over at the end
+                for standby in self.standbys.values():
+                    stop_process(standby, timeout_s)
             p = self.procs.get(node)
             if p is not None:
                 stop_process(p, timeout_s)

@@ -43,6 +43,8 @@ KEYS = {
     "delay_s": "wall time between a failure and the restart [s]",
     "hang_s": "a node stopped (SIGSTOP) this long, or a controller that answers nothing "
               "this long while a sample waits, is hung: killed and restarted [s]; 0: off",
+    "standby": "the controller, realtime: a warm standby process takes over the moment it "
+               "ends, instead of a restart (true/false)",
 }
 
 
@@ -55,12 +57,13 @@ class RestartPolicy:
     within_s: float = 60.0
     delay_s: float = 0.0
     hang_s: float = 3.0
+    standby: bool = False
 
 
 def default_policy(node: str) -> RestartPolicy:
     """On for the nodes that come back with their state, in every mode (a restart costs
     nothing in lockstep: the plant waits for the answer); off for the others."""
-    return RestartPolicy(restart=node in RESTARTABLE)
+    return RestartPolicy(restart=node in RESTARTABLE, standby=node == "controller")
 
 
 def supervision_section(raw: Any) -> dict[str, RestartPolicy]:
@@ -83,7 +86,7 @@ def supervision_section(raw: Any) -> dict[str, RestartPolicy]:
             where = f"supervision.{node}.{key}"
             if key not in KEYS:
                 raise ScenarioError(f"{where}: unknown setting (known: {', '.join(KEYS)})")
-            if key == "restart":
+            if key in ("restart", "standby"):
                 if not isinstance(value, bool):
                     raise ScenarioError(f"{where}: expected true/false, got {value!r}")
             elif key == "max_restarts":
@@ -98,6 +101,9 @@ def supervision_section(raw: Any) -> dict[str, RestartPolicy]:
                                     f"{value!r}")
             values[key] = value
         policy = RestartPolicy(**values)
+        if policy.standby and node != "controller":
+            raise ScenarioError(f"supervision.{node}.standby: only the controller has a "
+                                f"standby")
         if policy.restart and node not in RESTARTABLE:
             raise ScenarioError(
                 f"supervision.{node}.restart: the {node} cannot be restarted yet: it would "
@@ -146,6 +152,7 @@ class Restart:
     sim_t_s: float | None
     restored_seq: int | None = None   #: the controller: the checkpoint's answered sample
     restored_t_s: float | None = None  #: ... and its stamp [s]
+    restored_stamp_ns: int | None = None  #: ... exactly [ns] (a float of epoch s is not)
     back_after_s: float | None = None  #: wall time until the new instance was adopted [s]
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -156,5 +163,7 @@ class Restart:
         restored = (f"; restored from seq {self.restored_seq}{at}"
                     if self.restored_seq is not None else "; no checkpoint yet: from its "
                     "initial state" if self.node in ("controller", "plant") else "")
-        return (f"{self.node} {self.cause} ({when}wall {self.wall_s:.1f} s); restart {n} of "
-                f"at most {policy.max_restarts} within {policy.within_s:g} s{restored}")
+        by = self.extra.get("taken_over_by")
+        how = f"its standby {by} took over" if by else "restart"
+        return (f"{self.node} {self.cause} ({when}wall {self.wall_s:.1f} s); {how} ({n} of "
+                f"at most {policy.max_restarts} within {policy.within_s:g} s){restored}")

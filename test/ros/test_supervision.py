@@ -181,13 +181,24 @@ def test_lockstep_through_kills_and_a_hang_changes_no_number(
     assert health.complete, health.problem
 
 
+@pytest.mark.parametrize("standby", [True, False], ids=["standby", "restart"])
 def test_realtime_through_a_controller_kill_keeps_theta_hat(
-        domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path) -> None:
-    """Realtime: the controller SIGKILLed 6 s in comes back from its checkpoint; θ̂ of its
-    first answer equals θ̂ of the last answer before the kill to 1e-2 relative, and the run
-    completes with exit 0. The samples the plant took without a fresh torque are counted
-    (docs/supervision.md gives the measured figure)."""
-    scenario = _scenario(tmp_path, "realtime", 15.0)
+        domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path,
+        standby: bool) -> None:
+    """Realtime: the controller SIGKILLed 6 s in comes back from its checkpoint, and the
+    run completes with exit 0.
+
+    - With its warm standby (the default), the standby takes over from the very sample the
+      dead one answered last; its first answer's θ̂ differs from that one's only by what
+      the law integrates over the samples missed (each counts as much as one sample's
+      change just before the kill).
+    - Without (``standby: false``), a new process restores; the gap restarts the filter
+      and keeps θ̂, so the first answer's θ̂ equals the last one's to 1e-2 relative.
+
+    The samples the plant took without a fresh torque are counted (docs/supervision.md
+    gives the measured figures)."""
+    scenario = _scenario(tmp_path, "realtime", 15.0,
+                         supervision={"controller": {"standby": standby}})
     out = tmp_path / "rt"
     launcher = _launch(domain_env_factory(), out, scenario, "--quiet")
     try:
@@ -200,23 +211,31 @@ def test_realtime_through_a_controller_kill_keeps_theta_hat(
     assert launcher.returncode == 0, err
     restarts = json.loads((out / "restarts.json").read_text())
     assert len(restarts) == 1 and restarts[0]["back_after_s"] is not None
+    took = restarts[0]["extra"].get("taken_over_by")
+    assert (took is not None) == standby, restarts
     states = messages(out / "bag", itf.CONTROLLER_STATE.name)
     seqs = [s.seq for s in states]
     gap = int(np.argmax(np.diff(seqs))) + 1      # the first answer of the new instance
     assert seqs[gap] - seqs[gap - 1] > 1, "no gap in the answers: the kill did not land"
+    assert seqs[gap - 1] == restarts[0]["restored_seq"]   # it went on from the last answer
     before = np.array(states[gap - 1].theta_hat)
     after = np.array(states[gap].theta_hat)
     assert np.all(np.abs(before) > 0), before
-    np.testing.assert_allclose(after, before, rtol=1e-2)
-    assert seqs[gap - 1] == restarts[0]["restored_seq"]
+    missed = seqs[gap] - seqs[gap - 1]
+    if standby:
+        steps = np.abs(np.diff([s.theta_hat for s in states[gap - 30:gap]], axis=0))
+        assert np.all(np.abs(after - before) <= 2.0 * missed * steps.max(axis=0) + 1e-9), \
+            (before, after, missed)
+    else:
+        np.testing.assert_allclose(after, before, rtol=1e-2)
     from attitude_log.report import summary_dict
 
     shown = summary_dict(out / "bag")["restarts"]   # summary.json's record of it
     assert [r["node"] for r in shown] == ["controller"]
-    assert shown[0]["samples_without_fresh_torque"] == seqs[gap] - seqs[gap - 1] - 1
+    assert shown[0]["samples_without_fresh_torque"] == missed - 1
     assert shown[0]["t_s"] is not None and shown[0]["t_s"] > 5.0
-    print(f"realtime kill: {seqs[gap] - seqs[gap - 1] - 1} samples without a fresh torque "
-          f"(back {restarts[0]['back_after_s']:.2f} s after the restart)")
+    print(f"realtime kill ({'standby' if standby else 'restart'}): {missed - 1} samples "
+          f"without a fresh torque")
 
 
 def test_a_spent_restart_budget_ends_the_run_naming_the_policy(
