@@ -402,7 +402,7 @@ def summary(d: RunData) -> dict[str, Any]:
 
 #: what summary.json keeps of each restart
 RESTART_KEYS = ("node", "cause", "exit_code", "wall_s", "t_s", "restored_seq",
-                "restored_t_s", "back_after_s", "samples_without_fresh_torque")
+                "restored_t_s", "back_after_s", "samples_without_fresh_torque", "extra")
 
 
 def _figure(path: Path, t: np.ndarray, series: np.ndarray, labels: list[str], title: str,  # noqa: PLR0913  a figure's optional panels, keyword arguments with defaults
