@@ -4,7 +4,8 @@ and what this host is (its addresses, for the remote protocol). No rclpy here.
 
 Every node runs as ``python -m MODULE`` in a session of its own (a Ctrl-C at the terminal
 reaches the launcher only, which then stops the nodes in order), with its output in
-``logs/<node>.log`` of the run folder.
+``logs/<node>.log`` of the run folder, and ends by itself when the launcher dies (SIGTERM
+from the kernel, which a node takes as a clean stop).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import socket
 import struct
 import subprocess
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
@@ -259,6 +260,20 @@ def prepare_node_folder(sc: Scenario, node: str, out: Path) -> Path:
 
 
 # -- processes --------------------------------------------------------------------------------
+def _die_with_the_launcher(parent: int) -> Callable[[], None]:
+    """The child's first act (``preexec_fn``): ask the kernel for SIGTERM when the launcher
+    dies (``PR_SET_PDEATHSIG``; a node takes SIGTERM as a clean stop, so a recorder closes
+    its bag), and end at once if it already has (between the fork and this)."""
+    def arm() -> None:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)   # PR_SET_PDEATHSIG = 1
+        if os.getppid() != parent:
+            os._exit(1)
+    return arm
+
+
 def spawn(module: str, args: Sequence[str], log_path: Path,
           env: Mapping[str, str], append: bool = False) -> tuple[subprocess.Popen, TextIO]:
     """Start ``python -m module *args`` with stdout and stderr into ``log_path`` (after what
@@ -266,8 +281,11 @@ def spawn(module: str, args: Sequence[str], log_path: Path,
     reaches the launcher only, which then stops the nodes in order); the process and its
     open log."""
     log = open(log_path, "a" if append else "w", encoding="utf-8")  # noqa: SIM115 (closed by the caller)
+    # (Popen runs from the launcher's main thread, which lives as long as the launcher:
+    # PDEATHSIG follows the thread that forked)
     proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=log,
-                            stderr=subprocess.STDOUT, env=dict(env), start_new_session=True)
+                            stderr=subprocess.STDOUT, env=dict(env), start_new_session=True,
+                            preexec_fn=_die_with_the_launcher(os.getpid()))  # noqa: PLW1509  it only calls prctl and getppid
     return proc, log
 
 

@@ -328,3 +328,36 @@ def test_a_law_stuck_in_a_loop_is_killed_as_hung_until_the_budget_is_spent(
     restarts = json.loads((out / "restarts.json").read_text())
     assert len(restarts) == 1 and restarts[0]["cause"].startswith("hung: answered nothing")
     assert restarts[0]["restored_seq"] == 199
+
+
+def test_a_killed_launchers_nodes_end_by_themselves_and_the_bag_is_whole(
+        domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path) -> None:
+    """SIGKILL of the launcher mid-run: every node of the run (and the controller's standby)
+    ends by itself (the kernel's SIGTERM at the launcher's death, a clean stop), and the
+    recorder closed its bag, which reads as a whole log."""
+    scenario = _scenario(tmp_path, "realtime", 300.0)
+    out = tmp_path / "orphans"
+    launcher = _launch(domain_env_factory(), out, scenario, "--quiet")
+    try:
+        _wait(launcher, "a few answers", lambda: (ck := _answered(out)) is not None
+              and ck.seq >= 200)
+        _wait(launcher, "the standby", lambda: _node_pids(out, "controller_standby_1"))
+        nodes = {n: _node_pids(out, n) for n in ("recorder", "reference", "controller",
+                                                 "plant", "controller_standby_1")}
+        assert all(len(p) == 1 for p in nodes.values()), nodes
+        launcher.kill()
+        launcher.wait(10)
+        deadline = time.monotonic() + 30
+        while any(_node_pids(out, n) for n in nodes) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        left = {n: _node_pids(out, n) for n in nodes if _node_pids(out, n)}
+        assert not left, f"still running 30 s after the launcher died: {left}"
+    finally:
+        for n in ("recorder", "reference", "controller", "plant", "controller_standby_1"):
+            for pid in _node_pids(out, n):
+                os.kill(pid, signal.SIGKILL)
+    assert (out / "bag" / "metadata.yaml").exists()     # closed, not cut off
+    from attitude_log.columns import log_info
+
+    info = log_info(out / "bag")
+    assert info.topics[itf.ATTITUDE.name].count >= 200, info.topics
