@@ -394,6 +394,13 @@ class ControllerNode(StackNode):
         if self.v["await_run_writers"]:
             wait_until_listed(self, self.torque_pub, self.match_timeout_s)
 
+    def mark_ready(self) -> None:
+        """A restored node about to answer: its checkpoint once more, as a new generation
+        (the same state), which tells the launcher's hang rule that this instance is up:
+        from now on, no answer for hang_s while a sample waits is a hang."""
+        if self.ckpt is not None and self.restored is not None:
+            self.ckpt.write(tuple(self.restored))
+
     def send_restored_answer(self) -> None:
         """The restored answer once more: the plant may wait on it (a kill between the
         answer and its delivery); a plant that had it takes the copy as a repeat, and the
@@ -440,6 +447,7 @@ def _spin(node: ControllerNode) -> None:
         node.wait_for_adoption()
         node.send_restored_answer()
         node.skip_backlog()
+    node.mark_ready()
     LeanSpinner(node).spin()
 
 

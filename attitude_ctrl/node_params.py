@@ -92,6 +92,11 @@ HOST_PARAMS = (
     SCHED_PRIORITY,
 )
 
+#: the parameters that wire a node into one run's supervision (docs/supervision.md): the
+#: launcher gives them on the command line, and a node started from a run's parameters
+#: (``attitude-log resim``, a user) never takes them over
+RUN_WIRING = frozenset({"checkpoint_path", "await_run_writers", "standby_for_pid"})
+
 #: the node's parameters with the paper's law (the default)
 CONTROLLER_PARAMS = (LAW_PARAM, *PAPER_PARAMS, *HOST_PARAMS)
 

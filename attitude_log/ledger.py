@@ -18,6 +18,7 @@ Two questions the recorder must answer while it runs, and the bag must answer af
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -145,6 +146,11 @@ class WriterFilter:
     hold_limit : int
         Messages held at most while the list has not come [messages]; past that the filter
         stops checking (``checked`` False) and releases what it held, so nothing is lost.
+    unknown_hold_s : float
+        Once the list is known: how long a message of an unlisted writer is held in case a
+        later list names it [s] (``expire`` then counts it as foreign). A restarted node's
+        first message can reach the recorder before the launcher's list that names it does:
+        the two go to different readers, in no order. 0: foreign at once.
     """
 
     check: bool = True
@@ -154,14 +160,21 @@ class WriterFilter:
     foreign_writers: dict[str, set[bytes]] = field(default_factory=dict)
     held: list[tuple[str, bytes, tuple[Any, ...]]] = field(default_factory=list)
     checked: bool = True
+    unknown_hold_s: float = 0.0
+    #: messages of unlisted writers, held (arrival [s], topic, gid, item), oldest first
+    unknown: collections.deque[tuple[float, str, bytes, tuple[Any, ...]]] = field(
+        default_factory=collections.deque)
 
     def __post_init__(self) -> None:
         self.checked = self.check
 
-    def admit(self, topic: str, gid: bytes, item: tuple[Any, ...]) -> bool | None:
+    def admit(self, topic: str, gid: bytes, item: tuple[Any, ...], now_s: float = 0.0
+              ) -> bool | None:
         """Whether the message ``item`` from writer ``gid`` on ``topic`` is to be written:
         True (the run's, or not checking), False (foreign: counted), None (held until the
-        writer list comes; ``set_own`` or ``release`` gives it back)."""
+        writer list comes, or, an unlisted writer, until a later list names it or
+        ``unknown_hold_s`` after ``now_s`` [s]; ``set_own``, ``release`` or ``expire``
+        gives it back)."""
         if not self.checked:
             return True
         if self.own is None:
@@ -171,9 +184,25 @@ class WriterFilter:
             return None
         if gid in self.own:
             return True
+        if self.unknown_hold_s > 0:
+            self.unknown.append((now_s, topic, gid, item))
+            return None
+        self._count_foreign(topic, gid)
+        return False
+
+    def _count_foreign(self, topic: str, gid: bytes) -> None:
         self.foreign[topic] = self.foreign.get(topic, 0) + 1
         self.foreign_writers.setdefault(topic, set()).add(gid)
-        return False
+
+    def expire(self, now_s: float) -> list[tuple[str, bytes]]:
+        """The held messages of unlisted writers older than ``unknown_hold_s`` at
+        ``now_s`` [s] are foreign: counted and dropped; (topic, gid) of each."""
+        out = []
+        while self.unknown and now_s - self.unknown[0][0] >= self.unknown_hold_s:
+            _t, topic, gid, _item = self.unknown.popleft()
+            self._count_foreign(topic, gid)
+            out.append((topic, gid))
+        return out
 
     #: the writer of the first list (the run's launcher); only its later lists count
     sender: bytes | None = None
@@ -190,7 +219,10 @@ class WriterFilter:
             self.sender = sender
         elif sender is not None and sender == self.sender:
             self.own |= frozenset(bytes(g) for g in gids)
-        return self.release()
+        named = [u for u in self.unknown if u[2] in self.own]   # now listed: in order
+        if named:
+            self.unknown = collections.deque(u for u in self.unknown if u[2] not in self.own)
+        return self.release() + [item for _t, _topic, _gid, item in named]
 
     def release(self) -> list[tuple[Any, ...]]:
         """The held messages that are to be written now (all of them once the filter
@@ -217,18 +249,23 @@ class RepeatFilter:
     """Tells a repeated message on a per-sample topic: the same bytes under a stamp already
     written. A controller restarted from its checkpoint sends its last answer again (the
     plant may not have had it) and, in lockstep, answers again a sample that its dead
-    instance answered after the checkpoint; the two are the same bytes, and the log keeps
-    one. A message with other bytes under a known stamp is new and written. The newest
-    ``REPEAT_MEMORY`` stamps of each topic are remembered."""
+    instance answered after the checkpoint; a restarted plant sends its pending sample
+    again, and the controller answers it again. The copies are the same bytes, and the log
+    keeps one. The recorder drops repeats only in the seconds after a restart (``drop``):
+    otherwise a message is a message, whatever its bytes. A message with other bytes under
+    a known stamp is new and written. The newest ``REPEAT_MEMORY`` stamps of each topic are
+    remembered."""
 
     seen: dict[str, dict[int, bytes]] = field(default_factory=dict)
     repeated: dict[str, int] = field(default_factory=dict)
 
-    def repeat(self, topic: str, stamp_ns: int, data: bytes) -> bool:
-        """True (counted) when ``data`` stamped ``stamp_ns`` was written on ``topic``
-        already; otherwise remember it and return False."""
+    def repeat(self, topic: str, stamp_ns: int, data: bytes, drop: bool = True) -> bool:
+        """True (counted) when ``drop`` and ``data`` stamped ``stamp_ns`` was written on
+        ``topic`` already; otherwise remember it and return False (``drop`` False: a
+        message is only remembered, so that a repeat right after a restart is told even
+        when its first copy came before)."""
         known = self.seen.setdefault(topic, {})
-        if known.get(stamp_ns) == data:
+        if drop and known.get(stamp_ns) == data:
             self.repeated[topic] = self.repeated.get(topic, 0) + 1
             return True
         known[stamp_ns] = data

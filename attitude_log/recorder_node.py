@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -109,6 +110,15 @@ def offered_qos(profile: QoSProfile) -> dict[str, Any]:
         avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions)
 
 
+#: how long a message of a writer the run's list does not name is held, in case a later
+#: list names it (a restarted node's first answer can come before that list) [s]
+UNKNOWN_HOLD_S = 2.0
+
+#: after a restarted node's writers are named, repeats are dropped for this long [s]: its
+#: resent answer or sample, and the answer to that, come within a few samples of it
+REPEAT_WINDOW_S = 10.0
+
+
 class Recorder:
     """Subscriptions of one node feeding one BagWriter, with the bookkeeping of what is on disk
     and what never arrived (single-threaded: callbacks, flushes and status run in the
@@ -154,7 +164,8 @@ class Recorder:
                 event_callbacks=SubscriptionEventCallbacks(
                     message_lost=functools.partial(self._on_lost, spec.name))))
         # whose messages are the run's: by writer GID, once the launcher named the writers
-        self.filter = WriterFilter(check=config.writers == "run")
+        self.filter = WriterFilter(check=config.writers == "run",
+                                   unknown_hold_s=UNKNOWN_HOLD_S)
         self._foreign_names: dict[bytes, str] = {}
         self.data_subscriptions = list(self.subscriptions)
         self.gid_subscriptions = list(self.subscriptions)   # taken with their writer's GID
@@ -168,8 +179,10 @@ class Recorder:
                 qos_profile(RUN_WRITERS), raw=True)
             self.subscriptions.append(writers_sub)
             self.gid_subscriptions.append(writers_sub)
-        # a restarted controller's second copy of an answer, written once
+        # a restarted node's second copy of a message, written once: in the REPEAT_WINDOW_S
+        # after the launcher named a restarted node's writers (monotonic [s])
         self.repeats = RepeatFilter()
+        self._repeats_until_s = 0.0
         # the display feed: what a live view reads instead of the per-sample topics
         # (created before the status publisher: discovery announces a participant's writers
         # in order, so a graph that shows /recorder/status shows the feed's too)
@@ -196,7 +209,7 @@ class Recorder:
         """A raw message with its info (``publisher_gid`` included: see ``run``): written
         when its writer is the run's, held while the run's writers are not yet known."""
         gid = info.get("publisher_gid", b"")   # bytes already (GidTaker)
-        verdict = self.filter.admit(spec.name, gid, (spec, data, info))
+        verdict = self.filter.admit(spec.name, gid, (spec, data, info), time.monotonic())
         if verdict:
             self._write(spec, data, info)
         elif verdict is False:
@@ -226,8 +239,14 @@ class Recorder:
                 f"({', '.join(sorted(set(msg.nodes)))}); other writers are not recorded "
                 f"({self.filter.n_foreign} messages so far)")
         elif added := (self.filter.own or frozenset()) - before:
+            self._repeats_until_s = time.monotonic() + REPEAT_WINDOW_S
             self.node.get_logger().info(f"run {msg.run_id}: {len(added)} more writers of the "
                                         f"run's nodes (a restarted node)")
+
+    def expire_unknown(self, now_s: float) -> None:
+        """Messages of unlisted writers held longer than UNKNOWN_HOLD_S: foreign."""
+        for topic, gid in self.filter.expire(now_s):
+            self._warn_foreign(topic, gid)
 
     def _warn_foreign(self, topic: str, gid: bytes) -> None:
         """Log each foreign writer once, with its node name when the graph knows it."""
@@ -242,8 +261,8 @@ class Recorder:
             f"run's writers: counted as foreign, not recorded")
 
     def _write(self, spec: TopicSpec, data: bytes, info: Mapping[str, Any]) -> None:
-        if spec.name in self._repeatable and len(data) >= 12 and \
-                self.repeats.repeat(spec.name, stamp_ns(data), data):
+        if spec.name in self._repeatable and len(data) >= 12 and self.repeats.repeat(
+                spec.name, stamp_ns(data), data, time.monotonic() < self._repeats_until_s):
             # the same message again (a restarted node's): written once, but its writer's
             # sequence number arrived
             self.gaps[spec.name].see(int(info.get("publication_sequence_number") or 0),
@@ -299,6 +318,8 @@ class Recorder:
         ``STATUS_HEARTBEAT_S``."""
         if self.writer.flush_if_due():
             self._mark_durable()
+        if self.filter.unknown:
+            self.expire_unknown(time.monotonic())
         now = time.monotonic()
         if self.writer.flush_count != self._status_flushes or \
                 now - self._last_status_s >= STATUS_HEARTBEAT_S:
@@ -409,6 +430,7 @@ def run(node: Node, config: RecorderConfig, stop: StopEvent) -> int:
             now = time.monotonic()
             if writer.message_count != before:
                 quiet_since, before = now, writer.message_count
+        recorder.expire_unknown(math.inf)   # what no list named by now is foreign
         health = recorder.health()
         writer.custom_data[HEALTH_KEY] = json.dumps(health, sort_keys=True)
     counts = writer.topic_counts

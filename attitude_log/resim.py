@@ -88,7 +88,7 @@ def recorded_params(paths: LogPaths) -> dict[str, Any]:
 def merged_params(paths: LogPaths, override: Path | None) -> tuple[dict[str, Any], bool]:
     """(parameters for the fresh controller, whether ``override`` changed any)."""
     from attitude_common.params import NodeConfigError
-    from attitude_ctrl.node_params import controller_specs
+    from attitude_ctrl.node_params import RUN_WIRING, controller_specs
 
     recorded = recorded_params(paths)
     extra = _ros_params(columns.read_yaml(override), override) if override is not None else {}
@@ -97,7 +97,8 @@ def merged_params(paths: LogPaths, override: Path | None) -> tuple[dict[str, Any
         known = {p.name for p in controller_specs(law if isinstance(law, str) else None)}
     except NodeConfigError as exc:
         raise LogError(f"the run's controller: {exc}") from None
-    base = {k: v for k, v in recorded.items() if k in known}
+    # (never the run's checkpoint: a resim starts from the log's first sample)
+    base = {k: v for k, v in recorded.items() if k in known and k not in RUN_WIRING}
     changed = False
     if override is not None:
         unknown = sorted(set(extra) - known - {"use_sim_time"})

@@ -155,9 +155,9 @@ def process_stopped(pid: int) -> bool:
     return stat.rsplit(")", 1)[-1].split()[0] in ("T", "t")
 
 
-def _checkpoint_seq(run_dir: Path, node: str) -> int | None:
-    """The sample of ``node``'s newest checkpoint: the controller's last answered seq, the
-    plant's sample about to go out (its loop's k); None: none (yet)."""
+def _checkpoint_seq(run_dir: Path, node: str) -> tuple[int, int] | None:
+    """(generation, sample) of ``node``'s newest checkpoint: the sample is the controller's
+    last answered seq, the plant's sample about to go out (its loop's k); None: none."""
     try:
         got = read_checkpoint(checkpoint_path(run_dir, node))
     except CheckpointError:
@@ -167,10 +167,11 @@ def _checkpoint_seq(run_dir: Path, node: str) -> int | None:
     if node == "controller":
         from attitude_ctrl.node_checkpoint import NodeCheckpoint
 
-        return int(NodeCheckpoint(*got.state).seq)
+        return got.generation, int(NodeCheckpoint(*got.state).seq)
     from sim_plant.node_checkpoint import PlantCheckpoint
 
-    return int(dict(zip(LOOP_STATE, PlantCheckpoint(*got.state).loop, strict=False))["k"])
+    return got.generation, int(dict(zip(LOOP_STATE, PlantCheckpoint(*got.state).loop,
+                                        strict=False))["k"])
 
 
 def restart_summary(restarts: list[Restart]) -> str:
@@ -247,7 +248,7 @@ class _Run:
         # hangs: since when a node's process is stopped; the controller's last answered
         # seq and since when a sample has waited for it; why a node was killed as hung
         self.stopped_since: dict[str, float] = {}
-        self.answered: tuple[int, float] | None = None
+        self.answered: tuple[int, float] | None = None   # (checkpoint generation, since)
         self.hung: dict[str, str] = {}
         self.n_standbys = self.n_lost_standbys = 0   # the controller's standbys started, lost
 
@@ -531,16 +532,20 @@ class _Run:
     def _controller_progress(self, now: float) -> None:
         policy = self.sc.supervision.get("controller")
         proc = self.stack.procs.get("controller")
+        restarting = {"controller", plant_name(self.sc)} & (set(self.adopting) | set(self.due))
         if policy is None or proc is None or not policy.restart or policy.hang_s <= 0 or \
-                "controller" in self.adopting or "controller" in self.due:
+                restarting:   # (a plant coming back sends nothing yet to answer)
             self.answered = None
             return
-        answered = _checkpoint_seq(self.run_dir, "controller")
-        waiting = _checkpoint_seq(self.run_dir, "plant")   # the plant's newest sample
-        if answered is None or waiting is None:
+        mine = _checkpoint_seq(self.run_dir, "controller")   # (generation, answered seq)
+        plant = _checkpoint_seq(self.run_dir, "plant")       # ... and its newest sample
+        if mine is None or plant is None:
             return   # no answer yet, or a plant that keeps no checkpoint: no rule
-        if self.answered is None or self.answered[0] != answered:
-            self.answered = (answered, now)
+        # progress: a new generation (an answer, or a restarted instance saying it is up)
+        generation, answered = mine
+        waiting = plant[1]
+        if self.answered is None or self.answered[0] != generation:
+            self.answered = (generation, now)
             return
         # lockstep: the sample after the last answer went out; realtime: two did
         pending = waiting > answered + (0 if self.sc.mode == "lockstep" else 1)

@@ -212,10 +212,6 @@ def _launch_params(sc: Scenario, node: str, out: Path) -> dict[str, Any]:
         params["writers"] = "run"   # the run's own writers only (/stack/run_writers)
         if itf.EVENTS.name not in params["topics"]:   # the launcher's events, with the run
             params["topics"] = [*params["topics"], itf.EVENTS.name]
-    if node in ("plant", "controller") and sc.supervision.get(node) is not None and \
-            sc.supervision[node].restart:   # what a restart goes on from
-        params["checkpoint_path"] = str(checkpoint_path(out.resolve(), node))
-        params["await_run_writers"] = sc.record
     if node == "plant":
         params["start_mode"] = "signal"
         params["min_attitude_subscribers"] = 2 if sc.record else 1
@@ -333,9 +329,22 @@ class Stack:
                     and (n != "hw_emulator" or self.sc.hil["start_emulator"])]
         return [n for n in START_ORDER if n != "recorder" or self.sc.record]
 
+    def supervision_args(self, node: str) -> list[str]:
+        """The node's checkpoint wiring, on its command line (``-p``), not in its params
+        file: params/<node>.yaml stays the node's parameters as the scenario resolved them,
+        which a user (or ``attitude-log resim``) starts another node with, never going on
+        from this run's checkpoint."""
+        policy = self.sc.supervision.get(node)
+        if node not in ("plant", "controller") or policy is None or not policy.restart:
+            return []
+        path = checkpoint_path(self.run_dir.resolve(), node)
+        return ["-p", f"checkpoint_path:={path}",
+                "-p", f"await_run_writers:={'true' if self.sc.record else 'false'}"]
+
     def start(self, node: str) -> None:
         args = (emulator_args(self.sc, self.run_dir) if node == "hw_emulator" else
-                params_file_args(self.run_dir / "params" / f"{node}.yaml"))
+                [*params_file_args(self.run_dir / "params" / f"{node}.yaml"),
+                 *self.supervision_args(node)])
         self.procs[node], self.logs[node] = spawn(
             NODE_MODULES[node], args, self.run_dir / "logs" / f"{node}.log", self.env)
 
@@ -344,12 +353,13 @@ class Stack:
         controller's parameters and ``standby_for_pid``, in params/<name>.yaml."""
         params = yaml.safe_load((self.run_dir / "params" / "controller.yaml").read_text(
             encoding="utf-8"))["controller"]["ros__parameters"]
-        params["standby_for_pid"] = int(primary_pid)
-        path = self.run_dir / "params" / f"{name}.yaml"
+        path = self.run_dir / "params" / f"{name}.yaml"   # keyed by its own node name
         path.write_text(yaml.safe_dump({name: {"ros__parameters": params}}, sort_keys=False),
                         encoding="utf-8")
         self.standbys[name], self.logs[name] = spawn(
-            NODE_MODULES["controller"], [*params_file_args(path), "-r", f"__node:={name}"],
+            NODE_MODULES["controller"],
+            [*params_file_args(path), "-r", f"__node:={name}",
+             *self.supervision_args("controller"), "-p", f"standby_for_pid:={primary_pid}"],
             self.run_dir / "logs" / f"{name}.log", self.env)
 
     def promote(self, name: str) -> None:
@@ -372,7 +382,8 @@ class Stack:
         log_path = self.run_dir / "logs" / f"{node}.log"
         with open(log_path, "a", encoding="utf-8") as log:
             log.write(f"\n==== attitude-stack: {line} ====\n\n")
-        args = params_file_args(self.run_dir / "params" / f"{node}.yaml")
+        args = [*params_file_args(self.run_dir / "params" / f"{node}.yaml"),
+                *self.supervision_args(node)]
         self.procs[node], self.logs[node] = spawn(NODE_MODULES[node], args, log_path,
                                                   self.env, append=True)
 

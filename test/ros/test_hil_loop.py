@@ -159,17 +159,6 @@ def check_same_numbers(sim: Path, hil: Path, tol: float = 1e-12) -> int:
     return len(common)
 
 
-def _params_of(run: Path, node: str) -> dict:
-    """A node's parameter file, without the run folder's own paths."""
-    import yaml
-
-    params = yaml.safe_load((run / "params" / f"{node}.yaml").read_text())[node][
-        "ros__parameters"]
-    path = params.pop("checkpoint_path", "")
-    assert not path or path == str((run / "state" / f"{node}.ckpt").resolve())
-    return params
-
-
 def test_lockstep_over_udp_and_pty_records_the_sim_plant_numbers(
         run_of: Callable[[str], Path]) -> None:
     """The correctness test of the HIL path: protocol, link, bridge and emulator add
@@ -178,8 +167,8 @@ def test_lockstep_over_udp_and_pty_records_the_sim_plant_numbers(
     for kind in ("udp", "pty"):
         hil = run_of(f"{kind}_lockstep")
         for node in ("controller", "reference"):  # the same programs, same parameters
-            # (but the checkpoint's file, which lies in each run's own folder)
-            assert _params_of(sim, node) == _params_of(hil, node)
+            assert (sim / "params" / f"{node}.yaml").read_bytes() == \
+                (hil / "params" / f"{node}.yaml").read_bytes()
         assert not (hil / "logs" / "plant.log").exists()
         n = check_same_numbers(sim, hil)
         b = json_of(hil, "hil_bridge_latency.json")

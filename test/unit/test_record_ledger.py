@@ -168,6 +168,25 @@ def test_a_later_writer_list_adds_writers_only_from_the_first_lists_sender() -> 
     assert f.admit("/torque_cmd", new, 3) is True and f.admit("/attitude", own, 4) is True
 
 
+def test_an_unlisted_writer_is_held_until_a_later_list_names_it_or_its_time_is_up() -> None:
+    """A restarted node's first message can reach the recorder before the launcher's list
+    that names it: held, then written in order once named; a writer no list names within
+    unknown_hold_s is foreign."""
+    from attitude_log.ledger import WriterFilter
+
+    launcher, own, new, stray = b"L" * 16, b"o" * 16, b"n" * 16, b"s" * 16
+    f = WriterFilter(unknown_hold_s=2.0)
+    f.set_own([own], launcher)
+    assert f.admit("/torque_cmd", new, 1, now_s=10.0) is None       # held
+    assert f.admit("/torque_cmd", stray, 2, now_s=10.5) is None     # held
+    assert f.admit("/torque_cmd", new, 3, now_s=11.0) is None
+    assert f.expire(11.9) == [] and f.n_foreign == 0
+    assert f.set_own([own, new], launcher) == [1, 3]                 # named: in order
+    assert f.expire(12.4) == []                                      # stray: 1.9 s held
+    assert f.expire(12.5) == [("/torque_cmd", stray)] and f.n_foreign == 1
+    assert f.admit("/torque_cmd", new, 4, now_s=13.0) is True
+
+
 def test_a_repeat_is_the_same_bytes_under_a_written_stamp() -> None:
     from attitude_log.ledger import REPEAT_MEMORY, RepeatFilter
 
@@ -180,6 +199,9 @@ def test_a_repeat_is_the_same_bytes_under_a_written_stamp() -> None:
         r.repeat("/torque_cmd", stamp, b"x")
     assert not r.repeat("/torque_cmd", 10, b"b")        # forgotten past the memory
     assert r.repeated == {"/torque_cmd": 1}
+    assert not r.repeat("/clock", 5, b"t", drop=False)     # remembered, not dropped
+    assert not r.repeat("/clock", 5, b"t", drop=False)     # outside a restart's window
+    assert r.repeat("/clock", 5, b"t")                     # inside it: the first copy counts
 
 
 def test_writer_filter_off_writes_everything_and_overflow_releases_all() -> None:
