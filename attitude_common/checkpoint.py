@@ -31,12 +31,15 @@ import mmap
 import os
 import pickle
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+R = TypeVar("R")
 
 __all__ = ["Checkpoint", "CheckpointError", "CheckpointWriter", "checkpoint_path",
-           "read_checkpoint"]
+           "read_checkpoint", "read_record"]
 
 MAGIC = b"ATCKPT01"
 _HEAD = struct.Struct("<QIB")    # generation, payload length, kind (1: pickle)
@@ -188,3 +191,20 @@ def read_checkpoint(path: str | os.PathLike[str]) -> Checkpoint | None:
     except Exception as exc:
         raise CheckpointError(f"{p}: generation {gen} cannot be decoded ({exc})") from None
     return Checkpoint(gen, state)
+
+
+def read_record(path: str | os.PathLike[str], record: Callable[..., R]) -> R | None:
+    """The newest complete state at ``path`` as ``record(*state)`` (a node's NamedTuple:
+    the state is stored as a plain tuple in its field order); None when there is no file
+    or no complete slot yet (a first start). CheckpointError when the file is not a
+    checkpoint or its state is not such a record."""
+    if not Path(path).exists():
+        return None
+    got = read_checkpoint(path)
+    if got is None:
+        return None
+    try:
+        return record(*got.state)
+    except TypeError as exc:
+        raise CheckpointError(f"{path}: generation {got.generation} is not a "
+                              f"{getattr(record, '__name__', 'record')} ({exc})") from None

@@ -29,7 +29,7 @@ from rclpy.executors import ExternalShutdownException
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
-from attitude_common.checkpoint import CheckpointError, CheckpointWriter, read_checkpoint
+from attitude_common.checkpoint import CheckpointError, CheckpointWriter, read_record
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.ros_util import (
     EXIT_START_TIMEOUT,
@@ -197,13 +197,10 @@ class ControllerNode(StackNode):
         """Go on from the checkpoint at ``path`` when there is a valid one (None: none, a
         first start). NodeConfigError naming ``checkpoint_path`` when it cannot be read or
         belongs to another law."""
-        if not Path(path).exists():
-            return None
         try:
-            got = read_checkpoint(path)
-            if got is None:
+            ck = read_record(path, NodeCheckpoint)
+            if ck is None:
                 return None
-            ck = NodeCheckpoint(*got.state)
             if ck.law != law:
                 raise CheckpointError(f"{path}: a checkpoint of law {ck.law!r}, and this node "
                                       f"flies {law!r}")

@@ -37,7 +37,12 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from attitude_common import interfaces as itf
-from attitude_common.checkpoint import CheckpointError, checkpoint_path, read_checkpoint
+from attitude_common.checkpoint import (
+    CheckpointError,
+    checkpoint_path,
+    read_checkpoint,
+    read_record,
+)
 from attitude_common.cli import NODE_CAUSES, Exit, optional_values
 from attitude_common.domains import DomainBusyError
 from attitude_common.shutdown import StopEvent, stop_signals
@@ -153,6 +158,15 @@ def process_stopped(pid: int) -> bool:
     except OSError:
         return False
     return stat.rsplit(")", 1)[-1].split()[0] in ("T", "t")
+
+
+def _record(path: Path, record: Any) -> Any:
+    """``read_record``, None for a checkpoint not (yet) readable (a node that died before
+    its first sample)."""
+    try:
+        return read_record(path, record)
+    except CheckpointError:
+        return None
 
 
 def _checkpoint_seq(run_dir: Path, node: str) -> tuple[int, int] | None:
@@ -568,21 +582,17 @@ class _Run:
         sim_t = ((state.header.stamp.sec * 1_000_000_000 + state.header.stamp.nanosec
                   - self.epoch_ns) * 1e-9 if state is not None else None)
         rec = Restart(node, self.hung.pop(node, "") or cause_of(rc), rc, now - self.t0, sim_t)
-        if node in ("controller", "plant"):
-            try:
-                got = read_checkpoint(checkpoint_path(self.run_dir, node))
-            except CheckpointError:
-                got = None   # no checkpoint yet (it died before its first sample)
-            if got is not None and node == "controller":
-                from attitude_ctrl.node_checkpoint import NodeCheckpoint
+        path = checkpoint_path(self.run_dir, node)
+        if node == "controller":
+            from attitude_ctrl.node_checkpoint import NodeCheckpoint
 
-                ck = NodeCheckpoint(*got.state)
+            if (ck := _record(path, NodeCheckpoint)) is not None:
                 rec.restored_seq, rec.restored_t_s = ck.seq, ck.stamp_ns * 1e-9
                 rec.restored_stamp_ns = int(ck.stamp_ns)
-            elif got is not None:
-                from sim_plant.node_checkpoint import PlantCheckpoint
+        elif node == "plant":
+            from sim_plant.node_checkpoint import PlantCheckpoint
 
-                pk = PlantCheckpoint(*got.state)
+            if (pk := _record(path, PlantCheckpoint)) is not None:
                 loop = dict(zip(LOOP_STATE, pk.loop, strict=False))
                 rec.restored_seq = int(loop["k"])
                 if self.sc.mode == "lockstep":   # (realtime: its time is the steady clock's)

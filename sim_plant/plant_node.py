@@ -36,7 +36,7 @@ from std_msgs.msg import Header
 from attitude_common import cdr
 from attitude_common import interfaces as itf
 from attitude_common.answers import AnswerLedger, TorqueIntake
-from attitude_common.checkpoint import CheckpointError, CheckpointWriter, read_checkpoint
+from attitude_common.checkpoint import CheckpointError, CheckpointWriter, read_record
 from attitude_common.cli import Exit
 from attitude_common.lockstep import AnswerWait, ClockTicks
 from attitude_common.params import NodeConfigError, apply_sched_priority
@@ -137,15 +137,10 @@ class PlantNode(StackNode):
     def restore(self, path: str) -> PlantCheckpoint | None:
         """Go on from the checkpoint at ``path`` when there is a valid one (None: none, a
         first start). NodeConfigError naming ``checkpoint_path`` otherwise."""
-        from pathlib import Path
-
-        if not Path(path).exists():
-            return None
         try:
-            got = read_checkpoint(path)
-            if got is None:
+            ck = read_record(path, PlantCheckpoint)
+            if ck is None:
                 return None
-            ck = PlantCheckpoint(*got.state)
             self.plant.restore(ck.plant)
             self.loop.restore(ck.loop)
             self.ledger.restore(ck.ledger)

@@ -11,13 +11,14 @@ SIGKILLs, the recorded log.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -101,6 +102,18 @@ def _kill_controller(launcher: subprocess.Popen, out: Path, *, after_seq: int | 
     return pid
 
 
+@contextlib.contextmanager
+def _stopped_at_end(*procs: subprocess.Popen) -> Iterator[None]:
+    """Whatever happens in the block, no launcher is left running after it."""
+    try:
+        yield
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(30)
+
+
 def _scenario(tmp_path: Path, mode: str, duration_s: float, **extra: object) -> Path:
     from launch_scripts.scenario import SCENARIO_DIR
 
@@ -125,7 +138,7 @@ def test_lockstep_through_kills_and_a_hang_changes_no_number(
          str(clean_out), "--no-report", "--quiet"], env=domain_env_factory(),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     launcher = _launch(domain_env_factory(), killed_out, scenario)
-    try:
+    with _stopped_at_end(launcher, clean):
         first = _kill_controller(launcher, killed_out, after_seq=1500)
         _wait(launcher, "the restored controller's first answers",
               lambda: (ck := _answered(killed_out)) is not None and ck.seq > 1600)
@@ -146,11 +159,6 @@ def test_lockstep_through_kills_and_a_hang_changes_no_number(
         os.kill(fourth, signal.SIGSTOP)
         _out, err = launcher.communicate(timeout=240)
         clean_err = clean.communicate(timeout=240)[1]
-    finally:
-        for p in (launcher, clean):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                p.wait(30)
     assert clean.returncode == 0, clean_err
     assert launcher.returncode == 0, err
     restarts = json.loads((killed_out / "restarts.json").read_text())
@@ -201,13 +209,9 @@ def test_realtime_through_a_controller_kill_keeps_theta_hat(
                          supervision={"controller": {"standby": standby}})
     out = tmp_path / "rt"
     launcher = _launch(domain_env_factory(), out, scenario, "--quiet")
-    try:
+    with _stopped_at_end(launcher):
         _kill_controller(launcher, out, after_seq=600)
         _out, err = launcher.communicate(timeout=120)
-    finally:
-        if launcher.poll() is None:
-            launcher.send_signal(signal.SIGINT)
-            launcher.wait(30)
     assert launcher.returncode == 0, err
     restarts = json.loads((out / "restarts.json").read_text())
     assert len(restarts) == 1 and restarts[0]["back_after_s"] is not None
@@ -246,14 +250,10 @@ def test_a_spent_restart_budget_ends_the_run_naming_the_policy(
                          supervision={"controller": {"max_restarts": 1}})
     out = tmp_path / "budget"
     launcher = _launch(domain_env_factory(), out, scenario, "--quiet")
-    try:
+    with _stopped_at_end(launcher):
         first = _kill_controller(launcher, out, after_seq=300)
         _kill_controller(launcher, out, after_seq=None, young_s=0.5, old_pid=first)
         _out, err = launcher.communicate(timeout=120)
-    finally:
-        if launcher.poll() is None:
-            launcher.send_signal(signal.SIGINT)
-            launcher.wait(30)
     assert launcher.returncode == Exit.RESTARTS_SPENT, err
     assert "controller failed again (killed by SIGKILL), and its restart budget is spent: " \
            "supervision.controller.max_restarts = 1 within 60 s" in err, err
@@ -267,17 +267,13 @@ def test_without_a_restart_policy_a_killed_controller_ends_the_run(
                          supervision={"controller": {"restart": False}})
     out = tmp_path / "off"
     launcher = _launch(domain_env_factory(), out, scenario, "--quiet")
-    try:
+    with _stopped_at_end(launcher):
         plant_log = out / "logs" / "plant.log"
         _wait(launcher, "the plant's start", lambda: plant_log.exists()
               and "plant started" in plant_log.read_text())
         time.sleep(0.5)
         os.kill(_node_pids(out, "controller")[0], signal.SIGKILL)
         _out, err = launcher.communicate(timeout=120)
-    finally:
-        if launcher.poll() is None:
-            launcher.send_signal(signal.SIGINT)
-            launcher.wait(30)
     assert launcher.returncode == Exit.FAILED, err
     assert "controller exited with code -9 while running" in err, err
     assert not checkpoint_path(out, "controller").exists()   # no policy, no checkpoint
@@ -316,12 +312,8 @@ def test_a_law_stuck_in_a_loop_is_killed_as_hung_until_the_budget_is_spent(
                          supervision={"controller": {"max_restarts": 1, "hang_s": 2.0}})
     out = tmp_path / "stuck"
     launcher = _launch(domain_env_factory(), out, scenario)
-    try:
+    with _stopped_at_end(launcher):
         _out, err = launcher.communicate(timeout=180)
-    finally:
-        if launcher.poll() is None:
-            launcher.send_signal(signal.SIGINT)
-            launcher.wait(30)
     assert launcher.returncode == Exit.RESTARTS_SPENT, err
     assert "controller hung: answered nothing for 2." in err, err
     assert "while sample 200 waited" in err, err

@@ -23,7 +23,8 @@ def test_the_defaults_restart_the_nodes_that_come_back_with_their_state() -> Non
     policy = supervision_section(None)
     assert {n for n, p in policy.items() if p.restart} == set(RESTARTABLE) == \
         {"controller", "plant", "reference"}
-    assert policy["controller"] == RestartPolicy(True, 5, 60.0, 0.0)
+    assert policy["controller"] == RestartPolicy(True, 5, 60.0, 0.0, 3.0, standby=True)
+    assert not policy["plant"].standby
     assert not policy["recorder"].restart and not policy["hil_bridge"].restart
 
 
@@ -43,6 +44,8 @@ def test_the_defaults_restart_the_nodes_that_come_back_with_their_state() -> Non
                                        "restarted yet"),
     ({"hil_bridge": {"restart": True}}, "supervision.hil_bridge.restart: the hil_bridge "
                                          "cannot be restarted yet"),
+    ({"plant": {"standby": True}}, "supervision.plant.standby: only the controller"),
+    ({"controller": {"hang_s": -1}}, "supervision.controller.hang_s: expected a number"),
 ])
 def test_a_bad_policy_is_refused_naming_the_key(raw: object, says: str) -> None:
     with pytest.raises(ScenarioError, match=says.replace("(", r"\(")):
@@ -56,7 +59,7 @@ def test_a_scenario_carries_its_policy_into_config_yaml() -> None:
     raw["supervision"] = {"controller": {"max_restarts": 2, "delay_s": 0.5},
                           "plant": {"restart": False}}
     sc = resolve(raw)
-    assert sc.supervision["controller"] == RestartPolicy(True, 2, 60.0, 0.5)
+    assert sc.supervision["controller"] == RestartPolicy(True, 2, 60.0, 0.5, standby=True)
     assert not sc.supervision["plant"].restart
     assert sc.as_dict()["supervision"]["controller"]["max_restarts"] == 2
     assert load("paper").supervision["controller"].restart
@@ -78,8 +81,11 @@ def test_the_record_says_what_happened() -> None:
     r = Restart("controller", cause_of(-9), -9, 6.7, 15.0, restored_seq=1502,
                 restored_t_s=15.02)
     assert r.line(1, RestartPolicy(True)) == (
-        "controller killed by SIGKILL (t 15.000 s, wall 6.7 s); restart 1 of at most 5 "
-        "within 60 s; restored from seq 1502 (t = 15.020 s)")
+        "controller killed by SIGKILL (t 15.000 s, wall 6.7 s); restart (1 of at most 5 "
+        "within 60 s); restored from seq 1502 (t = 15.020 s)")
+    took = Restart("controller", "exit code 1", 1, 2.0, 1.0, extra={"taken_over_by": "sb_1"})
+    assert "; its standby sb_1 took over (2 of at most 5 within 60 s)" in \
+        took.line(2, RestartPolicy(True))
     fresh = Restart("plant", "exit code 1", 1, 0.5, None)
     assert fresh.line(2, RestartPolicy(True, 3, 30.0)).endswith(
-        "restart 2 of at most 3 within 30 s; no checkpoint yet: from its initial state")
+        "restart (2 of at most 3 within 30 s); no checkpoint yet: from its initial state")
