@@ -167,6 +167,7 @@ class Recorder:
         self.filter = WriterFilter(check=config.writers == "run",
                                    unknown_hold_s=UNKNOWN_HOLD_S)
         self._foreign_names: dict[bytes, str] = {}
+        self._writer_names: dict[bytes, str] = {}   # unlisted writers' node names, at arrival
         self.data_subscriptions = list(self.subscriptions)
         self.gid_subscriptions = list(self.subscriptions)   # taken with their writer's GID
         if self.filter.check:
@@ -214,6 +215,10 @@ class Recorder:
             self._write(spec, data, info)
         elif verdict is False:
             self._warn_foreign(spec.name, gid)
+        elif self.filter.own is not None and gid not in self._writer_names:
+            # held, from a writer the list does not name (yet): its node's name now, while
+            # the graph still shows it (it may be gone when its hold is up)
+            self._writer_names[gid] = self._writer_name(spec.name, gid)
         elif not self.filter.checked:
             self.node.get_logger().warning(
                 f"no run writer list on {RUN_WRITERS.name} within {self.filter.hold_limit} "
@@ -248,13 +253,17 @@ class Recorder:
         for topic, gid in self.filter.expire(now_s):
             self._warn_foreign(topic, gid)
 
+    def _writer_name(self, topic: str, gid: bytes) -> str:
+        """The node name of writer ``gid`` on ``topic`` as the graph shows it."""
+        return next((f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                     for i in self.node.get_publishers_info_by_topic(topic)
+                     if bytes(i.endpoint_gid) == gid), "unknown node")
+
     def _warn_foreign(self, topic: str, gid: bytes) -> None:
         """Log each foreign writer once, with its node name when the graph knows it."""
         if gid in self._foreign_names:
             return
-        name = next((f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                     for i in self.node.get_publishers_info_by_topic(topic)
-                     if bytes(i.endpoint_gid) == gid), "unknown node")
+        name = self._writer_names.get(gid) or self._writer_name(topic, gid)
         self._foreign_names[gid] = name
         self.node.get_logger().warning(
             f"{topic}: messages from {name} (writer {gid.hex()}), which is not one of the "
