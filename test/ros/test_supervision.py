@@ -85,7 +85,8 @@ def _wait(launcher: subprocess.Popen, what: str, cond: Callable[[], Any],
 
 
 def _kill_controller(launcher: subprocess.Popen, out: Path, *, after_seq: int | None,
-                     young_s: float | None = None, old_pid: int | None = None) -> int:
+                     young_s: float | None = None, old_pid: int | None = None,
+                     sig: int = signal.SIGKILL) -> int:
     """SIGKILL the controller once its checkpoint passed ``after_seq`` (or, ``young_s``,
     that long after a new instance than ``old_pid`` appeared); its pid."""
     def new_pid() -> int | None:
@@ -98,7 +99,7 @@ def _kill_controller(launcher: subprocess.Popen, out: Path, *, after_seq: int | 
     else:
         _wait(launcher, f"seq {after_seq}",
               lambda: (ck := _answered(out)) is not None and ck.seq >= after_seq)
-    os.kill(pid, signal.SIGKILL)
+    os.kill(pid, sig)
     return pid
 
 
@@ -251,13 +252,14 @@ def test_a_spent_restart_budget_ends_the_run_naming_the_policy(
     out = tmp_path / "budget"
     launcher = _launch(domain_env_factory(), out, scenario, "--quiet")
     with _stopped_at_end(launcher):
-        first = _kill_controller(launcher, out, after_seq=300)
+        first = _kill_controller(launcher, out, after_seq=300, sig=signal.SIGSEGV)
         _kill_controller(launcher, out, after_seq=None, young_s=0.5, old_pid=first)
         _out, err = launcher.communicate(timeout=120)
     assert launcher.returncode == Exit.RESTARTS_SPENT, err
     assert "controller failed again (killed by SIGKILL), and its restart budget is spent: " \
            "supervision.controller.max_restarts = 1 within 60 s" in err, err
-    assert len(json.loads((out / "restarts.json").read_text())) == 1
+    restarts = json.loads((out / "restarts.json").read_text())
+    assert [r["cause"] for r in restarts] == ["killed by SIGSEGV"], restarts
 
 
 def test_without_a_restart_policy_a_killed_controller_ends_the_run(

@@ -207,3 +207,53 @@ def test_a_plain_laws_own_state_is_restored(tmp_path: Path) -> None:
     rest = _drive(again, 10, 20)
     for a, b in zip(ref[10:], rest, strict=True):
         np.testing.assert_array_equal(a.tau_B, b.tau_B)
+
+
+def test_a_restored_plant_and_loop_go_on_bit_for_bit(tmp_path: Path) -> None:
+    """The plant node's cores through the file (a noisy plant with a transport delay): the
+    restored RigidBodyPlant, LoopExecutive and AnswerLedger continue exactly as the
+    uninterrupted ones: the same states, measurements (noise stream), delayed torques and
+    counts."""
+    from attitude_common.answers import AnswerLedger
+    from sim_plant.loop import LoopExecutive, LoopParams
+    from sim_plant.node_checkpoint import PlantCheckpoint
+    from sim_plant.plant import PlantParams, RigidBodyPlant
+
+    params = PlantParams(noise_std=1e-3, noise_seed=7)
+    loop_params = LoopParams(period_ns=10_000_000, delay_samples=3)
+
+    def make() -> tuple[RigidBodyPlant, LoopExecutive, AnswerLedger]:
+        plant = RigidBodyPlant(params)
+        return plant, LoopExecutive(loop_params, plant.step), AnswerLedger(1)
+
+    def fly(plant: RigidBodyPlant, loop: LoopExecutive, ledger: AnswerLedger,
+            k0: int, k1: int) -> list[tuple]:
+        out = []
+        for k in range(k0, k1):
+            ledger.published(k, k * 10_000_000)
+            ledger.classify(k, k * 10_000_000)
+            tau = (0.01 * np.sin(0.1 * k), -0.02, 0.005 * k % 0.3)
+            loop.sample(tau)
+            out.append((tuple(plant.measurement()), tuple(plant.state), loop.k,
+                        tuple(plant.tau_applied_B)))
+        return out
+
+    whole = fly(*make(), 0, 200)
+    first = make()
+    fly(*first, 0, 80)
+    record = PlantCheckpoint(first[0].checkpoint(), first[1].checkpoint(),
+                             first[2].checkpoint(), 0, 0, 0, 0)
+    with CheckpointWriter(tmp_path / "plant.ckpt") as w:
+        w.write(tuple(record))
+    got = read_checkpoint(tmp_path / "plant.ckpt")
+    assert got is not None
+    again = make()
+    ck = PlantCheckpoint(*got.state)
+    again[0].restore(ck.plant)
+    again[1].restore(ck.loop)
+    again[2].restore(ck.ledger)
+    assert fly(*again, 80, 200) == whole[80:]
+    with pytest.raises(ValueError, match="not a checkpoint of this plant"):
+        again[0].restore((1, 2))
+    with pytest.raises(ValueError, match="not a checkpoint of this loop"):
+        again[1].restore((1, 2))
