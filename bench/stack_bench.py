@@ -161,12 +161,15 @@ def lockstep(duration_s: float) -> dict[str, Any]:
     return {**lockstep_rate(out, duration_s), "processes": per}
 
 
-def realtime(rate_hz: float, duration_s: float, sched_priority: int = 0) -> dict[str, Any]:
+def realtime(rate_hz: float, duration_s: float, sched_priority: int = 0,
+             standby: bool = True) -> dict[str, Any]:
     """One realtime run with a stall probe per CPU beside it; late periods and slow answers
-    are split into those a host stall overlaps and the stack's own."""
+    are split into those a host stall overlaps and the stack's own. ``standby``: the
+    controller's warm standby (docs/supervision.md; on by default, as a user runs it)."""
     probes = start_probes(duration_s + 120.0)
     try:
-        scenario = fifo_scenario(sched_priority) if sched_priority else "paper"
+        scenario = (fifo_scenario(sched_priority, standby)
+                    if sched_priority or not standby else "paper")
         out, per = run_stack([scenario, "--mode", "realtime", "--rate-hz", str(rate_hz),
                               "--duration-s", str(duration_s)])
     finally:
@@ -200,7 +203,7 @@ def realtime(rate_hz: float, duration_s: float, sched_priority: int = 0) -> dict
     stall_ms = (stalls[in_run, 1] - stalls[in_run, 0]) * 1e-6 if len(stalls) else np.array([])
     own = np.sort(lat[~lat_stalled])
     return {"rate_hz": rate_hz, "duration_s": duration_s, "samples": len(stamps),
-            "sched_priority": sched_priority,
+            "sched_priority": sched_priority, "standby": standby,
             "expected_samples": expected,
             "late_periods": int(late.sum()),
             "late_periods_host_stall": int(late_stalled.sum()),
@@ -222,15 +225,19 @@ def realtime(rate_hz: float, duration_s: float, sched_priority: int = 0) -> dict
             "processes": per}
 
 
-def fifo_scenario(priority: int = 80) -> str:
-    """The paper scenario with the controller and the plant at SCHED_FIFO ``priority``."""
+def fifo_scenario(priority: int = 80, standby: bool = True) -> str:
+    """The paper scenario with the controller and the plant at SCHED_FIFO ``priority``
+    (0: the default scheduler), and the controller's standby on or off."""
     import yaml
 
     from launch_scripts.scenario import resolve_path
 
     data = yaml.safe_load(resolve_path("paper").read_text(encoding="utf-8"))
     for node in ("controller", "plant"):
-        data.setdefault(node, {})["sched_priority"] = priority
+        if priority:
+            data.setdefault(node, {})["sched_priority"] = priority
+    if not standby:
+        data["supervision"] = {"controller": {"standby": False}}
     path = Path(tempfile.mkdtemp(prefix="stack_bench_fifo_")) / "paper_fifo.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return str(path)
@@ -257,7 +264,8 @@ def host_timer_baseline(rate_hz: float = 100.0, duration_s: float = 10.0) -> dic
 
 
 def _fifo_label(r: dict[str, Any]) -> str:
-    return f" FIFO {r['sched_priority']}" if r["sched_priority"] else ""
+    return ((f" FIFO {r['sched_priority']}" if r["sched_priority"] else "")
+            + ("" if r.get("standby", True) else ", no standby"))
 
 
 def _proc_table(per: dict[str, dict[str, float]]) -> str:
@@ -296,8 +304,9 @@ def main(argv: list[str] | None = None) -> int:
         "machine": f"{platform.python_version()} {platform.platform()}, {os.cpu_count()} CPUs",
         "rounds": rounds,
         "ratio_median": float(np.median([r["lockstep"]["ratio_to_pingpong"] for r in rounds])),
-        "realtime": [realtime(100.0, dur), *([realtime(100.0, dur, sched_priority=80)]
-                                             if os.geteuid() == 0 else []),
+        "realtime": [realtime(100.0, dur), realtime(100.0, dur, standby=False),
+                     *([realtime(100.0, dur, sched_priority=80)]
+                       if os.geteuid() == 0 else []),
                      realtime(500.0, dur)],
         "host_timer": host_timer_baseline(),
     }
