@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-__all__ = ["NodeCheckpoint"]
+__all__ = ["NodeCheckpoint", "ReferenceCheckpoint"]
 
 
 class NodeCheckpoint(NamedTuple):
@@ -23,3 +23,12 @@ class NodeCheckpoint(NamedTuple):
     input_shadowed: bool      #: the input stage's set, as last logged
     torque: bytes             #: the answer: TorqueCommand as CDR
     state: bytes              #: ... and its ControllerState
+
+
+class ReferenceCheckpoint(NamedTuple):
+    """The reference node's (lockstep): its ``LeadSchedule`` before a tick's references go
+    out; a restarted node goes on from it and sends that tick's references again (the
+    recorder writes them once)."""
+
+    next_k: int                 #: the first sample index not yet published
+    last_tick_ns: int | None    #: the last tick handled [ns]

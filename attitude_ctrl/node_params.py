@@ -41,6 +41,13 @@ REFERENCE_PARAMS = (
     ParamSpec("wait_for_start", False, "realtime: publish nothing until the launcher's start "
               "signal, whose stamp becomes epoch_ns"),
     ParamSpec("frame_id", "inertial", "frame_id of the published references"),
+    ParamSpec("checkpoint_path", "", "lockstep: file of the node's checkpoint (which "
+              "references went out), written before each tick's references go out; a node "
+              "that finds a valid one at start goes on from it (a restart: "
+              "docs/supervision.md); empty: no checkpoint"),
+    ParamSpec("await_run_writers", False, "after a restore from checkpoint_path: publish "
+              "nothing until /stack/run_writers names this node's writer (the launcher sets "
+              "it when the run records)"),
     SCHED_PRIORITY,
 )
 

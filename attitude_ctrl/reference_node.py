@@ -20,6 +20,7 @@ from std_msgs.msg import Header
 
 from attitude_common import cdr
 from attitude_common import interfaces as itf
+from attitude_common.checkpoint import CheckpointError, CheckpointWriter, read_record
 from attitude_common.params import NodeConfigError, apply_sched_priority
 from attitude_common.rclpy_internals import parameter_overrides
 from attitude_common.ros_util import (
@@ -28,7 +29,9 @@ from attitude_common.ros_util import (
     qos_profile,
     run_node,
     stamp_to_ns,
+    wait_until_listed,
 )
+from attitude_ctrl.node_checkpoint import ReferenceCheckpoint
 from attitude_ctrl.node_params import REFERENCE_PARAMS
 from attitude_ctrl.reference import (
     TRAJECTORY_NAMES,
@@ -59,6 +62,20 @@ class ReferenceNode(StackNode):
         self.schedule = LeadSchedule(round(1e9 / v["rate_hz"]),
                                      round(v["lockstep_lead_s"] * 1e9))
         self.n_rejected_clock = 0
+        # lockstep, under supervision: the schedule at the last tick (docs/supervision.md)
+        self.ckpt: CheckpointWriter | None = None
+        self.restored = False
+        if v["checkpoint_path"] and v["time_mode"] == "lockstep":
+            try:
+                ck = read_record(v["checkpoint_path"], ReferenceCheckpoint)
+                self.ckpt = CheckpointWriter(v["checkpoint_path"])
+            except CheckpointError as exc:
+                raise NodeConfigError(f"checkpoint_path: {exc}") from None
+            if ck is not None:
+                self.schedule.next_k, self.schedule.last_tick_ns = ck.next_k, ck.last_tick_ns
+                self.restored = True
+                self.get_logger().info(f"restored from {v['checkpoint_path']}: references "
+                                       f"from sample {ck.next_k} on")
         if v["time_mode"] == "lockstep":
             self.create_subscription(ClockMsg, itf.CLOCK.name, self.on_clock,
                                      qos_profile(itf.CLOCK))
@@ -110,6 +127,8 @@ class ReferenceNode(StackNode):
         Each stamp goes out once, so the controller's exact pairing is unchanged; a tick
         off the sample grid is rejected and counted (nothing is published for it).
         """
+        if self.ckpt is not None:   # before the tick's references go out
+            self.ckpt.write((self.schedule.next_k, self.schedule.last_tick_ns))
         try:
             stamps = self.schedule.due(stamp_to_ns(msg.clock))
         except OffGridTickError as exc:
@@ -142,6 +161,8 @@ class ReferenceNode(StackNode):
 def _spin(node: ReferenceNode) -> None:
     """Lockstep has subscriptions only: the lean spinner; realtime needs rclpy's timers."""
     if node.v["time_mode"] == "lockstep":
+        if node.restored and node.v["await_run_writers"]:
+            wait_until_listed(node, node.pub, 60.0)
         LeanSpinner(node).spin()
     else:
         rclpy.spin(node)

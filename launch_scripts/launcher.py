@@ -546,9 +546,12 @@ class _Run:
     def _controller_progress(self, now: float) -> None:
         policy = self.sc.supervision.get("controller")
         proc = self.stack.procs.get("controller")
-        restarting = {"controller", plant_name(self.sc)} & (set(self.adopting) | set(self.due))
+        # (the controller's inputs come back with their nodes: a plant sends nothing yet to
+        # answer, a reference nothing yet to pair a sample with)
+        restarting = {"controller", "reference", plant_name(self.sc)} & \
+            (set(self.adopting) | set(self.due))
         if policy is None or proc is None or not policy.restart or policy.hang_s <= 0 or \
-                restarting:   # (a plant coming back sends nothing yet to answer)
+                restarting:
             self.answered = None
             return
         mine = _checkpoint_seq(self.run_dir, "controller")   # (generation, answered seq)

@@ -335,7 +335,8 @@ class Stack:
         which a user (or ``attitude-log resim``) starts another node with, never going on
         from this run's checkpoint."""
         policy = self.sc.supervision.get(node)
-        if node not in ("plant", "controller") or policy is None or not policy.restart:
+        if node not in ("plant", "controller", "reference") or policy is None or \
+                not policy.restart or (node == "reference" and self.sc.mode != "lockstep"):
             return []
         path = checkpoint_path(self.run_dir.resolve(), node)
         return ["-p", f"checkpoint_path:={path}",

@@ -31,7 +31,8 @@ __all__ = ["RESTARTABLE", "Restart", "RestartBudget", "RestartPolicy", "cause_of
 RESTARTABLE: dict[str, str] = {
     "controller": "from its checkpoint (RUN/state/controller.ckpt)",
     "plant": "from its checkpoint (RUN/state/plant.ckpt)",
-    "reference": "from the run's /clock (lockstep) or start signal (realtime)",
+    "reference": "from its checkpoint (lockstep: which references went out) or the run's "
+                 "start signal (realtime)",
 }
 #: the nodes a policy may name
 SUPERVISED = ("controller", "reference", "plant", "hil_bridge", "hw_emulator", "recorder")

@@ -355,3 +355,29 @@ def test_a_killed_launchers_nodes_end_by_themselves_and_the_bag_is_whole(
 
     info = log_info(out / "bag")
     assert info.topics[itf.ATTITUDE.name].count >= 200, info.topics
+
+
+def test_lockstep_through_a_reference_kill_changes_no_number(
+        domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path) -> None:
+    """The reference keeps no state: SIGKILLed mid-run, it comes back from the run's /clock
+    (transient local), sends the references from the last tick on again (the recorder
+    writes them once), and the log equals the uninterrupted run's byte for byte."""
+    scenario = _scenario(tmp_path, "lockstep", 30.0)
+    clean_out, killed_out = tmp_path / "clean", tmp_path / "killed"
+    clean = _launch(domain_env_factory(), clean_out, scenario, "--quiet")
+    launcher = _launch(domain_env_factory(), killed_out, scenario)
+    with _stopped_at_end(launcher, clean):
+        ref = _wait(launcher, "the reference", lambda: _node_pids(killed_out, "reference"))[0]
+        _wait(launcher, "seq 1000", lambda: (ck := _answered(killed_out)) is not None
+              and ck.seq >= 1000)
+        os.kill(ref, signal.SIGKILL)
+        _out, err = launcher.communicate(timeout=240)
+        clean_err = clean.communicate(timeout=240)[1]
+    assert clean.returncode == 0, clean_err
+    assert launcher.returncode == 0, err
+    restarts = json.loads((killed_out / "restarts.json").read_text())
+    assert [r["node"] for r in restarts] == ["reference"], restarts
+    for spec in COMPARED:
+        a = [m.data for m in read_bag(clean_out / "bag", topics=[spec.name])]
+        b = [m.data for m in read_bag(killed_out / "bag", topics=[spec.name])]
+        assert a == b, (spec.name, len(a), len(b))
