@@ -30,7 +30,8 @@ import numpy as np
 from bench.common import Figure, write_result
 
 SLOPE_TARGET_MB_H = 1.0
-NODES = ("launcher", "recorder", "reference", "controller", "plant")
+#: the run's processes (the controller's warm standby too: docs/supervision.md)
+NODES = ("launcher", "recorder", "reference", "controller", "plant", "controller_standby_1")
 
 
 def _pids(run_dir: Path, launcher_pid: int) -> dict[str, int]:
@@ -163,7 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     print(md, flush=True)
     write_result("soak", "Soak: memory and loop health over a long realtime run", md, r,
                  figures=[Figure(f"{n} RSS slope", r["slopes_mb_h"][n], "MB/h",
-                                 f"<= {SLOPE_TARGET_MB_H:g} MB/h") for n in NODES],
+                                 f"<= {SLOPE_TARGET_MB_H:g} MB/h") for n in NODES
+                          if r["rss"][n]["rss_mb"]],
                  command=f"python -m bench.soak --duration-s {duration:g}")
     slopes = [v for v in r["slopes_mb_h"].values() if v is not None]
     return 0 if r["exit_code"] == 0 and all(v <= SLOPE_TARGET_MB_H for v in slopes) else 1
