@@ -477,8 +477,11 @@ def test_live_view_in_a_real_browser(ros_env: dict[str, str], tmp_path: Path) ->
     import matplotlib.image as mpimg
 
     log = tmp_path / "launcher.log"
+    # long enough that the run is still flying when the browser has seen what it needs,
+    # however slow the host is that hour (a 25 s run had ended once, under load, and the
+    # SIGINT then met the held view, exit 0); the SIGINT ends it early either way
     cmd = [sys.executable, "-m", "launch_scripts.launcher", "run", "paper", "--mode",
-           "realtime", "--duration-s", "25", "--no-report", "--out", str(tmp_path / "run"),
+           "realtime", "--duration-s", "300", "--no-report", "--out", str(tmp_path / "run"),
            "--view", "--view-grpc-port", str(free_port()), "--view-web-port", str(free_port())]
     with process(cmd, ros_env, log) as launcher:
         url = wait_for_line(log, r"live view: (http://\S+)", launcher).group(1)
