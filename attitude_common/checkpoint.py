@@ -99,14 +99,14 @@ class CheckpointWriter:
         slot_bytes = self._aligned(slot_bytes)
         size = len(MAGIC) + _TAIL.size + 2 * slot_bytes
         try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
-            current = os.fstat(fd).st_size
-            if fresh or current < size:
-                if current != size:
-                    os.ftruncate(fd, size)
-                if fresh:   # a fresh file: the header, and both slots invalid
-                    os.pwrite(fd, MAGIC + _TAIL.pack(slot_bytes) + bytes(2 * slot_bytes), 0)
-            else:
+            if fresh:   # the header and both slots invalid, put in place whole: a reader
+                # never finds the file without its header
+                tmp = self.path.with_name(self.path.name + ".new")
+                tmp.write_bytes(MAGIC + _TAIL.pack(slot_bytes) + bytes(2 * slot_bytes))
+                os.chmod(tmp, 0o600)
+                os.replace(tmp, self.path)
+            fd = os.open(self.path, os.O_RDWR)
+            if not fresh:   # a file taken over: its own slot size
                 slot_bytes = _TAIL.unpack(os.pread(fd, _TAIL.size, len(MAGIC)))[0]
                 size = len(MAGIC) + _TAIL.size + 2 * slot_bytes
             self._map = mmap.mmap(fd, size)
@@ -126,7 +126,8 @@ class CheckpointWriter:
         docstring)."""
         kind, payload = _encode(state)
         n = len(payload)
-        if n > self._room:   # grow: a fresh, larger file (this state is its first)
+        if n > self._room:   # grow: a fresh, larger file (this state is its first; a kill
+            # between the two loses the checkpoint: the node then starts afresh)
             self.close()
             self._open(2 * (n + _HEAD.size + _TAIL.size), fresh=True)
         gen = self.generation + 1

@@ -115,6 +115,17 @@ def _stopped_at_end(*procs: subprocess.Popen) -> Iterator[None]:
                 p.wait(30)
 
 
+def _logged(run: Path, spec: itf.TopicSpec) -> list[bytes]:
+    """The messages a run logged on ``spec``'s topic, in order. On /clock and /reference a
+    message that repeats an earlier one byte for byte is left out: a lockstep plant whose
+    first tick went unanswered for 2 s announces it again, and the reference answers with
+    that tick's references again (attitude_common.lockstep.RETRY_CLOCK_NS): under load one
+    run of two does that and the other does not, with or without any restart. Every other
+    topic is compared whole."""
+    data = [m.data for m in read_bag(run / "bag", topics=[spec.name])]
+    return list(dict.fromkeys(data)) if spec in (itf.CLOCK, itf.REFERENCE) else data
+
+
 def _scenario(tmp_path: Path, mode: str, duration_s: float, **extra: object) -> Path:
     from launch_scripts.scenario import SCENARIO_DIR
 
@@ -171,8 +182,7 @@ def test_lockstep_through_kills_and_a_hang_changes_no_number(
     assert restarts[4]["restored_seq"] >= 4500
     assert "plant 1 times (killed by SIGKILL)" in err, err
     for spec in COMPARED:
-        a = [m.data for m in read_bag(clean_out / "bag", topics=[spec.name])]
-        b = [m.data for m in read_bag(killed_out / "bag", topics=[spec.name])]
+        a, b = _logged(clean_out, spec), _logged(killed_out, spec)
         every_sample = spec not in (itf.REFERENCE, itf.CONTROLLER_STATUS, itf.CLOCK)
         assert len(a) == len(b) and (len(a) == 6001 or not every_sample), \
             (spec.name, len(a), len(b))
@@ -378,6 +388,5 @@ def test_lockstep_through_a_reference_kill_changes_no_number(
     restarts = json.loads((killed_out / "restarts.json").read_text())
     assert [r["node"] for r in restarts] == ["reference"], restarts
     for spec in COMPARED:
-        a = [m.data for m in read_bag(clean_out / "bag", topics=[spec.name])]
-        b = [m.data for m in read_bag(killed_out / "bag", topics=[spec.name])]
+        a, b = _logged(clean_out, spec), _logged(killed_out, spec)
         assert a == b, (spec.name, len(a), len(b))
