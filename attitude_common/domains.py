@@ -13,7 +13,9 @@ both (``lease_run_domain(None)``). A run given a domain (``--domain-id``, the sc
 ``discovery.domain_id`` or ``ROS_DOMAIN_ID``) takes that domain's run lock, and refuses to
 start, naming the domain and the run that holds it, when another run on this host has it;
 the reservation may be someone else's (the test or engine that chose the domain for it).
-A lock lives as long as its open file: a run that dies frees its domain.
+A lock lives as long as its open file: a run that dies frees its domain. A run's nodes
+inherit its locks (``DomainLease.fds``): a launcher killed mid-run frees the domain only
+once its last node has ended, so that no new run meets them on it.
 
 Locks cover this host only. Processes on other hosts, and anything started by hand on a
 domain, are not stopped by them: the plant's answer rule (``attitude_common.answers``) and
@@ -142,6 +144,13 @@ class DomainLease:
             run_lock.truncate()
             run_lock.write(f"pid {os.getpid()}, run {run_dir}")
             run_lock.flush()
+
+    @property
+    def fds(self) -> tuple[int, ...]:
+        """The lock files' descriptors: a process that inherits them holds the domain too
+        (``flock`` locks live with the open file), so a run's nodes keep it while they run,
+        even after their launcher died."""
+        return tuple(h.fileno() for h in self._handles)
 
     def release(self) -> None:
         for h in self._handles:

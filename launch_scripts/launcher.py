@@ -284,6 +284,7 @@ class _Run:
         if not self.quiet:
             print(f"attitude-stack: {self.hosts.domain_line()}", file=sys.stderr, flush=True)
         self.stack = Stack(self.sc, self.run_dir, self.hosts.env(child_env()))
+        self.stack.held_fds = self.hosts.held_fds()
         self.watch = GraphWatch(link_health=self.sc.plant_kind == "hil",
                                 recorder=self.sc.record, trigger=self.start_trigger,
                                 env=self.hosts.discovery_env())

@@ -271,16 +271,19 @@ def _die_with_the_launcher(parent: int) -> Callable[[], None]:
 
 
 def spawn(module: str, args: Sequence[str], log_path: Path,
-          env: Mapping[str, str], append: bool = False) -> tuple[subprocess.Popen, TextIO]:
+          env: Mapping[str, str], append: bool = False,
+          held_fds: Sequence[int] = ()) -> tuple[subprocess.Popen, TextIO]:
     """Start ``python -m module *args`` with stdout and stderr into ``log_path`` (after what
     it holds with ``append``: a restart), in a session of its own (a Ctrl-C at the terminal
     reaches the launcher only, which then stops the nodes in order); the process and its
-    open log."""
+    open log. ``held_fds``: descriptors the node inherits (the run's domain locks: it then
+    holds the domain while it runs, ``DomainLease.fds``)."""
     log = open(log_path, "a" if append else "w", encoding="utf-8")  # noqa: SIM115 (closed by the caller)
     # (Popen runs from the launcher's main thread, which lives as long as the launcher:
     # PDEATHSIG follows the thread that forked)
     proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=log,
                             stderr=subprocess.STDOUT, env=dict(env), start_new_session=True,
+                            pass_fds=tuple(held_fds),
                             preexec_fn=_die_with_the_launcher(os.getpid()))  # noqa: PLW1509  it only calls prctl and getppid
     return proc, log
 
@@ -316,6 +319,8 @@ class Stack:
         self.env = env
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, TextIO] = {}
+        #: the run's domain locks, inherited by every node (``spawn``'s ``held_fds``)
+        self.held_fds: tuple[int, ...] = ()
         #: the controller's warm standbys (docs/supervision.md), by ROS node name; not in
         #: ``procs``: a standby is no node of the run until it takes over (``promote``)
         self.standbys: dict[str, subprocess.Popen] = {}
@@ -347,7 +352,8 @@ class Stack:
                 [*params_file_args(self.run_dir / "params" / f"{node}.yaml"),
                  *self.supervision_args(node)])
         self.procs[node], self.logs[node] = spawn(
-            NODE_MODULES[node], args, self.run_dir / "logs" / f"{node}.log", self.env)
+            NODE_MODULES[node], args, self.run_dir / "logs" / f"{node}.log", self.env,
+            held_fds=self.held_fds)
 
     def start_standby(self, name: str, primary_pid: int) -> None:
         """A warm standby of the controller process ``primary_pid``, ROS node ``name``: the
@@ -361,7 +367,7 @@ class Stack:
             NODE_MODULES["controller"],
             [*params_file_args(path), "-r", f"__node:={name}",
              *self.supervision_args("controller"), "-p", f"standby_for_pid:={primary_pid}"],
-            self.run_dir / "logs" / f"{name}.log", self.env)
+            self.run_dir / "logs" / f"{name}.log", self.env, held_fds=self.held_fds)
 
     def promote(self, name: str) -> None:
         """The standby ``name`` took over: it is the run's controller from now on (its log
@@ -386,7 +392,8 @@ class Stack:
         args = [*params_file_args(self.run_dir / "params" / f"{node}.yaml"),
                 *self.supervision_args(node)]
         self.procs[node], self.logs[node] = spawn(NODE_MODULES[node], args, log_path,
-                                                  self.env, append=True)
+                                                  self.env, append=True,
+                                                  held_fds=self.held_fds)
 
     def start_view(self, node: str, params: dict[str, Any]) -> None:
         """One process of the live view, with its own params file and log."""

@@ -269,6 +269,10 @@ class RunNetwork:
                                      if p != "default"))
         return self.lease.domain_id
 
+    def held_fds(self) -> tuple[int, ...]:
+        """The domain lease's descriptors, for the run's nodes to inherit (empty: none)."""
+        return self.lease.fds if self.lease is not None else ()
+
     def release_domain(self) -> None:
         if self.lease is not None:
             self.lease.release()

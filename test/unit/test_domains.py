@@ -98,6 +98,25 @@ def test_a_dead_process_frees_its_domain(private_locks: Path) -> None:
     domains.lease_run_domain(11).release()
 
 
+def test_a_process_that_inherits_the_lease_holds_the_domain_after_its_parent_let_go(
+        ) -> None:
+    """A run's nodes inherit its locks (``DomainLease.fds``): a launcher killed mid-run
+    frees the domain only once its last node has ended."""
+    lease = domains.lease_run_domain(None)
+    child = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdin.read()"],
+                             stdin=subprocess.PIPE, pass_fds=lease.fds)
+    try:
+        lease.release()                       # the launcher is gone
+        with pytest.raises(domains.DomainBusyError):
+            domains.lease_run_domain(lease.domain_id)
+    finally:
+        assert child.stdin is not None
+        child.stdin.close()                   # the last node ends
+        child.wait(10)
+    with domains.lease_run_domain(lease.domain_id) as again:
+        assert again.domain_id == lease.domain_id
+
+
 def test_run_discovery_round_trip_and_join(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     run_dir.mkdir()
