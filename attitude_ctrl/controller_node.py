@@ -109,12 +109,10 @@ class ControllerNode(StackNode):
         # supervision.md)
         self.replayed_until_ns = -1   # samples stamped up to this were answered before [ns]
         self.n_replayed = 0           # ... and skipped on their second delivery
-        self.resend: tuple[bytes, bytes] | None = None   # the restored answer, sent again
         # the last answer: (seq, stamp [ns], TorqueCommand, ControllerState as CDR); the same
         # sample again (a restarted plant sends its pending sample once more) gets the same
         # answer again, bytes and all
         self.last_answer: tuple[int, int, bytes, bytes] | None = None
-        self.n_repeated_samples = 0
         self.restored: NodeCheckpoint | None = None
         self.ckpt: CheckpointWriter | None = None
         # a warm standby (standby_for_pid): idle until that process ends, then it restores
@@ -211,7 +209,6 @@ class ControllerNode(StackNode):
         self.next_status_ns = ck.next_status_ns
         self.input_shadowed = ck.input_shadowed
         self.last = self.core.last_accepted()
-        self.resend = (ck.torque, ck.state)
         self.last_answer = (ck.seq, ck.stamp_ns, ck.torque, ck.state)
         return ck
 
@@ -253,8 +250,7 @@ class ControllerNode(StackNode):
         stamp_ns = msg.stamp_ns
         last = self.last_answer
         if last is not None and msg.seq == last[0] and stamp_ns == last[1]:
-            self.n_repeated_samples += 1   # the same sample again: the same answer again
-            self.torque_pub.publish(last[2])
+            self.torque_pub.publish(last[2])   # the same sample again: the same answer
             self.state_pub.publish(last[3])
             return
         if stamp_ns <= self.replayed_until_ns or self.draining:   # answered before the
@@ -383,11 +379,11 @@ class ControllerNode(StackNode):
         self.get_logger().info("outputs matched: " + ", ".join(
             f"{p.topic_name} {p.get_subscription_count()}" for p in pubs))
 
-
     def wait_for_adoption(self) -> None:
-        """A restored node, before its first answer, with ``await_run_writers``: until the
-        launcher's list of the run's writers names its new torque writer
-        (``ros_util.wait_until_listed``); exit code 4 after ``match_timeout_s``."""
+        """A restored node (or a standby), before its first answer, with
+        ``await_run_writers``: until the launcher's list of the run's writers names its new
+        torque writer (``ros_util.wait_until_listed``); exit code 4 after
+        ``match_timeout_s``."""
         if self.v["await_run_writers"]:
             wait_until_listed(self, self.torque_pub, self.match_timeout_s)
 
@@ -402,11 +398,9 @@ class ControllerNode(StackNode):
         """The restored answer once more: the plant may wait on it (a kill between the
         answer and its delivery); a plant that had it takes the copy as a repeat, and the
         recorder writes it once (docs/supervision.md)."""
-        if self.resend is not None:
-            torque, state = self.resend
-            self.torque_pub.publish(torque)
-            self.state_pub.publish(state)
-            self.resend = None
+        if self.last_answer is not None:   # (the restored one: nothing answered since)
+            self.torque_pub.publish(self.last_answer[2])
+            self.state_pub.publish(self.last_answer[3])
 
 
 def _standby(node: ControllerNode) -> None:
@@ -416,8 +410,7 @@ def _standby(node: ControllerNode) -> None:
     import os
     import select
 
-    if node.v["await_run_writers"]:
-        wait_until_listed(node, node.torque_pub, node.match_timeout_s)
+    node.wait_for_adoption()
     try:
         fd = os.pidfd_open(node.standby_for)
     except ProcessLookupError:

@@ -454,15 +454,21 @@ class _Run:
                                 else rec.restored_stamp_ns * 1e-9)
         except (OSError, ValueError, KeyError):
             rec.restored_seq = rec.restored_t_s = rec.restored_stamp_ns = None
-        n = sum(1 for r in self.restarts if r.node == "controller") + 1
-        self.restarts.append(rec)
-        print(f"attitude-stack: {rec.line(n, self.sc.supervision['controller'])}",
-              file=sys.stderr, flush=True)
+        self._note_restart(rec)
         self.stack.promote(name)
-        self._write_restarts()
-        self.watch.send_event({"event": "restarted", "n": n, **asdict(rec)})
         self._start_standby()
         return True
+
+    def _note_restart(self, rec: Restart) -> str:
+        """One more restart in the record: the launcher's line (returned), restarts.json
+        and the event on /stack/events."""
+        n = sum(1 for r in self.restarts if r.node == rec.node) + 1
+        self.restarts.append(rec)
+        line = rec.line(n, self.sc.supervision[rec.node])
+        print(f"attitude-stack: {line}", file=sys.stderr, flush=True)
+        self._write_restarts()
+        self.watch.send_event({"event": "restarted", "n": n, **asdict(rec)})
+        return line
 
     def _supervise_standbys(self) -> None:
         """A standby that ended (before any takeover) is replaced, three times at most."""
@@ -507,14 +513,8 @@ class _Run:
         for node, (at, rec) in list(self.due.items()):
             if now >= at:
                 del self.due[node]
-                n = sum(1 for r in self.restarts if r.node == node) + 1
-                self.restarts.append(rec)
-                line = rec.line(n, self.sc.supervision[node])
-                print(f"attitude-stack: {line}", file=sys.stderr, flush=True)
-                self.stack.restart(node, line)
+                self.stack.restart(node, self._note_restart(rec))
                 self.adopting[node] = (time.monotonic(), rec)
-                self._write_restarts()
-                self.watch.send_event({"event": "restarted", "n": n, **asdict(rec)})
         if self.adopting:
             self._adopt_restarted()
         if self.stack.standbys:

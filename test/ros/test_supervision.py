@@ -115,6 +115,17 @@ def _stopped_at_end(*procs: subprocess.Popen) -> Iterator[None]:
                 p.wait(30)
 
 
+def _both_done(launcher: subprocess.Popen, clean: subprocess.Popen, out: Path
+               ) -> tuple[str, list[dict[str, Any]]]:
+    """The killed run and its uninterrupted twin, both ended well: the killed one's stderr
+    and its restarts.json."""
+    _out, err = launcher.communicate(timeout=240)
+    clean_err = clean.communicate(timeout=240)[1]
+    assert clean.returncode == 0, clean_err
+    assert launcher.returncode == 0, err
+    return err, json.loads((out / "restarts.json").read_text())
+
+
 def _logged(run: Path, spec: itf.TopicSpec) -> list[bytes]:
     """The messages a run logged on ``spec``'s topic, in order. On /clock and /reference a
     message that repeats an earlier one byte for byte is left out: a lockstep plant whose
@@ -169,11 +180,7 @@ def test_lockstep_through_kills_and_a_hang_changes_no_number(
         _wait(launcher, "seq 4500", lambda: (ck := _answered(killed_out)) is not None
               and ck.seq >= 4500)
         os.kill(fourth, signal.SIGSTOP)
-        _out, err = launcher.communicate(timeout=240)
-        clean_err = clean.communicate(timeout=240)[1]
-    assert clean.returncode == 0, clean_err
-    assert launcher.returncode == 0, err
-    restarts = json.loads((killed_out / "restarts.json").read_text())
+        err, restarts = _both_done(launcher, clean, killed_out)
     assert [r["node"] for r in restarts] == ["controller", "plant", "controller",
                                              "controller", "controller"], restarts
     assert all(r["cause"] == "killed by SIGKILL" for r in restarts[:4])
@@ -369,9 +376,9 @@ def test_a_killed_launchers_nodes_end_by_themselves_and_the_bag_is_whole(
 
 def test_lockstep_through_a_reference_kill_changes_no_number(
         domain_env_factory: Callable[[], dict[str, str]], tmp_path: Path) -> None:
-    """The reference keeps no state: SIGKILLed mid-run, it comes back from the run's /clock
-    (transient local), sends the references from the last tick on again (the recorder
-    writes them once), and the log equals the uninterrupted run's byte for byte."""
+    """The reference SIGKILLed mid-run comes back from its checkpoint (its lead schedule
+    before the last tick), sends that tick's references again (the recorder writes them
+    once), and the log equals the uninterrupted run's byte for byte."""
     scenario = _scenario(tmp_path, "lockstep", 30.0)
     clean_out, killed_out = tmp_path / "clean", tmp_path / "killed"
     clean = _launch(domain_env_factory(), clean_out, scenario, "--quiet")
@@ -381,11 +388,7 @@ def test_lockstep_through_a_reference_kill_changes_no_number(
         _wait(launcher, "seq 1000", lambda: (ck := _answered(killed_out)) is not None
               and ck.seq >= 1000)
         os.kill(ref, signal.SIGKILL)
-        _out, err = launcher.communicate(timeout=240)
-        clean_err = clean.communicate(timeout=240)[1]
-    assert clean.returncode == 0, clean_err
-    assert launcher.returncode == 0, err
-    restarts = json.loads((killed_out / "restarts.json").read_text())
+        _err, restarts = _both_done(launcher, clean, killed_out)
     assert [r["node"] for r in restarts] == ["reference"], restarts
     for spec in COMPARED:
         a, b = _logged(clean_out, spec), _logged(killed_out, spec)
