@@ -263,6 +263,9 @@ class _Run:
         # seq and since when a sample has waited for it; why a node was killed as hung
         self.stopped_since: dict[str, float] = {}
         self.answered: tuple[int, float] | None = None   # (checkpoint generation, since)
+        # the controller checkpoint's generation at its last restart: the hang rule counts
+        # only from a newer one (the new instance's own, written as it comes up)
+        self.hang_armed_after = -1
         self.hung: dict[str, str] = {}
         self.n_standbys = self.n_lost_standbys = 0   # the controller's standbys started, lost
 
@@ -462,6 +465,8 @@ class _Run:
     def _note_restart(self, rec: Restart) -> str:
         """One more restart in the record: the launcher's line (returned), restarts.json
         and the event on /stack/events."""
+        if rec.node == "controller" and (now := _checkpoint_seq(self.run_dir, rec.node)):
+            self.hang_armed_after = now[0]
         n = sum(1 for r in self.restarts if r.node == rec.node) + 1
         self.restarts.append(rec)
         line = rec.line(n, self.sc.supervision[rec.node])
@@ -562,6 +567,8 @@ class _Run:
         # progress: a new generation (an answer, or a restarted instance saying it is up)
         generation, answered = mine
         waiting = plant[1]
+        if generation <= self.hang_armed_after:
+            return   # a restarted instance that has not said it is up (mark_ready) yet
         if self.answered is None or self.answered[0] != generation:
             self.answered = (generation, now)
             return
